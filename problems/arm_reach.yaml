@@ -1,0 +1,70 @@
+# Two-link arm reaching: drive both joint angles to a goal and stop there.
+# Every field is explained in docs/problem-file.md.
+name: arm_reach
+
+env:
+  id: snocp/TwoLinkArm-v0
+  dt: 0.05                  # seconds per env step = model Euler step
+  kwargs:
+    substeps: 5             # PyBullet physics steps per env step
+    max_torque: 1.5         # N m, the action box
+    max_speed: 10.0         # rad/s, safety limit (terminates)
+    max_angle: 3.0          # rad, safety limit (terminates)
+    max_episode_steps: 500
+
+data:
+  trajectories: 500
+  max_steps: 500
+  seed: 0
+  start_low:  [-2.5, -2.0, -2.5, -2.0]
+  start_high: [ 2.5,  2.0,  2.5,  2.0]
+
+model:
+  hidden: [64, 64]
+  activation: tanh
+
+train:
+  epochs: 30
+  batch_size: 256
+  lr: 1.0e-3
+  val_fraction: 0.5
+  seed: 0
+
+ocp:
+  horizon: 30
+  Q: [10.0, 0.5, 10.0, 0.5]
+  R: [0.1, 0.1]
+  Q_terminal: [100.0, 10.0, 100.0, 10.0]
+  x_lower: [-2.9, -8.0, -2.9, -8.0]
+  x_upper: [ 2.9,  8.0,  2.9,  8.0]
+  u_lower: [-1.5, -1.5]
+  u_upper: [ 1.5,  1.5]
+  ipopt:
+    max_iter: 100
+    tol: 1.0e-6
+    warm_start_init_point: "yes"
+    mu_init: 1.0e-3
+
+structured:
+  method: ltv
+  sqp_iterations: 2
+  proximal_weight: 0.0
+  step_tolerance: 1.0e-4
+
+task:
+  goal_state: [0.0, 0.0, 0.0, 0.0]
+  goal_indices: [0, 2]      # a goal is the two joint angles
+  angle_indices: [0, 2]
+
+evaluation:
+  episodes: 10
+  steps: 100
+  seed: 1
+  modes: [structured, autodiff]
+  start_low:  [-1.0, -0.5, -1.0, -0.5]
+  start_high: [ 1.0,  0.5,  1.0,  0.5]
+  goal_low:  [-1.5, -1.5]
+  goal_high: [ 1.5,  1.5]
+  success:
+    kind: final_state
+    tolerance: [0.05, 0.1, 0.05, 0.1]

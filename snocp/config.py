@@ -1,0 +1,429 @@
+"""The problem-file schema and its validation, in one place.
+
+A problem file is YAML with the sections ``env``, ``data``, ``model``, ``train``, ``ocp``,
+``structured``, ``task`` and ``evaluation`` (see ``docs/problem-file.md``). ``load_problem``
+returns a frozen :class:`Problem`; every error is a :class:`ConfigError` whose message is one
+line naming the file and the field, e.g. ``problems/x.yaml: ocp.horizon: expected a positive
+integer, got -3``.
+"""
+from __future__ import annotations
+
+import difflib
+import hashlib
+import json
+import math
+import os
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import yaml
+
+MODES = ("structured", "autodiff", "fd", "structured_nlp")
+ACTIVATIONS = ("tanh", "relu", "softplus", "sigmoid")
+SUCCESS_KINDS = ("final_state", "hold", "terminated")
+STRUCTURED_METHODS = ("ltv", "nlp")
+
+
+class ConfigError(ValueError):
+    """A problem file that cannot be used; the message is one line for the user."""
+
+
+# ----------------------------------------------------------------------------- sections
+@dataclass(frozen=True)
+class EnvConfig:
+    id: str
+    dt: float
+    kwargs: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    trajectories: int = 500
+    max_steps: int = 500
+    seed: int = 0
+    start_low: tuple | None = None
+    start_high: tuple | None = None
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    hidden: tuple = (64, 64)
+    activation: str = "tanh"
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    epochs: int = 30
+    batch_size: int = 256
+    lr: float = 1e-3
+    val_fraction: float = 0.5
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class OCPConfig:
+    horizon: int
+    Q: tuple
+    R: tuple
+    Q_terminal: tuple
+    x_lower: tuple
+    x_upper: tuple
+    u_lower: tuple
+    u_upper: tuple
+    ipopt: dict = field(default_factory=dict)
+    steps_per_node: int = 1
+
+
+@dataclass(frozen=True)
+class StructuredConfig:
+    method: str = "ltv"
+    sqp_iterations: int = 2
+    proximal_weight: float = 0.0
+    step_tolerance: float = 1e-4
+
+
+@dataclass(frozen=True)
+class SuccessConfig:
+    kind: str = "final_state"
+    tolerance: tuple = ()
+    hold_time: float = 0.0
+
+
+@dataclass(frozen=True)
+class TaskConfig:
+    goal_state: tuple
+    goal_indices: tuple = ()
+    angle_indices: tuple = ()
+
+
+@dataclass(frozen=True)
+class EvaluationConfig:
+    episodes: int
+    steps: int
+    seed: int
+    modes: tuple
+    success: SuccessConfig
+    start_low: tuple | None = None
+    start_high: tuple | None = None
+    goal_low: tuple | None = None
+    goal_high: tuple | None = None
+    max_failed_solves: int = 20
+
+
+@dataclass(frozen=True)
+class Problem:
+    name: str
+    path: str
+    env: EnvConfig
+    data: DataConfig
+    model: ModelConfig
+    train: TrainConfig
+    ocp: OCPConfig
+    structured: StructuredConfig
+    task: TaskConfig
+    evaluation: EvaluationConfig
+
+    @property
+    def nx(self) -> int:
+        return len(self.task.goal_state)
+
+    @property
+    def nu(self) -> int:
+        return len(self.ocp.u_lower)
+
+    def section_hash(self, *sections: str, extra: str = "") -> str:
+        """A short hash of the named sections (what produced an artifact)."""
+        blob = json.dumps({s: _jsonable(getattr(self, s)) for s in sections}, sort_keys=True)
+        return hashlib.sha256((blob + extra).encode()).hexdigest()[:12]
+
+
+def _jsonable(obj: Any) -> Any:
+    if hasattr(obj, "__dataclass_fields__"):
+        return _jsonable(asdict(obj))
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, float) and math.isinf(obj):
+        return "inf" if obj > 0 else "-inf"
+    return obj
+
+
+# ----------------------------------------------------------------------------- readers
+class _Reader:
+    """Typed access to one mapping of the problem file, with errors that name the field."""
+
+    def __init__(self, file: str, prefix: str, data: Any, allowed: tuple[str, ...]):
+        self.file, self.prefix = file, prefix
+        if not isinstance(data, dict):
+            raise self.error("", f"expected a mapping, got {_show(data)}")
+        self.data = data
+        for key in data:
+            if key not in allowed:
+                close = difflib.get_close_matches(str(key), allowed, n=1)
+                hint = f" (did you mean '{close[0]}'?)" if close else f" (valid: {', '.join(allowed)})"
+                raise self.error(str(key), f"unknown key{hint}")
+
+    def name(self, key: str) -> str:
+        return f"{self.prefix}.{key}" if self.prefix and key else (self.prefix or key)
+
+    def error(self, key: str, msg: str) -> ConfigError:
+        return ConfigError(f"{self.file}: {self.name(key)}: {msg}")
+
+    def has(self, key: str) -> bool:
+        return key in self.data and self.data[key] is not None
+
+    def get(self, key: str, default: Any = ...) -> Any:
+        if key not in self.data:
+            if default is ...:
+                raise self.error(key, "required field is missing")
+            return default
+        return self.data[key]
+
+    def section(self, key: str, allowed: tuple[str, ...], required: bool = True) -> "_Reader":
+        if key not in self.data:
+            if required:
+                raise self.error(key, "required section is missing")
+            return _Reader(self.file, self.name(key), {}, allowed)
+        return _Reader(self.file, self.name(key), self.data[key], allowed)
+
+    def int(self, key: str, default: Any = ..., minimum: int | None = None) -> int:
+        v = self.get(key, default)
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise self.error(key, f"expected an integer, got {_show(v)}")
+        if minimum is not None and v < minimum:
+            what = "a positive integer" if minimum == 1 else f"an integer >= {minimum}"
+            raise self.error(key, f"expected {what}, got {v}")
+        return v
+
+    def float(self, key: str, default: Any = ..., minimum: float | None = None,
+              positive: bool = False, maximum: float | None = None) -> float:
+        v = self.get(key, default)
+        v = _number(v)
+        if v is None:
+            raise self.error(key, f"expected a number, got {_show(self.get(key, default))}")
+        if not math.isfinite(v):
+            raise self.error(key, f"expected a finite number, got {v}")
+        if positive and v <= 0:
+            raise self.error(key, f"expected a positive number, got {v}")
+        if minimum is not None and v < minimum:
+            raise self.error(key, f"expected a number >= {minimum}, got {v}")
+        if maximum is not None and v > maximum:
+            raise self.error(key, f"expected a number <= {maximum}, got {v}")
+        return v
+
+    def str(self, key: str, default: Any = ..., choices: tuple[str, ...] | None = None) -> str:
+        v = self.get(key, default)
+        if not isinstance(v, str) or not v:
+            raise self.error(key, f"expected a non-empty string, got {_show(v)}")
+        if choices and v not in choices:
+            close = difflib.get_close_matches(v, choices, n=1)
+            hint = f" (did you mean '{close[0]}'?)" if close else ""
+            raise self.error(key, f"expected one of {', '.join(choices)}, got '{v}'{hint}")
+        return v
+
+    def vector(self, key: str, length: int | None = None, default: Any = ..., minimum: float | None = None,
+               allow_inf: bool = False, allow_null: bool = False) -> tuple | None:
+        v = self.get(key, default)
+        if v is None and allow_null:
+            return None
+        if not isinstance(v, (list, tuple)) or not v:
+            raise self.error(key, f"expected a non-empty list of numbers, got {_show(v)}")
+        out = []
+        for i, item in enumerate(v):
+            if item is None and allow_inf:
+                out.append(math.inf if "upper" in key else -math.inf)
+                continue
+            num = _number(item)
+            if num is None:
+                raise self.error(key, f"entry {i}: expected a number, got {_show(item)}")
+            if math.isnan(num) or (math.isinf(num) and not allow_inf):
+                raise self.error(key, f"entry {i}: expected a finite number, got {item}")
+            if minimum is not None and num < minimum:
+                raise self.error(key, f"entry {i}: expected a number >= {minimum}, got {num}")
+            out.append(num)
+        if length is not None and len(out) != length:
+            raise self.error(key, f"expected {length} entries, got {len(out)}")
+        return tuple(out)
+
+    def indices(self, key: str, n: int) -> tuple:
+        v = self.get(key, [])
+        if not isinstance(v, (list, tuple)):
+            raise self.error(key, f"expected a list of state indices, got {_show(v)}")
+        for item in v:
+            if isinstance(item, bool) or not isinstance(item, int) or not 0 <= item < n:
+                raise self.error(key, f"expected state indices in 0..{n - 1}, got {_show(item)}")
+        if len(set(v)) != len(v):
+            raise self.error(key, "indices must not repeat")
+        return tuple(v)
+
+
+def _number(v: Any) -> float | None:
+    if isinstance(v, bool):
+        return None
+    if isinstance(v, (int, float)):
+        return float(v)
+    if isinstance(v, str):  # YAML reads 1e-3 (no dot) as a string
+        try:
+            return float(v)
+        except ValueError:
+            return None
+    return None
+
+
+def _show(v: Any) -> str:
+    text = repr(v) if not isinstance(v, (dict, list)) else type(v).__name__
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _check_bounds(r: _Reader, lo_key: str, hi_key: str, lo: tuple, hi: tuple) -> None:
+    for i, (a, b) in enumerate(zip(lo, hi)):
+        if a > b:
+            raise r.error(hi_key, f"entry {i}: expected {lo_key} <= {hi_key}, got {a} > {b}")
+
+
+# ----------------------------------------------------------------------------- loading
+def read_yaml(path: str | os.PathLike) -> tuple[str, dict]:
+    """Read a problem file into a mapping; every failure is a one-line ConfigError."""
+    shown = str(path)
+    p = Path(path)
+    if not p.exists():
+        raise ConfigError(f"{shown}: no such file")
+    if p.is_dir():
+        raise ConfigError(f"{shown}: is a directory, expected a YAML problem file")
+    try:
+        raw = p.read_bytes()
+    except OSError as exc:
+        raise ConfigError(f"{shown}: cannot read: {exc.strerror}") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        raise ConfigError(f"{shown}: not a text file (invalid UTF-8), expected YAML") from None
+    if "\x00" in text:
+        raise ConfigError(f"{shown}: not a text file (binary data), expected YAML")
+    try:
+        doc = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = getattr(exc, "problem", None) or "syntax error"
+        raise ConfigError(f"{shown}: invalid YAML{where}: {problem}") from None
+    if doc is None:
+        raise ConfigError(f"{shown}: file is empty, expected a mapping of problem sections")
+    if not isinstance(doc, dict):
+        raise ConfigError(f"{shown}: expected a mapping of problem sections, got {type(doc).__name__}")
+    return shown, doc
+
+
+def load_problem(path: str | os.PathLike, known_envs: Callable[[], tuple[str, ...]] | None = None) -> Problem:
+    """Load and validate a problem file."""
+    shown, doc = read_yaml(path)
+    top = _Reader(shown, "", doc, ("name", "env", "data", "model", "train", "ocp", "structured",
+                                   "task", "evaluation"))
+    name = top.str("name", Path(path).stem)
+
+    e = top.section("env", ("id", "dt", "kwargs"))
+    if known_envs is None:
+        from snocp.envs import known_env_ids as known_envs  # noqa: N813 (lazy: envs import gymnasium)
+    env_id = e.str("id", choices=known_envs())
+    kwargs = e.get("kwargs", {}) or {}
+    if not isinstance(kwargs, dict):
+        raise e.error("kwargs", f"expected a mapping, got {_show(kwargs)}")
+    env = EnvConfig(id=env_id, dt=e.float("dt", positive=True), kwargs=dict(kwargs))
+
+    t = top.section("task", ("goal_state", "goal_indices", "angle_indices"))
+    goal_state = t.vector("goal_state")
+    nx = len(goal_state)
+    task = TaskConfig(goal_state=goal_state, goal_indices=t.indices("goal_indices", nx),
+                      angle_indices=t.indices("angle_indices", nx))
+
+    o = top.section("ocp", ("horizon", "Q", "R", "Q_terminal", "x_lower", "x_upper", "u_lower",
+                            "u_upper", "ipopt", "steps_per_node"))
+    u_lower = o.vector("u_lower")
+    nu = len(u_lower)
+    u_upper = o.vector("u_upper", nu)
+    _check_bounds(o, "u_lower", "u_upper", u_lower, u_upper)
+    x_lower = o.vector("x_lower", nx, allow_inf=True)
+    x_upper = o.vector("x_upper", nx, allow_inf=True)
+    _check_bounds(o, "x_lower", "x_upper", x_lower, x_upper)
+    ipopt = o.get("ipopt", {}) or {}
+    if not isinstance(ipopt, dict):
+        raise o.error("ipopt", f"expected a mapping of IPOPT options, got {_show(ipopt)}")
+    for k, v in ipopt.items():
+        if not isinstance(v, (str, int, float)) or isinstance(v, bool):
+            raise o.error(f"ipopt.{k}", f"expected a string or number, got {_show(v)}")
+        if isinstance(v, float) and not math.isfinite(v):
+            raise o.error(f"ipopt.{k}", f"expected a finite number, got {v}")
+    ocp = OCPConfig(horizon=o.int("horizon", minimum=1), Q=o.vector("Q", nx, minimum=0.0),
+                    R=o.vector("R", nu, minimum=0.0), Q_terminal=o.vector("Q_terminal", nx, minimum=0.0),
+                    x_lower=x_lower, x_upper=x_upper, u_lower=u_lower, u_upper=u_upper,
+                    ipopt={str(k): (_number(v) if isinstance(v, str) and _number(v) is not None
+                                    and k not in ("linear_solver", "hessian_approximation") else v)
+                           for k, v in ipopt.items()},
+                    steps_per_node=o.int("steps_per_node", 1, minimum=1))
+
+    d = top.section("data", ("trajectories", "max_steps", "seed", "start_low", "start_high"), required=False)
+    data = DataConfig(trajectories=d.int("trajectories", 500, minimum=1), max_steps=d.int("max_steps", 500, minimum=1),
+                      seed=d.int("seed", 0, minimum=0),
+                      start_low=d.vector("start_low", nx, None, allow_null=True),
+                      start_high=d.vector("start_high", nx, None, allow_null=True))
+    if (data.start_low is None) != (data.start_high is None):
+        raise d.error("start_high", "start_low and start_high must be given together")
+    if data.start_low is not None:
+        _check_bounds(d, "start_low", "start_high", data.start_low, data.start_high)
+
+    m = top.section("model", ("hidden", "activation"), required=False)
+    hidden = m.get("hidden", [64, 64])
+    if (not isinstance(hidden, list) or not hidden
+            or any(isinstance(h, bool) or not isinstance(h, int) or h < 1 for h in hidden)):
+        raise m.error("hidden", f"expected a non-empty list of positive layer widths, got {_show(hidden)}")
+    model = ModelConfig(hidden=tuple(hidden), activation=m.str("activation", "tanh", choices=ACTIVATIONS))
+
+    tr = top.section("train", ("epochs", "batch_size", "lr", "val_fraction", "seed"), required=False)
+    train = TrainConfig(epochs=tr.int("epochs", 30, minimum=1), batch_size=tr.int("batch_size", 256, minimum=1),
+                        lr=tr.float("lr", 1e-3, positive=True),
+                        val_fraction=tr.float("val_fraction", 0.5, positive=True, maximum=0.95),
+                        seed=tr.int("seed", 0, minimum=0))
+
+    s = top.section("structured", ("method", "sqp_iterations", "proximal_weight", "step_tolerance"), required=False)
+    structured = StructuredConfig(method=s.str("method", "ltv", choices=STRUCTURED_METHODS),
+                                  sqp_iterations=s.int("sqp_iterations", 2, minimum=1),
+                                  proximal_weight=s.float("proximal_weight", 0.0, minimum=0.0),
+                                  step_tolerance=s.float("step_tolerance", 1e-4, positive=True))
+
+    ev = top.section("evaluation", ("episodes", "steps", "seed", "modes", "success", "start_low", "start_high",
+                                    "goal_low", "goal_high", "max_failed_solves"))
+    modes = ev.get("modes", ["structured", "autodiff"])
+    if not isinstance(modes, list) or not modes:
+        raise ev.error("modes", f"expected a non-empty list of modes, got {_show(modes)}")
+    for mode in modes:
+        if mode not in MODES:
+            raise ev.error("modes", f"expected modes from {', '.join(MODES)}, got {_show(mode)}")
+    sc = ev.section("success", ("kind", "tolerance", "hold_time"))
+    kind = sc.str("kind", choices=SUCCESS_KINDS)
+    tol = () if kind == "terminated" else sc.vector("tolerance", nx, allow_inf=True)
+    success = SuccessConfig(kind=kind, tolerance=tol,
+                            hold_time=sc.float("hold_time", 0.0, minimum=0.0))
+    ng = len(task.goal_indices)
+    evaluation = EvaluationConfig(
+        episodes=ev.int("episodes", minimum=1), steps=ev.int("steps", minimum=1), seed=ev.int("seed", 0, minimum=0),
+        modes=tuple(modes), success=success,
+        start_low=ev.vector("start_low", nx, None, allow_null=True),
+        start_high=ev.vector("start_high", nx, None, allow_null=True),
+        goal_low=ev.vector("goal_low", ng, None, allow_null=True) if ng else None,
+        goal_high=ev.vector("goal_high", ng, None, allow_null=True) if ng else None,
+        max_failed_solves=ev.int("max_failed_solves", 20, minimum=1))
+    if (evaluation.start_low is None) != (evaluation.start_high is None):
+        raise ev.error("start_high", "start_low and start_high must be given together")
+    if evaluation.start_low is not None:
+        _check_bounds(ev, "start_low", "start_high", evaluation.start_low, evaluation.start_high)
+    if (evaluation.goal_low is None) != (evaluation.goal_high is None):
+        raise ev.error("goal_high", "goal_low and goal_high must be given together")
+    if evaluation.goal_low is not None:
+        _check_bounds(ev, "goal_low", "goal_high", evaluation.goal_low, evaluation.goal_high)
+    if not ng and ev.has("goal_low"):
+        raise ev.error("goal_low", "task.goal_indices is empty, so the goal is fixed")
+
+    return Problem(name=name, path=shown, env=env, data=data, model=model, train=train, ocp=ocp,
+                   structured=structured, task=task, evaluation=evaluation)

@@ -1,0 +1,93 @@
+"""Random-control data collection: trajectories of (x, u, xdot) from a real plant.
+
+As in the paper, controls are drawn uniformly from the action box at every step and each
+trajectory ends after ``max_steps`` steps or when the plant terminates (a boundary or safety
+violation). ``xdot`` is the finite difference of consecutive states, ``(x_next - x) / dt``:
+the paper's ``(x(t) - x(t-1)) / dt`` with ``u`` the control applied between the two states,
+which is what an explicit Euler step of the model reproduces.
+"""
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from typing import Callable
+
+import gymnasium as gym
+import numpy as np
+from tqdm import tqdm
+
+from snocp.artifacts import atomic_path
+
+
+@dataclass
+class Dataset:
+    x: np.ndarray        # (S, N) states
+    u: np.ndarray        # (S, M) controls
+    xdot: np.ndarray     # (S, N) finite-difference derivatives
+    traj: np.ndarray     # (S,) trajectory index of each sample
+    meta: dict
+
+    @property
+    def samples(self) -> int:
+        return int(self.x.shape[0])
+
+
+def plant_state(env: gym.Env, obs: np.ndarray) -> np.ndarray:
+    """The plant's state in float64 where the env exposes it, else the observation."""
+    state = getattr(env.unwrapped, "state", None)
+    if state is not None:
+        state = np.asarray(state, dtype=np.float64).reshape(-1)
+        if state.shape == np.shape(obs):
+            return state
+    return np.asarray(obs, dtype=np.float64).reshape(-1)
+
+
+def collect(make_env: Callable[[], gym.Env], dt: float, trajectories: int, max_steps: int, seed: int,
+            start_low: tuple | None = None, start_high: tuple | None = None,
+            progress: bool = True) -> Dataset:
+    """Run ``trajectories`` random-control rollouts and return the (x, u, xdot) tuples."""
+    env = make_env()
+    rng = np.random.default_rng(seed)
+    low, high = env.action_space.low.astype(np.float64), env.action_space.high.astype(np.float64)
+    xs, us, xdots, trajs, lengths = [], [], [], [], []
+    bar = tqdm(range(trajectories), desc="collect", unit="traj", disable=not progress, leave=False)
+    try:
+        for i in bar:
+            options = None
+            if start_low is not None:
+                options = {"state": rng.uniform(start_low, start_high)}
+            obs, _ = env.reset(seed=int(rng.integers(2**31 - 1)), options=options)
+            x = plant_state(env, obs)
+            steps = 0
+            for _ in range(max_steps):
+                u = rng.uniform(low, high)
+                obs, _, terminated, truncated, _ = env.step(u.astype(env.action_space.dtype))
+                x_next = plant_state(env, obs)
+                xs.append(x)
+                us.append(u)
+                xdots.append((x_next - x) / dt)
+                trajs.append(i)
+                steps += 1
+                x = x_next
+                if terminated or truncated:
+                    break
+            lengths.append(steps)
+            bar.set_postfix(samples=len(xs))
+    finally:
+        env.close()
+    meta = {"trajectories": trajectories, "max_steps": max_steps, "seed": seed, "dt": dt,
+            "samples": len(xs), "mean_length": float(np.mean(lengths))}
+    return Dataset(np.array(xs), np.array(us), np.array(xdots), np.array(trajs), meta)
+
+
+def save(dataset: Dataset, path: str | os.PathLike) -> None:
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, x=dataset.x, u=dataset.u, xdot=dataset.xdot, traj=dataset.traj,
+                     meta=np.array(json.dumps(dataset.meta)))
+
+
+def load(path: str | os.PathLike) -> Dataset:
+    with np.load(path) as z:
+        return Dataset(z["x"], z["u"], z["xdot"], z["traj"], json.loads(str(z["meta"])))

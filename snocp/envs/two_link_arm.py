@@ -1,0 +1,111 @@
+"""A planar two-link arm simulated in PyBullet (DIRECT mode), driven by joint torques.
+
+The arm moves in the horizontal plane (joint axes along z), so gravity does not act on the
+joints. Each link is a uniform rod of length ``l = 0.5 m`` and mass ``m = 1 kg``
+(``assets/two_link_arm.urdf``). With q = (theta1, theta2) and tau the joint torques, the
+simulator integrates
+
+    M(q) qdd + C(q, qd) qd = tau,
+    M11 = 2 I + m lc^2 + m (l^2 + lc^2 + 2 l lc cos theta2),  M12 = I + m (lc^2 + l lc cos theta2),
+    M22 = I + m lc^2,  with lc = l / 2 and I = m l^2 / 12,
+
+and the Coriolis/centrifugal terms C from the same link geometry. PyBullet's default velocity
+motors are switched off (VELOCITY_CONTROL with force 0) so that TORQUE_CONTROL acts alone,
+and the default link damping is set to zero.
+
+Observation: (theta1, theta1_dot, theta2, theta2_dot). Action: the two joint torques in
+``[-max_torque, max_torque]``. One env step lasts ``dt`` seconds, split into ``substeps``
+physics steps. An episode terminates on a safety violation (a joint speed above
+``max_speed`` or a joint angle beyond ``max_angle``) and truncates after ``max_episode_steps``.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pybullet as pb
+
+URDF = Path(__file__).with_name("assets") / "two_link_arm.urdf"
+JOINTS = (0, 1)
+
+
+class TwoLinkArmEnv(gym.Env):
+    """gymnasium.Env of the PyBullet two-link arm; see the module docstring."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, dt: float = 0.05, substeps: int = 5, max_torque: float = 1.5,
+                 max_speed: float = 10.0, max_angle: float = 3.0, max_episode_steps: int = 500,
+                 start_low: list | None = None, start_high: list | None = None):
+        self.dt, self.substeps = float(dt), int(substeps)
+        self.max_torque, self.max_speed, self.max_angle = float(max_torque), float(max_speed), float(max_angle)
+        self.max_episode_steps = int(max_episode_steps)
+        self.start_low = np.array(start_low if start_low is not None else [-1.0, -0.5, -1.0, -0.5], dtype=np.float64)
+        self.start_high = np.array(start_high if start_high is not None else [1.0, 0.5, 1.0, 0.5], dtype=np.float64)
+        high = np.array([max_angle, max_speed, max_angle, max_speed], dtype=np.float32) * 1.5
+        self.observation_space = gym.spaces.Box(-high, high, dtype=np.float32)
+        self.action_space = gym.spaces.Box(-self.max_torque, self.max_torque, shape=(2,), dtype=np.float32)
+        self._client = pb.connect(pb.DIRECT)
+        pb.setGravity(0, 0, -9.81, physicsClientId=self._client)
+        pb.setTimeStep(self.dt / self.substeps, physicsClientId=self._client)
+        self._robot = pb.loadURDF(str(URDF), useFixedBase=True, flags=pb.URDF_USE_INERTIA_FROM_FILE,
+                                  physicsClientId=self._client)
+        for j in JOINTS:
+            pb.changeDynamics(self._robot, j, linearDamping=0.0, angularDamping=0.0, physicsClientId=self._client)
+        pb.setJointMotorControlArray(self._robot, JOINTS, pb.VELOCITY_CONTROL, forces=[0.0, 0.0],
+                                     physicsClientId=self._client)
+        self._steps = 0
+
+    # -- state access -------------------------------------------------------------------
+    def _state(self) -> np.ndarray:
+        (q1, v1, _, _), (q2, v2, _, _) = pb.getJointStates(self._robot, JOINTS, physicsClientId=self._client)
+        return np.array([q1, v1, q2, v2], dtype=np.float64)
+
+    def _set_state(self, x: np.ndarray) -> None:
+        for j, (q, v) in zip(JOINTS, ((x[0], x[1]), (x[2], x[3]))):
+            pb.resetJointState(self._robot, j, float(q), float(v), physicsClientId=self._client)
+
+    @property
+    def state(self) -> np.ndarray:
+        """The full simulator state in float64 (the observation is its float32 copy)."""
+        return self._state()
+
+    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        """PyBullet's joint-space mass matrix M(q) (for checks and true Jacobians)."""
+        return np.array(pb.calculateMassMatrix(self._robot, [float(v) for v in q], physicsClientId=self._client))
+
+    def bias_torque(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        """Coriolis, centrifugal and gravity torques b(q, qd): qdd = M^-1 (tau - b)."""
+        return np.array(pb.calculateInverseDynamics(self._robot, [float(v) for v in q], [float(v) for v in qd],
+                                                    [0.0, 0.0], physicsClientId=self._client))
+
+    # -- gymnasium API ------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        if options and options.get("state") is not None:
+            x = np.asarray(options["state"], dtype=np.float64).reshape(4)
+        else:
+            x = self.np_random.uniform(self.start_low, self.start_high)
+        self._set_state(x)
+        self._steps = 0
+        return self._state().astype(np.float32), {}
+
+    def step(self, action):
+        tau = np.clip(np.asarray(action, dtype=np.float64).reshape(2), -self.max_torque, self.max_torque)
+        pb.setJointMotorControlArray(self._robot, JOINTS, pb.TORQUE_CONTROL, forces=tau.tolist(),
+                                     physicsClientId=self._client)
+        for _ in range(self.substeps):
+            pb.stepSimulation(physicsClientId=self._client)
+        self._steps += 1
+        x = self._state()
+        unsafe = bool(np.any(np.abs(x[[1, 3]]) > self.max_speed) or np.any(np.abs(x[[0, 2]]) > self.max_angle))
+        truncated = self._steps >= self.max_episode_steps
+        reward = -float(x[0] ** 2 + x[2] ** 2)  # nominal; the OCP carries the real task cost
+        return np.clip(x, self.observation_space.low, self.observation_space.high).astype(np.float32), \
+            reward, unsafe, truncated, {"unsafe": unsafe}
+
+    def close(self):
+        if self._client is not None and pb.isConnected(self._client):
+            pb.disconnect(self._client)
+        self._client = None

@@ -1,0 +1,124 @@
+"""Trained weights -> native CasADi functions (no torch needed to load or evaluate them).
+
+Three dynamics functions (x, u) -> xdot of the same network, differing only in their derivatives:
+
+- ``structured``: df/dx = A(x, u) and df/du = B(x, u), the subnet outputs. A and B are evaluated
+  on a second copy of (x, u) that is marked non-differentiable (``is_diff_in``), so CasADi's AD
+  sees xdot = A x + B u with A, B constant. Second derivatives of the dynamics are then zero.
+- ``autodiff``: CasADi's exact derivatives through the whole network (including dA/dx x terms).
+- ``fd``: the same function differentiated by central finite differences.
+
+``AB`` is (x, u) -> (A, B) itself.
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from snocp.artifacts import atomic_path
+
+MODE_FILES = {"structured": "dynamics_structured.casadi", "autodiff": "dynamics_autodiff.casadi",
+              "fd": "dynamics_fd.casadi", "AB": "AB.casadi"}
+
+
+@dataclass(frozen=True)
+class NetWeights:
+    """The two subnets as lists of (W, b) layers, plus the activation between layers."""
+    nx: int
+    nu: int
+    A_layers: tuple
+    B_layers: tuple
+    activation: str
+
+
+def weights_from_checkpoint(checkpoint: dict) -> NetWeights:
+    sd = checkpoint["state_dict"]
+
+    def layers(prefix: str) -> tuple:
+        idx = sorted({int(k.split(".")[1]) for k in sd if k.startswith(prefix + ".")})
+        return tuple((sd[f"{prefix}.{i}.weight"].double().numpy().copy(), sd[f"{prefix}.{i}.bias"].double().numpy().copy())
+                     for i in idx)
+
+    return NetWeights(checkpoint["nx"], checkpoint["nu"], layers("A_net"), layers("B_net"),
+                      checkpoint["model"]["activation"])
+
+
+def _act(z: ca.MX, name: str) -> ca.MX:
+    if name == "tanh":
+        return ca.tanh(z)
+    if name == "relu":
+        return ca.fmax(z, 0)
+    if name == "softplus":
+        return ca.log1p(ca.exp(z))
+    if name == "sigmoid":
+        return 1 / (1 + ca.exp(-z))
+    raise ValueError(f"unknown activation {name!r}")
+
+
+def _mlp(z: ca.MX, layers: tuple, activation: str) -> ca.MX:
+    for i, (W, b) in enumerate(layers):
+        z = ca.mtimes(ca.DM(W), z) + ca.DM(b)
+        if i < len(layers) - 1:
+            z = _act(z, activation)
+    return z
+
+
+def _AB_expr(net: NetWeights, x: ca.MX, u: ca.MX) -> tuple[ca.MX, ca.MX]:
+    z = ca.vertcat(x, u)
+    # torch reshapes row-major, CasADi column-major: reshape to the transpose, then transpose.
+    A = ca.reshape(_mlp(z, net.A_layers, net.activation), net.nx, net.nx).T
+    B = ca.reshape(_mlp(z, net.B_layers, net.activation), net.nu, net.nx).T
+    return A, B
+
+
+def ab_function(net: NetWeights) -> ca.Function:
+    """(x, u) -> (A, B)."""
+    x, u = ca.MX.sym("x", net.nx), ca.MX.sym("u", net.nu)
+    A, B = _AB_expr(net, x, u)
+    return ca.Function("AB", [x, u], [A, B], ["x", "u"], ["A", "B"])
+
+
+def dynamics_function(net: NetWeights, mode: str) -> ca.Function:
+    """(x, u) -> xdot with the derivatives of ``mode`` (structured, autodiff or fd)."""
+    x, u = ca.MX.sym("x", net.nx), ca.MX.sym("u", net.nu)
+    if mode == "structured":
+        x_ab, u_ab = ca.MX.sym("x_ab", net.nx), ca.MX.sym("u_ab", net.nu)
+        A, B = _AB_expr(net, x_ab, u_ab)
+        linear = ca.Function("f_frozen_AB", [x, u, x_ab, u_ab], [ca.mtimes(A, x) + ca.mtimes(B, u)],
+                             {"is_diff_in": [True, True, False, False], "never_inline": True})
+        return ca.Function("f_structured", [x, u], [linear(x, u, x, u)], ["x", "u"], ["xdot"])
+    A, B = _AB_expr(net, x, u)
+    xdot = ca.mtimes(A, x) + ca.mtimes(B, u)
+    if mode == "autodiff":
+        return ca.Function("f_autodiff", [x, u], [xdot], ["x", "u"], ["xdot"])
+    if mode == "fd":
+        inner = ca.Function("f_net", [x, u], [xdot],
+                            {"enable_fd": True, "fd_method": "central", "enable_forward": False,
+                             "enable_reverse": False, "enable_jacobian": False, "never_inline": True})
+        return ca.Function("f_fd", [x, u], [inner(x, u)], ["x", "u"], ["xdot"])
+    raise ValueError(f"unknown mode {mode!r}")
+
+
+def save_function(fn: ca.Function, path: str | os.PathLike) -> None:
+    with atomic_path(path) as tmp:
+        fn.save(str(tmp))
+
+
+def export_all(net: NetWeights, directory: str | os.PathLike) -> dict[str, Path]:
+    """Write AB.casadi and dynamics_{structured,autodiff,fd}.casadi into ``directory``."""
+    directory = Path(directory)
+    paths = {}
+    for key, fname in MODE_FILES.items():
+        fn = ab_function(net) if key == "AB" else dynamics_function(net, key)
+        paths[key] = directory / fname
+        save_function(fn, paths[key])
+    return paths
+
+
+def load_function(path: str | os.PathLike) -> ca.Function:
+    return ca.Function.load(str(path))
+

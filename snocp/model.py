@@ -1,0 +1,42 @@
+"""The structured dynamics network: xdot = A(x, u) x + B(x, u) u.
+
+Two parallel subnets read (x, u). The A-subnet's last layer has N*N outputs, reshaped
+row-major into A (N x N); the B-subnet's has N*M outputs, reshaped into B (N x M).
+"""
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "softplus": nn.Softplus, "sigmoid": nn.Sigmoid}
+
+
+def mlp(n_in: int, hidden: tuple[int, ...], n_out: int, activation: str) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for width in hidden:
+        layers += [nn.Linear(n_in, width), ACTIVATIONS[activation]()]
+        n_in = width
+    layers.append(nn.Linear(n_in, n_out))
+    return nn.Sequential(*layers)
+
+
+class StructuredDynamics(nn.Module):
+    """f(x, u) = A(x, u) x + B(x, u) u with A, B the outputs of two subnets."""
+
+    def __init__(self, nx: int, nu: int, hidden: tuple[int, ...] = (64, 64), activation: str = "tanh"):
+        super().__init__()
+        self.nx, self.nu = nx, nu
+        self.hidden, self.activation = tuple(hidden), activation
+        self.A_net = mlp(nx + nu, self.hidden, nx * nx, activation)
+        self.B_net = mlp(nx + nu, self.hidden, nx * nu, activation)
+
+    def AB(self, x: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """A (batch, N, N) and B (batch, N, M) at (x, u)."""
+        z = torch.cat([x, u], dim=-1)
+        A = self.A_net(z).reshape(*z.shape[:-1], self.nx, self.nx)
+        B = self.B_net(z).reshape(*z.shape[:-1], self.nx, self.nu)
+        return A, B
+
+    def forward(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        A, B = self.AB(x, u)
+        return (A @ x.unsqueeze(-1)).squeeze(-1) + (B @ u.unsqueeze(-1)).squeeze(-1)

@@ -1,0 +1,169 @@
+"""The direct multiple-shooting NLP. CasADi only: it knows nothing of torch, envs or files.
+
+    minimize    sum_{k<N} (x_k - x_goal)' Q (x_k - x_goal) + u_k' R u_k  +  (x_N - x_goal)' Q_N (x_N - x_goal)
+    subject to  x_0 = x_init,
+                x_{k+1} = x_k + dt * xdot_k                        (explicit Euler, as the data's xdot)
+                x_lower <= x_k <= x_upper  (k >= 1),  u_lower <= u_k <= u_upper
+
+with ``xdot_k = f(x_k, u_k)`` (the nonlinear NLP) or, for the structured linear-time-varying
+subproblem, ``xdot_k = f_bar_k + A_k (x_k - x_bar_k) + B_k (u_k - u_bar_k)`` with f_bar, A, B
+evaluated along a reference plan (x_bar, u_bar) and passed in as parameters. The LTV problem is
+a convex QP, re-linearised by the MPC along each new plan (an SQP whose constraint Jacobians
+are the learned A and B).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+
+@dataclass(frozen=True)
+class OCPSpec:
+    nx: int
+    nu: int
+    horizon: int
+    dt: float
+    Q: tuple
+    R: tuple
+    Q_terminal: tuple
+    x_lower: tuple
+    x_upper: tuple
+    u_lower: tuple
+    u_upper: tuple
+    ipopt: dict = field(default_factory=dict)
+    proximal_weight: float = 0.0   # LTV only: rho ||w - w_bar||^2 keeps each step near the linearisation
+
+
+@dataclass
+class Plan:
+    """A primal-dual point of the NLP: states X (nx, N+1), controls U (nu, N), multipliers."""
+    X: np.ndarray
+    U: np.ndarray
+    lam_g: np.ndarray | None = None
+    lam_x: np.ndarray | None = None
+
+
+@dataclass
+class SolveResult:
+    plan: Plan
+    status: str
+    success: bool
+    iterations: int
+    solver_time: float       # IPOPT's own wall time, seconds
+    cost: float
+    max_violation: float
+
+
+class MultipleShootingOCP:
+    """The NLP above for one dynamics function ``f`` (or its LTV form when ``f`` is None)."""
+
+    def __init__(self, spec: OCPSpec, f: ca.Function | None = None):
+        self.spec = spec
+        self.linearized = f is None
+        nx, nu, N, dt = spec.nx, spec.nu, spec.horizon, spec.dt
+
+        # Decision variables: states at every node, controls on every interval.
+        X = ca.MX.sym("X", nx, N + 1)
+        U = ca.MX.sym("U", nu, N)
+        x_init = ca.MX.sym("x_init", nx)
+        x_goal = ca.MX.sym("x_goal", nx)
+        params = [x_init, x_goal]
+
+        # State derivative on every interval, all nodes in one mapped call.
+        if self.linearized:
+            X_bar, U_bar = ca.MX.sym("X_bar", nx, N), ca.MX.sym("U_bar", nu, N)
+            F_bar = ca.MX.sym("F_bar", nx, N)
+            A_all, B_all = ca.MX.sym("A", nx, nx * N), ca.MX.sym("B", nx, nu * N)
+            params += [X_bar, U_bar, F_bar, A_all, B_all]
+            dx, du = ca.MX.sym("dx", nx), ca.MX.sym("du", nu)
+            A, B, fb = ca.MX.sym("A_k", nx, nx), ca.MX.sym("B_k", nx, nu), ca.MX.sym("f_k", nx)
+            lin = ca.Function("f_lin", [dx, du, A, B, fb], [fb + ca.mtimes(A, dx) + ca.mtimes(B, du)])
+            xdot = lin.map(N)(X[:, :N] - X_bar, U - U_bar, A_all, B_all, F_bar)
+        else:
+            xdot = f.map(N)(X[:, :N], U)
+
+        # Continuity constraints: the initial state, then one Euler gap per interval.
+        gaps = X[:, 1:] - (X[:, :N] + dt * xdot)
+        g = ca.vertcat(X[:, 0] - x_init, ca.vec(gaps))
+
+        # Bounds on the decision variables; node 0 is pinned by x_init, not by the state box.
+        inf_col = np.full((nx, 1), np.inf)
+        lbx_X = np.hstack([-inf_col, np.tile(np.array(spec.x_lower, float).reshape(-1, 1), N)])
+        ubx_X = np.hstack([inf_col, np.tile(np.array(spec.x_upper, float).reshape(-1, 1), N)])
+        self.lbx = np.concatenate([lbx_X.ravel(order="F"), np.tile(spec.u_lower, N)])
+        self.ubx = np.concatenate([ubx_X.ravel(order="F"), np.tile(spec.u_upper, N)])
+
+        # Quadratic tracking cost with a terminal term.
+        Q, R, QN = ca.diag(ca.DM(spec.Q)), ca.diag(ca.DM(spec.R)), ca.diag(ca.DM(spec.Q_terminal))
+        E = X - ca.repmat(x_goal, 1, N + 1)
+        cost = (ca.sum2(ca.sum1(E[:, :N] * ca.mtimes(Q, E[:, :N])))
+                + ca.sum2(ca.sum1(U * ca.mtimes(R, U)))
+                + ca.bilin(QN, E[:, N], E[:, N]))
+        if self.linearized and spec.proximal_weight > 0:
+            cost += spec.proximal_weight * (ca.sumsqr(X[:, :N] - X_bar) + ca.sumsqr(U - U_bar))
+
+        # Solve with IPOPT.
+        w = ca.vertcat(ca.vec(X), ca.vec(U))
+        nlp = {"x": w, "p": ca.vertcat(*[ca.vec(p) for p in params]), "f": cost, "g": g}
+        ipopt = {"print_level": 0, "sb": "yes", **spec.ipopt}
+        if self.linearized:
+            ipopt = {"hessian_constant": "yes", "jac_c_constant": "yes", "jac_d_constant": "yes", **ipopt}
+        self.solver = ca.nlpsol("ocp", "ipopt", nlp, {"ipopt": ipopt, "print_time": False, "error_on_fail": False})
+        self.ng = g.shape[0]
+        self.nw = w.shape[0]
+        self._cost = ca.Function("cost", [w, nlp["p"]], [cost])
+
+    # ---------------------------------------------------------------------------------------------
+    def initial_plan(self, x_init: np.ndarray) -> Plan:
+        """Hold the initial state with zero control (clipped into the bounds)."""
+        N = self.spec.horizon
+        u0 = np.clip(np.zeros(self.spec.nu), self.spec.u_lower, self.spec.u_upper)
+        return Plan(np.tile(np.asarray(x_init, float).reshape(-1, 1), (1, N + 1)), np.tile(u0.reshape(-1, 1), (1, N)))
+
+    def solve(self, x_init: np.ndarray, x_goal: np.ndarray, guess: Plan,
+              linearization: tuple | None = None) -> SolveResult:
+        """Solve from ``guess`` (primal and, if present, dual warm start).
+
+        ``linearization`` = (X_bar, U_bar, F_bar, A (N, nx, nx), B (N, nx, nu)) for the LTV problem.
+        """
+        nx, nu, N = self.spec.nx, self.spec.nu, self.spec.horizon
+        p = [np.asarray(x_init, float).ravel(), np.asarray(x_goal, float).ravel()]
+        if self.linearized:
+            X_bar, U_bar, F_bar, A, B = linearization
+            p += [X_bar.ravel(order="F"), U_bar.ravel(order="F"), F_bar.ravel(order="F"),
+                  np.concatenate(list(A), axis=1).ravel(order="F"), np.concatenate(list(B), axis=1).ravel(order="F")]
+        p = np.concatenate(p)
+        args = {"x0": np.concatenate([guess.X.ravel(order="F"), guess.U.ravel(order="F")]), "p": p,
+                "lbx": self.lbx, "ubx": self.ubx, "lbg": 0.0, "ubg": 0.0}
+        if guess.lam_g is not None:
+            args["lam_g0"], args["lam_x0"] = guess.lam_g, guess.lam_x
+        sol = self.solver(**args)
+        stats = self.solver.stats()
+        w = np.array(sol["x"]).ravel()
+        X = w[: nx * (N + 1)].reshape((nx, N + 1), order="F")
+        U = w[nx * (N + 1):].reshape((nu, N), order="F")
+        g = np.array(sol["g"]).ravel()
+        plan = Plan(X, U, np.array(sol["lam_g"]).ravel(), np.array(sol["lam_x"]).ravel())
+        return SolveResult(plan=plan, status=str(stats.get("return_status", "unknown")),
+                           success=bool(stats.get("success", False)), iterations=int(stats.get("iter_count", -1)),
+                           solver_time=float(stats.get("t_wall_total", np.nan)),
+                           cost=float(sol["f"]), max_violation=float(np.max(np.abs(g))) if g.size else 0.0)
+
+    def shift(self, plan: Plan) -> Plan:
+        """The plan one interval later: drop the first node, repeat the last (primal and dual)."""
+        nx, nu, N = self.spec.nx, self.spec.nu, self.spec.horizon
+        X = np.hstack([plan.X[:, 1:], plan.X[:, -1:]])
+        U = np.hstack([plan.U[:, 1:], plan.U[:, -1:]])
+        lam_g = lam_x = None
+        if plan.lam_g is not None:
+            G = plan.lam_g.reshape((nx, N + 1), order="F")   # column 0: x_init, column k+1: gap k
+            lam_g = np.hstack([G[:, 1:2], G[:, 2:], G[:, -1:]]).ravel(order="F")
+            LX = plan.lam_x[: nx * (N + 1)].reshape((nx, N + 1), order="F")
+            LU = plan.lam_x[nx * (N + 1):].reshape((nu, N), order="F")
+            LX = np.hstack([LX[:, 1:], LX[:, -1:]])
+            LX[:, 0] = 0.0                                  # node 0 has no state bounds
+            lam_x = np.concatenate([LX.ravel(order="F"),
+                                    np.hstack([LU[:, 1:], LU[:, -1:]]).ravel(order="F")])
+        return Plan(X, U, lam_g, lam_x)

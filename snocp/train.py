@@ -1,0 +1,92 @@
+"""Fitting the structured network: loss 1/2 ||f(x, u) - xdot||^2, Adam, a train/validation split.
+
+The split is by trajectory (whole rollouts go to one side), so the validation loss measures
+prediction on unseen rollouts rather than on neighbours of training samples. The checkpoint
+keeps the weights with the lowest validation loss, the loss history, and the config that made it.
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import asdict
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from snocp.artifacts import atomic_path
+from snocp.config import ModelConfig, TrainConfig
+from snocp.data import Dataset
+from snocp.model import StructuredDynamics
+
+
+def loss_fn(model: StructuredDynamics, x: torch.Tensor, u: torch.Tensor, xdot: torch.Tensor) -> torch.Tensor:
+    """Mean over samples of 1/2 ||f(x, u) - xdot||^2 (the paper's sum, divided by the count)."""
+    return 0.5 * ((model(x, u) - xdot) ** 2).sum(dim=-1).mean()
+
+
+def split(dataset: Dataset, val_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Sample indices of the training and validation halves, split by trajectory."""
+    rng = np.random.default_rng(seed)
+    trajs = np.unique(dataset.traj)
+    rng.shuffle(trajs)
+    n_val = max(1, int(round(val_fraction * len(trajs)))) if len(trajs) > 1 else 0
+    val_trajs = set(trajs[:n_val].tolist())
+    is_val = np.array([t in val_trajs for t in dataset.traj])
+    if n_val == 0:  # a single trajectory: split its samples instead
+        is_val = rng.random(dataset.samples) < val_fraction
+    return np.flatnonzero(~is_val), np.flatnonzero(is_val)
+
+
+def fit(dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, progress: bool = True) -> dict:
+    """Train a StructuredDynamics on ``dataset``; return a checkpoint dict."""
+    torch.manual_seed(train_cfg.seed)
+    nx, nu = dataset.x.shape[1], dataset.u.shape[1]
+    model = StructuredDynamics(nx, nu, model_cfg.hidden, model_cfg.activation).double()
+    tr, va = split(dataset, train_cfg.val_fraction, train_cfg.seed)
+    t = {k: torch.from_numpy(np.ascontiguousarray(getattr(dataset, k))).double() for k in ("x", "u", "xdot")}
+    opt = torch.optim.Adam(model.parameters(), lr=train_cfg.lr)
+    gen = torch.Generator().manual_seed(train_cfg.seed)
+    history, best = [], (float("inf"), None, 0.0)
+    bar = tqdm(range(train_cfg.epochs), desc="train", unit="epoch", disable=not progress, leave=False)
+    for epoch in bar:
+        model.train()
+        perm = torch.from_numpy(tr)[torch.randperm(len(tr), generator=gen)]
+        total = 0.0
+        for start in range(0, len(perm), train_cfg.batch_size):
+            idx = perm[start:start + train_cfg.batch_size]
+            loss = loss_fn(model, t["x"][idx], t["u"][idx], t["xdot"][idx])
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            total += loss.item() * len(idx)
+        train_loss = total / max(1, len(perm))
+        model.eval()
+        with torch.no_grad():
+            vi = torch.from_numpy(va)
+            val_loss = float(loss_fn(model, t["x"][vi], t["u"][vi], t["xdot"][vi])) if len(va) else train_loss
+        if not np.isfinite(train_loss):
+            raise FloatingPointError(f"training diverged at epoch {epoch} (loss {train_loss})")
+        history.append({"epoch": epoch, "train_loss": train_loss, "val_loss": val_loss})
+        if val_loss < best[0]:
+            best = (val_loss, {k: v.detach().clone() for k, v in model.state_dict().items()}, train_loss)
+        bar.set_postfix(train=f"{train_loss:.3g}", val=f"{val_loss:.3g}")
+    return {"state_dict": best[1], "nx": nx, "nu": nu, "model": asdict(model_cfg), "train": asdict(train_cfg),
+            "train_loss": best[2], "val_loss": best[0], "history": history,
+            "samples": dataset.samples, "train_samples": int(len(tr)), "val_samples": int(len(va))}
+
+
+def build_model(checkpoint: dict) -> StructuredDynamics:
+    model = StructuredDynamics(checkpoint["nx"], checkpoint["nu"], tuple(checkpoint["model"]["hidden"]),
+                               checkpoint["model"]["activation"]).double()
+    model.load_state_dict(checkpoint["state_dict"])
+    model.eval()
+    return model
+
+
+def save_checkpoint(checkpoint: dict, path: str | os.PathLike) -> None:
+    with atomic_path(path) as tmp:
+        torch.save(checkpoint, tmp)
+
+
+def load_checkpoint(path: str | os.PathLike) -> dict:
+    return torch.load(path, map_location="cpu", weights_only=False)
