@@ -24,8 +24,8 @@ model:
   activation: tanh
 
 train:
-  epochs: 30
-  batch_size: 256
+  epochs: 150
+  batch_size: 128
   lr: 1.0e-3
   val_fraction: 0.5
   seed: 0

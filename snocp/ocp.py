@@ -110,7 +110,7 @@ class MultipleShootingOCP:
         ipopt = {"print_level": 0, "sb": "yes", **spec.ipopt}
         if self.linearized:
             ipopt = {"hessian_constant": "yes", "jac_c_constant": "yes", "jac_d_constant": "yes", **ipopt}
-        self.solver = ca.nlpsol("ocp", "ipopt", nlp, {"ipopt": ipopt, "print_time": False, "error_on_fail": False})
+        self.solver = ca.nlpsol("ocp", "ipopt", nlp, {"ipopt": ipopt, "print_time": False, "record_time": True, "error_on_fail": False})
         self.ng = g.shape[0]
         self.nw = w.shape[0]
         self._cost = ca.Function("cost", [w, nlp["p"]], [cost])

@@ -15,12 +15,15 @@ import gymnasium as gym
 class EnvSpec:
     id: str
     takes_dt: bool
+    state_labels: tuple
 
 
 ENV_SPECS = {
-    "snocp/TwoLinkArm-v0": EnvSpec("snocp/TwoLinkArm-v0", takes_dt=True),
-    "snocp/CartPoleSwingUp-v0": EnvSpec("snocp/CartPoleSwingUp-v0", takes_dt=True),
-    "MountainCarContinuous-v0": EnvSpec("MountainCarContinuous-v0", takes_dt=False),
+    "snocp/TwoLinkArm-v0": EnvSpec("snocp/TwoLinkArm-v0", True,
+                                   ("theta1 [rad]", "theta1_dot [rad/s]", "theta2 [rad]", "theta2_dot [rad/s]")),
+    "snocp/CartPoleSwingUp-v0": EnvSpec("snocp/CartPoleSwingUp-v0", True,
+                                        ("x [m]", "x_dot [m/s]", "theta [rad]", "theta_dot [rad/s]")),
+    "MountainCarContinuous-v0": EnvSpec("MountainCarContinuous-v0", False, ("position", "velocity")),
 }
 
 

@@ -15,7 +15,8 @@ and the default link damping is set to zero.
 
 Observation: (theta1, theta1_dot, theta2, theta2_dot). Action: the two joint torques in
 ``[-max_torque, max_torque]``. One env step lasts ``dt`` seconds, split into ``substeps``
-physics steps. An episode terminates on a safety violation (a joint speed above
+physics steps; the torque is re-applied before each of them, because PyBullet clears
+TORQUE_CONTROL forces after every physics step. An episode terminates on a safety violation (a joint speed above
 ``max_speed`` or a joint angle beyond ``max_angle``) and truncates after ``max_episode_steps``.
 """
 from __future__ import annotations
@@ -93,9 +94,9 @@ class TwoLinkArmEnv(gym.Env):
 
     def step(self, action):
         tau = np.clip(np.asarray(action, dtype=np.float64).reshape(2), -self.max_torque, self.max_torque)
-        pb.setJointMotorControlArray(self._robot, JOINTS, pb.TORQUE_CONTROL, forces=tau.tolist(),
-                                     physicsClientId=self._client)
-        for _ in range(self.substeps):
+        for _ in range(self.substeps):  # PyBullet clears applied torques after every physics step
+            pb.setJointMotorControlArray(self._robot, JOINTS, pb.TORQUE_CONTROL, forces=tau.tolist(),
+                                         physicsClientId=self._client)
             pb.stepSimulation(physicsClientId=self._client)
         self._steps += 1
         x = self._state()

@@ -1,0 +1,72 @@
+"""The ``snocp`` command: parse, call, print. Errors are one line and exit status 2."""
+from __future__ import annotations
+
+import argparse
+import sys
+
+from snocp.config import MODES, ConfigError, load_problem
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, status 2, like every other input error
+        self.exit(2, f"{self.prog}: {message}\n")
+
+
+def _goal(text: str) -> list[float]:
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers such as 0.5,-1.0, got {text!r}") from None
+    return values
+
+
+def _modes(text: str) -> tuple[str, ...]:
+    modes = tuple(m.strip() for m in text.split(",") if m.strip())
+    bad = [m for m in modes if m not in MODES]
+    if bad or not modes:
+        raise argparse.ArgumentTypeError(f"expected modes from {', '.join(MODES)}, got {text!r}")
+    return modes
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="snocp", description="Optimal control with learned, structured neural dynamics.")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    s = sub.add_parser("solve", help="collect, train, export, then run MPC in every mode and compare")
+    s.add_argument("problem", help="problem file (YAML), e.g. problems/arm_reach.yaml")
+    s.add_argument("--results-dir", default="results", help="where results and the cache go (default: results)")
+    s.add_argument("--force", action="store_true", help="rebuild data, model and exports even if cached")
+    s.add_argument("--goal", type=_goal, help="goal values for task.goal_indices, e.g. 0.5,-1.0")
+    s.add_argument("--episodes", type=int, help="override evaluation.episodes")
+    s.add_argument("--modes", type=_modes, help=f"override evaluation.modes (from {', '.join(MODES)})")
+    s.add_argument("--quiet", action="store_true", help="no progress output")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        if args.command == "solve":
+            problem = load_problem(args.problem)
+            if args.episodes is not None and args.episodes < 1:
+                raise ConfigError(f"--episodes: expected a positive integer, got {args.episodes}")
+            if args.goal is not None and len(args.goal) != len(problem.task.goal_indices):
+                raise ConfigError(f"--goal: expected {len(problem.task.goal_indices)} values "
+                                  f"(state entries {list(problem.task.goal_indices)}), got {len(args.goal)}")
+            from snocp.report import table
+            from snocp.solve import solve
+
+            m = solve(problem, args.results_dir, force=args.force, goal=args.goal, episodes=args.episodes,
+                      modes=args.modes, progress=not args.quiet)
+            print(table(m))
+            print(f"results: {m['results_dir']}")
+        return 0
+    except ConfigError as exc:
+        print(str(exc), file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("snocp: interrupted; finished artifacts are kept, partial ones were discarded", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

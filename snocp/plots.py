@@ -1,0 +1,80 @@
+"""State plots in the spirit of the paper's figure: each state over time, the goal in black."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from snocp.artifacts import atomic_path  # noqa: E402
+from snocp.evaluate import Episode  # noqa: E402
+
+MODE_COLORS = {"structured": "tab:red", "autodiff": "tab:blue", "fd": "tab:green",
+               "structured_nlp": "tab:orange", "oracle": "tab:purple", "mppi": "tab:brown"}
+
+
+def _save(fig, path: Path) -> None:
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)
+
+
+def state_plot(episodes: list[Episode], dt: float, labels: list[str], title: str, path: Path) -> None:
+    """All episodes of one mode: each state over time, each episode's goal as a black dashed line."""
+    nx = episodes[0].X.shape[1]
+    fig, axes = plt.subplots(nx, 1, figsize=(7, 1.8 * nx), sharex=True)
+    axes = np.atleast_1d(axes)
+    cmap = plt.get_cmap("tab10")
+    for e in episodes:
+        t = np.arange(len(e.X)) * dt
+        for i, ax in enumerate(axes):
+            ax.plot(t, e.X[:, i], color=cmap(e.index % 10), lw=1.2, alpha=0.9 if e.success else 0.5,
+                    ls="-" if e.success else ":")
+            ax.plot([t[0], t[-1]], [e.goal[i], e.goal[i]], color="black", lw=0.8, ls="--")
+    for i, ax in enumerate(axes):
+        ax.set_ylabel(labels[i])
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel("time [s]")
+    ok = sum(e.success for e in episodes)
+    fig.suptitle(f"{title}: {ok}/{len(episodes)} episodes succeed (dotted: failed; black: goal)")
+    fig.tight_layout()
+    _save(fig, path)
+
+
+def overlay_plot(by_mode: dict[str, Episode], dt: float, labels: list[str], title: str, path: Path) -> None:
+    """One episode, every mode overlaid, the goal in black."""
+    any_ep = next(iter(by_mode.values()))
+    nx = any_ep.X.shape[1]
+    fig, axes = plt.subplots(nx, 1, figsize=(7, 1.8 * nx), sharex=True)
+    axes = np.atleast_1d(axes)
+    for mode, e in by_mode.items():
+        t = np.arange(len(e.X)) * dt
+        for i, ax in enumerate(axes):
+            ax.plot(t, e.X[:, i], color=MODE_COLORS.get(mode), lw=1.5, label=f"{mode} ({'ok' if e.success else 'fail'})")
+    t_end = max(len(e.X) for e in by_mode.values()) * dt
+    for i, ax in enumerate(axes):
+        ax.plot([0, t_end], [any_ep.goal[i]] * 2, color="black", lw=1.0, ls="--", label="goal" if i == 0 else None)
+        ax.set_ylabel(labels[i])
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="best", fontsize=8)
+    axes[-1].set_xlabel("time [s]")
+    fig.suptitle(title)
+    fig.tight_layout()
+    _save(fig, path)
+
+
+def write(out_dir: Path, results: dict[str, list[Episode]], dt: float, labels: list[str], name: str) -> list[Path]:
+    paths = []
+    for mode, eps in results.items():
+        if eps:
+            p = out_dir / f"states_{mode}.png"
+            state_plot(eps, dt, labels, f"{name} - {mode}", p)
+            paths.append(p)
+    if len(results) > 1 and all(results.values()):
+        p = out_dir / "states_overlay.png"
+        overlay_plot({m: eps[0] for m, eps in results.items()}, dt, labels, f"{name} - episode 0, all modes", p)
+        paths.append(p)
+    return paths

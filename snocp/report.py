@@ -1,0 +1,101 @@
+"""Per-mode metrics, the per-step CSV, metrics.json and the printed table."""
+from __future__ import annotations
+
+import csv
+import io
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+from snocp.artifacts import write_json, write_text
+from snocp.evaluate import Episode
+
+
+def _pct(values, q: float) -> float:
+    return float(np.percentile(values, q)) if len(values) else float("nan")
+
+
+def mode_metrics(episodes: list[Episode]) -> dict:
+    """The figures of one mode over its episodes (times in milliseconds)."""
+    recs = [r for e in episodes for r in e.records]
+    step_ms = [r.step_time * 1e3 for r in recs]
+    solver_ms = [r.solver_time * 1e3 for r in recs if r.solves > 0]
+    iters = [r.iterations for r in recs if r.solves > 0]
+    errors = [e.final_error for e in episodes]
+    return {
+        "episodes": len(episodes),
+        "success_rate": float(np.mean([e.success for e in episodes])) if episodes else 0.0,
+        "final_error": {"median": _pct(errors, 50), "max": float(np.max(errors)) if errors else float("nan")},
+        "closed_loop_cost": {"median": _pct([e.cost for e in episodes], 50)},
+        "step_time_ms": {"median": _pct(step_ms, 50), "p90": _pct(step_ms, 90), "p99": _pct(step_ms, 99)},
+        "solver_time_ms": {"median": _pct(solver_ms, 50), "p90": _pct(solver_ms, 90)},
+        "ipopt_iterations": {"median": _pct(iters, 50), "p90": _pct(iters, 90)},
+        "solver_status": dict(sorted(Counter(r.status for r in recs).items())),
+        "fallback_steps": int(sum(r.fallback for r in recs)),
+        "failed_episodes": int(sum(e.failed for e in episodes)),
+        "terminated_episodes": int(sum(e.terminated for e in episodes)),
+        "mean_env_return": float(np.mean([e.env_return for e in episodes])) if episodes else float("nan"),
+        "steps": len(recs),
+    }
+
+
+def metrics(problem_name: str, checkpoint: dict, results: dict[str, list[Episode]]) -> dict:
+    out = {"problem": problem_name,
+           "model": {"samples": int(checkpoint["samples"]), "train_loss": float(checkpoint["train_loss"]),
+                     "val_loss": float(checkpoint["val_loss"]), "hash": checkpoint.get("hash")},
+           "modes": {m: mode_metrics(eps) for m, eps in results.items()}}
+    modes = out["modes"]
+    if "structured" in modes and "autodiff" in modes:
+        s, a = modes["structured"], modes["autodiff"]
+        out["comparison"] = {
+            "step_time_ratio_autodiff_over_structured": a["step_time_ms"]["median"] / s["step_time_ms"]["median"],
+            "solver_time_ratio_autodiff_over_structured": a["solver_time_ms"]["median"] / s["solver_time_ms"]["median"],
+            "success_rate_difference_structured_minus_autodiff": s["success_rate"] - a["success_rate"]}
+    return out
+
+
+def steps_csv(results: dict[str, list[Episode]], nx: int, nu: int) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(["mode", "episode", "step", *[f"x{i}" for i in range(nx)], *[f"u{i}" for i in range(nu)],
+                *[f"goal{i}" for i in range(nx)], "step_time_ms", "solver_time_ms", "ipopt_iterations",
+                "status", "fallback"])
+    for mode, eps in results.items():
+        for e in eps:
+            for k, r in enumerate(e.records):
+                w.writerow([mode, e.index, k, *[f"{v:.6g}" for v in r.x], *[f"{v:.6g}" for v in r.u],
+                            *[f"{v:.6g}" for v in e.goal], f"{r.step_time * 1e3:.4f}",
+                            f"{r.solver_time * 1e3:.4f}", r.iterations, r.status, int(r.fallback)])
+    return buf.getvalue()
+
+
+def table(m: dict) -> str:
+    """A short fixed-width table of the per-mode figures."""
+    cols = [("mode", "{}"), ("success", "{:.2f}"), ("err med", "{:.3g}"), ("err max", "{:.3g}"),
+            ("cost med", "{:.4g}"), ("step ms med", "{:.2f}"), ("step ms p90", "{:.2f}"),
+            ("solver ms med", "{:.2f}"), ("iters med", "{:.0f}"), ("fallbacks", "{}")]
+    rows = []
+    for mode, s in m["modes"].items():
+        vals = [mode, s["success_rate"], s["final_error"]["median"], s["final_error"]["max"],
+                s["closed_loop_cost"]["median"], s["step_time_ms"]["median"], s["step_time_ms"]["p90"],
+                s["solver_time_ms"]["median"], s["ipopt_iterations"]["median"], s["fallback_steps"]]
+        rows.append([fmt.format(v) for (_, fmt), v in zip(cols, vals)])
+    widths = [max(len(c[0]), *(len(r[i]) for r in rows)) for i, c in enumerate(cols)]
+    line = lambda cells: "  ".join(c.rjust(w) for c, w in zip(cells, widths))  # noqa: E731
+    out = [line([c[0] for c in cols]), line(["-" * w for w in widths]), *[line(r) for r in rows]]
+    mdl = m["model"]
+    out.append(f"model: {mdl['samples']} samples, train loss {mdl['train_loss']:.4g}, "
+               f"validation loss {mdl['val_loss']:.4g}")
+    if "comparison" in m:
+        c = m["comparison"]
+        out.append(f"autodiff / structured: step time x{c['step_time_ratio_autodiff_over_structured']:.2f}, "
+                   f"solver time x{c['solver_time_ratio_autodiff_over_structured']:.2f}")
+    return "\n".join(out)
+
+
+def write(out_dir: Path, m: dict, results: dict[str, list[Episode]], nx: int, nu: int) -> list[Path]:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    write_json(out_dir / "metrics.json", m)
+    write_text(out_dir / "steps.csv", steps_csv(results, nx, nu))
+    return [out_dir / "metrics.json", out_dir / "steps.csv"]

@@ -1,0 +1,39 @@
+"""``snocp solve``: build what the problem needs, run every mode on the same episodes, write results."""
+from __future__ import annotations
+
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+from snocp import export, plots, report
+from snocp.api import Controller, make_mpc
+from snocp.config import Problem
+from snocp.envs import ENV_SPECS
+from snocp.evaluate import evaluate
+from snocp.pipeline import build
+
+
+def solve(problem: Problem, results_dir: str | Path = "results", force: bool = False, goal=None,
+          episodes: int | None = None, modes: tuple[str, ...] | None = None, progress: bool = True) -> dict:
+    """Run ``snocp solve``; return the metrics dict (also written to <results>/<name>/metrics.json)."""
+    if modes:
+        problem = replace(problem, evaluation=replace(problem.evaluation, modes=tuple(modes)))
+    artifacts = build(problem, results_dir, force=force, progress=progress)
+    out_dir = Path(results_dir) / problem.name
+    out_dir.mkdir(parents=True, exist_ok=True)
+    for key, fname in export.MODE_FILES.items():   # the exported functions, beside the results
+        (out_dir / fname).write_bytes((artifacts.export_dir / fname).read_bytes())
+    controllers = {m: Controller(problem, make_mpc(problem, artifacts.export_dir, m), m, artifacts)
+                   for m in problem.evaluation.modes}
+    if goal is not None:
+        controllers[next(iter(controllers))].reset(goal)       # validates the goal before any episode
+    if progress:
+        n = episodes or problem.evaluation.episodes
+        print(f"running {n} episodes x {len(controllers)} modes ({', '.join(controllers)})", file=sys.stderr)
+    results = evaluate(problem, controllers, episodes, goal=goal, progress=progress)
+    m = report.metrics(problem.name, artifacts.checkpoint, results)
+    m["goal"] = None if goal is None else [float(g) for g in goal]
+    report.write(out_dir, m, results, problem.nx, problem.nu)
+    plots.write(out_dir, results, problem.env.dt, list(ENV_SPECS[problem.env.id].state_labels), problem.name)
+    m["results_dir"] = str(out_dir)
+    return m

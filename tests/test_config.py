@@ -1,0 +1,114 @@
+"""Bad problem files get one clear line naming the file and the field, and exit status 2."""
+from __future__ import annotations
+
+import copy
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from snocp.config import ConfigError, load_problem
+
+ROOT = Path(__file__).resolve().parents[1]
+BASE = yaml.safe_load((ROOT / "problems" / "arm_reach.yaml").read_text())
+
+
+def _with(path: str, value):
+    cfg = copy.deepcopy(BASE)
+    keys = path.split(".")
+    node = cfg
+    for k in keys[:-1]:
+        node = node[k]
+    if value is _DELETE:
+        del node[keys[-1]]
+    else:
+        node[keys[-1]] = value
+    return cfg
+
+
+_DELETE = object()
+
+CASES = [
+    ("ocp.horizon", -3, "ocp.horizon: expected a positive integer, got -3"),
+    ("ocp.horizon", 2.5, "ocp.horizon: expected an integer, got 2.5"),
+    ("env.dt", 0, "env.dt: expected a positive number, got 0.0"),
+    ("env.dt", ".nan", "env.dt: expected a finite number"),
+    ("env.id", "snocp/TwoLinkArm-v1", "env.id: expected one of"),
+    ("ocp.Q", [1.0, 1.0], "ocp.Q: expected 4 entries, got 2"),
+    ("ocp.R", [0.1, -1.0], "ocp.R: entry 1: expected a number >= 0.0, got -1.0"),
+    ("ocp.u_upper", [-2.0, 1.5], "ocp.u_upper: entry 0: expected u_lower <= u_upper, got -1.5 > -2.0"),
+    ("ocp.x_lower", [0, 0, 0, "a"], "ocp.x_lower: entry 3: expected a number, got 'a'"),
+    ("ocp.horizn", 5, "ocp.horizn: unknown key (did you mean 'horizon'?)"),
+    ("model.activation", "tanhh", "model.activation: expected one of tanh, relu, softplus, sigmoid, got 'tanhh' (did you mean 'tanh'?)"),
+    ("model.hidden", [64, 0], "model.hidden: expected a non-empty list of positive layer widths"),
+    ("evaluation.goal_low", [0.0], "evaluation.goal_low: expected 2 entries, got 1"),
+    ("evaluation.modes", ["structured", "magic"], "evaluation.modes: expected modes from"),
+    ("task.goal_indices", [0, 7], "task.goal_indices: expected state indices in 0..3, got 7"),
+    ("ocp", _DELETE, "ocp: required section is missing"),
+    ("train.lr", float("inf"), "train.lr: expected a finite number, got inf"),
+]
+
+
+@pytest.mark.parametrize("field,value,message", CASES)
+def test_field_errors_name_file_and_field(tmp_path, field, value, message):
+    p = tmp_path / "x.yaml"
+    text = yaml.safe_dump(_with(field, value), sort_keys=False)
+    p.write_text(text.replace("'.nan'", ".nan"))
+    with pytest.raises(ConfigError) as exc:
+        load_problem(p)
+    msg = str(exc.value)
+    assert msg.startswith(f"{p}: "), msg
+    assert message in msg, msg
+    assert "\n" not in msg
+
+
+@pytest.mark.parametrize("content,message", [
+    ("", "file is empty"),
+    ("ocp: [1, 2\n", "invalid YAML at line"),
+    ("- 1\n- 2\n", "expected a mapping of problem sections, got list"),
+    (b"\x89PNG\r\n\x1a\n\x00\x00\x00", "not a text file"),
+])
+def test_file_level_errors(tmp_path, content, message):
+    p = tmp_path / "bad.yaml"
+    (p.write_bytes if isinstance(content, bytes) else p.write_text)(content)
+    with pytest.raises(ConfigError, match=message):
+        load_problem(p)
+
+
+def test_missing_file_and_directory(tmp_path):
+    with pytest.raises(ConfigError, match="no such file"):
+        load_problem(tmp_path / "nope.yaml")
+    with pytest.raises(ConfigError, match="is a directory"):
+        load_problem(tmp_path)
+
+
+def test_shipped_problems_load():
+    for p in sorted((ROOT / "problems").glob("*.yaml")):
+        prob = load_problem(p)
+        assert prob.nx == len(prob.ocp.Q)
+
+
+@pytest.mark.parametrize("args,message", [
+    (["solve", "nope.yaml"], "nope.yaml: no such file"),
+    (["solve", "problems/arm_reach.yaml", "--goal", "1,2,3"], "--goal: expected 2 values"),
+    (["solve", "problems/arm_reach.yaml", "--goal", "a,b"], "expected comma-separated numbers"),
+])
+def test_cli_errors_are_one_line_exit_2(args, message):
+    out = subprocess.run([sys.executable, "-m", "snocp.cli", *args], capture_output=True, text=True,
+                         cwd=ROOT, timeout=60)
+    assert out.returncode == 2, out
+    lines = [ln for ln in out.stderr.splitlines() if ln.strip() and "pybullet build time" not in ln]
+    assert len(lines) == 1 and message in lines[0], out.stderr
+    assert "Traceback" not in out.stderr
+
+
+def test_cli_bad_field_before_any_work(tmp_path):
+    p = tmp_path / "x.yaml"
+    p.write_text(yaml.safe_dump(_with("ocp.horizon", -3), sort_keys=False))
+    out = subprocess.run([sys.executable, "-m", "snocp.cli", "solve", str(p), "--results-dir", str(tmp_path / "r")],
+                         capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert out.returncode == 2
+    assert f"{p}: ocp.horizon: expected a positive integer, got -3" in out.stderr
+    assert not (tmp_path / "r").exists()

@@ -1,0 +1,111 @@
+"""The CasADi export reproduces the torch model, and its derivatives are what each mode claims."""
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import casadi as ca
+import numpy as np
+import pytest
+import torch
+
+from snocp import export, train
+from snocp.ocp import MultipleShootingOCP, OCPSpec
+
+
+def _points(problem, n=20, seed=0):
+    rng = np.random.default_rng(seed)
+    return rng.uniform(-2, 2, (n, problem.nx)), rng.uniform(-1.5, 1.5, (n, problem.nu))
+
+
+def test_export_equals_torch(small_arm):
+    problem, art, _ = small_arm
+    model = train.build_model(art.checkpoint)
+    X, U = _points(problem)
+    with torch.no_grad():
+        ref = model(torch.from_numpy(X), torch.from_numpy(U)).numpy()
+        A_ref, B_ref = (t.numpy() for t in model.AB(torch.from_numpy(X), torch.from_numpy(U)))
+    AB = export.load_function(art.export_dir / "AB.casadi")
+    for mode in ("structured", "autodiff", "fd"):
+        f = export.load_function(art.export_dir / export.MODE_FILES[mode])
+        out = np.array([np.array(f(x, u)).ravel() for x, u in zip(X, U)])
+        assert np.max(np.abs(out - ref)) < 1e-6, mode
+    for i, (x, u) in enumerate(zip(X, U)):
+        A, B = AB(x, u)
+        assert A.shape == (problem.nx, problem.nx) and B.shape == (problem.nx, problem.nu)
+        assert np.max(np.abs(np.array(A) - A_ref[i])) < 1e-6
+        assert np.max(np.abs(np.array(B) - B_ref[i])) < 1e-6
+
+
+def _jacobians(f):
+    x, u = ca.MX.sym("x", f.size1_in(0)), ca.MX.sym("u", f.size1_in(1))
+    y = f(x, u)
+    return ca.Function("J", [x, u], [ca.jacobian(y, x), ca.jacobian(y, u)])
+
+
+def test_structured_jacobian_is_A_B_and_autodiff_is_not(small_arm):
+    problem, art, _ = small_arm
+    AB = export.load_function(art.export_dir / "AB.casadi")
+    J_s = _jacobians(export.load_function(art.export_dir / "dynamics_structured.casadi"))
+    J_a = _jacobians(export.load_function(art.export_dir / "dynamics_autodiff.casadi"))
+    J_fd = _jacobians(export.load_function(art.export_dir / "dynamics_fd.casadi"))
+    X, U = _points(problem)
+    gap = []
+    for x, u in zip(X, U):
+        A, B = (np.array(m) for m in AB(x, u))
+        Jx, Ju = (np.array(m) for m in J_s(x, u))
+        assert np.max(np.abs(Jx - A)) < 1e-9 and np.max(np.abs(Ju - B)) < 1e-9
+        Ax, Au = (np.array(m) for m in J_a(x, u))
+        gap.append(np.max(np.abs(Ax - A)))
+        Fx, Fu = (np.array(m) for m in J_fd(x, u))
+        assert np.max(np.abs(Fx - Ax)) < 1e-5 and np.max(np.abs(Fu - Au)) < 1e-5   # fd approximates autodiff
+    assert min(gap) > 1e-6, "the autodiff Jacobian must include the dA/dx x terms that A alone lacks"
+
+
+def test_solver_sees_A_and_B(small_arm):
+    """IPOPT's constraint Jacobian, built from the structured function, has blocks I + dt A and dt B."""
+    problem, art, _ = small_arm
+    f = export.load_function(art.export_dir / "dynamics_structured.casadi")
+    AB = export.load_function(art.export_dir / "AB.casadi")
+    nx, nu, N, dt = problem.nx, problem.nu, 3, problem.env.dt
+    spec = OCPSpec(nx=nx, nu=nu, horizon=N, dt=dt, Q=(1,) * nx, R=(1,) * nu, Q_terminal=(1,) * nx,
+                   x_lower=(-10,) * nx, x_upper=(10,) * nx, u_lower=(-1,) * nu, u_upper=(1,) * nu)
+    ocp = MultipleShootingOCP(spec, f)
+    jac_g = ocp.solver.get_function("nlp_jac_g")
+    rng = np.random.default_rng(1)
+    X, U = rng.uniform(-1, 1, (nx, N + 1)), rng.uniform(-1, 1, (nu, N))
+    w = np.concatenate([X.ravel(order="F"), U.ravel(order="F")])
+    J = np.array(jac_g(w, np.zeros(2 * nx))[1])
+    for k in range(N):
+        rows = slice(nx * (k + 1), nx * (k + 2))               # gap k: x_{k+1} - x_k - dt f(x_k, u_k)
+        A, B = (np.array(m) for m in AB(X[:, k], U[:, k]))
+        dX = J[rows, nx * k: nx * (k + 1)]
+        dU = J[rows, nx * (N + 1) + nu * k: nx * (N + 1) + nu * (k + 1)]
+        assert np.allclose(dX, -(np.eye(nx) + dt * A), atol=1e-9)
+        assert np.allclose(dU, -dt * B, atol=1e-9)
+
+
+def test_exports_load_without_torch(small_arm):
+    _, art, _ = small_arm
+    code = ("import sys; sys.modules['torch'] = None\n"
+            "import casadi as ca, numpy as np\n"
+            f"f = ca.Function.load({str(art.export_dir / 'dynamics_structured.casadi')!r})\n"
+            "print(np.array(f(np.zeros(4), np.ones(2))).ravel().tolist())\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert len(eval(out.stdout)) == 4
+
+
+@pytest.mark.parametrize("activation", ["tanh", "relu", "softplus", "sigmoid"])
+def test_every_activation_exports_exactly(activation):
+    from snocp.model import StructuredDynamics
+
+    torch.manual_seed(0)
+    model = StructuredDynamics(3, 2, (8, 8), activation).double()
+    ckpt = {"state_dict": model.state_dict(), "nx": 3, "nu": 2, "model": {"hidden": [8, 8], "activation": activation}}
+    f = export.dynamics_function(export.weights_from_checkpoint(ckpt), "autodiff")
+    rng = np.random.default_rng(0)
+    x, u = rng.normal(size=3) * 3, rng.normal(size=2) * 3
+    with torch.no_grad():
+        ref = model(torch.from_numpy(x), torch.from_numpy(u)).numpy()
+    assert np.max(np.abs(np.array(f(x, u)).ravel() - ref)) < 1e-6
