@@ -70,5 +70,5 @@ evaluation:
   start_high: [ 0.05,  0.05,  0.05,  0.05]
   success:
     kind: hold
-    tolerance: [.inf, .inf, 0.1, 0.5]        # .inf = unchecked (null would read as -inf)
+    tolerance: [null, null, 0.1, 0.5]        # null = unchecked
     hold_time: 1.0

@@ -182,7 +182,7 @@ class _Reader:
         return self.data[key]
 
     def section(self, key: str, allowed: tuple[str, ...], required: bool = True) -> "_Reader":
-        if key not in self.data:
+        if key not in self.data or (self.data[key] is None and not required):
             if required:
                 raise self.error(key, "required section is missing")
             return _Reader(self.file, self.name(key), {}, allowed)
@@ -224,7 +224,8 @@ class _Reader:
         return v
 
     def vector(self, key: str, length: int | None = None, default: Any = ..., minimum: float | None = None,
-               allow_inf: bool = False, allow_null: bool = False) -> tuple | None:
+               allow_inf: bool = False, allow_null: bool = False, null_entry: float | None = None) -> tuple | None:
+        """A list of numbers; ``null_entry`` (e.g. -inf for a lower bound) replaces null entries."""
         v = self.get(key, default)
         if v is None and allow_null:
             return None
@@ -232,8 +233,8 @@ class _Reader:
             raise self.error(key, f"expected a non-empty list of numbers, got {_show(v)}")
         out = []
         for i, item in enumerate(v):
-            if item is None and allow_inf:
-                out.append(math.inf if "upper" in key else -math.inf)
+            if item is None and null_entry is not None:
+                out.append(null_entry)
                 continue
             num = _number(item)
             if num is None:
@@ -330,6 +331,8 @@ def load_problem(path: str | os.PathLike, known_envs: Callable[[], tuple[str, ..
     kwargs = e.get("kwargs", {}) or {}
     if not isinstance(kwargs, dict):
         raise e.error("kwargs", f"expected a mapping, got {_show(kwargs)}")
+    if "dt" in kwargs:
+        raise e.error("kwargs.dt", "set the time step as env.dt (it is passed to the env and used by the model)")
     env = EnvConfig(id=env_id, dt=e.float("dt", positive=True), kwargs=dict(kwargs))
 
     t = top.section("task", ("goal_state", "goal_indices", "angle_indices"))
@@ -344,8 +347,8 @@ def load_problem(path: str | os.PathLike, known_envs: Callable[[], tuple[str, ..
     nu = len(u_lower)
     u_upper = o.vector("u_upper", nu)
     _check_bounds(o, "u_lower", "u_upper", u_lower, u_upper)
-    x_lower = o.vector("x_lower", nx, allow_inf=True)
-    x_upper = o.vector("x_upper", nx, allow_inf=True)
+    x_lower = o.vector("x_lower", nx, allow_inf=True, null_entry=-math.inf)
+    x_upper = o.vector("x_upper", nx, allow_inf=True, null_entry=math.inf)
     _check_bounds(o, "x_lower", "x_upper", x_lower, x_upper)
     ipopt = o.get("ipopt", {}) or {}
     if not isinstance(ipopt, dict):
@@ -400,9 +403,12 @@ def load_problem(path: str | os.PathLike, known_envs: Callable[[], tuple[str, ..
     for mode in modes:
         if mode not in MODES:
             raise ev.error("modes", f"expected modes from {', '.join(MODES)}, got {_show(mode)}")
+    if len(set(modes)) != len(modes):
+        raise ev.error("modes", "modes must not repeat")
     sc = ev.section("success", ("kind", "tolerance", "hold_time"))
     kind = sc.str("kind", choices=SUCCESS_KINDS)
-    tol = () if kind == "terminated" else sc.vector("tolerance", nx, allow_inf=True)
+    tol = () if kind == "terminated" else sc.vector("tolerance", nx, minimum=0.0, allow_inf=True,
+                                                    null_entry=math.inf)
     success = SuccessConfig(kind=kind, tolerance=tol,
                             hold_time=sc.float("hold_time", 0.0, minimum=0.0))
     ng = len(task.goal_indices)
@@ -422,8 +428,12 @@ def load_problem(path: str | os.PathLike, known_envs: Callable[[], tuple[str, ..
         raise ev.error("goal_high", "goal_low and goal_high must be given together")
     if evaluation.goal_low is not None:
         _check_bounds(ev, "goal_low", "goal_high", evaluation.goal_low, evaluation.goal_high)
-    if not ng and ev.has("goal_low"):
-        raise ev.error("goal_low", "task.goal_indices is empty, so the goal is fixed")
+    for key in ("goal_low", "goal_high"):
+        if not ng and ev.has(key):
+            raise ev.error(key, "task.goal_indices is empty, so the goal is fixed")
+    if success.kind == "hold" and success.hold_time > evaluation.steps * env.dt:
+        raise sc.error("hold_time", f"expected at most the episode length evaluation.steps * env.dt = "
+                                    f"{evaluation.steps * env.dt:g} s, got {success.hold_time:g}")
 
     return Problem(name=name, path=shown, env=env, data=data, model=model, train=train, ocp=ocp,
                    structured=structured, task=task, evaluation=evaluation)

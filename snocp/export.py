@@ -98,7 +98,7 @@ def dynamics_function(net: NetWeights, mode: str) -> ca.Function:
     if mode == "fd":
         inner = ca.Function("f_net", [x, u], [xdot],
                             {"enable_fd": True, "fd_method": "central", "enable_forward": False,
-                             "enable_reverse": False, "enable_jacobian": False, "never_inline": True})
+                             "enable_reverse": False, "enable_jacobian": True, "never_inline": True})
         return ca.Function("f_fd", [x, u], [inner(x, u)], ["x", "u"], ["xdot"])
     raise ValueError(f"unknown mode {mode!r}")
 

@@ -59,6 +59,7 @@ def test_structured_jacobian_is_A_B_and_autodiff_is_not(small_arm):
         gap.append(np.max(np.abs(Ax - A)))
         Fx, Fu = (np.array(m) for m in J_fd(x, u))
         assert np.max(np.abs(Fx - Ax)) < 1e-5 and np.max(np.abs(Fu - Au)) < 1e-5   # fd approximates autodiff
+        assert np.max(np.abs(Fx - Ax)) > 1e-14                                  # ... by differencing, not AD
     assert min(gap) > 1e-6, "the autodiff Jacobian must include the dA/dx x terms that A alone lacks"
 
 

@@ -16,6 +16,7 @@ class EnvSpec:
     id: str
     takes_dt: bool
     state_labels: tuple
+    adapter: str | None = None   # "module:callable" wrapping the made env (e.g. to set start states)
 
 
 ENV_SPECS = {
@@ -23,7 +24,8 @@ ENV_SPECS = {
                                    ("theta1 [rad]", "theta1_dot [rad/s]", "theta2 [rad]", "theta2_dot [rad/s]")),
     "snocp/CartPoleSwingUp-v0": EnvSpec("snocp/CartPoleSwingUp-v0", True,
                                         ("x [m]", "x_dot [m/s]", "theta [rad]", "theta_dot [rad/s]")),
-    "MountainCarContinuous-v0": EnvSpec("MountainCarContinuous-v0", False, ("position", "velocity")),
+    "MountainCarContinuous-v0": EnvSpec("MountainCarContinuous-v0", False, ("position", "velocity"),
+                                        adapter="snocp.envs.mountain_car:MountainCarAdapter"),
 }
 
 
@@ -49,4 +51,10 @@ def make_env(env_id: str, dt: float, kwargs: dict | None = None) -> gym.Env:
     spec = ENV_SPECS[env_id]
     if spec.takes_dt:
         kwargs["dt"] = dt
-    return gym.make(env_id, **kwargs)
+    env = gym.make(env_id, **kwargs)
+    if spec.adapter:
+        import importlib
+
+        module, name = spec.adapter.split(":")
+        env = getattr(importlib.import_module(module), name)(env)
+    return env

@@ -1,0 +1,64 @@
+"""Closed loop on the PyBullet arm with a small learned model, and the MPC's failure handling."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from snocp.api import Controller, make_mpc
+from snocp.evaluate import run_episode
+
+
+@pytest.mark.parametrize("mode", ["structured", "autodiff"])
+def test_short_mpc_run_moves_toward_the_goal(small_arm, mode):
+    problem, art, _ = small_arm
+    ctrl = Controller(problem, make_mpc(problem, art.export_dir, mode), mode)
+    x0 = np.array([0.6, 0.0, -0.6, 0.0])
+    goal = np.array([-0.2, 0.4])
+    ep = run_episode(problem, ctrl, 0, x0, goal, seed=0)
+    start_err = np.linalg.norm(x0[[0, 2]] - goal)
+    end_err = np.linalg.norm(ep.X[-1, [0, 2]] - goal)
+    assert len(ep.records) == problem.evaluation.steps and not ep.terminated
+    assert end_err < 0.25 * start_err, (mode, start_err, end_err)
+    assert all(r.status in ("Solve_Succeeded", "Solved_To_Acceptable_Level") for r in ep.records)
+    assert all(not r.fallback for r in ep.records)
+    assert np.all(np.abs(ep.U) <= np.array(problem.ocp.u_upper) + 1e-9)
+
+
+def test_injected_solver_failure_falls_back_to_the_shifted_plan(small_arm):
+    problem, art, _ = small_arm
+    mpc = make_mpc(problem, art.export_dir, "autodiff")
+    ctrl = Controller(problem, mpc, "autodiff")
+    ctrl.reset([0.3, -0.3])
+    x = np.array([0.0, 0.0, 0.0, 0.0])
+    ctrl(x)
+    planned_next_u = mpc.memory.plan.U[:, 1].copy()
+    mpc.fault_steps = {1, 2}
+    u1 = ctrl(x)                                   # step 1: forced failure
+    assert np.allclose(u1, planned_next_u, atol=1e-6)
+    ctrl(x)
+    u3 = ctrl(x)                                   # step 3: solves again
+    recs = ctrl.records
+    assert [r.fallback for r in recs] == [False, True, True, False]
+    assert [r.status for r in recs][1:3] == ["Injected_Fault", "Injected_Fault"]
+    assert mpc.consecutive_failures == 0 and np.all(np.isfinite(u3))
+
+
+def test_repeated_failures_end_the_episode_as_failed(small_arm):
+    problem, art, _ = small_arm
+    mpc = make_mpc(problem, art.export_dir, "structured")
+    mpc.fault_steps = set(range(5, 1000))
+    ctrl = Controller(problem, mpc, "structured")
+    ep = run_episode(problem, ctrl, 0, np.zeros(4), np.array([0.5, 0.5]), seed=0)
+    assert ep.failed and not ep.success
+    assert len(ep.records) == 5 + problem.evaluation.max_failed_solves
+
+
+def test_nonfinite_model_output_is_a_failed_solve_not_a_crash(small_arm):
+    """A linearisation with NaN (as a broken model would give) is caught before IPOPT."""
+    problem, art, _ = small_arm
+    mpc = make_mpc(problem, art.export_dir, "structured")
+    ctrl = Controller(problem, mpc, "structured")
+    ctrl.reset([0.2, 0.2])
+    u = ctrl(np.array([np.nan, 0.0, 0.0, 0.0]))
+    assert np.all(np.isfinite(u))
+    assert ctrl.records[-1].fallback

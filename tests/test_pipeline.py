@@ -1,0 +1,89 @@
+"""The artifact cache: reuse, rebuild on change or mismatch, atomic writes, reproducibility."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from snocp import train
+from snocp.artifacts import atomic_path
+from snocp.config import load_problem
+from snocp.pipeline import build, hashes
+from tests.conftest import small_arm_config, write_problem
+
+
+def test_second_build_reuses_everything(small_arm):
+    problem, art, results = small_arm
+    again = build(problem, results, progress=False)
+    assert again.built == []
+    assert again.checkpoint_path == art.checkpoint_path
+
+
+def test_hash_follows_the_sections_that_made_the_artifact(tmp_path):
+    cfg = small_arm_config()
+    a = load_problem(write_problem(tmp_path / "a.yaml", cfg))
+    cfg["ocp"]["horizon"] = 7                      # solve-time only: same data and model
+    b = load_problem(write_problem(tmp_path / "b.yaml", cfg))
+    cfg["train"]["epochs"] = 3                     # changes the model, not the data
+    c = load_problem(write_problem(tmp_path / "c.yaml", cfg))
+    assert hashes(a) == hashes(b)
+    assert hashes(a)["data"] == hashes(c)["data"] and hashes(a)["model"] != hashes(c)["model"]
+
+
+def test_mismatched_checkpoint_is_rebuilt_not_used(small_arm, tmp_path):
+    problem, art, results = small_arm
+    import shutil
+
+    shutil.copytree(results, tmp_path / "r")
+    ckpt_path = tmp_path / "r" / "cache" / art.checkpoint_path.name
+    ckpt = train.load_checkpoint(ckpt_path)
+    ckpt["hash"] = "somethingelse"
+    torch.save(ckpt, ckpt_path)
+    rebuilt = build(problem, tmp_path / "r", progress=False)
+    assert rebuilt.built == ["model", "export"]
+    assert train.load_checkpoint(ckpt_path)["hash"] == hashes(problem)["model"]
+
+
+def test_interrupted_write_leaves_no_artifact(tmp_path):
+    target = tmp_path / "data-x.npz"
+    with pytest.raises(KeyboardInterrupt):
+        with atomic_path(target) as tmp:
+            tmp.write_bytes(b"half")
+            raise KeyboardInterrupt
+    assert not target.exists()
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_same_config_same_metrics(tmp_path):
+    """Two runs from empty caches give identical numbers apart from timings."""
+    from snocp.solve import solve
+
+    cfg = small_arm_config()
+    cfg["data"].update(trajectories=20, max_steps=50)
+    cfg["train"]["epochs"] = 3
+    cfg["evaluation"].update(episodes=1, steps=5)
+    problem = load_problem(write_problem(tmp_path / "p.yaml", cfg))
+    runs = [solve(problem, tmp_path / f"r{i}", progress=False) for i in range(2)]
+
+    def strip(m):
+        m = json.loads(json.dumps(m))
+        m.pop("results_dir")
+        m.pop("comparison", None)
+        for s in m["modes"].values():
+            for k in ("step_time_ms", "solver_time_ms"):
+                s.pop(k)
+        return m
+
+    assert strip(runs[0]) == strip(runs[1])
+    csv0 = (tmp_path / "r0" / problem.name / "steps.csv").read_text().splitlines()
+    csv1 = (tmp_path / "r1" / problem.name / "steps.csv").read_text().splitlines()
+    drop = lambda rows: [",".join(r.split(",")[:-5] + r.split(",")[-3:]) for r in rows]  # noqa: E731
+    assert drop(csv0) == drop(csv1)
+    for f in ("metrics.json", "steps.csv", "states_structured.png", "states_overlay.png", "AB.casadi",
+              "dynamics_structured.casadi", "dynamics_autodiff.casadi"):
+        assert (tmp_path / "r0" / problem.name / f).exists(), f
+    m = json.loads((tmp_path / "r0" / problem.name / "metrics.json").read_text())
+    assert set(m["modes"]) == {"structured", "autodiff"}
+    assert np.isfinite(m["modes"]["structured"]["step_time_ms"]["p90"])
