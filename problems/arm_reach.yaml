@@ -58,7 +58,7 @@ task:
 
 evaluation:
   episodes: 10
-  steps: 100
+  steps: 60                 # 3 s; every episode settles within about 2.3 s
   seed: 1
   modes: [structured, autodiff]
   start_low:  [-1.0, -0.5, -1.0, -0.5]

@@ -12,6 +12,7 @@ env:
     x_threshold: 2.4        # m, track half-length (terminates)
     max_cart_speed: 10.0    # m/s, safety limit on |x_dot| (terminates)
     max_speed: 15.0         # rad/s, safety limit on |theta_dot| (terminates)
+    max_angle: 6.2832       # rad, safety limit on |theta| (terminates): one full turn
     max_episode_steps: 500
 
 # Random-control rollouts started from hanging down would never reach the upright region the
@@ -29,8 +30,8 @@ model:
   activation: tanh
 
 train:
-  epochs: 30
-  batch_size: 256
+  epochs: 150
+  batch_size: 128
   lr: 1.0e-3
   val_fraction: 0.5
   seed: 0
@@ -40,8 +41,8 @@ ocp:
   Q: [1.0, 0.1, 10.0, 0.1]
   R: [0.01]
   Q_terminal: [10.0, 1.0, 100.0, 10.0]
-  x_lower: [-2.2, -8.0, -.inf, -12.0]   # the track limit as a state bound; theta free
-  x_upper: [ 2.2,  8.0,  .inf,  12.0]
+  x_lower: [-2.2, -8.0, -6.0, -12.0]   # the track limit as a state bound
+  x_upper: [ 2.2,  8.0,  6.0,  12.0]
   u_lower: [-10.0]
   u_upper: [ 10.0]
   ipopt:

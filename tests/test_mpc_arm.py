@@ -62,3 +62,29 @@ def test_nonfinite_model_output_is_a_failed_solve_not_a_crash(small_arm):
     u = ctrl(np.array([np.nan, 0.0, 0.0, 0.0]))
     assert np.all(np.isfinite(u))
     assert ctrl.records[-1].fallback
+
+
+def test_load_controller_drives_a_plain_gymnasium_loop(small_arm, tmp_path):
+    import gymnasium as gym
+
+    import snocp
+    from tests.conftest import small_arm_config, write_problem
+
+    problem, _, results = small_arm
+    path = write_problem(tmp_path / "arm_small.yaml", small_arm_config())
+    ctrl = snocp.load_controller(path, mode="structured", results_dir=results, progress=False)
+    assert ctrl.artifacts.built == []                       # reuses what the fixture built
+    assert ctrl.episode_steps == problem.evaluation.steps
+    env = gym.make("snocp/TwoLinkArm-v0", dt=problem.env.dt)
+    obs, _ = env.reset(options={"state": [0.5, 0.0, 0.5, 0.0]})
+    ctrl.reset(goal=[0.0, 0.0])
+    for _ in range(15):
+        action = ctrl(obs)
+        assert action.shape == (2,) and action.dtype == np.float32
+        assert np.all(np.abs(action) <= 1.5)
+        obs, _, terminated, truncated, _ = env.step(action)
+        assert not terminated
+    assert abs(obs[0]) + abs(obs[2]) < 0.6                  # moved toward the goal from 1.0
+    with pytest.raises(ValueError, match="goal: expected 2 values"):
+        ctrl.reset(goal=[0.1])
+    env.close()

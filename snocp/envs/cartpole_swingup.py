@@ -21,7 +21,9 @@ from rest in about 1.5 s using about 1 m of track). One env step lasts ``dt`` se
 (default 0.02, gymnasium CartPole's ``tau``) with u held constant, split into ``substeps``
 classical RK4 steps. An episode terminates when the cart leaves the track
 (|x| > ``x_threshold`` = 2.4 m, as in CartPole) or on a safety violation (|x_dot| above
-``max_cart_speed`` or |theta_dot| above ``max_speed``), and truncates after
+``max_cart_speed``, |theta_dot| above ``max_speed``, or |theta| above ``max_angle`` = 2 pi,
+a full turn: random-control data would otherwise spin the pole to tens of radians), and
+truncates after
 ``max_episode_steps``.
 """
 from __future__ import annotations
@@ -37,6 +39,7 @@ MAX_ACCEL = 10.0       # m/s^2, the action box
 X_THRESHOLD = 2.4      # m, track half-length (terminates), as in CartPole
 MAX_CART_SPEED = 10.0  # m/s, safety limit on |x_dot| (terminates)
 MAX_SPEED = 15.0       # rad/s, safety limit on |theta_dot| (terminates)
+MAX_ANGLE = 2 * np.pi  # rad, safety limit on |theta|: a pole that spins a full turn has failed
 START_NOISE = 0.05     # default start: hanging at rest, each entry uniform in +-START_NOISE
 
 
@@ -86,11 +89,12 @@ class CartPoleSwingUpEnv(gym.Env):
 
     def __init__(self, dt: float = DT, substeps: int = SUBSTEPS, max_accel: float = MAX_ACCEL,
                  x_threshold: float = X_THRESHOLD, max_cart_speed: float = MAX_CART_SPEED,
-                 max_speed: float = MAX_SPEED, max_episode_steps: int = 500,
+                 max_speed: float = MAX_SPEED, max_angle: float = MAX_ANGLE, max_episode_steps: int = 500,
                  start_low: list | None = None, start_high: list | None = None):
         self.dt, self.substeps = float(dt), int(substeps)
         self.max_accel, self.x_threshold = float(max_accel), float(x_threshold)
         self.max_cart_speed, self.max_speed = float(max_cart_speed), float(max_speed)
+        self.max_angle = float(max_angle)
         self.max_episode_steps = int(max_episode_steps)
         self.start_low = np.array(start_low if start_low is not None else [-START_NOISE] * 4, dtype=np.float64)
         self.start_high = np.array(start_high if start_high is not None else [START_NOISE] * 4, dtype=np.float64)
@@ -132,7 +136,8 @@ class CartPoleSwingUpEnv(gym.Env):
         self._x = x
         self._steps += 1
         off_track = bool(abs(x[0]) > self.x_threshold)
-        unsafe = bool(abs(x[1]) > self.max_cart_speed or abs(x[3]) > self.max_speed)
+        unsafe = bool(abs(x[1]) > self.max_cart_speed or abs(x[3]) > self.max_speed
+                      or abs(x[2]) > self.max_angle)
         terminated = off_track or unsafe
         truncated = self._steps >= self.max_episode_steps
         reward = -float(np.cos(x[2])) - 0.01 * float(x[0] ** 2)  # nominal; the OCP carries the real task cost

@@ -1,0 +1,64 @@
+# Mountain car (gymnasium's own MountainCarContinuous-v0): swing back, then climb to the flag.
+# Every field is explained in docs/problem-file.md; the choices are discussed in docs/mountain_car.md.
+name: mountain_car
+
+env:
+  id: MountainCarContinuous-v0
+  dt: 1.0                   # the env's step is implicitly 1: the model's xdot is the per-step difference
+
+data:
+  trajectories: 500
+  # Starts are spread over the whole state box below, so the rollouts need not travel to cover
+  # it: 100 random-control steps already leave each start by up to ~+-0.3 in position, and
+  # longer rollouts only pile up samples in the valley, where random control keeps the car.
+  max_steps: 100
+  seed: 0
+  start_low:  [-1.2, -0.07]
+  start_high: [ 0.6,  0.07]
+
+model:
+  hidden: [64, 64]
+  activation: tanh
+
+train:
+  epochs: 150
+  batch_size: 256
+  lr: 1.0e-3
+  val_fraction: 0.5
+  seed: 0
+
+ocp:
+  # 80 steps cover a whole swing-back-and-climb (~80-90 env steps from gymnasium's starts), so the
+  # plan sees that going left first pays; with 40 the MPC pushes right and stalls on the slope.
+  horizon: 80
+  Q: [1.0, 0.0]             # position to the goal at every step: reach it soon
+  R: [1.0]                  # energy: gymnasium charges 0.1 a^2 per step
+  Q_terminal: [100.0, 0.0]  # end the plan at the goal
+  x_lower: [-1.2, -0.07]
+  x_upper: [ 0.6,  0.07]
+  u_lower: [-1.0]
+  u_upper: [ 1.0]
+  ipopt:
+    max_iter: 100
+    tol: 1.0e-6
+    warm_start_init_point: "yes"
+    mu_init: 1.0e-3
+
+structured:
+  method: ltv
+  sqp_iterations: 2
+  proximal_weight: 0.0
+  step_tolerance: 1.0e-4
+
+task:
+  goal_state: [0.5, 0.0]    # just beyond the flag at 0.45, so the plan does not stop short of it
+  goal_indices: []          # a fixed goal
+
+evaluation:
+  episodes: 20
+  steps: 999                # gymnasium's own step limit
+  seed: 1
+  modes: [structured, autodiff]
+  # no start_low/high: gymnasium's reset draws the start (x in [-0.6, -0.4], v = 0) from the seed
+  success:
+    kind: terminated        # gymnasium terminates exactly when the car reaches the goal
