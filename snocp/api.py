@@ -25,7 +25,8 @@ def make_mpc(problem: Problem, export_dir: Path, mode: str) -> MPCController:
     spec = ocp_spec(problem)
     if mode == "structured" and problem.structured.method == "ltv":
         AB = export.load_function(export_dir / export.MODE_FILES["AB"])
-        return LTVController(spec, AB, problem.structured.sqp_iterations, problem.structured.step_tolerance)
+        return LTVController(spec, AB, problem.structured.sqp_iterations, problem.structured.step_tolerance,
+                             problem.model.state_offset)
     fname = export.MODE_FILES["structured" if mode == "structured_nlp" else mode]
     return NLPController(spec, export.load_function(export_dir / fname))
 

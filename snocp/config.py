@@ -50,6 +50,7 @@ class DataConfig:
 class ModelConfig:
     hidden: tuple = (64, 64)
     activation: str = "tanh"
+    state_offset: tuple | None = None   # x_o in xdot = A (x - x_o) + B u; None = zeros (the paper's form)
 
 
 @dataclass(frozen=True)
@@ -376,12 +377,13 @@ def load_problem(path: str | os.PathLike, known_envs: Callable[[], tuple[str, ..
     if data.start_low is not None:
         _check_bounds(d, "start_low", "start_high", data.start_low, data.start_high)
 
-    m = top.section("model", ("hidden", "activation"), required=False)
+    m = top.section("model", ("hidden", "activation", "state_offset"), required=False)
     hidden = m.get("hidden", [64, 64])
     if (not isinstance(hidden, list) or not hidden
             or any(isinstance(h, bool) or not isinstance(h, int) or h < 1 for h in hidden)):
         raise m.error("hidden", f"expected a non-empty list of positive layer widths, got {_show(hidden)}")
-    model = ModelConfig(hidden=tuple(hidden), activation=m.str("activation", "tanh", choices=ACTIVATIONS))
+    model = ModelConfig(hidden=tuple(hidden), activation=m.str("activation", "tanh", choices=ACTIVATIONS),
+                        state_offset=m.vector("state_offset", nx, None, allow_null=True))
 
     tr = top.section("train", ("epochs", "batch_size", "lr", "val_fraction", "seed"), required=False)
     train = TrainConfig(epochs=tr.int("epochs", 30, minimum=1), batch_size=tr.int("batch_size", 256, minimum=1),

@@ -2,6 +2,8 @@
 
 Three dynamics functions (x, u) -> xdot of the same network, differing only in their derivatives:
 
+All compute xdot = A(x, u) (x - x_o) + B(x, u) u (x_o = 0 unless ``model.state_offset`` is set).
+
 - ``structured``: df/dx = A(x, u) and df/du = B(x, u), the subnet outputs. A and B are evaluated
   on a second copy of (x, u) that is marked non-differentiable (``is_diff_in``), so CasADi's AD
   sees xdot = A x + B u with A, B constant. Second derivatives of the dynamics are then zero.
@@ -33,6 +35,7 @@ class NetWeights:
     A_layers: tuple
     B_layers: tuple
     activation: str
+    x_offset: tuple
 
 
 def weights_from_checkpoint(checkpoint: dict) -> NetWeights:
@@ -43,8 +46,9 @@ def weights_from_checkpoint(checkpoint: dict) -> NetWeights:
         return tuple((sd[f"{prefix}.{i}.weight"].double().numpy().copy(), sd[f"{prefix}.{i}.bias"].double().numpy().copy())
                      for i in idx)
 
+    offset = checkpoint["model"].get("state_offset") or (0.0,) * checkpoint["nx"]
     return NetWeights(checkpoint["nx"], checkpoint["nu"], layers("A_net"), layers("B_net"),
-                      checkpoint["model"]["activation"])
+                      checkpoint["model"]["activation"], tuple(float(v) for v in offset))
 
 
 def _act(z: ca.MX, name: str) -> ca.MX:
@@ -88,11 +92,11 @@ def dynamics_function(net: NetWeights, mode: str) -> ca.Function:
     if mode == "structured":
         x_ab, u_ab = ca.MX.sym("x_ab", net.nx), ca.MX.sym("u_ab", net.nu)
         A, B = _AB_expr(net, x_ab, u_ab)
-        linear = ca.Function("f_frozen_AB", [x, u, x_ab, u_ab], [ca.mtimes(A, x) + ca.mtimes(B, u)],
+        linear = ca.Function("f_frozen_AB", [x, u, x_ab, u_ab], [ca.mtimes(A, x - ca.DM(net.x_offset)) + ca.mtimes(B, u)],
                              {"is_diff_in": [True, True, False, False], "never_inline": True})
         return ca.Function("f_structured", [x, u], [linear(x, u, x, u)], ["x", "u"], ["xdot"])
     A, B = _AB_expr(net, x, u)
-    xdot = ca.mtimes(A, x) + ca.mtimes(B, u)
+    xdot = ca.mtimes(A, x - ca.DM(net.x_offset)) + ca.mtimes(B, u)
     if mode == "autodiff":
         return ca.Function("f_autodiff", [x, u], [xdot], ["x", "u"], ["xdot"])
     if mode == "fd":

@@ -1,7 +1,11 @@
-"""The structured dynamics network: xdot = A(x, u) x + B(x, u) u.
+"""The structured dynamics network: xdot = A(x, u) (x - x_o) + B(x, u) u.
 
 Two parallel subnets read (x, u). The A-subnet's last layer has N*N outputs, reshaped
-row-major into A (N x N); the B-subnet's has N*M outputs, reshaped into B (N x M).
+row-major into A (N x N); the B-subnet's has N*M outputs, reshaped into B (N x M). The fixed
+offset x_o is zero in the paper's form. It matters because A learns a *secant* through x_o,
+not a tangent: with gravity sin(theta) = (sin(theta)/theta) theta, A holds sin(theta)/theta,
+which equals the Jacobian only near theta = 0. Placing x_o at the state where the controller
+must be accurate (the cart-pole's upright) makes A the Jacobian there. df/dx is still A.
 """
 from __future__ import annotations
 
@@ -23,9 +27,12 @@ def mlp(n_in: int, hidden: tuple[int, ...], n_out: int, activation: str) -> nn.S
 class StructuredDynamics(nn.Module):
     """f(x, u) = A(x, u) x + B(x, u) u with A, B the outputs of two subnets."""
 
-    def __init__(self, nx: int, nu: int, hidden: tuple[int, ...] = (64, 64), activation: str = "tanh"):
+    def __init__(self, nx: int, nu: int, hidden: tuple[int, ...] = (64, 64), activation: str = "tanh",
+                 state_offset: tuple | None = None):
         super().__init__()
         self.nx, self.nu = nx, nu
+        offset = torch.zeros(nx) if state_offset is None else torch.tensor(state_offset, dtype=torch.float64)
+        self.register_buffer("x_offset", offset.reshape(nx))
         self.hidden, self.activation = tuple(hidden), activation
         self.A_net = mlp(nx + nu, self.hidden, nx * nx, activation)
         self.B_net = mlp(nx + nu, self.hidden, nx * nu, activation)
@@ -39,4 +46,4 @@ class StructuredDynamics(nn.Module):
 
     def forward(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         A, B = self.AB(x, u)
-        return (A @ x.unsqueeze(-1)).squeeze(-1) + (B @ u.unsqueeze(-1)).squeeze(-1)
+        return (A @ (x - self.x_offset).unsqueeze(-1)).squeeze(-1) + (B @ u.unsqueeze(-1)).squeeze(-1)

@@ -117,8 +117,10 @@ class NLPController(MPCController):
 class LTVController(MPCController):
     """SQP with the learned A, B as constraint Jacobians (see the module docstring)."""
 
-    def __init__(self, spec: OCPSpec, AB: ca.Function, sqp_iterations: int = 2, step_tolerance: float = 1e-4):
+    def __init__(self, spec: OCPSpec, AB: ca.Function, sqp_iterations: int = 2, step_tolerance: float = 1e-4,
+                 x_offset: np.ndarray | None = None):
         super().__init__(spec)
+        self.x_offset = np.zeros((spec.nx, 1)) if x_offset is None else np.asarray(x_offset, float).reshape(-1, 1)
         self.ocp = MultipleShootingOCP(spec, None)
         self.AB_map = AB.map(spec.horizon)
         self.sqp_iterations, self.step_tolerance = sqp_iterations, step_tolerance
@@ -130,7 +132,7 @@ class LTVController(MPCController):
         A_all, B_all = self.AB_map(X_bar, U_bar)
         A = np.array(A_all).reshape((nx, N, nx)).transpose(1, 0, 2)  # (N, nx, nx)
         B = np.array(B_all).reshape((nx, N, nu)).transpose(1, 0, 2)  # (N, nx, nu)
-        F_bar = (np.einsum("kij,jk->ik", A, X_bar) + np.einsum("kij,jk->ik", B, U_bar))
+        F_bar = np.einsum("kij,jk->ik", A, X_bar - self.x_offset) + np.einsum("kij,jk->ik", B, U_bar)
         return X_bar, U_bar, F_bar, A, B
 
     def _plan(self, x, guess):

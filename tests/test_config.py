@@ -112,3 +112,38 @@ def test_cli_bad_field_before_any_work(tmp_path):
     assert out.returncode == 2
     assert f"{p}: ocp.horizon: expected a positive integer, got -3" in out.stderr
     assert not (tmp_path / "r").exists()
+
+
+def test_sigterm_during_training_keeps_data_and_leaves_no_partial_model(tmp_path):
+    """Interrupt a real run while it trains: exit 130, one line; the finished dataset stays, no
+    partial checkpoint or temporary file remains, and the next run resumes from the dataset."""
+    import signal
+    import time
+
+    cfg = copy.deepcopy(BASE)
+    cfg["data"].update(trajectories=30, max_steps=50)
+    cfg["train"].update(epochs=100000)                # long enough to be interrupted
+    p = tmp_path / "long.yaml"
+    p.write_text(yaml.safe_dump(cfg, sort_keys=False))
+    cache = tmp_path / "r" / "cache"
+    cmd = [sys.executable, "-m", "snocp.cli", "solve", str(p), "--results-dir", str(tmp_path / "r")]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and not list(cache.glob("data-*.npz")) and proc.poll() is None:
+        time.sleep(0.1)
+    time.sleep(1.0)                                   # now inside training
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err[-500:]
+    assert "Traceback" not in err and "interrupted" in err
+    names = sorted(f.name for f in cache.iterdir())
+    assert len(names) == 1 and names[0].startswith("data-") and names[0].endswith(".npz"), names
+    from snocp import data
+    assert data.load(cache / names[0]).samples > 0     # complete and loadable
+
+    cfg["train"].update(epochs=1)
+    cfg["evaluation"].update(episodes=1, steps=2)
+    p.write_text(yaml.safe_dump(cfg, sort_keys=False))
+    rerun = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert rerun.returncode == 0, rerun.stderr[-500:]
+    assert "collecting" not in rerun.stderr and "training" in rerun.stderr

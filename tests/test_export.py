@@ -110,3 +110,23 @@ def test_every_activation_exports_exactly(activation):
     with torch.no_grad():
         ref = model(torch.from_numpy(x), torch.from_numpy(u)).numpy()
     assert np.max(np.abs(np.array(f(x, u)).ravel() - ref)) < 1e-6
+
+
+def test_state_offset_exports_exactly_and_keeps_A_as_the_jacobian():
+    from snocp.model import StructuredDynamics
+
+    torch.manual_seed(1)
+    offset = (0.0, 0.5, 3.14159265)
+    model = StructuredDynamics(3, 1, (8,), "tanh", offset).double()
+    ckpt = {"state_dict": model.state_dict(), "nx": 3, "nu": 1,
+            "model": {"hidden": [8], "activation": "tanh", "state_offset": list(offset)}}
+    net = export.weights_from_checkpoint(ckpt)
+    f_s, AB = export.dynamics_function(net, "structured"), export.ab_function(net)
+    x, u = np.array([0.3, -0.2, 2.9]), np.array([0.7])
+    with torch.no_grad():
+        ref = model(torch.from_numpy(x), torch.from_numpy(u)).numpy()
+    assert np.max(np.abs(np.array(f_s(x, u)).ravel() - ref)) < 1e-6
+    A, B = (np.array(m) for m in AB(x, u))
+    assert np.allclose(np.array(f_s(x, u)).ravel(), A @ (x - np.array(offset)) + B @ u, atol=1e-12)
+    Jx, _ = (np.array(m) for m in _jacobians(f_s)(x, u))
+    assert np.max(np.abs(Jx - A)) < 1e-9
