@@ -48,6 +48,7 @@ ocp:
   x_upper: [ 2.2,  8.0,  6.0,  12.0]
   u_lower: [-10.0]
   u_upper: [ 10.0]
+  soft_bound_weight: 1000.0   # soft state bounds: a cart already past 2.2 m still gives a feasible QP
   ipopt:
     max_iter: 100
     tol: 1.0e-6

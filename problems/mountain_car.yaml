@@ -19,9 +19,13 @@ data:
 model:
   hidden: [64, 64]
   activation: tanh
+  # xdot = A (x - x_o) + B u: x_o at the valley bottom (-pi/6, 0), the true equilibrium at rest
+  # with zero force. With x_o = 0 the model must have an equilibrium at x = 0, where gravity
+  # (-0.0025 cos 3x) is strongest, and A must hold -0.0025 cos(3x) / x, singular there.
+  state_offset: [-0.5235987755982988, 0.0]
 
 train:
-  epochs: 150
+  epochs: 300
   batch_size: 256
   lr: 1.0e-3
   val_fraction: 0.5

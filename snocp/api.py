@@ -17,7 +17,8 @@ def ocp_spec(problem: Problem) -> OCPSpec:
     return OCPSpec(nx=problem.nx, nu=problem.nu, horizon=o.horizon, dt=problem.env.dt, Q=o.Q, R=o.R,
                    Q_terminal=o.Q_terminal, x_lower=o.x_lower, x_upper=o.x_upper, u_lower=o.u_lower,
                    u_upper=o.u_upper, ipopt=dict(o.ipopt),
-                   proximal_weight=problem.structured.proximal_weight)
+                   proximal_weight=problem.structured.proximal_weight,
+                   soft_bound_weight=o.soft_bound_weight)
 
 
 def make_mpc(problem: Problem, export_dir: Path, mode: str) -> MPCController:

@@ -60,6 +60,7 @@ class TrainConfig:
     lr: float = 1e-3
     val_fraction: float = 0.5
     seed: int = 0
+    threads: int = 1
 
 
 @dataclass(frozen=True)
@@ -73,7 +74,7 @@ class OCPConfig:
     u_lower: tuple
     u_upper: tuple
     ipopt: dict = field(default_factory=dict)
-    steps_per_node: int = 1
+    soft_bound_weight: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -343,7 +344,7 @@ def load_problem(path: str | os.PathLike, known_envs: Callable[[], tuple[str, ..
                       angle_indices=t.indices("angle_indices", nx))
 
     o = top.section("ocp", ("horizon", "Q", "R", "Q_terminal", "x_lower", "x_upper", "u_lower",
-                            "u_upper", "ipopt", "steps_per_node"))
+                            "u_upper", "ipopt", "soft_bound_weight"))
     u_lower = o.vector("u_lower")
     nu = len(u_lower)
     u_upper = o.vector("u_upper", nu)
@@ -365,7 +366,7 @@ def load_problem(path: str | os.PathLike, known_envs: Callable[[], tuple[str, ..
                     ipopt={str(k): (_number(v) if isinstance(v, str) and _number(v) is not None
                                     and k not in ("linear_solver", "hessian_approximation") else v)
                            for k, v in ipopt.items()},
-                    steps_per_node=o.int("steps_per_node", 1, minimum=1))
+                    soft_bound_weight=o.float("soft_bound_weight", 0.0, minimum=0.0))
 
     d = top.section("data", ("trajectories", "max_steps", "seed", "start_low", "start_high"), required=False)
     data = DataConfig(trajectories=d.int("trajectories", 500, minimum=1), max_steps=d.int("max_steps", 500, minimum=1),
@@ -385,11 +386,11 @@ def load_problem(path: str | os.PathLike, known_envs: Callable[[], tuple[str, ..
     model = ModelConfig(hidden=tuple(hidden), activation=m.str("activation", "tanh", choices=ACTIVATIONS),
                         state_offset=m.vector("state_offset", nx, None, allow_null=True))
 
-    tr = top.section("train", ("epochs", "batch_size", "lr", "val_fraction", "seed"), required=False)
+    tr = top.section("train", ("epochs", "batch_size", "lr", "val_fraction", "seed", "threads"), required=False)
     train = TrainConfig(epochs=tr.int("epochs", 30, minimum=1), batch_size=tr.int("batch_size", 256, minimum=1),
                         lr=tr.float("lr", 1e-3, positive=True),
                         val_fraction=tr.float("val_fraction", 0.5, positive=True, maximum=0.95),
-                        seed=tr.int("seed", 0, minimum=0))
+                        seed=tr.int("seed", 0, minimum=0), threads=tr.int("threads", 1, minimum=1))
 
     s = top.section("structured", ("method", "sqp_iterations", "proximal_weight", "step_tolerance"), required=False)
     structured = StructuredConfig(method=s.str("method", "ltv", choices=STRUCTURED_METHODS),

@@ -5,6 +5,10 @@
                 x_{k+1} = x_k + dt * xdot_k                        (explicit Euler, as the data's xdot)
                 x_lower <= x_k <= x_upper  (k >= 1),  u_lower <= u_k <= u_upper
 
+The state bounds are hard, or soft when ``soft_bound_weight`` w > 0: slacks s_k >= 0 widen them
+(x_lower - s_k <= x_k <= x_upper + s_k) at a cost w * sum(s_k), an exact penalty for w large
+enough, so that a plant already past a bound still gives a feasible problem.
+
 with ``xdot_k = f(x_k, u_k)`` (the nonlinear NLP) or, for the structured linear-time-varying
 subproblem, ``xdot_k = f_bar_k + A_k (x_k - x_bar_k) + B_k (u_k - u_bar_k)`` with f_bar, A, B
 evaluated along a reference plan (x_bar, u_bar) and passed in as parameters. The LTV problem is
@@ -34,6 +38,7 @@ class OCPSpec:
     u_upper: tuple
     ipopt: dict = field(default_factory=dict)
     proximal_weight: float = 0.0   # LTV only: rho ||w - w_bar||^2 keeps each step near the linearisation
+    soft_bound_weight: float = 0.0  # > 0: state bounds become soft with this L1 penalty
 
 
 @dataclass
@@ -43,6 +48,7 @@ class Plan:
     U: np.ndarray
     lam_g: np.ndarray | None = None
     lam_x: np.ndarray | None = None
+    S: np.ndarray | None = None      # state-bound slacks (nx, N) when the bounds are soft
 
 
 @dataclass
@@ -86,14 +92,25 @@ class MultipleShootingOCP:
 
         # Continuity constraints: the initial state, then one Euler gap per interval.
         gaps = X[:, 1:] - (X[:, :N] + dt * xdot)
-        g = ca.vertcat(X[:, 0] - x_init, ca.vec(gaps))
+        g = [X[:, 0] - x_init, ca.vec(gaps)]
+        zeros = np.zeros(nx * (N + 1))
+        lbg, ubg = [zeros], [zeros]
 
-        # Bounds on the decision variables; node 0 is pinned by x_init, not by the state box.
-        inf_col = np.full((nx, 1), np.inf)
-        lbx_X = np.hstack([-inf_col, np.tile(np.array(spec.x_lower, float).reshape(-1, 1), N)])
-        ubx_X = np.hstack([inf_col, np.tile(np.array(spec.x_upper, float).reshape(-1, 1), N)])
-        self.lbx = np.concatenate([lbx_X.ravel(order="F"), np.tile(spec.u_lower, N)])
-        self.ubx = np.concatenate([ubx_X.ravel(order="F"), np.tile(spec.u_upper, N)])
+        # Bounds: node 0 is pinned by x_init, nodes 1..N lie in the state box (hard or soft).
+        x_lo = np.tile(np.array(spec.x_lower, float), N)
+        x_hi = np.tile(np.array(spec.x_upper, float), N)
+        free = np.full(nx, np.inf)
+        self.soft = spec.soft_bound_weight > 0
+        if self.soft:
+            S = ca.MX.sym("S", nx, N)
+            g += [ca.vec(X[:, 1:] + S), ca.vec(X[:, 1:] - S)]
+            lbg += [x_lo, np.full(nx * N, -np.inf)]
+            ubg += [np.full(nx * N, np.inf), x_hi]
+            x_lo, x_hi = np.full(nx * N, -np.inf), np.full(nx * N, np.inf)
+        self.lbx = np.concatenate([-free, x_lo, np.tile(spec.u_lower, N)] + ([np.zeros(nx * N)] if self.soft else []))
+        self.ubx = np.concatenate([free, x_hi, np.tile(spec.u_upper, N)] + ([np.full(nx * N, np.inf)] if self.soft else []))
+        self.lbg, self.ubg = np.concatenate(lbg), np.concatenate(ubg)
+        g = ca.vertcat(*g)
 
         # Quadratic tracking cost with a terminal term.
         Q, R, QN = ca.diag(ca.DM(spec.Q)), ca.diag(ca.DM(spec.R)), ca.diag(ca.DM(spec.Q_terminal))
@@ -103,17 +120,19 @@ class MultipleShootingOCP:
                 + ca.bilin(QN, E[:, N], E[:, N]))
         if self.linearized and spec.proximal_weight > 0:
             cost += spec.proximal_weight * (ca.sumsqr(X[:, :N] - X_bar) + ca.sumsqr(U - U_bar))
+        if self.soft:
+            cost += spec.soft_bound_weight * ca.sum1(ca.vec(S))
 
         # Solve with IPOPT.
-        w = ca.vertcat(ca.vec(X), ca.vec(U))
+        w = ca.vertcat(ca.vec(X), ca.vec(U), *([ca.vec(S)] if self.soft else []))
+        # Per-node blocks of w and g (rows, nodes), in order, for shifting a plan by one node.
+        self._w_blocks = [(nx, N + 1), (nu, N)] + ([(nx, N)] if self.soft else [])
+        self._g_blocks = [(nx, N + 1)] + ([(nx, N), (nx, N)] if self.soft else [])
         nlp = {"x": w, "p": ca.vertcat(*[ca.vec(p) for p in params]), "f": cost, "g": g}
         ipopt = {"print_level": 0, "sb": "yes", **spec.ipopt}
         if self.linearized:
             ipopt = {"hessian_constant": "yes", "jac_c_constant": "yes", "jac_d_constant": "yes", **ipopt}
         self.solver = ca.nlpsol("ocp", "ipopt", nlp, {"ipopt": ipopt, "print_time": False, "record_time": True, "error_on_fail": False})
-        self.ng = g.shape[0]
-        self.nw = w.shape[0]
-        self._cost = ca.Function("cost", [w, nlp["p"]], [cost])
 
     # ---------------------------------------------------------------------------------------------
     def initial_plan(self, x_init: np.ndarray) -> Plan:
@@ -135,35 +154,45 @@ class MultipleShootingOCP:
             p += [X_bar.ravel(order="F"), U_bar.ravel(order="F"), F_bar.ravel(order="F"),
                   np.concatenate(list(A), axis=1).ravel(order="F"), np.concatenate(list(B), axis=1).ravel(order="F")]
         p = np.concatenate(p)
-        args = {"x0": np.concatenate([guess.X.ravel(order="F"), guess.U.ravel(order="F")]), "p": p,
-                "lbx": self.lbx, "ubx": self.ubx, "lbg": 0.0, "ubg": 0.0}
+        parts = [guess.X.ravel(order="F"), guess.U.ravel(order="F")]
+        if self.soft:
+            parts.append(np.zeros(nx * N) if guess.S is None else guess.S.ravel(order="F"))
+        args = {"x0": np.concatenate(parts), "p": p,
+                "lbx": self.lbx, "ubx": self.ubx, "lbg": self.lbg, "ubg": self.ubg}
         if guess.lam_g is not None:
             args["lam_g0"], args["lam_x0"] = guess.lam_g, guess.lam_x
         sol = self.solver(**args)
         stats = self.solver.stats()
         w = np.array(sol["x"]).ravel()
-        X = w[: nx * (N + 1)].reshape((nx, N + 1), order="F")
-        U = w[nx * (N + 1):].reshape((nu, N), order="F")
-        g = np.array(sol["g"]).ravel()
-        plan = Plan(X, U, np.array(sol["lam_g"]).ravel(), np.array(sol["lam_x"]).ravel())
+        X, U, *S = self._split(w, self._w_blocks)
+        g = np.array(sol["g"]).ravel()[: nx * (N + 1)]          # the continuity constraints
+        plan = Plan(X, U, np.array(sol["lam_g"]).ravel(), np.array(sol["lam_x"]).ravel(), S[0] if S else None)
         return SolveResult(plan=plan, status=str(stats.get("return_status", "unknown")),
                            success=bool(stats.get("success", False)), iterations=int(stats.get("iter_count", -1)),
                            solver_time=float(stats.get("t_wall_total", np.nan)),
                            cost=float(sol["f"]), max_violation=float(np.max(np.abs(g))) if g.size else 0.0)
 
+    @staticmethod
+    def _split(v: np.ndarray, blocks: list) -> list[np.ndarray]:
+        out, i = [], 0
+        for rows, cols in blocks:
+            out.append(v[i:i + rows * cols].reshape((rows, cols), order="F"))
+            i += rows * cols
+        return out
+
+    def _shift_vector(self, v: np.ndarray, blocks: list) -> np.ndarray:
+        """Every per-node block moved one node earlier, its last node repeated."""
+        return np.concatenate([np.hstack([b[:, 1:], b[:, -1:]]).ravel(order="F") for b in self._split(v, blocks)])
+
     def shift(self, plan: Plan) -> Plan:
         """The plan one interval later: drop the first node, repeat the last (primal and dual)."""
-        nx, nu, N = self.spec.nx, self.spec.nu, self.spec.horizon
+        nx = self.spec.nx
         X = np.hstack([plan.X[:, 1:], plan.X[:, -1:]])
         U = np.hstack([plan.U[:, 1:], plan.U[:, -1:]])
+        S = None if plan.S is None else np.hstack([plan.S[:, 1:], plan.S[:, -1:]])
         lam_g = lam_x = None
         if plan.lam_g is not None:
-            G = plan.lam_g.reshape((nx, N + 1), order="F")   # column 0: x_init, column k+1: gap k
-            lam_g = np.hstack([G[:, 1:2], G[:, 2:], G[:, -1:]]).ravel(order="F")
-            LX = plan.lam_x[: nx * (N + 1)].reshape((nx, N + 1), order="F")
-            LU = plan.lam_x[nx * (N + 1):].reshape((nu, N), order="F")
-            LX = np.hstack([LX[:, 1:], LX[:, -1:]])
-            LX[:, 0] = 0.0                                  # node 0 has no state bounds
-            lam_x = np.concatenate([LX.ravel(order="F"),
-                                    np.hstack([LU[:, 1:], LU[:, -1:]]).ravel(order="F")])
-        return Plan(X, U, lam_g, lam_x)
+            lam_g = self._shift_vector(plan.lam_g, self._g_blocks)
+            lam_x = self._shift_vector(plan.lam_x, self._w_blocks)
+            lam_x[:nx] = 0.0                                   # node 0 has no state bounds
+        return Plan(X, U, lam_g, lam_x, S)

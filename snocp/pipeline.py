@@ -39,8 +39,9 @@ def _log(msg: str, progress: bool) -> None:
 
 
 def hashes(problem: Problem) -> dict[str, str]:
+    train = {k: v for k, v in vars(problem.train).items() if k != "threads"}   # threads do not change the result
     return {"data": problem.section_hash("env", "data", extra=FORMAT_VERSION),
-            "model": problem.section_hash("env", "data", "model", "train", extra=FORMAT_VERSION)}
+            "model": problem.section_hash("env", "data", "model", extra=FORMAT_VERSION + repr(sorted(train.items())))}
 
 
 def _checkpoint_ok(ckpt: dict, problem: Problem, model_hash: str) -> bool:

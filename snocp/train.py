@@ -40,6 +40,7 @@ def split(dataset: Dataset, val_fraction: float, seed: int) -> tuple[np.ndarray,
 def fit(dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, progress: bool = True) -> dict:
     """Train a StructuredDynamics on ``dataset``; return a checkpoint dict."""
     torch.manual_seed(train_cfg.seed)
+    torch.set_num_threads(train_cfg.threads)   # small MLPs: one thread is fastest and never oversubscribes
     nx, nu = dataset.x.shape[1], dataset.u.shape[1]
     model = StructuredDynamics(nx, nu, model_cfg.hidden, model_cfg.activation, model_cfg.state_offset).double()
     tr, va = split(dataset, train_cfg.val_fraction, train_cfg.seed)

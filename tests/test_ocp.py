@@ -95,3 +95,26 @@ def test_shift_moves_plan_and_duals_by_one_node():
     assert np.array_equal(s.U[:, :-1], plan.U[:, 1:])
     G, Gs = plan.lam_g.reshape(2, -1, order="F"), s.lam_g.reshape(2, -1, order="F")
     assert np.array_equal(Gs[:, 1:-1], G[:, 2:])
+
+
+@pytest.mark.parametrize("controller", ["nlp", "ltv"])
+def test_soft_state_bounds_keep_a_violated_start_feasible(controller):
+    """From a start beyond the state box, hard bounds are infeasible; soft bounds solve and recover."""
+    from dataclasses import replace
+
+    f, AB = linear_functions()
+    hard = replace(spec(horizon=10, u_bound=1.0), x_lower=(-0.5, -0.2), x_upper=(0.5, 0.2))
+    soft = replace(hard, soft_bound_weight=100.0)
+    x0 = np.array([0.0, 0.6])                              # velocity beyond its bound 0.2
+    ocp_hard, ocp_soft = MultipleShootingOCP(hard, f), MultipleShootingOCP(soft, f)
+    assert not ocp_hard.solve(x0, np.zeros(2), ocp_hard.initial_plan(x0)).success
+    res = ocp_soft.solve(x0, np.zeros(2), ocp_soft.initial_plan(x0))
+    assert res.success and res.max_violation < 1e-8
+    assert np.max(res.plan.X[1, 1:]) > 0.2                 # the bound is exceeded at first ...
+    assert np.all(np.abs(res.plan.X[1, -3:]) <= 0.2 + 1e-6)  # ... and restored
+    sp = soft
+    mpc = NLPController(sp, f) if controller == "nlp" else LTVController(sp, AB, sqp_iterations=1)
+    mpc.reset(np.zeros(2))
+    u = mpc(x0)
+    assert mpc.records[-1].status == "Solve_Succeeded" and np.all(np.isfinite(u))
+    assert mpc.ocp.shift(mpc.memory.plan).S.shape == (2, 10)
