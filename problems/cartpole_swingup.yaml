@@ -57,9 +57,14 @@ ocp:
 
 structured:
   method: ltv
-  sqp_iterations: 2
+  sqp_iterations: 4         # re-linearisations per MPC step
+  first_iterations: 30      # the first step starts from a hanging, zero-control guess
+  line_search: true
   proximal_weight: 0.0
   step_tolerance: 1.0e-4
+  ipopt:                    # the LTV QPs solve more reliably from IPOPT's own starting point
+    max_iter: 300
+    tol: 1.0e-6
 
 task:
   goal_state: [0.0, 0.0, 3.14159265, 0.0]

@@ -1,6 +1,7 @@
 """``load_controller``: a problem file in, a ready receding-horizon controller out."""
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -21,13 +22,33 @@ def ocp_spec(problem: Problem) -> OCPSpec:
                    soft_bound_weight=o.soft_bound_weight)
 
 
-def make_mpc(problem: Problem, export_dir: Path, mode: str) -> MPCController:
-    """The MPC of ``mode`` on the exported dynamics in ``export_dir``."""
+def make_mpc(problem: Problem, export_dir: Path, mode: str, checkpoint: dict | None = None) -> MPCController:
+    """The controller of ``mode``: MPC on the exported dynamics in ``export_dir`` (``oracle``: on
+    the plant's true equations; ``mppi``: sampling on the torch model of ``checkpoint``)."""
     spec = ocp_spec(problem)
+    if mode == "oracle":
+        from snocp.oracle import has_oracle, true_dynamics
+
+        if not has_oracle(problem.env.id):
+            raise ValueError(f"mode oracle: no closed-form dynamics for {problem.env.id}")
+        return NLPController(spec, true_dynamics(problem.env.id))
+    if mode == "mppi":
+        from snocp.mppi import MPPIController
+        from snocp.train import build_model
+
+        if checkpoint is None:
+            raise ValueError("mode mppi needs the trained checkpoint")
+        mp = problem.mppi
+        sigma = mp.noise_sigma or tuple(0.25 * (h - l) for l, h in zip(problem.ocp.u_lower, problem.ocp.u_upper))
+        return MPPIController(spec, build_model(checkpoint), mp.num_samples, mp.lambda_, sigma,
+                              mp.horizon or problem.ocp.horizon, mp.seed)
     if mode == "structured" and problem.structured.method == "ltv":
         AB = export.load_function(export_dir / export.MODE_FILES["AB"])
-        return LTVController(spec, AB, problem.structured.sqp_iterations, problem.structured.step_tolerance,
-                             problem.model.state_offset)
+        if problem.structured.ipopt is not None:
+            spec = replace(spec, ipopt=dict(problem.structured.ipopt))
+        st = problem.structured
+        return LTVController(spec, AB, st.sqp_iterations, st.step_tolerance, problem.model.state_offset,
+                             st.first_iterations, st.line_search)
     fname = export.MODE_FILES["structured" if mode == "structured_nlp" else mode]
     return NLPController(spec, export.load_function(export_dir / fname))
 
@@ -76,4 +97,4 @@ def load_controller(problem_path: str | Path, mode: str = "structured", results_
         raise ValueError(f"mode: expected one of {', '.join(MODES)}, got {mode!r}")
     problem = load_problem(problem_path)
     artifacts = build(problem, results_dir, force=force, progress=progress)
-    return Controller(problem, make_mpc(problem, artifacts.export_dir, mode), mode, artifacts)
+    return Controller(problem, make_mpc(problem, artifacts.export_dir, mode, artifacts.checkpoint), mode, artifacts)

@@ -40,6 +40,22 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--episodes", type=int, help="override evaluation.episodes")
     s.add_argument("--modes", type=_modes, help=f"override evaluation.modes (from {', '.join(MODES)})")
     s.add_argument("--quiet", action="store_true", help="no progress output")
+
+    c = sub.add_parser("compare", help="structured, autodiff, fd, oracle and mppi on the same episodes")
+    c.add_argument("problem")
+    c.add_argument("--episodes", type=int, help="override evaluation.episodes")
+    c.add_argument("--workers", type=int, default=2, help="parallel episode processes (default 2; 1 = in-process)")
+    c.add_argument("--modes", type=_modes, help="subset of structured,autodiff,fd,oracle,mppi")
+    c.add_argument("--results-dir", default="results")
+    c.add_argument("--force", action="store_true")
+    c.add_argument("--ray", metavar="ADDRESS", help="run episodes on a Ray cluster (not available in this version)")
+    c.add_argument("--quiet", action="store_true")
+
+    a = sub.add_parser("analyze", help="learned A, B against the plant's true Jacobians")
+    a.add_argument("problem")
+    a.add_argument("--samples", type=int, default=200)
+    a.add_argument("--results-dir", default="results")
+    a.add_argument("--quiet", action="store_true")
     return p
 
 
@@ -65,6 +81,22 @@ def main(argv: list[str] | None = None) -> int:
                       modes=args.modes, progress=not args.quiet)
             print(table(m))
             print(f"results: {m['results_dir']}")
+        elif args.command == "compare":
+            problem = load_problem(args.problem)
+            if args.ray:
+                raise ConfigError("--ray: Ray execution is not implemented yet; use --workers")
+            if args.workers < 1 or (args.episodes is not None and args.episodes < 1):
+                raise ConfigError("--workers/--episodes: expected positive integers")
+            from snocp.compare import compare, markdown
+
+            rows = compare(problem, args.results_dir, args.episodes, args.workers, args.modes, not args.quiet)
+            print(markdown(rows), end="")
+            print(f"results: {args.results_dir}/{problem.name}/compare.csv")
+        elif args.command == "analyze":
+            problem = load_problem(args.problem)
+            from snocp.analyze import analyze, table as jtable
+
+            print(jtable(analyze(problem, args.results_dir, args.samples, 0, not args.quiet)))
         return 0
     except ConfigError as exc:
         print(str(exc), file=sys.stderr)

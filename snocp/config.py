@@ -19,7 +19,7 @@ from typing import Any, Callable
 
 import yaml
 
-MODES = ("structured", "autodiff", "fd", "structured_nlp")
+MODES = ("structured", "autodiff", "fd", "structured_nlp", "oracle", "mppi")
 ACTIVATIONS = ("tanh", "relu", "softplus", "sigmoid")
 SUCCESS_KINDS = ("final_state", "hold", "terminated")
 STRUCTURED_METHODS = ("ltv", "nlp")
@@ -83,6 +83,18 @@ class StructuredConfig:
     sqp_iterations: int = 2
     proximal_weight: float = 0.0
     step_tolerance: float = 1e-4
+    first_iterations: int | None = None
+    line_search: bool = True
+    ipopt: dict | None = None        # IPOPT options for the LTV QPs (default: ocp.ipopt)
+
+
+@dataclass(frozen=True)
+class MPPIConfig:
+    num_samples: int = 500
+    lambda_: float = 1.0
+    noise_sigma: tuple | None = None    # per control; None = a quarter of the control range
+    horizon: int | None = None          # None = ocp.horizon
+    seed: int = 0
 
 
 @dataclass(frozen=True)
@@ -125,6 +137,7 @@ class Problem:
     structured: StructuredConfig
     task: TaskConfig
     evaluation: EvaluationConfig
+    mppi: MPPIConfig = field(default_factory=MPPIConfig)
 
     @property
     def nx(self) -> int:
@@ -280,6 +293,23 @@ def _show(v: Any) -> str:
     return text if len(text) <= 40 else text[:37] + "..."
 
 
+def _ipopt_options(r: _Reader, key: str) -> dict | None:
+    """A mapping of IPOPT options: strings or finite numbers (numeric strings become numbers)."""
+    if not r.has(key):
+        return None
+    ipopt = r.get(key)
+    if not isinstance(ipopt, dict):
+        raise r.error(key, f"expected a mapping of IPOPT options, got {_show(ipopt)}")
+    out = {}
+    for k, v in ipopt.items():
+        if not isinstance(v, (str, int, float)) or isinstance(v, bool):
+            raise r.error(f"{key}.{k}", f"expected a string or number, got {_show(v)}")
+        if isinstance(v, float) and not math.isfinite(v):
+            raise r.error(f"{key}.{k}", f"expected a finite number, got {v}")
+        out[str(k)] = _number(v) if isinstance(v, str) and _number(v) is not None else v
+    return out
+
+
 def _check_bounds(r: _Reader, lo_key: str, hi_key: str, lo: tuple, hi: tuple) -> None:
     for i, (a, b) in enumerate(zip(lo, hi)):
         if a > b:
@@ -323,7 +353,7 @@ def load_problem(path: str | os.PathLike, known_envs: Callable[[], tuple[str, ..
     """Load and validate a problem file."""
     shown, doc = read_yaml(path)
     top = _Reader(shown, "", doc, ("name", "env", "data", "model", "train", "ocp", "structured",
-                                   "task", "evaluation"))
+                                   "task", "evaluation", "mppi"))
     name = top.str("name", Path(path).stem)
 
     e = top.section("env", ("id", "dt", "kwargs"))
@@ -352,20 +382,10 @@ def load_problem(path: str | os.PathLike, known_envs: Callable[[], tuple[str, ..
     x_lower = o.vector("x_lower", nx, allow_inf=True, null_entry=-math.inf)
     x_upper = o.vector("x_upper", nx, allow_inf=True, null_entry=math.inf)
     _check_bounds(o, "x_lower", "x_upper", x_lower, x_upper)
-    ipopt = o.get("ipopt", {}) or {}
-    if not isinstance(ipopt, dict):
-        raise o.error("ipopt", f"expected a mapping of IPOPT options, got {_show(ipopt)}")
-    for k, v in ipopt.items():
-        if not isinstance(v, (str, int, float)) or isinstance(v, bool):
-            raise o.error(f"ipopt.{k}", f"expected a string or number, got {_show(v)}")
-        if isinstance(v, float) and not math.isfinite(v):
-            raise o.error(f"ipopt.{k}", f"expected a finite number, got {v}")
     ocp = OCPConfig(horizon=o.int("horizon", minimum=1), Q=o.vector("Q", nx, minimum=0.0),
                     R=o.vector("R", nu, minimum=0.0), Q_terminal=o.vector("Q_terminal", nx, minimum=0.0),
                     x_lower=x_lower, x_upper=x_upper, u_lower=u_lower, u_upper=u_upper,
-                    ipopt={str(k): (_number(v) if isinstance(v, str) and _number(v) is not None
-                                    and k not in ("linear_solver", "hessian_approximation") else v)
-                           for k, v in ipopt.items()},
+                    ipopt=_ipopt_options(o, "ipopt") or {},
                     soft_bound_weight=o.float("soft_bound_weight", 0.0, minimum=0.0))
 
     d = top.section("data", ("trajectories", "max_steps", "seed", "start_low", "start_high"), required=False)
@@ -392,11 +412,17 @@ def load_problem(path: str | os.PathLike, known_envs: Callable[[], tuple[str, ..
                         val_fraction=tr.float("val_fraction", 0.5, positive=True, maximum=0.95),
                         seed=tr.int("seed", 0, minimum=0), threads=tr.int("threads", 1, minimum=1))
 
-    s = top.section("structured", ("method", "sqp_iterations", "proximal_weight", "step_tolerance"), required=False)
+    s = top.section("structured", ("method", "sqp_iterations", "proximal_weight", "step_tolerance",
+                                   "first_iterations", "line_search", "ipopt"), required=False)
+    line_search = s.get("line_search", True)
+    if not isinstance(line_search, bool):
+        raise s.error("line_search", f"expected true or false, got {_show(line_search)}")
     structured = StructuredConfig(method=s.str("method", "ltv", choices=STRUCTURED_METHODS),
                                   sqp_iterations=s.int("sqp_iterations", 2, minimum=1),
                                   proximal_weight=s.float("proximal_weight", 0.0, minimum=0.0),
-                                  step_tolerance=s.float("step_tolerance", 1e-4, positive=True))
+                                  step_tolerance=s.float("step_tolerance", 1e-4, positive=True),
+                                  first_iterations=s.int("first_iterations", None, minimum=1) if s.has("first_iterations") else None,
+                                  line_search=line_search, ipopt=_ipopt_options(s, "ipopt"))
 
     ev = top.section("evaluation", ("episodes", "steps", "seed", "modes", "success", "start_low", "start_high",
                                     "goal_low", "goal_high", "max_failed_solves"))
@@ -438,5 +464,12 @@ def load_problem(path: str | os.PathLike, known_envs: Callable[[], tuple[str, ..
         raise sc.error("hold_time", f"expected at most the episode length evaluation.steps * env.dt = "
                                     f"{evaluation.steps * env.dt:g} s, got {success.hold_time:g}")
 
+    mp = top.section("mppi", ("num_samples", "lambda", "noise_sigma", "horizon", "seed"), required=False)
+    mppi = MPPIConfig(num_samples=mp.int("num_samples", 500, minimum=1),
+                      lambda_=mp.float("lambda", 1.0, positive=True),
+                      noise_sigma=mp.vector("noise_sigma", nu, None, minimum=0.0, allow_null=True),
+                      horizon=mp.int("horizon", None, minimum=1) if mp.has("horizon") else None,
+                      seed=mp.int("seed", 0, minimum=0))
+
     return Problem(name=name, path=shown, env=env, data=data, model=model, train=train, ocp=ocp,
-                   structured=structured, task=task, evaluation=evaluation)
+                   structured=structured, task=task, evaluation=evaluation, mppi=mppi)

@@ -115,15 +115,29 @@ class NLPController(MPCController):
 
 
 class LTVController(MPCController):
-    """SQP with the learned A, B as constraint Jacobians (see the module docstring)."""
+    """SQP with the learned A, B as constraint Jacobians (see the module docstring).
+
+    Each QP step d is globalised by a backtracking line search on the exact-penalty merit
+    cost(w) + nu * ||continuity gaps of the learned nonlinear model||_1, which needs forward
+    evaluations of the network only. ``first_iterations`` SQP iterations are spent on the first
+    step of an episode (when there is no previous plan to shift), ``sqp_iterations`` afterwards.
+    """
 
     def __init__(self, spec: OCPSpec, AB: ca.Function, sqp_iterations: int = 2, step_tolerance: float = 1e-4,
-                 x_offset: np.ndarray | None = None):
+                 x_offset: np.ndarray | None = None, first_iterations: int | None = None,
+                 line_search: bool = True):
         super().__init__(spec)
         self.x_offset = np.zeros((spec.nx, 1)) if x_offset is None else np.asarray(x_offset, float).reshape(-1, 1)
         self.ocp = MultipleShootingOCP(spec, None)
         self.AB_map = AB.map(spec.horizon)
         self.sqp_iterations, self.step_tolerance = sqp_iterations, step_tolerance
+        self.first_iterations = first_iterations or sqp_iterations
+        self.line_search = line_search
+        self.nu_penalty = 1.0
+
+    def reset(self, goal: np.ndarray) -> None:
+        super().reset(goal)
+        self.nu_penalty = 1.0
 
     def linearize(self, plan: Plan) -> tuple:
         """f_bar, A, B along the plan's first N nodes, from one mapped network call."""
@@ -135,9 +149,17 @@ class LTVController(MPCController):
         F_bar = np.einsum("kij,jk->ik", A, X_bar - self.x_offset) + np.einsum("kij,jk->ik", B, U_bar)
         return X_bar, U_bar, F_bar, A, B
 
+    def merit(self, plan: Plan, x: np.ndarray, F: np.ndarray | None = None) -> float:
+        """cost + nu * L1 norm of the continuity gaps under the learned nonlinear dynamics."""
+        if F is None:
+            F = self.linearize(plan)[2]
+        gaps = plan.X[:, 1:] - plan.X[:, :-1] - self.spec.dt * F
+        return self.ocp.cost(plan, self.goal) + self.nu_penalty * (np.abs(gaps).sum() + np.abs(plan.X[:, 0] - x).sum())
+
     def _plan(self, x, guess):
         plan, total_time, total_iters, status, solves = guess, 0.0, 0, "no_solve", 0
-        for _ in range(self.sqp_iterations):
+        iterations = self.first_iterations if self.memory.plan is None else self.sqp_iterations
+        for _ in range(iterations):
             lin = self.linearize(plan)
             if not all(np.all(np.isfinite(a)) for a in lin):
                 return plan, "NonFinite_Linearization", total_time, total_iters, solves, False
@@ -148,8 +170,29 @@ class LTVController(MPCController):
             status = res.status
             if not _usable(res):
                 return plan, status, total_time, total_iters, solves, solves > 1
-            step = max(np.max(np.abs(res.plan.X - plan.X)), np.max(np.abs(res.plan.U - plan.U)))
-            plan = res.plan
+            new = res.plan
+            if self.line_search:
+                new = self._line_search(plan, res.plan, x, lin[2])
+            step = max(np.max(np.abs(new.X - plan.X)), np.max(np.abs(new.U - plan.U)))
+            plan = new
             if step < self.step_tolerance:
                 break
         return plan, status, total_time, total_iters, solves, True
+
+    def _line_search(self, plan: Plan, target: Plan, x: np.ndarray, F: np.ndarray) -> Plan:
+        """Backtrack from the full QP step until the merit decreases (at most 5 halvings)."""
+        nx, N = self.spec.nx, self.spec.horizon
+        lam = target.lam_g[nx: nx * (N + 1)] if target.lam_g is not None else np.zeros(1)
+        self.nu_penalty = max(self.nu_penalty, 1.1 * float(np.max(np.abs(lam))))
+        plan = Plan(plan.X.copy(), plan.U.copy(), plan.lam_g, plan.lam_x,
+                    None if target.S is None else (plan.S if plan.S is not None else np.zeros_like(target.S)))
+        plan.X[:, 0] = x
+        m0 = self.merit(plan, x, F)
+        t = 1.0
+        for _ in range(6):
+            cand = Plan(plan.X + t * (target.X - plan.X), plan.U + t * (target.U - plan.U), target.lam_g, target.lam_x,
+                        None if target.S is None else plan.S + t * (target.S - plan.S))
+            if self.merit(cand, x) < m0:
+                return cand
+            t *= 0.5
+        return cand

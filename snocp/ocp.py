@@ -172,6 +172,16 @@ class MultipleShootingOCP:
                            solver_time=float(stats.get("t_wall_total", np.nan)),
                            cost=float(sol["f"]), max_violation=float(np.max(np.abs(g))) if g.size else 0.0)
 
+    def cost(self, plan: Plan, x_goal: np.ndarray) -> float:
+        """The objective of ``plan`` (without the LTV proximal term), evaluated in numpy."""
+        sp = self.spec
+        E = plan.X - np.asarray(x_goal, float).reshape(-1, 1)
+        c = float(np.sum(E[:, :-1] ** 2 * np.array(sp.Q)[:, None]) + np.sum(plan.U ** 2 * np.array(sp.R)[:, None])
+                  + np.sum(E[:, -1] ** 2 * np.array(sp.Q_terminal)))
+        if self.soft and plan.S is not None:
+            c += sp.soft_bound_weight * float(np.sum(plan.S))
+        return c
+
     @staticmethod
     def _split(v: np.ndarray, blocks: list) -> list[np.ndarray]:
         out, i = [], 0

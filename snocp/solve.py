@@ -23,7 +23,7 @@ def solve(problem: Problem, results_dir: str | Path = "results", force: bool = F
     out_dir.mkdir(parents=True, exist_ok=True)
     for key, fname in export.MODE_FILES.items():   # the exported functions, beside the results
         (out_dir / fname).write_bytes((artifacts.export_dir / fname).read_bytes())
-    controllers = {m: Controller(problem, make_mpc(problem, artifacts.export_dir, m), m, artifacts)
+    controllers = {m: Controller(problem, make_mpc(problem, artifacts.export_dir, m, artifacts.checkpoint), m, artifacts)
                    for m in problem.evaluation.modes}
     if goal is not None:
         controllers[next(iter(controllers))].reset(goal)       # validates the goal before any episode

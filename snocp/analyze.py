@@ -1,0 +1,614 @@
+"""Do the learned A, B approximate the plant's Jacobians df/dx, df/du?
+
+The structured model is xdot = A(x, u) (x - x_o) + B(x, u) u, and the structured MPC uses A and
+B as the constraint Jacobians. Nothing in training asks A to be df/dx: the loss only sees the
+product A (x - x_o) + B u. This module measures how far apart they are, at three sets of states:
+
+- ``random``: states uniform in the OCP's state box (where a bound is infinite, the dataset's
+  1st-99th percentile) and controls uniform in its control box;
+- ``data``: samples of the training set (the distribution the model was fitted on);
+- ``closed_loop``: the states and controls the ``structured`` controller visited, read from
+  ``<results>/<problem>/steps.csv`` as written by ``snocp solve`` (skipped if absent); and, for
+  contrast, ``closed_loop_autodiff``: those the ``autodiff`` controller visited, if present.
+
+For each set it compares, per block (A-block = df/dx, B-block = df/du), these derivatives with
+the plant's true Jacobian (:func:`true_jacobians`):
+
+- ``structured``: A and B from ``AB.casadi`` (what the structured MPC uses);
+- ``autodiff``: CasADi's exact Jacobian of the same network (``dynamics_autodiff.casadi``);
+- ``plant_step`` (a reference, not a model): the Jacobian of the plant's own one-step
+  difference quotient (x_next - x) / dt, by central finite differences of one env step. The
+  model is trained on that quotient, so even a perfect fit differs from the continuous-time
+  Jacobian by this much (an O(dt) discretisation floor);
+- ``structured_vs_secant``: A and B against the plant's *secant* through (x_o, 0) rather than
+  its tangent, A_sec = int_0^1 df/dx(x_o + s (x - x_o), s u) ds (B_sec likewise with df/du),
+  which satisfies A_sec (x - x_o) + B_sec u = f(x, u) - f(x_o, 0) exactly. A fitted A can only
+  be the tangent at x_o; away from it, fitting f pulls it towards a secant (for gravity,
+  sin(t) = (sin(t) / t) t). The secant is one of many valid splits, so this is a hint, not a
+  target.
+
+Per block: the relative Frobenius error ||J - J_true||_F / ||J_true||_F and the cosine similarity
+<vec J, vec J_true> / (||J|| ||J_true||), as median, p10 and p90 over the states. The distance of
+each state from x_o (normalised per state entry by the dataset's standard deviation) is
+related to the A-block error by binned medians and a Spearman rank correlation.
+
+``analyze`` writes ``<results>/<problem>/jacobians.json`` and ``jacobians.png``; ``table``
+formats the result for printing.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+import sys
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from snocp import data as data_mod
+from snocp import export
+from snocp.artifacts import atomic_path, write_json
+from snocp.config import Problem
+
+ARM = "snocp/TwoLinkArm-v0"
+CARTPOLE = "snocp/CartPoleSwingUp-v0"
+MOUNTAIN_CAR = "MountainCarContinuous-v0"
+
+SETS = ("random", "data", "closed_loop")      # and closed_loop_autodiff when steps.csv has autodiff rows
+SOURCES = ("structured", "autodiff")
+REFERENCES = ("plant_step", "autodiff_vs_plant_step", "structured_vs_secant")
+BLOCKS = ("A", "B")
+FD_STEP = 1e-6          # central finite-difference step of the arm's truth and of the plant step
+SECANT_NODES = 8        # Gauss-Legendre nodes of the secant integral
+
+TRUTH = {
+    ARM: "central finite differences (h = 1e-6) of the continuous-time f(x, u) = (q1d, qdd1, q2d, qdd2), "
+         "qdd = M(q)^-1 (tau - b(q, qd)) from PyBullet's calculateMassMatrix / calculateInverseDynamics",
+    CARTPOLE: "analytic (snocp.envs.cartpole_swingup.jacobians of the continuous-time vector field)",
+    MOUNTAIN_CAR: "analytic, of the Euler-consistent xdot = (v + 0.0015 u - 0.0025 cos 3x, 0.0015 u - 0.0025 cos 3x) "
+                  "(dt = 1; the env's clipping ignored)",
+}
+
+
+def _log(msg: str, progress: bool) -> None:
+    if progress:
+        print(f"analyze: {msg}", file=sys.stderr, flush=True)
+
+
+def _batch(problem: Problem, x, u) -> tuple[np.ndarray, np.ndarray, bool]:
+    x = np.asarray(x, dtype=np.float64)
+    u = np.asarray(u, dtype=np.float64)
+    single = x.ndim == 1
+    x = x.reshape(-1, problem.nx)
+    u = u.reshape(-1, problem.nu)
+    if len(x) != len(u):
+        raise ValueError(f"x has {len(x)} states but u has {len(u)} controls")
+    return x, u, single
+
+
+# ----------------------------------------------------------------------------- the plant
+class _Arm:
+    """The arm's continuous-time vector field from one PyBullet instance."""
+
+    def __init__(self, problem: Problem):
+        from snocp.envs import make_env
+
+        self.env = make_env(problem.env.id, problem.env.dt, problem.env.kwargs)
+        self.arm = self.env.unwrapped
+
+    def f(self, z: np.ndarray) -> np.ndarray:
+        """z = (theta1, theta1_dot, theta2, theta2_dot, tau1, tau2) -> xdot."""
+        q, qd, tau = z[[0, 2]], z[[1, 3]], z[4:6]
+        qdd = np.linalg.solve(self.arm.mass_matrix(q), tau - self.arm.bias_torque(q, qd))
+        return np.array([qd[0], qdd[0], qd[1], qdd[1]])
+
+    def close(self) -> None:
+        self.env.close()
+
+
+def _central_fd(fn, z: np.ndarray, h: float) -> np.ndarray:
+    """d fn / d z at z, (n_out, n_in), by central differences."""
+    cols = []
+    for i in range(len(z)):
+        e = np.zeros_like(z)
+        e[i] = h
+        cols.append((fn(z + e) - fn(z - e)) / (2 * h))
+    return np.stack(cols, axis=1)
+
+
+def _mc_field(x: np.ndarray, u: np.ndarray) -> np.ndarray:
+    from snocp.envs.mountain_car import GRAVITY, POWER
+
+    dv = POWER * u[:, 0] - GRAVITY * np.cos(3 * x[:, 0])
+    return np.stack([x[:, 1] + dv, dv], axis=1)
+
+
+def true_vector_field(problem: Problem, x, u) -> np.ndarray:
+    """The plant's continuous-time (Euler-consistent for the mountain car) f(x, u)."""
+    x, u, single = _batch(problem, x, u)
+    env_id = problem.env.id
+    if env_id == CARTPOLE:
+        from snocp.envs.cartpole_swingup import dynamics
+
+        out = dynamics(x, u)
+    elif env_id == MOUNTAIN_CAR:
+        out = _mc_field(x, u)
+    elif env_id == ARM:
+        arm = _Arm(problem)
+        try:
+            out = np.array([arm.f(np.concatenate([xi, ui])) for xi, ui in zip(x, u)])
+        finally:
+            arm.close()
+    else:
+        raise ValueError(f"no true Jacobians for env {env_id!r}")
+    return out[0] if single else out
+
+
+def true_jacobians(problem: Problem, x, u) -> tuple[np.ndarray, np.ndarray]:
+    """The plant's true df/dx (S, N, N) and df/du (S, N, M) at states x (S, N), controls u (S, M).
+
+    1-D x and u give (N, N) and (N, M). The cart-pole and mountain car are analytic; the arm's
+    truth is central finite differences (h = 1e-6) of f = (q1d, qdd1, q2d, qdd2) with
+    qdd = M(q)^-1 (tau - b(q, qd)) from PyBullet's mass matrix and inverse dynamics (state order
+    theta1, theta1_dot, theta2, theta2_dot).
+    """
+    x, u, single = _batch(problem, x, u)
+    nx, nu = problem.nx, problem.nu
+    env_id = problem.env.id
+    if env_id == CARTPOLE:
+        from snocp.envs.cartpole_swingup import jacobians
+
+        A, B = jacobians(x, u)
+    elif env_id == MOUNTAIN_CAR:
+        s = 0.0075 * np.sin(3 * x[:, 0])            # d/dx of -0.0025 cos(3x)
+        A = np.zeros((len(x), 2, 2))
+        A[:, 0, 0] = s
+        A[:, 0, 1] = 1.0
+        A[:, 1, 0] = s
+        B = np.full((len(x), 2, 1), 0.0015)
+    elif env_id == ARM:
+        arm = _Arm(problem)
+        try:
+            J = np.array([_central_fd(arm.f, np.concatenate([xi, ui]), FD_STEP) for xi, ui in zip(x, u)])
+        finally:
+            arm.close()
+        A, B = J[:, :, :nx], J[:, :, nx:nx + nu]
+    else:
+        raise ValueError(f"no true Jacobians for env {env_id!r}")
+    return (A[0], B[0]) if single else (A, B)
+
+
+def secant_jacobians(problem: Problem, x, u, x_offset) -> tuple[np.ndarray, np.ndarray]:
+    """The plant's secant through (x_o, 0): int_0^1 of df/dx, df/du along the straight line to (x, u)."""
+    x, u, single = _batch(problem, x, u)
+    xo = np.asarray(x_offset, dtype=np.float64).reshape(1, problem.nx)
+    nodes, weights = np.polynomial.legendre.leggauss(SECANT_NODES)
+    s, w = (nodes + 1) / 2, weights / 2
+    S = len(x)
+    xs = np.concatenate([xo + si * (x - xo) for si in s])
+    us = np.concatenate([si * u for si in s])
+    A, B = true_jacobians(problem, xs, us)
+    A = np.tensordot(w, A.reshape(len(s), S, problem.nx, problem.nx), axes=1)
+    B = np.tensordot(w, B.reshape(len(s), S, problem.nx, problem.nu), axes=1)
+    return (A[0], B[0]) if single else (A, B)
+
+
+def plant_step(problem: Problem, x, u, h: float = FD_STEP) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The plant's own one-step difference quotient g(x, u) = (x_next - x) / dt, what the data holds.
+
+    Returns (dg/dx (S, N, N), dg/du (S, N, M), g (S, N)), the Jacobians by central differences
+    of one env step (the mountain car: of ``true_step`` in float64, since the env stores float32).
+    Controls are moved 2h inside the action box so the differences do not straddle its clipping.
+    """
+    x, u, single = _batch(problem, x, u)
+    nx, nu, dt = problem.nx, problem.nu, problem.env.dt
+    if problem.env.id == MOUNTAIN_CAR:
+        from snocp.envs.mountain_car import true_step
+
+        lo, hi = np.array([-1.0]), np.array([1.0])
+
+        def step(z):
+            return (true_step(z[:nx], z[nx:])[0] - z[:nx]) / dt
+        env = None
+    else:
+        from snocp.envs import make_env
+
+        env = make_env(problem.env.id, problem.env.dt, problem.env.kwargs)
+        raw = env.unwrapped
+        lo, hi = raw.action_space.low.astype(np.float64), raw.action_space.high.astype(np.float64)
+
+        def step(z):
+            raw.reset(options={"state": z[:nx]})
+            raw.step(z[nx:])
+            return (data_mod.plant_state(raw, np.zeros(nx)) - z[:nx]) / dt
+    try:
+        Js, gs = [], []
+        for xi, ui in zip(x, u):
+            z = np.concatenate([xi, np.clip(ui, lo + 2 * h, hi - 2 * h)])
+            Js.append(_central_fd(step, z, h))
+            gs.append(step(np.concatenate([xi, ui])))
+    finally:
+        if env is not None:
+            env.close()
+    J, g = np.array(Js), np.array(gs)
+    A, B = J[:, :, :nx], J[:, :, nx:]
+    return (A[0], B[0], g[0]) if single else (A, B, g)
+
+
+# ----------------------------------------------------------------------------- the model
+def model_derivatives(export_dir: str | Path, x: np.ndarray, u: np.ndarray) -> dict:
+    """At each (x_k, u_k): structured (A, B), autodiff (df/dx, df/du) and the prediction f.
+
+    Returns {"structured": (A (S,N,N), B (S,N,M)), "autodiff": (Jx, Ju), "f": (S, N)}.
+    """
+    export_dir = Path(export_dir)
+    x = np.asarray(x, dtype=np.float64)
+    u = np.asarray(u, dtype=np.float64)
+    S, nx = x.shape
+    nu = u.shape[1]
+    AB = export.load_function(export_dir / export.MODE_FILES["AB"])
+    f = export.load_function(export_dir / export.MODE_FILES["autodiff"])
+    xs, us = ca.MX.sym("x", nx), ca.MX.sym("u", nu)
+    y = f(xs, us)
+    jac = ca.Function("model_jacobians", [xs, us], [ca.jacobian(y, xs), ca.jacobian(y, us), y])
+
+    def unstack(M: ca.DM, cols: int) -> np.ndarray:
+        # map() concatenates matrix outputs horizontally: block k is columns k*cols..(k+1)*cols.
+        return np.array(M).reshape(nx, S, cols).transpose(1, 0, 2)
+
+    A, B = AB.map(S)(x.T, u.T)
+    Jx, Ju, F = jac.map(S)(x.T, u.T)
+    return {"structured": (unstack(A, nx), unstack(B, nu)), "autodiff": (unstack(Jx, nx), unstack(Ju, nu)),
+            "f": np.array(F).T.reshape(S, nx)}
+
+
+# ----------------------------------------------------------------------------- metrics
+def rel_error(J: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """||J_k - T_k||_F / ||T_k||_F per sample (nan where T_k = 0)."""
+    den = np.linalg.norm(T, axis=(-2, -1))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(den > 0, np.linalg.norm(J - T, axis=(-2, -1)) / den, np.nan)
+
+
+def cosine(J: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """<vec J_k, vec T_k> / (||J_k|| ||T_k||) per sample (nan where either is 0)."""
+    den = np.linalg.norm(J, axis=(-2, -1)) * np.linalg.norm(T, axis=(-2, -1))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(den > 0, np.sum(J * T, axis=(-2, -1)) / den, np.nan)
+
+
+def _stats(v: np.ndarray) -> dict:
+    v = np.asarray(v, dtype=np.float64)
+    v = v[np.isfinite(v)]
+    if not len(v):
+        return {"median": float("nan"), "p10": float("nan"), "p90": float("nan")}
+    return {"median": float(np.median(v)), "p10": float(np.percentile(v, 10)), "p90": float(np.percentile(v, 90))}
+
+
+def _spearman(a: np.ndarray, b: np.ndarray) -> float:
+    ok = np.isfinite(a) & np.isfinite(b)
+    if ok.sum() < 3:
+        return float("nan")
+    ra = np.argsort(np.argsort(a[ok])).astype(float)
+    rb = np.argsort(np.argsort(b[ok])).astype(float)
+    if ra.std() == 0 or rb.std() == 0:
+        return float("nan")
+    return float(np.corrcoef(ra, rb)[0, 1])
+
+
+def compare(problem: Problem, export_dir: str | Path, x, u, x_offset=None, scale=None) -> dict:
+    """Per-sample derivatives and errors at (x, u): the core of :func:`analyze`.
+
+    Returns arrays: ``J[source][block]`` (the derivatives, sources structured, autodiff,
+    plant_step, truth, secant), ``rel[name][block]`` and ``cos[name][block]`` for the comparisons
+    structured, autodiff, plant_step (each against the truth) and structured_vs_secant,
+    ``f`` (model prediction), ``xdot`` (the plant's one-step quotient), ``distance`` from x_o.
+    """
+    x, u, _ = _batch(problem, x, u)
+    xo = np.zeros(problem.nx) if x_offset is None else np.asarray(x_offset, dtype=np.float64)
+    model = model_derivatives(export_dir, x, u)
+    At, Bt = true_jacobians(problem, x, u)
+    Ap, Bp, xdot = plant_step(problem, x, u)
+    As, Bs = secant_jacobians(problem, x, u, xo)
+    J = {"structured": dict(zip(BLOCKS, model["structured"])), "autodiff": dict(zip(BLOCKS, model["autodiff"])),
+         "plant_step": {"A": Ap, "B": Bp}, "truth": {"A": At, "B": Bt}, "secant": {"A": As, "B": Bs}}
+    pairs = {"structured": ("structured", "truth"), "autodiff": ("autodiff", "truth"),
+             "plant_step": ("plant_step", "truth"), "autodiff_vs_plant_step": ("autodiff", "plant_step"),
+             "structured_vs_secant": ("structured", "secant")}
+    rel = {n: {b: rel_error(J[s][b], J[r][b]) for b in BLOCKS} for n, (s, r) in pairs.items()}
+    abs_ = {n: {b: np.linalg.norm(J[s][b] - J[r][b], axis=(-2, -1)) for b in BLOCKS} for n, (s, r) in pairs.items()}
+    cos = {n: {b: cosine(J[s][b], J[r][b]) for b in BLOCKS} for n, (s, r) in pairs.items()}
+    scale = np.ones(problem.nx) if scale is None else np.where(np.asarray(scale) > 0, scale, 1.0)
+    dist = np.linalg.norm((x - xo) / scale, axis=1)
+    return {"x": x, "u": u, "J": J, "rel": rel, "abs": abs_, "cos": cos, "f": model["f"], "xdot": xdot, "distance": dist}
+
+
+def _summarize(c: dict, bins: int = 4) -> dict:
+    blocks = {b: {n: {"rel_error": _stats(c["rel"][n][b]), "abs_error": _stats(c["abs"][n][b]),
+                      "cosine": _stats(c["cos"][n][b]),
+                      "true_norm": _stats(np.linalg.norm(c["J"]["truth" if n != "autodiff_vs_plant_step" else "plant_step"][b],
+                                                         axis=(-2, -1)))}
+                  for n in (*SOURCES, *REFERENCES)} for b in BLOCKS}
+    err = np.linalg.norm(c["f"] - c["xdot"], axis=1)
+    rms = float(np.sqrt(np.mean(np.sum(c["xdot"] ** 2, axis=1))))
+    rel_pred = err / rms if rms > 0 else np.full(len(err), np.nan)
+    d = c["distance"]
+    edges = np.quantile(d, np.linspace(0, 1, bins + 1))
+    which = np.clip(np.searchsorted(edges, d, side="right") - 1, 0, bins - 1)
+    table = []
+    for k in range(bins):
+        m = which == k
+        row = {"distance_low": float(edges[k]), "distance_high": float(edges[k + 1]), "count": int(m.sum())}
+        for n in ("structured", "autodiff", "structured_vs_secant"):
+            row[n] = float(np.median(c["rel"][n]["A"][m])) if m.any() else float("nan")
+        table.append(row)
+    return {
+        "count": int(len(c["x"])),
+        "blocks": blocks,
+        "prediction": {"rel_error": _stats(rel_pred), "rmse": float(np.sqrt(np.mean(err ** 2))), "rms_xdot": rms,
+                       "truth": "the plant's one-step quotient (x_next - x) / dt, what the data holds",
+                       "rel_error_is": "||f_model - xdot|| / RMS over the set of ||xdot||"},
+        "distance_from_offset": {
+            "bins": table,
+            "spearman_A_rel_error": {n: _spearman(d, c["rel"][n]["A"])
+                                     for n in ("structured", "autodiff", "structured_vs_secant")},
+        },
+    }
+
+
+# ----------------------------------------------------------------------------- state sets
+def _random_set(problem: Problem, dataset, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, list]:
+    lo, hi = np.array(problem.ocp.x_lower, float), np.array(problem.ocp.x_upper, float)
+    notes = []
+    p1, p99 = np.percentile(dataset.x, 1, axis=0), np.percentile(dataset.x, 99, axis=0)
+    for i in range(problem.nx):
+        if not np.isfinite(lo[i]) or not np.isfinite(hi[i]):
+            notes.append(f"state {i}: OCP bound infinite, used the dataset's 1st-99th percentile")
+        lo[i] = lo[i] if np.isfinite(lo[i]) else p1[i]
+        hi[i] = hi[i] if np.isfinite(hi[i]) else p99[i]
+    x = rng.uniform(lo, hi, size=(n, problem.nx))
+    u = rng.uniform(problem.ocp.u_lower, problem.ocp.u_upper, size=(n, problem.nu))
+    return x, u, notes
+
+
+def _closed_loop_set(problem: Problem, results_dir: Path, checkpoint: dict, n: int, rng: np.random.Generator,
+                     mode: str = "structured") -> tuple[np.ndarray | None, np.ndarray | None, list]:
+    path = results_dir / problem.name / "steps.csv"
+    if not path.exists():
+        return None, None, [f"skipped: {path} does not exist (run `snocp solve` first)"]
+    xs_cols = [f"x{i}" for i in range(problem.nx)]
+    us_cols = [f"u{i}" for i in range(problem.nu)]
+    with open(path, newline="") as fh:
+        reader = csv.DictReader(fh)
+        missing = [c for c in ("mode", *xs_cols, *us_cols) if c not in (reader.fieldnames or [])]
+        if missing:
+            return None, None, [f"skipped: {path} lacks columns {missing}"]
+        rows = [r for r in reader if r["mode"] == mode]
+    if not rows:
+        return None, None, [f"skipped: {path} has no rows of mode {mode}"]
+    x = np.array([[float(r[c]) for c in xs_cols] for r in rows])
+    u = np.array([[float(r[c]) for c in us_cols] for r in rows])
+    notes = [f"{len(rows)} {mode}-mode steps in {path}"]
+    if len(x) > n:
+        idx = np.sort(rng.choice(len(x), n, replace=False))
+        x, u = x[idx], u[idx]
+        notes.append(f"subsampled to {n}")
+    metrics_path = path.with_name("metrics.json")
+    try:
+        run_hash = json.loads(metrics_path.read_text())["model"]["hash"]
+    except (OSError, ValueError, KeyError, TypeError):
+        run_hash = None
+    if run_hash != checkpoint.get("hash"):
+        notes.append(f"the run was made with model {run_hash} (per {metrics_path.name}), not the analysed "
+                     f"{checkpoint.get('hash')}: the states are those another model's controller visited")
+    return x, u, notes
+
+
+# ----------------------------------------------------------------------------- analyze
+def analyze(problem: Problem, results_dir: str | Path = "results", samples: int = 200, seed: int = 0,
+            progress: bool = True) -> dict:
+    """Compare the learned A, B (and the network's autodiff Jacobian) with the plant's Jacobians.
+
+    Builds or loads the model with :func:`snocp.pipeline.build`, evaluates the ``random``,
+    ``data`` and (if ``steps.csv`` exists) ``closed_loop`` state sets, writes
+    ``<results_dir>/<problem.name>/jacobians.json`` and ``jacobians.png``, and returns the dict.
+    """
+    from snocp.pipeline import build
+
+    if samples < 1:
+        raise ValueError(f"samples: expected a positive integer, got {samples}")
+    if problem.env.id not in TRUTH:
+        raise ValueError(f"no true Jacobians for env {problem.env.id!r} (known: {', '.join(TRUTH)})")
+    results_dir = Path(results_dir)
+    art = build(problem, results_dir, progress=progress)
+    dataset = data_mod.load(art.data_path)
+    xo = np.array(problem.model.state_offset if problem.model.state_offset is not None else [0.0] * problem.nx)
+    scale = dataset.x.std(axis=0)
+    f_o = true_vector_field(problem, xo, np.zeros(problem.nu))
+    typical = float(np.median(np.linalg.norm(dataset.xdot, axis=1)))
+    secant_ok = bool(np.linalg.norm(f_o) <= 1e-6 * max(typical, 1e-12))
+    rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(len(SETS) + 1)]
+
+    sets: dict[str, tuple] = {}
+    x, u, notes = _random_set(problem, dataset, samples, rngs[0])
+    sets["random"] = (x, u, ["uniform in the OCP's state and control boxes", *notes])
+    idx = np.sort(rngs[1].choice(dataset.samples, min(samples, dataset.samples), replace=False))
+    sets["data"] = (dataset.x[idx], dataset.u[idx], [f"{len(idx)} of the {dataset.samples} training-set samples"])
+    sets["closed_loop"] = _closed_loop_set(problem, results_dir, art.checkpoint, samples, rngs[2])
+    extra = _closed_loop_set(problem, results_dir, art.checkpoint, samples, rngs[3], mode="autodiff")
+    if extra[0] is not None:      # for contrast: the states the autodiff controller visited
+        sets["closed_loop_autodiff"] = extra
+
+    out = {
+        "problem": problem.name,
+        "env": problem.env.id,
+        "model_hash": art.checkpoint.get("hash"),
+        "state_offset": [float(v) for v in xo],
+        "samples": samples,
+        "seed": seed,
+        "truth": TRUTH[problem.env.id],
+        "distance": "||(x - x_o) / sigma||, sigma the dataset's per-entry standard deviation",
+        "distance_scale": [float(v) for v in scale],
+        "secant": {"valid": secant_ok, "f_at_offset": [float(v) for v in f_o],
+                   "note": "A_sec = int_0^1 df/dx(x_o + s (x - x_o), s u) ds; valid as an A (x - x_o) + B u split "
+                           "only if f(x_o, 0) = 0"},
+        "sets": {},
+    }
+    computed = {}
+    for name, (x, u, notes) in sets.items():
+        if x is None:
+            out["sets"][name] = {"skipped": True, "notes": notes}
+            _log(f"{name}: {notes[0]}", progress)
+            continue
+        _log(f"{name}: {len(x)} states", progress)
+        c = compare(problem, art.export_dir, x, u, xo, scale)
+        computed[name] = c
+        out["sets"][name] = {"skipped": False, "notes": notes, **_summarize(c)}
+        if name == "data":
+            replay = np.abs(c["xdot"] - dataset.xdot[idx])
+            out["sets"][name]["replay_max_abs_error"] = float(replay.max())
+            err = np.linalg.norm(c["f"] - dataset.xdot[idx], axis=1)
+            out["sets"][name]["prediction"]["rmse_vs_dataset_xdot"] = float(np.sqrt(np.mean(err ** 2)))
+    out_dir = results_dir / problem.name
+    out["json"] = str(out_dir / "jacobians.json")
+    out["plot"] = str(out_dir / "jacobians.png")
+    write_json(out_dir / "jacobians.json", _finite_json(out))
+    plot(computed, problem, out_dir / "jacobians.png")
+    _log(f"wrote {out['json']} and {out['plot']}", progress)
+    return out
+
+
+def _finite_json(obj):
+    """nan/inf -> None, so the file is strict JSON."""
+    if isinstance(obj, dict):
+        return {k: _finite_json(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite_json(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+# ----------------------------------------------------------------------------- outputs
+COLORS = {"structured": "tab:red", "autodiff": "tab:blue", "plant_step": "tab:gray", "structured_vs_secant": "tab:orange"}
+MARKERS = {"random": "o", "data": "s", "closed_loop": "^", "closed_loop_autodiff": "v"}
+
+
+def plot(computed: dict, problem: Problem, path: str | Path) -> None:
+    """Box plots of the relative error per block x source x set, and A-block error vs distance from x_o."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = (*SOURCES, "plant_step", "structured_vs_secant")
+    fig, axes = plt.subplots(1, 3, figsize=(16, 4.8))
+    for ax, block in zip(axes[:2], BLOCKS):
+        pos, data, colors, ticks = [], [], [], []
+        for i, (set_name, c) in enumerate(computed.items()):
+            base = i * (len(names) + 1)
+            ticks.append((base + (len(names) - 1) / 2, f"{set_name}\n(n={len(c['x'])})"))
+            for j, n in enumerate(names):
+                v = c["rel"][n][block]
+                v = v[np.isfinite(v) & (v > 0)]
+                pos.append(base + j)
+                data.append(v if len(v) else np.array([np.nan]))
+                colors.append(COLORS[n])
+        if data:
+            bp = ax.boxplot(data, positions=pos, widths=0.8, whis=(10, 90), showfliers=False, patch_artist=True)
+            for patch, col in zip(bp["boxes"], colors):
+                patch.set_facecolor(col)
+                patch.set_alpha(0.6)
+            for med in bp["medians"]:
+                med.set_color("black")
+        ax.set_yscale("log")
+        ax.set_xticks([t[0] for t in ticks], [t[1] for t in ticks])
+        ax.set_ylabel("||J - J_true||_F / ||J_true||_F")
+        ax.set_title(f"{block}-block (df/d{'x' if block == 'A' else 'u'}); whiskers p10-p90")
+        ax.grid(alpha=0.3, axis="y")
+    handles = [plt.Rectangle((0, 0), 1, 1, color=COLORS[n], alpha=0.6) for n in names]
+    axes[0].legend(handles, ["structured A, B", "autodiff", "plant step (floor)", "structured vs secant"],
+                   fontsize=8, loc="best")
+    ax = axes[2]
+    for set_name, c in computed.items():
+        for n in ("structured", "autodiff"):
+            ax.scatter(c["distance"], c["rel"][n]["A"], s=10, alpha=0.5, color=COLORS[n], marker=MARKERS[set_name],
+                       label=f"{n}, {set_name}")
+    ax.set_yscale("log")
+    ax.set_xlabel("distance from x_o, ||(x - x_o) / sigma||")
+    ax.set_ylabel("A-block relative error")
+    ax.set_title("A-block error vs distance from x_o")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="best")
+    fig.suptitle(f"{problem.name}: learned A, B and autodiff Jacobian vs the plant's Jacobian")
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=100, format="png")
+    plt.close(fig)
+
+
+def _fmt(v) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "nan"
+    return f"{v:.3g}"
+
+
+def table(result: dict) -> str:
+    """A fixed-width table of the per-set, per-block, per-source figures."""
+    out = [f"jacobians: {result['problem']} ({result['env']}), model {result['model_hash']}, "
+           f"x_o = {[round(v, 4) for v in result['state_offset']]}",
+           f"truth: {result['truth']}"]
+    head = ["set", "n", "block", "source", "relerr med", "p10", "p90", "cos med", "cos p10", "cos p90",
+            "abserr med", "|ref| med"]
+    rows = []
+    for set_name, s in result["sets"].items():
+        if s.get("skipped"):
+            continue
+        for block in BLOCKS:
+            for n in (*SOURCES, *REFERENCES):
+                e = s["blocks"][block][n]
+                r, c = e["rel_error"], e["cosine"]
+                rows.append([set_name, str(s["count"]), block, n, _fmt(r["median"]), _fmt(r["p10"]), _fmt(r["p90"]),
+                             _fmt(c["median"]), _fmt(c["p10"]), _fmt(c["p90"]), _fmt(e["abs_error"]["median"]),
+                             _fmt(e["true_norm"]["median"])])
+    widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h) for i, h in enumerate(head)]
+    left = {0, 2, 3}
+
+    def line(cells):
+        return "  ".join(c.ljust(w) if i in left else c.rjust(w) for i, (c, w) in enumerate(zip(cells, widths)))
+    out += [line(head), line(["-" * w for w in widths]), *[line(r) for r in rows]]
+    out.append("(reference is the true Jacobian, except: autodiff_vs_plant_step against plant_step, the Jacobian of "
+               "the plant's one-step (x_next - x)/dt that the data holds; structured_vs_secant against the secant "
+               "through (x_o, 0). |ref|: Frobenius norm of the reference)")
+    out.append("")
+    out.append("A-block relative error (median) by distance from x_o, quartile bins; Spearman rho(distance, error):")
+    dhead = ["set", "distance", "n", "structured", "autodiff", "vs secant"]
+    drows = []
+    for set_name, s in result["sets"].items():
+        if s.get("skipped"):
+            continue
+        d = s["distance_from_offset"]
+        for b in d["bins"]:
+            drows.append([set_name, f"{b['distance_low']:.2f}-{b['distance_high']:.2f}", str(b["count"]),
+                          _fmt(b["structured"]), _fmt(b["autodiff"]), _fmt(b["structured_vs_secant"])])
+        rho = d["spearman_A_rel_error"]
+        drows.append([set_name, "rho", "", _fmt(rho["structured"]), _fmt(rho["autodiff"]),
+                      _fmt(rho["structured_vs_secant"])])
+    dw = [max(len(h), *(len(r[i]) for r in drows)) if drows else len(h) for i, h in enumerate(dhead)]
+    dline = lambda cells: "  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(cells, dw)))  # noqa: E731
+    out += [dline(dhead), dline(["-" * w for w in dw]), *[dline(r) for r in drows]]
+    out.append("")
+    for set_name, s in result["sets"].items():
+        if s.get("skipped"):
+            out.append(f"{set_name}: {'; '.join(s['notes'])}")
+            continue
+        p = s["prediction"]
+        extra = f", replay max |dxdot| {s['replay_max_abs_error']:.2g}" if "replay_max_abs_error" in s else ""
+        out.append(f"{set_name}: one-step prediction ||f - xdot|| / rms||xdot||: median {_fmt(p['rel_error']['median'])} "
+                   f"(p90 {_fmt(p['rel_error']['p90'])}); rmse {_fmt(p['rmse'])}, rms||xdot|| {_fmt(p['rms_xdot'])}{extra}")
+        for note in s["notes"][1:]:
+            out.append(f"  note: {note}")
+    if not result["secant"]["valid"]:
+        out.append(f"secant reference not a valid split: f(x_o, 0) = {result['secant']['f_at_offset']}")
+    return "\n".join(out)

@@ -1,0 +1,151 @@
+"""``snocp compare``: every controller on the same seeded episodes, in parallel, one table.
+
+Modes: structured, autodiff, fd (the same network, three kinds of derivatives), oracle (the
+same OCP on the plant's true equations) and mppi (sampling on the same learned model).
+Episodes are independent jobs (mode, episode) on a process pool; each is seeded by its own
+start, goal and reset seed, so the numbers do not depend on the worker count (timings do:
+with more workers than cores, episodes share cores; use ``--workers 1`` for clean timings).
+"""
+from __future__ import annotations
+
+import csv
+import io
+import multiprocessing as mp
+import sys
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from snocp import report
+from snocp.api import Controller, make_mpc
+from snocp.artifacts import atomic_path, write_json, write_text
+from snocp.config import Problem
+from snocp.envs import ENV_SPECS
+from snocp.evaluate import Episode, episode_setup, run_episode
+from snocp.oracle import has_oracle
+from snocp.pipeline import Artifacts, build
+
+COMPARE_MODES = ("structured", "autodiff", "fd", "oracle", "mppi")
+_WORKER: dict = {}
+
+
+def _init_worker(problem: Problem, artifacts: Artifacts) -> None:
+    import torch
+
+    torch.set_num_threads(1)
+    _WORKER.update(problem=problem, artifacts=artifacts, controllers={})
+
+
+def _run(job: tuple) -> Episode:
+    mode, index, x0, goal, seed = job
+    problem, art, ctrls = _WORKER["problem"], _WORKER["artifacts"], _WORKER["controllers"]
+    if mode not in ctrls:
+        ctrls[mode] = Controller(problem, make_mpc(problem, art.export_dir, mode, art.checkpoint), mode, art)
+    return run_episode(problem, ctrls[mode], index, x0, goal, seed)
+
+
+def available_modes(problem: Problem, modes: tuple[str, ...] | None = None) -> tuple[str, ...]:
+    modes = modes or COMPARE_MODES
+    return tuple(m for m in modes if m != "oracle" or has_oracle(problem.env.id))
+
+
+def run(problem: Problem, artifacts: Artifacts, modes: tuple[str, ...], episodes: int | None = None,
+        workers: int = 1, progress: bool = True) -> dict[str, list[Episode]]:
+    """All (mode, episode) jobs, on ``workers`` processes (1 = in this process)."""
+    setup = episode_setup(problem, episodes)
+    jobs = [(m, i, x0, g, seed) for i, (x0, g, seed) in enumerate(setup) for m in modes]
+    bar = tqdm(total=len(jobs), desc="compare", unit="ep", disable=not progress, leave=False, file=sys.stderr)
+    out: dict[str, list[Episode]] = {m: [] for m in modes}
+    if workers <= 1:
+        _init_worker(problem, artifacts)
+        results = (_run(j) for j in jobs)
+        pool = None
+    else:
+        pool = mp.get_context("spawn").Pool(workers, _init_worker, (problem, artifacts))
+        results = pool.imap(_run, jobs)
+    try:
+        for ep in results:
+            out[ep.mode].append(ep)
+            bar.update(1)
+            bar.set_postfix(mode=ep.mode, episode=ep.index, ok=int(ep.success))
+    finally:
+        if pool is not None:
+            pool.terminate()
+        bar.close()
+    for eps in out.values():
+        eps.sort(key=lambda e: e.index)
+    return out
+
+
+COLUMNS = ("mode", "success_rate", "final_error_median", "closed_loop_cost_median", "step_time_ms_median",
+           "step_time_ms_p90", "solver_time_ms_median", "ipopt_iterations_median", "failures", "fallback_steps",
+           "mean_env_return")
+
+
+def rows(results: dict[str, list[Episode]]) -> list[dict]:
+    out = []
+    for mode, eps in results.items():
+        m = report.mode_metrics(eps)
+        out.append({"mode": mode, "success_rate": m["success_rate"], "final_error_median": m["final_error"]["median"],
+                    "closed_loop_cost_median": m["closed_loop_cost"]["median"],
+                    "step_time_ms_median": m["step_time_ms"]["median"], "step_time_ms_p90": m["step_time_ms"]["p90"],
+                    "solver_time_ms_median": m["solver_time_ms"]["median"],
+                    "ipopt_iterations_median": m["ipopt_iterations"]["median"] if mode != "mppi" else float("nan"),
+                    "failures": sum(not e.success for e in eps), "fallback_steps": m["fallback_steps"],
+                    "mean_env_return": m["mean_env_return"]})
+    return out
+
+
+def markdown(table_rows: list[dict]) -> str:
+    head = "| " + " | ".join(COLUMNS) + " |\n|" + "---|" * len(COLUMNS) + "\n"
+    fmt = lambda v: f"{v:.4g}" if isinstance(v, float) else str(v)  # noqa: E731
+    return head + "".join("| " + " | ".join(fmt(r[c]) for c in COLUMNS) + " |\n" for r in table_rows)
+
+
+def _plots(out_dir: Path, problem: Problem, results: dict[str, list[Episode]]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from snocp.plots import overlay_plot
+
+    modes = list(results)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    axes[0].boxplot([[r.step_time * 1e3 for e in results[m] for r in e.records] for m in modes], showfliers=False)
+    axes[0].set_yscale("log")
+    axes[0].set_ylabel("MPC step time [ms] (log)")
+    axes[1].boxplot([[e.cost for e in results[m]] for m in modes])
+    axes[1].set_ylabel("closed-loop cost per episode")
+    for ax in axes:
+        ax.set_xticks(range(1, len(modes) + 1), modes)
+        ax.grid(alpha=0.3)
+    fig.suptitle(f"{problem.name}: {len(results[modes[0]])} episodes per mode")
+    fig.tight_layout()
+    with atomic_path(out_dir / "compare_distributions.png") as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)
+    overlay_plot({m: eps[0] for m, eps in results.items() if eps}, problem.env.dt,
+                 list(ENV_SPECS[problem.env.id].state_labels), f"{problem.name} - episode 0, all modes",
+                 out_dir / "compare_states.png")
+
+
+def compare(problem: Problem, results_dir: str | Path = "results", episodes: int | None = None, workers: int = 2,
+            modes: tuple[str, ...] | None = None, progress: bool = True, force: bool = False) -> list[dict]:
+    artifacts = build(problem, results_dir, force=force, progress=progress)
+    modes = available_modes(problem, modes)
+    results = run(problem, artifacts, modes, episodes, workers, progress)
+    out_dir = Path(results_dir) / problem.name
+    out_dir.mkdir(parents=True, exist_ok=True)
+    table_rows = rows(results)
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=COLUMNS)
+    w.writeheader()
+    w.writerows(table_rows)
+    write_text(out_dir / "compare.csv", buf.getvalue())
+    write_text(out_dir / "compare.md", markdown(table_rows))
+    write_json(out_dir / "compare.json", {"problem": problem.name, "workers": workers,
+                                          "modes": {m: report.mode_metrics(e) for m, e in results.items()}})
+    _plots(out_dir, problem, results)
+    return table_rows

@@ -1,0 +1,35 @@
+"""snocp compare: all five modes on the same episodes; numbers independent of the worker count."""
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+
+from snocp.compare import compare
+from snocp.config import load_problem
+from tests.conftest import small_arm_config, write_problem
+
+
+def test_compare_rows_files_and_worker_independence(small_arm, tmp_path):
+    _, _, results = small_arm
+    cfg = small_arm_config()
+    cfg["evaluation"].update(episodes=2, steps=6)
+    cfg["mppi"] = {"num_samples": 64, "horizon": 8}
+    problem = load_problem(write_problem(tmp_path / "arm_small.yaml", cfg))
+    modes = ("structured", "autodiff", "fd", "oracle", "mppi")
+    one = compare(problem, results, workers=1, modes=modes, progress=False)
+    text_one = (results / problem.name / "compare.csv").read_text()
+    two = compare(problem, results, workers=2, modes=modes, progress=False)
+    assert [r["mode"] for r in one] == list(modes)
+    timing = {"step_time_ms_median", "step_time_ms_p90", "solver_time_ms_median"}
+    for a, b in zip(one, two):
+        for k in a:
+            if k not in timing:
+                assert (a[k] == b[k]) or (isinstance(a[k], float) and np.isnan(a[k]) and np.isnan(b[k])), (a["mode"], k)
+    rows = list(csv.DictReader(text_one.splitlines()))
+    assert {"mode", "success_rate", "final_error_median", "closed_loop_cost_median", "step_time_ms_median",
+            "step_time_ms_p90", "ipopt_iterations_median", "failures"} <= set(rows[0])
+    for f in ("compare.md", "compare_distributions.png", "compare_states.png"):
+        assert (results / problem.name / f).exists()
+    oracle = next(r for r in one if r["mode"] == "oracle")
+    assert oracle["fallback_steps"] == 0 and np.isfinite(oracle["final_error_median"])
