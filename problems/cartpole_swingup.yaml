@@ -57,7 +57,7 @@ ocp:
 
 structured:
   method: ltv
-  sqp_iterations: 4         # re-linearisations per MPC step
+  sqp_iterations: 8         # re-linearisations per MPC step at most (stops when the plan settles)
   first_iterations: 30      # the first step starts from a hanging, zero-control guess
   line_search: true
   proximal_weight: 0.0

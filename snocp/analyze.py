@@ -15,20 +15,27 @@ For each set it compares, per block (A-block = df/dx, B-block = df/du), these de
 the plant's true Jacobian (:func:`true_jacobians`):
 
 - ``structured``: A and B from ``AB.casadi`` (what the structured MPC uses);
-- ``autodiff``: CasADi's exact Jacobian of the same network (``dynamics_autodiff.casadi``);
+- ``autodiff``: CasADi's exact Jacobian of the same network (``dynamics_autodiff.casadi``),
+  which adds dA/dx (x - x_o) + dB/dx u to A and dA/du (x - x_o) + dB/du u to B;
 - ``plant_step`` (a reference, not a model): the Jacobian of the plant's own one-step
   difference quotient (x_next - x) / dt, by central finite differences of one env step. The
   model is trained on that quotient, so even a perfect fit differs from the continuous-time
   Jacobian by this much (an O(dt) discretisation floor);
-- ``structured_vs_secant``: A and B against the plant's *secant* through (x_o, 0) rather than
-  its tangent, A_sec = int_0^1 df/dx(x_o + s (x - x_o), s u) ds (B_sec likewise with df/du),
+- ``autodiff_vs_plant_step``: the autodiff Jacobian against ``plant_step`` (how well the
+  network's derivative matches the derivative of what it was fitted to);
+- ``structured_vs_secant``: A and B against the plant's *secant* split through x_o rather than
+  its tangent. All three plants are control-affine, f = f0(x) + G(x) u, and the natural split
+  is A_sec = int_0^1 df0/dx(x_o + s (x - x_o)) ds (the secant of the drift) with B_sec = G(x),
   which satisfies A_sec (x - x_o) + B_sec u = f(x, u) - f(x_o, 0) exactly. A fitted A can only
-  be the tangent at x_o; away from it, fitting f pulls it towards a secant (for gravity,
-  sin(t) = (sin(t) / t) t). The secant is one of many valid splits, so this is a hint, not a
-  target.
+  be the tangent at x_o (and u = 0); away from it, fitting f pulls it towards a secant (for
+  gravity, sin(t) = (sin(t) / t) t). The split is not unique (only the product A (x - x_o) is
+  fitted), so this is a hint, not a target. B_sec is the true B, so that row repeats
+  ``structured`` for the B-block.
 
-Per block: the relative Frobenius error ||J - J_true||_F / ||J_true||_F and the cosine similarity
-<vec J, vec J_true> / (||J|| ||J_true||), as median, p10 and p90 over the states. The distance of
+Per block: the relative Frobenius error ||J - J_ref||_F / ||J_ref||_F, the cosine similarity
+<vec J, vec J_ref> / (||J|| ||J_ref||) and the absolute error ||J - J_ref||_F, as median, p10
+and p90 over the states. The one-step prediction error of the model against the plant's
+(x_next - x) / dt is reported for context. The distance of
 each state from x_o (normalised per state entry by the dataset's standard deviation) is
 related to the A-block error by binned medians and a Spearman rank correlation.
 
@@ -59,6 +66,9 @@ SETS = ("random", "data", "closed_loop")      # and closed_loop_autodiff when st
 SOURCES = ("structured", "autodiff")
 REFERENCES = ("plant_step", "autodiff_vs_plant_step", "structured_vs_secant")
 BLOCKS = ("A", "B")
+PAIRS = {"structured": ("structured", "truth"), "autodiff": ("autodiff", "truth"),         # name: (source, reference)
+         "plant_step": ("plant_step", "truth"), "autodiff_vs_plant_step": ("autodiff", "plant_step"),
+         "structured_vs_secant": ("structured", "secant")}
 FD_STEP = 1e-6          # central finite-difference step of the arm's truth and of the plant step
 SECANT_NODES = 8        # Gauss-Legendre nodes of the secant integral
 
@@ -180,17 +190,21 @@ def true_jacobians(problem: Problem, x, u) -> tuple[np.ndarray, np.ndarray]:
 
 
 def secant_jacobians(problem: Problem, x, u, x_offset) -> tuple[np.ndarray, np.ndarray]:
-    """The plant's secant through (x_o, 0): int_0^1 of df/dx, df/du along the straight line to (x, u)."""
+    """The natural secant split of a control-affine plant f(x, u) = f0(x) + G(x) u through x_o.
+
+    A_sec(x) = int_0^1 df/dx(x_o + s (x - x_o), 0) ds, the secant of the drift f0 = f(., 0), and
+    B_sec(x, u) = df/du(x, u) (= G(x)), so that A_sec (x - x_o) + B_sec u = f(x, u) - f(x_o, 0).
+    (Gauss-Legendre quadrature with ``SECANT_NODES`` nodes.)
+    """
     x, u, single = _batch(problem, x, u)
     xo = np.asarray(x_offset, dtype=np.float64).reshape(1, problem.nx)
     nodes, weights = np.polynomial.legendre.leggauss(SECANT_NODES)
     s, w = (nodes + 1) / 2, weights / 2
     S = len(x)
     xs = np.concatenate([xo + si * (x - xo) for si in s])
-    us = np.concatenate([si * u for si in s])
-    A, B = true_jacobians(problem, xs, us)
+    A, _ = true_jacobians(problem, xs, np.zeros((len(xs), problem.nu)))
     A = np.tensordot(w, A.reshape(len(s), S, problem.nx, problem.nx), axes=1)
-    B = np.tensordot(w, B.reshape(len(s), S, problem.nx, problem.nu), axes=1)
+    _, B = true_jacobians(problem, x, u)
     return (A[0], B[0]) if single else (A, B)
 
 
@@ -301,9 +315,9 @@ def compare(problem: Problem, export_dir: str | Path, x, u, x_offset=None, scale
     """Per-sample derivatives and errors at (x, u): the core of :func:`analyze`.
 
     Returns arrays: ``J[source][block]`` (the derivatives, sources structured, autodiff,
-    plant_step, truth, secant), ``rel[name][block]`` and ``cos[name][block]`` for the comparisons
-    structured, autodiff, plant_step (each against the truth) and structured_vs_secant,
-    ``f`` (model prediction), ``xdot`` (the plant's one-step quotient), ``distance`` from x_o.
+    plant_step, truth, secant); ``rel``, ``abs`` and ``cos[name][block]`` (relative and absolute
+    Frobenius error, cosine) for the comparisons in ``PAIRS``; ``f`` (model prediction), ``xdot``
+    (the plant's one-step quotient) and ``distance`` from x_o (entries divided by ``scale``).
     """
     x, u, _ = _batch(problem, x, u)
     xo = np.zeros(problem.nx) if x_offset is None else np.asarray(x_offset, dtype=np.float64)
@@ -313,22 +327,20 @@ def compare(problem: Problem, export_dir: str | Path, x, u, x_offset=None, scale
     As, Bs = secant_jacobians(problem, x, u, xo)
     J = {"structured": dict(zip(BLOCKS, model["structured"])), "autodiff": dict(zip(BLOCKS, model["autodiff"])),
          "plant_step": {"A": Ap, "B": Bp}, "truth": {"A": At, "B": Bt}, "secant": {"A": As, "B": Bs}}
-    pairs = {"structured": ("structured", "truth"), "autodiff": ("autodiff", "truth"),
-             "plant_step": ("plant_step", "truth"), "autodiff_vs_plant_step": ("autodiff", "plant_step"),
-             "structured_vs_secant": ("structured", "secant")}
+    pairs = PAIRS
     rel = {n: {b: rel_error(J[s][b], J[r][b]) for b in BLOCKS} for n, (s, r) in pairs.items()}
     abs_ = {n: {b: np.linalg.norm(J[s][b] - J[r][b], axis=(-2, -1)) for b in BLOCKS} for n, (s, r) in pairs.items()}
     cos = {n: {b: cosine(J[s][b], J[r][b]) for b in BLOCKS} for n, (s, r) in pairs.items()}
     scale = np.ones(problem.nx) if scale is None else np.where(np.asarray(scale) > 0, scale, 1.0)
     dist = np.linalg.norm((x - xo) / scale, axis=1)
-    return {"x": x, "u": u, "J": J, "rel": rel, "abs": abs_, "cos": cos, "f": model["f"], "xdot": xdot, "distance": dist}
+    return {"x": x, "u": u, "J": J, "rel": rel, "abs": abs_, "cos": cos, "f": model["f"], "xdot": xdot,
+            "distance": dist}
 
 
 def _summarize(c: dict, bins: int = 4) -> dict:
     blocks = {b: {n: {"rel_error": _stats(c["rel"][n][b]), "abs_error": _stats(c["abs"][n][b]),
                       "cosine": _stats(c["cos"][n][b]),
-                      "true_norm": _stats(np.linalg.norm(c["J"]["truth" if n != "autodiff_vs_plant_step" else "plant_step"][b],
-                                                         axis=(-2, -1)))}
+                      "ref_norm": _stats(np.linalg.norm(c["J"][PAIRS[n][1]][b], axis=(-2, -1)))}
                   for n in (*SOURCES, *REFERENCES)} for b in BLOCKS}
     err = np.linalg.norm(c["f"] - c["xdot"], axis=1)
     rms = float(np.sqrt(np.mean(np.sum(c["xdot"] ** 2, axis=1))))
@@ -400,9 +412,35 @@ def _closed_loop_set(problem: Problem, results_dir: Path, checkpoint: dict, n: i
     except (OSError, ValueError, KeyError, TypeError):
         run_hash = None
     if run_hash != checkpoint.get("hash"):
-        notes.append(f"the run was made with model {run_hash} (per {metrics_path.name}), not the analysed "
-                     f"{checkpoint.get('hash')}: the states are those another model's controller visited")
+        if _same_weights(results_dir / "cache" / f"model-{run_hash}.pt", checkpoint):
+            notes.append(f"the run was made with model {run_hash} (per {metrics_path.name}), whose weights are "
+                         f"identical to the analysed {checkpoint.get('hash')} (only the hash differs)")
+        else:
+            notes.append(f"the run was made with model {run_hash} (per {metrics_path.name}), not the analysed "
+                         f"{checkpoint.get('hash')}: the states are those another model's controller visited")
     return x, u, notes
+
+
+def _same_weights(path: Path, checkpoint: dict) -> bool:
+    """Whether the cached checkpoint at ``path`` has exactly the weights of ``checkpoint``."""
+    if not path.exists():
+        return False
+    from snocp.train import load_checkpoint
+
+    try:
+        ckpt = load_checkpoint(path)
+        other = ckpt["state_dict"]
+    except Exception:  # noqa: BLE001 (an unreadable checkpoint is simply not the same)
+        return False
+
+    def offset(c: dict) -> tuple:
+        return tuple(float(v) for v in (c["model"].get("state_offset") or [0.0] * c["nx"]))
+    if ckpt.get("nx") != checkpoint.get("nx") or offset(ckpt) != offset(checkpoint):
+        return False
+    mine = checkpoint["state_dict"]
+    keys = [k for k in mine if not k.endswith("x_offset")]
+    return all(k in other and tuple(other[k].shape) == tuple(mine[k].shape) and bool((other[k] == mine[k]).all())
+               for k in keys)
 
 
 # ----------------------------------------------------------------------------- analyze
@@ -451,8 +489,8 @@ def analyze(problem: Problem, results_dir: str | Path = "results", samples: int 
         "distance": "||(x - x_o) / sigma||, sigma the dataset's per-entry standard deviation",
         "distance_scale": [float(v) for v in scale],
         "secant": {"valid": secant_ok, "f_at_offset": [float(v) for v in f_o],
-                   "note": "A_sec = int_0^1 df/dx(x_o + s (x - x_o), s u) ds; valid as an A (x - x_o) + B u split "
-                           "only if f(x_o, 0) = 0"},
+                   "note": "A_sec = int_0^1 df/dx(x_o + s (x - x_o), 0) ds, B_sec = df/du(x, u); an exact "
+                           "A (x - x_o) + B u split of a control-affine f only if f(x_o, 0) = 0"},
         "sets": {},
     }
     computed = {}
@@ -491,8 +529,13 @@ def _finite_json(obj):
 
 
 # ----------------------------------------------------------------------------- outputs
-COLORS = {"structured": "tab:red", "autodiff": "tab:blue", "plant_step": "tab:gray", "structured_vs_secant": "tab:orange"}
+COLORS = {"structured": "tab:red", "autodiff": "tab:blue", "plant_step": "tab:gray",
+          "structured_vs_secant": "tab:orange"}
 MARKERS = {"random": "o", "data": "s", "closed_loop": "^", "closed_loop_autodiff": "v"}
+
+
+SET_LABELS = {"random": "random", "data": "data", "closed_loop": "closed loop\n(structured)",
+              "closed_loop_autodiff": "closed loop\n(autodiff)"}
 
 
 def plot(computed: dict, problem: Problem, path: str | Path) -> None:
@@ -501,14 +544,16 @@ def plot(computed: dict, problem: Problem, path: str | Path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
 
-    names = (*SOURCES, "plant_step", "structured_vs_secant")
-    fig, axes = plt.subplots(1, 3, figsize=(16, 4.8))
+    fig, axes = plt.subplots(1, 3, figsize=(18, 5.2), gridspec_kw={"width_ratios": [1.15, 1, 1]})
     for ax, block in zip(axes[:2], BLOCKS):
+        # B_sec is the true B (control-affine plants), so the B panel has no secant box
+        names = (*SOURCES, "plant_step", *(("structured_vs_secant",) if block == "A" else ()))
         pos, data, colors, ticks = [], [], [], []
         for i, (set_name, c) in enumerate(computed.items()):
             base = i * (len(names) + 1)
-            ticks.append((base + (len(names) - 1) / 2, f"{set_name}\n(n={len(c['x'])})"))
+            ticks.append((base + (len(names) - 1) / 2, f"{SET_LABELS.get(set_name, set_name)}\nn={len(c['x'])}"))
             for j, n in enumerate(names):
                 v = c["rel"][n][block]
                 v = v[np.isfinite(v) & (v > 0)]
@@ -523,25 +568,30 @@ def plot(computed: dict, problem: Problem, path: str | Path) -> None:
             for med in bp["medians"]:
                 med.set_color("black")
         ax.set_yscale("log")
-        ax.set_xticks([t[0] for t in ticks], [t[1] for t in ticks])
-        ax.set_ylabel("||J - J_true||_F / ||J_true||_F")
-        ax.set_title(f"{block}-block (df/d{'x' if block == 'A' else 'u'}); whiskers p10-p90")
+        ax.set_xticks([t[0] for t in ticks], [t[1] for t in ticks], fontsize=8)
+        ax.set_ylabel("relative error ||J - J_ref||_F / ||J_ref||_F")
+        ax.set_title(f"{block}-block (df/d{'x' if block == 'A' else 'u'}); box p25-p75, whiskers p10-p90", fontsize=10)
         ax.grid(alpha=0.3, axis="y")
-    handles = [plt.Rectangle((0, 0), 1, 1, color=COLORS[n], alpha=0.6) for n in names]
-    axes[0].legend(handles, ["structured A, B", "autodiff", "plant step (floor)", "structured vs secant"],
+    labels = {"structured": "structured A, B vs true", "autodiff": "autodiff vs true",
+              "plant_step": "plant one-step quotient vs true (floor)", "structured_vs_secant": "structured A vs secant"}
+    axes[0].legend([plt.Rectangle((0, 0), 1, 1, color=COLORS[n], alpha=0.6) for n in labels], labels.values(),
                    fontsize=8, loc="best")
     ax = axes[2]
     for set_name, c in computed.items():
         for n in ("structured", "autodiff"):
-            ax.scatter(c["distance"], c["rel"][n]["A"], s=10, alpha=0.5, color=COLORS[n], marker=MARKERS[set_name],
-                       label=f"{n}, {set_name}")
+            ax.scatter(c["distance"], c["rel"][n]["A"], s=9, alpha=0.45, color=COLORS[n], marker=MARKERS[set_name])
+    handles = [Line2D([], [], ls="", marker="o", color=COLORS[n], label=f"{n} A vs true")
+               for n in ("structured", "autodiff")]
+    handles += [Line2D([], [], ls="", marker=MARKERS[s], color="black", label=SET_LABELS.get(s, s).replace("\n", " "))
+                for s in computed]
+    ax.legend(handles=handles, fontsize=8, loc="best")
     ax.set_yscale("log")
-    ax.set_xlabel("distance from x_o, ||(x - x_o) / sigma||")
+    ax.set_xlabel("distance from x_o, ||(x - x_o) / sigma||  (sigma: dataset std per entry)")
     ax.set_ylabel("A-block relative error")
-    ax.set_title("A-block error vs distance from x_o")
+    ax.set_title("A-block error vs distance from x_o", fontsize=10)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="best")
-    fig.suptitle(f"{problem.name}: learned A, B and autodiff Jacobian vs the plant's Jacobian")
+    fig.suptitle(f"{problem.name}: learned A, B and the network's autodiff Jacobian vs the plant's Jacobian "
+                 f"(x_o = {[round(v, 3) for v in (problem.model.state_offset or [0.0] * problem.nx)]})")
     fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=100, format="png")
@@ -567,11 +617,13 @@ def table(result: dict) -> str:
             continue
         for block in BLOCKS:
             for n in (*SOURCES, *REFERENCES):
+                if block == "B" and n == "structured_vs_secant":
+                    continue            # B_sec is the true B: the row would repeat "structured"
                 e = s["blocks"][block][n]
                 r, c = e["rel_error"], e["cosine"]
                 rows.append([set_name, str(s["count"]), block, n, _fmt(r["median"]), _fmt(r["p10"]), _fmt(r["p90"]),
                              _fmt(c["median"]), _fmt(c["p10"]), _fmt(c["p90"]), _fmt(e["abs_error"]["median"]),
-                             _fmt(e["true_norm"]["median"])])
+                             _fmt(e["ref_norm"]["median"])])
     widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h) for i, h in enumerate(head)]
     left = {0, 2, 3}
 
@@ -579,8 +631,9 @@ def table(result: dict) -> str:
         return "  ".join(c.ljust(w) if i in left else c.rjust(w) for i, (c, w) in enumerate(zip(cells, widths)))
     out += [line(head), line(["-" * w for w in widths]), *[line(r) for r in rows]]
     out.append("(reference is the true Jacobian, except: autodiff_vs_plant_step against plant_step, the Jacobian of "
-               "the plant's one-step (x_next - x)/dt that the data holds; structured_vs_secant against the secant "
-               "through (x_o, 0). |ref|: Frobenius norm of the reference)")
+               "the plant's one-step (x_next - x)/dt that the data holds; structured_vs_secant (A only: B_sec is "
+               "the true B) "
+               "against the secant split through x_o. |ref|: Frobenius norm of the reference)")
     out.append("")
     out.append("A-block relative error (median) by distance from x_o, quartile bins; Spearman rho(distance, error):")
     dhead = ["set", "distance", "n", "structured", "autodiff", "vs secant"]
@@ -596,7 +649,8 @@ def table(result: dict) -> str:
         drows.append([set_name, "rho", "", _fmt(rho["structured"]), _fmt(rho["autodiff"]),
                       _fmt(rho["structured_vs_secant"])])
     dw = [max(len(h), *(len(r[i]) for r in drows)) if drows else len(h) for i, h in enumerate(dhead)]
-    dline = lambda cells: "  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(cells, dw)))  # noqa: E731
+    def dline(cells):
+        return "  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(cells, dw)))
     out += [dline(dhead), dline(["-" * w for w in dw]), *[dline(r) for r in drows]]
     out.append("")
     for set_name, s in result["sets"].items():
@@ -605,8 +659,9 @@ def table(result: dict) -> str:
             continue
         p = s["prediction"]
         extra = f", replay max |dxdot| {s['replay_max_abs_error']:.2g}" if "replay_max_abs_error" in s else ""
-        out.append(f"{set_name}: one-step prediction ||f - xdot|| / rms||xdot||: median {_fmt(p['rel_error']['median'])} "
-                   f"(p90 {_fmt(p['rel_error']['p90'])}); rmse {_fmt(p['rmse'])}, rms||xdot|| {_fmt(p['rms_xdot'])}{extra}")
+        out.append(f"{set_name}: one-step prediction ||f - xdot|| / rms||xdot||: "
+                   f"median {_fmt(p['rel_error']['median'])} (p90 {_fmt(p['rel_error']['p90'])}); "
+                   f"rmse {_fmt(p['rmse'])}, rms||xdot|| {_fmt(p['rms_xdot'])}{extra}")
         for note in s["notes"][1:]:
             out.append(f"  note: {note}")
     if not result["secant"]["valid"]:

@@ -1,0 +1,69 @@
+"""Derivative cost: f alone vs f with structured, autodiff and finite-difference Jacobians.
+
+For the exported model of a problem, times one call (a single (x, u)) and one horizon (the
+function mapped over N shooting nodes, as the OCP calls it), each as the median of repeated
+batches, all in one process, and prints the ratio of each to f alone.
+
+    python benchmarks/derivatives.py problems/arm_reach.yaml [--results-dir results] [--repeats 7]
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import casadi as ca
+import numpy as np
+
+from snocp import export
+from snocp.config import load_problem
+from snocp.pipeline import build
+
+
+def with_jacobians(f: ca.Function) -> ca.Function:
+    x, u = ca.MX.sym("x", f.size1_in(0)), ca.MX.sym("u", f.size1_in(1))
+    y = f(x, u)
+    return ca.Function("fj", [x, u], [y, ca.jacobian(y, x), ca.jacobian(y, u)])
+
+
+def time_call(fn: ca.Function, args: list, repeats: int, number: int) -> float:
+    fn(*args)
+    samples = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(number):
+            fn(*args)
+        samples.append((time.perf_counter() - t0) / number)
+    return float(np.median(samples))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("problem")
+    ap.add_argument("--results-dir", default="results")
+    ap.add_argument("--repeats", type=int, default=7)
+    args = ap.parse_args()
+    problem = load_problem(args.problem)
+    art = build(problem, args.results_dir)
+    load = lambda m: export.load_function(art.export_dir / export.MODE_FILES[m])  # noqa: E731
+    f = load("autodiff")
+    AB = load("AB")
+    variants = {"f alone": f, "AB alone (the structured Jacobian)": AB,
+                "f + structured Jacobian": with_jacobians(load("structured")),
+                "f + autodiff Jacobian": with_jacobians(f), "f + finite-difference Jacobian": with_jacobians(load("fd"))}
+    N = problem.ocp.horizon
+    rng = np.random.default_rng(0)
+    x1, u1 = rng.uniform(-1, 1, problem.nx), rng.uniform(-1, 1, problem.nu)
+    xN, uN = rng.uniform(-1, 1, (problem.nx, N)), rng.uniform(-1, 1, (problem.nu, N))
+    print(f"{problem.name}: N={problem.nx}, M={problem.nu}, hidden={list(problem.model.hidden)}, horizon={N}; "
+          f"median of {args.repeats} batches")
+    print(f"{'variant':>36}  {'per call us':>11}  {'ratio':>6}  {'per horizon us':>14}  {'ratio':>6}")
+    base = None
+    for name, fn in variants.items():
+        one = time_call(fn, [x1, u1], args.repeats, 2000)
+        hor = time_call(fn.map(N), [xN, uN], args.repeats, 200)
+        base = base or (one, hor)
+        print(f"{name:>36}  {one * 1e6:11.2f}  {one / base[0]:6.2f}  {hor * 1e6:14.1f}  {hor / base[1]:6.2f}")
+
+
+if __name__ == "__main__":
+    main()
