@@ -48,6 +48,7 @@ ocp:
 structured:
   method: ltv
   sqp_iterations: 2
+  line_search: true         # needed for far goals (2.5, -2.5): 0/4 without, 4/4 with
   proximal_weight: 0.0
   step_tolerance: 1.0e-4
 

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import re
 import signal
 import sys
 
@@ -63,8 +64,21 @@ def _terminate(signum, frame):  # SIGTERM unwinds like Ctrl-C, so temporary file
     raise KeyboardInterrupt
 
 
+def _join_negative_goal(argv: list[str]) -> list[str]:
+    """``--goal -2.7,2.7`` would read as an option; join it as ``--goal=-2.7,2.7``."""
+    out, i = [], 0
+    while i < len(argv):
+        if argv[i] == "--goal" and i + 1 < len(argv) and re.fullmatch(r"-[0-9.][0-9.eE+,-]*", argv[i + 1]):
+            out.append(f"--goal={argv[i + 1]}")
+            i += 2
+        else:
+            out.append(argv[i])
+            i += 1
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args = build_parser().parse_args(_join_negative_goal(list(sys.argv[1:] if argv is None else argv)))
     signal.signal(signal.SIGTERM, _terminate)
     try:
         if args.command == "solve":

@@ -147,3 +147,10 @@ def test_sigterm_during_training_keeps_data_and_leaves_no_partial_model(tmp_path
     rerun = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert rerun.returncode == 0, rerun.stderr[-500:]
     assert "collecting" not in rerun.stderr and "training" in rerun.stderr
+
+
+def test_negative_goal_is_a_value_not_an_option():
+    from snocp.cli import build_parser, _join_negative_goal
+
+    args = build_parser().parse_args(_join_negative_goal(["solve", "p.yaml", "--goal", "-2.7,2.7"]))
+    assert args.goal == [-2.7, 2.7]
