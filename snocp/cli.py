@@ -52,6 +52,12 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--ray", metavar="ADDRESS", help="run episodes on a Ray cluster (not available in this version)")
     c.add_argument("--quiet", action="store_true")
 
+    e = sub.add_parser("export", help="build the model and write its CasADi functions (and C code)")
+    e.add_argument("problem")
+    e.add_argument("--results-dir", default="results")
+    e.add_argument("--codegen", metavar="DIR", help="also write C code for the structured dynamics into DIR")
+    e.add_argument("--quiet", action="store_true")
+
     a = sub.add_parser("analyze", help="learned A, B against the plant's true Jacobians")
     a.add_argument("problem")
     a.add_argument("--samples", type=int, default=200)
@@ -106,6 +112,16 @@ def main(argv: list[str] | None = None) -> int:
             rows = compare(problem, args.results_dir, args.episodes, args.workers, args.modes, not args.quiet)
             print(markdown(rows), end="")
             print(f"results: {args.results_dir}/{problem.name}/compare.csv")
+        elif args.command == "export":
+            problem = load_problem(args.problem)
+            from snocp import export
+            from snocp.pipeline import build
+
+            art = build(problem, args.results_dir, progress=not args.quiet)
+            print(f"exports: {art.export_dir}")
+            if args.codegen:
+                path = export.generate_c(export.weights_from_checkpoint(art.checkpoint), args.codegen)
+                print(f"C code: {path} and {path.with_suffix('.h')}")
         elif args.command == "analyze":
             problem = load_problem(args.problem)
             from snocp.analyze import analyze, table as jtable

@@ -15,6 +15,7 @@ All compute xdot = A(x, u) (x - x_o) + B(x, u) u (x_o = 0 unless ``model.state_o
 from __future__ import annotations
 
 import os
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -126,3 +127,30 @@ def export_all(net: NetWeights, directory: str | os.PathLike) -> dict[str, Path]
 def load_function(path: str | os.PathLike) -> ca.Function:
     return ca.Function.load(str(path))
 
+
+
+def generate_c(net: NetWeights, directory: str | os.PathLike, name: str = "snocp_dynamics") -> Path:
+    """Write C code (``<name>.c`` and ``<name>.h``) for the structured dynamics.
+
+    Functions in the file: ``f`` (x, u) -> xdot; ``AB`` (x, u) -> (A, B); ``f_jac``
+    (x, u) -> (xdot, df/dx, df/du), which for the structured model is (xdot, A, B) from one
+    forward pass. Compile with e.g. ``gcc -O2 -shared -fPIC <name>.c -o <name>.so`` and load with
+    ``casadi.external`` or call from C.
+    """
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    x, u = ca.MX.sym("x", net.nx), ca.MX.sym("u", net.nu)
+    f = dynamics_function(net, "structured")
+    y = f(x, u)
+    f_c = ca.Function("f", [x, u], [y], ["x", "u"], ["xdot"])
+    f_jac = ca.Function("f_jac", [x, u], [y, ca.jacobian(y, x), ca.jacobian(y, u)],
+                        ["x", "u"], ["xdot", "A", "B"])
+    ab = ab_function(net)
+    gen = ca.CodeGenerator(f"{name}.c", {"with_header": True})
+    for fn in (f_c, ab, f_jac):
+        gen.add(fn)
+    with tempfile.TemporaryDirectory(dir=directory) as tmp:   # then rename both files into place
+        gen.generate(tmp + "/")
+        for ext in (".h", ".c"):
+            os.replace(Path(tmp) / f"{name}{ext}", directory / f"{name}{ext}")
+    return directory / f"{name}.c"

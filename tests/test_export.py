@@ -130,3 +130,26 @@ def test_state_offset_exports_exactly_and_keeps_A_as_the_jacobian():
     assert np.allclose(np.array(f_s(x, u)).ravel(), A @ (x - np.array(offset)) + B @ u, atol=1e-12)
     Jx, _ = (np.array(m) for m in _jacobians(f_s)(x, u))
     assert np.max(np.abs(Jx - A)) < 1e-9
+
+
+def test_codegen_compiles_and_matches_python(small_arm, tmp_path):
+    import shutil
+
+    problem, art, _ = small_arm
+    if shutil.which("gcc") is None:
+        pytest.skip("gcc not available")
+    net = export.weights_from_checkpoint(art.checkpoint)
+    c_file = export.generate_c(net, tmp_path)
+    assert c_file.exists() and c_file.with_suffix(".h").exists()
+    so = tmp_path / "snocp_dynamics.so"
+    out = subprocess.run(["gcc", "-O2", "-shared", "-fPIC", str(c_file), "-o", str(so), "-lm"],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    f_c, jac_c = ca.external("f", str(so)), ca.external("f_jac", str(so))
+    f_py = export.load_function(art.export_dir / "dynamics_structured.casadi")
+    AB = export.load_function(art.export_dir / "AB.casadi")
+    x, u = np.array([0.3, -0.5, 1.1, 0.2]), np.array([0.4, -0.7])
+    assert np.allclose(np.array(f_c(x, u)), np.array(f_py(x, u)), atol=1e-12)
+    y, Jx, Ju = jac_c(x, u)
+    A, B = AB(x, u)
+    assert np.allclose(np.array(Jx), np.array(A), atol=1e-12) and np.allclose(np.array(Ju), np.array(B), atol=1e-12)
