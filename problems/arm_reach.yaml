@@ -52,6 +52,14 @@ structured:
   proximal_weight: 0.0
   step_tolerance: 1.0e-4
 
+# Sampling MPC on the same learned model (snocp compare's mppi row). The best of the settings
+# tried (docs/results.md); budget: 1000 rollouts of 30 steps per control step, one thread.
+mppi:
+  num_samples: 1000
+  lambda: 0.01
+  noise_sigma: [0.15, 0.15]
+  seed: 0
+
 task:
   goal_state: [0.0, 0.0, 0.0, 0.0]
   goal_indices: [0, 2]      # a goal is the two joint angles

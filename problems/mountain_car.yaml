@@ -32,12 +32,10 @@ train:
   seed: 0
 
 ocp:
-  # 80 steps cover a whole swing-back-and-climb (~80-90 env steps from gymnasium's starts), so the
-  # plan sees that going left first pays; with 40 the MPC pushes right and stalls on the slope.
-  horizon: 80
+  horizon: 50
   Q: [1.0, 0.0]             # position to the goal at every step: reach it soon
-  R: [1.0]                  # energy: gymnasium charges 0.1 a^2 per step
-  Q_terminal: [100.0, 0.0]  # end the plan at the goal
+  R: [0.1]                  # energy: gymnasium charges 0.1 a^2 per step
+  Q_terminal: [1000.0, 0.0] # end the plan at the goal
   x_lower: [-1.2, -0.07]
   x_upper: [ 0.6,  0.07]
   u_lower: [-1.0]
