@@ -8,9 +8,11 @@ env:
 
 data:
   trajectories: 500
-  # Starts are spread over the whole state box below, so the rollouts need not travel to cover
-  # it: 100 random-control steps already leave each start by up to ~+-0.3 in position, and
-  # longer rollouts only pile up samples in the valley, where random control keeps the car.
+  # The starts are spread over the whole state box below, so the rollouts need not travel to
+  # cover it. 100 steps is more than one swing through the valley (period ~72 steps); random
+  # control barely changes the car's energy, so a longer rollout only retraces the same orbit.
+  # 500 x 100 gives ~40k samples (114 rollouts end early at the goal) and every cell of a 9 x 7
+  # grid over the box holds samples.
   max_steps: 100
   seed: 0
   start_low:  [-1.2, -0.07]
@@ -21,20 +23,30 @@ model:
   activation: tanh
   # xdot = A (x - x_o) + B u: x_o at the valley bottom (-pi/6, 0), the true equilibrium at rest
   # with zero force. With x_o = 0 the model must have an equilibrium at x = 0, where gravity
-  # (-0.0025 cos 3x) is strongest, and A must hold -0.0025 cos(3x) / x, singular there.
+  # (-0.0025 cos 3x) is strongest, and A must hold -0.0025 cos(3x) / x, singular there: with
+  # x_o = 0 neither MPC mode reached the goal in 4 trial episodes. With x_o at the bottom A's gravity
+  # entry is the smooth secant -0.0025 sin(3y) / y, y = x + pi/6.
   state_offset: [-0.5235987755982988, 0.0]
 
 train:
-  epochs: 300
+  epochs: 300               # the per-step differences are tiny (|dv| < 0.004): the fit needs long training
   batch_size: 256
   lr: 1.0e-3
   val_fraction: 0.5
   seed: 0
 
 ocp:
+  # 50 steps: most of a swing-back-and-climb (~75-85 env steps from gymnasium's starts), so with the
+  # strong terminal cost the plan sees that going left first pays. Structured works for horizons
+  # 40-55 only: at 30 both modes push right and stall; at 60-80 the autodiff MPC still succeeds
+  # but the structured SQP (A, B in place of the true Jacobian) goes wrong (docs/mountain_car.md).
   horizon: 50
   Q: [1.0, 0.0]             # position to the goal at every step: reach it soon
-  R: [0.1]                  # energy: gymnasium charges 0.1 a^2 per step
+  # Gymnasium charges 0.1 a^2 per step, but what costs return is time: every step at |a| = 1 costs
+  # 0.1. R = 0.1 with Q_terminal = 1000 reached the goal in the fewest steps in structured mode;
+  # R = 1, R = 5 or Q_terminal = 100 sometimes made it push right first and take a second swing
+  # (~130-160 steps) or fail.
+  R: [0.1]
   Q_terminal: [1000.0, 0.0] # end the plan at the goal
   x_lower: [-1.2, -0.07]
   x_upper: [ 0.6,  0.07]

@@ -31,7 +31,7 @@ def make_mpc(problem: Problem, export_dir: Path, mode: str, checkpoint: dict | N
 
         if not has_oracle(problem.env.id):
             raise ValueError(f"mode oracle: no closed-form dynamics for {problem.env.id}")
-        return NLPController(spec, true_dynamics(problem.env.id))
+        return NLPController(spec, true_dynamics(problem.env.id, problem.env.dt, problem.env.kwargs.get("substeps")))
     if mode == "mppi":
         from snocp.mppi import MPPIController
         from snocp.train import build_model

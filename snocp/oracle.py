@@ -1,8 +1,12 @@
-"""The plants' true continuous-time dynamics as CasADi functions, for the ``oracle`` mode.
+"""The plants' true dynamics as CasADi functions, for the ``oracle`` mode.
 
-The oracle runs the same OCP and MPC as the learned modes on these equations: the upper bound
-of what the learned model could give. Each is the vector field whose explicit Euler step at
-the env's dt reproduces the plant (mountain car: exactly, up to its clipping).
+The oracle runs the same OCP and MPC as the learned modes on the plant's equations: the
+upper bound of what a learned model could give. Like the learned model, which is fitted to
+``(x_next - x) / dt``, the oracle's "xdot" is the plant's own one-step map divided by dt, so
+that the OCP's explicit Euler step reproduces the plant's step exactly: RK4 substeps for the
+cart-pole, PyBullet's semi-implicit Euler substeps for the arm, gymnasium's update for the
+mountain car (up to its clipping). (Euler on the continuous vector field instead is a worse
+model than the learned one: measured 3/10 on the cart-pole swing-up.)
 """
 from __future__ import annotations
 
@@ -38,16 +42,45 @@ def _mountain_car(x: ca.MX, u: ca.MX) -> ca.MX:
     return ca.vertcat(x[1] + dv, dv)          # x' = x + v', v' = v + dv, with dt = 1
 
 
-TRUE_DYNAMICS = {"snocp/TwoLinkArm-v0": (_arm, 4, 2), "snocp/CartPoleSwingUp-v0": (_cartpole, 4, 1),
-                 "MountainCarContinuous-v0": (_mountain_car, 2, 1)}
+def _rk4(fn, x, u, h, substeps):
+    x0 = x
+    for _ in range(substeps):
+        k1 = fn(x, u)
+        k2 = fn(x + h / 2 * k1, u)
+        k3 = fn(x + h / 2 * k2, u)
+        k4 = fn(x + h * k3, u)
+        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return x - x0
+
+
+def _semi_implicit_euler(fn, x, u, h, substeps):
+    """PyBullet's integrator: velocities first, then positions with the new velocities."""
+    x0 = x
+    for _ in range(substeps):
+        a = fn(x, u)
+        v = ca.vertcat(x[1] + h * a[1], x[3] + h * a[3])
+        x = ca.vertcat(x[0] + h * v[0], v[0], x[2] + h * v[1], v[1])
+    return x - x0
+
+
+# env id -> (vector field, nx, nu, one-step integrator or None, default substeps)
+TRUE_DYNAMICS = {"snocp/TwoLinkArm-v0": (_arm, 4, 2, _semi_implicit_euler, 5),
+                 "snocp/CartPoleSwingUp-v0": (_cartpole, 4, 1, _rk4, cp.SUBSTEPS),
+                 "MountainCarContinuous-v0": (_mountain_car, 2, 1, None, 1)}
 
 
 def has_oracle(env_id: str) -> bool:
     return env_id in TRUE_DYNAMICS
 
 
-def true_dynamics(env_id: str) -> ca.Function:
-    """(x, u) -> xdot of the plant, with CasADi's exact derivatives."""
-    fn, nx, nu = TRUE_DYNAMICS[env_id]
+def true_dynamics(env_id: str, dt: float | None = None, substeps: int | None = None) -> ca.Function:
+    """(x, u) -> xdot of the plant. Without ``dt``: the continuous vector field; with it: the
+    plant's one-step map over dt (with ``substeps``) divided by dt. Exact CasADi derivatives."""
+    fn, nx, nu, step, default_substeps = TRUE_DYNAMICS[env_id]
     x, u = ca.MX.sym("x", nx), ca.MX.sym("u", nu)
-    return ca.Function("f_true", [x, u], [fn(x, u)], ["x", "u"], ["xdot"])
+    if dt is None or step is None:
+        y = fn(x, u)
+    else:
+        n = substeps or default_substeps
+        y = step(fn, x, u, dt / n, n) / dt
+    return ca.Function("f_true", [x, u], [y], ["x", "u"], ["xdot"])

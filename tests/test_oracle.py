@@ -38,3 +38,23 @@ def test_mountain_car_oracle_reproduces_one_gymnasium_step():
     x_next = np.array([-0.3, 0.01]) + np.array(true_dynamics("MountainCarContinuous-v0")([-0.3, 0.01], [0.6])).ravel()
     assert np.allclose(obs, x_next, atol=1e-6)
     env.close()
+
+
+def test_one_step_oracles_reproduce_the_plant_step():
+    """With dt, the oracle's Euler step is the plant's own step (cart-pole RK4, arm PyBullet)."""
+    from snocp.envs.cartpole_swingup import CartPoleSwingUpEnv
+
+    env = CartPoleSwingUpEnv(dt=0.05, substeps=4)
+    x0, u = np.array([0.1, 0.5, 2.0, -3.0]), np.array([4.0])
+    env.reset(options={"state": x0})
+    env.step(u.astype(np.float32))
+    f = true_dynamics("snocp/CartPoleSwingUp-v0", 0.05, 4)
+    assert np.allclose(x0 + 0.05 * np.array(f(x0, u)).ravel(), env.state, atol=1e-9)
+
+    arm = TwoLinkArmEnv(dt=0.05, substeps=5)
+    x0, tau = np.array([0.3, 1.0, -0.4, -2.0]), np.array([0.8, -0.5])
+    arm.reset(options={"state": x0})
+    arm.step(tau)
+    g = true_dynamics("snocp/TwoLinkArm-v0", 0.05, 5)
+    assert np.allclose(x0 + 0.05 * np.array(g(x0, tau)).ravel(), arm.state, atol=2e-3)
+    arm.close()
