@@ -40,6 +40,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--goal", type=_goal, help="goal values for task.goal_indices, e.g. 0.5,-1.0")
     s.add_argument("--episodes", type=int, help="override evaluation.episodes")
     s.add_argument("--modes", type=_modes, help=f"override evaluation.modes (from {', '.join(MODES)})")
+    s.add_argument("--workers", type=int, default=2,
+                   help="parallel episode processes (default 2; 1 = in this process, for the cleanest timings)")
     s.add_argument("--quiet", action="store_true", help="no progress output")
 
     c = sub.add_parser("compare", help="structured, autodiff, fd, oracle and mppi on the same episodes")
@@ -97,8 +99,10 @@ def main(argv: list[str] | None = None) -> int:
             from snocp.report import table
             from snocp.solve import solve
 
+            if args.workers < 1:
+                raise ConfigError(f"--workers: expected a positive integer, got {args.workers}")
             m = solve(problem, args.results_dir, force=args.force, goal=args.goal, episodes=args.episodes,
-                      modes=args.modes, progress=not args.quiet)
+                      modes=args.modes, progress=not args.quiet, workers=args.workers)
             print(table(m))
             print(f"results: {m['results_dir']}")
         elif args.command == "compare":

@@ -10,72 +10,20 @@ from __future__ import annotations
 
 import csv
 import io
-import multiprocessing as mp
-import sys
 from pathlib import Path
 
-import numpy as np
-from tqdm import tqdm
-
 from snocp import report
-from snocp.api import Controller, make_mpc
 from snocp.artifacts import atomic_path, write_json, write_text
 from snocp.config import Problem
 from snocp.envs import ENV_SPECS
-from snocp.evaluate import Episode, episode_setup, run_episode
+from snocp.evaluate import Episode, evaluate
 from snocp.oracle import has_oracle
-from snocp.pipeline import Artifacts, build
+from snocp.pipeline import build
 
 COMPARE_MODES = ("structured", "autodiff", "fd", "oracle", "mppi")
-_WORKER: dict = {}
-
-
-def _init_worker(problem: Problem, artifacts: Artifacts) -> None:
-    import torch
-
-    torch.set_num_threads(1)
-    _WORKER.update(problem=problem, artifacts=artifacts, controllers={})
-
-
-def _run(job: tuple) -> Episode:
-    mode, index, x0, goal, seed = job
-    problem, art, ctrls = _WORKER["problem"], _WORKER["artifacts"], _WORKER["controllers"]
-    if mode not in ctrls:
-        ctrls[mode] = Controller(problem, make_mpc(problem, art.export_dir, mode, art.checkpoint), mode, art)
-    return run_episode(problem, ctrls[mode], index, x0, goal, seed)
-
-
 def available_modes(problem: Problem, modes: tuple[str, ...] | None = None) -> tuple[str, ...]:
     modes = modes or COMPARE_MODES
     return tuple(m for m in modes if m != "oracle" or has_oracle(problem.env.id))
-
-
-def run(problem: Problem, artifacts: Artifacts, modes: tuple[str, ...], episodes: int | None = None,
-        workers: int = 1, progress: bool = True) -> dict[str, list[Episode]]:
-    """All (mode, episode) jobs, on ``workers`` processes (1 = in this process)."""
-    setup = episode_setup(problem, episodes)
-    jobs = [(m, i, x0, g, seed) for i, (x0, g, seed) in enumerate(setup) for m in modes]
-    bar = tqdm(total=len(jobs), desc="compare", unit="ep", disable=not progress, leave=False, file=sys.stderr)
-    out: dict[str, list[Episode]] = {m: [] for m in modes}
-    if workers <= 1:
-        _init_worker(problem, artifacts)
-        results = (_run(j) for j in jobs)
-        pool = None
-    else:
-        pool = mp.get_context("spawn").Pool(workers, _init_worker, (problem, artifacts))
-        results = pool.imap(_run, jobs)
-    try:
-        for ep in results:
-            out[ep.mode].append(ep)
-            bar.update(1)
-            bar.set_postfix(mode=ep.mode, episode=ep.index, ok=int(ep.success))
-    finally:
-        if pool is not None:
-            pool.terminate()
-        bar.close()
-    for eps in out.values():
-        eps.sort(key=lambda e: e.index)
-    return out
 
 
 COLUMNS = ("mode", "success_rate", "final_error_median", "closed_loop_cost_median", "step_time_ms_median",
@@ -135,7 +83,7 @@ def compare(problem: Problem, results_dir: str | Path = "results", episodes: int
             modes: tuple[str, ...] | None = None, progress: bool = True, force: bool = False) -> list[dict]:
     artifacts = build(problem, results_dir, force=force, progress=progress)
     modes = available_modes(problem, modes)
-    results = run(problem, artifacts, modes, episodes, workers, progress)
+    results = evaluate(problem, artifacts, modes, episodes, workers=workers, progress=progress)
     out_dir = Path(results_dir) / problem.name
     out_dir.mkdir(parents=True, exist_ok=True)
     table_rows = rows(results)

@@ -110,18 +110,56 @@ def run_episode(problem: Problem, controller: Controller, index: int, x0: np.nda
                    final_error, cost, ret, failed)
 
 
-def evaluate(problem: Problem, controllers: dict[str, Controller], episodes: int | None = None,
-             goal: np.ndarray | None = None, progress: bool = True) -> dict[str, list[Episode]]:
-    """Run every controller on the same seeded episodes; ``goal`` overrides the sampled goals."""
+_WORKER: dict = {}
+
+
+def _init_worker(problem: Problem, artifacts) -> None:
+    import torch
+
+    torch.set_num_threads(1)
+    _WORKER.update(problem=problem, artifacts=artifacts, controllers={})
+
+
+def _run_job(job: tuple) -> Episode:
+    from snocp.api import make_mpc
+
+    mode, index, x0, goal, seed = job
+    problem, art, ctrls = _WORKER["problem"], _WORKER["artifacts"], _WORKER["controllers"]
+    if mode not in ctrls:
+        ctrls[mode] = Controller(problem, make_mpc(problem, art.export_dir, mode, art.checkpoint), mode, art)
+    return run_episode(problem, ctrls[mode], index, x0, goal, seed)
+
+
+def evaluate(problem: Problem, artifacts, modes: tuple[str, ...], episodes: int | None = None,
+             goal: np.ndarray | None = None, workers: int = 1, progress: bool = True) -> dict[str, list[Episode]]:
+    """Every mode on the same seeded episodes; ``goal`` overrides the sampled goals.
+
+    The (mode, episode) jobs run on ``workers`` processes (1 = in this process). Each episode is
+    seeded by its own start, goal and reset seed, so the results do not depend on the worker
+    count; timings do if there are more workers than free cores.
+    """
+    import multiprocessing as mp
+
     setup = episode_setup(problem, episodes)
-    out: dict[str, list[Episode]] = {m: [] for m in controllers}
-    bar = tqdm(total=len(setup) * len(controllers), desc="evaluate", unit="ep", disable=not progress,
-               leave=False, file=sys.stderr)
-    for i, (x0, g, seed) in enumerate(setup):
-        for mode, ctrl in controllers.items():
-            ep = run_episode(problem, ctrl, i, x0, goal if goal is not None else g, seed)
-            out[mode].append(ep)
+    jobs = [(m, i, x0, goal if goal is not None else g, seed) for i, (x0, g, seed) in enumerate(setup) for m in modes]
+    bar = tqdm(total=len(jobs), desc="evaluate", unit="ep", disable=not progress, leave=False, file=sys.stderr)
+    out: dict[str, list[Episode]] = {m: [] for m in modes}
+    pool = None
+    if workers <= 1:
+        _init_worker(problem, artifacts)
+        results = (_run_job(j) for j in jobs)
+    else:
+        pool = mp.get_context("spawn").Pool(workers, _init_worker, (problem, artifacts))
+        results = pool.imap(_run_job, jobs)
+    try:
+        for ep in results:
+            out[ep.mode].append(ep)
             bar.update(1)
-            bar.set_postfix(mode=mode, ok=sum(e.success for e in out[mode]))
-    bar.close()
+            bar.set_postfix(mode=ep.mode, episode=ep.index, ok=int(ep.success))
+    finally:
+        if pool is not None:
+            pool.terminate()
+        bar.close()
+    for eps in out.values():
+        eps.sort(key=lambda e: e.index)
     return out

@@ -6,7 +6,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from snocp import export, plots, report
-from snocp.api import Controller, make_mpc
+from snocp.api import goal_state
 from snocp.config import Problem
 from snocp.envs import ENV_SPECS
 from snocp.evaluate import evaluate
@@ -14,7 +14,8 @@ from snocp.pipeline import build
 
 
 def solve(problem: Problem, results_dir: str | Path = "results", force: bool = False, goal=None,
-          episodes: int | None = None, modes: tuple[str, ...] | None = None, progress: bool = True) -> dict:
+          episodes: int | None = None, modes: tuple[str, ...] | None = None, progress: bool = True,
+          workers: int = 1) -> dict:
     """Run ``snocp solve``; return the metrics dict (also written to <results>/<name>/metrics.json)."""
     if modes:
         problem = replace(problem, evaluation=replace(problem.evaluation, modes=tuple(modes)))
@@ -23,14 +24,14 @@ def solve(problem: Problem, results_dir: str | Path = "results", force: bool = F
     out_dir.mkdir(parents=True, exist_ok=True)
     for key, fname in export.MODE_FILES.items():   # the exported functions, beside the results
         (out_dir / fname).write_bytes((artifacts.export_dir / fname).read_bytes())
-    controllers = {m: Controller(problem, make_mpc(problem, artifacts.export_dir, m, artifacts.checkpoint), m, artifacts)
-                   for m in problem.evaluation.modes}
+    modes = problem.evaluation.modes
     if goal is not None:
-        controllers[next(iter(controllers))].reset(goal)       # validates the goal before any episode
+        goal_state(problem, goal)                              # validates the goal before any episode
     if progress:
         n = episodes or problem.evaluation.episodes
-        print(f"running {n} episodes x {len(controllers)} modes ({', '.join(controllers)})", file=sys.stderr)
-    results = evaluate(problem, controllers, episodes, goal=goal, progress=progress)
+        print(f"running {n} episodes x {len(modes)} modes ({', '.join(modes)}) on {workers} worker(s)",
+              file=sys.stderr)
+    results = evaluate(problem, artifacts, modes, episodes, goal=goal, workers=workers, progress=progress)
     m = report.metrics(problem.name, artifacts.checkpoint, results)
     m["goal"] = None if goal is None else [float(g) for g in goal]
     report.write(out_dir, m, results, problem.nx, problem.nu)
