@@ -24,12 +24,12 @@ model:
   # xdot = A (x - x_o) + B u: x_o at the valley bottom (-pi/6, 0), the true equilibrium at rest
   # with zero force. With x_o = 0 the model must have an equilibrium at x = 0, where gravity
   # (-0.0025 cos 3x) is strongest, and A must hold -0.0025 cos(3x) / x, singular there: with
-  # x_o = 0 neither MPC mode reached the goal in 4 trial episodes. With x_o at the bottom A's gravity
-  # entry is the smooth secant -0.0025 sin(3y) / y, y = x + pi/6.
+  # x_o = 0 (same data, training and OCP) neither mode reached the goal in 5 trial episodes. With
+  # x_o at the bottom A's gravity entry is the smooth secant -0.0025 sin(3y) / y, y = x + pi/6.
   state_offset: [-0.5235987755982988, 0.0]
 
 train:
-  epochs: 300               # the per-step differences are tiny (|dv| < 0.004): the fit needs long training
+  epochs: 300               # tiny targets (|dv| < 0.004): val loss 4.6e-6 after 60 epochs, 2.3e-6 after 300
   batch_size: 256
   lr: 1.0e-3
   val_fraction: 0.5
@@ -38,10 +38,12 @@ train:
 ocp:
   # 50 steps: most of a swing-back-and-climb (~75-85 env steps from gymnasium's starts), so with the
   # strong terminal cost the plan sees that going left first pays. Structured works for horizons
-  # 40-55 only: at 30 both modes push right and stall; at 60-80 the autodiff MPC still succeeds
-  # but the structured SQP (A, B in place of the true Jacobian) goes wrong (docs/mountain_car.md).
+  # 40-55 only: at 30 both modes push right and stall; at 60 (3/5) and 80 (0/5) the structured SQP
+  # (A, B in place of the true Jacobian) fails where autodiff still succeeds (docs/mountain_car.md).
   horizon: 50
-  Q: [1.0, 0.0]             # position to the goal at every step: reach it soon
+  # Position to the goal at every step: reach it soon. No velocity weight: gymnasium only asks for
+  # v >= 0 at the flag, and a pull towards v = 0 would work against the swing.
+  Q: [1.0, 0.0]
   # Gymnasium charges 0.1 a^2 per step, but what costs return is time: every step at |a| = 1 costs
   # 0.1. R = 0.1 with Q_terminal = 1000 reached the goal in the fewest steps in structured mode;
   # R = 1, R = 5 or Q_terminal = 100 sometimes made it push right first and take a second swing

@@ -55,6 +55,12 @@ def test_reset_without_state_is_gymnasiums_reset(env):
     plain.close()
 
 
+def test_reset_accepts_a_float32_observation_at_the_box_edge(env):
+    edge = np.array([-1.2, 0.07], dtype=np.float32)     # float32(-1.2) < -1.2, float32(0.07) > 0.07
+    obs, _ = env.reset(options={"state": edge})
+    assert np.array_equal(obs, edge) and np.array_equal(env.state, edge.astype(np.float64))
+
+
 @pytest.mark.parametrize("bad", [[0.0], [0.0, 0.0, 0.0], [np.nan, 0.0], [-1.3, 0.0], [0.0, 0.08]])
 def test_reset_refuses_bad_start_states(env, bad):
     with pytest.raises(ValueError, match="options\\['state'\\]"):

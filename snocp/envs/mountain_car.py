@@ -58,7 +58,8 @@ class MountainCarAdapter(gym.Wrapper):
     ``reset(seed=..., options={"state": [x, v]})`` resets the inner env with the remaining
     options, then places the car at (x, v) and returns that observation. Without a ``state``
     option gymnasium's own reset draws the start. Start states outside the env's box
-    (x in [-1.2, 0.6], |v| <= 0.07) are refused rather than silently clipped.
+    (x in [-1.2, 0.6], |v| <= 0.07, give or take float32 rounding) are refused rather than
+    silently clipped.
     """
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -73,7 +74,7 @@ class MountainCarAdapter(gym.Wrapper):
         inner = self.env.unwrapped
         lo = np.array([inner.min_position, -inner.max_speed], dtype=np.float64)
         hi = np.array([inner.max_position, inner.max_speed], dtype=np.float64)
-        if np.any(x < lo - 1e-12) or np.any(x > hi + 1e-12):
+        if np.any(x < lo - 1e-6) or np.any(x > hi + 1e-6):     # 1e-6: a float32 observation is accepted
             raise ValueError(f"options['state']: {x.tolist()} is outside the env's box "
                              f"position in [{lo[0]}, {hi[0]}], |velocity| <= {hi[1]}")
         inner.state = x.copy()     # float64, as gymnasium's own reset stores it

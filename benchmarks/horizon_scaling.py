@@ -1,0 +1,41 @@
+"""Step time against the horizon T (the paper's open question on scale), structured vs autodiff.
+
+For T in {10, 20, 40, 80}, runs the problem's first seeded episodes in one process (the model
+is cached: the horizon is not part of its hash) and prints per mode the median and p90 step
+time, the median solver time, the success rate, and the autodiff/structured ratio.
+
+    python benchmarks/horizon_scaling.py [--problem problems/arm_reach.yaml] [--episodes 3]
+"""
+from __future__ import annotations
+
+import argparse
+from dataclasses import replace
+
+from snocp.config import load_problem
+from snocp.solve import solve
+
+HORIZONS = (10, 20, 40, 80)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--problem", default="problems/arm_reach.yaml")
+    ap.add_argument("--results-dir", default="results")
+    ap.add_argument("--episodes", type=int, default=3)
+    args = ap.parse_args()
+    base = load_problem(args.problem)
+    print("| T | mode | success | step ms median | step ms p90 | solver ms median | iterations median | autodiff/structured |")
+    print("|---|---|---|---|---|---|---|---|")
+    for T in HORIZONS:
+        problem = replace(base, name=f"{base.name}_T{T}", ocp=replace(base.ocp, horizon=T))
+        m = solve(problem, args.results_dir, episodes=args.episodes, progress=False, workers=1)["modes"]
+        ratio = m["autodiff"]["step_time_ms"]["median"] / m["structured"]["step_time_ms"]["median"]
+        for mode in ("structured", "autodiff"):
+            s = m[mode]
+            print(f"| {T} | {mode} | {s['success_rate']:.2f} | {s['step_time_ms']['median']:.2f} | "
+                  f"{s['step_time_ms']['p90']:.2f} | {s['solver_time_ms']['median']:.2f} | "
+                  f"{s['ipopt_iterations']['median']:.0f} | {ratio:.2f} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
