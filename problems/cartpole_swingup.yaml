@@ -31,6 +31,7 @@ model:
   # xdot = A (x - x_o) + B u with x_o = upright: A is a secant through x_o, so it equals the
   # Jacobian where balancing needs it (with x_o = 0, A at upright has the wrong sign).
   state_offset: [0.0, 0.0, 3.14159265, 0.0]
+  control_affine: true      # A(x), B(x): B is exactly df/du (the cart-pole is control-affine)
 
 train:
   epochs: 150

@@ -51,6 +51,7 @@ class ModelConfig:
     hidden: tuple = (64, 64)
     activation: str = "tanh"
     state_offset: tuple | None = None   # x_o in xdot = A (x - x_o) + B u; None = zeros (the paper's form)
+    control_affine: bool = False        # True: the subnets read x only, so B = df/du exactly
 
 
 @dataclass(frozen=True)
@@ -398,13 +399,17 @@ def load_problem(path: str | os.PathLike, known_envs: Callable[[], tuple[str, ..
     if data.start_low is not None:
         _check_bounds(d, "start_low", "start_high", data.start_low, data.start_high)
 
-    m = top.section("model", ("hidden", "activation", "state_offset"), required=False)
+    m = top.section("model", ("hidden", "activation", "state_offset", "control_affine"), required=False)
+    control_affine = m.get("control_affine", False)
+    if not isinstance(control_affine, bool):
+        raise m.error("control_affine", f"expected true or false, got {_show(control_affine)}")
     hidden = m.get("hidden", [64, 64])
     if (not isinstance(hidden, list) or not hidden
             or any(isinstance(h, bool) or not isinstance(h, int) or h < 1 for h in hidden)):
         raise m.error("hidden", f"expected a non-empty list of positive layer widths, got {_show(hidden)}")
     model = ModelConfig(hidden=tuple(hidden), activation=m.str("activation", "tanh", choices=ACTIVATIONS),
-                        state_offset=m.vector("state_offset", nx, None, allow_null=True))
+                        state_offset=m.vector("state_offset", nx, None, allow_null=True),
+                        control_affine=control_affine)
 
     tr = top.section("train", ("epochs", "batch_size", "lr", "val_fraction", "seed", "threads"), required=False)
     train = TrainConfig(epochs=tr.int("epochs", 30, minimum=1), batch_size=tr.int("batch_size", 256, minimum=1),

@@ -37,6 +37,7 @@ class NetWeights:
     B_layers: tuple
     activation: str
     x_offset: tuple
+    control_affine: bool = False
 
 
 def weights_from_checkpoint(checkpoint: dict) -> NetWeights:
@@ -49,7 +50,8 @@ def weights_from_checkpoint(checkpoint: dict) -> NetWeights:
 
     offset = checkpoint["model"].get("state_offset") or (0.0,) * checkpoint["nx"]
     return NetWeights(checkpoint["nx"], checkpoint["nu"], layers("A_net"), layers("B_net"),
-                      checkpoint["model"]["activation"], tuple(float(v) for v in offset))
+                      checkpoint["model"]["activation"], tuple(float(v) for v in offset),
+                      bool(checkpoint["model"].get("control_affine", False)))
 
 
 def _act(z: ca.MX, name: str) -> ca.MX:
@@ -73,7 +75,7 @@ def _mlp(z: ca.MX, layers: tuple, activation: str) -> ca.MX:
 
 
 def _AB_expr(net: NetWeights, x: ca.MX, u: ca.MX) -> tuple[ca.MX, ca.MX]:
-    z = ca.vertcat(x, u)
+    z = x if net.control_affine else ca.vertcat(x, u)
     # torch reshapes row-major, CasADi column-major: reshape to the transpose, then transpose.
     A = ca.reshape(_mlp(z, net.A_layers, net.activation), net.nx, net.nx).T
     B = ca.reshape(_mlp(z, net.B_layers, net.activation), net.nu, net.nx).T

@@ -6,6 +6,8 @@ offset x_o is zero in the paper's form. It matters because A learns a *secant* t
 not a tangent: with gravity sin(theta) = (sin(theta)/theta) theta, A holds sin(theta)/theta,
 which equals the Jacobian only near theta = 0. Placing x_o at the state where the controller
 must be accurate (the cart-pole's upright) makes A the Jacobian there. df/dx is still A.
+With ``control_affine`` the subnets read x only (A(x), B(x)): for the control-affine plants
+here this loses nothing, makes B exactly df/du and the A/B split unique.
 """
 from __future__ import annotations
 
@@ -28,18 +30,19 @@ class StructuredDynamics(nn.Module):
     """f(x, u) = A(x, u) x + B(x, u) u with A, B the outputs of two subnets."""
 
     def __init__(self, nx: int, nu: int, hidden: tuple[int, ...] = (64, 64), activation: str = "tanh",
-                 state_offset: tuple | None = None):
+                 state_offset: tuple | None = None, control_affine: bool = False):
         super().__init__()
-        self.nx, self.nu = nx, nu
+        self.nx, self.nu, self.control_affine = nx, nu, control_affine
         offset = torch.zeros(nx) if state_offset is None else torch.tensor(state_offset, dtype=torch.float64)
         self.register_buffer("x_offset", offset.reshape(nx))
         self.hidden, self.activation = tuple(hidden), activation
-        self.A_net = mlp(nx + nu, self.hidden, nx * nx, activation)
-        self.B_net = mlp(nx + nu, self.hidden, nx * nu, activation)
+        n_in = nx if control_affine else nx + nu
+        self.A_net = mlp(n_in, self.hidden, nx * nx, activation)
+        self.B_net = mlp(n_in, self.hidden, nx * nu, activation)
 
     def AB(self, x: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """A (batch, N, N) and B (batch, N, M) at (x, u)."""
-        z = torch.cat([x, u], dim=-1)
+        z = x if self.control_affine else torch.cat([x, u], dim=-1)
         A = self.A_net(z).reshape(*z.shape[:-1], self.nx, self.nx)
         B = self.B_net(z).reshape(*z.shape[:-1], self.nx, self.nu)
         return A, B

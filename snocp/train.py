@@ -42,7 +42,8 @@ def fit(dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, progre
     torch.manual_seed(train_cfg.seed)
     torch.set_num_threads(train_cfg.threads)   # small MLPs: one thread is fastest and never oversubscribes
     nx, nu = dataset.x.shape[1], dataset.u.shape[1]
-    model = StructuredDynamics(nx, nu, model_cfg.hidden, model_cfg.activation, model_cfg.state_offset).double()
+    model = StructuredDynamics(nx, nu, model_cfg.hidden, model_cfg.activation, model_cfg.state_offset,
+                               model_cfg.control_affine).double()
     tr, va = split(dataset, train_cfg.val_fraction, train_cfg.seed)
     t = {k: torch.from_numpy(np.ascontiguousarray(getattr(dataset, k))).double() for k in ("x", "u", "xdot")}
     opt = torch.optim.Adam(model.parameters(), lr=train_cfg.lr)
@@ -78,7 +79,8 @@ def fit(dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, progre
 
 def build_model(checkpoint: dict) -> StructuredDynamics:
     model = StructuredDynamics(checkpoint["nx"], checkpoint["nu"], tuple(checkpoint["model"]["hidden"]),
-                               checkpoint["model"]["activation"], checkpoint["model"].get("state_offset")).double()
+                               checkpoint["model"]["activation"], checkpoint["model"].get("state_offset"),
+                               checkpoint["model"].get("control_affine", False)).double()
     model.load_state_dict(checkpoint["state_dict"])
     model.eval()
     return model

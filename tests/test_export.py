@@ -153,3 +153,21 @@ def test_codegen_compiles_and_matches_python(small_arm, tmp_path):
     y, Jx, Ju = jac_c(x, u)
     A, B = AB(x, u)
     assert np.allclose(np.array(Jx), np.array(A), atol=1e-12) and np.allclose(np.array(Ju), np.array(B), atol=1e-12)
+
+
+def test_control_affine_model_has_B_as_the_exact_input_jacobian():
+    from snocp.model import StructuredDynamics
+
+    torch.manual_seed(2)
+    model = StructuredDynamics(3, 2, (8,), "tanh", None, control_affine=True).double()
+    ckpt = {"state_dict": model.state_dict(), "nx": 3, "nu": 2,
+            "model": {"hidden": [8], "activation": "tanh", "control_affine": True}}
+    net = export.weights_from_checkpoint(ckpt)
+    x, u = np.array([0.3, -0.2, 0.9]), np.array([0.7, -1.1])
+    with torch.no_grad():
+        ref = model(torch.from_numpy(x), torch.from_numpy(u)).numpy()
+    f_ad = export.dynamics_function(net, "autodiff")
+    assert np.max(np.abs(np.array(f_ad(x, u)).ravel() - ref)) < 1e-6
+    _, Ju = (np.array(m) for m in _jacobians(f_ad)(x, u))      # the exact df/du ...
+    B = np.array(export.ab_function(net)(x, u)[1])
+    assert np.max(np.abs(Ju - B)) < 1e-12                      # ... is B
