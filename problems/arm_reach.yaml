@@ -22,6 +22,7 @@ data:
 model:
   hidden: [64, 64]
   activation: tanh
+  control_affine: true      # A(x), B(x): torques enter linearly, so B is exactly df/du
 
 train:
   epochs: 150

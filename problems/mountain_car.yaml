@@ -27,6 +27,7 @@ model:
   # x_o = 0 (same data, training and OCP) neither mode reached the goal in 5 trial episodes. With
   # x_o at the bottom A's gravity entry is the smooth secant -0.0025 sin(3y) / y, y = x + pi/6.
   state_offset: [-0.5235987755982988, 0.0]
+  control_affine: true      # A(x), B(x): B is exactly df/du (the force enters linearly)
 
 train:
   epochs: 300               # tiny targets (|dv| < 0.004): val loss 4.6e-6 after 60 epochs, 2.3e-6 after 300

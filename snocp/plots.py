@@ -22,7 +22,8 @@ def _save(fig, path: Path) -> None:
     plt.close(fig)
 
 
-def state_plot(episodes: list[Episode], dt: float, labels: list[str], title: str, path: Path) -> None:
+def state_plot(episodes: list[Episode], dt: float, labels: list[str], title: str, path: Path,
+               time_unit: str = "time [s]") -> None:
     """All episodes of one mode: each state over time, each episode's goal as a black dashed line."""
     nx = episodes[0].X.shape[1]
     fig, axes = plt.subplots(nx, 1, figsize=(7, 1.8 * nx), sharex=True)
@@ -37,14 +38,15 @@ def state_plot(episodes: list[Episode], dt: float, labels: list[str], title: str
     for i, ax in enumerate(axes):
         ax.set_ylabel(labels[i])
         ax.grid(alpha=0.3)
-    axes[-1].set_xlabel("time [s]")
+    axes[-1].set_xlabel(time_unit)
     ok = sum(e.success for e in episodes)
     fig.suptitle(f"{title}: {ok}/{len(episodes)} episodes succeed (dotted: failed; black: goal)")
     fig.tight_layout()
     _save(fig, path)
 
 
-def overlay_plot(by_mode: dict[str, Episode], dt: float, labels: list[str], title: str, path: Path) -> None:
+def overlay_plot(by_mode: dict[str, Episode], dt: float, labels: list[str], title: str, path: Path,
+                 time_unit: str = "time [s]") -> None:
     """One episode, every mode overlaid, the goal in black."""
     any_ep = next(iter(by_mode.values()))
     nx = any_ep.X.shape[1]
@@ -60,21 +62,23 @@ def overlay_plot(by_mode: dict[str, Episode], dt: float, labels: list[str], titl
         ax.set_ylabel(labels[i])
         ax.grid(alpha=0.3)
     axes[0].legend(loc="best", fontsize=8)
-    axes[-1].set_xlabel("time [s]")
+    axes[-1].set_xlabel(time_unit)
     fig.suptitle(title)
     fig.tight_layout()
     _save(fig, path)
 
 
-def write(out_dir: Path, results: dict[str, list[Episode]], dt: float, labels: list[str], name: str) -> list[Path]:
+def write(out_dir: Path, results: dict[str, list[Episode]], dt: float, labels: list[str], name: str,
+          time_unit: str = "time [s]") -> list[Path]:
     paths = []
     for mode, eps in results.items():
         if eps:
             p = out_dir / f"states_{mode}.png"
-            state_plot(eps, dt, labels, f"{name} - {mode}", p)
+            state_plot(eps, dt, labels, f"{name} - {mode}", p, time_unit)
             paths.append(p)
     if len(results) > 1 and all(results.values()):
         p = out_dir / "states_overlay.png"
-        overlay_plot({m: eps[0] for m, eps in results.items()}, dt, labels, f"{name} - episode 0, all modes", p)
+        overlay_plot({m: eps[0] for m, eps in results.items()}, dt, labels, f"{name} - episode 0, all modes", p,
+                     time_unit)
         paths.append(p)
     return paths

@@ -84,6 +84,8 @@ def table(m: dict) -> str:
     widths = [max(len(c[0]), *(len(r[i]) for r in rows)) for i, c in enumerate(cols)]
     line = lambda cells: "  ".join(c.rjust(w) for c, w in zip(cells, widths))  # noqa: E731
     out = [line([c[0] for c in cols]), line(["-" * w for w in widths]), *[line(r) for r in rows]]
+    if any(s["terminated_episodes"] for s in m["modes"].values()):
+        out.append("mean env return: " + ", ".join(f"{mode} {s['mean_env_return']:.2f}" for mode, s in m["modes"].items()))
     mdl = m["model"]
     out.append(f"model: {mdl['samples']} samples, train loss {mdl['train_loss']:.4g}, "
                f"validation loss {mdl['val_loss']:.4g}")

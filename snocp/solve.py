@@ -35,6 +35,8 @@ def solve(problem: Problem, results_dir: str | Path = "results", force: bool = F
     m = report.metrics(problem.name, artifacts.checkpoint, results)
     m["goal"] = None if goal is None else [float(g) for g in goal]
     report.write(out_dir, m, results, problem.nx, problem.nu)
-    plots.write(out_dir, results, problem.env.dt, list(ENV_SPECS[problem.env.id].state_labels), problem.name)
+    spec = ENV_SPECS[problem.env.id]
+    plots.write(out_dir, results, problem.env.dt, list(spec.state_labels), problem.name,
+                "time [s]" if spec.takes_dt else "env step")
     m["results_dir"] = str(out_dir)
     return m
