@@ -8,7 +8,6 @@ success rate and median final error per goal and mode.
 from __future__ import annotations
 
 import argparse
-import itertools
 
 from snocp.config import load_problem
 from snocp.solve import solve

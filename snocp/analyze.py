@@ -216,7 +216,7 @@ def plant_step(problem: Problem, x, u, h: float = FD_STEP) -> tuple[np.ndarray, 
     Controls are moved 2h inside the action box so the differences do not straddle its clipping.
     """
     x, u, single = _batch(problem, x, u)
-    nx, nu, dt = problem.nx, problem.nu, problem.env.dt
+    nx, dt = problem.nx, problem.env.dt
     if problem.env.id == MOUNTAIN_CAR:
         from snocp.envs.mountain_car import true_step
 

@@ -20,7 +20,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import casadi as ca
-import numpy as np
 
 from snocp.artifacts import atomic_path
 

@@ -147,7 +147,7 @@ class MultipleShootingOCP:
 
         ``linearization`` = (X_bar, U_bar, F_bar, A (N, nx, nx), B (N, nx, nu)) for the LTV problem.
         """
-        nx, nu, N = self.spec.nx, self.spec.nu, self.spec.horizon
+        nx, N = self.spec.nx, self.spec.horizon
         p = [np.asarray(x_init, float).ravel(), np.asarray(x_goal, float).ravel()]
         if self.linearized:
             X_bar, U_bar, F_bar, A, B = linearization
