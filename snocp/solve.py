@@ -1,12 +1,14 @@
 """``snocp solve``: build what the problem needs, run every mode on the same episodes, write results."""
 from __future__ import annotations
 
+import shutil
 import sys
 from dataclasses import replace
 from pathlib import Path
 
 from snocp import export, plots, report
 from snocp.api import goal_state
+from snocp.artifacts import atomic_path
 from snocp.config import Problem
 from snocp.envs import ENV_SPECS
 from snocp.evaluate import evaluate
@@ -22,8 +24,9 @@ def solve(problem: Problem, results_dir: str | Path = "results", force: bool = F
     artifacts = build(problem, results_dir, force=force, progress=progress)
     out_dir = Path(results_dir) / problem.name
     out_dir.mkdir(parents=True, exist_ok=True)
-    for key, fname in export.MODE_FILES.items():   # the exported functions, beside the results
-        (out_dir / fname).write_bytes((artifacts.export_dir / fname).read_bytes())
+    for fname in export.MODE_FILES.values():       # the exported functions, beside the results
+        with atomic_path(out_dir / fname) as tmp:
+            shutil.copyfile(artifacts.export_dir / fname, tmp)
     modes = problem.evaluation.modes
     if goal is not None:
         goal_state(problem, goal)                              # validates the goal before any episode
