@@ -149,18 +149,18 @@ class LTVController(MPCController):
         F_bar = np.einsum("kij,jk->ik", A, X_bar - self.x_offset) + np.einsum("kij,jk->ik", B, U_bar)
         return X_bar, U_bar, F_bar, A, B
 
-    def merit(self, plan: Plan, x: np.ndarray, F: np.ndarray | None = None) -> float:
-        """cost + nu * L1 norm of the continuity gaps under the learned nonlinear dynamics."""
-        if F is None:
-            F = self.linearize(plan)[2]
+    def merit(self, plan: Plan, x: np.ndarray, F: np.ndarray) -> float:
+        """cost + nu * L1 norm of the continuity gaps under the learned nonlinear dynamics
+        (``F``: the learned xdot along the plan, from ``linearize``)."""
         gaps = plan.X[:, 1:] - plan.X[:, :-1] - self.spec.dt * F
         return self.ocp.cost(plan, self.goal) + self.nu_penalty * (np.abs(gaps).sum() + np.abs(plan.X[:, 0] - x).sum())
 
     def _plan(self, x, guess):
         plan, total_time, total_iters, status, solves = guess, 0.0, 0, "no_solve", 0
         iterations = self.first_iterations if self.memory.plan is None else self.sqp_iterations
+        lin = None
         for _ in range(iterations):
-            lin = self.linearize(plan)
+            lin = lin or self.linearize(plan)      # the line search already evaluated the accepted plan
             if not all(np.all(np.isfinite(a)) for a in lin):
                 return plan, "NonFinite_Linearization", total_time, total_iters, solves, False
             res = self.ocp.solve(x, self.goal, plan, lin)
@@ -170,17 +170,18 @@ class LTVController(MPCController):
             status = res.status
             if not _usable(res):
                 return plan, status, total_time, total_iters, solves, solves > 1
-            new = res.plan
+            lin_here, new, lin = lin, res.plan, None
             if self.line_search:
-                new = self._line_search(plan, res.plan, x, lin[2])
+                new, lin = self._line_search(plan, res.plan, x, lin_here[2])
             step = max(np.max(np.abs(new.X - plan.X)), np.max(np.abs(new.U - plan.U)))
             plan = new
             if step < self.step_tolerance:
                 break
         return plan, status, total_time, total_iters, solves, True
 
-    def _line_search(self, plan: Plan, target: Plan, x: np.ndarray, F: np.ndarray) -> Plan:
-        """Backtrack from the full QP step until the merit decreases (at most 5 halvings)."""
+    def _line_search(self, plan: Plan, target: Plan, x: np.ndarray, F: np.ndarray) -> tuple[Plan, tuple]:
+        """Backtrack from the full QP step until the merit decreases (at most 5 halvings).
+        Returns the accepted plan and its linearisation (reused by the next SQP iteration)."""
         nx, N = self.spec.nx, self.spec.horizon
         lam = target.lam_g[nx: nx * (N + 1)] if target.lam_g is not None else np.zeros(1)
         self.nu_penalty = max(self.nu_penalty, 1.1 * float(np.max(np.abs(lam))))
@@ -192,7 +193,8 @@ class LTVController(MPCController):
         for _ in range(6):
             cand = Plan(plan.X + t * (target.X - plan.X), plan.U + t * (target.U - plan.U), target.lam_g, target.lam_x,
                         None if target.S is None else plan.S + t * (target.S - plan.S))
-            if self.merit(cand, x) < m0:
-                return cand
+            lin = self.linearize(cand)
+            if self.merit(cand, x, lin[2]) < m0:
+                return cand, lin
             t *= 0.5
-        return cand
+        return cand, lin
