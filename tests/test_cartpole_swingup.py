@@ -255,3 +255,42 @@ def test_dynamics_and_jacobians_broadcast_over_batches():
         np.testing.assert_array_equal(F[i], dynamics(X[i], U[i]))
         np.testing.assert_array_equal(A[i], jacobians(X[i], U[i])[0])
         np.testing.assert_array_equal(B[i], jacobians(X[i], U[i])[1])
+
+
+def test_short_mpc_run_balances_on_the_oracle_and_runs_on_a_small_learned_model(tmp_path):
+    """MPC smoke test: from a slightly tilted upright state the oracle MPC (true equations, same
+    OCP) keeps the pole up; the learned modes on a small model run and return finite, bounded
+    controls."""
+    import copy
+    from pathlib import Path
+
+    import yaml
+
+    from snocp.api import Controller, make_mpc
+    from snocp.config import load_problem
+    from snocp.evaluate import run_episode
+    from snocp.pipeline import build
+
+    root = Path(__file__).resolve().parents[1]
+    cfg = copy.deepcopy(yaml.safe_load((root / "problems" / "cartpole_swingup.yaml").read_text()))
+    cfg["name"] = "cartpole_small"
+    cfg["data"].update(trajectories=40, max_steps=60)
+    cfg["train"].update(epochs=5)
+    cfg["model"]["hidden"] = [16, 16]
+    cfg["ocp"]["horizon"] = 15
+    cfg["structured"].update(first_iterations=3, sqp_iterations=2)
+    cfg["evaluation"].update(episodes=1, steps=20)
+    path = tmp_path / "cp.yaml"
+    path.write_text(yaml.safe_dump(cfg, sort_keys=False))
+    problem = load_problem(path)
+    art = build(problem, tmp_path / "r", progress=False)
+    x0 = np.array([0.0, 0.0, np.pi - 0.15, 0.0])
+    oracle = Controller(problem, make_mpc(problem, art.export_dir, "oracle"), "oracle")
+    ep = run_episode(problem, oracle, 0, x0, None, 0)
+    assert not ep.terminated and np.all(np.abs(ep.X[:, 2] - np.pi) < 0.3)
+    assert abs(ep.X[-1, 2] - np.pi) < 0.05                       # balanced, the tilt removed
+    for mode in ("structured", "autodiff"):
+        ctrl = Controller(problem, make_mpc(problem, art.export_dir, mode), mode)
+        ep = run_episode(problem, ctrl, 0, x0, None, 0)
+        assert len(ep.records) >= 1 and np.all(np.isfinite(ep.U))
+        assert np.all(np.abs(ep.U) <= 10.0 + 1e-9)
