@@ -1,0 +1,43 @@
+"""Step time against the hidden width of the subnets, structured vs autodiff.
+
+For widths {32, 64, 128, 256} (two hidden layers each), trains the arm model (cached per width:
+the width is part of the model's hash), runs the first seeded episodes in one process and
+prints per mode the success rate, median / p90 step time, median solver time and the
+autodiff / structured ratio.
+
+    python benchmarks/width_scaling.py [--problem problems/arm_reach.yaml] [--episodes 3]
+"""
+from __future__ import annotations
+
+import argparse
+from dataclasses import replace
+
+from snocp.config import load_problem
+from snocp.solve import solve
+
+WIDTHS = (32, 64, 128, 256)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--problem", default="problems/arm_reach.yaml")
+    ap.add_argument("--results-dir", default="results")
+    ap.add_argument("--episodes", type=int, default=3)
+    args = ap.parse_args()
+    base = load_problem(args.problem)
+    print("| width | mode | success | step ms median | step ms p90 | solver ms median | val loss | autodiff/structured |")
+    print("|---|---|---|---|---|---|---|---|")
+    for w in WIDTHS:
+        problem = replace(base, name=f"{base.name}_w{w}", model=replace(base.model, hidden=(w, w)))
+        res = solve(problem, args.results_dir, episodes=args.episodes, progress=False, workers=1)
+        m = res["modes"]
+        ratio = m["autodiff"]["step_time_ms"]["median"] / m["structured"]["step_time_ms"]["median"]
+        for mode in ("structured", "autodiff"):
+            s = m[mode]
+            print(f"| {w} | {mode} | {s['success_rate']:.2f} | {s['step_time_ms']['median']:.2f} | "
+                  f"{s['step_time_ms']['p90']:.2f} | {s['solver_time_ms']['median']:.2f} | "
+                  f"{res['model']['val_loss']:.3g} | {ratio:.2f} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
