@@ -51,7 +51,8 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--modes", type=_modes, help="subset of structured,autodiff,fd,oracle,mppi")
     c.add_argument("--results-dir", default="results")
     c.add_argument("--force", action="store_true")
-    c.add_argument("--ray", metavar="ADDRESS", help="run episodes on a Ray cluster (not available in this version)")
+    c.add_argument("--ray", metavar="ADDRESS",
+                   help="run episodes on a Ray cluster ('local' starts one here); needs the ray extra")
     c.add_argument("--quiet", action="store_true")
 
     e = sub.add_parser("export", help="build the model and write its CasADi functions (and C code)")
@@ -108,12 +109,16 @@ def main(argv: list[str] | None = None) -> int:
         elif args.command == "compare":
             problem = load_problem(args.problem)
             if args.ray:
-                raise ConfigError("--ray: Ray execution is not implemented yet; use --workers")
+                try:
+                    import ray  # noqa: F401
+                except ImportError:
+                    raise ConfigError("--ray: Ray is not installed; pip install 'snocp[ray]' (or use --workers)") from None
             if args.workers < 1 or (args.episodes is not None and args.episodes < 1):
                 raise ConfigError("--workers/--episodes: expected positive integers")
             from snocp.compare import compare, markdown
 
-            rows = compare(problem, args.results_dir, args.episodes, args.workers, args.modes, not args.quiet)
+            rows = compare(problem, args.results_dir, args.episodes, args.workers, args.modes, not args.quiet,
+                           ray_address=args.ray)
             print(markdown(rows), end="")
             print(f"results: {args.results_dir}/{problem.name}/compare.csv")
         elif args.command == "export":

@@ -80,10 +80,12 @@ def _plots(out_dir: Path, problem: Problem, results: dict[str, list[Episode]]) -
 
 
 def compare(problem: Problem, results_dir: str | Path = "results", episodes: int | None = None, workers: int = 2,
-            modes: tuple[str, ...] | None = None, progress: bool = True, force: bool = False) -> list[dict]:
+            modes: tuple[str, ...] | None = None, progress: bool = True, force: bool = False,
+            ray_address: str | None = None) -> list[dict]:
     artifacts = build(problem, results_dir, force=force, progress=progress)
     modes = available_modes(problem, modes)
-    results = evaluate(problem, artifacts, modes, episodes, workers=workers, progress=progress)
+    results = evaluate(problem, artifacts, modes, episodes, workers=workers, progress=progress,
+                       ray_address=ray_address)
     out_dir = Path(results_dir) / problem.name
     out_dir.mkdir(parents=True, exist_ok=True)
     table_rows = rows(results)
@@ -93,7 +95,7 @@ def compare(problem: Problem, results_dir: str | Path = "results", episodes: int
     w.writerows(table_rows)
     write_text(out_dir / "compare.csv", buf.getvalue())
     write_text(out_dir / "compare.md", markdown(table_rows))
-    write_json(out_dir / "compare.json", {"problem": problem.name, "workers": workers,
+    write_json(out_dir / "compare.json", {"problem": problem.name, "workers": workers, "ray": ray_address,
                                           "modes": {m: report.mode_metrics(e) for m, e in results.items()}})
     _plots(out_dir, problem, results)
     return table_rows

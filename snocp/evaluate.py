@@ -131,12 +131,14 @@ def _run_job(job: tuple) -> Episode:
 
 
 def evaluate(problem: Problem, artifacts, modes: tuple[str, ...], episodes: int | None = None,
-             goal: np.ndarray | None = None, workers: int = 1, progress: bool = True) -> dict[str, list[Episode]]:
+             goal: np.ndarray | None = None, workers: int = 1, progress: bool = True,
+             ray_address: str | None = None) -> dict[str, list[Episode]]:
     """Every mode on the same seeded episodes; ``goal`` overrides the sampled goals.
 
     The (mode, episode) jobs run on ``workers`` processes (1 = in this process). Each episode is
     seeded by its own start, goal and reset seed, so the results do not depend on the worker
-    count; timings do if there are more workers than free cores.
+    count; timings do if there are more workers than free cores. With ``ray_address`` ("local"
+    for a local cluster, or a cluster's address) the same jobs run on Ray's Pool instead.
     """
     import multiprocessing as mp
 
@@ -145,7 +147,13 @@ def evaluate(problem: Problem, artifacts, modes: tuple[str, ...], episodes: int 
     bar = tqdm(total=len(jobs), desc="evaluate", unit="ep", disable=not progress, leave=False, file=sys.stderr)
     out: dict[str, list[Episode]] = {m: [] for m in modes}
     pool = None
-    if workers <= 1:
+    if ray_address is not None:
+        from ray.util.multiprocessing import Pool as RayPool
+
+        pool = RayPool(workers, _init_worker, (problem, artifacts),
+                       ray_address=None if ray_address == "local" else ray_address)
+        results = pool.imap(_run_job, jobs)
+    elif workers <= 1:
         _init_worker(problem, artifacts)
         results = (_run_job(j) for j in jobs)
     else:

@@ -33,3 +33,20 @@ def test_compare_rows_files_and_worker_independence(small_arm, tmp_path):
         assert (results / problem.name / f).exists()
     oracle = next(r for r in one if r["mode"] == "oracle")
     assert oracle["fallback_steps"] == 0 and np.isfinite(oracle["final_error_median"])
+
+
+def test_ray_pool_gives_the_same_numbers(small_arm, tmp_path):
+    """--ray local: the same jobs on a local Ray cluster; identical non-timing results."""
+    import pytest
+
+    pytest.importorskip("ray")
+    _, _, results = small_arm
+    cfg = small_arm_config()
+    cfg["evaluation"].update(episodes=2, steps=5)
+    problem = load_problem(write_problem(tmp_path / "arm_small.yaml", cfg))
+    modes = ("structured", "autodiff")
+    local = compare(problem, results, workers=1, modes=modes, progress=False)
+    on_ray = compare(problem, results, workers=2, modes=modes, progress=False, ray_address="local")
+    for a, b in zip(local, on_ray):
+        for k in ("success_rate", "final_error_median", "closed_loop_cost_median", "failures"):
+            assert a[k] == b[k], (a["mode"], k)
