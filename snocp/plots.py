@@ -16,6 +16,10 @@ MODE_COLORS = {"structured": "tab:red", "autodiff": "tab:blue", "fd": "tab:green
                "structured_nlp": "tab:orange", "oracle": "tab:purple", "mppi": "tab:brown"}
 
 
+def _label(labels: list[str], i: int) -> str:
+    return labels[i] if i < len(labels) else f"x{i}"
+
+
 def _save(fig, path: Path) -> None:
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=110, format="png")
@@ -36,7 +40,7 @@ def state_plot(episodes: list[Episode], dt: float, labels: list[str], title: str
                     ls="-" if e.success else ":")
             ax.plot([t[0], t[-1]], [e.goal[i], e.goal[i]], color="black", lw=0.8, ls="--")
     for i, ax in enumerate(axes):
-        ax.set_ylabel(labels[i])
+        ax.set_ylabel(_label(labels, i))
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel(time_unit)
     ok = sum(e.success for e in episodes)
@@ -59,7 +63,7 @@ def overlay_plot(by_mode: dict[str, Episode], dt: float, labels: list[str], titl
     t_end = max(len(e.X) for e in by_mode.values()) * dt
     for i, ax in enumerate(axes):
         ax.plot([0, t_end], [any_ep.goal[i]] * 2, color="black", lw=1.0, ls="--", label="goal" if i == 0 else None)
-        ax.set_ylabel(labels[i])
+        ax.set_ylabel(_label(labels, i))
         ax.grid(alpha=0.3)
     axes[0].legend(loc="best", fontsize=8)
     axes[-1].set_xlabel(time_unit)

@@ -24,6 +24,7 @@ ENV_SPECS = {
                                    ("theta1 [rad]", "theta1_dot [rad/s]", "theta2 [rad]", "theta2_dot [rad/s]")),
     "snocp/CartPoleSwingUp-v0": EnvSpec("snocp/CartPoleSwingUp-v0", True,
                                         ("x [m]", "x_dot [m/s]", "theta [rad]", "theta_dot [rad/s]")),
+    "snocp/ChainArm-v0": EnvSpec("snocp/ChainArm-v0", True, ()),   # labels: theta_i, theta_i_dot
     "MountainCarContinuous-v0": EnvSpec("MountainCarContinuous-v0", False, ("position", "velocity"),
                                         adapter="snocp.envs.mountain_car:MountainCarAdapter"),
 }
@@ -37,6 +38,8 @@ def _register() -> None:
     if "snocp/TwoLinkArm-v0" not in gym.registry:
         gym.register(id="snocp/TwoLinkArm-v0", entry_point="snocp.envs.two_link_arm:TwoLinkArmEnv",
                      max_episode_steps=None)
+    if "snocp/ChainArm-v0" not in gym.registry:
+        gym.register(id="snocp/ChainArm-v0", entry_point="snocp.envs.chain_arm:ChainArmEnv", max_episode_steps=None)
     if "snocp/CartPoleSwingUp-v0" not in gym.registry:
         gym.register(id="snocp/CartPoleSwingUp-v0", entry_point="snocp.envs.cartpole_swingup:CartPoleSwingUpEnv",
                      max_episode_steps=None)

@@ -1,0 +1,100 @@
+"""A planar chain of N links in PyBullet (DIRECT mode), driven by joint torques: the arm of
+``two_link_arm.py`` generalised to N joints, for scaling studies (state 2N, control N).
+
+Each link is a uniform rod of length ``link_length`` and mass ``link_mass`` moving in the
+horizontal plane (joint axes along z), so gravity does not act; M(q) qdd + C(q, qd) qd = tau
+with the chain's mass matrix. The URDF is generated for the requested N. Observation
+(theta_1, theta_1_dot, ..., theta_N, theta_N_dot); action the N torques in
+[-max_torque, max_torque]; one step lasts ``dt`` seconds in ``substeps`` physics steps (the
+torques re-applied at each, as PyBullet clears them); a joint speed above ``max_speed`` or an
+angle beyond ``max_angle`` terminates; ``max_episode_steps`` truncates.
+"""
+from __future__ import annotations
+
+import os
+import tempfile
+
+import gymnasium as gym
+import numpy as np
+import pybullet as pb
+
+LINK_LENGTH, LINK_MASS = 0.5, 1.0
+
+
+def chain_urdf(n_links: int, length: float = LINK_LENGTH, mass: float = LINK_MASS) -> str:
+    izz = mass * length**2 / 12
+    links = ['<link name="base"><inertial><origin xyz="0 0 0"/><mass value="0"/>'
+             '<inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"/></inertial></link>']
+    joints = []
+    for i in range(n_links):
+        links.append(f'<link name="link{i}"><inertial><origin xyz="{length / 2} 0 0"/><mass value="{mass}"/>'
+                     f'<inertia ixx="0.0005" ixy="0" ixz="0" iyy="{izz}" iyz="0" izz="{izz}"/></inertial></link>')
+        parent = "base" if i == 0 else f"link{i - 1}"
+        offset = 0.0 if i == 0 else length
+        joints.append(f'<joint name="j{i}" type="continuous"><parent link="{parent}"/><child link="link{i}"/>'
+                      f'<origin xyz="{offset} 0 0"/><axis xyz="0 0 1"/></joint>')
+    return '<?xml version="1.0"?><robot name="chain">' + "".join(links + joints) + "</robot>"
+
+
+class ChainArmEnv(gym.Env):
+    """gymnasium.Env of the PyBullet N-link chain; see the module docstring."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, n_links: int = 3, dt: float = 0.05, substeps: int = 5, max_torque: float = 1.5,
+                 max_speed: float = 10.0, max_angle: float = 3.0, max_episode_steps: int = 500):
+        self.n, self.dt, self.substeps = int(n_links), float(dt), int(substeps)
+        self.max_torque, self.max_speed, self.max_angle = float(max_torque), float(max_speed), float(max_angle)
+        self.max_episode_steps = int(max_episode_steps)
+        high = np.tile([max_angle, max_speed], self.n).astype(np.float32) * 1.5
+        self.observation_space = gym.spaces.Box(-high, high, dtype=np.float32)
+        self.action_space = gym.spaces.Box(-self.max_torque, self.max_torque, shape=(self.n,), dtype=np.float32)
+        self._client = pb.connect(pb.DIRECT)
+        pb.setTimeStep(self.dt / self.substeps, physicsClientId=self._client)
+        fd, path = tempfile.mkstemp(suffix=".urdf")
+        with os.fdopen(fd, "w") as fh:
+            fh.write(chain_urdf(self.n))
+        try:
+            self._robot = pb.loadURDF(path, useFixedBase=True, flags=pb.URDF_USE_INERTIA_FROM_FILE,
+                                      physicsClientId=self._client)
+        finally:
+            os.unlink(path)
+        self._joints = list(range(self.n))
+        for j in self._joints:
+            pb.changeDynamics(self._robot, j, linearDamping=0.0, angularDamping=0.0, physicsClientId=self._client)
+        pb.setJointMotorControlArray(self._robot, self._joints, pb.VELOCITY_CONTROL, forces=[0.0] * self.n,
+                                     physicsClientId=self._client)
+        self._steps = 0
+
+    @property
+    def state(self) -> np.ndarray:
+        js = pb.getJointStates(self._robot, self._joints, physicsClientId=self._client)
+        return np.array([v for q, qd, _, _ in js for v in (q, qd)], dtype=np.float64)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        if options and options.get("state") is not None:
+            x = np.asarray(options["state"], dtype=np.float64).reshape(2 * self.n)
+        else:
+            x = self.np_random.uniform(-0.5, 0.5, 2 * self.n)
+        for j in self._joints:
+            pb.resetJointState(self._robot, j, float(x[2 * j]), float(x[2 * j + 1]), physicsClientId=self._client)
+        self._steps = 0
+        return self.state.astype(np.float32), {}
+
+    def step(self, action):
+        tau = np.clip(np.asarray(action, dtype=np.float64).reshape(self.n), -self.max_torque, self.max_torque)
+        for _ in range(self.substeps):
+            pb.setJointMotorControlArray(self._robot, self._joints, pb.TORQUE_CONTROL, forces=tau.tolist(),
+                                         physicsClientId=self._client)
+            pb.stepSimulation(physicsClientId=self._client)
+        self._steps += 1
+        x = self.state
+        unsafe = bool(np.any(np.abs(x[1::2]) > self.max_speed) or np.any(np.abs(x[0::2]) > self.max_angle))
+        obs = np.clip(x, self.observation_space.low, self.observation_space.high).astype(np.float32)
+        return obs, -float(np.sum(x[0::2] ** 2)), unsafe, self._steps >= self.max_episode_steps, {"unsafe": unsafe}
+
+    def close(self):
+        if self._client is not None and pb.isConnected(self._client):
+            pb.disconnect(self._client)
+        self._client = None

@@ -1,0 +1,30 @@
+"""The N-link chain (scaling studies): gymnasium API, and N = 2 is the two-link arm."""
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.utils.env_checker import check_env
+
+from snocp.envs.chain_arm import ChainArmEnv
+from snocp.envs.two_link_arm import TwoLinkArmEnv
+
+
+def test_registered_and_passes_check_env():
+    env = gym.make("snocp/ChainArm-v0", n_links=4, dt=0.05)
+    check_env(env.unwrapped, skip_render_check=True)
+    assert env.observation_space.shape == (8,) and env.action_space.shape == (4,)
+    env.close()
+
+
+def test_two_links_behave_like_the_two_link_arm():
+    chain, arm = ChainArmEnv(n_links=2), TwoLinkArmEnv()
+    x = np.array([0.3, 0.5, -0.4, 0.2])
+    chain.reset(options={"state": x})
+    arm.reset(options={"state": x})
+    for _ in range(10):
+        chain.step(np.array([0.5, -0.3]))
+        arm.step(np.array([0.5, -0.3]))
+    assert np.max(np.abs(chain.state - arm.state)) < 1e-3
+    assert np.max(np.abs(chain.state - x)) > 0.1          # and it moved
+    chain.close()
+    arm.close()
