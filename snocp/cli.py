@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import re
 import signal
 import sys
@@ -25,8 +26,8 @@ def _goal(text: str) -> list[float]:
 def _modes(text: str) -> tuple[str, ...]:
     modes = tuple(m.strip() for m in text.split(",") if m.strip())
     bad = [m for m in modes if m not in MODES]
-    if bad or not modes:
-        raise argparse.ArgumentTypeError(f"expected modes from {', '.join(MODES)}, got {text!r}")
+    if bad or not modes or len(set(modes)) != len(modes):
+        raise argparse.ArgumentTypeError(f"expected distinct modes from {', '.join(MODES)}, got {text!r}")
     return modes
 
 
@@ -69,6 +70,13 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _check_modes(problem, modes) -> None:
+    from snocp.oracle import has_oracle
+
+    if "oracle" in modes and not has_oracle(problem.env.id):
+        raise ConfigError(f"{problem.path}: mode oracle: no closed-form dynamics for {problem.env.id}")
+
+
 def _terminate(signum, frame):  # SIGTERM unwinds like Ctrl-C, so temporary files are removed
     raise KeyboardInterrupt
 
@@ -97,6 +105,9 @@ def main(argv: list[str] | None = None) -> int:
             if args.goal is not None and len(args.goal) != len(problem.task.goal_indices):
                 raise ConfigError(f"--goal: expected {len(problem.task.goal_indices)} values "
                                   f"(state entries {list(problem.task.goal_indices)}), got {len(args.goal)}")
+            if args.goal is not None and not all(math.isfinite(g) for g in args.goal):
+                raise ConfigError(f"--goal: expected finite numbers, got {args.goal}")
+            _check_modes(problem, args.modes or problem.evaluation.modes)
             from snocp.report import table
             from snocp.solve import solve
 
@@ -115,10 +126,12 @@ def main(argv: list[str] | None = None) -> int:
                     raise ConfigError("--ray: Ray is not installed; pip install 'snocp[ray]' (or use --workers)") from None
             if args.workers < 1 or (args.episodes is not None and args.episodes < 1):
                 raise ConfigError("--workers/--episodes: expected positive integers")
+            if args.modes:
+                _check_modes(problem, args.modes)
             from snocp.compare import compare, markdown
 
             rows = compare(problem, args.results_dir, args.episodes, args.workers, args.modes, not args.quiet,
-                           ray_address=args.ray)
+                           force=args.force, ray_address=args.ray)
             print(markdown(rows), end="")
             print(f"results: {args.results_dir}/{problem.name}/compare.csv")
         elif args.command == "export":
@@ -133,12 +146,17 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"C code: {path} and {path.with_suffix('.h')}")
         elif args.command == "analyze":
             problem = load_problem(args.problem)
+            if args.samples < 1:
+                raise ConfigError(f"--samples: expected a positive integer, got {args.samples}")
             from snocp.analyze import analyze, table as jtable
 
             print(jtable(analyze(problem, args.results_dir, args.samples, 0, not args.quiet)))
         return 0
     except ConfigError as exc:
         print(str(exc), file=sys.stderr)
+        return 2
+    except (ValueError, TypeError, OSError) as exc:   # input the schema cannot see (e.g. env kwargs)
+        print(f"snocp: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else exc!r}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("snocp: interrupted; finished artifacts are kept, partial ones were discarded", file=sys.stderr)

@@ -82,8 +82,10 @@ def _plots(out_dir: Path, problem: Problem, results: dict[str, list[Episode]]) -
 def compare(problem: Problem, results_dir: str | Path = "results", episodes: int | None = None, workers: int = 2,
             modes: tuple[str, ...] | None = None, progress: bool = True, force: bool = False,
             ray_address: str | None = None) -> list[dict]:
-    artifacts = build(problem, results_dir, force=force, progress=progress)
     modes = available_modes(problem, modes)
+    if not modes:
+        raise ValueError(f"{problem.path}: no mode left to compare on {problem.env.id}")
+    artifacts = build(problem, results_dir, force=force, progress=progress)
     results = evaluate(problem, artifacts, modes, episodes, workers=workers, progress=progress,
                        ray_address=ray_address)
     out_dir = Path(results_dir) / problem.name

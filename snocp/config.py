@@ -1,7 +1,7 @@
 """The problem-file schema and its validation, in one place.
 
 A problem file is YAML with the sections ``env``, ``data``, ``model``, ``train``, ``ocp``,
-``structured``, ``task`` and ``evaluation`` (see ``docs/problem-file.md``). ``load_problem``
+``structured``, ``task``, ``evaluation`` and ``mppi`` (see ``docs/pipeline.md``). ``load_problem``
 returns a frozen :class:`Problem`; every error is a :class:`ConfigError` whose message is one
 line naming the file and the field, e.g. ``problems/x.yaml: ocp.horizon: expected a positive
 integer, got -3``.
@@ -367,6 +367,10 @@ def load_problem(path: str | os.PathLike, known_envs: Callable[[], tuple[str, ..
     if "dt" in kwargs:
         raise e.error("kwargs.dt", "set the time step as env.dt (it is passed to the env and used by the model)")
     env = EnvConfig(id=env_id, dt=e.float("dt", positive=True), kwargs=dict(kwargs))
+    from snocp.envs import ENV_SPECS
+
+    if env_id in ENV_SPECS and not ENV_SPECS[env_id].takes_dt and env.dt != 1.0:
+        raise e.error("dt", f"{env_id} has a fixed step: expected 1.0, got {env.dt:g}")
 
     t = top.section("task", ("goal_state", "goal_indices", "angle_indices"))
     goal_state = t.vector("goal_state")

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from tqdm import tqdm
@@ -39,7 +39,6 @@ class Episode:
     cost: float
     env_return: float
     failed: bool = False         # stopped early after too many failed solves
-    extra: dict = field(default_factory=dict)
 
 
 def wrapped_error(problem: Problem, x: np.ndarray, goal: np.ndarray) -> np.ndarray:

@@ -91,7 +91,7 @@ class MPCController:
             mem.plan, mem.failures, fallback = guess, mem.failures + 1, True
         u = np.clip(mem.plan.U[:, 0], self.spec.u_lower, self.spec.u_upper)
         if not np.all(np.isfinite(u)):
-            u = np.zeros(self.spec.nu)
+            u = np.clip(np.zeros(self.spec.nu), self.spec.u_lower, self.spec.u_upper)
             mem.plan = self.ocp.initial_plan(x)
         mem.records.append(StepRecord(x=x.copy(), u=u.copy(), step_time=time.perf_counter() - t0,
                                       solver_time=solver_time, iterations=iters, status=status,
@@ -162,7 +162,7 @@ class LTVController(MPCController):
         for _ in range(iterations):
             lin = lin or self.linearize(plan)      # the line search already evaluated the accepted plan
             if not all(np.all(np.isfinite(a)) for a in lin):
-                return plan, "NonFinite_Linearization", total_time, total_iters, solves, False
+                return plan, "NonFinite_Linearization", total_time, total_iters, solves, solves > 0
             res = self.ocp.solve(x, self.goal, plan, lin)
             solves += 1
             total_time += res.solver_time

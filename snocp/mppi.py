@@ -57,6 +57,7 @@ class MPPIController:
         self.goal_t = torch.as_tensor(np.asarray(goal, float), dtype=torch.float64)
         self.mppi = self._make()
         self.records = []
+        self.consecutive_failures = 0
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         t0 = time.perf_counter()

@@ -12,13 +12,14 @@ from __future__ import annotations
 
 import shutil
 import sys
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 from snocp import data as data_mod
 from snocp import export as export_mod
 from snocp import train as train_mod
-from snocp.config import Problem
+from snocp.config import ConfigError, Problem
 from snocp.envs import make_env
 
 FORMAT_VERSION = "1"
@@ -48,9 +49,26 @@ def _checkpoint_ok(ckpt: dict, problem: Problem, model_hash: str) -> bool:
     return (ckpt.get("hash") == model_hash and ckpt.get("nx") == problem.nx and ckpt.get("nu") == problem.nu)
 
 
+def check_env_matches(problem: Problem) -> None:
+    """The env exists with these kwargs and has N states and M controls, before any work."""
+    try:
+        env = make_env(problem.env.id, problem.env.dt, problem.env.kwargs)
+    except TypeError as exc:
+        raise ConfigError(f"{problem.path}: env.kwargs: {exc}") from None
+    try:
+        n_obs, n_act = env.observation_space.shape[0], env.action_space.shape[0]
+    finally:
+        env.close()
+    if n_obs != problem.nx:
+        raise ConfigError(f"{problem.path}: task.goal_state: expected {n_obs} entries (the env's state), got {problem.nx}")
+    if n_act != problem.nu:
+        raise ConfigError(f"{problem.path}: ocp.u_lower: expected {n_act} entries (the env's controls), got {problem.nu}")
+
+
 def build(problem: Problem, results_dir: str | Path = "results", force: bool = False,
           progress: bool = True) -> Artifacts:
     """Make sure data, checkpoint and exports exist for ``problem``; build what is missing."""
+    check_env_matches(problem)
     cache = Path(results_dir) / "cache"
     h = hashes(problem)
     data_path = cache / f"data-{h['data']}.npz"
@@ -89,11 +107,13 @@ def build(problem: Problem, results_dir: str | Path = "results", force: bool = F
 
     marker = export_dir / "COMPLETE"
     if force or "model" in built or not marker.exists() or marker.read_text().strip() != h["model"]:
-        tmp_dir = export_dir.with_name(export_dir.name + ".partial")
-        shutil.rmtree(tmp_dir, ignore_errors=True)
+        tmp_dir = Path(tempfile.mkdtemp(prefix=f".{export_dir.name}.", dir=cache))   # private to this run
         export_mod.export_all(export_mod.weights_from_checkpoint(checkpoint), tmp_dir)
         (tmp_dir / "COMPLETE").write_text(h["model"] + "\n")
         shutil.rmtree(export_dir, ignore_errors=True)
-        tmp_dir.rename(export_dir)
+        try:
+            tmp_dir.rename(export_dir)
+        except OSError:                      # another run committed the same export meanwhile
+            shutil.rmtree(tmp_dir, ignore_errors=True)
         built.append("export")
     return Artifacts(data_path, ckpt_path, export_dir, checkpoint, built)

@@ -259,8 +259,8 @@ def test_dynamics_and_jacobians_broadcast_over_batches():
 
 def test_short_mpc_run_balances_on_the_oracle_and_runs_on_a_small_learned_model(tmp_path):
     """MPC smoke test: from a slightly tilted upright state the oracle MPC (true equations, same
-    OCP) keeps the pole up; the learned modes on a small model run and return finite, bounded
-    controls."""
+    OCP) keeps the pole up; the learned modes on a small model solve (few fallbacks) and return
+    finite, bounded controls."""
     import copy
     from pathlib import Path
 
@@ -294,3 +294,4 @@ def test_short_mpc_run_balances_on_the_oracle_and_runs_on_a_small_learned_model(
         ep = run_episode(problem, ctrl, 0, x0, None, 0)
         assert len(ep.records) >= 1 and np.all(np.isfinite(ep.U))
         assert np.all(np.abs(ep.U) <= 10.0 + 1e-9)
+        assert sum(r.fallback for r in ep.records) <= len(ep.records) // 4, mode   # mostly real solves

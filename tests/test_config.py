@@ -154,3 +154,34 @@ def test_negative_goal_is_a_value_not_an_option():
 
     args = build_parser().parse_args(_join_negative_goal(["solve", "p.yaml", "--goal", "-2.7,2.7"]))
     assert args.goal == [-2.7, 2.7]
+
+
+@pytest.mark.parametrize("args,message", [
+    (["solve", "problems/arm_reach.yaml", "--goal", "nan,0"], "--goal: expected finite numbers"),
+    (["solve", "problems/arm_reach.yaml", "--modes", "structured,structured"], "expected distinct modes"),
+    (["compare", "problems/arm_reach.yaml", "--workers", "0"], "expected positive integers"),
+])
+def test_more_cli_input_errors(args, message):
+    out = subprocess.run([sys.executable, "-m", "snocp.cli", *args], capture_output=True, text=True,
+                         cwd=ROOT, timeout=60)
+    assert out.returncode == 2 and message in out.stderr and "Traceback" not in out.stderr, out.stderr
+
+
+def test_env_mismatch_is_reported_before_collection(tmp_path):
+    cfg = copy.deepcopy(BASE)
+    cfg["env"]["kwargs"]["no_such_kwarg"] = 1
+    p = tmp_path / "x.yaml"
+    p.write_text(yaml.safe_dump(cfg, sort_keys=False))
+    out = subprocess.run([sys.executable, "-m", "snocp.cli", "solve", str(p), "--results-dir", str(tmp_path / "r")],
+                         capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert out.returncode == 2 and f"{p}: env.kwargs:" in out.stderr and "Traceback" not in out.stderr
+    assert not list((tmp_path / "r").glob("cache/data-*"))
+
+
+def test_fixed_step_env_rejects_another_dt(tmp_path):
+    cfg = yaml.safe_load((ROOT / "problems" / "mountain_car.yaml").read_text())
+    cfg["env"]["dt"] = 0.5
+    p = tmp_path / "mc.yaml"
+    p.write_text(yaml.safe_dump(cfg, sort_keys=False))
+    with pytest.raises(ConfigError, match="env.dt: MountainCarContinuous-v0 has a fixed step: expected 1.0"):
+        load_problem(p)

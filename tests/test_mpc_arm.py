@@ -88,3 +88,45 @@ def test_load_controller_drives_a_plain_gymnasium_loop(small_arm, tmp_path):
     with pytest.raises(ValueError, match="goal: expected 2 values"):
         ctrl.reset(goal=[0.1])
     env.close()
+
+
+def test_nan_from_the_network_falls_back_in_both_controllers(small_arm):
+    """A model that outputs NaN (not a NaN state): LTV and NLP controllers fall back, no crash."""
+    import casadi as ca
+
+    from snocp.api import ocp_spec
+    from snocp.mpc import LTVController, NLPController
+
+    problem, art, _ = small_arm
+    x, u = ca.MX.sym("x", 4), ca.MX.sym("u", 2)
+    nan_AB = ca.Function("AB", [x, u], [ca.DM.nan(4, 4) * ca.sum1(x), ca.DM.nan(4, 2)])
+    nan_f = ca.Function("f", [x, u], [ca.DM.nan(4, 1) * ca.sum1(x) + u[0]])
+    for mpc in (LTVController(ocp_spec(problem), nan_AB), NLPController(ocp_spec(problem), nan_f)):
+        mpc.reset(np.zeros(4))
+        for _ in range(3):
+            u_out = mpc(np.array([0.1, 0.0, 0.2, 0.0]))
+            assert np.all(np.isfinite(u_out))
+        assert all(r.fallback for r in mpc.records) and mpc.consecutive_failures == 3
+
+
+def test_ltv_linearisation_is_the_per_node_AB(small_arm):
+    """linearize() stacks A_k, B_k, f_k node by node (a state-dependent model, not constants)."""
+    from snocp import export
+    from snocp.api import ocp_spec
+    from snocp.mpc import LTVController
+    from snocp.ocp import Plan
+
+    problem, art, _ = small_arm
+    AB = export.load_function(art.export_dir / "AB.casadi")
+    f = export.load_function(art.export_dir / "dynamics_autodiff.casadi")
+    spec = ocp_spec(problem)
+    mpc = LTVController(spec, AB)
+    rng = np.random.default_rng(3)
+    N = spec.horizon
+    plan = Plan(rng.uniform(-1, 1, (4, N + 1)), rng.uniform(-1, 1, (2, N)))
+    X_bar, U_bar, F_bar, A, B = mpc.linearize(plan)
+    for k in (0, 5, N - 1):
+        A_k, B_k = (np.array(m) for m in AB(plan.X[:, k], plan.U[:, k]))
+        assert np.allclose(A[k], A_k, atol=1e-12) and np.allclose(B[k], B_k, atol=1e-12)
+        assert np.allclose(F_bar[:, k], np.array(f(plan.X[:, k], plan.U[:, k])).ravel(), atol=1e-10)
+    assert not np.allclose(A[0], A[5])                      # the nodes really differ
