@@ -48,7 +48,7 @@ ocp:
 
 structured:
   method: ltv
-  sqp_iterations: 2
+  sqp_iterations: 1         # one re-linearisation per MPC step (real-time iteration): 4 ms, same success as 2
   line_search: true         # needed for far goals (2.5, -2.5): 0/4 without, 4/4 with
   proximal_weight: 0.0
   step_tolerance: 1.0e-4
