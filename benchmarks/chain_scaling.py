@@ -16,6 +16,11 @@ from dataclasses import replace
 from snocp.config import load_problem
 from snocp.solve import solve
 
+try:
+    from _table import print_mode_rows            # run as a script: benchmarks/ is on sys.path
+except ImportError:  # pragma: no cover
+    from benchmarks._table import print_mode_rows
+
 
 def chain_problem(base, n: int, episodes: int, steps: int):
     tile = lambda pair: tuple(pair) * n  # noqa: E731  (per joint: angle, speed)
@@ -46,13 +51,7 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|---|")
     for n in args.links:
         res = solve(chain_problem(base, n, args.episodes, args.steps), args.results_dir, progress=False, workers=1)
-        m = res["modes"]
-        ratio = m["autodiff"]["step_time_ms"]["median"] / m["structured"]["step_time_ms"]["median"]
-        for mode in ("structured", "autodiff"):
-            s = m[mode]
-            print(f"| {n} | {2 * n} | {mode} | {s['success_rate']:.2f} | {s['step_time_ms']['median']:.2f} | "
-                  f"{s['step_time_ms']['p90']:.2f} | {s['solver_time_ms']['median']:.2f} | "
-                  f"{res['model']['val_loss']:.3g} | {ratio:.2f} |", flush=True)
+        print_mode_rows([n, 2 * n], res)
 
 
 if __name__ == "__main__":

@@ -14,6 +14,11 @@ from dataclasses import replace
 from snocp.config import load_problem
 from snocp.solve import solve
 
+try:
+    from _table import print_mode_rows            # run as a script: benchmarks/ is on sys.path
+except ImportError:  # pragma: no cover
+    from benchmarks._table import print_mode_rows
+
 HORIZONS = (10, 20, 40, 80)
 
 
@@ -28,13 +33,8 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|")
     for T in HORIZONS:
         problem = replace(base, name=f"{base.name}_T{T}", ocp=replace(base.ocp, horizon=T))
-        m = solve(problem, args.results_dir, episodes=args.episodes, progress=False, workers=1)["modes"]
-        ratio = m["autodiff"]["step_time_ms"]["median"] / m["structured"]["step_time_ms"]["median"]
-        for mode in ("structured", "autodiff"):
-            s = m[mode]
-            print(f"| {T} | {mode} | {s['success_rate']:.2f} | {s['step_time_ms']['median']:.2f} | "
-                  f"{s['step_time_ms']['p90']:.2f} | {s['solver_time_ms']['median']:.2f} | "
-                  f"{s['ipopt_iterations']['median']:.0f} | {ratio:.2f} |", flush=True)
+        res = solve(problem, args.results_dir, episodes=args.episodes, progress=False, workers=1)
+        print_mode_rows([T], res, extra="iterations")
 
 
 if __name__ == "__main__":

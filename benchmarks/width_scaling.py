@@ -15,6 +15,11 @@ from dataclasses import replace
 from snocp.config import load_problem
 from snocp.solve import solve
 
+try:
+    from _table import print_mode_rows            # run as a script: benchmarks/ is on sys.path
+except ImportError:  # pragma: no cover
+    from benchmarks._table import print_mode_rows
+
 WIDTHS = (32, 64, 128, 256)
 
 
@@ -30,13 +35,7 @@ def main() -> None:
     for w in WIDTHS:
         problem = replace(base, name=f"{base.name}_w{w}", model=replace(base.model, hidden=(w, w)))
         res = solve(problem, args.results_dir, episodes=args.episodes, progress=False, workers=1)
-        m = res["modes"]
-        ratio = m["autodiff"]["step_time_ms"]["median"] / m["structured"]["step_time_ms"]["median"]
-        for mode in ("structured", "autodiff"):
-            s = m[mode]
-            print(f"| {w} | {mode} | {s['success_rate']:.2f} | {s['step_time_ms']['median']:.2f} | "
-                  f"{s['step_time_ms']['p90']:.2f} | {s['solver_time_ms']['median']:.2f} | "
-                  f"{res['model']['val_loss']:.3g} | {ratio:.2f} |", flush=True)
+        print_mode_rows([w], res)
 
 
 if __name__ == "__main__":
