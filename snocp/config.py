@@ -27,6 +27,7 @@ STRUCTURED_METHODS = ("ltv", "nlp")
 # The fd mode's quasi-Newton Hessian (finite differences give first derivatives only). SR1 with
 # 20 pairs instead of IPOPT's BFGS with 6: on the cart-pole 11 iterations instead of 24, 413 ms
 # per step instead of 672, and the exact-Hessian swing-up (cost 1489, BFGS 2886; docs/results.md).
+FD_METHODS = ("forward", "backward", "central", "smoothing")   # CasADi's fd_method values
 FD_IPOPT = {"hessian_approximation": "limited-memory", "limited_memory_update_type": "sr1",
             "limited_memory_max_history": 20}
 
@@ -85,6 +86,7 @@ class OCPConfig:
     ipopt: dict = field(default_factory=dict)
     soft_bound_weight: float = 0.0
     fd_ipopt: dict = field(default_factory=lambda: dict(FD_IPOPT))  # the fd mode's IPOPT options over ipopt
+    fd_method: str = "forward"     # CasADi's finite-difference scheme for the fd and fd_sqp modes
 
 
 @dataclass(frozen=True)
@@ -396,7 +398,7 @@ def load_problem(path: str | os.PathLike, known_envs: Callable[[], tuple[str, ..
                       angle_indices=t.indices("angle_indices", nx))
 
     o = top.section("ocp", ("horizon", "Q", "R", "Q_terminal", "x_lower", "x_upper", "u_lower",
-                            "u_upper", "ipopt", "soft_bound_weight", "fd_ipopt"))
+                            "u_upper", "ipopt", "soft_bound_weight", "fd_ipopt", "fd_method"))
     u_lower = o.vector("u_lower")
     nu = len(u_lower)
     u_upper = o.vector("u_upper", nu)
@@ -409,7 +411,8 @@ def load_problem(path: str | os.PathLike, known_envs: Callable[[], tuple[str, ..
                     x_lower=x_lower, x_upper=x_upper, u_lower=u_lower, u_upper=u_upper,
                     ipopt=_ipopt_options(o, "ipopt") or {},
                     soft_bound_weight=o.float("soft_bound_weight", 0.0, minimum=0.0),
-                    fd_ipopt={**FD_IPOPT, **(_ipopt_options(o, "fd_ipopt") or {})})
+                    fd_ipopt={**FD_IPOPT, **(_ipopt_options(o, "fd_ipopt") or {})},
+                    fd_method=o.str("fd_method", "forward", choices=FD_METHODS))
 
     d = top.section("data", ("trajectories", "max_steps", "seed", "start_low", "start_high", "hold_steps"),
                     required=False)

@@ -8,7 +8,9 @@ All compute xdot = A(x, u) (x - x_o) + B(x, u) u (x_o = 0 unless ``model.state_o
   on a second copy of (x, u) that is marked non-differentiable (``is_diff_in``), so CasADi's AD
   sees xdot = A x + B u with A, B constant. Second derivatives of the dynamics are then zero.
 - ``autodiff``: CasADi's exact derivatives through the whole network (including dA/dx x terms).
-- ``fd``: the same function differentiated by central finite differences.
+- ``fd``: the same function differentiated by CasADi's finite differences (``fd_method``:
+  forward by default, n + m extra evaluations per Jacobian; CasADi's own default, central with
+  step-size adaptation, costs about twice as much for the same closed loop).
 
 ``AB`` is (x, u) -> (A, B) itself.
 """
@@ -88,7 +90,7 @@ def ab_function(net: NetWeights) -> ca.Function:
     return ca.Function("AB", [x, u], [A, B], ["x", "u"], ["A", "B"])
 
 
-def dynamics_function(net: NetWeights, mode: str) -> ca.Function:
+def dynamics_function(net: NetWeights, mode: str, fd_method: str = "forward") -> ca.Function:
     """(x, u) -> xdot with the derivatives of ``mode`` (structured, autodiff or fd)."""
     x, u = ca.MX.sym("x", net.nx), ca.MX.sym("u", net.nu)
     if mode == "structured":
@@ -103,7 +105,7 @@ def dynamics_function(net: NetWeights, mode: str) -> ca.Function:
         return ca.Function("f_autodiff", [x, u], [xdot], ["x", "u"], ["xdot"])
     if mode == "fd":
         inner = ca.Function("f_net", [x, u], [xdot],
-                            {"enable_fd": True, "fd_method": "central", "enable_forward": False,
+                            {"enable_fd": True, "fd_method": fd_method, "enable_forward": False,
                              "enable_reverse": False, "enable_jacobian": True, "never_inline": True})
         return ca.Function("f_fd", [x, u], [inner(x, u)], ["x", "u"], ["xdot"])
     raise ValueError(f"unknown mode {mode!r}")
@@ -123,12 +125,12 @@ def save_function(fn: ca.Function, path: str | os.PathLike) -> None:
         fn.save(str(tmp))
 
 
-def export_all(net: NetWeights, directory: str | os.PathLike) -> dict[str, Path]:
+def export_all(net: NetWeights, directory: str | os.PathLike, fd_method: str = "forward") -> dict[str, Path]:
     """Write AB.casadi and dynamics_{structured,autodiff,fd}.casadi into ``directory``."""
     directory = Path(directory)
     paths = {}
     for key, fname in MODE_FILES.items():
-        fn = ab_function(net) if key == "AB" else dynamics_function(net, key)
+        fn = ab_function(net) if key == "AB" else dynamics_function(net, key, fd_method)
         paths[key] = directory / fname
         save_function(fn, paths[key])
     return paths

@@ -2,7 +2,7 @@
 
     <results>/cache/data-<h>.npz          h = hash(env, data)
     <results>/cache/model-<h>.pt          h = hash(env, data, model, train)
-    <results>/cache/export-<h>/*.casadi   h = the model's hash
+    <results>/cache/export-<h>/*.casadi   h = hash(the model's hash, ocp.fd_method)
 
 Every artifact is written under a temporary name and renamed into place when complete, so an
 interrupted run leaves nothing that a later run would take as finished. A cached artifact
@@ -10,6 +10,7 @@ whose recorded hash or dimensions do not match the problem is rebuilt, never use
 """
 from __future__ import annotations
 
+import hashlib
 import shutil
 import sys
 import tempfile
@@ -41,8 +42,9 @@ def _log(msg: str, progress: bool) -> None:
 
 def hashes(problem: Problem) -> dict[str, str]:
     train = {k: v for k, v in hashed_fields(problem.train).items() if k != "threads"}  # threads: same result
-    return {"data": problem.section_hash("env", "data", extra=FORMAT_VERSION),
-            "model": problem.section_hash("env", "data", "model", extra=FORMAT_VERSION + repr(sorted(train.items())))}
+    model = problem.section_hash("env", "data", "model", extra=FORMAT_VERSION + repr(sorted(train.items())))
+    return {"data": problem.section_hash("env", "data", extra=FORMAT_VERSION), "model": model,
+            "export": hashlib.sha256(f"{model} fd_method={problem.ocp.fd_method}".encode()).hexdigest()[:12]}
 
 
 def _checkpoint_ok(ckpt: dict, problem: Problem, model_hash: str) -> bool:
@@ -73,7 +75,7 @@ def build(problem: Problem, results_dir: str | Path = "results", force: bool = F
     h = hashes(problem)
     data_path = cache / f"data-{h['data']}.npz"
     ckpt_path = cache / f"model-{h['model']}.pt"
-    export_dir = cache / f"export-{h['model']}"
+    export_dir = cache / f"export-{h['export']}"
     built: list[str] = []
 
     dataset = None
@@ -107,10 +109,10 @@ def build(problem: Problem, results_dir: str | Path = "results", force: bool = F
         _log(f"train loss {checkpoint['train_loss']:.4g}, validation loss {checkpoint['val_loss']:.4g}", progress)
 
     marker = export_dir / "COMPLETE"
-    if force or "model" in built or not marker.exists() or marker.read_text().strip() != h["model"]:
+    if force or "model" in built or not marker.exists() or marker.read_text().strip() != h["export"]:
         tmp_dir = Path(tempfile.mkdtemp(prefix=f".{export_dir.name}.", dir=cache))   # private to this run
-        export_mod.export_all(export_mod.weights_from_checkpoint(checkpoint), tmp_dir)
-        (tmp_dir / "COMPLETE").write_text(h["model"] + "\n")
+        export_mod.export_all(export_mod.weights_from_checkpoint(checkpoint), tmp_dir, problem.ocp.fd_method)
+        (tmp_dir / "COMPLETE").write_text(h["export"] + "\n")
         shutil.rmtree(export_dir, ignore_errors=True)
         try:
             tmp_dir.rename(export_dir)

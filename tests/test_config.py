@@ -32,6 +32,7 @@ _DELETE = object()
 
 CASES = [
     ("ocp.fd_ipopt", [1, 2], "ocp.fd_ipopt: expected a mapping of IPOPT options, got list"),
+    ("ocp.fd_method", "centre", "ocp.fd_method: expected one of forward, backward, central, smoothing, got 'centre' (did you mean 'central'?)"),
     ("train.normalize_loss", "yes", "train.normalize_loss: expected true or false, got 'yes'"),
     ("data.hold_steps", 0, "data.hold_steps: expected a positive integer, got 0"),
     ("ocp.horizon", -3, "ocp.horizon: expected a positive integer, got -3"),

@@ -63,6 +63,20 @@ def test_structured_jacobian_is_A_B_and_autodiff_is_not(small_arm):
     assert min(gap) > 1e-6, "the autodiff Jacobian must include the dA/dx x terms that A alone lacks"
 
 
+def test_fd_method_is_the_configured_scheme(small_arm):
+    """``ocp.fd_method`` reaches CasADi: central differences are closer to autodiff than forward."""
+    problem, art, _ = small_arm
+    assert problem.ocp.fd_method == "forward"
+    net = export.weights_from_checkpoint(art.checkpoint)
+    J_a = _jacobians(export.dynamics_function(net, "autodiff"))
+    err = {}
+    for method in ("forward", "central"):
+        J = _jacobians(export.dynamics_function(net, "fd", method))
+        err[method] = np.median([np.max(np.abs(np.array(J(x, u)[0]) - np.array(J_a(x, u)[0])))
+                                 for x, u in zip(*_points(problem))])
+    assert 0 < err["central"] < err["forward"] < 1e-5, err
+
+
 def test_solver_sees_A_and_B(small_arm):
     """IPOPT's constraint Jacobian, built from the structured function, has blocks I + dt A and dt B."""
     problem, art, _ = small_arm

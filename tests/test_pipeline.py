@@ -30,6 +30,10 @@ def test_hash_follows_the_sections_that_made_the_artifact(tmp_path):
     c = load_problem(write_problem(tmp_path / "c.yaml", cfg))
     assert hashes(a) == hashes(b)
     assert hashes(a)["data"] == hashes(c)["data"] and hashes(a)["model"] != hashes(c)["model"]
+    cfg["train"]["epochs"] = a.train.epochs
+    cfg["ocp"]["fd_method"] = "central"           # changes the exported fd function, not the model
+    d = load_problem(write_problem(tmp_path / "d.yaml", cfg))
+    assert hashes(a)["model"] == hashes(d)["model"] and hashes(a)["export"] != hashes(d)["export"]
 
 
 def test_mismatched_checkpoint_is_rebuilt_not_used(small_arm, tmp_path):
