@@ -131,7 +131,12 @@ class MultipleShootingOCP:
         nlp = {"x": w, "p": ca.vertcat(*[ca.vec(p) for p in params]), "f": cost, "g": g}
         ipopt = {"print_level": 0, "sb": "yes", **spec.ipopt}
         if self.linearized:
-            ipopt = {"hessian_constant": "yes", "jac_c_constant": "yes", "jac_d_constant": "yes", **ipopt}
+            # A convex QP: constant derivatives, and Mehrotra's predictor-corrector, which IPOPT
+            # recommends for convex QPs (with the default barrier update 15 of 900 cart-pole QPs
+            # ended in a failed restoration, "Infeasible_Problem_Detected", though soft bounds
+            # make every one of them feasible).
+            ipopt = {"hessian_constant": "yes", "jac_c_constant": "yes", "jac_d_constant": "yes",
+                     "mehrotra_algorithm": "yes", **ipopt}
         self.solver = ca.nlpsol("ocp", "ipopt", nlp, {"ipopt": ipopt, "print_time": False, "record_time": True, "error_on_fail": False})
 
     # ---------------------------------------------------------------------------------------------
