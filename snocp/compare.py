@@ -72,7 +72,7 @@ def _plots(out_dir: Path, problem: Problem, results: dict[str, list[Episode]]) -
     axes[1].boxplot([[e.cost for e in results[m]] for m in modes])
     axes[1].set_ylabel("closed-loop cost per episode")
     for ax in axes:
-        ax.set_xticks(range(1, len(modes) + 1), modes)
+        ax.set_xticks(range(1, len(modes) + 1), modes, rotation=30, ha="right")
         ax.grid(alpha=0.3)
     fig.suptitle(f"{problem.name}: {len(results[modes[0]])} episodes per mode")
     fig.tight_layout()
