@@ -20,6 +20,7 @@ from pathlib import Path
 from snocp import data as data_mod
 from snocp import export as export_mod
 from snocp import train as train_mod
+from snocp.artifacts import current_umask
 from snocp.config import ConfigError, Problem, hashed_fields
 from snocp.envs import make_env
 
@@ -111,6 +112,7 @@ def build(problem: Problem, results_dir: str | Path = "results", force: bool = F
     marker = export_dir / "COMPLETE"
     if force or "model" in built or not marker.exists() or marker.read_text().strip() != h["export"]:
         tmp_dir = Path(tempfile.mkdtemp(prefix=f".{export_dir.name}.", dir=cache))   # private to this run
+        tmp_dir.chmod(0o777 & ~current_umask())      # mkdtemp makes it 0700; the export is not private
         export_mod.export_all(export_mod.weights_from_checkpoint(checkpoint), tmp_dir, problem.ocp.fd_method)
         (tmp_dir / "COMPLETE").write_text(h["export"] + "\n")
         shutil.rmtree(export_dir, ignore_errors=True)

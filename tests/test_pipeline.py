@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from snocp import train
-from snocp.artifacts import atomic_path
+from snocp.artifacts import atomic_path, current_umask, write_text
 from snocp.config import load_problem
 from snocp.pipeline import build, hashes
 from tests.conftest import small_arm_config, write_problem
@@ -58,6 +58,23 @@ def test_interrupted_write_leaves_no_artifact(tmp_path):
             raise KeyboardInterrupt
     assert not target.exists()
     assert list(tmp_path.iterdir()) == []
+
+
+def test_written_files_follow_the_umask_not_mkstemp(small_arm, tmp_path):
+    """Atomic writes go through mkstemp/mkdtemp (0600/0700); the results must not stay private."""
+    import os
+
+    old = os.umask(0o022)
+    try:
+        write_text(tmp_path / "table.md", "x\n")
+        assert (tmp_path / "table.md").stat().st_mode & 0o777 == 0o644
+        assert current_umask() == 0o022
+    finally:
+        os.umask(old)
+    _, art, _ = small_arm
+    mask = current_umask()
+    assert art.export_dir.stat().st_mode & 0o777 == 0o777 & ~mask
+    assert art.checkpoint_path.stat().st_mode & 0o777 == 0o666 & ~mask
 
 
 def test_same_config_same_metrics(tmp_path):
