@@ -1,5 +1,5 @@
 # Two-link arm reaching: drive both joint angles to a goal and stop there.
-# Every field is explained in docs/problem-file.md.
+# Every field is explained in docs/pipeline.md (the problem-file fields).
 name: arm_reach
 
 env:

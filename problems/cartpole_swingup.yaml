@@ -1,6 +1,6 @@
 # Cart-pole swing-up: swing the pole from hanging down (theta = 0) to upright (theta = pi)
 # by accelerating the cart, and balance it there.
-# Every field is explained in docs/problem-file.md.
+# Every field is explained in docs/pipeline.md (the problem-file fields).
 name: cartpole_swingup
 
 env:

@@ -1,5 +1,5 @@
 # Mountain car (gymnasium's own MountainCarContinuous-v0): swing back, then climb to the flag.
-# Every field is explained in docs/problem-file.md; the choices are discussed in docs/mountain_car.md.
+# Every field is explained in docs/pipeline.md (the problem-file fields); the choices are discussed in docs/mountain_car.md.
 name: mountain_car
 
 env:
