@@ -29,7 +29,7 @@ def available_modes(problem: Problem, modes: tuple[str, ...] | None = None) -> t
 
 
 COLUMNS = ("mode", "success_rate", "final_error_median", "closed_loop_cost_median", "step_time_ms_median",
-           "step_time_ms_p90", "step_time_ratio_to_structured", "solver_time_ms_median", "ipopt_iterations_median",
+           "step_time_ms_p90", "step_time_ms_mean", "step_time_ratio_to_structured", "solver_time_ms_median", "ipopt_iterations_median",
            "failures", "fallback_steps", "mean_env_return")
 
 
@@ -42,6 +42,7 @@ def rows(results: dict[str, list[Episode]]) -> list[dict]:
         out.append({"mode": mode, "success_rate": m["success_rate"], "final_error_median": m["final_error"]["median"],
                     "closed_loop_cost_median": m["closed_loop_cost"]["median"],
                     "step_time_ms_median": m["step_time_ms"]["median"], "step_time_ms_p90": m["step_time_ms"]["p90"],
+                    "step_time_ms_mean": m["step_time_ms"]["mean"],
                     "step_time_ratio_to_structured": m["step_time_ms"]["median"] / ref,
                     "solver_time_ms_median": m["solver_time_ms"]["median"],
                     "ipopt_iterations_median": m["ipopt_iterations"]["median"] if mode != "mppi" else float("nan"),

@@ -28,7 +28,8 @@ def mode_metrics(episodes: list[Episode]) -> dict:
         "success_rate": float(np.mean([e.success for e in episodes])) if episodes else 0.0,
         "final_error": {"median": _pct(errors, 50), "max": float(np.max(errors)) if errors else float("nan")},
         "closed_loop_cost": {"median": _pct([e.cost for e in episodes], 50)},
-        "step_time_ms": {"median": _pct(step_ms, 50), "p90": _pct(step_ms, 90), "p99": _pct(step_ms, 99)},
+        "step_time_ms": {"median": _pct(step_ms, 50), "p90": _pct(step_ms, 90), "p99": _pct(step_ms, 99),
+                         "mean": float(np.mean(step_ms)) if step_ms else float("nan")},   # compute per step
         "solver_time_ms": {"median": _pct(solver_ms, 50), "p90": _pct(solver_ms, 90), "p99": _pct(solver_ms, 99)},
         "ipopt_iterations": {"median": _pct(iters, 50), "p90": _pct(iters, 90)},
         "solver_status": dict(sorted(Counter(r.status for r in recs).items())),

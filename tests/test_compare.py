@@ -21,7 +21,8 @@ def test_compare_rows_files_and_worker_independence(small_arm, tmp_path):
     text_one = (results / problem.name / "compare.csv").read_text()
     two = compare(problem, results, workers=2, modes=modes, progress=False)
     assert [r["mode"] for r in one] == list(modes)
-    timing = {"step_time_ms_median", "step_time_ms_p90", "solver_time_ms_median", "step_time_ratio_to_structured"}
+    timing = {"step_time_ms_median", "step_time_ms_p90", "step_time_ms_mean", "solver_time_ms_median",
+              "step_time_ratio_to_structured"}
     for a, b in zip(one, two):
         for k in a:
             if k not in timing:
@@ -29,6 +30,7 @@ def test_compare_rows_files_and_worker_independence(small_arm, tmp_path):
     rows = list(csv.DictReader(text_one.splitlines()))
     assert {"mode", "success_rate", "final_error_median", "closed_loop_cost_median", "step_time_ms_median",
             "step_time_ms_p90", "ipopt_iterations_median", "failures"} <= set(rows[0])
+    assert all(0 < float(r["step_time_ms_mean"]) < float("inf") for r in rows)
     for f in ("compare.md", "compare_distributions.png", "compare_states.png"):
         assert (results / problem.name / f).exists()
     oracle = next(r for r in one if r["mode"] == "oracle")
