@@ -29,8 +29,8 @@ def available_modes(problem: Problem, modes: tuple[str, ...] | None = None) -> t
 
 
 COLUMNS = ("mode", "success_rate", "final_error_median", "closed_loop_cost_median", "step_time_ms_median",
-           "step_time_ms_p90", "step_time_ms_mean", "step_time_ratio_to_structured", "solver_time_ms_median", "ipopt_iterations_median",
-           "failures", "fallback_steps", "mean_env_return")
+           "step_time_ms_p90", "step_time_ms_mean", "step_time_ratio_to_structured", "solver_time_ms_median",
+           "ipopt_iterations_median", "failures", "fallback_steps", "mean_env_return")
 
 
 def rows(results: dict[str, list[Episode]]) -> list[dict]:
