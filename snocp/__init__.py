@@ -1,18 +1,50 @@
 """snocp: optimal control with learned, structured neural dynamics xdot = A(x,u) x + B(x,u) u.
 
-Pipeline: collect (data) -> train (train) -> export (export) -> solve (ocp, mpc) -> evaluate.
-Importing snocp registers its gymnasium environments.
+Pipeline: collect (data, logs) -> train (train) -> export (export) -> solve (ocp, mpc) -> evaluate.
+Importing snocp registers its own plants (``snocp.envs``) in the plant registry (``snocp.plants``),
+the same one a user's ``register_plant`` adds to.
+
+The Python route, as the YAML one::
+
+    problem = snocp.problem({...the sections of a problem file...})   # or snocp.load_problem(path)
+    metrics = snocp.solve(problem)                                     # what metrics.json holds
+    ctrl = snocp.load_controller(problem, mode="structured")           # obs -> action
 """
-from snocp import envs as _envs  # noqa: F401  (registers snocp/TwoLinkArm-v0, snocp/CartPoleSwingUp-v0)
+from snocp import envs as _envs  # noqa: F401  (registers snocp's plants)
+from snocp.config import ConfigError, Problem, load_problem
+from snocp.cost import Cost
+from snocp.plants import Plant, get_plant, register_plant
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 
-def load_controller(problem_path, mode: str = "structured", **kwargs):
+def problem(sections: dict, name: str = "problem", base_dir: str = ".", source: str = "<python>") -> Problem:
+    """A problem from a mapping with the problem file's sections: the same validation and the same
+    one-line errors (naming ``source`` and the field) as a YAML file. In Python,
+    ``ocp.stage_cost`` / ``ocp.terminal_cost`` may be functions of CasADi symbols and
+    ``env.entry_point`` an env class."""
+    from snocp.config import problem_from_dict
+
+    return problem_from_dict(sections, source, base_dir, name)
+
+
+def solve(problem: Problem | str, results_dir: str = "results", **kwargs) -> dict:
+    """Build what the problem needs, run its modes on its episodes, write the results; return the
+    metrics (the content of ``<results_dir>/<name>/metrics.json``). Keywords as ``snocp solve``:
+    ``force``, ``goal``, ``episodes``, ``modes``, ``progress``, ``workers``."""
+    from snocp.solve import solve as _solve
+
+    if not isinstance(problem, Problem):
+        problem = load_problem(problem)
+    return _solve(problem, results_dir, **kwargs)
+
+
+def load_controller(problem: Problem | str, mode: str = "structured", **kwargs):
     """Build (or load from cache) everything a problem needs and return an MPC controller."""
     from snocp.api import load_controller as _load
 
-    return _load(problem_path, mode=mode, **kwargs)
+    return _load(problem, mode=mode, **kwargs)
 
 
-__all__ = ["load_controller", "__version__"]
+__all__ = ["Cost", "ConfigError", "Plant", "Problem", "get_plant", "load_controller", "load_problem", "problem",
+           "register_plant", "solve", "__version__"]

@@ -11,33 +11,48 @@ product A (x - x_o) + B u. This module measures how far apart they are, at three
   ``<results>/<problem>/steps.csv`` as written by ``snocp solve`` (skipped if absent); and, for
   contrast, ``closed_loop_autodiff``: those the ``autodiff`` controller visited, if present.
 
+The truth comes from the plant's spec (:class:`snocp.plants.Plant`), for any plant:
+
+- with true dynamics (``Plant.vector_field``): :func:`true_jacobians` is ``casadi.jacobian`` of
+  the continuous-time vector field (:func:`snocp.api.true_dynamics` with ``dt`` None), and the
+  ``plant_step`` reference is ``casadi.jacobian`` of the plant's one-step map over ``env.dt`` as
+  the quotient (x_next - x) / dt (``true_dynamics(problem, dt)``: the plant's own integrator and
+  substeps; the mountain car's discrete map without its clipping);
+- without true dynamics but with a state setter (``Plant.state_setter``): ``plant_step`` is
+  central finite differences of one step of the simulator itself (reset to x through the
+  state-setter protocol, one step with u, the state read back), and it is also the truth: the
+  result's ``truth`` field and the printed table say so;
+- with neither: :func:`analyze` raises a ValueError saying what to register.
+
 For each set it compares, per block (A-block = df/dx, B-block = df/du), these derivatives with
-the plant's true Jacobian (:func:`true_jacobians`):
+the truth:
 
 - ``structured``: A and B from ``AB.casadi`` (what the structured MPC uses);
 - ``autodiff``: CasADi's exact Jacobian of the same network (``dynamics_autodiff.casadi``),
   which adds dA/dx (x - x_o) + dB/dx u to A and dA/du (x - x_o) + dB/du u to B;
 - ``plant_step`` (a reference, not a model): the Jacobian of the plant's own one-step
-  difference quotient (x_next - x) / dt, by central finite differences of one env step. The
-  model is trained on that quotient, so even a perfect fit differs from the continuous-time
-  Jacobian by this much (an O(dt) discretisation floor);
+  difference quotient (x_next - x) / dt. The model is trained on that quotient, so even a
+  perfect fit differs from the continuous-time Jacobian by this much (an O(dt) discretisation
+  floor; zero by construction where the finite-difference plant step is the truth);
 - ``autodiff_vs_plant_step``: the autodiff Jacobian against ``plant_step`` (how well the
   network's derivative matches the derivative of what it was fitted to);
 - ``structured_vs_secant``: A and B against the plant's *secant* split through x_o rather than
-  its tangent. All three plants are control-affine, f = f0(x) + G(x) u, and the natural split
-  is A_sec = int_0^1 df0/dx(x_o + s (x - x_o)) ds (the secant of the drift) with B_sec = G(x),
-  which satisfies A_sec (x - x_o) + B_sec u = f(x, u) - f(x_o, 0) exactly. A fitted A can only
-  be the tangent at x_o (and u = 0); away from it, fitting f pulls it towards a secant (for
-  gravity, sin(t) = (sin(t) / t) t). The split is not unique (only the product A (x - x_o) is
-  fitted), so this is a hint, not a target. B_sec is the true B, so that row repeats
-  ``structured`` for the B-block.
+  its tangent. For a control-affine plant, f = f0(x) + G(x) u (all of snocp's own plants), the
+  natural split is A_sec = int_0^1 df0/dx(x_o + s (x - x_o)) ds (the secant of the drift) with
+  B_sec = G(x), which satisfies A_sec (x - x_o) + B_sec u = f(x, u) - f(x_o, 0) exactly. A
+  fitted A can only be the tangent at x_o (and u = 0); away from it, fitting f pulls it towards
+  a secant (for gravity, sin(t) = (sin(t) / t) t). The split is not unique (only the product
+  A (x - x_o) is fitted), so this is a hint, not a target. B_sec is the true B, so that row
+  repeats ``structured`` for the B-block.
 
 Per block: the relative Frobenius error ||J - J_ref||_F / ||J_ref||_F, the cosine similarity
 <vec J, vec J_ref> / (||J|| ||J_ref||) and the absolute error ||J - J_ref||_F, as median, p10
 and p90 over the states. The one-step prediction error of the model against the plant's
-(x_next - x) / dt is reported for context. The distance of
-each state from x_o (normalised per state entry by the dataset's standard deviation) is
-related to the A-block error by binned medians and a Spearman rank correlation.
+(x_next - x) / dt (as ``plant_step`` computes it) is reported for context, and on the ``data``
+set the largest difference between that quotient and the dataset's xdot ("replay": how well the
+plant step reproduces the training target). The distance of each state from x_o (normalised per
+state entry by the dataset's standard deviation) is related to the A-block error by binned
+medians and a Spearman rank correlation.
 
 ``analyze`` writes ``<results>/<problem>/jacobians.json`` and ``jacobians.png``; ``table``
 formats the result for printing.
@@ -45,6 +60,7 @@ formats the result for printing.
 from __future__ import annotations
 
 import csv
+import inspect
 import json
 import math
 import sys
@@ -55,12 +71,9 @@ import numpy as np
 
 from snocp import data as data_mod
 from snocp import export
+from snocp.api import has_oracle, true_dynamics
 from snocp.artifacts import atomic_path, write_json
-from snocp.config import Problem
-
-ARM = "snocp/TwoLinkArm-v0"
-CARTPOLE = "snocp/CartPoleSwingUp-v0"
-MOUNTAIN_CAR = "MountainCarContinuous-v0"
+from snocp.config import ConfigError, Problem
 
 SETS = ("random", "data", "closed_loop")      # and closed_loop_autodiff when steps.csv has autodiff rows
 SOURCES = ("structured", "autodiff")
@@ -69,16 +82,9 @@ BLOCKS = ("A", "B")
 PAIRS = {"structured": ("structured", "truth"), "autodiff": ("autodiff", "truth"),         # name: (source, reference)
          "plant_step": ("plant_step", "truth"), "autodiff_vs_plant_step": ("autodiff", "plant_step"),
          "structured_vs_secant": ("structured", "secant")}
-FD_STEP = 1e-6          # central finite-difference step of the arm's truth and of the plant step
+FD_STEP = 1e-6          # central finite-difference step of the simulator's plant step (a float64 state)
+FD_STEP_FLOAT32 = 1e-3  # the same where the simulator's state is only float32 (its observation)
 SECANT_NODES = 8        # Gauss-Legendre nodes of the secant integral
-
-TRUTH = {
-    ARM: "central finite differences (h = 1e-6) of the continuous-time f(x, u) = (q1d, qdd1, q2d, qdd2), "
-         "qdd = M(q)^-1 (tau - b(q, qd)) from PyBullet's calculateMassMatrix / calculateInverseDynamics",
-    CARTPOLE: "analytic (snocp.envs.cartpole_swingup.jacobians of the continuous-time vector field)",
-    MOUNTAIN_CAR: "analytic, of the Euler-consistent xdot = (v + 0.0015 u - 0.0025 cos 3x, 0.0015 u - 0.0025 cos 3x) "
-                  "(dt = 1; the env's clipping ignored)",
-}
 
 
 def _log(msg: str, progress: bool) -> None:
@@ -98,23 +104,87 @@ def _batch(problem: Problem, x, u) -> tuple[np.ndarray, np.ndarray, bool]:
 
 
 # ----------------------------------------------------------------------------- the plant
-class _Arm:
-    """The arm's continuous-time vector field from one PyBullet instance."""
+def missing_truth(problem: Problem) -> str | None:
+    """Why ``problem`` has nothing to compare the model's Jacobians with (one line), or None."""
+    setup = problem.plant
+    how = ("register a snocp.plants.Plant for it with vector_field (true dynamics in CasADi) or state_setter "
+           "(then finite differences of the simulator are the truth), see docs/own-system.md")
+    if setup is None:
+        return (f"{problem.path}: analyze: the problem has no plant (data.source without env.id), so there is no "
+                f"truth to compare the model's Jacobians with; name the plant in env.id and {how}")
+    plant = setup.plant
+    if plant.has_dynamics or plant.can_set_state:
+        return None
+    return (f"{problem.path}: analyze: {plant.id} has neither true dynamics (Plant.vector_field) nor a state setter "
+            f"(Plant.state_setter), so there is no truth to compare the model's Jacobians with; {how}")
 
-    def __init__(self, problem: Problem):
-        from snocp.envs import make_env
 
-        self.env = make_env(problem.env.id, problem.env.dt, problem.env.kwargs)
-        self.arm = self.env.unwrapped
+def _jacobian_function(f: ca.Function, nx: int, nu: int) -> ca.Function:
+    """(x, u) -> (df/dx, df/du, f) of a CasADi (x, u) -> xdot."""
+    x, u = ca.MX.sym("x", nx), ca.MX.sym("u", nu)
+    y = f(x, u)
+    return ca.Function("jacobians", [x, u], [ca.jacobian(y, x), ca.jacobian(y, u), y])
 
-    def f(self, z: np.ndarray) -> np.ndarray:
-        """z = (theta1, theta1_dot, theta2, theta2_dot, tau1, tau2) -> xdot."""
-        q, qd, tau = z[[0, 2]], z[[1, 3]], z[4:6]
-        qdd = np.linalg.solve(self.arm.mass_matrix(q), tau - self.arm.bias_torque(q, qd))
-        return np.array([qd[0], qdd[0], qd[1], qdd[1]])
 
-    def close(self) -> None:
-        self.env.close()
+def _mapped(fn: ca.Function, x: np.ndarray, u: np.ndarray) -> list[np.ndarray]:
+    """Every output of ``fn`` at the S columns (x_k, u_k), evaluated by ``fn.map(S)``, as (S, rows, cols)."""
+    S = len(x)
+    if S == 0:
+        return [np.zeros((0, fn.size1_out(i), fn.size2_out(i))) for i in range(fn.n_out())]
+    outs = fn.map(S)(x.T, u.T)
+    outs = outs if isinstance(outs, (list, tuple)) else [outs]
+    # map() concatenates matrix outputs horizontally: block k is columns k*cols..(k+1)*cols.
+    return [np.array(M).reshape(fn.size1_out(i), S, fn.size2_out(i)).transpose(1, 0, 2) for i, M in enumerate(outs)]
+
+
+def _dynamics(problem: Problem, dt: float | None = None) -> ca.Function:
+    if not has_oracle(problem):
+        raise ValueError(f"{problem.path}: no true dynamics for {problem.env.id} "
+                         "(register a snocp.plants.Plant with a vector_field, see docs/own-system.md)")
+    return true_dynamics(problem, dt)
+
+
+def true_vector_field(problem: Problem, x, u) -> np.ndarray:
+    """The plant's continuous-time f(x, u) (its ``Plant.vector_field``), (S, N) at x (S, N), u (S, M)."""
+    x, u, single = _batch(problem, x, u)
+    out = _mapped(_dynamics(problem), x, u)[0][:, :, 0]
+    return out[0] if single else out
+
+
+def true_jacobians(problem: Problem, x, u) -> tuple[np.ndarray, np.ndarray]:
+    """The plant's true df/dx (S, N, N) and df/du (S, N, M) at states x (S, N), controls u (S, M).
+
+    ``casadi.jacobian`` of the continuous-time vector field (``snocp.api.true_dynamics``), for any
+    plant with true dynamics; 1-D x and u give (N, N) and (N, M).
+    """
+    x, u, single = _batch(problem, x, u)
+    A, B, _ = _mapped(_jacobian_function(_dynamics(problem), problem.nx, problem.nu), x, u)
+    return (A[0], B[0]) if single else (A, B)
+
+
+def _secant(jacobians, x: np.ndarray, u: np.ndarray, xo: np.ndarray, nu: int) -> tuple[np.ndarray, np.ndarray]:
+    """The secant split of the field whose (df/dx, df/du) at batches is ``jacobians(x, u)``."""
+    nodes, weights = np.polynomial.legendre.leggauss(SECANT_NODES)
+    s, w = (nodes + 1) / 2, weights / 2
+    S, nx = x.shape
+    xs = np.concatenate([xo + si * (x - xo) for si in s])
+    A, _ = jacobians(xs, np.zeros((len(xs), nu)))
+    A = np.tensordot(w, A.reshape(len(s), S, nx, nx), axes=1)
+    _, B = jacobians(x, u)
+    return A, B
+
+
+def secant_jacobians(problem: Problem, x, u, x_offset) -> tuple[np.ndarray, np.ndarray]:
+    """The natural secant split of a control-affine plant f(x, u) = f0(x) + G(x) u through x_o.
+
+    A_sec(x) = int_0^1 df/dx(x_o + s (x - x_o), 0) ds, the secant of the drift f0 = f(., 0), and
+    B_sec(x, u) = df/du(x, u) (= G(x)), so that A_sec (x - x_o) + B_sec u = f(x, u) - f(x_o, 0).
+    (Gauss-Legendre quadrature with ``SECANT_NODES`` nodes, of :func:`true_jacobians`.)
+    """
+    x, u, single = _batch(problem, x, u)
+    xo = np.asarray(x_offset, dtype=np.float64).reshape(1, problem.nx)
+    A, B = _secant(lambda xs, us: true_jacobians(problem, xs, us), x, u, xo, problem.nu)
+    return (A[0], B[0]) if single else (A, B)
 
 
 def _central_fd(fn, z: np.ndarray, h: float) -> np.ndarray:
@@ -127,127 +197,136 @@ def _central_fd(fn, z: np.ndarray, h: float) -> np.ndarray:
     return np.stack(cols, axis=1)
 
 
-def _mc_field(x: np.ndarray, u: np.ndarray) -> np.ndarray:
-    from snocp.envs.mountain_car import GRAVITY, POWER
+class SimulatorStep:
+    """The simulator's own one-step quotient (x_next - x) / dt, through the state-setter protocol.
 
-    dv = POWER * u[:, 0] - GRAVITY * np.cos(3 * x[:, 0])
-    return np.stack([x[:, 1] + dv, dv], axis=1)
+    One env of ``problem.plant.make()``; each evaluation resets it to x with
+    ``reset(options={"state": x})``, steps it once with u and reads the state back with
+    :func:`snocp.data.plant_state`. The finite-difference step is ``FD_STEP`` where that state is
+    float64, ``FD_STEP_FLOAT32`` where it is only float32 (probed with one step at construction).
+    """
 
-
-def true_vector_field(problem: Problem, x, u) -> np.ndarray:
-    """The plant's continuous-time (Euler-consistent for the mountain car) f(x, u)."""
-    x, u, single = _batch(problem, x, u)
-    env_id = problem.env.id
-    if env_id == CARTPOLE:
-        from snocp.envs.cartpole_swingup import dynamics
-
-        out = dynamics(x, u)
-    elif env_id == MOUNTAIN_CAR:
-        out = _mc_field(x, u)
-    elif env_id == ARM:
-        arm = _Arm(problem)
+    def __init__(self, problem: Problem, h: float | None = None):
+        setup = problem.plant
+        if setup is None or not setup.plant.can_set_state:
+            raise ValueError(f"{problem.path}: {problem.env.id} has no state setter (Plant.state_setter), so its "
+                             "one-step map cannot be differenced (see docs/own-system.md)")
+        self.nx, self.dt = problem.nx, float(problem.env.dt)
+        self.env = setup.make()
         try:
-            out = np.array([arm.f(np.concatenate([xi, ui])) for xi, ui in zip(x, u)])
-        finally:
-            arm.close()
-    else:
-        raise ValueError(f"no true Jacobians for env {env_id!r}")
-    return out[0] if single else out
+            space = self.env.action_space
+            self.lo, self.hi = space.low.astype(np.float64), space.high.astype(np.float64)
+            if h is None:
+                obs, _ = self.env.reset(seed=0)
+                obs, *_ = self.env.step(np.clip(np.zeros(problem.nu), self.lo, self.hi).astype(space.dtype))
+                state = getattr(self.env.unwrapped, "state", None)
+                exact = (state is not None and np.shape(state) == np.shape(obs)
+                         and np.asarray(state).dtype == np.float64)
+                h = FD_STEP if exact or np.asarray(obs).dtype == np.float64 else FD_STEP_FLOAT32
+        except BaseException:
+            self.env.close()
+            raise
+        self.h = float(h)
 
+    def quotient(self, z: np.ndarray) -> np.ndarray:
+        x = z[:self.nx]
+        self.env.reset(options={"state": x})
+        obs, *_ = self.env.step(z[self.nx:])
+        return (data_mod.plant_state(self.env, obs) - x) / self.dt
 
-def true_jacobians(problem: Problem, x, u) -> tuple[np.ndarray, np.ndarray]:
-    """The plant's true df/dx (S, N, N) and df/du (S, N, M) at states x (S, N), controls u (S, M).
-
-    1-D x and u give (N, N) and (N, M). The cart-pole and mountain car are analytic; the arm's
-    truth is central finite differences (h = 1e-6) of f = (q1d, qdd1, q2d, qdd2) with
-    qdd = M(q)^-1 (tau - b(q, qd)) from PyBullet's mass matrix and inverse dynamics (state order
-    theta1, theta1_dot, theta2, theta2_dot).
-    """
-    x, u, single = _batch(problem, x, u)
-    nx, nu = problem.nx, problem.nu
-    env_id = problem.env.id
-    if env_id == CARTPOLE:
-        from snocp.envs.cartpole_swingup import jacobians
-
-        A, B = jacobians(x, u)
-    elif env_id == MOUNTAIN_CAR:
-        s = 0.0075 * np.sin(3 * x[:, 0])            # d/dx of -0.0025 cos(3x)
-        A = np.zeros((len(x), 2, 2))
-        A[:, 0, 0] = s
-        A[:, 0, 1] = 1.0
-        A[:, 1, 0] = s
-        B = np.full((len(x), 2, 1), 0.0015)
-    elif env_id == ARM:
-        arm = _Arm(problem)
-        try:
-            J = np.array([_central_fd(arm.f, np.concatenate([xi, ui]), FD_STEP) for xi, ui in zip(x, u)])
-        finally:
-            arm.close()
-        A, B = J[:, :, :nx], J[:, :, nx:nx + nu]
-    else:
-        raise ValueError(f"no true Jacobians for env {env_id!r}")
-    return (A[0], B[0]) if single else (A, B)
-
-
-def secant_jacobians(problem: Problem, x, u, x_offset) -> tuple[np.ndarray, np.ndarray]:
-    """The natural secant split of a control-affine plant f(x, u) = f0(x) + G(x) u through x_o.
-
-    A_sec(x) = int_0^1 df/dx(x_o + s (x - x_o), 0) ds, the secant of the drift f0 = f(., 0), and
-    B_sec(x, u) = df/du(x, u) (= G(x)), so that A_sec (x - x_o) + B_sec u = f(x, u) - f(x_o, 0).
-    (Gauss-Legendre quadrature with ``SECANT_NODES`` nodes.)
-    """
-    x, u, single = _batch(problem, x, u)
-    xo = np.asarray(x_offset, dtype=np.float64).reshape(1, problem.nx)
-    nodes, weights = np.polynomial.legendre.leggauss(SECANT_NODES)
-    s, w = (nodes + 1) / 2, weights / 2
-    S = len(x)
-    xs = np.concatenate([xo + si * (x - xo) for si in s])
-    A, _ = true_jacobians(problem, xs, np.zeros((len(xs), problem.nu)))
-    A = np.tensordot(w, A.reshape(len(s), S, problem.nx, problem.nx), axes=1)
-    _, B = true_jacobians(problem, x, u)
-    return (A[0], B[0]) if single else (A, B)
-
-
-def plant_step(problem: Problem, x, u, h: float = FD_STEP) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The plant's own one-step difference quotient g(x, u) = (x_next - x) / dt, what the data holds.
-
-    Returns (dg/dx (S, N, N), dg/du (S, N, M), g (S, N)), the Jacobians by central differences
-    of one env step (the mountain car: of ``true_step`` in float64, since the env stores float32).
-    Controls are moved 2h inside the action box so the differences do not straddle its clipping.
-    """
-    x, u, single = _batch(problem, x, u)
-    nx, dt = problem.nx, problem.env.dt
-    if problem.env.id == MOUNTAIN_CAR:
-        from snocp.envs.mountain_car import true_step
-
-        lo, hi = np.array([-1.0]), np.array([1.0])
-
-        def step(z):
-            return (true_step(z[:nx], z[nx:])[0] - z[:nx]) / dt
-        env = None
-    else:
-        from snocp.envs import make_env
-
-        env = make_env(problem.env.id, problem.env.dt, problem.env.kwargs)
-        raw = env.unwrapped
-        lo, hi = raw.action_space.low.astype(np.float64), raw.action_space.high.astype(np.float64)
-
-        def step(z):
-            raw.reset(options={"state": z[:nx]})
-            raw.step(z[nx:])
-            return (data_mod.plant_state(raw, np.zeros(nx)) - z[:nx]) / dt
-    try:
+    def __call__(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(dg/dx (S, N, N), dg/du (S, N, M), g (S, N)) at batches x (S, N), u (S, M). The
+        Jacobians are taken with u moved 2h inside the action box, so that the differences do not
+        straddle the env's clipping; g at u as given."""
+        nx, h = self.nx, self.h
         Js, gs = [], []
         for xi, ui in zip(x, u):
-            z = np.concatenate([xi, np.clip(ui, lo + 2 * h, hi - 2 * h)])
-            Js.append(_central_fd(step, z, h))
-            gs.append(step(np.concatenate([xi, ui])))
-    finally:
-        if env is not None:
-            env.close()
-    J, g = np.array(Js), np.array(gs)
-    A, B = J[:, :, :nx], J[:, :, nx:]
+            Js.append(_central_fd(self.quotient, np.concatenate([xi, np.clip(ui, self.lo + 2 * h, self.hi - 2 * h)]), h))
+            gs.append(self.quotient(np.concatenate([xi, ui])))
+        J = np.array(Js).reshape(len(x), nx, -1)
+        return J[:, :, :nx], J[:, :, nx:], np.array(gs).reshape(len(x), nx)
+
+    def close(self) -> None:
+        self.env.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def plant_step(problem: Problem, x, u, h: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The plant's own one-step difference quotient g(x, u) = (x_next - x) / dt, what the data holds.
+
+    Returns (dg/dx (S, N, N), dg/du (S, N, M), g (S, N)). With true dynamics: ``casadi.jacobian``
+    of the plant's one-step map over ``env.dt`` (``snocp.api.true_dynamics(problem, dt)``);
+    without, central finite differences (step ``h``, default by the state's precision) of one
+    step of the simulator through the state setter (:class:`SimulatorStep`).
+    """
+    x, u, single = _batch(problem, x, u)
+    if has_oracle(problem):
+        f = true_dynamics(problem, problem.env.dt)
+        A, B, g = _mapped(_jacobian_function(f, problem.nx, problem.nu), x, u)
+        g = g[:, :, 0]
+    else:
+        with SimulatorStep(problem, h) as sim:
+            A, B, g = sim(x, u)
     return (A[0], B[0], g[0]) if single else (A, B, g)
+
+
+class _Truth:
+    """The reference derivatives of :func:`compare`: the true dynamics where the plant has them,
+    else the simulator's finite-difference plant step (which then is the truth as well)."""
+
+    def __init__(self, problem: Problem):
+        why = missing_truth(problem)
+        if why is not None:
+            raise ConfigError(why)
+        self.problem = problem
+        self.dynamics = has_oracle(problem)
+        self.sim = None if self.dynamics else SimulatorStep(problem)
+
+    @property
+    def description(self) -> str:
+        plant = self.problem.plant.plant
+        if self.dynamics:
+            vf = plant.vector_field
+            name = f"{getattr(vf, '__module__', '?')}.{getattr(vf, '__qualname__', repr(vf))}"
+            doc = (inspect.getdoc(vf) or "").strip().splitlines()
+            integ = plant.integrator if isinstance(plant.integrator, str) else getattr(plant.integrator, "__name__", "?")
+            return (f"casadi.jacobian of the continuous-time vector field {name}"
+                    + (f" ({doc[0].rstrip('.')})" if doc else "")
+                    + f"; plant_step: casadi.jacobian of its one-step map over dt = {self.problem.env.dt:g} "
+                      f"({integ} integrator), (x_next - x) / dt")
+        return (f"no true dynamics for {plant.id} (no Plant.vector_field): the truth is the plant_step reference, "
+                f"central finite differences (h = {self.sim.h:g}) of one simulator step (x_next - x) / dt through the "
+                "state setter, so plant_step is 0 and autodiff_vs_plant_step repeats autodiff (register a "
+                "vector_field for the continuous-time truth, docs/own-system.md)")
+
+    def field(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """f (S, N) of the truth: the vector field, or the simulator's one-step quotient."""
+        if self.dynamics:
+            return true_vector_field(self.problem, x, u)
+        return np.array([self.sim.quotient(np.concatenate([xi, ui])) for xi, ui in zip(x, u)])
+
+    def step(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return plant_step(self.problem, x, u) if self.dynamics else self.sim(x, u)
+
+    def jacobians(self, x: np.ndarray, u: np.ndarray, step: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
+        if self.dynamics:
+            return true_jacobians(self.problem, x, u)
+        A, B, _ = step if step is not None else self.sim(x, u)
+        return A, B
+
+    def secant(self, x: np.ndarray, u: np.ndarray, xo: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self.dynamics:
+            return secant_jacobians(self.problem, x, u, xo)
+        return _secant(self.jacobians, x, u, xo.reshape(1, -1), self.problem.nu)
+
+    def close(self) -> None:
+        if self.sim is not None:
+            self.sim.close()
 
 
 # ----------------------------------------------------------------------------- the model
@@ -259,22 +338,11 @@ def model_derivatives(export_dir: str | Path, x: np.ndarray, u: np.ndarray) -> d
     export_dir = Path(export_dir)
     x = np.asarray(x, dtype=np.float64)
     u = np.asarray(u, dtype=np.float64)
-    S, nx = x.shape
-    nu = u.shape[1]
+    nx, nu = x.shape[1], u.shape[1]
     AB = export.load_function(export_dir / export.MODE_FILES["AB"])
     f = export.load_function(export_dir / export.MODE_FILES["autodiff"])
-    xs, us = ca.MX.sym("x", nx), ca.MX.sym("u", nu)
-    y = f(xs, us)
-    jac = ca.Function("model_jacobians", [xs, us], [ca.jacobian(y, xs), ca.jacobian(y, us), y])
-
-    def unstack(M: ca.DM, cols: int) -> np.ndarray:
-        # map() concatenates matrix outputs horizontally: block k is columns k*cols..(k+1)*cols.
-        return np.array(M).reshape(nx, S, cols).transpose(1, 0, 2)
-
-    A, B = AB.map(S)(x.T, u.T)
-    Jx, Ju, F = jac.map(S)(x.T, u.T)
-    return {"structured": (unstack(A, nx), unstack(B, nu)), "autodiff": (unstack(Jx, nx), unstack(Ju, nu)),
-            "f": np.array(F).T.reshape(S, nx)}
+    (A, B), (Jx, Ju, F) = _mapped(AB, x, u), _mapped(_jacobian_function(f, nx, nu), x, u)
+    return {"structured": (A, B), "autodiff": (Jx, Ju), "f": F[:, :, 0]}
 
 
 # ----------------------------------------------------------------------------- metrics
@@ -311,20 +379,29 @@ def _spearman(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.corrcoef(ra, rb)[0, 1])
 
 
-def compare(problem: Problem, export_dir: str | Path, x, u, x_offset=None, scale=None) -> dict:
+def compare(problem: Problem, export_dir: str | Path, x, u, x_offset=None, scale=None, truth: _Truth | None = None) -> dict:
     """Per-sample derivatives and errors at (x, u): the core of :func:`analyze`.
 
     Returns arrays: ``J[source][block]`` (the derivatives, sources structured, autodiff,
     plant_step, truth, secant); ``rel``, ``abs`` and ``cos[name][block]`` (relative and absolute
     Frobenius error, cosine) for the comparisons in ``PAIRS``; ``f`` (model prediction), ``xdot``
     (the plant's one-step quotient) and ``distance`` from x_o (entries divided by ``scale``).
+    The truth is the plant's true dynamics, or without them the finite-difference plant step
+    (see the module docstring); ``truth`` reuses one (analyze passes its own).
     """
     x, u, _ = _batch(problem, x, u)
     xo = np.zeros(problem.nx) if x_offset is None else np.asarray(x_offset, dtype=np.float64)
-    model = model_derivatives(export_dir, x, u)
-    At, Bt = true_jacobians(problem, x, u)
-    Ap, Bp, xdot = plant_step(problem, x, u)
-    As, Bs = secant_jacobians(problem, x, u, xo)
+    own = truth is None
+    truth = _Truth(problem) if own else truth
+    try:
+        model = model_derivatives(export_dir, x, u)
+        step = truth.step(x, u)
+        Ap, Bp, xdot = step
+        At, Bt = truth.jacobians(x, u, step)
+        As, Bs = truth.secant(x, u, xo)
+    finally:
+        if own:
+            truth.close()
     J = {"structured": dict(zip(BLOCKS, model["structured"])), "autodiff": dict(zip(BLOCKS, model["autodiff"])),
          "plant_step": {"A": Ap, "B": Bp}, "truth": {"A": At, "B": Bt}, "secant": {"A": As, "B": Bs}}
     pairs = PAIRS
@@ -456,14 +533,23 @@ def analyze(problem: Problem, results_dir: str | Path = "results", samples: int 
 
     if samples < 1:
         raise ValueError(f"samples: expected a positive integer, got {samples}")
-    if problem.env.id not in TRUTH:
-        raise ValueError(f"no true Jacobians for env {problem.env.id!r} (known: {', '.join(TRUTH)})")
+    why = missing_truth(problem)
+    if why is not None:           # before any work
+        raise ConfigError(why)
     results_dir = Path(results_dir)
     art = build(problem, results_dir, progress=progress)
+    truth = _Truth(problem)
+    try:
+        return _analyze(problem, results_dir, art, truth, samples, seed, progress)
+    finally:
+        truth.close()
+
+
+def _analyze(problem: Problem, results_dir: Path, art, truth: _Truth, samples: int, seed: int, progress: bool) -> dict:
     dataset = data_mod.load(art.data_path)
     xo = np.array(problem.model.state_offset if problem.model.state_offset is not None else [0.0] * problem.nx)
     scale = dataset.x.std(axis=0)
-    f_o = true_vector_field(problem, xo, np.zeros(problem.nu))
+    f_o = truth.field(xo[None], np.zeros((1, problem.nu)))[0]
     typical = float(np.median(np.linalg.norm(dataset.xdot, axis=1)))
     secant_ok = bool(np.linalg.norm(f_o) <= 1e-6 * max(typical, 1e-12))
     rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(len(SETS) + 1)]
@@ -485,7 +571,7 @@ def analyze(problem: Problem, results_dir: str | Path = "results", samples: int 
         "state_offset": [float(v) for v in xo],
         "samples": samples,
         "seed": seed,
-        "truth": TRUTH[problem.env.id],
+        "truth": truth.description,
         "distance": "||(x - x_o) / sigma||, sigma the dataset's per-entry standard deviation",
         "distance_scale": [float(v) for v in scale],
         "secant": {"valid": secant_ok, "f_at_offset": [float(v) for v in f_o],
@@ -500,7 +586,7 @@ def analyze(problem: Problem, results_dir: str | Path = "results", samples: int 
             _log(f"{name}: {notes[0]}", progress)
             continue
         _log(f"{name}: {len(x)} states", progress)
-        c = compare(problem, art.export_dir, x, u, xo, scale)
+        c = compare(problem, art.export_dir, x, u, xo, scale, truth)
         computed[name] = c
         out["sets"][name] = {"skipped": False, "notes": notes, **_summarize(c)}
         if name == "data":

@@ -8,9 +8,21 @@ import numpy as np
 
 from snocp import export
 from snocp.config import Problem, load_problem
+from snocp.cost import Cost, from_config
 from snocp.mpc import LTVController, MPCController, NLPController
 from snocp.ocp import OCPSpec
 from snocp.pipeline import Artifacts, build
+
+
+_COSTS: dict = {}
+
+
+def problem_cost(problem: Problem) -> Cost:
+    """The problem's cost object (built once per process and problem)."""
+    key = (problem.path, problem.section_hash("ocp", "task"))
+    if key not in _COSTS:
+        _COSTS[key] = from_config(problem.ocp, problem.task, problem.nx, problem.nu, problem.base_dir)
+    return _COSTS[key]
 
 
 def ocp_spec(problem: Problem) -> OCPSpec:
@@ -19,7 +31,19 @@ def ocp_spec(problem: Problem) -> OCPSpec:
                    Q_terminal=o.Q_terminal, x_lower=o.x_lower, x_upper=o.x_upper, u_lower=o.u_lower,
                    u_upper=o.u_upper, ipopt=dict(o.ipopt),
                    proximal_weight=problem.structured.proximal_weight,
-                   soft_bound_weight=o.soft_bound_weight)
+                   soft_bound_weight=o.soft_bound_weight, cost=problem_cost(problem))
+
+
+def has_oracle(problem: Problem) -> bool:
+    """Whether the problem's plant carries true dynamics (``Plant.vector_field``)."""
+    return problem.plant is not None and problem.plant.plant.has_dynamics
+
+
+def true_dynamics(problem: Problem, dt: float | None = None):
+    """The plant's true (x, u) -> xdot as a CasADi Function (see ``Plant.dynamics``)."""
+    if not has_oracle(problem):
+        raise ValueError(f"{problem.path}: no true dynamics for {problem.env.id} (register a Plant with a vector_field)")
+    return problem.plant.plant.dynamics(problem.nx, problem.nu, dt, problem.env.kwargs)
 
 
 def make_mpc(problem: Problem, export_dir: Path, mode: str, checkpoint: dict | None = None) -> MPCController:
@@ -27,11 +51,8 @@ def make_mpc(problem: Problem, export_dir: Path, mode: str, checkpoint: dict | N
     the plant's true equations; ``mppi``: sampling on the torch model of ``checkpoint``)."""
     spec = ocp_spec(problem)
     if mode == "oracle":
-        from snocp.oracle import has_oracle, true_dynamics
-
-        if not has_oracle(problem.env.id):
-            raise ValueError(f"mode oracle: no closed-form dynamics for {problem.env.id}")
-        return NLPController(spec, true_dynamics(problem.env.id, problem.env.dt, problem.env.kwargs.get("substeps")))
+        # The plant's one-step map over dt as xdot, so the OCP's Euler step reproduces the plant.
+        return NLPController(spec, true_dynamics(problem, problem.env.dt))
     if mode == "mppi":
         from snocp.mppi import MPPIController
         from snocp.train import build_model
@@ -96,13 +117,17 @@ class Controller:
         return self.mpc.records
 
 
-def load_controller(problem_path: str | Path, mode: str = "structured", results_dir: str | Path = "results",
+def load_controller(problem: str | Path | Problem, mode: str = "structured", results_dir: str | Path = "results",
                     force: bool = False, progress: bool = True) -> Controller:
-    """Load a problem file, build missing artifacts as ``snocp solve`` does, return a Controller."""
+    """Load a problem (file or object), build missing artifacts as ``snocp solve`` does (for a
+    problem with ``data.source``, from the log alone: no plant needed), return a Controller."""
     from snocp.config import MODES
 
     if mode not in MODES:
-        raise ValueError(f"mode: expected one of {', '.join(MODES)}, got {mode!r}")
-    problem = load_problem(problem_path)
+        close = __import__("difflib").get_close_matches(str(mode), MODES, n=1)
+        hint = f" (did you mean '{close[0]}'?)" if close else ""
+        raise ValueError(f"mode: expected one of {', '.join(MODES)}, got {mode!r}{hint}")
+    if not isinstance(problem, Problem):
+        problem = load_problem(problem)
     artifacts = build(problem, results_dir, force=force, progress=progress)
     return Controller(problem, make_mpc(problem, artifacts.export_dir, mode, artifacts.checkpoint), mode, artifacts)

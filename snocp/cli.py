@@ -24,16 +24,23 @@ def _goal(text: str) -> list[float]:
 
 
 def _modes(text: str) -> tuple[str, ...]:
+    import difflib
+
     modes = tuple(m.strip() for m in text.split(",") if m.strip())
     bad = [m for m in modes if m not in MODES]
     if bad or not modes or len(set(modes)) != len(modes):
-        raise argparse.ArgumentTypeError(f"expected distinct modes from {', '.join(MODES)}, got {text!r}")
+        close = difflib.get_close_matches(bad[0], MODES, n=1) if bad else []
+        hint = f" (did you mean '{close[0]}'?)" if close else ""
+        raise argparse.ArgumentTypeError(f"expected distinct modes from {', '.join(MODES)}, got {text!r}{hint}")
     return modes
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from snocp import __version__
+
     p = _Parser(prog="snocp", description="Optimal control with learned, structured neural dynamics.")
-    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    p.add_argument("--version", action="version", version=f"snocp {__version__}")
+    sub = p.add_subparsers(dest="command", parser_class=_Parser, metavar="COMMAND")
     s = sub.add_parser("solve", help="collect, train, export, then run MPC in every mode and compare")
     s.add_argument("problem", help="problem file (YAML), e.g. problems/arm_reach.yaml")
     s.add_argument("--results-dir", default="results", help="where results and the cache go (default: results)")
@@ -57,6 +64,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="run episodes on a Ray cluster ('local' starts one here); needs the ray extra")
     c.add_argument("--quiet", action="store_true")
 
+    t = sub.add_parser("train", help="collect (or read data.source), train and export the model; no episodes, "
+                                     "and no plant needed for a logged-data problem")
+    t.add_argument("problem", help="problem file (YAML)")
+    t.add_argument("--results-dir", default="results", help="where the cache goes (default: results)")
+    t.add_argument("--force", action="store_true", help="rebuild data, model and exports even if cached")
+    t.add_argument("--quiet", action="store_true", help="no progress output")
+
     e = sub.add_parser("export", help="build the model and write its CasADi functions (and C code)")
     e.add_argument("problem")
     e.add_argument("--results-dir", default="results")
@@ -72,10 +86,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _check_modes(problem, modes) -> None:
-    from snocp.oracle import has_oracle
+    from snocp.api import has_oracle
 
-    if "oracle" in modes and not has_oracle(problem.env.id):
-        raise ConfigError(f"{problem.path}: mode oracle: no closed-form dynamics for {problem.env.id}")
+    if "oracle" in modes and not has_oracle(problem):
+        raise ConfigError(f"{problem.path}: mode oracle: no true dynamics for {problem.env.id} "
+                          "(a Plant with a vector_field, docs/own-system.md)")
 
 
 def _terminate(signum, frame):  # SIGTERM unwinds like Ctrl-C, so temporary files are removed
@@ -96,7 +111,11 @@ def _join_negative_goal(argv: list[str]) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(_join_negative_goal(list(sys.argv[1:] if argv is None else argv)))
+    parser = build_parser()
+    args = parser.parse_args(_join_negative_goal(list(sys.argv[1:] if argv is None else argv)))
+    if args.command is None:
+        parser.print_help()
+        return 2
     signal.signal(signal.SIGTERM, _terminate)
     try:
         if args.command == "solve":
@@ -135,6 +154,15 @@ def main(argv: list[str] | None = None) -> int:
                            force=args.force, ray_address=args.ray)
             print(markdown(rows), end="")
             print(f"results: {args.results_dir}/{problem.name}/compare.csv")
+        elif args.command == "train":
+            problem = load_problem(args.problem)
+            from snocp.pipeline import build
+
+            art = build(problem, args.results_dir, force=args.force, progress=not args.quiet)
+            ck = art.checkpoint
+            print(f"model: {ck['samples']} samples, train loss {ck['train_loss']:.4g}, validation loss "
+                  f"{ck['val_loss']:.4g} ({'built' if 'model' in art.built else 'cached'})")
+            print(f"exports: {art.export_dir}")
         elif args.command == "export":
             problem = load_problem(args.problem)
             from snocp import export

@@ -17,15 +17,14 @@ from pathlib import Path
 from snocp import report
 from snocp.artifacts import atomic_path, write_json, write_text
 from snocp.config import Problem
-from snocp.envs import ENV_SPECS
 from snocp.evaluate import Episode, evaluate
-from snocp.oracle import has_oracle
+from snocp.api import has_oracle
 from snocp.pipeline import build
 
 COMPARE_MODES = ("structured", "autodiff_sqp", "fd_sqp", "autodiff", "fd", "oracle", "mppi")
 def available_modes(problem: Problem, modes: tuple[str, ...] | None = None) -> tuple[str, ...]:
     modes = modes or COMPARE_MODES
-    return tuple(m for m in modes if m != "oracle" or has_oracle(problem.env.id))
+    return tuple(m for m in modes if m != "oracle" or has_oracle(problem))
 
 
 COLUMNS = ("mode", "success_rate", "final_error_median", "closed_loop_cost_median", "step_time_ms_median",
@@ -80,9 +79,11 @@ def _plots(out_dir: Path, problem: Problem, results: dict[str, list[Episode]]) -
     with atomic_path(out_dir / "compare_distributions.png") as tmp:
         fig.savefig(tmp, dpi=110, format="png")
     plt.close(fig)
-    overlay_plot({m: eps[0] for m, eps in results.items() if eps}, problem.env.dt,
-                 list(ENV_SPECS[problem.env.id].state_labels), f"{problem.name} - episode 0, all modes",
-                 out_dir / "compare_states.png")
+    from snocp.plots import labels_of
+
+    xs, _, time_unit = labels_of(problem)
+    overlay_plot({m: eps[0] for m, eps in results.items() if eps}, problem.env.dt, xs,
+                 f"{problem.name} - episode 0, all modes", out_dir / "compare_states.png", time_unit)
 
 
 def compare(problem: Problem, results_dir: str | Path = "results", episodes: int | None = None, workers: int = 2,

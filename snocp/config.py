@@ -39,9 +39,13 @@ class ConfigError(ValueError):
 # ----------------------------------------------------------------------------- sections
 @dataclass(frozen=True)
 class EnvConfig:
-    id: str
-    dt: float
+    id: str | None                 # None: no plant (a model learned from a log only)
+    dt: float | None               # None until resolved from the env (see snocp.plants)
     kwargs: dict = field(default_factory=dict)
+    imports: tuple = field(default=(), metadata={"hash_if_set": True})       # modules imported first
+    entry_point: str | None = field(default=None, metadata={"hash_if_set": True})
+    state_labels: tuple = field(default=(), metadata={"hash_if_set": True})
+    control_labels: tuple = field(default=(), metadata={"hash_if_set": True})
 
 
 @dataclass(frozen=True)
@@ -52,6 +56,7 @@ class DataConfig:
     start_low: tuple | None = None
     start_high: tuple | None = None
     hold_steps: int = field(default=1, metadata={"hash_if_set": True})  # each random control held this many steps
+    source: str | None = field(default=None, metadata={"hash_if_set": True})  # a log file instead of collection
 
 
 @dataclass(frozen=True)
@@ -87,6 +92,9 @@ class OCPConfig:
     soft_bound_weight: float = 0.0
     fd_ipopt: dict = field(default_factory=lambda: dict(FD_IPOPT))  # the fd mode's IPOPT options over ipopt
     fd_method: str = "forward"     # CasADi's finite-difference scheme for the fd and fd_sqp modes
+    wrap_angles: bool = field(default=False, metadata={"hash_if_set": True})  # task.angle_indices errors wrapped
+    stage_cost: Any = field(default=None, metadata={"hash_if_set": True})     # "module:function" or a callable
+    terminal_cost: Any = field(default=None, metadata={"hash_if_set": True})
 
 
 @dataclass(frozen=True)
@@ -150,6 +158,8 @@ class Problem:
     task: TaskConfig
     evaluation: EvaluationConfig
     mppi: MPPIConfig = field(default_factory=MPPIConfig)
+    base_dir: str = "."            # where relative paths of the problem (env.import, data.source) start
+    plant: Any = None              # snocp.plants.PlantSetup once resolved; None without a plant
 
     @property
     def nx(self) -> int:
@@ -182,6 +192,8 @@ def _jsonable(obj: Any) -> Any:
         return [_jsonable(v) for v in obj]
     if isinstance(obj, float) and math.isinf(obj):
         return "inf" if obj > 0 else "-inf"
+    if callable(obj):                  # a cost or entry point given in Python: named by where it lives
+        return f"{getattr(obj, '__module__', '?')}:{getattr(obj, '__qualname__', repr(obj))}"
     return obj
 
 
@@ -369,36 +381,68 @@ def read_yaml(path: str | os.PathLike) -> tuple[str, dict]:
     return shown, doc
 
 
-def load_problem(path: str | os.PathLike, known_envs: Callable[[], tuple[str, ...]] | None = None) -> Problem:
-    """Load and validate a problem file."""
+def load_problem(path: str | os.PathLike, resolve: bool = True) -> Problem:
+    """Load and validate a problem file; with ``resolve``, also make its plant once (the env id,
+    kwargs, time step and dimensions are checked before any work)."""
     shown, doc = read_yaml(path)
+    return problem_from_dict(doc, shown, Path(path).resolve().parent, Path(path).stem, resolve=resolve)
+
+
+def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.PathLike = ".",
+                      default_name: str = "problem", resolve: bool = True) -> Problem:
+    """The problem of a mapping with the problem file's sections: the same schema, checks and
+    messages as a YAML file (``shown`` names the source in errors). In Python, ``ocp.stage_cost``,
+    ``ocp.terminal_cost`` and ``env.entry_point`` may also be the objects themselves."""
+    if not isinstance(doc, dict):
+        raise ConfigError(f"{shown}: expected a mapping of problem sections, got {type(doc).__name__}")
     top = _Reader(shown, "", doc, ("name", "env", "data", "model", "train", "ocp", "structured",
                                    "task", "evaluation", "mppi"))
-    name = top.str("name", Path(path).stem)
+    name = top.str("name", default_name)
 
-    e = top.section("env", ("id", "dt", "kwargs"))
-    if known_envs is None:
-        from snocp.envs import known_env_ids as known_envs  # noqa: N813 (lazy: envs import gymnasium)
-    env_id = e.str("id", choices=known_envs())
+    has_source = isinstance(doc.get("data"), dict) and doc["data"].get("source") is not None
+    e = top.section("env", ("id", "dt", "kwargs", "import", "entry_point", "state_labels", "control_labels"),
+                    required=not has_source)
+    env_id = e.str("id") if (e.has("id") or not has_source) else None
     kwargs = e.get("kwargs", {}) or {}
     if not isinstance(kwargs, dict):
         raise e.error("kwargs", f"expected a mapping, got {_show(kwargs)}")
-    if "dt" in kwargs:
-        raise e.error("kwargs.dt", "set the time step as env.dt (it is passed to the env and used by the model)")
-    env = EnvConfig(id=env_id, dt=e.float("dt", positive=True), kwargs=dict(kwargs))
-    from snocp.envs import ENV_SPECS
+    if "dt" in kwargs and env_id is not None:
+        from snocp.plants import get_plant
 
-    if env_id in ENV_SPECS and not ENV_SPECS[env_id].takes_dt and env.dt != 1.0:
-        raise e.error("dt", f"{env_id} has a fixed step: expected 1.0, got {env.dt:g}")
+        if get_plant(env_id).dt_kwarg == "dt" or env_id.startswith("snocp/"):
+            raise e.error("kwargs.dt", "set the time step as env.dt (it is passed to the env and used by the model)")
+    imports = e.get("import", [])
+    imports = [imports] if isinstance(imports, str) else imports
+    if not isinstance(imports, list) or not all(isinstance(m, str) and m for m in imports):
+        raise e.error("import", f"expected a module name or .py path, or a list of them, got {_show(imports)}")
+    entry_point = e.get("entry_point", None)
+    if entry_point is not None and not callable(entry_point) and (not isinstance(entry_point, str) or ":" not in entry_point):
+        raise e.error("entry_point", f"expected 'module:Class' (or 'file.py:Class'), got {_show(entry_point)}")
+    labels = {}
+    for key in ("state_labels", "control_labels"):
+        v = e.get(key, [])
+        if not isinstance(v, list) or not all(isinstance(x, str) for x in v):
+            raise e.error(key, f"expected a list of strings, got {_show(v)}")
+        labels[key] = tuple(v)
+    env = EnvConfig(id=env_id, dt=e.float("dt", positive=True) if e.has("dt") else None, kwargs=dict(kwargs),
+                    imports=tuple(imports), entry_point=entry_point, **labels)
 
     t = top.section("task", ("goal_state", "goal_indices", "angle_indices"))
     goal_state = t.vector("goal_state")
     nx = len(goal_state)
+    # A goal of the wrong length would otherwise be reported at the first state vector read.
+    ocp_raw = doc.get("ocp") if isinstance(doc.get("ocp"), dict) else {}
+    state_keys = [k for k in ("Q", "Q_terminal", "x_lower", "x_upper") if isinstance(ocp_raw.get(k), list)]
+    lengths = {len(ocp_raw[k]) for k in state_keys}
+    if len(state_keys) >= 2 and len(lengths) == 1 and nx not in lengths:
+        raise t.error("goal_state", f"expected {lengths.pop()} entries (as {', '.join('ocp.' + k for k in state_keys)}), "
+                                    f"got {nx}")
     task = TaskConfig(goal_state=goal_state, goal_indices=t.indices("goal_indices", nx),
                       angle_indices=t.indices("angle_indices", nx))
 
     o = top.section("ocp", ("horizon", "Q", "R", "Q_terminal", "x_lower", "x_upper", "u_lower",
-                            "u_upper", "ipopt", "soft_bound_weight", "fd_ipopt", "fd_method"))
+                            "u_upper", "ipopt", "soft_bound_weight", "fd_ipopt", "fd_method", "wrap_angles",
+                            "stage_cost", "terminal_cost"))
     u_lower = o.vector("u_lower")
     nu = len(u_lower)
     u_upper = o.vector("u_upper", nu)
@@ -412,14 +456,25 @@ def load_problem(path: str | os.PathLike, known_envs: Callable[[], tuple[str, ..
                     ipopt=_ipopt_options(o, "ipopt") or {},
                     soft_bound_weight=o.float("soft_bound_weight", 0.0, minimum=0.0),
                     fd_ipopt={**FD_IPOPT, **(_ipopt_options(o, "fd_ipopt") or {})},
-                    fd_method=o.str("fd_method", "forward", choices=FD_METHODS))
+                    fd_method=o.str("fd_method", "forward", choices=FD_METHODS),
+                    wrap_angles=_bool(o, "wrap_angles", False),
+                    stage_cost=_function_ref(o, "stage_cost"), terminal_cost=_function_ref(o, "terminal_cost"))
+    if ocp.wrap_angles and not task.angle_indices:
+        raise o.error("wrap_angles", "task.angle_indices is empty: no angle to wrap")
 
-    d = top.section("data", ("trajectories", "max_steps", "seed", "start_low", "start_high", "hold_steps"),
+    d = top.section("data", ("trajectories", "max_steps", "seed", "start_low", "start_high", "hold_steps", "source"),
                     required=False)
+    source = d.str("source") if d.has("source") else None
+    if source is not None:
+        for key in ("trajectories", "max_steps", "start_low", "start_high", "hold_steps"):
+            if d.has(key):
+                raise d.error(key, "data.source is set: the data come from that file, not from collection")
+        if not (Path(base_dir) / source).is_file():
+            raise d.error("source", f"no such file {source!r} (relative to {base_dir})")
     data = DataConfig(trajectories=d.int("trajectories", 500, minimum=1), max_steps=d.int("max_steps", 500, minimum=1),
                       seed=d.int("seed", 0, minimum=0), hold_steps=d.int("hold_steps", 1, minimum=1),
                       start_low=d.vector("start_low", nx, None, allow_null=True),
-                      start_high=d.vector("start_high", nx, None, allow_null=True))
+                      start_high=d.vector("start_high", nx, None, allow_null=True), source=source)
     if (data.start_low is None) != (data.start_high is None):
         raise d.error("start_high", "start_low and start_high must be given together")
     if data.start_low is not None:
@@ -460,8 +515,9 @@ def load_problem(path: str | os.PathLike, known_envs: Callable[[], tuple[str, ..
                                   first_iterations=s.int("first_iterations", None, minimum=1) if s.has("first_iterations") else None,
                                   line_search=line_search, ipopt=_ipopt_options(s, "ipopt"))
 
+    plantless = env.id is None       # a model from a log, driven by the user's own loop: no episodes here
     ev = top.section("evaluation", ("episodes", "steps", "seed", "modes", "success", "start_low", "start_high",
-                                    "goal_low", "goal_high", "max_failed_solves"))
+                                    "goal_low", "goal_high", "max_failed_solves"), required=not plantless)
     modes = ev.get("modes", ["structured", "autodiff"])
     if not isinstance(modes, list) or not modes:
         raise ev.error("modes", f"expected a non-empty list of modes, got {_show(modes)}")
@@ -470,15 +526,16 @@ def load_problem(path: str | os.PathLike, known_envs: Callable[[], tuple[str, ..
             raise ev.error("modes", f"expected modes from {', '.join(MODES)}, got {_show(mode)}")
     if len(set(modes)) != len(modes):
         raise ev.error("modes", "modes must not repeat")
-    sc = ev.section("success", ("kind", "tolerance", "hold_time"))
-    kind = sc.str("kind", choices=SUCCESS_KINDS)
-    tol = () if kind == "terminated" else sc.vector("tolerance", nx, minimum=0.0, allow_inf=True,
-                                                    null_entry=math.inf)
+    sc = ev.section("success", ("kind", "tolerance", "hold_time"), required=not plantless)
+    kind = sc.str("kind", "final_state" if plantless else ..., choices=SUCCESS_KINDS)
+    tol = () if kind == "terminated" else sc.vector("tolerance", nx, [None] * nx if plantless else ..., minimum=0.0,
+                                                    allow_inf=True, null_entry=math.inf)
     success = SuccessConfig(kind=kind, tolerance=tol,
                             hold_time=sc.float("hold_time", 0.0, minimum=0.0))
     ng = len(task.goal_indices)
     evaluation = EvaluationConfig(
-        episodes=ev.int("episodes", minimum=1), steps=ev.int("steps", minimum=1), seed=ev.int("seed", 0, minimum=0),
+        episodes=ev.int("episodes", 1 if plantless else ..., minimum=1),
+        steps=ev.int("steps", 1 if plantless else ..., minimum=1), seed=ev.int("seed", 0, minimum=0),
         modes=tuple(modes), success=success,
         start_low=ev.vector("start_low", nx, None, allow_null=True),
         start_high=ev.vector("start_high", nx, None, allow_null=True),
@@ -496,9 +553,6 @@ def load_problem(path: str | os.PathLike, known_envs: Callable[[], tuple[str, ..
     for key in ("goal_low", "goal_high"):
         if not ng and ev.has(key):
             raise ev.error(key, "task.goal_indices is empty, so the goal is fixed")
-    if success.kind == "hold" and success.hold_time > evaluation.steps * env.dt:
-        raise sc.error("hold_time", f"expected at most the episode length evaluation.steps * env.dt = "
-                                    f"{evaluation.steps * env.dt:g} s, got {success.hold_time:g}")
 
     mp = top.section("mppi", ("num_samples", "lambda", "noise_sigma", "horizon", "seed"), required=False)
     mppi = MPPIConfig(num_samples=mp.int("num_samples", 500, minimum=1),
@@ -507,5 +561,67 @@ def load_problem(path: str | os.PathLike, known_envs: Callable[[], tuple[str, ..
                       horizon=mp.int("horizon", None, minimum=1) if mp.has("horizon") else None,
                       seed=mp.int("seed", 0, minimum=0))
 
-    return Problem(name=name, path=shown, env=env, data=data, model=model, train=train, ocp=ocp,
-                   structured=structured, task=task, evaluation=evaluation, mppi=mppi)
+    problem = Problem(name=name, path=shown, env=env, data=data, model=model, train=train, ocp=ocp,
+                      structured=structured, task=task, evaluation=evaluation, mppi=mppi, base_dir=str(base_dir))
+    return resolve_plant(problem) if resolve else problem
+
+
+def _bool(r: _Reader, key: str, default: bool) -> bool:
+    v = r.get(key, default)
+    if not isinstance(v, bool):
+        raise r.error(key, f"expected true or false, got {_show(v)}")
+    return v
+
+
+def _function_ref(r: _Reader, key: str) -> Any:
+    """A cost function: 'module:function' / 'file.py:function' (checked when the cost is built), or
+    in Python the function itself."""
+    v = r.get(key, None)
+    if v is None or callable(v):
+        return v
+    if not isinstance(v, str) or v.count(":") < 1 or not v.rpartition(":")[2]:
+        raise r.error(key, f"expected 'module:function' (or 'file.py:function'), got {_show(v)}")
+    return v
+
+
+def resolve_plant(problem: Problem) -> Problem:
+    """Make the problem's plant once and check it against the problem (snocp.plants.resolve): the
+    time step, the kwargs, the state and control dimensions, and start boxes against a state
+    setter. Without a plant (``data.source`` and no ``env.id``) only the time step is settled."""
+    from snocp.plants import PlantError, resolve
+
+    shown, env = problem.path, problem.env
+    if env.id is None:
+        dt = env.dt
+        if dt is None:
+            from snocp.logs import load_log
+
+            dt = load_log(Path(problem.base_dir) / problem.data.source, nx=problem.nx, nu=problem.nu).meta["dt"]
+        problem = dataclasses.replace(problem, env=dataclasses.replace(env, dt=float(dt)))
+        _check_hold_time(problem)
+        return problem
+    try:
+        setup = resolve(env.id, env.dt, env.kwargs, env.imports, problem.base_dir, env.entry_point)
+    except PlantError as exc:
+        raise ConfigError(f"{shown}: {exc.field}: {exc}") from None
+    if setup.nx != problem.nx:
+        raise ConfigError(f"{shown}: task.goal_state: expected {setup.nx} entries (the env's observation), "
+                          f"got {problem.nx}")
+    if setup.nu != problem.nu:
+        raise ConfigError(f"{shown}: ocp.u_lower: expected {setup.nu} entries (the env's action), got {problem.nu}")
+    if not setup.plant.can_set_state:
+        for section, key in (("data", "start_low"), ("evaluation", "start_low")):
+            if getattr(getattr(problem, section), key) is not None:
+                raise ConfigError(f"{shown}: {section}.{key}: {env.id} has no state setter (no Plant.state_setter, "
+                                  "see docs/own-system.md), so episodes start from the env's own seeded reset; "
+                                  "remove the start box")
+    problem = dataclasses.replace(problem, env=dataclasses.replace(env, dt=setup.dt), plant=setup)
+    _check_hold_time(problem)
+    return problem
+
+
+def _check_hold_time(problem: Problem) -> None:
+    ev = problem.evaluation
+    if ev.success.kind == "hold" and ev.success.hold_time > ev.steps * problem.env.dt:
+        raise ConfigError(f"{problem.path}: evaluation.success.hold_time: expected at most the episode length "
+                          f"evaluation.steps * env.dt = {ev.steps * problem.env.dt:g} s, got {ev.success.hold_time:g}")

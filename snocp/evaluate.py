@@ -11,17 +11,27 @@ Success is judged on the plant's own state, never on the model:
 """
 from __future__ import annotations
 
+import contextlib
 import math
+import pickle
 import sys
 from dataclasses import dataclass
 
 import numpy as np
 from tqdm import tqdm
 
-from snocp.api import Controller
+from snocp.api import Controller, problem_cost
 from snocp.config import Problem
 from snocp.data import plant_state
-from snocp.envs import make_env
+from snocp.plants import import_user_modules
+
+
+def make_plant(problem: Problem):
+    """A fresh env of the problem's plant."""
+    if problem.plant is None:
+        raise ValueError(f"{problem.path}: env.id: this command runs the plant, and the problem names none "
+                         "(a model trained from data.source is used through snocp.load_controller)")
+    return problem.plant.make()
 
 
 @dataclass
@@ -68,7 +78,7 @@ def episode_setup(problem: Problem, episodes: int | None = None) -> list[tuple[n
 def run_episode(problem: Problem, controller: Controller, index: int, x0: np.ndarray | None,
                 goal: np.ndarray | None, seed: int) -> Episode:
     """One closed-loop episode on a fresh plant."""
-    env = make_env(problem.env.id, problem.env.dt, problem.env.kwargs)
+    env = make_plant(problem)
     try:
         obs, _ = env.reset(seed=seed, options={"state": x0} if x0 is not None else None)
         controller.reset(goal)
@@ -102,9 +112,7 @@ def run_episode(problem: Problem, controller: Controller, index: int, x0: np.nda
         else:
             hold = max(1, int(round(sc.hold_time / problem.env.dt)))
             success = (len(X) > hold and not terminated and not failed and bool(np.all(_within(problem, X[-hold:], g))))
-    E = wrapped_error(problem, X[:-1], g)
-    Q, R = np.array(problem.ocp.Q), np.array(problem.ocp.R)
-    cost = float(np.sum(E * E * Q) + np.sum(U * U * R))
+    cost = float(np.sum(problem_cost(problem).stage_batch(X[:len(U)], U, g))) if len(U) else 0.0
     return Episode(index, controller.mode, X[0], g, X, U, list(controller.records), bool(terminated), success,
                    final_error, cost, ret, failed)
 
@@ -112,11 +120,44 @@ def run_episode(problem: Problem, controller: Controller, index: int, x0: np.nda
 _WORKER: dict = {}
 
 
-def _init_worker(problem: Problem, artifacts) -> None:
+def _init_worker(imports: tuple, base_dir: str, problem_blob: bytes, artifacts) -> None:
+    """Worker start: import the problem's user modules first (they register the user's plant and
+    hold the functions the pickled problem refers to), then unpickle the problem."""
     import torch
 
+    import snocp  # noqa: F401  (registers snocp's own plants)
+
     torch.set_num_threads(1)
-    _WORKER.update(problem=problem, artifacts=artifacts, controllers={})
+    import_user_modules(imports, base_dir)
+    _WORKER.update(problem=pickle.loads(problem_blob), artifacts=artifacts, controllers={})
+
+
+def _worker_args(problem: Problem, artifacts) -> tuple:
+    return (problem.env.imports, problem.base_dir, pickle.dumps(problem), artifacts)
+
+
+@contextlib.contextmanager
+def _main_module_hidden():
+    """Spawned workers re-run the parent's ``__main__`` (a user's script) unless it looks like an
+    interactive session; hide it while the pool starts, so a script needs no ``__main__`` guard.
+    The workers import what they need themselves (``_init_worker``)."""
+    main = sys.modules.get("__main__")
+    saved = {k: getattr(main, k) for k in ("__file__", "__spec__") if main is not None and hasattr(main, k)}
+    try:
+        for k in saved:
+            delattr(main, k) if k == "__file__" else setattr(main, k, None)
+        yield
+    finally:
+        for k, v in saved.items():
+            setattr(main, k, v)
+
+
+def _defined_in_main(problem: Problem) -> bool:
+    refs = (problem.ocp.stage_cost, problem.ocp.terminal_cost, problem.env.entry_point)
+    plant = problem.plant.plant if problem.plant is not None else None
+    if plant is not None:
+        refs += (plant.vector_field, plant.state_setter, plant.wrapper, plant.entry_point)
+    return any(callable(r) and getattr(r, "__module__", "") == "__main__" for r in refs)
 
 
 def _run_job(job: tuple) -> Episode:
@@ -146,17 +187,26 @@ def evaluate(problem: Problem, artifacts, modes: tuple[str, ...], episodes: int 
     bar = tqdm(total=len(jobs), desc="evaluate", unit="ep", disable=not progress, leave=False, file=sys.stderr)
     out: dict[str, list[Episode]] = {m: [] for m in modes}
     pool = None
+    if workers > 1 and _defined_in_main(problem):
+        # Functions defined in the user's script cannot be imported by another process.
+        print("evaluate: the problem uses functions defined in __main__; running in this process "
+              "(put them in a module to use workers)", file=sys.stderr)
+        workers, ray_address = 1, None
     if ray_address is not None:
         from ray.util.multiprocessing import Pool as RayPool
 
-        pool = RayPool(workers, _init_worker, (problem, artifacts),
+        pool = RayPool(workers, _init_worker, _worker_args(problem, artifacts),
                        ray_address=None if ray_address == "local" else ray_address)
         results = pool.imap(_run_job, jobs)
     elif workers <= 1:
-        _init_worker(problem, artifacts)
+        import torch
+
+        torch.set_num_threads(1)
+        _WORKER.update(problem=problem, artifacts=artifacts, controllers={})
         results = (_run_job(j) for j in jobs)
     else:
-        pool = mp.get_context("spawn").Pool(workers, _init_worker, (problem, artifacts))
+        with _main_module_hidden():
+            pool = mp.get_context("spawn").Pool(workers, _init_worker, _worker_args(problem, artifacts))
         results = pool.imap(_run_job, jobs)
     try:
         for ep in results:

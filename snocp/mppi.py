@@ -24,8 +24,7 @@ class MPPIController:
 
         self.spec, self.model, self.seed = spec, model, seed
         dt = spec.dt
-        Q, R = torch.tensor(spec.Q, dtype=torch.float64), torch.tensor(spec.R, dtype=torch.float64)
-        QN = torch.tensor(spec.Q_terminal, dtype=torch.float64)
+        cost = spec.objective
         lo = torch.tensor([v if np.isfinite(v) else -1e9 for v in spec.x_lower], dtype=torch.float64)
         hi = torch.tensor([v if np.isfinite(v) else 1e9 for v in spec.x_upper], dtype=torch.float64)
         self.goal_t = torch.zeros(spec.nx, dtype=torch.float64)
@@ -35,13 +34,14 @@ class MPPIController:
                 return x + dt * model(x, u)
 
         def running_cost(x, u):
-            e = x - self.goal_t
             viol = torch.relu(x - hi) + torch.relu(lo - x)
-            return (e * e * Q).sum(-1) + (u * u * R).sum(-1) + bound_penalty * viol.sum(-1)
+            stage = cost.stage_batch(x.numpy(), u.numpy(), self.goal_t.numpy())
+            return torch.from_numpy(stage) + bound_penalty * viol.sum(-1)
 
         def terminal_cost(states, actions):
-            e = states[..., -1, :] - self.goal_t
-            return (e * e * QN).sum(-1).squeeze(0)
+            last = states[..., -1, :]
+            m = cost.terminal_batch(last.reshape(-1, spec.nx).numpy(), self.goal_t.numpy())
+            return torch.from_numpy(m).reshape(last.shape[:-1]).squeeze(0)
 
         self._make = lambda: MPPI(dynamics, running_cost, spec.nx, torch.diag(torch.tensor(noise_sigma, dtype=torch.float64) ** 2),
                                   num_samples=num_samples, horizon=horizon, lambda_=lambda_,

@@ -1,6 +1,6 @@
 """The direct multiple-shooting NLP. CasADi only: it knows nothing of torch, envs or files.
 
-    minimize    sum_{k<N} (x_k - x_goal)' Q (x_k - x_goal) + u_k' R u_k  +  (x_N - x_goal)' Q_N (x_N - x_goal)
+    minimize    sum_{k<N} l(x_k, u_k, x_goal) + m(x_N, x_goal)        (snocp.cost: quadratic tracking by default)
     subject to  x_0 = x_init,
                 x_{k+1} = x_k + dt * xdot_k                        (explicit Euler, as the data's xdot)
                 x_lower <= x_k <= x_upper  (k >= 1),  u_lower <= u_k <= u_upper
@@ -22,6 +22,8 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from snocp.cost import Cost
+
 
 @dataclass(frozen=True)
 class OCPSpec:
@@ -39,6 +41,11 @@ class OCPSpec:
     ipopt: dict = field(default_factory=dict)
     proximal_weight: float = 0.0   # LTV only: rho ||w - w_bar||^2 keeps each step near the linearisation
     soft_bound_weight: float = 0.0  # > 0: state bounds become soft with this L1 penalty
+    cost: Cost | None = None        # None: quadratic tracking with Q, R, Q_terminal
+
+    @property
+    def objective(self) -> Cost:
+        return self.cost if self.cost is not None else Cost.quadratic(self.Q, self.R, self.Q_terminal)
 
 
 @dataclass
@@ -112,16 +119,15 @@ class MultipleShootingOCP:
         self.lbg, self.ubg = np.concatenate(lbg), np.concatenate(ubg)
         g = ca.vertcat(*g)
 
-        # Quadratic tracking cost with a terminal term.
-        Q, R, QN = ca.diag(ca.DM(spec.Q)), ca.diag(ca.DM(spec.R)), ca.diag(ca.DM(spec.Q_terminal))
-        E = X - ca.repmat(x_goal, 1, N + 1)
-        cost = (ca.sum2(ca.sum1(E[:, :N] * ca.mtimes(Q, E[:, :N])))
-                + ca.sum2(ca.sum1(U * ca.mtimes(R, U)))
-                + ca.bilin(QN, E[:, N], E[:, N]))
-        if self.linearized and spec.proximal_weight > 0:
-            cost += spec.proximal_weight * (ca.sumsqr(X[:, :N] - X_bar) + ca.sumsqr(U - U_bar))
+        # The stage and terminal cost (one cost object for every consumer), plus the soft-bound penalty.
+        objective = spec.objective
+        cost = objective.trajectory(X, U, x_goal)
         if self.soft:
             cost += spec.soft_bound_weight * ca.sum1(ca.vec(S))
+        # The same objective as a function, for merit evaluations of plans in numpy.
+        self._cost_fn = ca.Function("J", [X, U, x_goal] + ([S] if self.soft else []), [cost])
+        if self.linearized and spec.proximal_weight > 0:
+            cost += spec.proximal_weight * (ca.sumsqr(X[:, :N] - X_bar) + ca.sumsqr(U - U_bar))
 
         # Solve with IPOPT.
         w = ca.vertcat(ca.vec(X), ca.vec(U), *([ca.vec(S)] if self.soft else []))
@@ -135,8 +141,9 @@ class MultipleShootingOCP:
             # recommends for convex QPs (with the default barrier update 15 of 900 cart-pole QPs
             # ended in a failed restoration, "Infeasible_Problem_Detected", though soft bounds
             # make every one of them feasible).
-            ipopt = {"hessian_constant": "yes", "jac_c_constant": "yes", "jac_d_constant": "yes",
-                     "mehrotra_algorithm": "yes", **ipopt}
+            # (A non-quadratic cost keeps IPOPT's Hessian updates; the constraints stay linear.)
+            qp = {"hessian_constant": "yes", "mehrotra_algorithm": "yes"} if objective.quadratic_form else {}
+            ipopt = {**qp, "jac_c_constant": "yes", "jac_d_constant": "yes", **ipopt}
         self.solver = ca.nlpsol("ocp", "ipopt", nlp, {"ipopt": ipopt, "print_time": False, "record_time": True, "error_on_fail": False})
 
     # ---------------------------------------------------------------------------------------------
@@ -178,14 +185,11 @@ class MultipleShootingOCP:
                            cost=float(sol["f"]), max_violation=float(np.max(np.abs(g))) if g.size else 0.0)
 
     def cost(self, plan: Plan, x_goal: np.ndarray) -> float:
-        """The objective of ``plan`` (without the LTV proximal term), evaluated in numpy."""
-        sp = self.spec
-        E = plan.X - np.asarray(x_goal, float).reshape(-1, 1)
-        c = float(np.sum(E[:, :-1] ** 2 * np.array(sp.Q)[:, None]) + np.sum(plan.U ** 2 * np.array(sp.R)[:, None])
-                  + np.sum(E[:, -1] ** 2 * np.array(sp.Q_terminal)))
-        if self.soft and plan.S is not None:
-            c += sp.soft_bound_weight * float(np.sum(plan.S))
-        return c
+        """The objective of ``plan`` (without the LTV proximal term)."""
+        args = [plan.X, plan.U, np.asarray(x_goal, float)]
+        if self.soft:
+            args.append(plan.S if plan.S is not None else np.zeros((self.spec.nx, self.spec.horizon)))
+        return float(self._cost_fn(*args))
 
     @staticmethod
     def _split(v: np.ndarray, blocks: list) -> list[np.ndarray]:

@@ -1,6 +1,6 @@
 """The artifact cache: collect -> train -> export, each keyed by a hash of what produced it.
 
-    <results>/cache/data-<h>.npz          h = hash(env, data)
+    <results>/cache/data-<h>.npz          h = hash(env, data) (with data.source: and the log file's content)
     <results>/cache/model-<h>.pt          h = hash(env, data, model, train)
     <results>/cache/export-<h>/*.casadi   h = hash(the model's hash, ocp.fd_method)
 
@@ -21,8 +21,7 @@ from snocp import data as data_mod
 from snocp import export as export_mod
 from snocp import train as train_mod
 from snocp.artifacts import current_umask
-from snocp.config import ConfigError, Problem, hashed_fields
-from snocp.envs import make_env
+from snocp.config import Problem, hashed_fields
 
 FORMAT_VERSION = "1"
 
@@ -41,10 +40,20 @@ def _log(msg: str, progress: bool) -> None:
         print(msg, file=sys.stderr, flush=True)
 
 
+def _content_hash(problem: Problem) -> str:
+    """The bytes of what the problem reads from files: a data log, and user modules imported by path."""
+    files = [p for p in problem.env.imports if p.endswith(".py")] + ([problem.data.source] if problem.data.source else [])
+    h = hashlib.sha256()
+    for f in files:
+        h.update((Path(problem.base_dir) / f).read_bytes())
+    return h.hexdigest()[:12] if files else ""
+
+
 def hashes(problem: Problem) -> dict[str, str]:
     train = {k: v for k, v in hashed_fields(problem.train).items() if k != "threads"}  # threads: same result
-    model = problem.section_hash("env", "data", "model", extra=FORMAT_VERSION + repr(sorted(train.items())))
-    return {"data": problem.section_hash("env", "data", extra=FORMAT_VERSION), "model": model,
+    files = _content_hash(problem)
+    model = problem.section_hash("env", "data", "model", extra=FORMAT_VERSION + files + repr(sorted(train.items())))
+    return {"data": problem.section_hash("env", "data", extra=FORMAT_VERSION + files), "model": model,
             "export": hashlib.sha256(f"{model} fd_method={problem.ocp.fd_method}".encode()).hexdigest()[:12]}
 
 
@@ -52,26 +61,9 @@ def _checkpoint_ok(ckpt: dict, problem: Problem, model_hash: str) -> bool:
     return (ckpt.get("hash") == model_hash and ckpt.get("nx") == problem.nx and ckpt.get("nu") == problem.nu)
 
 
-def check_env_matches(problem: Problem) -> None:
-    """The env exists with these kwargs and has N states and M controls, before any work."""
-    try:
-        env = make_env(problem.env.id, problem.env.dt, problem.env.kwargs)
-    except TypeError as exc:
-        raise ConfigError(f"{problem.path}: env.kwargs: {exc}") from None
-    try:
-        n_obs, n_act = env.observation_space.shape[0], env.action_space.shape[0]
-    finally:
-        env.close()
-    if n_obs != problem.nx:
-        raise ConfigError(f"{problem.path}: task.goal_state: expected {n_obs} entries (the env's state), got {problem.nx}")
-    if n_act != problem.nu:
-        raise ConfigError(f"{problem.path}: ocp.u_lower: expected {n_act} entries (the env's controls), got {problem.nu}")
-
-
 def build(problem: Problem, results_dir: str | Path = "results", force: bool = False,
           progress: bool = True) -> Artifacts:
     """Make sure data, checkpoint and exports exist for ``problem``; build what is missing."""
-    check_env_matches(problem)
     cache = Path(results_dir) / "cache"
     h = hashes(problem)
     data_path = cache / f"data-{h['data']}.npz"
@@ -81,11 +73,22 @@ def build(problem: Problem, results_dir: str | Path = "results", force: bool = F
 
     dataset = None
     if force or not data_path.exists():
-        _log(f"collecting {problem.data.trajectories} random-control trajectories on {problem.env.id}", progress)
-        dataset = data_mod.collect(lambda: make_env(problem.env.id, problem.env.dt, problem.env.kwargs),
-                                   problem.env.dt, problem.data.trajectories, problem.data.max_steps,
-                                   problem.data.seed, problem.data.start_low, problem.data.start_high, progress,
-                                   problem.data.hold_steps)
+        if problem.data.source is not None:
+            from snocp.logs import load_log
+
+            source = Path(problem.base_dir) / problem.data.source
+            _log(f"reading the logged trajectories of {source}", progress)
+            dataset = load_log(source, dt=problem.env.dt, nx=problem.nx, nu=problem.nu)
+            if abs(dataset.meta["dt"] - problem.env.dt) > 1e-9 * problem.env.dt:
+                raise ValueError(f"{source}: dt: the log's step is {dataset.meta['dt']:g}, the problem's "
+                                 f"env.dt is {problem.env.dt:g}")
+        else:
+            if problem.plant is None:
+                raise ValueError(f"{problem.path}: data: no plant to collect from (give env.id or data.source)")
+            _log(f"collecting {problem.data.trajectories} random-control trajectories on {problem.env.id}", progress)
+            dataset = data_mod.collect(problem.plant.make, problem.env.dt, problem.data.trajectories,
+                                       problem.data.max_steps, problem.data.seed, problem.data.start_low,
+                                       problem.data.start_high, progress, problem.data.hold_steps)
         dataset.meta["hash"] = h["data"]
         data_mod.save(dataset, data_path)
         built.append("data")

@@ -17,6 +17,19 @@ MODE_COLORS = {"structured": "tab:red", "autodiff": "tab:blue", "fd": "tab:green
                "oracle": "tab:purple", "mppi": "tab:brown"}
 
 
+def labels_of(problem) -> tuple[list[str], list[str], str]:
+    """State labels, control labels and the time axis label of a problem's plots and CSV columns:
+    ``env.state_labels`` / ``env.control_labels`` of the problem file, else the Plant's."""
+    from snocp.plants import Plant
+
+    plant = problem.plant.plant if problem.plant is not None else Plant(id=str(problem.env.id))
+    xs, us = plant.labels(problem.nx, problem.nu)
+    xs = list(problem.env.state_labels) + xs[len(problem.env.state_labels):]
+    us = list(problem.env.control_labels) + us[len(problem.env.control_labels):]
+    unit = "env step" if plant.time_unit == "step" else f"time [{plant.time_unit}]"
+    return xs, us, unit
+
+
 def _label(labels: list[str], i: int) -> str:
     return labels[i] if i < len(labels) else f"x{i}"
 

@@ -10,7 +10,6 @@ from snocp import export, plots, report
 from snocp.api import goal_state
 from snocp.artifacts import atomic_path
 from snocp.config import Problem
-from snocp.envs import ENV_SPECS
 from snocp.evaluate import evaluate
 from snocp.pipeline import build
 
@@ -38,8 +37,7 @@ def solve(problem: Problem, results_dir: str | Path = "results", force: bool = F
     m = report.metrics(problem.name, artifacts.checkpoint, results)
     m["goal"] = None if goal is None else [float(g) for g in goal]
     report.write(out_dir, m, results, problem.nx, problem.nu)
-    spec = ENV_SPECS[problem.env.id]
-    plots.write(out_dir, results, problem.env.dt, list(spec.state_labels), problem.name,
-                "time [s]" if spec.takes_dt else "env step")
+    xs, _, time_unit = plots.labels_of(problem)
+    plots.write(out_dir, results, problem.env.dt, xs, problem.name, time_unit)
     m["results_dir"] = str(out_dir)
     return m

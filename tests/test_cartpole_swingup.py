@@ -10,8 +10,8 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import snocp  # noqa: F401  (registers snocp's gymnasium ids)
-from snocp.envs import make_env
-from snocp.envs.cartpole_swingup import GRAVITY, LENGTH, CartPoleSwingUpEnv, dynamics, jacobians
+from snocp.plants import make_env
+from snocp.envs.cartpole_swingup import GRAVITY, LENGTH, PLANT, CartPoleSwingUpEnv, dynamics
 
 ENV_ID = "snocp/CartPoleSwingUp-v0"
 G, L = GRAVITY, LENGTH
@@ -63,7 +63,7 @@ def test_passes_gymnasium_env_checker():
 
 
 def test_hanging_down_at_rest_is_an_equilibrium():
-    env = CartPoleSwingUpEnv(dt=0.02, max_episode_steps=10_000)
+    env = CartPoleSwingUpEnv(dt=0.02)
     for x0 in ([0.0, 0.0, 0.0, 0.0], [1.3, 0.0, 0.0, 0.0]):  # anywhere on the track
         start(env, x0)
         X = run(env, 0.0, 500)
@@ -192,12 +192,16 @@ def test_speed_limits_terminate(x0, u):
     assert terminated and info["unsafe"] and not info["off_track"]
 
 
-def test_truncates_after_max_episode_steps():
-    # Constructed directly: gymnasium.make takes max_episode_steps for its own TimeLimit
-    # wrapper and does not pass it on to the env.
-    env = CartPoleSwingUpEnv(dt=0.02, max_episode_steps=3)
+def test_the_time_limit_is_gymnasiums_wrapper_not_the_env():
+    """gymnasium's convention: the env never truncates; gymnasium.make's TimeLimit does, with the
+    problem file's env.kwargs.max_episode_steps (500 by default)."""
+    raw = CartPoleSwingUpEnv(dt=0.02)
+    start(raw, [0.0, 0.0, 0.0, 0.0])
+    assert not any(raw.step(np.array([0.0], dtype=np.float32))[3] for _ in range(600))
+    assert make_env(ENV_ID, 0.02).spec.max_episode_steps == 500
+    env = make_env(ENV_ID, 0.02, {"max_episode_steps": 3})
     for _ in range(2):  # reset restarts the count
-        start(env, [0.0, 0.0, 0.0, 0.0])
+        env.reset(options={"state": [0.0, 0.0, 0.0, 0.0]})
         flags = [env.step(np.array([0.0], dtype=np.float32))[2:4] for _ in range(3)]
         assert flags == [(False, False), (False, False), (False, True)]
 
@@ -231,30 +235,33 @@ def test_default_reset_hangs_down_with_small_seeded_noise():
     np.testing.assert_array_equal(env.reset(seed=7)[0], env.reset(seed=7)[0])
 
 
-def test_jacobians_match_central_differences():
+def test_casadi_vector_field_is_the_numpy_one_and_its_jacobian_matches_central_differences():
+    import casadi as ca
+
+    f = PLANT.dynamics(4, 1)
+    x, u = ca.MX.sym("x", 4), ca.MX.sym("u", 1)
+    jac = ca.Function("J", [x, u], [ca.jacobian(f(x, u), x), ca.jacobian(f(x, u), u)])
     rng = np.random.default_rng(0)
     eps = 1e-6
     for _ in range(20):
-        x = rng.uniform([-2, -3, -2 * math.pi, -8], [2, 3, 2 * math.pi, 8])
-        u = rng.uniform(-10, 10, size=1)
-        A, B = jacobians(x, u)
-        A_fd = np.stack([(dynamics(x + eps * e, u) - dynamics(x - eps * e, u)) / (2 * eps) for e in np.eye(4)], axis=1)
-        B_fd = ((dynamics(x, u + eps) - dynamics(x, u - eps)) / (2 * eps))[:, None]
+        x0 = rng.uniform([-2, -3, -2 * math.pi, -8], [2, 3, 2 * math.pi, 8])
+        u0 = rng.uniform(-10, 10, size=1)
+        np.testing.assert_allclose(np.array(f(x0, u0)).ravel(), dynamics(x0, u0), rtol=1e-12, atol=1e-12)
+        A, B = (np.array(M) for M in jac(x0, u0))
+        A_fd = np.stack([(dynamics(x0 + eps * e, u0) - dynamics(x0 - eps * e, u0)) / (2 * eps) for e in np.eye(4)], axis=1)
+        B_fd = ((dynamics(x0, u0 + eps) - dynamics(x0, u0 - eps)) / (2 * eps))[:, None]
         np.testing.assert_allclose(A, A_fd, rtol=0, atol=1e-6)
         np.testing.assert_allclose(B, B_fd, rtol=0, atol=1e-6)
         assert A[3, 2] != 0.0 and B[3, 0] != 0.0
 
 
-def test_dynamics_and_jacobians_broadcast_over_batches():
+def test_dynamics_broadcast_over_batches():
     rng = np.random.default_rng(1)
     X, U = rng.normal(size=(5, 4)), rng.normal(size=(5, 1))
     F = dynamics(X, U)
-    A, B = jacobians(X, U)
-    assert F.shape == (5, 4) and A.shape == (5, 4, 4) and B.shape == (5, 4, 1)
+    assert F.shape == (5, 4)
     for i in range(5):
         np.testing.assert_array_equal(F[i], dynamics(X[i], U[i]))
-        np.testing.assert_array_equal(A[i], jacobians(X[i], U[i])[0])
-        np.testing.assert_array_equal(B[i], jacobians(X[i], U[i])[1])
 
 
 def test_short_mpc_run_balances_on_the_oracle_and_runs_on_a_small_learned_model(tmp_path):

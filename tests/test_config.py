@@ -39,7 +39,20 @@ CASES = [
     ("ocp.horizon", 2.5, "ocp.horizon: expected an integer, got 2.5"),
     ("env.dt", 0, "env.dt: expected a positive number, got 0.0"),
     ("env.dt", ".nan", "env.dt: expected a finite number"),
-    ("env.id", "snocp/TwoLinkArm-v1", "env.id: expected one of"),
+    ("env.id", "snocp/TwoLinkArm-v1", "env.id: 'snocp/TwoLinkArm-v1' is not a registered gymnasium id (did you mean 'snocp/TwoLinkArm-v0'?)"),
+    ("env.kwargs.substeps", "abc", "env.kwargs.substeps: expected an integer, got 'abc'"),
+    ("env.kwargs.max_torque", float("nan"), "env.kwargs.max_torque: expected a finite number, got nan"),
+    ("env.kwargs.max_torqe", 1.0, "env.kwargs.max_torqe: unknown keyword of snocp/TwoLinkArm-v0 (did you mean 'max_torque'?)"),
+    ("env.kwargs.max_episode_steps", 2.5, "env.kwargs.max_episode_steps: expected a positive integer (gymnasium's TimeLimit), got 2.5"),
+    ("env.kwargs.dt", 0.1, "env.kwargs.dt: set the time step as env.dt"),
+    ("env.import", 3, "env.import: expected a module name or .py path, or a list of them, got 3"),
+    ("env.import", "no_such_module_xyz", "env.import: cannot import 'no_such_module_xyz': ModuleNotFoundError"),
+    ("env.entry_point", "nocolon", "env.entry_point: expected 'module:Class' (or 'file.py:Class'), got 'nocolon'"),
+    ("ocp.wrap_angles", "yes", "ocp.wrap_angles: expected true or false, got 'yes'"),
+    ("ocp.wrap_angles", None, "ocp.wrap_angles: expected true or false, got None"),
+    ("ocp.stage_cost", "nocolon", "ocp.stage_cost: expected 'module:function' (or 'file.py:function'), got 'nocolon'"),
+    ("task.goal_state", [0.0, 0.0, 0.0], "task.goal_state: expected 4 entries (as ocp.Q, ocp.Q_terminal, ocp.x_lower, ocp.x_upper), got 3"),
+    ("data.source", "log.csv", "data.trajectories: data.source is set: the data come from that file, not from collection"),
     ("ocp.Q", [1.0, 1.0], "ocp.Q: expected 4 entries, got 2"),
     ("ocp.R", [0.1, -1.0], "ocp.R: entry 1: expected a number >= 0.0, got -1.0"),
     ("ocp.u_upper", [-2.0, 1.5], "ocp.u_upper: entry 0: expected u_lower <= u_upper, got -1.5 > -2.0"),
@@ -180,7 +193,8 @@ def test_env_mismatch_is_reported_before_collection(tmp_path):
     p.write_text(yaml.safe_dump(cfg, sort_keys=False))
     out = subprocess.run([sys.executable, "-m", "snocp.cli", "solve", str(p), "--results-dir", str(tmp_path / "r")],
                          capture_output=True, text=True, cwd=ROOT, timeout=60)
-    assert out.returncode == 2 and f"{p}: env.kwargs:" in out.stderr and "Traceback" not in out.stderr
+    assert out.returncode == 2 and "Traceback" not in out.stderr
+    assert f"{p}: env.kwargs.no_such_kwarg: unknown keyword of snocp/TwoLinkArm-v0" in out.stderr, out.stderr
     assert not list((tmp_path / "r").glob("cache/data-*"))
 
 
@@ -189,8 +203,12 @@ def test_fixed_step_env_rejects_another_dt(tmp_path):
     cfg["env"]["dt"] = 0.5
     p = tmp_path / "mc.yaml"
     p.write_text(yaml.safe_dump(cfg, sort_keys=False))
-    with pytest.raises(ConfigError, match="env.dt: MountainCarContinuous-v0 has a fixed step: expected 1.0"):
+    with pytest.raises(ConfigError, match=r"env.dt: MountainCarContinuous-v0 declares its time step \(its fixed "
+                                          r"step = 1\); got 0.5: remove env.dt or make it 1"):
         load_problem(p)
+    del cfg["env"]["dt"]                       # the declared step is used when the file gives none
+    p.write_text(yaml.safe_dump(cfg, sort_keys=False))
+    assert load_problem(p).env.dt == 1.0
 
 
 def test_fd_ipopt_merges_over_the_quasi_newton_defaults(tmp_path):

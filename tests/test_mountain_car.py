@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import yaml
 
-from snocp.envs import make_env
+from snocp.plants import make_env
 from snocp.envs.mountain_car import BOTTOM, MountainCarAdapter, true_step
 from tests.conftest import ROOT, write_problem
 

@@ -65,9 +65,15 @@ def test_speed_limit_terminates_and_reset_is_exact():
     env.close()
 
 
-def test_step_limit_truncates():
-    env = TwoLinkArmEnv(max_episode_steps=3)
+def test_step_limit_is_gymnasiums_time_limit():
+    from snocp.plants import make_env
+
+    env = make_env("snocp/TwoLinkArm-v0", 0.05, {"max_episode_steps": 3})
     env.reset(seed=0)
     flags = [env.step(np.zeros(2))[3] for _ in range(3)]
     assert flags == [False, False, True]
     env.close()
+    raw = TwoLinkArmEnv()
+    raw.reset(seed=0)
+    assert not any(raw.step(np.zeros(2))[3] for _ in range(600))     # the env itself never truncates
+    raw.close()

@@ -13,7 +13,6 @@ hanging a positive u swings the pole toward negative theta. The continuous-time 
 
 so hanging down (theta = 0) and upright (theta = pi) with u = 0 are the two equilibria, the
 first stable (natural frequency sqrt(g / l) = 4.43 rad/s) and the second unstable.
-``jacobians`` gives its analytic df/dx and df/du.
 
 Observation: (x, x_dot, theta, theta_dot), theta not wrapped. Action: the cart
 acceleration u in ``[-max_accel, max_accel]`` (default 10 m/s^2, which swings the pole up
@@ -22,14 +21,17 @@ from rest in about 1.5 s using about 1 m of track). One env step lasts ``dt`` se
 classical RK4 steps. An episode terminates when the cart leaves the track
 (|x| > ``x_threshold`` = 2.4 m, as in CartPole) or on a safety violation (|x_dot| above
 ``max_cart_speed``, |theta_dot| above ``max_speed``, or |theta| above ``max_angle`` = 2 pi,
-a full turn: random-control data would otherwise spin the pole to tens of radians), and
-truncates after
-``max_episode_steps``.
+a full turn: random-control data would otherwise spin the pole to tens of radians). The env
+never truncates: ``gymnasium.make`` adds the TimeLimit (500 steps unless ``max_episode_steps``).
+``casadi_vector_field`` is the same vector field in CasADi symbols (the plant's true dynamics,
+with RK4 as its integrator, for the ``oracle`` mode and ``snocp analyze``).
 """
 from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
+
+from snocp.plants import Plant
 
 GRAVITY = 9.8          # m/s^2, gymnasium CartPole's gravity
 LENGTH = 0.5           # m, gymnasium CartPole's pole half-length, used as the pendulum length
@@ -56,23 +58,6 @@ def dynamics(x, u, g: float = GRAVITY, l: float = LENGTH) -> np.ndarray:
     return np.stack(np.broadcast_arrays(x[..., 1], a, x[..., 3], theta_ddot), axis=-1)
 
 
-def jacobians(x, u, g: float = GRAVITY, l: float = LENGTH) -> tuple[np.ndarray, np.ndarray]:
-    """Analytic A = df/dx, shape (..., 4, 4), and B = df/du, shape (..., 4, 1), of ``dynamics``."""
-    x = np.asarray(x, dtype=np.float64)
-    u = np.asarray(u, dtype=np.float64)
-    a = u[..., 0] if u.ndim else u
-    theta = x[..., 2]
-    shape = np.broadcast_shapes(x.shape[:-1], np.shape(a))
-    A = np.zeros(shape + (4, 4))
-    B = np.zeros(shape + (4, 1))
-    A[..., 0, 1] = 1.0
-    A[..., 2, 3] = 1.0
-    A[..., 3, 2] = (a * np.sin(theta) - g * np.cos(theta)) / l
-    B[..., 1, 0] = 1.0
-    B[..., 3, 0] = -np.cos(theta) / l
-    return A, B
-
-
 def rk4_step(x: np.ndarray, u, h: float, g: float = GRAVITY, l: float = LENGTH) -> np.ndarray:
     """One classical Runge-Kutta step of length ``h`` of ``dynamics`` with u held constant."""
     k1 = dynamics(x, u, g, l)
@@ -89,13 +74,12 @@ class CartPoleSwingUpEnv(gym.Env):
 
     def __init__(self, dt: float = DT, substeps: int = SUBSTEPS, max_accel: float = MAX_ACCEL,
                  x_threshold: float = X_THRESHOLD, max_cart_speed: float = MAX_CART_SPEED,
-                 max_speed: float = MAX_SPEED, max_angle: float = MAX_ANGLE, max_episode_steps: int = 500,
+                 max_speed: float = MAX_SPEED, max_angle: float = MAX_ANGLE,
                  start_low: list | None = None, start_high: list | None = None):
         self.dt, self.substeps = float(dt), int(substeps)
         self.max_accel, self.x_threshold = float(max_accel), float(x_threshold)
         self.max_cart_speed, self.max_speed = float(max_cart_speed), float(max_speed)
         self.max_angle = float(max_angle)
-        self.max_episode_steps = int(max_episode_steps)
         self.start_low = np.array(start_low if start_low is not None else [-START_NOISE] * 4, dtype=np.float64)
         self.start_high = np.array(start_high if start_high is not None else [START_NOISE] * 4, dtype=np.float64)
         # Twice the termination limits (as gymnasium CartPole does) so that the observation
@@ -139,6 +123,19 @@ class CartPoleSwingUpEnv(gym.Env):
         unsafe = bool(abs(x[1]) > self.max_cart_speed or abs(x[3]) > self.max_speed
                       or abs(x[2]) > self.max_angle)
         terminated = off_track or unsafe
-        truncated = self._steps >= self.max_episode_steps
         reward = -float(np.cos(x[2])) - 0.01 * float(x[0] ** 2)  # nominal; the OCP carries the real task cost
-        return self._obs(), reward, terminated, truncated, {"unsafe": unsafe, "off_track": off_track}
+        return self._obs(), reward, terminated, False, {"unsafe": unsafe, "off_track": off_track}
+
+
+def casadi_vector_field(x, u):
+    """``dynamics`` in CasADi symbols: (x, x_dot, theta, theta_dot), u -> xdot."""
+    import casadi as ca
+
+    return ca.vertcat(x[1], u[0], x[3], -(u[0] * ca.cos(x[2]) + GRAVITY * ca.sin(x[2])) / LENGTH)
+
+
+PLANT = Plant(id="snocp/CartPoleSwingUp-v0", entry_point=f"{__name__}:CartPoleSwingUpEnv", dt_kwarg="dt",
+              state_labels=("x [m]", "x_dot [m/s]", "theta [rad]", "theta_dot [rad/s]"),
+              control_labels=("cart acceleration [m/s^2]",), state_setter=True,
+              vector_field=casadi_vector_field, integrator="rk4", substeps_kwarg="substeps",
+              max_episode_steps=500)

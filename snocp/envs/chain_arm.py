@@ -10,7 +10,7 @@ tau_i - joint_damping_i * theta_i_dot. The URDF is generated for the requested N
 joint or one per joint (inner joints drive more of the chain: a long chain needs stronger
 inner motors to be controllable). One step lasts ``dt`` seconds in ``substeps`` physics steps (the
 torques re-applied at each, as PyBullet clears them); a joint speed above ``max_speed`` or an
-angle beyond ``max_angle`` terminates; ``max_episode_steps`` truncates.
+angle beyond ``max_angle`` terminates; gymnasium's TimeLimit truncates (``max_episode_steps``).
 """
 from __future__ import annotations
 
@@ -20,6 +20,8 @@ import tempfile
 import gymnasium as gym
 import numpy as np
 import pybullet as pb
+
+from snocp.plants import Plant
 
 LINK_LENGTH, LINK_MASS = 0.5, 1.0
 
@@ -55,7 +57,7 @@ class ChainArmEnv(gym.Env):
     metadata = {"render_modes": []}
 
     def __init__(self, n_links: int = 3, dt: float = 0.05, substeps: int = 5, max_torque: float | list = 1.5,
-                 max_speed: float = 10.0, max_angle: float = 3.0, max_episode_steps: int = 500,
+                 max_speed: float = 10.0, max_angle: float = 3.0,
                  joint_damping: float | list = 0.0):
         self.n, self.dt, self.substeps = int(n_links), float(dt), int(substeps)
         self.max_torque = _per_joint(max_torque, self.n, "max_torque")
@@ -63,7 +65,6 @@ class ChainArmEnv(gym.Env):
         if np.any(self.max_torque <= 0) or np.any(self.joint_damping < 0):
             raise ValueError("max_torque must be > 0 and joint_damping >= 0 for every joint")
         self.max_speed, self.max_angle = float(max_speed), float(max_angle)
-        self.max_episode_steps = int(max_episode_steps)
         high = np.tile([max_angle, max_speed], self.n).astype(np.float32) * 1.5
         self.observation_space = gym.spaces.Box(-high, high, dtype=np.float32)
         self.action_space = gym.spaces.Box(-self.max_torque.astype(np.float32), self.max_torque.astype(np.float32),
@@ -116,9 +117,13 @@ class ChainArmEnv(gym.Env):
         x = self.state
         unsafe = bool(np.any(np.abs(x[1::2]) > self.max_speed) or np.any(np.abs(x[0::2]) > self.max_angle))
         obs = np.clip(x, self.observation_space.low, self.observation_space.high).astype(np.float32)
-        return obs, -float(np.sum(x[0::2] ** 2)), unsafe, self._steps >= self.max_episode_steps, {"unsafe": unsafe}
+        return obs, -float(np.sum(x[0::2] ** 2)), unsafe, False, {"unsafe": unsafe}
 
     def close(self):
         if self._client is not None and pb.isConnected(self._client):
             pb.disconnect(self._client)
         self._client = None
+
+
+PLANT = Plant(id="snocp/ChainArm-v0", entry_point=f"{__name__}:ChainArmEnv", dt_kwarg="dt", state_setter=True,
+              max_episode_steps=500)     # labels: x0, x1, ... (theta_i, theta_i_dot interleaved)

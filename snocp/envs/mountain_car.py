@@ -21,7 +21,9 @@ Random-control rollouts from gymnasium's reset rarely leave the valley, so data 
 starts them anywhere: ``reset(options={"state": [x, v]})`` resets the inner env (seeding it as
 usual) and then sets ``env.unwrapped.state`` to exactly that state.
 
-:func:`true_step` is the same discrete map as a pure function (for tests and as an oracle).
+:func:`true_step` is the same discrete map as a pure function (for tests);
+``casadi_vector_field`` is its per-step difference in CasADi symbols (up to the clipping), the
+true dynamics for the ``oracle`` mode and ``snocp analyze``.
 """
 from __future__ import annotations
 
@@ -29,6 +31,8 @@ import math
 
 import gymnasium as gym
 import numpy as np
+
+from snocp.plants import Plant
 
 MIN_POSITION, MAX_POSITION = -1.2, 0.6
 MAX_SPEED = 0.07
@@ -84,3 +88,16 @@ class MountainCarAdapter(gym.Wrapper):
     def state(self) -> np.ndarray:
         """The plant's state (position, velocity) in float64 (the observation is its float32 copy)."""
         return np.asarray(self.env.unwrapped.state, dtype=np.float64).reshape(2).copy()
+
+
+def casadi_vector_field(x, u):
+    """The per-step difference (x' - x, v' - v) of the map above without its clipping (dt = 1)."""
+    import casadi as ca
+
+    dv = POWER * u[0] - GRAVITY * ca.cos(3 * x[0])
+    return ca.vertcat(x[1] + dv, dv)          # x' = x + v', v' = v + dv
+
+
+PLANT = Plant(id="MountainCarContinuous-v0", fixed_dt=1.0, time_unit="step",
+              state_labels=("position", "velocity"), control_labels=("force",), state_setter=True,
+              wrapper=f"{__name__}:MountainCarAdapter", vector_field=casadi_vector_field)

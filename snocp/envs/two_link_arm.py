@@ -17,7 +17,10 @@ Observation: (theta1, theta1_dot, theta2, theta2_dot). Action: the two joint tor
 ``[-max_torque, max_torque]``. One env step lasts ``dt`` seconds, split into ``substeps``
 physics steps; the torque is re-applied before each of them, because PyBullet clears
 TORQUE_CONTROL forces after every physics step. An episode terminates on a safety violation (a joint speed above
-``max_speed`` or a joint angle beyond ``max_angle``) and truncates after ``max_episode_steps``.
+``max_speed`` or a joint angle beyond ``max_angle``); the env never truncates (``gymnasium.make``
+adds the TimeLimit, 500 steps unless ``max_episode_steps``). ``casadi_vector_field`` is the
+equation above in CasADi symbols, the true dynamics for the ``oracle`` mode and ``snocp analyze``;
+PyBullet integrates it by semi-implicit Euler over the substeps.
 """
 from __future__ import annotations
 
@@ -27,7 +30,10 @@ import gymnasium as gym
 import numpy as np
 import pybullet as pb
 
+from snocp.plants import Plant
+
 URDF = Path(__file__).with_name("assets") / "two_link_arm.urdf"
+LINK_MASS, LINK_LENGTH = 1.0, 0.5    # kg, m: the uniform rods of the URDF
 JOINTS = (0, 1)
 
 
@@ -37,11 +43,10 @@ class TwoLinkArmEnv(gym.Env):
     metadata = {"render_modes": []}
 
     def __init__(self, dt: float = 0.05, substeps: int = 5, max_torque: float = 1.5,
-                 max_speed: float = 10.0, max_angle: float = 3.0, max_episode_steps: int = 500,
+                 max_speed: float = 10.0, max_angle: float = 3.0,
                  start_low: list | None = None, start_high: list | None = None):
         self.dt, self.substeps = float(dt), int(substeps)
         self.max_torque, self.max_speed, self.max_angle = float(max_torque), float(max_speed), float(max_angle)
-        self.max_episode_steps = int(max_episode_steps)
         self.start_low = np.array(start_low if start_low is not None else [-1.0, -0.5, -1.0, -0.5], dtype=np.float64)
         self.start_high = np.array(start_high if start_high is not None else [1.0, 0.5, 1.0, 0.5], dtype=np.float64)
         high = np.array([max_angle, max_speed, max_angle, max_speed], dtype=np.float32) * 1.5
@@ -101,12 +106,35 @@ class TwoLinkArmEnv(gym.Env):
         self._steps += 1
         x = self._state()
         unsafe = bool(np.any(np.abs(x[[1, 3]]) > self.max_speed) or np.any(np.abs(x[[0, 2]]) > self.max_angle))
-        truncated = self._steps >= self.max_episode_steps
         reward = -float(x[0] ** 2 + x[2] ** 2)  # nominal; the OCP carries the real task cost
         return np.clip(x, self.observation_space.low, self.observation_space.high).astype(np.float32), \
-            reward, unsafe, truncated, {"unsafe": unsafe}
+            reward, unsafe, False, {"unsafe": unsafe}
 
     def close(self):
         if self._client is not None and pb.isConnected(self._client):
             pb.disconnect(self._client)
         self._client = None
+
+
+def casadi_vector_field(x, u):
+    """M(q) qdd + C(q, qd) qd = tau in CasADi symbols: (theta1, theta1_dot, theta2, theta2_dot), tau -> xdot."""
+    import casadi as ca
+
+    m, l = LINK_MASS, LINK_LENGTH
+    lc, inertia = l / 2, m * l**2 / 12
+    q2, q1d, q2d = x[2], x[1], x[3]
+    m11 = 2 * inertia + m * lc**2 + m * (l**2 + lc**2 + 2 * l * lc * ca.cos(q2))
+    m12 = inertia + m * (lc**2 + l * lc * ca.cos(q2))
+    m22 = inertia + m * lc**2
+    h = m * l * lc * ca.sin(q2)
+    b1, b2 = -h * (2 * q1d * q2d + q2d**2), h * q1d**2          # Coriolis and centrifugal torques
+    r1, r2 = u[0] - b1, u[1] - b2
+    det = m11 * m22 - m12**2
+    return ca.vertcat(q1d, (m22 * r1 - m12 * r2) / det, q2d, (m11 * r2 - m12 * r1) / det)
+
+
+PLANT = Plant(id="snocp/TwoLinkArm-v0", entry_point=f"{__name__}:TwoLinkArmEnv", dt_kwarg="dt",
+              state_labels=("theta1 [rad]", "theta1_dot [rad/s]", "theta2 [rad]", "theta2_dot [rad/s]"),
+              control_labels=("tau1 [N m]", "tau2 [N m]"), state_setter=True,
+              vector_field=casadi_vector_field, integrator="semi_implicit_euler", substeps_kwarg="substeps",
+              max_episode_steps=500)

@@ -1,0 +1,94 @@
+"""The one cost object: a stage cost l(x, u, goal) and a terminal cost m(x, goal) as CasADi
+Functions, evaluated by the NLP, the SQP's merit function, the evaluation and MPPI alike.
+
+    J = sum_{k<N} l(x_k, u_k, goal) + m(x_N, goal)
+
+Built in (:meth:`Cost.quadratic`): tracking l = e' Q e + u' R u, m = e' Q_N e with e = x - goal;
+with ``angles`` the error of those entries is wrapped smoothly, e_i = 2 sin((x_i - goal_i) / 2),
+so that a goal near +-pi costs the same from either side (e_i^2 = 2 (1 - cos(x_i - goal_i)), equal
+to (x_i - goal_i)^2 to fourth order near the goal). User costs (:meth:`Cost.custom`): Python
+functions of CasADi symbols ``stage(x, u, goal)`` and ``terminal(x, goal)`` returning scalars.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import casadi as ca
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Cost:
+    stage: ca.Function        # (x, u, goal) -> scalar
+    terminal: ca.Function     # (x, goal) -> scalar
+    quadratic_form: bool      # l, m quadratic in (x, u): the SQP's subproblem is then a QP
+    name: str = "quadratic"
+
+    # -------------------------------------------------------------------------- constructors
+    @classmethod
+    def quadratic(cls, Q, R, Q_terminal, angles: tuple = ()) -> "Cost":
+        nx, nu = len(Q), len(R)
+        x, u, g = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("goal", nx)
+        e = x - g
+        if angles:
+            e = ca.vertcat(*[2 * ca.sin(e[i] / 2) if i in angles else e[i] for i in range(nx)])
+        Qd, Rd, QNd = ca.DM(Q), ca.DM(R), ca.DM(Q_terminal)
+        stage = ca.Function("l", [x, u, g], [ca.dot(e * Qd, e) + ca.dot(u * Rd, u)], ["x", "u", "goal"], ["l"])
+        terminal = ca.Function("m", [x, g], [ca.dot(e * QNd, e)], ["x", "goal"], ["m"])
+        return cls(stage, terminal, quadratic_form=not angles, name="quadratic" + (" (wrapped angles)" if angles else ""))
+
+    @classmethod
+    def custom(cls, nx: int, nu: int, stage: Callable, terminal: Callable | None = None,
+               name: str = "custom") -> "Cost":
+        """A user's cost from functions of CasADi symbols; ``terminal`` None means m = 0."""
+        x, u, g = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("goal", nx)
+        l_expr = _scalar(stage(x, u, g), "stage cost")
+        m_expr = _scalar(terminal(x, g), "terminal cost") if terminal is not None else ca.SX(0)
+        quad = all(_is_quadratic(ex, ca.vertcat(x, u)) for ex in (l_expr, m_expr))
+        return cls(ca.Function("l", [x, u, g], [l_expr], ["x", "u", "goal"], ["l"]),
+                   ca.Function("m", [x, g], [m_expr], ["x", "goal"], ["m"]), quad, name)
+
+    # -------------------------------------------------------------------------- evaluation
+    def trajectory(self, X, U, goal) -> ca.Function | float:
+        """J of a trajectory: X (nx, N+1), U (nu, N), numbers or CasADi symbols."""
+        N = U.shape[1]
+        G = ca.repmat(goal, 1, N) if isinstance(goal, (ca.MX, ca.SX)) else np.tile(np.reshape(goal, (-1, 1)), (1, N))
+        total = ca.sum2(self.stage.map(N)(X[:, :N], U, G)) + self.terminal(X[:, N], goal)
+        return total if isinstance(total, (ca.MX, ca.SX)) else float(total)
+
+    def stage_batch(self, X: np.ndarray, U: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        """l at every row of X (S, nx), U (S, nu) (numpy in, numpy out)."""
+        S = X.shape[0]
+        return np.asarray(self.stage.map(S)(X.T, U.T, np.tile(np.reshape(goal, (-1, 1)), (1, S)))).ravel()
+
+    def terminal_batch(self, X: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        S = X.shape[0]
+        return np.asarray(self.terminal.map(S)(X.T, np.tile(np.reshape(goal, (-1, 1)), (1, S)))).ravel()
+
+
+def _scalar(expr, what: str):
+    expr = ca.SX(expr) if not isinstance(expr, ca.SX) else expr
+    if expr.shape != (1, 1):
+        raise ValueError(f"{what}: expected a scalar expression, got shape {expr.shape}")
+    return expr
+
+
+def _is_quadratic(expr: ca.SX, w: ca.SX) -> bool:
+    """Whether ``expr`` is at most quadratic in ``w`` (its Hessian does not depend on w)."""
+    H = ca.hessian(expr, w)[0]
+    return not ca.depends_on(H, w)
+
+
+def from_config(ocp, task, nx: int, nu: int, base_dir: str = ".") -> Cost:
+    """The cost of a problem's ``ocp`` and ``task`` sections (user functions imported here)."""
+    if ocp.stage_cost is None:
+        if ocp.terminal_cost is not None:
+            raise ValueError("ocp.terminal_cost: needs ocp.stage_cost (the built-in cost has its own terminal term)")
+        return Cost.quadratic(ocp.Q, ocp.R, ocp.Q_terminal, tuple(task.angle_indices) if ocp.wrap_angles else ())
+    from snocp.plants import load_object
+
+    def get(ref):
+        return ref if callable(ref) or ref is None else load_object(ref, base_dir)
+    name = ocp.stage_cost if isinstance(ocp.stage_cost, str) else getattr(ocp.stage_cost, "__name__", "custom")
+    return Cost.custom(nx, nu, get(ocp.stage_cost), get(ocp.terminal_cost), name=name)
