@@ -87,7 +87,7 @@ def run_sweep(name: str, column: str, values, make_problem, extra: str = "val_lo
     import argparse
 
     from snocp.config import load_problem
-    from snocp.solve import solve
+    from snocp.run import solve
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--problem", default="problems/arm_reach.yaml")

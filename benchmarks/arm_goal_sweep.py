@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 
 from snocp.config import load_problem
-from snocp.solve import solve
+from snocp.run import solve
 
 GOALS = [(2.5, 2.5), (2.5, -2.5), (-2.5, 2.5), (-2.5, -2.5), (2.8, 0.0), (-2.8, 0.0), (0.0, 2.8), (0.0, -2.8)]
 

@@ -2,7 +2,8 @@
 
 Builds (or loads from the cache) the model of a cart-pole problem file and prints, at hanging,
 mid-swing and upright states, the theta_ddot row of the learned A, of the autodiff Jacobian of
-the same network, and of the true analytic Jacobian, with the relative Frobenius error of A and
+the same network, and of the true Jacobian (``snocp.analyze.true_jacobians``: ``casadi.jacobian``
+of the plant's vector field), with the relative Frobenius error of A and
 of the autodiff Jacobian against the truth (over the whole 4x4 block).
 
     python benchmarks/cartpole_jacobians.py problems/cartpole_swingup.yaml [--results-dir DIR]
@@ -15,8 +16,8 @@ import casadi as ca
 import numpy as np
 
 from snocp import export
+from snocp.analyze import true_jacobians
 from snocp.config import load_problem
-from snocp.envs.cartpole_swingup import jacobians
 from snocp.pipeline import build
 
 STATES = {"hanging": [0.0, 0.0, 0.05, 0.0], "mid-swing": [0.0, 0.0, 1.5, 2.0], "upright": [0.0, 0.0, 3.1, 0.0]}
@@ -39,7 +40,7 @@ def main() -> None:
     for name, xs in STATES.items():
         A = np.array(AB(xs, 0.0)[0])
         Jad = np.array(J(xs, 0.0))
-        At, _ = jacobians(np.array(xs), np.array([0.0]))
+        At, _ = true_jacobians(problem, xs, [0.0])
         rel = lambda M: np.linalg.norm(M - At) / np.linalg.norm(At)  # noqa: E731
         row = lambda M: np.array2string(M[3], precision=2, suppress_small=True)  # noqa: E731
         print(f"{name:>10}  {row(A):>30}  {row(Jad):>30}  {row(At):>30}  {rel(A):8.3f}  {rel(Jad):9.3f}")

@@ -29,7 +29,7 @@ import argparse
 from dataclasses import replace
 
 from snocp.config import load_problem
-from snocp.solve import solve
+from snocp.run import solve
 
 try:
     from _table import modes_arg, print_header, print_mode_rows, save_sweep  # run as a script

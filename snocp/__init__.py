@@ -32,7 +32,7 @@ def solve(problem: Problem | str, results_dir: str = "results", **kwargs) -> dic
     """Build what the problem needs, run its modes on its episodes, write the results; return the
     metrics (the content of ``<results_dir>/<name>/metrics.json``). Keywords as ``snocp solve``:
     ``force``, ``goal``, ``episodes``, ``modes``, ``progress``, ``workers``."""
-    from snocp.solve import solve as _solve
+    from snocp.run import solve as _solve
 
     if not isinstance(problem, Problem):
         problem = load_problem(problem)

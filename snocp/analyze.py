@@ -107,7 +107,7 @@ def _batch(problem: Problem, x, u) -> tuple[np.ndarray, np.ndarray, bool]:
 def missing_truth(problem: Problem) -> str | None:
     """Why ``problem`` has nothing to compare the model's Jacobians with (one line), or None."""
     setup = problem.plant
-    how = ("register a snocp.plants.Plant for it with vector_field (true dynamics in CasADi) or state_setter "
+    how = ("register a snocp.plants.Plant for it with a vector_field (true dynamics in CasADi) or a state_setter "
            "(then finite differences of the simulator are the truth), see docs/own-system.md")
     if setup is None:
         return (f"{problem.path}: analyze: the problem has no plant (data.source without env.id), so there is no "
@@ -115,8 +115,8 @@ def missing_truth(problem: Problem) -> str | None:
     plant = setup.plant
     if plant.has_dynamics or plant.can_set_state:
         return None
-    return (f"{problem.path}: analyze: {plant.id} has neither true dynamics (Plant.vector_field) nor a state setter "
-            f"(Plant.state_setter), so there is no truth to compare the model's Jacobians with; {how}")
+    return (f"{problem.path}: analyze: {plant.id} has neither true dynamics nor a state setter, so there is no "
+            f"truth to compare the model's Jacobians with; {how}")
 
 
 def _jacobian_function(f: ca.Function, nx: int, nu: int) -> ca.Function:
@@ -241,7 +241,8 @@ class SimulatorStep:
         nx, h = self.nx, self.h
         Js, gs = [], []
         for xi, ui in zip(x, u):
-            Js.append(_central_fd(self.quotient, np.concatenate([xi, np.clip(ui, self.lo + 2 * h, self.hi - 2 * h)]), h))
+            inside = np.clip(ui, self.lo + 2 * h, self.hi - 2 * h)
+            Js.append(_central_fd(self.quotient, np.concatenate([xi, inside]), h))
             gs.append(self.quotient(np.concatenate([xi, ui])))
         J = np.array(Js).reshape(len(x), nx, -1)
         return J[:, :, :nx], J[:, :, nx:], np.array(gs).reshape(len(x), nx)
@@ -275,6 +276,23 @@ def plant_step(problem: Problem, x, u, h: float | None = None) -> tuple[np.ndarr
     return (A[0], B[0], g[0]) if single else (A, B, g)
 
 
+def _substeps(problem: Problem) -> int | None:
+    """The integrator's substeps of the plant step (the env keyword ``Plant.substeps_kwarg``)."""
+    from snocp.plants import env_constructor
+
+    setup = problem.plant
+    key = setup.plant.substeps_kwarg
+    if not key:
+        return None
+    if key in setup.kwargs:
+        return int(setup.kwargs[key])
+    try:
+        default = inspect.signature(env_constructor(setup.plant.id)).parameters[key].default
+    except (TypeError, ValueError, KeyError):
+        return None
+    return int(default) if isinstance(default, (int, float)) and not isinstance(default, bool) else None
+
+
 class _Truth:
     """The reference derivatives of :func:`compare`: the true dynamics where the plant has them,
     else the simulator's finite-difference plant step (which then is the truth as well)."""
@@ -294,11 +312,13 @@ class _Truth:
             vf = plant.vector_field
             name = f"{getattr(vf, '__module__', '?')}.{getattr(vf, '__qualname__', repr(vf))}"
             doc = (inspect.getdoc(vf) or "").strip().splitlines()
-            integ = plant.integrator if isinstance(plant.integrator, str) else getattr(plant.integrator, "__name__", "?")
+            integ = plant.integrator
+            integ = integ if isinstance(integ, str) else getattr(integ, "__name__", "?")
+            substeps = _substeps(self.problem)
             return (f"casadi.jacobian of the continuous-time vector field {name}"
                     + (f" ({doc[0].rstrip('.')})" if doc else "")
                     + f"; plant_step: casadi.jacobian of its one-step map over dt = {self.problem.env.dt:g} "
-                      f"({integ} integrator), (x_next - x) / dt")
+                      f"({integ}" + (f", {substeps} substeps" if substeps is not None else "") + "), (x_next - x) / dt")
         return (f"no true dynamics for {plant.id} (no Plant.vector_field): the truth is the plant_step reference, "
                 f"central finite differences (h = {self.sim.h:g}) of one simulator step (x_next - x) / dt through the "
                 "state setter, so plant_step is 0 and autodiff_vs_plant_step repeats autodiff (register a "
@@ -379,7 +399,8 @@ def _spearman(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.corrcoef(ra, rb)[0, 1])
 
 
-def compare(problem: Problem, export_dir: str | Path, x, u, x_offset=None, scale=None, truth: _Truth | None = None) -> dict:
+def compare(problem: Problem, export_dir: str | Path, x, u, x_offset=None, scale=None,
+            truth: _Truth | None = None) -> dict:
     """Per-sample derivatives and errors at (x, u): the core of :func:`analyze`.
 
     Returns arrays: ``J[source][block]`` (the derivatives, sources structured, autodiff,

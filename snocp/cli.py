@@ -129,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
                 raise ConfigError(f"--goal: expected finite numbers, got {args.goal}")
             _check_modes(problem, args.modes or problem.evaluation.modes)
             from snocp.report import table
-            from snocp.solve import solve
+            from snocp.run import solve
 
             if args.workers < 1:
                 raise ConfigError(f"--workers: expected a positive integer, got {args.workers}")

@@ -155,7 +155,7 @@ def _main_module_hidden():
 def _defined_in_main(problem: Problem) -> bool:
     refs = (problem.ocp.stage_cost, problem.ocp.terminal_cost, problem.env.entry_point)
     plant = problem.plant.plant if problem.plant is not None else None
-    if plant is not None:
+    if plant is not None and not problem.env.imports:    # a plant registered by the script itself
         refs += (plant.vector_field, plant.state_setter, plant.wrapper, plant.entry_point)
     return any(callable(r) and getattr(r, "__module__", "") == "__main__" for r in refs)
 

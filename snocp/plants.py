@@ -105,6 +105,7 @@ class Plant:
     vector_field: Callable | None = None        # (x, u) -> xdot in CasADi symbols, continuous time
     integrator: str | Callable = "euler"
     substeps_kwarg: str | None = None           # env keyword holding the integrator's substeps
+    substeps: int = 1                           # the integrator's substeps when no keyword holds them
     max_episode_steps: int | None = None        # gymnasium's TimeLimit when the id is registered here
 
     @property
@@ -134,7 +135,7 @@ class Plant:
         if dt is None:
             return ca.Function("f_true", [x, u], [field_fn(x, u)], ["x", "u"], ["xdot"])
         step = INTEGRATORS[self.integrator] if isinstance(self.integrator, str) else self.integrator
-        substeps = 1
+        substeps = self.substeps
         if self.substeps_kwarg:
             substeps = int((kwargs or {}).get(self.substeps_kwarg, _default_kwargs(self).get(self.substeps_kwarg, 1)))
         x_next = step(field_fn, x, u, dt, substeps)
@@ -351,6 +352,11 @@ class PlantSetup:
     nx: int = 0
     nu: int = 0
 
+    def __reduce__(self):
+        # By id: a worker process looks the Plant up in its own registry (after importing the
+        # problem's user modules), so a Plant holding lambdas or local functions still travels.
+        return (_setup_by_id, (self.plant.id, self.kwargs, self.max_episode_steps, self.dt, self.nx, self.nu))
+
     def make(self) -> gym.Env:
         """A fresh env; with a function state setter, wrapped so that the state-setter protocol holds."""
         extra = {} if self.max_episode_steps is None else {"max_episode_steps": self.max_episode_steps}
@@ -363,6 +369,10 @@ class PlantSetup:
         if callable(self.plant.state_setter):
             env = StateSetter(env, self.plant.state_setter)
         return env
+
+
+def _setup_by_id(env_id: str, kwargs: dict, max_episode_steps, dt: float, nx: int, nu: int) -> PlantSetup:
+    return PlantSetup(get_plant(env_id), kwargs, max_episode_steps, dt, nx, nu)
 
 
 class StateSetter(gym.Wrapper):

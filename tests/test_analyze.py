@@ -27,8 +27,8 @@ def _fd(fn, z, h=1e-6):
 
 
 # ----------------------------------------------------------------------------- the truth
-def _arm_mass(q2, m=1.0, l=0.5, inertia=0.02083):
-    """The module docstring's M(q) (I = izz of the URDF, 0.02083 ~ m l^2 / 12)."""
+def _arm_mass(q2, m=1.0, l=0.5, inertia=1.0 * 0.5**2 / 12):
+    """The two-link arm module docstring's M(q) (I = m l^2 / 12; the URDF's izz rounds it to 0.02083)."""
     lc = l / 2
     c = math.cos(q2)
     m11 = 2 * inertia + m * lc**2 + m * (l**2 + lc**2 + 2 * l * lc * c)
@@ -54,7 +54,7 @@ def test_arm_truth_at_rest_is_kinematics_and_inverse_mass(arm_problem):
     np.testing.assert_allclose(A[2], e[3], atol=1e-8)        # d(theta2)/dt = theta2_dot
     np.testing.assert_allclose(A[[1, 3]], 0.0, atol=1e-6)    # at rest, no gravity: qdd does not move
     Minv = np.linalg.inv(_arm_mass(x[2]))
-    np.testing.assert_allclose(B[[1, 3]], Minv, rtol=1e-4)   # d(qdd)/d(tau) = M^-1
+    np.testing.assert_allclose(B[[1, 3]], Minv, rtol=1e-10)  # d(qdd)/d(tau) = M^-1
     np.testing.assert_allclose(B[[0, 2]], 0.0, atol=1e-8)
 
 
@@ -66,24 +66,34 @@ def test_arm_truth_matches_an_analytic_arm_away_from_rest(arm_problem):
     assert A.shape == (5, 4, 4) and B.shape == (5, 4, 2)
     for k in range(5):
         J = _fd(_arm_f, np.concatenate([x[k], u[k]]), 1e-5)
-        np.testing.assert_allclose(A[k], J[:, :4], rtol=1e-3, atol=1e-4)
-        np.testing.assert_allclose(B[k], J[:, 4:], rtol=1e-3, atol=1e-4)
+        np.testing.assert_allclose(A[k], J[:, :4], rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(B[k], J[:, 4:], rtol=1e-6, atol=1e-6)
         np.testing.assert_allclose(an.true_vector_field(arm_problem, x[k], u[k]),
-                                   _arm_f(np.concatenate([x[k], u[k]])), rtol=1e-4, atol=1e-6)
+                                   _arm_f(np.concatenate([x[k], u[k]])), rtol=1e-10, atol=1e-12)
 
 
-def test_cartpole_truth_is_the_analytic_jacobian():
-    from snocp.envs.cartpole_swingup import dynamics, jacobians
+def test_cartpole_truth_is_the_jacobian_of_the_vector_field():
+    from snocp.envs.cartpole_swingup import dynamics
 
     problem = load_problem(ROOT / "problems" / "cartpole_swingup.yaml")
     rng = np.random.default_rng(0)
     x, u = rng.uniform(-3, 3, size=(6, 4)), rng.uniform(-10, 10, size=(6, 1))
     A, B = an.true_jacobians(problem, x, u)
-    A0, B0 = jacobians(x, u)
-    np.testing.assert_array_equal(A, A0)
-    np.testing.assert_array_equal(B, B0)
-    J = _fd(lambda z: dynamics(z[:4], z[4:]), np.concatenate([x[0], u[0]]))
-    np.testing.assert_allclose(np.hstack([A[0], B[0]]), J, atol=1e-6)
+    assert A.shape == (6, 4, 4) and B.shape == (6, 4, 1)
+    np.testing.assert_allclose(an.true_vector_field(problem, x, u), dynamics(x, u), rtol=1e-12, atol=1e-12)
+    for k in range(6):        # independent: finite differences of the numpy vector field
+        J = _fd(lambda z: dynamics(z[:4], z[4:]), np.concatenate([x[k], u[k]]))
+        np.testing.assert_allclose(np.hstack([A[k], B[k]]), J, atol=1e-6)
+    # the analytic entries, exactly: d(theta_ddot)/d(theta) = (u sin(theta) - g cos(theta)) / l
+    from snocp.envs.cartpole_swingup import GRAVITY, LENGTH
+
+    th, a = x[:, 2], u[:, 0]
+    np.testing.assert_allclose(A[:, 3, 2], (a * np.sin(th) - GRAVITY * np.cos(th)) / LENGTH, rtol=1e-12)
+    np.testing.assert_allclose(B[:, 3, 0], -np.cos(th) / LENGTH, rtol=1e-12)
+    # one sample: 1-D in, 2-D out
+    A0, B0 = an.true_jacobians(problem, x[0], u[0])
+    np.testing.assert_array_equal(A0, A[0])
+    np.testing.assert_array_equal(B0, B[0])
 
 
 def test_mountain_car_truth_is_the_euler_consistent_step():
@@ -96,6 +106,28 @@ def test_mountain_car_truth_is_the_euler_consistent_step():
     np.testing.assert_allclose(np.hstack([A, B]), J, atol=1e-8)
     Ap, Bp, g = an.plant_step(problem, x, u)                          # dt = 1: the same map
     np.testing.assert_allclose(np.hstack([Ap, Bp]), J, atol=1e-8)
+    np.testing.assert_allclose(g, true_step(x, u)[0] - x, atol=1e-12)
+
+
+@pytest.mark.parametrize("problem_file, atol", [("cartpole_swingup.yaml", 1e-6), ("arm_reach.yaml", 2e-2)])
+def test_plant_step_is_the_jacobian_of_the_simulators_own_step(problem_file, atol):
+    """The CasADi one-step map against central differences of the simulator through its state
+    setter (the cart-pole's RK4 is the same map; PyBullet's arm agrees to its integrator)."""
+    problem = load_problem(ROOT / "problems" / problem_file)
+    rng = np.random.default_rng(4)
+    x = rng.uniform(-1.5, 1.5, size=(3, problem.nx))
+    u = rng.uniform(problem.ocp.u_lower, problem.ocp.u_upper, size=(3, problem.nu)) * 0.8
+    A, B, g = an.plant_step(problem, x, u)
+    with an.SimulatorStep(problem) as sim:
+        assert sim.h == an.FD_STEP                   # both keep a float64 state
+        Af, Bf, gf = sim(x, u)
+    scale = max(np.abs(A).max(), np.abs(B).max())
+    np.testing.assert_allclose(A, Af, atol=atol * scale)
+    np.testing.assert_allclose(B, Bf, atol=atol * scale)
+    np.testing.assert_allclose(g, gf, atol=atol * np.abs(g).max())
+    # the plant step is close to the continuous-time truth (an O(dt) floor), not equal to it
+    At, _ = an.true_jacobians(problem, x, u)
+    assert 0 < np.median(an.rel_error(A, At)) < 0.3
 
 
 # ----------------------------------------------------------------------------- the model
@@ -201,6 +233,7 @@ def test_analyze_small_arm_writes_json_and_png(small_arm, tmp_path):
     problem, art, _ = small_arm
     results = _results_dir_sharing_cache(small_arm, tmp_path)
     r = an.analyze(problem, results, samples=30, seed=0, progress=False)
+    assert r["truth"].startswith("casadi.jacobian of the continuous-time vector field snocp.envs.two_link_arm")
     out_dir = results / problem.name
     assert r["sets"]["closed_loop"]["skipped"] and "steps.csv" in r["sets"]["closed_loop"]["notes"][0]
     for name in ("random", "data"):
@@ -282,3 +315,90 @@ def test_cartpole_secant_is_the_gravity_secant_through_upright():
         A, _ = an.secant_jacobians(problem, [0.0, 0.0, theta, 0.0], [0.0], xo)
         expected = -GRAVITY / LENGTH * (math.sin(theta) - math.sin(math.pi)) / (theta - math.pi)
         assert A[3, 2] == pytest.approx(expected, rel=1e-8)
+
+
+# ----------------------------------------------------------------------------- plants without dynamics
+def _cartpole_config(env_id: str, starts: bool) -> dict:
+    """A tiny cart-pole problem (a few seconds of data and training) on ``env_id``."""
+    import yaml
+
+    cfg = yaml.safe_load((ROOT / "problems" / "cartpole_swingup.yaml").read_text())
+    cfg["name"] = env_id.split("/")[-1]
+    cfg["env"]["id"] = env_id
+    cfg["data"].update(trajectories=12, max_steps=40)
+    cfg["model"]["hidden"] = [16]
+    cfg["train"].update(epochs=3, batch_size=64)
+    cfg["ocp"]["horizon"] = 5
+    cfg["evaluation"]["episodes"] = 1
+    if not starts:
+        for section in ("data", "evaluation"):
+            cfg[section].pop("start_low")
+            cfg[section].pop("start_high")
+    return cfg
+
+
+def test_analyze_without_dynamics_falls_back_to_finite_differences_of_the_simulator(tmp_path):
+    from snocp.config import problem_from_dict
+    from snocp.plants import Plant, register_plant
+
+    register_plant(Plant(id="test/CartPoleNoDyn-v0", entry_point="snocp.envs.cartpole_swingup:CartPoleSwingUpEnv",
+                         dt_kwarg="dt", state_setter=True))
+    problem = problem_from_dict(_cartpole_config("test/CartPoleNoDyn-v0", starts=True), "nodyn.yaml", tmp_path)
+    assert problem.plant.plant.can_set_state and not problem.plant.plant.has_dynamics
+    with pytest.raises(ValueError, match="no true dynamics"):
+        an.true_jacobians(problem, np.zeros(4), np.zeros(1))
+
+    r = an.analyze(problem, tmp_path / "results", samples=6, seed=0, progress=False)
+    assert "no true dynamics" in r["truth"] and "finite differences" in r["truth"]
+    text = an.table(r)
+    assert f"truth: {r['truth']}" in text
+    for name in ("random", "data"):
+        s = r["sets"][name]
+        assert not s["skipped"] and s["count"] == 6
+        _all_stats_finite(s)
+        for blk in an.BLOCKS:      # the plant step is the truth itself
+            assert s["blocks"][blk]["plant_step"]["rel_error"]["median"] == 0.0
+            assert s["blocks"][blk]["autodiff_vs_plant_step"] == s["blocks"][blk]["autodiff"]
+    assert r["sets"]["data"]["replay_max_abs_error"] < 1e-5           # the simulator replays its own data
+    assert (tmp_path / "results" / problem.name / "jacobians.png").exists()
+
+    # the finite-difference truth is the real cart-pole's CasADi plant step at the same states
+    real = load_problem(ROOT / "problems" / "cartpole_swingup.yaml")
+    x = np.array([[0.1, -0.3, 2.0, 1.0], [0.0, 0.5, -1.0, -2.0]])
+    u = np.array([[2.0], [-4.0]])
+    A, B, g = an.plant_step(problem, x, u)
+    Ar, Br, gr = an.plant_step(real, x, u)
+    np.testing.assert_allclose(A, Ar, atol=1e-6 * np.abs(Ar).max())
+    np.testing.assert_allclose(B, Br, atol=1e-6 * np.abs(Br).max())
+    np.testing.assert_allclose(g, gr, atol=1e-12)
+
+
+def test_analyze_without_dynamics_or_state_setter_says_what_to_register(tmp_path, capsys):
+    from snocp import cli
+    from snocp.config import problem_from_dict
+    from snocp.plants import Plant, register_plant
+
+    register_plant(Plant(id="test/CartPoleBare-v0", entry_point="snocp.envs.cartpole_swingup:CartPoleSwingUpEnv",
+                         dt_kwarg="dt"))
+    problem = problem_from_dict(_cartpole_config("test/CartPoleBare-v0", starts=False), "bare.yaml", tmp_path)
+    results = tmp_path / "results"
+    with pytest.raises(ValueError) as info:
+        an.analyze(problem, results, samples=4, progress=False)
+    msg = str(info.value)
+    assert "\n" not in msg and msg.startswith("bare.yaml: ")
+    for part in ("neither true dynamics", "state setter", "vector_field", "state_setter", "docs/own-system.md"):
+        assert part in msg, part
+    assert not results.exists()                      # refused before any work
+
+    # the CLI: an id only named by its entry point gets the defaults (no dynamics, no state setter)
+    import yaml
+
+    cfg = _cartpole_config("test/CartPoleUnregistered-v0", starts=False)
+    cfg["env"]["entry_point"] = "snocp.envs.cartpole_swingup:CartPoleSwingUpEnv"
+    cfg["env"]["kwargs"] = {}
+    del cfg["env"]["dt"]                            # the env declares its own (env.unwrapped.dt)
+    path = tmp_path / "unregistered.yaml"
+    path.write_text(yaml.safe_dump(cfg, sort_keys=False))
+    assert cli.main(["analyze", str(path), "--results-dir", str(results), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "neither true dynamics nor a state setter" in err and "Traceback" not in err

@@ -1,60 +1,106 @@
-"""The oracle's closed-form dynamics agree with the plants themselves."""
+"""The plants' true dynamics (``Plant.dynamics``, ``snocp.api.true_dynamics``) agree with the plants themselves."""
 from __future__ import annotations
+
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
+import pytest
 
+from snocp.api import has_oracle, true_dynamics
+from snocp.config import load_problem
 from snocp.envs.two_link_arm import TwoLinkArmEnv
-from snocp.oracle import true_dynamics
+from snocp.plants import Plant, get_plant
+
+ROOT = Path(__file__).resolve().parents[1]
+ARM, CARTPOLE, MOUNTAIN_CAR = "snocp/TwoLinkArm-v0", "snocp/CartPoleSwingUp-v0", "MountainCarContinuous-v0"
 
 
-def test_arm_oracle_matches_pybullet():
+def _eval(f, x, u) -> np.ndarray:
+    return np.array(f(x, u)).ravel()
+
+
+def test_arm_vector_field_matches_pybullets_mass_matrix_and_inverse_dynamics():
     env = TwoLinkArmEnv()
-    f = true_dynamics("snocp/TwoLinkArm-v0")
+    f = get_plant(ARM).dynamics(4, 2)
     rng = np.random.default_rng(0)
-    for _ in range(5):
-        x, tau = rng.uniform(-2, 2, 4), rng.uniform(-1.5, 1.5, 2)
-        q, qd = x[[0, 2]], x[[1, 3]]
-        qdd = np.linalg.solve(env.mass_matrix(q), tau - env.bias_torque(q, qd))
-        xdot = np.array(f(x, tau)).ravel()
-        assert np.allclose(xdot[[1, 3]], qdd, rtol=1e-3, atol=1e-4)
-        assert np.allclose(xdot[[0, 2]], qd)
-    env.close()
+    try:
+        for _ in range(5):
+            x, tau = rng.uniform(-2, 2, 4), rng.uniform(-1.5, 1.5, 2)
+            q, qd = x[[0, 2]], x[[1, 3]]
+            qdd = np.linalg.solve(env.mass_matrix(q), tau - env.bias_torque(q, qd))
+            xdot = _eval(f, x, tau)
+            np.testing.assert_allclose(xdot[[1, 3]], qdd, rtol=1e-3, atol=1e-4)
+            np.testing.assert_allclose(xdot[[0, 2]], qd)
+    finally:
+        env.close()
 
 
-def test_cartpole_oracle_matches_the_env_vector_field():
+def test_cartpole_vector_field_matches_the_env_vector_field():
     from snocp.envs.cartpole_swingup import dynamics
 
-    f = true_dynamics("snocp/CartPoleSwingUp-v0")
-    x, u = np.array([0.3, -0.2, 1.1, 0.7]), np.array([2.5])
-    assert np.allclose(np.array(f(x, u)).ravel(), dynamics(x, u))
+    f = get_plant(CARTPOLE).dynamics(4, 1)
+    rng = np.random.default_rng(1)
+    for _ in range(4):
+        x, u = rng.uniform(-3, 3, 4), rng.uniform(-10, 10, 1)
+        np.testing.assert_allclose(_eval(f, x, u), dynamics(x, u), rtol=1e-12, atol=1e-12)
 
 
-def test_mountain_car_oracle_reproduces_one_gymnasium_step():
-    env = gym.make("MountainCarContinuous-v0")
-    env.reset(seed=0)
-    env.unwrapped.state = np.array([-0.3, 0.01])
-    obs, *_ = env.step(np.array([0.6], dtype=np.float32))
-    x_next = np.array([-0.3, 0.01]) + np.array(true_dynamics("MountainCarContinuous-v0")([-0.3, 0.01], [0.6])).ravel()
-    assert np.allclose(obs, x_next, atol=1e-6)
-    env.close()
+def test_mountain_car_one_step_reproduces_one_gymnasium_step():
+    problem = load_problem(ROOT / "problems" / "mountain_car.yaml")
+    assert problem.env.dt == 1.0
+    f = true_dynamics(problem, problem.env.dt)
+    env = gym.make(MOUNTAIN_CAR)
+    try:
+        for x0, a in (([-0.3, 0.01], 0.6), ([-0.9, -0.02], -1.0), ([0.1, 0.03], 0.2)):   # away from every clip
+            env.reset(seed=0)
+            env.unwrapped.state = np.array(x0)
+            obs, *_ = env.step(np.array([a], dtype=np.float32))
+            np.testing.assert_allclose(obs, np.array(x0) + _eval(f, x0, [a]), atol=1e-6)
+    finally:
+        env.close()
+    # dt = 1 and an Euler step: the one-step map is the vector field itself
+    x, u = np.array([-0.5, 0.02]), np.array([0.4])
+    np.testing.assert_allclose(_eval(true_dynamics(problem), x, u), _eval(f, x, u), atol=1e-15)
 
 
-def test_one_step_oracles_reproduce_the_plant_step():
-    """With dt, the oracle's Euler step is the plant's own step (cart-pole RK4, arm PyBullet)."""
+def test_one_step_maps_reproduce_the_plant_step():
+    """With dt, the one-step quotient's Euler step is the plant's own step (cart-pole RK4, arm PyBullet)."""
     from snocp.envs.cartpole_swingup import CartPoleSwingUpEnv
 
     env = CartPoleSwingUpEnv(dt=0.05, substeps=4)
     x0, u = np.array([0.1, 0.5, 2.0, -3.0]), np.array([4.0])
     env.reset(options={"state": x0})
     env.step(u.astype(np.float32))
-    f = true_dynamics("snocp/CartPoleSwingUp-v0", 0.05, 4)
-    assert np.allclose(x0 + 0.05 * np.array(f(x0, u)).ravel(), env.state, atol=1e-9)
+    f = get_plant(CARTPOLE).dynamics(4, 1, 0.05, {"substeps": 4})
+    np.testing.assert_allclose(x0 + 0.05 * _eval(f, x0, u), env.state, atol=1e-9)
+    env.close()
 
     arm = TwoLinkArmEnv(dt=0.05, substeps=5)
     x0, tau = np.array([0.3, 1.0, -0.4, -2.0]), np.array([0.8, -0.5])
     arm.reset(options={"state": x0})
     arm.step(tau)
-    g = true_dynamics("snocp/TwoLinkArm-v0", 0.05, 5)
-    assert np.allclose(x0 + 0.05 * np.array(g(x0, tau)).ravel(), arm.state, atol=2e-3)
+    g = get_plant(ARM).dynamics(4, 2, 0.05, {"substeps": 5})
+    np.testing.assert_allclose(x0 + 0.05 * _eval(g, x0, tau), arm.state, atol=2e-3)
     arm.close()
+
+
+def test_true_dynamics_of_a_problem_uses_its_time_step_and_substeps():
+    problem = load_problem(ROOT / "problems" / "cartpole_swingup.yaml")
+    assert has_oracle(problem)
+    env = problem.plant.make()
+    x0, u = np.array([0.2, -0.4, 2.5, 1.0]), np.array([3.0])
+    env.reset(options={"state": x0})
+    env.step(u.astype(np.float32))
+    f = true_dynamics(problem, problem.env.dt)
+    np.testing.assert_allclose(x0 + problem.env.dt * _eval(f, x0, u), env.unwrapped.state, atol=1e-9)
+    env.close()
+    one = get_plant(CARTPOLE).dynamics(4, 1, problem.env.dt, {"substeps": 1})    # a different integration
+    assert not np.allclose(_eval(one, x0, u), _eval(f, x0, u), atol=1e-6)
+
+
+def test_a_plant_without_a_vector_field_has_no_dynamics():
+    plant = Plant(id="test/OracleNoDyn-v0")
+    assert not plant.has_dynamics
+    with pytest.raises(ValueError, match="no true dynamics"):
+        plant.dynamics(4, 1)

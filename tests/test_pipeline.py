@@ -79,7 +79,7 @@ def test_written_files_follow_the_umask_not_mkstemp(small_arm, tmp_path):
 
 def test_same_config_same_metrics(tmp_path):
     """Two runs from empty caches give identical numbers apart from timings."""
-    from snocp.solve import solve
+    from snocp.run import solve
 
     cfg = small_arm_config()
     cfg["data"].update(trajectories=20, max_steps=50)

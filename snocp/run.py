@@ -1,4 +1,4 @@
-"""``snocp solve``: build what the problem needs, run every mode on the same episodes, write results."""
+"""``snocp solve`` (and ``snocp.solve``): build what the problem needs, run every mode on the same episodes, write results."""
 from __future__ import annotations
 
 import shutil
