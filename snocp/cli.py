@@ -93,6 +93,12 @@ def _check_modes(problem, modes) -> None:
                           "(a Plant with a vector_field, docs/own-system.md)")
 
 
+def _needs_plant(problem, command: str) -> None:
+    if problem.plant is None:
+        raise ConfigError(f"{problem.path}: env.id: snocp {command} runs episodes on a plant and this problem names "
+                          "none; drive the model from data.source with snocp.load_controller")
+
+
 def _terminate(signum, frame):  # SIGTERM unwinds like Ctrl-C, so temporary files are removed
     raise KeyboardInterrupt
 
@@ -120,6 +126,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "solve":
             problem = load_problem(args.problem)
+            _needs_plant(problem, "solve")
             if args.episodes is not None and args.episodes < 1:
                 raise ConfigError(f"--episodes: expected a positive integer, got {args.episodes}")
             if args.goal is not None and len(args.goal) != len(problem.task.goal_indices):
@@ -139,6 +146,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"results: {m['results_dir']}")
         elif args.command == "compare":
             problem = load_problem(args.problem)
+            _needs_plant(problem, "compare")
             if args.ray:
                 try:
                     import ray  # noqa: F401

@@ -57,6 +57,8 @@ class DataConfig:
     start_high: tuple | None = None
     hold_steps: int = field(default=1, metadata={"hash_if_set": True})  # each random control held this many steps
     source: str | None = field(default=None, metadata={"hash_if_set": True})  # a log file instead of collection
+    state_columns: tuple | None = field(default=None, metadata={"hash_if_set": True})    # CSV column names
+    control_columns: tuple | None = field(default=None, metadata={"hash_if_set": True})
 
 
 @dataclass(frozen=True)
@@ -462,9 +464,19 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
     if ocp.wrap_angles and not task.angle_indices:
         raise o.error("wrap_angles", "task.angle_indices is empty: no angle to wrap")
 
-    d = top.section("data", ("trajectories", "max_steps", "seed", "start_low", "start_high", "hold_steps", "source"),
-                    required=False)
+    d = top.section("data", ("trajectories", "max_steps", "seed", "start_low", "start_high", "hold_steps", "source",
+                             "state_columns", "control_columns"), required=False)
     source = d.str("source") if d.has("source") else None
+    columns = {}
+    for key, n in (("state_columns", nx), ("control_columns", nu)):
+        v = d.get(key, None)
+        if v is not None:
+            if source is None or not source.endswith(".csv"):
+                raise d.error(key, "names columns of a CSV data.source")
+            if not isinstance(v, list) or not all(isinstance(c, str) and c for c in v) or len(v) != n:
+                raise d.error(key, f"expected a list of {n} column names, got {_show(v)}")
+            v = tuple(v)
+        columns[key] = v
     if source is not None:
         for key in ("trajectories", "max_steps", "start_low", "start_high", "hold_steps"):
             if d.has(key):
@@ -474,7 +486,7 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
     data = DataConfig(trajectories=d.int("trajectories", 500, minimum=1), max_steps=d.int("max_steps", 500, minimum=1),
                       seed=d.int("seed", 0, minimum=0), hold_steps=d.int("hold_steps", 1, minimum=1),
                       start_low=d.vector("start_low", nx, None, allow_null=True),
-                      start_high=d.vector("start_high", nx, None, allow_null=True), source=source)
+                      start_high=d.vector("start_high", nx, None, allow_null=True), source=source, **columns)
     if (data.start_low is None) != (data.start_high is None):
         raise d.error("start_high", "start_low and start_high must be given together")
     if data.start_low is not None:
@@ -596,7 +608,9 @@ def resolve_plant(problem: Problem) -> Problem:
         if dt is None:
             from snocp.logs import load_log
 
-            dt = load_log(Path(problem.base_dir) / problem.data.source, nx=problem.nx, nu=problem.nu).meta["dt"]
+            dt = load_log(Path(problem.base_dir) / problem.data.source, nx=problem.nx, nu=problem.nu,
+                          state_columns=problem.data.state_columns,
+                          control_columns=problem.data.control_columns).meta["dt"]
         problem = dataclasses.replace(problem, env=dataclasses.replace(env, dt=float(dt)))
         _check_hold_time(problem)
         return problem

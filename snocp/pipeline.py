@@ -78,7 +78,8 @@ def build(problem: Problem, results_dir: str | Path = "results", force: bool = F
 
             source = Path(problem.base_dir) / problem.data.source
             _log(f"reading the logged trajectories of {source}", progress)
-            dataset = load_log(source, dt=problem.env.dt, nx=problem.nx, nu=problem.nu)
+            dataset = load_log(source, dt=problem.env.dt, nx=problem.nx, nu=problem.nu,
+                               state_columns=problem.data.state_columns, control_columns=problem.data.control_columns)
             if abs(dataset.meta["dt"] - problem.env.dt) > 1e-9 * problem.env.dt:
                 raise ValueError(f"{source}: dt: the log's step is {dataset.meta['dt']:g}, the problem's "
                                  f"env.dt is {problem.env.dt:g}")
