@@ -575,7 +575,27 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
 
     problem = Problem(name=name, path=shown, env=env, data=data, model=model, train=train, ocp=ocp,
                       structured=structured, task=task, evaluation=evaluation, mppi=mppi, base_dir=str(base_dir))
+    _check_cost(problem)
     return resolve_plant(problem) if resolve else problem
+
+
+def _check_cost(problem: Problem) -> None:
+    """Build the cost once, so that a user cost that cannot be imported or called fails here."""
+    from snocp.cost import from_config
+
+    o = problem.ocp
+    if o.stage_cost is None and o.terminal_cost is None:
+        return
+    field_name = "ocp.terminal_cost" if o.stage_cost is None else "ocp.stage_cost"
+    try:
+        from_config(o, problem.task, problem.nx, problem.nu, problem.base_dir)
+    except Exception as exc:     # noqa: BLE001 (the user's code: any failure, reported in one line)
+        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        if msg.startswith("ocp."):
+            raise ConfigError(f"{problem.path}: {msg}") from None
+        ref = o.stage_cost if o.stage_cost is not None else o.terminal_cost
+        shown = ref if isinstance(ref, str) else getattr(ref, "__name__", repr(ref))
+        raise ConfigError(f"{problem.path}: {field_name}: cannot load {shown!r}: {type(exc).__name__}: {msg}") from None
 
 
 def _bool(r: _Reader, key: str, default: bool) -> bool:

@@ -1,0 +1,122 @@
+"""The plant registry: any gymnasium id, a user's env by file path or entry point, the time step
+from the env or the file, the state-setter protocol, and the Python route's messages."""
+from __future__ import annotations
+
+import copy
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import yaml
+
+import snocp
+from snocp.config import ConfigError, problem_from_dict
+from snocp.plants import Plant, PlantError, get_plant, make_env, register_plant, resolve
+
+from tests.conftest import ROOT
+
+ENV_FILE = '''
+import gymnasium as gym
+import numpy as np
+
+class Drift(gym.Env):
+    """x' = x + dt (v), v' = v + dt u: a double integrator with no declared step."""
+    def __init__(self, gain: float = 1.0, steps_per_call: int = 1):
+        self.gain, self.steps_per_call = gain, steps_per_call
+        self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(2,), dtype=np.float32)
+        self.x = np.zeros(2)
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.x = self.np_random.uniform(-1, 1, 2)
+        return self.x.astype(np.float32), {}
+    def step(self, u):
+        self.x = self.x + 0.1 * np.array([self.x[1], self.gain * float(np.asarray(u).ravel()[0])])
+        return self.x.astype(np.float32), 0.0, False, False, {}
+'''
+
+
+def _doc(env: dict) -> dict:
+    doc = copy.deepcopy(yaml.safe_load((ROOT / "problems" / "mountain_car.yaml").read_text()))
+    doc["env"] = env
+    for section in ("data", "evaluation"):
+        doc[section].pop("start_low", None)
+        doc[section].pop("start_high", None)
+    return doc
+
+
+def test_every_snocp_plant_is_in_the_one_registry():
+    from snocp.plants import registered_plants
+
+    for env_id in ("snocp/TwoLinkArm-v0", "snocp/CartPoleSwingUp-v0", "snocp/ChainArm-v0", "MountainCarContinuous-v0"):
+        assert env_id in registered_plants() and env_id in gym.registry
+    assert get_plant("Pendulum-v1") == Plant(id="Pendulum-v1")            # defaults for any other id
+
+
+def test_entry_point_by_file_path_and_dt_required_when_the_env_declares_none(tmp_path):
+    (tmp_path / "drift.py").write_text(ENV_FILE)
+    doc = _doc({"id": "test/Drift-v0", "entry_point": "drift.py:Drift", "kwargs": {"gain": 2}})
+    with pytest.raises(ConfigError, match=r"p.yaml: env.dt: test/Drift-v0 declares no time step \(no "
+                                          r"env.unwrapped.dt\): expected env.dt"):
+        problem_from_dict(doc, "p.yaml", tmp_path)
+    doc["env"]["dt"] = 0.1
+    problem = problem_from_dict(doc, "p.yaml", tmp_path)
+    assert problem.env.dt == 0.1 and problem.plant.kwargs == {"gain": 2.0}     # int -> the float default's type
+    assert not problem.plant.plant.can_set_state
+    doc["env"]["kwargs"] = {"steps_per_call": 1.5}
+    with pytest.raises(ConfigError, match="env.kwargs.steps_per_call: expected an integer, got 1.5"):
+        problem_from_dict(doc, "p.yaml", tmp_path)
+
+
+def test_spaces_must_be_boxes():
+    with pytest.raises(PlantError, match="CartPole-v1: expected a 1-D Box action space"):
+        resolve("CartPole-v1", None, {})
+
+
+def test_unknown_id_suggests_a_close_one_and_how_to_register():
+    with pytest.raises(PlantError, match=r"'Pendulum-v2' is not a registered gymnasium id \(did you mean 'Pendulum-v1'\?\); "
+                                         r"name the module that registers it in env.import"):
+        resolve("Pendulum-v2", None, {})
+
+
+def test_a_state_setter_function_gives_the_protocol(tmp_path):
+    def set_state(env, x):
+        env.unwrapped.state = np.array([np.arctan2(x[1], x[0]), x[2]])
+
+    register_plant(Plant(id="test/SettablePendulum-v0",
+                         entry_point="gymnasium.envs.classic_control.pendulum:PendulumEnv",
+                         state_setter=set_state, max_episode_steps=200))
+    env = make_env("test/SettablePendulum-v0")
+    obs, _ = env.reset(seed=0, options={"state": [0.0, 1.0, 0.5]})
+    np.testing.assert_allclose(obs, [0.0, 1.0, 0.5], atol=1e-6)
+    np.testing.assert_allclose(env.unwrapped.state, [np.pi / 2, 0.5])
+    obs2, *_ = env.step(np.zeros(1, dtype=np.float32))
+    assert obs2[1] == pytest.approx(1.0, abs=1e-2)                      # it really started upright
+    doc = _doc({"id": "test/SettablePendulum-v0"})
+    doc["task"]["goal_state"] = [1.0, 0.0, 0.0]
+    doc["ocp"].update(Q=[1, 1, 1], Q_terminal=[1, 1, 1], x_lower=[-2, -2, -9], x_upper=[2, 2, 9], u_lower=[-2], u_upper=[2])
+    doc["evaluation"].update(start_low=[1, 0, 0], start_high=[1, 0, 0])
+    doc["evaluation"]["success"] = {"kind": "final_state", "tolerance": [0.1, 0.1, 0.1]}
+    doc["model"]["state_offset"] = None
+    problem = problem_from_dict(doc, "p.yaml", tmp_path)
+    assert problem.env.dt == 0.05 and problem.plant.plant.can_set_state   # Pendulum's own dt attribute
+
+
+def test_python_route_gives_the_yaml_routes_messages():
+    doc = yaml.safe_load((ROOT / "problems" / "arm_reach.yaml").read_text())
+    doc["ocp"]["horizon"] = -3
+    with pytest.raises(ConfigError, match=r"^<python>: ocp.horizon: expected a positive integer, got -3$"):
+        snocp.problem(doc)
+    doc["ocp"]["horizon"] = 10
+    p = snocp.problem(doc, name="arm_py")
+    assert p.name == "arm_reach" and p.ocp.horizon == 10 and p.env.dt == 0.05
+
+
+def test_plant_setup_travels_to_workers_by_id():
+    import pickle
+
+    register_plant(Plant(id="test/Lambda-v0", entry_point="snocp.envs.cartpole_swingup:CartPoleSwingUpEnv",
+                         dt_kwarg="dt", state_setter=True, vector_field=lambda x, u: x))   # a lambda: not picklable
+    setup = resolve("test/Lambda-v0", 0.05, {})
+    again = pickle.loads(pickle.dumps(setup))
+    assert again.plant is get_plant("test/Lambda-v0") and again.dt == 0.05 and again.kwargs == setup.kwargs
