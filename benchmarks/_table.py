@@ -48,7 +48,7 @@ def save_sweep(name: str, column: str, points: list[tuple], results_dir: str = "
     import matplotlib.pyplot as plt
 
     from snocp.artifacts import atomic_path
-    from snocp.plots import MODE_COLORS
+    from snocp.modes import color as mode_color
 
     out = Path(results_dir) / "benchmarks"
     out.mkdir(parents=True, exist_ok=True)
@@ -63,8 +63,8 @@ def save_sweep(name: str, column: str, points: list[tuple], results_dir: str = "
         xs = [v for v, r in points if r["mode"] == mode]
         med = [r["step_ms_median"] for v, r in points if r["mode"] == mode]
         p90 = [r["step_ms_p90"] for v, r in points if r["mode"] == mode]
-        ax.plot(xs, med, "o-", color=MODE_COLORS.get(mode), label=mode)
-        ax.fill_between(xs, med, p90, color=MODE_COLORS.get(mode), alpha=0.15)
+        ax.plot(xs, med, "o-", color=mode_color(mode), label=mode)
+        ax.fill_between(xs, med, p90, color=mode_color(mode), alpha=0.15)
     ax.set_xscale("log", base=2)
     ax.set_yscale("log")
     ax.set_xticks(sorted({v for v, _ in points}), [str(v) for v in sorted({v for v, _ in points})])

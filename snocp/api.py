@@ -1,7 +1,6 @@
 """``load_controller``: a problem file in, a ready receding-horizon controller out."""
 from __future__ import annotations
 
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -9,7 +8,7 @@ import numpy as np
 from snocp import export
 from snocp.config import Problem, load_problem
 from snocp.cost import Cost, from_config
-from snocp.mpc import LTVController, MPCController, NLPController
+from snocp.mpc import MPCController
 from snocp.ocp import OCPSpec
 from snocp.pipeline import Artifacts, build
 
@@ -47,39 +46,11 @@ def true_dynamics(problem: Problem, dt: float | None = None):
 
 
 def make_mpc(problem: Problem, export_dir: Path, mode: str, checkpoint: dict | None = None) -> MPCController:
-    """The controller of ``mode``: MPC on the exported dynamics in ``export_dir`` (``oracle``: on
-    the plant's true equations; ``mppi``: sampling on the torch model of ``checkpoint``)."""
-    spec = ocp_spec(problem)
-    if mode == "oracle":
-        # The plant's one-step map over dt as xdot, so the OCP's Euler step reproduces the plant.
-        return NLPController(spec, true_dynamics(problem, problem.env.dt))
-    if mode == "mppi":
-        from snocp.mppi import MPPIController
-        from snocp.train import build_model
+    """The controller of ``mode`` (``snocp.modes``): MPC on the exported dynamics in ``export_dir``
+    (``oracle``: on the plant's true equations; ``mppi``: sampling on the torch model of ``checkpoint``)."""
+    from snocp import modes
 
-        if checkpoint is None:
-            raise ValueError("mode mppi needs the trained checkpoint")
-        mp = problem.mppi
-        sigma = mp.noise_sigma or tuple(0.25 * (h - l) for l, h in zip(problem.ocp.u_lower, problem.ocp.u_upper))
-        return MPPIController(spec, build_model(checkpoint), mp.num_samples, mp.lambda_, sigma,
-                              mp.horizon or problem.ocp.horizon, mp.seed)
-    sqp = {"structured": "AB", "autodiff_sqp": "autodiff", "fd_sqp": "fd"}
-    if mode in sqp and (mode != "structured" or problem.structured.method == "ltv"):
-        # One SQP (the structured section's settings) for three derivative sources.
-        lin = export.load_function(export_dir / export.MODE_FILES[sqp[mode]])
-        if mode != "structured":
-            lin = export.tangent_function(lin)
-        if problem.structured.ipopt is not None:
-            spec = replace(spec, ipopt=dict(problem.structured.ipopt))
-        st = problem.structured
-        return LTVController(spec, lin, st.sqp_iterations, st.step_tolerance, problem.model.state_offset,
-                             st.first_iterations, st.line_search)
-    fname = export.MODE_FILES["structured" if mode == "structured_nlp" else mode]
-    if mode == "fd":
-        # Finite differences give first derivatives; a Hessian by differencing them again is
-        # neither accurate nor affordable, so fd pairs with IPOPT's quasi-Newton Hessian.
-        spec = replace(spec, ipopt={**spec.ipopt, **problem.ocp.fd_ipopt})
-    return NLPController(spec, export.load_function(export_dir / fname))
+    return modes.get(mode).build(problem, export_dir, checkpoint)
 
 
 def goal_state(problem: Problem, goal=None) -> np.ndarray:
@@ -121,12 +92,9 @@ def load_controller(problem: str | Path | Problem, mode: str = "structured", res
                     force: bool = False, progress: bool = True) -> Controller:
     """Load a problem (file or object), build missing artifacts as ``snocp solve`` does (for a
     problem with ``data.source``, from the log alone: no plant needed), return a Controller."""
-    from snocp.config import MODES
+    from snocp import modes
 
-    if mode not in MODES:
-        close = __import__("difflib").get_close_matches(str(mode), MODES, n=1)
-        hint = f" (did you mean '{close[0]}'?)" if close else ""
-        raise ValueError(f"mode: expected one of {', '.join(MODES)}, got {mode!r}{hint}")
+    modes.get(mode)                                   # an unknown mode fails before any work
     if not isinstance(problem, Problem):
         problem = load_problem(problem)
     artifacts = build(problem, results_dir, force=force, progress=progress)

@@ -7,7 +7,8 @@ import re
 import signal
 import sys
 
-from snocp.config import MODES, ConfigError, load_problem
+from snocp.config import ConfigError, load_problem
+from snocp.modes import COMPARE_MODES, MODE_NAMES as MODES, help_text
 
 
 class _Parser(argparse.ArgumentParser):
@@ -35,62 +36,69 @@ def _modes(text: str) -> tuple[str, ...]:
     return modes
 
 
+def _common(p: argparse.ArgumentParser, force: bool = True) -> None:
+    """The arguments every command shares."""
+    p.add_argument("problem", help="the problem file (YAML), e.g. problems/arm_reach.yaml (docs/pipeline.md)")
+    p.add_argument("--results-dir", default="results", metavar="DIR",
+                   help="where results and the artifact cache go (default: results)")
+    if force:
+        p.add_argument("--force", action="store_true", help="rebuild data, model and exports even if cached")
+    p.add_argument("--quiet", action="store_true", help="no progress output (the result table is still printed)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from snocp import __version__
 
-    p = _Parser(prog="snocp", description="Optimal control with learned, structured neural dynamics.")
+    p = _Parser(prog="snocp", description="Optimal control with learned, structured neural dynamics.",
+                epilog="Run 'snocp COMMAND --help' for a command's arguments; docs/quickstart.md to start.")
     p.add_argument("--version", action="version", version=f"snocp {__version__}")
     sub = p.add_subparsers(dest="command", parser_class=_Parser, metavar="COMMAND")
-    s = sub.add_parser("solve", help="collect, train, export, then run MPC in every mode and compare")
-    s.add_argument("problem", help="problem file (YAML), e.g. problems/arm_reach.yaml")
-    s.add_argument("--results-dir", default="results", help="where results and the cache go (default: results)")
-    s.add_argument("--force", action="store_true", help="rebuild data, model and exports even if cached")
-    s.add_argument("--goal", type=_goal, help="goal values for task.goal_indices, e.g. 0.5,-1.0")
-    s.add_argument("--episodes", type=int, help="override evaluation.episodes")
-    s.add_argument("--modes", type=_modes, help=f"override evaluation.modes (from {', '.join(MODES)})")
-    s.add_argument("--workers", type=int, default=2,
+    s = sub.add_parser("solve", help="collect, train, export, then run MPC in every mode and compare",
+                       description="Build what the problem needs (cached), run its modes on the same seeded "
+                                   "episodes, write plots, steps.csv and metrics.json into <results>/<name>/.")
+    _common(s)
+    s.add_argument("--goal", type=_goal, metavar="G1,G2", help="goal values for task.goal_indices, e.g. 0.5,-1.0")
+    s.add_argument("--episodes", type=int, metavar="N", help="override evaluation.episodes")
+    s.add_argument("--modes", type=_modes, metavar="M1,M2",
+                   help=f"override evaluation.modes, comma-separated ({help_text()})")
+    s.add_argument("--workers", type=int, default=2, metavar="K",
                    help="parallel episode processes (default 2; 1 = in this process, for the cleanest timings)")
-    s.add_argument("--quiet", action="store_true", help="no progress output")
 
-    c = sub.add_parser("compare", help="every controller (structured, autodiff_sqp, fd_sqp, autodiff, fd, oracle, "
-                                       "mppi) on the same episodes")
-    c.add_argument("problem")
-    c.add_argument("--episodes", type=int, help="override evaluation.episodes")
-    c.add_argument("--workers", type=int, default=2, help="parallel episode processes (default 2; 1 = in-process)")
-    c.add_argument("--modes", type=_modes, help="subset of structured,autodiff_sqp,fd_sqp,autodiff,fd,oracle,mppi")
-    c.add_argument("--results-dir", default="results")
-    c.add_argument("--force", action="store_true")
+    c = sub.add_parser("compare", help=f"every controller ({', '.join(COMPARE_MODES)}) on the same episodes",
+                       description="Every mode on the same episodes: compare.csv, compare.md and plots.")
+    _common(c)
+    c.add_argument("--episodes", type=int, metavar="N", help="override evaluation.episodes")
+    c.add_argument("--workers", type=int, default=2, metavar="K",
+                   help="parallel episode processes (default 2; 1 = in this process)")
+    c.add_argument("--modes", type=_modes, metavar="M1,M2",
+                   help=f"the modes to run (default {','.join(COMPARE_MODES)}; any mode of 'snocp solve --help')")
     c.add_argument("--ray", metavar="ADDRESS",
                    help="run episodes on a Ray cluster ('local' starts one here); needs the ray extra")
-    c.add_argument("--quiet", action="store_true")
 
-    t = sub.add_parser("train", help="collect (or read data.source), train and export the model; no episodes, "
-                                     "and no plant needed for a logged-data problem")
-    t.add_argument("problem", help="problem file (YAML)")
-    t.add_argument("--results-dir", default="results", help="where the cache goes (default: results)")
-    t.add_argument("--force", action="store_true", help="rebuild data, model and exports even if cached")
-    t.add_argument("--quiet", action="store_true", help="no progress output")
+    t = sub.add_parser("train", help="collect (or read data.source), train and export the model; no episodes",
+                       description="Build data, model and exports only. With data.source (a log of a real "
+                                   "system) no plant is needed; drive the model with snocp.load_controller.")
+    _common(t)
 
     e = sub.add_parser("export", help="build the model and write its CasADi functions (and C code)")
-    e.add_argument("problem")
-    e.add_argument("--results-dir", default="results")
+    _common(e, force=False)
     e.add_argument("--codegen", metavar="DIR", help="also write C code for the structured dynamics into DIR")
-    e.add_argument("--quiet", action="store_true")
 
-    a = sub.add_parser("analyze", help="learned A, B against the plant's true Jacobians")
-    a.add_argument("problem")
-    a.add_argument("--samples", type=int, default=200)
-    a.add_argument("--results-dir", default="results")
-    a.add_argument("--quiet", action="store_true")
+    a = sub.add_parser("analyze", help="learned A, B against the plant's true Jacobians (docs/jacobians.md)")
+    _common(a, force=False)
+    a.add_argument("--samples", type=int, default=200, metavar="N",
+                   help="states per sample set (random, data, closed loop; default 200)")
     return p
 
 
 def _check_modes(problem, modes) -> None:
     from snocp.api import has_oracle
+    from snocp.modes import MODES as TABLE
 
-    if "oracle" in modes and not has_oracle(problem):
-        raise ConfigError(f"{problem.path}: mode oracle: no true dynamics for {problem.env.id} "
-                          "(a Plant with a vector_field, docs/own-system.md)")
+    for mode in modes:
+        if TABLE[mode].needs_oracle and not has_oracle(problem):
+            raise ConfigError(f"{problem.path}: mode {mode}: no true dynamics for {problem.env.id} "
+                              "(a Plant with a vector_field, docs/own-system.md)")
 
 
 def _needs_plant(problem, command: str) -> None:

@@ -17,14 +17,17 @@ from pathlib import Path
 from snocp import report
 from snocp.artifacts import atomic_path, write_json, write_text
 from snocp.config import Problem
-from snocp.evaluate import Episode, evaluate
 from snocp.api import has_oracle
+from snocp.evaluate import Episode, evaluate
+from snocp.modes import COMPARE_MODES, MODES
 from snocp.pipeline import build
 
-COMPARE_MODES = ("structured", "autodiff_sqp", "fd_sqp", "autodiff", "fd", "oracle", "mppi")
+
 def available_modes(problem: Problem, modes: tuple[str, ...] | None = None) -> tuple[str, ...]:
+    """The modes to compare (default: every mode the table marks for compare) that this problem
+    supports (``oracle`` needs the plant's true dynamics)."""
     modes = modes or COMPARE_MODES
-    return tuple(m for m in modes if m != "oracle" or has_oracle(problem))
+    return tuple(m for m in modes if not MODES[m].needs_oracle or has_oracle(problem))
 
 
 COLUMNS = ("mode", "success_rate", "final_error_median", "closed_loop_cost_median", "step_time_ms_median",
@@ -44,7 +47,8 @@ def rows(results: dict[str, list[Episode]]) -> list[dict]:
                     "step_time_ms_mean": m["step_time_ms"]["mean"],
                     "step_time_ratio_to_structured": m["step_time_ms"]["median"] / ref,
                     "solver_time_ms_median": m["solver_time_ms"]["median"],
-                    "ipopt_iterations_median": m["ipopt_iterations"]["median"] if mode != "mppi" else float("nan"),
+                    "ipopt_iterations_median": (m["ipopt_iterations"]["median"] if MODES[mode].solver == "ipopt"
+                                                else float("nan")),
                     "failures": sum(not e.success for e in eps), "fallback_steps": m["fallback_steps"],
                     "mean_env_return": m["mean_env_return"]})
     return out

@@ -20,7 +20,7 @@ from typing import Any, Callable
 
 import yaml
 
-MODES = ("structured", "autodiff", "fd", "autodiff_sqp", "fd_sqp", "structured_nlp", "oracle", "mppi")
+from snocp.modes import MODE_NAMES as MODES  # noqa: E402  (the one table of modes)
 ACTIVATIONS = ("tanh", "relu", "softplus", "sigmoid")
 SUCCESS_KINDS = ("final_state", "hold", "terminated")
 STRUCTURED_METHODS = ("ltv", "nlp")
@@ -535,7 +535,9 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
         raise ev.error("modes", f"expected a non-empty list of modes, got {_show(modes)}")
     for mode in modes:
         if mode not in MODES:
-            raise ev.error("modes", f"expected modes from {', '.join(MODES)}, got {_show(mode)}")
+            close = difflib.get_close_matches(str(mode), MODES, n=1)
+            hint = f" (did you mean '{close[0]}'?)" if close else ""
+            raise ev.error("modes", f"expected modes from {', '.join(MODES)}, got {_show(mode)}{hint}")
     if len(set(modes)) != len(modes):
         raise ev.error("modes", "modes must not repeat")
     sc = ev.section("success", ("kind", "tolerance", "hold_time"), required=not plantless)

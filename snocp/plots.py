@@ -12,9 +12,7 @@ import numpy as np  # noqa: E402
 from snocp.artifacts import atomic_path  # noqa: E402
 from snocp.evaluate import Episode  # noqa: E402
 
-MODE_COLORS = {"structured": "tab:red", "autodiff": "tab:blue", "fd": "tab:green",
-               "structured_nlp": "tab:orange", "autodiff_sqp": "tab:olive", "fd_sqp": "tab:cyan",
-               "oracle": "tab:purple", "mppi": "tab:brown"}
+from snocp.modes import color as mode_color  # noqa: E402
 
 
 def labels_of(problem) -> tuple[list[str], list[str], str]:
@@ -73,7 +71,7 @@ def overlay_plot(by_mode: dict[str, Episode], dt: float, labels: list[str], titl
     for mode, e in by_mode.items():
         t = np.arange(len(e.X)) * dt
         for i, ax in enumerate(axes):
-            ax.plot(t, e.X[:, i], color=MODE_COLORS.get(mode), lw=1.5, label=f"{mode} ({'ok' if e.success else 'fail'})")
+            ax.plot(t, e.X[:, i], color=mode_color(mode), lw=1.5, label=f"{mode} ({'ok' if e.success else 'fail'})")
     t_end = max(len(e.X) for e in by_mode.values()) * dt
     for i, ax in enumerate(axes):
         ax.plot([0, t_end], [any_ep.goal[i]] * 2, color="black", lw=1.0, ls="--", label="goal" if i == 0 else None)
