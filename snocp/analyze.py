@@ -484,21 +484,25 @@ def _random_set(problem: Problem, dataset, n: int, rng: np.random.Generator) -> 
 
 def _closed_loop_set(problem: Problem, results_dir: Path, checkpoint: dict, n: int, rng: np.random.Generator,
                      mode: str = "structured") -> tuple[np.ndarray | None, np.ndarray | None, list]:
-    path = results_dir / problem.name / "steps.csv"
+    from snocp.runs import latest
+
+    path = latest(results_dir, problem.name, "solve") / "steps.csv"
     if not path.exists():
         return None, None, [f"skipped: {path} does not exist (run `snocp solve` first)"]
-    xs_cols = [f"x{i}" for i in range(problem.nx)]
-    us_cols = [f"u{i}" for i in range(problem.nu)]
+    # Columns by position (steps.csv names them after the plant's labels): mode, episode, step,
+    # then the N states and the M controls.
+    nx, nu = problem.nx, problem.nu
     with open(path, newline="") as fh:
-        reader = csv.DictReader(fh)
-        missing = [c for c in ("mode", *xs_cols, *us_cols) if c not in (reader.fieldnames or [])]
-        if missing:
-            return None, None, [f"skipped: {path} lacks columns {missing}"]
-        rows = [r for r in reader if r["mode"] == mode]
+        reader = csv.reader(fh)
+        head = next(reader, [])
+        if len(head) < 3 + nx + nu or head[0] != "mode":
+            return None, None, [f"skipped: {path} has {len(head)} columns, expected mode, episode, step, "
+                                f"{nx} states and {nu} controls"]
+        rows = [r for r in reader if r and r[0] == mode]
     if not rows:
         return None, None, [f"skipped: {path} has no rows of mode {mode}"]
-    x = np.array([[float(r[c]) for c in xs_cols] for r in rows])
-    u = np.array([[float(r[c]) for c in us_cols] for r in rows])
+    x = np.array([[float(v) for v in r[3:3 + nx]] for r in rows])
+    u = np.array([[float(v) for v in r[3 + nx:3 + nx + nu]] for r in rows])
     notes = [f"{len(rows)} {mode}-mode steps in {path}"]
     if len(x) > n:
         idx = np.sort(rng.choice(len(x), n, replace=False))
@@ -547,8 +551,9 @@ def analyze(problem: Problem, results_dir: str | Path = "results", samples: int 
     """Compare the learned A, B (and the network's autodiff Jacobian) with the plant's Jacobians.
 
     Builds or loads the model with :func:`snocp.pipeline.build`, evaluates the ``random``,
-    ``data`` and (if ``steps.csv`` exists) ``closed_loop`` state sets, writes
-    ``<results_dir>/<problem.name>/jacobians.json`` and ``jacobians.png``, and returns the dict.
+    ``data`` and (if the latest solve run's ``steps.csv`` exists) ``closed_loop`` state sets,
+    writes ``jacobians.json`` and ``jacobians.png`` into a new run folder
+    (``<results_dir>/<problem.name>/latest-analyze``), and returns the dict.
     """
     from snocp.pipeline import build
 
@@ -615,11 +620,15 @@ def _analyze(problem: Problem, results_dir: Path, art, truth: _Truth, samples: i
             out["sets"][name]["replay_max_abs_error"] = float(replay.max())
             err = np.linalg.norm(c["f"] - dataset.xdot[idx], axis=1)
             out["sets"][name]["prediction"]["rmse_vs_dataset_xdot"] = float(np.sqrt(np.mean(err ** 2)))
-    out_dir = results_dir / problem.name
-    out["json"] = str(out_dir / "jacobians.json")
-    out["plot"] = str(out_dir / "jacobians.png")
-    write_json(out_dir / "jacobians.json", _finite_json(out))
-    plot(computed, problem, out_dir / "jacobians.png")
+    from snocp import runs
+
+    out["run"] = runs.describe(problem, "analyze", {"samples": samples, "seed": seed})
+    with runs.new_run(results_dir, problem.name, "analyze") as out_dir:
+        final = runs.final_path(out_dir)
+        out["json"] = str(final / "jacobians.json")
+        out["plot"] = str(final / "jacobians.png")
+        write_json(out_dir / "jacobians.json", _finite_json(out))
+        plot(computed, problem, out_dir / "jacobians.png")
     _log(f"wrote {out['json']} and {out['plot']}", progress)
     return out
 

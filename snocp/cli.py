@@ -164,12 +164,14 @@ def main(argv: list[str] | None = None) -> int:
                 raise ConfigError("--workers/--episodes: expected positive integers")
             if args.modes:
                 _check_modes(problem, args.modes)
-            from snocp.compare import compare, markdown
+            from snocp.compare import compare, text_table
+            from snocp.runs import header
 
-            rows = compare(problem, args.results_dir, args.episodes, args.workers, args.modes, not args.quiet,
-                           force=args.force, ray_address=args.ray)
-            print(markdown(rows), end="")
-            print(f"results: {args.results_dir}/{problem.name}/compare.csv")
+            rows, info = compare(problem, args.results_dir, args.episodes, args.workers, args.modes, not args.quiet,
+                                 force=args.force, ray_address=args.ray)
+            print(f"run: {header(info)}")
+            print(text_table(rows))
+            print(f"results: {info['results_dir']} (compare.csv, compare.md)")
         elif args.command == "train":
             problem = load_problem(args.problem)
             from snocp.pipeline import build

@@ -14,7 +14,7 @@ import csv
 import io
 from pathlib import Path
 
-from snocp import report
+from snocp import report, runs
 from snocp.artifacts import atomic_path, write_json, write_text
 from snocp.config import Problem
 from snocp.api import has_oracle
@@ -83,32 +83,42 @@ def _plots(out_dir: Path, problem: Problem, results: dict[str, list[Episode]]) -
     with atomic_path(out_dir / "compare_distributions.png") as tmp:
         fig.savefig(tmp, dpi=110, format="png")
     plt.close(fig)
-    from snocp.plots import labels_of
-
-    xs, _, time_unit = labels_of(problem)
-    overlay_plot({m: eps[0] for m, eps in results.items() if eps}, problem.env.dt, xs,
-                 f"{problem.name} - episode 0, all modes", out_dir / "compare_states.png", time_unit)
+    overlay_plot({m: eps[0] for m, eps in results.items() if eps}, problem,
+                 f"{problem.name} - episode 0, all modes", out_dir / "compare_states.png")
 
 
 def compare(problem: Problem, results_dir: str | Path = "results", episodes: int | None = None, workers: int = 2,
             modes: tuple[str, ...] | None = None, progress: bool = True, force: bool = False,
-            ray_address: str | None = None) -> list[dict]:
+            ray_address: str | None = None) -> tuple[list[dict], dict]:
+    """Every mode on the same episodes; returns (the table's rows, the run's record) and writes
+    compare.csv, compare.md, compare.json and the plots into a new run folder."""
+    info = runs.describe(problem, "compare", {"episodes": episodes, "modes": list(modes) if modes else None,
+                                              "workers": workers, "ray": ray_address, "force": force or None})
     modes = available_modes(problem, modes)
     if not modes:
         raise ValueError(f"{problem.path}: no mode left to compare on {problem.env.id}")
     artifacts = build(problem, results_dir, force=force, progress=progress)
+    info["cache"] = {"reused": [k for k in ("data", "model", "export") if k not in artifacts.built],
+                     "built": list(artifacts.built)}
     results = evaluate(problem, artifacts, modes, episodes, workers=workers, progress=progress,
                        ray_address=ray_address)
-    out_dir = Path(results_dir) / problem.name
-    out_dir.mkdir(parents=True, exist_ok=True)
     table_rows = rows(results)
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=COLUMNS)
     w.writeheader()
     w.writerows(table_rows)
-    write_text(out_dir / "compare.csv", buf.getvalue())
-    write_text(out_dir / "compare.md", markdown(table_rows))
-    write_json(out_dir / "compare.json", {"problem": problem.name, "workers": workers, "ray": ray_address,
-                                          "modes": {m: report.mode_metrics(e) for m, e in results.items()}})
-    _plots(out_dir, problem, results)
-    return table_rows
+    with runs.new_run(results_dir, problem.name, "compare") as out_dir:
+        info["results_dir"] = str(runs.final_path(out_dir))
+        write_text(out_dir / "compare.csv", buf.getvalue())
+        write_text(out_dir / "compare.md", markdown(table_rows))
+        write_json(out_dir / "compare.json", {"problem": problem.name, "run": info,
+                                              "modes": {m: report.mode_metrics(e) for m, e in results.items()}})
+        _plots(out_dir, problem, results)
+    return table_rows, info
+
+
+def text_table(table_rows: list[dict]) -> str:
+    """The compare table aligned for a terminal (the markdown goes to compare.md)."""
+    fmt = lambda v: f"{v:.4g}" if isinstance(v, float) else str(v)  # noqa: E731
+    short = {c: c.replace("_median", " med").replace("_ms", " ms").replace("_", " ") for c in COLUMNS}
+    return report.aligned([short[c] for c in COLUMNS], [[fmt(r[c]) for c in COLUMNS] for r in table_rows])

@@ -17,9 +17,9 @@ from typing import Callable
 
 import gymnasium as gym
 import numpy as np
-from tqdm import tqdm
 
 from snocp.artifacts import atomic_path
+from snocp.progress import bar as progress_bar
 
 
 @dataclass
@@ -53,7 +53,7 @@ def collect(make_env: Callable[[], gym.Env], dt: float, trajectories: int, max_s
     rng = np.random.default_rng(seed)
     low, high = env.action_space.low.astype(np.float64), env.action_space.high.astype(np.float64)
     xs, us, xdots, trajs, lengths = [], [], [], [], []
-    bar = tqdm(range(trajectories), desc="collect", unit="traj", disable=not progress, leave=False)
+    bar = progress_bar(range(trajectories), desc="collect", unit="traj", enabled=progress)
     try:
         for i in bar:
             options = None
@@ -78,6 +78,7 @@ def collect(make_env: Callable[[], gym.Env], dt: float, trajectories: int, max_s
             lengths.append(steps)
             bar.set_postfix(samples=len(xs))
     finally:
+        bar.close()
         env.close()
     meta = {"trajectories": trajectories, "max_steps": max_steps, "seed": seed, "dt": dt, "hold_steps": hold_steps,
             "samples": len(xs), "mean_length": float(np.mean(lengths))}

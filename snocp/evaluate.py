@@ -18,9 +18,9 @@ import sys
 from dataclasses import dataclass
 
 import numpy as np
-from tqdm import tqdm
 
 from snocp.api import Controller, problem_cost
+from snocp.progress import bar as progress_bar
 from snocp.config import Problem
 from snocp.data import plant_state
 from snocp.plants import import_user_modules
@@ -184,7 +184,7 @@ def evaluate(problem: Problem, artifacts, modes: tuple[str, ...], episodes: int 
 
     setup = episode_setup(problem, episodes)
     jobs = [(m, i, x0, goal if goal is not None else g, seed) for i, (x0, g, seed) in enumerate(setup) for m in modes]
-    bar = tqdm(total=len(jobs), desc="evaluate", unit="ep", disable=not progress, leave=False, file=sys.stderr)
+    bar = progress_bar(total=len(jobs), desc="evaluate", unit="ep", enabled=progress)
     out: dict[str, list[Episode]] = {m: [] for m in modes}
     pool = None
     if workers > 1 and _defined_in_main(problem):

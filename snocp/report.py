@@ -60,12 +60,13 @@ def metrics(problem_name: str, checkpoint: dict, results: dict[str, list[Episode
     return out
 
 
-def steps_csv(results: dict[str, list[Episode]], nx: int, nu: int) -> str:
+def steps_csv(results: dict[str, list[Episode]], state_labels: list[str], control_labels: list[str]) -> str:
+    """One row per controller step; the state and control columns are named as the plots name them
+    (mode, episode, step, the N states, the M controls, the N goal entries, then the timings)."""
     buf = io.StringIO()
     w = csv.writer(buf)
-    w.writerow(["mode", "episode", "step", *[f"x{i}" for i in range(nx)], *[f"u{i}" for i in range(nu)],
-                *[f"goal{i}" for i in range(nx)], "step_time_ms", "solver_time_ms", "ipopt_iterations",
-                "status", "fallback"])
+    w.writerow(["mode", "episode", "step", *state_labels, *control_labels, *[f"goal {s}" for s in state_labels],
+                "step_time_ms", "solver_time_ms", "ipopt_iterations", "status", "fallback"])
     for mode, eps in results.items():
         for e in eps:
             for k, r in enumerate(e.records):
@@ -75,8 +76,17 @@ def steps_csv(results: dict[str, list[Episode]], nx: int, nu: int) -> str:
     return buf.getvalue()
 
 
+def aligned(header: list[str], rows: list[list[str]]) -> str:
+    """A fixed-width text table: the first column left-aligned, the others right-aligned."""
+    widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h) for i, h in enumerate(header)]
+
+    def line(cells):
+        return "  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(cells, widths)))
+    return "\n".join([line(header), line(["-" * w for w in widths]), *[line(r) for r in rows]])
+
+
 def table(m: dict) -> str:
-    """A short fixed-width table of the per-mode figures."""
+    """A short fixed-width table of the per-mode figures, headed by what produced them."""
     cols = [("mode", "{}"), ("success", "{:.2f}"), ("err med", "{:.3g}"), ("err max", "{:.3g}"),
             ("cost med", "{:.4g}"), ("step ms med", "{:.2f}"), ("step ms p90", "{:.2f}"),
             ("solver ms med", "{:.2f}"), ("iters med", "{:.0f}"), ("fallbacks", "{}")]
@@ -86,9 +96,15 @@ def table(m: dict) -> str:
                 s["closed_loop_cost"]["median"], s["step_time_ms"]["median"], s["step_time_ms"]["p90"],
                 s["solver_time_ms"]["median"], s["ipopt_iterations"]["median"], s["fallback_steps"]]
         rows.append([fmt.format(v) for (_, fmt), v in zip(cols, vals)])
-    widths = [max(len(c[0]), *(len(r[i]) for r in rows)) for i, c in enumerate(cols)]
-    line = lambda cells: "  ".join(c.rjust(w) for c, w in zip(cells, widths))  # noqa: E731
-    out = [line([c[0] for c in cols]), line(["-" * w for w in widths]), *[line(r) for r in rows]]
+    out = []
+    if "run" in m:
+        from snocp.runs import header
+
+        out.append(f"run: {header(m['run'])}")
+        cache = m["run"].get("cache", {})
+        if cache:
+            out.append(f"cache: reused {', '.join(cache['reused']) or 'nothing'}; built {', '.join(cache['built']) or 'nothing'}")
+    out.append(aligned([c[0] for c in cols], rows))
     if any(s["terminated_episodes"] for s in m["modes"].values()):
         out.append("mean env return: " + ", ".join(f"{mode} {s['mean_env_return']:.2f}" for mode, s in m["modes"].items()))
     mdl = m["model"]
@@ -102,8 +118,11 @@ def table(m: dict) -> str:
     return "\n".join(out)
 
 
-def write(out_dir: Path, m: dict, results: dict[str, list[Episode]], nx: int, nu: int) -> list[Path]:
+def write(out_dir: Path, m: dict, results: dict[str, list[Episode]], problem) -> list[Path]:
+    from snocp.plots import labels_of
+
+    xs, us, _ = labels_of(problem)
     out_dir.mkdir(parents=True, exist_ok=True)
     write_json(out_dir / "metrics.json", m)
-    write_text(out_dir / "steps.csv", steps_csv(results, nx, nu))
+    write_text(out_dir / "steps.csv", steps_csv(results, xs, us))
     return [out_dir / "metrics.json", out_dir / "steps.csv"]

@@ -6,7 +6,7 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-from snocp import export, plots, report
+from snocp import export, plots, report, runs
 from snocp.api import goal_state
 from snocp.artifacts import atomic_path
 from snocp.config import Problem
@@ -17,18 +17,17 @@ from snocp.pipeline import build
 def solve(problem: Problem, results_dir: str | Path = "results", force: bool = False, goal=None,
           episodes: int | None = None, modes: tuple[str, ...] | None = None, progress: bool = True,
           workers: int = 1) -> dict:
-    """Run ``snocp solve``; return the metrics dict (also written to <results>/<name>/metrics.json)."""
+    """Run ``snocp solve``; return the metrics dict, also written to the run's folder
+    ``<results>/<name>/runs/<id>/metrics.json`` (``<results>/<name>/latest`` points to it)."""
+    info = runs.describe(problem, "solve", {"goal": None if goal is None else [float(g) for g in goal],
+                                            "episodes": episodes, "modes": list(modes) if modes else None,
+                                            "workers": workers, "force": force or None})
     if modes:
         problem = replace(problem, evaluation=replace(problem.evaluation, modes=tuple(modes)))
-    artifacts = build(problem, results_dir, force=force, progress=progress)
-    out_dir = Path(results_dir) / problem.name
-    out_dir.mkdir(parents=True, exist_ok=True)
-    for fname in export.MODE_FILES.values():       # the exported functions, beside the results
-        with atomic_path(out_dir / fname) as tmp:
-            shutil.copyfile(artifacts.export_dir / fname, tmp)
-    modes = problem.evaluation.modes
     if goal is not None:
-        goal_state(problem, goal)                              # validates the goal before any episode
+        goal_state(problem, goal)                              # validates the goal before any work
+    artifacts = build(problem, results_dir, force=force, progress=progress)
+    modes = problem.evaluation.modes
     if progress:
         n = episodes or problem.evaluation.episodes
         print(f"running {n} episodes x {len(modes)} modes ({', '.join(modes)}) on {workers} worker(s)",
@@ -36,8 +35,13 @@ def solve(problem: Problem, results_dir: str | Path = "results", force: bool = F
     results = evaluate(problem, artifacts, modes, episodes, goal=goal, workers=workers, progress=progress)
     m = report.metrics(problem.name, artifacts.checkpoint, results)
     m["goal"] = None if goal is None else [float(g) for g in goal]
-    report.write(out_dir, m, results, problem.nx, problem.nu)
-    xs, _, time_unit = plots.labels_of(problem)
-    plots.write(out_dir, results, problem.env.dt, xs, problem.name, time_unit)
-    m["results_dir"] = str(out_dir)
+    m["run"] = {**info, "cache": {"reused": [k for k in ("data", "model", "export") if k not in artifacts.built],
+                                  "built": list(artifacts.built)}}
+    with runs.new_run(results_dir, problem.name, "solve") as out_dir:
+        m["results_dir"] = str(runs.final_path(out_dir))
+        for fname in export.MODE_FILES.values():       # the exported functions, beside the results
+            with atomic_path(out_dir / fname) as tmp:
+                shutil.copyfile(artifacts.export_dir / fname, tmp)
+        report.write(out_dir, m, results, problem)
+        plots.write(out_dir, results, problem)
     return m

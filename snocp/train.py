@@ -11,9 +11,9 @@ from dataclasses import asdict
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from snocp.artifacts import atomic_path
+from snocp.progress import bar as progress_bar
 from snocp.config import ModelConfig, TrainConfig
 from snocp.data import Dataset
 from snocp.model import StructuredDynamics
@@ -59,7 +59,7 @@ def fit(dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, progre
     opt = torch.optim.Adam(model.parameters(), lr=train_cfg.lr)
     gen = torch.Generator().manual_seed(train_cfg.seed)
     history, best = [], (float("inf"), None, 0.0)
-    bar = tqdm(range(train_cfg.epochs), desc="train", unit="epoch", disable=not progress, leave=False)
+    bar = progress_bar(range(train_cfg.epochs), desc="train", unit="epoch", enabled=progress)
     for epoch in bar:
         model.train()
         perm = torch.from_numpy(tr)[torch.randperm(len(tr), generator=gen)]

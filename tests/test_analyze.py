@@ -234,7 +234,7 @@ def test_analyze_small_arm_writes_json_and_png(small_arm, tmp_path):
     results = _results_dir_sharing_cache(small_arm, tmp_path)
     r = an.analyze(problem, results, samples=30, seed=0, progress=False)
     assert r["truth"].startswith("casadi.jacobian of the continuous-time vector field snocp.envs.two_link_arm")
-    out_dir = results / problem.name
+    out_dir = results / problem.name / "latest-analyze"
     assert r["sets"]["closed_loop"]["skipped"] and "steps.csv" in r["sets"]["closed_loop"]["notes"][0]
     for name in ("random", "data"):
         s = r["sets"][name]
@@ -254,7 +254,10 @@ def test_analyze_small_arm_writes_json_and_png(small_arm, tmp_path):
 
     # with a steps.csv: the structured rows are the closed-loop set, the autodiff rows a second one
     ds = data_mod.load(art.data_path)
-    _write_steps(out_dir / "steps.csv", problem, ds.x[:50], ds.u[:50], lambda k: "structured" if k < 35 else "autodiff")
+    from snocp.runs import new_run
+
+    with new_run(results, problem.name, "solve") as run_dir:   # a solve run's steps.csv
+        _write_steps(run_dir / "steps.csv", problem, ds.x[:50], ds.u[:50], lambda k: "structured" if k < 35 else "autodiff")
     r = an.analyze(problem, results, samples=20, seed=1, progress=False)
     cl = r["sets"]["closed_loop"]
     assert not cl["skipped"] and cl["count"] == 20 and any("35 structured-mode" in n for n in cl["notes"])
@@ -360,7 +363,7 @@ def test_analyze_without_dynamics_falls_back_to_finite_differences_of_the_simula
             assert s["blocks"][blk]["plant_step"]["rel_error"]["median"] == 0.0
             assert s["blocks"][blk]["autodiff_vs_plant_step"] == s["blocks"][blk]["autodiff"]
     assert r["sets"]["data"]["replay_max_abs_error"] < 1e-5           # the simulator replays its own data
-    assert (tmp_path / "results" / problem.name / "jacobians.png").exists()
+    assert (tmp_path / "results" / problem.name / "latest-analyze" / "jacobians.png").exists()
 
     # the finite-difference truth is the real cart-pole's CasADi plant step at the same states
     real = load_problem(ROOT / "problems" / "cartpole_swingup.yaml")

@@ -43,7 +43,7 @@ def test_own_plant_file_runs_with_spawned_workers(tmp_path):
     m = snocp.solve(problem, tmp_path, modes=("structured", "oracle"), progress=False, workers=2)
     assert set(m["modes"]) == {"structured", "oracle"}
     assert all(v["steps"] == 2 * 15 for v in m["modes"].values())
-    csv = (tmp_path / problem.name / "steps.csv").read_text().splitlines()
+    csv = (tmp_path / problem.name / "latest-solve" / "steps.csv").read_text().splitlines()
     assert len(csv) == 1 + 2 * 2 * 15
 
 

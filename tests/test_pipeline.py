@@ -92,20 +92,22 @@ def test_same_config_same_metrics(tmp_path):
         m = json.loads(json.dumps(m))
         m.pop("results_dir")
         m.pop("comparison", None)
+        run = m.pop("run")                                  # when and from what cache: differs by design
+        m["problem_hash"] = run["problem_hash"]
         for s in m["modes"].values():
             for k in ("step_time_ms", "solver_time_ms"):
                 s.pop(k)
         return m
 
     assert strip(runs[0]) == strip(runs[1])
-    csv0 = (tmp_path / "r0" / problem.name / "steps.csv").read_text().splitlines()
-    csv1 = (tmp_path / "r1" / problem.name / "steps.csv").read_text().splitlines()
+    csv0 = (tmp_path / "r0" / problem.name / "latest" / "steps.csv").read_text().splitlines()
+    csv1 = (tmp_path / "r1" / problem.name / "latest" / "steps.csv").read_text().splitlines()
     drop = lambda rows: [",".join(r.split(",")[:-5] + r.split(",")[-3:]) for r in rows]  # noqa: E731
     assert drop(csv0) == drop(csv1)
     for f in ("metrics.json", "steps.csv", "states_structured.png", "states_overlay.png", "AB.casadi",
               "dynamics_structured.casadi", "dynamics_autodiff.casadi"):
-        assert (tmp_path / "r0" / problem.name / f).exists(), f
-    m = json.loads((tmp_path / "r0" / problem.name / "metrics.json").read_text())
+        assert (tmp_path / "r0" / problem.name / "latest" / f).exists(), f
+    m = json.loads((tmp_path / "r0" / problem.name / "latest" / "metrics.json").read_text())
     assert set(m["modes"]) == {"structured", "autodiff"}
     assert np.isfinite(m["modes"]["structured"]["step_time_ms"]["p90"])
 

@@ -1,0 +1,87 @@
+"""Runs do not mix: each command writes its own run folder, records what produced it, and moves
+the ``latest`` pointers only when complete; progress in a log is a line now and then."""
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+
+import pytest
+
+from snocp.run import solve
+from tests.conftest import ROOT
+
+
+def test_each_solve_is_its_own_run_with_its_overrides(small_arm, tmp_path):
+    problem, _, results = small_arm
+    import shutil
+
+    r = tmp_path / "r"
+    shutil.copytree(results / "cache", r / "cache")                 # the trained model, reused
+    a = solve(problem, r, episodes=1, modes=("structured",), progress=False)
+    b = solve(problem, r, episodes=2, goal=[0.5, -0.5], modes=("structured", "autodiff"), progress=False)
+    assert a["results_dir"] != b["results_dir"]
+    runs = sorted(p.name for p in (r / problem.name / "runs").iterdir())
+    assert len(runs) == 2 and all(n.endswith("-solve") or n.endswith("-solve-2") for n in runs)
+    latest = (r / problem.name / "latest").resolve()
+    assert latest == (r / problem.name / "latest-solve").resolve() and str(latest).endswith(b["results_dir"].split("/")[-1])
+    first = json.loads((r / problem.name / "runs" / runs[0] / "metrics.json").read_text())
+    second = json.loads((latest / "metrics.json").read_text())
+    assert list(first["modes"]) == ["structured"] and first["run"]["overrides"]["episodes"] == 1
+    assert second["run"]["overrides"] == {"goal": [0.5, -0.5], "episodes": 2, "modes": ["structured", "autodiff"],
+                                          "workers": 1}
+    assert second["run"]["cache"]["reused"] == ["data", "model", "export"]
+    assert second["run"]["problem_hash"] == first["run"]["problem_hash"] and second["run"]["versions"]["casadi"]
+    assert not (r / problem.name / "runs" / runs[0] / "states_autodiff.png").exists()      # nothing mixed in
+    header = next(csv.reader((latest / "steps.csv").open()))
+    assert header[:3 + 4 + 2] == ["mode", "episode", "step", "theta1 [rad]", "theta1_dot [rad/s]", "theta2 [rad]",
+                                  "theta2_dot [rad/s]", "tau1 [N m]", "tau2 [N m]"]
+
+
+def test_an_interrupted_run_leaves_no_finished_folder(small_arm, tmp_path, monkeypatch):
+    problem, _, results = small_arm
+    import shutil
+
+    from snocp import report
+
+    r = tmp_path / "r"
+    shutil.copytree(results / "cache", r / "cache")
+
+    def boom(*a, **k):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(report, "write", boom)
+    with pytest.raises(KeyboardInterrupt):
+        solve(problem, r, episodes=1, modes=("structured",), progress=False)
+    assert list((r / problem.name / "runs").iterdir()) == [] and not (r / problem.name / "latest").exists()
+
+
+def test_log_progress_is_lines_not_redraws(monkeypatch, capsys):
+    from snocp import progress
+
+    monkeypatch.setattr(progress, "LOG_INTERVAL_S", 0.0)
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: False, raising=False)
+    bar = progress.bar(range(5), desc="collect", unit="traj")
+    bar.interval = 0.0
+    assert list(bar) == [0, 1, 2, 3, 4]
+    bar.close()
+    err = capsys.readouterr().err
+    assert "\r" not in err and err.splitlines()[0].startswith("collect: 1/5 traj (20 %)")
+    assert err.splitlines()[-1].startswith("collect: 5/5 traj (100 %)")
+
+
+def test_cli_help_lines_and_version():
+    out = subprocess.run([sys.executable, "-m", "snocp.cli"], capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert out.returncode == 2 and "solve" in out.stdout and "train" in out.stdout and "analyze" in out.stdout
+    v = subprocess.run([sys.executable, "-m", "snocp.cli", "--version"], capture_output=True, text=True, cwd=ROOT)
+    assert v.returncode == 0 and v.stdout.startswith("snocp ")
+    from snocp.cli import build_parser
+
+    parser = build_parser()
+    subs = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")
+    for name, sub in subs.choices.items():
+        for action in sub._actions:
+            assert action.help, f"snocp {name} {action.dest}: no help line"
+    bad = subprocess.run([sys.executable, "-m", "snocp.cli", "solve", "problems/arm_reach.yaml", "--modes", "autodif"],
+                         capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert bad.returncode == 2 and "(did you mean 'autodiff'?)" in bad.stderr
