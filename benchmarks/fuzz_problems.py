@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import math
 import sys
 import time
 from pathlib import Path
@@ -23,6 +24,16 @@ from hypothesis import Phase, find, given, seed, settings  # noqa: E402
 
 from tests.test_fuzz import (PROBLEM_FILES, base_doc, check_one, describe, field_name, fuzz_settings,  # noqa: E402
                              mutate, mutations, short, show_path)
+
+
+def _nonfinite_value(v) -> bool:
+    if isinstance(v, float):
+        return not math.isfinite(v)
+    if isinstance(v, dict):
+        return any(_nonfinite_value(x) for x in v.values())
+    if isinstance(v, list):
+        return any(_nonfinite_value(x) for x in v)
+    return False
 
 
 def signature(rel: str, out) -> tuple:
@@ -52,6 +63,8 @@ def run_file(rel: str, examples: int, seed_value: int, record: dict) -> None:
             record["kinds"][m.kind.split(":")[0]] += 1
         if out.status == "failure":
             record["failures"].append((rel, muts, out))
+        elif out.status == "loaded" and out.nonfinite:
+            record["nonfinite"].append((rel, muts))
         elif out.status == "rejected" and len(muts) == 1 and muts[0].path and out.field:
             mutated = field_name(muts[0].path[:-1] if muts[0].kind == "unknown-key" else muts[0].path)
             named = out.field
@@ -90,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
 
     record = {"tried": collections.Counter(), "loaded": collections.Counter(), "rejected": collections.Counter(),
               "failure": collections.Counter(), "kinds": collections.Counter(), "elsewhere": collections.Counter(),
-              "failures": [], "time": []}
+              "failures": [], "time": [], "nonfinite": []}
     t0 = time.perf_counter()
     for rel in args.files:
         t = time.perf_counter()
@@ -110,6 +123,14 @@ def main(argv: list[str] | None = None) -> int:
               f"start_high for a missing start_low -- worth a look): {sum(record['elsewhere'].values())}")
         for (rel, mutated, named), n in record["elsewhere"].most_common(25):
             print(f"  {n:5d}  {rel}: mutated {mutated or '<document>'} -> named {named}")
+
+    if record["nonfinite"]:
+        print(f"\nloaded although the document holds a NaN or an inf (allowed where inf means unbounded, "
+              f"e.g. ocp.x_lower; worth a look elsewhere): {len(record['nonfinite'])}")
+        fields = collections.Counter((rel, field_name(m.path)) for rel, muts in record["nonfinite"] for m in muts
+                                     if _nonfinite_value(m.value))
+        for (rel, f), n in fields.most_common(25):
+            print(f"  {n:5d}  {rel}: {f}")
 
     failures = record["failures"]
     if not failures:

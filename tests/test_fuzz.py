@@ -20,18 +20,18 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import dataclasses
 import math
 import os
 import tempfile
 import traceback
-import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import pytest
 import yaml
-from hypothesis import HealthCheck, Phase, given, settings
+from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -41,11 +41,11 @@ PROBLEM_FILES = ("problems/arm_reach.yaml", "problems/cartpole_swingup.yaml", "p
 
 # Examples per file in CI (the whole file runs in well under 40 s on 2 cores); the arm makes a
 # PyBullet client per load, so it gets a share of its own.
-EXAMPLES = int(os.environ.get("SNOCP_FUZZ_EXAMPLES", "150"))
-ARM_EXAMPLES = int(os.environ.get("SNOCP_FUZZ_EXAMPLES", "100"))
+EXAMPLES = int(os.environ.get("SNOCP_FUZZ_EXAMPLES", "250"))
+ARM_EXAMPLES = int(os.environ.get("SNOCP_FUZZ_EXAMPLES", "200"))
 
-# The problem-file schema (docs/pipeline.md; snocp/config.py problem_from_dict). Mappings whose keys
-# are free (env.kwargs, IPOPT options) accept any key present in the mutated document.
+# The problem-file schema (docs/pipeline.md; snocp/config.py problem_from_dict). A message may name
+# one of these fields or any key of the mutated document (env.kwargs.*, ocp.ipopt.*, an unknown key).
 SCHEMA: dict[str, tuple[str, ...]] = {
     "": ("name", "env", "data", "model", "train", "ocp", "structured", "task", "evaluation", "mppi"),
     "env": ("id", "dt", "kwargs", "import", "entry_point", "state_labels", "control_labels"),
@@ -64,7 +64,6 @@ SCHEMA: dict[str, tuple[str, ...]] = {
     "mppi": ("num_samples", "lambda", "noise_sigma", "horizon", "seed"),
 }
 SCHEMA_FIELDS = frozenset({s for s in SCHEMA if s} | {f"{s}.{k}" if s else k for s, keys in SCHEMA.items() for k in keys})
-FREE_MAPPINGS = ("env.kwargs", "ocp.ipopt", "ocp.fd_ipopt", "structured.ipopt")
 
 # Strings a user might plausibly write, so that a mutation also reaches the checks behind a valid
 # choice (another env id, success kind, mode, ...). Only harmless importable names.
@@ -119,11 +118,16 @@ def field_name(path: tuple) -> str:
 
 
 def show_path(path: tuple) -> str:
+    """``ocp.Q[2]``; a key that is not a plain name shown as its repr, so the path stays on one line."""
     if not path:
         return "<document>"
     out = ""
     for k in path:
-        out += f"[{k}]" if isinstance(k, int) and not isinstance(k, bool) else (f".{k}" if out else str(k))
+        if isinstance(k, int) and not isinstance(k, bool):
+            out += f"[{k}]"
+            continue
+        name = k if isinstance(k, str) and k and k.isprintable() and k.isascii() and "." not in k else repr(k)
+        out += f".{name}" if out else name
     return out
 
 
@@ -387,6 +391,7 @@ class Outcome:
     exc_type: str = ""
     traceback: str = ""
     exception: BaseException | None = dataclasses.field(default=None, repr=False)
+    nonfinite: bool = False      # the document holds a NaN or an inf somewhere (informational)
 
     @property
     def ok(self) -> bool:
@@ -447,10 +452,21 @@ def check_one(doc: Any, muts: list[Mutation], quiet: bool = False) -> Outcome:
             for env_id in set(gym.registry) - registry:
                 del gym.registry[env_id]
         after = _snapshot(Path(tmp))
+    out.nonfinite = _has_nonfinite(seen)
     if after != before and out.ok:
         changed = sorted(set(after) ^ set(before) | {k for k in after if before.get(k) != after[k]})
         out = Outcome("failure", message=out.message, problem=f"load_problem wrote files: {', '.join(changed)}")
     return out
+
+
+def _has_nonfinite(node: Any) -> bool:
+    if isinstance(node, float):
+        return not math.isfinite(node)
+    if isinstance(node, dict):
+        return any(_has_nonfinite(v) for v in node.values())
+    if isinstance(node, list):
+        return any(_has_nonfinite(v) for v in node)
+    return False
 
 
 def _judge(msg: str, shown: str, fields: set[str], whole_document: bool) -> Outcome:
@@ -501,7 +517,9 @@ def test_mutated_problem_loads_or_names_the_field(rel):
         if out.status == "failure":
             if out.exception is not None and out.problem.startswith("raised"):
                 raise out.exception          # the real traceback, for the report
-            raise AssertionError(f"{rel}: {describe(muts)}: {out.problem}: {out.message!r}")
+            where = "\n".join(out.traceback.rstrip().splitlines()[-7:-1])
+            raise AssertionError(f"{rel}: {describe(muts)}: {out.problem}: {out.message!r}"
+                                 + (f"\nraised at:\n{where}" if where else ""))
     prop()
 
 
