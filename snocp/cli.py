@@ -4,7 +4,6 @@ from __future__ import annotations
 import argparse
 import math
 import re
-import signal
 import sys
 
 from snocp.config import ConfigError, load_problem
@@ -107,10 +106,6 @@ def _needs_plant(problem, command: str) -> None:
                           "none; drive the model from data.source with snocp.load_controller")
 
 
-def _terminate(signum, frame):  # SIGTERM unwinds like Ctrl-C, so temporary files are removed
-    raise KeyboardInterrupt
-
-
 def _join_negative_goal(argv: list[str]) -> list[str]:
     """``--goal -2.7,2.7`` would read as an option; join it as ``--goal=-2.7,2.7``."""
     out, i = [], 0
@@ -130,7 +125,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 2
-    signal.signal(signal.SIGTERM, _terminate)
+    from snocp import interrupts
+
+    interrupts.install()     # SIGTERM unwinds like Ctrl-C, so temporary files are removed
     try:
         if args.command == "solve":
             problem = load_problem(args.problem)

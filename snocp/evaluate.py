@@ -126,7 +126,9 @@ def _init_worker(imports: tuple, base_dir: str, problem_blob: bytes, artifacts) 
     import torch
 
     import snocp  # noqa: F401  (registers snocp's own plants)
+    from snocp import interrupts
 
+    interrupts.ignore_in_worker()
     torch.set_num_threads(1)
     import_user_modules(imports, base_dir)
     _WORKER.update(problem=pickle.loads(problem_blob), artifacts=artifacts, controllers={})

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from snocp import interrupts
 from snocp.cost import Cost
 
 
@@ -173,7 +174,8 @@ class MultipleShootingOCP:
                 "lbx": self.lbx, "ubx": self.ubx, "lbg": self.lbg, "ubg": self.ubg}
         if guess.lam_g is not None:
             args["lam_g0"], args["lam_x0"] = guess.lam_g, guess.lam_x
-        sol = self.solver(**args)
+        with interrupts.solving():
+            sol = self.solver(**args)
         stats = self.solver.stats()
         w = np.array(sol["x"]).ravel()
         X, U, *S = self._split(w, self._w_blocks)

@@ -31,7 +31,7 @@ from typing import Any
 
 import pytest
 import yaml
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -41,8 +41,8 @@ PROBLEM_FILES = ("problems/arm_reach.yaml", "problems/cartpole_swingup.yaml", "p
 
 # Examples per file in CI (the whole file runs in well under 40 s on 2 cores); the arm makes a
 # PyBullet client per load, so it gets a share of its own.
-EXAMPLES = int(os.environ.get("SNOCP_FUZZ_EXAMPLES", "250"))
-ARM_EXAMPLES = int(os.environ.get("SNOCP_FUZZ_EXAMPLES", "200"))
+EXAMPLES = int(os.environ.get("SNOCP_FUZZ_EXAMPLES", "500"))
+ARM_EXAMPLES = int(os.environ.get("SNOCP_FUZZ_EXAMPLES", "300"))
 
 # The problem-file schema (docs/pipeline.md; snocp/config.py problem_from_dict). A message may name
 # one of these fields or any key of the mutated document (env.kwargs.*, ocp.ipopt.*, an unknown key).
@@ -498,6 +498,9 @@ def describe(muts: list[Mutation]) -> str:
 
 # ----------------------------------------------------------------------------- the test
 def fuzz_settings(examples: int, derandomize: bool = True, **extra) -> settings:
+    """Derandomized (the same examples every run), no example database, no deadline; without the
+    explain phase, whose line tracing through gymnasium and PyBullet makes a failing run minutes long."""
+    extra.setdefault("phases", [Phase.explicit, Phase.generate, Phase.shrink])
     return settings(max_examples=examples, deadline=None, derandomize=derandomize, database=None,
                     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large], **extra)
 

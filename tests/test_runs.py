@@ -85,3 +85,32 @@ def test_cli_help_lines_and_version():
     bad = subprocess.run([sys.executable, "-m", "snocp.cli", "solve", "problems/arm_reach.yaml", "--modes", "autodif"],
                          capture_output=True, text=True, cwd=ROOT, timeout=60)
     assert bad.returncode == 2 and "(did you mean 'autodiff'?)" in bad.stderr
+
+
+def test_ctrl_c_during_the_episodes_stops_at_once_without_casadi_warning(small_arm, tmp_path):
+    import shutil
+    import signal
+    import time
+
+    import yaml
+
+    from tests.conftest import small_arm_config, write_problem
+
+    problem, _, results = small_arm
+    r = tmp_path / "r"
+    shutil.copytree(results / "cache", r / "cache")
+    cfg = small_arm_config()
+    cfg["evaluation"].update(episodes=50, steps=60)                 # long enough to interrupt
+    path = write_problem(tmp_path / "arm_small.yaml", cfg)
+    p = subprocess.Popen([sys.executable, "-m", "snocp.cli", "solve", str(path), "--results-dir", str(r),
+                          "--workers", "1", "--modes", "autodiff"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True, cwd=ROOT, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    time.sleep(12)                                                  # startup, cache check, into the episodes
+    assert p.poll() is None, p.communicate()
+    t0 = time.monotonic()
+    p.send_signal(signal.SIGINT)
+    out, err = p.communicate(timeout=60)
+    assert p.returncode == 130 and time.monotonic() - t0 < 5, err
+    assert "KeyboardInterruptException" not in err and "Traceback" not in err, err
+    assert "interrupted" in err
+    assert not (r / cfg["name"] / "runs").exists() or not list((r / cfg["name"] / "runs").iterdir())
