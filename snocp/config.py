@@ -78,6 +78,8 @@ class TrainConfig:
     seed: int = 0
     threads: int = 1
     normalize_loss: bool = field(default=False, metadata={"hash_if_set": True})  # error / std of each xdot entry
+    # w in w * mean(||df/dx - A||_F^2 + ||df/du - B||_F^2): pulls A, B toward the model's own Jacobian
+    jacobian_weight: float = field(default=0.0, metadata={"hash_if_set": True})
 
 
 @dataclass(frozen=True)
@@ -108,6 +110,9 @@ class StructuredConfig:
     first_iterations: int | None = None
     line_search: bool = True
     ipopt: dict | None = None        # IPOPT options for the LTV QPs (default: ocp.ipopt)
+    exact_fallback: bool = False     # a stalled SQP on A, B finishes its MPC step on the exact tangent
+    stall_ratio: float = 0.5         # stalled: line search failed, or step > stall_ratio * previous step
+    fallback_hold: int = 0           # after a stall, this many MPC steps start on the exact tangent
 
 
 @dataclass(frozen=True)
@@ -504,7 +509,8 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
                         state_offset=m.vector("state_offset", nx, None, allow_null=True),
                         control_affine=control_affine)
 
-    tr = top.section("train", ("epochs", "batch_size", "lr", "val_fraction", "seed", "threads", "normalize_loss"),
+    tr = top.section("train", ("epochs", "batch_size", "lr", "val_fraction", "seed", "threads", "normalize_loss",
+                                     "jacobian_weight"),
                      required=False)
     normalize_loss = tr.get("normalize_loss", False)
     if not isinstance(normalize_loss, bool):
@@ -513,19 +519,28 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
                         lr=tr.float("lr", 1e-3, positive=True),
                         val_fraction=tr.float("val_fraction", 0.5, positive=True, maximum=0.95),
                         seed=tr.int("seed", 0, minimum=0), threads=tr.int("threads", 1, minimum=1),
-                        normalize_loss=normalize_loss)
+                        normalize_loss=normalize_loss,
+                        jacobian_weight=tr.float("jacobian_weight", 0.0, minimum=0.0))
 
     s = top.section("structured", ("method", "sqp_iterations", "proximal_weight", "step_tolerance",
-                                   "first_iterations", "line_search", "ipopt"), required=False)
+                                   "first_iterations", "line_search", "ipopt", "exact_fallback", "stall_ratio",
+                                   "fallback_hold"),
+                    required=False)
     line_search = s.get("line_search", True)
     if not isinstance(line_search, bool):
         raise s.error("line_search", f"expected true or false, got {_show(line_search)}")
+    exact_fallback = s.get("exact_fallback", False)
+    if not isinstance(exact_fallback, bool):
+        raise s.error("exact_fallback", f"expected true or false, got {_show(exact_fallback)}")
     structured = StructuredConfig(method=s.str("method", "ltv", choices=STRUCTURED_METHODS),
                                   sqp_iterations=s.int("sqp_iterations", 2, minimum=1),
                                   proximal_weight=s.float("proximal_weight", 0.0, minimum=0.0),
                                   step_tolerance=s.float("step_tolerance", 1e-4, positive=True),
                                   first_iterations=s.int("first_iterations", None, minimum=1) if s.has("first_iterations") else None,
-                                  line_search=line_search, ipopt=_ipopt_options(s, "ipopt"))
+                                  line_search=line_search, ipopt=_ipopt_options(s, "ipopt"),
+                                  exact_fallback=exact_fallback,
+                                  stall_ratio=s.float("stall_ratio", 0.5, positive=True),
+                                  fallback_hold=s.int("fallback_hold", 0, minimum=0))
 
     plantless = env.id is None       # a model from a log, driven by the user's own loop: no episodes here
     ev = top.section("evaluation", ("episodes", "steps", "seed", "modes", "success", "start_low", "start_high",

@@ -42,8 +42,12 @@ def _sqp(derivatives: str):
         st = problem.structured
         if st.ipopt is not None:
             spec = replace(spec, ipopt=dict(st.ipopt))
+        exact = None
+        if derivatives == "AB" and st.exact_fallback:
+            # The globalisation of the structured SQP: the exact tangent where A, B stall (issue 15).
+            exact = export.tangent_function(export.load_function(Path(export_dir) / export.MODE_FILES["autodiff"]))
         return LTVController(spec, lin, st.sqp_iterations, st.step_tolerance, problem.model.state_offset,
-                             st.first_iterations, st.line_search)
+                             st.first_iterations, st.line_search, exact, st.stall_ratio, st.fallback_hold)
     return build
 
 

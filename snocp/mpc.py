@@ -14,6 +14,9 @@ control, keep the plan. Two ways to solve, by mode:
   condition uses A, B in place of the exact Jacobian. The same SQP runs on the exact tangent
   (f, df/dx, df/du from autodiff or finite differences: ``autodiff_sqp``, ``fd_sqp``), a
   Gauss-Newton SQP, so the derivative source can be compared with everything else equal.
+  With ``structured.exact_fallback`` the structured SQP also holds the exact tangent and
+  switches to it for the rest of an MPC step (and ``fallback_hold`` further steps) once an
+  iteration on A, B stalls: its fixed points are not KKT points of the learned OCP (issue 15).
 
 A solve that fails (IPOPT error, non-finite numbers) never stops the loop: the controller applies
 the shifted previous plan's first control and records the fallback.
@@ -127,9 +130,16 @@ class LTVController(MPCController):
 
     def __init__(self, spec: OCPSpec, AB: ca.Function, sqp_iterations: int = 2, step_tolerance: float = 1e-4,
                  x_offset: np.ndarray | None = None, first_iterations: int | None = None,
-                 line_search: bool = True):
+                 line_search: bool = True, exact: ca.Function | None = None, stall_ratio: float = 0.5,
+                 fallback_hold: int = 0):
         """``AB``: (x, u) -> (A, B), the structured model (f = A (x - x_offset) + B u), or
-        (x, u) -> (f, df/dx, df/du), the exact tangent of any dynamics function."""
+        (x, u) -> (f, df/dx, df/du), the exact tangent of any dynamics function.
+
+        ``exact`` (optional): the exact tangent (f, df/dx, df/du) of the same model, for the
+        globalisation: once an SQP iteration on ``AB`` stalls (its line search finds no merit
+        decrease, or its step is not at most ``stall_ratio`` times the previous one), the
+        remaining iterations of that MPC step linearise with ``exact`` instead, and so do all
+        iterations of the next ``fallback_hold`` MPC steps (then A, B are tried again)."""
         super().__init__(spec)
         if AB.n_out() not in (2, 3):
             raise ValueError(f"LTVController: expected (x, u) -> (A, B) or (f, A, B), got {AB.n_out()} outputs")
@@ -141,19 +151,26 @@ class LTVController(MPCController):
         self.first_iterations = first_iterations or sqp_iterations
         self.line_search = line_search
         self.nu_penalty = 1.0
+        self.exact_map = None if exact is None else exact.map(spec.horizon)
+        self.stall_ratio = stall_ratio
+        self.exact_iterations = 0          # SQP iterations taken on the exact tangent (globalisation)
+        self.fallback_hold = fallback_hold
+        self._hold = 0                     # MPC steps still to start on the exact tangent
 
     def reset(self, goal: np.ndarray) -> None:
         super().reset(goal)
         self.nu_penalty = 1.0
+        self._hold = 0
 
-    def linearize(self, plan: Plan) -> tuple:
-        """f_bar, A, B along the plan's first N nodes, from one mapped call."""
+    def linearize(self, plan: Plan, exact: bool = False) -> tuple:
+        """f_bar, A, B along the plan's first N nodes, from one mapped call (``exact``: with the
+        exact tangent function)."""
         nx, nu, N = self.spec.nx, self.spec.nu, self.spec.horizon
         X_bar, U_bar = plan.X[:, :N], plan.U
-        out = self.AB_map(X_bar, U_bar)
+        out = (self.exact_map if exact else self.AB_map)(X_bar, U_bar)
         A = np.array(out[-2]).reshape((nx, N, nx)).transpose(1, 0, 2)  # (N, nx, nx)
         B = np.array(out[-1]).reshape((nx, N, nu)).transpose(1, 0, 2)  # (N, nx, nu)
-        if self.tangent:
+        if self.tangent or exact:
             F_bar = np.array(out[0])
         else:
             F_bar = np.einsum("kij,jk->ik", A, X_bar - self.x_offset) + np.einsum("kij,jk->ik", B, U_bar)
@@ -168,30 +185,42 @@ class LTVController(MPCController):
     def _plan(self, x, guess):
         plan, total_time, total_iters, status, solves = guess, 0.0, 0, "no_solve", 0
         iterations = self.first_iterations if self.memory.plan is None else self.sqp_iterations
-        lin = None
+        exact = self.exact_map is not None and self._hold > 0
+        self._hold = max(0, self._hold - 1)
+        lin, lin_exact, last_step = None, False, np.inf
         for _ in range(iterations):
-            lin = lin or self.linearize(plan)      # the line search already evaluated the accepted plan
+            if lin is None or (exact and not lin_exact):
+                lin, lin_exact = self.linearize(plan, exact), exact
             if not all(np.all(np.isfinite(a)) for a in lin):
                 return plan, "NonFinite_Linearization", total_time, total_iters, solves, solves > 0
             res = self.ocp.solve(x, self.goal, plan, lin)
             solves += 1
+            self.exact_iterations += exact
             total_time += res.solver_time
             total_iters += res.iterations
             status = res.status
             if not _usable(res):
                 return plan, status, total_time, total_iters, solves, solves > 1
-            lin_here, new, lin = lin, res.plan, None
+            lin_here, new, lin, decreased = lin, res.plan, None, True
             if self.line_search:
-                new, lin = self._line_search(plan, res.plan, x, lin_here[2])
+                # The merit needs f only, which A, B give exactly: the line search runs on AB even
+                # after a fallback, and the exact tangent is evaluated once, at the accepted plan.
+                new, lin, decreased = self._line_search(plan, res.plan, x, lin_here[2])
+                lin_exact = False
             step = max(np.max(np.abs(new.X - plan.X)), np.max(np.abs(new.U - plan.U)))
             plan = new
             if step < self.step_tolerance:
                 break
+            if self.exact_map is not None and not exact and (not decreased or step > self.stall_ratio * last_step):
+                exact = True                   # stalled on A, B: finish this MPC step on the exact tangent
+                self._hold = self.fallback_hold
+            last_step = step
         return plan, status, total_time, total_iters, solves, True
 
-    def _line_search(self, plan: Plan, target: Plan, x: np.ndarray, F: np.ndarray) -> tuple[Plan, tuple]:
+    def _line_search(self, plan: Plan, target: Plan, x: np.ndarray, F: np.ndarray) -> tuple[Plan, tuple, bool]:
         """Backtrack from the full QP step until the merit decreases (at most 5 halvings).
-        Returns the accepted plan and its linearisation (reused by the next SQP iteration)."""
+        Returns the accepted plan, its linearisation (reused by the next SQP iteration) and
+        whether the merit decreased (False: the last, shortest candidate is returned)."""
         nx, N = self.spec.nx, self.spec.horizon
         lam = target.lam_g[nx: nx * (N + 1)] if target.lam_g is not None else np.zeros(1)
         self.nu_penalty = max(self.nu_penalty, 1.1 * float(np.max(np.abs(lam))))
@@ -205,6 +234,6 @@ class LTVController(MPCController):
                         None if target.S is None else plan.S + t * (target.S - plan.S))
             lin = self.linearize(cand)
             if self.merit(cand, x, lin[2]) < m0:
-                return cand, lin
+                return cand, lin, True
             t *= 0.5
-        return cand, lin
+        return cand, lin, False

@@ -29,6 +29,40 @@ def loss_fn(model: StructuredDynamics, x: torch.Tensor, u: torch.Tensor, xdot: t
     return 0.5 * (err ** 2).sum(dim=-1).mean()
 
 
+JACOBIAN_BATCH = 64
+
+
+def jacobian_gap(model: StructuredDynamics, x: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(df/dx - A, df/du - B) at every sample, (batch, nx, nx) and (batch, nx, nu): how far the
+    subnets' A, B are from the Jacobian of the model's own f = A (x - x_o) + B u
+    (= dA/dx (x - x_o) + dB/dx u and its u-counterpart). Differentiable in the weights."""
+    def f_one(xi, ui):
+        return model(xi.unsqueeze(0), ui.unsqueeze(0)).squeeze(0)
+
+    fx, fu = torch.func.vmap(torch.func.jacfwd(f_one, argnums=(0, 1)))(x, u)
+    A, B = model.AB(x, u)
+    return fx - A, fu - B
+
+
+def jacobian_loss(model: StructuredDynamics, x: torch.Tensor, u: torch.Tensor,
+                  weight: torch.Tensor | None = None) -> torch.Tensor:
+    """Mean over samples of 1/2 (||df/dx - A||_F^2 + ||df/du - B||_F^2), rows scaled like the fit
+    loss's entries when ``weight`` is given."""
+    gx, gu = jacobian_gap(model, x, u)
+    if weight is not None:
+        gx, gu = gx * weight[:, None], gu * weight[:, None]
+    return 0.5 * ((gx ** 2).sum(dim=(-2, -1)) + (gu ** 2).sum(dim=(-2, -1))).mean()
+
+
+def relative_jacobian_gap(model: StructuredDynamics, x: torch.Tensor, u: torch.Tensor) -> float:
+    """Median over samples of ||df/dx - A||_F / ||df/dx||_F (the model against itself)."""
+    with torch.no_grad():
+        gx, _ = jacobian_gap(model, x, u)
+        A, _ = model.AB(x, u)
+        fx = gx + A
+        return float(torch.median(gx.flatten(1).norm(dim=1) / fx.flatten(1).norm(dim=1).clamp_min(1e-12)))
+
+
 def split(dataset: Dataset, val_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
     """Sample indices of the training and validation halves, split by trajectory."""
     rng = np.random.default_rng(seed)
@@ -67,6 +101,9 @@ def fit(dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, progre
         for start in range(0, len(perm), train_cfg.batch_size):
             idx = perm[start:start + train_cfg.batch_size]
             loss = loss_fn(model, t["x"][idx], t["u"][idx], t["xdot"][idx], weight)
+            if train_cfg.jacobian_weight > 0:
+                j = idx[:JACOBIAN_BATCH]   # the batch's first samples: the Jacobian costs nx + nu passes each
+                loss = loss + train_cfg.jacobian_weight * jacobian_loss(model, t["x"][j], t["u"][j], weight)
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -82,7 +119,11 @@ def fit(dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, progre
         if val_loss < best[0]:
             best = (val_loss, {k: v.detach().clone() for k, v in model.state_dict().items()}, train_loss)
         bar.set_postfix(train=f"{train_loss:.3g}", val=f"{val_loss:.3g}")
+    model.load_state_dict(best[1])
+    vi = torch.from_numpy(va[:2000]) if len(va) else torch.from_numpy(tr[:2000])
+    jac_gap = relative_jacobian_gap(model, t["x"][vi], t["u"][vi])
     return {"state_dict": best[1], "nx": nx, "nu": nu, "model": asdict(model_cfg), "train": asdict(train_cfg),
+            "jacobian_gap": jac_gap,   # median ||df/dx - A||_F / ||df/dx||_F on (up to 2000) validation samples
             "train_loss": best[2], "val_loss": best[0], "history": history,
             "samples": dataset.samples, "train_samples": int(len(tr)), "val_samples": int(len(va))}
 

@@ -1,0 +1,114 @@
+"""Issue 15: does the structured SQP reach the optimum where exact derivatives do?
+
+For one problem file, every variant below runs on the same seeded episodes in one process (so
+step times compare as ratios within the run), and prints success, median and p90 step time,
+QPs per step and (for the fallback) the share of SQP iterations taken on the exact tangent:
+
+- ``structured``              the paper's LTV SQP on the learned A, B
+- ``structured+fallback``     the same; a stalled iteration finishes its MPC step on the exact tangent
+- ``structured+fallback_hold5`` the same; after a stall the next 5 MPC steps start on the tangent
+- ``autodiff_sqp``            the same SQP on the exact tangent throughout
+- ``autodiff``                IPOPT on the full NLP, exact derivatives
+
+With ``--jacobian-weight w1,w2,...`` each weight trains its own model (train.jacobian_weight:
+the Jacobian-consistency term); the fit cost (validation loss) and the median relative gap
+||df/dx - A||_F / ||df/dx||_F on validation samples are printed per model.
+
+    PYTHONPATH=. python benchmarks/structured_convergence.py problems/pendulum_swingup.yaml \\
+        --episodes 5 --jacobian-weight 0
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import replace
+
+import numpy as np
+
+from snocp.config import load_problem
+from snocp.pipeline import build
+
+VARIANTS = {
+    "structured": ("structured", {"exact_fallback": False}),
+    "structured+fallback": ("structured", {"exact_fallback": True}),
+    "structured+fallback_hold5": ("structured", {"exact_fallback": True, "fallback_hold": 5}),
+    "autodiff_sqp": ("autodiff_sqp", {}),
+    "autodiff": ("autodiff", {}),
+}
+
+
+def run(problem, results_dir: str, episodes: int, variants: list[str]) -> list[dict]:
+    """Every variant on the same seeded episodes, interleaved (episode 0 of every variant, then
+    episode 1, ...) in this process, so that load on the machine falls on all variants alike."""
+    import torch
+
+    from snocp.api import Controller, make_mpc
+    from snocp.evaluate import episode_setup, run_episode
+
+    torch.set_num_threads(1)
+    artifacts = build(problem, results_dir, progress=False)
+    ck = artifacts.checkpoint
+    if ck.get("jacobian_gap") is None:            # checkpoints from before the consistency term
+        from snocp.data import load as load_dataset
+        from snocp.train import build_model, relative_jacobian_gap, split
+
+        ds = load_dataset(artifacts.data_path)
+        _, va = split(ds, problem.train.val_fraction, problem.train.seed)
+        va = va[:2000]
+        ck["jacobian_gap"] = relative_jacobian_gap(build_model(ck), torch.from_numpy(ds.x[va]).double(),
+                                                   torch.from_numpy(ds.u[va]).double())
+    ctrls, eps = {}, {name: [] for name in variants}
+    for name in variants:
+        mode, overrides = VARIANTS[name]
+        p = replace(problem, structured=replace(problem.structured, **overrides))
+        ctrls[name] = (p, Controller(p, make_mpc(p, artifacts.export_dir, mode, ck), mode, artifacts))
+    for i, (x0, goal, seed) in enumerate(episode_setup(problem, episodes)):
+        for name in variants:
+            p, ctrl = ctrls[name]
+            eps[name].append(run_episode(p, ctrl, i, x0, goal, seed))
+    rows = []
+    for name in variants:
+        e_ = eps[name]
+        steps = np.concatenate([[r.step_time for r in e.records[1:]] for e in e_]) * 1e3   # step 0: cold start
+        solves = np.concatenate([[r.solves for r in e.records[1:]] for e in e_])
+        mpc = ctrls[name][1].mpc
+        exact = getattr(mpc, "exact_iterations", 0) if getattr(mpc, "exact_map", None) is not None else 0
+        rows.append({"variant": name, "success": sum(bool(e.success) for e in e_), "episodes": len(e_),
+                     "step_med": float(np.median(steps)), "step_p90": float(np.percentile(steps, 90)),
+                     "qps_mean": float(np.mean(solves)), "exact_share": exact / max(1, sum(r.solves for e in e_ for r in e.records)),
+                     "jacobian_weight": problem.train.jacobian_weight,
+                     "val_loss": ck.get("val_loss"), "jacobian_gap": ck.get("jacobian_gap")})
+    return rows
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("problem")
+    ap.add_argument("--episodes", type=int, default=5)
+    ap.add_argument("--results-dir", default="results")
+    ap.add_argument("--jacobian-weight", default=None, help="comma-separated train.jacobian_weight values")
+    ap.add_argument("--horizon", type=int, default=None, help="override ocp.horizon")
+    ap.add_argument("--variants", default=",".join(VARIANTS))
+    args = ap.parse_args(argv)
+    base = load_problem(args.problem)
+    if args.horizon:
+        base = replace(base, ocp=replace(base.ocp, horizon=args.horizon))
+    weights = [float(w) for w in args.jacobian_weight.split(",")] if args.jacobian_weight else [base.train.jacobian_weight]
+    variants = args.variants.split(",")
+    print(f"{base.name} (horizon {base.ocp.horizon}), {args.episodes} episodes, variants interleaved in one process")
+    print(f"{'jac_w':>7} {'val_loss':>10} {'A gap':>7} {'variant':>20} {'success':>8} {'step med':>9} "
+          f"{'p90':>7} {'x autodiff_sqp':>14} {'QPs':>5} {'exact':>6}")
+    for w in weights:
+        problem = replace(base, train=replace(base.train, jacobian_weight=w))
+        rows = run(problem, args.results_dir, args.episodes, variants)
+        ref = next((r["step_med"] for r in rows if r["variant"] == "autodiff_sqp"), np.nan)
+        for r in rows:
+            gap = r["jacobian_gap"]
+            print(f"{w:7.3g} {r['val_loss']:10.3g} {'' if gap is None else f'{gap:.3f}':>7} {r['variant']:>20} "
+                  f"{r['success']:>4}/{r['episodes']:<3} {r['step_med']:9.2f} {r['step_p90']:7.2f} "
+                  f"{r['step_med'] / ref:14.2f} {r['qps_mean']:5.2f} {r['exact_share']:6.2f}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
