@@ -30,7 +30,7 @@ from snocp.pipeline import build
 
 VARIANTS = {
     "structured": ("structured", {"exact_fallback": False}),
-    "structured+fallback": ("structured", {"exact_fallback": True}),
+    "structured+fallback": ("structured", {"exact_fallback": True, "fallback_hold": 0}),
     "structured+fallback_hold5": ("structured", {"exact_fallback": True, "fallback_hold": 5}),
     "autodiff_sqp": ("autodiff_sqp", {}),
     "autodiff": ("autodiff", {}),

@@ -110,9 +110,9 @@ class StructuredConfig:
     first_iterations: int | None = None
     line_search: bool = True
     ipopt: dict | None = None        # IPOPT options for the LTV QPs (default: ocp.ipopt)
-    exact_fallback: bool = False     # a stalled SQP on A, B finishes its MPC step on the exact tangent
+    exact_fallback: bool = True      # a stalled SQP on A, B finishes its MPC step on the exact tangent
     stall_ratio: float = 0.5         # stalled: line search failed, or step > stall_ratio * previous step
-    fallback_hold: int = 0           # after a stall, this many MPC steps start on the exact tangent
+    fallback_hold: int = 5           # after a stall, this many MPC steps start on the exact tangent
 
 
 @dataclass(frozen=True)
@@ -529,7 +529,7 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
     line_search = s.get("line_search", True)
     if not isinstance(line_search, bool):
         raise s.error("line_search", f"expected true or false, got {_show(line_search)}")
-    exact_fallback = s.get("exact_fallback", False)
+    exact_fallback = s.get("exact_fallback", True)
     if not isinstance(exact_fallback, bool):
         raise s.error("exact_fallback", f"expected true or false, got {_show(exact_fallback)}")
     structured = StructuredConfig(method=s.str("method", "ltv", choices=STRUCTURED_METHODS),
@@ -540,7 +540,7 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
                                   line_search=line_search, ipopt=_ipopt_options(s, "ipopt"),
                                   exact_fallback=exact_fallback,
                                   stall_ratio=s.float("stall_ratio", 0.5, positive=True),
-                                  fallback_hold=s.int("fallback_hold", 0, minimum=0))
+                                  fallback_hold=s.int("fallback_hold", 5, minimum=0))
 
     plantless = env.id is None       # a model from a log, driven by the user's own loop: no episodes here
     ev = top.section("evaluation", ("episodes", "steps", "seed", "modes", "success", "start_low", "start_high",
