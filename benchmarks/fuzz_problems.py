@@ -23,7 +23,7 @@ sys.path.insert(0, str(ROOT))
 from hypothesis import Phase, find, given, seed, settings  # noqa: E402
 
 from tests.test_fuzz import (PROBLEM_FILES, base_doc, check_one, describe, field_name, fuzz_settings,  # noqa: E402
-                             mutate, mutations, short, show_path)
+                             mutate, mutations, short)
 
 
 def _nonfinite_value(v) -> bool:
@@ -36,15 +36,15 @@ def _nonfinite_value(v) -> bool:
     return False
 
 
-def signature(rel: str, out) -> tuple:
-    """What makes two failures the same bug: the file, the kind of fault and where it was raised."""
+def signature(out) -> tuple:
+    """What makes two failures the same bug: the kind of fault and where it was raised."""
     where = ""
     if out.exception is not None and out.exception.__traceback__ is not None:
         tb = out.exception.__traceback__
         while tb.tb_next is not None:
             tb = tb.tb_next
         where = f"{Path(tb.tb_frame.f_code.co_filename).name}:{tb.tb_lineno}"
-    return rel, out.problem if not out.problem.startswith("load_problem wrote") else "wrote files", out.exc_type, where
+    return out.problem if not out.problem.startswith("load_problem wrote") else "wrote files", out.exc_type, where
 
 
 def run_file(rel: str, examples: int, seed_value: int, record: dict) -> None:
@@ -75,18 +75,24 @@ def run_file(rel: str, examples: int, seed_value: int, record: dict) -> None:
     prop()
 
 
-def minimize(rel: str, sig: tuple, examples: int):
-    """The smallest mutation list hypothesis finds that fails the same way."""
+def minimize(rel: str, sig: tuple, found: list, examples: int):
+    """A smaller example failing the same way: what hypothesis shrinks to when it finds the fault
+    again from scratch, else the one mutation of ``found`` that fails alone."""
     doc = base_doc(rel)
 
     def same(muts):
-        out = check_one(mutate(doc, muts), muts, quiet=True)
-        return out.status == "failure" and signature(rel, out) == sig
+        try:
+            mutated = mutate(doc, muts)
+        except (KeyError, IndexError, TypeError):     # a mutation inside what another one made
+            return False
+        out = check_one(mutated, muts, quiet=True)
+        return out.status == "failure" and signature(out) == sig
     try:
-        muts = find(mutations(doc), same, settings=settings(max_examples=max(examples, 500), database=None,
-                                                            deadline=None, derandomize=True))
+        muts = find(mutations(doc), same, settings=fuzz_settings(max(examples, 2000)))
     except Exception:   # noqa: BLE001 (hypothesis.errors.NoSuchExample: not found again in the budget)
-        return None, None
+        muts = next(([m] for m in found if len(found) > 1 and m.path and same([m])), None)
+        if muts is None:
+            return None, None
     return muts, check_one(mutate(doc, muts), muts, quiet=True)
 
 
@@ -136,24 +142,26 @@ def main(argv: list[str] | None = None) -> int:
     if not failures:
         print("\nno failures")
         return 0
-    print(f"\nfailures ({len(failures)}): file | mutated path | value | exception type | message")
+    print(f"\nfailures ({len(failures)}), one a line: file | mutated path(s) | value(s) | exception type | message")
     for rel, muts, out in failures:
-        for i, m in enumerate(muts):
-            lead = f"{rel} | " if i == 0 else " " * len(rel) + " + "
-            value = "<deleted>" if m.kind == "delete" else short(m.value)
-            tail = f" | {out.exc_type or '-'} | {out.problem}: {out.message!r}" if i == len(muts) - 1 else ""
-            print(f"{lead}{show_path(m.path)} | {value}{tail}")
+        paths = " + ".join(m.where for m in muts)
+        values = " + ".join("<deleted>" if m.kind == "delete" else short(m.value) for m in muts)
+        kind = out.exc_type + (" (multi-line)" if out.problem.startswith("multi-line") else "") if out.exc_type else "-"
+        msg = out.message if out.problem.startswith(("raised", "multi-line")) else f"{out.problem}: {out.message}"
+        print(f"{rel} | {paths} | {values} | {kind} | {msg!r}")
     distinct = collections.OrderedDict()
     for rel, muts, out in failures:
-        distinct.setdefault(signature(rel, out), (muts, out))
-    print(f"\ndistinct failures (file, fault, exception, raised at): {len(distinct)}")
-    for sig, (muts, out) in distinct.items():
-        print(f"- {' | '.join(s for s in sig if s)}  e.g. {describe(muts)}")
+        files, example = distinct.setdefault(signature(out), ([], (rel, muts, out)))
+        if rel not in files:
+            files.append(rel)
+    print(f"\ndistinct failures (fault | exception | raised at): {len(distinct)}")
+    for sig, (files, (rel, muts, out)) in distinct.items():
+        print(f"- {' | '.join(s for s in sig if s)}  in {', '.join(files)}\n    e.g. {rel}: {describe(muts)}")
         if args.minimize:
-            small, small_out = minimize(sig[0], sig, args.examples)
+            small, small_out = minimize(rel, sig, muts, args.examples)
             if small is not None:
                 muts, out = small, small_out
-                print(f"    minimal: {describe(small)}: {out.exc_type or out.problem}: {out.message!r}")
+                print(f"    minimal ({rel}): {describe(small)}: {out.exc_type or out.problem}: {out.message!r}")
         if args.tracebacks and out.traceback:
             last = out.traceback.rstrip().splitlines()[-9:]
             print("\n".join("    " + line for line in last))

@@ -217,7 +217,7 @@ class _Reader:
             if key not in allowed:
                 close = difflib.get_close_matches(str(key), allowed, n=1)
                 hint = f" (did you mean '{close[0]}'?)" if close else f" (valid: {', '.join(allowed)})"
-                raise self.error(str(key), f"unknown key{hint}")
+                raise self.error(_key_text(key), f"unknown key{hint}")
 
     def name(self, key: str) -> str:
         return f"{self.prefix}.{key}" if self.prefix and key else (self.prefix or key)
@@ -274,7 +274,7 @@ class _Reader:
         if choices and v not in choices:
             close = difflib.get_close_matches(v, choices, n=1)
             hint = f" (did you mean '{close[0]}'?)" if close else ""
-            raise self.error(key, f"expected one of {', '.join(choices)}, got '{v}'{hint}")
+            raise self.error(key, f"expected one of {', '.join(choices)}, got {_show(v)}{hint}")
         return v
 
     def vector(self, key: str, length: int | None = None, default: Any = ..., minimum: float | None = None,
@@ -317,14 +317,25 @@ class _Reader:
 def _number(v: Any) -> float | None:
     if isinstance(v, bool):
         return None
-    if isinstance(v, (int, float)):
-        return float(v)
+    if isinstance(v, int):
+        try:
+            return float(v)
+        except OverflowError:           # an integer beyond any float: as good as infinite
+            return math.inf if v > 0 else -math.inf
+    if isinstance(v, float):
+        return v
     if isinstance(v, str):  # YAML reads 1e-3 (no dot) as a string
         try:
             return float(v)
         except ValueError:
             return None
     return None
+
+
+def _key_text(key: Any) -> str:
+    """A key as a field name in a one-line message (repr where it would not print as one line)."""
+    text = str(key)
+    return text if text.isprintable() and text.strip() == text and text else repr(text)
 
 
 def _show(v: Any) -> str:

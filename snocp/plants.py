@@ -53,6 +53,14 @@ class PlantError(ValueError):
 
 
 # ----------------------------------------------------------------------------- integrators
+def check_positive(**values) -> None:
+    """For env constructors: ``name: expected a positive ...`` before any resource is taken (the
+    plant layer reports it as ``env.kwargs.<name>``)."""
+    for name, v in values.items():
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+            raise ValueError(f"{name}: expected a positive {'integer' if isinstance(v, int) else 'number'}, got {v!r}")
+
+
 def euler(f: Callable, x, u, dt: float, substeps: int = 1):
     h = dt / substeps
     for _ in range(substeps):
@@ -281,7 +289,10 @@ def _check_value(key: str, value: Any, expected: type | None) -> Any:
     if expected is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise bad("a number")
-        return float(value)
+        try:
+            return finite(float(value))
+        except OverflowError:
+            raise PlantError(where, "expected a finite number, got an integer beyond any float") from None
     if expected is str:
         if not isinstance(value, str):
             raise bad("a string")
@@ -324,6 +335,10 @@ def check_kwargs(plant: Plant, kwargs: dict) -> tuple[dict, int | None]:
     valid = tuple(k for k in params if k not in (plant.dt_kwarg,)) + ("max_episode_steps",)
     out = {}
     for key, value in kwargs.items():
+        if not isinstance(key, str) or not key.isidentifier():
+            from snocp.config import _key_text
+
+            raise PlantError(f"env.kwargs.{_key_text(key)}", f"expected a keyword name of {plant.id}, got {key!r}")
         if key not in params:
             if takes_any:
                 out[key] = _check_value(key, value, None)
@@ -411,7 +426,7 @@ def resolve(env_id: str, dt: float | None, kwargs: dict, imports: tuple[str, ...
         known = sorted(set(registered_plants()) | {k for k in gym.registry if "/" not in k or k.startswith("snocp/")})
         close = difflib.get_close_matches(env_id, known, n=1)
         hint = f" (did you mean '{close[0]}'?)" if close else ""
-        raise PlantError("env.id", f"'{env_id}' is not a registered gymnasium id{hint}; name the module that "
+        raise PlantError("env.id", f"{env_id!r} is not a registered gymnasium id{hint}; name the module that "
                                    "registers it in env.import, or give env.entry_point 'module:Class'")
     plant = get_plant(env_id)
     ctor_kwargs, limit = check_kwargs(plant, kwargs)
@@ -428,7 +443,10 @@ def resolve(env_id: str, dt: float | None, kwargs: dict, imports: tuple[str, ...
         raise
     except Exception as exc:     # noqa: BLE001 (the env's own complaint, in one line)
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise PlantError("env.kwargs" if kwargs else "env.id", f"cannot make {env_id}: {type(exc).__name__}: {msg}") from None
+        # An env that names the keyword at fault ("substeps: expected ...") gets that field.
+        named = [k for k in kwargs if msg.startswith(f"{k}:")]
+        where = f"env.kwargs.{named[0]}" if named else ("env.kwargs" if kwargs else "env.id")
+        raise PlantError(where, f"cannot make {env_id}: {type(exc).__name__}: {msg}") from None
     try:
         obs_space, act_space = env.observation_space, env.action_space
         for what, space in (("observation", obs_space), ("action", act_space)):

@@ -117,13 +117,14 @@ def field_name(path: tuple) -> str:
     return ".".join(str(k) for k in path if not isinstance(k, int) or isinstance(k, bool)) if path else ""
 
 
-def show_path(path: tuple) -> str:
-    """``ocp.Q[2]``; a key that is not a plain name shown as its repr, so the path stays on one line."""
+def show_path(path: tuple, last_is_key: bool = False) -> str:
+    """``ocp.Q[2]``; a key that is not a plain name shown as its repr, so the path stays on one line
+    (``last_is_key``: the last entry is a mapping key even if it is an integer, as unknown keys may be)."""
     if not path:
         return "<document>"
     out = ""
-    for k in path:
-        if isinstance(k, int) and not isinstance(k, bool):
+    for i, k in enumerate(path):
+        if isinstance(k, int) and not isinstance(k, bool) and not (last_is_key and i == len(path) - 1):
             out += f"[{k}]"
             continue
         name = k if isinstance(k, str) and k and k.isprintable() and k.isascii() and "." not in k else repr(k)
@@ -132,7 +133,10 @@ def show_path(path: tuple) -> str:
 
 
 def doc_fields(doc: Any) -> set[str]:
-    """The dotted field names of every mapping key in the document (lists collapse to their field)."""
+    """The dotted field names of every mapping key in the document (lists collapse to their field),
+    each also as a one-line message shows it (a key such as ' ' or 'a\\n' in its repr)."""
+    from snocp.config import _key_text
+
     out = set()
 
     def walk(node, prefix):
@@ -140,6 +144,7 @@ def doc_fields(doc: Any) -> set[str]:
             for k, v in node.items():
                 name = f"{prefix}.{k}" if prefix else str(k)
                 out.add(name)
+                out.add(f"{prefix}.{_key_text(k)}" if prefix else _key_text(k))
                 walk(v, name)
         elif isinstance(node, list):
             for v in node:
@@ -161,7 +166,11 @@ class Mutation:
     def __str__(self) -> str:
         if self.kind == "delete":
             return f"del {show_path(self.path)}"
-        return f"{show_path(self.path)} = {short(self.value)}  ({self.kind})"
+        return f"{self.where} = {short(self.value)}  ({self.kind})"
+
+    @property
+    def where(self) -> str:
+        return show_path(self.path, last_is_key=self.kind == "unknown-key")
 
 
 def short(v: Any, n: int = 60) -> str:
@@ -526,8 +535,13 @@ def test_mutated_problem_loads_or_names_the_field(rel):
     prop()
 
 
-def test_the_harness_sees_a_bad_message():
-    """The judge itself: a second line, a foreign field or a missing file prefix fail it."""
+def test_the_harness_sees_a_bad_message(tmp_path):
+    """The judge itself: a second line, a foreign field or a missing file prefix fail it, and a
+    file written in the working directory is seen."""
+    before = _snapshot(tmp_path)
+    (tmp_path / "results").mkdir()
+    (tmp_path / "results" / "data.npz").write_bytes(b"x")
+    assert _snapshot(tmp_path) != before
     fields = set(SCHEMA_FIELDS)
     assert _judge("f.yaml: ocp.horizon: expected a positive integer, got -3", "f.yaml", fields, False).ok
     assert not _judge("f.yaml: ocp.horizon: bad\nsecond line", "f.yaml", fields, False).ok

@@ -148,5 +148,5 @@ def test_controller_drives_a_plain_gymnasium_env(tmp_path):
             break
     assert len(ctrl.records) > 0
     assert not any(r.fallback for r in ctrl.records)                       # every step solved
-    assert all(r.status in ("Solve_Succeeded", "Solved_To_Acceptable_Level") for r in ctrl.records)
+    assert all(r.status in ("Solve_Succeeded", "Solved_To_Acceptable_Level") for r in ctrl.records), [r.status for r in ctrl.records]
     env.close()

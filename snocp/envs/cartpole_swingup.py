@@ -31,7 +31,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
-from snocp.plants import Plant
+from snocp.plants import Plant, check_positive
 
 GRAVITY = 9.8          # m/s^2, gymnasium CartPole's gravity
 LENGTH = 0.5           # m, gymnasium CartPole's pole half-length, used as the pendulum length
@@ -76,6 +76,8 @@ class CartPoleSwingUpEnv(gym.Env):
                  x_threshold: float = X_THRESHOLD, max_cart_speed: float = MAX_CART_SPEED,
                  max_speed: float = MAX_SPEED, max_angle: float = MAX_ANGLE,
                  start_low: list | None = None, start_high: list | None = None):
+        check_positive(dt=dt, substeps=substeps, max_accel=max_accel, x_threshold=x_threshold,
+                       max_cart_speed=max_cart_speed, max_speed=max_speed, max_angle=max_angle)
         self.dt, self.substeps = float(dt), int(substeps)
         self.max_accel, self.x_threshold = float(max_accel), float(x_threshold)
         self.max_cart_speed, self.max_speed = float(max_cart_speed), float(max_speed)

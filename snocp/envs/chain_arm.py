@@ -21,7 +21,7 @@ import gymnasium as gym
 import numpy as np
 import pybullet as pb
 
-from snocp.plants import Plant
+from snocp.plants import Plant, check_positive
 
 LINK_LENGTH, LINK_MASS = 0.5, 1.0
 
@@ -59,6 +59,7 @@ class ChainArmEnv(gym.Env):
     def __init__(self, n_links: int = 3, dt: float = 0.05, substeps: int = 5, max_torque: float | list = 1.5,
                  max_speed: float = 10.0, max_angle: float = 3.0,
                  joint_damping: float | list = 0.0):
+        check_positive(n_links=n_links, dt=dt, substeps=substeps, max_speed=max_speed, max_angle=max_angle)
         self.n, self.dt, self.substeps = int(n_links), float(dt), int(substeps)
         self.max_torque = _per_joint(max_torque, self.n, "max_torque")
         self.joint_damping = _per_joint(joint_damping, self.n, "joint_damping")

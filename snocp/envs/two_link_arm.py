@@ -30,7 +30,7 @@ import gymnasium as gym
 import numpy as np
 import pybullet as pb
 
-from snocp.plants import Plant
+from snocp.plants import Plant, check_positive
 
 URDF = Path(__file__).with_name("assets") / "two_link_arm.urdf"
 LINK_MASS, LINK_LENGTH = 1.0, 0.5    # kg, m: the uniform rods of the URDF
@@ -45,6 +45,7 @@ class TwoLinkArmEnv(gym.Env):
     def __init__(self, dt: float = 0.05, substeps: int = 5, max_torque: float = 1.5,
                  max_speed: float = 10.0, max_angle: float = 3.0,
                  start_low: list | None = None, start_high: list | None = None):
+        check_positive(dt=dt, substeps=substeps, max_torque=max_torque, max_speed=max_speed, max_angle=max_angle)
         self.dt, self.substeps = float(dt), int(substeps)
         self.max_torque, self.max_speed, self.max_angle = float(max_torque), float(max_speed), float(max_angle)
         self.start_low = np.array(start_low if start_low is not None else [-1.0, -0.5, -1.0, -0.5], dtype=np.float64)
