@@ -5,7 +5,6 @@ from pathlib import Path
 
 import numpy as np
 
-from snocp import export
 from snocp.config import Problem, load_problem
 from snocp.cost import Cost, from_config
 from snocp.mpc import MPCController
@@ -18,7 +17,8 @@ _COSTS: dict = {}
 
 def problem_cost(problem: Problem) -> Cost:
     """The problem's cost object (built once per process and problem)."""
-    key = (problem.path, problem.section_hash("ocp", "task"))
+    # Functions given in Python are told apart by identity (two lambdas share a qualified name).
+    key = (problem.path, problem.section_hash("ocp", "task"), id(problem.ocp.stage_cost), id(problem.ocp.terminal_cost))
     if key not in _COSTS:
         _COSTS[key] = from_config(problem.ocp, problem.task, problem.nx, problem.nu, problem.base_dir)
     return _COSTS[key]

@@ -16,7 +16,7 @@ import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import yaml
 
@@ -424,11 +424,6 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
     kwargs = e.get("kwargs", {}) or {}
     if not isinstance(kwargs, dict):
         raise e.error("kwargs", f"expected a mapping, got {_show(kwargs)}")
-    if "dt" in kwargs and env_id is not None:
-        from snocp.plants import get_plant
-
-        if get_plant(env_id).dt_kwarg == "dt" or env_id.startswith("snocp/"):
-            raise e.error("kwargs.dt", "set the time step as env.dt (it is passed to the env and used by the model)")
     imports = e.get("import", [])
     imports = [imports] if isinstance(imports, str) else imports
     if not isinstance(imports, list) or not all(isinstance(m, str) and m for m in imports):

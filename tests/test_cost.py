@@ -12,7 +12,7 @@ import yaml
 
 from snocp.config import ConfigError, problem_from_dict
 from snocp.cost import Cost
-from snocp.ocp import MultipleShootingOCP, OCPSpec, Plan
+from snocp.ocp import MultipleShootingOCP, OCPSpec
 
 from tests.conftest import ROOT
 

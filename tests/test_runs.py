@@ -92,7 +92,6 @@ def test_ctrl_c_during_the_episodes_stops_at_once_without_casadi_warning(small_a
     import signal
     import time
 
-    import yaml
 
     from tests.conftest import small_arm_config, write_problem
 
