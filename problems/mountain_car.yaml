@@ -38,9 +38,9 @@ train:
 
 ocp:
   # 50 steps: most of a swing-back-and-climb (~75-85 env steps from gymnasium's starts), so with the
-  # strong terminal cost the plan sees that going left first pays. Structured works for horizons
-  # 40-55 only: at 30 both modes push right and stall; at 60 (3/5) and 80 (0/5) the structured SQP
-  # (A, B in place of the true Jacobian) fails where autodiff still succeeds (docs/mountain_car.md).
+  # strong terminal cost the plan sees that going left first pays. At 30 the modes push right and
+  # stall; at 60 every mode reaches the goal in 4/5 and at 70-80 in none, the exact-derivative
+  # modes included (docs/mountain_car.md).
   horizon: 50
   # Position to the goal at every step: reach it soon. No velocity weight: gymnasium only asks for
   # v >= 0 at the flag, and a pull towards v = 0 would work against the swing.
