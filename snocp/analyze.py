@@ -782,4 +782,42 @@ def table(result: dict) -> str:
             out.append(f"  note: {note}")
     if not result["secant"]["valid"]:
         out.append(f"secant reference not a valid split: f(x_o, 0) = {result['secant']['f_at_offset']}")
+    out.append("")
+    out += verdict(result)
     return "\n".join(out)
+
+
+# Rules of thumb for the verdict (medians over the training data's states; see docs/own-system.md).
+PREDICTION_GOOD, PREDICTION_POOR = 0.05, 0.25     # one-step ||f - xdot|| / rms||xdot||
+JACOBIAN_GOOD, JACOBIAN_POOR = 0.2, 0.5           # relative Frobenius error of a df/dx block
+
+
+def verdict(result: dict) -> list[str]:
+    """Plain-language lines: is the learned model good enough to tune a controller on?"""
+    s = result["sets"].get("data")
+    if not s or s.get("skipped"):
+        return ["verdict: no data set analysed"]
+    pred = s["prediction"]["rel_error"]["median"]
+    exact = s["blocks"]["A"]["autodiff_vs_plant_step"]["rel_error"]["median"]
+    learned = s["blocks"]["A"]["structured"]["rel_error"]["median"]
+    lines = ["verdict (training states, medians):"]
+    if pred <= PREDICTION_GOOD:
+        lines.append(f"- the fit is good: one-step error {pred:.2g} of the xdot scale")
+    elif pred <= PREDICTION_POOR:
+        lines.append(f"- the fit is fair: one-step error {pred:.2g} of the xdot scale; more data or epochs may help")
+    else:
+        lines.append(f"- the fit is poor: one-step error {pred:.2g} of the xdot scale; fix the data and training "
+                     "(data.start_low/high, data.hold_steps, train.epochs, train.normalize_loss) before the controller")
+    if exact <= JACOBIAN_GOOD:
+        lines.append(f"- the model's exact derivative matches the plant's ({exact:.2g} off): gradient MPC can work on it")
+    elif exact <= JACOBIAN_POOR:
+        lines.append(f"- the model's exact derivative is {exact:.2g} off the plant's: expect a model-limited controller")
+    else:
+        lines.append(f"- the model's exact derivative is {exact:.2g} off the plant's: gradient MPC on it is unlikely to "
+                     "work; improve the model first")
+    if learned > JACOBIAN_POOR:
+        lines.append(f"- the learned A is {learned:.2g} off the Jacobian (a secant through x_o): the structured mode "
+                     "leans on its exact-tangent fallback; model.state_offset at the goal makes A exact there")
+    else:
+        lines.append(f"- the learned A is {learned:.2g} off the Jacobian: the structured SQP can use it directly")
+    return lines

@@ -248,6 +248,10 @@ def test_analyze_small_arm_writes_json_and_png(small_arm, tmp_path):
     assert not list(out_dir.glob(".*.tmp*"))
     text = an.table(r)
     assert "random" in text and "structured" in text and "closed_loop: skipped" in text
+    # the verdict reads the data set's medians
+    pred = r["sets"]["data"]["prediction"]["rel_error"]["median"]
+    word = "good" if pred <= an.PREDICTION_GOOD else "fair" if pred <= an.PREDICTION_POOR else "poor"
+    assert f"- the fit is {word}: one-step error {pred:.2g}" in text
     # the same seed gives the same numbers
     again = an.analyze(problem, results, samples=30, seed=0, progress=False)
     assert again["sets"]["random"]["blocks"] == r["sets"]["random"]["blocks"]
