@@ -14,7 +14,7 @@ With ``--jacobian-weight w1,w2,...`` each weight trains its own model (train.jac
 the Jacobian-consistency term); the fit cost (validation loss) and the median relative gap
 ||df/dx - A||_F / ||df/dx||_F on validation samples are printed per model.
 
-    PYTHONPATH=. python benchmarks/structured_convergence.py problems/pendulum_swingup.yaml \\
+    python benchmarks/structured_convergence.py examples/gym_pendulum/swingup.yaml \\
         --episodes 5 --jacobian-weight 0
 """
 from __future__ import annotations
