@@ -44,6 +44,14 @@ CASES = [
     ("unknown mode", with_("evaluation.modes", ["structured", "magic"])),
     ("missing section", with_("ocp", None)),
     ("infinite learning rate", with_("train.lr", float("inf"))),
+    ("env keyword of the wrong type", with_("env.kwargs.substeps", "abc")),
+    ("misspelt env keyword", with_("env.kwargs.max_torqe", 1.0)),
+    ("non-finite env keyword", with_("env.kwargs.max_torque", float("nan"))),
+    ("time limit not an integer", with_("env.kwargs.max_episode_steps", 2.5)),
+    ("time step in env.kwargs", with_("env.kwargs.dt", 0.1)),
+    ("goal of the wrong length", with_("task.goal_state", [0.0, 0.0, 0.0])),
+    ("module that does not import", with_("env.import", "no_such_module_xyz")),
+    ("cost function that does not load", with_("ocp.stage_cost", "no_such_file.py:stage")),
     ("empty file", ""),
     ("invalid YAML", "ocp: [1, 2\n"),
     ("not a mapping", "- 1\n- 2\n"),
@@ -66,7 +74,8 @@ def main() -> None:
             code, msg = run(["solve", str(p), "--results-dir", str(Path(d) / "r")])
             print(f"| {name} | {code} | `{msg.replace(d, '/tmp')}` |")
         for name, args in [("missing file", ["solve", "nope.yaml"]), ("a directory", ["solve", "problems"]),
-                           ("goal of the wrong length", ["solve", "problems/arm_reach.yaml", "--goal", "1,2,3"]),
+                           ("--goal of the wrong length", ["solve", "problems/arm_reach.yaml", "--goal", "1,2,3"]),
+                           ("mistyped --modes", ["solve", "problems/arm_reach.yaml", "--modes", "autodif"]),
                            ("goal not numbers", ["solve", "problems/arm_reach.yaml", "--goal", "a,b"])]:
             code, msg = run(args)
             print(f"| {name} | {code} | `{msg}` |")
