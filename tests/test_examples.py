@@ -102,3 +102,18 @@ def test_logged_data_to_the_users_own_loop(tmp_path):
     assert drive.returncode == 0, drive.stdout + drive.stderr[-2000:]
     finals = [float(line.split("=")[1].split()[0]) for line in drive.stdout.splitlines() if line.startswith("goal")]
     assert len(finals) == 2 and abs(finals[0] - 1.0) < 0.1 and abs(finals[1] + 0.5) < 0.1
+
+
+def test_own_plant_on_ray_workers(tmp_path):
+    """Ray's workers import the problem's plant file themselves, as the spawned pool's do."""
+    pytest.importorskip("ray")
+    from snocp.compare import compare
+
+    src = EXAMPLES / "own_plant" / "swingup.yaml"
+    doc = _small(yaml.safe_load(src.read_text()))
+    doc["evaluation"].update(episodes=2, steps=5)
+    problem = problem_from_dict(doc, str(src), src.parent, "own_ray")
+    rows, info = compare(problem, tmp_path, workers=2, modes=("structured", "oracle"), progress=False,
+                         ray_address="local")
+    assert [r["mode"] for r in rows] == ["structured", "oracle"] and info["overrides"]["ray"] == "local"
+    assert all(r["fallback_steps"] == 0 for r in rows)
