@@ -297,15 +297,8 @@ def _check_value(key: str, value: Any, expected: type | None) -> Any:
         if not isinstance(value, str):
             raise bad("a string")
         return value
-    if expected in (list, tuple):
-        items = value if isinstance(value, (list, tuple)) else None
-        if items is None and not isinstance(value, (int, float)):
-            raise bad("a list of numbers")
-        for i, v in enumerate(items or []):
-            if isinstance(v, (int, float)) and not isinstance(v, bool):
-                if isinstance(v, float) and not math.isfinite(v):
-                    raise PlantError(where, f"entry {i}: expected a finite number, got {v}")
-        return value
+    if expected in (list, tuple) and not isinstance(value, (list, tuple, int, float)):
+        raise bad("a list of numbers")       # (a number stands for one per entry, as the chain's max_torque)
     if isinstance(value, (list, tuple)):
         for i, v in enumerate(value):
             if isinstance(v, float) and not math.isfinite(v):
