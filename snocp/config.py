@@ -24,6 +24,11 @@ from snocp.modes import MODE_NAMES as MODES  # noqa: E402  (the one table of mod
 ACTIVATIONS = ("tanh", "relu", "softplus", "sigmoid")
 SUCCESS_KINDS = ("final_state", "hold", "terminated")
 STRUCTURED_METHODS = ("ltv", "nlp")
+QP_SOLVERS = ("ipopt", "hpipm")
+HPIPM_OPTIONS = ("mode", "mu0", "alpha_min", "res_g_max", "res_b_max", "res_d_max", "res_m_max", "iter_max",
+                 "stat_max", "pred_corr", "cond_pred_corr", "itref_pred_max", "itref_corr_max", "reg_prim",
+                 "lq_fact", "lam_min", "t_min", "warm_start", "abs_form", "comp_dual_sol", "comp_res_exit")
+HPIPM_MODES = ("speed_abs", "speed", "balance", "robust")
 # The fd mode's quasi-Newton Hessian (finite differences give first derivatives only). SR1 with
 # 20 pairs instead of IPOPT's BFGS with 6: on the cart-pole 11 iterations instead of 24, 413 ms
 # per step instead of 672, and the exact-Hessian swing-up (cost 1489, BFGS 2886; docs/results.md).
@@ -113,6 +118,8 @@ class StructuredConfig:
     exact_fallback: bool = True      # a stalled SQP on A, B finishes its MPC step on the exact tangent
     stall_ratio: float = 0.5         # stalled: line search failed, or step > stall_ratio * previous step
     fallback_hold: int = 5           # after a stall, this many MPC steps start on the exact tangent
+    qp_solver: str = "ipopt"         # the LTV QPs' solver: "ipopt" or "hpipm" (snocp.qp, stage-structured)
+    qp_options: dict = field(default_factory=dict)   # hpipm: {"inf": ..., "hpipm": {mode, iter_max, ...}}
 
 
 @dataclass(frozen=True)
@@ -360,6 +367,27 @@ def _ipopt_options(r: _Reader, key: str) -> dict | None:
     return out
 
 
+def _qp_options(r: _Reader, key: str) -> dict:
+    """HPIPM's options as CasADi's conic takes them: ``inf`` (the number that stands for an
+    infinite bound) and ``hpipm`` (a mapping of HPIPM's own settings)."""
+    if not r.has(key):
+        return {}
+    opts = r.section(key, ("inf", "hpipm"))
+    out = {}
+    if opts.has("inf"):
+        out["inf"] = opts.float("inf", positive=True)
+    if opts.has("hpipm"):
+        h = opts.section("hpipm", HPIPM_OPTIONS)
+        out["hpipm"] = {}
+        for k in h.data:
+            out["hpipm"][k] = (h.str(k, choices=HPIPM_MODES) if k == "mode"
+                               else h.float(k, minimum=0.0) if k in ("mu0", "alpha_min", "res_g_max", "res_b_max",
+                                                                     "res_d_max", "res_m_max", "reg_prim",
+                                                                     "lam_min", "t_min")
+                               else h.int(k, minimum=0))
+    return out
+
+
 def _check_bounds(r: _Reader, lo_key: str, hi_key: str, lo: tuple, hi: tuple) -> None:
     for i, (a, b) in enumerate(zip(lo, hi)):
         if a > b:
@@ -530,7 +558,7 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
 
     s = top.section("structured", ("method", "sqp_iterations", "proximal_weight", "step_tolerance",
                                    "first_iterations", "line_search", "ipopt", "exact_fallback", "stall_ratio",
-                                   "fallback_hold"),
+                                   "fallback_hold", "qp_solver", "qp_options"),
                     required=False)
     line_search = s.get("line_search", True)
     if not isinstance(line_search, bool):
@@ -546,7 +574,9 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
                                   line_search=line_search, ipopt=_ipopt_options(s, "ipopt"),
                                   exact_fallback=exact_fallback,
                                   stall_ratio=s.float("stall_ratio", 0.5, positive=True),
-                                  fallback_hold=s.int("fallback_hold", 5, minimum=0))
+                                  fallback_hold=s.int("fallback_hold", 5, minimum=0),
+                                  qp_solver=s.str("qp_solver", "ipopt", choices=QP_SOLVERS),
+                                  qp_options=_qp_options(s, "qp_options"))
 
     plantless = env.id is None       # a model from a log, driven by the user's own loop: no episodes here
     ev = top.section("evaluation", ("episodes", "steps", "seed", "modes", "success", "start_low", "start_high",

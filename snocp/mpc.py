@@ -9,7 +9,7 @@ control, keep the plan. Two ways to solve, by mode:
   literally, kept measurable as ``structured_nlp``.
 - ``LTVController`` (structured): an SQP in which every iteration freezes f, A and B along the
   current plan (one network evaluation per node gives all three), solves the convex LTV QP
-  with IPOPT, and re-linearises along the new plan, up to ``sqp_iterations`` times per step.
+  (IPOPT, or HPIPM with ``structured.qp_solver``), and re-linearises along the new plan, up to ``sqp_iterations`` times per step.
   Its fixed points satisfy the learned nonlinear dynamics exactly; only the optimality
   condition uses A, B in place of the exact Jacobian. The same SQP runs on the exact tangent
   (f, df/dx, df/du from autodiff or finite differences: ``autodiff_sqp``, ``fd_sqp``), a
@@ -131,7 +131,7 @@ class LTVController(MPCController):
     def __init__(self, spec: OCPSpec, AB: ca.Function, sqp_iterations: int = 2, step_tolerance: float = 1e-4,
                  x_offset: np.ndarray | None = None, first_iterations: int | None = None,
                  line_search: bool = True, exact: ca.Function | None = None, stall_ratio: float = 0.5,
-                 fallback_hold: int = 0):
+                 fallback_hold: int = 0, qp_solver: str = "ipopt", qp_options: dict | None = None):
         """``AB``: (x, u) -> (A, B), the structured model (f = A (x - x_offset) + B u), or
         (x, u) -> (f, df/dx, df/du), the exact tangent of any dynamics function.
 
@@ -139,18 +139,30 @@ class LTVController(MPCController):
         globalisation: once an SQP iteration on ``AB`` stalls (its line search finds no merit
         decrease, or its step is not at most ``stall_ratio`` times the previous one), the
         remaining iterations of that MPC step linearise with ``exact`` instead, and so do all
-        iterations of the next ``fallback_hold`` MPC steps (then A, B are tried again)."""
+        iterations of the next ``fallback_hold`` MPC steps (then A, B are tried again).
+
+        ``qp_solver``: "ipopt" (the NLP's IPOPT on the LTV QP) or "hpipm" (``snocp.qp``, the same QP
+        in stage order for HPIPM's Riccati-based interior point; ``qp_options`` go to it)."""
         super().__init__(spec)
         if AB.n_out() not in (2, 3):
             raise ValueError(f"LTVController: expected (x, u) -> (A, B) or (f, A, B), got {AB.n_out()} outputs")
         self.tangent = AB.n_out() == 3
         self.x_offset = np.zeros((spec.nx, 1)) if x_offset is None else np.asarray(x_offset, float).reshape(-1, 1)
         self.ocp = MultipleShootingOCP(spec, None)
+        if qp_solver == "ipopt":
+            self.qp = self.ocp
+        elif qp_solver == "hpipm":
+            from snocp.qp import StageQP
+            self.qp = StageQP(spec, qp_options)
+        else:
+            raise ValueError(f"LTVController: unknown qp_solver {qp_solver!r} (expected 'ipopt' or 'hpipm')")
         self.AB_map = AB.map(spec.horizon)
         self.sqp_iterations, self.step_tolerance = sqp_iterations, step_tolerance
         self.first_iterations = first_iterations or sqp_iterations
         self.line_search = line_search
         self.nu_penalty = 1.0
+        self.AB_pair = AB.map(2)
+        self._carry = None                 # (plan, its linearisation on AB) of the last step
         self.exact_map = None if exact is None else exact.map(spec.horizon)
         self.stall_ratio = stall_ratio
         self.exact_iterations = 0          # SQP iterations taken on the exact tangent (globalisation)
@@ -161,13 +173,17 @@ class LTVController(MPCController):
         super().reset(goal)
         self.nu_penalty = 1.0
         self._hold = 0
+        self._carry = None
 
     def linearize(self, plan: Plan, exact: bool = False) -> tuple:
         """f_bar, A, B along the plan's first N nodes, from one mapped call (``exact``: with the
         exact tangent function)."""
-        nx, nu, N = self.spec.nx, self.spec.nu, self.spec.horizon
-        X_bar, U_bar = plan.X[:, :N], plan.U
+        X_bar, U_bar = plan.X[:, :self.spec.horizon], plan.U
         out = (self.exact_map if exact else self.AB_map)(X_bar, U_bar)
+        return self._assemble(out, X_bar, U_bar, exact)
+
+    def _assemble(self, out, X_bar: np.ndarray, U_bar: np.ndarray, exact: bool) -> tuple:
+        nx, nu, N = self.spec.nx, self.spec.nu, X_bar.shape[1]
         A = np.array(out[-2]).reshape((nx, N, nx)).transpose(1, 0, 2)  # (N, nx, nx)
         B = np.array(out[-1]).reshape((nx, N, nu)).transpose(1, 0, 2)  # (N, nx, nu)
         if self.tangent or exact:
@@ -175,6 +191,21 @@ class LTVController(MPCController):
         else:
             F_bar = np.einsum("kij,jk->ik", A, X_bar - self.x_offset) + np.einsum("kij,jk->ik", B, U_bar)
         return X_bar, U_bar, F_bar, A, B
+
+    def _shifted_linearization(self, guess: Plan, previous: tuple) -> tuple:
+        """The linearisation along the shifted plan from the one the last step accepted: nodes
+        1..N-2 are that step's nodes 2..N-1 (the same points), so only node 0 (the measured state)
+        and node N-1 (the repeated end of the plan) are evaluated: one network pass on 2 nodes
+        instead of N."""
+        N = self.spec.horizon
+        X_bar, U_bar = guess.X[:, :N], guess.U
+        ends = self.AB_pair(X_bar[:, [0, N - 1]], U_bar[:, [0, N - 1]])
+        _, _, F2, A2, B2 = self._assemble(ends, X_bar[:, [0, N - 1]], U_bar[:, [0, N - 1]], False)
+        _, _, F, A, B = previous
+        F = np.hstack([F2[:, :1], F[:, 2:], F2[:, 1:]])
+        A = np.concatenate([A2[:1], A[2:], A2[1:]])
+        B = np.concatenate([B2[:1], B[2:], B2[1:]])
+        return X_bar, U_bar, F, A, B
 
     def merit(self, plan: Plan, x: np.ndarray, F: np.ndarray) -> float:
         """cost + nu * L1 norm of the continuity gaps under the learned nonlinear dynamics
@@ -188,12 +219,15 @@ class LTVController(MPCController):
         exact = self.exact_map is not None and self._hold > 0
         self._hold = max(0, self._hold - 1)
         lin, lin_exact, last_step = None, False, np.inf
+        carry, self._carry = self._carry, None
+        if carry is not None and carry[0] is self.memory.plan and carry[1] is not None and self.spec.horizon >= 3:
+            lin = self._shifted_linearization(plan, carry[1])
         for _ in range(iterations):
             if lin is None or (exact and not lin_exact):
                 lin, lin_exact = self.linearize(plan, exact), exact
             if not all(np.all(np.isfinite(a)) for a in lin):
                 return plan, "NonFinite_Linearization", total_time, total_iters, solves, solves > 0
-            res = self.ocp.solve(x, self.goal, plan, lin)
+            res = self.qp.solve(x, self.goal, plan, lin)
             solves += 1
             self.exact_iterations += exact
             total_time += res.solver_time
@@ -215,6 +249,7 @@ class LTVController(MPCController):
                 exact = True                   # stalled on A, B: finish this MPC step on the exact tangent
                 self._hold = self.fallback_hold
             last_step = step
+        self._carry = (plan, None if lin_exact else lin)
         return plan, status, total_time, total_iters, solves, True
 
     def _line_search(self, plan: Plan, target: Plan, x: np.ndarray, F: np.ndarray) -> tuple[Plan, tuple, bool]:

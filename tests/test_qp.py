@@ -1,0 +1,120 @@
+"""Issue 12: the LTV QP in HPIPM (snocp.qp) against the same QP in IPOPT, and the controller on it."""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from snocp.api import Controller, make_mpc
+from snocp.evaluate import run_episode
+from snocp.ocp import MultipleShootingOCP, OCPSpec
+from snocp.qp import StageQP
+
+
+def _spec(soft: float, **kw) -> OCPSpec:
+    return OCPSpec(nx=4, nu=2, horizon=12, dt=0.05, Q=(10, .5, 10, .5), R=(.1, .1), Q_terminal=(100, 10, 100, 10),
+                   x_lower=(-2.9, -8, -2.9, -8), x_upper=(2.9, 8, 2.9, 8), u_lower=(-1.5, -1.5), u_upper=(1.5, 1.5),
+                   ipopt={"tol": 1e-10}, soft_bound_weight=soft, **kw)
+
+
+@pytest.mark.parametrize("soft,proximal", [(0.0, 0.0), (1000.0, 0.0), (0.0, 0.5)])
+def test_hpipm_solves_the_ipopt_ltv_qp(soft, proximal):
+    """Random LTV data, some of it with active input and (soft) state bounds: the plan, the cost and
+    the multipliers in the NLP's layout equal a tight IPOPT solve of the same QP."""
+    spec = _spec(soft, proximal_weight=proximal)
+    ref, qp = MultipleShootingOCP(spec, None), StageQP(spec)
+    rng = np.random.default_rng(1)
+    N, nx, nu = spec.horizon, spec.nx, spec.nu
+    active = 0
+    for _ in range(10):
+        x0 = rng.uniform(-1, 1, nx)
+        goal = np.r_[rng.uniform(-2.5, 2.5), 0, rng.uniform(-2.5, 2.5), 0]
+        lin = (rng.normal(0, .5, (nx, N)), rng.normal(0, .5, (nu, N)), rng.normal(0, 3, (nx, N)),
+               rng.normal(0, 1, (N, nx, nx)), rng.normal(0, 1, (N, nx, nu)))
+        guess = ref.initial_plan(x0)
+        a, b = ref.solve(x0, goal, guess, lin), qp.solve(x0, goal, guess, lin)
+        assert a.status == "Solve_Succeeded" and b.status == "Solve_Succeeded" and b.success
+        assert np.allclose(a.plan.X, b.plan.X, atol=1e-4) and np.allclose(a.plan.U, b.plan.U, atol=1e-4)
+        assert np.isclose(a.cost, b.cost, rtol=5e-5, atol=1e-6)      # HPIPM "speed" tolerances
+        assert b.max_violation < 1e-6
+        assert np.allclose(a.plan.lam_g, b.plan.lam_g, atol=1e-3 * max(1.0, np.abs(a.plan.lam_g).max()))
+        if soft:
+            assert np.allclose(a.plan.S, b.plan.S, atol=1e-4)
+        active += int(np.sum(np.isclose(np.abs(b.plan.U), 1.5, atol=1e-6)))
+    assert active > 0                      # the bounds were exercised, not only the unconstrained QP
+
+
+def test_hpipm_controller_matches_the_ipopt_controller(small_arm):
+    """The structured SQP with HPIPM QPs follows the same closed loop as with IPOPT QPs."""
+    problem, art, _ = small_arm
+    hp = replace(problem, structured=replace(problem.structured, qp_solver="hpipm"))
+    x0, goal = np.array([0.6, 0.0, -0.6, 0.0]), np.array([-0.2, 0.4])
+    eps = {}
+    for name, p in (("ipopt", problem), ("hpipm", hp)):
+        ctrl = Controller(p, make_mpc(p, art.export_dir, "structured"), "structured")
+        eps[name] = run_episode(p, ctrl, 0, x0, goal, seed=0)
+    assert all(r.status == "Solve_Succeeded" and not r.fallback for r in eps["hpipm"].records)
+    assert np.abs(eps["ipopt"].X - eps["hpipm"].X).max() < 1e-3
+    assert np.linalg.norm(eps["hpipm"].X[-1, [0, 2]] - goal) < 0.25 * np.linalg.norm(x0[[0, 2]] - goal)
+
+
+@pytest.mark.parametrize("qp_solver", ["ipopt", "hpipm"])
+def test_an_infeasible_qp_is_recorded_in_both_backends(small_arm, qp_solver):
+    """A start past the hard angle bound with no speed to return (node 1 = node 0 + dt * speed)
+    makes every QP infeasible: neither backend reports success, the status is recorded, and the
+    controller applies a finite, bounded u (IPOPT ends at its iteration limit, which the
+    controller, as for every IPOPT solve, treats as usable; HPIPM stops at its own limit)."""
+    problem, art, _ = small_arm
+    p = replace(problem, structured=replace(problem.structured, qp_solver=qp_solver, exact_fallback=False))
+    ctrl = Controller(p, make_mpc(p, art.export_dir, "structured"), "structured")
+    ctrl.reset([0.3, -0.3])
+    x = np.array([3.5, 0.0, 0.0, 0.0])
+    us = [ctrl(x) for _ in range(2)]
+    assert all(r.status not in ("Solve_Succeeded", "Solved_To_Acceptable_Level") for r in ctrl.records)
+    assert all(np.all(np.isfinite(u)) and np.all(np.abs(u) <= 1.5) for u in us)
+
+
+def test_hpipm_iteration_limit_is_recorded(small_arm):
+    problem, art, _ = small_arm
+    p = replace(problem, structured=replace(problem.structured, qp_solver="hpipm",
+                                            qp_options={"hpipm": {"iter_max": 1}}))
+    ctrl = Controller(p, make_mpc(p, art.export_dir, "structured"), "structured")
+    ctrl.reset([0.3, -0.3])
+    ctrl(np.array([0.5, 0.0, -0.5, 0.0]))
+    assert ctrl.records[-1].status == "Maximum_Iterations_Exceeded"
+
+
+def test_the_shifted_linearisation_equals_a_fresh_one(small_arm):
+    """Reusing the accepted plan's A, B for the shifted plan (two new nodes) changes nothing."""
+    problem, art, _ = small_arm
+    mpc = make_mpc(problem, art.export_dir, "structured")
+    ctrl = Controller(problem, mpc, "structured")
+    ctrl.reset([0.3, -0.3])
+    x = np.array([0.2, 0.1, -0.1, 0.0])
+    ctrl(x)
+    plan, lin = mpc._carry
+    assert plan is mpc.memory.plan and lin is not None
+    guess = mpc.ocp.shift(plan)
+    guess.X[:, 0] = x + 0.01
+    for a, b in zip(mpc._shifted_linearization(guess, lin), mpc.linearize(guess)):
+        assert np.allclose(a, b, atol=1e-12)
+
+
+@pytest.mark.parametrize("structured,message", [
+    ({"qp_solver": "hpipn"}, "structured.qp_solver: expected one of"),
+    ({"qp_options": {"hpipm": {"mode": "fast"}}}, "structured.qp_options.hpipm.mode: expected one of"),
+    ({"qp_options": {"hpipm": {"iter_mx": 3}}}, "structured.qp_options.hpipm.iter_mx: unknown key (did you mean 'iter_max'?)"),
+    ({"qp_options": {"inf": -1.0}}, "structured.qp_options.inf: expected a positive number"),
+])
+def test_qp_solver_fields_are_validated(structured, message):
+    import copy
+
+    from snocp.config import ConfigError, problem_from_dict
+    from tests.conftest import small_arm_config
+
+    cfg = copy.deepcopy(small_arm_config())
+    cfg["structured"].update(structured)
+    with pytest.raises(ConfigError) as err:
+        problem_from_dict(cfg, "arm.yaml", resolve=False)
+    assert str(err.value).startswith("arm.yaml: " + message.split(":")[0]) and message in str(err.value), str(err.value)
