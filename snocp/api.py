@@ -30,7 +30,8 @@ def ocp_spec(problem: Problem) -> OCPSpec:
                    Q_terminal=o.Q_terminal, x_lower=o.x_lower, x_upper=o.x_upper, u_lower=o.u_lower,
                    u_upper=o.u_upper, ipopt=dict(o.ipopt),
                    proximal_weight=problem.structured.proximal_weight,
-                   soft_bound_weight=o.soft_bound_weight, cost=problem_cost(problem))
+                   soft_bound_weight=o.soft_bound_weight, cost=problem_cost(problem),
+                   solver=o.solver, fatrop=dict(o.fatrop))
 
 
 def has_oracle(problem: Problem) -> bool:

@@ -25,6 +25,7 @@ ACTIVATIONS = ("tanh", "relu", "softplus", "sigmoid")
 SUCCESS_KINDS = ("final_state", "hold", "terminated")
 STRUCTURED_METHODS = ("ltv", "nlp")
 QP_SOLVERS = ("ipopt", "hpipm")
+NLP_SOLVERS = ("ipopt", "fatrop")
 HPIPM_OPTIONS = ("mode", "mu0", "alpha_min", "res_g_max", "res_b_max", "res_d_max", "res_m_max", "iter_max",
                  "stat_max", "pred_corr", "cond_pred_corr", "itref_pred_max", "itref_corr_max", "reg_prim",
                  "lq_fact", "lam_min", "t_min", "warm_start", "abs_form", "comp_dual_sol", "comp_res_exit")
@@ -54,6 +55,17 @@ class EnvConfig:
 
 
 @dataclass(frozen=True)
+class AggregationConfig:
+    """``data.aggregation``: rounds of closed-loop data after the random-control data (snocp.aggregate)."""
+    rounds: int = 3                 # closed-loop rounds, each: episodes -> add the data -> retrain -> export
+    episodes: int = 10              # structured-mode MPC episodes per round
+    steps: int | None = None        # steps per episode; None = evaluation.steps
+    noise: float = 0.1              # exploration: Gaussian std on each applied control, in half-ranges of its box
+    epochs: int | None = None       # retraining epochs per round (from the previous weights); None = train.epochs
+    seed: int = 1000                # round r draws starts, goals and noise from seed + r (never evaluation.seed)
+
+
+@dataclass(frozen=True)
 class DataConfig:
     trajectories: int = 500
     max_steps: int = 500
@@ -64,6 +76,9 @@ class DataConfig:
     source: str | None = field(default=None, metadata={"hash_if_set": True})  # a log file instead of collection
     state_columns: tuple | None = field(default=None, metadata={"hash_if_set": True})    # CSV column names
     control_columns: tuple | None = field(default=None, metadata={"hash_if_set": True})
+    # Not in the data's (or the model's) hash: each round is an artifact keyed by a hash of its own
+    # (snocp.aggregate), so the random-control data and first model stay shared with and without it.
+    aggregation: AggregationConfig | None = field(default=None, metadata={"own_hash": True})
 
 
 @dataclass(frozen=True)
@@ -104,6 +119,8 @@ class OCPConfig:
     wrap_angles: bool = field(default=False, metadata={"hash_if_set": True})  # task.angle_indices errors wrapped
     stage_cost: Any = field(default=None, metadata={"hash_if_set": True})     # "module:function" or a callable
     terminal_cost: Any = field(default=None, metadata={"hash_if_set": True})
+    solver: str = field(default="ipopt", metadata={"hash_if_set": True})      # the nonlinear NLP's: ipopt | fatrop
+    fatrop: dict = field(default_factory=dict, metadata={"hash_if_set": True})  # fatrop's options
 
 
 @dataclass(frozen=True)
@@ -192,9 +209,13 @@ class Problem:
 def hashed_fields(obj: Any) -> dict:
     """A config dataclass as the dict its cache keys are made of. Fields added later carry the
     metadata ``hash_if_set`` and count only when changed from their default, so the caches of
-    problems that do not use them stay valid."""
+    problems that do not use them stay valid. Fields with ``own_hash`` (``data.aggregation``) are
+    left out: what they make is cached under hashes of its own."""
+    def default(f):
+        return f.default_factory() if f.default is dataclasses.MISSING else f.default
     return {f.name: getattr(obj, f.name) for f in dataclasses.fields(obj)
-            if not (f.metadata.get("hash_if_set") and getattr(obj, f.name) == f.default)}
+            if not f.metadata.get("own_hash")
+            and not (f.metadata.get("hash_if_set") and getattr(obj, f.name) == default(f))}
 
 
 def _jsonable(obj: Any) -> Any:
@@ -350,13 +371,13 @@ def _show(v: Any) -> str:
     return text if len(text) <= 40 else text[:37] + "..."
 
 
-def _ipopt_options(r: _Reader, key: str) -> dict | None:
-    """A mapping of IPOPT options: strings or finite numbers (numeric strings become numbers)."""
+def _ipopt_options(r: _Reader, key: str, solver: str = "IPOPT") -> dict | None:
+    """A mapping of IPOPT (or fatrop) options: strings or finite numbers (numeric strings become numbers)."""
     if not r.has(key):
         return None
     ipopt = r.get(key)
     if not isinstance(ipopt, dict):
-        raise r.error(key, f"expected a mapping of IPOPT options, got {_show(ipopt)}")
+        raise r.error(key, f"expected a mapping of {solver} options, got {_show(ipopt)}")
     out = {}
     for k, v in ipopt.items():
         if not isinstance(v, (str, int, float)) or isinstance(v, bool):
@@ -483,7 +504,7 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
 
     o = top.section("ocp", ("horizon", "Q", "R", "Q_terminal", "x_lower", "x_upper", "u_lower",
                             "u_upper", "ipopt", "soft_bound_weight", "fd_ipopt", "fd_method", "wrap_angles",
-                            "stage_cost", "terminal_cost"))
+                            "stage_cost", "terminal_cost", "solver", "fatrop"))
     u_lower = o.vector("u_lower")
     nu = len(u_lower)
     u_upper = o.vector("u_upper", nu)
@@ -499,12 +520,14 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
                     fd_ipopt={**FD_IPOPT, **(_ipopt_options(o, "fd_ipopt") or {})},
                     fd_method=o.str("fd_method", "forward", choices=FD_METHODS),
                     wrap_angles=_bool(o, "wrap_angles", False),
-                    stage_cost=_function_ref(o, "stage_cost"), terminal_cost=_function_ref(o, "terminal_cost"))
+                    stage_cost=_function_ref(o, "stage_cost"), terminal_cost=_function_ref(o, "terminal_cost"),
+                    solver=o.str("solver", "ipopt", choices=NLP_SOLVERS),
+                    fatrop=_ipopt_options(o, "fatrop", "fatrop") or {})
     if ocp.wrap_angles and not task.angle_indices:
         raise o.error("wrap_angles", "task.angle_indices is empty: no angle to wrap")
 
     d = top.section("data", ("trajectories", "max_steps", "seed", "start_low", "start_high", "hold_steps", "source",
-                             "state_columns", "control_columns"), required=False)
+                             "state_columns", "control_columns", "aggregation"), required=False)
     source = d.str("source") if d.has("source") else None
     columns = {}
     for key, n in (("state_columns", nx), ("control_columns", nu)):
@@ -525,7 +548,8 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
     data = DataConfig(trajectories=d.int("trajectories", 500, minimum=1), max_steps=d.int("max_steps", 500, minimum=1),
                       seed=d.int("seed", 0, minimum=0), hold_steps=d.int("hold_steps", 1, minimum=1),
                       start_low=d.vector("start_low", nx, None, allow_null=True),
-                      start_high=d.vector("start_high", nx, None, allow_null=True), source=source, **columns)
+                      start_high=d.vector("start_high", nx, None, allow_null=True), source=source,
+                      aggregation=_aggregation(d, env), **columns)
     if (data.start_low is None) != (data.start_high is None):
         raise d.error("start_high", "start_low and start_high must be given together")
     if data.start_low is not None:
@@ -618,6 +642,7 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
     for key in ("goal_low", "goal_high"):
         if not ng and ev.has(key):
             raise ev.error(key, "task.goal_indices is empty, so the goal is fixed")
+    _check_aggregation_seeds(d, data.aggregation, evaluation)
 
     mp = top.section("mppi", ("num_samples", "lambda", "noise_sigma", "horizon", "seed"), required=False)
     mppi = MPPIConfig(num_samples=mp.int("num_samples", 500, minimum=1),
@@ -649,6 +674,28 @@ def _check_cost(problem: Problem) -> None:
         ref = o.stage_cost if o.stage_cost is not None else o.terminal_cost
         shown = ref if isinstance(ref, str) else getattr(ref, "__name__", repr(ref))
         raise ConfigError(f"{problem.path}: {field_name}: cannot load {shown!r}: {type(exc).__name__}: {msg}") from None
+
+
+def _aggregation(d: _Reader, env: EnvConfig) -> AggregationConfig | None:
+    """``data.aggregation`` (absent or null: no aggregation); it runs the plant, so it needs env.id."""
+    if not d.has("aggregation"):
+        return None
+    a = d.section("aggregation", ("rounds", "episodes", "steps", "noise", "epochs", "seed"))
+    if env.id is None:
+        raise d.error("aggregation", "runs the closed loop on the plant, and the problem names none (env.id)")
+    return AggregationConfig(rounds=a.int("rounds", 3, minimum=1), episodes=a.int("episodes", 10, minimum=1),
+                             steps=a.int("steps", minimum=1) if a.has("steps") else None,
+                             noise=a.float("noise", 0.1, minimum=0.0),
+                             epochs=a.int("epochs", minimum=1) if a.has("epochs") else None,
+                             seed=a.int("seed", 1000, minimum=0))
+
+
+def _check_aggregation_seeds(d: _Reader, agg: AggregationConfig | None, evaluation: EvaluationConfig) -> None:
+    """The rounds' seeds (seed .. seed + rounds - 1) must not include evaluation.seed: the
+    evaluation episodes stay disjoint from every episode used for data."""
+    if agg is not None and agg.seed <= evaluation.seed < agg.seed + agg.rounds:
+        raise d.error("aggregation.seed", f"expected seeds seed..seed+rounds-1 = {agg.seed}..{agg.seed + agg.rounds - 1} "
+                                          f"disjoint from evaluation.seed, got {agg.seed} (evaluation.seed {evaluation.seed})")
 
 
 def _bool(r: _Reader, key: str, default: bool) -> bool:

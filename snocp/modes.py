@@ -63,7 +63,8 @@ def _nlp(function: str):
         if function == "fd":
             # Finite differences give first derivatives; a Hessian by differencing them again is
             # neither accurate nor affordable, so fd pairs with IPOPT's quasi-Newton Hessian.
-            spec = replace(spec, ipopt={**spec.ipopt, **problem.ocp.fd_ipopt})
+            # (IPOPT's quasi-Newton Hessian has no fatrop counterpart: fd stays on IPOPT.)
+            spec = replace(spec, ipopt={**spec.ipopt, **problem.ocp.fd_ipopt}, solver="ipopt")
         return NLPController(spec, export.load_function(Path(export_dir) / export.MODE_FILES[function]))
     return build
 

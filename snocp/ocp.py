@@ -43,6 +43,8 @@ class OCPSpec:
     proximal_weight: float = 0.0   # LTV only: rho ||w - w_bar||^2 keeps each step near the linearisation
     soft_bound_weight: float = 0.0  # > 0: state bounds become soft with this L1 penalty
     cost: Cost | None = None        # None: quadratic tracking with Q, R, Q_terminal
+    solver: str = "ipopt"           # the nonlinear NLP's solver: "ipopt" or "fatrop" (stage-structured)
+    fatrop: dict = field(default_factory=dict)   # fatrop's options (solver "fatrop")
 
     @property
     def objective(self) -> Cost:
@@ -78,9 +80,18 @@ class MultipleShootingOCP:
         self.linearized = f is None
         nx, nu, N, dt = spec.nx, spec.nu, spec.horizon, spec.dt
 
-        # Decision variables: states at every node, controls on every interval.
-        X = ca.MX.sym("X", nx, N + 1)
-        U = ca.MX.sym("U", nu, N)
+        # Decision variables: states at every node, controls on every interval (fatrop: one
+        # symbol per stage, so that the NLP can be laid out stage by stage, see _stagewise).
+        self.fatrop = spec.solver == "fatrop" and not self.linearized
+        self.soft = spec.soft_bound_weight > 0
+        if self.fatrop:
+            xs = [ca.MX.sym(f"x_{k}", nx) for k in range(N + 1)]
+            us = [ca.MX.sym(f"u_{k}", nu) for k in range(N)]
+            ss = [ca.MX.sym(f"s_{k + 1}", nx) for k in range(N)] if self.soft else []
+            X, U = ca.horzcat(*xs), ca.horzcat(*us)
+        else:
+            X = ca.MX.sym("X", nx, N + 1)
+            U = ca.MX.sym("U", nu, N)
         x_init = ca.MX.sym("x_init", nx)
         x_goal = ca.MX.sym("x_goal", nx)
         params = [x_init, x_goal]
@@ -108,9 +119,8 @@ class MultipleShootingOCP:
         x_lo = np.tile(np.array(spec.x_lower, float), N)
         x_hi = np.tile(np.array(spec.x_upper, float), N)
         free = np.full(nx, np.inf)
-        self.soft = spec.soft_bound_weight > 0
         if self.soft:
-            S = ca.MX.sym("S", nx, N)
+            S = ca.horzcat(*ss) if self.fatrop else ca.MX.sym("S", nx, N)
             g += [ca.vec(X[:, 1:] + S), ca.vec(X[:, 1:] - S)]
             lbg += [x_lo, np.full(nx * N, -np.inf)]
             ubg += [np.full(nx * N, np.inf), x_hi]
@@ -136,6 +146,13 @@ class MultipleShootingOCP:
         self._w_blocks = [(nx, N + 1), (nu, N)] + ([(nx, N)] if self.soft else [])
         self._g_blocks = [(nx, N + 1)] + ([(nx, N), (nx, N)] if self.soft else [])
         nlp = {"x": w, "p": ca.vertcat(*[ca.vec(p) for p in params]), "f": cost, "g": g}
+        if self.fatrop:
+            # Fatrop: the same NLP, stage by stage, its Riccati-based interior point.
+            nlp, equality = self._stagewise(nlp, xs, us, ss, X, dt * xdot)
+            self.solver = ca.nlpsol("ocp", "fatrop", nlp, {
+                "structure_detection": "auto", "equality": equality, "print_time": False, "record_time": True,
+                "error_on_fail": False, "fatrop": {"print_level": 0, **spec.fatrop}})
+            return
         ipopt = {"print_level": 0, "sb": "yes", **spec.ipopt}
         if self.linearized:
             # A convex QP: constant derivatives, and Mehrotra's predictor-corrector, which IPOPT
@@ -146,6 +163,60 @@ class MultipleShootingOCP:
             qp = {"hessian_constant": "yes", "mehrotra_algorithm": "yes"} if objective.quadratic_form else {}
             ipopt = {**qp, "jac_c_constant": "yes", "jac_d_constant": "yes", **ipopt}
         self.solver = ca.nlpsol("ocp", "ipopt", nlp, {"ipopt": ipopt, "print_time": False, "record_time": True, "error_on_fail": False})
+
+    def _stagewise(self, nlp: dict, xs: list, us: list, ss: list, X: ca.MX, step: ca.MX) -> tuple[dict, list]:
+        """The NLP reordered for fatrop: w = (x_0, u_0, s_1, x_1, u_1, s_2, ..., x_N) and, per
+        stage k, the gap x_{k+1} - x_k - dt xdot_k, then the stage's other rows (x_0 = x_init at
+        stage 0; with soft bounds the two bound rows of x_{k+1}, written through the dynamics
+        as x_k + dt xdot_k +- s_{k+1}, since a row may only hold one stage's variables).
+
+        ``self._w_perm`` / ``self._g_perm`` take the NLP layout (vec X, vec U, vec S; x_0 rows,
+        gaps, soft rows) to the stage layout, so plans and multipliers stay in the NLP layout."""
+        nx, nu, N = self.spec.nx, self.spec.nu, self.spec.horizon
+        ns = nx if self.soft else 0
+        w, w_perm, g, g_perm, equality = [], [], [], [], []
+        gaps = X[:, 1:] - X[:, :N] - step
+        for k in range(N + 1):
+            w += [xs[k]]
+            w_perm += list(range(k * nx, (k + 1) * nx))
+            if k == N:
+                break
+            w += [us[k]] + ([ss[k]] if self.soft else [])
+            w_perm += list(nx * (N + 1) + k * nu + np.arange(nu))
+            w_perm += list(nx * (N + 1) + nu * N + k * ns + np.arange(ns))
+            g += [gaps[:, k]]
+            g_perm += list(nx + k * nx + np.arange(nx))
+            equality += [True] * nx
+            if k == 0:
+                g += [nlp["g"][:nx]]                 # x_0 - x_init, as in the NLP
+                g_perm += list(range(nx))
+                equality += [True] * nx
+            if self.soft:
+                nxt = X[:, k] + step[:, k]
+                g += [nxt + ss[k], nxt - ss[k]]
+                g_perm += list(nx * (N + 1) + k * nx + np.arange(nx)) + list(nx * (N + 1) + nx * N + k * nx + np.arange(nx))
+                equality += [False] * (2 * nx)
+        self._w_perm, self._g_perm = np.array(w_perm), np.array(g_perm)
+        self.lbx, self.ubx = self.lbx[self._w_perm], self.ubx[self._w_perm]
+        self.lbg, self.ubg = self.lbg[self._g_perm], self.ubg[self._g_perm]
+        return {"x": ca.vertcat(*w), "p": nlp["p"], "f": nlp["f"], "g": ca.vertcat(*g)}, equality
+
+    def _to_stage_multipliers(self, lam_g: np.ndarray) -> np.ndarray:
+        """NLP-layout multipliers -> fatrop's rows (its soft rows sit on x_{k+1} through the
+        dynamics: its gap multiplier is the NLP's plus the soft rows')."""
+        lam = lam_g.copy()
+        if self.soft:
+            nx, N = self.spec.nx, self.spec.horizon
+            lam[nx:nx * (N + 1)] += lam[nx * (N + 1):nx * (2 * N + 1)] + lam[nx * (2 * N + 1):]
+        return lam[self._g_perm]
+
+    def _from_stage_multipliers(self, lam_stage: np.ndarray) -> np.ndarray:
+        lam = np.empty_like(lam_stage)
+        lam[self._g_perm] = lam_stage
+        if self.soft:
+            nx, N = self.spec.nx, self.spec.horizon
+            lam[nx:nx * (N + 1)] -= lam[nx * (N + 1):nx * (2 * N + 1)] + lam[nx * (2 * N + 1):]
+        return lam
 
     # ---------------------------------------------------------------------------------------------
     def initial_plan(self, x_init: np.ndarray) -> Plan:
@@ -170,18 +241,28 @@ class MultipleShootingOCP:
         parts = [guess.X.ravel(order="F"), guess.U.ravel(order="F")]
         if self.soft:
             parts.append(np.zeros(nx * N) if guess.S is None else guess.S.ravel(order="F"))
-        args = {"x0": np.concatenate(parts), "p": p,
+        w0 = np.concatenate(parts)
+        args = {"x0": w0[self._w_perm] if self.fatrop else w0, "p": p,
                 "lbx": self.lbx, "ubx": self.ubx, "lbg": self.lbg, "ubg": self.ubg}
         if guess.lam_g is not None:
             args["lam_g0"], args["lam_x0"] = guess.lam_g, guess.lam_x
+            if self.fatrop:
+                args["lam_g0"], args["lam_x0"] = self._to_stage_multipliers(guess.lam_g), guess.lam_x[self._w_perm]
         with interrupts.solving():
             sol = self.solver(**args)
         stats = self.solver.stats()
-        w = np.array(sol["x"]).ravel()
+        w, g = np.array(sol["x"]).ravel(), np.array(sol["g"]).ravel()
+        lam_g, lam_x = np.array(sol["lam_g"]).ravel(), np.array(sol["lam_x"]).ravel()
+        if self.fatrop:                         # back to the NLP layout
+            w, lam_x = self._unpermute(w, self._w_perm), self._unpermute(lam_x, self._w_perm)
+            g, lam_g = self._unpermute(g, self._g_perm), self._from_stage_multipliers(lam_g)
         X, U, *S = self._split(w, self._w_blocks)
-        g = np.array(sol["g"]).ravel()[: nx * (N + 1)]          # the continuity constraints
-        plan = Plan(X, U, np.array(sol["lam_g"]).ravel(), np.array(sol["lam_x"]).ravel(), S[0] if S else None)
-        return SolveResult(plan=plan, status=str(stats.get("return_status", "unknown")),
+        g = g[: nx * (N + 1)]                                    # the continuity constraints
+        plan = Plan(X, U, lam_g, lam_x, S[0] if S else None)
+        status = stats.get("return_status", "unknown")
+        if self.fatrop:                         # fatrop returns a number; 0 is success
+            status = "Solve_Succeeded" if status == 0 and stats.get("success", False) else f"Fatrop_Status_{status}"
+        return SolveResult(plan=plan, status=str(status),
                            success=bool(stats.get("success", False)), iterations=int(stats.get("iter_count", -1)),
                            solver_time=float(stats.get("t_wall_total", np.nan)),
                            cost=float(sol["f"]), max_violation=float(np.max(np.abs(g))) if g.size else 0.0)
@@ -192,6 +273,12 @@ class MultipleShootingOCP:
         if self.soft:
             args.append(plan.S if plan.S is not None else np.zeros((self.spec.nx, self.spec.horizon)))
         return float(self._cost_fn(*args))
+
+    @staticmethod
+    def _unpermute(v: np.ndarray, perm: np.ndarray) -> np.ndarray:
+        out = np.empty_like(v)
+        out[perm] = v
+        return out
 
     @staticmethod
     def _split(v: np.ndarray, blocks: list) -> list[np.ndarray]:

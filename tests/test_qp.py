@@ -118,3 +118,53 @@ def test_qp_solver_fields_are_validated(structured, message):
     with pytest.raises(ConfigError) as err:
         problem_from_dict(cfg, "arm.yaml", resolve=False)
     assert str(err.value).startswith("arm.yaml: " + message.split(":")[0]) and message in str(err.value), str(err.value)
+
+
+# ------------------------------------------------------------------------- fatrop (ocp.solver)
+@pytest.mark.parametrize("soft", [0.0, 1000.0])
+def test_fatrop_solves_the_same_nlp_as_ipopt(small_arm, soft):
+    """The nonlinear NLP on the learned model, laid out stage by stage for fatrop: the same plan
+    and (converted back to the NLP's layout) the same multipliers as IPOPT, both at tight tolerance;
+    a shifted warm start with those multipliers converges again."""
+    from snocp import export
+    from snocp.api import ocp_spec
+
+    problem, art, _ = small_arm
+    f = export.load_function(art.export_dir / export.MODE_FILES["autodiff"])
+    spec = replace(ocp_spec(problem), soft_bound_weight=soft, ipopt={"tol": 1e-9, "print_level": 0})
+    a = MultipleShootingOCP(spec, f)
+    b = MultipleShootingOCP(replace(spec, solver="fatrop", fatrop={"tol": 1e-9}), f)
+    x0, goal = np.array([0.6, 0.0, -0.6, 0.0]), np.array([-0.2, 0.0, 0.4, 0.0])
+    ra, rb = a.solve(x0, goal, a.initial_plan(x0)), b.solve(x0, goal, b.initial_plan(x0))
+    assert ra.status == "Solve_Succeeded" and rb.status == "Solve_Succeeded", (ra.status, rb.status)
+    assert np.abs(ra.plan.X - rb.plan.X).max() < 1e-5 and np.abs(ra.plan.U - rb.plan.U).max() < 1e-5
+    assert np.isclose(ra.cost, rb.cost, rtol=1e-7)
+    assert np.abs(ra.plan.lam_g - rb.plan.lam_g).max() < 1e-4 * max(1.0, np.abs(ra.plan.lam_g).max())
+    warm = b.solve(x0, goal, b.shift(rb.plan))
+    assert warm.status == "Solve_Succeeded" and warm.max_violation < 1e-6
+
+
+def test_fatrop_autodiff_controller_reaches_toward_the_goal(small_arm):
+    problem, art, _ = small_arm
+    p = replace(problem, ocp=replace(problem.ocp, solver="fatrop"))
+    ctrl = Controller(p, make_mpc(p, art.export_dir, "autodiff"), "autodiff")
+    assert ctrl.mpc.ocp.fatrop
+    x0, goal = np.array([0.6, 0.0, -0.6, 0.0]), np.array([-0.2, 0.4])
+    ep = run_episode(p, ctrl, 0, x0, goal, seed=0)
+    assert all(r.status == "Solve_Succeeded" for r in ep.records)
+    assert np.linalg.norm(ep.X[-1, [0, 2]] - goal) < 0.25 * np.linalg.norm(x0[[0, 2]] - goal)
+
+
+def test_ocp_solver_is_validated():
+    import copy
+
+    from snocp.config import ConfigError, problem_from_dict
+    from tests.conftest import small_arm_config
+
+    cfg = copy.deepcopy(small_arm_config())
+    cfg["ocp"]["solver"] = "fatrob"
+    with pytest.raises(ConfigError, match=r"^arm.yaml: ocp.solver: expected one of"):
+        problem_from_dict(cfg, "arm.yaml", resolve=False)
+    cfg["ocp"]["solver"], cfg["ocp"]["fatrop"] = "fatrop", ["tol"]
+    with pytest.raises(ConfigError, match=r"^arm.yaml: ocp.fatrop: expected a mapping of fatrop options"):
+        problem_from_dict(cfg, "arm.yaml", resolve=False)
