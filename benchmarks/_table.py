@@ -95,7 +95,10 @@ def run_sweep(name: str, column: str, values, make_problem, extra: str = "val_lo
     ap.add_argument("--episodes", type=int, default=3)
     ap.add_argument("--modes", type=modes_arg, default=modes_arg(DEFAULT_MODES),
                     help=f"comma-separated modes, structured first (default {DEFAULT_MODES})")
+    ap.add_argument("--values", type=lambda t: tuple(int(v) for v in t.split(",")), default=tuple(values),
+                    help=f"comma-separated {column} values (default {','.join(map(str, values))})")
     args = ap.parse_args()
+    values = args.values
     base = load_problem(args.problem)
     print_header([column], "iterations median" if extra == "iterations" else "val loss")
     points = []

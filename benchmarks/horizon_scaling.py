@@ -4,7 +4,7 @@ For T in {10, 20, 40, 80}, runs the problem's first seeded episodes in one proce
 is cached: the horizon is not part of its hash) and prints per mode the median and p90 step
 time, the median solver time, the success rate, and the ratio of its step time to structured's.
 
-    python benchmarks/horizon_scaling.py [--problem problems/arm_reach.yaml] [--episodes 3]
+    python benchmarks/horizon_scaling.py [--problem problems/arm_reach.yaml] [--episodes 3] [--values 10,20,40,80]
 """
 from __future__ import annotations
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import functools
 import hashlib
 import json
 import math
@@ -380,12 +381,41 @@ def _ipopt_options(r: _Reader, key: str, solver: str = "IPOPT") -> dict | None:
         raise r.error(key, f"expected a mapping of {solver} options, got {_show(ipopt)}")
     out = {}
     for k, v in ipopt.items():
-        if not isinstance(v, (str, int, float)) or isinstance(v, bool):
+        if not isinstance(v, (str, int, float)) or (isinstance(v, bool) and solver != "fatrop"):
             raise r.error(f"{key}.{k}", f"expected a string or number, got {_show(v)}")
         if isinstance(v, float) and not math.isfinite(v):
             raise r.error(f"{key}.{k}", f"expected a finite number, got {v}")
         out[str(k)] = _number(v) if isinstance(v, str) and _number(v) is not None else v
     return out
+
+
+def _fatrop_options(r: _Reader, key: str) -> dict:
+    """fatrop's options, checked by fatrop itself on a one-stage problem (CasADi passes them on
+    unchecked, and fatrop rejects an unknown one only when it solves)."""
+    opts = _ipopt_options(r, key, "fatrop") or {}
+    for k, v in opts.items():
+        problem = _fatrop_rejects(k, v)
+        if problem:
+            raise r.error(f"{key}.{k}", problem)
+    return opts
+
+
+@functools.lru_cache(maxsize=None)
+def _fatrop_rejects(name: str, value: Any) -> str | None:
+    import casadi as ca
+
+    x, u = ca.MX.sym("x"), ca.MX.sym("u")
+    x1 = ca.MX.sym("x1")
+    nlp = {"x": ca.vertcat(x, u, x1), "f": x1 ** 2 + u ** 2, "g": ca.vertcat(x1 - x - u, x - 1)}
+    try:
+        solver = ca.nlpsol("probe", "fatrop", nlp, {"structure_detection": "auto", "equality": [True, True],
+                                                     "print_time": False, "error_on_fail": False,
+                                                     "fatrop": {"print_level": 0, name: value}})
+        solver(x0=0, lbg=0, ubg=0)
+    except RuntimeError as exc:
+        text = str(exc).strip().splitlines()[-1]
+        return "not a fatrop option" if "not supported" in text else f"rejected by fatrop: {text[-120:]}"
+    return None
 
 
 def _qp_options(r: _Reader, key: str) -> dict:
@@ -522,7 +552,7 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
                     wrap_angles=_bool(o, "wrap_angles", False),
                     stage_cost=_function_ref(o, "stage_cost"), terminal_cost=_function_ref(o, "terminal_cost"),
                     solver=o.str("solver", "ipopt", choices=NLP_SOLVERS),
-                    fatrop=_ipopt_options(o, "fatrop", "fatrop") or {})
+                    fatrop=_fatrop_options(o, "fatrop"))
     if ocp.wrap_angles and not task.angle_indices:
         raise o.error("wrap_angles", "task.angle_indices is empty: no angle to wrap")
 

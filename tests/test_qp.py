@@ -48,11 +48,13 @@ def test_hpipm_solves_the_ipopt_ltv_qp(soft, proximal):
 def test_hpipm_controller_matches_the_ipopt_controller(small_arm):
     """The structured SQP with HPIPM QPs follows the same closed loop as with IPOPT QPs."""
     problem, art, _ = small_arm
+    ip = replace(problem, structured=replace(problem.structured, qp_solver="ipopt"))
     hp = replace(problem, structured=replace(problem.structured, qp_solver="hpipm"))
     x0, goal = np.array([0.6, 0.0, -0.6, 0.0]), np.array([-0.2, 0.4])
     eps = {}
-    for name, p in (("ipopt", problem), ("hpipm", hp)):
+    for name, p in (("ipopt", ip), ("hpipm", hp)):
         ctrl = Controller(p, make_mpc(p, art.export_dir, "structured"), "structured")
+        assert (ctrl.mpc.qp is ctrl.mpc.ocp) == (name == "ipopt")
         eps[name] = run_episode(p, ctrl, 0, x0, goal, seed=0)
     assert all(r.status == "Solve_Succeeded" and not r.fallback for r in eps["hpipm"].records)
     assert np.abs(eps["ipopt"].X - eps["hpipm"].X).max() < 1e-3
@@ -168,3 +170,8 @@ def test_ocp_solver_is_validated():
     cfg["ocp"]["solver"], cfg["ocp"]["fatrop"] = "fatrop", ["tol"]
     with pytest.raises(ConfigError, match=r"^arm.yaml: ocp.fatrop: expected a mapping of fatrop options"):
         problem_from_dict(cfg, "arm.yaml", resolve=False)
+    cfg["ocp"]["fatrop"] = {"warm_start_init_point": True}
+    with pytest.raises(ConfigError, match=r"^arm.yaml: ocp.fatrop.warm_start_init_point: not a fatrop option$"):
+        problem_from_dict(cfg, "arm.yaml", resolve=False)
+    cfg["ocp"]["fatrop"] = {"mu_init": 1e-3, "tol": 1e-6}
+    assert problem_from_dict(cfg, "arm.yaml", resolve=False).ocp.fatrop == {"mu_init": 1e-3, "tol": 1e-6}

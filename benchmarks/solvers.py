@@ -1,4 +1,5 @@
-"""The SQP modes with their LTV QPs in IPOPT and in HPIPM (``structured.qp_solver``), side by side.
+"""Solver backends side by side: the SQP modes' LTV QPs in IPOPT and in HPIPM
+(``structured.qp_solver``), and the nonlinear NLP in IPOPT and in fatrop (``ocp.solver``).
 
 For each problem file, every row runs on the same seeded episodes in one process, one thread,
 interleaved (episode 0 of every row, then episode 1, ...), so that a slow spell of a shared
@@ -6,14 +7,14 @@ machine falls on all rows alike; the step times compare as ratios within one run
 
 - ``structured`` and ``autodiff_sqp`` with ``qp_solver: ipopt`` and ``qp_solver: hpipm``
   (every other setting from the problem file, the exact-tangent fallback included);
-- ``autodiff`` (IPOPT on the nonlinear NLP), the reference for success.
+- ``autodiff`` (the nonlinear NLP, exact derivatives) with ``ocp.solver: ipopt`` and ``fatrop``.
 
-Printed per row: success, final error median, step time median / p90 / p99 (the first step of an
+Printed per row: success, final error median, step time median / mean / p90 / p99 (the first step of an
 episode, a cold start, included), QPs per step, the QP solver's share of the step (wall time of
 the solver calls) and the rest (network passes, line search, Python), and the ratio of the
 median step to ``structured`` with IPOPT QPs.
 
-    python benchmarks/qp_backends.py problems/arm_reach.yaml [problems/cartpole_swingup.yaml ...] \\
+    python benchmarks/solvers.py problems/arm_reach.yaml [problems/cartpole_swingup.yaml ...] \\
         [--episodes 10] [--results-dir results]
 """
 from __future__ import annotations
@@ -26,7 +27,7 @@ from dataclasses import replace
 import numpy as np
 
 ROWS = (("structured", "ipopt"), ("structured", "hpipm"), ("autodiff_sqp", "ipopt"), ("autodiff_sqp", "hpipm"),
-        ("autodiff", None))
+        ("autodiff", "ipopt"), ("autodiff", "fatrop"))
 
 
 def run(path: str, episodes: int, results_dir: str) -> list[dict]:
@@ -41,9 +42,11 @@ def run(path: str, episodes: int, results_dir: str) -> list[dict]:
     problem = snocp.load_problem(path)
     artifacts = build(problem, results_dir, progress=False)
     ctrls = {}
-    for mode, qp in ROWS:
-        p = problem if qp is None else replace(problem, structured=replace(problem.structured, qp_solver=qp))
-        name = mode if qp is None else f"{mode} ({qp} QP)"
+    for mode, solver in ROWS:
+        if mode == "autodiff":
+            p, name = replace(problem, ocp=replace(problem.ocp, solver=solver)), f"{mode} ({solver} NLP)"
+        else:
+            p, name = replace(problem, structured=replace(problem.structured, qp_solver=solver)), f"{mode} ({solver} QP)"
         ctrls[name] = (p, Controller(p, make_mpc(p, artifacts.export_dir, mode, artifacts.checkpoint), mode, artifacts))
     eps = {name: [] for name in ctrls}
     setup = episode_setup(problem, episodes)
@@ -60,7 +63,7 @@ def run(path: str, episodes: int, results_dir: str) -> list[dict]:
         solver = np.array([r.solver_time for r in rec]) * 1e3
         rows.append({"problem": problem.name, "row": name, "success": sum(bool(e.success) for e in e_),
                      "episodes": len(e_), "error": float(np.median([e.final_error for e in e_])),
-                     "med": float(np.median(step)), "p90": float(np.percentile(step, 90)),
+                     "med": float(np.median(step)), "mean": float(np.mean(step)), "p90": float(np.percentile(step, 90)),
                      "p99": float(np.percentile(step, 99)), "qps": float(np.mean([r.solves for r in rec])),
                      "solver_med": float(np.median(solver)), "rest_med": float(np.median(step - solver)),
                      "fallbacks": sum(bool(r.fallback) for r in rec)})
@@ -80,10 +83,10 @@ def main(argv=None) -> int:
 
     t0 = time.perf_counter()
     rows = [r for path in args.problems for r in run(path, args.episodes, args.results_dir)]
-    header = ["problem", "row", "success", "final error", "step ms median", "p90", "p99", "QPs/step",
+    header = ["problem", "row", "success", "final error", "step ms median", "mean", "p90", "p99", "QPs/step",
               "solver ms median", "rest ms median", "failed solves", "x structured (ipopt QP)"]
     print(aligned(header, [[r["problem"], r["row"], f"{r['success']}/{r['episodes']}", f"{r['error']:.3g}",
-                            f"{r['med']:.2f}", f"{r['p90']:.2f}", f"{r['p99']:.2f}", f"{r['qps']:.2f}",
+                            f"{r['med']:.2f}", f"{r['mean']:.2f}", f"{r['p90']:.2f}", f"{r['p99']:.2f}", f"{r['qps']:.2f}",
                             f"{r['solver_med']:.2f}", f"{r['rest_med']:.2f}", str(r["fallbacks"]),
                             f"{r['ratio']:.2f}"] for r in rows]))
     print(f"{args.episodes} episodes per problem, one thread, one process; wall time {time.perf_counter() - t0:.0f} s")
