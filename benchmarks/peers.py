@@ -39,6 +39,7 @@ import io
 import sys
 import time
 import warnings
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -235,11 +236,16 @@ def build_rows(problem, artifacts) -> list[tuple[str, object, str]]:
     from snocp.api import make_mpc
 
     rows, missing = [], []
+    qp = problem.structured.qp_solver
     for mode in SNOCP_MODES:
-        note = {"structured": "snocp's OCP: the reference (SQP, QPs in IPOPT)",
-                "autodiff_sqp": "the same SQP on the exact Jacobian",
+        note = {"structured": f"snocp's OCP: the reference (SQP, QPs in {qp}, as the problem file sets)",
+                "autodiff_sqp": f"the same SQP on the exact Jacobian (QPs in {qp})",
                 "autodiff": "IPOPT on the NLP, exact derivatives"}[mode]
         rows.append((f"snocp {mode}", make_mpc(problem, artifacts.export_dir, mode, artifacts.checkpoint), note))
+    if qp != "ipopt":
+        p = replace(problem, structured=replace(problem.structured, qp_solver="ipopt"))
+        rows.insert(1, ("snocp structured (ipopt QP)", make_mpc(p, artifacts.export_dir, "structured", artifacts.checkpoint),
+                        "the same SQP with its QPs in IPOPT (structured.qp_solver: ipopt)"))
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")

@@ -7,6 +7,7 @@ QPs per step and (for the fallback) the share of SQP iterations taken on the exa
 - ``structured``              the paper's LTV SQP on the learned A, B
 - ``structured+fallback``     the same; a stalled iteration finishes its MPC step on the exact tangent
 - ``structured+fallback_hold5`` the same; after a stall the next 5 MPC steps start on the tangent
+- ``structured+fallback_hold5_doubling`` the same; each stall in a row doubles the hold (to 80 at most)
 - ``autodiff_sqp``            the same SQP on the exact tangent throughout
 - ``autodiff``                IPOPT on the full NLP, exact derivatives
 
@@ -32,6 +33,8 @@ VARIANTS = {
     "structured": ("structured", {"exact_fallback": False}),
     "structured+fallback": ("structured", {"exact_fallback": True, "fallback_hold": 0}),
     "structured+fallback_hold5": ("structured", {"exact_fallback": True, "fallback_hold": 5}),
+    "structured+fallback_hold5_doubling": ("structured", {"exact_fallback": True, "fallback_hold": 5,
+                                                          "fallback_hold_max": 80}),
     "autodiff_sqp": ("autodiff_sqp", {}),
     "autodiff": ("autodiff", {}),
 }
@@ -89,10 +92,13 @@ def main(argv=None) -> int:
     ap.add_argument("--jacobian-weight", default=None, help="comma-separated train.jacobian_weight values")
     ap.add_argument("--horizon", type=int, default=None, help="override ocp.horizon")
     ap.add_argument("--variants", default=",".join(VARIANTS))
+    ap.add_argument("--no-offset", action="store_true", help="model.state_offset: null (retrains, as <name>_no_offset)")
     args = ap.parse_args(argv)
     base = load_problem(args.problem)
     if args.horizon:
         base = replace(base, ocp=replace(base.ocp, horizon=args.horizon))
+    if args.no_offset:
+        base = replace(base, name=base.name + "_no_offset", model=replace(base.model, state_offset=None))
     weights = [float(w) for w in args.jacobian_weight.split(",")] if args.jacobian_weight else [base.train.jacobian_weight]
     variants = args.variants.split(",")
     print(f"{base.name} (horizon {base.ocp.horizon}), {args.episodes} episodes, variants interleaved in one process")

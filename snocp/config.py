@@ -62,6 +62,7 @@ class AggregationConfig:
     episodes: int = 10              # structured-mode MPC episodes per round
     steps: int | None = None        # steps per episode; None = evaluation.steps
     noise: float = 0.1              # exploration: Gaussian std on each applied control, in half-ranges of its box
+    quiet_steps: int = 0            # the last steps of each episode without noise (it settles; success is judged)
     epochs: int | None = None       # retraining epochs per round (from the previous weights); None = train.epochs
     seed: int = 1000                # round r draws starts, goals and noise from seed + r (never evaluation.seed)
 
@@ -136,6 +137,7 @@ class StructuredConfig:
     exact_fallback: bool = True      # a stalled SQP on A, B finishes its MPC step on the exact tangent
     stall_ratio: float = 0.5         # stalled: line search failed, or step > stall_ratio * previous step
     fallback_hold: int = 5           # after a stall, this many MPC steps start on the exact tangent
+    fallback_hold_max: int | None = None  # each stall in a row doubles the hold, up to this (None: no doubling)
     qp_solver: str = "ipopt"         # the LTV QPs' solver: "ipopt" or "hpipm" (snocp.qp, stage-structured)
     qp_options: dict = field(default_factory=dict)   # hpipm: {"inf": ..., "hpipm": {mode, iter_max, ...}}
 
@@ -612,7 +614,7 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
 
     s = top.section("structured", ("method", "sqp_iterations", "proximal_weight", "step_tolerance",
                                    "first_iterations", "line_search", "ipopt", "exact_fallback", "stall_ratio",
-                                   "fallback_hold", "qp_solver", "qp_options"),
+                                   "fallback_hold", "fallback_hold_max", "qp_solver", "qp_options"),
                     required=False)
     line_search = s.get("line_search", True)
     if not isinstance(line_search, bool):
@@ -629,6 +631,8 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
                                   exact_fallback=exact_fallback,
                                   stall_ratio=s.float("stall_ratio", 0.5, positive=True),
                                   fallback_hold=s.int("fallback_hold", 5, minimum=0),
+                                  fallback_hold_max=(s.int("fallback_hold_max", minimum=0)
+                                                     if s.has("fallback_hold_max") else None),
                                   qp_solver=s.str("qp_solver", "ipopt", choices=QP_SOLVERS),
                                   qp_options=_qp_options(s, "qp_options"))
 
@@ -672,7 +676,7 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
     for key in ("goal_low", "goal_high"):
         if not ng and ev.has(key):
             raise ev.error(key, "task.goal_indices is empty, so the goal is fixed")
-    _check_aggregation_seeds(d, data.aggregation, evaluation)
+    _check_aggregation(d, data.aggregation, evaluation)
 
     mp = top.section("mppi", ("num_samples", "lambda", "noise_sigma", "horizon", "seed"), required=False)
     mppi = MPPIConfig(num_samples=mp.int("num_samples", 500, minimum=1),
@@ -710,20 +714,27 @@ def _aggregation(d: _Reader, env: EnvConfig) -> AggregationConfig | None:
     """``data.aggregation`` (absent or null: no aggregation); it runs the plant, so it needs env.id."""
     if not d.has("aggregation"):
         return None
-    a = d.section("aggregation", ("rounds", "episodes", "steps", "noise", "epochs", "seed"))
+    a = d.section("aggregation", ("rounds", "episodes", "steps", "noise", "quiet_steps", "epochs", "seed"))
     if env.id is None:
         raise d.error("aggregation", "runs the closed loop on the plant, and the problem names none (env.id)")
     return AggregationConfig(rounds=a.int("rounds", 3, minimum=1), episodes=a.int("episodes", 10, minimum=1),
                              steps=a.int("steps", minimum=1) if a.has("steps") else None,
-                             noise=a.float("noise", 0.1, minimum=0.0),
+                             noise=a.float("noise", 0.1, minimum=0.0), quiet_steps=a.int("quiet_steps", 0, minimum=0),
                              epochs=a.int("epochs", minimum=1) if a.has("epochs") else None,
                              seed=a.int("seed", 1000, minimum=0))
 
 
-def _check_aggregation_seeds(d: _Reader, agg: AggregationConfig | None, evaluation: EvaluationConfig) -> None:
+def _check_aggregation(d: _Reader, agg: AggregationConfig | None, evaluation: EvaluationConfig) -> None:
     """The rounds' seeds (seed .. seed + rounds - 1) must not include evaluation.seed: the
-    evaluation episodes stay disjoint from every episode used for data."""
-    if agg is not None and agg.seed <= evaluation.seed < agg.seed + agg.rounds:
+    evaluation episodes stay disjoint from every episode used for data. The quiet steps are a
+    part of an episode."""
+    if agg is None:
+        return
+    steps = agg.steps or evaluation.steps
+    if agg.quiet_steps > steps:
+        raise d.error("aggregation.quiet_steps", f"expected at most the round episodes' {steps} steps "
+                                                 f"(data.aggregation.steps or evaluation.steps), got {agg.quiet_steps}")
+    if agg.seed <= evaluation.seed < agg.seed + agg.rounds:
         raise d.error("aggregation.seed", f"expected seeds seed..seed+rounds-1 = {agg.seed}..{agg.seed + agg.rounds - 1} "
                                           f"disjoint from evaluation.seed, got {agg.seed} (evaluation.seed {evaluation.seed})")
 

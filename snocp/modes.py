@@ -48,7 +48,7 @@ def _sqp(derivatives: str):
             exact = export.tangent_function(export.load_function(Path(export_dir) / export.MODE_FILES["autodiff"]))
         return LTVController(spec, lin, st.sqp_iterations, st.step_tolerance, problem.model.state_offset,
                              st.first_iterations, st.line_search, exact, st.stall_ratio, st.fallback_hold,
-                             st.qp_solver, st.qp_options)
+                             st.qp_solver, st.qp_options, st.fallback_hold_max)
     return build
 
 

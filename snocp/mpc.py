@@ -131,7 +131,8 @@ class LTVController(MPCController):
     def __init__(self, spec: OCPSpec, AB: ca.Function, sqp_iterations: int = 2, step_tolerance: float = 1e-4,
                  x_offset: np.ndarray | None = None, first_iterations: int | None = None,
                  line_search: bool = True, exact: ca.Function | None = None, stall_ratio: float = 0.5,
-                 fallback_hold: int = 0, qp_solver: str = "ipopt", qp_options: dict | None = None):
+                 fallback_hold: int = 0, qp_solver: str = "ipopt", qp_options: dict | None = None,
+                 fallback_hold_max: int | None = None):
         """``AB``: (x, u) -> (A, B), the structured model (f = A (x - x_offset) + B u), or
         (x, u) -> (f, df/dx, df/du), the exact tangent of any dynamics function.
 
@@ -139,7 +140,9 @@ class LTVController(MPCController):
         globalisation: once an SQP iteration on ``AB`` stalls (its line search finds no merit
         decrease, or its step is not at most ``stall_ratio`` times the previous one), the
         remaining iterations of that MPC step linearise with ``exact`` instead, and so do all
-        iterations of the next ``fallback_hold`` MPC steps (then A, B are tried again).
+        iterations of the next ``fallback_hold`` MPC steps (then A, B are tried again). Each stall
+        of A, B in a row doubles that hold, up to ``fallback_hold_max`` steps (None: no doubling);
+        a step on A, B without a stall resets it.
 
         ``qp_solver``: "ipopt" (the NLP's IPOPT on the LTV QP) or "hpipm" (``snocp.qp``, the same QP
         in stage order for HPIPM's Riccati-based interior point; ``qp_options`` go to it)."""
@@ -167,12 +170,15 @@ class LTVController(MPCController):
         self.stall_ratio = stall_ratio
         self.exact_iterations = 0          # SQP iterations taken on the exact tangent (globalisation)
         self.fallback_hold = fallback_hold
+        self.fallback_hold_max = max(fallback_hold, fallback_hold_max or 0)
         self._hold = 0                     # MPC steps still to start on the exact tangent
+        self._next_hold = fallback_hold    # the hold after the next stall
 
     def reset(self, goal: np.ndarray) -> None:
         super().reset(goal)
         self.nu_penalty = 1.0
         self._hold = 0
+        self._next_hold = self.fallback_hold
         self._carry = None
 
     def linearize(self, plan: Plan, exact: bool = False) -> tuple:
@@ -217,6 +223,7 @@ class LTVController(MPCController):
         plan, total_time, total_iters, status, solves = guess, 0.0, 0, "no_solve", 0
         iterations = self.first_iterations if self.memory.plan is None else self.sqp_iterations
         exact = self.exact_map is not None and self._hold > 0
+        started_on_AB, stalled = not exact, False
         self._hold = max(0, self._hold - 1)
         lin, lin_exact, last_step = None, False, np.inf
         carry, self._carry = self._carry, None
@@ -246,9 +253,12 @@ class LTVController(MPCController):
             if step < self.step_tolerance:
                 break
             if self.exact_map is not None and not exact and (not decreased or step > self.stall_ratio * last_step):
-                exact = True                   # stalled on A, B: finish this MPC step on the exact tangent
-                self._hold = self.fallback_hold
+                exact = stalled = True         # stalled on A, B: finish this MPC step on the exact tangent
+                self._hold = self._next_hold
+                self._next_hold = min(2 * self._next_hold, self.fallback_hold_max)
             last_step = step
+        if started_on_AB and not stalled:
+            self._next_hold = self.fallback_hold
         self._carry = (plan, None if lin_exact else lin)
         return plan, status, total_time, total_iters, solves, True
 

@@ -35,9 +35,10 @@ QP_SOLVERS = ("ipopt", "hpipm")
 HPIPM_STATUS = {0: "Solve_Succeeded", 1: "Maximum_Iterations_Exceeded", 2: "HPIPM_Min_Step_Length",
                 3: "HPIPM_NaN_In_Computations"}
 # HPIPM's defaults for this QP: "speed" solved the arm's QP in 0.47 ms against 0.85 ms for
-# "robust" at the same answer (DESIGN.md); infinite bounds become +-inf_bound, and HPIPM's 1e8
-# default stalled the soft QP at iter_max (see ``default_inf``).
-HPIPM_DEFAULTS = {"mode": "speed", "iter_max": 50}
+# "robust" at the same answer (DESIGN.md); ``warm_start`` 1 starts HPIPM from the primal guess
+# (the shifted plan), which took a perturbed arm QP from 8 to 5 iterations; infinite bounds
+# become +-inf, and HPIPM's 1e8 default stalled the soft QP at iter_max (see ``default_inf``).
+HPIPM_DEFAULTS = {"mode": "speed", "iter_max": 50, "warm_start": 1}
 
 
 def default_inf(spec: OCPSpec) -> float:

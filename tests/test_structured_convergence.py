@@ -76,3 +76,31 @@ def test_structured_with_fallback_reaches_the_exact_sqp_plan(models):
     assert err(bare_plan) > 1e-3, err(bare_plan)           # without the fallback: the structured fixed point
     assert err(fb_plan) < 1e-6, (err(fb_plan), err(bare_plan))
     assert fb.exact_iterations > 0
+
+
+def test_stalls_in_a_row_double_the_hold_up_to_its_cap(models):
+    """structured.fallback_hold_max: each stall of A, B right after a hold doubles the next hold
+    (2, 4, 8, 8), so a system where A, B never converge stops paying for a stalled retry every
+    few steps; a step on A, B without a stall resets it."""
+    net = export.weights_from_checkpoint(models[0.0])
+    spec = OCPSpec(nx=3, nu=1, horizon=15, dt=0.05, Q=(1.0, 1.0, 0.1), R=(0.01,), Q_terminal=(10.0, 10.0, 1.0),
+                   x_lower=(-1.5, -1.5, -9.0), x_upper=(1.5, 1.5, 9.0), u_lower=(-2.0,), u_upper=(2.0,))
+    tangent = export.tangent_function(export.dynamics_function(net, "autodiff"))
+    x0, goal = np.array([np.cos(2.5), np.sin(2.5), 0.5]), np.array([1.0, 0.0, 0.0])
+    c = LTVController(spec, export.ab_function(net), sqp_iterations=6, exact=tangent, fallback_hold=2,
+                      fallback_hold_max=8)
+    c.reset(goal)
+    start = c.ocp.initial_plan(x0)
+    holds = []
+    for _ in range(20):
+        if c._hold == 0:                       # this step starts on A, B
+            c._plan(x0, start)
+            holds.append(c._hold)
+        else:
+            c._plan(x0, start)
+    assert holds[:4] == [2, 4, 8, 8], holds
+    c._next_hold = 8
+    c._hold = 0
+    c.exact_map = None                         # no tangent: the step runs on A, B without a stall check
+    c._plan(x0, start)
+    assert c._next_hold == 2
