@@ -165,8 +165,9 @@ class LTVController(MPCController):
         self.line_search = line_search
         self.nu_penalty = 1.0
         self.AB_pair = AB.map(2)
-        self._carry = None                 # (plan, its linearisation on AB) of the last step
+        self._carry = None                 # (plan, its linearisation, on the exact tangent?) of the last step
         self.exact_map = None if exact is None else exact.map(spec.horizon)
+        self.exact_pair = None if exact is None else exact.map(2)
         self.stall_ratio = stall_ratio
         self.exact_iterations = 0          # SQP iterations taken on the exact tangent (globalisation)
         self.fallback_hold = fallback_hold
@@ -198,15 +199,15 @@ class LTVController(MPCController):
             F_bar = np.einsum("kij,jk->ik", A, X_bar - self.x_offset) + np.einsum("kij,jk->ik", B, U_bar)
         return X_bar, U_bar, F_bar, A, B
 
-    def _shifted_linearization(self, guess: Plan, previous: tuple) -> tuple:
+    def _shifted_linearization(self, guess: Plan, previous: tuple, exact: bool = False) -> tuple:
         """The linearisation along the shifted plan from the one the last step accepted: nodes
         1..N-2 are that step's nodes 2..N-1 (the same points), so only node 0 (the measured state)
         and node N-1 (the repeated end of the plan) are evaluated: one network pass on 2 nodes
-        instead of N."""
+        instead of N (``exact``: ``previous`` and the two nodes on the exact tangent)."""
         N = self.spec.horizon
         X_bar, U_bar = guess.X[:, :N], guess.U
-        ends = self.AB_pair(X_bar[:, [0, N - 1]], U_bar[:, [0, N - 1]])
-        _, _, F2, A2, B2 = self._assemble(ends, X_bar[:, [0, N - 1]], U_bar[:, [0, N - 1]], False)
+        ends = (self.exact_pair if exact else self.AB_pair)(X_bar[:, [0, N - 1]], U_bar[:, [0, N - 1]])
+        _, _, F2, A2, B2 = self._assemble(ends, X_bar[:, [0, N - 1]], U_bar[:, [0, N - 1]], exact)
         _, _, F, A, B = previous
         F = np.hstack([F2[:, :1], F[:, 2:], F2[:, 1:]])
         A = np.concatenate([A2[:1], A[2:], A2[1:]])
@@ -227,8 +228,9 @@ class LTVController(MPCController):
         self._hold = max(0, self._hold - 1)
         lin, lin_exact, last_step = None, False, np.inf
         carry, self._carry = self._carry, None
-        if carry is not None and carry[0] is self.memory.plan and carry[1] is not None and self.spec.horizon >= 3:
-            lin = self._shifted_linearization(plan, carry[1])
+        if (carry is not None and carry[0] is self.memory.plan and carry[1] is not None and carry[2] == exact
+                and self.spec.horizon >= 3):
+            lin, lin_exact = self._shifted_linearization(plan, carry[1], exact), exact
         for _ in range(iterations):
             if lin is None or (exact and not lin_exact):
                 lin, lin_exact = self.linearize(plan, exact), exact
@@ -244,10 +246,10 @@ class LTVController(MPCController):
                 return plan, status, total_time, total_iters, solves, solves > 1
             lin_here, new, lin, decreased = lin, res.plan, None, True
             if self.line_search:
-                # The merit needs f only, which A, B give exactly: the line search runs on AB even
-                # after a fallback, and the exact tangent is evaluated once, at the accepted plan.
-                new, lin, decreased = self._line_search(plan, res.plan, x, lin_here[2])
-                lin_exact = False
+                # Trial points are linearised on this iteration's tangent (A, B, or the exact one
+                # after a fallback), so the accepted one's serves the next iteration as it is.
+                new, lin, decreased = self._line_search(plan, res.plan, x, lin_here[2], exact)
+                lin_exact = exact
             step = max(np.max(np.abs(new.X - plan.X)), np.max(np.abs(new.U - plan.U)))
             plan = new
             if step < self.step_tolerance:
@@ -259,10 +261,11 @@ class LTVController(MPCController):
             last_step = step
         if started_on_AB and not stalled:
             self._next_hold = self.fallback_hold
-        self._carry = (plan, None if lin_exact else lin)
+        self._carry = (plan, lin, lin_exact)
         return plan, status, total_time, total_iters, solves, True
 
-    def _line_search(self, plan: Plan, target: Plan, x: np.ndarray, F: np.ndarray) -> tuple[Plan, tuple, bool]:
+    def _line_search(self, plan: Plan, target: Plan, x: np.ndarray, F: np.ndarray,
+                     exact: bool = False) -> tuple[Plan, tuple, bool]:
         """Backtrack from the full QP step until the merit decreases (at most 5 halvings).
         Returns the accepted plan, its linearisation (reused by the next SQP iteration) and
         whether the merit decreased (False: the last, shortest candidate is returned)."""
@@ -277,7 +280,7 @@ class LTVController(MPCController):
         for _ in range(6):
             cand = Plan(plan.X + t * (target.X - plan.X), plan.U + t * (target.U - plan.U), target.lam_g, target.lam_x,
                         None if target.S is None else plan.S + t * (target.S - plan.S))
-            lin = self.linearize(cand)
+            lin = self.linearize(cand, exact)
             if self.merit(cand, x, lin[2]) < m0:
                 return cand, lin, True
             t *= 0.5

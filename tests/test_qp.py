@@ -95,8 +95,8 @@ def test_the_shifted_linearisation_equals_a_fresh_one(small_arm):
     ctrl.reset([0.3, -0.3])
     x = np.array([0.2, 0.1, -0.1, 0.0])
     ctrl(x)
-    plan, lin = mpc._carry
-    assert plan is mpc.memory.plan and lin is not None
+    plan, lin, on_exact = mpc._carry
+    assert plan is mpc.memory.plan and lin is not None and not on_exact
     guess = mpc.ocp.shift(plan)
     guess.X[:, 0] = x + 0.01
     for a, b in zip(mpc._shifted_linearization(guess, lin), mpc.linearize(guess)):
@@ -175,3 +175,7 @@ def test_ocp_solver_is_validated():
         problem_from_dict(cfg, "arm.yaml", resolve=False)
     cfg["ocp"]["fatrop"] = {"mu_init": 1e-3, "tol": 1e-6}
     assert problem_from_dict(cfg, "arm.yaml", resolve=False).ocp.fatrop == {"mu_init": 1e-3, "tol": 1e-6}
+    assert mpc.exact_map is not None                  # the fallback's tangent: the same on the exact path
+    on_tangent = mpc.linearize(plan, exact=True)
+    for a, b in zip(mpc._shifted_linearization(guess, on_tangent, exact=True), mpc.linearize(guess, exact=True)):
+        assert np.allclose(a, b, atol=1e-12)
