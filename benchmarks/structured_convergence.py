@@ -93,10 +93,13 @@ def main(argv=None) -> int:
     ap.add_argument("--horizon", type=int, default=None, help="override ocp.horizon")
     ap.add_argument("--variants", default=",".join(VARIANTS))
     ap.add_argument("--no-offset", action="store_true", help="model.state_offset: null (retrains, as <name>_no_offset)")
+    ap.add_argument("--qp-solver", choices=("ipopt", "hpipm"), default=None, help="override structured.qp_solver")
     args = ap.parse_args(argv)
     base = load_problem(args.problem)
     if args.horizon:
         base = replace(base, ocp=replace(base.ocp, horizon=args.horizon))
+    if args.qp_solver:
+        base = replace(base, structured=replace(base.structured, qp_solver=args.qp_solver))
     if args.no_offset:
         base = replace(base, name=base.name + "_no_offset", model=replace(base.model, state_offset=None))
     weights = [float(w) for w in args.jacobian_weight.split(",")] if args.jacobian_weight else [base.train.jacobian_weight]

@@ -52,7 +52,7 @@ structured:
   line_search: true         # needed for far goals (2.5, -2.5): 0/4 without, 4/4 with
   proximal_weight: 0.0
   step_tolerance: 1.0e-4
-  qp_solver: hpipm          # the LTV QP in HPIPM (stage-structured): same plans as IPOPT, 2.4x faster step
+  qp_solver: hpipm          # the LTV QP in HPIPM (stage-structured): same plans as IPOPT, 2.6x faster step
 
 # Sampling MPC on the same learned model (snocp compare's mppi row). The best of the settings
 # tried (docs/results.md); budget: 1000 rollouts of 30 steps per control step, one thread.

@@ -63,7 +63,7 @@ structured:
   line_search: true
   proximal_weight: 0.0
   step_tolerance: 1.0e-4
-  qp_solver: hpipm          # the LTV QP in HPIPM: the same closed loop as IPOPT QPs, 4.8x faster step
+  qp_solver: hpipm          # the LTV QP in HPIPM: the same closed loop as IPOPT QPs, 4.7x faster step
   ipopt:                    # (with qp_solver: ipopt) the LTV QPs solve more reliably from IPOPT's own starting point
     max_iter: 300
     tol: 1.0e-6

@@ -66,7 +66,7 @@ structured:
   sqp_iterations: 2
   proximal_weight: 0.0
   step_tolerance: 1.0e-4
-  qp_solver: hpipm          # the LTV QP in HPIPM: the same closed loop as IPOPT QPs, 2.3x faster step
+  qp_solver: hpipm          # the LTV QP in HPIPM: the same closed loop as IPOPT QPs, 2.2x faster step
 
 task:
   goal_state: [0.5, 0.0]    # just beyond the flag at 0.45, so the plan does not stop short of it
