@@ -87,7 +87,8 @@ class DataConfig:
 class ModelConfig:
     hidden: tuple = (64, 64)
     activation: str = "tanh"
-    state_offset: tuple | None = None   # x_o in xdot = A (x - x_o) + B u; None = zeros (the paper's form)
+    state_offset: tuple | None = None   # x_o in xdot = A (x - x_o) + B u; None = zeros (the paper's form);
+                                        # a problem file without the key gets task.goal_state
     control_affine: bool = False        # True: the subnets read x only, so B = df/du exactly
 
 
@@ -595,9 +596,12 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
     if (not isinstance(hidden, list) or not hidden
             or any(isinstance(h, bool) or not isinstance(h, int) or h < 1 for h in hidden)):
         raise m.error("hidden", f"expected a non-empty list of positive layer widths, got {_show(hidden)}")
+    if "state_offset" in m.data:        # a vector, or null for the paper's x_o = 0
+        state_offset = m.vector("state_offset", nx, None, allow_null=True)
+    else:                                # absent: at the task's goal state, where A is then exact
+        state_offset = task.goal_state if any(v != 0 for v in task.goal_state) else None
     model = ModelConfig(hidden=tuple(hidden), activation=m.str("activation", "tanh", choices=ACTIVATIONS),
-                        state_offset=m.vector("state_offset", nx, None, allow_null=True),
-                        control_affine=control_affine)
+                        state_offset=state_offset, control_affine=control_affine)
 
     tr = top.section("train", ("epochs", "batch_size", "lr", "val_fraction", "seed", "threads", "normalize_loss",
                                      "jacobian_weight"),

@@ -218,3 +218,20 @@ def test_fd_ipopt_merges_over_the_quasi_newton_defaults(tmp_path):
     p.write_text(yaml.safe_dump(_with("ocp.fd_ipopt", {"limited_memory_max_history": 8}), sort_keys=False))
     fd = load_problem(p).ocp.fd_ipopt
     assert fd == {**FD_IPOPT, "limited_memory_max_history": 8} and fd["limited_memory_update_type"] == "sr1"
+
+
+def test_state_offset_defaults_to_the_goal_state():
+    """0.3: a problem without model.state_offset puts x_o at task.goal_state (A is exact there);
+    an explicit null keeps the paper's x_o = 0; a zero goal leaves the field None (same cache)."""
+    import yaml
+
+    from snocp.config import problem_from_dict
+
+    doc = yaml.safe_load((ROOT / "problems" / "cartpole_swingup.yaml").read_text())
+    doc["model"].pop("state_offset")
+    assert problem_from_dict(doc, "cp.yaml", resolve=False).model.state_offset == tuple(doc["task"]["goal_state"])
+    doc["model"]["state_offset"] = None
+    assert problem_from_dict(doc, "cp.yaml", resolve=False).model.state_offset is None
+    arm = yaml.safe_load((ROOT / "problems" / "arm_reach.yaml").read_text())
+    assert "state_offset" not in arm.get("model", {})
+    assert problem_from_dict(arm, "arm.yaml", resolve=False).model.state_offset is None

@@ -40,6 +40,7 @@ ocp:
 structured:
   sqp_iterations: 8
   first_iterations: 30
+  qp_solver: hpipm          # the LTV QPs in HPIPM: 0.99x the exact-tangent SQP's step here (1.10x with IPOPT QPs)
 
 task:
   goal_state: [3.14159265, 0.0]
