@@ -8,6 +8,8 @@ QPs per step and (for the fallback) the share of SQP iterations taken on the exa
 - ``structured+fallback``     the same; a stalled iteration finishes its MPC step on the exact tangent
 - ``structured+fallback_hold5`` the same; after a stall the next 5 MPC steps start on the tangent
 - ``structured+fallback_hold5_doubling`` the same; each stall in a row doubles the hold (to 80 at most)
+- ``structured+fallback_hold5_ABtrials`` the default, but the line search's trial points on A, B
+  even while the exact tangent holds (0.2's way; the tangent then evaluated once, at the accepted point)
 - ``autodiff_sqp``            the same SQP on the exact tangent throughout
 - ``autodiff``                IPOPT on the full NLP, exact derivatives
 
@@ -35,6 +37,8 @@ VARIANTS = {
     "structured+fallback_hold5": ("structured", {"exact_fallback": True, "fallback_hold": 5}),
     "structured+fallback_hold5_doubling": ("structured", {"exact_fallback": True, "fallback_hold": 5,
                                                           "fallback_hold_max": 80}),
+    "structured+fallback_hold5_ABtrials": ("structured", {"exact_fallback": True, "fallback_hold": 5,
+                                                          "exact_trials": False}),
     "autodiff_sqp": ("autodiff_sqp", {}),
     "autodiff": ("autodiff", {}),
 }
@@ -63,8 +67,11 @@ def run(problem, results_dir: str, episodes: int, variants: list[str]) -> list[d
     ctrls, eps = {}, {name: [] for name in variants}
     for name in variants:
         mode, overrides = VARIANTS[name]
+        overrides = dict(overrides)
+        exact_trials = overrides.pop("exact_trials", True)       # a controller attribute, not a problem field
         p = replace(problem, structured=replace(problem.structured, **overrides))
         ctrls[name] = (p, Controller(p, make_mpc(p, artifacts.export_dir, mode, ck), mode, artifacts))
+        ctrls[name][1].mpc.exact_trials = exact_trials
     for i, (x0, goal, seed) in enumerate(episode_setup(problem, episodes)):
         for name in variants:
             p, ctrl = ctrls[name]

@@ -132,7 +132,7 @@ class LTVController(MPCController):
                  x_offset: np.ndarray | None = None, first_iterations: int | None = None,
                  line_search: bool = True, exact: ca.Function | None = None, stall_ratio: float = 0.5,
                  fallback_hold: int = 0, qp_solver: str = "ipopt", qp_options: dict | None = None,
-                 fallback_hold_max: int | None = None):
+                 fallback_hold_max: int | None = None, exact_trials: bool = True):
         """``AB``: (x, u) -> (A, B), the structured model (f = A (x - x_offset) + B u), or
         (x, u) -> (f, df/dx, df/du), the exact tangent of any dynamics function.
 
@@ -172,6 +172,7 @@ class LTVController(MPCController):
         self.exact_iterations = 0          # SQP iterations taken on the exact tangent (globalisation)
         self.fallback_hold = fallback_hold
         self.fallback_hold_max = max(fallback_hold, fallback_hold_max or 0)
+        self.exact_trials = exact_trials     # line-search trial points on the exact tangent while it holds
         self._hold = 0                     # MPC steps still to start on the exact tangent
         self._next_hold = fallback_hold    # the hold after the next stall
 
@@ -248,8 +249,9 @@ class LTVController(MPCController):
             if self.line_search:
                 # Trial points are linearised on this iteration's tangent (A, B, or the exact one
                 # after a fallback), so the accepted one's serves the next iteration as it is.
-                new, lin, decreased = self._line_search(plan, res.plan, x, lin_here[2], exact)
-                lin_exact = exact
+                on_exact = exact and self.exact_trials
+                new, lin, decreased = self._line_search(plan, res.plan, x, lin_here[2], on_exact)
+                lin_exact = on_exact
             step = max(np.max(np.abs(new.X - plan.X)), np.max(np.abs(new.U - plan.U)))
             plan = new
             if step < self.step_tolerance:

@@ -101,6 +101,10 @@ def test_the_shifted_linearisation_equals_a_fresh_one(small_arm):
     guess.X[:, 0] = x + 0.01
     for a, b in zip(mpc._shifted_linearization(guess, lin), mpc.linearize(guess)):
         assert np.allclose(a, b, atol=1e-12)
+    assert mpc.exact_map is not None                  # the fallback's tangent: the same on the exact path
+    on_tangent = mpc.linearize(plan, exact=True)
+    for a, b in zip(mpc._shifted_linearization(guess, on_tangent, exact=True), mpc.linearize(guess, exact=True)):
+        assert np.allclose(a, b, atol=1e-12)
 
 
 @pytest.mark.parametrize("structured,message", [
@@ -175,7 +179,3 @@ def test_ocp_solver_is_validated():
         problem_from_dict(cfg, "arm.yaml", resolve=False)
     cfg["ocp"]["fatrop"] = {"mu_init": 1e-3, "tol": 1e-6}
     assert problem_from_dict(cfg, "arm.yaml", resolve=False).ocp.fatrop == {"mu_init": 1e-3, "tol": 1e-6}
-    assert mpc.exact_map is not None                  # the fallback's tangent: the same on the exact path
-    on_tangent = mpc.linearize(plan, exact=True)
-    for a, b in zip(mpc._shifted_linearization(guess, on_tangent, exact=True), mpc.linearize(guess, exact=True)):
-        assert np.allclose(a, b, atol=1e-12)
