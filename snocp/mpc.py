@@ -165,9 +165,11 @@ class LTVController(MPCController):
         self.line_search = line_search
         self.nu_penalty = 1.0
         self.AB_pair = AB.map(2)
+        self._trial_fn = self._trial_function(self.AB_map, not self.tangent)
         self._carry = None                 # (plan, its linearisation, on the exact tangent?) of the last step
         self.exact_map = None if exact is None else exact.map(spec.horizon)
         self.exact_pair = None if exact is None else exact.map(2)
+        self._trial_exact_fn = None if exact is None else self._trial_function(self.exact_map, False)
         self.stall_ratio = stall_ratio
         self.exact_iterations = 0          # SQP iterations taken on the exact tangent (globalisation)
         self.fallback_hold = fallback_hold
@@ -200,6 +202,33 @@ class LTVController(MPCController):
             F_bar = np.einsum("kij,jk->ik", A, X_bar - self.x_offset) + np.einsum("kij,jk->ik", B, U_bar)
         return X_bar, U_bar, F_bar, A, B
 
+    def _trial_function(self, mapped: ca.Function, structured: bool) -> ca.Function:
+        """One call per line-search trial point (X, U[, S], goal) -> (f, A, B along its first N
+        nodes, its cost): the linearisation the next iteration needs and the merit's cost term,
+        without a second call from Python (each costs ~40 us of overhead here)."""
+        nx, nu, N = self.spec.nx, self.spec.nu, self.spec.horizon
+        X, U, goal = ca.MX.sym("X", nx, N + 1), ca.MX.sym("U", nu, N), ca.MX.sym("goal", nx)
+        ins = [X, U, goal] + ([ca.MX.sym("S", nx, N)] if self.ocp.soft else [])
+        out = mapped(X[:, :N], U)
+        if structured:                     # f = A (x - x_o) + B u, node by node
+            A_k, B_k = ca.MX.sym("A", nx, nx), ca.MX.sym("B", nx, nu)
+            dx, u = ca.MX.sym("dx", nx), ca.MX.sym("u", nu)
+            f = ca.Function("f", [A_k, B_k, dx, u], [ca.mtimes(A_k, dx) + ca.mtimes(B_k, u)]).map(N)
+            out = [f(out[0], out[1], X[:, :N] - ca.DM(self.x_offset), U), out[0], out[1]]
+        cost = self.ocp._cost_fn(*ins[:2], goal, *ins[3:])
+        return ca.Function("trial", ins, list(out) + [cost])
+
+    def _trial(self, plan: Plan, exact: bool) -> tuple[tuple, float]:
+        """(f_bar, A, B along the plan, the plan's cost) from one call of the trial function."""
+        args = [plan.X, plan.U, self.goal]
+        if self.ocp.soft:
+            args.append(plan.S if plan.S is not None else np.zeros((self.spec.nx, self.spec.horizon)))
+        out = (self._trial_exact_fn if exact else self._trial_fn)(*args)
+        nx, nu, N = self.spec.nx, self.spec.nu, self.spec.horizon
+        A = np.array(out[1]).reshape((nx, N, nx)).transpose(1, 0, 2)
+        B = np.array(out[2]).reshape((nx, N, nu)).transpose(1, 0, 2)
+        return (plan.X[:, :N], plan.U, np.array(out[0]), A, B), float(out[3])
+
     def _shifted_linearization(self, guess: Plan, previous: tuple, exact: bool = False) -> tuple:
         """The linearisation along the shifted plan from the one the last step accepted: nodes
         1..N-2 are that step's nodes 2..N-1 (the same points), so only node 0 (the measured state)
@@ -215,11 +244,13 @@ class LTVController(MPCController):
         B = np.concatenate([B2[:1], B[2:], B2[1:]])
         return X_bar, U_bar, F, A, B
 
-    def merit(self, plan: Plan, x: np.ndarray, F: np.ndarray) -> float:
+    def merit(self, plan: Plan, x: np.ndarray, F: np.ndarray, cost: float | None = None) -> float:
         """cost + nu * L1 norm of the continuity gaps under the learned nonlinear dynamics
-        (``F``: the learned xdot along the plan, from ``linearize``)."""
+        (``F``: the learned xdot along the plan, from ``linearize``; ``cost``: the plan's cost if
+        known)."""
         gaps = plan.X[:, 1:] - plan.X[:, :-1] - self.spec.dt * F
-        return self.ocp.cost(plan, self.goal) + self.nu_penalty * (np.abs(gaps).sum() + np.abs(plan.X[:, 0] - x).sum())
+        cost = self.ocp.cost(plan, self.goal) if cost is None else cost
+        return cost + self.nu_penalty * (np.abs(gaps).sum() + np.abs(plan.X[:, 0] - x).sum())
 
     def _plan(self, x, guess):
         plan, total_time, total_iters, status, solves = guess, 0.0, 0, "no_solve", 0
@@ -250,7 +281,7 @@ class LTVController(MPCController):
                 # Trial points are linearised on this iteration's tangent (A, B, or the exact one
                 # after a fallback), so the accepted one's serves the next iteration as it is.
                 on_exact = exact and self.exact_trials
-                new, lin, decreased = self._line_search(plan, res.plan, x, lin_here[2], on_exact)
+                new, lin, decreased = self._line_search(plan, res.plan, x, lin_here[2], on_exact, res.guess_cost)
                 lin_exact = on_exact
             step = max(np.max(np.abs(new.X - plan.X)), np.max(np.abs(new.U - plan.U)))
             plan = new
@@ -267,7 +298,7 @@ class LTVController(MPCController):
         return plan, status, total_time, total_iters, solves, True
 
     def _line_search(self, plan: Plan, target: Plan, x: np.ndarray, F: np.ndarray,
-                     exact: bool = False) -> tuple[Plan, tuple, bool]:
+                     exact: bool = False, cost: float | None = None) -> tuple[Plan, tuple, bool]:
         """Backtrack from the full QP step until the merit decreases (at most 5 halvings).
         Returns the accepted plan, its linearisation (reused by the next SQP iteration) and
         whether the merit decreased (False: the last, shortest candidate is returned)."""
@@ -277,13 +308,13 @@ class LTVController(MPCController):
         plan = Plan(plan.X.copy(), plan.U.copy(), plan.lam_g, plan.lam_x,
                     None if target.S is None else (plan.S if plan.S is not None else np.zeros_like(target.S)))
         plan.X[:, 0] = x
-        m0 = self.merit(plan, x, F)
+        m0 = self.merit(plan, x, F, cost)         # cost: the plan's, if the QP call computed it
         t = 1.0
         for _ in range(6):
             cand = Plan(plan.X + t * (target.X - plan.X), plan.U + t * (target.U - plan.U), target.lam_g, target.lam_x,
                         None if target.S is None else plan.S + t * (target.S - plan.S))
-            lin = self.linearize(cand, exact)
-            if self.merit(cand, x, lin[2]) < m0:
+            lin, cost = self._trial(cand, exact)
+            if self.merit(cand, x, lin[2], cost) < m0:
                 return cand, lin, True
             t *= 0.5
         return cand, lin, False

@@ -70,6 +70,7 @@ class SolveResult:
     solver_time: float       # IPOPT's own wall time, seconds
     cost: float
     max_violation: float
+    guess_cost: float | None = None   # the objective at the guess, where a solver computes it anyway
 
 
 class MultipleShootingOCP:

@@ -95,6 +95,7 @@ class StageQP:
         J = spec.objective.trajectory(X, U, x_goal)
         if self.soft:
             J += spec.soft_bound_weight * ca.sum1(ca.vec(S))
+        plain = ca.Function("J_plain", [w, x_goal], [J])      # without the proximal term: the merit's cost
         if spec.proximal_weight > 0:
             J += spec.proximal_weight * (ca.sumsqr(X[:, :N] - X_bar) + ca.sumsqr(U - U_bar))
         H, grad = ca.hessian(J, w)
@@ -130,7 +131,9 @@ class StageQP:
         Hm, qm, Am, lbam, ubam, lbxm, ubxm = data(*p_mx)
         sol = self.solver(h=Hm, g=qm, a=Am, lba=lbam, uba=ubam, lbx=lbxm, ubx=ubxm, x0=w0)
         cost = objective(sol["x"], p_mx[1], p_mx[2], p_mx[3])
-        self.call = ca.Function("ltv_qp_solve", p_mx + [w0], [sol["x"], cost, sol["lam_a"], sol["lam_x"], sol["cost"]])
+        guess_cost = plain(p_mx[-1], p_mx[1])          # at w_exp: where the line search starts
+        self.call = ca.Function("ltv_qp_solve", p_mx + [w0], [sol["x"], cost, sol["lam_a"], sol["lam_x"], sol["cost"],
+                                                               guess_cost])
         self.n, self.ns, self.nz = n, ns, nz
 
     # ---------------------------------------------------------------------------------------------
@@ -151,7 +154,7 @@ class StageQP:
                 A.transpose(1, 0, 2).reshape(nx, N * nx), B.transpose(1, 0, 2).reshape(nx, N * nu), w_exp, w_exp]
         t0 = time.perf_counter()
         with interrupts.solving():
-            w, cost, lam_a, lam_xs, _ = self.call(*args)
+            w, cost, lam_a, lam_xs, _, guess_cost = self.call(*args)
         wall = time.perf_counter() - t0
         stats = self.call.stats()             # the embedded solver's statistics
         w, lam_a, lam_xs = np.asarray(w).ravel(), np.asarray(lam_a).ravel(), np.asarray(lam_xs).ravel()
@@ -164,7 +167,7 @@ class StageQP:
         code = int(stats.get("return_status", -1))
         return SolveResult(plan=plan, status=HPIPM_STATUS.get(code, f"HPIPM_Status_{code}"),
                            success=code == 0, iterations=int(stats.get("iter_count", -1)), solver_time=wall,
-                           cost=float(cost), max_violation=float(np.max(np.abs(gaps))))
+                           cost=float(cost), max_violation=float(np.max(np.abs(gaps))), guess_cost=float(guess_cost))
 
     def _nlp_multipliers(self, lam_a: np.ndarray, lam_xs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """HPIPM's multipliers in the IPOPT NLP's layout.

@@ -38,6 +38,7 @@ def test_hpipm_solves_the_ipopt_ltv_qp(soft, proximal):
         assert np.allclose(a.plan.X, b.plan.X, atol=1e-4) and np.allclose(a.plan.U, b.plan.U, atol=1e-4)
         assert np.isclose(a.cost, b.cost, rtol=5e-5, atol=1e-6)      # HPIPM "speed" tolerances
         assert b.max_violation < 1e-6
+        assert np.isclose(b.guess_cost, ref.cost(guess, goal), rtol=1e-12)     # the line search's start
         assert np.allclose(a.plan.lam_g, b.plan.lam_g, atol=1e-3 * max(1.0, np.abs(a.plan.lam_g).max()))
         if soft:
             assert np.allclose(a.plan.S, b.plan.S, atol=1e-4)
@@ -179,3 +180,28 @@ def test_ocp_solver_is_validated():
         problem_from_dict(cfg, "arm.yaml", resolve=False)
     cfg["ocp"]["fatrop"] = {"mu_init": 1e-3, "tol": 1e-6}
     assert problem_from_dict(cfg, "arm.yaml", resolve=False).ocp.fatrop == {"mu_init": 1e-3, "tol": 1e-6}
+
+
+def test_trial_function_equals_linearize_and_cost(small_arm):
+    """The line search's one-call trial evaluation (f, A, B and the cost along a plan) equals
+    ``linearize`` and the OCP's cost, with a nonzero x_o and on the exact tangent too."""
+    from snocp import export
+    from snocp.api import ocp_spec
+    from snocp.mpc import LTVController
+
+    problem, art, _ = small_arm
+    AB = export.load_function(art.export_dir / export.MODE_FILES["AB"])
+    tangent = export.tangent_function(export.load_function(art.export_dir / export.MODE_FILES["autodiff"]))
+    for soft in (0.0, 100.0):
+        spec = replace(ocp_spec(problem), soft_bound_weight=soft)
+        c = LTVController(spec, AB, x_offset=np.array([0.3, -0.1, 0.2, 0.05]), exact=tangent)
+        c.reset(np.array([0.4, 0.0, -0.3, 0.0]))
+        rng = np.random.default_rng(3)
+        plan = c.ocp.initial_plan(np.zeros(4))
+        plan.X += rng.normal(0, 0.3, plan.X.shape)
+        plan.U += rng.normal(0, 0.3, plan.U.shape)
+        for exact in (False, True):
+            lin, cost = c._trial(plan, exact)
+            for a, b in zip(lin, c.linearize(plan, exact)):
+                assert np.allclose(a, b, atol=1e-12)
+            assert np.isclose(cost, c.ocp.cost(plan, c.goal), rtol=1e-12)
