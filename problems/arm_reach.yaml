@@ -54,12 +54,14 @@ structured:
   step_tolerance: 1.0e-4
   qp_solver: hpipm          # the LTV QP in HPIPM (stage-structured): same plans as IPOPT, 2.6x faster step
 
-# Sampling MPC on the same learned model (snocp compare's mppi row). The best of the settings
-# tried (docs/results.md); budget: 1000 rollouts of 30 steps per control step, one thread.
+# Sampling MPC on the same learned model (snocp compare's mppi row). The best of about 100
+# settings tuned as pytorch-mppi's README suggests (docs/mppi.md): 5/10 (2-5/10 over noise
+# seeds) at 1000 rollouts of 20 steps per control step, about 25x the structured step.
 mppi:
   num_samples: 1000
-  lambda: 0.01
-  noise_sigma: [0.15, 0.15]
+  lambda: 0.05
+  noise_sigma: [0.12, 0.04]   # less noise on the light outer joint
+  horizon: 20
   seed: 0
 
 task:
