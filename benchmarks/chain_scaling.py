@@ -21,12 +21,20 @@ long chain needs to stay controllable:
 - the loss is normalised per entry of xdot (angle rates ~1, accelerations ~30: unnormalised, the
   rates were fit to 11-18 % error and the 6-link episodes failed).
 
-    python benchmarks/chain_scaling.py [--links 2 4 6 8 10] [--episodes 2] [--steps 100] [--nlp-steps 10]
+For N = 6, 8 and 10 the problem is the shipped file ``problems/chain<N>_reach.yaml`` (the same
+settings, written out, plus what those sizes need: ``data.aggregation``, see docs/chain.md);
+``--trajectories``, ``--epochs`` and ``--hold-steps`` override the file only when given.
+``--random-only`` drops the files' ``data.aggregation`` and spends its sample budget on random
+rollouts instead (``equal_budget``): what aggregation buys at the same number of samples.
+
+    python benchmarks/chain_scaling.py [--links 2 4 6 8 10] [--episodes 2] [--steps 100] [--nlp-steps 10] [--random-only]
 """
 from __future__ import annotations
 
 import argparse
+import math
 from dataclasses import replace
+from pathlib import Path
 
 from snocp.config import load_problem
 from snocp.run import solve
@@ -41,6 +49,8 @@ TAU, V_TERMINAL, SUBSTEPS = 1.5, 3.0, 20
 TRAJECTORIES, MAX_STEPS, EPOCHS, HIDDEN = 600, 200, 150, (128, 128)
 REACH = 0.5        # rad: starts and goal angles drawn in [-REACH, REACH] per joint
 HOLD_STEPS = 1     # each random torque is held this many env steps (data.hold_steps)
+ROOT = Path(__file__).resolve().parents[1]
+FILES = {n: ROOT / "problems" / f"chain{n}_reach.yaml" for n in (6, 8, 10)}   # the shipped chain problems
 
 
 def torque_limits(n: int) -> tuple:
@@ -71,6 +81,41 @@ def chain_problem(base, n: int, episodes: int, steps: int, hold_steps: int = HOL
                    evaluation=ev)
 
 
+def equal_budget(problem):
+    """The problem without ``data.aggregation``, its closed-loop samples spent on random rollouts
+    instead: rounds x episodes x steps more samples, in rollouts of ``data.max_steps`` (an upper
+    bound: a rollout that terminates early gives fewer)."""
+    agg = problem.data.aggregation
+    if agg is None:
+        return problem
+    extra = agg.rounds * agg.episodes * (agg.steps or problem.evaluation.steps)
+    data = replace(problem.data, aggregation=None,
+                   trajectories=problem.data.trajectories + math.ceil(extra / problem.data.max_steps))
+    return replace(problem, name=f"{problem.name}_random_only", data=data)
+
+
+def file_problem(n: int, episodes: int, steps: int, hold_steps: int | None, trajectories: int | None,
+                 epochs: int | None, random_only: bool = False):
+    """``problems/chain<n>_reach.yaml`` with the benchmark's episodes and steps, and the data and
+    training arguments that were given on the command line (None: the file's)."""
+    p = load_problem(FILES[n])
+    data = replace(p.data, **{k: v for k, v in (("hold_steps", hold_steps), ("trajectories", trajectories))
+                              if v is not None})
+    train = replace(p.train, epochs=epochs) if epochs is not None else p.train
+    if data.aggregation is not None and data.aggregation.steps is None:   # the rounds keep the file's episodes
+        data = replace(data, aggregation=replace(data.aggregation, steps=p.evaluation.steps))
+    p = replace(p, data=data, train=train, evaluation=replace(p.evaluation, episodes=episodes, steps=steps))
+    return equal_budget(p) if random_only else p
+
+
+def problem_for(base, n: int, episodes: int, steps: int, args):
+    """The file's problem for N = 6, 8, 10; the arm's with N-fold entries (``chain_problem``) otherwise."""
+    if n in FILES:
+        return file_problem(n, episodes, steps, args.hold_steps, args.trajectories, args.epochs, args.random_only)
+    return chain_problem(base, n, episodes, steps, args.hold_steps or HOLD_STEPS, args.trajectories or TRAJECTORIES,
+                         args.epochs or EPOCHS)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--problem", default="problems/arm_reach.yaml")
@@ -80,9 +125,13 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=100)
     ap.add_argument("--modes", type=modes_arg, default=modes_arg("structured,autodiff_sqp"),
                     help="modes run on every episode, structured first (default structured,autodiff_sqp)")
-    ap.add_argument("--hold-steps", type=int, default=HOLD_STEPS, help="data.hold_steps of the chain problems")
-    ap.add_argument("--trajectories", type=int, default=TRAJECTORIES, help="random-torque rollouts per N")
-    ap.add_argument("--epochs", type=int, default=EPOCHS)
+    ap.add_argument("--hold-steps", type=int, default=None,
+                    help=f"data.hold_steps of the chain problems (default: the file's; {HOLD_STEPS} for N = 2, 4)")
+    ap.add_argument("--trajectories", type=int, default=None,
+                    help=f"random-torque rollouts per N (default: the file's; {TRAJECTORIES} for N = 2, 4)")
+    ap.add_argument("--epochs", type=int, default=None, help=f"default: the file's; {EPOCHS} for N = 2, 4")
+    ap.add_argument("--random-only", action="store_true",
+                    help="N = 6, 8, 10: no data.aggregation, its sample budget as random rollouts (equal_budget)")
     ap.add_argument("--nlp-steps", type=int, default=10,
                     help="IPOPT on the full NLP (autodiff) is timed on the first K steps of episode 0 only, "
                          "next to structured on the same steps (0: skip)")
@@ -91,14 +140,13 @@ def main() -> None:
     print_header(["links N", "state 2N", "episodes x steps"], "val loss")
     points = []
     for n in args.links:
-        problem = chain_problem(base, n, args.episodes, args.steps, args.hold_steps, args.trajectories, args.epochs)
+        problem = problem_for(base, n, args.episodes, args.steps, args)
         res = solve(problem, args.results_dir, progress=True, workers=1, modes=args.modes)
         points += [(2 * n, r) for r in print_mode_rows([n, 2 * n, f"{args.episodes} x {args.steps}"], res)]
         if args.nlp_steps > 0:
             # A step of IPOPT with the exact Hessian costs seconds at N >= 8: time it, and
             # structured beside it, on a short stretch (its success column is not a result).
-            short = replace(chain_problem(base, n, 1, args.nlp_steps, args.hold_steps, args.trajectories, args.epochs),
-                            name=f"chain_{n}_nlp")
+            short = replace(problem_for(base, n, 1, args.nlp_steps, args), name=f"{problem.name}_nlp")
             res = solve(short, args.results_dir, progress=True, workers=1, modes=("structured", "autodiff"))
             rows = print_mode_rows([n, 2 * n, f"1 x {args.nlp_steps}"], res, success=False)
             points += [(2 * n, r) for r in rows if r["mode"] != "structured"]

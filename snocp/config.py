@@ -65,6 +65,7 @@ class AggregationConfig:
     quiet_steps: int = 0            # the last steps of each episode without noise (it settles; success is judged)
     epochs: int | None = None       # retraining epochs per round (from the previous weights); None = train.epochs
     seed: int = 1000                # round r draws starts, goals and noise from seed + r (never evaluation.seed)
+    lr: float | None = field(default=None, metadata={"hash_if_set": True})   # retraining Adam rate; None = train.lr
 
 
 @dataclass(frozen=True)
@@ -718,14 +719,15 @@ def _aggregation(d: _Reader, env: EnvConfig) -> AggregationConfig | None:
     """``data.aggregation`` (absent or null: no aggregation); it runs the plant, so it needs env.id."""
     if not d.has("aggregation"):
         return None
-    a = d.section("aggregation", ("rounds", "episodes", "steps", "noise", "quiet_steps", "epochs", "seed"))
+    a = d.section("aggregation", ("rounds", "episodes", "steps", "noise", "quiet_steps", "epochs", "seed", "lr"))
     if env.id is None:
         raise d.error("aggregation", "runs the closed loop on the plant, and the problem names none (env.id)")
     return AggregationConfig(rounds=a.int("rounds", 3, minimum=1), episodes=a.int("episodes", 10, minimum=1),
                              steps=a.int("steps", minimum=1) if a.has("steps") else None,
                              noise=a.float("noise", 0.1, minimum=0.0), quiet_steps=a.int("quiet_steps", 0, minimum=0),
                              epochs=a.int("epochs", minimum=1) if a.has("epochs") else None,
-                             seed=a.int("seed", 1000, minimum=0))
+                             seed=a.int("seed", 1000, minimum=0),
+                             lr=a.float("lr", positive=True) if a.has("lr") else None)
 
 
 def _check_aggregation(d: _Reader, agg: AggregationConfig | None, evaluation: EvaluationConfig) -> None:

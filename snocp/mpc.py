@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from snocp import interrupts
 from snocp.ocp import MultipleShootingOCP, OCPSpec, Plan, SolveResult
 
 USABLE_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level", "Maximum_Iterations_Exceeded",
@@ -189,7 +190,8 @@ class LTVController(MPCController):
         """f_bar, A, B along the plan's first N nodes, from one mapped call (``exact``: with the
         exact tangent function)."""
         X_bar, U_bar = plan.X[:, :self.spec.horizon], plan.U
-        out = (self.exact_map if exact else self.AB_map)(X_bar, U_bar)
+        with interrupts.solving():          # a Ctrl-C inside CasADi's call is held until it returns
+            out = (self.exact_map if exact else self.AB_map)(X_bar, U_bar)
         return self._assemble(out, X_bar, U_bar, exact)
 
     def _assemble(self, out, X_bar: np.ndarray, U_bar: np.ndarray, exact: bool) -> tuple:
@@ -223,7 +225,8 @@ class LTVController(MPCController):
         args = [plan.X, plan.U, self.goal]
         if self.ocp.soft:
             args.append(plan.S if plan.S is not None else np.zeros((self.spec.nx, self.spec.horizon)))
-        out = (self._trial_exact_fn if exact else self._trial_fn)(*args)
+        with interrupts.solving():
+            out = (self._trial_exact_fn if exact else self._trial_fn)(*args)
         nx, nu, N = self.spec.nx, self.spec.nu, self.spec.horizon
         A = np.array(out[1]).reshape((nx, N, nx)).transpose(1, 0, 2)
         B = np.array(out[2]).reshape((nx, N, nu)).transpose(1, 0, 2)
@@ -236,7 +239,8 @@ class LTVController(MPCController):
         instead of N (``exact``: ``previous`` and the two nodes on the exact tangent)."""
         N = self.spec.horizon
         X_bar, U_bar = guess.X[:, :N], guess.U
-        ends = (self.exact_pair if exact else self.AB_pair)(X_bar[:, [0, N - 1]], U_bar[:, [0, N - 1]])
+        with interrupts.solving():
+            ends = (self.exact_pair if exact else self.AB_pair)(X_bar[:, [0, N - 1]], U_bar[:, [0, N - 1]])
         _, _, F2, A2, B2 = self._assemble(ends, X_bar[:, [0, N - 1]], U_bar[:, [0, N - 1]], exact)
         _, _, F, A, B = previous
         F = np.hstack([F2[:, :1], F[:, 2:], F2[:, 1:]])

@@ -273,7 +273,8 @@ class MultipleShootingOCP:
         args = [plan.X, plan.U, np.asarray(x_goal, float)]
         if self.soft:
             args.append(plan.S if plan.S is not None else np.zeros((self.spec.nx, self.spec.horizon)))
-        return float(self._cost_fn(*args))
+        with interrupts.solving():
+            return float(self._cost_fn(*args))
 
     @staticmethod
     def _unpermute(v: np.ndarray, perm: np.ndarray) -> np.ndarray:

@@ -3,6 +3,10 @@
     <results>/cache/data-<h>.npz          h = hash(env, data) (with data.source: and the log file's content)
     <results>/cache/model-<h>.pt          h = hash(env, data, model, train)
     <results>/cache/export-<h>/*.casadi   h = hash(the model's hash, ocp.fd_method)
+    <results>/cache/round-<h>.npz, .pt    with data.aggregation: each closed-loop round (snocp.aggregate)
+
+collect -> train -> export -> [aggregate]: with ``data.aggregation`` the artifacts returned are
+the last round's (its data, model and export), so every command uses the aggregated model.
 
 Every artifact is written under a temporary name and renamed into place when complete, so an
 interrupted run leaves nothing that a later run would take as finished. A cached artifact
@@ -14,7 +18,7 @@ import hashlib
 import shutil
 import sys
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from snocp import data as data_mod
@@ -33,6 +37,7 @@ class Artifacts:
     export_dir: Path
     checkpoint: dict
     built: list[str]
+    rounds: list[dict] = field(default_factory=list)   # data.aggregation: one entry per round (snocp.aggregate)
 
 
 def _log(msg: str, progress: bool) -> None:
@@ -113,16 +118,31 @@ def build(problem: Problem, results_dir: str | Path = "results", force: bool = F
         built.append("model")
         _log(f"train loss {checkpoint['train_loss']:.4g}, validation loss {checkpoint['val_loss']:.4g}", progress)
 
-    marker = export_dir / "COMPLETE"
-    if force or "model" in built or not marker.exists() or marker.read_text().strip() != h["export"]:
-        tmp_dir = Path(tempfile.mkdtemp(prefix=f".{export_dir.name}.", dir=cache))   # private to this run
-        tmp_dir.chmod(0o777 & ~current_umask())      # mkdtemp makes it 0700; the export is not private
-        export_mod.export_all(export_mod.weights_from_checkpoint(checkpoint), tmp_dir, problem.ocp.fd_method)
-        (tmp_dir / "COMPLETE").write_text(h["export"] + "\n")
-        shutil.rmtree(export_dir, ignore_errors=True)
-        try:
-            tmp_dir.rename(export_dir)
-        except OSError:                      # another run committed the same export meanwhile
-            shutil.rmtree(tmp_dir, ignore_errors=True)
+    if export(checkpoint, export_dir, h["export"], problem.ocp.fd_method, force or "model" in built):
         built.append("export")
-    return Artifacts(data_path, ckpt_path, export_dir, checkpoint, built)
+    artifacts = Artifacts(data_path, ckpt_path, export_dir, checkpoint, built)
+    if problem.data.aggregation is not None:
+        from snocp.aggregate import aggregate
+
+        artifacts = aggregate(problem, artifacts, results_dir, force=force, progress=progress)
+    return artifacts
+
+
+def export(checkpoint: dict, export_dir: Path, export_hash: str, fd_method: str, force: bool = False) -> bool:
+    """Write the checkpoint's CasADi functions to ``export_dir`` unless a complete export with
+    this hash is there; True if written. Built in a private temporary directory and renamed."""
+    marker = export_dir / "COMPLETE"
+    if not force and marker.exists() and marker.read_text().strip() == export_hash:
+        return False
+    cache = export_dir.parent
+    cache.mkdir(parents=True, exist_ok=True)
+    tmp_dir = Path(tempfile.mkdtemp(prefix=f".{export_dir.name}.", dir=cache))   # private to this run
+    tmp_dir.chmod(0o777 & ~current_umask())      # mkdtemp makes it 0700; the export is not private
+    export_mod.export_all(export_mod.weights_from_checkpoint(checkpoint), tmp_dir, fd_method)
+    (tmp_dir / "COMPLETE").write_text(export_hash + "\n")
+    shutil.rmtree(export_dir, ignore_errors=True)
+    try:
+        tmp_dir.rename(export_dir)
+    except OSError:                      # another run committed the same export meanwhile
+        shutil.rmtree(tmp_dir, ignore_errors=True)
+    return True

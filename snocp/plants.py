@@ -255,7 +255,10 @@ def _expected(param: inspect.Parameter) -> type | None:
     """The type a keyword takes: its annotation where it is a plain type, else its default's type."""
     ann = param.annotation
     if isinstance(ann, str):
-        ann = {"int": int, "float": float, "bool": bool, "str": str}.get(ann.split("|")[0].strip())
+        parts = [a.strip() for a in ann.split("|")]
+        if "list" in parts or "tuple" in parts:      # ``float | list``: one number, or one per entry
+            return list
+        ann = {"int": int, "float": float, "bool": bool, "str": str}.get(parts[0])
     if ann in (int, float, bool, str):
         return ann
     d = param.default

@@ -31,6 +31,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
+from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 from snocp.artifacts import atomic_path  # noqa: E402
 from snocp.evaluate import Episode  # noqa: E402
@@ -366,3 +367,30 @@ def write(out_dir: Path, results: dict[str, list[Episode]], problem) -> list[Pat
                      p, criteria)
         paths.append(p)
     return paths
+
+
+def aggregation_plot(rounds: list[dict], path: Path, title: str = "") -> None:
+    """Data aggregation (``data.aggregation``, snocp.aggregate), one point per round: the success
+    of the round's noisy closed-loop episodes and the loss of the model that drove them on their
+    transitions (before training on them), against the round and against the samples that model
+    was trained on. The validation loss after the round's retraining is drawn beside the loss."""
+    r = [m["round"] for m in rounds]
+    samples = [m["samples_before"] for m in rounds]
+    fig, axes = plt.subplots(2, 2, figsize=(9, 6), sharey="row")
+    for col, (xs, xlabel) in enumerate(((r, "round"), (samples, "samples the driving model was trained on"))):
+        axes[0, col].plot(xs, [m["success_rate"] for m in rounds], "o-", color="C0")
+        axes[0, col].set_ylim(-0.05, 1.05)
+        axes[1, col].semilogy(xs, [m["loss_on_new_data"] for m in rounds], "o-", color="C1",
+                              label="on the round's new data, before retraining")
+        axes[1, col].semilogy(xs, [m["val_loss_before"] for m in rounds], "s--", color="0.5",
+                              label="validation loss of that model")
+        axes[1, col].set_xlabel(xlabel)
+        for ax in axes[:, col]:
+            ax.grid(True, alpha=0.3)
+            ax.xaxis.set_major_locator(MaxNLocator(nbins=6, integer=True))
+    axes[0, 0].set_ylabel("success of the round's episodes")
+    axes[1, 0].set_ylabel("loss (normalised units)")
+    axes[1, 0].legend(loc="best", fontsize=8)
+    fig.suptitle(f"{title} - data aggregation" if title else "data aggregation")
+    fig.tight_layout()
+    _save(fig, Path(path))

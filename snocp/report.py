@@ -110,6 +110,10 @@ def table(m: dict) -> str:
     mdl = m["model"]
     out.append(f"model: {mdl['samples']} samples, train loss {mdl['train_loss']:.4g}, "
                f"validation loss {mdl['val_loss']:.4g}")
+    for rnd in m.get("aggregation", {}).get("rounds", []):
+        out.append(f"aggregation round {rnd['round']}: success {rnd['success_rate']:.2f} of {rnd['episodes']} "
+                   f"noisy episodes, loss on its new data {rnd['loss_on_new_data']:.4g}, {rnd['samples']} samples "
+                   f"after it, validation loss {rnd['val_loss']:.4g}")
     c = m.get("comparison", {})
     for name in m["modes"]:
         if f"step_time_ratio_{name}_over_structured" in c:

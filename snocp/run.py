@@ -37,6 +37,8 @@ def solve(problem: Problem, results_dir: str | Path = "results", force: bool = F
     m["goal"] = None if goal is None else [float(g) for g in goal]
     m["run"] = {**info, "cache": {"reused": [k for k in ("data", "model", "export") if k not in artifacts.built],
                                   "built": list(artifacts.built)}}
+    if artifacts.rounds:                               # data.aggregation: one entry per round
+        m["aggregation"] = {"rounds": artifacts.rounds}
     with runs.new_run(results_dir, problem.name, "solve") as out_dir:
         m["results_dir"] = str(runs.final_path(out_dir))
         for fname in export.MODE_FILES.values():       # the exported functions, beside the results
@@ -44,4 +46,6 @@ def solve(problem: Problem, results_dir: str | Path = "results", force: bool = F
                 shutil.copyfile(artifacts.export_dir / fname, tmp)
         report.write(out_dir, m, results, problem)
         plots.write(out_dir, results, problem)
+        if artifacts.rounds:
+            plots.aggregation_plot(artifacts.rounds, out_dir / "aggregation.png", problem.name)
     return m

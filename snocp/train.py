@@ -76,24 +76,45 @@ def split(dataset: Dataset, val_fraction: float, seed: int) -> tuple[np.ndarray,
     return np.flatnonzero(~is_val), np.flatnonzero(is_val)
 
 
-def fit(dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, progress: bool = True) -> dict:
-    """Train a StructuredDynamics on ``dataset``; return a checkpoint dict."""
+def loss_weight(dataset: Dataset, train_idx: np.ndarray, train_cfg: TrainConfig) -> torch.Tensor | None:
+    """The per-entry weight of the loss: 1 / std of each xdot entry on the training half with
+    ``normalize_loss`` (entries differ in scale by orders of magnitude: angle rates ~1,
+    accelerations ~30, and unweighted the small ones are left unfit), else None."""
+    if not train_cfg.normalize_loss:
+        return None
+    return 1.0 / torch.from_numpy(dataset.xdot[train_idx]).double().std(dim=0).clamp_min(1e-8)
+
+
+def dataset_loss(checkpoint: dict, dataset: Dataset) -> float:
+    """The loss of the checkpoint's model on every sample of ``dataset``, in the units of its own
+    validation loss (the per-entry weight it was trained with)."""
+    model = build_model(checkpoint)
+    w = checkpoint.get("loss_weight")
+    weight = torch.tensor(w, dtype=torch.float64) if w is not None else None
+    t = {k: torch.from_numpy(np.ascontiguousarray(getattr(dataset, k))).double() for k in ("x", "u", "xdot")}
+    with torch.no_grad():
+        return float(loss_fn(model, t["x"], t["u"], t["xdot"], weight))
+
+
+def fit(dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, progress: bool = True,
+        init_state: dict | None = None, epochs: int | None = None, lr: float | None = None) -> dict:
+    """Train a StructuredDynamics on ``dataset``; return a checkpoint dict. ``init_state`` (a
+    checkpoint's state_dict) starts from those weights instead of a fresh initialisation (data
+    aggregation retrains from the previous round); ``epochs`` and ``lr`` override ``train_cfg``'s."""
     torch.manual_seed(train_cfg.seed)
     torch.set_num_threads(train_cfg.threads)   # small MLPs: one thread is fastest and never oversubscribes
     nx, nu = dataset.x.shape[1], dataset.u.shape[1]
     model = StructuredDynamics(nx, nu, model_cfg.hidden, model_cfg.activation, model_cfg.state_offset,
                                model_cfg.control_affine).double()
+    if init_state is not None:
+        model.load_state_dict(init_state)
     tr, va = split(dataset, train_cfg.val_fraction, train_cfg.seed)
     t = {k: torch.from_numpy(np.ascontiguousarray(getattr(dataset, k))).double() for k in ("x", "u", "xdot")}
-    weight = None
-    if train_cfg.normalize_loss:
-        # Entries of xdot differ in scale by orders of magnitude (angle rates ~1, accelerations ~30):
-        # unweighted, the small ones are left unfit. Divide each by its std on the training half.
-        weight = 1.0 / t["xdot"][torch.from_numpy(tr)].std(dim=0).clamp_min(1e-8)
-    opt = torch.optim.Adam(model.parameters(), lr=train_cfg.lr)
+    weight = loss_weight(dataset, tr, train_cfg)
+    opt = torch.optim.Adam(model.parameters(), lr=lr or train_cfg.lr)
     gen = torch.Generator().manual_seed(train_cfg.seed)
     history, best = [], (float("inf"), None, 0.0)
-    bar = progress_bar(range(train_cfg.epochs), desc="train", unit="epoch", enabled=progress)
+    bar = progress_bar(range(epochs or train_cfg.epochs), desc="train", unit="epoch", enabled=progress)
     for epoch in bar:
         model.train()
         perm = torch.from_numpy(tr)[torch.randperm(len(tr), generator=gen)]
@@ -123,7 +144,8 @@ def fit(dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, progre
     vi = torch.from_numpy(va[:2000]) if len(va) else torch.from_numpy(tr[:2000])
     jac_gap = relative_jacobian_gap(model, t["x"][vi], t["u"][vi])
     return {"state_dict": best[1], "nx": nx, "nu": nu, "model": asdict(model_cfg), "train": asdict(train_cfg),
-            "jacobian_gap": jac_gap,   # median ||df/dx - A||_F / ||df/dx||_F on (up to 2000) validation samples
+            "jacobian_gap": jac_gap,
+            "loss_weight": None if weight is None else weight.tolist(),   # the loss's per-entry weight   # median ||df/dx - A||_F / ||df/dx||_F on (up to 2000) validation samples
             "train_loss": best[2], "val_loss": best[0], "history": history,
             "samples": dataset.samples, "train_samples": int(len(tr)), "val_samples": int(len(va))}
 

@@ -37,12 +37,16 @@ from hypothesis import strategies as st
 ROOT = Path(__file__).resolve().parents[1]
 
 PROBLEM_FILES = ("problems/arm_reach.yaml", "problems/cartpole_swingup.yaml", "problems/mountain_car.yaml",
-                 "examples/gym_pendulum/swingup.yaml")
+                 "examples/gym_pendulum/swingup.yaml", "problems/chain6_reach.yaml", "problems/chain8_reach.yaml",
+                 "problems/chain10_reach.yaml")
 
 # Examples per file in CI (the whole file runs in well under 40 s on 2 cores); the arm makes a
 # PyBullet client per load, so it gets a share of its own.
 EXAMPLES = int(os.environ.get("SNOCP_FUZZ_EXAMPLES", "500"))
 ARM_EXAMPLES = int(os.environ.get("SNOCP_FUZZ_EXAMPLES", "300"))
+# The chains make a PyBullet chain per load as well; the three files share one schema, so each
+# gets fewer examples than the arm.
+CHAIN_EXAMPLES = int(os.environ.get("SNOCP_FUZZ_EXAMPLES", "100"))
 
 # The problem-file schema (docs/pipeline.md; snocp/config.py problem_from_dict). A message may name
 # one of these fields or any key of the mutated document (env.kwargs.*, ocp.ipopt.*, an unknown key).
@@ -50,13 +54,14 @@ SCHEMA: dict[str, tuple[str, ...]] = {
     "": ("name", "env", "data", "model", "train", "ocp", "structured", "task", "evaluation", "mppi"),
     "env": ("id", "dt", "kwargs", "import", "entry_point", "state_labels", "control_labels"),
     "data": ("trajectories", "max_steps", "seed", "start_low", "start_high", "hold_steps", "source",
-             "state_columns", "control_columns"),
+             "state_columns", "control_columns", "aggregation"),
+    "data.aggregation": ("rounds", "episodes", "steps", "noise", "quiet_steps", "epochs", "seed", "lr"),
     "model": ("hidden", "activation", "state_offset", "control_affine"),
     "train": ("epochs", "batch_size", "lr", "val_fraction", "seed", "threads", "normalize_loss"),
     "ocp": ("horizon", "Q", "R", "Q_terminal", "x_lower", "x_upper", "u_lower", "u_upper", "ipopt",
             "soft_bound_weight", "fd_ipopt", "fd_method", "wrap_angles", "stage_cost", "terminal_cost"),
     "structured": ("method", "sqp_iterations", "proximal_weight", "step_tolerance", "first_iterations",
-                   "line_search", "ipopt"),
+                   "line_search", "ipopt", "qp_solver", "qp_options"),
     "task": ("goal_state", "goal_indices", "angle_indices"),
     "evaluation": ("episodes", "steps", "seed", "modes", "success", "start_low", "start_high", "goal_low",
                    "goal_high", "max_failed_solves"),
@@ -520,7 +525,7 @@ def test_mutated_problem_loads_or_names_the_field(rel):
 
     doc = base_doc(rel)
     assert check_one(doc, []).status == "loaded", f"{rel} itself does not load"
-    n = ARM_EXAMPLES if "arm" in rel else EXAMPLES
+    n = CHAIN_EXAMPLES if "chain" in rel else ARM_EXAMPLES if "arm" in rel else EXAMPLES
 
     @fuzz_settings(n)
     @given(muts=mutations(doc))

@@ -1,0 +1,236 @@
+"""Closed-loop data aggregation (DAgger / PETS / MBPO style): the controller's own episodes
+become training data, so the model learns where the closed loop goes, not only where random
+controls went.
+
+After the random-control data and the first model (``snocp.pipeline.build``), round r = 1..R of
+``data.aggregation``:
+
+1. runs the structured-mode MPC on the model of round r - 1 against the plant, from starts and
+   goals of the task's distribution (``evaluation.start_*``, ``goal_*``) drawn from the seed
+   ``aggregation.seed + r`` (never ``evaluation.seed``: the evaluation episodes stay unseen),
+   with Gaussian exploration noise on the applied control (none in the last ``quiet_steps``
+   steps, so that the episode settles and its success is judged as the evaluation's);
+2. measures the round r - 1 model's loss on those new transitions before training on them
+   (the prediction error where the closed loop took the plant) and the episodes' success;
+3. adds the transitions to the data (random data + rounds 1..r), retrains from the previous
+   weights for ``aggregation.epochs`` epochs (at ``aggregation.lr``), and exports.
+
+Each round is cached under its own hash, a chain: h_r = hash(h_{r-1}, r, the aggregation
+settings but ``rounds``, and the sections the closed loop depends on), h_0 = the first model's.
+Raising ``rounds`` reuses the finished rounds; an interrupted round leaves nothing (every file
+is written under a temporary name and renamed):
+
+    <results>/cache/round-<h>.npz     the round's transitions; its metrics in the meta
+    <results>/cache/round-<h>.pt      the model trained on random data + rounds 1..r
+    <results>/cache/export-<h'>/      its CasADi functions (h' = hash(h, ocp.fd_method))
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import sys
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from snocp import data as data_mod
+from snocp import train as train_mod
+from snocp.api import Controller, make_mpc
+from snocp.config import AggregationConfig, Problem, _jsonable
+from snocp.data import Dataset
+from snocp.evaluate import Episode, episode_setup, run_episode
+from snocp.pipeline import Artifacts, export
+from snocp.progress import bar as progress_bar
+
+MODE = "structured"       # the controller whose closed loop is aggregated (the paper's method)
+
+
+@dataclass
+class Round:
+    """One finished round: where its files are, and its figures (an entry of metrics.json)."""
+    hash: str
+    data_path: Path
+    checkpoint_path: Path
+    export_dir: Path
+    checkpoint: dict
+    metrics: dict
+
+
+class NoisyController(Controller):
+    """The MPC's control plus Gaussian exploration noise, clipped to the control box: the
+    applied control (and so the recorded one) differs from the plan, so the data also shows
+    the plant near, not only on, the controller's path. The first ``noisy_steps`` steps of an
+    episode are noisy, the rest not (``quiet_steps``: the plant settles, so the episode's
+    success means what the evaluation's does)."""
+
+    def __init__(self, problem: Problem, mpc, std: np.ndarray, rng: np.random.Generator, noisy_steps: int):
+        super().__init__(problem, mpc, MODE)
+        self.std, self.rng, self.noisy_steps, self.k = std, rng, noisy_steps, 0
+        self.low, self.high = np.array(problem.ocp.u_lower), np.array(problem.ocp.u_upper)
+
+    def reset(self, goal=None) -> None:
+        super().reset(goal)
+        self.k = 0
+
+    def __call__(self, obs) -> np.ndarray:
+        u = self.mpc(np.asarray(obs, dtype=float))
+        if self.k < self.noisy_steps:
+            u = np.clip(u + self.rng.normal(0.0, self.std), self.low, self.high)
+        self.k += 1
+        return u.astype(np.float32)
+
+
+def round_hashes(problem: Problem, model_hash: str) -> list[str]:
+    """h_1..h_R: each round's hash chained on the previous one (h_0 = the first model's)."""
+    agg = problem.data.aggregation
+    ev = problem.evaluation
+    loop = {"aggregation": {k: v for k, v in _jsonable(agg).items() if k != "rounds"},
+            "steps": agg.steps or ev.steps,
+            "episodes_from": _jsonable({k: getattr(ev, k) for k in ("start_low", "start_high", "goal_low", "goal_high",
+                                                                     "success", "max_failed_solves")}),
+            "controller": problem.section_hash("ocp", "structured", "task")}
+    blob = json.dumps(loop, sort_keys=True)
+    out, h = [], model_hash
+    for r in range(1, agg.rounds + 1):
+        h = hashlib.sha256(f"round {r} after {h}: {blob}".encode()).hexdigest()[:12]
+        out.append(h)
+    return out
+
+
+def export_hash(round_hash: str, fd_method: str) -> str:
+    return hashlib.sha256(f"{round_hash} fd_method={fd_method}".encode()).hexdigest()[:12]
+
+
+def episodes_problem(problem: Problem, r: int) -> Problem:
+    """The problem whose seeded episodes are round r's: the aggregation's seed and step count."""
+    agg = problem.data.aggregation
+    return replace(problem, evaluation=replace(problem.evaluation, seed=agg.seed + r,
+                                               steps=agg.steps or problem.evaluation.steps))
+
+
+def noise_std(problem: Problem, agg: AggregationConfig) -> np.ndarray:
+    """Per control: ``noise`` times half the width of its box."""
+    return agg.noise * 0.5 * (np.array(problem.ocp.u_upper) - np.array(problem.ocp.u_lower))
+
+
+def closed_loop_episodes(problem: Problem, export_dir: Path, checkpoint: dict, r: int,
+                         progress: bool) -> list[Episode]:
+    """Round r's noisy structured-mode episodes on the plant (model of round r - 1)."""
+    agg = problem.data.aggregation
+    ep_problem = episodes_problem(problem, r)
+    mpc = make_mpc(ep_problem, export_dir, MODE, checkpoint)
+    std = noise_std(problem, agg)
+    out = []
+    bar = progress_bar(total=agg.episodes, desc=f"aggregate round {r}/{agg.rounds}", unit="ep", enabled=progress)
+    try:
+        for i, (x0, goal, seed) in enumerate(episode_setup(ep_problem, agg.episodes)):
+            ctrl = NoisyController(ep_problem, mpc, std, np.random.default_rng((agg.seed + r, i)),
+                                   ep_problem.evaluation.steps - agg.quiet_steps)
+            out.append(run_episode(ep_problem, ctrl, i, x0, goal, seed))
+            bar.update(1)
+            bar.set_postfix(ok=sum(e.success for e in out))
+    finally:
+        bar.close()
+    return out
+
+
+def transitions(episodes: list[Episode], dt: float, first_traj: int) -> Dataset:
+    """The episodes' (x, u, xdot) samples, as ``data.collect`` makes them, one trajectory each."""
+    xs, us, xdots, trajs = [], [], [], []
+    for k, e in enumerate(episodes):
+        n = len(e.U)
+        xs.append(e.X[:n])
+        us.append(e.U)
+        xdots.append((e.X[1:n + 1] - e.X[:n]) / dt)
+        trajs.append(np.full(n, first_traj + k))
+    return Dataset(np.concatenate(xs), np.concatenate(us), np.concatenate(xdots), np.concatenate(trajs), {})
+
+
+def concat(parts: list[Dataset]) -> Dataset:
+    """One dataset of several, trajectory indices kept apart."""
+    return Dataset(*(np.concatenate([getattr(p, k) for p in parts]) for k in ("x", "u", "xdot", "traj")),
+                   meta={"samples": int(sum(p.samples for p in parts))})
+
+
+def _with_loss_weight(checkpoint: dict, dataset: Dataset, problem: Problem) -> dict:
+    """A checkpoint from before ``loss_weight`` was stored: the weight recomputed from its data."""
+    if "loss_weight" in checkpoint:
+        return checkpoint
+    tr, _ = train_mod.split(dataset, problem.train.val_fraction, problem.train.seed)
+    w = train_mod.loss_weight(dataset, tr, problem.train)
+    return {**checkpoint, "loss_weight": None if w is None else w.tolist()}
+
+
+def _log(msg: str, progress: bool) -> None:
+    if progress:
+        print(msg, file=sys.stderr, flush=True)
+
+
+def run_round(problem: Problem, r: int, h: str, prev: Artifacts, data_so_far: Dataset, cache: Path,
+              force: bool, progress: bool) -> tuple[Round, Dataset, bool]:
+    """Round r: its transitions (collected unless cached), the model retrained on everything
+    so far (unless cached), its export. Returns the round, the data so far, whether anything was built."""
+    agg = problem.data.aggregation
+    data_path, ckpt_path = cache / f"round-{h}.npz", cache / f"round-{h}.pt"
+    built = False
+    if not force and data_path.exists():
+        new = data_mod.load(data_path)
+    else:
+        t0 = time.monotonic()
+        episodes = closed_loop_episodes(problem, prev.export_dir, prev.checkpoint, r, progress)
+        new = transitions(episodes, problem.env.dt, int(data_so_far.traj.max()) + 1)
+        before = _with_loss_weight(prev.checkpoint, data_so_far, problem)
+        new.meta = {"hash": h, "round": r, "episodes": len(episodes),
+                    "success_rate": float(np.mean([e.success for e in episodes])),
+                    "terminated_episodes": int(sum(e.terminated for e in episodes)),
+                    "final_error_median": float(np.median([e.final_error for e in episodes])),
+                    "new_samples": new.samples, "samples_before": data_so_far.samples,
+                    "loss_on_new_data": train_mod.dataset_loss(before, new),   # before training on it
+                    "val_loss_before": float(prev.checkpoint["val_loss"]),
+                    "collect_s": time.monotonic() - t0}
+        data_mod.save(new, data_path)
+        built = True
+    data_now = concat([data_so_far, new])
+    checkpoint = None
+    if not force and not built and ckpt_path.exists():
+        checkpoint = train_mod.load_checkpoint(ckpt_path)
+        if checkpoint.get("hash") != h or checkpoint.get("samples") != data_now.samples:
+            _log(f"{ckpt_path}: does not match round {r} (hash or samples); retraining", progress)
+            checkpoint = None
+    if checkpoint is None:
+        _log(f"round {r}: retraining on {data_now.samples} samples ({new.samples} new) from the previous weights",
+             progress)
+        t0 = time.monotonic()
+        checkpoint = train_mod.fit(data_now, problem.model, problem.train, progress,
+                                   init_state=prev.checkpoint["state_dict"], epochs=agg.epochs, lr=agg.lr)
+        checkpoint.update(hash=h, round=r, train_s=time.monotonic() - t0)
+        train_mod.save_checkpoint(checkpoint, ckpt_path)
+        built = True
+    export_dir = cache / f"export-{export_hash(h, problem.ocp.fd_method)}"
+    t0 = time.monotonic()
+    built |= export(checkpoint, export_dir, export_hash(h, problem.ocp.fd_method), problem.ocp.fd_method, built)
+    m = {**new.meta, "samples": data_now.samples, "val_loss": float(checkpoint["val_loss"]),
+         "train_loss": float(checkpoint["train_loss"]), "train_s": float(checkpoint.get("train_s", float("nan"))),
+         "reused": not built}
+    _log(f"round {r}: success {m['success_rate']:.2f} of {m['episodes']} noisy episodes, loss on the new data "
+         f"{m['loss_on_new_data']:.4g} (validation loss before {m['val_loss_before']:.4g}, after {m['val_loss']:.4g})",
+         progress)
+    return Round(h, data_path, ckpt_path, export_dir, checkpoint, m), data_now, built
+
+
+def aggregate(problem: Problem, first: Artifacts, results_dir: str | Path = "results", force: bool = False,
+              progress: bool = True) -> Artifacts:
+    """Run (or reuse) the rounds of ``data.aggregation`` after ``first`` (the random-control
+    data's artifacts); return the last round's artifacts, one metrics entry per round in ``rounds``."""
+    cache = Path(results_dir) / "cache"
+    data_so_far = data_mod.load(first.data_path)
+    prev, rounds, built = first, [], list(first.built)
+    for r, h in enumerate(round_hashes(problem, first.checkpoint["hash"]), start=1):
+        rnd, data_so_far, made = run_round(problem, r, h, prev, data_so_far, cache, force, progress)
+        rounds.append(rnd.metrics)
+        if made:
+            built.append(f"round {r}")
+        prev = Artifacts(rnd.data_path, rnd.checkpoint_path, rnd.export_dir, rnd.checkpoint, built)
+    return Artifacts(prev.data_path, prev.checkpoint_path, prev.export_dir, prev.checkpoint, built, rounds)

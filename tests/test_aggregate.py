@@ -1,0 +1,196 @@
+"""Closed-loop data aggregation (snocp.aggregate, ``data.aggregation``) on the small arm: a round
+adds the controller's own transitions and retrains from the previous weights, rounds are cached
+by hashes of their own and reused, bad fields are one-line errors, metrics.json has the rounds."""
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from snocp import data as data_mod
+from snocp import train as train_mod
+from snocp.aggregate import round_hashes
+from snocp.config import ConfigError, load_problem
+from snocp.pipeline import build, hashes
+from tests.conftest import ROOT, small_arm_config, write_problem
+
+AGG = {"rounds": 1, "episodes": 2, "steps": 12, "noise": 0.2, "epochs": 3, "seed": 100}
+
+
+def agg_config(**agg) -> dict:
+    cfg = small_arm_config()
+    cfg["data"]["aggregation"] = {**AGG, **agg}
+    return cfg
+
+
+@pytest.fixture
+def results(small_arm, tmp_path):
+    """A copy of the small arm's cache (random data, first model, export), so rounds start from it."""
+    _, _, src = small_arm
+    dst = tmp_path / "results"
+    shutil.copytree(src / "cache", dst / "cache")
+    return dst
+
+
+def test_aggregation_keeps_the_first_model_shared(tmp_path):
+    """data.aggregation is not part of the data's or the first model's hash."""
+    plain = load_problem(write_problem(tmp_path / "a.yaml", small_arm_config()))
+    agg = load_problem(write_problem(tmp_path / "b.yaml", agg_config()))
+    assert hashes(plain) == hashes(agg)
+
+
+def test_a_round_adds_closed_loop_transitions_and_retrains(small_arm, results, tmp_path):
+    _, first, _ = small_arm
+    problem = load_problem(write_problem(tmp_path / "agg.yaml", agg_config()))
+    art = build(problem, results, progress=False)
+    assert art.built == ["round 1"]
+    (rnd,) = art.rounds
+    base = data_mod.load(first.data_path)
+    new = data_mod.load(art.data_path)
+    # the closed loop's own transitions: at most episodes x steps, each a consistent Euler sample
+    assert 0 < new.samples <= AGG["episodes"] * AGG["steps"] and rnd["new_samples"] == new.samples
+    same = new.traj[1:] == new.traj[:-1]
+    assert np.allclose((new.x[1:] - new.x[:-1])[same], new.xdot[:-1][same] * problem.env.dt)
+    assert set(np.unique(new.traj)).isdisjoint(np.unique(base.traj))
+    # noisy controls stay within the control box
+    assert np.all(new.u >= np.array(problem.ocp.u_lower) - 1e-6) and np.all(new.u <= np.array(problem.ocp.u_upper) + 1e-6)
+    # retrained on random data + the round, from the previous weights (3 epochs: close to them)
+    assert art.checkpoint["samples"] == base.samples + new.samples == rnd["samples"]
+    assert len(art.checkpoint["history"]) == AGG["epochs"]
+    assert art.checkpoint_path != first.checkpoint_path and art.export_dir != first.export_dir
+    changed = [not torch.equal(art.checkpoint["state_dict"][k], first.checkpoint["state_dict"][k])
+               for k in first.checkpoint["state_dict"] if k.endswith("weight")]
+    assert any(changed)
+    assert np.isfinite(rnd["loss_on_new_data"]) and rnd["loss_on_new_data"] > 0
+    assert rnd["val_loss_before"] == pytest.approx(first.checkpoint["val_loss"])
+    assert 0.0 <= rnd["success_rate"] <= 1.0 and rnd["episodes"] == AGG["episodes"]
+    assert (art.export_dir / "COMPLETE").exists()
+
+
+def test_round_episodes_are_disjoint_from_the_evaluation(tmp_path):
+    from snocp.aggregate import episodes_problem
+    from snocp.evaluate import episode_setup
+
+    problem = load_problem(write_problem(tmp_path / "agg.yaml", agg_config()))
+    evaluation = episode_setup(problem)
+    rounds = episode_setup(episodes_problem(problem, 1), AGG["episodes"])
+    starts = {tuple(x0) for x0, _, _ in evaluation}
+    assert not starts & {tuple(x0) for x0, _, _ in rounds}
+    assert not {s for _, _, s in evaluation} & {s for _, _, s in rounds}
+
+
+def test_cache_key_follows_the_aggregation_settings(tmp_path):
+    def round_keys(**agg):
+        p = load_problem(write_problem(tmp_path / "p.yaml", agg_config(**agg)))
+        return round_hashes(p, hashes(p)["model"])
+
+    base = round_keys(rounds=2)
+    assert len(set(base)) == 2
+    assert round_keys(rounds=3)[:2] == base                # more rounds: the first ones are the same
+    for change in ({"noise": 0.3}, {"episodes": 3}, {"steps": 13}, {"epochs": 4}, {"seed": 7}, {"quiet_steps": 2},
+                   {"lr": 1e-4}):
+        assert round_keys(rounds=2, **change)[0] != base[0], change
+    cfg = agg_config(rounds=2)
+    cfg["ocp"]["horizon"] = 10                           # the closed loop depends on the controller
+    p = load_problem(write_problem(tmp_path / "q.yaml", cfg))
+    assert round_hashes(p, hashes(p)["model"])[0] != base[0]
+    cfg = agg_config(rounds=2)
+    cfg["evaluation"]["episodes"] = 5                     # only what the evaluation runs: rounds kept
+    p = load_problem(write_problem(tmp_path / "r.yaml", cfg))
+    assert round_hashes(p, hashes(p)["model"]) == base
+
+
+def test_a_rerun_reuses_finished_rounds(results, tmp_path):
+    one = load_problem(write_problem(tmp_path / "one.yaml", agg_config(rounds=1)))
+    first = build(one, results, progress=False)
+    two = load_problem(write_problem(tmp_path / "two.yaml", agg_config(rounds=2)))
+    second = build(two, results, progress=False)
+    assert second.built == ["round 2"]                    # round 1 reused, round 2 run
+    assert second.rounds[0] == {**first.rounds[0], "reused": True}
+    assert second.rounds[1]["samples_before"] == first.rounds[0]["samples"]
+    again = build(two, results, progress=False)
+    assert again.built == [] and [r["reused"] for r in again.rounds] == [True, True]
+    # a round whose model is missing (an interrupted retraining) is retrained from its cached data
+    again.checkpoint_path.unlink()
+    resumed = build(two, results, progress=False)
+    assert resumed.built == ["round 2"]
+    assert resumed.rounds[1]["new_samples"] == again.rounds[1]["new_samples"]
+    assert train_mod.load_checkpoint(resumed.checkpoint_path)["samples"] == again.checkpoint["samples"]
+
+
+def test_quiet_steps_apply_the_plan_unperturbed(results, tmp_path):
+    """With every step quiet the noise never reaches the plant: the transitions are the noiseless
+    closed loop's, sample for sample (the MPC is deterministic)."""
+    quiet = build(load_problem(write_problem(tmp_path / "q.yaml", agg_config(noise=0.5, quiet_steps=AGG["steps"]))),
+                  results, progress=False)
+    clean = build(load_problem(write_problem(tmp_path / "c.yaml", agg_config(noise=0.0))), results, progress=False)
+    noisy = build(load_problem(write_problem(tmp_path / "n.yaml", agg_config(noise=0.5))), results, progress=False)
+    q, c, n = (data_mod.load(a.data_path) for a in (quiet, clean, noisy))
+    assert q.samples == c.samples and np.allclose(q.u, c.u, atol=1e-6) and np.allclose(q.x, c.x)
+    assert n.samples != c.samples or not np.allclose(n.u, c.u, atol=1e-3)
+
+
+BAD = [
+    ({"quiet_steps": 13}, "data.aggregation.quiet_steps: expected at most the round episodes' 12 steps"),
+    ({"quiet_steps": -1}, "data.aggregation.quiet_steps: expected an integer >= 0, got -1"),
+    ({"lr": 0}, "data.aggregation.lr: expected a positive number, got 0.0"),
+    ({"rounds": 0}, "data.aggregation.rounds: expected a positive integer, got 0"),
+    ({"rounds": "3"}, "data.aggregation.rounds: expected an integer, got '3'"),
+    ({"episodes": 1.5}, "data.aggregation.episodes: expected an integer, got 1.5"),
+    ({"noise": -0.1}, "data.aggregation.noise: expected a number >= 0.0, got -0.1"),
+    ({"noise": float("nan")}, "data.aggregation.noise: expected a finite number, got nan"),
+    ({"steps": 0}, "data.aggregation.steps: expected a positive integer, got 0"),
+    ({"epochs": True}, "data.aggregation.epochs: expected an integer, got True"),
+    ({"seed": 0, "rounds": 3}, "data.aggregation.seed: expected seeds seed..seed+rounds-1 = 0..2 disjoint from "
+                               "evaluation.seed"),
+    ({"round": 2}, "data.aggregation.round: unknown key (did you mean 'rounds'?)"),
+]
+
+
+@pytest.mark.parametrize("agg,message", BAD)
+def test_bad_aggregation_fields_are_one_line_errors(tmp_path, agg, message):
+    p = write_problem(tmp_path / "x.yaml", agg_config(**agg))
+    with pytest.raises(ConfigError) as exc:
+        load_problem(p)
+    msg = str(exc.value)
+    assert msg.startswith(f"{p}: ") and message in msg and "\n" not in msg, msg
+
+
+def test_aggregation_not_a_mapping(tmp_path):
+    cfg = small_arm_config()
+    cfg["data"]["aggregation"] = [1, 2]
+    p = write_problem(tmp_path / "x.yaml", cfg)
+    with pytest.raises(ConfigError, match=r"data.aggregation: expected a mapping, got list"):
+        load_problem(p)
+    cfg["data"]["aggregation"] = None                     # null: no aggregation
+    assert load_problem(write_problem(tmp_path / "y.yaml", cfg)).data.aggregation is None
+
+
+def test_cli_bad_aggregation_field_exit_2(tmp_path):
+    p = write_problem(tmp_path / "x.yaml", agg_config(rounds=-1))
+    out = subprocess.run([sys.executable, "-m", "snocp.cli", "solve", str(p), "--results-dir", str(tmp_path / "r")],
+                         capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert out.returncode == 2
+    lines = [ln for ln in out.stderr.splitlines() if ln.strip() and "pybullet build time" not in ln]
+    assert lines == [f"{p}: data.aggregation.rounds: expected a positive integer, got -1"], out.stderr
+    assert not (tmp_path / "r").exists()
+
+
+def test_metrics_json_carries_the_rounds(results, tmp_path):
+    from snocp.run import solve
+
+    problem = load_problem(write_problem(tmp_path / "agg.yaml", agg_config(rounds=2)))
+    m = solve(problem, results, episodes=1, modes=("structured",), progress=False)
+    on_disk = json.loads((results / problem.name / "latest" / "metrics.json").read_text())
+    rounds = on_disk["aggregation"]["rounds"]
+    assert [r["round"] for r in rounds] == [1, 2] == [r["round"] for r in m["aggregation"]["rounds"]]
+    for key in ("success_rate", "loss_on_new_data", "val_loss", "samples", "new_samples", "collect_s", "train_s"):
+        assert all(np.isfinite(r[key]) for r in rounds), key
+    assert on_disk["model"]["samples"] == rounds[-1]["samples"]          # the final model is evaluated
+    assert on_disk["run"]["cache"]["built"] == ["round 1", "round 2"]
+    assert (results / problem.name / "latest" / "aggregation.png").stat().st_size > 0
