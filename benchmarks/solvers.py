@@ -30,7 +30,7 @@ ROWS = (("structured", "ipopt"), ("structured", "hpipm"), ("autodiff_sqp", "ipop
         ("autodiff", "ipopt"), ("autodiff", "fatrop"))
 
 
-def run(path: str, episodes: int, results_dir: str) -> list[dict]:
+def run(path: str, episodes: int, results_dir: str, rows: tuple = ROWS) -> list[dict]:
     import torch
 
     import snocp
@@ -42,7 +42,7 @@ def run(path: str, episodes: int, results_dir: str) -> list[dict]:
     problem = snocp.load_problem(path)
     artifacts = build(problem, results_dir, progress=False)
     ctrls = {}
-    for mode, solver in ROWS:
+    for mode, solver in rows:
         if mode == "autodiff":
             p, name = replace(problem, ocp=replace(problem.ocp, solver=solver)), f"{mode} ({solver} NLP)"
         else:
@@ -67,7 +67,7 @@ def run(path: str, episodes: int, results_dir: str) -> list[dict]:
                      "p99": float(np.percentile(step, 99)), "qps": float(np.mean([r.solves for r in rec])),
                      "solver_med": float(np.median(solver)), "rest_med": float(np.median(step - solver)),
                      "fallbacks": sum(bool(r.fallback) for r in rec)})
-    ref = rows[0]["med"]
+    ref = rows[0]["med"]                     # the first row asked for (structured, IPOPT QP by default)
     for r in rows:
         r["ratio"] = r["med"] / ref
     return rows
@@ -78,13 +78,22 @@ def main(argv=None) -> int:
     ap.add_argument("problems", nargs="*", default=["problems/arm_reach.yaml"])
     ap.add_argument("--episodes", type=int, default=10)
     ap.add_argument("--results-dir", default="results")
+    ap.add_argument("--rows", default=None,
+                    help="comma-separated subset of mode:solver rows, e.g. structured:ipopt,structured:hpipm "
+                         f"(default: all of {', '.join(m + ':' + s for m, s in ROWS)}); the first is the ratios' reference")
     args = ap.parse_args(argv)
+    rows_asked = ROWS
+    if args.rows:
+        rows_asked = tuple(tuple(r.split(":", 1)) for r in args.rows.split(","))
+        bad = [":".join(r) for r in rows_asked if r not in ROWS]
+        if bad:
+            ap.error(f"--rows: unknown {', '.join(bad)} (expected some of {', '.join(m + ':' + s for m, s in ROWS)})")
     from snocp.report import aligned
 
     t0 = time.perf_counter()
-    rows = [r for path in args.problems for r in run(path, args.episodes, args.results_dir)]
+    rows = [r for path in args.problems for r in run(path, args.episodes, args.results_dir, rows_asked)]
     header = ["problem", "row", "success", "final error", "step ms median", "mean", "p90", "p99", "QPs/step",
-              "solver ms median", "rest ms median", "failed solves", "x structured (ipopt QP)"]
+              "solver ms median", "rest ms median", "failed solves", f"x {rows_asked[0][0]} ({rows_asked[0][1]} QP)"]
     print(aligned(header, [[r["problem"], r["row"], f"{r['success']}/{r['episodes']}", f"{r['error']:.3g}",
                             f"{r['med']:.2f}", f"{r['mean']:.2f}", f"{r['p90']:.2f}", f"{r['p99']:.2f}", f"{r['qps']:.2f}",
                             f"{r['solver_med']:.2f}", f"{r['rest_med']:.2f}", str(r["fallbacks"]),

@@ -90,6 +90,35 @@ def ab_function(net: NetWeights) -> ca.Function:
     return ca.Function("AB", [x, u], [A, B], ["x", "u"], ["A", "B"])
 
 
+def ab_horizon_function(net: NetWeights, horizon: int) -> ca.Function:
+    """(X (nx, N), U (nu, N)) -> (A, B) at every column, with the values and layout of
+    ``ab_function(net).map(N)`` (A: nx x N nx, block k = A(x_k, u_k); B: nx x N nu).
+
+    One pass of each subnet on the whole horizon: the N matrix-vector products of a layer become
+    one matrix-matrix product, computed by the BLAS that CasADi ships where it has one (the arm's
+    horizon pass: 147 us against 304 us for the mapped function, docs/performance.md)."""
+    N, nx, nu = horizon, net.nx, net.nu
+    blas = "classic" if ca.has_blas("classic") else "reference"
+    X, U = ca.MX.sym("X", nx, N), ca.MX.sym("U", nu, N)
+    z = X if net.control_affine else ca.vertcat(X, U)
+
+    def batched(layers: tuple, rows: int, cols: int):
+        # The subnet's output is torch's row-major (rows, cols) matrix per column of z; permuting
+        # the last layer's rows to column-major order lets one reshape lay out the N blocks.
+        perm = [i * cols + j for j in range(cols) for i in range(rows)]
+        h = z
+        for i, (W, b) in enumerate(layers):
+            if i == len(layers) - 1:
+                W, b = W[perm], b[perm]
+            h = ca.mtimes(ca.DM(W), h, blas) + ca.repmat(ca.DM(b), 1, N)
+            if i < len(layers) - 1:
+                h = _act(h, net.activation)
+        return ca.reshape(h, rows, cols * N)
+
+    return ca.Function("AB_horizon", [X, U], [batched(net.A_layers, nx, nx), batched(net.B_layers, nx, nu)],
+                       ["X", "U"], ["A", "B"])
+
+
 def dynamics_function(net: NetWeights, mode: str, fd_method: str = "forward") -> ca.Function:
     """(x, u) -> xdot with the derivatives of ``mode`` (structured, autodiff or fd)."""
     x, u = ca.MX.sym("x", net.nx), ca.MX.sym("u", net.nu)

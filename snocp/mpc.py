@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from snocp import interrupts
+from snocp.buffered import BufferedFunction
 from snocp.ocp import MultipleShootingOCP, OCPSpec, Plan, SolveResult
 
 USABLE_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level", "Maximum_Iterations_Exceeded",
@@ -133,7 +133,8 @@ class LTVController(MPCController):
                  x_offset: np.ndarray | None = None, first_iterations: int | None = None,
                  line_search: bool = True, exact: ca.Function | None = None, stall_ratio: float = 0.5,
                  fallback_hold: int = 0, qp_solver: str = "ipopt", qp_options: dict | None = None,
-                 fallback_hold_max: int | None = None, exact_trials: bool = True):
+                 fallback_hold_max: int | None = None, exact_trials: bool = True,
+                 AB_horizon: ca.Function | None = None):
         """``AB``: (x, u) -> (A, B), the structured model (f = A (x - x_offset) + B u), or
         (x, u) -> (f, df/dx, df/du), the exact tangent of any dynamics function.
 
@@ -146,7 +147,11 @@ class LTVController(MPCController):
         a step on A, B without a stall resets it.
 
         ``qp_solver``: "ipopt" (the NLP's IPOPT on the LTV QP) or "hpipm" (``snocp.qp``, the same QP
-        in stage order for HPIPM's Riccati-based interior point; ``qp_options`` go to it)."""
+        in stage order for HPIPM's Riccati-based interior point; ``qp_options`` go to it).
+
+        ``AB_horizon`` (optional): ``AB`` on the whole horizon at once, (X, U) -> the outputs of
+        ``AB.map(horizon)`` (``export.ab_horizon_function``: one batched pass per subnet), used
+        for the horizon-wide passes in place of the mapped ``AB``."""
         super().__init__(spec)
         if AB.n_out() not in (2, 3):
             raise ValueError(f"LTVController: expected (x, u) -> (A, B) or (f, A, B), got {AB.n_out()} outputs")
@@ -160,17 +165,20 @@ class LTVController(MPCController):
             self.qp = StageQP(spec, qp_options)
         else:
             raise ValueError(f"LTVController: unknown qp_solver {qp_solver!r} (expected 'ipopt' or 'hpipm')")
-        self.AB_map = AB.map(spec.horizon)
+        # Every per-step call goes through a function buffer (no DM conversion: snocp.buffered).
+        horizon_pass = AB.map(spec.horizon) if AB_horizon is None else AB_horizon
+        self.AB_map = BufferedFunction(horizon_pass)
         self.sqp_iterations, self.step_tolerance = sqp_iterations, step_tolerance
         self.first_iterations = first_iterations or sqp_iterations
         self.line_search = line_search
         self.nu_penalty = 1.0
-        self.AB_pair = AB.map(2)
-        self._trial_fn = self._trial_function(self.AB_map, not self.tangent)
+        self.AB_pair = BufferedFunction(AB.map(2))
+        self._trial_fn = BufferedFunction(self._trial_function(horizon_pass, not self.tangent))
         self._carry = None                 # (plan, its linearisation, on the exact tangent?) of the last step
-        self.exact_map = None if exact is None else exact.map(spec.horizon)
-        self.exact_pair = None if exact is None else exact.map(2)
-        self._trial_exact_fn = None if exact is None else self._trial_function(self.exact_map, False)
+        self.exact_map = None if exact is None else BufferedFunction(exact.map(spec.horizon))
+        self.exact_pair = None if exact is None else BufferedFunction(exact.map(2))
+        self._trial_exact_fn = None if exact is None else BufferedFunction(self._trial_function(exact.map(spec.horizon),
+                                                                                               False))
         self.stall_ratio = stall_ratio
         self.exact_iterations = 0          # SQP iterations taken on the exact tangent (globalisation)
         self.fallback_hold = fallback_hold
@@ -190,16 +198,15 @@ class LTVController(MPCController):
         """f_bar, A, B along the plan's first N nodes, from one mapped call (``exact``: with the
         exact tangent function)."""
         X_bar, U_bar = plan.X[:, :self.spec.horizon], plan.U
-        with interrupts.solving():          # a Ctrl-C inside CasADi's call is held until it returns
-            out = (self.exact_map if exact else self.AB_map)(X_bar, U_bar)
+        out = (self.exact_map if exact else self.AB_map)(X_bar, U_bar)
         return self._assemble(out, X_bar, U_bar, exact)
 
     def _assemble(self, out, X_bar: np.ndarray, U_bar: np.ndarray, exact: bool) -> tuple:
         nx, nu, N = self.spec.nx, self.spec.nu, X_bar.shape[1]
-        A = np.array(out[-2]).reshape((nx, N, nx)).transpose(1, 0, 2)  # (N, nx, nx)
-        B = np.array(out[-1]).reshape((nx, N, nu)).transpose(1, 0, 2)  # (N, nx, nu)
+        A = out[-2].reshape((nx, N, nx)).transpose(1, 0, 2)  # (N, nx, nx)
+        B = out[-1].reshape((nx, N, nu)).transpose(1, 0, 2)  # (N, nx, nu)
         if self.tangent or exact:
-            F_bar = np.array(out[0])
+            F_bar = out[0].reshape((nx, N))
         else:
             F_bar = np.einsum("kij,jk->ik", A, X_bar - self.x_offset) + np.einsum("kij,jk->ik", B, U_bar)
         return X_bar, U_bar, F_bar, A, B
@@ -225,12 +232,11 @@ class LTVController(MPCController):
         args = [plan.X, plan.U, self.goal]
         if self.ocp.soft:
             args.append(plan.S if plan.S is not None else np.zeros((self.spec.nx, self.spec.horizon)))
-        with interrupts.solving():
-            out = (self._trial_exact_fn if exact else self._trial_fn)(*args)
+        out = (self._trial_exact_fn if exact else self._trial_fn)(*args)
         nx, nu, N = self.spec.nx, self.spec.nu, self.spec.horizon
-        A = np.array(out[1]).reshape((nx, N, nx)).transpose(1, 0, 2)
-        B = np.array(out[2]).reshape((nx, N, nu)).transpose(1, 0, 2)
-        return (plan.X[:, :N], plan.U, np.array(out[0]), A, B), float(out[3])
+        A = out[1].reshape((nx, N, nx)).transpose(1, 0, 2)
+        B = out[2].reshape((nx, N, nu)).transpose(1, 0, 2)
+        return (plan.X[:, :N], plan.U, out[0].reshape((nx, N)), A, B), float(out[3])
 
     def _shifted_linearization(self, guess: Plan, previous: tuple, exact: bool = False) -> tuple:
         """The linearisation along the shifted plan from the one the last step accepted: nodes
@@ -239,8 +245,7 @@ class LTVController(MPCController):
         instead of N (``exact``: ``previous`` and the two nodes on the exact tangent)."""
         N = self.spec.horizon
         X_bar, U_bar = guess.X[:, :N], guess.U
-        with interrupts.solving():
-            ends = (self.exact_pair if exact else self.AB_pair)(X_bar[:, [0, N - 1]], U_bar[:, [0, N - 1]])
+        ends = (self.exact_pair if exact else self.AB_pair)(X_bar[:, [0, N - 1]], U_bar[:, [0, N - 1]])
         _, _, F2, A2, B2 = self._assemble(ends, X_bar[:, [0, N - 1]], U_bar[:, [0, N - 1]], exact)
         _, _, F, A, B = previous
         F = np.hstack([F2[:, :1], F[:, 2:], F2[:, 1:]])

@@ -28,7 +28,7 @@ import time
 import casadi as ca
 import numpy as np
 
-from snocp import interrupts
+from snocp.buffered import BufferedFunction
 from snocp.ocp import OCPSpec, Plan, SolveResult
 
 QP_SOLVERS = ("ipopt", "hpipm")
@@ -132,8 +132,8 @@ class StageQP:
         sol = self.solver(h=Hm, g=qm, a=Am, lba=lbam, uba=ubam, lbx=lbxm, ubx=ubxm, x0=w0)
         cost = objective(sol["x"], p_mx[1], p_mx[2], p_mx[3])
         guess_cost = plain(p_mx[-1], p_mx[1])          # at w_exp: where the line search starts
-        self.call = ca.Function("ltv_qp_solve", p_mx + [w0], [sol["x"], cost, sol["lam_a"], sol["lam_x"], sol["cost"],
-                                                               guess_cost])
+        self.call = BufferedFunction(ca.Function("ltv_qp_solve", p_mx + [w0],
+                                                 [sol["x"], cost, sol["lam_a"], sol["lam_x"], sol["cost"], guess_cost]))
         self.n, self.ns, self.nz = n, ns, nz
 
     # ---------------------------------------------------------------------------------------------
@@ -153,11 +153,9 @@ class StageQP:
         args = [np.asarray(x_init, float), np.asarray(x_goal, float), X_bar, U_bar, F_bar,
                 A.transpose(1, 0, 2).reshape(nx, N * nx), B.transpose(1, 0, 2).reshape(nx, N * nu), w_exp, w_exp]
         t0 = time.perf_counter()
-        with interrupts.solving():
-            w, cost, lam_a, lam_xs, _, guess_cost = self.call(*args)
+        w, cost, lam_a, lam_xs, _, guess_cost = self.call(*args)
         wall = time.perf_counter() - t0
         stats = self.call.stats()             # the embedded solver's statistics
-        w, lam_a, lam_xs = np.asarray(w).ravel(), np.asarray(lam_a).ravel(), np.asarray(lam_xs).ravel()
         X = w[self._ix].reshape((nx, N + 1), order="F")
         U = w[self._iu].reshape((nu, N), order="F")
         S = w[self._is].reshape((nx, N), order="F") if self.soft else None

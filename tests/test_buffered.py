@@ -1,0 +1,71 @@
+"""Issue 12: the per-step path without DM conversions (snocp.buffered) and the batched horizon pass
+(export.ab_horizon_function) give the values of the plain CasADi calls they replace."""
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from snocp import export
+from snocp.api import Controller, make_mpc
+from snocp.buffered import BufferedFunction
+from snocp.evaluate import run_episode
+
+
+def test_buffered_function_returns_what_the_plain_call_returns():
+    """Dense and sparse inputs and outputs, scalars, column vectors; each call's outputs are its own
+    arrays (a later call does not overwrite them)."""
+    x, M = ca.MX.sym("x", 3), ca.MX.sym("M", ca.Sparsity.lower(3))
+    Y = ca.MX.sym("Y", 2, 4)
+    y = ca.mtimes(M, x)
+    f = ca.Function("f", [x, M, Y], [y, ca.jacobian(y, x), ca.sumsqr(x) + ca.sum1(ca.sum2(Y)), 2 * Y,
+                                     ca.MX(ca.Sparsity(2, 1))])
+    fb = BufferedFunction(f)
+    rng = np.random.default_rng(0)
+    first = None
+    for _ in range(3):
+        args = (rng.normal(size=3), np.tril(rng.normal(size=(3, 3))), rng.normal(size=(2, 4)))
+        out, ref = fb(*args), f(*args)
+        assert [o.shape for o in out] == [(3,), (3, 3), (), (2, 4), (2,)]
+        for o, r in zip(out, ref):
+            assert np.array_equal(o, np.array(r).reshape(o.shape))
+        if first is None:
+            first, kept = out, [o.copy() for o in out]
+    assert all(np.array_equal(a, b) for a, b in zip(first, kept))      # not overwritten by later calls
+    with pytest.raises(TypeError, match="expected 3 arguments"):
+        fb(np.zeros(3))
+
+
+@pytest.mark.parametrize("control_affine,activation", [(False, "tanh"), (True, "tanh"), (False, "relu")])
+def test_horizon_pass_equals_the_mapped_network(control_affine, activation):
+    """One batched pass of each subnet gives A, B of every node in the layout of AB.map(N)."""
+    rng = np.random.default_rng(1)
+    nx, nu, N = 3, 2, 7
+    n_in = nx if control_affine else nx + nu
+
+    def layers(n_out):
+        sizes = [n_in, 16, 8, n_out]
+        return tuple((rng.normal(size=(o, i)), rng.normal(size=o)) for i, o in zip(sizes[:-1], sizes[1:]))
+
+    net = export.NetWeights(nx, nu, layers(nx * nx), layers(nx * nu), activation, (0.0,) * nx, control_affine)
+    X, U = rng.normal(size=(nx, N)), rng.normal(size=(nu, N))
+    mapped = export.ab_function(net).map(N)(X, U)
+    batched = export.ab_horizon_function(net, N)(X, U)
+    for m, b in zip(mapped, batched):
+        assert m.shape == b.shape
+        assert np.allclose(np.array(m), np.array(b), rtol=1e-12, atol=1e-12)
+
+
+def test_structured_controller_with_the_horizon_pass_runs_the_same_closed_loop(small_arm):
+    """make_mpc with the checkpoint (batched horizon pass) and without it (mapped AB) apply the
+    same controls to the plant."""
+    problem, art, _ = small_arm
+    x0, goal = np.array([0.6, 0.0, -0.6, 0.0]), np.array([-0.2, 0.4])
+    runs = {}
+    for name, ck in (("mapped", None), ("batched", art.checkpoint)):
+        ctrl = Controller(problem, make_mpc(problem, art.export_dir, "structured", ck), "structured")
+        assert (ctrl.mpc.AB_map.fn.name() == "AB_horizon") == (name == "batched")
+        runs[name] = run_episode(problem, ctrl, 0, x0, goal, seed=0)
+    U = {k: np.array([r.u for r in v.records]) for k, v in runs.items()}
+    assert U["mapped"].shape == U["batched"].shape and len(U["mapped"]) == problem.evaluation.steps
+    assert np.allclose(U["mapped"], U["batched"], atol=1e-8)
