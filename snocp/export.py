@@ -119,6 +119,26 @@ def ab_horizon_function(net: NetWeights, horizon: int) -> ca.Function:
                        ["X", "U"], ["A", "B"])
 
 
+def tangent_horizon_function(net: NetWeights, horizon: int) -> ca.Function:
+    """(X, U) -> (f, df/dx, df/du) at every column, with the values and layout of
+    ``tangent_function(dynamics_function(net, "autodiff")).map(N)``: CasADi's autodiff through
+    the batched network (``ab_horizon_function``). The Jacobian of the batched xdot is block
+    diagonal, so CasADi's graph colouring needs nx + nu directions for the whole horizon, each
+    one batched pass (the arm: 0.82 ms against 1.93 ms mapped, docs/performance.md)."""
+    N, nx, nu = horizon, net.nx, net.nu
+    X, U = ca.MX.sym("X", nx, N), ca.MX.sym("U", nu, N)
+    A, B = ab_horizon_function(net, N)(X, U)
+    dX = X - ca.repmat(ca.DM(net.x_offset), 1, N)
+    # Block k of A is A[:, k nx:(k + 1) nx], so column j of every block is A[:, j::nx].
+    xdot = sum(A[:, j::nx] * ca.repmat(dX[j, :], nx, 1) for j in range(nx)) \
+        + sum(B[:, j::nu] * ca.repmat(U[j, :], nx, 1) for j in range(nu))
+    Jx, Ju = ca.jacobian(ca.vec(xdot), X), ca.jacobian(ca.vec(xdot), U)
+    df_dx = ca.horzcat(*[Jx[k * nx:(k + 1) * nx, k * nx:(k + 1) * nx] for k in range(N)])
+    df_du = ca.horzcat(*[Ju[k * nx:(k + 1) * nx, k * nu:(k + 1) * nu] for k in range(N)])
+    return ca.Function("tangent_horizon", [X, U], [xdot, ca.densify(df_dx), ca.densify(df_du)],
+                       ["X", "U"], ["f", "A", "B"])
+
+
 def dynamics_function(net: NetWeights, mode: str, fd_method: str = "forward") -> ca.Function:
     """(x, u) -> xdot with the derivatives of ``mode`` (structured, autodiff or fd)."""
     x, u = ca.MX.sym("x", net.nx), ca.MX.sym("u", net.nu)

@@ -46,13 +46,20 @@ def _sqp(derivatives: str):
         if derivatives == "AB" and st.exact_fallback:
             # The globalisation of the structured SQP: the exact tangent where A, B stall (issue 15).
             exact = export.tangent_function(export.load_function(Path(export_dir) / export.MODE_FILES["autodiff"]))
-        # A, B on the whole horizon in one batched pass of each subnet, where the weights are at hand.
-        horizon_pass = None
-        if derivatives == "AB" and checkpoint is not None:
-            horizon_pass = export.ab_horizon_function(export.weights_from_checkpoint(checkpoint), spec.horizon)
+        # The horizon-wide passes batched (one pass of each subnet for all nodes), where the
+        # weights are at hand; finite differences stay on the mapped function they difference.
+        horizon_pass = exact_pass = None
+        if checkpoint is not None:
+            net = export.weights_from_checkpoint(checkpoint)
+            if derivatives == "AB":
+                horizon_pass = export.ab_horizon_function(net, spec.horizon)
+                exact_pass = export.tangent_horizon_function(net, spec.horizon) if exact is not None else None
+            elif derivatives == "autodiff":
+                horizon_pass = export.tangent_horizon_function(net, spec.horizon)
         return LTVController(spec, lin, st.sqp_iterations, st.step_tolerance, problem.model.state_offset,
                              st.first_iterations, st.line_search, exact, st.stall_ratio, st.fallback_hold,
-                             st.qp_solver, st.qp_options, st.fallback_hold_max, AB_horizon=horizon_pass)
+                             st.qp_solver, st.qp_options, st.fallback_hold_max, AB_horizon=horizon_pass,
+                             exact_horizon=exact_pass)
     return build
 
 

@@ -134,7 +134,7 @@ class LTVController(MPCController):
                  line_search: bool = True, exact: ca.Function | None = None, stall_ratio: float = 0.5,
                  fallback_hold: int = 0, qp_solver: str = "ipopt", qp_options: dict | None = None,
                  fallback_hold_max: int | None = None, exact_trials: bool = True,
-                 AB_horizon: ca.Function | None = None):
+                 AB_horizon: ca.Function | None = None, exact_horizon: ca.Function | None = None):
         """``AB``: (x, u) -> (A, B), the structured model (f = A (x - x_offset) + B u), or
         (x, u) -> (f, df/dx, df/du), the exact tangent of any dynamics function.
 
@@ -151,7 +151,8 @@ class LTVController(MPCController):
 
         ``AB_horizon`` (optional): ``AB`` on the whole horizon at once, (X, U) -> the outputs of
         ``AB.map(horizon)`` (``export.ab_horizon_function``: one batched pass per subnet), used
-        for the horizon-wide passes in place of the mapped ``AB``."""
+        for the horizon-wide passes in place of the mapped ``AB``; ``exact_horizon`` the same for
+        ``exact`` (``export.tangent_horizon_function``)."""
         super().__init__(spec)
         if AB.n_out() not in (2, 3):
             raise ValueError(f"LTVController: expected (x, u) -> (A, B) or (f, A, B), got {AB.n_out()} outputs")
@@ -175,10 +176,11 @@ class LTVController(MPCController):
         self.AB_pair = BufferedFunction(AB.map(2))
         self._trial_fn = BufferedFunction(self._trial_function(horizon_pass, not self.tangent))
         self._carry = None                 # (plan, its linearisation, on the exact tangent?) of the last step
-        self.exact_map = None if exact is None else BufferedFunction(exact.map(spec.horizon))
-        self.exact_pair = None if exact is None else BufferedFunction(exact.map(2))
-        self._trial_exact_fn = None if exact is None else BufferedFunction(self._trial_function(exact.map(spec.horizon),
-                                                                                               False))
+        self.exact_map = self.exact_pair = self._trial_exact_fn = None
+        if exact is not None:
+            exact_pass = exact.map(spec.horizon) if exact_horizon is None else exact_horizon
+            self.exact_map, self.exact_pair = BufferedFunction(exact_pass), BufferedFunction(exact.map(2))
+            self._trial_exact_fn = BufferedFunction(self._trial_function(exact_pass, False))
         self.stall_ratio = stall_ratio
         self.exact_iterations = 0          # SQP iterations taken on the exact tangent (globalisation)
         self.fallback_hold = fallback_hold

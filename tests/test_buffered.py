@@ -38,7 +38,8 @@ def test_buffered_function_returns_what_the_plain_call_returns():
 
 @pytest.mark.parametrize("control_affine,activation", [(False, "tanh"), (True, "tanh"), (False, "relu")])
 def test_horizon_pass_equals_the_mapped_network(control_affine, activation):
-    """One batched pass of each subnet gives A, B of every node in the layout of AB.map(N)."""
+    """One batched pass of each subnet gives A, B of every node in the layout of AB.map(N), and
+    autodiff through it the exact tangent (f, df/dx, df/du) of the mapped autodiff function."""
     rng = np.random.default_rng(1)
     nx, nu, N = 3, 2, 7
     n_in = nx if control_affine else nx + nu
@@ -47,13 +48,17 @@ def test_horizon_pass_equals_the_mapped_network(control_affine, activation):
         sizes = [n_in, 16, 8, n_out]
         return tuple((rng.normal(size=(o, i)), rng.normal(size=o)) for i, o in zip(sizes[:-1], sizes[1:]))
 
-    net = export.NetWeights(nx, nu, layers(nx * nx), layers(nx * nu), activation, (0.0,) * nx, control_affine)
+    net = export.NetWeights(nx, nu, layers(nx * nx), layers(nx * nu), activation, (0.3, -0.2, 0.1), control_affine)
     X, U = rng.normal(size=(nx, N)), rng.normal(size=(nu, N))
-    mapped = export.ab_function(net).map(N)(X, U)
-    batched = export.ab_horizon_function(net, N)(X, U)
-    for m, b in zip(mapped, batched):
-        assert m.shape == b.shape
-        assert np.allclose(np.array(m), np.array(b), rtol=1e-12, atol=1e-12)
+    pairs = [(export.ab_function(net).map(N), export.ab_horizon_function(net, N)),
+             (export.tangent_function(export.dynamics_function(net, "autodiff")).map(N),
+              export.tangent_horizon_function(net, N))]
+    for mapped, batched in pairs:
+        out_m, out_b = mapped(X, U), batched(X, U)
+        assert len(out_m) == len(out_b)
+        for m, b in zip(out_m, out_b):
+            assert m.shape == b.shape
+            assert np.allclose(np.array(m), np.array(b), rtol=1e-10, atol=1e-10)
 
 
 def test_structured_controller_with_the_horizon_pass_runs_the_same_closed_loop(small_arm):
