@@ -14,11 +14,14 @@ first in the same process, so the step-time ratio compares like with like. Per s
   timed again just before each setting, on the same episodes, as the machine's load may change);
 - the compute budget: model rows rolled out per control step (iterations x samples x horizon).
 
-Settings are ``key=value`` lists, one per ``--set`` (or a named ``--grid``); keys are
-``snocp.mppi.MPPIController``'s: num_samples (K), lambda, sigma (one value for every control, or
-``a:b`` per control), horizon (T), terminal_weight, variant (mppi, smppi, kmppi), iterations,
-sample_null_action, noise_abs_cost, w_action_seq_cost, delta_t, num_support_pts, kernel_sigma,
-seed. Unset keys take the problem file's ``mppi`` section (and MPPIController's defaults).
+Settings are ``key=value`` lists, one per ``--set`` (or a named ``--grid``); keys are the fields
+of the problem file's ``mppi`` section (docs/pipeline.md): num_samples (K), lambda, sigma
+(noise_sigma: one value for every control, or ``a:b`` per control), horizon (T), terminal_weight,
+variant (mppi, smppi, kmppi), iterations, sample_null_action, noise_abs_cost, bound_penalty,
+w_action_seq_cost, delta_t, num_support_pts, kernel_sigma, seed. A setting is written over the
+problem's ``mppi`` section and the controller built from it as ``snocp compare`` builds it
+(``snocp.modes``), so unset keys keep the problem file's values (and the fields' defaults), and a
+setting found here goes into the problem file as it is.
 
     python benchmarks/mppi_tuning.py problems/arm_reach.yaml --grid coarse [--episodes 10]
     python benchmarks/mppi_tuning.py problems/arm_reach.yaml --set K=1000,lambda=1,sigma=0.5 --set ...
@@ -131,23 +134,30 @@ def label(setting: dict) -> str:
     return ",".join(parts) or "(problem file)"
 
 
-def make_controller(problem, checkpoint, setting: dict):
-    """An MPPIController as ``snocp.modes`` builds it from the problem file, with ``setting`` on top."""
-    from snocp.api import ocp_spec
-    from snocp.mppi import MPPIController
-    from snocp.train import build_model
+def with_setting(problem, setting: dict):
+    """The problem with ``setting`` written over its ``mppi`` section's fields."""
+    import dataclasses
 
     s = dict(setting)
-    mp = problem.mppi
-    nu = problem.nu
-    sigma = s.pop("sigma", None) or mp.noise_sigma or tuple(
-        0.25 * (h - l) for l, h in zip(problem.ocp.u_lower, problem.ocp.u_upper))
-    sigma = tuple(np.atleast_1d(np.asarray(sigma, float)).tolist())
-    if len(sigma) == 1 and nu > 1:
-        sigma = sigma * nu
-    return MPPIController(ocp_spec(problem), build_model(checkpoint), s.pop("num_samples", mp.num_samples),
-                          s.pop("lambda", mp.lambda_), tuple(sigma), s.pop("horizon", mp.horizon or problem.ocp.horizon),
-                          s.pop("seed", mp.seed), **s)
+    if "lambda" in s:
+        s["lambda_"] = s.pop("lambda")
+    if "sigma" in s:
+        sigma = tuple(np.atleast_1d(np.asarray(s.pop("sigma"), float)).tolist())
+        s["noise_sigma"] = sigma * problem.nu if len(sigma) == 1 else sigma
+    fields = {f.name for f in dataclasses.fields(problem.mppi)}
+    unknown = sorted(set(s) - fields)
+    if unknown:
+        raise SystemExit(f"mppi_tuning: unknown setting key(s) {', '.join(unknown)} (the mppi fields: "
+                         f"{', '.join(sorted(fields - {'lambda_', 'noise_sigma'}))}, lambda, sigma)")
+    return replace(problem, mppi=replace(problem.mppi, **s))
+
+
+def make_controller(problem, checkpoint, setting: dict):
+    """The mppi mode's controller as ``snocp compare`` builds it (``snocp.modes``, from the problem
+    file's ``mppi`` section), with ``setting`` written over that section."""
+    from snocp import modes
+
+    return modes.get("mppi").build(with_setting(problem, setting), None, checkpoint)
 
 
 def summarize(problem, episodes, ref_ms: float | None, budget: int | None) -> dict:

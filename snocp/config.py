@@ -31,6 +31,8 @@ HPIPM_OPTIONS = ("mode", "mu0", "alpha_min", "res_g_max", "res_b_max", "res_d_ma
                  "stat_max", "pred_corr", "cond_pred_corr", "itref_pred_max", "itref_corr_max", "reg_prim",
                  "lq_fact", "lam_min", "t_min", "warm_start", "abs_form", "comp_dual_sol", "comp_res_exit")
 HPIPM_MODES = ("speed_abs", "speed", "balance", "robust")
+MPPI_VARIANTS = ("mppi", "smppi", "kmppi")      # plain, smooth (noise on the rate), kernel-interpolated
+MPPI_VARIANT_KEYS = {"smppi": ("w_action_seq_cost", "delta_t"), "kmppi": ("num_support_pts", "kernel_sigma")}
 # The fd mode's quasi-Newton Hessian (finite differences give first derivatives only). SR1 with
 # 20 pairs instead of IPOPT's BFGS with 6: on the cart-pole 11 iterations instead of 24, 413 ms
 # per step instead of 672, and the exact-Hessian swing-up (cost 1489, BFGS 2886; docs/results.md).
@@ -151,6 +153,18 @@ class MPPIConfig:
     noise_sigma: tuple | None = None    # per control; None = a quarter of the control range
     horizon: int | None = None          # None = ocp.horizon
     seed: int = 0
+    # pytorch-mppi's other knobs (snocp.mppi.MPPIController; each default is the plain MPPI of
+    # before). hash_if_set: a problem that does not set them keeps its run's problem hash.
+    terminal_weight: float = field(default=1.0, metadata={"hash_if_set": True})    # x the OCP's terminal cost
+    variant: str = field(default="mppi", metadata={"hash_if_set": True})           # mppi | smppi | kmppi
+    iterations: int = field(default=1, metadata={"hash_if_set": True})             # MPPI updates per control step
+    sample_null_action: bool = field(default=False, metadata={"hash_if_set": True})
+    noise_abs_cost: bool = field(default=False, metadata={"hash_if_set": True})
+    bound_penalty: float = field(default=1e3, metadata={"hash_if_set": True})      # x the state-bound violation
+    w_action_seq_cost: float = field(default=1.0, metadata={"hash_if_set": True})  # smppi only
+    delta_t: float = field(default=1.0, metadata={"hash_if_set": True})            # smppi only
+    num_support_pts: int | None = field(default=None, metadata={"hash_if_set": True})  # kmppi; None = horizon // 2
+    kernel_sigma: float = field(default=1.0, metadata={"hash_if_set": True})       # kmppi only
 
 
 @dataclass(frozen=True)
@@ -683,12 +697,7 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
             raise ev.error(key, "task.goal_indices is empty, so the goal is fixed")
     _check_aggregation(d, data.aggregation, evaluation)
 
-    mp = top.section("mppi", ("num_samples", "lambda", "noise_sigma", "horizon", "seed"), required=False)
-    mppi = MPPIConfig(num_samples=mp.int("num_samples", 500, minimum=1),
-                      lambda_=mp.float("lambda", 1.0, positive=True),
-                      noise_sigma=mp.vector("noise_sigma", nu, None, minimum=0.0, allow_null=True),
-                      horizon=mp.int("horizon", None, minimum=1) if mp.has("horizon") else None,
-                      seed=mp.int("seed", 0, minimum=0))
+    mppi = _mppi(top, nu, ocp.horizon)
 
     problem = Problem(name=name, path=shown, env=env, data=data, model=model, train=train, ocp=ocp,
                       structured=structured, task=task, evaluation=evaluation, mppi=mppi, base_dir=str(base_dir))
@@ -713,6 +722,77 @@ def _check_cost(problem: Problem) -> None:
         ref = o.stage_cost if o.stage_cost is not None else o.terminal_cost
         shown = ref if isinstance(ref, str) else getattr(ref, "__name__", repr(ref))
         raise ConfigError(f"{problem.path}: {field_name}: cannot load {shown!r}: {type(exc).__name__}: {msg}") from None
+
+
+def _mppi(top: _Reader, nu: int, ocp_horizon: int) -> MPPIConfig:
+    """The ``mppi`` section (absent: the defaults). The variant's own knobs are refused for another
+    variant (they would do nothing); KMPPI's control points fit in its horizon, and its kernel
+    width leaves their kernel matrix invertible."""
+    mp = top.section("mppi", ("num_samples", "lambda", "noise_sigma", "horizon", "seed", "terminal_weight", "variant",
+                              "iterations", "sample_null_action", "noise_abs_cost", "bound_penalty",
+                              "w_action_seq_cost", "delta_t", "num_support_pts", "kernel_sigma"), required=False)
+    mppi = MPPIConfig(num_samples=mp.int("num_samples", 500, minimum=1),
+                      lambda_=mp.float("lambda", 1.0, positive=True),
+                      noise_sigma=mp.vector("noise_sigma", nu, None, minimum=0.0, allow_null=True),
+                      horizon=mp.int("horizon", None, minimum=1) if mp.has("horizon") else None,
+                      seed=mp.int("seed", 0, minimum=0),
+                      terminal_weight=mp.float("terminal_weight", 1.0, minimum=0.0),
+                      variant=mp.str("variant", "mppi", choices=MPPI_VARIANTS),
+                      iterations=mp.int("iterations", 1, minimum=1),
+                      sample_null_action=_bool(mp, "sample_null_action", False),
+                      noise_abs_cost=_bool(mp, "noise_abs_cost", False),
+                      bound_penalty=mp.float("bound_penalty", 1e3, minimum=0.0),
+                      w_action_seq_cost=mp.float("w_action_seq_cost", 1.0, minimum=0.0),
+                      delta_t=mp.float("delta_t", 1.0, positive=True),
+                      num_support_pts=mp.int("num_support_pts", minimum=1) if mp.has("num_support_pts") else None,
+                      kernel_sigma=mp.float("kernel_sigma", 1.0, positive=True))
+    for variant, keys in MPPI_VARIANT_KEYS.items():
+        for key in keys:
+            if mp.has(key) and mppi.variant != variant:
+                raise mp.error(key, f"a setting of variant {variant} only (mppi.variant is {mppi.variant})")
+    horizon = mppi.horizon or ocp_horizon
+    if mppi.num_support_pts is not None and mppi.num_support_pts > horizon:
+        raise mp.error("num_support_pts", f"expected at most the MPPI horizon's {horizon} steps "
+                                          f"(mppi.horizon or ocp.horizon), got {mppi.num_support_pts}")
+    if mppi.variant == "kmppi":
+        n = mppi.num_support_pts or max(1, horizon // 2)        # snocp.mppi's default
+        cond = _kernel_condition(horizon, n, mppi.kernel_sigma)
+        if not cond <= MAX_KERNEL_CONDITION:
+            points = f"{n} control points ({_spacing(horizon, n):.3g} steps apart)" if n > 1 else "1 control point"
+            raise mp.error("kernel_sigma", f"at width {mppi.kernel_sigma:g} steps the RBF kernel of the {points} is "
+                                           f"numerically singular (condition number {cond:.2g}); expected a width "
+                                           f"of about the points' spacing")
+    return mppi
+
+
+def _spacing(horizon: int, n: int) -> float:
+    """Steps between KMPPI's n support points, spread over the horizon's steps 0..T-1."""
+    try:
+        return (horizon - 1) / (n - 1) if n > 1 else 0.0
+    except OverflowError:                   # a horizon of more steps than a float holds
+        return math.inf
+
+
+MAX_KERNEL_CONDITION = 1e13     # KMPPI solves with its support points' kernel matrix: ~1e-3 relative error here
+
+
+def _kernel_condition(horizon: int, n: int, width: float) -> float:
+    """The condition number of KMPPI's kernel matrix over its ``n`` support points (pytorch-mppi's
+    RBFKernel: exp(-d^2 / (1e-8 + 2 width^2)), points evenly over the horizon's steps 0..T-1). A
+    width much wider than the spacing makes every entry 1: singular, and pytorch-mppi fails to build.
+    Past 200 points, 200 at the same spacing (the condition number levels off as n grows)."""
+    import numpy as np
+
+    try:
+        scale = 1e-8 + 2 * width ** 2       # as pytorch-mppi computes it (a Python float: may overflow)
+    except OverflowError:
+        return math.inf
+    spacing = _spacing(horizon, n)
+    if n == 1 or math.isinf(spacing):       # one point, or points too far apart to see each other: [[1]], I
+        return 1.0
+    tk = spacing * np.arange(min(n, 200), dtype=float)
+    with np.errstate(all="ignore"):
+        return float(np.linalg.cond(np.exp(-(tk[:, None] - tk[None, :]) ** 2 / scale)))
 
 
 def _aggregation(d: _Reader, env: EnvConfig) -> AggregationConfig | None:

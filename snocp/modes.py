@@ -103,7 +103,11 @@ def _mppi(problem, export_dir: Path, checkpoint):
     mp = problem.mppi
     sigma = mp.noise_sigma or tuple(0.25 * (h - l) for l, h in zip(problem.ocp.u_lower, problem.ocp.u_upper))
     return MPPIController(ocp_spec(problem), build_model(checkpoint), mp.num_samples, mp.lambda_, sigma,
-                          mp.horizon or problem.ocp.horizon, mp.seed)
+                          mp.horizon or problem.ocp.horizon, mp.seed, bound_penalty=mp.bound_penalty,
+                          terminal_weight=mp.terminal_weight, variant=mp.variant,
+                          sample_null_action=mp.sample_null_action, noise_abs_cost=mp.noise_abs_cost,
+                          iterations=mp.iterations, w_action_seq_cost=mp.w_action_seq_cost, delta_t=mp.delta_t,
+                          num_support_pts=mp.num_support_pts, kernel_sigma=mp.kernel_sigma)
 
 
 # --------------------------------------------------------------------------------- the table

@@ -2,20 +2,23 @@
 
 The paper's foil: no derivatives at all, K sampled control sequences rolled out through the
 learned torch network every step. Same running and terminal cost as the OCP, same control
-bounds; the state bounds enter as a penalty (MPPI has no constraints). Settings come from the
-``mppi`` section of the problem file. Exposes the interface the evaluation uses:
+bounds; the state bounds enter as a penalty (MPPI has no constraints; ``bound_penalty`` per
+unit of violation). Settings come from the ``mppi`` section of the problem file
+(``snocp.modes`` builds the controller from it). Exposes the interface the evaluation uses:
 ``reset(goal)``, ``__call__(x) -> u``, ``records``, ``consecutive_failures``.
 
-Beyond the problem file's settings the controller takes pytorch-mppi's other knobs (each
-default keeps the plain MPPI of the problem file; ``docs/mppi.md`` says what they did on the
-shipped problems, ``benchmarks/mppi_tuning.py`` sweeps them):
+Besides samples, temperature, noise, horizon and seed, the controller takes pytorch-mppi's
+other knobs, each a field of the ``mppi`` section of the same name (each default is plain MPPI;
+``docs/mppi.md`` says what they did on the shipped problems, ``benchmarks/mppi_tuning.py``
+sweeps them):
 
 - ``terminal_weight``: multiplies the OCP's terminal cost (pytorch-mppi's README: a terminal
   cost that scales with the horizon helps a trajectory that gets close to the goal but never
   reaches it);
 - ``variant``: ``"mppi"``, ``"smppi"`` (smooth MPPI: noise on the control's rate, with
   ``w_action_seq_cost`` on its differences and ``delta_t``) or ``"kmppi"`` (kernel-interpolated
-  MPPI: ``num_support_pts`` control points, an RBF kernel of width ``kernel_sigma`` steps);
+  MPPI: ``num_support_pts`` control points, default half the horizon, an RBF kernel of width
+  ``kernel_sigma`` steps);
 - ``sample_null_action``, ``noise_abs_cost``: passed through;
 - ``iterations``: MPPI updates per control step (the later ones refine the nominal sequence
   without shifting it, as pytorch-mppi's ``command(..., shift_nominal_trajectory=False)``);
@@ -23,7 +26,8 @@ shipped problems, ``benchmarks/mppi_tuning.py`` sweeps them):
 
 The OCP's built-in quadratic cost (wrapped angles included) is evaluated in torch when a check
 at random points shows the torch form equals the CasADi cost (the same numbers, 2-3x faster
-steps); any other cost goes through CasADi as before.
+steps); any other cost goes through CasADi as before (``torch_cost=False`` forces CasADi; not a
+problem-file field, as it changes no number).
 """
 from __future__ import annotations
 
@@ -33,10 +37,9 @@ import time
 import numpy as np
 import torch
 
+from snocp.config import MPPI_VARIANTS as VARIANTS
 from snocp.mpc import StepRecord
 from snocp.ocp import OCPSpec
-
-VARIANTS = ("mppi", "smppi", "kmppi")
 
 
 def _torch_quadratic(spec: OCPSpec):
@@ -93,6 +96,14 @@ class MPPIController:
             raise ValueError(f"mppi iterations: expected >= 1, got {iterations}")
         self.spec, self.model, self.seed, self.iterations = spec, model, seed, int(iterations)
         self.num_samples, self.horizon = int(num_samples), int(horizon)
+        # The settings as given (what the problem file's mppi section set; tests and reports read them).
+        self.lambda_, self.noise_sigma, self.variant = float(lambda_), tuple(noise_sigma), variant
+        self.terminal_weight, self.bound_penalty = float(terminal_weight), float(bound_penalty)
+        self.sample_null_action, self.noise_abs_cost = bool(sample_null_action), bool(noise_abs_cost)
+        self.w_action_seq_cost, self.delta_t = float(w_action_seq_cost), float(delta_t)
+        self.kernel_sigma = float(kernel_sigma)
+        # pytorch-mppi's default is horizon // 2, none at all for a 1-step horizon
+        self.num_support_pts = int(num_support_pts) if num_support_pts else max(1, self.horizon // 2)
         dt = spec.dt
         cost = spec.objective
         fast = _torch_quadratic(spec) if torch_cost else None
@@ -139,7 +150,7 @@ class MPPIController:
         else:
             kernel = _lib.RBFKernel(sigma=kernel_sigma)
             make = lambda: _lib.KMPPI(dynamics, running_cost, spec.nx, sigma, u_min=u_lo, u_max=u_hi,
-                                              num_support_pts=num_support_pts, kernel=kernel, **common)
+                                              num_support_pts=self.num_support_pts, kernel=kernel, **common)
         self._make = make
         self.mppi = self._make()
         self.records: list[StepRecord] = []

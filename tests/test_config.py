@@ -81,6 +81,83 @@ def test_field_errors_name_file_and_field(tmp_path, field, value, message):
     assert "\n" not in msg
 
 
+# The mppi section's knobs: (fields written over the arm's mppi section, the message after "<file>: ").
+MPPI_CASES = [
+    ({"variant": "smpi"}, "mppi.variant: expected one of mppi, smppi, kmppi, got 'smpi' (did you mean 'smppi'?)"),
+    ({"variant": 2}, "mppi.variant: expected a non-empty string, got 2"),
+    ({"terminal_weight": -1}, "mppi.terminal_weight: expected a number >= 0.0, got -1.0"),
+    ({"terminal_weight": "abc"}, "mppi.terminal_weight: expected a number, got 'abc'"),
+    ({"terminal_weight": float("inf")}, "mppi.terminal_weight: expected a finite number, got inf"),
+    ({"iterations": 0}, "mppi.iterations: expected a positive integer, got 0"),
+    ({"iterations": 1.5}, "mppi.iterations: expected an integer, got 1.5"),
+    ({"sample_null_action": "yes"}, "mppi.sample_null_action: expected true or false, got 'yes'"),
+    ({"noise_abs_cost": 1}, "mppi.noise_abs_cost: expected true or false, got 1"),
+    ({"bound_penalty": -5.0}, "mppi.bound_penalty: expected a number >= 0.0, got -5.0"),
+    ({"variant": "smppi", "w_action_seq_cost": -1}, "mppi.w_action_seq_cost: expected a number >= 0.0, got -1.0"),
+    ({"variant": "smppi", "delta_t": 0}, "mppi.delta_t: expected a positive number, got 0.0"),
+    ({"variant": "kmppi", "kernel_sigma": -2}, "mppi.kernel_sigma: expected a positive number, got -2.0"),
+    ({"variant": "kmppi", "num_support_pts": 0}, "mppi.num_support_pts: expected a positive integer, got 0"),
+    ({"variant": "kmppi", "num_support_pts": 21},
+     "mppi.num_support_pts: expected at most the MPPI horizon's 20 steps (mppi.horizon or ocp.horizon), got 21"),
+    ({"delta_t": 0.05}, "mppi.delta_t: a setting of variant smppi only (mppi.variant is mppi)"),
+    ({"variant": "kmppi", "w_action_seq_cost": 2.0},
+     "mppi.w_action_seq_cost: a setting of variant smppi only (mppi.variant is kmppi)"),
+    ({"variant": "smppi", "num_support_pts": 4},
+     "mppi.num_support_pts: a setting of variant kmppi only (mppi.variant is smppi)"),
+    ({"kernel_sigma": 2.0}, "mppi.kernel_sigma: a setting of variant kmppi only (mppi.variant is mppi)"),
+    ({"terminal_weigth": 3.0}, "mppi.terminal_weigth: unknown key (did you mean 'terminal_weight'?)"),
+    ({"variant": "kmppi", "kernel_sigma": 30.0},     # 10 points 2.1 steps apart: the kernel matrix is all ones
+     "mppi.kernel_sigma: at width 30 steps the RBF kernel of the 10 control points (2.11 steps apart) is "
+     "numerically singular (condition number "),
+    ({"variant": "kmppi", "horizon": 1, "kernel_sigma": 1e200},   # pytorch-mppi's width ** 2 overflows
+     "mppi.kernel_sigma: at width 1e+200 steps the RBF kernel of the 1 control point is "
+     "numerically singular (condition number inf); expected a width of about the points' spacing"),
+]
+
+
+@pytest.mark.parametrize("fields,message", MPPI_CASES,
+                         ids=[f"{m.split(':')[0]}-{i}" for i, (_, m) in enumerate(MPPI_CASES)])
+def test_mppi_field_errors_name_file_and_field(tmp_path, fields, message):
+    cfg = copy.deepcopy(BASE)
+    cfg["mppi"].update(fields)
+    p = tmp_path / "x.yaml"
+    p.write_text(yaml.safe_dump(cfg, sort_keys=False))
+    with pytest.raises(ConfigError) as exc:
+        load_problem(p, resolve=False)
+    msg = str(exc.value)
+    assert msg.startswith(f"{p}: {message}") and "\n" not in msg, msg
+
+
+def test_mppi_fields_load_and_keep_the_cache_keys(tmp_path):
+    """The knobs load as given; the data, model and export hashes never see the mppi section, and
+    a run's problem hash sees the new knobs only when set off their defaults (hash_if_set)."""
+    from snocp.pipeline import hashes
+
+    sections = ("env", "data", "model", "train", "ocp", "structured", "task", "evaluation", "mppi")
+    base = load_problem(ROOT / "problems" / "arm_reach.yaml", resolve=False)
+    p = tmp_path / "x.yaml"
+
+    def load(**fields):
+        cfg = copy.deepcopy(BASE)
+        cfg["mppi"].update(fields)
+        p.write_text(yaml.safe_dump(cfg, sort_keys=False))
+        return load_problem(p, resolve=False)
+    defaults = load(terminal_weight=1.0, variant="mppi", iterations=1, sample_null_action=False,
+                    noise_abs_cost=False, bound_penalty=1000.0)
+    assert defaults.mppi == base.mppi
+    assert defaults.section_hash(*sections) == base.section_hash(*sections)
+    kernel = load(variant="kmppi", num_support_pts=5, kernel_sigma=2.5, terminal_weight=3, iterations=2,
+                  sample_null_action=True, noise_abs_cost=True, bound_penalty=10)
+    m = kernel.mppi
+    assert (m.variant, m.num_support_pts, m.kernel_sigma, m.terminal_weight, m.iterations) == ("kmppi", 5, 2.5, 3.0, 2)
+    assert (m.sample_null_action, m.noise_abs_cost, m.bound_penalty) == (True, True, 10.0)
+    assert hashes(kernel) == hashes(base)
+    assert kernel.section_hash(*sections) != base.section_hash(*sections)
+    smooth = load(variant="smppi", w_action_seq_cost=0.0, delta_t=0.05).mppi
+    assert (smooth.variant, smooth.w_action_seq_cost, smooth.delta_t) == ("smppi", 0.0, 0.05)
+    assert load(variant="kmppi", num_support_pts=None).mppi.num_support_pts is None
+
+
 @pytest.mark.parametrize("content,message", [
     ("", "file is empty"),
     ("ocp: [1, 2\n", "invalid YAML at line"),

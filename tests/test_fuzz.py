@@ -66,7 +66,9 @@ SCHEMA: dict[str, tuple[str, ...]] = {
     "evaluation": ("episodes", "steps", "seed", "modes", "success", "start_low", "start_high", "goal_low",
                    "goal_high", "max_failed_solves"),
     "evaluation.success": ("kind", "tolerance", "hold_time"),
-    "mppi": ("num_samples", "lambda", "noise_sigma", "horizon", "seed"),
+    "mppi": ("num_samples", "lambda", "noise_sigma", "horizon", "seed", "terminal_weight", "variant", "iterations",
+             "sample_null_action", "noise_abs_cost", "bound_penalty", "w_action_seq_cost", "delta_t",
+             "num_support_pts", "kernel_sigma"),
 }
 SCHEMA_FIELDS = frozenset({s for s in SCHEMA if s} | {f"{s}.{k}" if s else k for s, keys in SCHEMA.items() for k in keys})
 
@@ -76,7 +78,7 @@ STRING_POOL = (
     "snocp/TwoLinkArm-v0", "snocp/CartPoleSwingUp-v0", "snocp/ChainArm-v0", "MountainCarContinuous-v0",
     "Pendulum-v1", "CartPole-v1", "snocp/TwoLinkArm-v1", "NoSuchEnv-v0",
     "final_state", "hold", "terminated", "structured", "autodiff", "autodiff_sqp", "fd", "fd_sqp", "oracle",
-    "mppi", "ltv", "nlp", "tanh", "relu", "softplus", "sigmoid", "forward", "central", "smoothing",
+    "mppi", "smppi", "kmppi", "ltv", "nlp", "tanh", "relu", "softplus", "sigmoid", "forward", "central", "smoothing",
     "math", "math:sqrt", "math:pi", "no_such_module_xyz", "no_such_module_xyz:f", "cost.py:f", "x.py",
     "snocp.envs.cartpole_swingup:CartPoleSwingUpEnv", "log.csv", "yes", "no", "on", "null", "~", "",
     " ", "abc", "1e-3", "1.5", "-1", "nan", ".nan", "inf", "-inf", ".inf", "0x10", "1_000", "a: b", "x\ny",

@@ -99,3 +99,119 @@ def test_the_tuning_benchmark_parses_settings():
     assert s == {"num_samples": 500, "lambda": 0.1, "sigma": (0.2, 0.3), "horizon": 40, "terminal_weight": 10.0,
                  "variant": "kmppi", "sample_null_action": True, "iterations": 2}
     assert mod.label(s).startswith("K=500,lambda=0.1,sigma=0.2:0.3,T=40,tw=10")
+
+
+# ----------------------------------------------------------------------------- problem-file fields
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _arm_problem(tmp_path, **mppi):
+    """problems/arm_reach.yaml with ``mppi`` written over its mppi section, loaded from YAML
+    (no plant: the controller needs only the OCP and the model)."""
+    import yaml
+
+    from snocp.config import load_problem
+
+    doc = yaml.safe_load((ROOT / "problems" / "arm_reach.yaml").read_text())
+    doc["mppi"].update(mppi)
+    path = tmp_path / "arm.yaml"
+    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return load_problem(path, resolve=False)
+
+
+def _untrained_checkpoint(problem):
+    """A checkpoint of the problem's network with its initial weights (no data, no training)."""
+    from snocp.model import StructuredDynamics
+
+    m = problem.model
+    torch.manual_seed(0)
+    net = StructuredDynamics(problem.nx, problem.nu, m.hidden, m.activation, m.state_offset, m.control_affine).double()
+    return {"nx": problem.nx, "nu": problem.nu, "state_dict": net.state_dict(),
+            "model": {"hidden": list(m.hidden), "activation": m.activation, "state_offset": m.state_offset,
+                      "control_affine": m.control_affine}}
+
+
+def _build(problem):
+    from snocp import modes
+
+    return modes.get("mppi").build(problem, None, _untrained_checkpoint(problem))
+
+
+def test_the_problem_file_defaults_are_the_controllers():
+    """An mppi section without the knobs builds the controller of MPPIController's own defaults."""
+    import dataclasses
+    import inspect
+
+    from snocp.config import MPPIConfig
+
+    params = inspect.signature(MPPIController).parameters
+    knobs = [f.name for f in dataclasses.fields(MPPIConfig)
+             if f.name not in ("num_samples", "lambda_", "noise_sigma", "horizon")]
+    assert set(knobs) < set(params)
+    for name in knobs:
+        assert getattr(MPPIConfig(), name) == params[name].default, name
+
+
+@pytest.mark.parametrize("fields,library", [
+    (dict(terminal_weight=3.0, iterations=2, sample_null_action=True, noise_abs_cost=True, bound_penalty=50.0),
+     "MPPI"),
+    (dict(variant="smppi", w_action_seq_cost=0.5, delta_t=0.05), "SMPPI"),
+    (dict(variant="kmppi", num_support_pts=6, kernel_sigma=3.0), "KMPPI"),
+])
+def test_every_mppi_field_reaches_the_controller(tmp_path, fields, library):
+    problem = _arm_problem(tmp_path, **fields)
+    for k, v in fields.items():
+        assert getattr(problem.mppi, k) == v, k
+    ctrl = _build(problem)
+    for k, v in fields.items():
+        assert getattr(ctrl, k) == v, k
+    lib = ctrl.mppi
+    assert type(lib).__name__ == library
+    assert (ctrl.num_samples, ctrl.horizon, ctrl.lambda_, ctrl.noise_sigma) == (1000, 20, 0.05, (0.12, 0.04))
+    assert (lib.K, lib.T, lib.lambda_) == (1000, 20, 0.05)
+    assert lib.sample_null_action == fields.get("sample_null_action", False)
+    assert lib.noise_abs_cost == fields.get("noise_abs_cost", False)
+    assert ctrl.rollouts_per_step == fields.get("iterations", 1) * 1000 * 20
+    if library == "SMPPI":
+        assert (lib.w_action_seq_cost, lib.delta_t) == (0.5, 0.05)
+    if library == "KMPPI":
+        assert lib.num_support_pts == 6 and lib.interpolation_kernel.sigma == 3.0
+    states = torch.zeros(1, 3, 2, 4, dtype=torch.float64)
+    states[..., 0] = 1.0                  # 1 rad off the goal at the end: terminal cost 100 x weight
+    np.testing.assert_allclose(lib.terminal_state_cost(states, None).numpy(),
+                               100.0 * fields.get("terminal_weight", 1.0))
+    x = np.array([2.0, 0.0, 0.0, 0.0])    # 2.9 - 2.0 rad: within the bounds; 3.0 is 0.1 past x_upper
+    u, g = np.zeros(2), np.zeros(4)
+    ctrl.reset(g)
+    inside = lib.running_cost(torch.tensor(x[None]), torch.tensor(u[None])).item()
+    x[0] = 3.0
+    outside = lib.running_cost(torch.tensor(x[None]), torch.tensor(u[None])).item()
+    assert outside - inside == pytest.approx(10.0 * (9.0 - 4.0) + fields.get("bound_penalty", 1e3) * 0.1)
+
+
+def test_kmppi_without_support_points_takes_half_the_horizon(tmp_path):
+    ctrl = _build(_arm_problem(tmp_path, variant="kmppi"))
+    assert ctrl.num_support_pts == ctrl.mppi.num_support_pts == 10
+    one = _build(_arm_problem(tmp_path, variant="kmppi", horizon=1))     # pytorch-mppi's T // 2 would be 0
+    assert one.num_support_pts == 1
+    u = actions_arm(one)
+    assert np.all(np.isfinite(u))
+
+
+def actions_arm(ctrl, steps=2):
+    ctrl.reset(np.zeros(4))
+    return np.array([ctrl(np.array([0.5, 0.0, -0.5, 0.0])) for _ in range(steps)])
+
+
+def test_the_tuning_benchmark_writes_a_setting_over_the_mppi_fields(tmp_path):
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "mppi_tuning.py"
+    sp = importlib.util.spec_from_file_location("mppi_tuning", path)
+    mod = importlib.util.module_from_spec(sp)
+    sp.loader.exec_module(mod)
+    base = _arm_problem(tmp_path)
+    p = mod.with_setting(base, mod.parse_setting("K=500,lambda=0.1,sigma=0.2,tw=10,variant=kmppi,kernel_sigma=3"))
+    assert (p.mppi.num_samples, p.mppi.lambda_, p.mppi.noise_sigma) == (500, 0.1, (0.2, 0.2))
+    assert (p.mppi.terminal_weight, p.mppi.variant, p.mppi.kernel_sigma) == (10.0, "kmppi", 3.0)
+    assert (p.mppi.horizon, p.mppi.seed) == (base.mppi.horizon, base.mppi.seed)     # unset: the file's
+    with pytest.raises(SystemExit, match="unknown setting key"):
+        mod.with_setting(base, {"samples_typo": 3})
