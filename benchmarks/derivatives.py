@@ -2,7 +2,11 @@
 
 For the exported model of a problem, times one call (a single (x, u)) and one horizon (the
 function mapped over N shooting nodes, as the OCP calls it), each as the median of repeated
-batches, all in one process, and prints the ratio of each to f alone. The batches of all
+batches, all in one process, and prints the ratio of each to f alone. Two more horizon rows are
+the batched passes the SQP controllers use since 0.4 (``export.ab_horizon_function`` for A, B and
+``export.tangent_horizon_function`` for the exact tangent: one pass of each subnet for all
+nodes). Every call goes through a function buffer (``snocp.buffered``), as the controllers call
+them, so no numpy-to-DM conversion is timed. The batches of all
 variants are interleaved (variant 1, 2, ..., 1, 2, ...), so a slow spell of a shared machine
 falls on every variant alike instead of on one.
 
@@ -17,6 +21,7 @@ import casadi as ca
 import numpy as np
 
 from snocp import export
+from snocp.buffered import BufferedFunction
 from snocp.config import load_problem
 from snocp.pipeline import build
 
@@ -66,12 +71,16 @@ def main() -> None:
     print(f"{problem.name}: N={problem.nx}, M={problem.nu}, hidden={list(problem.model.hidden)}, horizon={N}; "
           f"median of {args.repeats} batches")
     print(f"{'variant':>36}  {'per call us':>11}  {'ratio':>6}  {'per horizon us':>14}  {'ratio':>6}")
-    one = interleaved_medians({k: (fn, [x1, u1]) for k, fn in variants.items()}, args.repeats, 1000)
-    hor = interleaved_medians({k: (fn.map(N), [xN, uN]) for k, fn in variants.items()}, args.repeats, 100)
+    net = export.weights_from_checkpoint(art.checkpoint)
+    batched = {"AB, batched horizon pass": export.ab_horizon_function(net, N),
+               "f + autodiff Jacobian, batched": export.tangent_horizon_function(net, N)}
+    one = interleaved_medians({k: (BufferedFunction(fn), [x1, u1]) for k, fn in variants.items()}, args.repeats, 1000)
+    hor = interleaved_medians({**{k: (BufferedFunction(fn.map(N)), [xN, uN]) for k, fn in variants.items()},
+                               **{k: (BufferedFunction(fn), [xN, uN]) for k, fn in batched.items()}}, args.repeats, 100)
     base = (one["f alone"], hor["f alone"])
-    for name in variants:
-        print(f"{name:>36}  {one[name] * 1e6:11.2f}  {one[name] / base[0]:6.2f}  "
-              f"{hor[name] * 1e6:14.1f}  {hor[name] / base[1]:6.2f}")
+    for name in list(variants) + list(batched):
+        per_call = f"{one[name] * 1e6:11.2f}  {one[name] / base[0]:6.2f}" if name in one else f"{'-':>11}  {'-':>6}"
+        print(f"{name:>36}  {per_call}  {hor[name] * 1e6:14.1f}  {hor[name] / base[1]:6.2f}")
 
 
 if __name__ == "__main__":
