@@ -340,6 +340,11 @@ class _Truth:
         return A, B
 
     def secant(self, x: np.ndarray, u: np.ndarray, xo: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        wrap = self.problem.model.wrap_indices
+        if wrap:        # the model's secant runs from x_o to the equivalent state within half a turn of it
+            from snocp.export import offset_error
+
+            x = xo.reshape(1, -1) + offset_error(np.atleast_2d(x).T, xo, wrap).T
         if self.dynamics:
             return secant_jacobians(self.problem, x, u, xo)
         return _secant(self.jacobians, x, u, xo.reshape(1, -1), self.problem.nu)

@@ -93,6 +93,10 @@ class ModelConfig:
     state_offset: tuple | None = None   # x_o in xdot = A (x - x_o) + B u; None = zeros (the paper's form);
                                         # a problem file without the key gets task.goal_state
     control_affine: bool = False        # True: the subnets read x only, so B = df/du exactly
+    # State entries whose x - x_o is wrapped to [-pi, pi) (model.wrap_offset: task.angle_indices):
+    # an angle a full turn from x_o (the same upright, reached by swinging the other way) has no
+    # offset, so A is a local secant there too. In the model hash only when set.
+    wrap_indices: tuple = field(default=(), metadata={"hash_if_set": True})
 
 
 @dataclass(frozen=True)
@@ -603,7 +607,7 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
     if data.start_low is not None:
         _check_bounds(d, "start_low", "start_high", data.start_low, data.start_high)
 
-    m = top.section("model", ("hidden", "activation", "state_offset", "control_affine"), required=False)
+    m = top.section("model", ("hidden", "activation", "state_offset", "control_affine", "wrap_offset"), required=False)
     control_affine = m.get("control_affine", False)
     if not isinstance(control_affine, bool):
         raise m.error("control_affine", f"expected true or false, got {_show(control_affine)}")
@@ -615,8 +619,12 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
         state_offset = m.vector("state_offset", nx, None, allow_null=True)
     else:                                # absent: at the task's goal state, where A is then exact
         state_offset = task.goal_state if any(v != 0 for v in task.goal_state) else None
+    wrap_offset = _bool(m, "wrap_offset", ocp.wrap_angles)    # absent: as the cost wraps its angles
+    if wrap_offset and not task.angle_indices:
+        raise m.error("wrap_offset", "task.angle_indices is empty: no angle to wrap")
     model = ModelConfig(hidden=tuple(hidden), activation=m.str("activation", "tanh", choices=ACTIVATIONS),
-                        state_offset=state_offset, control_affine=control_affine)
+                        state_offset=state_offset, control_affine=control_affine,
+                        wrap_indices=tuple(task.angle_indices) if wrap_offset else ())
 
     tr = top.section("train", ("epochs", "batch_size", "lr", "val_fraction", "seed", "threads", "normalize_loss",
                                      "jacobian_weight"),

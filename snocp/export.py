@@ -2,7 +2,8 @@
 
 Three dynamics functions (x, u) -> xdot of the same network, differing only in their derivatives:
 
-All compute xdot = A(x, u) (x - x_o) + B(x, u) u (x_o = 0 unless ``model.state_offset`` is set).
+All compute xdot = A(x, u) (x - x_o) + B(x, u) u (x_o = 0 unless ``model.state_offset`` is set;
+the ``model.wrap_offset`` angle entries of x - x_o wrapped to [-pi, pi), see ``offset_error``).
 
 - ``structured``: df/dx = A(x, u) and df/du = B(x, u), the subnet outputs. A and B are evaluated
   on a second copy of (x, u) that is marked non-differentiable (``is_diff_in``), so CasADi's AD
@@ -22,6 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import casadi as ca
+import numpy as np
 
 from snocp.artifacts import atomic_path
 
@@ -39,6 +41,7 @@ class NetWeights:
     activation: str
     x_offset: tuple
     control_affine: bool = False
+    wrap_indices: tuple = ()
 
 
 def weights_from_checkpoint(checkpoint: dict) -> NetWeights:
@@ -52,7 +55,23 @@ def weights_from_checkpoint(checkpoint: dict) -> NetWeights:
     offset = checkpoint["model"].get("state_offset") or (0.0,) * checkpoint["nx"]
     return NetWeights(checkpoint["nx"], checkpoint["nu"], layers("A_net"), layers("B_net"),
                       checkpoint["model"]["activation"], tuple(float(v) for v in offset),
-                      bool(checkpoint["model"].get("control_affine", False)))
+                      bool(checkpoint["model"].get("control_affine", False)),
+                      tuple(int(i) for i in checkpoint["model"].get("wrap_indices", ())))
+
+
+def offset_error(X, x_offset, wrap_indices: tuple = ()):
+    """X - x_o for a state column or a matrix of state columns (CasADi or numpy), the rows in
+    ``wrap_indices`` wrapped to [-pi, pi) (x - 2 pi floor((x + pi) / 2 pi): derivative 1)."""
+    numeric = isinstance(X, np.ndarray)
+    x_o = np.asarray(x_offset, dtype=float).reshape(-1, 1)
+    dX = X - x_o if numeric else X - ca.repmat(ca.DM(x_o), 1, X.size2())
+    if not wrap_indices:
+        return dX
+    floor = np.floor if numeric else ca.floor
+    rows = [dX[i:i + 1, :] for i in range(dX.shape[0])]
+    for i in wrap_indices:
+        rows[i] = rows[i] - 2 * np.pi * floor((rows[i] + np.pi) / (2 * np.pi))
+    return np.vstack(rows) if numeric else ca.vertcat(*rows)
 
 
 def _act(z: ca.MX, name: str) -> ca.MX:
@@ -128,7 +147,7 @@ def tangent_horizon_function(net: NetWeights, horizon: int) -> ca.Function:
     N, nx, nu = horizon, net.nx, net.nu
     X, U = ca.MX.sym("X", nx, N), ca.MX.sym("U", nu, N)
     A, B = ab_horizon_function(net, N)(X, U)
-    dX = X - ca.repmat(ca.DM(net.x_offset), 1, N)
+    dX = offset_error(X, net.x_offset, net.wrap_indices)
     # Block k of A is A[:, k nx:(k + 1) nx], so column j of every block is A[:, j::nx].
     xdot = sum(A[:, j::nx] * ca.repmat(dX[j, :], nx, 1) for j in range(nx)) \
         + sum(B[:, j::nu] * ca.repmat(U[j, :], nx, 1) for j in range(nu))
@@ -145,11 +164,12 @@ def dynamics_function(net: NetWeights, mode: str, fd_method: str = "forward") ->
     if mode == "structured":
         x_ab, u_ab = ca.MX.sym("x_ab", net.nx), ca.MX.sym("u_ab", net.nu)
         A, B = _AB_expr(net, x_ab, u_ab)
-        linear = ca.Function("f_frozen_AB", [x, u, x_ab, u_ab], [ca.mtimes(A, x - ca.DM(net.x_offset)) + ca.mtimes(B, u)],
+        linear = ca.Function("f_frozen_AB", [x, u, x_ab, u_ab],
+                             [ca.mtimes(A, offset_error(x, net.x_offset, net.wrap_indices)) + ca.mtimes(B, u)],
                              {"is_diff_in": [True, True, False, False], "never_inline": True})
         return ca.Function("f_structured", [x, u], [linear(x, u, x, u)], ["x", "u"], ["xdot"])
     A, B = _AB_expr(net, x, u)
-    xdot = ca.mtimes(A, x - ca.DM(net.x_offset)) + ca.mtimes(B, u)
+    xdot = ca.mtimes(A, offset_error(x, net.x_offset, net.wrap_indices)) + ca.mtimes(B, u)
     if mode == "autodiff":
         return ca.Function("f_autodiff", [x, u], [xdot], ["x", "u"], ["xdot"])
     if mode == "fd":

@@ -30,6 +30,7 @@ import casadi as ca
 import numpy as np
 
 from snocp.buffered import BufferedFunction
+from snocp.export import offset_error
 from snocp.ocp import MultipleShootingOCP, OCPSpec, Plan, SolveResult
 
 USABLE_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level", "Maximum_Iterations_Exceeded",
@@ -134,9 +135,11 @@ class LTVController(MPCController):
                  line_search: bool = True, exact: ca.Function | None = None, stall_ratio: float = 0.5,
                  fallback_hold: int = 0, qp_solver: str = "ipopt", qp_options: dict | None = None,
                  fallback_hold_max: int | None = None, exact_trials: bool = True,
-                 AB_horizon: ca.Function | None = None, exact_horizon: ca.Function | None = None):
-        """``AB``: (x, u) -> (A, B), the structured model (f = A (x - x_offset) + B u), or
-        (x, u) -> (f, df/dx, df/du), the exact tangent of any dynamics function.
+                 AB_horizon: ca.Function | None = None, exact_horizon: ca.Function | None = None,
+                 wrap_indices: tuple = ()):
+        """``AB``: (x, u) -> (A, B), the structured model (f = A (x - x_offset) + B u, the
+        ``wrap_indices`` entries of x - x_offset wrapped to [-pi, pi)), or (x, u) -> (f, df/dx,
+        df/du), the exact tangent of any dynamics function.
 
         ``exact`` (optional): the exact tangent (f, df/dx, df/du) of the same model, for the
         globalisation: once an SQP iteration on ``AB`` stalls (its line search finds no merit
@@ -158,6 +161,7 @@ class LTVController(MPCController):
             raise ValueError(f"LTVController: expected (x, u) -> (A, B) or (f, A, B), got {AB.n_out()} outputs")
         self.tangent = AB.n_out() == 3
         self.x_offset = np.zeros((spec.nx, 1)) if x_offset is None else np.asarray(x_offset, float).reshape(-1, 1)
+        self.wrap_indices = tuple(wrap_indices)
         self.ocp = MultipleShootingOCP(spec, None)
         if qp_solver == "ipopt":
             self.qp = self.ocp
@@ -210,7 +214,8 @@ class LTVController(MPCController):
         if self.tangent or exact:
             F_bar = out[0].reshape((nx, N))
         else:
-            F_bar = np.einsum("kij,jk->ik", A, X_bar - self.x_offset) + np.einsum("kij,jk->ik", B, U_bar)
+            dX = offset_error(X_bar, self.x_offset, self.wrap_indices)
+            F_bar = np.einsum("kij,jk->ik", A, dX) + np.einsum("kij,jk->ik", B, U_bar)
         return X_bar, U_bar, F_bar, A, B
 
     def _trial_function(self, mapped: ca.Function, structured: bool) -> ca.Function:
@@ -225,7 +230,7 @@ class LTVController(MPCController):
             A_k, B_k = ca.MX.sym("A", nx, nx), ca.MX.sym("B", nx, nu)
             dx, u = ca.MX.sym("dx", nx), ca.MX.sym("u", nu)
             f = ca.Function("f", [A_k, B_k, dx, u], [ca.mtimes(A_k, dx) + ca.mtimes(B_k, u)]).map(N)
-            out = [f(out[0], out[1], X[:, :N] - ca.DM(self.x_offset), U), out[0], out[1]]
+            out = [f(out[0], out[1], offset_error(X[:, :N], self.x_offset, self.wrap_indices), U), out[0], out[1]]
         cost = self.ocp._cost_fn(*ins[:2], goal, *ins[3:])
         return ca.Function("trial", ins, list(out) + [cost])
 

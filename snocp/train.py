@@ -105,7 +105,7 @@ def fit(dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, progre
     torch.set_num_threads(train_cfg.threads)   # small MLPs: one thread is fastest and never oversubscribes
     nx, nu = dataset.x.shape[1], dataset.u.shape[1]
     model = StructuredDynamics(nx, nu, model_cfg.hidden, model_cfg.activation, model_cfg.state_offset,
-                               model_cfg.control_affine).double()
+                               model_cfg.control_affine, model_cfg.wrap_indices).double()
     if init_state is not None:
         model.load_state_dict(init_state)
     tr, va = split(dataset, train_cfg.val_fraction, train_cfg.seed)
@@ -153,7 +153,8 @@ def fit(dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, progre
 def build_model(checkpoint: dict) -> StructuredDynamics:
     model = StructuredDynamics(checkpoint["nx"], checkpoint["nu"], tuple(checkpoint["model"]["hidden"]),
                                checkpoint["model"]["activation"], checkpoint["model"].get("state_offset"),
-                               checkpoint["model"].get("control_affine", False)).double()
+                               checkpoint["model"].get("control_affine", False),
+                               tuple(checkpoint["model"].get("wrap_indices", ()))).double()
     model.load_state_dict(checkpoint["state_dict"])
     model.eval()
     return model

@@ -60,6 +60,7 @@ CASES = [
     ("ocp.horizn", 5, "ocp.horizn: unknown key (did you mean 'horizon'?)"),
     ("model.activation", "tanhh", "model.activation: expected one of tanh, relu, softplus, sigmoid, got 'tanhh' (did you mean 'tanh'?)"),
     ("model.hidden", [64, 0], "model.hidden: expected a non-empty list of positive layer widths"),
+    ("model.wrap_offset", "yes", "model.wrap_offset: expected true or false, got 'yes'"),
     ("evaluation.goal_low", [0.0], "evaluation.goal_low: expected 2 entries, got 1"),
     ("evaluation.modes", ["structured", "magic"], "evaluation.modes: expected modes from"),
     ("task.goal_indices", [0, 7], "task.goal_indices: expected state indices in 0..3, got 7"),
@@ -312,3 +313,25 @@ def test_state_offset_defaults_to_the_goal_state():
     arm = yaml.safe_load((ROOT / "problems" / "arm_reach.yaml").read_text())
     assert "state_offset" not in arm.get("model", {})
     assert problem_from_dict(arm, "arm.yaml", resolve=False).model.state_offset is None
+
+
+def test_wrap_offset_follows_the_cost_and_needs_angles():
+    """0.4: model.wrap_offset defaults to ocp.wrap_angles (the user plant wraps, the shipped
+    problems do not, so their model hashes stay); it takes task.angle_indices; without angles it
+    is refused."""
+    import yaml
+
+    from snocp.config import problem_from_dict
+
+    own = load_problem(ROOT / "examples" / "own_plant" / "swingup.yaml")
+    assert own.ocp.wrap_angles and own.model.wrap_indices == tuple(own.task.angle_indices) == (0,)
+    arm = yaml.safe_load((ROOT / "problems" / "arm_reach.yaml").read_text())
+    plain = problem_from_dict(copy.deepcopy(arm), "arm.yaml", resolve=False)
+    assert plain.model.wrap_indices == ()
+    arm.setdefault("model", {})["wrap_offset"] = True
+    wrapped = problem_from_dict(copy.deepcopy(arm), "arm.yaml", resolve=False)
+    assert wrapped.model.wrap_indices == tuple(arm["task"]["angle_indices"])
+    assert wrapped.section_hash("model") != plain.section_hash("model")
+    arm["task"]["angle_indices"] = []
+    with pytest.raises(ConfigError, match="model.wrap_offset: task.angle_indices is empty"):
+        problem_from_dict(arm, "arm.yaml", resolve=False)

@@ -146,6 +146,39 @@ def test_state_offset_exports_exactly_and_keeps_A_as_the_jacobian():
     assert np.max(np.abs(Jx - A)) < 1e-9
 
 
+def test_wrapped_offset_exports_exactly_is_periodic_and_keeps_A_as_the_jacobian():
+    """0.4, model.wrap_offset: x - x_o wrapped to [-pi, pi) in the angle entries. Every exported
+    function equals the torch model, the offset factor is 2 pi-periodic in the angle (the subnets'
+    inputs are not), and the structured Jacobian is still A (the wrap has derivative 1)."""
+    from snocp.model import StructuredDynamics
+
+    torch.manual_seed(2)
+    offset = (np.pi, 0.0)
+    model = StructuredDynamics(2, 1, (8,), "tanh", offset, True, (0,)).double()
+    ckpt = {"state_dict": model.state_dict(), "nx": 2, "nu": 1,
+            "model": {"hidden": [8], "activation": "tanh", "state_offset": list(offset), "control_affine": True,
+                      "wrap_indices": [0]}}
+    net = export.weights_from_checkpoint(ckpt)
+    assert net.wrap_indices == (0,)
+    X = np.array([[-np.pi + 0.1, 0.2, np.pi - 0.05, 3 * np.pi + 0.3], [0.3, -1.0, 0.0, 2.0]])
+    U = np.array([[0.5, 0.1, -0.2, 1.0]])
+    with torch.no_grad():
+        ref = model(torch.from_numpy(X.T), torch.from_numpy(U.T)).numpy().T
+        dx = model.offset_error(torch.from_numpy(X.T)).numpy().T
+        dx_turn = model.offset_error(torch.from_numpy(X.T + [2 * np.pi, 0.0])).numpy().T
+    assert np.allclose(dx, dx_turn, atol=1e-12) and np.all(np.abs(dx[0]) <= np.pi)
+    assert np.allclose(dx, export.offset_error(X, offset, (0,)), atol=1e-12)      # numpy, as the controller takes it
+    for mode in ("structured", "autodiff", "fd"):
+        f = export.dynamics_function(net, mode)
+        got = np.hstack([np.array(f(X[:, k], U[:, k])) for k in range(X.shape[1])])
+        assert np.max(np.abs(got - ref)) < 1e-9, mode
+    assert np.max(np.abs(np.array(export.tangent_horizon_function(net, 4)(X, U)[0]) - ref)) < 1e-9
+    A, B = model.AB(torch.from_numpy(X.T), torch.from_numpy(U.T))
+    for k in range(X.shape[1]):
+        Jx, Ju = (np.array(m) for m in _jacobians(export.dynamics_function(net, "structured"))(X[:, k], U[:, k]))
+        assert np.max(np.abs(Jx - A[k].detach().numpy())) < 1e-9 and np.max(np.abs(Ju - B[k].detach().numpy())) < 1e-9
+
+
 def test_codegen_compiles_and_matches_python(small_arm, tmp_path):
     import shutil
 

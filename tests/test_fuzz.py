@@ -56,7 +56,7 @@ SCHEMA: dict[str, tuple[str, ...]] = {
     "data": ("trajectories", "max_steps", "seed", "start_low", "start_high", "hold_steps", "source",
              "state_columns", "control_columns", "aggregation"),
     "data.aggregation": ("rounds", "episodes", "steps", "noise", "quiet_steps", "epochs", "seed", "lr"),
-    "model": ("hidden", "activation", "state_offset", "control_affine"),
+    "model": ("hidden", "activation", "state_offset", "control_affine", "wrap_offset"),
     "train": ("epochs", "batch_size", "lr", "val_fraction", "seed", "threads", "normalize_loss"),
     "ocp": ("horizon", "Q", "R", "Q_terminal", "x_lower", "x_upper", "u_lower", "u_upper", "ipopt",
             "soft_bound_weight", "fd_ipopt", "fd_method", "wrap_angles", "stage_cost", "terminal_cost"),
