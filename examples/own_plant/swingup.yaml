@@ -34,13 +34,14 @@ ocp:
   u_lower: [-5.0]
   u_upper: [ 5.0]
   soft_bound_weight: 1000.0
-  wrap_angles: true                 # theta - pi wrapped (2 sin(e/2)): upright costs the same from either side
+  wrap_angles: true                 # theta - pi wrapped (2 sin(e/2)): upright costs the same from either side;
+                                    # it also turns on model.wrap_offset (the model's x - x_o wrapped the same way)
   ipopt: {max_iter: 100, tol: 1.0e-6}
 
 structured:
   sqp_iterations: 8
   first_iterations: 30
-  qp_solver: hpipm          # the LTV QPs in HPIPM: 0.99x the exact-tangent SQP's step here (1.10x with IPOPT QPs)
+  qp_solver: hpipm          # the LTV QPs in HPIPM: 0.59x the exact-tangent SQP's step here (0.4, docs/results.md)
 
 task:
   goal_state: [3.14159265, 0.0]
