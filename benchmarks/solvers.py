@@ -93,7 +93,7 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     rows = [r for path in args.problems for r in run(path, args.episodes, args.results_dir, rows_asked)]
     header = ["problem", "row", "success", "final error", "step ms median", "mean", "p90", "p99", "QPs/step",
-              "solver ms median", "rest ms median", "failed solves", f"x {rows_asked[0][0]} ({rows_asked[0][1]} QP)"]
+              "solver ms median", "rest ms median", "failed solves", f"x {rows[0]['row']}"]
     print(aligned(header, [[r["problem"], r["row"], f"{r['success']}/{r['episodes']}", f"{r['error']:.3g}",
                             f"{r['med']:.2f}", f"{r['mean']:.2f}", f"{r['p90']:.2f}", f"{r['p99']:.2f}", f"{r['qps']:.2f}",
                             f"{r['solver_med']:.2f}", f"{r['rest_med']:.2f}", str(r["fallbacks"]),

@@ -435,7 +435,9 @@ def compare(problem: Problem, export_dir: str | Path, x, u, x_offset=None, scale
     abs_ = {n: {b: np.linalg.norm(J[s][b] - J[r][b], axis=(-2, -1)) for b in BLOCKS} for n, (s, r) in pairs.items()}
     cos = {n: {b: cosine(J[s][b], J[r][b]) for b in BLOCKS} for n, (s, r) in pairs.items()}
     scale = np.ones(problem.nx) if scale is None else np.where(np.asarray(scale) > 0, scale, 1.0)
-    dist = np.linalg.norm((x - xo) / scale, axis=1)
+    from snocp.export import offset_error
+
+    dist = np.linalg.norm(offset_error(x.T, xo, problem.model.wrap_indices).T / scale, axis=1)   # as the model's offset
     return {"x": x, "u": u, "J": J, "rel": rel, "abs": abs_, "cos": cos, "f": model["f"], "xdot": xdot,
             "distance": dist}
 

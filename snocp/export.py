@@ -60,8 +60,13 @@ def weights_from_checkpoint(checkpoint: dict) -> NetWeights:
 
 
 def offset_error(X, x_offset, wrap_indices: tuple = ()):
-    """X - x_o for a state column or a matrix of state columns (CasADi or numpy), the rows in
-    ``wrap_indices`` wrapped to [-pi, pi) (x - 2 pi floor((x + pi) / 2 pi): derivative 1)."""
+    """X - x_o for a state (a 1-D array or a column) or a matrix of state columns (CasADi or
+    numpy), the rows in ``wrap_indices`` wrapped to [-pi, pi) (x - 2 pi floor((x + pi) / 2 pi):
+    derivative 1). The wrapped form jumps by 2 pi at the antipode x_o +- pi, so f = A (x - x_o) + ...
+    is continuous there only where A's column for that angle vanishes, as it does for a pendulum's
+    gravity (sin theta is zero at the antipode of the upright): docs/own-system.md."""
+    if isinstance(X, np.ndarray) and X.ndim == 1:
+        return offset_error(X.reshape(-1, 1), x_offset, wrap_indices).ravel()
     numeric = isinstance(X, np.ndarray)
     x_o = np.asarray(x_offset, dtype=float).reshape(-1, 1)
     dX = X - x_o if numeric else X - ca.repmat(ca.DM(x_o), 1, X.size2())
@@ -117,6 +122,9 @@ def ab_horizon_function(net: NetWeights, horizon: int) -> ca.Function:
     one matrix-matrix product, computed by the BLAS that CasADi ships where it has one (the arm's
     horizon pass: 147 us against 304 us for the mapped function, docs/performance.md)."""
     N, nx, nu = horizon, net.nx, net.nu
+    # CasADi's BLAS (its own OpenBLAS) starts a thread pool when it loads unless told otherwise;
+    # these products are small, and snocp's worker processes already fill the cores.
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     blas = "classic" if ca.has_blas("classic") else "reference"
     X, U = ca.MX.sym("X", nx, N), ca.MX.sym("U", nu, N)
     z = X if net.control_affine else ca.vertcat(X, U)

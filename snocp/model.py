@@ -32,7 +32,7 @@ def mlp(n_in: int, hidden: tuple[int, ...], n_out: int, activation: str) -> nn.S
 
 
 class StructuredDynamics(nn.Module):
-    """f(x, u) = A(x, u) x + B(x, u) u with A, B the outputs of two subnets."""
+    """f(x, u) = A(x, u) (x - x_o) + B(x, u) u with A, B the outputs of two subnets."""
 
     def __init__(self, nx: int, nu: int, hidden: tuple[int, ...] = (64, 64), activation: str = "tanh",
                  state_offset: tuple | None = None, control_affine: bool = False, wrap_indices: tuple = ()):

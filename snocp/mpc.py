@@ -159,6 +159,12 @@ class LTVController(MPCController):
         super().__init__(spec)
         if AB.n_out() not in (2, 3):
             raise ValueError(f"LTVController: expected (x, u) -> (A, B) or (f, A, B), got {AB.n_out()} outputs")
+        for name, fn, n_out in (("AB_horizon", AB_horizon, AB.n_out()), ("exact_horizon", exact_horizon, 3)):
+            if fn is not None and (fn.n_out() != n_out or fn.size2_in(0) != spec.horizon):
+                raise ValueError(f"LTVController: {name} must give the {n_out} outputs of the per-node function "
+                                 f"on {spec.horizon} columns")
+        if exact_horizon is not None and exact is None:
+            raise ValueError("LTVController: exact_horizon without exact")
         self.tangent = AB.n_out() == 3
         self.x_offset = np.zeros((spec.nx, 1)) if x_offset is None else np.asarray(x_offset, float).reshape(-1, 1)
         self.wrap_indices = tuple(wrap_indices)
@@ -201,8 +207,8 @@ class LTVController(MPCController):
         self._carry = None
 
     def linearize(self, plan: Plan, exact: bool = False) -> tuple:
-        """f_bar, A, B along the plan's first N nodes, from one mapped call (``exact``: with the
-        exact tangent function)."""
+        """f_bar, A, B along the plan's first N nodes, from one call on the whole horizon
+        (``exact``: with the exact tangent function)."""
         X_bar, U_bar = plan.X[:, :self.spec.horizon], plan.U
         out = (self.exact_map if exact else self.AB_map)(X_bar, U_bar)
         return self._assemble(out, X_bar, U_bar, exact)
