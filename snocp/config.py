@@ -148,6 +148,11 @@ class StructuredConfig:
     fallback_hold_max: int | None = None  # each stall in a row doubles the hold, up to this (None: no doubling)
     qp_solver: str = "ipopt"         # the LTV QPs' solver: "ipopt" or "hpipm" (snocp.qp, stage-structured)
     qp_options: dict = field(default_factory=dict)   # hpipm: {"inf": ..., "hpipm": {mode, iter_max, ...}}
+    # Offset-free MPC: a constant disturbance on xdot, filtered from the one-step prediction
+    # errors (gain, 0 = off), on these state entries (None = all). Hashed only if set, so the
+    # cached aggregation rounds (whose hash covers the structured section) stay valid.
+    disturbance_gain: float = field(default=0.0, metadata={"hash_if_set": True})
+    disturbance_indices: tuple | None = field(default=None, metadata={"hash_if_set": True})
 
 
 @dataclass(frozen=True)
@@ -641,7 +646,8 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
 
     s = top.section("structured", ("method", "sqp_iterations", "proximal_weight", "step_tolerance",
                                    "first_iterations", "line_search", "ipopt", "exact_fallback", "stall_ratio",
-                                   "fallback_hold", "fallback_hold_max", "qp_solver", "qp_options"),
+                                   "fallback_hold", "fallback_hold_max", "qp_solver", "qp_options",
+                                   "disturbance_gain", "disturbance_indices"),
                     required=False)
     line_search = s.get("line_search", True)
     if not isinstance(line_search, bool):
@@ -661,7 +667,10 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
                                   fallback_hold_max=(s.int("fallback_hold_max", minimum=0)
                                                      if s.has("fallback_hold_max") else None),
                                   qp_solver=s.str("qp_solver", "ipopt", choices=QP_SOLVERS),
-                                  qp_options=_qp_options(s, "qp_options"))
+                                  qp_options=_qp_options(s, "qp_options"),
+                                  disturbance_gain=s.float("disturbance_gain", 0.0, minimum=0.0, maximum=1.0),
+                                  disturbance_indices=(tuple(s.indices("disturbance_indices", nx))
+                                                       if s.has("disturbance_indices") else None))
 
     plantless = env.id is None       # a model from a log, driven by the user's own loop: no episodes here
     ev = top.section("evaluation", ("episodes", "steps", "seed", "modes", "success", "start_low", "start_high",

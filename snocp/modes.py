@@ -59,7 +59,8 @@ def _sqp(derivatives: str):
         return LTVController(spec, lin, st.sqp_iterations, st.step_tolerance, problem.model.state_offset,
                              st.first_iterations, st.line_search, exact, st.stall_ratio, st.fallback_hold,
                              st.qp_solver, st.qp_options, st.fallback_hold_max, AB_horizon=horizon_pass,
-                             exact_horizon=exact_pass, wrap_indices=problem.model.wrap_indices)
+                             exact_horizon=exact_pass, wrap_indices=problem.model.wrap_indices,
+                             disturbance_gain=st.disturbance_gain, disturbance_indices=st.disturbance_indices)
     return build
 
 

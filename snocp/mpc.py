@@ -18,6 +18,9 @@ control, keep the plan. Two ways to solve, by mode:
   switches to it for the rest of an MPC step (and ``fallback_hold`` further steps) once an
   iteration on A, B stalls: its fixed points are not KKT points of the learned OCP (issue 15).
 
+With ``structured.disturbance_gain`` the SQP controllers are offset-free: a constant disturbance
+on xdot, filtered from the one-step prediction errors, is added to the learned f along the plan.
+
 A solve that fails (IPOPT error, non-finite numbers) never stops the loop: the controller applies
 the shifted previous plan's first control and records the fallback.
 """
@@ -136,7 +139,8 @@ class LTVController(MPCController):
                  fallback_hold: int = 0, qp_solver: str = "ipopt", qp_options: dict | None = None,
                  fallback_hold_max: int | None = None, exact_trials: bool = True,
                  AB_horizon: ca.Function | None = None, exact_horizon: ca.Function | None = None,
-                 wrap_indices: tuple = ()):
+                 wrap_indices: tuple = (), disturbance_gain: float = 0.0,
+                 disturbance_indices: tuple | None = None):
         """``AB``: (x, u) -> (A, B), the structured model (f = A (x - x_offset) + B u, the
         ``wrap_indices`` entries of x - x_offset wrapped to [-pi, pi)), or (x, u) -> (f, df/dx,
         df/du), the exact tangent of any dynamics function.
@@ -155,7 +159,13 @@ class LTVController(MPCController):
         ``AB_horizon`` (optional): ``AB`` on the whole horizon at once, (X, U) -> the outputs of
         ``AB.map(horizon)`` (``export.ab_horizon_function``: one batched pass per subnet), used
         for the horizon-wide passes in place of the mapped ``AB``; ``exact_horizon`` the same for
-        ``exact`` (``export.tangent_horizon_function``)."""
+        ``exact`` (``export.tangent_horizon_function``).
+
+        ``disturbance_gain`` g > 0 makes the MPC offset-free: a constant additive disturbance d on
+        the learned xdot, estimated at every step from the last step's one-step prediction error,
+        d <- (1 - g) d + g ((x - x_prev) / dt - f(x_prev, u_prev)) (on the ``disturbance_indices``
+        entries of the state, None: all; the others stay 0), is added to f along the whole
+        horizon: the QP's F_bar and the merit's gaps. d starts at 0 in every episode."""
         super().__init__(spec)
         if AB.n_out() not in (2, 3):
             raise ValueError(f"LTVController: expected (x, u) -> (A, B) or (f, A, B), got {AB.n_out()} outputs")
@@ -185,7 +195,7 @@ class LTVController(MPCController):
         self.nu_penalty = 1.0
         self.AB_pair = BufferedFunction(AB.map(2))
         self._trial_fn = BufferedFunction(self._trial_function(horizon_pass, not self.tangent))
-        self._carry = None                 # (plan, its linearisation, on the exact tangent?) of the last step
+        self._carry = None                 # (plan, its linearisation, on the exact tangent?, its d) of the last step
         self.exact_map = self.exact_pair = self._trial_exact_fn = None
         if exact is not None:
             exact_pass = exact.map(spec.horizon) if exact_horizon is None else exact_horizon
@@ -198,6 +208,12 @@ class LTVController(MPCController):
         self.exact_trials = exact_trials     # line-search trial points on the exact tangent while it holds
         self._hold = 0                     # MPC steps still to start on the exact tangent
         self._next_hold = fallback_hold    # the hold after the next stall
+        self.disturbance_gain = float(disturbance_gain)
+        self._d_mask = np.ones(spec.nx)
+        if disturbance_indices is not None:
+            self._d_mask = np.zeros(spec.nx)
+            self._d_mask[list(disturbance_indices)] = 1.0
+        self.d = np.zeros(spec.nx)         # the disturbance estimate added to the learned xdot
 
     def reset(self, goal: np.ndarray) -> None:
         super().reset(goal)
@@ -205,6 +221,18 @@ class LTVController(MPCController):
         self._hold = 0
         self._next_hold = self.fallback_hold
         self._carry = None
+        self.d = np.zeros(self.spec.nx)
+
+    def _update_disturbance(self, x: np.ndarray) -> None:
+        """The filtered one-step prediction error of the last step's transition (offset-free MPC)."""
+        if self.disturbance_gain <= 0 or not self.memory.records:
+            return
+        prev = self.memory.records[-1]
+        X2, U2 = np.tile(prev.x.reshape(-1, 1), (1, 2)), np.tile(prev.u.reshape(-1, 1), (1, 2))
+        f = self._assemble(self.AB_pair(X2, U2), X2, U2, False, with_d=False)[2][:, 0]
+        r = (x - prev.x) / self.spec.dt - f
+        if np.all(np.isfinite(r)):
+            self.d = (1.0 - self.disturbance_gain) * self.d + self.disturbance_gain * self._d_mask * r
 
     def linearize(self, plan: Plan, exact: bool = False) -> tuple:
         """f_bar, A, B along the plan's first N nodes, from one call on the whole horizon
@@ -213,7 +241,7 @@ class LTVController(MPCController):
         out = (self.exact_map if exact else self.AB_map)(X_bar, U_bar)
         return self._assemble(out, X_bar, U_bar, exact)
 
-    def _assemble(self, out, X_bar: np.ndarray, U_bar: np.ndarray, exact: bool) -> tuple:
+    def _assemble(self, out, X_bar: np.ndarray, U_bar: np.ndarray, exact: bool, with_d: bool = True) -> tuple:
         nx, nu, N = self.spec.nx, self.spec.nu, X_bar.shape[1]
         A = out[-2].reshape((nx, N, nx)).transpose(1, 0, 2)  # (N, nx, nx)
         B = out[-1].reshape((nx, N, nu)).transpose(1, 0, 2)  # (N, nx, nu)
@@ -222,6 +250,8 @@ class LTVController(MPCController):
         else:
             dX = offset_error(X_bar, self.x_offset, self.wrap_indices)
             F_bar = np.einsum("kij,jk->ik", A, dX) + np.einsum("kij,jk->ik", B, U_bar)
+        if with_d and self.disturbance_gain > 0:
+            F_bar = F_bar + self.d[:, None]
         return X_bar, U_bar, F_bar, A, B
 
     def _trial_function(self, mapped: ca.Function, structured: bool) -> ca.Function:
@@ -249,18 +279,25 @@ class LTVController(MPCController):
         nx, nu, N = self.spec.nx, self.spec.nu, self.spec.horizon
         A = out[1].reshape((nx, N, nx)).transpose(1, 0, 2)
         B = out[2].reshape((nx, N, nu)).transpose(1, 0, 2)
-        return (plan.X[:, :N], plan.U, out[0].reshape((nx, N)), A, B), float(out[3])
+        F = out[0].reshape((nx, N))
+        if self.disturbance_gain > 0:
+            F = F + self.d[:, None]
+        return (plan.X[:, :N], plan.U, F, A, B), float(out[3])
 
-    def _shifted_linearization(self, guess: Plan, previous: tuple, exact: bool = False) -> tuple:
+    def _shifted_linearization(self, guess: Plan, previous: tuple, exact: bool = False,
+                               previous_d: np.ndarray | None = None) -> tuple:
         """The linearisation along the shifted plan from the one the last step accepted: nodes
         1..N-2 are that step's nodes 2..N-1 (the same points), so only node 0 (the measured state)
         and node N-1 (the repeated end of the plan) are evaluated: one network pass on 2 nodes
-        instead of N (``exact``: ``previous`` and the two nodes on the exact tangent)."""
+        instead of N (``exact``: ``previous`` and the two nodes on the exact tangent;
+        ``previous_d``: the disturbance estimate in ``previous``'s f, replaced by the current one)."""
         N = self.spec.horizon
         X_bar, U_bar = guess.X[:, :N], guess.U
         ends = (self.exact_pair if exact else self.AB_pair)(X_bar[:, [0, N - 1]], U_bar[:, [0, N - 1]])
         _, _, F2, A2, B2 = self._assemble(ends, X_bar[:, [0, N - 1]], U_bar[:, [0, N - 1]], exact)
         _, _, F, A, B = previous
+        if previous_d is not None and self.disturbance_gain > 0:
+            F = F + (self.d - previous_d)[:, None]
         F = np.hstack([F2[:, :1], F[:, 2:], F2[:, 1:]])
         A = np.concatenate([A2[:1], A[2:], A2[1:]])
         B = np.concatenate([B2[:1], B[2:], B2[1:]])
@@ -275,6 +312,7 @@ class LTVController(MPCController):
         return cost + self.nu_penalty * (np.abs(gaps).sum() + np.abs(plan.X[:, 0] - x).sum())
 
     def _plan(self, x, guess):
+        self._update_disturbance(x)
         plan, total_time, total_iters, status, solves = guess, 0.0, 0, "no_solve", 0
         iterations = self.first_iterations if self.memory.plan is None else self.sqp_iterations
         exact = self.exact_map is not None and self._hold > 0
@@ -284,7 +322,7 @@ class LTVController(MPCController):
         carry, self._carry = self._carry, None
         if (carry is not None and carry[0] is self.memory.plan and carry[1] is not None and carry[2] == exact
                 and self.spec.horizon >= 3):
-            lin, lin_exact = self._shifted_linearization(plan, carry[1], exact), exact
+            lin, lin_exact = self._shifted_linearization(plan, carry[1], exact, carry[3]), exact
         for _ in range(iterations):
             if lin is None or (exact and not lin_exact):
                 lin, lin_exact = self.linearize(plan, exact), exact
@@ -316,7 +354,7 @@ class LTVController(MPCController):
             last_step = step
         if started_on_AB and not stalled:
             self._next_hold = self.fallback_hold
-        self._carry = (plan, lin, lin_exact)
+        self._carry = (plan, lin, lin_exact, self.d.copy())
         return plan, status, total_time, total_iters, solves, True
 
     def _line_search(self, plan: Plan, target: Plan, x: np.ndarray, F: np.ndarray,

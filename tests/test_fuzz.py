@@ -61,7 +61,7 @@ SCHEMA: dict[str, tuple[str, ...]] = {
     "ocp": ("horizon", "Q", "R", "Q_terminal", "x_lower", "x_upper", "u_lower", "u_upper", "ipopt",
             "soft_bound_weight", "fd_ipopt", "fd_method", "wrap_angles", "stage_cost", "terminal_cost"),
     "structured": ("method", "sqp_iterations", "proximal_weight", "step_tolerance", "first_iterations",
-                   "line_search", "ipopt", "qp_solver", "qp_options"),
+                   "line_search", "ipopt", "qp_solver", "qp_options", "disturbance_gain", "disturbance_indices"),
     "task": ("goal_state", "goal_indices", "angle_indices"),
     "evaluation": ("episodes", "steps", "seed", "modes", "success", "start_low", "start_high", "goal_low",
                    "goal_high", "max_failed_solves"),

@@ -1,0 +1,58 @@
+"""Offset-free MPC (structured.disturbance_gain): the controller estimates a constant additive
+disturbance on xdot from its one-step prediction errors and plans with it."""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from snocp import export
+from snocp.api import make_mpc
+from snocp.config import ConfigError, problem_from_dict
+
+
+def test_disturbance_estimate_converges_to_a_constant_bias_and_is_planned_with(small_arm):
+    """A plant that is the learned model plus a constant c on the velocity rows: with gain 0.5 on
+    the velocity entries d converges to c there and stays 0 elsewhere; the planned first step then
+    predicts the plant's next state (one-step error near zero), which it does not without d."""
+    problem, art, _ = small_arm
+    f = export.load_function(art.export_dir / export.MODE_FILES["autodiff"])
+    c = np.array([0.0, 0.8, 0.0, -0.5])
+    dt = problem.env.dt
+    errors = {}
+    for gain in (0.0, 0.5):
+        p = replace(problem, structured=replace(problem.structured, disturbance_gain=gain, disturbance_indices=(1, 3),
+                                                qp_solver="hpipm"))
+        ctrl = make_mpc(p, art.export_dir, "structured", art.checkpoint)
+        ctrl.reset(np.array([0.3, 0.0, -0.3, 0.0]))
+        x, err = np.array([0.0, 0.0, 0.0, 0.0]), []
+        for _ in range(30):
+            u = ctrl(x)
+            predicted = ctrl.memory.plan.X[:, 1]
+            x = x + dt * (np.array(f(x, u)).ravel() + c)          # the plant: the model plus c
+            err.append(np.abs(predicted - x).max())
+        errors[gain] = err
+        if gain == 0.0:
+            assert np.all(ctrl.d == 0.0)
+        else:
+            assert np.allclose(ctrl.d[[1, 3]], c[[1, 3]], atol=1e-3)
+            assert np.all(ctrl.d[[0, 2]] == 0.0)
+    assert np.median(errors[0.5][-10:]) < 0.1 * np.median(errors[0.0][-10:])
+
+
+@pytest.mark.parametrize("field,value,message", [
+    ("disturbance_gain", 1.5, "structured.disturbance_gain: expected a number <= 1.0, got 1.5"),
+    ("disturbance_gain", -0.1, "structured.disturbance_gain: expected a number >= 0.0, got -0.1"),
+    ("disturbance_indices", [0, 9], "structured.disturbance_indices: expected state indices in 0..3, got 9"),
+])
+def test_disturbance_fields_are_checked(field, value, message):
+    import yaml
+
+    from tests.conftest import ROOT
+
+    doc = yaml.safe_load((ROOT / "problems" / "arm_reach.yaml").read_text())
+    doc["structured"][field] = value
+    with pytest.raises(ConfigError) as exc:
+        problem_from_dict(doc, "arm.yaml", resolve=False)
+    assert message in str(exc.value)
