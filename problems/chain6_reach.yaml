@@ -78,6 +78,10 @@ structured:
   # HPIPM (snocp/qp.py) on the LTV QP: the same closed loop as IPOPT's (success, cost) at a
   # fifth of the step time (docs/chain.md).
   qp_solver: hpipm
+  # Offset-free MPC (snocp/mpc.py): a constant disturbance on the joint accelerations, filtered
+  # from the one-step prediction errors, added to the model along the plan (docs/chain.md).
+  disturbance_gain: 0.3
+  disturbance_indices: [1, 3, 5, 7, 9, 11]
 
 task:
   goal_state: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]

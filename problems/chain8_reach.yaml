@@ -32,7 +32,7 @@ data:
   # (seeds 1000 + round, disjoint from evaluation.seed), with noise on the applied torques, adds
   # those transitions and retrains from the previous weights (docs/chain.md).
   aggregation:
-    rounds: 10              # 1/10 -> 4/10 (5 rounds: 5/10); 24 min in all (docs/chain.md)
+    rounds: 10              # 1/10 -> 7/10 with the offset-free MPC below (0.3, without it: 4/10); docs/chain.md
     episodes: 20            # per round
     steps: 100              # per episode (as evaluation.steps)
     noise: 0.1              # Gaussian std on each applied torque, in half-ranges of its limit
@@ -78,6 +78,10 @@ structured:
   # HPIPM (snocp/qp.py) on the LTV QP: the same closed loop as IPOPT's (success, cost) at a
   # fifth of the step time (docs/chain.md).
   qp_solver: hpipm
+  # Offset-free MPC (snocp/mpc.py): a constant disturbance on the joint accelerations, filtered
+  # from the one-step prediction errors, added to the model along the plan (docs/chain.md).
+  disturbance_gain: 0.3
+  disturbance_indices: [1, 3, 5, 7, 9, 11, 13, 15]
 
 task:
   goal_state: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]

@@ -96,7 +96,7 @@ def test_the_shifted_linearisation_equals_a_fresh_one(small_arm):
     ctrl.reset([0.3, -0.3])
     x = np.array([0.2, 0.1, -0.1, 0.0])
     ctrl(x)
-    plan, lin, on_exact = mpc._carry
+    plan, lin, on_exact, _ = mpc._carry            # (plan, linearisation, on the exact tangent?, its d)
     assert plan is mpc.memory.plan and lin is not None and not on_exact
     guess = mpc.ocp.shift(plan)
     guess.X[:, 0] = x + 0.01
