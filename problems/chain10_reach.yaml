@@ -10,7 +10,8 @@ env:
   dt: 0.05                  # seconds per env step = model Euler step
   kwargs:
     n_links: 10
-    substeps: 20            # PyBullet steps per env step: keep the explicit joint friction stable
+    substeps: 40            # PyBullet steps per env step: at 20, 0.11 % of random-torque steps gave bogus
+                            # accelerations (up to 2000 rad/s^2) that dominated the loss (docs/chain.md)
     # Joint i (base first) drives the k = 10 - i outer links, whose inertia grows like k^3:
     # 1.5 * max(1, (k / 2)^2) N m, so the base can move the chain as fast as the tip.
     max_torque: [37.5, 30.375, 24.0, 18.375, 13.5, 9.375, 6.0, 3.375, 1.5, 1.5]
@@ -32,7 +33,7 @@ data:
   # (seeds 1000 + round, disjoint from evaluation.seed), with noise on the applied torques, adds
   # those transitions and retrains from the previous weights (docs/chain.md).
   aggregation:
-    rounds: 4               # 0/10 before and after: the first model is too far off (docs/chain.md)
+    rounds: 4               # 0/10 before and after (docs/chain.md)
     episodes: 20            # per round
     steps: 100              # per episode (as evaluation.steps)
     noise: 0.1              # Gaussian std on each applied torque, in half-ranges of its limit
