@@ -30,7 +30,7 @@ ROWS = (("structured", "ipopt"), ("structured", "hpipm"), ("autodiff_sqp", "ipop
         ("autodiff", "ipopt"), ("autodiff", "fatrop"))
 
 
-def run(path: str, episodes: int, results_dir: str, rows: tuple = ROWS) -> list[dict]:
+def run(path: str, episodes: int, results_dir: str, variants: tuple = ROWS) -> list[dict]:
     import torch
 
     import snocp
@@ -42,7 +42,7 @@ def run(path: str, episodes: int, results_dir: str, rows: tuple = ROWS) -> list[
     problem = snocp.load_problem(path)
     artifacts = build(problem, results_dir, progress=False)
     ctrls = {}
-    for mode, solver in rows:
+    for mode, solver in variants:
         if mode == "autodiff":
             p, name = replace(problem, ocp=replace(problem.ocp, solver=solver)), f"{mode} ({solver} NLP)"
         else:
