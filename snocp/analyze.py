@@ -22,7 +22,12 @@ The truth comes from the plant's spec (:class:`snocp.plants.Plant`), for any pla
   central finite differences of one step of the simulator itself (reset to x through the
   state-setter protocol, one step with u, the state read back), and it is also the truth: the
   result's ``truth`` field and the printed table say so;
-- with neither: :func:`analyze` raises a ValueError saying what to register.
+- with neither (a bare gymnasium env, or a model learned from a log with no plant): there is no
+  truth to compare Jacobians with, and :func:`analyze` checks the model against data alone
+  (:func:`analyze_model_only`): its one-step prediction on the training data and on the
+  transitions of the latest ``snocp solve`` run, and A, B against the model's own Jacobian (how
+  much the structured mode will lean on its exact-tangent fallback); the table says what is
+  not checked and what to register for it.
 
 For each set it compares, per block (A-block = df/dx, B-block = df/du), these derivatives with
 the truth:
@@ -566,10 +571,11 @@ def analyze(problem: Problem, results_dir: str | Path = "results", samples: int 
 
     if samples < 1:
         raise ValueError(f"samples: expected a positive integer, got {samples}")
-    why = missing_truth(problem)
-    if why is not None:           # before any work
-        raise ConfigError(why)
     results_dir = Path(results_dir)
+    why = missing_truth(problem)
+    if why is not None:           # no truth: the model against its data only
+        art = build(problem, results_dir, progress=progress)
+        return analyze_model_only(problem, results_dir, art, samples, seed, progress, why)
     art = build(problem, results_dir, progress=progress)
     truth = _Truth(problem)
     try:
@@ -638,6 +644,120 @@ def _analyze(problem: Problem, results_dir: Path, art, truth: _Truth, samples: i
         plot(computed, problem, out_dir / "jacobians.png")
     _log(f"wrote {out['json']} and {out['plot']}", progress)
     return out
+
+
+def _transitions(problem: Problem, results_dir: Path, mode: str = "structured") -> tuple:
+    """(x, u, (x_next - x) / dt, notes) of the latest solve run's ``mode`` episodes: the plant's own
+    one-step quotients at the states the controller visited (no state setter needed)."""
+    from snocp.runs import latest
+
+    path = latest(results_dir, problem.name, "solve") / "steps.csv"
+    if not path.exists():
+        return None, None, None, [f"skipped: {path} does not exist (run `snocp solve` first)"]
+    nx, nu = problem.nx, problem.nu
+    with open(path, newline="") as fh:
+        reader = csv.reader(fh)
+        head = next(reader, [])
+        if len(head) < 3 + nx + nu or head[0] != "mode":
+            return None, None, None, [f"skipped: {path} has {len(head)} columns, expected mode, episode, step, "
+                                      f"{nx} states and {nu} controls"]
+        rows = [r for r in reader if r and r[0] == mode]
+    x, u, xdot = [], [], []
+    for a, b in zip(rows, rows[1:]):          # consecutive steps of one episode
+        if a[1] == b[1] and int(b[2]) == int(a[2]) + 1 and all(v != "" for v in a[3:3 + nx + nu]):
+            xa, xb = np.array(a[3:3 + nx], float), np.array(b[3:3 + nx], float)
+            x.append(xa)
+            u.append(np.array(a[3 + nx:3 + nx + nu], float))
+            xdot.append((xb - xa) / problem.env.dt)
+    if not x:
+        return None, None, None, [f"skipped: {path} has no consecutive {mode}-mode steps"]
+    return np.array(x), np.array(u), np.array(xdot), [f"{len(x)} {mode}-mode transitions in {path}"]
+
+
+def analyze_model_only(problem: Problem, results_dir: Path, art, samples: int, seed: int, progress: bool,
+                       why: str) -> dict:
+    """The analysis without a truth (``why`` says why there is none): the model's one-step
+    prediction against its data and against the latest solve run's transitions, and the learned
+    A, B against the model's own Jacobian. Writes ``jacobians.json`` and ``.png`` as :func:`analyze`."""
+    dataset = data_mod.load(art.data_path)
+    rng = np.random.default_rng(seed)
+    sets = {}
+    idx = np.sort(rng.choice(dataset.samples, min(samples, dataset.samples), replace=False))
+    sets["data"] = (dataset.x[idx], dataset.u[idx], dataset.xdot[idx],
+                    [f"{len(idx)} of the {dataset.samples} training-set samples"])
+    x, u, xdot, notes = _transitions(problem, Path(results_dir))
+    if x is not None and len(x) > samples:
+        keep = np.sort(rng.choice(len(x), samples, replace=False))
+        x, u, xdot = x[keep], u[keep], xdot[keep]
+        notes.append(f"subsampled to {samples}")
+    sets["closed_loop"] = (x, u, xdot, notes)
+    reason = why.split("analyze: ", 1)[-1]
+    out = {"problem": problem.name, "env": problem.env.id, "model_hash": art.model_info.get("hash"),
+           "state_offset": [float(v) for v in (problem.model.state_offset or [0.0] * problem.nx)],
+           "samples": samples, "seed": seed, "model_only": True,
+           "truth": f"none ({reason}): the model is checked against data only",
+           "sets": {}}
+    computed = {}
+    for name, (x, u, xdot, notes) in sets.items():
+        if x is None:
+            out["sets"][name] = {"skipped": True, "notes": notes}
+            continue
+        _log(f"{name}: {len(x)} states", progress)
+        m = model_derivatives(art.export_dir, x, u)
+        err = np.linalg.norm(m["f"] - xdot, axis=1)
+        rms = float(np.sqrt(np.mean(np.sum(xdot ** 2, axis=1))))
+        rel_pred = err / rms if rms > 0 else np.full(len(err), np.nan)
+        rel = {b: rel_error(S, J) for b, S, J in zip(BLOCKS, m["structured"], m["autodiff"])}
+        computed[name] = {"prediction": rel_pred, "rel": rel}
+        out["sets"][name] = {
+            "skipped": False, "notes": notes, "count": int(len(x)),
+            "prediction": {"rel_error": _stats(rel_pred), "rmse": float(np.sqrt(np.mean(err ** 2))), "rms_xdot": rms,
+                           "truth": "the plant's one-step quotient (x_next - x) / dt: the data's xdot, or the "
+                                    "solve run's consecutive states",
+                           "rel_error_is": "||f_model - xdot|| / RMS over the set of ||xdot||"},
+            "blocks": {b: {"structured_vs_autodiff": {"rel_error": _stats(rel[b])}} for b in BLOCKS},
+        }
+    from snocp import runs
+
+    out["run"] = runs.describe(problem, "analyze", {"samples": samples, "seed": seed})
+    with runs.new_run(results_dir, problem.name, "analyze") as out_dir:
+        final = runs.final_path(out_dir)
+        out["json"] = str(final / "jacobians.json")
+        out["plot"] = str(final / "jacobians.png")
+        write_json(out_dir / "jacobians.json", _finite_json(out))
+        _plot_model_only(computed, problem, out_dir / "jacobians.png")
+    _log(f"wrote {out['json']} and {out['plot']}", progress)
+    return out
+
+
+def _plot_model_only(computed: dict, problem: Problem, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
+    names = list(computed)
+    panels = ((axes[0], "one-step prediction ||f - xdot|| / rms||xdot||", [computed[n]["prediction"] for n in names],
+               [SET_LABELS.get(n, n) for n in names]),
+              (axes[1], "learned A, B vs the model's own Jacobian (relative Frobenius)",
+               [computed[n]["rel"][b] for n in names for b in BLOCKS],
+               [f"{SET_LABELS.get(n, n)}\n{b}" for n in names for b in BLOCKS]))
+    for ax, title, data, labels in panels:
+        data = [v[np.isfinite(v) & (v > 0)] for v in data]
+        data = [v if len(v) else np.array([np.nan]) for v in data]
+        if data:
+            ax.boxplot(data, whis=(10, 90), showfliers=False)
+            ax.set_xticks(range(1, len(labels) + 1), labels, fontsize=8)
+        ax.set_yscale("log")
+        ax.set_title(title, fontsize=10)
+        ax.grid(alpha=0.3, axis="y")
+    fig.suptitle(f"{problem.name}: the model against data only (no true dynamics or state setter for "
+                 f"{problem.env.id or 'a plant'}); box p25-p75, whiskers p10-p90", fontsize=10)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=100, format="png")
+    plt.close(fig)
 
 
 def _finite_json(obj):
@@ -727,8 +847,40 @@ def _fmt(v) -> str:
     return f"{v:.3g}"
 
 
+def _table_model_only(result: dict) -> str:
+    out = [f"model check: {result['problem']} ({result['env']}), model {result['model_hash']}",
+           f"truth: {result['truth']}"]
+    head = ["set", "n", "one-step relerr med", "p90", "A vs own Jacobian med", "p90", "B vs own Jacobian med", "p90"]
+    rows = []
+    for name, s in result["sets"].items():
+        if s.get("skipped"):
+            continue
+        p, a, b = (s["prediction"]["rel_error"], s["blocks"]["A"]["structured_vs_autodiff"]["rel_error"],
+                   s["blocks"]["B"]["structured_vs_autodiff"]["rel_error"])
+        rows.append([name, str(s["count"]), _fmt(p["median"]), _fmt(p["p90"]), _fmt(a["median"]), _fmt(a["p90"]),
+                     _fmt(b["median"]), _fmt(b["p90"])])
+    out.append(aligned_rows(head, rows))
+    for name, s in result["sets"].items():
+        out += [f"{name}: {note}" for note in s["notes"]]
+    out.append("not checked: the model's Jacobians against the plant's (register a Plant with a vector_field or a "
+               "state_setter, docs/own-system.md)")
+    out.append("")
+    out += verdict(result)
+    return "\n".join(out)
+
+
+def aligned_rows(head: list[str], rows: list[list[str]]) -> str:
+    widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h) for i, h in enumerate(head)]
+
+    def line(cells):
+        return "  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(cells, widths)))
+    return "\n".join([line(head), line(["-" * w for w in widths]), *[line(r) for r in rows]])
+
+
 def table(result: dict) -> str:
     """A fixed-width table of the per-set, per-block, per-source figures."""
+    if result.get("model_only"):
+        return _table_model_only(result)
     out = [f"jacobians: {result['problem']} ({result['env']}), model {result['model_hash']}, "
            f"x_o = {[round(v, 4) for v in result['state_offset']]}",
            f"truth: {result['truth']}"]
@@ -799,22 +951,46 @@ PREDICTION_GOOD, PREDICTION_POOR = 0.05, 0.25     # one-step ||f - xdot|| / rms|
 JACOBIAN_GOOD, JACOBIAN_POOR = 0.2, 0.5           # relative Frobenius error of a df/dx block
 
 
+def _fit_lines(pred: float) -> list[str]:
+    if pred <= PREDICTION_GOOD:
+        return [f"- the fit is good: one-step error {pred:.2g} of the xdot scale"]
+    if pred <= PREDICTION_POOR:
+        return [f"- the fit is fair: one-step error {pred:.2g} of the xdot scale; more data or epochs may help"]
+    return [f"- the fit is poor: one-step error {pred:.2g} of the xdot scale; fix the data and training "
+            "(data.start_low/high, data.hold_steps, train.epochs, train.normalize_loss) before the controller"]
+
+
 def verdict(result: dict) -> list[str]:
     """Plain-language lines: is the learned model good enough to tune a controller on?"""
     s = result["sets"].get("data")
     if not s or s.get("skipped"):
         return ["verdict: no data set analysed"]
     pred = s["prediction"]["rel_error"]["median"]
+    model_only = bool(result.get("model_only"))
+    lines = ["verdict (training states, medians):"]
+    if model_only:
+        lines += _fit_lines(pred)
+        cl = result["sets"].get("closed_loop")
+        if cl and not cl.get("skipped"):
+            c = cl["prediction"]["rel_error"]["median"]
+            worse = c > max(2 * pred, PREDICTION_GOOD)
+            lines.append(f"- on the states the structured controller visited the one-step error is {c:.2g}"
+                         + ("; the controller goes where the data is thin: collect there (data.start_low/high, "
+                            "data.aggregation)" if worse else ", as on the training data"))
+        else:
+            lines.append("- closed loop not checked: run `snocp solve` first, then analyze again")
+        lines.append("- the model's derivative against the plant's: not checked (no truth)")
+        own = s["blocks"]["A"]["structured_vs_autodiff"]["rel_error"]["median"]
+        if own > JACOBIAN_POOR:
+            lines.append(f"- the learned A is {own:.2g} off the model's own Jacobian (a secant through x_o): the "
+                         "structured mode leans on its exact-tangent fallback; model.state_offset at the goal "
+                         "makes A exact there")
+        else:
+            lines.append(f"- the learned A is {own:.2g} off the model's own Jacobian: the structured SQP can use it")
+        return lines
     exact = s["blocks"]["A"]["autodiff_vs_plant_step"]["rel_error"]["median"]
     learned = s["blocks"]["A"]["structured"]["rel_error"]["median"]
-    lines = ["verdict (training states, medians):"]
-    if pred <= PREDICTION_GOOD:
-        lines.append(f"- the fit is good: one-step error {pred:.2g} of the xdot scale")
-    elif pred <= PREDICTION_POOR:
-        lines.append(f"- the fit is fair: one-step error {pred:.2g} of the xdot scale; more data or epochs may help")
-    else:
-        lines.append(f"- the fit is poor: one-step error {pred:.2g} of the xdot scale; fix the data and training "
-                     "(data.start_low/high, data.hold_steps, train.epochs, train.normalize_loss) before the controller")
+    lines += _fit_lines(pred)
     if exact <= JACOBIAN_GOOD:
         lines.append(f"- the model's exact derivative matches the plant's ({exact:.2g} off): gradient MPC can work on it")
     elif exact <= JACOBIAN_POOR:

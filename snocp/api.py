@@ -99,4 +99,13 @@ def load_controller(problem: str | Path | Problem, mode: str = "structured", res
     if not isinstance(problem, Problem):
         problem = load_problem(problem)
     artifacts = build(problem, results_dir, force=force, progress=progress)
-    return Controller(problem, make_mpc(problem, artifacts.export_dir, mode, artifacts.checkpoint), mode, artifacts)
+    return controller_for(problem, artifacts, mode)
+
+
+def controller_for(problem: Problem, artifacts: Artifacts, mode: str) -> Controller:
+    """The Controller of ``mode`` on built ``artifacts``. Only a mode that needs the torch model
+    (mppi) gets the checkpoint; the others get the export's weights, so they run without torch."""
+    from snocp import modes
+
+    model = artifacts.checkpoint if modes.get(mode).needs_checkpoint else artifacts.weights
+    return Controller(problem, make_mpc(problem, artifacts.export_dir, mode, model), mode, artifacts)

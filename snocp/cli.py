@@ -162,19 +162,22 @@ def main(argv: list[str] | None = None) -> int:
             if args.modes:
                 _check_modes(problem, args.modes)
             from snocp.compare import compare, text_table
-            from snocp.runs import header
+            from snocp.runs import cache_line, header
 
             rows, info = compare(problem, args.results_dir, args.episodes, args.workers, args.modes, not args.quiet,
                                  force=args.force, ray_address=args.ray)
             print(f"run: {header(info)}")
+            print(cache_line(info["cache"]))
             print(text_table(rows))
             print(f"results: {info['results_dir']} (compare.csv, compare.md)")
         elif args.command == "train":
             problem = load_problem(args.problem)
             from snocp.pipeline import build
+            from snocp.runs import cache_line
 
             art = build(problem, args.results_dir, force=args.force, progress=not args.quiet)
-            ck = art.checkpoint
+            ck = art.model_info
+            print(cache_line(art.cache_summary()))
             print(f"model: {ck['samples']} samples, train loss {ck['train_loss']:.4g}, validation loss "
                   f"{ck['val_loss']:.4g} ({'built' if 'model' in art.built else 'cached'})")
             print(f"exports: {art.export_dir}")
@@ -183,10 +186,13 @@ def main(argv: list[str] | None = None) -> int:
             from snocp import export
             from snocp.pipeline import build
 
+            from snocp.runs import cache_line
+
             art = build(problem, args.results_dir, progress=not args.quiet)
+            print(cache_line(art.cache_summary()))
             print(f"exports: {art.export_dir}")
             if args.codegen:
-                path = export.generate_c(export.weights_from_checkpoint(art.checkpoint), args.codegen)
+                path = export.generate_c(art.weights, args.codegen)
                 print(f"C code: {path} and {path.with_suffix('.h')}")
         elif args.command == "analyze":
             problem = load_problem(args.problem)

@@ -18,7 +18,7 @@ from snocp import report, runs
 from snocp.artifacts import atomic_path, write_json, write_text
 from snocp.config import Problem
 from snocp.api import has_oracle
-from snocp.evaluate import Episode, evaluate
+from snocp.evaluate import Episode, Workers, evaluate
 from snocp.modes import COMPARE_MODES, MODES
 from snocp.pipeline import build
 
@@ -97,11 +97,10 @@ def compare(problem: Problem, results_dir: str | Path = "results", episodes: int
     modes = available_modes(problem, modes)
     if not modes:
         raise ValueError(f"{problem.path}: no mode left to compare on {problem.env.id}")
-    artifacts = build(problem, results_dir, force=force, progress=progress)
-    info["cache"] = {"reused": [k for k in ("data", "model", "export") if k not in artifacts.built],
-                     "built": list(artifacts.built)}
-    results = evaluate(problem, artifacts, modes, episodes, workers=workers, progress=progress,
-                       ray_address=ray_address)
+    with Workers(problem, modes, workers, ray_address) as pool:    # the workers start while the artifacts load
+        artifacts = build(problem, results_dir, force=force, progress=progress)
+        info["cache"] = artifacts.cache_summary()
+        results = evaluate(problem, artifacts, modes, episodes, workers=pool, progress=progress)
     table_rows = rows(results)
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=COLUMNS)

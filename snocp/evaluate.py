@@ -23,7 +23,7 @@ from snocp.api import Controller, problem_cost
 from snocp.progress import bar as progress_bar
 from snocp.config import Problem
 from snocp.data import plant_state
-from snocp.plants import import_user_modules
+from snocp.plants import defined_in_main, import_user_modules
 
 
 def make_plant(problem: Problem):
@@ -120,22 +120,75 @@ def run_episode(problem: Problem, controller: Controller, index: int, x0: np.nda
 _WORKER: dict = {}
 
 
-def _init_worker(imports: tuple, base_dir: str, problem_blob: bytes, artifacts) -> None:
-    """Worker start: import the problem's user modules first (they register the user's plant and
-    hold the functions the pickled problem refers to), then unpickle the problem."""
+def _needs_torch(modes: tuple[str, ...]) -> bool:
+    from snocp import modes as mode_table
+
+    return any(mode_table.get(m).needs_checkpoint for m in modes)
+
+
+def _one_torch_thread() -> None:
     import torch
 
+    torch.set_num_threads(1)
+
+
+def _init_worker(imports: tuple, base_dir: str, problem_blob: bytes, torch_needed: bool) -> None:
+    """Worker start: import the problem's user modules first (they register the user's plant and
+    hold the functions the pickled problem refers to), then unpickle the problem. torch (about a
+    second per process) only where a mode runs the torch model."""
     import snocp  # noqa: F401  (registers snocp's own plants)
+    from snocp import api  # noqa: F401  (what every job needs: imported while the parent still builds)
     from snocp import interrupts
 
     interrupts.ignore_in_worker()
-    torch.set_num_threads(1)
+    if torch_needed:
+        _one_torch_thread()
     import_user_modules(imports, base_dir)
-    _WORKER.update(problem=pickle.loads(problem_blob), artifacts=artifacts, controllers={})
+    _WORKER.update(problem=pickle.loads(problem_blob), controllers={})
 
 
-def _worker_args(problem: Problem, artifacts) -> tuple:
-    return (problem.env.imports, problem.base_dir, pickle.dumps(problem), artifacts)
+class Workers:
+    """Where the episodes run: ``workers`` spawned processes, Ray's pool (``ray_address``: "local"
+    or a cluster's address), or this process (``workers`` 1).
+
+    Made before the artifacts are built (``snocp solve`` does), the processes start (imports,
+    the problem) while this one still loads or trains; the artifacts travel with each job."""
+
+    def __init__(self, problem: Problem, modes: tuple[str, ...], workers: int = 1, ray_address: str | None = None):
+        import multiprocessing as mp
+
+        self.problem, self.pool = problem, None
+        if workers > 1 and _defined_in_main(problem):
+            # Functions defined in the user's script cannot be imported by another process.
+            print("evaluate: the problem uses functions or an env class defined in __main__; running in this "
+                  "process (put them in a module to use workers)", file=sys.stderr)
+            workers, ray_address = 1, None
+        args = (problem.env.imports, problem.base_dir, pickle.dumps(problem), _needs_torch(modes))
+        if ray_address is not None:
+            from ray.util.multiprocessing import Pool as RayPool
+
+            self.pool = RayPool(workers, _init_worker, args, ray_address=None if ray_address == "local" else ray_address)
+        elif workers > 1:
+            with _main_module_hidden():
+                self.pool = mp.get_context("spawn").Pool(workers, _init_worker, args)
+        else:
+            if args[-1]:
+                _one_torch_thread()
+            _WORKER.update(problem=problem, controllers={})
+
+    def imap(self, jobs: list[tuple]):
+        return self.pool.imap(_run_job, jobs) if self.pool is not None else (_run_job(j) for j in jobs)
+
+    def close(self) -> None:
+        if self.pool is not None:
+            self.pool.terminate()
+            self.pool = None
+
+    def __enter__(self) -> "Workers":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
 
 @contextlib.contextmanager
@@ -159,65 +212,48 @@ def _defined_in_main(problem: Problem) -> bool:
     plant = problem.plant.plant if problem.plant is not None else None
     if plant is not None and not problem.env.imports:    # a plant registered by the script itself
         refs += (plant.vector_field, plant.state_setter, plant.wrapper, plant.entry_point)
-    return any(callable(r) and getattr(r, "__module__", "") == "__main__" for r in refs)
+    return (any(callable(r) and getattr(r, "__module__", "") == "__main__" for r in refs)
+            or (problem.plant is not None and defined_in_main(problem.plant.plant.id)))
 
 
 def _run_job(job: tuple) -> Episode:
-    from snocp.api import make_mpc
+    from snocp.api import controller_for
 
-    mode, index, x0, goal, seed = job
-    problem, art, ctrls = _WORKER["problem"], _WORKER["artifacts"], _WORKER["controllers"]
-    if mode not in ctrls:
-        ctrls[mode] = Controller(problem, make_mpc(problem, art.export_dir, mode, art.checkpoint), mode, art)
-    return run_episode(problem, ctrls[mode], index, x0, goal, seed)
+    mode, index, x0, goal, seed, art = job
+    problem, ctrls = _WORKER["problem"], _WORKER["controllers"]
+    key = (mode, str(art.export_dir))
+    if key not in ctrls:
+        ctrls[key] = controller_for(problem, art, mode)
+    return run_episode(problem, ctrls[key], index, x0, goal, seed)
 
 
 def evaluate(problem: Problem, artifacts, modes: tuple[str, ...], episodes: int | None = None,
-             goal: np.ndarray | None = None, workers: int = 1, progress: bool = True,
+             goal: np.ndarray | None = None, workers: int | Workers = 1, progress: bool = True,
              ray_address: str | None = None) -> dict[str, list[Episode]]:
     """Every mode on the same seeded episodes; ``goal`` overrides the sampled goals.
 
-    The (mode, episode) jobs run on ``workers`` processes (1 = in this process). Each episode is
-    seeded by its own start, goal and reset seed, so the results do not depend on the worker
-    count; timings do if there are more workers than free cores. With ``ray_address`` ("local"
-    for a local cluster, or a cluster's address) the same jobs run on Ray's Pool instead.
+    The (mode, episode) jobs run on ``workers`` processes (1 = in this process), or on a
+    :class:`Workers` made beforehand. Each episode is seeded by its own start, goal and reset
+    seed, so the results do not depend on the worker count; timings do if there are more workers
+    than free cores. With ``ray_address`` ("local" for a local cluster, or a cluster's address)
+    the same jobs run on Ray's Pool instead.
     """
-    import multiprocessing as mp
-
     setup = episode_setup(problem, episodes)
-    jobs = [(m, i, x0, goal if goal is not None else g, seed) for i, (x0, g, seed) in enumerate(setup) for m in modes]
+    pool = workers if isinstance(workers, Workers) else Workers(problem, modes, workers, ray_address)
+    # Another process gets the artifacts without the checkpoint (a mode that needs it, mppi, loads it from its file).
+    art = artifacts if pool.pool is None else artifacts.without_checkpoint()
+    jobs = [(m, i, x0, goal if goal is not None else g, seed, art)
+            for i, (x0, g, seed) in enumerate(setup) for m in modes]
     bar = progress_bar(total=len(jobs), desc="evaluate", unit="ep", enabled=progress)
     out: dict[str, list[Episode]] = {m: [] for m in modes}
-    pool = None
-    if workers > 1 and _defined_in_main(problem):
-        # Functions defined in the user's script cannot be imported by another process.
-        print("evaluate: the problem uses functions defined in __main__; running in this process "
-              "(put them in a module to use workers)", file=sys.stderr)
-        workers, ray_address = 1, None
-    if ray_address is not None:
-        from ray.util.multiprocessing import Pool as RayPool
-
-        pool = RayPool(workers, _init_worker, _worker_args(problem, artifacts),
-                       ray_address=None if ray_address == "local" else ray_address)
-        results = pool.imap(_run_job, jobs)
-    elif workers <= 1:
-        import torch
-
-        torch.set_num_threads(1)
-        _WORKER.update(problem=problem, artifacts=artifacts, controllers={})
-        results = (_run_job(j) for j in jobs)
-    else:
-        with _main_module_hidden():
-            pool = mp.get_context("spawn").Pool(workers, _init_worker, _worker_args(problem, artifacts))
-        results = pool.imap(_run_job, jobs)
     try:
-        for ep in results:
+        for ep in pool.imap(jobs):
             out[ep.mode].append(ep)
             bar.update(1)
             bar.set_postfix(mode=ep.mode, episode=ep.index, ok=int(ep.success))
     finally:
-        if pool is not None:
-            pool.terminate()
+        if pool is not workers:
+            pool.close()
         bar.close()
     for eps in out.values():
         eps.sort(key=lambda e: e.index)

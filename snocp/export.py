@@ -44,7 +44,9 @@ class NetWeights:
     wrap_indices: tuple = ()
 
 
-def weights_from_checkpoint(checkpoint: dict) -> NetWeights:
+def weights_from_checkpoint(checkpoint: dict | NetWeights) -> NetWeights:
+    if isinstance(checkpoint, NetWeights):          # already converted (an export's weights.npz)
+        return checkpoint
     sd = checkpoint["state_dict"]
 
     def layers(prefix: str) -> tuple:
@@ -215,6 +217,33 @@ def export_all(net: NetWeights, directory: str | os.PathLike, fd_method: str = "
 
 def load_function(path: str | os.PathLike) -> ca.Function:
     return ca.Function.load(str(path))
+
+
+WEIGHTS_FILE = "weights.npz"      # the NetWeights, so that loading an export needs no torch
+
+
+def save_weights(net: NetWeights, path: str | os.PathLike) -> None:
+    """Write ``net`` as plain arrays (``load_weights`` reads them back without torch)."""
+    arrays = {"nx": np.array(net.nx), "nu": np.array(net.nu), "activation": np.array(net.activation),
+              "x_offset": np.array(net.x_offset, float), "control_affine": np.array(net.control_affine),
+              "wrap_indices": np.array(net.wrap_indices, int),
+              "A_depth": np.array(len(net.A_layers)), "B_depth": np.array(len(net.B_layers))}
+    for name, layers in (("A", net.A_layers), ("B", net.B_layers)):
+        for i, (W, b) in enumerate(layers):
+            arrays[f"{name}_W{i}"], arrays[f"{name}_b{i}"] = W, b
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, **arrays)
+
+
+def load_weights(path: str | os.PathLike) -> NetWeights:
+    with np.load(path) as z:
+        def layers(name: str) -> tuple:
+            return tuple((z[f"{name}_W{i}"].copy(), z[f"{name}_b{i}"].copy()) for i in range(int(z[f"{name}_depth"])))
+
+        return NetWeights(int(z["nx"]), int(z["nu"]), layers("A"), layers("B"), str(z["activation"]),
+                          tuple(float(v) for v in z["x_offset"]), bool(z["control_affine"]),
+                          tuple(int(i) for i in z["wrap_indices"]))
 
 
 

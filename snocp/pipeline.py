@@ -15,29 +15,67 @@ whose recorded hash or dimensions do not match the problem is rebuilt, never use
 from __future__ import annotations
 
 import hashlib
+import json
 import shutil
 import sys
 import tempfile
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from snocp import data as data_mod
 from snocp import export as export_mod
-from snocp import train as train_mod
-from snocp.artifacts import current_umask
+from snocp.artifacts import current_umask, write_json
 from snocp.config import Problem, hashed_fields
 
 FORMAT_VERSION = "1"
+MODEL_INFO_FILE = "model.json"    # in an export: the checkpoint's samples, losses and hashes
+_MODEL_INFO = ("samples", "train_loss", "val_loss", "hash", "data_hash", "nx", "nu")
 
 
 @dataclass
 class Artifacts:
+    """What ``build`` made or found. The torch checkpoint is loaded on first use of ``checkpoint``:
+    a cached run whose modes need only the export (every mode but mppi) never imports torch."""
     data_path: Path
     checkpoint_path: Path
     export_dir: Path
-    checkpoint: dict
+    loaded_checkpoint: dict | None
     built: list[str]
     rounds: list[dict] = field(default_factory=list)   # data.aggregation: one entry per round (snocp.aggregate)
+
+    @property
+    def checkpoint(self) -> dict:
+        if self.loaded_checkpoint is None:
+            from snocp.train import load_checkpoint
+
+            ckpt = load_checkpoint(self.checkpoint_path)
+            expected = self.model_info.get("hash")
+            if ckpt.get("hash") != expected:
+                raise ValueError(f"{self.checkpoint_path}: records model {ckpt.get('hash')}, but its export "
+                                 f"{self.export_dir.name} was made from {expected}: rerun with --force")
+            self.loaded_checkpoint = ckpt
+        return self.loaded_checkpoint
+
+    @property
+    def weights(self) -> export_mod.NetWeights:
+        """The network as plain arrays, from the export (no torch)."""
+        path = self.export_dir / export_mod.WEIGHTS_FILE
+        return export_mod.load_weights(path) if path.exists() else export_mod.weights_from_checkpoint(self.checkpoint)
+
+    @property
+    def model_info(self) -> dict:
+        """The checkpoint's samples, train and validation loss, and hashes, from the export."""
+        path = self.export_dir / MODEL_INFO_FILE
+        if path.exists():
+            return json.loads(path.read_text())
+        return _model_info(self.checkpoint)
+
+    def cache_summary(self) -> dict:
+        """What this command reused from the cache and what it built (``runs.cache_line`` prints it)."""
+        return {"reused": [k for k in ("data", "model", "export") if k not in self.built], "built": list(self.built)}
+
+    def without_checkpoint(self) -> "Artifacts":
+        """A copy that does not carry the loaded checkpoint (what worker processes get)."""
+        return replace(self, loaded_checkpoint=None)
 
 
 def _log(msg: str, progress: bool) -> None:
@@ -62,6 +100,14 @@ def hashes(problem: Problem) -> dict[str, str]:
             "export": hashlib.sha256(f"{model} fd_method={problem.ocp.fd_method}".encode()).hexdigest()[:12]}
 
 
+def _info_ok(export_dir: Path, problem: Problem, model_hash: str) -> bool:
+    """Whether the export's record of its checkpoint matches the problem (as ``_checkpoint_ok``, without torch)."""
+    try:
+        return _checkpoint_ok(json.loads((export_dir / MODEL_INFO_FILE).read_text()), problem, model_hash)
+    except (OSError, ValueError):
+        return False
+
+
 def _checkpoint_ok(ckpt: dict, problem: Problem, model_hash: str) -> bool:
     return (ckpt.get("hash") == model_hash and ckpt.get("nx") == problem.nx and ckpt.get("nu") == problem.nu)
 
@@ -78,6 +124,8 @@ def build(problem: Problem, results_dir: str | Path = "results", force: bool = F
 
     dataset = None
     if force or not data_path.exists():
+        from snocp import data as data_mod
+
         if problem.data.source is not None:
             from snocp.logs import load_log
 
@@ -98,6 +146,12 @@ def build(problem: Problem, results_dir: str | Path = "results", force: bool = F
         dataset.meta["hash"] = h["data"]
         data_mod.save(dataset, data_path)
         built.append("data")
+
+    if (not force and "data" not in built and ckpt_path.exists() and export_complete(export_dir, h["export"])
+            and _info_ok(export_dir, problem, h["model"]) and problem.data.aggregation is None):
+        return Artifacts(data_path, ckpt_path, export_dir, None, built)   # the checkpoint loads on first use
+    from snocp import data as data_mod
+    from snocp import train as train_mod
 
     checkpoint = None
     if not force and ckpt_path.exists() and "data" not in built:
@@ -128,17 +182,39 @@ def build(problem: Problem, results_dir: str | Path = "results", force: bool = F
     return artifacts
 
 
+def export_complete(export_dir: Path, export_hash: str) -> bool:
+    """Whether ``export_dir`` holds a finished export of this hash, with its torch-free weights and model info."""
+    marker = export_dir / "COMPLETE"
+    return (marker.exists() and marker.read_text().strip() == export_hash
+            and (export_dir / export_mod.WEIGHTS_FILE).exists() and (export_dir / MODEL_INFO_FILE).exists())
+
+
+def _write_model_files(checkpoint: dict, directory: Path) -> None:
+    export_mod.save_weights(export_mod.weights_from_checkpoint(checkpoint), directory / export_mod.WEIGHTS_FILE)
+    write_json(directory / MODEL_INFO_FILE, _model_info(checkpoint))
+
+
+def _model_info(checkpoint: dict) -> dict:
+    return {k: checkpoint.get(k) for k in _MODEL_INFO}
+
+
 def export(checkpoint: dict, export_dir: Path, export_hash: str, fd_method: str, force: bool = False) -> bool:
-    """Write the checkpoint's CasADi functions to ``export_dir`` unless a complete export with
-    this hash is there; True if written. Built in a private temporary directory and renamed."""
+    """Write the checkpoint's CasADi functions, its weights as arrays and its model info to
+    ``export_dir`` unless a complete export with this hash is there; True if written. Built in a
+    private temporary directory and renamed."""
     marker = export_dir / "COMPLETE"
     if not force and marker.exists() and marker.read_text().strip() == export_hash:
+        info = export_dir / MODEL_INFO_FILE
+        if (not export_complete(export_dir, export_hash)        # an export of snocp <= 0.4: add the files
+                or json.loads(info.read_text()) != _model_info(checkpoint)):
+            _write_model_files(checkpoint, export_dir)
         return False
     cache = export_dir.parent
     cache.mkdir(parents=True, exist_ok=True)
     tmp_dir = Path(tempfile.mkdtemp(prefix=f".{export_dir.name}.", dir=cache))   # private to this run
     tmp_dir.chmod(0o777 & ~current_umask())      # mkdtemp makes it 0700; the export is not private
     export_mod.export_all(export_mod.weights_from_checkpoint(checkpoint), tmp_dir, fd_method)
+    _write_model_files(checkpoint, tmp_dir)
     (tmp_dir / "COMPLETE").write_text(export_hash + "\n")
     shutil.rmtree(export_dir, ignore_errors=True)
     try:

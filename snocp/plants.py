@@ -35,6 +35,8 @@ import importlib
 import importlib.util
 import inspect
 import math
+import pickle
+import re
 import sys
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -48,7 +50,7 @@ class PlantError(ValueError):
     """A plant that cannot be made as the problem asks; ``field`` names the problem-file field."""
 
     def __init__(self, field: str, message: str):
-        super().__init__(message)
+        super().__init__(" ".join(message.split("\n")).strip())   # an error is one line, whatever the user's text held
         self.field = field
 
 
@@ -187,7 +189,7 @@ def import_module(spec: str, base_dir: str | Path | None = None):
         if not path.is_absolute() and base_dir is not None:
             path = Path(base_dir) / path
         if not path.is_file():
-            raise ModuleNotFoundError(f"no such file {path}")
+            raise ModuleNotFoundError(f"no such file {str(path)!r}")
         name = user_module_name(path)
         if name in sys.modules:
             return sys.modules[name]
@@ -267,6 +269,14 @@ def _expected(param: inspect.Parameter) -> type | None:
     return type(d) if type(d) in (int, float, bool, str, list, tuple) else None
 
 
+_EXPONENT = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+")
+
+
+def _yaml_number(v: Any) -> Any:
+    """YAML 1.1 reads 15e-1 and 1e3 (exponent, no dot) as strings; as every other field, take them as numbers."""
+    return float(v) if isinstance(v, str) and _EXPONENT.fullmatch(v.strip()) else v
+
+
 def _check_value(key: str, value: Any, expected: type | None) -> Any:
     """``value`` as the keyword expects it, or a PlantError naming ``env.kwargs.<key>``."""
     where = f"env.kwargs.{key}"
@@ -279,6 +289,9 @@ def _check_value(key: str, value: Any, expected: type | None) -> Any:
         if isinstance(v, float) and not math.isfinite(v):
             raise PlantError(where, f"expected a finite number, got {v}")
         return v
+    value = _yaml_number(value)
+    if isinstance(value, list):
+        value = [_yaml_number(v) for v in value]
     if isinstance(value, float):
         finite(value)
     if expected is bool:
@@ -366,7 +379,10 @@ class PlantSetup:
     def __reduce__(self):
         # By id: a worker process looks the Plant up in its own registry (after importing the
         # problem's user modules), so a Plant holding lambdas or local functions still travels.
-        return (_setup_by_id, (self.plant.id, self.kwargs, self.max_episode_steps, self.dt, self.nx, self.nu))
+        # The Plant and gymnasium's EnvSpec travel too where they pickle, for an id that a user's
+        # script registered itself (a worker that does not know the id registers them).
+        return (_setup_by_id, (self.plant.id, self.kwargs, self.max_episode_steps, self.dt, self.nx, self.nu,
+                               _portable(self.plant), _portable(gym.registry.get(self.plant.id))))
 
     def make(self) -> gym.Env:
         """A fresh env; with a function state setter, wrapped so that the state-setter protocol holds."""
@@ -382,8 +398,31 @@ class PlantSetup:
         return env
 
 
-def _setup_by_id(env_id: str, kwargs: dict, max_episode_steps, dt: float, nx: int, nu: int) -> PlantSetup:
-    return PlantSetup(get_plant(env_id), kwargs, max_episode_steps, dt, nx, nu)
+def _portable(obj: Any) -> Any:
+    """``obj`` if another process can unpickle it (picklable, nothing from ``__main__``), else None."""
+    if obj is None:
+        return None
+    try:
+        blob = pickle.dumps(obj)
+    except Exception:  # noqa: BLE001 (lambdas, local classes: not portable)
+        return None
+    return None if b"__main__" in blob else obj
+
+
+def _setup_by_id(env_id: str, kwargs: dict, max_episode_steps, dt: float, nx: int, nu: int,
+                 plant: Plant | None = None, env_spec: Any = None) -> PlantSetup:
+    if env_id not in gym.registry and env_spec is not None:      # registered by the user's script
+        gym.registry[env_id] = env_spec
+    known = _PLANTS.get(env_id) or plant or Plant(id=env_id)
+    return PlantSetup(known, kwargs, max_episode_steps, dt, nx, nu)
+
+
+def defined_in_main(env_id: str) -> bool:
+    """Whether gymnasium makes ``env_id`` from a class of the running script (``__main__``), which
+    no other process can import."""
+    spec = gym.registry.get(env_id)
+    ep = getattr(spec, "entry_point", None)
+    return (isinstance(ep, str) and ep.startswith("__main__:")) or getattr(ep, "__module__", "") == "__main__"
 
 
 class StateSetter(gym.Wrapper):

@@ -41,10 +41,11 @@ def mode_metrics(episodes: list[Episode]) -> dict:
     }
 
 
-def metrics(problem_name: str, checkpoint: dict, results: dict[str, list[Episode]]) -> dict:
+def metrics(problem_name: str, model: dict, results: dict[str, list[Episode]]) -> dict:
+    """``model``: the checkpoint's samples, train_loss, val_loss and hash (``Artifacts.model_info``)."""
     out = {"problem": problem_name,
-           "model": {"samples": int(checkpoint["samples"]), "train_loss": float(checkpoint["train_loss"]),
-                     "val_loss": float(checkpoint["val_loss"]), "hash": checkpoint.get("hash")},
+           "model": {"samples": int(model["samples"]), "train_loss": float(model["train_loss"]),
+                     "val_loss": float(model["val_loss"]), "hash": model.get("hash")},
            "modes": {m: mode_metrics(eps) for m, eps in results.items()}}
     modes = out["modes"]
     if "structured" in modes and len(modes) > 1:
@@ -98,12 +99,11 @@ def table(m: dict) -> str:
         rows.append([fmt.format(v) for (_, fmt), v in zip(cols, vals)])
     out = []
     if "run" in m:
-        from snocp.runs import header
+        from snocp.runs import cache_line, header
 
         out.append(f"run: {header(m['run'])}")
-        cache = m["run"].get("cache", {})
-        if cache:
-            out.append(f"cache: reused {', '.join(cache['reused']) or 'nothing'}; built {', '.join(cache['built']) or 'nothing'}")
+        if m["run"].get("cache"):
+            out.append(cache_line(m["run"]["cache"]))
     out.append(aligned([c[0] for c in cols], rows))
     if any(s["terminated_episodes"] for s in m["modes"].values()):
         out.append("mean env return: " + ", ".join(f"{mode} {s['mean_env_return']:.2f}" for mode, s in m["modes"].items()))

@@ -6,11 +6,11 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-from snocp import export, plots, report, runs
+from snocp import export, report, runs
 from snocp.api import goal_state
 from snocp.artifacts import atomic_path
 from snocp.config import Problem
-from snocp.evaluate import evaluate
+from snocp.evaluate import Workers, evaluate
 from snocp.pipeline import build
 
 
@@ -26,17 +26,19 @@ def solve(problem: Problem, results_dir: str | Path = "results", force: bool = F
         problem = replace(problem, evaluation=replace(problem.evaluation, modes=tuple(modes)))
     if goal is not None:
         goal_state(problem, goal)                              # validates the goal before any work
-    artifacts = build(problem, results_dir, force=force, progress=progress)
     modes = problem.evaluation.modes
-    if progress:
-        n = episodes or problem.evaluation.episodes
-        print(f"running {n} episodes x {len(modes)} modes ({', '.join(modes)}) on {workers} worker(s)",
-              file=sys.stderr)
-    results = evaluate(problem, artifacts, modes, episodes, goal=goal, workers=workers, progress=progress)
-    m = report.metrics(problem.name, artifacts.checkpoint, results)
+    with Workers(problem, modes, workers) as pool:             # the workers start while the artifacts load
+        artifacts = build(problem, results_dir, force=force, progress=progress)
+        from snocp import plots                                # (matplotlib: while the workers start, too)
+
+        if progress:
+            n = episodes or problem.evaluation.episodes
+            print(f"running {n} episodes x {len(modes)} modes ({', '.join(modes)}) on {workers} worker(s)",
+                  file=sys.stderr)
+        results = evaluate(problem, artifacts, modes, episodes, goal=goal, workers=pool, progress=progress)
+    m = report.metrics(problem.name, artifacts.model_info, results)
     m["goal"] = None if goal is None else [float(g) for g in goal]
-    m["run"] = {**info, "cache": {"reused": [k for k in ("data", "model", "export") if k not in artifacts.built],
-                                  "built": list(artifacts.built)}}
+    m["run"] = {**info, "cache": artifacts.cache_summary()}
     if artifacts.rounds:                               # data.aggregation: one entry per round
         m["aggregation"] = {"rounds": artifacts.rounds}
     with runs.new_run(results_dir, problem.name, "solve") as out_dir:

@@ -11,6 +11,7 @@ itself (the command, its overrides, the problem's hash, the versions).
 """
 from __future__ import annotations
 
+import importlib.metadata
 import os
 import shutil
 import sys
@@ -81,6 +82,11 @@ def describe(problem, command: str, overrides: dict) -> dict:
         m = sys.modules.get(mod)
         if m is not None:
             versions[mod] = getattr(m, "__version__", "?")
+        else:                                   # not imported by this run (a cached run needs no torch)
+            try:
+                versions[mod] = importlib.metadata.version(mod)
+            except importlib.metadata.PackageNotFoundError:
+                pass
     sections = ("env", "data", "model", "train", "ocp", "structured", "task", "evaluation", "mppi")
     return {"command": command, "problem_file": problem.path, "problem_hash": problem.section_hash(*sections),
             "overrides": {k: v for k, v in overrides.items() if v is not None},
@@ -93,3 +99,8 @@ def header(info: dict) -> str:
     v = info["versions"]
     return (f"{info['command']} of {info['problem_file']} (problem {info['problem_hash']}); overrides: {over}; "
             f"snocp {v['snocp']}, casadi {v['casadi']}")
+
+
+def cache_line(cache: dict) -> str:
+    """One line saying what a command reused from the cache and what it built."""
+    return f"cache: reused {', '.join(cache['reused']) or 'nothing'}; built {', '.join(cache['built']) or 'nothing'}"

@@ -380,22 +380,41 @@ def test_analyze_without_dynamics_falls_back_to_finite_differences_of_the_simula
     np.testing.assert_allclose(g, gr, atol=1e-12)
 
 
-def test_analyze_without_dynamics_or_state_setter_says_what_to_register(tmp_path, capsys):
+def test_analyze_without_dynamics_or_state_setter_checks_the_model_against_data(tmp_path, capsys):
+    """No truth (a bare gymnasium id): analyze still gives a verdict, from the one-step fit on the
+    training data and on the solve run's transitions, and A, B against the model's own Jacobian;
+    it says what is not checked and what to register for it."""
     from snocp import cli
     from snocp.config import problem_from_dict
     from snocp.plants import Plant, register_plant
+    from snocp.run import solve
 
     register_plant(Plant(id="test/CartPoleBare-v0", entry_point="snocp.envs.cartpole_swingup:CartPoleSwingUpEnv",
                          dt_kwarg="dt"))
     problem = problem_from_dict(_cartpole_config("test/CartPoleBare-v0", starts=False), "bare.yaml", tmp_path)
     results = tmp_path / "results"
-    with pytest.raises(ValueError) as info:
-        an.analyze(problem, results, samples=4, progress=False)
-    msg = str(info.value)
-    assert "\n" not in msg and msg.startswith("bare.yaml: ")
-    for part in ("neither true dynamics", "state setter", "vector_field", "state_setter", "docs/own-system.md"):
-        assert part in msg, part
-    assert not results.exists()                      # refused before any work
+    r = an.analyze(problem, results, samples=8, progress=False)
+    assert r["model_only"] and "neither true dynamics nor a state setter" in r["truth"]
+    data = r["sets"]["data"]
+    assert data["count"] == 8 and np.isfinite(data["prediction"]["rel_error"]["median"])
+    for b in an.BLOCKS:
+        assert np.isfinite(data["blocks"][b]["structured_vs_autodiff"]["rel_error"]["median"])
+    assert r["sets"]["closed_loop"]["skipped"]
+    text = an.table(r)
+    for part in ("not checked", "vector_field", "state_setter", "verdict", "the fit is", "run `snocp solve` first"):
+        assert part in text, part
+    assert (results / problem.name / "latest-analyze" / "jacobians.png").exists()
+
+    # after a solve run, its transitions are the closed-loop set: the plant's own quotients
+    solve(problem, results, episodes=1, modes=("structured",), progress=False)
+    x, u, xdot, _ = an._transitions(problem, results)
+    m = json.loads((results / problem.name / "latest-solve" / "metrics.json").read_text())
+    assert len(x) == m["modes"]["structured"]["steps"] - 1 > 0     # every consecutive pair of the episode
+    real = load_problem(ROOT / "problems" / "cartpole_swingup.yaml")      # the same cart-pole, with dynamics
+    np.testing.assert_allclose(xdot[:5], an.plant_step(real, x[:5], u[:5])[2], rtol=1e-4, atol=1e-4)
+    r = an.analyze(problem, results, samples=8, progress=False)
+    assert not r["sets"]["closed_loop"]["skipped"] and r["sets"]["closed_loop"]["count"] == 8
+    assert "on the states the structured controller visited" in an.table(r)
 
     # the CLI: an id only named by its entry point gets the defaults (no dynamics, no state setter)
     import yaml
@@ -406,6 +425,7 @@ def test_analyze_without_dynamics_or_state_setter_says_what_to_register(tmp_path
     del cfg["env"]["dt"]                            # the env declares its own (env.unwrapped.dt)
     path = tmp_path / "unregistered.yaml"
     path.write_text(yaml.safe_dump(cfg, sort_keys=False))
-    assert cli.main(["analyze", str(path), "--results-dir", str(results), "--quiet"]) == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "neither true dynamics nor a state setter" in err and "Traceback" not in err
+    assert cli.main(["analyze", str(path), "--results-dir", str(results), "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert "model check:" in out and "verdict" in out and "Traceback" not in out
+

@@ -64,6 +64,38 @@ def test_user_script_needs_no_main_guard(tmp_path):
     assert out.stdout.count("SUCCESS_RATE") == 1         # the workers did not re-run the script
 
 
+@pytest.mark.parametrize("where", ["module", "script"])
+def test_env_registered_by_the_users_script_runs_with_workers(tmp_path, where):
+    """A script that registers a gymnasium id itself (no env.import): with the env class in a
+    module of its own the spawned workers get the registration; with the class defined in the
+    script, which no other process can import, the episodes run in the script's process and it says so."""
+    shutil.copy(EXAMPLES / "own_plant" / "torque_pendulum.py", tmp_path / "torque_pendulum.py")
+    doc = _small(yaml.safe_load((EXAMPLES / "own_plant" / "swingup.yaml").read_text()))
+    doc["evaluation"].update(episodes=2, steps=5)
+    del doc["env"]["import"]
+    doc["env"]["id"] = "mine/Pendulum-v0"
+    for section in ("data", "evaluation"):          # a bare gymnasium id: no state setter, no start boxes
+        for k in ("start_low", "start_high"):
+            doc[section].pop(k, None)
+    if where == "module":
+        cls = "from torque_pendulum import TorquePendulumEnv"
+    else:
+        cls = "import torque_pendulum\nclass TorquePendulumEnv(torque_pendulum.TorquePendulumEnv):\n    pass"
+    script = tmp_path / "run.py"
+    script.write_text("\n".join([
+        "import gymnasium as gym",
+        "import snocp",
+        cls,
+        'gym.register(id="mine/Pendulum-v0", entry_point=TorquePendulumEnv, max_episode_steps=500)',
+        f"problem = snocp.problem({doc!r}, name='registered_{where}', base_dir={str(tmp_path)!r})",
+        f"m = snocp.solve(problem, {str(tmp_path / 'r')!r}, modes=('structured',), progress=False, workers=2)",
+        'print("STEPS", m["modes"]["structured"]["steps"])', ""]))
+    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, cwd=tmp_path, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "STEPS 10" in out.stdout
+    assert ("running in this process" in out.stderr) == (where == "script"), out.stderr[-2000:]
+
+
 def test_gymnasium_pendulum_from_a_problem_file_alone(tmp_path):
     src = EXAMPLES / "gym_pendulum" / "swingup.yaml"
     doc = yaml.safe_load(src.read_text())

@@ -45,9 +45,41 @@ def test_mismatched_checkpoint_is_rebuilt_not_used(small_arm, tmp_path):
     ckpt = train.load_checkpoint(ckpt_path)
     ckpt["hash"] = "somethingelse"
     torch.save(ckpt, ckpt_path)
+    # The export still records the right model, so a run that needs only the export uses it; the
+    # checkpoint itself, once asked for, is refused, and --force rebuilds.
+    lazy = build(problem, tmp_path / "r", progress=False)
+    assert lazy.built == [] and lazy.model_info["hash"] == hashes(problem)["model"]
+    with pytest.raises(ValueError, match="rerun with --force"):
+        lazy.checkpoint
+    # Without a usable export record, the mismatched checkpoint is found at once and rebuilt.
+    (lazy.export_dir / "model.json").unlink()
     rebuilt = build(problem, tmp_path / "r", progress=False)
     assert rebuilt.built == ["model", "export"]
     assert train.load_checkpoint(ckpt_path)["hash"] == hashes(problem)["model"]
+    assert build(problem, tmp_path / "r", progress=False).checkpoint["hash"] == hashes(problem)["model"]
+
+
+def test_a_cached_run_needs_no_torch(small_arm, tmp_path):
+    """With the export complete, build, the structured and autodiff controllers and the run's
+    metrics come from the export alone: torch is never imported (about a second per process)."""
+    problem, art, results = small_arm
+    code = (
+        "import sys\n"
+        "from snocp.config import load_problem\n"
+        "from snocp.pipeline import build\n"
+        "from snocp.api import controller_for\n"
+        f"p = load_problem({str(problem.path)!r})\n"
+        f"art = build(p, {str(results)!r}, progress=False)\n"
+        "for mode in ('structured', 'autodiff_sqp', 'autodiff'):\n"
+        "    c = controller_for(p, art, mode)\n"
+        "    c.reset(); c(p.task.goal_state)\n"
+        "print(art.built, art.model_info['samples'], 'torch' in sys.modules)\n")
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split()[-1] == "False" and out.stdout.startswith("[]")
 
 
 def test_interrupted_write_leaves_no_artifact(tmp_path):

@@ -120,3 +120,16 @@ def test_plant_setup_travels_to_workers_by_id():
     setup = resolve("test/Lambda-v0", 0.05, {})
     again = pickle.loads(pickle.dumps(setup))
     assert again.plant is get_plant("test/Lambda-v0") and again.dt == 0.05 and again.kwargs == setup.kwargs
+
+
+def test_env_kwargs_take_yaml_exponent_numbers_as_every_field_does():
+    """YAML 1.1 reads 15e-1 (no dot) as a string; env.kwargs takes it as the number, as config does,
+    in a list too, and still rejects a string that is no number."""
+    from snocp.plants import _check_value
+
+    assert _check_value("max_torque", "15e-1", float) == 1.5
+    assert _check_value("max_torque", ["1e1", 2.0], list) == [10.0, 2.0]
+    with pytest.raises(PlantError, match="expected a number, got 'abc'"):
+        _check_value("max_torque", "abc", float)
+    with pytest.raises(PlantError, match="finite"):
+        _check_value("max_torque", "1e999", float)

@@ -113,3 +113,33 @@ def test_ctrl_c_during_the_episodes_stops_at_once_without_casadi_warning(small_a
     assert "KeyboardInterruptException" not in err and "Traceback" not in err, err
     assert "interrupted" in err
     assert not (r / cfg["name"] / "runs").exists() or not list((r / cfg["name"] / "runs").iterdir())
+
+
+def test_every_command_says_what_it_reused_and_compare_prints_an_aligned_table(small_arm, tmp_path):
+    """train, export and compare print the cache line as solve does (issue 14, item 4), PyBullet's
+    banner never shows (main process and workers), and compare's printed table has its columns
+    aligned (every row as wide as the header, one separator line)."""
+    import shutil
+
+    problem, _, results = small_arm
+    r = tmp_path / "r"
+    shutil.copytree(results / "cache", r / "cache")
+
+    def snocp(*args):
+        out = subprocess.run([sys.executable, "-m", "snocp.cli", *args, str(problem.path), "--results-dir", str(r),
+                              "--quiet"], capture_output=True, text=True, timeout=300)
+        assert out.returncode == 0, out.stderr[-2000:]
+        assert "pybullet build time" not in out.stdout + out.stderr     # PyBullet's banner muted, workers too
+        return out.stdout.splitlines()
+
+    for command in ("train", "export"):
+        assert "cache: reused data, model, export; built nothing" in snocp(command)
+    lines = snocp("compare", "--episodes", "1", "--workers", "2", "--modes", "structured,autodiff_sqp")
+    assert "cache: reused data, model, export; built nothing" in lines
+    start = next(i for i, line in enumerate(lines) if line.startswith("mode"))
+    head, sep, *body = lines[start:start + 4]
+    assert set(sep.replace(" ", "")) == {"-"} and [b.split()[0] for b in body] == ["structured", "autodiff_sqp"]
+    assert all(len(row) <= len(sep) for row in body)
+    # each column starts where its header does
+    cols = [i for i, c in enumerate(sep) if c == "-" and (i == 0 or sep[i - 1] == " ")]
+    assert all(row[c - 1] == " " for row in body for c in cols[1:])
