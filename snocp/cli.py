@@ -29,8 +29,12 @@ def _modes(text: str) -> tuple[str, ...]:
     modes = tuple(m.strip() for m in text.split(",") if m.strip())
     bad = [m for m in modes if m not in MODES]
     if bad or not modes or len(set(modes)) != len(modes):
-        close = difflib.get_close_matches(bad[0], MODES, n=1) if bad else []
-        hint = f" (did you mean '{close[0]}'?)" if close else ""
+        hints = []
+        for m in bad:                     # a hint for every mistyped name
+            close = difflib.get_close_matches(m, MODES, n=1)
+            if close:
+                hints.append(f"'{m}': did you mean '{close[0]}'?")
+        hint = f" ({'; '.join(hints)})" if hints else ""
         raise argparse.ArgumentTypeError(f"expected distinct modes from {', '.join(MODES)}, got {text!r}{hint}")
     return modes
 

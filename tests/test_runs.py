@@ -82,9 +82,10 @@ def test_cli_help_lines_and_version():
     for name, sub in subs.choices.items():
         for action in sub._actions:
             assert action.help, f"snocp {name} {action.dest}: no help line"
-    bad = subprocess.run([sys.executable, "-m", "snocp.cli", "solve", "problems/arm_reach.yaml", "--modes", "autodif"],
-                         capture_output=True, text=True, cwd=ROOT, timeout=60)
-    assert bad.returncode == 2 and "(did you mean 'autodiff'?)" in bad.stderr
+    bad = subprocess.run([sys.executable, "-m", "snocp.cli", "solve", "problems/arm_reach.yaml", "--modes",
+                          "structred,autodif"], capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert bad.returncode == 2 and "'structred': did you mean 'structured'?" in bad.stderr
+    assert "'autodif': did you mean 'autodiff'?" in bad.stderr and "Traceback" not in bad.stderr
 
 
 def test_ctrl_c_during_the_episodes_stops_at_once_without_casadi_warning(small_arm, tmp_path):
