@@ -47,8 +47,12 @@ class BufferedFunction:
     def __call__(self, *args) -> list[np.ndarray]:
         if len(args) != len(self._in):
             raise TypeError(f"{self.fn.name()}: expected {len(self._in)} arguments, got {len(args)}")
-        for (shape, nz, where), a in zip(self._in, args):
+        for i, ((shape, nz, where), a) in enumerate(zip(self._in, args)):
             a = np.asarray(a, dtype=float)
+            if (a.ndim > 1 and a.shape != shape and not (a.shape[1:] == (1,) and shape == a.shape[:1])
+                    and not (shape == () and a.size == 1)):
+                raise ValueError(f"{self.fn.name()}: input {i} ({self.fn.name_in(i)}): expected shape {shape}, "
+                                 f"got {a.shape}")
             if where is None:
                 nz[:] = a.reshape(-1, order="F") if a.ndim > 1 else a
             else:

@@ -16,9 +16,9 @@ _state = {"installed": False, "requested": False, "in_solver": False}
 
 
 def _on_signal(signum, frame) -> None:
-    _state["requested"] = True
     if not _state["in_solver"]:
         raise KeyboardInterrupt
+    _state["requested"] = True          # held until the solver returns (``solving``)
 
 
 def install() -> None:
@@ -43,4 +43,5 @@ def solving() -> Iterator[None]:
     finally:
         _state["in_solver"] = outer
     if _state["requested"] and _state["installed"] and not outer:
+        _state["requested"] = False     # raised once: a caller that catches it can go on solving
         raise KeyboardInterrupt

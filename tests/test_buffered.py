@@ -34,6 +34,37 @@ def test_buffered_function_returns_what_the_plain_call_returns():
     assert all(np.array_equal(a, b) for a, b in zip(first, kept))      # not overwritten by later calls
     with pytest.raises(TypeError, match="expected 3 arguments"):
         fb(np.zeros(3))
+    # the same number of entries in the wrong shape is refused, not read in the wrong order
+    with pytest.raises(ValueError, match=r"input 2 \(i2\): expected shape \(2, 4\), got \(4, 2\)"):
+        fb(np.zeros(3), np.eye(3), np.zeros((4, 2)))
+    col = fb(np.arange(3.0).reshape(3, 1), np.eye(3), np.ones((2, 4)))     # a column for a vector is fine
+    assert np.array_equal(col[0], np.arange(3.0))
+
+
+def test_a_caught_interrupt_does_not_stop_the_next_solve():
+    """A Ctrl-C held during a solver call raises once when the call returns; a caller that catches
+    it (a notebook, a user's loop) can solve again."""
+    import os
+    import signal
+
+    from snocp import interrupts
+
+    old = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    interrupts.install()
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            with interrupts.solving():
+                os.kill(os.getpid(), signal.SIGINT)      # lands inside the "solve": held
+        with interrupts.solving():                       # the next solve runs to its end
+            pass
+        with pytest.raises(KeyboardInterrupt):           # outside a solve: at once, as Python's own
+            os.kill(os.getpid(), signal.SIGINT)
+        with interrupts.solving():
+            pass
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+        interrupts._state["installed"] = False
 
 
 @pytest.mark.parametrize("control_affine,activation", [(False, "tanh"), (True, "tanh"), (False, "relu")])
