@@ -633,6 +633,12 @@ def _analyze(problem: Problem, results_dir: Path, art, truth: _Truth, samples: i
             out["sets"][name]["replay_max_abs_error"] = float(replay.max())
             err = np.linalg.norm(c["f"] - dataset.xdot[idx], axis=1)
             out["sets"][name]["prediction"]["rmse_vs_dataset_xdot"] = float(np.sqrt(np.mean(err ** 2)))
+    return _write(problem, results_dir, out, computed, plot, samples, seed, progress)
+
+
+def _write(problem: Problem, results_dir: Path, out: dict, computed: dict, plotter, samples: int, seed: int,
+           progress: bool) -> dict:
+    """jacobians.json and jacobians.png into a new analyze run folder; ``out`` gains their paths."""
     from snocp import runs
 
     out["run"] = runs.describe(problem, "analyze", {"samples": samples, "seed": seed})
@@ -641,7 +647,7 @@ def _analyze(problem: Problem, results_dir: Path, art, truth: _Truth, samples: i
         out["json"] = str(final / "jacobians.json")
         out["plot"] = str(final / "jacobians.png")
         write_json(out_dir / "jacobians.json", _finite_json(out))
-        plot(computed, problem, out_dir / "jacobians.png")
+        plotter(computed, problem, out_dir / "jacobians.png")
     _log(f"wrote {out['json']} and {out['plot']}", progress)
     return out
 
@@ -717,17 +723,7 @@ def analyze_model_only(problem: Problem, results_dir: Path, art, samples: int, s
                            "rel_error_is": "||f_model - xdot|| / RMS over the set of ||xdot||"},
             "blocks": {b: {"structured_vs_autodiff": {"rel_error": _stats(rel[b])}} for b in BLOCKS},
         }
-    from snocp import runs
-
-    out["run"] = runs.describe(problem, "analyze", {"samples": samples, "seed": seed})
-    with runs.new_run(results_dir, problem.name, "analyze") as out_dir:
-        final = runs.final_path(out_dir)
-        out["json"] = str(final / "jacobians.json")
-        out["plot"] = str(final / "jacobians.png")
-        write_json(out_dir / "jacobians.json", _finite_json(out))
-        _plot_model_only(computed, problem, out_dir / "jacobians.png")
-    _log(f"wrote {out['json']} and {out['plot']}", progress)
-    return out
+    return _write(problem, results_dir, out, computed, _plot_model_only, samples, seed, progress)
 
 
 def _plot_model_only(computed: dict, problem: Problem, path: Path) -> None:
