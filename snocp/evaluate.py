@@ -147,6 +147,16 @@ def _init_worker(imports: tuple, base_dir: str, problem_blob: bytes, torch_neede
     _WORKER.update(problem=pickle.loads(problem_blob), controllers={})
 
 
+def next_job(pending: list[tuple], cost: dict[str, list[float]]) -> int:
+    """Index of the job to start next (longest processing time first, learned online): a mode with
+    no finished episode yet first (so that it is measured), else the mode whose finished episodes
+    took longest on average; within a mode, the jobs in their order."""
+    def key(k: int) -> tuple:
+        seconds = cost.get(pending[k][0])
+        return (seconds is None, sum(seconds) / len(seconds) if seconds else 0.0, -k)
+    return max(range(len(pending)), key=key)
+
+
 class Workers:
     """Where the episodes run: ``workers`` spawned processes, Ray's pool (``ray_address``: "local"
     or a cluster's address), or this process (``workers`` 1).
@@ -157,12 +167,12 @@ class Workers:
     def __init__(self, problem: Problem, modes: tuple[str, ...], workers: int = 1, ray_address: str | None = None):
         import multiprocessing as mp
 
-        self.problem, self.pool = problem, None
+        self.problem, self.pool, self.ray = problem, None, ray_address is not None
         if workers > 1 and _defined_in_main(problem):
             # Functions defined in the user's script cannot be imported by another process.
             print("evaluate: the problem uses functions or an env class defined in __main__; running in this "
                   "process (put them in a module to use workers)", file=sys.stderr)
-            workers, ray_address = 1, None
+            workers, ray_address, self.ray = 1, None, False
         args = (problem.env.imports, problem.base_dir, pickle.dumps(problem), _needs_torch(modes))
         if ray_address is not None:
             from ray.util.multiprocessing import Pool as RayPool
@@ -175,9 +185,46 @@ class Workers:
             if args[-1]:
                 _one_torch_thread()
             _WORKER.update(problem=problem, controllers={})
+        self.workers = workers
 
     def imap(self, jobs: list[tuple]):
-        return self.pool.imap(_run_job, jobs) if self.pool is not None else (_run_job(j) for j in jobs)
+        """The jobs' episodes as they finish. On spawned workers, longest first: a mode whose
+        episodes are the slowest (measured on its first ones) goes first, so the fast modes'
+        episodes fill the end instead of one worker idling through the last slow episode."""
+        if self.pool is None:
+            return (_run_job(j) for j in jobs)
+        if self.ray:
+            return self.pool.imap(_run_job, jobs)
+        return self._longest_first(jobs)
+
+    def _longest_first(self, jobs: list[tuple]):
+        import queue
+        import time
+
+        pending = list(jobs)
+        done: queue.Queue = queue.Queue()
+        cost: dict[str, list[float]] = {}          # mode -> wall seconds of its finished episodes
+        in_flight = 0
+
+        def submit() -> None:
+            nonlocal in_flight
+            job = pending.pop(next_job(pending, cost))
+            t0 = time.monotonic()
+            self.pool.apply_async(_run_job, (job,), callback=lambda ep, m=job[0]: done.put((ep, m, time.monotonic() - t0)),
+                                  error_callback=lambda exc: done.put((exc, None, 0.0)))
+            in_flight += 1
+
+        while pending and in_flight < self.workers:
+            submit()
+        while in_flight:
+            ep, mode, seconds = done.get()
+            in_flight -= 1
+            if isinstance(ep, BaseException):
+                raise ep
+            cost.setdefault(mode, []).append(seconds)
+            if pending:
+                submit()
+            yield ep
 
     def close(self) -> None:
         if self.pool is not None:

@@ -144,3 +144,19 @@ def test_every_command_says_what_it_reused_and_compare_prints_an_aligned_table(s
     # each column starts where its header does
     cols = [i for i, c in enumerate(sep) if c == "-" and (i == 0 or sep[i - 1] == " ")]
     assert all(row[c - 1] == " " for row in body for c in cols[1:])
+
+
+def test_workers_start_the_slowest_mode_first_so_fast_episodes_fill_the_end():
+    from snocp.evaluate import next_job
+
+    jobs = [(m, i) for i in range(3) for m in ("structured", "autodiff", "fd")]
+    assert jobs[next_job(jobs, {})] == ("structured", 0)                       # nothing measured: in order
+    cost = {"structured": [0.05]}
+    assert jobs[next_job(jobs, cost)] == ("autodiff", 0)                       # an unmeasured mode before a measured one
+    cost = {"structured": [0.05, 0.04], "autodiff": [1.3], "fd": [9.0, 11.0]}
+    order = []
+    pending = list(jobs)
+    while pending:
+        order.append(pending.pop(next_job(pending, cost)))
+    assert [m for m, _ in order] == ["fd"] * 3 + ["autodiff"] * 3 + ["structured"] * 3
+    assert [i for m, i in order if m == "fd"] == [0, 1, 2]                     # within a mode, in order
