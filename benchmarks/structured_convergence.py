@@ -5,13 +5,26 @@ step times compare as ratios within the run), and prints success, median and p90
 QPs per step and (for the fallback) the share of SQP iterations taken on the exact tangent:
 
 - ``structured``              the paper's LTV SQP on the learned A, B
-- ``structured+fallback``     the same; a stalled iteration finishes its MPC step on the exact tangent
-- ``structured+fallback_hold5`` the same; after a stall the next 5 MPC steps start on the tangent
+- ``structured+fallback``     the same; a stalled iteration finishes its MPC step on the fallback
+- ``structured+fallback_hold5`` the same; after a stall the next 5 MPC steps start on the fallback
+  (with the problem's ``structured.fallback_tangent``, default ``lagged``: the default setting)
 - ``structured+fallback_hold5_doubling`` the same; each stall in a row doubles the hold (to 80 at most)
-- ``structured+fallback_hold5_ABtrials`` the default, but the line search's trial points on A, B
-  even while the exact tangent holds (0.2's way; the tangent then evaluated once, at the accepted point)
+- ``structured+fallback_hold5_exact`` hold 5, the fallback on the exact tangent J at every iterate
+  (0.4's default: ``fallback_tangent: exact``)
+- ``structured+fallback_hold5_ABtrials`` the exact fallback with the line search's trial points on
+  A, B (0.2's way; the tangent then evaluated once, at the accepted point)
+- ``structured+fallback_hold5_lagged`` hold 5, ``fallback_tangent: lagged`` (A, B plus the lagged
+  correction J - [A B]; a hold ends on A, B only where their gap to J is within stall_ratio)
+- ``structured+fallback_hold5_lagged_timer`` the same, but every hold ends on A, B (the timer alone)
+- ``structured+fallback_hold5_lagged_certify`` lagged, and a step that converges on the corrected
+  tangent re-takes J and solves once more
+- ``structured+fallback_lagged_keep`` lagged, never back to A, B alone (J re-taken at stalls only)
 - ``autodiff_sqp``            the same SQP on the exact tangent throughout
 - ``autodiff``                IPOPT on the full NLP, exact derivatives
+
+Besides success, the step median's ratio to autodiff_sqp's and QPs per step: ``exact``, the share
+of QPs on the fallback (on the lagged fallback that is not a J pass), ``J/step``, the horizon
+passes of the exact tangent per MPC step (the fallback's real cost), and the median closed-loop cost.
 
 With ``--jacobian-weight w1,w2,...`` each weight trains its own model (train.jacobian_weight:
 the Jacobian-consistency term); the fit cost (validation loss) and the median relative gap
@@ -38,10 +51,22 @@ VARIANTS = {
     "structured+fallback_hold5_doubling": ("structured", {"exact_fallback": True, "fallback_hold": 5,
                                                           "fallback_hold_max": 80}),
     "structured+fallback_hold5_ABtrials": ("structured", {"exact_fallback": True, "fallback_hold": 5,
-                                                          "exact_trials": False}),
+                                                          "fallback_tangent": "exact", "exact_trials": False}),
+    "structured+fallback_hold5_lagged": ("structured", {"exact_fallback": True, "fallback_hold": 5,
+                                                        "fallback_tangent": "lagged"}),
+    "structured+fallback_hold5_lagged_certify": ("structured", {"exact_fallback": True, "fallback_hold": 5,
+                                                                "fallback_tangent": "lagged", "certify": True}),
+    "structured+fallback_hold5_lagged_timer": ("structured", {"exact_fallback": True, "fallback_hold": 5,
+                                                              "fallback_tangent": "lagged", "gap_retry": False}),
+    "structured+fallback_lagged_keep": ("structured", {"exact_fallback": True, "fallback_hold": 10 ** 9,
+                                                       "fallback_tangent": "lagged"}),
+    "structured+fallback_hold5_exact": ("structured", {"exact_fallback": True, "fallback_hold": 5,
+                                                       "fallback_tangent": "exact"}),
     "autodiff_sqp": ("autodiff_sqp", {}),
     "autodiff": ("autodiff", {}),
 }
+# Controller attributes, not (yet) problem fields: set on the built controller.
+CONTROLLER_KEYS = ("exact_trials", "fallback_tangent", "certify", "gap_retry")
 
 
 def run(problem, results_dir: str, episodes: int, variants: list[str]) -> list[dict]:
@@ -68,10 +93,13 @@ def run(problem, results_dir: str, episodes: int, variants: list[str]) -> list[d
     for name in variants:
         mode, overrides = VARIANTS[name]
         overrides = dict(overrides)
-        exact_trials = overrides.pop("exact_trials", True)       # a controller attribute, not a problem field
+        attrs = {k: overrides.pop(k) for k in CONTROLLER_KEYS if k in overrides}
+        fields = {f for f in problem.structured.__dataclass_fields__}
+        attrs.update({k: overrides.pop(k) for k in list(overrides) if k not in fields})
         p = replace(problem, structured=replace(problem.structured, **overrides))
         ctrls[name] = (p, Controller(p, make_mpc(p, artifacts.export_dir, mode, ck), mode, artifacts))
-        ctrls[name][1].mpc.exact_trials = exact_trials
+        for k, v in attrs.items():
+            setattr(ctrls[name][1].mpc, k, v)
     for i, (x0, goal, seed) in enumerate(episode_setup(problem, episodes)):
         for name in variants:
             p, ctrl = ctrls[name]
@@ -86,6 +114,9 @@ def run(problem, results_dir: str, episodes: int, variants: list[str]) -> list[d
         rows.append({"variant": name, "success": sum(bool(e.success) for e in e_), "episodes": len(e_),
                      "step_med": float(np.median(steps)), "step_p90": float(np.percentile(steps, 90)),
                      "qps_mean": float(np.mean(solves)), "exact_share": exact / max(1, sum(r.solves for e in e_ for r in e.records)),
+                     "exact_passes": getattr(mpc, "exact_evaluations", 0) / max(1, sum(len(e.records) for e in e_))
+                     if getattr(mpc, "exact_map", None) is not None else np.nan,
+                     "cost_med": float(np.median([e.cost for e in e_])),
                      "jacobian_weight": problem.train.jacobian_weight,
                      "val_loss": ck.get("val_loss"), "jacobian_gap": ck.get("jacobian_gap")})
     return rows
@@ -113,7 +144,7 @@ def main(argv=None) -> int:
     variants = args.variants.split(",")
     print(f"{base.name} (horizon {base.ocp.horizon}), {args.episodes} episodes, variants interleaved in one process")
     print(f"{'jac_w':>7} {'val_loss':>10} {'A gap':>7} {'variant':>20} {'success':>8} {'step med':>9} "
-          f"{'p90':>7} {'x autodiff_sqp':>14} {'QPs':>5} {'exact':>6}")
+          f"{'p90':>7} {'x autodiff_sqp':>14} {'QPs':>5} {'exact':>6} {'J/step':>6} {'cost med':>9}")
     for w in weights:
         problem = replace(base, train=replace(base.train, jacobian_weight=w))
         rows = run(problem, args.results_dir, args.episodes, variants)
@@ -122,7 +153,8 @@ def main(argv=None) -> int:
             gap = r["jacobian_gap"]
             print(f"{w:7.3g} {r['val_loss']:10.3g} {'' if gap is None else f'{gap:.3f}':>7} {r['variant']:>20} "
                   f"{r['success']:>4}/{r['episodes']:<3} {r['step_med']:9.2f} {r['step_p90']:7.2f} "
-                  f"{r['step_med'] / ref:14.2f} {r['qps_mean']:5.2f} {r['exact_share']:6.2f}", flush=True)
+                  f"{r['step_med'] / ref:14.2f} {r['qps_mean']:5.2f} {r['exact_share']:6.2f} {r['exact_passes']:6.2f} "
+                  f"{r['cost_med']:9.4g}", flush=True)
     return 0
 
 

@@ -17,6 +17,11 @@ control, keep the plan. Two ways to solve, by mode:
   With ``structured.exact_fallback`` the structured SQP also holds the exact tangent and
   switches to it for the rest of an MPC step (and ``fallback_hold`` further steps) once an
   iteration on A, B stalls: its fixed points are not KKT points of the learned OCP (issue 15).
+  With ``structured.fallback_tangent: lagged`` (the default) the fallback does not evaluate J at
+  every iterate: its QP Jacobian is A, B at the iterate plus the correction J - [A B] taken where
+  J was last evaluated (one exact pass at the stall, again whenever the corrected iteration
+  stalls), and a hold ends with a retry of A, B only if A, B were within ``stall_ratio`` of J
+  there (relative Frobenius gap along the plan); otherwise J is re-taken and the hold renewed.
 
 With ``structured.disturbance_gain`` the SQP controllers are offset-free: a constant disturbance
 on xdot, filtered from the one-step prediction errors, is added to the learned f along the plan.
@@ -36,6 +41,7 @@ from snocp.buffered import BufferedFunction
 from snocp.export import offset_error
 from snocp.ocp import MultipleShootingOCP, OCPSpec, Plan, SolveResult
 
+FALLBACK_TANGENTS = ("exact", "lagged")
 USABLE_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level", "Maximum_Iterations_Exceeded",
                    "Maximum_CpuTime_Exceeded", "Maximum_WallTime_Exceeded")
 
@@ -140,7 +146,8 @@ class LTVController(MPCController):
                  fallback_hold_max: int | None = None, exact_trials: bool = True,
                  AB_horizon: ca.Function | None = None, exact_horizon: ca.Function | None = None,
                  wrap_indices: tuple = (), disturbance_gain: float = 0.0,
-                 disturbance_indices: tuple | None = None):
+                 disturbance_indices: tuple | None = None, fallback_tangent: str = "lagged",
+                 certify: bool = False, gap_retry: bool = True):
         """``AB``: (x, u) -> (A, B), the structured model (f = A (x - x_offset) + B u, the
         ``wrap_indices`` entries of x - x_offset wrapped to [-pi, pi)), or (x, u) -> (f, df/dx,
         df/du), the exact tangent of any dynamics function.
@@ -152,6 +159,20 @@ class LTVController(MPCController):
         iterations of the next ``fallback_hold`` MPC steps (then A, B are tried again). Each stall
         of A, B in a row doubles that hold, up to ``fallback_hold_max`` steps (None: no doubling);
         a step on A, B without a stall resets it.
+
+        ``fallback_tangent``: the fallback's QP Jacobian. "exact": J at every iterate (its trial
+        points on the exact tangent, ``exact_trials``). "lagged": A, B at the iterate plus
+        E = J - [A B] from the last exact evaluation (the trial points on the cheap A, B pass; E
+        moves with the plan's nodes from step to step like the linearisation itself); J is
+        evaluated again where an iteration on the corrected tangent stalls (by the same test as
+        on A, B), so the iteration only relies on E where it contracts, and near a fixed point
+        the exact merit's line search fails on a stale E and re-takes J (the test: it reaches the
+        exact SQP's plan to 1e-6). ``gap_retry`` (lagged): when a hold ends, A, B are retried
+        only if the relative gap ||E||_F / ||J||_F along the plan at the last exact evaluation is
+        at most ``stall_ratio`` (the contraction the stall test demands); otherwise J is re-taken
+        at the shifted plan and the hold starts again, a stall predicted instead of paid for.
+        ``certify`` (lagged): an MPC step that converges on the corrected tangent re-takes J and
+        solves once more (exact fixed points in every step; measured 1.6x slower, off).
 
         ``qp_solver``: "ipopt" (the NLP's IPOPT on the LTV QP) or "hpipm" (``snocp.qp``, the same QP
         in stage order for HPIPM's Riccati-based interior point; ``qp_options`` go to it).
@@ -206,7 +227,16 @@ class LTVController(MPCController):
         self.fallback_hold = fallback_hold
         self.fallback_hold_max = max(fallback_hold, fallback_hold_max or 0)
         self.exact_trials = exact_trials     # line-search trial points on the exact tangent while it holds
-        self._hold = 0                     # MPC steps still to start on the exact tangent
+        if fallback_tangent not in FALLBACK_TANGENTS:
+            raise ValueError(f"LTVController: fallback_tangent must be one of {FALLBACK_TANGENTS}, "
+                             f"got {fallback_tangent!r}")
+        self.fallback_tangent = fallback_tangent
+        self.certify = certify
+        self.gap_retry = gap_retry
+        self._gap = None                   # lagged: ||J - [A B]|| / ||J|| along the plan at the last J
+        self.exact_evaluations = 0         # horizon passes of the exact tangent (the fallback's cost)
+        self._E = self._E_at = None        # lagged: J - [A B] along the plan, and the nodes it was taken at
+        self._hold = 0                     # MPC steps still to start on the fallback (exact or lagged tangent)
         self._next_hold = fallback_hold    # the hold after the next stall
         self.disturbance_gain = float(disturbance_gain)
         self._d_mask = np.ones(spec.nx)
@@ -221,6 +251,8 @@ class LTVController(MPCController):
         self._hold = 0
         self._next_hold = self.fallback_hold
         self._carry = None
+        self._E = self._E_at = None
+        self._gap = None
         self.d = np.zeros(self.spec.nx)
 
     def _update_disturbance(self, x: np.ndarray) -> None:
@@ -238,6 +270,7 @@ class LTVController(MPCController):
         """f_bar, A, B along the plan's first N nodes, from one call on the whole horizon
         (``exact``: with the exact tangent function)."""
         X_bar, U_bar = plan.X[:, :self.spec.horizon], plan.U
+        self.exact_evaluations += exact
         out = (self.exact_map if exact else self.AB_map)(X_bar, U_bar)
         return self._assemble(out, X_bar, U_bar, exact)
 
@@ -275,6 +308,7 @@ class LTVController(MPCController):
         args = [plan.X, plan.U, self.goal]
         if self.ocp.soft:
             args.append(plan.S if plan.S is not None else np.zeros((self.spec.nx, self.spec.horizon)))
+        self.exact_evaluations += exact
         out = (self._trial_exact_fn if exact else self._trial_fn)(*args)
         nx, nu, N = self.spec.nx, self.spec.nu, self.spec.horizon
         A = out[1].reshape((nx, N, nx)).transpose(1, 0, 2)
@@ -316,15 +350,41 @@ class LTVController(MPCController):
         plan, total_time, total_iters, status, solves = guess, 0.0, 0, "no_solve", 0
         iterations = self.first_iterations if self.memory.plan is None else self.sqp_iterations
         exact = self.exact_map is not None and self._hold > 0
+        lagged = self.exact_map is not None and self.fallback_tangent == "lagged"
+        ab_here, refresh = None, False     # lagged: the pure A, B at the plan; J wanted at the plan
+        predicted = (lagged and not exact and self.gap_retry and self._E is not None and self._gap is not None
+                     and self._gap > self.stall_ratio)
+        if predicted:
+            # The hold is over, but A, B were as far from J as the stall test tolerates at the last
+            # J (relative gap > stall_ratio, the contraction the SQP demands): a retry on A, B is
+            # predicted to stall, so hold again, with J re-taken here instead of after a stall.
+            exact, refresh = True, True
         started_on_AB, stalled = not exact, False
         self._hold = max(0, self._hold - 1)
+        if predicted:
+            self._hold = self._next_hold
+            self._next_hold = min(2 * self._next_hold, self.fallback_hold_max)
         lin, lin_exact, last_step = None, False, np.inf
         carry, self._carry = self._carry, None
+        E, E_at = self._E, self._E_at
+        self._E = self._E_at = None
         if (carry is not None and carry[0] is self.memory.plan and carry[1] is not None and carry[2] == exact
-                and self.spec.horizon >= 3):
+                and self.spec.horizon >= 3 and not refresh):
             lin, lin_exact = self._shifted_linearization(plan, carry[1], exact, carry[3]), exact
-        for _ in range(iterations):
-            if lin is None or (exact and not lin_exact):
+            if lagged and exact and E is not None:
+                self._E, self._E_at = self._shifted_correction(E, E_at)
+        if lagged and exact and lin is not None and (self._E is None or refresh):
+            lin = None                     # a fallback step with no correction at hand: J here
+        for it in range(iterations):
+            if exact and lagged:
+                if lin is None:
+                    if refresh or self._E is None or ab_here is None:
+                        lin = self._refresh(plan, ab_here)
+                    else:
+                        lin = self._corrected(ab_here)
+                lin_exact, refresh = True, False
+                lin_fresh = self._drift(plan) < self.step_tolerance    # J (to tolerance) at this plan
+            elif lin is None or (exact and not lin_exact):
                 lin, lin_exact = self.linearize(plan, exact), exact
             if not all(np.all(np.isfinite(a)) for a in lin):
                 return plan, "NonFinite_Linearization", total_time, total_iters, solves, solves > 0
@@ -340,22 +400,72 @@ class LTVController(MPCController):
             if self.line_search:
                 # Trial points are linearised on this iteration's tangent (A, B, or the exact one
                 # after a fallback), so the accepted one's serves the next iteration as it is.
-                on_exact = exact and self.exact_trials
+                # Lagged: on A, B; the next iteration adds the correction (or re-evaluates J).
+                on_exact = exact and self.exact_trials and not lagged
                 new, lin, decreased = self._line_search(plan, res.plan, x, lin_here[2], on_exact, res.guess_cost)
                 lin_exact = on_exact
             step = max(np.max(np.abs(new.X - plan.X)), np.max(np.abs(new.U - plan.U)))
             plan = new
+            if exact and lagged:
+                ab_here, lin = lin, None   # (None without a line search: evaluated afresh)
             if step < self.step_tolerance:
+                if exact and lagged and self.certify and not lin_fresh and it + 1 < iterations:
+                    refresh = True         # converged on a lagged tangent: confirm on J at this plan
+                    last_step = np.inf
+                    continue
                 break
+            if exact and lagged and not lin_fresh and (not decreased or step > self.stall_ratio * last_step):
+                refresh = True             # the lagged tangent stalls: J at the new plan
             if self.exact_map is not None and not exact and (not decreased or step > self.stall_ratio * last_step):
                 exact = stalled = True         # stalled on A, B: finish this MPC step on the exact tangent
                 self._hold = self._next_hold
                 self._next_hold = min(2 * self._next_hold, self.fallback_hold_max)
+                if lagged:
+                    ab_here, lin, refresh = lin, None, True
             last_step = step
+        if exact and lagged and lin is None:
+            if self._E is not None and ab_here is not None and not refresh:
+                lin, lin_exact = self._corrected(ab_here), True
+            else:                          # (a pending refresh: the next step starts on J)
+                self._E = self._E_at = None
         if started_on_AB and not stalled:
             self._next_hold = self.fallback_hold
         self._carry = (plan, lin, lin_exact, self.d.copy())
         return plan, status, total_time, total_iters, solves, True
+
+    def _refresh(self, plan: Plan, ab: tuple | None = None) -> tuple:
+        """Lagged fallback: the exact tangent J along the plan, and the correction J - [A B] there
+        (``ab``: the A, B linearisation at the plan if known; else evaluated too)."""
+        J = self.linearize(plan, exact=True)
+        if ab is None:
+            ab = self.linearize(plan)
+        N = self.spec.horizon
+        self._E = (J[3] - ab[3], J[4] - ab[4])
+        self._E_at = (plan.X[:, :N].copy(), plan.U.copy())
+        gap = np.sqrt(np.sum(self._E[0] ** 2) + np.sum(self._E[1] ** 2))
+        self._gap = float(gap / max(np.sqrt(np.sum(J[3] ** 2) + np.sum(J[4] ** 2)), 1e-300))
+        return J
+
+    @staticmethod
+    def _shifted_correction(E: tuple, E_at: tuple) -> tuple[tuple, tuple]:
+        """The correction for the shifted plan: it rides along with the nodes it was taken at
+        (node k of the shifted plan is node k + 1 of the last), the two new nodes copying their
+        neighbours' (their linearisation itself is exact: ``_shifted_linearization``)."""
+        return (tuple(np.concatenate([e[1:], e[-1:]]) for e in E),
+                tuple(np.hstack([a[:, 1:], a[:, -1:]]) for a in E_at))
+
+    def _corrected(self, ab: tuple) -> tuple:
+        """A, B at the plan plus the lagged correction: J at the nodes it was taken at, moved by
+        the change of A, B since (f itself is the learned model's, exact)."""
+        X, U, F, A, B = ab
+        return X, U, F, A + self._E[0], B + self._E[1]
+
+    def _drift(self, plan: Plan) -> float:
+        """How far the plan's nodes are from those the correction was taken at (inf-norm)."""
+        if self._E_at is None:
+            return np.inf
+        N = self.spec.horizon
+        return max(np.max(np.abs(plan.X[:, :N] - self._E_at[0])), np.max(np.abs(plan.U - self._E_at[1])))
 
     def _line_search(self, plan: Plan, target: Plan, x: np.ndarray, F: np.ndarray,
                      exact: bool = False, cost: float | None = None) -> tuple[Plan, tuple, bool]:

@@ -108,6 +108,39 @@ def test_the_shifted_linearisation_equals_a_fresh_one(small_arm):
         assert np.allclose(a, b, atol=1e-12)
 
 
+def test_the_lagged_fallback_is_the_default_and_shifts_with_the_plan(small_arm):
+    """The structured mode built from a problem file runs the lagged fallback tangent (A, B plus
+    J - [A B]), on HPIPM QPs as on IPOPT QPs: a step held on the fallback keeps its correction for
+    the next step, moved with the plan's nodes (where they are the same points, the corrected
+    linearisation along the shifted plan is J), and that next step needs no J pass of its own."""
+    problem, art, _ = small_arm
+    for qp_solver in ("ipopt", "hpipm"):
+        p = replace(problem, structured=replace(problem.structured, qp_solver=qp_solver))
+        mpc = make_mpc(p, art.export_dir, "structured")
+        assert mpc.fallback_tangent == "lagged" and mpc.gap_retry and mpc.exact_map is not None
+        ctrl = Controller(p, mpc, "structured")
+        ctrl.reset([0.3, -0.3])
+        mpc._hold = 3                                  # as after a stall: the next steps on the fallback
+        x = np.array([0.2, 0.1, -0.1, 0.0])
+        ctrl(x)
+        plan, lin, on_fallback, _ = mpc._carry
+        assert on_fallback and plan is mpc.memory.plan and mpc._E is not None and mpc.exact_evaluations == 1
+        N = mpc.spec.horizon
+        mpc._refresh(plan)                             # E taken at the accepted plan itself
+        E, E_at = mpc._shifted_correction(mpc._E, mpc._E_at)
+        guess = mpc.ocp.shift(plan)
+        assert np.array_equal(E_at[0][:, :N - 1], guess.X[:, :N - 1])
+        saved = mpc._E
+        mpc._E = E
+        moved, fresh = mpc._corrected(mpc.linearize(guess)), mpc.linearize(guess, exact=True)
+        mpc._E = saved
+        for a, b in zip(moved[3:], fresh[3:]):
+            assert np.allclose(a[:N - 1], b[:N - 1], atol=1e-12)
+        passes = mpc.exact_evaluations
+        ctrl(x + 0.01)                                 # the next step on the fallback, from the carry
+        assert mpc.records[-1].solves >= 1 and mpc.exact_evaluations == passes
+
+
 @pytest.mark.parametrize("structured,message", [
     ({"qp_solver": "hpipn"}, "structured.qp_solver: expected one of"),
     ({"qp_options": {"hpipm": {"mode": "fast"}}}, "structured.qp_options.hpipm.mode: expected one of"),
