@@ -104,8 +104,8 @@ def load_controller(problem: str | Path | Problem, mode: str = "structured", res
 
 def controller_for(problem: Problem, artifacts: Artifacts, mode: str) -> Controller:
     """The Controller of ``mode`` on built ``artifacts``. Only a mode that needs the torch model
-    (mppi) gets the checkpoint; the others get the export's weights, so they run without torch."""
+    (mppi) gets the checkpoint; the others read the export alone, so they run without torch."""
     from snocp import modes
 
-    model = artifacts.checkpoint if modes.get(mode).needs_checkpoint else artifacts.weights
-    return Controller(problem, make_mpc(problem, artifacts.export_dir, mode, model), mode, artifacts)
+    checkpoint = artifacts.checkpoint if modes.get(mode).needs_checkpoint else None
+    return Controller(problem, make_mpc(problem, artifacts.export_dir, mode, checkpoint), mode, artifacts)

@@ -44,9 +44,7 @@ class NetWeights:
     wrap_indices: tuple = ()
 
 
-def weights_from_checkpoint(checkpoint: dict | NetWeights) -> NetWeights:
-    if isinstance(checkpoint, NetWeights):          # already converted (an export's weights.npz)
-        return checkpoint
+def weights_from_checkpoint(checkpoint: dict) -> NetWeights:
     sd = checkpoint["state_dict"]
 
     def layers(prefix: str) -> tuple:
@@ -234,6 +232,14 @@ def save_weights(net: NetWeights, path: str | os.PathLike) -> None:
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as fh:
             np.savez(fh, **arrays)
+
+
+def weights_of(export_dir: str | os.PathLike, checkpoint: dict | None = None) -> NetWeights | None:
+    """The network of an export (its ``weights.npz``, no torch), else of ``checkpoint``, else None."""
+    path = Path(export_dir) / WEIGHTS_FILE
+    if path.exists():
+        return load_weights(path)
+    return weights_from_checkpoint(checkpoint) if checkpoint is not None else None
 
 
 def load_weights(path: str | os.PathLike) -> NetWeights:

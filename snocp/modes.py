@@ -53,8 +53,8 @@ def _sqp(derivatives: str):
         # The horizon-wide passes batched (one pass of each subnet for all nodes), where the
         # weights are at hand; finite differences stay on the mapped function they difference.
         horizon_pass = exact_pass = None
-        if checkpoint is not None:
-            net = export.weights_from_checkpoint(checkpoint)
+        net = export.weights_of(export_dir, checkpoint)
+        if net is not None:
             if derivatives == "AB":
                 horizon_pass = export.ab_horizon_function(net, spec.horizon)
                 exact_pass = export.tangent_horizon_function(net, spec.horizon) if exact is not None else None

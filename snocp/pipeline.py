@@ -58,8 +58,7 @@ class Artifacts:
     @property
     def weights(self) -> export_mod.NetWeights:
         """The network as plain arrays, from the export (no torch)."""
-        path = self.export_dir / export_mod.WEIGHTS_FILE
-        return export_mod.load_weights(path) if path.exists() else export_mod.weights_from_checkpoint(self.checkpoint)
+        return export_mod.weights_of(self.export_dir) or export_mod.weights_from_checkpoint(self.checkpoint)
 
     @property
     def model_info(self) -> dict:

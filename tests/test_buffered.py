@@ -92,14 +92,19 @@ def test_horizon_pass_equals_the_mapped_network(control_affine, activation):
             assert np.allclose(np.array(m), np.array(b), rtol=1e-10, atol=1e-10)
 
 
-def test_structured_controller_with_the_horizon_pass_runs_the_same_closed_loop(small_arm):
-    """make_mpc with the checkpoint (batched horizon pass) and without it (mapped AB) apply the
-    same controls to the plant."""
+def test_structured_controller_with_the_horizon_pass_runs_the_same_closed_loop(small_arm, tmp_path):
+    """make_mpc with the network's weights (the export's weights.npz: batched horizon pass) and
+    without them (an export of only the CasADi functions: mapped AB) apply the same controls."""
+    import shutil
+
     problem, art, _ = small_arm
+    bare = tmp_path / "export"
+    shutil.copytree(art.export_dir, bare)
+    (bare / export.WEIGHTS_FILE).unlink()
     x0, goal = np.array([0.6, 0.0, -0.6, 0.0]), np.array([-0.2, 0.4])
     runs = {}
-    for name, ck in (("mapped", None), ("batched", art.checkpoint)):
-        ctrl = Controller(problem, make_mpc(problem, art.export_dir, "structured", ck), "structured")
+    for name, where in (("mapped", bare), ("batched", art.export_dir)):
+        ctrl = Controller(problem, make_mpc(problem, where, "structured"), "structured")
         assert (ctrl.mpc.AB_map.fn.name() == "AB_horizon") == (name == "batched")
         runs[name] = run_episode(problem, ctrl, 0, x0, goal, seed=0)
     U = {k: np.array([r.u for r in v.records]) for k, v in runs.items()}
