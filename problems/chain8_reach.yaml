@@ -32,7 +32,7 @@ data:
   # (seeds 1000 + round, disjoint from evaluation.seed), with noise on the applied torques, adds
   # those transitions and retrains from the previous weights (docs/chain.md).
   aggregation:
-    rounds: 10              # 1/10 -> 7/10 with the offset-free MPC below (0.3, without it: 4/10); docs/chain.md
+    rounds: 10              # the single net: 1/10 -> 7/10 with the offset-free MPC below; the ensemble: 9/10 (docs/chain.md)
     episodes: 20            # per round
     steps: 100              # per episode (as evaluation.steps)
     noise: 0.1              # Gaussian std on each applied torque, in half-ranges of its limit
@@ -41,7 +41,12 @@ data:
     seed: 1000
 
 model:
-  hidden: [128, 128]        # 64 wide fit the 6-link chain worse (docs/performance.md)
+  hidden: [64, 64]          # per member (a single net: 128 wide; 64 fit the 6-link chain worse, docs/performance.md)
+  # An ensemble of 3 nets, each from its own initialisation with its own loss; the model is their
+  # mean (A = mean A_k, B = mean B_k: still structured), exported as one net 192 wide. 7/10 -> 9/10,
+  # held out 12/20 -> 17/20, final error median 0.093 -> 0.025; but after rounds 8 and 9 the same
+  # run gives 4/10 and 0/10: the rounds still alternate (docs/chain.md, 0.4 ensembles).
+  ensemble: 3
   activation: tanh
   control_affine: true      # A(x), B(x): torques enter linearly, so B is exactly df/du
 

@@ -151,7 +151,8 @@ def transitions(episodes: list[Episode], dt: float, first_traj: int) -> Dataset:
 def concat(parts: list[Dataset]) -> Dataset:
     """One dataset of several, trajectory indices kept apart."""
     return Dataset(*(np.concatenate([getattr(p, k) for p in parts]) for k in ("x", "u", "xdot", "traj")),
-                   meta={"samples": int(sum(p.samples for p in parts))})
+                   meta={"samples": int(sum(p.samples for p in parts)),
+                         **({"dt": parts[0].meta["dt"]} if parts and parts[0].meta.get("dt") else {})})
 
 
 def _with_loss_weight(checkpoint: dict, dataset: Dataset, problem: Problem) -> dict:
@@ -204,7 +205,9 @@ def run_round(problem: Problem, r: int, h: str, prev: Artifacts, data_so_far: Da
              progress)
         t0 = time.monotonic()
         checkpoint = train_mod.fit(data_now, problem.model, problem.train, progress,
-                                   init_state=prev.checkpoint["state_dict"], epochs=agg.epochs, lr=agg.lr)
+                                   init_state=prev.checkpoint.get("ensemble_state") or prev.checkpoint["state_dict"],
+                                   epochs=agg.epochs, lr=agg.lr,
+                                   rollout_steps=agg.rollout_steps)
         checkpoint.update(hash=h, round=r, train_s=time.monotonic() - t0)
         train_mod.save_checkpoint(checkpoint, ckpt_path)
         built = True

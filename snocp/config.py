@@ -26,6 +26,7 @@ ACTIVATIONS = ("tanh", "relu", "softplus", "sigmoid")
 SUCCESS_KINDS = ("final_state", "hold", "terminated")
 STRUCTURED_METHODS = ("ltv", "nlp")
 QP_SOLVERS = ("ipopt", "hpipm")
+FALLBACK_TANGENTS = ("exact", "lagged")   # structured.fallback_tangent (snocp.mpc.LTVController)
 NLP_SOLVERS = ("ipopt", "fatrop")
 HPIPM_OPTIONS = ("mode", "mu0", "alpha_min", "res_g_max", "res_b_max", "res_d_max", "res_m_max", "iter_max",
                  "stat_max", "pred_corr", "cond_pred_corr", "itref_pred_max", "itref_corr_max", "reg_prim",
@@ -68,6 +69,8 @@ class AggregationConfig:
     epochs: int | None = None       # retraining epochs per round (from the previous weights); None = train.epochs
     seed: int = 1000                # round r draws starts, goals and noise from seed + r (never evaluation.seed)
     lr: float | None = field(default=None, metadata={"hash_if_set": True})   # retraining Adam rate; None = train.lr
+    # the retraining's multi-step loss horizon (train.rollout_steps); None = train.rollout_steps
+    rollout_steps: int | None = field(default=None, metadata={"hash_if_set": True})
 
 
 @dataclass(frozen=True)
@@ -97,6 +100,9 @@ class ModelConfig:
     # an angle a full turn from x_o (the same upright, reached by swinging the other way) has no
     # offset, so A is a local secant there too. In the model hash only when set.
     wrap_indices: tuple = field(default=(), metadata={"hash_if_set": True})
+    # K > 1: K structured nets from their own random initialisations, each fitted with its own loss;
+    # the model is their mean, one structured net of K times the width (snocp.model.EnsembleDynamics)
+    ensemble: int = field(default=1, metadata={"hash_if_set": True})
 
 
 @dataclass(frozen=True)
@@ -110,6 +116,10 @@ class TrainConfig:
     normalize_loss: bool = field(default=False, metadata={"hash_if_set": True})  # error / std of each xdot entry
     # w in w * mean(||df/dx - A||_F^2 + ||df/du - B||_F^2): pulls A, B toward the model's own Jacobian
     jacobian_weight: float = field(default=0.0, metadata={"hash_if_set": True})
+    # H > 1: add the multi-step (rollout) prediction loss over H Euler steps of the model
+    # (snocp.train.rollout_loss), times rollout_weight; 1 = the one-step loss only (the paper's)
+    rollout_steps: int = field(default=1, metadata={"hash_if_set": True})
+    rollout_weight: float = field(default=1.0, metadata={"hash_if_set": True})
 
 
 @dataclass(frozen=True)
@@ -146,6 +156,9 @@ class StructuredConfig:
     stall_ratio: float = 0.5         # stalled: line search failed, or step > stall_ratio * previous step
     fallback_hold: int = 5           # after a stall, this many MPC steps start on the exact tangent
     fallback_hold_max: int | None = None  # each stall in a row doubles the hold, up to this (None: no doubling)
+    # The fallback's QP Jacobian: "exact" J at every iterate, or "lagged": A, B plus J - [A B] taken
+    # where J was last evaluated (again at every stall). Hashed only if set (cached rounds stay valid).
+    fallback_tangent: str = field(default="lagged", metadata={"hash_if_set": True})
     qp_solver: str = "ipopt"         # the LTV QPs' solver: "ipopt" or "hpipm" (snocp.qp, stage-structured)
     qp_options: dict = field(default_factory=dict)   # hpipm: {"inf": ..., "hpipm": {mode, iter_max, ...}}
     # Offset-free MPC: a constant disturbance on xdot, filtered from the one-step prediction
@@ -612,7 +625,8 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
     if data.start_low is not None:
         _check_bounds(d, "start_low", "start_high", data.start_low, data.start_high)
 
-    m = top.section("model", ("hidden", "activation", "state_offset", "control_affine", "wrap_offset"), required=False)
+    m = top.section("model", ("hidden", "activation", "state_offset", "control_affine", "wrap_offset", "ensemble"),
+                    required=False)
     control_affine = m.get("control_affine", False)
     if not isinstance(control_affine, bool):
         raise m.error("control_affine", f"expected true or false, got {_show(control_affine)}")
@@ -629,10 +643,11 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
         raise m.error("wrap_offset", "task.angle_indices is empty: no angle to wrap")
     model = ModelConfig(hidden=tuple(hidden), activation=m.str("activation", "tanh", choices=ACTIVATIONS),
                         state_offset=state_offset, control_affine=control_affine,
-                        wrap_indices=tuple(task.angle_indices) if wrap_offset else ())
+                        wrap_indices=tuple(task.angle_indices) if wrap_offset else (),
+                        ensemble=m.int("ensemble", 1, minimum=1))
 
     tr = top.section("train", ("epochs", "batch_size", "lr", "val_fraction", "seed", "threads", "normalize_loss",
-                                     "jacobian_weight"),
+                                     "jacobian_weight", "rollout_steps", "rollout_weight"),
                      required=False)
     normalize_loss = tr.get("normalize_loss", False)
     if not isinstance(normalize_loss, bool):
@@ -642,12 +657,14 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
                         val_fraction=tr.float("val_fraction", 0.5, positive=True, maximum=0.95),
                         seed=tr.int("seed", 0, minimum=0), threads=tr.int("threads", 1, minimum=1),
                         normalize_loss=normalize_loss,
-                        jacobian_weight=tr.float("jacobian_weight", 0.0, minimum=0.0))
+                        jacobian_weight=tr.float("jacobian_weight", 0.0, minimum=0.0),
+                        rollout_steps=tr.int("rollout_steps", 1, minimum=1),
+                        rollout_weight=tr.float("rollout_weight", 1.0, minimum=0.0))
 
     s = top.section("structured", ("method", "sqp_iterations", "proximal_weight", "step_tolerance",
                                    "first_iterations", "line_search", "ipopt", "exact_fallback", "stall_ratio",
-                                   "fallback_hold", "fallback_hold_max", "qp_solver", "qp_options",
-                                   "disturbance_gain", "disturbance_indices"),
+                                   "fallback_hold", "fallback_hold_max", "fallback_tangent", "qp_solver",
+                                   "qp_options", "disturbance_gain", "disturbance_indices"),
                     required=False)
     line_search = s.get("line_search", True)
     if not isinstance(line_search, bool):
@@ -666,6 +683,7 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
                                   fallback_hold=s.int("fallback_hold", 5, minimum=0),
                                   fallback_hold_max=(s.int("fallback_hold_max", minimum=0)
                                                      if s.has("fallback_hold_max") else None),
+                                  fallback_tangent=s.str("fallback_tangent", "lagged", choices=FALLBACK_TANGENTS),
                                   qp_solver=s.str("qp_solver", "ipopt", choices=QP_SOLVERS),
                                   qp_options=_qp_options(s, "qp_options"),
                                   disturbance_gain=s.float("disturbance_gain", 0.0, minimum=0.0, maximum=1.0),
@@ -816,7 +834,8 @@ def _aggregation(d: _Reader, env: EnvConfig) -> AggregationConfig | None:
     """``data.aggregation`` (absent or null: no aggregation); it runs the plant, so it needs env.id."""
     if not d.has("aggregation"):
         return None
-    a = d.section("aggregation", ("rounds", "episodes", "steps", "noise", "quiet_steps", "epochs", "seed", "lr"))
+    a = d.section("aggregation", ("rounds", "episodes", "steps", "noise", "quiet_steps", "epochs", "seed", "lr",
+                                  "rollout_steps"))
     if env.id is None:
         raise d.error("aggregation", "runs the closed loop on the plant, and the problem names none (env.id)")
     return AggregationConfig(rounds=a.int("rounds", 3, minimum=1), episodes=a.int("episodes", 10, minimum=1),
@@ -824,7 +843,8 @@ def _aggregation(d: _Reader, env: EnvConfig) -> AggregationConfig | None:
                              noise=a.float("noise", 0.1, minimum=0.0), quiet_steps=a.int("quiet_steps", 0, minimum=0),
                              epochs=a.int("epochs", minimum=1) if a.has("epochs") else None,
                              seed=a.int("seed", 1000, minimum=0),
-                             lr=a.float("lr", positive=True) if a.has("lr") else None)
+                             lr=a.float("lr", positive=True) if a.has("lr") else None,
+                             rollout_steps=a.int("rollout_steps", minimum=1) if a.has("rollout_steps") else None)
 
 
 def _check_aggregation(d: _Reader, agg: AggregationConfig | None, evaluation: EvaluationConfig) -> None:
@@ -872,9 +892,12 @@ def resolve_plant(problem: Problem) -> Problem:
         if dt is None:
             from snocp.logs import load_log
 
-            dt = load_log(Path(problem.base_dir) / problem.data.source, nx=problem.nx, nu=problem.nu,
-                          state_columns=problem.data.state_columns,
-                          control_columns=problem.data.control_columns).meta["dt"]
+            try:
+                dt = load_log(Path(problem.base_dir) / problem.data.source, nx=problem.nx, nu=problem.nu,
+                              state_columns=problem.data.state_columns,
+                              control_columns=problem.data.control_columns).meta["dt"]
+            except ConfigError as exc:       # the log's own complaint, under the field that names the log
+                raise ConfigError(f"{shown}: data.source: {exc}") from None
         problem = dataclasses.replace(problem, env=dataclasses.replace(env, dt=float(dt)))
         _check_hold_time(problem)
         return problem
@@ -887,6 +910,18 @@ def resolve_plant(problem: Problem) -> Problem:
                           f"got {problem.nx}")
     if setup.nu != problem.nu:
         raise ConfigError(f"{shown}: ocp.u_lower: expected {setup.nu} entries (the env's action), got {problem.nu}")
+    import gymnasium as gym
+
+    spec = gym.registry.get(env.id)
+    limit = setup.max_episode_steps or getattr(spec, "max_episode_steps", None)
+    if limit is not None:              # gymnasium's TimeLimit would end every episode early, silently
+        agg = problem.data.aggregation
+        for where, steps in (("evaluation.steps", problem.evaluation.steps),
+                             ("data.aggregation.steps", agg.steps if agg is not None else None)):
+            if steps is not None and steps > limit:
+                raise ConfigError(f"{shown}: {where}: expected at most {limit} (the env's max_episode_steps: "
+                                  "raise it in env.kwargs), "
+                                  f"got {steps}")
     if not setup.plant.can_set_state:
         for section, key in (("data", "start_low"), ("evaluation", "start_low")):
             if getattr(getattr(problem, section), key) is not None:

@@ -66,3 +66,107 @@ class StructuredDynamics(nn.Module):
     def forward(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         A, B = self.AB(x, u)
         return (A @ self.offset_error(x).unsqueeze(-1)).squeeze(-1) + (B @ u.unsqueeze(-1)).squeeze(-1)
+
+
+class _StackedMLP(nn.Module):
+    """K MLPs of one shape evaluated together: weights (K, out, in). Input (batch, in), shared by
+    the members, or (K, batch, in), one per member; output (K, batch, out)."""
+
+    def __init__(self, nets: list[nn.Sequential]):
+        super().__init__()
+        linears = [[m for m in net if isinstance(m, nn.Linear)] for net in nets]
+        self.weights = nn.ParameterList([nn.Parameter(torch.stack([ls[i].weight.detach() for ls in linears]))
+                                         for i in range(len(linears[0]))])
+        self.biases = nn.ParameterList([nn.Parameter(torch.stack([ls[i].bias.detach() for ls in linears]))
+                                        for i in range(len(linears[0]))])
+        self.act = type(next(m for m in nets[0] if not isinstance(m, nn.Linear)))() if len(linears[0]) > 1 else None
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        for i, (W, b) in enumerate(zip(self.weights, self.biases)):
+            if z.dim() == 2:
+                z = z.expand(W.shape[0], *z.shape)
+            z = torch.baddbmm(b[:, None, :], z, W.transpose(1, 2))
+            if i < len(self.weights) - 1:
+                z = self.act(z)
+        return z
+
+
+class EnsembleDynamics(nn.Module):
+    """K structured models trained side by side (``model.ensemble``), each from its own random
+    initialisation, on the same batches, each with its own loss (the mean of the members' losses:
+    the members do not see each other). ``forward`` gives every member's xdot, (K, batch, N).
+
+    The ensemble's prediction is the members' mean, and the mean of K structured models is one
+    structured model: A = mean_k A_k, B = mean_k B_k, so xdot = A (x - x_o) + B u keeps the form the
+    structured SQP needs. ``merged()`` writes it as a single StructuredDynamics whose subnets are
+    K times as wide (first layers stacked, hidden-to-hidden layers block-diagonal, the last layer
+    averaging), so the export, the MPC and every checkpoint reader work unchanged."""
+
+    def __init__(self, k: int, nx: int, nu: int, hidden: tuple[int, ...] = (64, 64), activation: str = "tanh",
+                 state_offset: tuple | None = None, control_affine: bool = False, wrap_indices: tuple = ()):
+        super().__init__()
+        self.k = k
+        members = [StructuredDynamics(nx, nu, hidden, activation, state_offset, control_affine, wrap_indices)
+                   for _ in range(k)]
+        self.register_buffer("x_offset", members[0].x_offset.clone())
+        self.wrap_indices = members[0].wrap_indices
+        self.nx, self.nu, self.control_affine = nx, nu, control_affine
+        self.hidden, self.activation = tuple(hidden), activation
+        self.A_net = _StackedMLP([m.A_net for m in members])
+        self.B_net = _StackedMLP([m.B_net for m in members])
+
+    def AB(self, x: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Every member's A (K, batch, N, N) and B (K, batch, N, M)."""
+        if self.control_affine:
+            z = x
+        else:
+            z = torch.cat([x, u.expand(*x.shape[:-1], u.shape[-1])], dim=-1)
+        A, B = self.A_net(z), self.B_net(z)
+        return A.reshape(*A.shape[:-1], self.nx, self.nx), B.reshape(*B.shape[:-1], self.nx, self.nu)
+
+    def forward(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        A, B = self.AB(x, u)
+        dx = StructuredDynamics.offset_error(self, x)
+        return (A @ dx.unsqueeze(-1)).squeeze(-1) + (B @ u.unsqueeze(-1)).squeeze(-1)
+
+    def merged_state_dict(self) -> dict:
+        """The state_dict of the equivalent wide StructuredDynamics (``merged``)."""
+        out = {"x_offset": self.x_offset.detach().clone()}
+        for name, net in (("A_net", self.A_net), ("B_net", self.B_net)):
+            n = len(net.weights)
+            for i, (W, b) in enumerate(zip(net.weights, net.biases)):
+                W, b = W.detach(), b.detach()
+                if i == 0:                       # every member reads the input: stack the rows
+                    Wm, bm = W.reshape(-1, W.shape[-1]), b.reshape(-1)
+                if 0 < i < n - 1:                # hidden to hidden: block-diagonal
+                    Wm, bm = torch.block_diag(*W), b.reshape(-1)
+                if i == n - 1:                   # the last layer averages the members
+                    Wm = (W / self.k).permute(1, 0, 2).reshape(W.shape[1], -1) if n > 1 else W.mean(0)
+                    bm = b.mean(0)
+                out[f"{name}.{2 * i}.weight"], out[f"{name}.{2 * i}.bias"] = Wm.clone(), bm.clone()
+        return out
+
+    def merged_hidden(self) -> tuple[int, ...]:
+        return tuple(self.k * h for h in self.hidden)
+
+    def merged(self) -> StructuredDynamics:
+        m = StructuredDynamics(self.nx, self.nu, self.merged_hidden(), self.activation,
+                               tuple(self.x_offset.tolist()), self.control_affine,
+                               self.wrap_indices).to(self.x_offset.dtype)
+        m.load_state_dict(self.merged_state_dict())
+        return m
+
+
+class EnsembleMean(nn.Module):
+    """The members' mean as a model (forward and AB as StructuredDynamics's): what the MPC sees."""
+
+    def __init__(self, ensemble: EnsembleDynamics):
+        super().__init__()
+        self.ensemble = ensemble
+
+    def AB(self, x, u):
+        A, B = self.ensemble.AB(x, u)
+        return A.mean(0), B.mean(0)
+
+    def forward(self, x, u):
+        return self.ensemble(x, u).mean(0)

@@ -27,10 +27,6 @@ class Mode:
 
 
 # --------------------------------------------------------------------------------- builders
-# structured.fallback_tangent where the problem's config has no such field (snocp.mpc.LTVController)
-FALLBACK_TANGENT = "lagged"
-
-
 def _sqp(derivatives: str):
     """The SQP with the structured section's settings on one derivative source: the learned A, B
     ("AB"), or the exact tangent of the network by autodiff or finite differences."""
@@ -65,7 +61,7 @@ def _sqp(derivatives: str):
                              st.qp_solver, st.qp_options, st.fallback_hold_max, AB_horizon=horizon_pass,
                              exact_horizon=exact_pass, wrap_indices=problem.model.wrap_indices,
                              disturbance_gain=st.disturbance_gain, disturbance_indices=st.disturbance_indices,
-                             fallback_tangent=getattr(st, "fallback_tangent", FALLBACK_TANGENT))
+                             fallback_tangent=st.fallback_tangent)
     return build
 
 

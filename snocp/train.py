@@ -16,7 +16,7 @@ from snocp.artifacts import atomic_path
 from snocp.progress import bar as progress_bar
 from snocp.config import ModelConfig, TrainConfig
 from snocp.data import Dataset
-from snocp.model import StructuredDynamics
+from snocp.model import EnsembleDynamics, EnsembleMean, StructuredDynamics
 
 
 def loss_fn(model: StructuredDynamics, x: torch.Tensor, u: torch.Tensor, xdot: torch.Tensor,
@@ -30,6 +30,67 @@ def loss_fn(model: StructuredDynamics, x: torch.Tensor, u: torch.Tensor, xdot: t
 
 
 JACOBIAN_BATCH = 64
+
+
+def dataset_dt(dataset: Dataset) -> float:
+    """The Euler step of the data: ``meta['dt']`` where the data records it, else the least-squares
+    fit of x[i+1] - x[i] = dt xdot[i] over consecutive samples of one trajectory."""
+    dt = dataset.meta.get("dt") if dataset.meta else None
+    if dt:
+        return float(dt)
+    same = dataset.traj[1:] == dataset.traj[:-1]
+    dx, xd = (dataset.x[1:] - dataset.x[:-1])[same], dataset.xdot[:-1][same]
+    den = float((xd * xd).sum())
+    if not same.any() or den == 0.0:
+        raise ValueError("train.rollout_steps: the data has no consecutive samples to find its step dt from")
+    return float((dx * xd).sum() / den)
+
+
+def successors(dataset: Dataset, dt: float) -> np.ndarray:
+    """succ[i] = i + 1 where sample i + 1 continues sample i's trajectory (same trajectory and
+    x[i+1] = x[i] + dt xdot[i]), else -1: the chains an Euler rollout of the model can follow."""
+    n = dataset.samples
+    succ = np.full(n, -1, dtype=np.int64)
+    if n < 2:
+        return succ
+    step = dataset.x[:-1] + dt * dataset.xdot[:-1]
+    scale = 1e-6 * (1.0 + np.abs(dataset.x[1:]))
+    ok = (dataset.traj[1:] == dataset.traj[:-1]) & np.all(np.abs(dataset.x[1:] - step) <= scale, axis=1)
+    succ[:-1][ok] = np.arange(1, n)[ok]
+    return succ
+
+
+def window_index(succ: np.ndarray, starts: np.ndarray, steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """The starts from which ``steps`` consecutive transitions exist, and their (len, steps) sample
+    indices (row j: start j, its successor, ...)."""
+    idx = [np.asarray(starts, dtype=np.int64)]
+    for _ in range(steps - 1):
+        nxt = succ[idx[-1]]
+        keep = nxt >= 0
+        idx = [i[keep] for i in idx] + [nxt[keep]]
+    return idx[0], np.stack(idx, axis=1)
+
+
+def rollout_loss(model: StructuredDynamics, windows: torch.Tensor, t: dict, dt: float,
+                 weight: torch.Tensor | None = None) -> torch.Tensor:
+    """The multi-step prediction loss: from each window's first state, H explicit Euler steps of
+    the model under the recorded controls (as the MPC predicts), and the mean over the H steps and
+    the windows of 1/2 ||(x_hat_k - x_k) / (k dt)||^2 (entries weighted as the one-step loss's), x_k
+    the recorded state after k steps: the error of the mean xdot over k steps, in the one-step
+    loss's units. For H = 1 this is exactly ``loss_fn``; for H > 1 an error
+    that grows along the prediction (a spurious unstable mode of A, a drift) costs what it does to
+    the plan, which the one-step loss does not see."""
+    xh = t["x"][windows[:, 0]]
+    total = 0.0
+    H = windows.shape[1]
+    for k in range(H):
+        i = windows[:, k]
+        xh = xh + dt * model(xh, t["u"][i])
+        err = (xh - (t["x"][i] + dt * t["xdot"][i])) / ((k + 1) * dt)
+        if weight is not None:
+            err = err * weight
+        total = total + 0.5 * (err ** 2).sum(dim=-1).mean()
+    return total / H
 
 
 def jacobian_gap(model: StructuredDynamics, x: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -97,23 +158,50 @@ def dataset_loss(checkpoint: dict, dataset: Dataset) -> float:
 
 
 def fit(dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, progress: bool = True,
-        init_state: dict | None = None, epochs: int | None = None, lr: float | None = None) -> dict:
+        init_state: dict | None = None, epochs: int | None = None, lr: float | None = None,
+        rollout_steps: int | None = None) -> dict:
     """Train a StructuredDynamics on ``dataset``; return a checkpoint dict. ``init_state`` (a
     checkpoint's state_dict) starts from those weights instead of a fresh initialisation (data
-    aggregation retrains from the previous round); ``epochs`` and ``lr`` override ``train_cfg``'s."""
+    aggregation retrains from the previous round); ``epochs``, ``lr`` and ``rollout_steps``
+    override ``train_cfg``'s.
+
+    With ``rollout_steps`` H > 1, every H-th batch adds the multi-step loss (``rollout_loss``) of
+    the windows of H consecutive transitions that start at the batch's samples, times
+    ``rollout_weight`` (so an epoch costs about twice the one-step loss's, whatever H: H model
+    passes on every H-th batch), and the checkpoint keeps the epoch with the lowest validation
+    one-step + rollout loss (``val_objective``); ``val_loss`` stays the one-step loss."""
     torch.manual_seed(train_cfg.seed)
     torch.set_num_threads(train_cfg.threads)   # small MLPs: one thread is fastest and never oversubscribes
     nx, nu = dataset.x.shape[1], dataset.u.shape[1]
-    model = StructuredDynamics(nx, nu, model_cfg.hidden, model_cfg.activation, model_cfg.state_offset,
-                               model_cfg.control_affine, model_cfg.wrap_indices).double()
-    if init_state is not None:
-        model.load_state_dict(init_state)
+    K = int(getattr(model_cfg, "ensemble", 1))
+    args = (nx, nu, model_cfg.hidden, model_cfg.activation, model_cfg.state_offset, model_cfg.control_affine,
+            model_cfg.wrap_indices)
+    if K > 1:
+        ensemble = EnsembleDynamics(K, *args).double()
+        if init_state is not None:
+            if not any(k.startswith("A_net.weights.") for k in init_state):
+                raise ValueError("model.ensemble: retraining needs the members' weights (a checkpoint's "
+                                 "'ensemble_state'), not the merged network's")
+            ensemble.load_state_dict(init_state)
+        model, predict = ensemble, EnsembleMean(ensemble)   # trained: each member's loss; judged: their mean
+    else:
+        model = predict = StructuredDynamics(*args).double()
+        if init_state is not None:
+            model.load_state_dict(init_state)
     tr, va = split(dataset, train_cfg.val_fraction, train_cfg.seed)
     t = {k: torch.from_numpy(np.ascontiguousarray(getattr(dataset, k))).double() for k in ("x", "u", "xdot")}
     weight = loss_weight(dataset, tr, train_cfg)
+    H = int(rollout_steps or train_cfg.rollout_steps)
+    if H > 1:
+        dt = dataset_dt(dataset)
+        succ = successors(dataset, dt)
+        has_window = np.zeros(dataset.samples, dtype=bool)
+        has_window[window_index(succ, np.arange(dataset.samples), H)[0]] = True
+        _, val_windows = window_index(succ, va, H)
+        val_windows = torch.from_numpy(val_windows)
     opt = torch.optim.Adam(model.parameters(), lr=lr or train_cfg.lr)
     gen = torch.Generator().manual_seed(train_cfg.seed)
-    history, best = [], (float("inf"), None, 0.0)
+    history, best = [], (float("inf"), None, 0.0, {})
     bar = progress_bar(range(epochs or train_cfg.epochs), desc="train", unit="epoch", enabled=progress)
     for epoch in bar:
         model.train()
@@ -124,7 +212,12 @@ def fit(dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, progre
             loss = loss_fn(model, t["x"][idx], t["u"][idx], t["xdot"][idx], weight)
             if train_cfg.jacobian_weight > 0:
                 j = idx[:JACOBIAN_BATCH]   # the batch's first samples: the Jacobian costs nx + nu passes each
-                loss = loss + train_cfg.jacobian_weight * jacobian_loss(model, t["x"][j], t["u"][j], weight)
+                loss = loss + train_cfg.jacobian_weight * jacobian_loss(predict, t["x"][j], t["u"][j], weight)
+            if H > 1 and (start // train_cfg.batch_size) % H == 0:
+                s0 = idx[torch.from_numpy(has_window[idx.numpy()])]
+                if len(s0):
+                    _, w = window_index(succ, s0.numpy(), H)
+                    loss = loss + train_cfg.rollout_weight * rollout_loss(model, torch.from_numpy(w), t, dt, weight)
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -133,20 +226,34 @@ def fit(dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, progre
         model.eval()
         with torch.no_grad():
             vi = torch.from_numpy(va)
-            val_loss = float(loss_fn(model, t["x"][vi], t["u"][vi], t["xdot"][vi], weight)) if len(va) else train_loss
+            val_loss = float(loss_fn(predict, t["x"][vi], t["u"][vi], t["xdot"][vi], weight)) if len(va) else train_loss
+            entry = {"epoch": epoch, "train_loss": train_loss, "val_loss": val_loss}
+            objective = val_loss
+            if H > 1 and len(val_windows):
+                entry["val_rollout_loss"] = float(rollout_loss(predict, val_windows, t, dt, weight))
+                objective = val_loss + train_cfg.rollout_weight * entry["val_rollout_loss"]
         if not np.isfinite(train_loss):
             raise FloatingPointError(f"training diverged at epoch {epoch} (loss {train_loss})")
-        history.append({"epoch": epoch, "train_loss": train_loss, "val_loss": val_loss})
-        if val_loss < best[0]:
-            best = (val_loss, {k: v.detach().clone() for k, v in model.state_dict().items()}, train_loss)
+        history.append(entry)
+        if objective < best[0]:
+            best = (objective, {k: v.detach().clone() for k, v in model.state_dict().items()}, train_loss, entry)
         bar.set_postfix(train=f"{train_loss:.3g}", val=f"{val_loss:.3g}")
     model.load_state_dict(best[1])
+    best_entry = best[3]
+    extra, model_dict = {}, asdict(model_cfg)
+    if K > 1:   # the checkpoint's network is the members' mean as one wide net; the members for retraining
+        extra = {"ensemble_state": best[1]}
+        model_dict["hidden"] = list(ensemble.merged_hidden())
+        model = ensemble.merged()
+        best = (best[0], model.state_dict(), best[2], best[3])
     vi = torch.from_numpy(va[:2000]) if len(va) else torch.from_numpy(tr[:2000])
     jac_gap = relative_jacobian_gap(model, t["x"][vi], t["u"][vi])
-    return {"state_dict": best[1], "nx": nx, "nu": nu, "model": asdict(model_cfg), "train": asdict(train_cfg),
+    return {"state_dict": best[1], "nx": nx, "nu": nu, "model": model_dict, "train": asdict(train_cfg), **extra,
             "jacobian_gap": jac_gap,
             "loss_weight": None if weight is None else weight.tolist(),   # the loss's per-entry weight   # median ||df/dx - A||_F / ||df/dx||_F on (up to 2000) validation samples
-            "train_loss": best[2], "val_loss": best[0], "history": history,
+            "train_loss": best[2], "val_loss": best_entry["val_loss"], "history": history,
+            "rollout_steps": H, "val_rollout_loss": best_entry.get("val_rollout_loss"),
+            "val_objective": best[0],
             "samples": dataset.samples, "train_samples": int(len(tr)), "val_samples": int(len(va))}
 
 

@@ -226,7 +226,7 @@ def test_sigterm_during_training_keeps_data_and_leaves_no_partial_model(tmp_path
     with open(log, "w") as fh:
         proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=fh, text=True)
         deadline = time.time() + 120                  # wait until epochs are running (any machine load)
-        while time.time() < deadline and "epoch/s" not in log.read_text() and proc.poll() is None:
+        while time.time() < deadline and " epoch (" not in log.read_text() and proc.poll() is None:
             time.sleep(0.1)
         proc.send_signal(signal.SIGTERM)
         proc.wait(timeout=60)

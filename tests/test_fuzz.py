@@ -37,7 +37,8 @@ from hypothesis import strategies as st
 ROOT = Path(__file__).resolve().parents[1]
 
 PROBLEM_FILES = ("problems/arm_reach.yaml", "problems/cartpole_swingup.yaml", "problems/mountain_car.yaml",
-                 "examples/gym_pendulum/swingup.yaml", "problems/chain6_reach.yaml", "problems/chain8_reach.yaml",
+                 "examples/gym_pendulum/swingup.yaml", "examples/own_plant/swingup.yaml",
+                 "examples/logged_data/lift.yaml", "problems/chain6_reach.yaml", "problems/chain8_reach.yaml",
                  "problems/chain10_reach.yaml")
 
 # Examples per file in CI (the whole file runs in well under 40 s on 2 cores); the arm makes a
@@ -61,7 +62,8 @@ SCHEMA: dict[str, tuple[str, ...]] = {
     "ocp": ("horizon", "Q", "R", "Q_terminal", "x_lower", "x_upper", "u_lower", "u_upper", "ipopt",
             "soft_bound_weight", "fd_ipopt", "fd_method", "wrap_angles", "stage_cost", "terminal_cost"),
     "structured": ("method", "sqp_iterations", "proximal_weight", "step_tolerance", "first_iterations",
-                   "line_search", "ipopt", "qp_solver", "qp_options", "disturbance_gain", "disturbance_indices"),
+                   "line_search", "ipopt", "exact_fallback", "stall_ratio", "fallback_hold", "fallback_hold_max",
+                   "fallback_tangent", "qp_solver", "qp_options", "disturbance_gain", "disturbance_indices"),
     "task": ("goal_state", "goal_indices", "angle_indices"),
     "evaluation": ("episodes", "steps", "seed", "modes", "success", "start_low", "start_high", "goal_low",
                    "goal_high", "max_failed_solves"),
@@ -505,7 +507,18 @@ def _judge(msg: str, shown: str, fields: set[str], whole_document: bool) -> Outc
 
 
 def base_doc(rel: str) -> dict:
-    return yaml.safe_load((ROOT / rel).read_text())
+    """The shipped file's document, with its relative file references (``env.import`` paths,
+    ``data.source``) made absolute, so that the mutated copy in a temporary folder still finds them."""
+    doc = yaml.safe_load((ROOT / rel).read_text())
+    folder = (ROOT / rel).parent
+    env, data = doc.get("env") or {}, doc.get("data") or {}
+    if isinstance(env.get("import"), (str, list)):
+        imports = [env["import"]] if isinstance(env["import"], str) else env["import"]
+        imports = [str(folder / m) if str(m).endswith(".py") else m for m in imports]
+        env["import"] = imports[0] if isinstance(env["import"], str) else imports
+    if isinstance(data.get("source"), str):
+        data["source"] = str(folder / data["source"])
+    return doc
 
 
 def describe(muts: list[Mutation]) -> str:

@@ -95,7 +95,7 @@ def test_a_state_setter_function_gives_the_protocol(tmp_path):
     doc = _doc({"id": "test/SettablePendulum-v0"})
     doc["task"]["goal_state"] = [1.0, 0.0, 0.0]
     doc["ocp"].update(Q=[1, 1, 1], Q_terminal=[1, 1, 1], x_lower=[-2, -2, -9], x_upper=[2, 2, 9], u_lower=[-2], u_upper=[2])
-    doc["evaluation"].update(start_low=[1, 0, 0], start_high=[1, 0, 0])
+    doc["evaluation"].update(start_low=[1, 0, 0], start_high=[1, 0, 0], steps=100)   # (the id's TimeLimit: 200)
     doc["evaluation"]["success"] = {"kind": "final_state", "tolerance": [0.1, 0.1, 0.1]}
     doc["model"]["state_offset"] = None
     problem = problem_from_dict(doc, "p.yaml", tmp_path)
@@ -133,3 +133,27 @@ def test_env_kwargs_take_yaml_exponent_numbers_as_every_field_does():
         _check_value("max_torque", "abc", float)
     with pytest.raises(PlantError, match="finite"):
         _check_value("max_torque", "1e999", float)
+
+
+def test_more_evaluation_steps_than_the_envs_time_limit_is_an_error(tmp_path):
+    """gymnasium's TimeLimit would end every episode at max_episode_steps without a word."""
+    doc = yaml.safe_load((ROOT / "examples" / "gym_pendulum" / "swingup.yaml").read_text())
+    doc["evaluation"]["steps"] = 201                     # Pendulum-v1 is registered with 200
+    with pytest.raises(ConfigError, match=r"^x\.yaml: evaluation\.steps: expected at most 200 \(the env's "
+                                          r"max_episode_steps: raise it in env\.kwargs\), got 201$"):
+        problem_from_dict(doc, "x.yaml", tmp_path)
+    doc["env"].setdefault("kwargs", {})["max_episode_steps"] = 300
+    assert problem_from_dict(doc, "x.yaml", tmp_path).evaluation.steps == 201
+
+
+def test_a_bad_log_without_a_plant_names_the_problem_file_and_data_source(tmp_path):
+    import shutil
+
+    for f in ("lift.yaml", "log.csv"):
+        shutil.copy(ROOT / "examples" / "logged_data" / f, tmp_path / f)
+    doc = yaml.safe_load((tmp_path / "lift.yaml").read_text())
+    doc["data"].pop("state_columns", None)               # the log's columns are not x0, x1, ...
+    with pytest.raises(ConfigError) as info:
+        problem_from_dict(doc, "lift.yaml", tmp_path)
+    msg = str(info.value)
+    assert msg.startswith("lift.yaml: data.source: ") and "log.csv" in msg and "\n" not in msg
