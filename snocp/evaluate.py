@@ -147,6 +147,10 @@ def _init_worker(imports: tuple, base_dir: str, problem_blob: bytes, torch_neede
     _WORKER.update(problem=pickle.loads(problem_blob), controllers={})
 
 
+def _import_plots() -> None:
+    from snocp import plots  # noqa: F401  (matplotlib: half a second, better spent while a worker idles)
+
+
 def next_job(pending: list[tuple], cost: dict[str, list[float]]) -> int:
     """Index of the job to start next (longest processing time first, learned online): a mode with
     no finished episode yet first (so that it is measured), else the mode whose finished episodes
@@ -224,7 +228,20 @@ class Workers:
             cost.setdefault(mode, []).append(seconds)
             if pending:
                 submit()
+            else:                   # a worker with nothing left to run: ready it to draw (``render``)
+                self.pool.apply_async(_import_plots)
             yield ep
+
+    def render(self, specs: list[tuple]) -> list[bytes]:
+        """``snocp.plots.render`` of every spec: the first here, the others on the workers at the
+        same time (they imported matplotlib while the last episodes ran)."""
+        from snocp import plots
+
+        if self.pool is None or self.ray or len(specs) < 2:
+            return [plots.render(s) for s in specs]
+        rest = self.pool.map_async(plots.render, specs[1:])
+        first = plots.render(specs[0])
+        return [first, *rest.get()]
 
     def close(self) -> None:
         if self.pool is not None:

@@ -351,21 +351,42 @@ def overlay_plot(by_mode: dict[str, Episode], problem, title: str, path: Path,
     _save(_overlay_figure(by_mode, problem, title, criteria), Path(path))
 
 
-def write(out_dir: Path, results: dict[str, list[Episode]], problem) -> list[Path]:
-    """``states_<mode>.png`` per mode and, with several modes, ``states_overlay.png``."""
-    out_dir = Path(out_dir)
+def figures(results: dict[str, list[Episode]], problem) -> list[tuple]:
+    """What ``write`` draws: (file name, figure builder, its arguments) for ``states_<mode>.png``
+    per mode and, with several modes, ``states_overlay.png``."""
     criteria = success_lines(problem)
-    paths = []
-    for mode, eps in results.items():
-        if eps:
-            p = out_dir / f"states_{mode}.png"
-            state_plot(eps, problem, f"{problem.name} - {mode}", p, criteria)
-            paths.append(p)
+    out = [(f"states_{mode}.png", _state_figure, (eps, problem, f"{problem.name} - {mode}", criteria))
+           for mode, eps in results.items() if eps]
     if len(results) > 1 and all(results.values()):
-        p = out_dir / "states_overlay.png"
-        overlay_plot({m: eps[0] for m, eps in results.items()}, problem, f"{problem.name} - episode 0, all modes",
-                     p, criteria)
-        paths.append(p)
+        out.append(("states_overlay.png", _overlay_figure,
+                    ({m: eps[0] for m, eps in results.items()}, problem, f"{problem.name} - episode 0, all modes",
+                     criteria)))
+    return out
+
+
+def render(spec: tuple) -> bytes:
+    """One of ``figures``' entries drawn to PNG bytes (in any process: the workers draw some)."""
+    import io
+
+    _, build, args = spec
+    fig = build(*args)
+    buf = io.BytesIO()
+    fig.savefig(buf, dpi=110, format="png")
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def write(out_dir: Path, results: dict[str, list[Episode]], problem, render_all=None) -> list[Path]:
+    """``states_<mode>.png`` per mode and, with several modes, ``states_overlay.png``.
+    ``render_all`` (a list of ``figures`` entries -> their PNG bytes, e.g.
+    ``snocp.evaluate.Workers.render``) draws them elsewhere; default: here, one after another."""
+    specs = figures(results, problem)
+    pngs = render_all(specs) if render_all is not None else [render(s) for s in specs]
+    paths = []
+    for (name, _, _), png in zip(specs, pngs):
+        with atomic_path(Path(out_dir) / name) as tmp:
+            tmp.write_bytes(png)
+        paths.append(Path(out_dir) / name)
     return paths
 
 

@@ -29,13 +29,22 @@ def solve(problem: Problem, results_dir: str | Path = "results", force: bool = F
     modes = problem.evaluation.modes
     with Workers(problem, modes, workers) as pool:             # the workers start while the artifacts load
         artifacts = build(problem, results_dir, force=force, progress=progress)
-        from snocp import plots                                # (matplotlib: while the workers start, too)
+        from snocp import plots  # noqa: F401                  (matplotlib: while the workers start, too)
 
         if progress:
             n = episodes or problem.evaluation.episodes
             print(f"running {n} episodes x {len(modes)} modes ({', '.join(modes)}) on {workers} worker(s)",
                   file=sys.stderr)
         results = evaluate(problem, artifacts, modes, episodes, goal=goal, workers=pool, progress=progress)
+        m = _write(problem, results_dir, info, artifacts, results, goal, pool)
+    return m
+
+
+def _write(problem: Problem, results_dir, info: dict, artifacts, results: dict, goal, pool: Workers) -> dict:
+    """The run's folder: metrics, tables, steps.csv, the exported functions and the plots (drawn
+    on ``pool``'s idle workers too)."""
+    from snocp import plots
+
     m = report.metrics(problem.name, artifacts.model_info, results)
     m["goal"] = None if goal is None else [float(g) for g in goal]
     m["run"] = {**info, "cache": artifacts.cache_summary()}
@@ -47,7 +56,7 @@ def solve(problem: Problem, results_dir: str | Path = "results", force: bool = F
             with atomic_path(out_dir / fname) as tmp:
                 shutil.copyfile(artifacts.export_dir / fname, tmp)
         report.write(out_dir, m, results, problem)
-        plots.write(out_dir, results, problem)
+        plots.write(out_dir, results, problem, pool.render)
         if artifacts.rounds:
             plots.aggregation_plot(artifacts.rounds, out_dir / "aggregation.png", problem.name)
     return m

@@ -44,6 +44,8 @@ def test_own_plant_file_runs_with_spawned_workers(tmp_path):
     assert all(v["steps"] == 2 * 15 for v in m["modes"].values())
     csv = (tmp_path / problem.name / "latest-solve" / "steps.csv").read_text().splitlines()
     assert len(csv) == 1 + 2 * 2 * 15
+    for name in ("states_structured.png", "states_oracle.png", "states_overlay.png"):   # drawn on the workers too
+        assert (tmp_path / problem.name / "latest-solve" / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_user_script_needs_no_main_guard(tmp_path):
