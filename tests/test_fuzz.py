@@ -506,11 +506,36 @@ def _judge(msg: str, shown: str, fields: set[str], whole_document: bool) -> Outc
     return Outcome("rejected", message=msg, field=name)
 
 
+_RECORDED: dict[str, Path] = {}
+
+
+def example_folder(rel: str) -> Path:
+    """The folder of the shipped file; for the logged-data example a copy in a temporary folder with
+    its log recorded (``record_log.py``, as its README says; the log is not in the repository)."""
+    folder = (ROOT / rel).parent
+    if folder.name != "logged_data":
+        return folder
+    if rel not in _RECORDED:
+        import shutil
+        import subprocess
+        import sys
+
+        import atexit
+
+        top = tempfile.mkdtemp(prefix="snocp_fuzz_log_")
+        atexit.register(shutil.rmtree, top, ignore_errors=True)
+        work = Path(top) / "logged_data"
+        shutil.copytree(folder, work, ignore=shutil.ignore_patterns("log.csv", "results"))
+        subprocess.run([sys.executable, "record_log.py", "20"], cwd=work, check=True, capture_output=True, timeout=120)
+        _RECORDED[rel] = work
+    return _RECORDED[rel]
+
+
 def base_doc(rel: str) -> dict:
     """The shipped file's document, with its relative file references (``env.import`` paths,
     ``data.source``) made absolute, so that the mutated copy in a temporary folder still finds them."""
     doc = yaml.safe_load((ROOT / rel).read_text())
-    folder = (ROOT / rel).parent
+    folder = example_folder(rel)
     env, data = doc.get("env") or {}, doc.get("data") or {}
     if isinstance(env.get("import"), (str, list)):
         imports = [env["import"]] if isinstance(env["import"], str) else env["import"]

@@ -148,9 +148,12 @@ def test_more_evaluation_steps_than_the_envs_time_limit_is_an_error(tmp_path):
 
 def test_a_bad_log_without_a_plant_names_the_problem_file_and_data_source(tmp_path):
     import shutil
+    import subprocess
+    import sys
 
-    for f in ("lift.yaml", "log.csv"):
-        shutil.copy(ROOT / "examples" / "logged_data" / f, tmp_path / f)
+    shutil.copytree(ROOT / "examples" / "logged_data", tmp_path, dirs_exist_ok=True,
+                    ignore=shutil.ignore_patterns("log.csv", "results"))
+    subprocess.run([sys.executable, "record_log.py", "5"], cwd=tmp_path, check=True, capture_output=True, timeout=120)
     doc = yaml.safe_load((tmp_path / "lift.yaml").read_text())
     doc["data"].pop("state_columns", None)               # the log's columns are not x0, x1, ...
     with pytest.raises(ConfigError) as info:
