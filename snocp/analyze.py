@@ -968,9 +968,12 @@ def verdict(result: dict) -> list[str]:
         lines += _fit_lines(pred)
         cl = result["sets"].get("closed_loop")
         if cl and not cl.get("skipped"):
-            c = cl["prediction"]["rel_error"]["median"]
+            # RMS over the set, not the median: a closed loop spends most steps settled at the
+            # goal, where any model with x_o there is exact, and the median would hide the swing.
+            c = cl["prediction"]["rmse"] / max(cl["prediction"]["rms_xdot"], 1e-300)
             worse = c > max(2 * pred, PREDICTION_GOOD)
-            lines.append(f"- on the states the structured controller visited the one-step error is {c:.2g}"
+            lines.append(f"- on the states the structured controller visited the one-step error is {c:.2g} "
+                         "(RMS over the run's transitions)"
                          + ("; the controller goes where the data is thin: collect there (data.start_low/high, "
                             "data.aggregation)" if worse else ", as on the training data"))
         else:
