@@ -494,23 +494,33 @@ def _random_set(problem: Problem, dataset, n: int, rng: np.random.Generator) -> 
     return x, u, notes
 
 
-def _closed_loop_set(problem: Problem, results_dir: Path, checkpoint: dict, n: int, rng: np.random.Generator,
-                     mode: str = "structured") -> tuple[np.ndarray | None, np.ndarray | None, list]:
+def _steps_rows(problem: Problem, results_dir: Path, mode: str) -> tuple[Path, list, str | None]:
+    """(path, the rows of ``mode``, None) of the latest solve run's steps.csv, or (path, [], why skipped).
+    Columns by position (steps.csv names them after the plant's labels): mode, episode, step,
+    then the N states and the M controls."""
     from snocp.runs import latest
 
     path = latest(results_dir, problem.name, "solve") / "steps.csv"
+    if problem.plant is None:
+        return path, [], "skipped: no plant to run (a model learned from data.source alone)"
     if not path.exists():
-        return None, None, [f"skipped: {path} does not exist (run `snocp solve` first)"]
-    # Columns by position (steps.csv names them after the plant's labels): mode, episode, step,
-    # then the N states and the M controls.
+        return path, [], f"skipped: {path} does not exist (run `snocp solve` first)"
     nx, nu = problem.nx, problem.nu
     with open(path, newline="") as fh:
         reader = csv.reader(fh)
         head = next(reader, [])
         if len(head) < 3 + nx + nu or head[0] != "mode":
-            return None, None, [f"skipped: {path} has {len(head)} columns, expected mode, episode, step, "
-                                f"{nx} states and {nu} controls"]
-        rows = [r for r in reader if r and r[0] == mode]
+            return path, [], (f"skipped: {path} has {len(head)} columns, expected mode, episode, step, "
+                              f"{nx} states and {nu} controls")
+        return path, [r for r in reader if r and r[0] == mode], None
+
+
+def _closed_loop_set(problem: Problem, results_dir: Path, checkpoint: dict, n: int, rng: np.random.Generator,
+                     mode: str = "structured") -> tuple[np.ndarray | None, np.ndarray | None, list]:
+    nx, nu = problem.nx, problem.nu
+    path, rows, why = _steps_rows(problem, results_dir, mode)
+    if why is not None:
+        return None, None, [why]
     if not rows:
         return None, None, [f"skipped: {path} has no rows of mode {mode}"]
     x = np.array([[float(v) for v in r[3:3 + nx]] for r in rows])
@@ -655,19 +665,10 @@ def _write(problem: Problem, results_dir: Path, out: dict, computed: dict, plott
 def _transitions(problem: Problem, results_dir: Path, mode: str = "structured") -> tuple:
     """(x, u, (x_next - x) / dt, notes) of the latest solve run's ``mode`` episodes: the plant's own
     one-step quotients at the states the controller visited (no state setter needed)."""
-    from snocp.runs import latest
-
-    path = latest(results_dir, problem.name, "solve") / "steps.csv"
-    if not path.exists():
-        return None, None, None, [f"skipped: {path} does not exist (run `snocp solve` first)"]
     nx, nu = problem.nx, problem.nu
-    with open(path, newline="") as fh:
-        reader = csv.reader(fh)
-        head = next(reader, [])
-        if len(head) < 3 + nx + nu or head[0] != "mode":
-            return None, None, None, [f"skipped: {path} has {len(head)} columns, expected mode, episode, step, "
-                                      f"{nx} states and {nu} controls"]
-        rows = [r for r in reader if r and r[0] == mode]
+    path, rows, why = _steps_rows(problem, results_dir, mode)
+    if why is not None:
+        return None, None, None, [why]
     x, u, xdot = [], [], []
     for a, b in zip(rows, rows[1:]):          # consecutive steps of one episode
         if a[1] == b[1] and int(b[2]) == int(a[2]) + 1 and all(v != "" for v in a[3:3 + nx + nu]):
@@ -977,7 +978,8 @@ def verdict(result: dict) -> list[str]:
                          + ("; the controller goes where the data is thin: collect there (data.start_low/high, "
                             "data.aggregation)" if worse else ", as on the training data"))
         else:
-            lines.append("- closed loop not checked: run `snocp solve` first, then analyze again")
+            lines.append("- closed loop not checked: " + ("no plant to run (data.source alone)" if result["env"] is None
+                                                          else "run `snocp solve` first, then analyze again"))
         lines.append("- the model's derivative against the plant's: not checked (no truth)")
         own = s["blocks"]["A"]["structured_vs_autodiff"]["rel_error"]["median"]
         if own > JACOBIAN_POOR:
