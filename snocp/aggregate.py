@@ -205,7 +205,7 @@ def run_round(problem: Problem, r: int, h: str, prev: Artifacts, data_so_far: Da
              progress)
         t0 = time.monotonic()
         checkpoint = train_mod.fit(data_now, problem.model, problem.train, progress,
-                                   init_state=prev.checkpoint.get("ensemble_state") or prev.checkpoint["state_dict"],
+                                   init_state=train_mod.retrain_state(prev.checkpoint),
                                    epochs=agg.epochs, lr=agg.lr,
                                    rollout_steps=agg.rollout_steps)
         checkpoint.update(hash=h, round=r, train_s=time.monotonic() - t0)

@@ -103,6 +103,9 @@ class ModelConfig:
     # K > 1: K structured nets from their own random initialisations, each fitted with its own loss;
     # the model is their mean, one structured net of K times the width (snocp.model.EnsembleDynamics)
     ensemble: int = field(default=1, metadata={"hash_if_set": True})
+    # True: the subnets learn A, B around the least-squares linear model, on standardized inputs
+    # (snocp.model.linear_normalization); folded into a plain net for the export
+    normalize: bool = field(default=False, metadata={"hash_if_set": True})
 
 
 @dataclass(frozen=True)
@@ -625,7 +628,8 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
     if data.start_low is not None:
         _check_bounds(d, "start_low", "start_high", data.start_low, data.start_high)
 
-    m = top.section("model", ("hidden", "activation", "state_offset", "control_affine", "wrap_offset", "ensemble"),
+    m = top.section("model", ("hidden", "activation", "state_offset", "control_affine", "wrap_offset", "ensemble",
+                                     "normalize"),
                     required=False)
     control_affine = m.get("control_affine", False)
     if not isinstance(control_affine, bool):
@@ -644,7 +648,7 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
     model = ModelConfig(hidden=tuple(hidden), activation=m.str("activation", "tanh", choices=ACTIVATIONS),
                         state_offset=state_offset, control_affine=control_affine,
                         wrap_indices=tuple(task.angle_indices) if wrap_offset else (),
-                        ensemble=m.int("ensemble", 1, minimum=1))
+                        ensemble=m.int("ensemble", 1, minimum=1), normalize=_bool(m, "normalize", False))
 
     tr = top.section("train", ("epochs", "batch_size", "lr", "val_fraction", "seed", "threads", "normalize_loss",
                                      "jacobian_weight", "rollout_steps", "rollout_weight"),

@@ -11,6 +11,15 @@ here this loses nothing, makes B exactly df/du and the A/B split unique. With ``
 (angle states) those entries of x - x_o are wrapped to [-pi, pi): the same upright reached by
 swinging the other way (theta = -pi for x_o = +pi) is then no offset away instead of a full turn,
 and A is a local secant there as at +pi (the subnets still read the raw angle).
+
+With ``normalize`` (``model.normalize``) the subnets are trained in scaled coordinates:
+A = A_0 + S_A * net_A((z - mu) / sigma), B likewise, with mu, sigma the subnets' input statistics
+and A_0, B_0 the least-squares linear model of the training data (``linear_normalization``), S_A,
+S_B the scale of what it leaves unexplained. The subnets then learn a correction of order one
+around the best linear model instead of raw entries that differ by orders of magnitude between
+rows. The transformation is affine on the first and last layers, so ``fold_normalization``
+writes the trained net as a plain one with the same A, B, which is what the checkpoint's
+``state_dict`` and the export hold.
 """
 from __future__ import annotations
 
@@ -31,13 +40,32 @@ def mlp(n_in: int, hidden: tuple[int, ...], n_out: int, activation: str) -> nn.S
     return nn.Sequential(*layers)
 
 
+NORMALIZATION = ("in_shift", "in_scale", "A_shift", "A_scale", "B_shift", "B_scale")
+
+
+def _register_normalization(module: nn.Module, n_in: int, nx: int, nu: int) -> None:
+    """The identity normalization's buffers (``set_normalization`` fills them)."""
+    for name, n, v in (("in_shift", n_in, 0.0), ("in_scale", n_in, 1.0), ("A_shift", nx * nx, 0.0),
+                       ("A_scale", nx * nx, 1.0), ("B_shift", nx * nu, 0.0), ("B_scale", nx * nu, 1.0)):
+        module.register_buffer(name, torch.full((n,), v, dtype=torch.float64))
+
+
+def _normalized(module: nn.Module, z: torch.Tensor, net: nn.Module, which: str) -> torch.Tensor:
+    """net's raw output, or shift + scale * net((z - in_shift) / in_scale) with ``normalize``."""
+    if not module.normalize:
+        return net(z)
+    out = net((z - module.in_shift) / module.in_scale)
+    return getattr(module, f"{which}_shift") + getattr(module, f"{which}_scale") * out
+
+
 class StructuredDynamics(nn.Module):
     """f(x, u) = A(x, u) (x - x_o) + B(x, u) u with A, B the outputs of two subnets."""
 
     def __init__(self, nx: int, nu: int, hidden: tuple[int, ...] = (64, 64), activation: str = "tanh",
-                 state_offset: tuple | None = None, control_affine: bool = False, wrap_indices: tuple = ()):
+                 state_offset: tuple | None = None, control_affine: bool = False, wrap_indices: tuple = (),
+                 normalize: bool = False):
         super().__init__()
-        self.nx, self.nu, self.control_affine = nx, nu, control_affine
+        self.nx, self.nu, self.control_affine, self.normalize = nx, nu, control_affine, bool(normalize)
         offset = torch.zeros(nx) if state_offset is None else torch.tensor(state_offset, dtype=torch.float64)
         self.register_buffer("x_offset", offset.reshape(nx))
         self.wrap_indices = tuple(int(i) for i in wrap_indices)
@@ -45,13 +73,20 @@ class StructuredDynamics(nn.Module):
         n_in = nx if control_affine else nx + nu
         self.A_net = mlp(n_in, self.hidden, nx * nx, activation)
         self.B_net = mlp(n_in, self.hidden, nx * nu, activation)
+        if self.normalize:
+            _register_normalization(self, n_in, nx, nu)
 
     def AB(self, x: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """A (batch, N, N) and B (batch, N, M) at (x, u)."""
         z = x if self.control_affine else torch.cat([x, u], dim=-1)
-        A = self.A_net(z).reshape(*z.shape[:-1], self.nx, self.nx)
-        B = self.B_net(z).reshape(*z.shape[:-1], self.nx, self.nu)
+        A = _normalized(self, z, self.A_net, "A").reshape(*z.shape[:-1], self.nx, self.nx)
+        B = _normalized(self, z, self.B_net, "B").reshape(*z.shape[:-1], self.nx, self.nu)
         return A, B
+
+    def set_normalization(self, stats: dict) -> None:
+        """Fill the normalization buffers from ``linear_normalization``'s dict."""
+        for name in NORMALIZATION:
+            getattr(self, name).copy_(torch.as_tensor(stats[name], dtype=torch.float64).reshape(-1))
 
     def offset_error(self, x: torch.Tensor) -> torch.Tensor:
         """x - x_o, with the ``wrap_indices`` entries wrapped to [-pi, pi)."""
@@ -103,17 +138,22 @@ class EnsembleDynamics(nn.Module):
     averaging), so the export, the MPC and every checkpoint reader work unchanged."""
 
     def __init__(self, k: int, nx: int, nu: int, hidden: tuple[int, ...] = (64, 64), activation: str = "tanh",
-                 state_offset: tuple | None = None, control_affine: bool = False, wrap_indices: tuple = ()):
+                 state_offset: tuple | None = None, control_affine: bool = False, wrap_indices: tuple = (),
+                 normalize: bool = False):
         super().__init__()
         self.k = k
         members = [StructuredDynamics(nx, nu, hidden, activation, state_offset, control_affine, wrap_indices)
                    for _ in range(k)]
         self.register_buffer("x_offset", members[0].x_offset.clone())
         self.wrap_indices = members[0].wrap_indices
-        self.nx, self.nu, self.control_affine = nx, nu, control_affine
+        self.nx, self.nu, self.control_affine, self.normalize = nx, nu, control_affine, bool(normalize)
         self.hidden, self.activation = tuple(hidden), activation
         self.A_net = _StackedMLP([m.A_net for m in members])
         self.B_net = _StackedMLP([m.B_net for m in members])
+        if self.normalize:   # one normalization for all members, so their mean folds as one net's
+            _register_normalization(self, nx if control_affine else nx + nu, nx, nu)
+
+    set_normalization = StructuredDynamics.set_normalization
 
     def AB(self, x: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Every member's A (K, batch, N, N) and B (K, batch, N, M)."""
@@ -121,7 +161,7 @@ class EnsembleDynamics(nn.Module):
             z = x
         else:
             z = torch.cat([x, u.expand(*x.shape[:-1], u.shape[-1])], dim=-1)
-        A, B = self.A_net(z), self.B_net(z)
+        A, B = _normalized(self, z, self.A_net, "A"), _normalized(self, z, self.B_net, "B")
         return A.reshape(*A.shape[:-1], self.nx, self.nx), B.reshape(*B.shape[:-1], self.nx, self.nu)
 
     def forward(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
@@ -130,8 +170,11 @@ class EnsembleDynamics(nn.Module):
         return (A @ dx.unsqueeze(-1)).squeeze(-1) + (B @ u.unsqueeze(-1)).squeeze(-1)
 
     def merged_state_dict(self) -> dict:
-        """The state_dict of the equivalent wide StructuredDynamics (``merged``)."""
+        """The state_dict of the equivalent wide StructuredDynamics (``merged``), the normalization
+        folded in."""
         out = {"x_offset": self.x_offset.detach().clone()}
+        if self.normalize:
+            out.update({name: getattr(self, name).detach().clone() for name in NORMALIZATION})
         for name, net in (("A_net", self.A_net), ("B_net", self.B_net)):
             n = len(net.weights)
             for i, (W, b) in enumerate(zip(net.weights, net.biases)):
@@ -144,7 +187,7 @@ class EnsembleDynamics(nn.Module):
                     Wm = (W / self.k).permute(1, 0, 2).reshape(W.shape[1], -1) if n > 1 else W.mean(0)
                     bm = b.mean(0)
                 out[f"{name}.{2 * i}.weight"], out[f"{name}.{2 * i}.bias"] = Wm.clone(), bm.clone()
-        return out
+        return fold_normalization(out) if self.normalize else out
 
     def merged_hidden(self) -> tuple[int, ...]:
         return tuple(self.k * h for h in self.hidden)
@@ -170,3 +213,37 @@ class EnsembleMean(nn.Module):
 
     def forward(self, x, u):
         return self.ensemble(x, u).mean(0)
+
+
+def fold_normalization(state: dict) -> dict:
+    """A normalized model's state_dict as a plain StructuredDynamics's with the same A, B: the input
+    scaling folded into each subnet's first layer, the output shift and scale into its last."""
+    out = {k: v.detach().clone() for k, v in state.items() if k not in NORMALIZATION}
+    shift, scale = state["in_shift"], state["in_scale"]
+    for net in ("A", "B"):
+        layers = sorted({int(k.split(".")[1]) for k in state if k.startswith(f"{net}_net.")})
+        first, last = f"{net}_net.{layers[0]}", f"{net}_net.{layers[-1]}"
+        W, b = out[f"{first}.weight"], out[f"{first}.bias"]          # W ((z - shift) / scale) + b
+        out[f"{first}.weight"], out[f"{first}.bias"] = W / scale, b - W @ (shift / scale)
+        s_out, c_out = state[f"{net}_scale"], state[f"{net}_shift"]
+        W, b = out[f"{last}.weight"], out[f"{last}.bias"]            # c + s * (W h + b)
+        out[f"{last}.weight"], out[f"{last}.bias"] = s_out[:, None] * W, c_out + s_out * b
+    return out
+
+
+def linear_normalization(x: torch.Tensor, u: torch.Tensor, xdot: torch.Tensor, dx: torch.Tensor,
+                         control_affine: bool) -> dict:
+    """The normalization of ``model.normalize`` from training samples: the subnets' input mean and
+    std; A_0, B_0 of the least-squares fit xdot = A_0 dx + B_0 u (dx = x - x_o); and per entry
+    S_A[i, j] = r_i / (std(dx_j) sqrt(N + M)) (S_B with std(u_j)), r_i the fit's residual std in
+    row i, so that order-one subnet outputs explain about the residual."""
+    z = x if control_affine else torch.cat([x, u], dim=-1)
+    nx = x.shape[1]
+    reg = torch.cat([dx, u], dim=-1)
+    theta = torch.linalg.lstsq(reg, xdot).solution.T               # xdot ~ reg theta^T
+    residual = (xdot - reg @ theta.T).std(dim=0)
+    spread = reg.std(dim=0).clamp_min(1e-8)
+    scale = residual.clamp_min(1e-8)[:, None] / spread[None, :] / math.sqrt(reg.shape[1])
+    return {"in_shift": z.mean(dim=0), "in_scale": z.std(dim=0).clamp_min(1e-8),
+            "A_shift": theta[:, :nx].reshape(-1), "A_scale": scale[:, :nx].reshape(-1),
+            "B_shift": theta[:, nx:].reshape(-1), "B_scale": scale[:, nx:].reshape(-1)}

@@ -16,7 +16,8 @@ from snocp.artifacts import atomic_path
 from snocp.progress import bar as progress_bar
 from snocp.config import ModelConfig, TrainConfig
 from snocp.data import Dataset
-from snocp.model import EnsembleDynamics, EnsembleMean, StructuredDynamics
+from snocp.model import (EnsembleDynamics, EnsembleMean, StructuredDynamics, fold_normalization,
+                         linear_normalization)
 
 
 def loss_fn(model: StructuredDynamics, x: torch.Tensor, u: torch.Tensor, xdot: torch.Tensor,
@@ -174,22 +175,30 @@ def fit(dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, progre
     torch.set_num_threads(train_cfg.threads)   # small MLPs: one thread is fastest and never oversubscribes
     nx, nu = dataset.x.shape[1], dataset.u.shape[1]
     K = int(getattr(model_cfg, "ensemble", 1))
+    normalize = bool(getattr(model_cfg, "normalize", False))
     args = (nx, nu, model_cfg.hidden, model_cfg.activation, model_cfg.state_offset, model_cfg.control_affine,
-            model_cfg.wrap_indices)
+            model_cfg.wrap_indices, normalize)
     if K > 1:
         ensemble = EnsembleDynamics(K, *args).double()
         if init_state is not None:
             if not any(k.startswith("A_net.weights.") for k in init_state):
                 raise ValueError("model.ensemble: retraining needs the members' weights (a checkpoint's "
-                                 "'ensemble_state'), not the merged network's")
-            ensemble.load_state_dict(init_state)
+                                 "'train_state'), not the merged network's")
         model, predict = ensemble, EnsembleMean(ensemble)   # trained: each member's loss; judged: their mean
     else:
         model = predict = StructuredDynamics(*args).double()
-        if init_state is not None:
-            model.load_state_dict(init_state)
+    if normalize and init_state is not None and "in_scale" not in init_state:
+        raise ValueError("model.normalize: retraining needs the normalized weights (a checkpoint's 'train_state')")
     tr, va = split(dataset, train_cfg.val_fraction, train_cfg.seed)
     t = {k: torch.from_numpy(np.ascontiguousarray(getattr(dataset, k))).double() for k in ("x", "u", "xdot")}
+    if init_state is not None:   # retraining keeps the first model's normalization (it is in the state)
+        model.load_state_dict(init_state)
+    elif normalize:              # from the training half only, as the loss weight
+        ti = torch.from_numpy(tr)
+        model.set_normalization(linear_normalization(t["x"][ti], t["u"][ti], t["xdot"][ti],
+                                                     model.offset_error(t["x"][ti]) if K == 1 else
+                                                     StructuredDynamics.offset_error(model, t["x"][ti]),
+                                                     model_cfg.control_affine))
     weight = loss_weight(dataset, tr, train_cfg)
     H = int(rollout_steps or train_cfg.rollout_steps)
     if H > 1:
@@ -242,9 +251,14 @@ def fit(dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, progre
     best_entry = best[3]
     extra, model_dict = {}, asdict(model_cfg)
     if K > 1:   # the checkpoint's network is the members' mean as one wide net; the members for retraining
-        extra = {"ensemble_state": best[1]}
+        extra = {"train_state": best[1]}
         model_dict["hidden"] = list(ensemble.merged_hidden())
         model = ensemble.merged()
+        best = (best[0], model.state_dict(), best[2], best[3])
+    elif normalize:   # the checkpoint's network is plain (what the export reads); the scaled one for retraining
+        extra = {"train_state": best[1]}
+        model = StructuredDynamics(*args[:-1]).double()
+        model.load_state_dict(fold_normalization(best[1]))
         best = (best[0], model.state_dict(), best[2], best[3])
     vi = torch.from_numpy(va[:2000]) if len(va) else torch.from_numpy(tr[:2000])
     jac_gap = relative_jacobian_gap(model, t["x"][vi], t["u"][vi])
@@ -255,6 +269,12 @@ def fit(dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, progre
             "rollout_steps": H, "val_rollout_loss": best_entry.get("val_rollout_loss"),
             "val_objective": best[0],
             "samples": dataset.samples, "train_samples": int(len(tr)), "val_samples": int(len(va))}
+
+
+def retrain_state(checkpoint: dict) -> dict:
+    """The weights to retrain ``checkpoint``'s model from: the members' or the normalized net's
+    (``train_state``; ``ensemble_state`` in 0.5's caches) where the plain ``state_dict`` is their fold."""
+    return checkpoint.get("train_state") or checkpoint.get("ensemble_state") or checkpoint["state_dict"]
 
 
 def build_model(checkpoint: dict) -> StructuredDynamics:

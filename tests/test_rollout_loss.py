@@ -181,7 +181,7 @@ def test_an_ensemble_is_one_structured_net_of_the_members_mean(tmp_path):
     weights = export.weights_from_checkpoint(ck)
     assert weights.A_layers[0][0].shape == (24, 2)
     again = train_mod.fit(data, cfg, TrainConfig(epochs=1, batch_size=64, normalize_loss=True), progress=False,
-                          init_state=ck["ensemble_state"])
+                          init_state=ck["train_state"])
     assert again["model"]["hidden"] == [24]
     with pytest.raises(ValueError, match="members"):
         train_mod.fit(data, cfg, TrainConfig(epochs=1), progress=False, init_state=ck["state_dict"])

@@ -1,0 +1,105 @@
+"""model.normalize: the subnets learn A, B around the least-squares linear model on standardized
+inputs; the checkpoint holds the plain net it folds into (what the export reads), and retraining
+starts from the normalized one."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from snocp import export
+from snocp import train as train_mod
+from snocp.config import ConfigError, ModelConfig, TrainConfig, load_problem
+from snocp.data import Dataset
+from snocp.model import EnsembleDynamics, StructuredDynamics, fold_normalization, linear_normalization
+from snocp.pipeline import hashes
+from tests.conftest import small_arm_config, write_problem
+
+DT = 0.05
+SCALES = np.array([1.0, 300.0])   # rows of very different size: a rate ~1 and an acceleration ~100s
+
+
+def _data(trajectories: int = 16, steps: int = 30, seed: int = 0) -> Dataset:
+    """Euler rollouts of a pendulum-like plant with one row 300 times the other's scale."""
+    rng = np.random.default_rng(seed)
+    xs, us, xdots, trajs = [], [], [], []
+    for i in range(trajectories):
+        x = rng.uniform(-1, 1, 2)
+        for _ in range(steps):
+            u = rng.uniform(-1, 1, 1)
+            xdot = SCALES * np.array([x[1], -np.sin(x[0]) - 0.3 * x[1] + (1 + 0.5 * np.cos(x[0])) * u[0]])
+            xs.append(x.copy()), us.append(u), xdots.append(xdot), trajs.append(i)
+            x = x + DT * xdot / SCALES
+    return Dataset(np.array(xs), np.array(us), np.array(xdots), np.array(trajs), {"dt": DT})
+
+
+@pytest.mark.parametrize("affine, hidden", [(True, (16, 16)), (False, (8,)), (True, ())])
+def test_the_folded_net_has_the_normalized_nets_A_and_B(affine, hidden):
+    torch.manual_seed(0)
+    x, u = 3 * torch.randn(50, 3, dtype=torch.float64), 20 * torch.randn(50, 2, dtype=torch.float64)
+    xdot = torch.randn(50, 3, dtype=torch.float64) * torch.tensor([1.0, 50.0, 0.01], dtype=torch.float64)
+    m = StructuredDynamics(3, 2, hidden, "tanh", (0.1, -0.2, 0.0), affine, (0,), normalize=True).double()
+    stats = linear_normalization(x, u, xdot, m.offset_error(x), affine)
+    m.set_normalization(stats)
+    with torch.no_grad():
+        for p in m.parameters():
+            p.add_(0.3 * torch.randn_like(p))
+    plain = StructuredDynamics(3, 2, hidden, "tanh", (0.1, -0.2, 0.0), affine, (0,)).double()
+    plain.load_state_dict(fold_normalization(m.state_dict()))
+    with torch.no_grad():
+        for a, b in zip(m.AB(x, u), plain.AB(x, u)):
+            assert torch.allclose(a, b, rtol=1e-10, atol=1e-10)
+        assert not torch.allclose(m(x, u), StructuredDynamics(3, 2, hidden, "tanh", (0.1, -0.2, 0.0), affine,
+                                                              (0,)).double()(x, u))
+    # A_0, B_0 are the least-squares linear model: with zero subnet output the net is that model
+    reg = torch.cat([m.offset_error(x), u], dim=1)
+    theta = torch.linalg.lstsq(reg, xdot).solution.T
+    assert torch.allclose(stats["A_shift"].reshape(3, 3), theta[:, :3]) and torch.allclose(
+        stats["B_shift"].reshape(3, 2), theta[:, 3:])
+    ens = EnsembleDynamics(3, 3, 2, hidden, "tanh", None, affine, (), normalize=True).double()
+    ens.set_normalization(linear_normalization(x, u, xdot, x, affine))
+    with torch.no_grad():
+        assert torch.allclose(ens(x, u).mean(0), ens.merged()(x, u), rtol=1e-10, atol=1e-10)
+
+
+def test_training_normalized_fits_rows_of_different_scale_better_and_retrains_from_its_state():
+    data = _data()
+    train_cfg = TrainConfig(epochs=40, batch_size=32, lr=3e-3, normalize_loss=True)
+    plain = train_mod.fit(data, ModelConfig(hidden=(16, 16), control_affine=True), train_cfg, progress=False)
+    cfg = ModelConfig(hidden=(16, 16), control_affine=True, normalize=True)
+    norm = train_mod.fit(data, cfg, train_cfg, progress=False)
+    assert norm["val_loss"] < 0.5 * plain["val_loss"], (norm["val_loss"], plain["val_loss"])
+    # the checkpoint's net is plain and gives the recorded validation loss; the export reads it
+    assert "in_scale" not in norm["state_dict"] and "in_scale" in norm["train_state"]
+    net = train_mod.build_model(norm)
+    t = {k: torch.from_numpy(np.ascontiguousarray(getattr(data, k))).double() for k in ("x", "u", "xdot")}
+    _, va = train_mod.split(data, 0.5, 0)
+    w = torch.tensor(norm["loss_weight"], dtype=torch.float64)
+    with torch.no_grad():
+        assert float(train_mod.loss_fn(net, t["x"][va], t["u"][va], t["xdot"][va], w)) == pytest.approx(
+            norm["val_loss"], rel=1e-9)
+    weights = export.weights_from_checkpoint(norm)
+    assert weights.A_layers[0][0].shape == (16, 2)
+    # retraining keeps the normalization of the first model and refuses the folded weights
+    again = train_mod.fit(data, cfg, TrainConfig(epochs=2, batch_size=32, normalize_loss=True), progress=False,
+                          init_state=train_mod.retrain_state(norm))
+    assert torch.equal(again["train_state"]["A_shift"], norm["train_state"]["A_shift"])
+    with pytest.raises(ValueError, match="model.normalize"):
+        train_mod.fit(data, cfg, TrainConfig(epochs=1), progress=False, init_state=norm["state_dict"])
+    ens = train_mod.fit(data, ModelConfig(hidden=(8,), control_affine=True, normalize=True, ensemble=2),
+                        TrainConfig(epochs=2, batch_size=32, normalize_loss=True), progress=False)
+    assert ens["model"]["hidden"] == [16] and "in_scale" in ens["train_state"]
+
+
+def test_the_field_is_validated_and_in_the_model_hash_only_when_set(tmp_path):
+    base = load_problem(write_problem(tmp_path / "a.yaml", small_arm_config()))
+    cfg = small_arm_config()
+    cfg["model"]["normalize"] = False
+    assert hashes(load_problem(write_problem(tmp_path / "b.yaml", cfg))) == hashes(base)
+    cfg["model"]["normalize"] = True
+    p = load_problem(write_problem(tmp_path / "c.yaml", cfg))
+    assert p.model.normalize and hashes(p)["model"] != hashes(base)["model"]
+    assert hashes(p)["data"] == hashes(base)["data"]
+    cfg["model"]["normalize"] = "yes"
+    with pytest.raises(ConfigError, match="model.normalize: expected true or false"):
+        load_problem(write_problem(tmp_path / "d.yaml", cfg))
