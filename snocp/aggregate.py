@@ -76,10 +76,14 @@ class NoisyController(Controller):
 
     def __call__(self, obs) -> np.ndarray:
         u = self.mpc(np.asarray(obs, dtype=float))
-        if self.k < self.noisy_steps:
+        noisy = self.k < self.noisy_steps
+        if noisy:
             u = np.clip(u + self.rng.normal(0.0, self.std), self.low, self.high)
+        u = u.astype(np.float32)
+        if noisy and hasattr(self.mpc, "applied"):   # the offset-free estimate must not read the noise as a disturbance
+            self.mpc.applied(u)
         self.k += 1
-        return u.astype(np.float32)
+        return u
 
 
 def round_hashes(problem: Problem, model_hash: str) -> list[str]:

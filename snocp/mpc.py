@@ -114,6 +114,13 @@ class MPCController:
                                       fallback=fallback, solves=solves))
         return u
 
+    def applied(self, u: np.ndarray) -> None:
+        """Record that the plant received ``u`` at the last step instead of the returned control
+        (exploration noise, an actuator's own limits): the offset-free estimate then attributes
+        the next transition to the control that caused it, not to a disturbance."""
+        if self.memory.records:
+            self.memory.records[-1].u = np.asarray(u, dtype=float).reshape(self.spec.nu).copy()
+
     def _plan(self, x: np.ndarray, guess: Plan):
         raise NotImplementedError
 

@@ -56,3 +56,30 @@ def test_disturbance_fields_are_checked(field, value, message):
     with pytest.raises(ConfigError) as exc:
         problem_from_dict(doc, "arm.yaml", resolve=False)
     assert message in str(exc.value)
+
+
+def test_exploration_noise_is_not_read_as_a_disturbance(small_arm):
+    """Aggregation's noisy controller tells the MPC the control the plant received: on a plant that
+    is exactly the learned model, d stays at zero under noise (it absorbed B * noise before)."""
+    from snocp.aggregate import NoisyController
+
+    problem, art, _ = small_arm
+    f = export.load_function(art.export_dir / export.MODE_FILES["autodiff"])
+    p = replace(problem, structured=replace(problem.structured, disturbance_gain=0.5, disturbance_indices=(1, 3),
+                                            qp_solver="hpipm"))
+    std = 0.3 * 0.5 * (np.array(p.ocp.u_upper) - np.array(p.ocp.u_lower))
+    mpc = make_mpc(p, art.export_dir, "structured", art.checkpoint)
+    noisy = NoisyController(p, mpc, std, np.random.default_rng(0), noisy_steps=20)
+    noisy.reset(np.array([0.3, -0.3]))
+    x = np.zeros(4)
+    for _ in range(15):
+        u = np.asarray(noisy(x), dtype=float)
+        assert np.array_equal(mpc.records[-1].u, u)       # the applied (noisy) control is the one recorded
+        x = x + p.env.dt * np.array(f(x, u)).ravel()      # the plant: the model itself
+    assert np.abs(mpc.d).max() < 1e-6
+    mpc.reset(np.zeros(4))                                # without the correction d would carry B * noise
+    x = np.zeros(4)
+    for _ in range(15):
+        u = mpc(x)
+        x = x + p.env.dt * np.array(f(x, np.clip(u + std, p.ocp.u_lower, p.ocp.u_upper))).ravel()
+    assert np.abs(mpc.d).max() > 1e-2
