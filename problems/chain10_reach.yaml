@@ -33,7 +33,7 @@ data:
   # (seeds 1000 + round, disjoint from evaluation.seed), with noise on the applied torques, adds
   # those transitions and retrains from the previous weights (docs/chain.md).
   aggregation:
-    rounds: 4               # 0/10 before and after (docs/chain.md)
+    rounds: 4               # raw coordinates: 0/10 before and after; normalized: 1/10 -> 2/10 (docs/chain.md)
     episodes: 20            # per round
     steps: 100              # per episode (as evaluation.steps)
     noise: 0.1              # Gaussian std on each applied torque, in half-ranges of its limit
@@ -45,12 +45,15 @@ model:
   hidden: [128, 128]        # 64 wide fit the 6-link chain worse (docs/performance.md)
   activation: tanh
   control_affine: true      # A(x), B(x): torques enter linearly, so B is exactly df/du
+  # A, B learned around the least-squares linear model on standardized inputs (folded into a plain
+  # net for the export): validation loss 0.278 -> 0.096 for the first model, 0/10 -> 2/10 (docs/chain.md, 0.6)
+  normalize: true
 
 train:
   epochs: 150
   batch_size: 128
   lr: 1.0e-3
-  val_fraction: 0.5
+  val_fraction: 0.2         # 0.5 held out half the data while the net overfit (train 0.057, validation 0.096)
   seed: 0
   normalize_loss: true      # angle rates ~1, accelerations ~30: unnormalised, the rates were left unfit
 

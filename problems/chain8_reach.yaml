@@ -32,7 +32,7 @@ data:
   # (seeds 1000 + round, disjoint from evaluation.seed), with noise on the applied torques, adds
   # those transitions and retrains from the previous weights (docs/chain.md).
   aggregation:
-    rounds: 10              # the single net: 1/10 -> 7/10 with the offset-free MPC below; the ensemble: 9/10 (docs/chain.md)
+    rounds: 10              # raw coordinates: 1/10 -> 7/10 with the offset-free MPC below; normalized: 10/10 (docs/chain.md)
     episodes: 20            # per round
     steps: 100              # per episode (as evaluation.steps)
     noise: 0.1              # Gaussian std on each applied torque, in half-ranges of its limit
@@ -41,20 +41,20 @@ data:
     seed: 1000
 
 model:
-  hidden: [64, 64]          # per member (a single net: 128 wide; 64 fit the 6-link chain worse, docs/performance.md)
-  # An ensemble of 3 nets, each from its own initialisation with its own loss; the model is their
-  # mean (A = mean A_k, B = mean B_k: still structured), exported as one net 192 wide. 7/10 -> 9/10,
-  # held out 12/20 -> 17/20, final error median 0.093 -> 0.025; but after rounds 8 and 9 the same
-  # run gives 4/10 and 0/10: the rounds still alternate (docs/chain.md, 0.4 ensembles).
-  ensemble: 3
+  hidden: [128, 128]        # 64 fit the 6-link chain worse (docs/performance.md)
   activation: tanh
   control_affine: true      # A(x), B(x): torques enter linearly, so B is exactly df/du
+  # A, B learned around the least-squares linear model on standardized inputs (folded into a plain
+  # net for the export): validation loss halved, and the rounds' models steady (docs/chain.md, 0.6).
+  # The raw ensemble of 0.5 (model.ensemble: 3 of 64) gave 9/10, but 4/10 and 0/10 after rounds
+  # 8 and 9; normalized, the ensemble gave 4/10.
+  normalize: true
 
 train:
   epochs: 150
   batch_size: 128
   lr: 1.0e-3
-  val_fraction: 0.5
+  val_fraction: 0.2         # 0.5 held out half the data while the net overfit
   seed: 0
   normalize_loss: true      # angle rates ~1, accelerations ~30: unnormalised, the rates were left unfit
 
