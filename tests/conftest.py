@@ -24,6 +24,25 @@ def small_arm_config() -> dict:
     return cfg
 
 
+def euler_rollouts(field, nx: int, trajectories: int, steps: int, seed: int, dt: float):
+    """A Dataset of Euler rollouts of xdot = field(x, u) under uniform random controls in [-1, 1],
+    each trajectory from its own uniform start in [-1, 1]^nx (``meta['dt']`` = dt)."""
+    import numpy as np
+
+    from snocp.data import Dataset
+
+    rng = np.random.default_rng(seed)
+    xs, us, xdots, trajs = [], [], [], []
+    for i in range(trajectories):
+        x = rng.uniform(-1, 1, nx)
+        for _ in range(steps):
+            u = rng.uniform(-1, 1, 1)
+            xdot = field(x, u)
+            xs.append(x), us.append(u), xdots.append(xdot), trajs.append(i)
+            x = x + dt * xdot
+    return Dataset(np.array(xs), np.array(us), np.array(xdots), np.array(trajs), {"dt": dt})
+
+
 def write_problem(path: Path, cfg: dict) -> Path:
     path.write_text(yaml.safe_dump(cfg, sort_keys=False))
     return path

@@ -13,24 +13,21 @@ from snocp.config import ConfigError, ModelConfig, TrainConfig, load_problem
 from snocp.data import Dataset
 from snocp.model import EnsembleDynamics, StructuredDynamics, fold_normalization, linear_normalization
 from snocp.pipeline import hashes
-from tests.conftest import small_arm_config, write_problem
+from tests.conftest import euler_rollouts, small_arm_config, write_problem
 
 DT = 0.05
 SCALES = np.array([1.0, 300.0])   # rows of very different size: a rate ~1 and an acceleration ~100s
 
 
 def _data(trajectories: int = 16, steps: int = 30, seed: int = 0) -> Dataset:
-    """Euler rollouts of a pendulum-like plant with one row 300 times the other's scale."""
-    rng = np.random.default_rng(seed)
-    xs, us, xdots, trajs = [], [], [], []
-    for i in range(trajectories):
-        x = rng.uniform(-1, 1, 2)
-        for _ in range(steps):
-            u = rng.uniform(-1, 1, 1)
-            xdot = SCALES * np.array([x[1], -np.sin(x[0]) - 0.3 * x[1] + (1 + 0.5 * np.cos(x[0])) * u[0]])
-            xs.append(x.copy()), us.append(u), xdots.append(xdot), trajs.append(i)
-            x = x + DT * xdot / SCALES
-    return Dataset(np.array(xs), np.array(us), np.array(xdots), np.array(trajs), {"dt": DT})
+    """Euler rollouts of a damped pendulum whose speed is recorded in units 300 times smaller,
+    x = (theta, 300 omega): the second row of xdot is ~300 times the first."""
+    k = SCALES[1]
+
+    def field(x, u):
+        theta, omega = x[0], x[1] / k
+        return np.array([omega, k * (-np.sin(theta) - 0.3 * omega + (1 + 0.5 * np.cos(theta)) * u[0])])
+    return euler_rollouts(field, 2, trajectories, steps, seed, DT)
 
 
 @pytest.mark.parametrize("affine, hidden", [(True, (16, 16)), (False, (8,)), (True, ())])

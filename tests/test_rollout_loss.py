@@ -14,7 +14,7 @@ from snocp.aggregate import concat, round_hashes
 from snocp.config import ConfigError, ModelConfig, TrainConfig, load_problem
 from snocp.data import Dataset
 from snocp.pipeline import hashes
-from tests.conftest import small_arm_config, write_problem
+from tests.conftest import euler_rollouts, small_arm_config, write_problem
 
 DT = 0.05
 A_TRUE = np.array([[0.0, 1.0], [-4.0, -0.4]])      # a lightly damped oscillator
@@ -24,16 +24,7 @@ B_TRUE = np.array([[0.0], [2.0]])
 def _linear_data(trajectories: int = 24, steps: int = 40, seed: int = 0) -> Dataset:
     """Euler rollouts of x' = A x + B u under random controls; every trajectory starts elsewhere,
     so a window that crossed a boundary would see a jump."""
-    rng = np.random.default_rng(seed)
-    xs, us, xdots, trajs = [], [], [], []
-    for i in range(trajectories):
-        x = rng.uniform(-1, 1, 2)
-        for _ in range(steps):
-            u = rng.uniform(-1, 1, 1)
-            xdot = A_TRUE @ x + B_TRUE @ u
-            xs.append(x), us.append(u), xdots.append(xdot), trajs.append(i)
-            x = x + DT * xdot
-    return Dataset(np.array(xs), np.array(us), np.array(xdots), np.array(trajs), {"dt": DT})
+    return euler_rollouts(lambda x, u: A_TRUE @ x + B_TRUE @ u, 2, trajectories, steps, seed, DT)
 
 
 class _True(nn.Module):
