@@ -196,7 +196,6 @@ def fit(dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, progre
     elif normalize:              # from the training half only, as the loss weight
         ti = torch.from_numpy(tr)
         model.set_normalization(linear_normalization(t["x"][ti], t["u"][ti], t["xdot"][ti],
-                                                     model.offset_error(t["x"][ti]) if K == 1 else
                                                      StructuredDynamics.offset_error(model, t["x"][ti]),
                                                      model_cfg.control_affine))
     weight = loss_weight(dataset, tr, train_cfg)
