@@ -33,13 +33,14 @@ data:
   # (seeds 1000 + round, disjoint from evaluation.seed), with noise on the applied torques, adds
   # those transitions and retrains from the previous weights (docs/chain.md).
   aggregation:
-    rounds: 4               # raw coordinates: 0/10 before and after; normalized: 1/10 -> 2/10 (docs/chain.md)
+    rounds: 4               # raw: 0/10 before and after; normalized + multi-step loss: 2/10 -> 6/10 (docs/chain.md)
     episodes: 20            # per round
     steps: 100              # per episode (as evaluation.steps)
     noise: 0.1              # Gaussian std on each applied torque, in half-ranges of its limit
     quiet_steps: 40         # the last 2 s without noise: the chain settles, the round's success means something
     epochs: 30              # retraining epochs per round
     seed: 1000
+    lr: 3.0e-4              # gentle retraining: at train.lr (1e-3) the rounds undid the multi-step fit (1/10)
 
 model:
   hidden: [128, 128]        # 64 wide fit the 6-link chain worse (docs/performance.md)
@@ -56,6 +57,9 @@ train:
   val_fraction: 0.2         # 0.5 held out half the data while the net overfit (train 0.057, validation 0.096)
   seed: 0
   normalize_loss: true      # angle rates ~1, accelerations ~30: unnormalised, the rates were left unfit
+  # The multi-step loss (10 Euler steps of the model under the recorded torques): the MPC's 30-step
+  # predictions drift at N = 10 (0.37 rad median); with it 6/10 instead of 2/10, each epoch ~2x the cost
+  rollout_steps: 10
 
 ocp:
   horizon: 30
