@@ -249,15 +249,16 @@ def fit(dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, progre
     model.load_state_dict(best[1])
     best_entry = best[3]
     extra, model_dict = {}, asdict(model_cfg)
-    if K > 1:   # the checkpoint's network is the members' mean as one wide net; the members for retraining
+    if K > 1 or normalize:
+        # The checkpoint's network is the plain one the export reads: the members' mean as one wide
+        # net, the normalization folded in. The weights as trained are kept for retraining.
         extra = {"train_state": best[1]}
-        model_dict["hidden"] = list(ensemble.merged_hidden())
-        model = ensemble.merged()
-        best = (best[0], model.state_dict(), best[2], best[3])
-    elif normalize:   # the checkpoint's network is plain (what the export reads); the scaled one for retraining
-        extra = {"train_state": best[1]}
-        model = StructuredDynamics(*args[:-1]).double()
-        model.load_state_dict(fold_normalization(best[1]))
+        if K > 1:
+            model = ensemble.merged()
+        else:
+            model = StructuredDynamics(*args[:-1]).double()
+            model.load_state_dict(fold_normalization(best[1]))
+        model_dict["hidden"] = list(model.hidden)
         best = (best[0], model.state_dict(), best[2], best[3])
     vi = torch.from_numpy(va[:2000]) if len(va) else torch.from_numpy(tr[:2000])
     jac_gap = relative_jacobian_gap(model, t["x"][vi], t["u"][vi])
