@@ -15,6 +15,14 @@ After the random-control data and the first model (``snocp.pipeline.build``), ro
 3. adds the transitions to the data (random data + rounds 1..r), retrains from the previous
    weights for ``aggregation.epochs`` epochs (at ``aggregation.lr``), and exports.
 
+The problem then uses the last round's model, or with ``select: best`` the model (the first
+one's or a round's) whose closed loop did best: the success of the episodes it drove (round
+r + 1's for the model of round r; for the last round's model, one more batch of episodes, seed
+``aggregation.seed + rounds + 1``, run only to measure it), ties broken by the lower final-error
+median, then by the later model. A round's retraining can make the closed loop worse while the
+validation loss barely moves (docs/chain.md), so the closed loop is the measure, as the
+validation loss is for the epochs of one training.
+
 Each round is cached under its own hash, a chain: h_r = hash(h_{r-1}, r, the aggregation
 settings but ``rounds``, and the sections the closed loop depends on), h_0 = the first model's.
 Raising ``rounds`` reuses the finished rounds; an interrupted round leaves nothing (every file
@@ -23,6 +31,9 @@ is written under a temporary name and renamed):
     <results>/cache/round-<h>.npz     the round's transitions; its metrics in the meta
     <results>/cache/round-<h>.pt      the model trained on random data + rounds 1..r
     <results>/cache/export-<h'>/      its CasADi functions (h' = hash(h, ocp.fd_method))
+
+The measurement of the last model is round R + 1's transitions (``round-<h_{R+1}>.npz``), so
+raising ``rounds`` later reuses them.
 """
 from __future__ import annotations
 
@@ -86,18 +97,19 @@ class NoisyController(Controller):
         return u
 
 
-def round_hashes(problem: Problem, model_hash: str) -> list[str]:
-    """h_1..h_R: each round's hash chained on the previous one (h_0 = the first model's)."""
+def round_hashes(problem: Problem, model_hash: str, rounds: int | None = None) -> list[str]:
+    """h_1..h_R: each round's hash chained on the previous one (h_0 = the first model's);
+    ``rounds`` overrides ``aggregation.rounds``."""
     agg = problem.data.aggregation
     ev = problem.evaluation
-    loop = {"aggregation": {k: v for k, v in _jsonable(agg).items() if k != "rounds"},
+    loop = {"aggregation": {k: v for k, v in _jsonable(agg).items() if k not in ("rounds", "select")},
             "steps": agg.steps or ev.steps,
             "episodes_from": _jsonable({k: getattr(ev, k) for k in ("start_low", "start_high", "goal_low", "goal_high",
                                                                      "success", "max_failed_solves")}),
             "controller": problem.section_hash("ocp", "structured", "task")}
     blob = json.dumps(loop, sort_keys=True)
     out, h = [], model_hash
-    for r in range(1, agg.rounds + 1):
+    for r in range(1, (rounds or agg.rounds) + 1):
         h = hashlib.sha256(f"round {r} after {h}: {blob}".encode()).hexdigest()[:12]
         out.append(h)
     return out
@@ -127,7 +139,8 @@ def closed_loop_episodes(problem: Problem, export_dir: Path, checkpoint: dict, r
     mpc = make_mpc(ep_problem, export_dir, MODE, checkpoint)
     std = noise_std(problem, agg)
     out = []
-    bar = progress_bar(total=agg.episodes, desc=f"aggregate round {r}/{agg.rounds}", unit="ep", enabled=progress)
+    desc = f"aggregate round {r}/{agg.rounds}" if r <= agg.rounds else f"measure round {r - 1}'s model"
+    bar = progress_bar(total=agg.episodes, desc=desc, unit="ep", enabled=progress)
     try:
         for i, (x0, goal, seed) in enumerate(episode_setup(ep_problem, agg.episodes)):
             ctrl = NoisyController(ep_problem, mpc, std, np.random.default_rng((agg.seed + r, i)),
@@ -173,30 +186,36 @@ def _log(msg: str, progress: bool) -> None:
         print(msg, file=sys.stderr, flush=True)
 
 
+def collect_round(problem: Problem, r: int, h: str, prev: Artifacts, data_so_far: Dataset, cache: Path,
+                  force: bool, progress: bool) -> tuple[Dataset, bool]:
+    """Round r's transitions (collected on the model of ``prev`` unless cached), their figures in
+    the meta; whether they were collected now."""
+    data_path = cache / f"round-{h}.npz"
+    if not force and data_path.exists():
+        return data_mod.load(data_path), False
+    t0 = time.monotonic()
+    episodes = closed_loop_episodes(problem, prev.export_dir, prev.checkpoint, r, progress)
+    new = transitions(episodes, problem.env.dt, int(data_so_far.traj.max()) + 1)
+    before = _with_loss_weight(prev.checkpoint, data_so_far, problem)
+    new.meta = {"hash": h, "round": r, "episodes": len(episodes),
+                "success_rate": float(np.mean([e.success for e in episodes])),
+                "terminated_episodes": int(sum(e.terminated for e in episodes)),
+                "final_error_median": float(np.median([e.final_error for e in episodes])),
+                "new_samples": new.samples, "samples_before": data_so_far.samples,
+                "loss_on_new_data": train_mod.dataset_loss(before, new),   # before training on it
+                "val_loss_before": float(prev.checkpoint["val_loss"]),
+                "collect_s": time.monotonic() - t0}
+    data_mod.save(new, data_path)
+    return new, True
+
+
 def run_round(problem: Problem, r: int, h: str, prev: Artifacts, data_so_far: Dataset, cache: Path,
               force: bool, progress: bool) -> tuple[Round, Dataset, bool]:
     """Round r: its transitions (collected unless cached), the model retrained on everything
     so far (unless cached), its export. Returns the round, the data so far, whether anything was built."""
     agg = problem.data.aggregation
     data_path, ckpt_path = cache / f"round-{h}.npz", cache / f"round-{h}.pt"
-    built = False
-    if not force and data_path.exists():
-        new = data_mod.load(data_path)
-    else:
-        t0 = time.monotonic()
-        episodes = closed_loop_episodes(problem, prev.export_dir, prev.checkpoint, r, progress)
-        new = transitions(episodes, problem.env.dt, int(data_so_far.traj.max()) + 1)
-        before = _with_loss_weight(prev.checkpoint, data_so_far, problem)
-        new.meta = {"hash": h, "round": r, "episodes": len(episodes),
-                    "success_rate": float(np.mean([e.success for e in episodes])),
-                    "terminated_episodes": int(sum(e.terminated for e in episodes)),
-                    "final_error_median": float(np.median([e.final_error for e in episodes])),
-                    "new_samples": new.samples, "samples_before": data_so_far.samples,
-                    "loss_on_new_data": train_mod.dataset_loss(before, new),   # before training on it
-                    "val_loss_before": float(prev.checkpoint["val_loss"]),
-                    "collect_s": time.monotonic() - t0}
-        data_mod.save(new, data_path)
-        built = True
+    new, built = collect_round(problem, r, h, prev, data_so_far, cache, force, progress)
     data_now = concat([data_so_far, new])
     checkpoint = None
     if not force and not built and ckpt_path.exists():
@@ -227,17 +246,49 @@ def run_round(problem: Problem, r: int, h: str, prev: Artifacts, data_so_far: Da
     return Round(h, data_path, ckpt_path, export_dir, checkpoint, m), data_now, built
 
 
+def select(measured: list[dict]) -> int:
+    """The index of the best model: measured[k] the figures of the episodes model k drove (k = 0
+    the first model); the highest success, then the lowest final-error median, then the latest."""
+    return max(range(len(measured)),
+               key=lambda k: (measured[k]["success_rate"], -measured[k]["final_error_median"], k))
+
+
 def aggregate(problem: Problem, first: Artifacts, results_dir: str | Path = "results", force: bool = False,
               progress: bool = True) -> Artifacts:
     """Run (or reuse) the rounds of ``data.aggregation`` after ``first`` (the random-control
-    data's artifacts); return the last round's artifacts, one metrics entry per round in ``rounds``."""
+    data's artifacts); return the last round's artifacts (``select: best``: the best model's), one
+    metrics entry per round in ``rounds``."""
+    agg = problem.data.aggregation
     cache = Path(results_dir) / "cache"
     data_so_far = data_mod.load(first.data_path)
-    prev, rounds, built = first, [], list(first.built)
+    prev, rounds, built, models = first, [], list(first.built), [first]
     for r, h in enumerate(round_hashes(problem, first.checkpoint["hash"]), start=1):
         rnd, data_so_far, made = run_round(problem, r, h, prev, data_so_far, cache, force, progress)
         rounds.append(rnd.metrics)
         if made:
             built.append(f"round {r}")
         prev = Artifacts(rnd.data_path, rnd.checkpoint_path, rnd.export_dir, rnd.checkpoint, built)
-    return Artifacts(prev.data_path, prev.checkpoint_path, prev.export_dir, prev.checkpoint, built, rounds)
+        models.append(prev)
+    if agg.select == "last":
+        return Artifacts(prev.data_path, prev.checkpoint_path, prev.export_dir, prev.checkpoint, built, rounds)
+    r = agg.rounds + 1
+    h = round_hashes(problem, first.checkpoint["hash"], r)[-1]
+    last, made = collect_round(problem, r, h, prev, data_so_far, cache, force, progress)
+    if made:
+        built.append(f"measure round {agg.rounds}")
+    # The episodes of round k + 1 are the model of round k's (k = 0: the first model's).
+    measured = [{k: m[k] for k in ("success_rate", "final_error_median", "episodes")}
+                for m in rounds + [last.meta]]
+    k = select(measured)
+    for i, m in enumerate(rounds):
+        m["model_success"] = measured[i + 1]["success_rate"]      # the closed loop of this round's model
+    _log(f"selected the {'first model' if k == 0 else f'model of round {k}'}: success {measured[k]['success_rate']:.2f} "
+         f"of its {measured[k]['episodes']} episodes (the last round's model: {measured[-1]['success_rate']:.2f})",
+         progress)
+    best = models[k]
+    selection = {"selected_round": k, "first_model_success": measured[0]["success_rate"],
+                 "measure": {key: last.meta[key] for key in ("hash", "round", "episodes", "success_rate",
+                                                             "final_error_median", "terminated_episodes",
+                                                             "samples_before", "loss_on_new_data", "val_loss_before")}}
+    return Artifacts(best.data_path, best.checkpoint_path, best.export_dir, best.checkpoint, built, rounds,
+                     selection)

@@ -71,6 +71,13 @@ class AggregationConfig:
     lr: float | None = field(default=None, metadata={"hash_if_set": True})   # retraining Adam rate; None = train.lr
     # the retraining's multi-step loss horizon (train.rollout_steps); None = train.rollout_steps
     rollout_steps: int | None = field(default=None, metadata={"hash_if_set": True})
+    # Which model the problem uses: "last" (the last round's) or "best": the one whose closed loop
+    # did best (the next round's episodes; for the last round's, one more batch of episodes run
+    # only to measure it). Not in the rounds' hash: it picks among them.
+    select: str = "last"
+
+
+SELECT = ("last", "best")
 
 
 @dataclass(frozen=True)
@@ -839,7 +846,7 @@ def _aggregation(d: _Reader, env: EnvConfig) -> AggregationConfig | None:
     if not d.has("aggregation"):
         return None
     a = d.section("aggregation", ("rounds", "episodes", "steps", "noise", "quiet_steps", "epochs", "seed", "lr",
-                                  "rollout_steps"))
+                                  "rollout_steps", "select"))
     if env.id is None:
         raise d.error("aggregation", "runs the closed loop on the plant, and the problem names none (env.id)")
     return AggregationConfig(rounds=a.int("rounds", 3, minimum=1), episodes=a.int("episodes", 10, minimum=1),
@@ -848,22 +855,26 @@ def _aggregation(d: _Reader, env: EnvConfig) -> AggregationConfig | None:
                              epochs=a.int("epochs", minimum=1) if a.has("epochs") else None,
                              seed=a.int("seed", 1000, minimum=0),
                              lr=a.float("lr", positive=True) if a.has("lr") else None,
-                             rollout_steps=a.int("rollout_steps", minimum=1) if a.has("rollout_steps") else None)
+                             rollout_steps=a.int("rollout_steps", minimum=1) if a.has("rollout_steps") else None,
+                             select=a.str("select", "last", choices=SELECT))
 
 
 def _check_aggregation(d: _Reader, agg: AggregationConfig | None, evaluation: EvaluationConfig) -> None:
-    """The rounds' seeds (seed .. seed + rounds - 1) must not include evaluation.seed: the
-    evaluation episodes stay disjoint from every episode used for data. The quiet steps are a
-    part of an episode."""
+    """The rounds' seeds (seed + 1 .. seed + rounds, and seed + rounds + 1 for the last model's
+    measurement with ``select: best``) must not include evaluation.seed: the evaluation episodes
+    stay disjoint from every episode used for data or for choosing the model. The quiet steps
+    are a part of an episode."""
     if agg is None:
         return
     steps = agg.steps or evaluation.steps
     if agg.quiet_steps > steps:
         raise d.error("aggregation.quiet_steps", f"expected at most the round episodes' {steps} steps "
                                                  f"(data.aggregation.steps or evaluation.steps), got {agg.quiet_steps}")
-    if agg.seed <= evaluation.seed < agg.seed + agg.rounds:
-        raise d.error("aggregation.seed", f"expected seeds seed..seed+rounds-1 = {agg.seed}..{agg.seed + agg.rounds - 1} "
-                                          f"disjoint from evaluation.seed, got {agg.seed} (evaluation.seed {evaluation.seed})")
+    last = agg.seed + agg.rounds + (agg.select == "best")
+    if agg.seed < evaluation.seed <= last:
+        raise d.error("aggregation.seed", f"expected the rounds' seeds {agg.seed + 1}..{last} (seed + 1 .. seed + rounds"
+                                          f"{' + 1' if agg.select == 'best' else ''}) disjoint from evaluation.seed, "
+                                          f"got {agg.seed} (evaluation.seed {evaluation.seed})")
 
 
 def _bool(r: _Reader, key: str, default: bool) -> bool:

@@ -41,6 +41,7 @@ class Artifacts:
     loaded_checkpoint: dict | None
     built: list[str]
     rounds: list[dict] = field(default_factory=list)   # data.aggregation: one entry per round (snocp.aggregate)
+    selection: dict | None = None                      # data.aggregation.select best: which model, and why
 
     @property
     def checkpoint(self) -> dict:

@@ -390,20 +390,29 @@ def write(out_dir: Path, results: dict[str, list[Episode]], problem, render_all=
     return paths
 
 
-def aggregation_plot(rounds: list[dict], path: Path, title: str = "") -> None:
+def aggregation_plot(rounds: list[dict], path: Path, title: str = "", selection: dict | None = None) -> None:
     """Data aggregation (``data.aggregation``, snocp.aggregate), one point per round: the success
     of the round's noisy closed-loop episodes and the loss of the model that drove them on their
     transitions (before training on them), against the round and against the samples that model
-    was trained on. The validation loss after the round's retraining is drawn beside the loss."""
-    r = [m["round"] for m in rounds]
-    samples = [m["samples_before"] for m in rounds]
+    was trained on. The validation loss after the round's retraining is drawn beside the loss.
+    With ``selection`` (``select: best``) the last model's measurement is the point after the
+    last round, and the selected model's episodes are ringed."""
+    points = rounds + ([selection["measure"]] if selection else [])   # the last model's episodes: round R + 1's
+    r = [m["round"] for m in points]
+    samples = [m["samples_before"] for m in points]
+    success = [m["success_rate"] for m in points]
     fig, axes = plt.subplots(2, 2, figsize=(9, 6), sharey="row")
     for col, (xs, xlabel) in enumerate(((r, "round"), (samples, "samples the driving model was trained on"))):
-        axes[0, col].plot(xs, [m["success_rate"] for m in rounds], "o-", color="C0")
+        axes[0, col].plot(xs, success, "o-", color="C0")
+        if selection:
+            k = selection["selected_round"]        # model k drove round k + 1's episodes
+            axes[0, col].plot([xs[k]], [success[k]], "o", ms=14, mfc="none", color="C3",
+                              label=f"selected: {'the first model' if k == 0 else f'round {k} model'}")
+            axes[0, col].legend(loc="best", fontsize=8)
         axes[0, col].set_ylim(-0.05, 1.05)
-        axes[1, col].semilogy(xs, [m["loss_on_new_data"] for m in rounds], "o-", color="C1",
+        axes[1, col].semilogy(xs, [m["loss_on_new_data"] for m in points], "o-", color="C1",
                               label="on the round's new data, before retraining")
-        axes[1, col].semilogy(xs, [m["val_loss_before"] for m in rounds], "s--", color="0.5",
+        axes[1, col].semilogy(xs, [m["val_loss_before"] for m in points], "s--", color="0.5",
                               label="validation loss of that model")
         axes[1, col].set_xlabel(xlabel)
         for ax in axes[:, col]:

@@ -49,7 +49,7 @@ def _write(problem: Problem, results_dir, info: dict, artifacts, results: dict, 
     m["goal"] = None if goal is None else [float(g) for g in goal]
     m["run"] = {**info, "cache": artifacts.cache_summary()}
     if artifacts.rounds:                               # data.aggregation: one entry per round
-        m["aggregation"] = {"rounds": artifacts.rounds}
+        m["aggregation"] = {"rounds": artifacts.rounds, **(artifacts.selection or {})}
     with runs.new_run(results_dir, problem.name, "solve") as out_dir:
         m["results_dir"] = str(runs.final_path(out_dir))
         for fname in export.MODE_FILES.values():       # the exported functions, beside the results
@@ -58,5 +58,5 @@ def _write(problem: Problem, results_dir, info: dict, artifacts, results: dict, 
         report.write(out_dir, m, results, problem)
         plots.write(out_dir, results, problem, pool.render)
         if artifacts.rounds:
-            plots.aggregation_plot(artifacts.rounds, out_dir / "aggregation.png", problem.name)
+            plots.aggregation_plot(artifacts.rounds, out_dir / "aggregation.png", problem.name, artifacts.selection)
     return m

@@ -146,8 +146,10 @@ BAD = [
     ({"noise": float("nan")}, "data.aggregation.noise: expected a finite number, got nan"),
     ({"steps": 0}, "data.aggregation.steps: expected a positive integer, got 0"),
     ({"epochs": True}, "data.aggregation.epochs: expected an integer, got True"),
-    ({"seed": 0, "rounds": 3}, "data.aggregation.seed: expected seeds seed..seed+rounds-1 = 0..2 disjoint from "
-                               "evaluation.seed"),
+    ({"seed": 0, "rounds": 3}, "data.aggregation.seed: expected the rounds' seeds 1..3 (seed + 1 .. seed + rounds) "
+                               "disjoint from evaluation.seed, got 0 (evaluation.seed 1)"),
+    ({"seed": 0, "rounds": 1}, "data.aggregation.seed: expected the rounds' seeds 1..1"),   # round 1 draws seed + 1
+    ({"select": "first"}, "data.aggregation.select: expected one of last, best, got 'first'"),
     ({"round": 2}, "data.aggregation.round: unknown key (did you mean 'rounds'?)"),
 ]
 
@@ -194,3 +196,56 @@ def test_metrics_json_carries_the_rounds(results, tmp_path):
     assert on_disk["model"]["samples"] == rounds[-1]["samples"]          # the final model is evaluated
     assert on_disk["run"]["cache"]["built"] == ["round 1", "round 2"]
     assert (results / problem.name / "latest" / "aggregation.png").stat().st_size > 0
+
+
+def test_select_prefers_success_then_final_error_then_the_later_model():
+    from snocp.aggregate import select
+
+    def m(success, error):
+        return {"success_rate": success, "final_error_median": error}
+
+    assert select([m(0.5, 0.1), m(0.7, 0.3), m(0.6, 0.01)]) == 1
+    assert select([m(0.5, 0.1), m(0.5, 0.05), m(0.5, 0.2)]) == 1
+    assert select([m(0.5, 0.1), m(0.5, 0.1)]) == 1
+
+
+def test_select_best_seeds_include_the_measurement(tmp_path):
+    cfg = agg_config(seed=3, rounds=1)
+    cfg["evaluation"]["seed"] = 5
+    assert load_problem(write_problem(tmp_path / "a.yaml", cfg)).data.aggregation.select == "last"   # seed 4 only
+    cfg["data"]["aggregation"]["select"] = "best"                                                     # seeds 4, 5
+    with pytest.raises(ConfigError, match=r"data.aggregation.seed: expected the rounds' seeds 4..5 \(seed \+ 1 .. "
+                                          r"seed \+ rounds \+ 1\) disjoint from evaluation.seed"):
+        load_problem(write_problem(tmp_path / "b.yaml", cfg))
+
+
+def test_select_best_measures_the_last_model_and_uses_the_best(small_arm, results, tmp_path):
+    from snocp.plots import aggregation_plot
+
+    _, first, _ = small_arm
+    last = load_problem(write_problem(tmp_path / "last.yaml", agg_config(rounds=2)))
+    best = load_problem(write_problem(tmp_path / "best.yaml", agg_config(rounds=2, select="best")))
+    h = round_hashes(best, first.checkpoint["hash"], 3)
+    assert round_hashes(last, first.checkpoint["hash"]) == h[:2]          # select is not in the rounds' hash
+    art = build(best, results, progress=False)
+    assert art.built == ["round 1", "round 2", "measure round 2"]
+    sel = art.selection
+    measure = data_mod.load(results / "cache" / f"round-{h[2]}.npz")      # the measurement is round 3's data
+    assert sel["measure"]["round"] == 3 and sel["measure"]["hash"] == h[2] == measure.meta["hash"]
+    assert 0 < measure.samples <= AGG["episodes"] * AGG["steps"]
+    # model k drove round k + 1's episodes; the one chosen did best among them
+    measured = [r["success_rate"] for r in art.rounds] + [sel["measure"]["success_rate"]]
+    assert [r["model_success"] for r in art.rounds] == measured[1:] and sel["first_model_success"] == measured[0]
+    k = sel["selected_round"]
+    assert measured[k] == max(measured)
+    expected = first.checkpoint_path if k == 0 else results / "cache" / f"round-{h[k - 1]}.pt"
+    assert art.checkpoint_path == expected and art.checkpoint["hash"] == (first.checkpoint["hash"] if k == 0 else h[k - 1])
+    # cached: nothing rebuilt, the same choice; one more round reuses the measurement as its data
+    again = build(best, results, progress=False)
+    assert again.built == [] and again.selection == sel
+    mtime = (results / "cache" / f"round-{h[2]}.npz").stat().st_mtime_ns
+    more = build(load_problem(write_problem(tmp_path / "more.yaml", agg_config(rounds=3))), results, progress=False)
+    assert more.built == ["round 3"] and more.rounds[2]["hash"] == h[2]
+    assert (results / "cache" / f"round-{h[2]}.npz").stat().st_mtime_ns == mtime
+    aggregation_plot(art.rounds, tmp_path / "agg.png", "best", sel)
+    assert (tmp_path / "agg.png").stat().st_size > 0
