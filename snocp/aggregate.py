@@ -11,7 +11,9 @@ After the random-control data and the first model (``snocp.pipeline.build``), ro
    with Gaussian exploration noise on the applied control (none in the last ``quiet_steps``
    steps, so that the episode settles and its success is judged as the evaluation's);
 2. measures the round r - 1 model's loss on those new transitions before training on them
-   (the prediction error where the closed loop took the plant) and the episodes' success;
+   (the prediction error where the closed loop took the plant), its open-loop prediction error
+   over the OCP's horizon along them (``horizon_error``: what the MPC plans with) and the
+   episodes' success;
 3. adds the transitions to the data (random data + rounds 1..r), retrains from the previous
    weights for ``aggregation.epochs`` epochs (at ``aggregation.lr``), and exports.
 
@@ -51,7 +53,7 @@ from snocp import train as train_mod
 from snocp.api import Controller, make_mpc
 from snocp.config import AggregationConfig, Problem, _jsonable
 from snocp.data import Dataset
-from snocp.evaluate import Episode, episode_setup, run_episode
+from snocp.evaluate import Episode, episode_setup, run_episode, wrapped_error
 from snocp.pipeline import Artifacts, export
 from snocp.progress import bar as progress_bar
 
@@ -172,6 +174,32 @@ def concat(parts: list[Dataset]) -> Dataset:
                          **({"dt": parts[0].meta["dt"]} if parts and parts[0].meta.get("dt") else {})})
 
 
+def horizon_error(problem: Problem, checkpoint: dict, data: Dataset) -> tuple[float, float]:
+    """The model's open-loop prediction over the OCP's horizon along recorded transitions: from
+    every state with ``ocp.horizon`` recorded steps after it, that many Euler steps of the model
+    under the recorded controls, and the norm of the (angle-wrapped) error to the recorded state
+    at the end, over the entries the success tolerance checks (all with ``kind: terminated``), in
+    the units of ``final_error``. Median and 90th percentile over the starts (nan if none). The
+    one-step loss does not show a drift that builds up along the plan; this does (docs/chain.md)."""
+    import torch
+
+    H, dt = problem.ocp.horizon, problem.env.dt
+    starts, windows = train_mod.window_index(train_mod.successors(data, dt), np.arange(data.samples), H)
+    if not len(starts):
+        return float("nan"), float("nan")
+    model = train_mod.build_model(checkpoint)
+    x = torch.from_numpy(np.ascontiguousarray(data.x[starts])).double()
+    with torch.no_grad():
+        for k in range(H):
+            x = x + dt * model(x, torch.from_numpy(np.ascontiguousarray(data.u[windows[:, k]])).double())
+    end = windows[:, -1]
+    e = wrapped_error(problem, x.numpy(), data.x[end] + dt * data.xdot[end])
+    sc = problem.evaluation.success
+    checked = np.isfinite(np.array(sc.tolerance, float)) if sc.kind != "terminated" else np.ones(problem.nx, bool)
+    err = np.linalg.norm(e[:, checked], axis=1)
+    return float(np.median(err)), float(np.percentile(err, 90))
+
+
 def _with_loss_weight(checkpoint: dict, dataset: Dataset, problem: Problem) -> dict:
     """A checkpoint from before ``loss_weight`` was stored: the weight recomputed from its data."""
     if "loss_weight" in checkpoint:
@@ -205,6 +233,7 @@ def collect_round(problem: Problem, r: int, h: str, prev: Artifacts, data_so_far
                 "loss_on_new_data": train_mod.dataset_loss(before, new),   # before training on it
                 "val_loss_before": float(prev.checkpoint["val_loss"]),
                 "collect_s": time.monotonic() - t0}
+    new.meta["horizon_error_median"], new.meta["horizon_error_p90"] = horizon_error(problem, prev.checkpoint, new)
     data_mod.save(new, data_path)
     return new, True
 
@@ -240,9 +269,11 @@ def run_round(problem: Problem, r: int, h: str, prev: Artifacts, data_so_far: Da
     m = {**new.meta, "samples": data_now.samples, "val_loss": float(checkpoint["val_loss"]),
          "train_loss": float(checkpoint["train_loss"]), "train_s": float(checkpoint.get("train_s", float("nan"))),
          "reused": not built}
+    horizon = (f", {problem.ocp.horizon}-step prediction error {m['horizon_error_median']:.3g} median"
+               if "horizon_error_median" in m else "")       # (not in the rounds cached before 0.7)
     _log(f"round {r}: success {m['success_rate']:.2f} of {m['episodes']} noisy episodes, loss on the new data "
-         f"{m['loss_on_new_data']:.4g} (validation loss before {m['val_loss_before']:.4g}, after {m['val_loss']:.4g})",
-         progress)
+         f"{m['loss_on_new_data']:.4g}{horizon} (validation loss before {m['val_loss_before']:.4g}, after "
+         f"{m['val_loss']:.4g})", progress)
     return Round(h, data_path, ckpt_path, export_dir, checkpoint, m), data_now, built
 
 
@@ -289,6 +320,7 @@ def aggregate(problem: Problem, first: Artifacts, results_dir: str | Path = "res
     selection = {"selected_round": k, "first_model_success": measured[0]["success_rate"],
                  "measure": {key: last.meta[key] for key in ("hash", "round", "episodes", "success_rate",
                                                              "final_error_median", "terminated_episodes",
-                                                             "samples_before", "loss_on_new_data", "val_loss_before")}}
+                                                             "samples_before", "loss_on_new_data", "val_loss_before")},
+                 "measure_horizon_error_median": last.meta.get("horizon_error_median")}
     return Artifacts(best.data_path, best.checkpoint_path, best.export_dir, best.checkpoint, built, rounds,
                      selection)

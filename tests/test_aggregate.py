@@ -69,6 +69,7 @@ def test_a_round_adds_closed_loop_transitions_and_retrains(small_arm, results, t
     assert np.isfinite(rnd["loss_on_new_data"]) and rnd["loss_on_new_data"] > 0
     assert rnd["val_loss_before"] == pytest.approx(first.checkpoint["val_loss"])
     assert 0.0 <= rnd["success_rate"] <= 1.0 and rnd["episodes"] == AGG["episodes"]
+    assert 0 < rnd["horizon_error_median"] <= rnd["horizon_error_p90"] < np.inf
     assert (art.export_dir / "COMPLETE").exists()
 
 
@@ -249,3 +250,40 @@ def test_select_best_measures_the_last_model_and_uses_the_best(small_arm, result
     assert (results / "cache" / f"round-{h[2]}.npz").stat().st_mtime_ns == mtime
     aggregation_plot(art.rounds, tmp_path / "agg.png", "best", sel)
     assert (tmp_path / "agg.png").stat().st_size > 0
+
+
+def test_horizon_error_is_zero_on_the_models_own_rollouts_and_sees_a_drift(small_arm, tmp_path):
+    """Along Euler rollouts of the model itself the horizon prediction is exact; on a plant with
+    a constant 0.01 more in one xdot entry it is off by about horizon x dt x 0.01 at the end."""
+    from snocp.aggregate import horizon_error
+    from snocp.data import Dataset
+
+    _, first, _ = small_arm
+    problem = load_problem(write_problem(tmp_path / "agg.yaml", agg_config()))
+    net, dt, H = train_mod.build_model(first.checkpoint), problem.env.dt, problem.ocp.horizon
+
+    def model_xdot(x, u):
+        with torch.no_grad():
+            return net(torch.tensor(x)[None], torch.tensor(u)[None])[0].numpy()
+
+    def rollouts(field):
+        rng = np.random.default_rng(0)
+        xs, us, xdots, trajs = [], [], [], []
+        for i in range(3):
+            x = rng.uniform(-0.5, 0.5, problem.nx)
+            for _ in range(H + 5):
+                u = rng.uniform(problem.ocp.u_lower, problem.ocp.u_upper)
+                xdot = field(x, u)
+                xs.append(x), us.append(u), xdots.append(xdot), trajs.append(i)
+                x = x + dt * xdot
+        return Dataset(np.array(xs), np.array(us), np.array(xdots), np.array(trajs), {"dt": dt})
+
+    data = rollouts(model_xdot)
+    med, p90 = horizon_error(problem, first.checkpoint, data)
+    assert med < 1e-9 and p90 < 1e-9
+    c = 0.01
+    drifted = rollouts(lambda x, u: model_xdot(x, u) + c * np.eye(problem.nx)[1])   # a plant the model misses
+    med2, _ = horizon_error(problem, first.checkpoint, drifted)
+    assert 0.5 * H * dt * c < med2 < 2 * H * dt * c           # 1.12x here: the drift also moves the angle
+    short = Dataset(*(a[:H - 1] for a in (data.x, data.u, data.xdot, data.traj)), {"dt": dt})
+    assert all(np.isnan(horizon_error(problem, first.checkpoint, short)))
