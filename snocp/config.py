@@ -88,6 +88,9 @@ class DataConfig:
     start_low: tuple | None = None
     start_high: tuple | None = None
     hold_steps: int = field(default=1, metadata={"hash_if_set": True})  # each random control held this many steps
+    # Amplitudes of the random controls, in fractions of the control box's half-width about its
+    # centre: trajectory i uses control_scales[i % len]. None = (1.0,), the whole box.
+    control_scales: tuple | None = field(default=None, metadata={"hash_if_set": True})
     source: str | None = field(default=None, metadata={"hash_if_set": True})  # a log file instead of collection
     state_columns: tuple | None = field(default=None, metadata={"hash_if_set": True})    # CSV column names
     control_columns: tuple | None = field(default=None, metadata={"hash_if_set": True})
@@ -607,7 +610,7 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
         raise o.error("wrap_angles", "task.angle_indices is empty: no angle to wrap")
 
     d = top.section("data", ("trajectories", "max_steps", "seed", "start_low", "start_high", "hold_steps", "source",
-                             "state_columns", "control_columns", "aggregation"), required=False)
+                             "state_columns", "control_columns", "aggregation", "control_scales"), required=False)
     source = d.str("source") if d.has("source") else None
     columns = {}
     for key, n in (("state_columns", nx), ("control_columns", nu)):
@@ -620,7 +623,7 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
             v = tuple(v)
         columns[key] = v
     if source is not None:
-        for key in ("trajectories", "max_steps", "start_low", "start_high", "hold_steps"):
+        for key in ("trajectories", "max_steps", "start_low", "start_high", "hold_steps", "control_scales"):
             if d.has(key):
                 raise d.error(key, "data.source is set: the data come from that file, not from collection")
         if not (Path(base_dir) / source).is_file():
@@ -629,6 +632,7 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
                       seed=d.int("seed", 0, minimum=0), hold_steps=d.int("hold_steps", 1, minimum=1),
                       start_low=d.vector("start_low", nx, None, allow_null=True),
                       start_high=d.vector("start_high", nx, None, allow_null=True), source=source,
+                      control_scales=_control_scales(d),
                       aggregation=_aggregation(d, env), **columns)
     if (data.start_low is None) != (data.start_high is None):
         raise d.error("start_high", "start_low and start_high must be given together")
@@ -839,6 +843,14 @@ def _kernel_condition(horizon: int, n: int, width: float) -> float:
     tk = spacing * np.arange(min(n, 200), dtype=float)
     with np.errstate(all="ignore"):
         return float(np.linalg.cond(np.exp(-(tk[:, None] - tk[None, :]) ** 2 / scale)))
+
+
+def _control_scales(d: _Reader) -> tuple | None:
+    """``data.control_scales``: amplitudes in (0, 1] of the random controls (absent or null: None)."""
+    v = d.vector("control_scales", None, None, allow_null=True)
+    if v is not None and not all(0.0 < a <= 1.0 for a in v):
+        raise d.error("control_scales", f"expected numbers in (0, 1] (fractions of the control box), got {list(v)}")
+    return v
 
 
 def _aggregation(d: _Reader, env: EnvConfig) -> AggregationConfig | None:

@@ -47,11 +47,16 @@ def plant_state(env: gym.Env, obs: np.ndarray) -> np.ndarray:
 
 def collect(make_env: Callable[[], gym.Env], dt: float, trajectories: int, max_steps: int, seed: int,
             start_low: tuple | None = None, start_high: tuple | None = None,
-            progress: bool = True, hold_steps: int = 1) -> Dataset:
-    """Run ``trajectories`` random-control rollouts and return the (x, u, xdot) tuples."""
+            progress: bool = True, hold_steps: int = 1, control_scales: tuple | None = None) -> Dataset:
+    """Run ``trajectories`` random-control rollouts and return the (x, u, xdot) tuples. Controls are
+    uniform in the action box, or with ``control_scales`` in the box shrunk about its centre to
+    control_scales[i % len] of its half-width for trajectory i: slow rollouts as well as fast ones
+    (full-range random torques drive a damped chain much faster than a controller that settles it)."""
     env = make_env()
     rng = np.random.default_rng(seed)
-    low, high = env.action_space.low.astype(np.float64), env.action_space.high.astype(np.float64)
+    box_low, box_high = env.action_space.low.astype(np.float64), env.action_space.high.astype(np.float64)
+    mid, half = 0.5 * (box_low + box_high), 0.5 * (box_high - box_low)
+    scales = tuple(control_scales or (1.0,))
     xs, us, xdots, trajs, lengths = [], [], [], [], []
     bar = progress_bar(range(trajectories), desc="collect", unit="traj", enabled=progress)
     try:
@@ -61,6 +66,8 @@ def collect(make_env: Callable[[], gym.Env], dt: float, trajectories: int, max_s
                 options = {"state": rng.uniform(start_low, start_high)}
             obs, _ = env.reset(seed=int(rng.integers(2**31 - 1)), options=options)
             x = plant_state(env, obs)
+            a = scales[i % len(scales)]
+            low, high = (box_low, box_high) if a == 1.0 else (mid - a * half, mid + a * half)
             steps = 0
             for k in range(max_steps):
                 if k % hold_steps == 0:
@@ -81,7 +88,8 @@ def collect(make_env: Callable[[], gym.Env], dt: float, trajectories: int, max_s
         bar.close()
         env.close()
     meta = {"trajectories": trajectories, "max_steps": max_steps, "seed": seed, "dt": dt, "hold_steps": hold_steps,
-            "samples": len(xs), "mean_length": float(np.mean(lengths))}
+            "samples": len(xs), "mean_length": float(np.mean(lengths)),
+            **({"control_scales": list(scales)} if control_scales else {})}
     return Dataset(np.array(xs), np.array(us), np.array(xdots), np.array(trajs), meta)
 
 

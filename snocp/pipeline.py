@@ -142,7 +142,8 @@ def build(problem: Problem, results_dir: str | Path = "results", force: bool = F
             _log(f"collecting {problem.data.trajectories} random-control trajectories on {problem.env.id}", progress)
             dataset = data_mod.collect(problem.plant.make, problem.env.dt, problem.data.trajectories,
                                        problem.data.max_steps, problem.data.seed, problem.data.start_low,
-                                       problem.data.start_high, progress, problem.data.hold_steps)
+                                       problem.data.start_high, progress, problem.data.hold_steps,
+                                       problem.data.control_scales)
         dataset.meta["hash"] = h["data"]
         data_mod.save(dataset, data_path)
         built.append("data")

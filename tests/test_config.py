@@ -35,6 +35,8 @@ CASES = [
     ("ocp.fd_method", "centre", "ocp.fd_method: expected one of forward, backward, central, smoothing, got 'centre' (did you mean 'central'?)"),
     ("train.normalize_loss", "yes", "train.normalize_loss: expected true or false, got 'yes'"),
     ("data.hold_steps", 0, "data.hold_steps: expected a positive integer, got 0"),
+    ("data.control_scales", [1.0, 0.0], "data.control_scales: expected numbers in (0, 1] (fractions of the control box), got [1.0, 0.0]"),
+    ("data.control_scales", 0.5, "data.control_scales: expected a non-empty list of numbers, got 0.5"),
     ("ocp.horizon", -3, "ocp.horizon: expected a positive integer, got -3"),
     ("ocp.horizon", 2.5, "ocp.horizon: expected an integer, got 2.5"),
     ("env.dt", 0, "env.dt: expected a positive number, got 0.0"),

@@ -170,3 +170,25 @@ def test_normalized_loss_is_keyed_and_fits_small_entries(tmp_path):
             pred = train.build_model(ck)(torch.from_numpy(x), torch.from_numpy(u)).numpy()
         rel[norm] = np.sqrt(np.mean((pred[:, 0] - xdot[:, 0]) ** 2)) / xdot[:, 0].std()
     assert rel[True] < 0.5 * rel[False], rel
+
+
+def test_control_scales_shrink_the_random_controls_per_trajectory(tmp_path):
+    """data.control_scales [1, 0.25]: even trajectories draw from the whole torque box, odd ones
+    from a quarter of it about its centre, and move the arm more slowly; keyed in the data hash."""
+    from snocp import data as data_mod
+
+    cfg = small_arm_config()
+    cfg["data"].update(trajectories=6, max_steps=40)
+    plain = load_problem(write_problem(tmp_path / "a.yaml", cfg))
+    cfg["data"]["control_scales"] = [1.0, 0.25]
+    scaled = load_problem(write_problem(tmp_path / "b.yaml", cfg))
+    assert hashes(plain)["data"] != hashes(scaled)["data"]
+    d = scaled.data
+    data = data_mod.collect(scaled.plant.make, scaled.env.dt, d.trajectories, d.max_steps, d.seed, d.start_low,
+                            d.start_high, False, d.hold_steps, d.control_scales)
+    limit = np.array(scaled.ocp.u_upper)
+    full, quarter = data.traj % 2 == 0, data.traj % 2 == 1
+    assert np.all(np.abs(data.u[quarter]) <= 0.25 * limit + 1e-9)
+    assert np.abs(data.u[full]).max(axis=0) == pytest.approx(limit, rel=0.05)     # the whole box is used
+    assert np.abs(data.xdot[quarter][:, 1::2]).mean() < 0.6 * np.abs(data.xdot[full][:, 1::2]).mean()
+    assert data.meta["control_scales"] == [1.0, 0.25]
