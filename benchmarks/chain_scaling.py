@@ -83,12 +83,14 @@ def chain_problem(base, n: int, episodes: int, steps: int, hold_steps: int = HOL
 
 def equal_budget(problem):
     """The problem without ``data.aggregation``, its closed-loop samples spent on random rollouts
-    instead: rounds x episodes x steps more samples, in rollouts of ``data.max_steps`` (an upper
+    instead: rounds x episodes x steps more samples (one more batch of episodes with ``select:
+    best``, whose plant steps measure the last model), in rollouts of ``data.max_steps`` (an upper
     bound: a rollout that terminates early gives fewer)."""
     agg = problem.data.aggregation
     if agg is None:
         return problem
-    extra = agg.rounds * agg.episodes * (agg.steps or problem.evaluation.steps)
+    batches = agg.rounds + (agg.select == "best")
+    extra = batches * agg.episodes * (agg.steps or problem.evaluation.steps)
     data = replace(problem.data, aggregation=None,
                    trajectories=problem.data.trajectories + math.ceil(extra / problem.data.max_steps))
     return replace(problem, name=f"{problem.name}_random_only", data=data)
