@@ -34,6 +34,9 @@ data:
   # those transitions and retrains from the previous weights (docs/chain.md).
   aggregation:
     rounds: 4               # raw: 0/10 before and after; normalized + multi-step loss: 2/10 -> 6/10 (docs/chain.md)
+    # The model whose own episodes did best (the next round's; the last model's by one more batch,
+    # seed 1005): at this size a retraining can undo the closed loop (round models 0.18-0.62 held out)
+    select: best
     episodes: 20            # per round
     steps: 100              # per episode (as evaluation.steps)
     noise: 0.1              # Gaussian std on each applied torque, in half-ranges of its limit
@@ -64,8 +67,9 @@ train:
 ocp:
   horizon: 30
   Q: [10.0, 0.5, 10.0, 0.5, 10.0, 0.5, 10.0, 0.5, 10.0, 0.5, 10.0, 0.5, 10.0, 0.5, 10.0, 0.5, 10.0, 0.5, 10.0, 0.5]
-  # Divided by (tau_i / 1.5)^2, so every joint's full torque costs the same.
-  R: [0.00016, 0.000243865, 0.000390625, 0.000666389, 0.00123457, 0.00256, 0.00625, 0.0197531, 0.1, 0.1]
+  # 0.03 / (tau_i / 1.5)^2, so every joint's full torque costs the same (0.1 / (...) until 0.6;
+  # 0.3 of it as in chain8_reach.yaml, docs/chain.md, 0.7).
+  R: [4.8e-05, 7.31595e-05, 0.000117187, 0.000199917, 0.000370371, 0.000768, 0.001875, 0.00592593, 0.03, 0.03]
   Q_terminal: [100.0, 10.0, 100.0, 10.0, 100.0, 10.0, 100.0, 10.0, 100.0, 10.0, 100.0, 10.0, 100.0, 10.0, 100.0, 10.0, 100.0, 10.0, 100.0, 10.0]
   x_lower: [-2.9, -8.0, -2.9, -8.0, -2.9, -8.0, -2.9, -8.0, -2.9, -8.0, -2.9, -8.0, -2.9, -8.0, -2.9, -8.0, -2.9, -8.0, -2.9, -8.0]
   x_upper: [2.9, 8.0, 2.9, 8.0, 2.9, 8.0, 2.9, 8.0, 2.9, 8.0, 2.9, 8.0, 2.9, 8.0, 2.9, 8.0, 2.9, 8.0, 2.9, 8.0]
@@ -86,6 +90,10 @@ structured:
   # HPIPM (snocp/qp.py) on the LTV QP: the same closed loop as IPOPT's (success, cost) at a
   # fifth of the step time (docs/chain.md).
   qp_solver: hpipm
+  # Offset-free MPC (snocp/mpc.py), as the 8-link file: 0.6's model went from 14/40 to 25/40 held
+  # out with it at evaluation alone, and the rounds driven with it succeed 0.55-0.85 (docs/chain.md, 0.7).
+  disturbance_gain: 0.3
+  disturbance_indices: [1, 3, 5, 7, 9, 11, 13, 15, 17, 19]
 
 task:
   goal_state: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
