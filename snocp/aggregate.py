@@ -318,9 +318,9 @@ def aggregate(problem: Problem, first: Artifacts, results_dir: str | Path = "res
          progress)
     best = models[k]
     selection = {"selected_round": k, "first_model_success": measured[0]["success_rate"],
-                 "measure": {key: last.meta[key] for key in ("hash", "round", "episodes", "success_rate",
-                                                             "final_error_median", "terminated_episodes",
-                                                             "samples_before", "loss_on_new_data", "val_loss_before")},
-                 "measure_horizon_error_median": last.meta.get("horizon_error_median")}
+                 "measure": {key: last.meta.get(key) for key in ("hash", "round", "episodes", "success_rate",
+                                                                 "final_error_median", "terminated_episodes",
+                                                                 "samples_before", "loss_on_new_data",
+                                                                 "val_loss_before", "horizon_error_median")}}
     return Artifacts(best.data_path, best.checkpoint_path, best.export_dir, best.checkpoint, built, rounds,
                      selection)
