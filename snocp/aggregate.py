@@ -239,9 +239,11 @@ def collect_round(problem: Problem, r: int, h: str, prev: Artifacts, data_so_far
 
 
 def run_round(problem: Problem, r: int, h: str, prev: Artifacts, data_so_far: Dataset, cache: Path,
-              force: bool, progress: bool) -> tuple[Round, Dataset, bool]:
+              force: bool, progress: bool, random_samples: int = 0) -> tuple[Round, Dataset, bool]:
     """Round r: its transitions (collected unless cached), the model retrained on everything
-    so far (unless cached), its export. Returns the round, the data so far, whether anything was built."""
+    so far (unless cached), its export. The samples after the first ``random_samples`` (the
+    random-control data's) are the closed loop's, drawn ``aggregation.repeat`` times per epoch.
+    Returns the round, the data so far, whether anything was built."""
     agg = problem.data.aggregation
     data_path, ckpt_path = cache / f"round-{h}.npz", cache / f"round-{h}.pt"
     new, built = collect_round(problem, r, h, prev, data_so_far, cache, force, progress)
@@ -256,10 +258,13 @@ def run_round(problem: Problem, r: int, h: str, prev: Artifacts, data_so_far: Da
         _log(f"round {r}: retraining on {data_now.samples} samples ({new.samples} new) from the previous weights",
              progress)
         t0 = time.monotonic()
+        repeat = None
+        if agg.repeat > 1:
+            repeat = np.where(np.arange(data_now.samples) >= random_samples, agg.repeat, 1)
         checkpoint = train_mod.fit(data_now, problem.model, problem.train, progress,
                                    init_state=train_mod.retrain_state(prev.checkpoint),
                                    epochs=agg.epochs, lr=agg.lr,
-                                   rollout_steps=agg.rollout_steps)
+                                   rollout_steps=agg.rollout_steps, repeat=repeat)
         checkpoint.update(hash=h, round=r, train_s=time.monotonic() - t0)
         train_mod.save_checkpoint(checkpoint, ckpt_path)
         built = True
@@ -292,9 +297,11 @@ def aggregate(problem: Problem, first: Artifacts, results_dir: str | Path = "res
     agg = problem.data.aggregation
     cache = Path(results_dir) / "cache"
     data_so_far = data_mod.load(first.data_path)
+    first_samples = data_so_far.samples
     prev, rounds, built, models = first, [], list(first.built), [first]
     for r, h in enumerate(round_hashes(problem, first.checkpoint["hash"]), start=1):
-        rnd, data_so_far, made = run_round(problem, r, h, prev, data_so_far, cache, force, progress)
+        rnd, data_so_far, made = run_round(problem, r, h, prev, data_so_far, cache, force, progress,
+                                           random_samples=first_samples)
         rounds.append(rnd.metrics)
         if made:
             built.append(f"round {r}")

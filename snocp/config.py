@@ -37,6 +37,7 @@ MPPI_VARIANT_KEYS = {"smppi": ("w_action_seq_cost", "delta_t"), "kmppi": ("num_s
 # The fd mode's quasi-Newton Hessian (finite differences give first derivatives only). SR1 with
 # 20 pairs instead of IPOPT's BFGS with 6: on the cart-pole 11 iterations instead of 24, 413 ms
 # per step instead of 672, and the exact-Hessian swing-up (cost 1489, BFGS 2886; docs/results.md).
+PRECISIONS = ("float64", "float32")   # train.precision
 FD_METHODS = ("forward", "backward", "central", "smoothing")   # CasADi's fd_method values
 FD_IPOPT = {"hessian_approximation": "limited-memory", "limited_memory_update_type": "sr1",
             "limited_memory_max_history": 20}
@@ -75,6 +76,9 @@ class AggregationConfig:
     # did best (the next round's episodes; for the last round's, one more batch of episodes run
     # only to measure it). Not in the rounds' hash: it picks among them.
     select: str = "last"
+    # Each closed-loop sample is drawn this many times per retraining epoch (1: as often as a random-
+    # control one): the rounds' data is a few per cent of the samples but is where the MPC drives
+    repeat: int = field(default=1, metadata={"hash_if_set": True})
 
 
 SELECT = ("last", "best")
@@ -133,6 +137,9 @@ class TrainConfig:
     # (snocp.train.rollout_loss), times rollout_weight; 1 = the one-step loss only (the paper's)
     rollout_steps: int = field(default=1, metadata={"hash_if_set": True})
     rollout_weight: float = field(default=1.0, metadata={"hash_if_set": True})
+    # The floating-point type of the training ("float64" | "float32"): float32 fits about twice as
+    # fast on a CPU; the checkpoint is float64 either way (the export and the MPC always are)
+    precision: str = field(default="float64", metadata={"hash_if_set": True})
 
 
 @dataclass(frozen=True)
@@ -662,7 +669,7 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
                         ensemble=m.int("ensemble", 1, minimum=1), normalize=_bool(m, "normalize", False))
 
     tr = top.section("train", ("epochs", "batch_size", "lr", "val_fraction", "seed", "threads", "normalize_loss",
-                                     "jacobian_weight", "rollout_steps", "rollout_weight"),
+                                     "jacobian_weight", "rollout_steps", "rollout_weight", "precision"),
                      required=False)
     normalize_loss = tr.get("normalize_loss", False)
     if not isinstance(normalize_loss, bool):
@@ -674,7 +681,8 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
                         normalize_loss=normalize_loss,
                         jacobian_weight=tr.float("jacobian_weight", 0.0, minimum=0.0),
                         rollout_steps=tr.int("rollout_steps", 1, minimum=1),
-                        rollout_weight=tr.float("rollout_weight", 1.0, minimum=0.0))
+                        rollout_weight=tr.float("rollout_weight", 1.0, minimum=0.0),
+                        precision=tr.str("precision", "float64", choices=PRECISIONS))
 
     s = top.section("structured", ("method", "sqp_iterations", "proximal_weight", "step_tolerance",
                                    "first_iterations", "line_search", "ipopt", "exact_fallback", "stall_ratio",
@@ -858,7 +866,7 @@ def _aggregation(d: _Reader, env: EnvConfig) -> AggregationConfig | None:
     if not d.has("aggregation"):
         return None
     a = d.section("aggregation", ("rounds", "episodes", "steps", "noise", "quiet_steps", "epochs", "seed", "lr",
-                                  "rollout_steps", "select"))
+                                  "rollout_steps", "select", "repeat"))
     if env.id is None:
         raise d.error("aggregation", "runs the closed loop on the plant, and the problem names none (env.id)")
     return AggregationConfig(rounds=a.int("rounds", 3, minimum=1), episodes=a.int("episodes", 10, minimum=1),
@@ -868,7 +876,7 @@ def _aggregation(d: _Reader, env: EnvConfig) -> AggregationConfig | None:
                              seed=a.int("seed", 1000, minimum=0),
                              lr=a.float("lr", positive=True) if a.has("lr") else None,
                              rollout_steps=a.int("rollout_steps", minimum=1) if a.has("rollout_steps") else None,
-                             select=a.str("select", "last", choices=SELECT))
+                             select=a.str("select", "last", choices=SELECT), repeat=a.int("repeat", 1, minimum=1))
 
 
 def _check_aggregation(d: _Reader, agg: AggregationConfig | None, evaluation: EvaluationConfig) -> None:

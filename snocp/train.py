@@ -31,6 +31,7 @@ def loss_fn(model: StructuredDynamics, x: torch.Tensor, u: torch.Tensor, xdot: t
 
 
 JACOBIAN_BATCH = 64
+DTYPES = {"float64": torch.float64, "float32": torch.float32}   # train.precision
 
 
 def dataset_dt(dataset: Dataset) -> float:
@@ -160,11 +161,13 @@ def dataset_loss(checkpoint: dict, dataset: Dataset) -> float:
 
 def fit(dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, progress: bool = True,
         init_state: dict | None = None, epochs: int | None = None, lr: float | None = None,
-        rollout_steps: int | None = None) -> dict:
+        rollout_steps: int | None = None, repeat: np.ndarray | None = None) -> dict:
     """Train a StructuredDynamics on ``dataset``; return a checkpoint dict. ``init_state`` (a
     checkpoint's state_dict) starts from those weights instead of a fresh initialisation (data
     aggregation retrains from the previous round); ``epochs``, ``lr`` and ``rollout_steps``
-    override ``train_cfg``'s.
+    override ``train_cfg``'s; ``repeat`` (an int per sample) draws each training sample that many
+    times per epoch, and counts each validation sample that many times (data aggregation weights
+    its closed-loop samples so).
 
     With ``rollout_steps`` H > 1, every H-th batch adds the multi-step loss (``rollout_loss``) of
     the windows of H consecutive transitions that start at the batch's samples, times
@@ -173,24 +176,28 @@ def fit(dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, progre
     one-step + rollout loss (``val_objective``); ``val_loss`` stays the one-step loss."""
     torch.manual_seed(train_cfg.seed)
     torch.set_num_threads(train_cfg.threads)   # small MLPs: one thread is fastest and never oversubscribes
+    dtype = DTYPES[getattr(train_cfg, "precision", "float64")]
     nx, nu = dataset.x.shape[1], dataset.u.shape[1]
     K = int(getattr(model_cfg, "ensemble", 1))
     normalize = bool(getattr(model_cfg, "normalize", False))
     args = (nx, nu, model_cfg.hidden, model_cfg.activation, model_cfg.state_offset, model_cfg.control_affine,
             model_cfg.wrap_indices, normalize)
     if K > 1:
-        ensemble = EnsembleDynamics(K, *args).double()
+        ensemble = EnsembleDynamics(K, *args).to(dtype)
         if init_state is not None:
             if not any(k.startswith("A_net.weights.") for k in init_state):
                 raise ValueError("model.ensemble: retraining needs the members' weights (a checkpoint's "
                                  "'train_state'), not the merged network's")
         model, predict = ensemble, EnsembleMean(ensemble)   # trained: each member's loss; judged: their mean
     else:
-        model = predict = StructuredDynamics(*args).double()
+        model = predict = StructuredDynamics(*args).to(dtype)
     if normalize and init_state is not None and "in_scale" not in init_state:
         raise ValueError("model.normalize: retraining needs the normalized weights (a checkpoint's 'train_state')")
     tr, va = split(dataset, train_cfg.val_fraction, train_cfg.seed)
-    t = {k: torch.from_numpy(np.ascontiguousarray(getattr(dataset, k))).double() for k in ("x", "u", "xdot")}
+    # With repeat, the validation loss counts each sample as often as the epoch draws it, so the
+    # epoch kept is the best one of the objective trained (not of the unweighted mix)
+    va_drawn = va if repeat is None else np.repeat(va, np.asarray(repeat, dtype=np.int64)[va])
+    t = {k: torch.from_numpy(np.ascontiguousarray(getattr(dataset, k))).to(dtype) for k in ("x", "u", "xdot")}
     if init_state is not None:   # retraining keeps the first model's normalization (it is in the state)
         model.load_state_dict(init_state)
     elif normalize:              # from the training half only, as the loss weight
@@ -199,21 +206,23 @@ def fit(dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, progre
                                                      StructuredDynamics.offset_error(model, t["x"][ti]),
                                                      model_cfg.control_affine))
     weight = loss_weight(dataset, tr, train_cfg)
+    weight = None if weight is None else weight.to(dtype)
     H = int(rollout_steps or train_cfg.rollout_steps)
     if H > 1:
         dt = dataset_dt(dataset)
         succ = successors(dataset, dt)
         has_window = np.zeros(dataset.samples, dtype=bool)
         has_window[window_index(succ, np.arange(dataset.samples), H)[0]] = True
-        _, val_windows = window_index(succ, va, H)
+        _, val_windows = window_index(succ, va_drawn, H)
         val_windows = torch.from_numpy(val_windows)
+    drawn = tr if repeat is None else np.repeat(tr, np.asarray(repeat, dtype=np.int64)[tr])
     opt = torch.optim.Adam(model.parameters(), lr=lr or train_cfg.lr)
     gen = torch.Generator().manual_seed(train_cfg.seed)
     history, best = [], (float("inf"), None, 0.0, {})
     bar = progress_bar(range(epochs or train_cfg.epochs), desc="train", unit="epoch", enabled=progress)
     for epoch in bar:
         model.train()
-        perm = torch.from_numpy(tr)[torch.randperm(len(tr), generator=gen)]
+        perm = torch.from_numpy(drawn)[torch.randperm(len(drawn), generator=gen)]
         total = 0.0
         for start in range(0, len(perm), train_cfg.batch_size):
             idx = perm[start:start + train_cfg.batch_size]
@@ -233,7 +242,7 @@ def fit(dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, progre
         train_loss = total / max(1, len(perm))
         model.eval()
         with torch.no_grad():
-            vi = torch.from_numpy(va)
+            vi = torch.from_numpy(va_drawn)
             val_loss = float(loss_fn(predict, t["x"][vi], t["u"][vi], t["xdot"][vi], weight)) if len(va) else train_loss
             entry = {"epoch": epoch, "train_loss": train_loss, "val_loss": val_loss}
             objective = val_loss
@@ -247,6 +256,9 @@ def fit(dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, progre
             best = (objective, {k: v.detach().clone() for k, v in model.state_dict().items()}, train_loss, entry)
         bar.set_postfix(train=f"{train_loss:.3g}", val=f"{val_loss:.3g}")
     model.load_state_dict(best[1])
+    model, predict = model.double(), predict.double()   # the checkpoint is float64 whatever the training's type
+    best = (best[0], {k: v.double() if v.is_floating_point() else v for k, v in best[1].items()}, best[2], best[3])
+    t = {k: v.double() for k, v in t.items()}
     best_entry = best[3]
     extra, model_dict = {}, asdict(model_cfg)
     if K > 1 or normalize:

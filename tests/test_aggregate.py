@@ -94,7 +94,7 @@ def test_cache_key_follows_the_aggregation_settings(tmp_path):
     assert len(set(base)) == 2
     assert round_keys(rounds=3)[:2] == base                # more rounds: the first ones are the same
     for change in ({"noise": 0.3}, {"episodes": 3}, {"steps": 13}, {"epochs": 4}, {"seed": 7}, {"quiet_steps": 2},
-                   {"lr": 1e-4}):
+                   {"lr": 1e-4}, {"repeat": 3}):
         assert round_keys(rounds=2, **change)[0] != base[0], change
     cfg = agg_config(rounds=2)
     cfg["ocp"]["horizon"] = 10                           # the closed loop depends on the controller
@@ -151,6 +151,7 @@ BAD = [
                                "disjoint from evaluation.seed, got 0 (evaluation.seed 1)"),
     ({"seed": 0, "rounds": 1}, "data.aggregation.seed: expected the rounds' seeds 1..1"),   # round 1 draws seed + 1
     ({"select": "first"}, "data.aggregation.select: expected one of last, best, got 'first'"),
+    ({"repeat": 0}, "data.aggregation.repeat: expected a positive integer, got 0"),
     ({"round": 2}, "data.aggregation.round: unknown key (did you mean 'rounds'?)"),
 ]
 

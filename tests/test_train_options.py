@@ -1,0 +1,77 @@
+"""Training options of issue 13's long chains: ``train.precision: float32`` (the fit in single
+precision, the checkpoint in double) and the per-sample draw counts that
+``data.aggregation.repeat`` gives the closed-loop samples."""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from snocp import train as train_mod
+from snocp.config import ConfigError, ModelConfig, TrainConfig, load_problem
+from snocp.data import Dataset
+from snocp.pipeline import hashes
+from tests.conftest import euler_rollouts, small_arm_config, write_problem
+
+DT = 0.05
+A_TRUE = np.array([[0.0, 1.0], [-4.0, -0.4]])
+B_TRUE = np.array([[0.0], [2.0]])
+MODEL = ModelConfig(hidden=(16,), control_affine=True, state_offset=(0.0, 0.0))
+
+
+def _data(field=lambda x, u: A_TRUE @ x + B_TRUE @ u, trajectories=20, steps=30, seed=0) -> Dataset:
+    return euler_rollouts(field, 2, trajectories, steps, seed, DT)
+
+
+def test_float32_training_fits_as_well_and_stores_a_float64_checkpoint():
+    data = _data()
+    cfg = TrainConfig(epochs=40, batch_size=32, lr=3e-3, val_fraction=0.25)
+    double = train_mod.fit(data, MODEL, cfg, progress=False)
+    single = train_mod.fit(data, MODEL, replace(cfg, precision="float32"), progress=False)
+    assert all(v.dtype == torch.float64 for v in single["state_dict"].values() if v.is_floating_point())
+    assert single["val_loss"] < 0.05 * double["history"][0]["val_loss"]      # it learned
+    assert single["val_loss"] == pytest.approx(double["val_loss"], rel=0.3)   # and as far as float64 did
+    model = train_mod.build_model(single)                                     # the export's path reads it
+    x = torch.zeros(1, 2, dtype=torch.float64)
+    assert model(x, torch.ones(1, 1, dtype=torch.float64)).dtype == torch.float64
+
+
+def test_repeat_weights_the_samples_it_repeats():
+    """Two halves of the data disagree (xdot = A x + B u, and 2 B u): the fit is a compromise, and
+    drawing the second half 5 times per epoch (and counting it 5 times in the validation loss that
+    picks the epoch kept) moves it towards the second half's B."""
+    first = _data(trajectories=12, seed=1)
+    second = _data(lambda x, u: A_TRUE @ x + 2 * B_TRUE @ u, trajectories=12, seed=2)
+    data = Dataset(*(np.concatenate([getattr(first, k), getattr(second, k)]) for k in ("x", "u", "xdot")),
+                   np.concatenate([first.traj, second.traj + 12]), {"dt": DT})
+    cfg = TrainConfig(epochs=60, batch_size=32, lr=3e-3, val_fraction=0.25)
+    ones = np.ones(data.samples, dtype=int)
+    heavy = np.where(np.arange(data.samples) >= first.samples, 5, 1)
+
+    def b_gain(**kw) -> float:
+        """The fitted d xdot_2 / du over the data, in units of the first half's (2: the second's)."""
+        model = train_mod.build_model(train_mod.fit(data, MODEL, cfg, progress=False, **kw))
+        x, u = torch.from_numpy(data.x), torch.ones(data.samples, 1, dtype=torch.float64)
+        with torch.no_grad():
+            return float((model(x, u) - model(x, 0 * u))[:, 1].mean()) / B_TRUE[1, 0]
+
+    plain = b_gain()
+    assert b_gain(repeat=ones) == pytest.approx(plain)          # repeat 1 is the plain epoch
+    weighted = b_gain(repeat=heavy)
+    assert 1.2 < plain < 1.8                                    # the compromise
+    assert weighted > plain + 0.2                               # 5:1 pulls it to the second half
+
+
+def test_precision_is_validated_and_hashed_only_when_set(tmp_path):
+    cfg = small_arm_config()
+    base = hashes(load_problem(write_problem(tmp_path / "a.yaml", cfg)))
+    cfg["train"]["precision"] = "float64"
+    assert hashes(load_problem(write_problem(tmp_path / "b.yaml", cfg))) == base
+    cfg["train"]["precision"] = "float32"
+    single = hashes(load_problem(write_problem(tmp_path / "c.yaml", cfg)))
+    assert single["data"] == base["data"] and single["model"] != base["model"]
+    cfg["train"]["precision"] = "half"
+    with pytest.raises(ConfigError, match=r"train\.precision: expected one of float64, float32, got 'half'"):
+        load_problem(write_problem(tmp_path / "d.yaml", cfg))
