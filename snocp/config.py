@@ -120,6 +120,10 @@ class ModelConfig:
     # True: the subnets learn A, B around the least-squares linear model, on standardized inputs
     # (snocp.model.linear_normalization); folded into a plain net for the export
     normalize: bool = field(default=False, metadata={"hash_if_set": True})
+    # State entries whose columns of A are zero: the drift does not grow with their offset (a
+    # mechanism without gravity or springs: at rest, whatever its angles, it stays at rest). A
+    # structural prior of grey-box identification; with ``normalize`` (snocp.model.linear_normalization)
+    zero_A_columns: tuple = field(default=(), metadata={"hash_if_set": True})
 
 
 @dataclass(frozen=True)
@@ -647,7 +651,7 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
         _check_bounds(d, "start_low", "start_high", data.start_low, data.start_high)
 
     m = top.section("model", ("hidden", "activation", "state_offset", "control_affine", "wrap_offset", "ensemble",
-                                     "normalize"),
+                                     "normalize", "zero_A_columns"),
                     required=False)
     control_affine = m.get("control_affine", False)
     if not isinstance(control_affine, bool):
@@ -666,7 +670,10 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
     model = ModelConfig(hidden=tuple(hidden), activation=m.str("activation", "tanh", choices=ACTIVATIONS),
                         state_offset=state_offset, control_affine=control_affine,
                         wrap_indices=tuple(task.angle_indices) if wrap_offset else (),
-                        ensemble=m.int("ensemble", 1, minimum=1), normalize=_bool(m, "normalize", False))
+                        ensemble=m.int("ensemble", 1, minimum=1), normalize=_bool(m, "normalize", False),
+                        zero_A_columns=m.indices("zero_A_columns", nx))
+    if model.zero_A_columns and not model.normalize:
+        raise m.error("zero_A_columns", "needs model.normalize: true (the zero columns are set in its scaling)")
 
     tr = top.section("train", ("epochs", "batch_size", "lr", "val_fraction", "seed", "threads", "normalize_loss",
                                      "jacobian_weight", "rollout_steps", "rollout_weight", "precision"),

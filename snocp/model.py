@@ -232,18 +232,24 @@ def fold_normalization(state: dict) -> dict:
 
 
 def linear_normalization(x: torch.Tensor, u: torch.Tensor, xdot: torch.Tensor, dx: torch.Tensor,
-                         control_affine: bool) -> dict:
+                         control_affine: bool, zero_A_columns: tuple = ()) -> dict:
     """The normalization of ``model.normalize`` from training samples: the subnets' input mean and
     std; A_0, B_0 of the least-squares fit xdot = A_0 dx + B_0 u (dx = x - x_o); and per entry
     S_A[i, j] = r_i / (std(dx_j) sqrt(N + M)) (S_B with std(u_j)), r_i the fit's residual std in
-    row i, so that order-one subnet outputs explain about the residual."""
+    row i, so that order-one subnet outputs explain about the residual. The ``zero_A_columns`` of
+    A_0 and S_A are 0 (the fit without them), so those columns of A are 0 whatever the subnet says,
+    in training and in the folded net (their last-layer rows fold to zero)."""
     z = x if control_affine else torch.cat([x, u], dim=-1)
     nx = x.shape[1]
+    keep = torch.ones(nx + u.shape[1], dtype=torch.bool)
+    keep[list(zero_A_columns)] = False
     reg = torch.cat([dx, u], dim=-1)
-    theta = torch.linalg.lstsq(reg, xdot).solution.T               # xdot ~ reg theta^T
+    theta = torch.zeros(xdot.shape[1], reg.shape[1], dtype=reg.dtype)
+    theta[:, keep] = torch.linalg.lstsq(reg[:, keep], xdot).solution.T   # xdot ~ reg theta^T
     residual = (xdot - reg @ theta.T).std(dim=0)
     spread = reg.std(dim=0).clamp_min(1e-8)
-    scale = residual.clamp_min(1e-8)[:, None] / spread[None, :] / math.sqrt(reg.shape[1])
+    scale = residual.clamp_min(1e-8)[:, None] / spread[None, :] / math.sqrt(int(keep.sum()))
+    scale = scale * keep[None, :].to(scale.dtype)
     return {"in_shift": z.mean(dim=0), "in_scale": z.std(dim=0).clamp_min(1e-8),
             "A_shift": theta[:, :nx].reshape(-1), "A_scale": scale[:, :nx].reshape(-1),
             "B_shift": theta[:, nx:].reshape(-1), "B_scale": scale[:, nx:].reshape(-1)}

@@ -204,7 +204,8 @@ def fit(dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, progre
         ti = torch.from_numpy(tr)
         model.set_normalization(linear_normalization(t["x"][ti], t["u"][ti], t["xdot"][ti],
                                                      StructuredDynamics.offset_error(model, t["x"][ti]),
-                                                     model_cfg.control_affine))
+                                                     model_cfg.control_affine,
+                                                     tuple(getattr(model_cfg, "zero_A_columns", ()))))
     weight = loss_weight(dataset, tr, train_cfg)
     weight = None if weight is None else weight.to(dtype)
     H = int(rollout_steps or train_cfg.rollout_steps)

@@ -100,3 +100,53 @@ def test_the_field_is_validated_and_in_the_model_hash_only_when_set(tmp_path):
     cfg["model"]["normalize"] = "yes"
     with pytest.raises(ConfigError, match="model.normalize: expected true or false"):
         load_problem(write_problem(tmp_path / "d.yaml", cfg))
+
+
+def _free_rotor_data(trajectories: int = 16, steps: int = 30, seed: int = 0) -> Dataset:
+    """A damped rotor with no restoring force, x = (angle, rate): at rest it stays where it is,
+    so the drift is (rate, -0.5 rate), with no term in the angle: A's angle column is zero."""
+    return euler_rollouts(lambda x, u: np.array([x[1], -0.5 * x[1] + (1 + 0.3 * np.cos(x[0])) * u[0]]),
+                          2, trajectories, steps, seed, DT)
+
+
+def test_zero_A_columns_are_exactly_zero_in_training_the_checkpoint_and_the_export():
+    data = _free_rotor_data()
+    cfg = ModelConfig(hidden=(16,), control_affine=True, state_offset=(0.4, 0.0), normalize=True,
+                      zero_A_columns=(0,))
+    ck = train_mod.fit(data, cfg, TrainConfig(epochs=40, batch_size=32, lr=3e-3), progress=False)
+    free = train_mod.fit(data, ModelConfig(hidden=(16,), control_affine=True, state_offset=(0.4, 0.0),
+                                           normalize=True), TrainConfig(epochs=40, batch_size=32, lr=3e-3),
+                         progress=False)
+    x = torch.from_numpy(data.x[:200])
+    u = torch.from_numpy(data.u[:200])
+    A, _ = train_mod.build_model(ck).AB(x, u)
+    assert torch.all(A[:, :, 0] == 0)                          # the folded net: exactly zero
+    A_free, _ = train_mod.build_model(free).AB(x, u)
+    assert float(A_free[:, :, 0].abs().max()) > 1e-3           # the free fit does put something there
+    assert ck["val_loss"] < 1.5 * free["val_loss"]              # the truth has the zero column: as good a fit
+    # the export (CasADi, from the plain weights) has the zero column too
+    ab = export.ab_function(export.weights_from_checkpoint(ck))
+    A_ca = np.array(ab(data.x[7], data.u[7])[0])
+    assert np.all(A_ca[:, 0] == 0) and np.any(A_ca[:, 1] != 0)
+    # the rows of the linear start: no weight on the zero column, the same fit when nothing is zeroed
+    t = [torch.from_numpy(np.ascontiguousarray(getattr(data, k))) for k in ("x", "u", "xdot")]
+    stats = linear_normalization(*t, t[0], True, (0,))
+    assert torch.all(stats["A_shift"].reshape(2, 2)[:, 0] == 0) and torch.all(stats["A_scale"].reshape(2, 2)[:, 0] == 0)
+    plain, none = linear_normalization(*t, t[0], True), linear_normalization(*t, t[0], True, ())
+    assert all(torch.equal(plain[k], none[k]) for k in plain)
+
+
+def test_zero_A_columns_is_validated_and_hashed_only_when_set(tmp_path):
+    cfg = small_arm_config()
+    cfg["model"]["normalize"] = True
+    base = hashes(load_problem(write_problem(tmp_path / "a.yaml", cfg)))
+    cfg["model"]["zero_A_columns"] = []
+    assert hashes(load_problem(write_problem(tmp_path / "b.yaml", cfg))) == base
+    cfg["model"]["zero_A_columns"] = [0, 1]
+    assert hashes(load_problem(write_problem(tmp_path / "c.yaml", cfg)))["model"] != base["model"]
+    cfg["model"]["zero_A_columns"] = [0, 9]
+    with pytest.raises(ConfigError, match=r"model\.zero_A_columns: expected state indices in 0\.\.3, got 9"):
+        load_problem(write_problem(tmp_path / "d.yaml", cfg))
+    cfg["model"]["zero_A_columns"], cfg["model"]["normalize"] = [0], False
+    with pytest.raises(ConfigError, match=r"model\.zero_A_columns: needs model\.normalize: true"):
+        load_problem(write_problem(tmp_path / "e.yaml", cfg))
