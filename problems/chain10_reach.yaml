@@ -63,6 +63,9 @@ train:
   # The multi-step loss (10 Euler steps of the model under the recorded torques): the MPC's 30-step
   # predictions drift at N = 10 (0.37 rad median); with it 6/10 instead of 2/10, each epoch ~2x the cost
   rollout_steps: 10
+  # float32 fits in 0.58 of float64's time (first model 9.6 min against 17.2) to the same
+  # validation loss (0.101) and the same closed loop (31/50 against 32/50; docs/chain.md, 0.8)
+  precision: float32
 
 ocp:
   horizon: 30

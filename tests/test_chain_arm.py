@@ -43,3 +43,26 @@ def test_joint_friction_gives_the_terminal_speed_and_torques_are_per_joint():
     env = ChainArmEnv(n_links=3, max_torque=[4.0, 2.0, 1.0], joint_damping=[1.0, 0.5, 0.25])
     assert np.allclose(env.action_space.high, [4.0, 2.0, 1.0]) and np.allclose(env.action_space.low, [-4.0, -2.0, -1.0])
     env.close()
+
+
+def test_the_casadi_equations_reproduce_pybullet_steps():
+    """chain_arm.casadi_step (the exact-model reference of benchmarks/chain_oracle.py) chained over
+    the env's substeps gives PyBullet's step, with damping and per-joint torques."""
+    from snocp.envs.chain_arm import casadi_step
+
+    n, dt, substeps, damping = 4, 0.05, 20, [2.0, 1.0, 0.5, 0.25]
+    env = gym.make("snocp/ChainArm-v0", n_links=n, dt=dt, substeps=substeps, max_torque=[6.0, 3.0, 1.5, 1.5],
+                   joint_damping=damping)
+    sub = casadi_step(n, dt, substeps, damping)
+    rng = np.random.default_rng(3)
+    for _ in range(3):
+        x = rng.uniform(-0.8, 0.8, 2 * n)
+        u = (rng.uniform(-1, 1, n) * [6.0, 3.0, 1.5, 1.5]).astype(np.float32).astype(np.float64)
+        env.reset(options={"state": x})
+        env.step(u.astype(np.float32))
+        xk = x
+        for _ in range(substeps):
+            xk = np.array(sub(xk, u)[0]).ravel()
+        assert np.abs(xk - x).max() > 0.05                   # it moved
+        np.testing.assert_allclose(xk, env.unwrapped.state, atol=1e-6)
+    env.close()

@@ -126,5 +126,36 @@ class ChainArmEnv(gym.Env):
         self._client = None
 
 
+def casadi_step(n_links: int, dt: float, substeps: int, joint_damping: float | list = 0.0,
+                length: float = LINK_LENGTH, mass: float = LINK_MASS):
+    """The chain's true equations as CasADi SX: one physics substep (x, tau) -> (x_next, dx_next/dx,
+    dx_next/dtau), with x = (theta_1, theta_1_dot, ...) and PyBullet's semi-implicit Euler of
+    length dt / substeps. M(q) = sum_i m J_i^T J_i + I_zz e_i^T e_i (J_i the Jacobian of link i's
+    centre of mass, e_i the row that sums its absolute angle), qdd = M^-1 (tau - D qd - c) with
+    c = dM/dt qd - 1/2 d(qd^T M qd)/dq. For the exact-model reference of benchmarks/chain_oracle.py."""
+    import casadi as ca
+
+    n = int(n_links)
+    q, qd, tau = ca.SX.sym("q", n), ca.SX.sym("qd", n), ca.SX.sym("tau", n)
+    inertia = mass * length**2 / 12
+    phi, joint, M = 0, ca.SX.zeros(2), ca.SX.zeros(n, n)
+    for i in range(n):
+        phi = phi + q[i]                                  # link i's absolute angle
+        direction = ca.vertcat(ca.cos(phi), ca.sin(phi))
+        J = ca.jacobian(joint + length / 2 * direction, q)
+        e = ca.horzcat(ca.SX.ones(1, i + 1), ca.SX.zeros(1, n - i - 1))
+        M = M + mass * J.T @ J + inertia * e.T @ e
+        joint = joint + length * direction
+    c = ca.jacobian(M @ qd, q) @ qd - 0.5 * ca.gradient(qd.T @ M @ qd, q)
+    damping = ca.DM(_per_joint(joint_damping, n, "joint_damping"))
+    h = dt / substeps
+    qd_next = qd + h * ca.solve(M, tau - damping * qd - c)
+    x_next = ca.vertcat(*[v for i in range(n) for v in (q[i] + h * qd_next[i], qd_next[i])])
+    x = ca.SX.sym("x", 2 * n)
+    x_next = ca.substitute(x_next, ca.vertcat(q, qd), ca.vertcat(x[0::2], x[1::2]))
+    return ca.Function("chain_substep", [x, tau], [x_next, ca.jacobian(x_next, x), ca.jacobian(x_next, tau)],
+                       ["x", "u"], ["x_next", "A", "B"])
+
+
 PLANT = Plant(id="snocp/ChainArm-v0", entry_point=f"{__name__}:ChainArmEnv", dt_kwarg="dt", state_setter=True,
               max_episode_steps=500)     # labels: x0, x1, ... (theta_i, theta_i_dot interleaved)
