@@ -81,12 +81,12 @@ def main() -> None:
     if problem.env.id != "snocp/ChainArm-v0":
         raise SystemExit(f"{args.problem}: env.id: expected snocp/ChainArm-v0 (the chain's equations), "
                          f"got {problem.env.id}")
-    if args.horizon:
-        problem = replace(problem, ocp=replace(problem.ocp, horizon=args.horizon))
     episodes = args.episodes * len(args.seeds) if len(args.episodes) == 1 else args.episodes
     if len(episodes) != len(args.seeds):
         raise SystemExit(f"--episodes: expected one number or one per seed ({len(args.seeds)}), got {len(episodes)}")
-    art = build(problem, args.results_dir)
+    art = build(problem, args.results_dir)      # the file's model (its rounds are keyed by its controller)
+    if args.horizon:                             # the controllers' horizon only
+        problem = replace(problem, ocp=replace(problem.ocp, horizon=args.horizon))
     jit = not args.no_jit and shutil.which("gcc") is not None
     tangent = exact_tangent(problem, jit)
     print(f"{args.problem}: oracle (true equations, {'JIT' if jit else 'interpreted'}) and structured "
