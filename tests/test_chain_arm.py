@@ -66,3 +66,39 @@ def test_the_casadi_equations_reproduce_pybullet_steps():
         assert np.abs(xk - x).max() > 0.05                   # it moved
         np.testing.assert_allclose(xk, env.unwrapped.state, atol=1e-6)
     env.close()
+
+
+def test_the_oracle_benchmarks_tangent_is_the_chained_maps_jacobian(tmp_path):
+    """benchmarks/chain_oracle.py's (f, A, B): f the env step as an Euler difference quotient, and
+    A, B its Jacobians by the chained substeps, equal to CasADi's Jacobian of the whole map."""
+    import importlib.util
+    from pathlib import Path
+
+    import casadi as ca
+    import yaml
+
+    from snocp.config import load_problem
+    from snocp.envs.chain_arm import casadi_step
+    from tests.conftest import write_problem
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "chain_oracle.py"
+    sp = importlib.util.spec_from_file_location("chain_oracle", path)
+    mod = importlib.util.module_from_spec(sp)
+    sp.loader.exec_module(mod)
+    cfg = yaml.safe_load((Path(__file__).resolve().parents[1] / "problems" / "chain6_reach.yaml").read_text())
+    cfg["env"]["kwargs"]["substeps"] = 5
+    problem = load_problem(write_problem(tmp_path / "c6.yaml", cfg))
+    tangent = mod.exact_tangent(problem, jit=False)
+    kw = problem.env.kwargs
+    sub = casadi_step(6, problem.env.dt, 5, kw["joint_damping"])
+    x, u = ca.MX.sym("x", 12), ca.MX.sym("u", 6)
+    xk = x
+    for _ in range(5):
+        xk = sub(xk, u)[0]
+    f = (xk - x) / problem.env.dt
+    whole = ca.Function("w", [x, u], [f, ca.jacobian(f, x), ca.jacobian(f, u)])
+    rng = np.random.default_rng(0)
+    x0, u0 = rng.uniform(-0.5, 0.5, 12), rng.uniform(-3, 3, 6)
+    for mine, ref in zip(tangent(x0, u0), whole(x0, u0)):
+        np.testing.assert_allclose(np.array(mine), np.array(ref), atol=1e-9)
+    assert np.abs(np.array(tangent(x0, u0)[1])).max() > 1.0     # a real Jacobian, not zeros
