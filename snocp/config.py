@@ -34,10 +34,10 @@ HPIPM_OPTIONS = ("mode", "mu0", "alpha_min", "res_g_max", "res_b_max", "res_d_ma
 HPIPM_MODES = ("speed_abs", "speed", "balance", "robust")
 MPPI_VARIANTS = ("mppi", "smppi", "kmppi")      # plain, smooth (noise on the rate), kernel-interpolated
 MPPI_VARIANT_KEYS = {"smppi": ("w_action_seq_cost", "delta_t"), "kmppi": ("num_support_pts", "kernel_sigma")}
+PRECISIONS = ("float64", "float32")   # train.precision
 # The fd mode's quasi-Newton Hessian (finite differences give first derivatives only). SR1 with
 # 20 pairs instead of IPOPT's BFGS with 6: on the cart-pole 11 iterations instead of 24, 413 ms
 # per step instead of 672, and the exact-Hessian swing-up (cost 1489, BFGS 2886; docs/results.md).
-PRECISIONS = ("float64", "float32")   # train.precision
 FD_METHODS = ("forward", "backward", "central", "smoothing")   # CasADi's fd_method values
 FD_IPOPT = {"hessian_approximation": "limited-memory", "limited_memory_update_type": "sr1",
             "limited_memory_max_history": 20}

@@ -159,6 +159,11 @@ def dataset_loss(checkpoint: dict, dataset: Dataset) -> float:
         return float(loss_fn(model, t["x"], t["u"], t["xdot"], weight))
 
 
+def _drawn(idx: np.ndarray, repeat: np.ndarray | None) -> np.ndarray:
+    """The sample indices ``idx`` with each one repeated ``repeat[i]`` times (``fit``'s ``repeat``)."""
+    return idx if repeat is None else np.repeat(idx, np.asarray(repeat, dtype=np.int64)[idx])
+
+
 def fit(dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, progress: bool = True,
         init_state: dict | None = None, epochs: int | None = None, lr: float | None = None,
         rollout_steps: int | None = None, repeat: np.ndarray | None = None) -> dict:
@@ -196,7 +201,7 @@ def fit(dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, progre
     tr, va = split(dataset, train_cfg.val_fraction, train_cfg.seed)
     # With repeat, the validation loss counts each sample as often as the epoch draws it, so the
     # epoch kept is the best one of the objective trained (not of the unweighted mix)
-    va_drawn = va if repeat is None else np.repeat(va, np.asarray(repeat, dtype=np.int64)[va])
+    va_drawn = _drawn(va, repeat)
     t = {k: torch.from_numpy(np.ascontiguousarray(getattr(dataset, k))).to(dtype) for k in ("x", "u", "xdot")}
     if init_state is not None:   # retraining keeps the first model's normalization (it is in the state)
         model.load_state_dict(init_state)
@@ -216,7 +221,7 @@ def fit(dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, progre
         has_window[window_index(succ, np.arange(dataset.samples), H)[0]] = True
         _, val_windows = window_index(succ, va_drawn, H)
         val_windows = torch.from_numpy(val_windows)
-    drawn = tr if repeat is None else np.repeat(tr, np.asarray(repeat, dtype=np.int64)[tr])
+    drawn = _drawn(tr, repeat)
     opt = torch.optim.Adam(model.parameters(), lr=lr or train_cfg.lr)
     gen = torch.Generator().manual_seed(train_cfg.seed)
     history, best = [], (float("inf"), None, 0.0, {})
