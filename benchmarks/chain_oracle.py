@@ -11,7 +11,17 @@ episodes: the evaluation's, with ``evaluation.seed`` replaced by each of ``--see
 The substep is JIT-compiled when a C compiler is at hand (2.3 ms per horizon node at N = 10,
 against 45 ms interpreted; ``--no-jit`` forces the interpreter).
 
+``--whole-episode`` asks, for each episode the oracle MPC misses, whether the goal can be reached
+in the episode's time under the torque limits at all: one plan over the whole episode on the true
+equations (the same SQP converged with ``--plan-iterations`` iterations; cost: the file's
+Q_terminal x 100 at the episode's end, its R, its Q x 1e-4), applied open loop to PyBullet.
+
+``--jacobians`` prints, before the episodes, how well the learned model's derivatives match the
+true ones where the reaching ends: at rest (zero rates, zero torques) at the goal state and at
+random angles of the goal box, where the true d(accelerations)/d(angles) is exactly zero.
+
     python benchmarks/chain_oracle.py [--problem problems/chain10_reach.yaml] [--seeds 1 2 3] [--episodes 10 20 20]
+                                      [--whole-episode] [--plan-iterations 40] [--jacobians]
 """
 from __future__ import annotations
 
@@ -53,12 +63,76 @@ def exact_tangent(problem, jit: bool) -> ca.Function:
                        ["x", "u"], ["f", "A", "B"])
 
 
-def oracle_controller(problem, tangent: ca.Function) -> LTVController:
+def oracle_controller(problem, tangent: ca.Function, export_dir) -> LTVController:
     st = problem.structured
-    return LTVController(ocp_spec(problem), tangent, st.sqp_iterations, st.step_tolerance,
+    return LTVController(ocp_spec(problem, export_dir), tangent, st.sqp_iterations, st.step_tolerance,
                          problem.model.state_offset, st.first_iterations, st.line_search, None, st.stall_ratio,
                          st.fallback_hold, st.qp_solver, st.qp_options, st.fallback_hold_max,
                          disturbance_gain=st.disturbance_gain, disturbance_indices=st.disturbance_indices)
+
+
+class PlannedOnce:
+    """A controller that plans once, over the whole episode, and then replays the plan open loop."""
+
+    def __init__(self, mpc: LTVController):
+        self.mpc = mpc
+
+    def reset(self, goal: np.ndarray) -> None:
+        self.mpc.reset(goal)
+        self.U, self.k = None, 0
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        if self.U is None:
+            self.mpc(x)
+            self.U = self.mpc.memory.plan.U
+        u, self.k = self.U[:, min(self.k, self.U.shape[1] - 1)], self.k + 1
+        return u
+
+    records = property(lambda self: self.mpc.records)
+    consecutive_failures = property(lambda self: 0)
+    spec = property(lambda self: self.mpc.spec)
+
+
+def whole_episode_planner(problem, tangent: ca.Function, iterations: int) -> PlannedOnce:
+    """The reachability test of ``--whole-episode`` (module docstring)."""
+    o, st = problem.ocp, problem.structured
+    terminal = o.Q if isinstance(o.Q_terminal, str) else o.Q_terminal
+    p = replace(problem, ocp=replace(o, horizon=problem.evaluation.steps, Q=tuple(1e-4 * np.array(o.Q)),
+                                     Q_terminal=tuple(100 * np.array(terminal))))
+    return PlannedOnce(LTVController(ocp_spec(p), tangent, iterations, 1e-6, p.model.state_offset, iterations,
+                                     True, None, st.stall_ratio, st.fallback_hold, st.qp_solver, st.qp_options,
+                                     st.fallback_hold_max))
+
+
+def jacobian_table(problem, export_dir, tangent: ca.Function, samples: int = 20) -> None:
+    """The ``--jacobians`` table: the learned model's A, B (the structured export's, i.e. the
+    subnets' outputs, and the net's exact Jacobian) against the true ones, at rest."""
+    from snocp import export
+
+    learned = {name: export.tangent_function(export.load_function(Path(export_dir) / export.MODE_FILES[name]))
+               for name in ("structured", "autodiff")}
+    ev, nx, nu = problem.evaluation, problem.nx, problem.nu
+    rng = np.random.default_rng(0)
+    states = [np.array(problem.task.goal_state, dtype=float)]
+    for _ in range(samples):
+        x = np.array(problem.task.goal_state, dtype=float)
+        x[list(problem.task.goal_indices)] = rng.uniform(ev.goal_low, ev.goal_high)
+        states.append(x)
+    print("\nAt rest (zero rates and torques; the goal state, then the mean over "
+          f"{samples} random goals): relative error against the true Jacobians")
+    print("| derivatives | at | A (all) | d accelerations / d angles (true 0): norm | d accelerations / d rates | B |")
+    print("|---|---|---|---|---|---|")
+    acc, ang, rate = slice(1, nx, 2), slice(0, nx, 2), slice(1, nx, 2)
+    for name, f in learned.items():
+        rows = []
+        for x in states:
+            _, At, Bt = (np.array(v) for v in tangent(x, np.zeros(nu)))
+            _, Al, Bl = (np.array(v) for v in f(x, np.zeros(nu)))
+            rel = lambda a, b: np.linalg.norm(a - b) / max(np.linalg.norm(b), 1e-12)
+            rows.append((rel(Al, At), np.linalg.norm(Al[acc, ang]), rel(Al[acc, rate], At[acc, rate]), rel(Bl, Bt)))
+        rows = np.array(rows)
+        for label, r in (("goal state", rows[0]), (f"{samples} goals", rows[1:].mean(axis=0))):
+            print(f"| {name} | {label} | {r[0]:.3f} | {r[1]:.2f} | {r[2]:.3f} | {r[3]:.3f} |")
 
 
 def run(problem, mode: str, mpc) -> list:
@@ -73,9 +147,13 @@ def main() -> None:
     ap.add_argument("--results-dir", default="results")
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     ap.add_argument("--episodes", type=int, nargs="+", default=[10, 20, 20],
-                    help="episodes per seed (one number: the same for every seed)")
+                    help="episodes per seed (one number: the same for every seed; 0 with --jacobians: that table alone)")
     ap.add_argument("--horizon", type=int, default=None, help="override ocp.horizon (both modes)")
     ap.add_argument("--no-jit", action="store_true")
+    ap.add_argument("--whole-episode", action="store_true",
+                    help="for each episode the oracle misses: is it reachable at all (one open-loop plan)")
+    ap.add_argument("--plan-iterations", type=int, default=40, help="SQP iterations of that plan")
+    ap.add_argument("--jacobians", action="store_true", help="the learned A, B against the true ones, at rest")
     args = ap.parse_args()
     problem = load_problem(args.problem)
     if problem.env.id != "snocp/ChainArm-v0":
@@ -91,14 +169,19 @@ def main() -> None:
     tangent = exact_tangent(problem, jit)
     print(f"{args.problem}: oracle (true equations, {'JIT' if jit else 'interpreted'}) and structured "
           f"(model {art.model_info.get('hash')}), horizon {problem.ocp.horizon}", flush=True)
+    if args.jacobians:
+        jacobian_table(problem, art.export_dir, tangent)
+        print()
+    if not any(episodes):                        # --episodes 0: the table alone
+        return
     print("| seed | episodes | oracle success | structured success | oracle final error median | "
           "structured final error median | both fail | oracle s | structured s |")
     print("|---|---|---|---|---|---|---|---|---|")
-    totals = np.zeros(3, dtype=int)
+    totals, missed = np.zeros(3, dtype=int), []
     for seed, n in zip(args.seeds, episodes):
         p = replace(problem, evaluation=replace(problem.evaluation, seed=seed, episodes=n))
         t0 = time.monotonic()
-        oracle = run(p, "oracle", oracle_controller(p, tangent))
+        oracle = run(p, "oracle", oracle_controller(p, tangent, art.export_dir))
         t1 = time.monotonic()
         learned = run(p, "structured", make_mpc(p, art.export_dir, "structured", art.checkpoint))
         t2 = time.monotonic()
@@ -107,9 +190,35 @@ def main() -> None:
         totals += (n, so, sl)
         print(f"| {seed} | {n} | {so}/{n} | {sl}/{n} | {np.median([e.final_error for e in oracle]):.4f} | "
               f"{np.median([e.final_error for e in learned]):.4f} | {both} | {t1 - t0:.0f} | {t2 - t1:.0f} |", flush=True)
+        if args.whole_episode:
+            missed.append((p, [e.index for e in oracle if not e.success]))
     n, so, sl = totals
     print(f"all: oracle {so}/{n} = {so / n:.2f}, structured {sl}/{n} = {sl / n:.2f} "
           f"(structured / oracle {sl / max(so, 1):.2f})")
+    if missed:
+        reachability(missed, tangent, args.plan_iterations)
+
+
+def reachability(missed: list, tangent: ca.Function, iterations: int) -> None:
+    """The ``--whole-episode`` table: the episodes the oracle MPC missed, planned whole, open loop."""
+    print(f"\nEpisodes the oracle MPC missed, planned once over the whole episode ({iterations} SQP "
+          "iterations) and applied open loop:")
+    print("| seed | episode | reached (open loop) | max angle error | max rate error | "
+          "steps at a torque limit (most-saturated joint) | plan s |")
+    print("|---|---|---|---|---|---|---|")
+    reached = total = 0
+    for p, indices in missed:
+        setups = episode_setup(p)
+        for i in indices:
+            x0, goal, seed = setups[i]
+            t0 = time.monotonic()
+            e = run_episode(p, Controller(p, whole_episode_planner(p, tangent, iterations), "plan"), i, x0, goal, seed)
+            err = np.abs(e.X[-1] - e.goal)
+            at_limit = np.mean(np.abs(e.U) >= 0.99 * np.array(p.ocp.u_upper), axis=0).max()
+            reached, total = reached + e.success, total + 1
+            print(f"| {p.evaluation.seed} | {i} | {'yes' if e.success else 'no'} | {err[0::2].max():.4f} | "
+                  f"{err[1::2].max():.4f} | {at_limit:.0%} | {time.monotonic() - t0:.0f} |", flush=True)
+    print(f"reachable in the episode's time: {reached} of the {total} episodes the oracle MPC missed")
 
 
 if __name__ == "__main__":

@@ -221,6 +221,8 @@ def _check_ocp(problem) -> list[str]:
     o = problem.ocp
     if o.stage_cost is not None or o.terminal_cost is not None:
         raise SystemExit(f"{problem.path}: ocp.stage_cost: the peers take the quadratic cost (Q, R, Q_terminal) only")
+    if isinstance(o.Q_terminal, str):
+        raise SystemExit(f"{problem.path}: ocp.Q_terminal: the peers take a diagonal terminal weight, got {o.Q_terminal}")
     notes = []
     if o.wrap_angles:
         notes.append("snocp wraps angle errors (ocp.wrap_angles), the peers do not")

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import numpy as np
 
-from snocp.config import Problem, load_problem
+from snocp.config import LQR_TERMINAL, Problem, load_problem
 from snocp.cost import Cost, from_config
 from snocp.mpc import MPCController
 from snocp.ocp import OCPSpec
@@ -15,22 +15,51 @@ from snocp.pipeline import Artifacts, build
 _COSTS: dict = {}
 
 
-def problem_cost(problem: Problem) -> Cost:
-    """The problem's cost object (built once per process and problem)."""
+def problem_cost(problem: Problem, export_dir: str | Path | None = None) -> Cost:
+    """The problem's cost object (built once per process and problem; with ``ocp.Q_terminal: lqr``
+    once per trained model, whose export in ``export_dir`` gives the terminal weight)."""
+    lqr = problem.ocp.Q_terminal == LQR_TERMINAL
+    if lqr and export_dir is None:
+        raise ValueError(f"{problem.path}: ocp.Q_terminal: {LQR_TERMINAL} is computed from the trained model: "
+                         "pass its export_dir")
     # Functions given in Python are told apart by identity (two lambdas share a qualified name).
-    key = (problem.path, problem.section_hash("ocp", "task"), id(problem.ocp.stage_cost), id(problem.ocp.terminal_cost))
+    key = (problem.path, problem.section_hash("ocp", "task"), id(problem.ocp.stage_cost), id(problem.ocp.terminal_cost),
+           str(export_dir) if lqr else None)
     if key not in _COSTS:
-        _COSTS[key] = from_config(problem.ocp, problem.task, problem.nx, problem.nu, problem.base_dir)
+        P = terminal_weight(problem, export_dir) if lqr else None
+        _COSTS[key] = from_config(problem.ocp, problem.task, problem.nx, problem.nu, problem.base_dir, P)
     return _COSTS[key]
 
 
-def ocp_spec(problem: Problem) -> OCPSpec:
+def terminal_weight(problem: Problem, export_dir: str | Path) -> np.ndarray:
+    """The matrix of ``ocp.Q_terminal: lqr``: the cost-to-go P of the infinite-horizon LQR with the
+    stage weights Q, R on the learned model linearised at ``task.goal_state`` and u = 0 (clipped to
+    the bounds) with its exact Jacobian, in the OCP's Euler step x+ = x + dt f. The same P for
+    every mode of one model, so their costs stay equal."""
+    from snocp import export
+    from snocp.cost import lqr_terminal_weight
+
+    f = export.tangent_function(export.load_function(Path(export_dir) / export.MODE_FILES["autodiff"]))
+    o, dt = problem.ocp, problem.env.dt
+    u0 = np.clip(np.zeros(problem.nu), o.u_lower, o.u_upper)
+    _, A, B = (np.array(v, dtype=float) for v in f(np.array(problem.task.goal_state, dtype=float), u0))
+    try:
+        return lqr_terminal_weight(np.eye(problem.nx) + dt * A, dt * B, o.Q, o.R)
+    except ValueError as e:
+        raise ValueError(f"{problem.path}: ocp.Q_terminal: {e}") from None
+
+
+def ocp_spec(problem: Problem, export_dir: str | Path | None = None) -> OCPSpec:
+    """The OCP of the problem's ``ocp`` section; ``export_dir`` (the trained model's export) is
+    needed only by ``ocp.Q_terminal: lqr``."""
     o = problem.ocp
+    cost = problem_cost(problem, export_dir)
+    Q_terminal = o.Q_terminal if o.Q_terminal != LQR_TERMINAL else terminal_weight(problem, export_dir)
     return OCPSpec(nx=problem.nx, nu=problem.nu, horizon=o.horizon, dt=problem.env.dt, Q=o.Q, R=o.R,
-                   Q_terminal=o.Q_terminal, x_lower=o.x_lower, x_upper=o.x_upper, u_lower=o.u_lower,
+                   Q_terminal=Q_terminal, x_lower=o.x_lower, x_upper=o.x_upper, u_lower=o.u_lower,
                    u_upper=o.u_upper, ipopt=dict(o.ipopt),
                    proximal_weight=problem.structured.proximal_weight,
-                   soft_bound_weight=o.soft_bound_weight, cost=problem_cost(problem),
+                   soft_bound_weight=o.soft_bound_weight, cost=cost,
                    solver=o.solver, fatrop=dict(o.fatrop))
 
 

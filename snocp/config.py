@@ -23,6 +23,7 @@ import yaml
 
 from snocp.modes import MODE_NAMES as MODES  # noqa: E402  (the one table of modes)
 ACTIVATIONS = ("tanh", "relu", "softplus", "sigmoid")
+LQR_TERMINAL = "lqr"     # ocp.Q_terminal: P of the LQR of the model linearised at the goal (api.terminal_weight)
 SUCCESS_KINDS = ("final_state", "hold", "terminated")
 STRUCTURED_METHODS = ("ltv", "nlp")
 QP_SOLVERS = ("ipopt", "hpipm")
@@ -151,7 +152,7 @@ class OCPConfig:
     horizon: int
     Q: tuple
     R: tuple
-    Q_terminal: tuple
+    Q_terminal: tuple | str      # a diagonal, or LQR_TERMINAL (api.terminal_weight)
     x_lower: tuple
     x_upper: tuple
     u_lower: tuple
@@ -503,6 +504,16 @@ def _qp_options(r: _Reader, key: str) -> dict:
     return out
 
 
+def _terminal_weight(o, nx: int) -> tuple | str:
+    """ocp.Q_terminal: a diagonal, or ``lqr`` (the LQR cost-to-go of the model at the goal)."""
+    v = o.get("Q_terminal", ...)
+    if isinstance(v, str):
+        if v != LQR_TERMINAL:
+            raise o.error("Q_terminal", f"expected a list of {nx} numbers >= 0 or '{LQR_TERMINAL}', got {_show(v)}")
+        return v
+    return o.vector("Q_terminal", nx, minimum=0.0)
+
+
 def _check_bounds(r: _Reader, lo_key: str, hi_key: str, lo: tuple, hi: tuple) -> None:
     for i, (a, b) in enumerate(zip(lo, hi)):
         if a > b:
@@ -607,7 +618,7 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
     x_upper = o.vector("x_upper", nx, allow_inf=True, null_entry=math.inf)
     _check_bounds(o, "x_lower", "x_upper", x_lower, x_upper)
     ocp = OCPConfig(horizon=o.int("horizon", minimum=1), Q=o.vector("Q", nx, minimum=0.0),
-                    R=o.vector("R", nu, minimum=0.0), Q_terminal=o.vector("Q_terminal", nx, minimum=0.0),
+                    R=o.vector("R", nu, minimum=0.0), Q_terminal=_terminal_weight(o, nx),
                     x_lower=x_lower, x_upper=x_upper, u_lower=u_lower, u_upper=u_upper,
                     ipopt=_ipopt_options(o, "ipopt") or {},
                     soft_bound_weight=o.float("soft_bound_weight", 0.0, minimum=0.0),
@@ -619,6 +630,11 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
                     fatrop=_fatrop_options(o, "fatrop"))
     if ocp.wrap_angles and not task.angle_indices:
         raise o.error("wrap_angles", "task.angle_indices is empty: no angle to wrap")
+    if ocp.Q_terminal == LQR_TERMINAL:
+        if ocp.stage_cost is not None:
+            raise o.error("Q_terminal", f"{LQR_TERMINAL} needs the built-in cost (Q, R): ocp.stage_cost is set")
+        if min(ocp.R) <= 0:
+            raise o.error("Q_terminal", f"{LQR_TERMINAL} needs every entry of ocp.R > 0, got {min(ocp.R)}")
 
     d = top.section("data", ("trajectories", "max_steps", "seed", "start_low", "start_high", "hold_steps", "source",
                              "state_columns", "control_columns", "aggregation", "control_scales"), required=False)

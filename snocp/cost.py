@@ -3,7 +3,9 @@ Functions, evaluated by the NLP, the SQP's merit function, the evaluation and MP
 
     J = sum_{k<N} l(x_k, u_k, goal) + m(x_N, goal)
 
-Built in (:meth:`Cost.quadratic`): tracking l = e' Q e + u' R u, m = e' Q_N e with e = x - goal;
+Built in (:meth:`Cost.quadratic`): tracking l = e' Q e + u' R u, m = e' Q_N e with e = x - goal
+(Q_N diagonal, or a full matrix: with ``ocp.Q_terminal: lqr`` the LQR cost-to-go P of
+:func:`lqr_terminal_weight`, so that a short horizon ends on what the rest of the way costs);
 with ``angles`` the error of those entries is wrapped smoothly, e_i = 2 sin((x_i - goal_i) / 2),
 so that a goal near +-pi costs the same from either side (e_i^2 = 2 (1 - cos(x_i - goal_i)), equal
 to (x_i - goal_i)^2 to fourth order near the goal). User costs (:meth:`Cost.custom`): Python
@@ -33,9 +35,10 @@ class Cost:
         e = x - g
         if angles:
             e = ca.vertcat(*[2 * ca.sin(e[i] / 2) if i in angles else e[i] for i in range(nx)])
-        Qd, Rd, QNd = ca.DM(Q), ca.DM(R), ca.DM(Q_terminal)
+        Qd, Rd, QN = ca.DM(Q), ca.DM(R), np.asarray(Q_terminal, dtype=float)
         stage = ca.Function("l", [x, u, g], [ca.dot(e * Qd, e) + ca.dot(u * Rd, u)], ["x", "u", "goal"], ["l"])
-        terminal = ca.Function("m", [x, g], [ca.dot(e * QNd, e)], ["x", "goal"], ["m"])
+        m = ca.bilin(ca.DM(QN), e, e) if QN.ndim == 2 else ca.dot(e * ca.DM(QN), e)
+        terminal = ca.Function("m", [x, g], [m], ["x", "goal"], ["m"])
         return cls(stage, terminal, quadratic_form=not angles, name="quadratic" + (" (wrapped angles)" if angles else ""))
 
     @classmethod
@@ -67,6 +70,48 @@ class Cost:
         return np.asarray(self.terminal.map(S)(X.T, np.tile(np.reshape(goal, (-1, 1)), (1, S)))).ravel()
 
 
+def lqr_terminal_weight(A: np.ndarray, B: np.ndarray, Q, R, tol: float = 1e-10, max_doublings: int = 60) -> np.ndarray:
+    """P of the discrete LQR of x+ = A x + B u with stage cost x' Q x + u' R u (Q, R diagonals or
+    matrices, R > 0): the stabilizing solution of P = Q + A'PA - A'PB (R + B'PB)^-1 B'PA, the
+    cost-to-go of the unconstrained infinite-horizon problem. Solved by the structure-preserving
+    doubling iteration (quadratic convergence; each doubling covers twice the horizon) and checked
+    on the equation's residual: a pair (A, B) that cannot be stabilized raises ValueError."""
+    A, B = np.asarray(A, float), np.asarray(B, float)
+    n = A.shape[0]
+    Q = np.diag(np.asarray(Q, float)) if np.ndim(Q) == 1 else np.asarray(Q, float)
+    R = np.diag(np.asarray(R, float)) if np.ndim(R) == 1 else np.asarray(R, float)
+    if np.min(np.linalg.eigvalsh(R)) <= 0:
+        raise ValueError("the LQR terminal weight needs R > 0 (every entry of ocp.R positive)")
+    try:
+        with np.errstate(all="ignore"):
+            P = _doubling(A, B @ np.linalg.solve(R, B.T), Q, tol, max_doublings)
+            BtP = B.T @ P
+            K = np.linalg.solve(R + BtP @ B, BtP @ A)
+            residual = np.linalg.norm(Q + A.T @ P @ A - A.T @ P @ B @ K - P)
+            ok = bool(residual <= 1e-6 * max(1.0, np.linalg.norm(P))           # False for nan too
+                      and np.max(np.abs(np.linalg.eigvals(A - B @ K))) < 1.0)
+    except np.linalg.LinAlgError:
+        ok = False
+    if not ok:
+        raise ValueError("the LQR terminal weight: the Riccati equation has no stabilizing solution "
+                         "(the model linearised at the goal cannot be stabilized)")
+    return P
+
+
+def _doubling(A: np.ndarray, G: np.ndarray, H: np.ndarray, tol: float, max_doublings: int) -> np.ndarray:
+    """The doubling iteration of the Riccati equation (G = B R^-1 B', H = Q); H converges to P."""
+    n = A.shape[0]
+    for _ in range(max_doublings):
+        W = np.linalg.inv(np.eye(n) + G @ H)
+        H_next = H + A.T @ H @ W @ A
+        G, A = G + A @ W @ G @ A.T, A @ W @ A
+        done = np.linalg.norm(H_next - H) <= tol * max(1.0, np.linalg.norm(H_next))
+        H = H_next
+        if done or not np.all(np.isfinite(H)):
+            break
+    return (H + H.T) / 2
+
+
 def _scalar(expr, what: str):
     expr = ca.SX(expr) if not isinstance(expr, ca.SX) else expr
     if expr.shape != (1, 1):
@@ -80,12 +125,18 @@ def _is_quadratic(expr: ca.SX, w: ca.SX) -> bool:
     return not ca.depends_on(H, w)
 
 
-def from_config(ocp, task, nx: int, nu: int, base_dir: str = ".") -> Cost:
-    """The cost of a problem's ``ocp`` and ``task`` sections (user functions imported here)."""
+def from_config(ocp, task, nx: int, nu: int, base_dir: str = ".", terminal_weight: np.ndarray | None = None) -> Cost:
+    """The cost of a problem's ``ocp`` and ``task`` sections (user functions imported here).
+    ``terminal_weight``: the matrix that ``ocp.Q_terminal: lqr`` stands for (``api.terminal_weight``)."""
     if ocp.stage_cost is None:
         if ocp.terminal_cost is not None:
             raise ValueError("ocp.terminal_cost: needs ocp.stage_cost (the built-in cost has its own terminal term)")
-        return Cost.quadratic(ocp.Q, ocp.R, ocp.Q_terminal, tuple(task.angle_indices) if ocp.wrap_angles else ())
+        Q_terminal = ocp.Q_terminal
+        if isinstance(Q_terminal, str):
+            if terminal_weight is None:
+                raise ValueError("ocp.Q_terminal: lqr is computed from the trained model (api.terminal_weight)")
+            Q_terminal = terminal_weight
+        return Cost.quadratic(ocp.Q, ocp.R, Q_terminal, tuple(task.angle_indices) if ocp.wrap_angles else ())
     from snocp.plants import load_object
 
     def get(ref):

@@ -112,7 +112,9 @@ def run_episode(problem: Problem, controller: Controller, index: int, x0: np.nda
         else:
             hold = max(1, int(round(sc.hold_time / problem.env.dt)))
             success = (len(X) > hold and not terminated and not failed and bool(np.all(_within(problem, X[-hold:], g))))
-    cost = float(np.sum(problem_cost(problem).stage_batch(X[:len(U)], U, g))) if len(U) else 0.0
+    spec = getattr(controller.mpc, "spec", None)       # the controller's own OCP cost (the same in every mode)
+    objective = spec.objective if spec is not None else problem_cost(problem)
+    cost = float(np.sum(objective.stage_batch(X[:len(U)], U, g))) if len(U) else 0.0
     return Episode(index, controller.mode, X[0], g, X, U, list(controller.records), bool(terminated), success,
                    final_error, cost, ret, failed)
 

@@ -35,7 +35,7 @@ def _sqp(derivatives: str):
         from snocp.api import ocp_spec
         from snocp.mpc import LTVController
 
-        spec = ocp_spec(problem)
+        spec = ocp_spec(problem, export_dir)
         lin = export.load_function(Path(export_dir) / export.MODE_FILES[derivatives])
         if derivatives != "AB":
             lin = export.tangent_function(lin)
@@ -72,7 +72,7 @@ def _nlp(function: str):
         from snocp.api import ocp_spec
         from snocp.mpc import NLPController
 
-        spec = ocp_spec(problem)
+        spec = ocp_spec(problem, export_dir)
         if function == "fd":
             # Finite differences give first derivatives; a Hessian by differencing them again is
             # neither accurate nor affordable, so fd pairs with IPOPT's quasi-Newton Hessian.
@@ -92,7 +92,7 @@ def _oracle(problem, export_dir: Path, checkpoint):
     from snocp.mpc import NLPController
 
     # The plant's one-step map over dt as xdot, so the OCP's Euler step reproduces the plant.
-    return NLPController(ocp_spec(problem), true_dynamics(problem, problem.env.dt))
+    return NLPController(ocp_spec(problem, export_dir), true_dynamics(problem, problem.env.dt))
 
 
 def _mppi(problem, export_dir: Path, checkpoint):
@@ -104,7 +104,7 @@ def _mppi(problem, export_dir: Path, checkpoint):
         raise ValueError("mode mppi needs the trained checkpoint")
     mp = problem.mppi
     sigma = mp.noise_sigma or tuple(0.25 * (h - l) for l, h in zip(problem.ocp.u_lower, problem.ocp.u_upper))
-    return MPPIController(ocp_spec(problem), build_model(checkpoint), mp.num_samples, mp.lambda_, sigma,
+    return MPPIController(ocp_spec(problem, export_dir), build_model(checkpoint), mp.num_samples, mp.lambda_, sigma,
                           mp.horizon or problem.ocp.horizon, mp.seed, bound_penalty=mp.bound_penalty,
                           terminal_weight=mp.terminal_weight, variant=mp.variant,
                           sample_null_action=mp.sample_null_action, noise_abs_cost=mp.noise_abs_cost,

@@ -49,9 +49,11 @@ def _torch_quadratic(spec: OCPSpec):
     if not cost.name.startswith("quadratic"):
         return None
     nx, nu = spec.nx, spec.nu
-    Q, R, QN = (torch.tensor(v, dtype=torch.float64) for v in (spec.Q, spec.R, spec.Q_terminal))
-    if Q.numel() != nx or R.numel() != nu or QN.numel() != nx:
+    Q, R, QN = (torch.tensor(np.asarray(v, dtype=float), dtype=torch.float64) for v in (spec.Q, spec.R, spec.Q_terminal))
+    if Q.numel() != nx or R.numel() != nu or QN.numel() not in (nx, nx * nx):
         return None
+    full = QN.numel() == nx * nx and nx > 1             # ocp.Q_terminal: lqr (a matrix)
+    QN = QN.reshape(nx, nx) if full else QN.reshape(nx)
     # Which entries are wrapped: a full turn off the goal costs (almost) nothing there.
     zero_g, zero_u = np.zeros(nx), np.zeros((1, nu))
     wrapped = []
@@ -71,7 +73,7 @@ def _torch_quadratic(spec: OCPSpec):
 
     def terminal(x, g):
         e = err(x, g)
-        return (e * e * QN).sum(-1)
+        return ((e @ QN) * e).sum(-1) if full else (e * e * QN).sum(-1)
 
     rng = np.random.default_rng(0)
     X, U, G = rng.normal(scale=3.0, size=(64, nx)), rng.normal(size=(64, nu)), rng.normal(size=nx)

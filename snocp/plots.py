@@ -92,7 +92,8 @@ def goal_marks(problem, criteria: Criteria | None = None) -> list[Mark | None]:
     sc = problem.evaluation.success
     o = problem.ocp
     nx = problem.nx
-    weighted = [o.Q[i] > 0 or o.Q_terminal[i] > 0 for i in range(nx)]
+    terminal = o.Q if isinstance(o.Q_terminal, str) else o.Q_terminal     # lqr: P weights what Q weights
+    weighted = [o.Q[i] > 0 or terminal[i] > 0 for i in range(nx)]
     goal_idx = set(problem.task.goal_indices) or set(range(nx))
     marks: list[Mark | None] = []
     for i in range(nx):

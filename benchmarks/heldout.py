@@ -1,0 +1,77 @@
+"""A problem's trained model under controller variants, on held-out episodes: the cost and horizon
+changed at evaluation only, the model (the file's, cached or built) the same for every row.
+
+A copy of the problem file with another ``ocp`` section would retrain from round 1 on (the
+aggregation rounds are keyed by the controller that drove them); this runs the file's model as
+it is. Each variant replaces the file's ``evaluation.seed`` by each of ``--seeds`` (keep them
+away from the file's own evaluation seed and the rounds' seeds to stay held out) and runs the
+structured mode (or ``--mode``) on those seeded episodes, the same in every row.
+
+    python benchmarks/heldout.py [--problem problems/chain10_reach.yaml] [--seeds 2 3 4 5] [--episodes 20]
+                                 [--variants base rates-x10 lqr ...] [--mode structured]
+"""
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from snocp.config import load_problem
+from snocp.evaluate import evaluate
+from snocp.pipeline import build
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _rates(ocp, factor: float):
+    """Q with the rate entries (odd indices: x = (angle, rate, angle, rate, ...)) scaled."""
+    return replace(ocp, Q=tuple(q * (factor if i % 2 else 1.0) for i, q in enumerate(ocp.Q)))
+
+
+VARIANTS = {
+    "base": lambda o: o,
+    "rates-x5": lambda o: _rates(o, 5.0),
+    "rates-x10": lambda o: _rates(o, 10.0),
+    "rates-x20": lambda o: _rates(o, 20.0),
+    "lqr": lambda o: replace(o, Q_terminal="lqr"),
+    "lqr-rates-x10": lambda o: replace(_rates(o, 10.0), Q_terminal="lqr"),
+    "horizon-40": lambda o: replace(o, horizon=40),
+    "R-x10": lambda o: replace(o, R=tuple(10.0 * np.array(o.R))),
+}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--problem", default=str(ROOT / "problems" / "chain10_reach.yaml"))
+    ap.add_argument("--results-dir", default="results")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[2, 3, 4, 5])
+    ap.add_argument("--episodes", type=int, default=20, help="episodes per seed")
+    ap.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
+    ap.add_argument("--mode", default="structured")
+    args = ap.parse_args()
+    problem = load_problem(args.problem)
+    if problem.evaluation.seed in args.seeds:
+        raise SystemExit(f"--seeds: {problem.evaluation.seed} is {args.problem}'s evaluation.seed (not held out)")
+    art = build(problem, args.results_dir)
+    print(f"{args.problem}: model {art.model_info.get('hash')}, mode {args.mode}, "
+          f"{args.episodes} episodes per seed, seeds {args.seeds}", flush=True)
+    print("| variant | " + " | ".join(f"seed {s}" for s in args.seeds) + " | all | success | final error median | s |")
+    print("|---" * (len(args.seeds) + 5) + "|")
+    for name in args.variants:
+        p = replace(problem, ocp=VARIANTS[name](problem.ocp))
+        t0, counts, errors = time.monotonic(), [], []
+        for seed in args.seeds:
+            q = replace(p, evaluation=replace(p.evaluation, seed=seed, episodes=args.episodes))
+            eps = evaluate(q, art, (args.mode,), args.episodes, workers=1, progress=False)[args.mode]
+            counts.append(sum(e.success for e in eps))
+            errors += [e.final_error for e in eps]
+        total, n = sum(counts), args.episodes * len(args.seeds)
+        print(f"| {name} | " + " | ".join(str(c) for c in counts) + f" | {total}/{n} | {total / n:.2f} | "
+              f"{np.median(errors):.4f} | {time.monotonic() - t0:.0f} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
