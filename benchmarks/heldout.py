@@ -1,5 +1,6 @@
-"""A problem's trained model under controller variants, on held-out episodes: the cost and horizon
-changed at evaluation only, the model (the file's, cached or built) the same for every row.
+"""A problem's trained model under controller variants, on held-out episodes: the cost, horizon or
+offset-free gain changed at evaluation only, the model (the file's, cached or built) the same for
+every row.
 
 A copy of the problem file with another ``ocp`` section would retrain from round 1 on (the
 aggregation rounds are keyed by the controller that drove them); this runs the file's model as
@@ -26,20 +27,34 @@ from snocp.pipeline import build
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def _ocp(change):
+    """A variant that changes the problem's ocp section."""
+    return lambda p: replace(p, ocp=change(p.ocp))
+
+
 def _rates(ocp, factor: float):
     """Q with the rate entries (odd indices: x = (angle, rate, angle, rate, ...)) scaled."""
     return replace(ocp, Q=tuple(q * (factor if i % 2 else 1.0) for i, q in enumerate(ocp.Q)))
 
 
+def _gain(gain: float):
+    """The offset-free estimate's gain (structured.disturbance_gain)."""
+    return lambda p: replace(p, structured=replace(p.structured, disturbance_gain=gain))
+
+
 VARIANTS = {
-    "base": lambda o: o,
-    "rates-x5": lambda o: _rates(o, 5.0),
-    "rates-x10": lambda o: _rates(o, 10.0),
-    "rates-x20": lambda o: _rates(o, 20.0),
-    "lqr": lambda o: replace(o, Q_terminal="lqr"),
-    "lqr-rates-x10": lambda o: replace(_rates(o, 10.0), Q_terminal="lqr"),
-    "horizon-40": lambda o: replace(o, horizon=40),
-    "R-x10": lambda o: replace(o, R=tuple(10.0 * np.array(o.R))),
+    "base": lambda p: p,
+    "rates-x5": _ocp(lambda o: _rates(o, 5.0)),
+    "rates-x10": _ocp(lambda o: _rates(o, 10.0)),
+    "rates-x20": _ocp(lambda o: _rates(o, 20.0)),
+    "lqr": _ocp(lambda o: replace(o, Q_terminal="lqr")),
+    "lqr-rates-x10": _ocp(lambda o: replace(_rates(o, 10.0), Q_terminal="lqr")),
+    "horizon-40": _ocp(lambda o: replace(o, horizon=40)),
+    "R-x10": _ocp(lambda o: replace(o, R=tuple(10.0 * np.array(o.R)))),
+    "gain-0.15": _gain(0.15),
+    "gain-0.6": _gain(0.6),
+    "gain-0.9": _gain(0.9),
+    "gain-0.6-rates-x10": lambda p: _gain(0.6)(_ocp(lambda o: _rates(o, 10.0))(p)),
 }
 
 
@@ -61,7 +76,7 @@ def main() -> None:
     print("| variant | " + " | ".join(f"seed {s}" for s in args.seeds) + " | all | success | final error median | s |")
     print("|---" * (len(args.seeds) + 5) + "|")
     for name in args.variants:
-        p = replace(problem, ocp=VARIANTS[name](problem.ocp))
+        p = VARIANTS[name](problem)
         t0, counts, errors = time.monotonic(), [], []
         for seed in args.seeds:
             q = replace(p, evaluation=replace(p.evaluation, seed=seed, episodes=args.episodes))

@@ -102,3 +102,34 @@ def test_the_oracle_benchmarks_tangent_is_the_chained_maps_jacobian(tmp_path):
     for mine, ref in zip(tangent(x0, u0), whole(x0, u0)):
         np.testing.assert_allclose(np.array(mine), np.array(ref), atol=1e-9)
     assert np.abs(np.array(tangent(x0, u0)[1])).max() > 1.0     # a real Jacobian, not zeros
+
+
+def test_the_whole_episode_plan_reaches_a_goal_open_loop(tmp_path):
+    """chain_oracle.py --whole-episode: one plan on the exact equations, replayed open loop in
+    PyBullet, ends at the goal (the reachability test must see a reachable goal as reachable)."""
+    import importlib.util
+    from dataclasses import replace
+    from pathlib import Path
+
+    import yaml
+
+    from snocp.api import Controller
+    from snocp.config import load_problem
+    from snocp.evaluate import episode_setup, run_episode
+    from tests.conftest import write_problem
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "chain_oracle.py"
+    sp = importlib.util.spec_from_file_location("chain_oracle", path)
+    mod = importlib.util.module_from_spec(sp)
+    sp.loader.exec_module(mod)
+    cfg = yaml.safe_load((Path(__file__).resolve().parents[1] / "problems" / "chain6_reach.yaml").read_text())
+    cfg["evaluation"].update(steps=40, episodes=1)
+    problem = load_problem(write_problem(tmp_path / "c6.yaml", cfg))
+    problem = replace(problem, evaluation=replace(problem.evaluation, success=replace(
+        problem.evaluation.success, tolerance=(0.05, 0.1) * 6)))
+    planner = mod.whole_episode_planner(problem, mod.exact_tangent(problem, jit=False), 30)
+    x0, goal, seed = episode_setup(problem)[0]
+    episode = run_episode(problem, Controller(problem, planner, "plan"), 0, x0, goal, seed)
+    assert len(planner.records) == 1                      # planned once, then replayed
+    assert np.abs(episode.X[0, 0::2] - episode.goal[0::2]).max() > 0.2     # a real move
+    assert episode.success, np.abs(episode.X[-1] - episode.goal).max()
