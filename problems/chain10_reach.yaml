@@ -95,7 +95,9 @@ structured:
   qp_solver: hpipm
   # Offset-free MPC (snocp/mpc.py), as the 8-link file: 0.6's model went from 14/40 to 25/40 held
   # out with it at evaluation alone, and the rounds driven with it succeed 0.55-0.85 (docs/chain.md, 0.7).
-  disturbance_gain: 0.3
+  # Gain 0.6 (0.3 until 0.8): the estimate follows the learned model's spurious spring at rest faster;
+  # 59/80 against 54/80 held out on 0.8's model, then trained into the rounds 8/10 and 57/80 (docs/chain.md, 0.9).
+  disturbance_gain: 0.6
   disturbance_indices: [1, 3, 5, 7, 9, 11, 13, 15, 17, 19]
 
 task:
