@@ -13,6 +13,7 @@ from snocp.pipeline import Artifacts, build
 
 
 _COSTS: dict = {}
+_TERMINAL_WEIGHTS: dict = {}     # (export_dir, ocp and task sections, dt) -> P of ocp.Q_terminal: lqr
 
 
 def problem_cost(problem: Problem, export_dir: str | Path | None = None) -> Cost:
@@ -39,14 +40,18 @@ def terminal_weight(problem: Problem, export_dir: str | Path) -> np.ndarray:
     from snocp import export
     from snocp.cost import lqr_terminal_weight
 
+    key = (str(export_dir), problem.section_hash("ocp", "task"), problem.env.dt)
+    if key in _TERMINAL_WEIGHTS:
+        return _TERMINAL_WEIGHTS[key]
     f = export.tangent_function(export.load_function(Path(export_dir) / export.MODE_FILES["autodiff"]))
     o, dt = problem.ocp, problem.env.dt
     u0 = np.clip(np.zeros(problem.nu), o.u_lower, o.u_upper)
     _, A, B = (np.array(v, dtype=float) for v in f(np.array(problem.task.goal_state, dtype=float), u0))
     try:
-        return lqr_terminal_weight(np.eye(problem.nx) + dt * A, dt * B, o.Q, o.R)
+        _TERMINAL_WEIGHTS[key] = lqr_terminal_weight(np.eye(problem.nx) + dt * A, dt * B, o.Q, o.R)
     except ValueError as e:
         raise ValueError(f"{problem.path}: ocp.Q_terminal: {e}") from None
+    return _TERMINAL_WEIGHTS[key]
 
 
 def ocp_spec(problem: Problem, export_dir: str | Path | None = None) -> OCPSpec:
