@@ -16,12 +16,15 @@ in the episode's time under the torque limits at all: one plan over the whole ep
 equations (the same SQP converged with ``--plan-iterations`` iterations; cost: the file's
 Q_terminal x 100 at the episode's end, its R, its Q x 1e-4), applied open loop to PyBullet.
 
+``--lqr-terminal`` gives both controllers ``ocp.Q_terminal: lqr`` (the oracle's P from the true
+equations, the learned mode's from the learned model), the model left as trained.
+
 ``--jacobians`` prints, before the episodes, how well the learned model's derivatives match the
 true ones where the reaching ends: at rest (zero rates, zero torques) at the goal state and at
 random angles of the goal box, where the true d(accelerations)/d(angles) is exactly zero.
 
     python benchmarks/chain_oracle.py [--problem problems/chain10_reach.yaml] [--seeds 1 2 3] [--episodes 10 20 20]
-                                      [--whole-episode] [--plan-iterations 40] [--jacobians]
+                                      [--whole-episode] [--plan-iterations 40] [--jacobians] [--lqr-terminal]
 """
 from __future__ import annotations
 
@@ -36,6 +39,7 @@ import numpy as np
 
 from snocp.api import Controller, make_mpc, ocp_spec
 from snocp.config import load_problem
+from snocp.cost import from_config, lqr_terminal_weight
 from snocp.envs.chain_arm import casadi_step
 from snocp.evaluate import episode_setup, run_episode
 from snocp.mpc import LTVController
@@ -64,8 +68,16 @@ def exact_tangent(problem, jit: bool) -> ca.Function:
 
 
 def oracle_controller(problem, tangent: ca.Function, export_dir) -> LTVController:
+    """The file's structured-section SQP on the true equations. With ``ocp.Q_terminal: lqr`` its P
+    is the true equations' (the oracle's own model), the learned mode's the learned model's."""
     st = problem.structured
-    return LTVController(ocp_spec(problem, export_dir), tangent, st.sqp_iterations, st.step_tolerance,
+    spec = ocp_spec(problem, export_dir)
+    if problem.ocp.Q_terminal == "lqr":
+        o, dt = problem.ocp, problem.env.dt
+        _, A, B = (np.array(v) for v in tangent(np.array(problem.task.goal_state, float), np.zeros(problem.nu)))
+        P = lqr_terminal_weight(np.eye(problem.nx) + dt * A, dt * B, o.Q, o.R)
+        spec = replace(spec, Q_terminal=P, cost=from_config(o, problem.task, problem.nx, problem.nu, problem.base_dir, P))
+    return LTVController(spec, tangent, st.sqp_iterations, st.step_tolerance,
                          problem.model.state_offset, st.first_iterations, st.line_search, None, st.stall_ratio,
                          st.fallback_hold, st.qp_solver, st.qp_options, st.fallback_hold_max,
                          disturbance_gain=st.disturbance_gain, disturbance_indices=st.disturbance_indices)
@@ -149,6 +161,8 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, nargs="+", default=[10, 20, 20],
                     help="episodes per seed (one number: the same for every seed; 0 with --jacobians: that table alone)")
     ap.add_argument("--horizon", type=int, default=None, help="override ocp.horizon (both modes)")
+    ap.add_argument("--lqr-terminal", action="store_true",
+                    help="ocp.Q_terminal: lqr for both controllers (each from its own model), the model unchanged")
     ap.add_argument("--no-jit", action="store_true")
     ap.add_argument("--whole-episode", action="store_true",
                     help="for each episode the oracle misses: is it reachable at all (one open-loop plan)")
@@ -165,10 +179,13 @@ def main() -> None:
     art = build(problem, args.results_dir)      # the file's model (its rounds are keyed by its controller)
     if args.horizon:                             # the controllers' horizon only
         problem = replace(problem, ocp=replace(problem.ocp, horizon=args.horizon))
+    if args.lqr_terminal:                        # the controllers' terminal weight only
+        problem = replace(problem, ocp=replace(problem.ocp, Q_terminal="lqr"))
     jit = not args.no_jit and shutil.which("gcc") is not None
     tangent = exact_tangent(problem, jit)
     print(f"{args.problem}: oracle (true equations, {'JIT' if jit else 'interpreted'}) and structured "
-          f"(model {art.model_info.get('hash')}), horizon {problem.ocp.horizon}", flush=True)
+          f"(model {art.model_info.get('hash')}), horizon {problem.ocp.horizon}, terminal weight "
+          f"{'lqr' if args.lqr_terminal else 'Q_terminal'}", flush=True)
     if args.jacobians:
         jacobian_table(problem, art.export_dir, tangent)
         print()
