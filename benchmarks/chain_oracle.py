@@ -37,9 +37,9 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from snocp.api import Controller, make_mpc, ocp_spec
-from snocp.config import load_problem
-from snocp.cost import from_config, lqr_terminal_weight
+from snocp.api import Controller, lqr_weight_at_goal, make_mpc, ocp_spec
+from snocp.config import LQR_TERMINAL, load_problem
+from snocp.cost import from_config
 from snocp.envs.chain_arm import casadi_step
 from snocp.evaluate import episode_setup, run_episode
 from snocp.mpc import LTVController
@@ -72,11 +72,10 @@ def oracle_controller(problem, tangent: ca.Function, export_dir) -> LTVControlle
     is the true equations' (the oracle's own model), the learned mode's the learned model's."""
     st = problem.structured
     spec = ocp_spec(problem, export_dir)
-    if problem.ocp.Q_terminal == "lqr":
-        o, dt = problem.ocp, problem.env.dt
-        _, A, B = (np.array(v) for v in tangent(np.array(problem.task.goal_state, float), np.zeros(problem.nu)))
-        P = lqr_terminal_weight(np.eye(problem.nx) + dt * A, dt * B, o.Q, o.R)
-        spec = replace(spec, Q_terminal=P, cost=from_config(o, problem.task, problem.nx, problem.nu, problem.base_dir, P))
+    if problem.ocp.Q_terminal == LQR_TERMINAL:
+        P = lqr_weight_at_goal(problem, tangent)
+        spec = replace(spec, Q_terminal=P, cost=from_config(problem.ocp, problem.task, problem.nx, problem.nu,
+                                                            problem.base_dir, P))
     return LTVController(spec, tangent, st.sqp_iterations, st.step_tolerance,
                          problem.model.state_offset, st.first_iterations, st.line_search, None, st.stall_ratio,
                          st.fallback_hold, st.qp_solver, st.qp_options, st.fallback_hold_max,
@@ -180,7 +179,7 @@ def main() -> None:
     if args.horizon:                             # the controllers' horizon only
         problem = replace(problem, ocp=replace(problem.ocp, horizon=args.horizon))
     if args.lqr_terminal:                        # the controllers' terminal weight only
-        problem = replace(problem, ocp=replace(problem.ocp, Q_terminal="lqr"))
+        problem = replace(problem, ocp=replace(problem.ocp, Q_terminal=LQR_TERMINAL))
     jit = not args.no_jit and shutil.which("gcc") is not None
     tangent = exact_tangent(problem, jit)
     print(f"{args.problem}: oracle (true equations, {'JIT' if jit else 'interpreted'}) and structured "

@@ -33,25 +33,31 @@ def problem_cost(problem: Problem, export_dir: str | Path | None = None) -> Cost
 
 
 def terminal_weight(problem: Problem, export_dir: str | Path) -> np.ndarray:
-    """The matrix of ``ocp.Q_terminal: lqr``: the cost-to-go P of the infinite-horizon LQR with the
-    stage weights Q, R on the learned model linearised at ``task.goal_state`` and u = 0 (clipped to
-    the bounds) with its exact Jacobian, in the OCP's Euler step x+ = x + dt f. The same P for
-    every mode of one model, so their costs stay equal."""
+    """The matrix of ``ocp.Q_terminal: lqr``: :func:`lqr_weight_at_goal` of the learned model in
+    ``export_dir`` with its exact Jacobian. The same P for every mode of one model, so their
+    costs stay equal."""
     from snocp import export
-    from snocp.cost import lqr_terminal_weight
 
     key = (str(export_dir), problem.section_hash("ocp", "task"), problem.env.dt)
-    if key in _TERMINAL_WEIGHTS:
-        return _TERMINAL_WEIGHTS[key]
-    f = export.tangent_function(export.load_function(Path(export_dir) / export.MODE_FILES["autodiff"]))
+    if key not in _TERMINAL_WEIGHTS:
+        f = export.tangent_function(export.load_function(Path(export_dir) / export.MODE_FILES["autodiff"]))
+        _TERMINAL_WEIGHTS[key] = lqr_weight_at_goal(problem, f)
+    return _TERMINAL_WEIGHTS[key]
+
+
+def lqr_weight_at_goal(problem: Problem, tangent) -> np.ndarray:
+    """P of the infinite-horizon LQR with the stage weights Q, R on the dynamics ``tangent`` ((x, u)
+    -> (f, df/dx, df/du)) linearised at ``task.goal_state`` and u = 0 (clipped to the bounds), in
+    the OCP's Euler step x+ = x + dt f."""
+    from snocp.cost import lqr_terminal_weight
+
     o, dt = problem.ocp, problem.env.dt
     u0 = np.clip(np.zeros(problem.nu), o.u_lower, o.u_upper)
-    _, A, B = (np.array(v, dtype=float) for v in f(np.array(problem.task.goal_state, dtype=float), u0))
+    _, A, B = (np.array(v, dtype=float) for v in tangent(np.array(problem.task.goal_state, dtype=float), u0))
     try:
-        _TERMINAL_WEIGHTS[key] = lqr_terminal_weight(np.eye(problem.nx) + dt * A, dt * B, o.Q, o.R)
+        return lqr_terminal_weight(np.eye(problem.nx) + dt * A, dt * B, o.Q, o.R)
     except ValueError as e:
         raise ValueError(f"{problem.path}: ocp.Q_terminal: {e}") from None
-    return _TERMINAL_WEIGHTS[key]
 
 
 def ocp_spec(problem: Problem, export_dir: str | Path | None = None) -> OCPSpec:
