@@ -245,7 +245,9 @@ def linear_normalization(x: torch.Tensor, u: torch.Tensor, xdot: torch.Tensor, d
     keep[list(zero_A_columns)] = False
     reg = torch.cat([dx, u], dim=-1)
     theta = torch.zeros(xdot.shape[1], reg.shape[1], dtype=reg.dtype)
-    theta[:, keep] = torch.linalg.lstsq(reg[:, keep], xdot).solution.T   # xdot ~ reg theta^T
+    # gelsd (SVD): rank-safe like the default gelsy, and bitwise reproducible across processes
+    # (gelsy's results differed at the rounding level from one process to the next)
+    theta[:, keep] = torch.linalg.lstsq(reg[:, keep], xdot, driver="gelsd").solution.T   # xdot ~ reg theta^T
     residual = (xdot - reg @ theta.T).std(dim=0)
     spread = reg.std(dim=0).clamp_min(1e-8)
     scale = residual.clamp_min(1e-8)[:, None] / spread[None, :] / math.sqrt(int(keep.sum()))

@@ -95,7 +95,11 @@ def _content_hash(problem: Problem) -> str:
 def hashes(problem: Problem) -> dict[str, str]:
     train = {k: v for k, v in hashed_fields(problem.train).items() if k != "threads"}  # threads: same result
     files = _content_hash(problem)
-    model = problem.section_hash("env", "data", "model", extra=FORMAT_VERSION + files + repr(sorted(train.items())))
+    # model.normalize's least-squares start is bitwise reproducible since 0.10 (gelsd, snocp.model):
+    # the models of the earlier code get another hash, so that a cache holds only reproducible ones
+    fit_code = " lstsq=gelsd" if problem.model.normalize else ""
+    model = problem.section_hash("env", "data", "model",
+                                 extra=FORMAT_VERSION + files + repr(sorted(train.items())) + fit_code)
     return {"data": problem.section_hash("env", "data", extra=FORMAT_VERSION + files), "model": model,
             "export": hashlib.sha256(f"{model} fd_method={problem.ocp.fd_method}".encode()).hexdigest()[:12]}
 

@@ -150,3 +150,37 @@ def test_zero_A_columns_is_validated_and_hashed_only_when_set(tmp_path):
     cfg["model"]["zero_A_columns"], cfg["model"]["normalize"] = [0], False
     with pytest.raises(ConfigError, match=r"model\.zero_A_columns: needs model\.normalize: true"):
         load_problem(write_problem(tmp_path / "e.yaml", cfg))
+
+
+_FIT_IN_A_FRESH_PROCESS = """
+import hashlib, sys
+import numpy as np, torch
+sys.path.insert(0, {root!r})
+from snocp import train
+from snocp.config import ModelConfig, TrainConfig
+from snocp.data import Dataset
+rng = np.random.default_rng(0)
+x, u = rng.normal(size=(600, 6)), rng.normal(size=(600, 3))
+xdot = x @ rng.normal(size=(6, 6)) + u @ rng.normal(size=(3, 6)) + 0.1 * np.tanh(x)
+data = Dataset(x=x, u=u, xdot=xdot, traj=np.repeat(np.arange(20), 30), meta={{"dt": 0.05}})
+for precision in ("float32", "float64"):
+    ckpt = train.fit(data, ModelConfig(hidden=(8,), control_affine=True, normalize=True),
+                     TrainConfig(epochs=1, batch_size=64, precision=precision), progress=False)
+    state = ckpt["train_state"]
+    print(hashlib.sha256(b"".join(state[k].numpy().tobytes() for k in sorted(state))).hexdigest())
+"""
+
+
+def test_a_normalized_fit_is_bitwise_the_same_in_every_process():
+    """The same data and config give the same weights to the last bit in fresh processes: the
+    least-squares start (gelsd) is reproducible, where torch's default gelsy differed at the
+    rounding level from one process to the next (and the 10-link chain's rounds amplified it)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = _FIT_IN_A_FRESH_PROCESS.format(root=str(Path(__file__).resolve().parents[1]))
+    runs = {tuple(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                                 check=True).stdout.split()) for _ in range(4)}
+    assert len(runs) == 1, runs                       # float32 and float64 alike
+    assert all(len(digests) == 2 and all(len(d) == 64 for d in digests) for digests in runs), runs
