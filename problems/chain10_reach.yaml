@@ -96,8 +96,8 @@ structured:
   # Offset-free MPC (snocp/mpc.py), as the 8-link file: 0.6's model went from 14/40 to 25/40 held
   # out with it at evaluation alone, and the rounds driven with it succeed 0.55-0.85 (docs/chain.md, 0.7).
   # Gain 0.6 (0.3 until 0.8): the estimate follows the learned model's spurious spring at rest faster;
-  # 59/80 against 54/80 held out on 0.8's model; trained into the rounds 8/10 and 57/80 held out (from
-  # nothing 6/10 and 55/80: float32 training differs at the rounding level; docs/chain.md, 0.9).
+  # 59/80 against 54/80 held out on 0.8's model; trained into the rounds 6/10 and 52/80 held out with the
+  # bitwise-reproducible training of 0.10 (docs/chain.md, 0.9 and 0.10).
   disturbance_gain: 0.6
   disturbance_indices: [1, 3, 5, 7, 9, 11, 13, 15, 17, 19]
 
