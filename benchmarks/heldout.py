@@ -37,6 +37,20 @@ def _rates(ocp, factor: float):
     return replace(ocp, Q=tuple(q * (factor if i % 2 else 1.0) for i, q in enumerate(ocp.Q)))
 
 
+def _graded(ocp, factor: float, rates: bool):
+    """The rate (``rates``) or angle entries of Q (and, for angles, of a matrix-free Q_terminal)
+    scaled by factor * k / mean(k), k the links outboard of the joint (N for the base, 1 for the
+    tip): the inner joints, which move the most inertia, weighted more."""
+    k = np.arange(len(ocp.R), 0, -1.0)
+    scale = factor * k / k.mean()
+    pick = (lambda i: i % 2 == 1) if rates else (lambda i: i % 2 == 0)
+    graded = lambda W: tuple(float(w * (scale[i // 2] if pick(i) else 1.0)) for i, w in enumerate(W))
+    out = replace(ocp, Q=graded(ocp.Q))
+    if not rates and not isinstance(ocp.Q_terminal, str):
+        out = replace(out, Q_terminal=graded(ocp.Q_terminal))
+    return out
+
+
 def _gain(gain: float):
     """The offset-free estimate's gain (structured.disturbance_gain)."""
     return lambda p: replace(p, structured=replace(p.structured, disturbance_gain=gain))
@@ -55,6 +69,10 @@ VARIANTS = {
     "gain-0.6": _gain(0.6),
     "gain-0.9": _gain(0.9),
     "gain-0.6-rates-x10": lambda p: _gain(0.6)(_ocp(lambda o: _rates(o, 10.0))(p)),
+    "horizon-60": _ocp(lambda o: replace(o, horizon=60)),
+    "sqp-2": lambda p: replace(p, structured=replace(p.structured, sqp_iterations=2)),
+    "rates-graded-x10": _ocp(lambda o: _graded(o, 10.0, rates=True)),
+    "angles-graded": _ocp(lambda o: _graded(o, 1.0, rates=False)),
 }
 
 
