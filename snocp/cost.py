@@ -77,7 +77,6 @@ def lqr_terminal_weight(A: np.ndarray, B: np.ndarray, Q, R, tol: float = 1e-10, 
     doubling iteration (quadratic convergence; each doubling covers twice the horizon) and checked
     on the equation's residual: a pair (A, B) that cannot be stabilized raises ValueError."""
     A, B = np.asarray(A, float), np.asarray(B, float)
-    n = A.shape[0]
     Q = np.diag(np.asarray(Q, float)) if np.ndim(Q) == 1 else np.asarray(Q, float)
     R = np.diag(np.asarray(R, float)) if np.ndim(R) == 1 else np.asarray(R, float)
     if np.min(np.linalg.eigvalsh(R)) <= 0:
