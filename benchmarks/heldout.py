@@ -56,6 +56,16 @@ def _gain(gain: float):
     return lambda p: replace(p, structured=replace(p.structured, disturbance_gain=gain))
 
 
+def _plan(ocp, iterations: int = 40):
+    """``ocp.plan``: the whole episode planned once with the reachability weights of
+    benchmarks/chain_oracle.py (Q x 1e-4, Q_terminal x 100, R as it is), then tracked."""
+    from snocp.config import PlanConfig
+
+    terminal = ocp.Q if isinstance(ocp.Q_terminal, str) else ocp.Q_terminal
+    return replace(ocp, plan=PlanConfig(iterations=iterations, Q=tuple(1e-4 * np.array(ocp.Q)),
+                                        Q_terminal=tuple(100.0 * np.array(terminal))))
+
+
 VARIANTS = {
     "base": lambda p: p,
     "rates-x5": _ocp(lambda o: _rates(o, 5.0)),
@@ -73,6 +83,8 @@ VARIANTS = {
     "sqp-2": lambda p: replace(p, structured=replace(p.structured, sqp_iterations=2)),
     "rates-graded-x10": _ocp(lambda o: _graded(o, 10.0, rates=True)),
     "angles-graded": _ocp(lambda o: _graded(o, 1.0, rates=False)),
+    "plan": _ocp(_plan),
+    "plan-it10": _ocp(lambda o: _plan(o, 10)),
 }
 
 

@@ -1,6 +1,7 @@
 """``load_controller``: a problem file in, a ready receding-horizon controller out."""
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -91,7 +92,23 @@ def make_mpc(problem: Problem, export_dir: Path, mode: str, checkpoint: dict | N
     (``oracle``: on the plant's true equations; ``mppi``: sampling on the torch model of ``checkpoint``)."""
     from snocp import modes
 
-    return modes.get(mode).build(problem, export_dir, checkpoint)
+    build = modes.get(mode).build
+    mpc = build(problem, export_dir, checkpoint)
+    if problem.ocp.plan is not None and isinstance(mpc, MPCController):
+        mpc.planner = build(plan_problem(problem), export_dir, checkpoint)
+    return mpc
+
+
+def plan_problem(problem: Problem) -> Problem:
+    """The problem whose OCP is ``ocp.plan``'s: the whole episode (``plan.steps``, else
+    ``evaluation.steps``) with the plan's weights, solved to convergence (``plan.iterations`` SQP
+    iterations on the first step, which is the only one it solves), without an offset-free estimate."""
+    o, plan, st = problem.ocp, problem.ocp.plan, problem.structured
+    ocp = replace(o, horizon=plan.steps or problem.evaluation.steps, plan=None, Q=plan.Q or o.Q, R=plan.R or o.R,
+                  Q_terminal=plan.Q_terminal or o.Q_terminal)
+    structured = replace(st, sqp_iterations=plan.iterations, first_iterations=plan.iterations, disturbance_gain=0.0,
+                         disturbance_indices=None)
+    return replace(problem, ocp=ocp, structured=structured)
 
 
 def goal_state(problem: Problem, goal=None) -> np.ndarray:

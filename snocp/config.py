@@ -148,6 +148,18 @@ class TrainConfig:
 
 
 @dataclass(frozen=True)
+class PlanConfig:
+    """``ocp.plan``: at an episode's first step, one plan over the whole episode (the same mode's
+    solver, converged), which the receding-horizon OCP then tracks node by node (snocp.mpc): a
+    short horizon that follows a long plan instead of heading straight for the goal."""
+    steps: int | None = None        # nodes of the plan; None = the episode's steps (evaluation.steps)
+    iterations: int = 40            # SQP iterations of the plan (the SQP modes; IPOPT: ocp.ipopt)
+    Q: tuple | None = None          # the plan's weights (the built-in cost); None = ocp.Q, ocp.R, ocp.Q_terminal
+    R: tuple | None = None
+    Q_terminal: tuple | None = None
+
+
+@dataclass(frozen=True)
 class OCPConfig:
     horizon: int
     Q: tuple
@@ -166,6 +178,7 @@ class OCPConfig:
     terminal_cost: Any = field(default=None, metadata={"hash_if_set": True})
     solver: str = field(default="ipopt", metadata={"hash_if_set": True})      # the nonlinear NLP's: ipopt | fatrop
     fatrop: dict = field(default_factory=dict, metadata={"hash_if_set": True})  # fatrop's options
+    plan: PlanConfig | None = field(default=None, metadata={"hash_if_set": True})  # plan the episode, then track
 
 
 @dataclass(frozen=True)
@@ -609,7 +622,7 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
 
     o = top.section("ocp", ("horizon", "Q", "R", "Q_terminal", "x_lower", "x_upper", "u_lower",
                             "u_upper", "ipopt", "soft_bound_weight", "fd_ipopt", "fd_method", "wrap_angles",
-                            "stage_cost", "terminal_cost", "solver", "fatrop"))
+                            "stage_cost", "terminal_cost", "solver", "fatrop", "plan"))
     u_lower = o.vector("u_lower")
     nu = len(u_lower)
     u_upper = o.vector("u_upper", nu)
@@ -627,7 +640,7 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
                     wrap_angles=_bool(o, "wrap_angles", False),
                     stage_cost=_function_ref(o, "stage_cost"), terminal_cost=_function_ref(o, "terminal_cost"),
                     solver=o.str("solver", "ipopt", choices=NLP_SOLVERS),
-                    fatrop=_fatrop_options(o, "fatrop"))
+                    fatrop=_fatrop_options(o, "fatrop"), plan=_plan(o, nx, nu))
     if ocp.wrap_angles and not task.angle_indices:
         raise o.error("wrap_angles", "task.angle_indices is empty: no angle to wrap")
     if ocp.Q_terminal == LQR_TERMINAL:
@@ -900,6 +913,21 @@ def _aggregation(d: _Reader, env: EnvConfig) -> AggregationConfig | None:
                              lr=a.float("lr", positive=True) if a.has("lr") else None,
                              rollout_steps=a.int("rollout_steps", minimum=1) if a.has("rollout_steps") else None,
                              select=a.str("select", "last", choices=SELECT), repeat=a.int("repeat", 1, minimum=1))
+
+
+def _plan(o: _Reader, nx: int, nu: int) -> PlanConfig | None:
+    """``ocp.plan`` (absent or null: none); its own weights only for the built-in cost."""
+    if o.get("plan", None) is None:
+        return None
+    p = o.section("plan", ("steps", "iterations", "Q", "R", "Q_terminal"))
+    weights = {}
+    for key, n in (("Q", nx), ("R", nu), ("Q_terminal", nx)):
+        if p.has(key):
+            if o.get("stage_cost", None) is not None:
+                raise p.error(key, "the plan's own weights need the built-in cost (Q, R): ocp.stage_cost is set")
+            weights[key] = p.vector(key, n, minimum=0.0)
+    return PlanConfig(steps=p.int("steps", minimum=1) if p.has("steps") else None,
+                      iterations=p.int("iterations", 40, minimum=1), **weights)
 
 
 def _check_aggregation(d: _Reader, agg: AggregationConfig | None, evaluation: EvaluationConfig) -> None:

@@ -54,10 +54,11 @@ class Cost:
 
     # -------------------------------------------------------------------------- evaluation
     def trajectory(self, X, U, goal) -> ca.Function | float:
-        """J of a trajectory: X (nx, N+1), U (nu, N), numbers or CasADi symbols."""
+        """J of a trajectory: X (nx, N+1), U (nu, N), numbers or CasADi symbols. ``goal``: one goal
+        (nx,) for every node, or a reference (nx, N+1), column k the goal of node k."""
         N = U.shape[1]
-        G = ca.repmat(goal, 1, N) if isinstance(goal, (ca.MX, ca.SX)) else np.tile(np.reshape(goal, (-1, 1)), (1, N))
-        total = ca.sum2(self.stage.map(N)(X[:, :N], U, G)) + self.terminal(X[:, N], goal)
+        G = reference(goal, N)
+        total = ca.sum2(self.stage.map(N)(X[:, :N], U, G[:, :N])) + self.terminal(X[:, N], G[:, N])
         return total if isinstance(total, (ca.MX, ca.SX)) else float(total)
 
     def stage_batch(self, X: np.ndarray, U: np.ndarray, goal: np.ndarray) -> np.ndarray:
@@ -68,6 +69,16 @@ class Cost:
     def terminal_batch(self, X: np.ndarray, goal: np.ndarray) -> np.ndarray:
         S = X.shape[0]
         return np.asarray(self.terminal.map(S)(X.T, np.tile(np.reshape(goal, (-1, 1)), (1, S)))).ravel()
+
+
+def reference(goal, N: int):
+    """The goal of each of the N+1 nodes, (nx, N+1): a goal (nx,) repeated, or a reference as it is."""
+    if isinstance(goal, (ca.MX, ca.SX)):
+        return goal if goal.shape[1] == N + 1 else ca.repmat(goal, 1, N + 1)
+    g = np.asarray(goal, dtype=float)
+    if g.ndim == 2 and g.shape[1] == N + 1:
+        return g
+    return np.tile(g.reshape(-1, 1), (1, N + 1))
 
 
 def lqr_terminal_weight(A: np.ndarray, B: np.ndarray, Q, R, tol: float = 1e-10, max_doublings: int = 60) -> np.ndarray:

@@ -23,6 +23,10 @@ control, keep the plan. Two ways to solve, by mode:
   stalls), and a hold ends with a retry of A, B only if A, B were within ``stall_ratio`` of J
   there (relative Frobenius gap along the plan); otherwise J is re-taken and the hold renewed.
 
+With ``ocp.plan`` (``planner``) the first step of an episode first solves the planner's OCP over
+the whole episode; its states become the episode's ``reference``, and node k of step t's OCP
+tracks column t + k of it (``target``) instead of the goal.
+
 With ``structured.disturbance_gain`` the SQP controllers are offset-free: a constant disturbance
 on xdot, filtered from the one-step prediction errors, is added to the learned f along the plan.
 
@@ -38,6 +42,7 @@ import casadi as ca
 import numpy as np
 
 from snocp.buffered import BufferedFunction
+from snocp.cost import reference
 from snocp.export import offset_error
 from snocp.ocp import MultipleShootingOCP, OCPSpec, Plan, SolveResult
 
@@ -75,12 +80,31 @@ class MPCController:
     def __init__(self, spec: OCPSpec):
         self.spec = spec
         self.goal = np.zeros(spec.nx)
+        self.reference: np.ndarray | None = None   # (nx, T): the goal of each step of the episode
+        self.planner: MPCController | None = None  # ocp.plan: plans the episode at its first step
+        self._plan_guess: Plan | None = None
         self.memory = _Memory()
         self.fault_steps: set[int] = set()    # steps at which to force a failed solve (fault injection)
 
-    def reset(self, goal: np.ndarray) -> None:
+    def reset(self, goal: np.ndarray, reference: np.ndarray | None = None) -> None:
+        """A new episode towards ``goal``; with ``reference`` (nx, T), node k of step t's OCP
+        tracks column t + k of it (``goal`` beyond its end)."""
         self.goal = np.asarray(goal, dtype=float).reshape(self.spec.nx)
+        self.reference = None
+        if reference is not None:
+            ref = np.asarray(reference, dtype=float)
+            if ref.ndim != 2 or ref.shape[0] != self.spec.nx:
+                raise ValueError(f"reference: expected shape ({self.spec.nx}, T), got {ref.shape}")
+            self.reference = np.hstack([ref, self.goal.reshape(-1, 1)])
+        self._plan_guess = None
         self.memory = _Memory()
+
+    def target(self) -> np.ndarray:
+        """The goal of each node of this step's OCP, (nx, N+1), or the one goal (nx,)."""
+        if self.reference is None:
+            return self.goal
+        t, N, T = len(self.memory.records), self.spec.horizon, self.reference.shape[1]
+        return self.reference[:, np.minimum(np.arange(t, t + N + 1), T - 1)]
 
     @property
     def records(self) -> list[StepRecord]:
@@ -94,7 +118,13 @@ class MPCController:
         t0 = time.perf_counter()
         x = np.asarray(x, dtype=float).reshape(self.spec.nx)
         mem = self.memory
-        guess = self.ocp.shift(mem.plan) if mem.plan is not None else self.ocp.initial_plan(x)
+        plan_time = plan_iterations = 0
+        if self.planner is not None and not mem.records and self.reference is None:
+            plan_time, plan_iterations = self._plan_episode(x)
+        if mem.plan is not None:
+            guess = self.ocp.shift(mem.plan)
+        else:
+            guess = self._plan_guess if self._plan_guess is not None else self.ocp.initial_plan(x)
         guess.X[:, 0] = x
         step = len(mem.records)
         if step in self.fault_steps:
@@ -110,9 +140,23 @@ class MPCController:
             u = np.clip(np.zeros(self.spec.nu), self.spec.u_lower, self.spec.u_upper)
             mem.plan = self.ocp.initial_plan(x)
         mem.records.append(StepRecord(x=x.copy(), u=u.copy(), step_time=time.perf_counter() - t0,
-                                      solver_time=solver_time, iterations=iters, status=status,
-                                      fallback=fallback, solves=solves))
+                                      solver_time=solver_time + plan_time, iterations=iters + plan_iterations,
+                                      status=status, fallback=fallback, solves=solves))
         return u
+
+    def _plan_episode(self, x: np.ndarray) -> tuple[float, int]:
+        """``ocp.plan``: the planner's solve from x over the whole episode becomes this episode's
+        reference, and its first nodes the first step's guess. A failed plan leaves the plain goal.
+        Returns the planner's solver time and iterations (counted in the first step's record)."""
+        self.planner.reset(self.goal)
+        self.planner(x)
+        rec, N = self.planner.records[-1], self.spec.horizon
+        if not rec.fallback:
+            P = self.planner.memory.plan
+            self.reference = np.hstack([P.X, self.goal.reshape(-1, 1)])
+            if P.U.shape[1] >= N:
+                self._plan_guess = Plan(P.X[:, :N + 1].copy(), P.U[:, :N].copy())
+        return rec.solver_time, rec.iterations
 
     def applied(self, u: np.ndarray) -> None:
         """Record that the plant received ``u`` at the last step instead of the returned control
@@ -133,7 +177,7 @@ class NLPController(MPCController):
         self.ocp = MultipleShootingOCP(spec, f)
 
     def _plan(self, x, guess):
-        res = self.ocp.solve(x, self.goal, guess)
+        res = self.ocp.solve(x, self.target(), guess)
         return res.plan, res.status, res.solver_time, res.iterations, 1, _usable(res)
 
 
@@ -252,8 +296,8 @@ class LTVController(MPCController):
             self._d_mask[list(disturbance_indices)] = 1.0
         self.d = np.zeros(spec.nx)         # the disturbance estimate added to the learned xdot
 
-    def reset(self, goal: np.ndarray) -> None:
-        super().reset(goal)
+    def reset(self, goal: np.ndarray, reference: np.ndarray | None = None) -> None:
+        super().reset(goal, reference)
         self.nu_penalty = 1.0
         self._hold = 0
         self._next_hold = self.fallback_hold
@@ -299,7 +343,7 @@ class LTVController(MPCController):
         nodes, its cost): the linearisation the next iteration needs and the merit's cost term,
         without a second call from Python (each costs ~40 us of overhead here)."""
         nx, nu, N = self.spec.nx, self.spec.nu, self.spec.horizon
-        X, U, goal = ca.MX.sym("X", nx, N + 1), ca.MX.sym("U", nu, N), ca.MX.sym("goal", nx)
+        X, U, goal = ca.MX.sym("X", nx, N + 1), ca.MX.sym("U", nu, N), ca.MX.sym("goal", nx, N + 1)
         ins = [X, U, goal] + ([ca.MX.sym("S", nx, N)] if self.ocp.soft else [])
         out = mapped(X[:, :N], U)
         if structured:                     # f = A (x - x_o) + B u, node by node
@@ -312,7 +356,7 @@ class LTVController(MPCController):
 
     def _trial(self, plan: Plan, exact: bool) -> tuple[tuple, float]:
         """(f_bar, A, B along the plan, the plan's cost) from one call of the trial function."""
-        args = [plan.X, plan.U, self.goal]
+        args = [plan.X, plan.U, reference(self.target(), self.spec.horizon)]
         if self.ocp.soft:
             args.append(plan.S if plan.S is not None else np.zeros((self.spec.nx, self.spec.horizon)))
         self.exact_evaluations += exact
@@ -349,7 +393,7 @@ class LTVController(MPCController):
         (``F``: the learned xdot along the plan, from ``linearize``; ``cost``: the plan's cost if
         known)."""
         gaps = plan.X[:, 1:] - plan.X[:, :-1] - self.spec.dt * F
-        cost = self.ocp.cost(plan, self.goal) if cost is None else cost
+        cost = self.ocp.cost(plan, self.target()) if cost is None else cost
         return cost + self.nu_penalty * (np.abs(gaps).sum() + np.abs(plan.X[:, 0] - x).sum())
 
     def _plan(self, x, guess):
@@ -395,7 +439,7 @@ class LTVController(MPCController):
                 lin, lin_exact = self.linearize(plan, exact), exact
             if not all(np.all(np.isfinite(a)) for a in lin):
                 return plan, "NonFinite_Linearization", total_time, total_iters, solves, solves > 0
-            res = self.qp.solve(x, self.goal, plan, lin)
+            res = self.qp.solve(x, self.target(), plan, lin)
             solves += 1
             self.exact_iterations += exact
             total_time += res.solver_time

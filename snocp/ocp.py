@@ -1,9 +1,12 @@
 """The direct multiple-shooting NLP. CasADi only: it knows nothing of torch, envs or files.
 
-    minimize    sum_{k<N} l(x_k, u_k, x_goal) + m(x_N, x_goal)        (snocp.cost: quadratic tracking by default)
+    minimize    sum_{k<N} l(x_k, u_k, g_k) + m(x_N, g_N)        (snocp.cost: quadratic tracking by default)
     subject to  x_0 = x_init,
                 x_{k+1} = x_k + dt * xdot_k                        (explicit Euler, as the data's xdot)
                 x_lower <= x_k <= x_upper  (k >= 1),  u_lower <= u_k <= u_upper
+
+The goal g_k of node k is one goal for every node, or a reference (nx, N+1) that moves with the
+node (``ocp.plan``: a plan of the whole episode, tracked).
 
 The state bounds are hard, or soft when ``soft_bound_weight`` w > 0: slacks s_k >= 0 widen them
 (x_lower - s_k <= x_k <= x_upper + s_k) at a cost w * sum(s_k), an exact penalty for w large
@@ -23,7 +26,7 @@ import casadi as ca
 import numpy as np
 
 from snocp import interrupts
-from snocp.cost import Cost
+from snocp.cost import Cost, reference
 
 
 @dataclass(frozen=True)
@@ -94,7 +97,7 @@ class MultipleShootingOCP:
             X = ca.MX.sym("X", nx, N + 1)
             U = ca.MX.sym("U", nu, N)
         x_init = ca.MX.sym("x_init", nx)
-        x_goal = ca.MX.sym("x_goal", nx)
+        x_goal = ca.MX.sym("x_goal", nx, N + 1)     # the goal of each node (snocp.cost.reference)
         params = [x_init, x_goal]
 
         # State derivative on every interval, all nodes in one mapped call.
@@ -233,7 +236,7 @@ class MultipleShootingOCP:
         ``linearization`` = (X_bar, U_bar, F_bar, A (N, nx, nx), B (N, nx, nu)) for the LTV problem.
         """
         nx, N = self.spec.nx, self.spec.horizon
-        p = [np.asarray(x_init, float).ravel(), np.asarray(x_goal, float).ravel()]
+        p = [np.asarray(x_init, float).ravel(), reference(x_goal, N).ravel(order="F")]
         if self.linearized:
             X_bar, U_bar, F_bar, A, B = linearization
             p += [X_bar.ravel(order="F"), U_bar.ravel(order="F"), F_bar.ravel(order="F"),
@@ -270,7 +273,7 @@ class MultipleShootingOCP:
 
     def cost(self, plan: Plan, x_goal: np.ndarray) -> float:
         """The objective of ``plan`` (without the LTV proximal term)."""
-        args = [plan.X, plan.U, np.asarray(x_goal, float)]
+        args = [plan.X, plan.U, reference(x_goal, self.spec.horizon)]
         if self.soft:
             args.append(plan.S if plan.S is not None else np.zeros((self.spec.nx, self.spec.horizon)))
         with interrupts.solving():

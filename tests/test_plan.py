@@ -1,0 +1,110 @@
+"""``ocp.plan``: a per-node reference in the cost, the OCP and the QP, and the MPC that plans the
+whole episode at its first step and then tracks that plan (snocp.mpc, snocp.api.plan_problem)."""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from snocp.api import Controller, make_mpc, plan_problem
+from snocp.config import PlanConfig
+from snocp.cost import Cost
+from snocp.evaluate import run_episode
+from snocp.mpc import MPCController
+from snocp.ocp import MultipleShootingOCP, OCPSpec
+from snocp.qp import StageQP
+
+
+def _spec(horizon: int = 10) -> OCPSpec:
+    return OCPSpec(nx=4, nu=2, horizon=horizon, dt=0.05, Q=(10, .5, 10, .5), R=(.1, .1), Q_terminal=(100, 10, 100, 10),
+                   x_lower=(-2.9, -8, -2.9, -8), x_upper=(2.9, 8, 2.9, 8), u_lower=(-1.5, -1.5), u_upper=(1.5, 1.5),
+                   ipopt={"tol": 1e-10})
+
+
+def test_a_reference_gives_each_node_its_own_goal():
+    """J with a reference (nx, N+1) is the sum of each node's cost at its own goal; one goal (nx,)
+    is the reference that repeats it."""
+    rng = np.random.default_rng(0)
+    cost = Cost.quadratic((1.0, 2.0, 3.0), (0.5,), (10.0, 20.0, 30.0))
+    N = 6
+    X, U, ref = rng.normal(size=(3, N + 1)), rng.normal(size=(1, N)), rng.normal(size=(3, N + 1))
+    by_node = sum(float(cost.stage(X[:, k], U[:, k], ref[:, k])) for k in range(N)) + float(cost.terminal(X[:, N], ref[:, N]))
+    assert np.isclose(cost.trajectory(X, U, ref), by_node, rtol=1e-12)
+    goal = ref[:, 2]
+    assert np.isclose(cost.trajectory(X, U, goal), cost.trajectory(X, U, np.tile(goal[:, None], (1, N + 1))), rtol=1e-12)
+    assert not np.isclose(cost.trajectory(X, U, ref), cost.trajectory(X, U, goal))
+
+
+def test_hpipm_and_ipopt_track_the_same_reference():
+    """The LTV QP on a moving reference: HPIPM and IPOPT agree, and the plan follows the reference,
+    not its last column."""
+    spec = _spec()
+    ref_ocp, qp = MultipleShootingOCP(spec, None), StageQP(spec)
+    N, nx, nu = spec.horizon, spec.nx, spec.nu
+    # Double integrators x = (p1, v1, p2, v2): f = A x + B u, linearised exactly.
+    A = np.zeros((N, nx, nx))
+    A[:, 0, 1] = A[:, 2, 3] = 1.0
+    B = np.zeros((N, nx, nu))
+    B[:, 1, 0] = B[:, 3, 1] = 1.0
+    x0 = np.zeros(nx)
+    t = np.arange(N + 1) * spec.dt
+    ref = np.vstack([0.5 * t, np.full(N + 1, 0.5), -0.5 * t, np.full(N + 1, -0.5)])   # a ramp at 0.5 per s
+    guess = ref_ocp.initial_plan(x0)
+    F = np.einsum("kij,jk->ik", A, guess.X[:, :N])
+    lin = (guess.X[:, :N], guess.U, F, A, B)
+    a, b = ref_ocp.solve(x0, ref, guess, lin), qp.solve(x0, ref, guess, lin)
+    assert a.status == "Solve_Succeeded" and b.success
+    assert np.allclose(a.plan.X, b.plan.X, atol=1e-4) and np.isclose(a.cost, b.cost, rtol=1e-4)
+    assert np.isclose(b.cost, ref_ocp.cost(b.plan, ref), rtol=1e-6)
+    end = qp.solve(x0, ref[:, -1], guess, lin)          # the ramp's end as one goal for every node
+    mid = N // 2
+    assert abs(b.plan.X[0, mid] - ref[0, mid]) < abs(end.plan.X[0, mid] - ref[0, mid])
+
+
+def test_the_target_window_moves_with_the_step_and_ends_on_the_goal():
+    spec = _spec(horizon=3)
+    mpc = MPCController(spec)
+    goal = np.array([9.0, 0.0, -9.0, 0.0])
+    ref = np.arange(4 * 5, dtype=float).reshape(4, 5)           # 5 steps of reference
+    mpc.reset(goal)
+    assert np.array_equal(mpc.target(), goal)
+    mpc.reset(goal, reference=ref)
+    assert np.array_equal(mpc.target(), ref[:, :4])
+    mpc.memory.records = [None] * 3                             # step 3: columns 3, 4, then the goal
+    assert np.array_equal(mpc.target(), np.hstack([ref[:, 3:5], goal[:, None], goal[:, None]]))
+    mpc.reset(goal)
+    assert mpc.reference is None
+    with pytest.raises(ValueError, match="reference: expected shape"):
+        mpc.reset(goal, reference=np.zeros((3, 5)))
+
+
+def test_the_mpc_plans_the_episode_then_tracks_the_plan(small_arm):
+    """With ocp.plan the first step solves the whole episode (plan_problem: its horizon, weights
+    and iterations), the plan becomes the reference and the first step's guess, the first
+    record counts its iterations, and the next episode plans anew."""
+    problem, art, _ = small_arm
+    steps = problem.evaluation.steps
+    p = replace(problem, ocp=replace(problem.ocp, plan=PlanConfig(iterations=15, Q=tuple(1e-3 * np.array(problem.ocp.Q)))))
+    pp = plan_problem(p)
+    assert pp.ocp.horizon == steps and pp.ocp.plan is None and pp.structured.first_iterations == 15
+    assert pp.ocp.Q == tuple(1e-3 * np.array(problem.ocp.Q)) and pp.ocp.R == problem.ocp.R
+    ctrl = Controller(p, make_mpc(p, art.export_dir, "structured"), "structured")
+    assert ctrl.mpc.planner is not None and ctrl.mpc.planner.spec.horizon == steps
+    x0, goal = np.array([0.6, 0.0, -0.6, 0.0]), np.array([-0.2, 0.4])
+    e = run_episode(p, ctrl, 0, x0, goal, seed=0)
+    plan = ctrl.mpc.planner.memory.plan
+    assert plan.X.shape == (4, steps + 1) and np.allclose(plan.X[:, 0], x0)
+    assert np.array_equal(ctrl.mpc.reference[:, :steps + 1], plan.X)
+    assert np.array_equal(ctrl.mpc.reference[:, -1], e.goal)
+    planner_iterations = ctrl.mpc.planner.records[0].iterations
+    assert planner_iterations > 0 and e.records[0].iterations > planner_iterations
+    # The closed loop keeps nearer the plan than the same MPC heading for the goal alone.
+    plain = Controller(problem, make_mpc(problem, art.export_dir, "structured"), "structured")
+    assert plain.mpc.planner is None
+    alone = run_episode(problem, plain, 0, x0, goal, seed=0)
+    off = lambda ep: np.abs(ep.X - plan.X.T[:len(ep.X)]).mean()
+    assert off(e) < 0.8 * off(alone)
+    first_reference = ctrl.mpc.reference.copy()
+    run_episode(p, ctrl, 1, x0, np.array([0.3, -0.3]), seed=1)
+    assert not np.allclose(ctrl.mpc.reference[:, -1], first_reference[:, -1])
