@@ -1,13 +1,16 @@
 """Arbitrary goals for the arm: ``snocp solve --goal`` across the joint range, as one table.
 
-    python benchmarks/arm_goal_sweep.py [--results-dir results] [--episodes 3]
+    python benchmarks/arm_goal_sweep.py [--results-dir results] [--episodes 3] [--plan-steps 45]
 
 Each goal runs the problem's seeded random starts in both modes; prints a markdown table of
-success rate and median final error per goal and mode.
+success rate and median final error per goal and mode. ``--plan-steps N``: both modes plan each
+episode first (``ocp.plan`` with the reachability weights of benchmarks/chain_oracle.py: Q x 1e-4,
+Q_terminal x 100, R as it is, arriving at step N), then track the plan.
 """
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 
 from snocp.config import load_problem
 from snocp.run import solve
@@ -20,8 +23,14 @@ def main() -> None:
     ap.add_argument("--problem", default="problems/arm_reach.yaml")
     ap.add_argument("--results-dir", default="results")
     ap.add_argument("--episodes", type=int, default=3)
+    ap.add_argument("--plan-steps", type=int, default=None, help="plan, then track: the plan arrives at this step")
     args = ap.parse_args()
     problem = load_problem(args.problem)
+    if args.plan_steps:
+        from chain_oracle import reach_plan
+
+        plan = reach_plan(problem.ocp).plan
+        problem = replace(problem, ocp=replace(problem.ocp, plan=replace(plan, steps=args.plan_steps)))
     print("| goal (theta1, theta2) | structured success | structured err med | autodiff success | autodiff err med |")
     print("|---|---|---|---|---|")
     for goal in GOALS:

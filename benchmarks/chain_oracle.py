@@ -16,6 +16,10 @@ in the episode's time under the torque limits at all: one plan over the whole ep
 equations (the same SQP converged with ``--plan-iterations`` iterations; cost: the file's
 Q_terminal x 100 at the episode's end, its R, its Q x 1e-4), applied open loop to PyBullet.
 
+With ``ocp.plan`` in the file, or ``--plan`` (:func:`reach_plan`: the reachability weights below,
+once per episode), both controllers plan each episode first (the oracle on the true equations,
+the learned mode on its model) and then track the plan.
+
 ``--lqr-terminal`` gives both controllers ``ocp.Q_terminal: lqr`` (the oracle's P from the true
 equations, the learned mode's from the learned model), the model left as trained.
 
@@ -24,7 +28,7 @@ true ones where the reaching ends: at rest (zero rates, zero torques) at the goa
 random angles of the goal box, where the true d(accelerations)/d(angles) is exactly zero.
 
     python benchmarks/chain_oracle.py [--problem problems/chain10_reach.yaml] [--seeds 1 2 3] [--episodes 10 20 20]
-                                      [--whole-episode] [--plan-iterations 40] [--jacobians] [--lqr-terminal]
+                                      [--whole-episode] [--plan-iterations 40] [--jacobians] [--lqr-terminal] [--plan]
 """
 from __future__ import annotations
 
@@ -37,13 +41,14 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from snocp.api import Controller, lqr_weight_at_goal, make_mpc, ocp_spec
-from snocp.config import LQR_TERMINAL, load_problem
+from snocp.api import Controller, lqr_weight_at_goal, make_mpc, ocp_spec, plan_problem, plan_steps
+from snocp.config import LQR_TERMINAL, PlanConfig, load_problem
 from snocp.cost import from_config
 from snocp.envs.chain_arm import casadi_step
 from snocp.evaluate import episode_setup, run_episode
 from snocp.mpc import LTVController
 from snocp.pipeline import build
+from snocp.plan import EpisodePlanner
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -69,7 +74,16 @@ def exact_tangent(problem, jit: bool) -> ca.Function:
 
 def oracle_controller(problem, tangent: ca.Function, export_dir) -> LTVController:
     """The file's structured-section SQP on the true equations. With ``ocp.Q_terminal: lqr`` its P
-    is the true equations' (the oracle's own model), the learned mode's the learned model's."""
+    is the true equations' (the oracle's own model), the learned mode's the learned model's. With
+    ``ocp.plan`` it plans the episode on the true equations too (``api.plan_problem``)."""
+    mpc = _oracle_sqp(problem, tangent, export_dir)
+    if problem.ocp.plan is not None:
+        mpc.planner = EpisodePlanner(lambda n: _oracle_sqp(plan_problem(problem, n), tangent, export_dir),
+                                     plan_steps(problem), problem.ocp.plan.replan_every, problem.ocp.horizon)
+    return mpc
+
+
+def _oracle_sqp(problem, tangent: ca.Function, export_dir) -> LTVController:
     st = problem.structured
     spec = ocp_spec(problem, export_dir)
     if problem.ocp.Q_terminal == LQR_TERMINAL:
@@ -102,6 +116,14 @@ class PlannedOnce:
     records = property(lambda self: self.mpc.records)
     consecutive_failures = property(lambda self: 0)
     spec = property(lambda self: self.mpc.spec)
+
+
+def reach_plan(ocp, iterations: int = 40):
+    """``ocp.plan`` with the weights of the reachability test: the stage Q x 1e-4, Q_terminal x 100
+    (Q x 100 when it is ``lqr``), R as it is; the whole episode, planned once."""
+    terminal = ocp.Q if isinstance(ocp.Q_terminal, str) else ocp.Q_terminal
+    return replace(ocp, plan=PlanConfig(iterations=iterations, Q=tuple(1e-4 * np.array(ocp.Q)),
+                                        Q_terminal=tuple(100.0 * np.array(terminal))))
 
 
 def whole_episode_planner(problem, tangent: ca.Function, iterations: int) -> PlannedOnce:
@@ -162,6 +184,9 @@ def main() -> None:
     ap.add_argument("--horizon", type=int, default=None, help="override ocp.horizon (both modes)")
     ap.add_argument("--lqr-terminal", action="store_true",
                     help="ocp.Q_terminal: lqr for both controllers (each from its own model), the model unchanged")
+    ap.add_argument("--plan", action="store_true",
+                    help="ocp.plan for both controllers: plan each episode (the reachability weights of "
+                         "--whole-episode, each on its own model), then track the plan")
     ap.add_argument("--no-jit", action="store_true")
     ap.add_argument("--whole-episode", action="store_true",
                     help="for each episode the oracle misses: is it reachable at all (one open-loop plan)")
@@ -178,13 +203,16 @@ def main() -> None:
     art = build(problem, args.results_dir)      # the file's model (its rounds are keyed by its controller)
     if args.horizon:                             # the controllers' horizon only
         problem = replace(problem, ocp=replace(problem.ocp, horizon=args.horizon))
+    if args.plan:                                # the controllers' plan only
+        problem = replace(problem, ocp=reach_plan(problem.ocp))
     if args.lqr_terminal:                        # the controllers' terminal weight only
         problem = replace(problem, ocp=replace(problem.ocp, Q_terminal=LQR_TERMINAL))
     jit = not args.no_jit and shutil.which("gcc") is not None
     tangent = exact_tangent(problem, jit)
     print(f"{args.problem}: oracle (true equations, {'JIT' if jit else 'interpreted'}) and structured "
           f"(model {art.model_info.get('hash')}), horizon {problem.ocp.horizon}, terminal weight "
-          f"{'lqr' if args.lqr_terminal else 'Q_terminal'}", flush=True)
+          f"{'lqr' if args.lqr_terminal else 'Q_terminal'}, {'plan then track' if problem.ocp.plan else 'no plan'}",
+          flush=True)
     if args.jacobians:
         jacobian_table(problem, art.export_dir, tangent)
         print()

@@ -57,13 +57,16 @@ def _gain(gain: float):
 
 
 def _plan(ocp, iterations: int = 40):
-    """``ocp.plan``: the whole episode planned once with the reachability weights of
-    benchmarks/chain_oracle.py (Q x 1e-4, Q_terminal x 100, R as it is), then tracked."""
-    from snocp.config import PlanConfig
+    """``ocp.plan`` with the reachability weights (benchmarks/chain_oracle.py ``reach_plan``)."""
+    from chain_oracle import reach_plan
 
-    terminal = ocp.Q if isinstance(ocp.Q_terminal, str) else ocp.Q_terminal
-    return replace(ocp, plan=PlanConfig(iterations=iterations, Q=tuple(1e-4 * np.array(ocp.Q)),
-                                        Q_terminal=tuple(100.0 * np.array(terminal))))
+    return reach_plan(ocp, iterations)
+
+
+def _planned(ocp, **changes):
+    """The reachability plan with some of its fields changed."""
+    out = _plan(ocp)
+    return replace(out, plan=replace(out.plan, **changes))
 
 
 VARIANTS = {
@@ -83,8 +86,21 @@ VARIANTS = {
     "sqp-2": lambda p: replace(p, structured=replace(p.structured, sqp_iterations=2)),
     "rates-graded-x10": _ocp(lambda o: _graded(o, 10.0, rates=True)),
     "angles-graded": _ocp(lambda o: _graded(o, 1.0, rates=False)),
+    # ocp.plan: the reachability plan (benchmarks/chain_oracle.py reach_plan), then tracked; the
+    # variants change its length, its replanning or its stage weights
     "plan": _ocp(_plan),
     "plan-it10": _ocp(lambda o: _plan(o, 10)),
+    "plan-steps-60": _ocp(lambda o: _planned(o, steps=60)),
+    "plan-steps-70": _ocp(lambda o: _planned(o, steps=70)),
+    "plan-steps-80": _ocp(lambda o: _planned(o, steps=80)),
+    "replan-10": _ocp(lambda o: _planned(o, replan_every=10)),
+    "replan-20": _ocp(lambda o: _planned(o, replan_every=20)),
+    "plan-70-replan-20": _ocp(lambda o: _planned(o, steps=70, replan_every=20)),
+    # the plan's stage weights: the file's rate entries (a slower plan), or Q x 0.01 with Q_terminal x 10
+    "plan-70-slow": _ocp(lambda o: _planned(o, steps=70, Q=tuple(
+        q if i % 2 else 1e-4 * q for i, q in enumerate(o.Q)))),
+    "plan-70-mid": _ocp(lambda o: _planned(o, steps=70, Q=tuple(0.01 * np.array(o.Q)),
+                                           Q_terminal=tuple(10.0 * np.array(o.Q_terminal)))),
 }
 
 

@@ -11,6 +11,7 @@ from snocp.cost import Cost, from_config
 from snocp.mpc import MPCController
 from snocp.ocp import OCPSpec
 from snocp.pipeline import Artifacts, build
+from snocp.plan import EpisodePlanner
 
 
 _COSTS: dict = {}
@@ -94,17 +95,24 @@ def make_mpc(problem: Problem, export_dir: Path, mode: str, checkpoint: dict | N
 
     build = modes.get(mode).build
     mpc = build(problem, export_dir, checkpoint)
-    if problem.ocp.plan is not None and isinstance(mpc, MPCController):
-        mpc.planner = build(plan_problem(problem), export_dir, checkpoint)
+    plan = problem.ocp.plan
+    if plan is not None and isinstance(mpc, MPCController):
+        mpc.planner = EpisodePlanner(lambda n: build(plan_problem(problem, n), export_dir, checkpoint),
+                                     plan_steps(problem), plan.replan_every, problem.ocp.horizon)
     return mpc
 
 
-def plan_problem(problem: Problem) -> Problem:
-    """The problem whose OCP is ``ocp.plan``'s: the whole episode (``plan.steps``, else
-    ``evaluation.steps``) with the plan's weights, solved to convergence (``plan.iterations`` SQP
+def plan_steps(problem: Problem) -> int:
+    """The episode length that ``ocp.plan`` plans for: ``plan.steps``, else ``evaluation.steps``."""
+    return problem.ocp.plan.steps or problem.evaluation.steps
+
+
+def plan_problem(problem: Problem, steps: int | None = None) -> Problem:
+    """The problem whose OCP is ``ocp.plan``'s: ``steps`` nodes (default: the whole episode,
+    :func:`plan_steps`) with the plan's weights, solved to convergence (``plan.iterations`` SQP
     iterations on the first step, which is the only one it solves), without an offset-free estimate."""
     o, plan, st = problem.ocp, problem.ocp.plan, problem.structured
-    ocp = replace(o, horizon=plan.steps or problem.evaluation.steps, plan=None, Q=plan.Q or o.Q, R=plan.R or o.R,
+    ocp = replace(o, horizon=steps or plan_steps(problem), plan=None, Q=plan.Q or o.Q, R=plan.R or o.R,
                   Q_terminal=plan.Q_terminal or o.Q_terminal)
     structured = replace(st, sqp_iterations=plan.iterations, first_iterations=plan.iterations, disturbance_gain=0.0,
                          disturbance_indices=None)

@@ -154,6 +154,8 @@ class PlanConfig:
     short horizon that follows a long plan instead of heading straight for the goal."""
     steps: int | None = None        # nodes of the plan; None = the episode's steps (evaluation.steps)
     iterations: int = 40            # SQP iterations of the plan (the SQP modes; IPOPT: ocp.ipopt)
+    # plan again (the rest of the episode) every this many steps; None = once
+    replan_every: int | None = field(default=None, metadata={"hash_if_set": True})
     Q: tuple | None = None          # the plan's weights (the built-in cost); None = ocp.Q, ocp.R, ocp.Q_terminal
     R: tuple | None = None
     Q_terminal: tuple | None = None
@@ -919,7 +921,7 @@ def _plan(o: _Reader, nx: int, nu: int) -> PlanConfig | None:
     """``ocp.plan`` (absent or null: none); its own weights only for the built-in cost."""
     if o.get("plan", None) is None:
         return None
-    p = o.section("plan", ("steps", "iterations", "Q", "R", "Q_terminal"))
+    p = o.section("plan", ("steps", "iterations", "replan_every", "Q", "R", "Q_terminal"))
     weights = {}
     for key, n in (("Q", nx), ("R", nu), ("Q_terminal", nx)):
         if p.has(key):
@@ -927,7 +929,9 @@ def _plan(o: _Reader, nx: int, nu: int) -> PlanConfig | None:
                 raise p.error(key, "the plan's own weights need the built-in cost (Q, R): ocp.stage_cost is set")
             weights[key] = p.vector(key, n, minimum=0.0)
     return PlanConfig(steps=p.int("steps", minimum=1) if p.has("steps") else None,
-                      iterations=p.int("iterations", 40, minimum=1), **weights)
+                      iterations=p.int("iterations", 40, minimum=1),
+                      replan_every=p.int("replan_every", minimum=1) if p.get("replan_every", None) is not None else None,
+                      **weights)
 
 
 def _check_aggregation(d: _Reader, agg: AggregationConfig | None, evaluation: EvaluationConfig) -> None:

@@ -23,9 +23,10 @@ control, keep the plan. Two ways to solve, by mode:
   stalls), and a hold ends with a retry of A, B only if A, B were within ``stall_ratio`` of J
   there (relative Frobenius gap along the plan); otherwise J is re-taken and the hold renewed.
 
-With ``ocp.plan`` (``planner``) the first step of an episode first solves the planner's OCP over
-the whole episode; its states become the episode's ``reference``, and node k of step t's OCP
-tracks column t + k of it (``target``) instead of the goal.
+With ``ocp.plan`` (``planner``, snocp.plan) the first step of an episode (and every
+``replan_every`` steps) first solves the planner's OCP over the rest of the episode; its states
+become the episode's ``reference``, and node k of step t's OCP tracks column t + k of it
+(``target``) instead of the goal.
 
 With ``structured.disturbance_gain`` the SQP controllers are offset-free: a constant disturbance
 on xdot, filtered from the one-step prediction errors, is added to the learned f along the plan.
@@ -45,6 +46,7 @@ from snocp.buffered import BufferedFunction
 from snocp.cost import reference
 from snocp.export import offset_error
 from snocp.ocp import MultipleShootingOCP, OCPSpec, Plan, SolveResult
+from snocp.plan import EpisodePlanner
 
 FALLBACK_TANGENTS = ("exact", "lagged")
 USABLE_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level", "Maximum_Iterations_Exceeded",
@@ -81,14 +83,16 @@ class MPCController:
         self.spec = spec
         self.goal = np.zeros(spec.nx)
         self.reference: np.ndarray | None = None   # (nx, T): the goal of each step of the episode
-        self.planner: MPCController | None = None  # ocp.plan: plans the episode at its first step
-        self._plan_guess: Plan | None = None
+        self.planner: EpisodePlanner | None = None  # ocp.plan: plans of the rest of the episode (snocp.plan)
+        self.episode_plan: Plan | None = None      # the planned states and controls, in episode time
+        self._first_guess: Plan | None = None
         self.memory = _Memory()
         self.fault_steps: set[int] = set()    # steps at which to force a failed solve (fault injection)
 
-    def reset(self, goal: np.ndarray, reference: np.ndarray | None = None) -> None:
+    def reset(self, goal: np.ndarray, reference: np.ndarray | None = None, guess: Plan | None = None) -> None:
         """A new episode towards ``goal``; with ``reference`` (nx, T), node k of step t's OCP
-        tracks column t + k of it (``goal`` beyond its end)."""
+        tracks column t + k of it (``goal`` beyond its end); ``guess``: the first step's initial
+        plan (else the start state held)."""
         self.goal = np.asarray(goal, dtype=float).reshape(self.spec.nx)
         self.reference = None
         if reference is not None:
@@ -96,7 +100,8 @@ class MPCController:
             if ref.ndim != 2 or ref.shape[0] != self.spec.nx:
                 raise ValueError(f"reference: expected shape ({self.spec.nx}, T), got {ref.shape}")
             self.reference = np.hstack([ref, self.goal.reshape(-1, 1)])
-        self._plan_guess = None
+        self.episode_plan = None
+        self._first_guess = guess if guess is not None and guess.U.shape[1] == self.spec.horizon else None
         self.memory = _Memory()
 
     def target(self) -> np.ndarray:
@@ -118,15 +123,16 @@ class MPCController:
         t0 = time.perf_counter()
         x = np.asarray(x, dtype=float).reshape(self.spec.nx)
         mem = self.memory
+        step = len(mem.records)
         plan_time = plan_iterations = 0
-        if self.planner is not None and not mem.records and self.reference is None:
-            plan_time, plan_iterations = self._plan_episode(x)
+        if self.planner is not None and self.planner.due(step):
+            plan_time, plan_iterations = self._plan_episode(x, step)
         if mem.plan is not None:
             guess = self.ocp.shift(mem.plan)
         else:
-            guess = self._plan_guess if self._plan_guess is not None else self.ocp.initial_plan(x)
+            guess = self._first_guess if self._first_guess is not None else self.ocp.initial_plan(x)
+            guess = Plan(guess.X.copy(), guess.U.copy())
         guess.X[:, 0] = x
-        step = len(mem.records)
         if step in self.fault_steps:
             plan, status, solver_time, iters, solves, ok = None, "Injected_Fault", 0.0, 0, 0, False
         else:
@@ -144,19 +150,24 @@ class MPCController:
                                       status=status, fallback=fallback, solves=solves))
         return u
 
-    def _plan_episode(self, x: np.ndarray) -> tuple[float, int]:
-        """``ocp.plan``: the planner's solve from x over the whole episode becomes this episode's
-        reference, and its first nodes the first step's guess. A failed plan leaves the plain goal.
-        Returns the planner's solver time and iterations (counted in the first step's record)."""
-        self.planner.reset(self.goal)
-        self.planner(x)
-        rec, N = self.planner.records[-1], self.spec.horizon
-        if not rec.fallback:
-            P = self.planner.memory.plan
-            self.reference = np.hstack([P.X, self.goal.reshape(-1, 1)])
-            if P.U.shape[1] >= N:
-                self._plan_guess = Plan(P.X[:, :N + 1].copy(), P.U[:, :N].copy())
-        return rec.solver_time, rec.iterations
+    def _plan_episode(self, x: np.ndarray, t: int) -> tuple[float, int]:
+        """``ocp.plan`` at step t: the plan from x to the episode's end replaces the reference
+        from t on, and its first nodes are this step's guess (the tracker starts afresh on it).
+        A failed plan keeps the last one (at step 0: the plain goal). Returns the planner's
+        solver time and iterations (counted in this step's record)."""
+        P, solver_time, iterations = self.planner.solve(x, self.goal, t, self.episode_plan)
+        if P is None:
+            return solver_time, iterations
+        T, N = self.planner.steps, self.spec.horizon
+        if self.episode_plan is None:
+            self.episode_plan = Plan(np.tile(x.reshape(-1, 1), (1, T + 1)), np.zeros((self.spec.nu, T)))
+        self.episode_plan.X[:, t:] = P.X
+        self.episode_plan.U[:, t:] = P.U
+        self.reference = np.hstack([self.episode_plan.X, self.goal.reshape(-1, 1)])
+        if P.U.shape[1] >= N:
+            self._first_guess = Plan(P.X[:, :N + 1].copy(), P.U[:, :N].copy())
+            self.memory.plan = None        # the step starts on the new plan, not on the shifted old one
+        return solver_time, iterations
 
     def applied(self, u: np.ndarray) -> None:
         """Record that the plant received ``u`` at the last step instead of the returned control
@@ -296,8 +307,8 @@ class LTVController(MPCController):
             self._d_mask[list(disturbance_indices)] = 1.0
         self.d = np.zeros(spec.nx)         # the disturbance estimate added to the learned xdot
 
-    def reset(self, goal: np.ndarray, reference: np.ndarray | None = None) -> None:
-        super().reset(goal, reference)
+    def reset(self, goal: np.ndarray, reference: np.ndarray | None = None, guess: Plan | None = None) -> None:
+        super().reset(goal, reference, guess)
         self.nu_penalty = 1.0
         self._hold = 0
         self._next_hold = self.fallback_hold

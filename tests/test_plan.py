@@ -90,14 +90,15 @@ def test_the_mpc_plans_the_episode_then_tracks_the_plan(small_arm):
     assert pp.ocp.horizon == steps and pp.ocp.plan is None and pp.structured.first_iterations == 15
     assert pp.ocp.Q == tuple(1e-3 * np.array(problem.ocp.Q)) and pp.ocp.R == problem.ocp.R
     ctrl = Controller(p, make_mpc(p, art.export_dir, "structured"), "structured")
-    assert ctrl.mpc.planner is not None and ctrl.mpc.planner.spec.horizon == steps
+    assert ctrl.mpc.planner is not None and ctrl.mpc.planner.steps == steps
     x0, goal = np.array([0.6, 0.0, -0.6, 0.0]), np.array([-0.2, 0.4])
     e = run_episode(p, ctrl, 0, x0, goal, seed=0)
-    plan = ctrl.mpc.planner.memory.plan
+    assert ctrl.mpc.planner.last.spec.horizon == steps
+    plan = ctrl.mpc.planner.last.memory.plan
     assert plan.X.shape == (4, steps + 1) and np.allclose(plan.X[:, 0], x0)
     assert np.array_equal(ctrl.mpc.reference[:, :steps + 1], plan.X)
     assert np.array_equal(ctrl.mpc.reference[:, -1], e.goal)
-    planner_iterations = ctrl.mpc.planner.records[0].iterations
+    planner_iterations = ctrl.mpc.planner.last.records[0].iterations
     assert planner_iterations > 0 and e.records[0].iterations > planner_iterations
     # The closed loop keeps nearer the plan than the same MPC heading for the goal alone.
     plain = Controller(problem, make_mpc(problem, art.export_dir, "structured"), "structured")
@@ -108,3 +109,22 @@ def test_the_mpc_plans_the_episode_then_tracks_the_plan(small_arm):
     first_reference = ctrl.mpc.reference.copy()
     run_episode(p, ctrl, 1, x0, np.array([0.3, -0.3]), seed=1)
     assert not np.allclose(ctrl.mpc.reference[:, -1], first_reference[:, -1])
+
+
+def test_replanning_plans_the_rest_of_the_episode_from_the_measured_state(small_arm):
+    """replan_every K: plans at steps 0, K, 2K, ... while at least the OCP's horizon remains, each
+    over the steps left and from the measured state; the reference from there on is the new plan."""
+    problem, art, _ = small_arm
+    steps, N = problem.evaluation.steps, problem.ocp.horizon            # 30 and 12
+    p = replace(problem, ocp=replace(problem.ocp, plan=PlanConfig(iterations=10, replan_every=10)))
+    ctrl = Controller(p, make_mpc(p, art.export_dir, "structured"), "structured")
+    e = run_episode(p, ctrl, 0, np.array([0.6, 0.0, -0.6, 0.0]), np.array([-0.2, 0.4]), seed=0)
+    planner = ctrl.mpc.planner
+    assert [t for t in range(steps) if planner.due(t)] == [0, 10]       # at 20 only 10 < 12 steps remain
+    assert sorted(planner._planners) == [steps - 10, steps]
+    last = planner.last.memory.plan                                      # the plan made at step 10
+    assert last.X.shape == (4, steps - 10 + 1)
+    assert np.allclose(last.X[:, 0], e.X[10])
+    assert np.array_equal(ctrl.mpc.reference[:, 10:steps + 1], last.X)
+    assert np.array_equal(ctrl.mpc.episode_plan.U[:, 10:], last.U)
+    assert e.records[10].iterations > e.records[11].iterations          # step 10's record counts the plan
