@@ -78,6 +78,9 @@ ocp:
   x_upper: [2.9, 8.0, 2.9, 8.0, 2.9, 8.0, 2.9, 8.0, 2.9, 8.0, 2.9, 8.0, 2.9, 8.0, 2.9, 8.0, 2.9, 8.0, 2.9, 8.0]
   u_lower: [-37.5, -30.375, -24.0, -18.375, -13.5, -9.375, -6.0, -3.375, -1.5, -1.5]
   u_upper: [37.5, 30.375, 24.0, 18.375, 13.5, 9.375, 6.0, 3.375, 1.5, 1.5]
+  # ocp.plan (plan each episode, then track the plan) is not set: on the exact equations it lifts
+  # this controller from 39/50 to 48/50, on this model it gives 53/80 held out against 52/80, and
+  # driving the rounds with it made the model worse (44/80; docs/chain.md, 0.11).
   ipopt:
     max_iter: 100
     tol: 1.0e-6
