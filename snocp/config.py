@@ -149,9 +149,10 @@ class TrainConfig:
 
 @dataclass(frozen=True)
 class PlanConfig:
-    """``ocp.plan``: at an episode's first step, one plan over the whole episode (the same mode's
-    solver, converged), which the receding-horizon OCP then tracks node by node (snocp.mpc): a
-    short horizon that follows a long plan instead of heading straight for the goal."""
+    """``ocp.plan``: at an episode's first step (and every ``replan_every`` steps), one plan over
+    the rest of the episode (the same mode's solver, converged), which the receding-horizon OCP
+    then tracks node by node (snocp.plan, snocp.mpc): a short horizon that follows a long plan
+    instead of heading straight for the goal."""
     steps: int | None = None        # nodes of the plan; None = the episode's steps (evaluation.steps)
     iterations: int = 40            # SQP iterations of the plan (the SQP modes; IPOPT: ocp.ipopt)
     # plan again (the rest of the episode) every this many steps; None = once

@@ -6,8 +6,8 @@ base that rushes), that greedy start can leave a goal out of reach. The planner 
 over the rest of the episode instead (the same mode's solver and derivatives, converged, with the
 plan's own weights), and the MPC tracks that plan node by node (``MPCController.target``). With
 ``replan_every`` K it plans again from the measured state every K steps, over the steps that
-remain, warm-started from the last plan: a learned model's long open-loop plan drifts from the
-plant, and the replan corrects it.
+remain, warm-started from the last plan, so that a learned model's long open-loop plan, which
+drifts from the plant, is corrected (on the 10-link chain it did not help: docs/chain.md, 0.11).
 
 The planner of each length is built once (``build(steps)``, from ``api.make_mpc``) and kept.
 """
