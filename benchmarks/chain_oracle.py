@@ -41,14 +41,13 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from snocp.api import Controller, lqr_weight_at_goal, make_mpc, ocp_spec, plan_problem, plan_steps
+from snocp.api import Controller, episode_planner, lqr_weight_at_goal, make_mpc, ocp_spec
 from snocp.config import LQR_TERMINAL, PlanConfig, load_problem
 from snocp.cost import from_config
 from snocp.envs.chain_arm import casadi_step
 from snocp.evaluate import episode_setup, run_episode
 from snocp.mpc import LTVController
 from snocp.pipeline import build
-from snocp.plan import EpisodePlanner
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -78,8 +77,7 @@ def oracle_controller(problem, tangent: ca.Function, export_dir) -> LTVControlle
     ``ocp.plan`` it plans the episode on the true equations too (``api.plan_problem``)."""
     mpc = _oracle_sqp(problem, tangent, export_dir)
     if problem.ocp.plan is not None:
-        mpc.planner = EpisodePlanner(lambda n: _oracle_sqp(plan_problem(problem, n), tangent, export_dir),
-                                     plan_steps(problem), problem.ocp.plan.replan_every, problem.ocp.horizon)
+        mpc.planner = episode_planner(problem, lambda p: _oracle_sqp(p, tangent, export_dir))
     return mpc
 
 

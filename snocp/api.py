@@ -97,9 +97,14 @@ def make_mpc(problem: Problem, export_dir: Path, mode: str, checkpoint: dict | N
     mpc = build(problem, export_dir, checkpoint)
     plan = problem.ocp.plan
     if plan is not None and isinstance(mpc, MPCController):
-        mpc.planner = EpisodePlanner(lambda n: build(plan_problem(problem, n), export_dir, checkpoint),
-                                     plan_steps(problem), plan.replan_every, problem.ocp.horizon)
+        mpc.planner = episode_planner(problem, lambda p: build(p, export_dir, checkpoint))
     return mpc
+
+
+def episode_planner(problem: Problem, build) -> EpisodePlanner:
+    """The planner of ``ocp.plan``: ``build(plan problem) -> controller`` for each plan length."""
+    return EpisodePlanner(lambda n: build(plan_problem(problem, n)), plan_steps(problem),
+                          problem.ocp.plan.replan_every, problem.ocp.horizon)
 
 
 def plan_steps(problem: Problem) -> int:
