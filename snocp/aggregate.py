@@ -52,7 +52,7 @@ from snocp import data as data_mod
 from snocp import train as train_mod
 from snocp.api import Controller, make_mpc
 from snocp.config import AggregationConfig, Problem, _jsonable
-from snocp.data import Dataset
+from snocp.data import Dataset, concat
 from snocp.evaluate import Episode, episode_setup, run_episode, wrapped_error
 from snocp.pipeline import Artifacts, export
 from snocp.progress import bar as progress_bar
@@ -165,13 +165,6 @@ def transitions(episodes: list[Episode], dt: float, first_traj: int) -> Dataset:
         xdots.append((e.X[1:n + 1] - e.X[:n]) / dt)
         trajs.append(np.full(n, first_traj + k))
     return Dataset(np.concatenate(xs), np.concatenate(us), np.concatenate(xdots), np.concatenate(trajs), {})
-
-
-def concat(parts: list[Dataset]) -> Dataset:
-    """One dataset of several, trajectory indices kept apart."""
-    return Dataset(*(np.concatenate([getattr(p, k) for p in parts]) for k in ("x", "u", "xdot", "traj")),
-                   meta={"samples": int(sum(p.samples for p in parts)),
-                         **({"dt": parts[0].meta["dt"]} if parts and parts[0].meta.get("dt") else {})})
 
 
 def horizon_error(problem: Problem, checkpoint: dict, data: Dataset) -> tuple[float, float]:

@@ -86,6 +86,21 @@ SELECT = ("last", "best")
 
 
 @dataclass(frozen=True)
+class ProbeConfig:
+    """``data.probes``: one-step transitions from states drawn uniformly in a box (the plant set to
+    each state, one control uniform in the action box, one step): data where random rollouts do
+    not go, e.g. at rest across the whole range of angles (a rollout of random controls leaves rest
+    at once)."""
+    samples: int
+    state_low: tuple
+    state_high: tuple
+    seed: int = 1
+    # The controls: uniform in the action box shrunk about its centre to this fraction of its
+    # half-width (1: the whole box; 0: the centre, e.g. no torque, so a probe at rest shows the drift)
+    control_scale: float = 1.0
+
+
+@dataclass(frozen=True)
 class DataConfig:
     trajectories: int = 500
     max_steps: int = 500
@@ -99,6 +114,7 @@ class DataConfig:
     source: str | None = field(default=None, metadata={"hash_if_set": True})  # a log file instead of collection
     state_columns: tuple | None = field(default=None, metadata={"hash_if_set": True})    # CSV column names
     control_columns: tuple | None = field(default=None, metadata={"hash_if_set": True})
+    probes: ProbeConfig | None = field(default=None, metadata={"hash_if_set": True})   # added to the collected data
     # Not in the data's (or the model's) hash: each round is an artifact keyed by a hash of its own
     # (snocp.aggregate), so the random-control data and first model stay shared with and without it.
     aggregation: AggregationConfig | None = field(default=None, metadata={"own_hash": True})
@@ -653,7 +669,7 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
             raise o.error("Q_terminal", f"{LQR_TERMINAL} needs every entry of ocp.R > 0, got {min(ocp.R)}")
 
     d = top.section("data", ("trajectories", "max_steps", "seed", "start_low", "start_high", "hold_steps", "source",
-                             "state_columns", "control_columns", "aggregation", "control_scales"), required=False)
+                             "state_columns", "control_columns", "aggregation", "control_scales", "probes"), required=False)
     source = d.str("source") if d.has("source") else None
     columns = {}
     for key, n in (("state_columns", nx), ("control_columns", nu)):
@@ -666,7 +682,7 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
             v = tuple(v)
         columns[key] = v
     if source is not None:
-        for key in ("trajectories", "max_steps", "start_low", "start_high", "hold_steps", "control_scales"):
+        for key in ("trajectories", "max_steps", "start_low", "start_high", "hold_steps", "control_scales", "probes"):
             if d.has(key):
                 raise d.error(key, "data.source is set: the data come from that file, not from collection")
         if not (Path(base_dir) / source).is_file():
@@ -675,7 +691,7 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
                       seed=d.int("seed", 0, minimum=0), hold_steps=d.int("hold_steps", 1, minimum=1),
                       start_low=d.vector("start_low", nx, None, allow_null=True),
                       start_high=d.vector("start_high", nx, None, allow_null=True), source=source,
-                      control_scales=_control_scales(d),
+                      control_scales=_control_scales(d), probes=_probes(d, env, nx),
                       aggregation=_aggregation(d, env), **columns)
     if (data.start_low is None) != (data.start_high is None):
         raise d.error("start_high", "start_low and start_high must be given together")
@@ -918,6 +934,23 @@ def _aggregation(d: _Reader, env: EnvConfig) -> AggregationConfig | None:
                              select=a.str("select", "last", choices=SELECT), repeat=a.int("repeat", 1, minimum=1))
 
 
+def _probes(d: _Reader, env: EnvConfig, nx: int) -> ProbeConfig | None:
+    """``data.probes`` (absent or null: none); it sets the plant's state, so it needs env.id."""
+    if d.get("probes", None) is None:
+        return None
+    p = d.section("probes", ("samples", "state_low", "state_high", "seed", "control_scale"))
+    if env.id is None:
+        raise d.error("probes", "sets the plant's state, and the problem names no plant (env.id)")
+    for key in ("state_low", "state_high"):
+        if not p.has(key):
+            raise p.error(key, f"expected a list of {nx} numbers (the box the probes' states are drawn from)")
+    probes = ProbeConfig(samples=p.int("samples", minimum=1), state_low=p.vector("state_low", nx),
+                         state_high=p.vector("state_high", nx), seed=p.int("seed", 1, minimum=0),
+                         control_scale=p.float("control_scale", 1.0, minimum=0.0, maximum=1.0))
+    _check_bounds(p, "state_low", "state_high", probes.state_low, probes.state_high)
+    return probes
+
+
 def _plan(o: _Reader, nx: int, nu: int) -> PlanConfig | None:
     """``ocp.plan`` (absent or null: none); its own weights only for the built-in cost."""
     if o.get("plan", None) is None:
@@ -1019,6 +1052,9 @@ def resolve_plant(problem: Problem) -> Problem:
                 raise ConfigError(f"{shown}: {section}.{key}: {env.id} has no state setter (no Plant.state_setter, "
                                   "see docs/own-system.md), so episodes start from the env's own seeded reset; "
                                   "remove the start box")
+        if problem.data.probes is not None:
+            raise ConfigError(f"{shown}: data.probes: {env.id} has no state setter (no Plant.state_setter, see "
+                              "docs/own-system.md), so the plant cannot be put in a probe's state; remove data.probes")
     problem = dataclasses.replace(problem, env=dataclasses.replace(env, dt=setup.dt), plant=setup)
     _check_hold_time(problem)
     return problem

@@ -93,6 +93,45 @@ def collect(make_env: Callable[[], gym.Env], dt: float, trajectories: int, max_s
     return Dataset(np.array(xs), np.array(us), np.array(xdots), np.array(trajs), meta)
 
 
+def probe(make_env: Callable[[], gym.Env], dt: float, samples: int, state_low: tuple, state_high: tuple,
+          seed: int, first_traj: int = 0, progress: bool = True, control_scale: float = 1.0) -> Dataset:
+    """``samples`` one-step transitions: the plant set to a state drawn uniformly in
+    [state_low, state_high], one control uniform in the action box (shrunk about its centre to
+    ``control_scale`` of its half-width: 0 is the centre alone), one step. Each is a
+    trajectory of its own (numbered from ``first_traj``), so the train/validation split and the
+    multi-step loss treat it as a rollout of one step. Random rollouts cover the states that
+    random controls drive the plant through; probes cover a box chosen by the user, e.g. a
+    mechanism at rest at any angle, where a rollout of random controls never stays."""
+    env = make_env()
+    rng = np.random.default_rng(seed)
+    box_low, box_high = env.action_space.low.astype(np.float64), env.action_space.high.astype(np.float64)
+    mid, half = 0.5 * (box_low + box_high), 0.5 * (box_high - box_low)
+    low, high = mid - control_scale * half, mid + control_scale * half
+    xs, us, xdots = [], [], []
+    bar = progress_bar(range(samples), desc="probe", unit="state", enabled=progress)
+    try:
+        for _ in bar:
+            obs, _ = env.reset(seed=int(rng.integers(2**31 - 1)), options={"state": rng.uniform(state_low, state_high)})
+            x = plant_state(env, obs)
+            u = rng.uniform(low, high)
+            obs, *_ = env.step(u.astype(env.action_space.dtype))
+            xs.append(x)
+            us.append(u)
+            xdots.append((plant_state(env, obs) - x) / dt)
+    finally:
+        bar.close()
+        env.close()
+    meta = {"probes": samples, "seed": seed, "dt": dt, "samples": samples, "control_scale": control_scale}
+    return Dataset(np.array(xs), np.array(us), np.array(xdots), first_traj + np.arange(samples), meta)
+
+
+def concat(parts: list[Dataset]) -> Dataset:
+    """One dataset of several, trajectory indices kept apart."""
+    return Dataset(*(np.concatenate([getattr(p, k) for p in parts]) for k in ("x", "u", "xdot", "traj")),
+                   meta={"samples": int(sum(p.samples for p in parts)),
+                         **({"dt": parts[0].meta["dt"]} if parts and parts[0].meta.get("dt") else {})})
+
+
 def save(dataset: Dataset, path: str | os.PathLike) -> None:
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as fh:

@@ -148,6 +148,15 @@ def build(problem: Problem, results_dir: str | Path = "results", force: bool = F
                                        problem.data.max_steps, problem.data.seed, problem.data.start_low,
                                        problem.data.start_high, progress, problem.data.hold_steps,
                                        problem.data.control_scales)
+            probes = problem.data.probes
+            if probes is not None:
+                _log(f"probing {probes.samples} states of the box data.probes on {problem.env.id}", progress)
+                extra = data_mod.probe(problem.plant.make, problem.env.dt, probes.samples, probes.state_low,
+                                       probes.state_high, probes.seed, int(dataset.traj.max(initial=-1)) + 1, progress,
+                                       probes.control_scale)
+                meta = {**dataset.meta, "probes": probes.samples, "samples": dataset.samples + extra.samples}
+                dataset = data_mod.concat([dataset, extra])
+                dataset.meta = meta
         dataset.meta["hash"] = h["data"]
         data_mod.save(dataset, data_path)
         built.append("data")

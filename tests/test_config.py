@@ -72,6 +72,11 @@ CASES = [
     ("ocp.plan", {"Q": [1.0, 1.0]}, "ocp.plan.Q: expected 4 entries, got 2"),
     ("ocp.plan", {"iteration": 5}, "ocp.plan.iteration: unknown key (did you mean 'iterations'?)"),
     ("ocp.plan", 3, "ocp.plan: expected a mapping"),
+    ("data.probes", {"samples": 10, "state_low": [0.0] * 4}, "data.probes.state_high: expected a list of 4 numbers (the box the probes' states are drawn from)"),
+    ("data.probes", {"samples": 0, "state_low": [0.0] * 4, "state_high": [0.0] * 4}, "data.probes.samples: expected a positive integer, got 0"),
+    ("data.probes", {"samples": 5, "state_low": [0.0] * 4, "state_high": [1.0, 1.0, -1.0, 1.0]}, "data.probes.state_high: entry 2: expected state_low <= state_high, got 0.0 > -1.0"),
+    ("data.probes", {"samples": 5, "state_low": [0.0] * 4, "state_high": [0.0] * 4, "control_scale": 1.5}, "data.probes.control_scale: expected a number <= 1.0, got 1.5"),
+    ("data.probes", {"samples": 5, "state_low": [0.0] * 4, "state_high": [0.0] * 4, "seeds": 3}, "data.probes.seeds: unknown key (did you mean 'seed'?)"),
 ]
 
 

@@ -111,6 +111,10 @@ def test_gymnasium_pendulum_from_a_problem_file_alone(tmp_path):
     bad["evaluation"].update(start_low=[0, 0, 0], start_high=[0, 0, 0])
     with pytest.raises(ConfigError, match="evaluation.start_low: Pendulum-v1 has no state setter"):
         problem_from_dict(bad, "p.yaml")
+    bad = copy.deepcopy(doc)
+    bad["data"]["probes"] = {"samples": 5, "state_low": [-1, -1, 0], "state_high": [1, 1, 0]}
+    with pytest.raises(ConfigError, match="data.probes: Pendulum-v1 has no state setter"):
+        problem_from_dict(bad, "p.yaml")
     small = _small(doc)
     small["data"]["max_steps"] = 30
     m = snocp.solve(problem_from_dict(small, str(src), src.parent, "pend_small"), tmp_path,

@@ -192,3 +192,49 @@ def test_control_scales_shrink_the_random_controls_per_trajectory(tmp_path):
     assert np.abs(data.u[full]).max(axis=0) == pytest.approx(limit, rel=0.05)     # the whole box is used
     assert np.abs(data.xdot[quarter][:, 1::2]).mean() < 0.6 * np.abs(data.xdot[full][:, 1::2]).mean()
     assert data.meta["control_scales"] == [1.0, 0.25]
+
+
+def test_probes_add_one_step_transitions_from_the_state_box(tmp_path):
+    """data.probes: each probe is the plant set to a state drawn in the box (here at rest, at any
+    angle), one uniform control, one step; a trajectory of its own, keyed in the data hash, and
+    appended to the random rollouts by the pipeline."""
+    from snocp import data as data_mod
+
+    cfg = small_arm_config()
+    cfg["data"].update(trajectories=3, max_steps=20)
+    plain = load_problem(write_problem(tmp_path / "a.yaml", cfg))
+    cfg["data"]["probes"] = {"samples": 40, "state_low": [-2.0, 0.0, -1.0, 0.0], "state_high": [2.0, 0.0, 1.0, 0.0],
+                             "seed": 3}
+    probed = load_problem(write_problem(tmp_path / "b.yaml", cfg))
+    assert hashes(plain)["data"] != hashes(probed)["data"]
+    p = probed.data.probes
+    data = data_mod.probe(probed.plant.make, probed.env.dt, p.samples, p.state_low, p.state_high, p.seed,
+                          first_traj=7, progress=False)
+    assert data.samples == 40 and list(data.traj) == list(range(7, 47))
+    assert np.all(data.x[:, [1, 3]] == 0.0)
+    assert np.all(np.abs(data.x[:, 0]) <= 2.0) and np.all(np.abs(data.x[:, 2]) <= 1.0)
+    assert data.x[:, 0].std() > 0.5                                  # drawn across the box, not one state
+    limit = np.array(probed.ocp.u_upper)
+    assert np.all(np.abs(data.u) <= limit) and np.all(np.abs(data.u).max(axis=0) > 0.5 * limit)
+    # the recorded xdot is the plant's own step from that state under that control
+    env = probed.plant.make()
+    for i in (0, 17, 39):
+        obs, _ = env.reset(options={"state": data.x[i]})
+        obs, *_ = env.step(data.u[i].astype(env.action_space.dtype))
+        np.testing.assert_allclose(data.xdot[i], (data_mod.plant_state(env, obs) - data.x[i]) / probed.env.dt,
+                                   atol=1e-9)
+    env.close()
+    # control_scale 0: the centre of the box (no torque), so a probe at rest shows the drift alone
+    still = data_mod.probe(probed.plant.make, probed.env.dt, 5, p.state_low, p.state_high, p.seed,
+                           progress=False, control_scale=0.0)
+    assert np.all(still.u == 0.5 * (np.array(probed.ocp.u_lower) + limit))
+    np.testing.assert_array_equal(still.x, data.x[:5])            # the same states: the seed draws them
+    # the pipeline appends them to the rollouts
+    from snocp.pipeline import build
+
+    art = build(probed, results_dir=tmp_path / "results", progress=False)
+    ds = data_mod.load(art.data_path)
+    assert ds.meta["probes"] == 40 and ds.samples == ds.meta["samples"]
+    assert np.sum(np.all(ds.x[:, [1, 3]] == 0.0, axis=1)) >= 40
+    assert len(np.unique(ds.traj)) == 3 + 40
+
