@@ -88,7 +88,7 @@ SELECT = ("last", "best")
 @dataclass(frozen=True)
 class ProbeConfig:
     """``data.probes``: one-step transitions from states drawn uniformly in a box (the plant set to
-    each state, one control uniform in the action box, one step): data where random rollouts do
+    each state, one control drawn in the action box, one step): data where random rollouts do
     not go, e.g. at rest across the whole range of angles (a rollout of random controls leaves rest
     at once)."""
     samples: int

@@ -45,6 +45,15 @@ def plant_state(env: gym.Env, obs: np.ndarray) -> np.ndarray:
     return np.asarray(obs, dtype=np.float64).reshape(-1)
 
 
+def control_box(env: gym.Env, scale: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """The env's action box shrunk about its centre to ``scale`` of its half-width (1: the box)."""
+    low, high = env.action_space.low.astype(np.float64), env.action_space.high.astype(np.float64)
+    if scale == 1.0:
+        return low, high
+    mid, half = 0.5 * (low + high), 0.5 * (high - low)
+    return mid - scale * half, mid + scale * half
+
+
 def collect(make_env: Callable[[], gym.Env], dt: float, trajectories: int, max_steps: int, seed: int,
             start_low: tuple | None = None, start_high: tuple | None = None,
             progress: bool = True, hold_steps: int = 1, control_scales: tuple | None = None) -> Dataset:
@@ -54,8 +63,6 @@ def collect(make_env: Callable[[], gym.Env], dt: float, trajectories: int, max_s
     (full-range random torques drive a damped chain much faster than a controller that settles it)."""
     env = make_env()
     rng = np.random.default_rng(seed)
-    box_low, box_high = env.action_space.low.astype(np.float64), env.action_space.high.astype(np.float64)
-    mid, half = 0.5 * (box_low + box_high), 0.5 * (box_high - box_low)
     scales = tuple(control_scales or (1.0,))
     xs, us, xdots, trajs, lengths = [], [], [], [], []
     bar = progress_bar(range(trajectories), desc="collect", unit="traj", enabled=progress)
@@ -66,8 +73,7 @@ def collect(make_env: Callable[[], gym.Env], dt: float, trajectories: int, max_s
                 options = {"state": rng.uniform(start_low, start_high)}
             obs, _ = env.reset(seed=int(rng.integers(2**31 - 1)), options=options)
             x = plant_state(env, obs)
-            a = scales[i % len(scales)]
-            low, high = (box_low, box_high) if a == 1.0 else (mid - a * half, mid + a * half)
+            low, high = control_box(env, scales[i % len(scales)])
             steps = 0
             for k in range(max_steps):
                 if k % hold_steps == 0:
@@ -104,9 +110,7 @@ def probe(make_env: Callable[[], gym.Env], dt: float, samples: int, state_low: t
     mechanism at rest at any angle, where a rollout of random controls never stays."""
     env = make_env()
     rng = np.random.default_rng(seed)
-    box_low, box_high = env.action_space.low.astype(np.float64), env.action_space.high.astype(np.float64)
-    mid, half = 0.5 * (box_low + box_high), 0.5 * (box_high - box_low)
-    low, high = mid - control_scale * half, mid + control_scale * half
+    low, high = control_box(env, control_scale)
     xs, us, xdots = [], [], []
     bar = progress_bar(range(samples), desc="probe", unit="state", enabled=progress)
     try:
