@@ -104,6 +104,17 @@ VARIANTS = {
 }
 
 
+def held_out(problem, art, seeds: list[int], episodes: int, mode: str = "structured") -> tuple[list[int], list[float]]:
+    """The successes per seed and every final error of ``episodes`` seeded episodes per seed."""
+    counts, errors = [], []
+    for seed in seeds:
+        q = replace(problem, evaluation=replace(problem.evaluation, seed=seed, episodes=episodes))
+        eps = evaluate(q, art, (mode,), episodes, workers=1, progress=False)[mode]
+        counts.append(sum(e.success for e in eps))
+        errors += [e.final_error for e in eps]
+    return counts, errors
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--problem", default=str(ROOT / "problems" / "chain10_reach.yaml"))
@@ -122,13 +133,8 @@ def main() -> None:
     print("| variant | " + " | ".join(f"seed {s}" for s in args.seeds) + " | all | success | final error median | s |")
     print("|---" * (len(args.seeds) + 5) + "|")
     for name in args.variants:
-        p = VARIANTS[name](problem)
-        t0, counts, errors = time.monotonic(), [], []
-        for seed in args.seeds:
-            q = replace(p, evaluation=replace(p.evaluation, seed=seed, episodes=args.episodes))
-            eps = evaluate(q, art, (args.mode,), args.episodes, workers=1, progress=False)[args.mode]
-            counts.append(sum(e.success for e in eps))
-            errors += [e.final_error for e in eps]
+        t0 = time.monotonic()
+        counts, errors = held_out(VARIANTS[name](problem), art, args.seeds, args.episodes, args.mode)
         total, n = sum(counts), args.episodes * len(args.seeds)
         print(f"| {name} | " + " | ".join(str(c) for c in counts) + f" | {total}/{n} | {total / n:.2f} | "
               f"{np.median(errors):.4f} | {time.monotonic() - t0:.0f} |", flush=True)

@@ -49,6 +49,7 @@ from pathlib import Path
 import numpy as np
 
 from snocp import data as data_mod
+from snocp import members as members_mod
 from snocp import train as train_mod
 from snocp.api import Controller, make_mpc
 from snocp.config import AggregationConfig, Problem, _jsonable
@@ -254,10 +255,13 @@ def run_round(problem: Problem, r: int, h: str, prev: Artifacts, data_so_far: Da
         repeat = None
         if agg.repeat > 1:
             repeat = np.where(np.arange(data_now.samples) >= random_samples, agg.repeat, 1)
-        checkpoint = train_mod.fit(data_now, problem.model, problem.train, progress,
-                                   init_state=train_mod.retrain_state(prev.checkpoint),
-                                   epochs=agg.epochs, lr=agg.lr,
-                                   rollout_steps=agg.rollout_steps, repeat=repeat)
+        retrain = dict(epochs=agg.epochs, lr=agg.lr, rollout_steps=agg.rollout_steps, repeat=repeat)
+        if problem.train.members > 1:      # every member from its own weights, averaged again
+            checkpoint = members_mod.refit(prev.checkpoint, data_now, problem.model, problem.train, progress,
+                                           **retrain)
+        else:
+            checkpoint = train_mod.fit(data_now, problem.model, problem.train, progress,
+                                       init_state=train_mod.retrain_state(prev.checkpoint), **retrain)
         checkpoint.update(hash=h, round=r, train_s=time.monotonic() - t0)
         train_mod.save_checkpoint(checkpoint, ckpt_path)
         built = True

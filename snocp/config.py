@@ -161,6 +161,10 @@ class TrainConfig:
     # The floating-point type of the training ("float64" | "float32"): float32 fits about twice as
     # fast on a CPU; the checkpoint is float64 either way (the export and the MPC always are)
     precision: str = field(default="float64", metadata={"hash_if_set": True})
+    # K > 1: K models fitted independently, with the seeds seed, seed + 1, ..., each its own initial
+    # weights, batches and train/validation split, and averaged into one structured net (snocp.members)
+    members: int = field(default=1, metadata={"hash_if_set": True})
+    processes: int = 1        # processes that fit the members side by side (not in the hash: same result)
 
 
 @dataclass(frozen=True)
@@ -724,7 +728,8 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
         raise m.error("zero_A_columns", "needs model.normalize: true (the zero columns are set in its scaling)")
 
     tr = top.section("train", ("epochs", "batch_size", "lr", "val_fraction", "seed", "threads", "normalize_loss",
-                                     "jacobian_weight", "rollout_steps", "rollout_weight", "precision"),
+                                     "jacobian_weight", "rollout_steps", "rollout_weight", "precision", "members",
+                                     "processes"),
                      required=False)
     normalize_loss = tr.get("normalize_loss", False)
     if not isinstance(normalize_loss, bool):
@@ -737,7 +742,8 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
                         jacobian_weight=tr.float("jacobian_weight", 0.0, minimum=0.0),
                         rollout_steps=tr.int("rollout_steps", 1, minimum=1),
                         rollout_weight=tr.float("rollout_weight", 1.0, minimum=0.0),
-                        precision=tr.str("precision", "float64", choices=PRECISIONS))
+                        precision=tr.str("precision", "float64", choices=PRECISIONS),
+                        members=tr.int("members", 1, minimum=1), processes=tr.int("processes", 1, minimum=1))
 
     s = top.section("structured", ("method", "sqp_iterations", "proximal_weight", "step_tolerance",
                                    "first_iterations", "line_search", "ipopt", "exact_fallback", "stall_ratio",

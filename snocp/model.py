@@ -172,21 +172,17 @@ class EnsembleDynamics(nn.Module):
     def merged_state_dict(self) -> dict:
         """The state_dict of the equivalent wide StructuredDynamics (``merged``), the normalization
         folded in."""
-        out = {"x_offset": self.x_offset.detach().clone()}
+        shared = {"x_offset": self.x_offset.detach()}
         if self.normalize:
-            out.update({name: getattr(self, name).detach().clone() for name in NORMALIZATION})
-        for name, net in (("A_net", self.A_net), ("B_net", self.B_net)):
-            n = len(net.weights)
-            for i, (W, b) in enumerate(zip(net.weights, net.biases)):
-                W, b = W.detach(), b.detach()
-                if i == 0:                       # every member reads the input: stack the rows
-                    Wm, bm = W.reshape(-1, W.shape[-1]), b.reshape(-1)
-                if 0 < i < n - 1:                # hidden to hidden: block-diagonal
-                    Wm, bm = torch.block_diag(*W), b.reshape(-1)
-                if i == n - 1:                   # the last layer averages the members
-                    Wm = (W / self.k).permute(1, 0, 2).reshape(W.shape[1], -1) if n > 1 else W.mean(0)
-                    bm = b.mean(0)
-                out[f"{name}.{2 * i}.weight"], out[f"{name}.{2 * i}.bias"] = Wm.clone(), bm.clone()
+            shared.update({name: getattr(self, name).detach() for name in NORMALIZATION})
+        members = []
+        for k in range(self.k):
+            member = dict(shared)
+            for name, net in (("A_net", self.A_net), ("B_net", self.B_net)):
+                for i, (W, b) in enumerate(zip(net.weights, net.biases)):
+                    member[f"{name}.{2 * i}.weight"], member[f"{name}.{2 * i}.bias"] = W[k].detach(), b[k].detach()
+            members.append(member)
+        out = average_state_dicts(members)
         return fold_normalization(out) if self.normalize else out
 
     def merged_hidden(self) -> tuple[int, ...]:
@@ -213,6 +209,29 @@ class EnsembleMean(nn.Module):
 
     def forward(self, x, u):
         return self.ensemble(x, u).mean(0)
+
+
+def average_state_dicts(states: list[dict]) -> dict:
+    """K StructuredDynamics state_dicts of one shape as the state_dict of one net K times as wide
+    whose A, B (and so f) are the members' mean: each subnet's first layer stacked (every member
+    reads the input), its hidden-to-hidden layers block-diagonal, its last layer averaging. The
+    other entries (x_offset, a normalization the members share) are the first member's."""
+    K = len(states)
+    out = {k: v.detach().clone() for k, v in states[0].items() if not k.startswith(("A_net.", "B_net."))}
+    for net in ("A_net", "B_net"):
+        layers = sorted({int(k.split(".")[1]) for k in states[0] if k.startswith(net + ".")})
+        for j, i in enumerate(layers):
+            W = torch.stack([s[f"{net}.{i}.weight"].detach() for s in states])     # (K, out, in)
+            b = torch.stack([s[f"{net}.{i}.bias"].detach() for s in states])
+            if j == len(layers) - 1:             # the last layer averages the members
+                Wm = (W / K).permute(1, 0, 2).reshape(W.shape[1], -1) if len(layers) > 1 else W.mean(0)
+                bm = b.mean(0)
+            elif j == 0:                         # every member reads the input: stack the rows
+                Wm, bm = W.reshape(-1, W.shape[-1]), b.reshape(-1)
+            else:                                # hidden to hidden: block-diagonal
+                Wm, bm = torch.block_diag(*W), b.reshape(-1)
+            out[f"{net}.{i}.weight"], out[f"{net}.{i}.bias"] = Wm.clone(), bm.clone()
+    return out
 
 
 def fold_normalization(state: dict) -> dict:

@@ -93,7 +93,12 @@ def _content_hash(problem: Problem) -> str:
 
 
 def hashes(problem: Problem) -> dict[str, str]:
-    train = {k: v for k, v in hashed_fields(problem.train).items() if k != "threads"}  # threads: same result
+    # train.threads: more than one thread changes the rounding of torch's float reductions (a float32
+    # fit differs after 2 epochs), so a count other than the default 1 is in the hash (1 is not:
+    # the caches made before stay valid)
+    # (train.processes: each member's fit is the same in a process of its own)
+    train = {k: v for k, v in hashed_fields(problem.train).items()
+             if k != "processes" and (k != "threads" or v != 1)}
     files = _content_hash(problem)
     # model.normalize's least-squares start is bitwise reproducible since 0.10 (gelsd, snocp.model):
     # the models of the earlier code get another hash, so that a cache holds only reproducible ones
@@ -178,8 +183,11 @@ def build(problem: Problem, results_dir: str | Path = "results", force: bool = F
         if dataset.x.shape[1] != problem.nx or dataset.u.shape[1] != problem.nu:
             raise ValueError(f"{data_path}: dataset has N={dataset.x.shape[1]}, M={dataset.u.shape[1]} but the "
                              f"problem has N={problem.nx}, M={problem.nu}")
-        _log(f"training the structured model on {dataset.samples} samples", progress)
-        checkpoint = train_mod.fit(dataset, problem.model, problem.train, progress)
+        if problem.train.members > 1:
+            checkpoint = _fit_members(problem, dataset, cache, force, progress)
+        else:
+            _log(f"training the structured model on {dataset.samples} samples", progress)
+            checkpoint = train_mod.fit(dataset, problem.model, problem.train, progress)
         checkpoint["hash"] = h["model"]
         checkpoint["data_hash"] = h["data"]
         train_mod.save_checkpoint(checkpoint, ckpt_path)
@@ -194,6 +202,34 @@ def build(problem: Problem, results_dir: str | Path = "results", force: bool = F
 
         artifacts = aggregate(problem, artifacts, results_dir, force=force, progress=progress)
     return artifacts
+
+
+def _fit_members(problem: Problem, dataset, cache: Path, force: bool, progress: bool) -> dict:
+    """``train.members``: each member is cached as the one model of its seed would be (a problem
+    with ``train.seed + k`` reuses it, and an interrupted run keeps the finished members); the
+    missing ones are fitted (side by side with ``train.processes``), then averaged (snocp.members)."""
+    from snocp import members as members_mod
+    from snocp import train as train_mod
+
+    K, fits, missing = problem.train.members, {}, []
+    for k in range(K):
+        member = replace(problem, train=members_mod.member_train(problem.train, k))
+        hk = hashes(member)
+        path = cache / f"model-{hk['model']}.pt"
+        ckpt = train_mod.load_checkpoint(path) if not force and path.exists() else None
+        if ckpt is not None and _checkpoint_ok(ckpt, member, hk["model"]):
+            fits[k] = ckpt
+        else:
+            missing.append((k, hk, path))
+    _log(f"training {len(missing)} of {K} members (train.members; {K - len(missing)} cached) on "
+         f"{dataset.samples} samples" + (f", {problem.train.processes} at a time" if len(missing) > 1 else ""), progress)
+    new = members_mod.fit_members(dataset, problem.model, problem.train, [k for k, _, _ in missing], progress)
+    for (k, hk, path), ckpt in zip(missing, new):
+        ckpt.update(hash=hk["model"], data_hash=hk["data"])
+        train_mod.save_checkpoint(ckpt, path)
+        fits[k] = ckpt
+        _log(f"member {k + 1}/{K} (train.seed {problem.train.seed + k}): validation loss {ckpt['val_loss']:.4g}", progress)
+    return members_mod.average([fits[k] for k in range(K)], dataset, problem.train)
 
 
 def export_complete(export_dir: Path, export_hash: str) -> bool:

@@ -166,7 +166,7 @@ def _drawn(idx: np.ndarray, repeat: np.ndarray | None) -> np.ndarray:
 
 def fit(dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, progress: bool = True,
         init_state: dict | None = None, epochs: int | None = None, lr: float | None = None,
-        rollout_steps: int | None = None, repeat: np.ndarray | None = None) -> dict:
+        rollout_steps: int | None = None, repeat: np.ndarray | None = None, label: str = "train") -> dict:
     """Train a StructuredDynamics on ``dataset``; return a checkpoint dict. ``init_state`` (a
     checkpoint's state_dict) starts from those weights instead of a fresh initialisation (data
     aggregation retrains from the previous round); ``epochs``, ``lr`` and ``rollout_steps``
@@ -225,7 +225,7 @@ def fit(dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, progre
     opt = torch.optim.Adam(model.parameters(), lr=lr or train_cfg.lr)
     gen = torch.Generator().manual_seed(train_cfg.seed)
     history, best = [], (float("inf"), None, 0.0, {})
-    bar = progress_bar(range(epochs or train_cfg.epochs), desc="train", unit="epoch", enabled=progress)
+    bar = progress_bar(range(epochs or train_cfg.epochs), desc=label, unit="epoch", enabled=progress)
     for epoch in bar:
         model.train()
         perm = torch.from_numpy(drawn)[torch.randperm(len(drawn), generator=gen)]

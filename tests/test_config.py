@@ -68,6 +68,8 @@ CASES = [
     ("task.goal_indices", [0, 7], "task.goal_indices: expected state indices in 0..3, got 7"),
     ("ocp", _DELETE, "ocp: required section is missing"),
     ("train.lr", float("inf"), "train.lr: expected a finite number, got inf"),
+    ("train.members", 0, "train.members: expected a positive integer, got 0"),
+    ("train.processes", 1.5, "train.processes: expected an integer, got 1.5"),
     ("ocp.plan", {"steps": 0}, "ocp.plan.steps: expected a positive integer, got 0"),
     ("ocp.plan", {"Q": [1.0, 1.0]}, "ocp.plan.Q: expected 4 entries, got 2"),
     ("ocp.plan", {"iteration": 5}, "ocp.plan.iteration: unknown key (did you mean 'iterations'?)"),

@@ -34,6 +34,12 @@ def test_hash_follows_the_sections_that_made_the_artifact(tmp_path):
     cfg["ocp"]["fd_method"] = "central"           # changes the exported fd function, not the model
     d = load_problem(write_problem(tmp_path / "d.yaml", cfg))
     assert hashes(a)["model"] == hashes(d)["model"] and hashes(a)["export"] != hashes(d)["export"]
+    cfg["ocp"]["fd_method"] = a.ocp.fd_method
+    cfg["train"]["threads"] = 1                    # the default: the same cache key as without it
+    e = load_problem(write_problem(tmp_path / "e.yaml", cfg))
+    cfg["train"]["threads"] = 2                    # other float rounding: another model
+    f = load_problem(write_problem(tmp_path / "f.yaml", cfg))
+    assert hashes(a) == hashes(e) and hashes(a)["data"] == hashes(f)["data"] and hashes(a)["model"] != hashes(f)["model"]
 
 
 def test_mismatched_checkpoint_is_rebuilt_not_used(small_arm, tmp_path):

@@ -138,6 +138,27 @@ def test_fields_are_validated_and_hashed_only_when_set(tmp_path):
         load_problem(write_problem(tmp_path / "f.yaml", agg))
 
 
+def test_separately_trained_nets_average_into_one_structured_net():
+    """snocp.model.average_state_dicts (benchmarks/seed_average.py, and the ensemble's merge):
+    K nets of one shape, each from its own initialisation, become one net K times as wide whose
+    A, B and f are the members' mean."""
+    from snocp.model import StructuredDynamics, average_state_dicts
+
+    for affine, hidden in ((True, (6, 5)), (False, (4,)), (True, ())):
+        nets = []
+        for seed in range(3):
+            torch.manual_seed(seed)
+            nets.append(StructuredDynamics(2, 1, hidden, "tanh", (0.2, -0.1), affine, (0,)).double())
+        wide = StructuredDynamics(2, 1, tuple(3 * h for h in hidden), "tanh", (0.2, -0.1), affine, (0,)).double()
+        wide.load_state_dict(average_state_dicts([n.state_dict() for n in nets]))
+        x, u = 3 * torch.randn(9, 2, dtype=torch.float64), torch.randn(9, 1, dtype=torch.float64)
+        with torch.no_grad():
+            assert torch.allclose(wide(x, u), sum(n(x, u) for n in nets) / 3, atol=1e-12)
+            for k, part in enumerate(wide.AB(x, u)):
+                assert torch.allclose(part, sum(n.AB(x, u)[k] for n in nets) / 3, atol=1e-12)
+            assert not torch.allclose(nets[0](x, u), nets[1](x, u))
+
+
 def test_an_ensemble_is_one_structured_net_of_the_members_mean(tmp_path):
     """model.ensemble K: K members with their own losses; the checkpoint's network is their mean
     written as one StructuredDynamics K times as wide (so the export reads it as any other), and

@@ -1,0 +1,68 @@
+"""train.members (snocp/members.py): K models fitted with the seeds train.seed + k, each cached as
+that seed's one model would be, averaged into one structured net; the same fits in processes of
+their own; retraining (data aggregation) refits every member from its own weights."""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from snocp import data as data_mod
+from snocp import members as members_mod
+from snocp import train as train_mod
+from snocp.config import load_problem
+from snocp.pipeline import build, hashes
+from tests.conftest import small_arm_config, write_problem
+
+
+def _cfg(**train) -> dict:
+    cfg = small_arm_config()
+    cfg["data"].update(trajectories=30, max_steps=60)
+    cfg["model"]["hidden"] = [8, 8]
+    cfg["train"].update(epochs=3, **train)
+    return cfg
+
+
+def test_members_are_the_seeds_models_averaged_each_cached_as_its_seeds(tmp_path):
+    problem = load_problem(write_problem(tmp_path / "m.yaml", _cfg(members=2, processes=2)))
+    art = build(problem, tmp_path / "r", progress=False)
+    ck = art.checkpoint
+    assert [m["seed"] for m in ck["members"]] == [problem.train.seed, problem.train.seed + 1]
+    assert ck["model"]["hidden"] == [16, 16]
+    # member 2 is the model a problem with train.seed + 1 trains: that problem finds it cached
+    single = load_problem(write_problem(tmp_path / "s.yaml", _cfg(seed=problem.train.seed + 1)))
+    assert hashes(single)["model"] == ck["members"][1]["hash"] != hashes(problem)["model"]
+    again = build(single, tmp_path / "r", progress=False)
+    assert "model" not in again.built
+    data = data_mod.load(art.data_path)
+    x, u = torch.from_numpy(data.x[:50]).double(), torch.from_numpy(data.u[:50]).double()
+    seed_models = [train_mod.build_model(train_mod.load_checkpoint(tmp_path / "r" / "cache" / f"model-{m['hash']}.pt"))
+                   for m in ck["members"]]
+    with torch.no_grad():
+        mean = sum(m(x, u) for m in seed_models) / 2
+        assert torch.allclose(train_mod.build_model(ck)(x, u), mean, atol=1e-12)
+        assert not torch.allclose(seed_models[0](x, u), seed_models[1](x, u))
+    # the mean's validation loss is on data no member trained on
+    splits = [set(train_mod.split(data, problem.train.val_fraction, m["seed"])[1]) for m in ck["members"]]
+    assert ck["val_samples"] == len(splits[0] & splits[1]) > 0 and np.isfinite(ck["val_loss"])
+    # fitted one after the other in this process: the same bits as in processes of their own
+    seq = load_problem(write_problem(tmp_path / "q.yaml", _cfg(members=2)))
+    assert hashes(seq) == hashes(problem)
+    art_seq = build(seq, tmp_path / "r2", progress=False)
+    for k, v in ck["state_dict"].items():
+        assert torch.equal(v, art_seq.checkpoint["state_dict"][k]), k
+
+
+def test_refit_retrains_every_member_from_its_own_weights(tmp_path):
+    problem = load_problem(write_problem(tmp_path / "m.yaml", _cfg(members=2)))
+    art = build(problem, tmp_path / "r", progress=False)
+    data = data_mod.load(art.data_path)
+    again = members_mod.refit(art.checkpoint, data, problem.model, problem.train, progress=False, epochs=1)
+    assert [m["seed"] for m in again["members"]] == [m["seed"] for m in art.checkpoint["members"]]
+    for before, after in zip(art.checkpoint["members"], again["members"]):
+        assert len(after["history"]) == 1
+        changed = [not torch.equal(before["state"][k], after["state"][k]) for k in before["state"]]
+        assert any(changed)
+    # from its own weights, not afresh: one epoch from the trained members stays near them
+    fresh = members_mod.average(members_mod.fit_members(data, problem.model, problem.train, [0, 1], False, epochs=1),
+                                data, problem.train)
+    assert again["val_loss"] < fresh["val_loss"]
