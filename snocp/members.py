@@ -19,6 +19,7 @@ processes (the same fits as one after the other; each fit uses ``train.threads``
 from __future__ import annotations
 
 import multiprocessing as mp
+from collections.abc import Callable
 from dataclasses import replace
 
 import numpy as np
@@ -41,16 +42,28 @@ def _fit(job: tuple) -> dict:
 
 
 def fit_members(dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, which: list[int],
-                progress: bool = True, init_states: list[dict] | None = None, **kwargs) -> list[dict]:
+                progress: bool = True, init_states: list[dict] | None = None,
+                on_fit: Callable[[int, dict], None] | None = None, **kwargs) -> list[dict]:
     """The fits of the members ``which`` (indices k, seed ``train.seed + k``), from ``init_states``
-    (one per member) if given; ``kwargs`` as ``train.fit``'s (epochs, lr, rollout_steps, repeat)."""
+    (one per member) if given; ``kwargs`` as ``train.fit``'s (epochs, lr, rollout_steps, repeat).
+    ``on_fit(k, checkpoint)`` is called as each fit is done (in order), before the next ones end."""
     K = train_cfg.members
     jobs = [(dataset, model_cfg, member_train(train_cfg, k), progress, f"train member {k + 1}/{K}",
              {**kwargs, "init_state": init_states[i] if init_states else None}) for i, k in enumerate(which)]
+    out = []
+
+    def collect(results) -> None:
+        for k, ckpt in zip(which, results):
+            if on_fit is not None:
+                on_fit(k, ckpt)
+            out.append(ckpt)
+
     if train_cfg.processes > 1 and len(jobs) > 1:
         with mp.get_context("spawn").Pool(min(train_cfg.processes, len(jobs))) as pool:
-            return pool.map(_fit, jobs, chunksize=1)
-    return [_fit(job) for job in jobs]
+            collect(pool.imap(_fit, jobs, chunksize=1))
+    else:
+        collect(map(_fit, jobs))         # lazily: each fit is handed over before the next starts
+    return out
 
 
 def average(members: list[dict], dataset: Dataset, train_cfg: TrainConfig) -> dict:

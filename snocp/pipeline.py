@@ -223,12 +223,16 @@ def _fit_members(problem: Problem, dataset, cache: Path, force: bool, progress: 
             missing.append((k, hk, path))
     _log(f"training {len(missing)} of {K} members (train.members; {K - len(missing)} cached) on "
          f"{dataset.samples} samples" + (f", {problem.train.processes} at a time" if len(missing) > 1 else ""), progress)
-    new = members_mod.fit_members(dataset, problem.model, problem.train, [k for k, _, _ in missing], progress)
-    for (k, hk, path), ckpt in zip(missing, new):
+    where = {k: (hk, path) for k, hk, path in missing}
+
+    def save(k: int, ckpt: dict) -> None:       # as each member is done: an interruption keeps it
+        hk, path = where[k]
         ckpt.update(hash=hk["model"], data_hash=hk["data"])
         train_mod.save_checkpoint(ckpt, path)
         fits[k] = ckpt
         _log(f"member {k + 1}/{K} (train.seed {problem.train.seed + k}): validation loss {ckpt['val_loss']:.4g}", progress)
+
+    members_mod.fit_members(dataset, problem.model, problem.train, list(where), progress, on_fit=save)
     return members_mod.average([fits[k] for k in range(K)], dataset, problem.train)
 
 

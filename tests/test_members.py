@@ -66,3 +66,29 @@ def test_refit_retrains_every_member_from_its_own_weights(tmp_path):
     fresh = members_mod.average(members_mod.fit_members(data, problem.model, problem.train, [0, 1], False, epochs=1),
                                 data, problem.train)
     assert again["val_loss"] < fresh["val_loss"]
+
+
+def test_an_interrupted_members_fit_keeps_the_members_done(tmp_path, monkeypatch):
+    problem = load_problem(write_problem(tmp_path / "m.yaml", _cfg(members=2)))
+    real_fit = train_mod.fit
+
+    def fit(dataset, model_cfg, train_cfg, *args, **kwargs):
+        if train_cfg.seed == problem.train.seed + 1:
+            raise KeyboardInterrupt
+        return real_fit(dataset, model_cfg, train_cfg, *args, **kwargs)
+
+    monkeypatch.setattr(train_mod, "fit", fit)
+    try:
+        build(problem, tmp_path / "r", progress=False)
+    except KeyboardInterrupt:
+        pass
+    else:
+        raise AssertionError("the second member's fit was not reached")
+    first = load_problem(write_problem(tmp_path / "s.yaml", _cfg()))       # member 1 = train.seed's one model
+    assert (tmp_path / "r" / "cache" / f"model-{hashes(first)['model']}.pt").exists()
+    assert not (tmp_path / "r" / "cache" / f"model-{hashes(problem)['model']}.pt").exists()
+    monkeypatch.setattr(train_mod, "fit", real_fit)
+    fitted = []
+    monkeypatch.setattr(train_mod, "fit", lambda d, m, t, *a, **k: fitted.append(t.seed) or real_fit(d, m, t, *a, **k))
+    art = build(problem, tmp_path / "r", progress=False)
+    assert fitted == [problem.train.seed + 1] and len(art.checkpoint["members"]) == 2
