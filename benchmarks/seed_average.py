@@ -4,7 +4,7 @@ batches and train/validation split; everything else is the file's), then the mea
 of two or more of those models as one net, all run on the same held-out episodes.
 
 The mean of structured models is structured (A = mean A_k, B = mean B_k), and
-``snocp.model.average_state_dicts`` writes it as one net K times as wide, the form
+``snocp.members.average`` writes it as one net K times as wide, the form
 ``model.ensemble`` exports; so this measures what an ensemble of independently trained members
 would give, and the spread that a single model's figure is one draw from. The models are cached
 as the pipeline's (``train.seed`` is in their hash); an average is built in seconds.
@@ -24,8 +24,9 @@ from pathlib import Path
 import numpy as np
 
 from heldout import held_out
+from snocp import data as data_mod
 from snocp.config import load_problem
-from snocp.model import average_state_dicts
+from snocp.members import average
 from snocp.pipeline import Artifacts, build, export
 from snocp.train import save_checkpoint
 
@@ -33,15 +34,13 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def averaged(arts: list[Artifacts], problem, results_dir: str) -> Artifacts:
-    """The mean of the models of ``arts`` as one cached checkpoint and export."""
+    """The mean of the models of ``arts`` (snocp.members.average, as ``train.members`` makes it) as
+    one cached checkpoint and export."""
     ckpts = [a.checkpoint for a in arts]
     h = hashlib.sha256(("mean of " + " ".join(c["hash"] for c in ckpts)).encode()).hexdigest()[:12]
     cache = Path(results_dir) / "cache"
-    first = ckpts[0]
-    checkpoint = {k: v for k, v in first.items() if k not in ("train_state", "ensemble_state", "history")}
-    checkpoint.update(state_dict=average_state_dicts([c["state_dict"] for c in ckpts]), hash=h,
-                      model={**first["model"], "hidden": [len(ckpts) * w for w in first["model"]["hidden"]]},
-                      val_loss=float("nan"), train_loss=float("nan"), members=[c["hash"] for c in ckpts])
+    checkpoint = average(ckpts, data_mod.load(arts[0].data_path), problem.train)
+    checkpoint["hash"] = h
     ckpt_path = cache / f"model-{h}.pt"
     save_checkpoint(checkpoint, ckpt_path)
     export_hash = hashlib.sha256(f"{h} fd_method={problem.ocp.fd_method}".encode()).hexdigest()[:12]
