@@ -28,22 +28,11 @@ data:
   seed: 0
   start_low:  [-1.5, -1.0, -1.5, -1.0, -1.5, -1.0, -1.5, -1.0, -1.5, -1.0, -1.5, -1.0, -1.5, -1.0, -1.5, -1.0, -1.5, -1.0, -1.5, -1.0]
   start_high: [1.5, 1.0, 1.5, 1.0, 1.5, 1.0, 1.5, 1.0, 1.5, 1.0, 1.5, 1.0, 1.5, 1.0, 1.5, 1.0, 1.5, 1.0, 1.5, 1.0]
-  # Closed-loop data aggregation (snocp/aggregate.py): after the random-torque data and the first
-  # model, each round runs the structured MPC from starts and goals of the evaluation's boxes
-  # (seeds 1000 + round, disjoint from evaluation.seed), with noise on the applied torques, adds
-  # those transitions and retrains from the previous weights (docs/chain.md).
-  aggregation:
-    rounds: 4               # raw: 0/10 before and after; normalized + multi-step loss: 2/10 -> 6/10 (docs/chain.md)
-    # The model whose own episodes did best (the next round's; the last model's by one more batch,
-    # seed 1005): at this size a retraining can undo the closed loop (round models 0.18-0.62 held out)
-    select: best
-    episodes: 20            # per round
-    steps: 100              # per episode (as evaluation.steps)
-    noise: 0.1              # Gaussian std on each applied torque, in half-ranges of its limit
-    quiet_steps: 40         # the last 2 s without noise: the chain settles, the round's success means something
-    epochs: 30              # retraining epochs per round
-    seed: 1000
-    lr: 3.0e-4              # gentle retraining: at train.lr (1e-3) the rounds undid the multi-step fit (1/10)
+  # No data.aggregation at N = 10 since 0.14: the file's budget goes into three independently
+  # fitted members (train.members) instead. With them the rounds' models did worse than the first
+  # (0.70 / 0.70 / 0.80 / 0.60 against 0.85 for its own episodes; select: best kept it) and the
+  # rounds cost 27 min. The single net's rounds (4 rounds, select: best, docs/chain.md 0.7-0.12)
+  # gave 52/80 held out against the members' 60/80 (docs/chain.md, 0.13 and 0.14).
 
 model:
   hidden: [128, 128]        # 64 wide fit the 6-link chain worse (docs/performance.md)
@@ -66,6 +55,12 @@ train:
   # float32 fits in 0.58 of float64's time (first model 9.6 min against 17.2) to the same
   # validation loss (0.101) and the same closed loop (31/50 against 32/50; docs/chain.md, 0.8)
   precision: float32
+  # The mean of 3 fits with the seeds 0, 1, 2 (their own initial weights, batches and split), one
+  # structured net 384 wide: 60/80 held out against the members' 50, 18, 45 alone (docs/chain.md, 0.13).
+  members: 3
+  # All three side by side on the 2 cores (8.2 s an epoch each, 20.7 min in all; 2 at a time: two
+  # waves, about 26 min; docs/chain.md, 0.14). Not in the hash: the same fits.
+  processes: 3
 
 ocp:
   horizon: 30

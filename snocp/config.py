@@ -158,6 +158,13 @@ class TrainConfig:
     # (snocp.train.rollout_loss), times rollout_weight; 1 = the one-step loss only (the paper's)
     rollout_steps: int = field(default=1, metadata={"hash_if_set": True})
     rollout_weight: float = field(default=1.0, metadata={"hash_if_set": True})
+    # A number: Adam's rate decays from lr to lr_final over each fit's epochs on a half cosine
+    # (the last epoch at lr_final); None = the constant lr (snocp.train.epoch_lr)
+    lr_final: float | None = field(default=None, metadata={"hash_if_set": True})
+    # Decoupled weight decay (AdamW) of every weight, per step lr * weight_decay. With
+    # model.normalize the zero net is the least-squares linear model, so the decay pulls A, B
+    # toward it; 0 = plain Adam (snocp.train.fit)
+    weight_decay: float = field(default=0.0, metadata={"hash_if_set": True})
     # The floating-point type of the training ("float64" | "float32"): float32 fits about twice as
     # fast on a CPU; the checkpoint is float64 either way (the export and the MPC always are)
     precision: str = field(default="float64", metadata={"hash_if_set": True})
@@ -729,7 +736,7 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
 
     tr = top.section("train", ("epochs", "batch_size", "lr", "val_fraction", "seed", "threads", "normalize_loss",
                                      "jacobian_weight", "rollout_steps", "rollout_weight", "precision", "members",
-                                     "processes"),
+                                     "processes", "lr_final", "weight_decay"),
                      required=False)
     normalize_loss = tr.get("normalize_loss", False)
     if not isinstance(normalize_loss, bool):
@@ -743,7 +750,11 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
                         rollout_steps=tr.int("rollout_steps", 1, minimum=1),
                         rollout_weight=tr.float("rollout_weight", 1.0, minimum=0.0),
                         precision=tr.str("precision", "float64", choices=PRECISIONS),
-                        members=tr.int("members", 1, minimum=1), processes=tr.int("processes", 1, minimum=1))
+                        members=tr.int("members", 1, minimum=1), processes=tr.int("processes", 1, minimum=1),
+                        lr_final=None if tr.get("lr_final", None) is None else tr.float("lr_final", positive=True),
+                        weight_decay=tr.float("weight_decay", 0.0, minimum=0.0))
+    if train.lr_final is not None and train.lr_final > train.lr:
+        raise tr.error("lr_final", f"expected a number <= train.lr ({train.lr:g}): the rate decays, got {train.lr_final:g}")
 
     s = top.section("structured", ("method", "sqp_iterations", "proximal_weight", "step_tolerance",
                                    "first_iterations", "line_search", "ipopt", "exact_fallback", "stall_ratio",

@@ -233,7 +233,13 @@ def _fit_members(problem: Problem, dataset, cache: Path, force: bool, progress: 
         _log(f"member {k + 1}/{K} (train.seed {problem.train.seed + k}): validation loss {ckpt['val_loss']:.4g}", progress)
 
     members_mod.fit_members(dataset, problem.model, problem.train, list(where), progress, on_fit=save)
-    return members_mod.average([fits[k] for k in range(K)], dataset, problem.train)
+    mean = members_mod.average([fits[k] for k in range(K)], dataset, problem.train)
+    # The mean's validation loss is measured where no member trained: with K members that is about
+    # val_fraction^K of the data (at 0.2 and K = 4, one trajectory), so say how many samples it saw
+    _log(f"the members' mean: validation loss {mean['val_loss']:.4g} on the {mean['val_samples']} samples in "
+         f"every member's validation split (the members' own: "
+         f"{', '.join(f'{v:.4g}' for v in mean['member_val_losses'])})", progress)
+    return mean
 
 
 def export_complete(export_dir: Path, export_hash: str) -> bool:

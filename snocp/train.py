@@ -6,6 +6,7 @@ keeps the weights with the lowest validation loss, the loss history, and the con
 """
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import asdict
 
@@ -164,6 +165,17 @@ def _drawn(idx: np.ndarray, repeat: np.ndarray | None) -> np.ndarray:
     return idx if repeat is None else np.repeat(idx, np.asarray(repeat, dtype=np.int64)[idx])
 
 
+def epoch_lr(lr: float, lr_final: float | None, epoch: int, epochs: int) -> float:
+    """Adam's rate in ``epoch`` (0-based) of ``epochs``: ``lr`` throughout, or with ``lr_final``
+    (``train.lr_final``) a half cosine from ``lr`` at the first epoch to ``lr_final`` at the last.
+    The common schedule to end a fit in a minimum rather than bouncing around one at a constant
+    rate; on the 10-link chain it fit the training data closer and controlled worse (docs/chain.md, 0.14)."""
+    if lr_final is None or epochs <= 1:
+        return lr
+    lo = min(lr_final, lr)     # a round's lower retraining rate (data.aggregation.lr) decays to at most itself
+    return lo + 0.5 * (lr - lo) * (1.0 + math.cos(math.pi * epoch / (epochs - 1)))
+
+
 def fit(dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, progress: bool = True,
         init_state: dict | None = None, epochs: int | None = None, lr: float | None = None,
         rollout_steps: int | None = None, repeat: np.ndarray | None = None, label: str = "train") -> dict:
@@ -222,11 +234,16 @@ def fit(dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, progre
         _, val_windows = window_index(succ, va_drawn, H)
         val_windows = torch.from_numpy(val_windows)
     drawn = _drawn(tr, repeat)
-    opt = torch.optim.Adam(model.parameters(), lr=lr or train_cfg.lr)
+    lr0, n_epochs, lr_final = lr or train_cfg.lr, epochs or train_cfg.epochs, getattr(train_cfg, "lr_final", None)
+    decay = float(getattr(train_cfg, "weight_decay", 0.0))
+    opt = (torch.optim.AdamW(model.parameters(), lr=lr0, weight_decay=decay) if decay > 0
+           else torch.optim.Adam(model.parameters(), lr=lr0))
     gen = torch.Generator().manual_seed(train_cfg.seed)
     history, best = [], (float("inf"), None, 0.0, {})
-    bar = progress_bar(range(epochs or train_cfg.epochs), desc=label, unit="epoch", enabled=progress)
+    bar = progress_bar(range(n_epochs), desc=label, unit="epoch", enabled=progress)
     for epoch in bar:
+        for group in opt.param_groups:
+            group["lr"] = epoch_lr(lr0, lr_final, epoch, n_epochs)
         model.train()
         perm = torch.from_numpy(drawn)[torch.randperm(len(drawn), generator=gen)]
         total = 0.0
@@ -250,7 +267,7 @@ def fit(dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, progre
         with torch.no_grad():
             vi = torch.from_numpy(va_drawn)
             val_loss = float(loss_fn(predict, t["x"][vi], t["u"][vi], t["xdot"][vi], weight)) if len(va) else train_loss
-            entry = {"epoch": epoch, "train_loss": train_loss, "val_loss": val_loss}
+            entry = {"epoch": epoch, "train_loss": train_loss, "val_loss": val_loss, "lr": opt.param_groups[0]["lr"]}
             objective = val_loss
             if H > 1 and len(val_windows):
                 entry["val_rollout_loss"] = float(rollout_loss(predict, val_windows, t, dt, weight))

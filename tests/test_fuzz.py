@@ -61,7 +61,7 @@ SCHEMA: dict[str, tuple[str, ...]] = {
                          "rollout_steps", "select"),
     "model": ("hidden", "activation", "state_offset", "control_affine", "wrap_offset"),
     "train": ("epochs", "batch_size", "lr", "val_fraction", "seed", "threads", "normalize_loss", "members",
-              "processes"),
+              "processes", "lr_final", "weight_decay"),
     "ocp": ("horizon", "Q", "R", "Q_terminal", "x_lower", "x_upper", "u_lower", "u_upper", "ipopt",
             "soft_bound_weight", "fd_ipopt", "fd_method", "wrap_angles", "stage_cost", "terminal_cost"),
     "structured": ("method", "sqp_iterations", "proximal_weight", "step_tolerance", "first_iterations",

@@ -75,3 +75,85 @@ def test_precision_is_validated_and_hashed_only_when_set(tmp_path):
     cfg["train"]["precision"] = "half"
     with pytest.raises(ConfigError, match=r"train\.precision: expected one of float64, float32, got 'half'"):
         load_problem(write_problem(tmp_path / "d.yaml", cfg))
+
+
+def test_lr_final_decays_the_rate_on_a_half_cosine():
+    """train.lr_final: the first epoch at lr, the last at lr_final, falling in between; None and a
+    one-epoch fit keep lr; a round's lower rate (data.aggregation.lr) decays to at most itself."""
+    rates = [train_mod.epoch_lr(1e-3, 1e-5, e, 60) for e in range(60)]
+    assert rates[0] == pytest.approx(1e-3) and rates[-1] == pytest.approx(1e-5)
+    assert all(a > b for a, b in zip(rates, rates[1:]))
+    assert rates[30] == pytest.approx(1e-5 + 0.5 * (1e-3 - 1e-5) * (1 + np.cos(np.pi * 30 / 59)))
+    assert [train_mod.epoch_lr(1e-3, None, e, 60) for e in (0, 30, 59)] == [1e-3] * 3
+    assert train_mod.epoch_lr(1e-3, 1e-5, 0, 1) == 1e-3
+    assert train_mod.epoch_lr(1e-6, 1e-5, 9, 10) == pytest.approx(1e-6)
+
+
+def test_lr_final_is_the_rate_adam_steps_with():
+    """The fit records each epoch's rate, and the decayed fit ends where the constant one at the
+    final rate would be stepping: a fit whose lr_final equals lr is the constant fit, bit for bit."""
+    data = _data()
+    cfg = TrainConfig(epochs=12, batch_size=32, lr=3e-3, val_fraction=0.25)
+    constant = train_mod.fit(data, MODEL, cfg, progress=False)
+    same = train_mod.fit(data, MODEL, replace(cfg, lr_final=3e-3), progress=False)
+    decayed = train_mod.fit(data, MODEL, replace(cfg, lr_final=3e-5), progress=False)
+    assert [h["lr"] for h in constant["history"]] == [3e-3] * 12
+    assert all(torch.equal(a, b) for a, b in zip(constant["state_dict"].values(), same["state_dict"].values()))
+    lrs = [h["lr"] for h in decayed["history"]]
+    assert lrs[0] == pytest.approx(3e-3) and lrs[-1] == pytest.approx(3e-5)
+    assert decayed["history"][0]["train_loss"] == constant["history"][0]["train_loss"]   # epoch 0 at lr
+    assert decayed["history"][-1]["train_loss"] != constant["history"][-1]["train_loss"]
+
+
+def test_lr_final_is_validated_and_hashed_only_when_set(tmp_path):
+    cfg = small_arm_config()
+    base = hashes(load_problem(write_problem(tmp_path / "a.yaml", cfg)))
+    cfg["train"]["lr_final"] = None
+    assert hashes(load_problem(write_problem(tmp_path / "b.yaml", cfg))) == base
+    cfg["train"]["lr_final"] = 1e-5
+    decayed = hashes(load_problem(write_problem(tmp_path / "c.yaml", cfg)))
+    assert decayed["data"] == base["data"] and decayed["model"] != base["model"]
+    cfg["train"]["lr_final"] = 10.0
+    with pytest.raises(ConfigError, match=r"train\.lr_final: expected a number <= train\.lr"):
+        load_problem(write_problem(tmp_path / "d.yaml", cfg))
+    cfg["train"]["lr_final"] = 0.0
+    with pytest.raises(ConfigError, match=r"train\.lr_final: expected a positive number, got 0"):
+        load_problem(write_problem(tmp_path / "e.yaml", cfg))
+
+
+def test_weight_decay_pulls_a_normalized_net_toward_its_least_squares_model():
+    """train.weight_decay (AdamW): the net's weights shrink, and with model.normalize a zero net is
+    the least-squares linear model, so the decayed model's A lies nearer to that start."""
+    data = _data(lambda x, u: A_TRUE @ x + B_TRUE @ u + 0.5 * np.sin(3 * x[:1]) * np.array([0.0, 1.0]))
+    model_cfg = replace(MODEL, normalize=True)
+    cfg = TrainConfig(epochs=15, batch_size=32, lr=3e-3, val_fraction=0.25)
+    plain = train_mod.fit(data, model_cfg, cfg, progress=False)
+    decayed = train_mod.fit(data, model_cfg, replace(cfg, weight_decay=50.0), progress=False)
+
+    def net_norm(ckpt) -> float:
+        return float(sum(v.norm() ** 2 for k, v in ckpt["train_state"].items()
+                         if k.endswith("weight")) ** 0.5)
+
+    def gap_to_start(ckpt) -> float:
+        """mean |A - A_shift|: how far the learned A is from the least-squares A, over the data."""
+        st = ckpt["train_state"]
+        model = train_mod.build_model(ckpt)
+        x = torch.from_numpy(data.x[:200])
+        with torch.no_grad():
+            A = model.AB(x, torch.zeros(200, 1, dtype=torch.float64))[0]
+        return float((A - st["A_shift"].reshape(2, 2)).abs().mean())
+
+    assert net_norm(decayed) < 0.5 * net_norm(plain)
+    assert gap_to_start(decayed) < 0.5 * gap_to_start(plain)
+
+
+def test_weight_decay_is_validated_and_hashed_only_when_set(tmp_path):
+    cfg = small_arm_config()
+    base = hashes(load_problem(write_problem(tmp_path / "a.yaml", cfg)))
+    cfg["train"]["weight_decay"] = 0.0
+    assert hashes(load_problem(write_problem(tmp_path / "b.yaml", cfg))) == base
+    cfg["train"]["weight_decay"] = 0.01
+    assert hashes(load_problem(write_problem(tmp_path / "c.yaml", cfg)))["model"] != base["model"]
+    cfg["train"]["weight_decay"] = -1.0
+    with pytest.raises(ConfigError, match=r"train\.weight_decay: expected a number >= 0.0, got -1.0"):
+        load_problem(write_problem(tmp_path / "d.yaml", cfg))
