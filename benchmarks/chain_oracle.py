@@ -23,12 +23,30 @@ the learned mode on its model) and then track the plan.
 ``--lqr-terminal`` gives both controllers ``ocp.Q_terminal: lqr`` (the oracle's P from the true
 equations, the learned mode's from the learned model), the model left as trained.
 
+``--ramp S`` gives both controllers a reference instead of the goal alone: each joint's quintic
+from its start angle and speed to the goal at rest in S steps (the goal held after), the speeds
+its derivative, so that all joints move in step without a model-based plan.
+
+``--rest-free plan|both`` gives the learned controller's planner (``plan``, with ``--plan``) or its
+planner and tracker (``both``) the learned model with its drift at rest taken out: f(x, u) -
+f(x_r, 0), x_r = x with its speeds zeroed (the chain at rest stays at rest), in structured form
+(A(x) - A(x_r) on the angle columns, B(x)). It removes the spring of the learned A at rest
+(``--jacobians``) without retraining.
+
+``--cross-plan`` (with the plan of ``--plan``) asks why the learned model's plan does not lift the
+success as the exact plan does. For each episode both models plan it (the reachability weights);
+it prints each plan's joint speeds and the learned model's one-step error along it (the RMS of
+its xdot error over the plan's nodes, each entry divided by its standard deviation on the
+training data, as the loss weighs it; the same on 300 random training samples for scale), then
+runs the learned tracker on the exact plan.
+
 ``--jacobians`` prints, before the episodes, how well the learned model's derivatives match the
 true ones where the reaching ends: at rest (zero rates, zero torques) at the goal state and at
 random angles of the goal box, where the true d(accelerations)/d(angles) is exactly zero.
 
     python benchmarks/chain_oracle.py [--problem problems/chain10_reach.yaml] [--seeds 1 2 3] [--episodes 10 20 20]
                                       [--whole-episode] [--plan-iterations 40] [--jacobians] [--lqr-terminal] [--plan]
+                                      [--cross-plan] [--ramp S] [--rest-free plan|both]
 """
 from __future__ import annotations
 
@@ -166,8 +184,72 @@ def jacobian_table(problem, export_dir, tangent: ca.Function, samples: int = 20)
             print(f"| {name} | {label} | {r[0]:.3f} | {r[1]:.2f} | {r[2]:.3f} | {r[3]:.3f} |")
 
 
-def run(problem, mode: str, mpc) -> list:
-    controller = Controller(problem, mpc, mode)
+def quintic_ramp(x0: np.ndarray, goal: np.ndarray, steps: int, dt: float) -> np.ndarray:
+    """(2N, steps + 1) states: each joint's quintic from its angle and speed in x0 (zero
+    acceleration) to its goal angle at rest, and its derivative as the speed; x = (angle, speed, ...)."""
+    T, tau = steps * dt, np.arange(steps + 1) / steps
+    M = np.array([[1.0, 1.0, 1.0], [3.0, 4.0, 5.0], [6.0, 12.0, 20.0]])   # p(1), p'(1), p''(1) of c3..c5
+    ref = np.empty((x0.size, steps + 1))
+    for j in range(x0.size // 2):
+        p0, v0 = x0[2 * j], x0[2 * j + 1] * T
+        c3, c4, c5 = np.linalg.solve(M, [goal[2 * j] - p0 - v0, -v0, 0.0])
+        ref[2 * j] = p0 + v0 * tau + c3 * tau**3 + c4 * tau**4 + c5 * tau**5
+        ref[2 * j + 1] = (v0 + 3 * c3 * tau**2 + 4 * c4 * tau**3 + 5 * c5 * tau**4) / T
+    return ref
+
+
+class RampController(Controller):
+    """``--ramp``: at an episode's first step, the reference becomes :func:`quintic_ramp` from the
+    measured state (node k of step t's OCP tracks column t + k; the goal beyond its end)."""
+
+    def __init__(self, problem, mpc, mode: str, steps: int):
+        super().__init__(problem, mpc, mode)
+        self.steps, self._started = steps, False
+
+    def reset(self, goal=None) -> None:
+        super().reset(goal)
+        self._started = False
+
+    def __call__(self, obs) -> np.ndarray:
+        if not self._started:
+            ramp = quintic_ramp(np.asarray(obs, dtype=float), self.goal, self.steps, self.problem.env.dt)
+            self.mpc.reference = np.hstack([ramp, self.goal.reshape(-1, 1)])
+            self._started = True
+        return super().__call__(obs)
+
+
+def rest_free_tangent(problem, export_dir) -> ca.Function:
+    """``--rest-free``: (x, u) -> (f, A, B) of the learned model minus its drift at rest."""
+    from snocp.export import MODE_FILES, load_function
+
+    AB = load_function(Path(export_dir) / MODE_FILES["AB"])
+    nx, nu = problem.nx, problem.nu
+    x_o = np.array(problem.model.state_offset or np.zeros(nx), dtype=float)
+    angles = np.array([1.0 if i % 2 == 0 else 0.0 for i in range(nx)])
+    X, U = ca.MX.sym("x", nx), ca.MX.sym("u", nu)
+    rest = X * angles
+    A, B = AB(X, U)
+    A_rest, _ = AB(rest, ca.DM.zeros(nu))
+    f = A @ (X - x_o) + B @ U - A_rest @ (rest - x_o)
+    return ca.Function("f_tangent", [X, U], [f, A - A_rest @ ca.diag(angles), B], ["x", "u"], ["f", "A", "B"])
+
+
+def learned_controller(problem, art, rest_free: str | None = None):
+    """The structured mode on the learned model; with ``rest_free`` its planner (and tracker) on
+    :func:`rest_free_tangent`."""
+    mpc = make_mpc(problem, art.export_dir, "structured", art.checkpoint)
+    if rest_free is None:
+        return mpc
+    tangent = rest_free_tangent(problem, art.export_dir)
+    if rest_free == "both":
+        mpc = _oracle_sqp(problem, tangent, art.export_dir)
+    if problem.ocp.plan is not None:
+        mpc.planner = episode_planner(problem, lambda q: _oracle_sqp(q, tangent, art.export_dir))
+    return mpc
+
+
+def run(problem, mode: str, mpc, ramp: int | None = None) -> list:
+    controller = Controller(problem, mpc, mode) if ramp is None else RampController(problem, mpc, mode, ramp)
     return [run_episode(problem, controller, i, x0, goal, seed)
             for i, (x0, goal, seed) in enumerate(episode_setup(problem))]
 
@@ -190,6 +272,13 @@ def main() -> None:
                     help="for each episode the oracle misses: is it reachable at all (one open-loop plan)")
     ap.add_argument("--plan-iterations", type=int, default=40, help="SQP iterations of that plan")
     ap.add_argument("--jacobians", action="store_true", help="the learned A, B against the true ones, at rest")
+    ap.add_argument("--ramp", type=int, default=None, metavar="S",
+                    help="both controllers track a quintic joint-space ramp to the goal in S steps")
+    ap.add_argument("--rest-free", choices=("plan", "both"), default=None,
+                    help="the learned model without its drift at rest, in the planner (plan) or everywhere (both)")
+    ap.add_argument("--cross-plan", action="store_true",
+                    help="both models' plans: their speeds, the learned model's error along each, and the "
+                         "learned tracker on the exact plan (implies --plan)")
     args = ap.parse_args()
     problem = load_problem(args.problem)
     if problem.env.id != "snocp/ChainArm-v0":
@@ -201,20 +290,27 @@ def main() -> None:
     art = build(problem, args.results_dir)      # the file's model (its rounds are keyed by its controller)
     if args.horizon:                             # the controllers' horizon only
         problem = replace(problem, ocp=replace(problem.ocp, horizon=args.horizon))
-    if args.plan:                                # the controllers' plan only
+    if args.plan or args.cross_plan:             # the controllers' plan only
         problem = replace(problem, ocp=reach_plan(problem.ocp))
+    if args.rest_free == "plan" and problem.ocp.plan is None:
+        raise SystemExit("--rest-free plan: the controllers plan only with --plan (or ocp.plan in the file)")
     if args.lqr_terminal:                        # the controllers' terminal weight only
         problem = replace(problem, ocp=replace(problem.ocp, Q_terminal=LQR_TERMINAL))
     jit = not args.no_jit and shutil.which("gcc") is not None
     tangent = exact_tangent(problem, jit)
     print(f"{args.problem}: oracle (true equations, {'JIT' if jit else 'interpreted'}) and structured "
           f"(model {art.model_info.get('hash')}), horizon {problem.ocp.horizon}, terminal weight "
-          f"{'lqr' if args.lqr_terminal else 'Q_terminal'}, {'plan then track' if problem.ocp.plan else 'no plan'}",
+          f"{'lqr' if args.lqr_terminal else 'Q_terminal'}, {'plan then track' if problem.ocp.plan else 'no plan'}"
+          f"{f', ramp {args.ramp} steps' if args.ramp else ''}"
+          f"{f', learned model without its drift at rest ({args.rest_free})' if args.rest_free else ''}",
           flush=True)
     if args.jacobians:
         jacobian_table(problem, art.export_dir, tangent)
         print()
     if not any(episodes):                        # --episodes 0: the table alone
+        return
+    if args.cross_plan:
+        cross_plan(problem, art, tangent, args.seeds, episodes)
         return
     print("| seed | episodes | oracle success | structured success | oracle final error median | "
           "structured final error median | both fail | oracle s | structured s |")
@@ -223,9 +319,9 @@ def main() -> None:
     for seed, n in zip(args.seeds, episodes):
         p = replace(problem, evaluation=replace(problem.evaluation, seed=seed, episodes=n))
         t0 = time.monotonic()
-        oracle = run(p, "oracle", oracle_controller(p, tangent, art.export_dir))
+        oracle = run(p, "oracle", oracle_controller(p, tangent, art.export_dir), args.ramp)
         t1 = time.monotonic()
-        learned = run(p, "structured", make_mpc(p, art.export_dir, "structured", art.checkpoint))
+        learned = run(p, "structured", learned_controller(p, art, args.rest_free), args.ramp)
         t2 = time.monotonic()
         so, sl = sum(e.success for e in oracle), sum(e.success for e in learned)
         both = sum(not a.success and not b.success for a, b in zip(oracle, learned))
@@ -239,6 +335,55 @@ def main() -> None:
           f"(structured / oracle {sl / max(so, 1):.2f})")
     if missed:
         reachability(missed, tangent, args.plan_iterations)
+
+
+def _speeds_and_error(plan, tangent: ca.Function, learned: ca.Function, scale: np.ndarray) -> tuple:
+    """A plan's mean and max joint speed, and the learned model's RMS xdot error along it (each
+    entry over ``scale``)."""
+    X, U = plan.X, plan.U
+    err = [(np.array(learned(X[:, k], U[:, k])).ravel() - np.array(tangent(X[:, k], U[:, k])[0]).ravel()) / scale
+           for k in range(U.shape[1])]
+    rates = np.abs(X[1::2])
+    return rates.mean(), rates.max(), float(np.sqrt(np.mean(np.square(err))))
+
+
+def cross_plan(problem, art, tangent: ca.Function, seeds: list[int], episodes: list[int]) -> None:
+    """The ``--cross-plan`` table (module docstring)."""
+    from snocp.export import MODE_FILES, load_function
+
+    learned = load_function(Path(art.export_dir) / MODE_FILES["structured"])
+    data = np.load(art.data_path)
+    scale = data["xdot"].std(axis=0)
+    pick = np.random.default_rng(0).choice(len(data["x"]), 300, replace=False)
+    random_err = float(np.sqrt(np.mean(np.square(
+        [(np.array(learned(data["x"][i], data["u"][i])).ravel() - np.array(tangent(data["x"][i], data["u"][i])[0]).ravel())
+         / scale for i in pick]))))
+    print(f"the learned model's RMS error (xdot over its training std) on 300 random training samples: {random_err:.3f}")
+    print("| seed | episode | exact plan: mean / max joint speed | its error | learned plan: mean / max joint speed | "
+          "its error | learned tracker on the exact plan: success | final error | s |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    reached = total = 0
+    for seed, n in zip(seeds, episodes):
+        p = replace(problem, evaluation=replace(problem.evaluation, seed=seed, episodes=n))
+        exact = oracle_controller(p, tangent, art.export_dir)
+        tracker = make_mpc(p, art.export_dir, "structured", art.checkpoint)
+        learned_planner = tracker.planner
+        for i, (x0, goal, reset_seed) in enumerate(episode_setup(p)):
+            t0 = time.monotonic()
+            tracker.planner = exact.planner
+            e = run_episode(p, Controller(p, tracker, "structured"), i, x0, goal, reset_seed)
+            P_exact = tracker.episode_plan
+            P_learned, _, _ = learned_planner.solve(e.X[0], e.goal, 0, None)
+            me, xe, ee = _speeds_and_error(P_exact, tangent, learned, scale)
+            row = f"| {seed} | {i} | {me:.2f} / {xe:.2f} | {ee:.3f} | "
+            if P_learned is not None:
+                ml, xl, el = _speeds_and_error(P_learned, tangent, learned, scale)
+                row += f"{ml:.2f} / {xl:.2f} | {el:.3f} | "
+            else:
+                row += "failed | - | "
+            reached, total = reached + e.success, total + 1
+            print(row + f"{'yes' if e.success else 'no'} | {e.final_error:.3f} | {time.monotonic() - t0:.0f} |", flush=True)
+    print(f"the learned tracker on the exact plan: {reached}/{total}")
 
 
 def reachability(missed: list, tangent: ca.Function, iterations: int) -> None:

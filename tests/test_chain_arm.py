@@ -133,3 +133,56 @@ def test_the_whole_episode_plan_reaches_a_goal_open_loop(tmp_path):
     assert len(planner.records) == 1                      # planned once, then replayed
     assert np.abs(episode.X[0, 0::2] - episode.goal[0::2]).max() > 0.2     # a real move
     assert episode.success, np.abs(episode.X[-1] - episode.goal).max()
+
+
+def _chain_oracle():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "chain_oracle.py"
+    sp = importlib.util.spec_from_file_location("chain_oracle", path)
+    mod = importlib.util.module_from_spec(sp)
+    sp.loader.exec_module(mod)
+    return mod
+
+
+def test_the_ramp_starts_at_the_state_ends_at_rest_on_the_goal_and_its_speeds_are_its_slope():
+    """chain_oracle.py --ramp: each joint's quintic from the measured angle and speed to the goal
+    at rest; the speed rows are the angle rows' derivative (so the reference is consistent)."""
+    mod = _chain_oracle()
+    x0 = np.array([0.3, 0.5, -0.2, 0.0, 0.1, -0.8])
+    goal = np.array([-0.1, 0.0, 0.4, 0.0, 0.1, 0.0])
+    dt, steps = 0.05, 70
+    ref = mod.quintic_ramp(x0, goal, steps, dt)
+    assert ref.shape == (6, steps + 1)
+    np.testing.assert_allclose(ref[:, 0], x0, atol=1e-12)
+    np.testing.assert_allclose(ref[:, -1], goal, atol=1e-12)
+    slope = np.gradient(ref[0::2], dt, axis=1)
+    np.testing.assert_allclose(slope[:, 2:-2], ref[1::2, 2:-2], atol=2e-3)
+    assert np.abs(ref[0] - np.linspace(0.3, -0.1, steps + 1)).max() > 0.01    # a quintic, not a line
+
+
+def test_the_rest_free_model_has_no_drift_at_rest_and_keeps_the_learned_B(small_arm):
+    """chain_oracle.py --rest-free: f(x, u) - f(x_r, 0) is zero at rest with no torque at any angle
+    (where the learned model drifts), equals f minus that drift elsewhere, and keeps B."""
+    from snocp import export
+
+    mod = _chain_oracle()
+    problem, art, _ = small_arm
+    tangent = mod.rest_free_tangent(problem, art.export_dir)
+    f = export.load_function(art.export_dir / export.MODE_FILES["structured"])
+    AB = export.load_function(art.export_dir / export.MODE_FILES["AB"])
+    rng = np.random.default_rng(0)
+    drift = 0.0
+    for _ in range(5):
+        rest = np.zeros(problem.nx)
+        rest[0::2] = rng.uniform(-1, 1, problem.nx // 2)
+        drift = max(drift, float(np.abs(np.array(f(rest, np.zeros(problem.nu)))).max()))
+        np.testing.assert_allclose(np.array(tangent(rest, np.zeros(problem.nu))[0]), 0.0, atol=1e-12)
+        x, u = rng.uniform(-1, 1, problem.nx), rng.uniform(-1, 1, problem.nu)
+        x_r = x * np.tile([1.0, 0.0], problem.nx // 2)
+        fr, A, B = (np.array(v) for v in tangent(x, u))
+        np.testing.assert_allclose(fr.ravel(), (np.array(f(x, u)) - np.array(f(x_r, np.zeros(problem.nu)))).ravel(),
+                                   atol=1e-10)
+        np.testing.assert_allclose(B, np.array(AB(x, u)[1]), atol=1e-12)
+    assert drift > 1e-3                        # the learned model does drift at rest: the test sees the removal
