@@ -292,6 +292,8 @@ def main() -> None:
         problem = replace(problem, ocp=replace(problem.ocp, horizon=args.horizon))
     if args.plan or args.cross_plan:             # the controllers' plan only
         problem = replace(problem, ocp=reach_plan(problem.ocp))
+    if args.ramp is not None and (problem.ocp.plan is not None or args.ramp < 1):
+        raise SystemExit("--ramp: expected a number of steps >= 1, without a plan (--plan, --cross-plan, ocp.plan)")
     if args.rest_free == "plan" and problem.ocp.plan is None:
         raise SystemExit("--rest-free plan: the controllers plan only with --plan (or ocp.plan in the file)")
     if args.lqr_terminal:                        # the controllers' terminal weight only
