@@ -234,8 +234,7 @@ def fit(dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, progre
         _, val_windows = window_index(succ, va_drawn, H)
         val_windows = torch.from_numpy(val_windows)
     drawn = _drawn(tr, repeat)
-    lr0, n_epochs, lr_final = lr or train_cfg.lr, epochs or train_cfg.epochs, getattr(train_cfg, "lr_final", None)
-    decay = float(getattr(train_cfg, "weight_decay", 0.0))
+    lr0, n_epochs, lr_final, decay = lr or train_cfg.lr, epochs or train_cfg.epochs, train_cfg.lr_final, train_cfg.weight_decay
     opt = (torch.optim.AdamW(model.parameters(), lr=lr0, weight_decay=decay) if decay > 0
            else torch.optim.Adam(model.parameters(), lr=lr0))
     gen = torch.Generator().manual_seed(train_cfg.seed)

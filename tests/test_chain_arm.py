@@ -68,10 +68,20 @@ def test_the_casadi_equations_reproduce_pybullet_steps():
     env.close()
 
 
+def _chain_oracle():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "chain_oracle.py"
+    sp = importlib.util.spec_from_file_location("chain_oracle", path)
+    mod = importlib.util.module_from_spec(sp)
+    sp.loader.exec_module(mod)
+    return mod
+
+
 def test_the_oracle_benchmarks_tangent_is_the_chained_maps_jacobian(tmp_path):
     """benchmarks/chain_oracle.py's (f, A, B): f the env step as an Euler difference quotient, and
     A, B its Jacobians by the chained substeps, equal to CasADi's Jacobian of the whole map."""
-    import importlib.util
     from pathlib import Path
 
     import casadi as ca
@@ -81,10 +91,7 @@ def test_the_oracle_benchmarks_tangent_is_the_chained_maps_jacobian(tmp_path):
     from snocp.envs.chain_arm import casadi_step
     from tests.conftest import write_problem
 
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "chain_oracle.py"
-    sp = importlib.util.spec_from_file_location("chain_oracle", path)
-    mod = importlib.util.module_from_spec(sp)
-    sp.loader.exec_module(mod)
+    mod = _chain_oracle()
     cfg = yaml.safe_load((Path(__file__).resolve().parents[1] / "problems" / "chain6_reach.yaml").read_text())
     cfg["env"]["kwargs"]["substeps"] = 5
     problem = load_problem(write_problem(tmp_path / "c6.yaml", cfg))
@@ -107,7 +114,6 @@ def test_the_oracle_benchmarks_tangent_is_the_chained_maps_jacobian(tmp_path):
 def test_the_whole_episode_plan_reaches_a_goal_open_loop(tmp_path):
     """chain_oracle.py --whole-episode: one plan on the exact equations, replayed open loop in
     PyBullet, ends at the goal (the reachability test must see a reachable goal as reachable)."""
-    import importlib.util
     from dataclasses import replace
     from pathlib import Path
 
@@ -118,10 +124,7 @@ def test_the_whole_episode_plan_reaches_a_goal_open_loop(tmp_path):
     from snocp.evaluate import episode_setup, run_episode
     from tests.conftest import write_problem
 
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "chain_oracle.py"
-    sp = importlib.util.spec_from_file_location("chain_oracle", path)
-    mod = importlib.util.module_from_spec(sp)
-    sp.loader.exec_module(mod)
+    mod = _chain_oracle()
     cfg = yaml.safe_load((Path(__file__).resolve().parents[1] / "problems" / "chain6_reach.yaml").read_text())
     cfg["evaluation"].update(steps=40, episodes=1)
     problem = load_problem(write_problem(tmp_path / "c6.yaml", cfg))
@@ -133,17 +136,6 @@ def test_the_whole_episode_plan_reaches_a_goal_open_loop(tmp_path):
     assert len(planner.records) == 1                      # planned once, then replayed
     assert np.abs(episode.X[0, 0::2] - episode.goal[0::2]).max() > 0.2     # a real move
     assert episode.success, np.abs(episode.X[-1] - episode.goal).max()
-
-
-def _chain_oracle():
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "chain_oracle.py"
-    sp = importlib.util.spec_from_file_location("chain_oracle", path)
-    mod = importlib.util.module_from_spec(sp)
-    sp.loader.exec_module(mod)
-    return mod
 
 
 def test_the_ramp_starts_at_the_state_ends_at_rest_on_the_goal_and_its_speeds_are_its_slope():
