@@ -40,13 +40,22 @@ its xdot error over the plan's nodes, each entry divided by its standard deviati
 training data, as the loss weighs it; the same on 300 random training samples for scale), then
 runs the learned tracker on the exact plan.
 
+``--hybrid CODES`` asks which part of the learned model keeps its tracker off the exact plan: the
+tracker (the oracle's SQP) on the exact plan of each episode, its derivatives' function built from
+f, df/dx and df/du each taken from the true equations (t) or the learned model's structured export
+(l), one run per code: ``ttt`` is the oracle, ``lll`` the learned mode, ``ttl`` the true
+equations with the learned B alone (``--hybrid ttt lll ttl tlt ltt``).
+
 ``--jacobians`` prints, before the episodes, how well the learned model's derivatives match the
 true ones where the reaching ends: at rest (zero rates, zero torques) at the goal state and at
-random angles of the goal box, where the true d(accelerations)/d(angles) is exactly zero.
+random angles of the goal box, where the true d(accelerations)/d(angles) is exactly zero; and
+the weakest direction of the torques, the smallest singular value of B's acceleration rows times
+diag(u_max) (the acceleration full torque gives where it gives the least), learned and true.
 
     python benchmarks/chain_oracle.py [--problem problems/chain10_reach.yaml] [--seeds 1 2 3] [--episodes 10 20 20]
                                       [--whole-episode] [--plan-iterations 40] [--jacobians] [--lqr-terminal] [--plan]
                                       [--cross-plan] [--ramp S] [--rest-free plan|both]
+                                      [--hybrid ttt lll ttl tlt ltt]
 """
 from __future__ import annotations
 
@@ -169,8 +178,11 @@ def jacobian_table(problem, export_dir, tangent: ca.Function, samples: int = 20)
         states.append(x)
     print("\nAt rest (zero rates and torques; the goal state, then the mean over "
           f"{samples} random goals): relative error against the true Jacobians")
-    print("| derivatives | at | A (all) | d accelerations / d angles (true 0): norm | d accelerations / d rates | B |")
-    print("|---|---|---|---|---|---|")
+    print("| derivatives | at | A (all) | d accelerations / d angles (true 0): norm | d accelerations / d rates | B | "
+          "B's weakest direction (rad/s^2 at full torque): learned / true |")
+    print("|---|---|---|---|---|---|---|")
+    u_max = np.array(problem.ocp.u_upper, dtype=float)
+    weakest = lambda B: np.linalg.svd(B[acc] * u_max, compute_uv=False)[-1]
     acc, ang, rate = slice(1, nx, 2), slice(0, nx, 2), slice(1, nx, 2)
     for name, f in learned.items():
         rows = []
@@ -178,10 +190,11 @@ def jacobian_table(problem, export_dir, tangent: ca.Function, samples: int = 20)
             _, At, Bt = (np.array(v) for v in tangent(x, np.zeros(nu)))
             _, Al, Bl = (np.array(v) for v in f(x, np.zeros(nu)))
             rel = lambda a, b: np.linalg.norm(a - b) / max(np.linalg.norm(b), 1e-12)
-            rows.append((rel(Al, At), np.linalg.norm(Al[acc, ang]), rel(Al[acc, rate], At[acc, rate]), rel(Bl, Bt)))
+            rows.append((rel(Al, At), np.linalg.norm(Al[acc, ang]), rel(Al[acc, rate], At[acc, rate]), rel(Bl, Bt),
+                         weakest(Bl), weakest(Bt)))
         rows = np.array(rows)
         for label, r in (("goal state", rows[0]), (f"{samples} goals", rows[1:].mean(axis=0))):
-            print(f"| {name} | {label} | {r[0]:.3f} | {r[1]:.2f} | {r[2]:.3f} | {r[3]:.3f} |")
+            print(f"| {name} | {label} | {r[0]:.3f} | {r[1]:.2f} | {r[2]:.3f} | {r[3]:.3f} | {r[4]:.3f} / {r[5]:.3f} |")
 
 
 def quintic_ramp(x0: np.ndarray, goal: np.ndarray, steps: int, dt: float) -> np.ndarray:
@@ -279,7 +292,12 @@ def main() -> None:
     ap.add_argument("--cross-plan", action="store_true",
                     help="both models' plans: their speeds, the learned model's error along each, and the "
                          "learned tracker on the exact plan (implies --plan)")
+    ap.add_argument("--hybrid", nargs="+", default=None, metavar="CODE",
+                    help="the tracker on the exact plan with f, A, B each true (t) or learned (l), e.g. ttl "
+                         "(implies --plan)")
     args = ap.parse_args()
+    if args.hybrid and any(len(c) != 3 or set(c) - set("tl") for c in args.hybrid):
+        raise SystemExit(f"--hybrid: expected codes of three letters t or l (f, A, B), got {' '.join(args.hybrid)}")
     problem = load_problem(args.problem)
     if problem.env.id != "snocp/ChainArm-v0":
         raise SystemExit(f"{args.problem}: env.id: expected snocp/ChainArm-v0 (the chain's equations), "
@@ -290,7 +308,7 @@ def main() -> None:
     art = build(problem, args.results_dir)      # the file's model (its rounds are keyed by its controller)
     if args.horizon:                             # the controllers' horizon only
         problem = replace(problem, ocp=replace(problem.ocp, horizon=args.horizon))
-    if args.plan or args.cross_plan:             # the controllers' plan only
+    if args.plan or args.cross_plan or args.hybrid:   # the controllers' plan only
         problem = replace(problem, ocp=reach_plan(problem.ocp))
     if args.ramp is not None and (problem.ocp.plan is not None or args.ramp < 1):
         raise SystemExit("--ramp: expected a number of steps >= 1, without a plan (--plan, --cross-plan, ocp.plan)")
@@ -313,6 +331,9 @@ def main() -> None:
         return
     if args.cross_plan:
         cross_plan(problem, art, tangent, args.seeds, episodes)
+        return
+    if args.hybrid:
+        hybrid_tracking(problem, art, tangent, args.seeds, episodes, args.hybrid)
         return
     print("| seed | episodes | oracle success | structured success | oracle final error median | "
           "structured final error median | both fail | oracle s | structured s |")
@@ -386,6 +407,37 @@ def cross_plan(problem, art, tangent: ca.Function, seeds: list[int], episodes: l
             reached, total = reached + e.success, total + 1
             print(row + f"{'yes' if e.success else 'no'} | {e.final_error:.3f} | {time.monotonic() - t0:.0f} |", flush=True)
     print(f"the learned tracker on the exact plan: {reached}/{total}")
+
+
+def hybrid_tangent(problem, export_dir, tangent: ca.Function, code: str) -> ca.Function:
+    """``--hybrid``: (x, u) -> (f, A, B), each of the three from the true equations (``t``) or the
+    learned model's A, B (``l``: f = A (x - x_o) + B u, as the structured mode predicts)."""
+    from snocp.export import MODE_FILES, load_function
+
+    AB = load_function(Path(export_dir) / MODE_FILES["AB"])
+    x_o = np.array(problem.model.state_offset or np.zeros(problem.nx), dtype=float)
+    X, U = ca.MX.sym("x", problem.nx), ca.MX.sym("u", problem.nu)
+    A, B = AB(X, U)
+    parts = {"t": tangent(X, U), "l": (A @ (X - x_o) + B @ U, A, B)}
+    return ca.Function("f_tangent", [X, U], [parts[c][i] for i, c in enumerate(code)], ["x", "u"], ["f", "A", "B"])
+
+
+def hybrid_tracking(problem, art, tangent: ca.Function, seeds: list[int], episodes: list[int], codes: list[str]) -> None:
+    """The ``--hybrid`` table (module docstring): one row per code, the exact plan tracked."""
+    print("| f, A, B from (t true, l learned) | seed | episodes | success | final error median | failed episodes | s |")
+    print("|---|---|---|---|---|---|---|")
+    for seed, n in zip(seeds, episodes):
+        p = replace(problem, evaluation=replace(problem.evaluation, seed=seed, episodes=n))
+        exact = oracle_controller(p, tangent, art.export_dir)
+        for code in codes:
+            tracker = _oracle_sqp(p, hybrid_tangent(p, art.export_dir, tangent, code), art.export_dir)
+            tracker.planner = exact.planner
+            t0 = time.monotonic()
+            out = [run_episode(p, Controller(p, tracker, "structured"), i, x0, goal, reset_seed)
+                   for i, (x0, goal, reset_seed) in enumerate(episode_setup(p))]
+            print(f"| {code} | {seed} | {n} | {sum(e.success for e in out)}/{n} | "
+                  f"{np.median([e.final_error for e in out]):.3f} | {[e.index for e in out if not e.success]} | "
+                  f"{time.monotonic() - t0:.0f} |", flush=True)
 
 
 def reachability(missed: list, tangent: ca.Function, iterations: int) -> None:

@@ -158,6 +158,11 @@ class TrainConfig:
     # (snocp.train.rollout_loss), times rollout_weight; 1 = the one-step loss only (the paper's)
     rollout_steps: int = field(default=1, metadata={"hash_if_set": True})
     rollout_weight: float = field(default=1.0, metadata={"hash_if_set": True})
+    # w > 0: add w * the one-step error in control space (snocp.train.control_loss) on the xdot rows
+    # control_loss_rows (one per control, e.g. the accelerations), so that directions in which the
+    # controls barely move the system are fit as closely as the others
+    control_loss_weight: float = field(default=0.0, metadata={"hash_if_set": True})
+    control_loss_rows: tuple | None = field(default=None, metadata={"hash_if_set": True})
     # A number: Adam's rate decays from lr to lr_final over each fit's epochs on a half cosine
     # (the last epoch at lr_final); None = the constant lr (snocp.train.epoch_lr)
     lr_final: float | None = field(default=None, metadata={"hash_if_set": True})
@@ -736,7 +741,8 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
 
     tr = top.section("train", ("epochs", "batch_size", "lr", "val_fraction", "seed", "threads", "normalize_loss",
                                      "jacobian_weight", "rollout_steps", "rollout_weight", "precision", "members",
-                                     "processes", "lr_final", "weight_decay"),
+                                     "processes", "lr_final", "weight_decay", "control_loss_weight",
+                                     "control_loss_rows"),
                      required=False)
     normalize_loss = tr.get("normalize_loss", False)
     if not isinstance(normalize_loss, bool):
@@ -752,7 +758,14 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
                         precision=tr.str("precision", "float64", choices=PRECISIONS),
                         members=tr.int("members", 1, minimum=1), processes=tr.int("processes", 1, minimum=1),
                         lr_final=None if tr.get("lr_final", None) is None else tr.float("lr_final", positive=True),
-                        weight_decay=tr.float("weight_decay", 0.0, minimum=0.0))
+                        weight_decay=tr.float("weight_decay", 0.0, minimum=0.0),
+                        control_loss_weight=tr.float("control_loss_weight", 0.0, minimum=0.0),
+                        control_loss_rows=(tuple(tr.indices("control_loss_rows", nx))
+                                           if tr.has("control_loss_rows") else None))
+    if train.control_loss_weight > 0 and (train.control_loss_rows is None or len(train.control_loss_rows) != nu):
+        raise tr.error("control_loss_rows", f"expected {nu} state indices (one xdot row per control) with "
+                       f"control_loss_weight > 0, got "
+                       f"{_show(tr.get('control_loss_rows')) if tr.has('control_loss_rows') else 'none'}")
     if train.lr_final is not None and train.lr_final > train.lr:
         raise tr.error("lr_final", f"expected a number <= train.lr ({train.lr:g}): the rate decays, got {train.lr_final:g}")
 

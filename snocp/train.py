@@ -22,10 +22,11 @@ from snocp.model import (EnsembleDynamics, EnsembleMean, StructuredDynamics, fol
 
 
 def loss_fn(model: StructuredDynamics, x: torch.Tensor, u: torch.Tensor, xdot: torch.Tensor,
-            weight: torch.Tensor | None = None) -> torch.Tensor:
+            weight: torch.Tensor | None = None, pred: torch.Tensor | None = None) -> torch.Tensor:
     """Mean over samples of 1/2 ||f(x, u) - xdot||^2 (the paper's sum, divided by the count);
-    with ``weight``, each entry's error is multiplied by its weight first."""
-    err = model(x, u) - xdot
+    with ``weight``, each entry's error is multiplied by its weight first. ``pred``: f(x, u)
+    already computed (shared with ``control_loss``)."""
+    err = (model(x, u) if pred is None else pred) - xdot
     if weight is not None:
         err = err * weight
     return 0.5 * (err ** 2).sum(dim=-1).mean()
@@ -116,6 +117,32 @@ def jacobian_loss(model: StructuredDynamics, x: torch.Tensor, u: torch.Tensor,
     if weight is not None:
         gx, gu = gx * weight[:, None], gu * weight[:, None]
     return 0.5 * ((gx ** 2).sum(dim=(-2, -1)) + (gu ** 2).sum(dim=(-2, -1))).mean()
+
+
+def control_metric(x: torch.Tensor, u: torch.Tensor, xdot: torch.Tensor, dx: torch.Tensor, rows: tuple) -> torch.Tensor:
+    """The fixed metric of ``control_loss``: the inverse of the rows ``rows`` of B_0, the B of the
+    least-squares linear model xdot = A_0 dx + B_0 u of the training samples (square: one row per
+    control; for a mechanical system about M(q)^-1 on the accelerations, so its inverse about M)."""
+    stats = linear_normalization(x, u, xdot, dx, control_affine=True)
+    B0 = stats["B_shift"].reshape(x.shape[1], u.shape[1])[list(rows)]
+    if torch.linalg.matrix_rank(B0) < B0.shape[0]:
+        raise ValueError(f"train.control_loss_rows: the least-squares B has no inverse on the rows {list(rows)}")
+    return torch.linalg.inv(B0)
+
+
+def control_loss(model: StructuredDynamics, x: torch.Tensor, u: torch.Tensor, xdot: torch.Tensor,
+                 rows: tuple, metric: torch.Tensor, u_weight: torch.Tensor,
+                 pred: torch.Tensor | None = None) -> torch.Tensor:
+    """The one-step error in control space (``train.control_loss_weight``): the error of xdot on the
+    rows ``rows`` (e.g. a mechanical system's accelerations) mapped by ``metric`` (``control_metric``,
+    about the inertia M), each control's entry times ``u_weight`` (1 / its spread); the mean of 1/2
+    its squared norm. The one-step loss weighs each direction of B by the acceleration it gives, so
+    a direction in which full torque barely moves the system (the 10-link chain turning as one body)
+    is fit to no relative accuracy: there the learned B overstated the motion 2.6x (docs/chain.md,
+    0.16). Mapped by about M, an error counts by the torque it would take, in every direction alike.
+    A fixed metric, not the learned B's inverse: through that one the fits diverged (near-singular B)."""
+    e = (xdot - (model(x, u) if pred is None else pred))[..., list(rows)]
+    return 0.5 * (((e @ metric.T) * u_weight) ** 2).sum(dim=-1).mean()
 
 
 def relative_jacobian_gap(model: StructuredDynamics, x: torch.Tensor, u: torch.Tensor) -> float:
@@ -225,6 +252,13 @@ def fit(dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, progre
                                                      tuple(getattr(model_cfg, "zero_A_columns", ()))))
     weight = loss_weight(dataset, tr, train_cfg)
     weight = None if weight is None else weight.to(dtype)
+    c_w, c_rows = train_cfg.control_loss_weight, train_cfg.control_loss_rows
+    if c_w > 0:   # the metric and each control's spread from the training half, as the loss weight
+        ti = torch.from_numpy(tr)
+        xt = t["x"][ti].double()
+        metric = control_metric(xt, t["u"][ti].double(), t["xdot"][ti].double(),
+                                StructuredDynamics.offset_error(model, xt).double(), c_rows).to(dtype)
+        u_weight = (1.0 / t["u"][ti].std(dim=0).clamp_min(1e-8)).to(dtype)
     H = int(rollout_steps or train_cfg.rollout_steps)
     if H > 1:
         dt = dataset_dt(dataset)
@@ -248,10 +282,14 @@ def fit(dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, progre
         total = 0.0
         for start in range(0, len(perm), train_cfg.batch_size):
             idx = perm[start:start + train_cfg.batch_size]
-            loss = loss_fn(model, t["x"][idx], t["u"][idx], t["xdot"][idx], weight)
+            xb, ub, xdb = t["x"][idx], t["u"][idx], t["xdot"][idx]
+            pred = model(xb, ub)
+            loss = loss_fn(model, xb, ub, xdb, weight, pred=pred)
             if train_cfg.jacobian_weight > 0:
                 j = idx[:JACOBIAN_BATCH]   # the batch's first samples: the Jacobian costs nx + nu passes each
                 loss = loss + train_cfg.jacobian_weight * jacobian_loss(predict, t["x"][j], t["u"][j], weight)
+            if c_w > 0:
+                loss = loss + c_w * control_loss(model, xb, ub, xdb, c_rows, metric, u_weight, pred=pred)
             if H > 1 and (start // train_cfg.batch_size) % H == 0:
                 s0 = idx[torch.from_numpy(has_window[idx.numpy()])]
                 if len(s0):
@@ -265,12 +303,17 @@ def fit(dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, progre
         model.eval()
         with torch.no_grad():
             vi = torch.from_numpy(va_drawn)
-            val_loss = float(loss_fn(predict, t["x"][vi], t["u"][vi], t["xdot"][vi], weight)) if len(va) else train_loss
+            val_pred = predict(t["x"][vi], t["u"][vi])
+            val_loss = float(loss_fn(predict, t["x"][vi], t["u"][vi], t["xdot"][vi], weight, pred=val_pred)) if len(va) else train_loss
             entry = {"epoch": epoch, "train_loss": train_loss, "val_loss": val_loss, "lr": opt.param_groups[0]["lr"]}
             objective = val_loss
             if H > 1 and len(val_windows):
                 entry["val_rollout_loss"] = float(rollout_loss(predict, val_windows, t, dt, weight))
                 objective = val_loss + train_cfg.rollout_weight * entry["val_rollout_loss"]
+            if c_w > 0 and len(va):
+                entry["val_control_loss"] = float(control_loss(predict, t["x"][vi], t["u"][vi], t["xdot"][vi],
+                                                               c_rows, metric, u_weight, pred=val_pred))
+                objective = objective + c_w * entry["val_control_loss"]
         if not np.isfinite(train_loss):
             raise FloatingPointError(f"training diverged at epoch {epoch} (loss {train_loss})")
         history.append(entry)

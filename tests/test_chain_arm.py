@@ -178,3 +178,28 @@ def test_the_rest_free_model_has_no_drift_at_rest_and_keeps_the_learned_B(small_
                                    atol=1e-10)
         np.testing.assert_allclose(B, np.array(AB(x, u)[1]), atol=1e-12)
     assert drift > 1e-3                        # the learned model does drift at rest: the test sees the removal
+
+
+def test_the_hybrid_tangent_takes_each_part_from_its_source(small_arm):
+    """chain_oracle.py --hybrid: f, A and B each from the true function (t) or the learned model (l:
+    f = A x + B u with the structured export's A, B), as the three letters say."""
+    import casadi as ca
+
+    from snocp import export
+
+    mod = _chain_oracle()
+    problem, art, _ = small_arm
+    nx, nu = problem.nx, problem.nu
+    X, U = ca.MX.sym("x", nx), ca.MX.sym("u", nu)
+    true = ca.Function("t", [X, U], [ca.sin(X) + ca.sum1(U), 3 * ca.MX.eye(nx) + ca.cos(X[0]), ca.MX.ones(nx, nu)])
+    AB = export.load_function(art.export_dir / export.MODE_FILES["AB"])
+    f_learned = export.load_function(art.export_dir / export.MODE_FILES["structured"])
+    rng = np.random.default_rng(1)
+    x, u = rng.uniform(-1, 1, nx), rng.uniform(-1, 1, nu)
+    learned = (np.array(f_learned(x, u)), *(np.array(v) for v in AB(x, u)))
+    exact = [np.array(v) for v in true(x, u)]
+    for code in ("ttt", "lll", "ttl", "tlt", "ltt"):
+        got = [np.array(v) for v in mod.hybrid_tangent(problem, art.export_dir, true, code)(x, u)]
+        for part, letter, g in zip(range(3), code, got):
+            np.testing.assert_allclose(g.ravel(), (exact if letter == "t" else learned)[part].ravel(), atol=1e-10)
+    assert np.abs(learned[2] - exact[2]).max() > 1e-3      # the sources differ, so a wrong pick would show

@@ -157,3 +157,73 @@ def test_weight_decay_is_validated_and_hashed_only_when_set(tmp_path):
     cfg["train"]["weight_decay"] = -1.0
     with pytest.raises(ConfigError, match=r"train\.weight_decay: expected a number >= 0.0, got -1.0"):
         load_problem(write_problem(tmp_path / "d.yaml", cfg))
+
+
+def _two_controls_data(seed: int = 0) -> Dataset:
+    """Rollouts of xdot = -0.5 x + B u with two controls and a weak direction of B (sigma_min 0.025)."""
+    B = np.array([[1.0, 1.0], [1.0, 1.05]])
+    rng = np.random.default_rng(seed)
+    xs, us, xdots, trajs = [], [], [], []
+    for i in range(10):
+        x = rng.uniform(-1, 1, 2)
+        for _ in range(30):
+            u = rng.uniform(-1, 1, 2)
+            xdot = -0.5 * x + B @ u
+            xs.append(x), us.append(u), xdots.append(xdot), trajs.append(i)
+            x = x + DT * xdot
+    return Dataset(np.array(xs), np.array(us), np.array(xdots), np.array(trajs), {"dt": DT}), B
+
+
+def test_the_control_metric_is_the_least_squares_models_inverse_B():
+    data, B = _two_controls_data()
+    t = {k: torch.from_numpy(getattr(data, k)) for k in ("x", "u", "xdot")}
+    W = train_mod.control_metric(t["x"], t["u"], t["xdot"], t["x"], (0, 1))
+    np.testing.assert_allclose(W.numpy(), np.linalg.inv(B), atol=1e-8)     # exact data: B_0 = B
+    with pytest.raises(ValueError, match=r"control_loss_rows: the least-squares B has no inverse on the rows \[0, 0\]"):
+        train_mod.control_metric(t["x"], t["u"], t["xdot"], t["x"], (0, 0))
+
+
+def test_the_control_loss_counts_an_error_by_the_control_it_would_take():
+    """An xdot error along B's weak direction costs (sigma_max / sigma_min)^2 times what the same
+    error along its strong direction costs; the one-step loss counts both alike."""
+    data, B = _two_controls_data()
+    x, u = torch.from_numpy(data.x[:50]), torch.from_numpy(data.u[:50])
+    xdot = -0.5 * x + u @ torch.from_numpy(B).T
+    Uo, s, _ = np.linalg.svd(B)
+    metric, u_weight = torch.from_numpy(np.linalg.inv(B)), torch.ones(2, dtype=torch.float64)
+    losses = {}
+    for name, d in (("strong", Uo[:, 0]), ("weak", Uo[:, 1])):
+        model = lambda x_, u_, d=d: xdot + 0.01 * torch.from_numpy(d)            # f = the truth + an error along d
+        losses[name] = (float(train_mod.control_loss(model, x, u, xdot, (0, 1), metric, u_weight)),
+                        float(train_mod.loss_fn(model, x, u, xdot)))
+    assert losses["weak"][1] == pytest.approx(losses["strong"][1])
+    assert losses["weak"][0] / losses["strong"][0] == pytest.approx((s[0] / s[1]) ** 2, rel=1e-9)
+    assert (s[0] / s[1]) ** 2 > 1e3
+
+
+def test_a_fit_with_the_control_loss_reports_it_and_keeps_the_one_step_loss_as_val_loss():
+    data, _ = _two_controls_data()
+    model_cfg = ModelConfig(hidden=(8,), control_affine=True, state_offset=(0.0, 0.0))
+    cfg = TrainConfig(epochs=3, batch_size=32, lr=3e-3, val_fraction=0.25, control_loss_weight=0.01,
+                      control_loss_rows=(0, 1))
+    ckpt = train_mod.fit(data, model_cfg, cfg, progress=False)
+    last = ckpt["history"][-1]
+    assert last["val_control_loss"] > 0.0 and np.isfinite(last["val_control_loss"])
+    best = min(ckpt["history"], key=lambda e: e["val_loss"] + 0.01 * e["val_control_loss"])
+    assert ckpt["val_loss"] == pytest.approx(best["val_loss"])     # the epoch kept is the objective's best
+
+
+def test_the_control_loss_is_validated_and_hashed_only_when_set(tmp_path):
+    cfg = small_arm_config()
+    base = hashes(load_problem(write_problem(tmp_path / "a.yaml", cfg)))
+    cfg["train"]["control_loss_weight"] = 0.0
+    assert hashes(load_problem(write_problem(tmp_path / "b.yaml", cfg))) == base
+    cfg["train"]["control_loss_weight"] = 0.01
+    with pytest.raises(ConfigError, match=r"train\.control_loss_rows: expected 2 state indices \(one xdot row per "
+                                          r"control\) with control_loss_weight > 0, got none"):
+        load_problem(write_problem(tmp_path / "c.yaml", cfg))
+    cfg["train"]["control_loss_rows"] = [1, 3]
+    assert hashes(load_problem(write_problem(tmp_path / "d.yaml", cfg)))["model"] != base["model"]
+    cfg["train"]["control_loss_rows"] = [1, 9]
+    with pytest.raises(ConfigError, match=r"train\.control_loss_rows: expected state indices in 0\.\.3, got 9"):
+        load_problem(write_problem(tmp_path / "e.yaml", cfg))
