@@ -138,7 +138,7 @@ def control_loss(model: StructuredDynamics, x: torch.Tensor, u: torch.Tensor, xd
     about the inertia M), each control's entry times ``u_weight`` (1 / its spread); the mean of 1/2
     its squared norm. The one-step loss weighs each direction of B by the acceleration it gives, so
     a direction in which full torque barely moves the system (the 10-link chain turning as one body)
-    is fit to no relative accuracy: there the learned B overstated the motion 2.6x (docs/chain.md,
+    is fit to no relative accuracy: there the learned B overstated the motion 1.9-3.7x (docs/chain.md,
     0.16). Mapped by about M, an error counts by the torque it would take, in every direction alike.
     A fixed metric, not the learned B's inverse: through that one the fits diverged (near-singular B)."""
     e = (xdot - (model(x, u) if pred is None else pred))[..., list(rows)]
