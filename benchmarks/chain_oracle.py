@@ -231,13 +231,18 @@ class RampController(Controller):
         return super().__call__(obs)
 
 
-def rest_free_tangent(problem, export_dir) -> ca.Function:
-    """``--rest-free``: (x, u) -> (f, A, B) of the learned model minus its drift at rest."""
+def _learned_AB(problem, export_dir) -> tuple[ca.Function, np.ndarray]:
+    """The learned model's exported (x, u) -> (A, B) and its state offset x_o (f = A (x - x_o) + B u)."""
     from snocp.export import MODE_FILES, load_function
 
-    AB = load_function(Path(export_dir) / MODE_FILES["AB"])
+    return (load_function(Path(export_dir) / MODE_FILES["AB"]),
+            np.array(problem.model.state_offset or np.zeros(problem.nx), dtype=float))
+
+
+def rest_free_tangent(problem, export_dir) -> ca.Function:
+    """``--rest-free``: (x, u) -> (f, A, B) of the learned model minus its drift at rest."""
+    AB, x_o = _learned_AB(problem, export_dir)
     nx, nu = problem.nx, problem.nu
-    x_o = np.array(problem.model.state_offset or np.zeros(nx), dtype=float)
     angles = np.array([1.0 if i % 2 == 0 else 0.0 for i in range(nx)])
     X, U = ca.MX.sym("x", nx), ca.MX.sym("u", nu)
     rest = X * angles
@@ -412,10 +417,7 @@ def cross_plan(problem, art, tangent: ca.Function, seeds: list[int], episodes: l
 def hybrid_tangent(problem, export_dir, tangent: ca.Function, code: str) -> ca.Function:
     """``--hybrid``: (x, u) -> (f, A, B), each of the three from the true equations (``t``) or the
     learned model's A, B (``l``: f = A (x - x_o) + B u, as the structured mode predicts)."""
-    from snocp.export import MODE_FILES, load_function
-
-    AB = load_function(Path(export_dir) / MODE_FILES["AB"])
-    x_o = np.array(problem.model.state_offset or np.zeros(problem.nx), dtype=float)
+    AB, x_o = _learned_AB(problem, export_dir)
     X, U = ca.MX.sym("x", problem.nx), ca.MX.sym("u", problem.nu)
     A, B = AB(X, U)
     parts = {"t": tangent(X, U), "l": (A @ (X - x_o) + B @ U, A, B)}
