@@ -1,6 +1,6 @@
 """Arbitrary goals for the arm: ``snocp solve --goal`` across the joint range, as one table.
 
-    python benchmarks/arm_goal_sweep.py [--results-dir results] [--episodes 3] [--plan-steps 45]
+    python benchmarks/arm_goal_sweep.py [--results-dir results] [--episodes 3] [--plan-steps 45 [--track-controls]]
 
 Each goal runs the problem's seeded random starts in both modes; prints a markdown table of
 success rate and median final error per goal and mode. ``--plan-steps N``: both modes plan each
@@ -24,13 +24,16 @@ def main() -> None:
     ap.add_argument("--results-dir", default="results")
     ap.add_argument("--episodes", type=int, default=3)
     ap.add_argument("--plan-steps", type=int, default=None, help="plan, then track: the plan arrives at this step")
+    ap.add_argument("--track-controls", action="store_true",
+                    help="with --plan-steps: the tracker's control cost on u - u_plan (plan.track_controls)")
     args = ap.parse_args()
     problem = load_problem(args.problem)
     if args.plan_steps:
         from chain_oracle import reach_plan
 
         plan = reach_plan(problem.ocp).plan
-        problem = replace(problem, ocp=replace(problem.ocp, plan=replace(plan, steps=args.plan_steps)))
+        problem = replace(problem, ocp=replace(problem.ocp, plan=replace(plan, steps=args.plan_steps,
+                                                                          track_controls=args.track_controls)))
     print("| goal (theta1, theta2) | structured success | structured err med | autodiff success | autodiff err med |")
     print("|---|---|---|---|---|")
     for goal in GOALS:

@@ -300,6 +300,8 @@ def main() -> None:
     ap.add_argument("--hybrid", nargs="+", default=None, metavar="CODE",
                     help="the tracker on the exact plan with f, A, B each true (t) or learned (l), e.g. ttl "
                          "(implies --plan)")
+    ap.add_argument("--track-controls", action="store_true",
+                    help="with a plan: the trackers' control cost on u - u_plan (plan.track_controls)")
     args = ap.parse_args()
     if args.hybrid and any(len(c) != 3 or set(c) - set("tl") for c in args.hybrid):
         raise SystemExit(f"--hybrid: expected codes of three letters t or l (f, A, B), got {' '.join(args.hybrid)}")
@@ -315,6 +317,8 @@ def main() -> None:
         problem = replace(problem, ocp=replace(problem.ocp, horizon=args.horizon))
     if args.plan or args.cross_plan or args.hybrid:   # the controllers' plan only
         problem = replace(problem, ocp=reach_plan(problem.ocp))
+        if args.track_controls:
+            problem = replace(problem, ocp=replace(problem.ocp, plan=replace(problem.ocp.plan, track_controls=True)))
     if args.ramp is not None and (problem.ocp.plan is not None or args.ramp < 1):
         raise SystemExit("--ramp: expected a number of steps >= 1, without a plan (--plan, --cross-plan, ocp.plan)")
     if args.rest_free == "plan" and problem.ocp.plan is None:

@@ -104,7 +104,7 @@ def make_mpc(problem: Problem, export_dir: Path, mode: str, checkpoint: dict | N
 def episode_planner(problem: Problem, build) -> EpisodePlanner:
     """The planner of ``ocp.plan``: ``build(plan problem) -> controller`` for each plan length."""
     return EpisodePlanner(lambda n: build(plan_problem(problem, n)), plan_steps(problem),
-                          problem.ocp.plan.replan_every, problem.ocp.horizon)
+                          problem.ocp.plan.replan_every, problem.ocp.horizon, problem.ocp.plan.track_controls)
 
 
 def plan_steps(problem: Problem) -> int:

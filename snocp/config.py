@@ -192,6 +192,8 @@ class PlanConfig:
     Q: tuple | None = None          # the plan's weights (the built-in cost); None = ocp.Q, ocp.R, ocp.Q_terminal
     R: tuple | None = None
     Q_terminal: tuple | None = None
+    # the tracker's stage cost on u - u_plan (the plan's controls as feed-forward) instead of on u
+    track_controls: bool = field(default=False, metadata={"hash_if_set": True})
 
 
 @dataclass(frozen=True)
@@ -985,7 +987,7 @@ def _plan(o: _Reader, nx: int, nu: int) -> PlanConfig | None:
     """``ocp.plan`` (absent or null: none); its own weights only for the built-in cost."""
     if o.get("plan", None) is None:
         return None
-    p = o.section("plan", ("steps", "iterations", "replan_every", "Q", "R", "Q_terminal"))
+    p = o.section("plan", ("steps", "iterations", "replan_every", "Q", "R", "Q_terminal", "track_controls"))
     weights = {}
     for key, n in (("Q", nx), ("R", nu), ("Q_terminal", nx)):
         if p.has(key):
@@ -995,7 +997,7 @@ def _plan(o: _Reader, nx: int, nu: int) -> PlanConfig | None:
     return PlanConfig(steps=p.int("steps", minimum=1) if p.has("steps") else None,
                       iterations=p.int("iterations", 40, minimum=1),
                       replan_every=p.int("replan_every", minimum=1) if p.get("replan_every", None) is not None else None,
-                      **weights)
+                      track_controls=_bool(p, "track_controls", False), **weights)
 
 
 def _check_aggregation(d: _Reader, agg: AggregationConfig | None, evaluation: EvaluationConfig) -> None:

@@ -55,9 +55,13 @@ class Cost:
     # -------------------------------------------------------------------------- evaluation
     def trajectory(self, X, U, goal) -> ca.Function | float:
         """J of a trajectory: X (nx, N+1), U (nu, N), numbers or CasADi symbols. ``goal``: one goal
-        (nx,) for every node, or a reference (nx, N+1), column k the goal of node k."""
-        N = U.shape[1]
+        (nx,) for every node, or a reference (nx, N+1), column k the goal of node k; a reference of
+        nx + nu rows also gives each node's control reference u_ref, and the stage cost is then
+        l(x_k, u_k - u_ref_k, goal_k) (tracking a plan's controls: e' Q e + (u - u_ref)' R (u - u_ref))."""
+        nx, N = X.shape[0], U.shape[1]
         G = reference(goal, N)
+        if G.shape[0] > nx:                # the control reference (``ocp.plan.track_controls``) below the goals
+            U, G = U - G[nx:, :N], G[:nx, :]
         total = ca.sum2(self.stage.map(N)(X[:, :N], U, G[:, :N])) + self.terminal(X[:, N], G[:, N])
         return total if isinstance(total, (ca.MX, ca.SX)) else float(total)
 
@@ -71,14 +75,17 @@ class Cost:
         return np.asarray(self.terminal.map(S)(X.T, np.tile(np.reshape(goal, (-1, 1)), (1, S)))).ravel()
 
 
-def reference(goal, N: int):
-    """The goal of each of the N+1 nodes, (nx, N+1): a goal (nx,) repeated, or a reference as it is."""
+def reference(goal, N: int, rows: int | None = None):
+    """The goal of each of the N+1 nodes, (nx, N+1): a goal (nx,) repeated, or a reference as it is.
+    With ``rows`` (nx + nu: the OCPs' parameter), the rows that the goal does not give (the
+    control reference) are zero."""
     if isinstance(goal, (ca.MX, ca.SX)):
         return goal if goal.shape[1] == N + 1 else ca.repmat(goal, 1, N + 1)
     g = np.asarray(goal, dtype=float)
-    if g.ndim == 2 and g.shape[1] == N + 1:
-        return g
-    return np.tile(g.reshape(-1, 1), (1, N + 1))
+    g = g if g.ndim == 2 and g.shape[1] == N + 1 else np.tile(g.reshape(-1, 1), (1, N + 1))
+    if rows is not None and g.shape[0] < rows:
+        g = np.vstack([g, np.zeros((rows - g.shape[0], N + 1))])
+    return g
 
 
 def lqr_terminal_weight(A: np.ndarray, B: np.ndarray, Q, R, tol: float = 1e-10, max_doublings: int = 60) -> np.ndarray:

@@ -83,6 +83,7 @@ class MPCController:
         self.spec = spec
         self.goal = np.zeros(spec.nx)
         self.reference: np.ndarray | None = None   # (nx, T): the goal of each step of the episode
+        self.control_reference: np.ndarray | None = None   # (nu, T'): the control of each step (plan.track_controls)
         self.planner: EpisodePlanner | None = None  # ocp.plan: plans of the rest of the episode (snocp.plan)
         self.episode_plan: Plan | None = None      # the planned states and controls, in episode time
         self._first_guess: Plan | None = None
@@ -94,7 +95,7 @@ class MPCController:
         tracks column t + k of it (``goal`` beyond its end); ``guess``: the first step's initial
         plan (else the start state held)."""
         self.goal = np.asarray(goal, dtype=float).reshape(self.spec.nx)
-        self.reference = None
+        self.reference = self.control_reference = None
         if reference is not None:
             ref = np.asarray(reference, dtype=float)
             if ref.ndim != 2 or ref.shape[0] != self.spec.nx:
@@ -105,11 +106,20 @@ class MPCController:
         self.memory = _Memory()
 
     def target(self) -> np.ndarray:
-        """The goal of each node of this step's OCP, (nx, N+1), or the one goal (nx,)."""
+        """The goal of each node of this step's OCP, (nx, N+1), or the one goal (nx,). With a
+        control reference (``ocp.plan.track_controls``) its nu rows follow, (nx + nu, N+1): the
+        plan's control at each node, zero beyond the plan's end."""
         if self.reference is None:
             return self.goal
         t, N, T = len(self.memory.records), self.spec.horizon, self.reference.shape[1]
-        return self.reference[:, np.minimum(np.arange(t, t + N + 1), T - 1)]
+        nodes = np.arange(t, t + N + 1)
+        goals = self.reference[:, np.minimum(nodes, T - 1)]
+        if self.control_reference is None:
+            return goals
+        U_ref = np.zeros((self.spec.nu, N + 1))
+        inside = nodes < self.control_reference.shape[1]
+        U_ref[:, inside] = self.control_reference[:, nodes[inside]]
+        return np.vstack([goals, U_ref])
 
     @property
     def records(self) -> list[StepRecord]:
@@ -164,6 +174,8 @@ class MPCController:
         self.episode_plan.X[:, t:] = P.X
         self.episode_plan.U[:, t:] = P.U
         self.reference = np.hstack([self.episode_plan.X, self.goal.reshape(-1, 1)])
+        if self.planner.track_controls:
+            self.control_reference = self.episode_plan.U
         if P.U.shape[1] >= N:
             self._first_guess = Plan(P.X[:, :N + 1].copy(), P.U[:, :N].copy())
             self.memory.plan = None        # the step starts on the new plan, not on the shifted old one
@@ -354,7 +366,7 @@ class LTVController(MPCController):
         nodes, its cost): the linearisation the next iteration needs and the merit's cost term,
         without a second call from Python (each costs ~40 us of overhead here)."""
         nx, nu, N = self.spec.nx, self.spec.nu, self.spec.horizon
-        X, U, goal = ca.MX.sym("X", nx, N + 1), ca.MX.sym("U", nu, N), ca.MX.sym("goal", nx, N + 1)
+        X, U, goal = ca.MX.sym("X", nx, N + 1), ca.MX.sym("U", nu, N), ca.MX.sym("goal", nx + nu, N + 1)
         ins = [X, U, goal] + ([ca.MX.sym("S", nx, N)] if self.ocp.soft else [])
         out = mapped(X[:, :N], U)
         if structured:                     # f = A (x - x_o) + B u, node by node
@@ -367,7 +379,7 @@ class LTVController(MPCController):
 
     def _trial(self, plan: Plan, exact: bool) -> tuple[tuple, float]:
         """(f_bar, A, B along the plan, the plan's cost) from one call of the trial function."""
-        args = [plan.X, plan.U, reference(self.target(), self.spec.horizon)]
+        args = [plan.X, plan.U, reference(self.target(), self.spec.horizon, self.spec.nx + self.spec.nu)]
         if self.ocp.soft:
             args.append(plan.S if plan.S is not None else np.zeros((self.spec.nx, self.spec.horizon)))
         self.exact_evaluations += exact

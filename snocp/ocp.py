@@ -97,7 +97,7 @@ class MultipleShootingOCP:
             X = ca.MX.sym("X", nx, N + 1)
             U = ca.MX.sym("U", nu, N)
         x_init = ca.MX.sym("x_init", nx)
-        x_goal = ca.MX.sym("x_goal", nx, N + 1)     # the goal of each node (snocp.cost.reference)
+        x_goal = ca.MX.sym("x_goal", nx + nu, N + 1)   # each node's goal and control reference (snocp.cost.reference)
         params = [x_init, x_goal]
 
         # State derivative on every interval, all nodes in one mapped call.
@@ -236,7 +236,7 @@ class MultipleShootingOCP:
         ``linearization`` = (X_bar, U_bar, F_bar, A (N, nx, nx), B (N, nx, nu)) for the LTV problem.
         """
         nx, N = self.spec.nx, self.spec.horizon
-        p = [np.asarray(x_init, float).ravel(), reference(x_goal, N).ravel(order="F")]
+        p = [np.asarray(x_init, float).ravel(), reference(x_goal, N, nx + self.spec.nu).ravel(order="F")]
         if self.linearized:
             X_bar, U_bar, F_bar, A, B = linearization
             p += [X_bar.ravel(order="F"), U_bar.ravel(order="F"), F_bar.ravel(order="F"),
@@ -273,7 +273,7 @@ class MultipleShootingOCP:
 
     def cost(self, plan: Plan, x_goal: np.ndarray) -> float:
         """The objective of ``plan`` (without the LTV proximal term)."""
-        args = [plan.X, plan.U, reference(x_goal, self.spec.horizon)]
+        args = [plan.X, plan.U, reference(x_goal, self.spec.horizon, self.spec.nx + self.spec.nu)]
         if self.soft:
             args.append(plan.S if plan.S is not None else np.zeros((self.spec.nx, self.spec.horizon)))
         with interrupts.solving():

@@ -9,6 +9,12 @@ plan's own weights), and the MPC tracks that plan node by node (``MPCController.
 remain, warm-started from the last plan, so that a learned model's long open-loop plan, which
 drifts from the plant, is corrected (on the 10-link chain it did not help: docs/chain.md, 0.11).
 
+With ``track_controls`` the tracker also takes the plan's controls as its control reference: its
+stage cost is l(x, u - u_plan, x_plan), so the plan's torques are fed forward and the OCP costs
+only the correction (without it, u' R u pulls every control toward zero, away from the plan's). On
+the 10-link chain's exact plans, a tracker with the true f and A and the learned B follows 9 of 10
+with it and 5 without; the learned f's errors along fast plans it does not fix (docs/chain.md, 0.17).
+
 The planner of each length is built once (``build(steps)``, from ``api.make_mpc``) and kept.
 """
 from __future__ import annotations
@@ -25,8 +31,9 @@ class EpisodePlanner:
     steps while at least ``min_steps`` remain (None: at step 0 only)."""
 
     def __init__(self, build: Callable[[int], "object"], steps: int, replan_every: int | None = None,
-                 min_steps: int = 1):
+                 min_steps: int = 1, track_controls: bool = False):
         self.build, self.steps, self.replan_every, self.min_steps = build, int(steps), replan_every, int(min_steps)
+        self.track_controls = track_controls   # the tracker's control cost on u - u_plan, not on u
         self._planners: dict[int, object] = {}
         self.last = None                  # the controller of the last plan (its records, its plan)
 

@@ -67,7 +67,7 @@ class StageQP:
 
         # Symbols: the variables and the QP's parameters.
         w = ca.SX.sym("w", n)
-        x_init, x_goal = ca.SX.sym("x_init", nx), ca.SX.sym("x_goal", nx, N + 1)
+        x_init, x_goal = ca.SX.sym("x_init", nx), ca.SX.sym("x_goal", nx + nu, N + 1)
         X_bar, U_bar, F_bar = ca.SX.sym("X_bar", nx, N), ca.SX.sym("U_bar", nu, N), ca.SX.sym("F_bar", nx, N)
         A_all, B_all = ca.SX.sym("A", nx, nx * N), ca.SX.sym("B", nx, nu * N)
         w_exp = ca.SX.sym("w_exp", n)         # the expansion point of the cost (the guess)
@@ -151,7 +151,7 @@ class StageQP:
         nx, nu, N = self.spec.nx, self.spec.nu, self.spec.horizon
         X_bar, U_bar, F_bar, A, B = linearization
         w_exp = self.stage_vector(guess.X, guess.U, guess.S)
-        args = [np.asarray(x_init, float), reference(x_goal, N), X_bar, U_bar, F_bar,
+        args = [np.asarray(x_init, float), reference(x_goal, N, nx + nu), X_bar, U_bar, F_bar,
                 A.transpose(1, 0, 2).reshape(nx, N * nx), B.transpose(1, 0, 2).reshape(nx, N * nu), w_exp, w_exp]
         t0 = time.perf_counter()
         w, cost, lam_a, lam_xs, _, guess_cost = self.call(*args)

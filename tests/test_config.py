@@ -74,6 +74,7 @@ CASES = [
     ("ocp.plan", {"Q": [1.0, 1.0]}, "ocp.plan.Q: expected 4 entries, got 2"),
     ("ocp.plan", {"iteration": 5}, "ocp.plan.iteration: unknown key (did you mean 'iterations'?)"),
     ("ocp.plan", 3, "ocp.plan: expected a mapping"),
+    ("ocp.plan", {"track_controls": 1}, "ocp.plan.track_controls: expected true or false, got 1"),
     ("data.probes", {"samples": 10, "state_low": [0.0] * 4}, "data.probes.state_high: expected a list of 4 numbers (the box the probes' states are drawn from)"),
     ("data.probes", {"samples": 0, "state_low": [0.0] * 4, "state_high": [0.0] * 4}, "data.probes.samples: expected a positive integer, got 0"),
     ("data.probes", {"samples": 5, "state_low": [0.0] * 4, "state_high": [1.0, 1.0, -1.0, 1.0]}, "data.probes.state_high: entry 2: expected state_low <= state_high, got 0.0 > -1.0"),
@@ -170,6 +171,21 @@ def test_mppi_fields_load_and_keep_the_cache_keys(tmp_path):
     smooth = load(variant="smppi", w_action_seq_cost=0.0, delta_t=0.05).mppi
     assert (smooth.variant, smooth.w_action_seq_cost, smooth.delta_t) == ("smppi", 0.0, 0.05)
     assert load(variant="kmppi", num_support_pts=None).mppi.num_support_pts is None
+
+
+def test_plan_track_controls_loads_and_is_hashed_only_when_set(tmp_path):
+    """ocp.plan.track_controls: false by default, the same problem hash as a plan without the key;
+    true loads and changes the hash (the closed loop differs)."""
+    p = tmp_path / "x.yaml"
+
+    def load(plan):
+        cfg = copy.deepcopy(BASE)
+        cfg["ocp"]["plan"] = plan
+        p.write_text(yaml.safe_dump(cfg, sort_keys=False))
+        return load_problem(p, resolve=False)
+    plain, off, on = load({"steps": 20}), load({"steps": 20, "track_controls": False}), load({"steps": 20, "track_controls": True})
+    assert plain.ocp.plan.track_controls is False and on.ocp.plan.track_controls is True
+    assert plain.section_hash("ocp") == off.section_hash("ocp") != on.section_hash("ocp")
 
 
 @pytest.mark.parametrize("content,message", [

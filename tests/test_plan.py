@@ -7,12 +7,12 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from snocp.api import Controller, make_mpc, plan_problem
+from snocp.api import Controller, goal_state, make_mpc, plan_problem
 from snocp.config import PlanConfig
 from snocp.cost import Cost
 from snocp.evaluate import run_episode
 from snocp.mpc import MPCController
-from snocp.ocp import MultipleShootingOCP, OCPSpec
+from snocp.ocp import MultipleShootingOCP, OCPSpec, Plan
 from snocp.qp import StageQP
 
 
@@ -20,6 +20,16 @@ def _spec(horizon: int = 10) -> OCPSpec:
     return OCPSpec(nx=4, nu=2, horizon=horizon, dt=0.05, Q=(10, .5, 10, .5), R=(.1, .1), Q_terminal=(100, 10, 100, 10),
                    x_lower=(-2.9, -8, -2.9, -8), x_upper=(2.9, 8, 2.9, 8), u_lower=(-1.5, -1.5), u_upper=(1.5, 1.5),
                    ipopt={"tol": 1e-10})
+
+
+def _double_integrators(spec: OCPSpec) -> tuple[np.ndarray, np.ndarray]:
+    """A, B at every node of two double integrators x = (p1, v1, p2, v2): f = A x + B u, exactly."""
+    N, nx, nu = spec.horizon, spec.nx, spec.nu
+    A = np.zeros((N, nx, nx))
+    A[:, 0, 1] = A[:, 2, 3] = 1.0
+    B = np.zeros((N, nx, nu))
+    B[:, 1, 0] = B[:, 3, 1] = 1.0
+    return A, B
 
 
 def test_a_reference_gives_each_node_its_own_goal():
@@ -41,12 +51,8 @@ def test_hpipm_and_ipopt_track_the_same_reference():
     not its last column."""
     spec = _spec()
     ref_ocp, qp = MultipleShootingOCP(spec, None), StageQP(spec)
-    N, nx, nu = spec.horizon, spec.nx, spec.nu
-    # Double integrators x = (p1, v1, p2, v2): f = A x + B u, linearised exactly.
-    A = np.zeros((N, nx, nx))
-    A[:, 0, 1] = A[:, 2, 3] = 1.0
-    B = np.zeros((N, nx, nu))
-    B[:, 1, 0] = B[:, 3, 1] = 1.0
+    N, nx = spec.horizon, spec.nx
+    A, B = _double_integrators(spec)
     x0 = np.zeros(nx)
     t = np.arange(N + 1) * spec.dt
     ref = np.vstack([0.5 * t, np.full(N + 1, 0.5), -0.5 * t, np.full(N + 1, -0.5)])   # a ramp at 0.5 per s
@@ -128,3 +134,81 @@ def test_replanning_plans_the_rest_of_the_episode_from_the_measured_state(small_
     assert np.array_equal(ctrl.mpc.reference[:, 10:steps + 1], last.X)
     assert np.array_equal(ctrl.mpc.episode_plan.U[:, 10:], last.U)
     assert e.records[10].iterations > e.records[11].iterations          # step 10's record counts the plan
+
+
+def test_a_control_reference_costs_each_control_its_deviation_from_the_plan():
+    """A reference of nx + nu rows: the stage cost is l(x_k, u_k - u_ref_k, goal_k); zero control
+    rows are the reference of nx rows; the OCP's and the QP's objective take it so."""
+    rng = np.random.default_rng(1)
+    cost = Cost.quadratic((1.0, 2.0, 3.0), (0.5,), (10.0, 20.0, 30.0))
+    N = 5
+    X, U, ref, U_ref = rng.normal(size=(3, N + 1)), rng.normal(size=(1, N)), rng.normal(size=(3, N + 1)), rng.normal(size=(1, N + 1))
+    by_node = sum(float(cost.stage(X[:, k], U[:, k] - U_ref[:, k], ref[:, k])) for k in range(N)) + float(cost.terminal(X[:, N], ref[:, N]))
+    assert np.isclose(cost.trajectory(X, U, np.vstack([ref, U_ref])), by_node, rtol=1e-12)
+    assert cost.trajectory(X, U, np.vstack([ref, 0 * U_ref])) == cost.trajectory(X, U, ref)
+    spec = _spec(horizon=N)
+    plan_X, plan_U = rng.normal(size=(4, N + 1)), rng.normal(size=(2, N))
+    goals, controls = rng.normal(size=(4, N + 1)), rng.normal(size=(2, N + 1))
+    ocp = MultipleShootingOCP(spec, None)
+    expected = spec.objective.trajectory(plan_X, plan_U - controls[:, :N], goals)
+    assert np.isclose(ocp.cost(Plan(plan_X, plan_U), np.vstack([goals, controls])), expected, rtol=1e-12)
+    assert np.isclose(ocp.cost(Plan(plan_X, plan_U), goals), spec.objective.trajectory(plan_X, plan_U, goals), rtol=1e-12)
+
+
+def test_hpipm_and_ipopt_track_a_control_reference():
+    """With the control rows the LTV QP's controls follow u_ref (HPIPM and IPOPT alike): a
+    double integrator whose state costs almost nothing applies the control reference, a push
+    (without the rows it holds still)."""
+    spec = replace(_spec(), Q=(1e-8,) * 4, Q_terminal=(1e-8,) * 4)
+    ocp, qp = MultipleShootingOCP(spec, None), StageQP(spec)
+    N, nx = spec.horizon, spec.nx
+    A, B = _double_integrators(spec)
+    x0 = np.zeros(nx)
+    guess = ocp.initial_plan(x0)
+    lin = (guess.X[:, :N], guess.U, np.zeros((nx, N)), A, B)
+    push = np.vstack([np.zeros((nx, N + 1)), np.full((1, N + 1), 1.0), np.full((1, N + 1), -1.0)])
+    a, b = ocp.solve(x0, push, guess, lin), qp.solve(x0, push, guess, lin)
+    assert a.status == "Solve_Succeeded" and b.success
+    assert np.allclose(a.plan.U, b.plan.U, atol=1e-4) and np.isclose(a.cost, b.cost, rtol=1e-4)
+    assert np.allclose(b.plan.U[0], 1.0, atol=1e-3) and np.allclose(b.plan.U[1], -1.0, atol=1e-3)
+    still = qp.solve(x0, np.zeros(nx), guess, lin)
+    assert np.allclose(still.plan.U, 0.0, atol=1e-6)
+
+
+def test_the_target_carries_the_plans_controls_and_zeros_beyond_its_end():
+    spec = _spec(horizon=3)
+    mpc = MPCController(spec)
+    goal = np.array([9.0, 0.0, -9.0, 0.0])
+    ref = np.arange(4 * 5, dtype=float).reshape(4, 5)
+    U = 100 + np.arange(2 * 4, dtype=float).reshape(2, 4)       # 4 steps of planned controls
+    mpc.reset(goal, reference=ref)
+    mpc.control_reference = U
+    mpc.memory.records = [None] * 2                              # step 2: nodes 2, 3, 4, 5
+    target = mpc.target()
+    assert target.shape == (6, 4)
+    assert np.array_equal(target[:4], np.hstack([ref[:, 2:5], goal[:, None]]))
+    assert np.array_equal(target[4:], np.hstack([U[:, 2:4], np.zeros((2, 2))]))
+    mpc.reset(goal, reference=ref)
+    assert mpc.control_reference is None and mpc.target().shape == (4, 4)
+
+
+def test_track_controls_feeds_the_plans_controls_forward(small_arm):
+    """plan.track_controls: the tracker's control reference is the episode's plan (its U). At the
+    plan's start its own model's plan is then a zero-cost optimum of the tracker, so the first
+    control is the plan's; costing u itself (the default), the tracker pulls it toward zero."""
+    problem, art, _ = small_arm
+    x0 = np.array([0.6, 0.0, -0.6, 0.0])
+    goal = goal_state(problem, [-0.2, 0.4])
+    first = {}
+    for track in (False, True):
+        p = replace(problem, ocp=replace(problem.ocp, plan=PlanConfig(iterations=15, track_controls=track)))
+        mpc = make_mpc(p, art.export_dir, "structured")
+        assert mpc.planner.track_controls is track
+        mpc.reset(goal)
+        u = mpc(x0)
+        plan = mpc.planner.last.memory.plan
+        assert (mpc.control_reference is mpc.episode_plan.U) if track else mpc.control_reference is None
+        if track:
+            assert np.array_equal(mpc.target()[4:, :-1], plan.U[:, 1:p.ocp.horizon + 1])   # step 1's window
+        first[track] = np.abs(u - plan.U[:, 0]).max()
+    assert first[True] < 1e-4 and first[False] > 100 * first[True]      # measured: 1.4e-6 and 0.012
