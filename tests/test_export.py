@@ -90,7 +90,7 @@ def test_solver_sees_A_and_B(small_arm):
     rng = np.random.default_rng(1)
     X, U = rng.uniform(-1, 1, (nx, N + 1)), rng.uniform(-1, 1, (nu, N))
     w = np.concatenate([X.ravel(order="F"), U.ravel(order="F")])
-    J = np.array(jac_g(w, np.zeros(nx + nx * (N + 1)))[1])     # p: x_init, the goal of each node
+    J = np.array(jac_g(w, np.zeros(nx + (nx + nu) * (N + 1)))[1])   # p: x_init, each node's goal and control reference
     for k in range(N):
         rows = slice(nx * (k + 1), nx * (k + 2))               # gap k: x_{k+1} - x_k - dt f(x_k, u_k)
         A, B = (np.array(m) for m in AB(X[:, k], U[:, k]))
