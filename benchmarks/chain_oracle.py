@@ -303,6 +303,8 @@ def main() -> None:
     ap.add_argument("--track-controls", action="store_true",
                     help="with a plan: the trackers' control cost on u - u_plan (plan.track_controls)")
     args = ap.parse_args()
+    if args.track_controls and not (args.plan or args.cross_plan or args.hybrid):
+        raise SystemExit("--track-controls: the trackers follow a plan only with --plan, --cross-plan or --hybrid")
     if args.hybrid and any(len(c) != 3 or set(c) - set("tl") for c in args.hybrid):
         raise SystemExit(f"--hybrid: expected codes of three letters t or l (f, A, B), got {' '.join(args.hybrid)}")
     problem = load_problem(args.problem)

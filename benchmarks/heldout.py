@@ -96,11 +96,11 @@ VARIANTS = {
     "replan-10": _ocp(lambda o: _planned(o, replan_every=10)),
     "replan-20": _ocp(lambda o: _planned(o, replan_every=20)),
     "plan-70-replan-20": _ocp(lambda o: _planned(o, steps=70, replan_every=20)),
-    # the plan's stage weights: the file's rate entries (a slower plan), or Q x 0.01 with Q_terminal x 10
     # the tracker's control cost on u - u_plan (``plan.track_controls``: the plan's controls fed forward)
     "plan-track-u": _ocp(lambda o: _planned(o, track_controls=True)),
     "plan-70-track-u": _ocp(lambda o: _planned(o, steps=70, track_controls=True)),
     "replan-10-track-u": _ocp(lambda o: _planned(o, replan_every=10, track_controls=True)),
+    # the plan's stage weights: the file's rate entries (a slower plan), or Q x 0.01 with Q_terminal x 10
     "plan-70-slow": _ocp(lambda o: _planned(o, steps=70, Q=tuple(
         q if i % 2 else 1e-4 * q for i, q in enumerate(o.Q)))),
     "plan-70-mid": _ocp(lambda o: _planned(o, steps=70, Q=tuple(0.01 * np.array(o.Q)),
