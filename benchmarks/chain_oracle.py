@@ -164,7 +164,8 @@ def whole_episode_planner(problem, tangent: ca.Function, iterations: int) -> Pla
 
 def jacobian_table(problem, export_dir, tangent: ca.Function, samples: int = 20) -> None:
     """The ``--jacobians`` table: the learned model's A, B (the structured export's, i.e. the
-    subnets' outputs, and the net's exact Jacobian) against the true ones, at rest."""
+    subnets' outputs, and the net's exact Jacobian) against the true ones, at rest, and the drift
+    its angle rows predict there (the chain at rest stays at rest: true 0)."""
     from snocp import export
 
     learned = {name: export.tangent_function(export.load_function(Path(export_dir) / export.MODE_FILES[name]))
@@ -179,8 +180,8 @@ def jacobian_table(problem, export_dir, tangent: ca.Function, samples: int = 20)
     print("\nAt rest (zero rates and torques; the goal state, then the mean over "
           f"{samples} random goals): relative error against the true Jacobians")
     print("| derivatives | at | A (all) | d accelerations / d angles (true 0): norm | d accelerations / d rates | B | "
-          "B's weakest direction (rad/s^2 at full torque): learned / true |")
-    print("|---|---|---|---|---|---|---|")
+          "B's weakest direction (rad/s^2 at full torque): learned / true | the angle rows' xdot (true 0): max rad/s |")
+    print("|---|---|---|---|---|---|---|---|")
     u_max = np.array(problem.ocp.u_upper, dtype=float)
     weakest = lambda B: np.linalg.svd(B[acc] * u_max, compute_uv=False)[-1]
     acc, ang, rate = slice(1, nx, 2), slice(0, nx, 2), slice(1, nx, 2)
@@ -188,13 +189,14 @@ def jacobian_table(problem, export_dir, tangent: ca.Function, samples: int = 20)
         rows = []
         for x in states:
             _, At, Bt = (np.array(v) for v in tangent(x, np.zeros(nu)))
-            _, Al, Bl = (np.array(v) for v in f(x, np.zeros(nu)))
+            fl, Al, Bl = (np.array(v) for v in f(x, np.zeros(nu)))
             rel = lambda a, b: np.linalg.norm(a - b) / max(np.linalg.norm(b), 1e-12)
             rows.append((rel(Al, At), np.linalg.norm(Al[acc, ang]), rel(Al[acc, rate], At[acc, rate]), rel(Bl, Bt),
-                         weakest(Bl), weakest(Bt)))
+                         weakest(Bl), weakest(Bt), np.abs(fl.ravel()[ang]).max()))
         rows = np.array(rows)
         for label, r in (("goal state", rows[0]), (f"{samples} goals", rows[1:].mean(axis=0))):
-            print(f"| {name} | {label} | {r[0]:.3f} | {r[1]:.2f} | {r[2]:.3f} | {r[3]:.3f} | {r[4]:.3f} / {r[5]:.3f} |")
+            print(f"| {name} | {label} | {r[0]:.3f} | {r[1]:.2f} | {r[2]:.3f} | {r[3]:.3f} | {r[4]:.3f} / {r[5]:.3f} | "
+                  f"{r[6]:.3f} |")
 
 
 def quintic_ramp(x0: np.ndarray, goal: np.ndarray, steps: int, dt: float) -> np.ndarray:

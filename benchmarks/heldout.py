@@ -69,8 +69,32 @@ def _planned(ocp, **changes):
     return replace(out, plan=replace(out.plan, **changes))
 
 
+def _structured(**changes):
+    """A variant that changes the problem's structured section."""
+    return lambda p: replace(p, structured=replace(p.structured, **changes))
+
+
+def _rate_rows(p):
+    """The offset-free estimate on the rate rows only (the odd state entries; the 10-link file until 0.17)."""
+    return replace(p, structured=replace(p.structured, disturbance_indices=tuple(range(1, p.nx, 2))))
+
+
+def _rate_bound(ocp, bound: float, weight: float):
+    """Every joint rate bounded by +-bound in the OCP, softly (L1 weight), to keep the plan where the data is dense."""
+    lo = tuple(-bound if i % 2 else v for i, v in enumerate(ocp.x_lower))
+    hi = tuple(bound if i % 2 else v for i, v in enumerate(ocp.x_upper))
+    return replace(ocp, x_lower=lo, x_upper=hi, soft_bound_weight=weight)
+
+
 VARIANTS = {
     "base": lambda p: p,
+    # the offset-free estimate and its target (0.18): on the rate rows only, without the target, or both as in 0.17
+    "d-rates": _rate_rows,
+    "no-target": _structured(target_control=False),
+    "target": _structured(target_control=True),
+    "d-all": _structured(disturbance_indices=None),
+    "d-rates-no-target": lambda p: _structured(target_control=False)(_rate_rows(p)),
+    "rate-bound-1.5": _ocp(lambda o: _rate_bound(o, 1.5, 100.0)),
     "rates-x5": _ocp(lambda o: _rates(o, 5.0)),
     "rates-x10": _ocp(lambda o: _rates(o, 10.0)),
     "rates-x20": _ocp(lambda o: _rates(o, 20.0)),

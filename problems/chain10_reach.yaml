@@ -97,7 +97,14 @@ structured:
   # 59/80 against 54/80 held out on 0.8's model; trained into the rounds 6/10 and 52/80 held out with the
   # bitwise-reproducible training of 0.10 (docs/chain.md, 0.9 and 0.10).
   disturbance_gain: 0.6
-  disturbance_indices: [1, 3, 5, 7, 9, 11, 13, 15, 17, 19]
+  # On every state entry since 0.18 (on the 10 rates until then): the learned angle rows put
+  # 0.03-0.11 rad/s of drift on a chain at rest, which no rate-row estimate cancels, and the
+  # chain stood 0.02-0.05 rad off its goal (final error median over 80 held-out episodes
+  # 0.0519 -> 0.0259, the same 60/80; docs/chain.md, 0.18).
+  disturbance_indices: null
+  # The stage cost on u - u_s, u_s the torque that holds the goal under the model plus d
+  # (offset-free MPC's target calculation): with the above, 61/80 held out, final error median 0.0154.
+  target_control: true
 
 task:
   goal_state: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]

@@ -241,6 +241,9 @@ class StructuredConfig:
     # cached aggregation rounds (whose hash covers the structured section) stay valid.
     disturbance_gain: float = field(default=0.0, metadata={"hash_if_set": True})
     disturbance_indices: tuple | None = field(default=None, metadata={"hash_if_set": True})
+    # The stage cost on u - u_s, u_s the control that holds the goal under the model plus the
+    # disturbance estimate (offset-free MPC's target calculation; snocp.mpc.LTVController.steady_control)
+    target_control: bool = field(default=False, metadata={"hash_if_set": True})
 
 
 @dataclass(frozen=True)
@@ -774,7 +777,7 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
     s = top.section("structured", ("method", "sqp_iterations", "proximal_weight", "step_tolerance",
                                    "first_iterations", "line_search", "ipopt", "exact_fallback", "stall_ratio",
                                    "fallback_hold", "fallback_hold_max", "fallback_tangent", "qp_solver",
-                                   "qp_options", "disturbance_gain", "disturbance_indices"),
+                                   "qp_options", "disturbance_gain", "disturbance_indices", "target_control"),
                     required=False)
     line_search = s.get("line_search", True)
     if not isinstance(line_search, bool):
@@ -798,7 +801,8 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
                                   qp_options=_qp_options(s, "qp_options"),
                                   disturbance_gain=s.float("disturbance_gain", 0.0, minimum=0.0, maximum=1.0),
                                   disturbance_indices=(tuple(s.indices("disturbance_indices", nx))
-                                                       if s.has("disturbance_indices") else None))
+                                                       if s.has("disturbance_indices") else None),
+                                  target_control=_bool(s, "target_control", False))
 
     plantless = env.id is None       # a model from a log, driven by the user's own loop: no episodes here
     ev = top.section("evaluation", ("episodes", "steps", "seed", "modes", "success", "start_low", "start_high",

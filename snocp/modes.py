@@ -61,7 +61,7 @@ def _sqp(derivatives: str):
                              st.qp_solver, st.qp_options, st.fallback_hold_max, AB_horizon=horizon_pass,
                              exact_horizon=exact_pass, wrap_indices=problem.model.wrap_indices,
                              disturbance_gain=st.disturbance_gain, disturbance_indices=st.disturbance_indices,
-                             fallback_tangent=st.fallback_tangent)
+                             fallback_tangent=st.fallback_tangent, target_control=st.target_control)
     return build
 
 

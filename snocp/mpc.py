@@ -84,6 +84,7 @@ class MPCController:
         self.goal = np.zeros(spec.nx)
         self.reference: np.ndarray | None = None   # (nx, T): the goal of each step of the episode
         self.control_reference: np.ndarray | None = None   # (nu, T'): the control of each step (plan.track_controls)
+        self.u_target: np.ndarray | None = None    # (nu,): this step's steady-state control (target_control)
         self.planner: EpisodePlanner | None = None  # ocp.plan: plans of the rest of the episode (snocp.plan)
         self.episode_plan: Plan | None = None      # the planned states and controls, in episode time
         self._first_guess: Plan | None = None
@@ -95,7 +96,7 @@ class MPCController:
         tracks column t + k of it (``goal`` beyond its end); ``guess``: the first step's initial
         plan (else the start state held)."""
         self.goal = np.asarray(goal, dtype=float).reshape(self.spec.nx)
-        self.reference = self.control_reference = None
+        self.reference = self.control_reference = self.u_target = None
         if reference is not None:
             ref = np.asarray(reference, dtype=float)
             if ref.ndim != 2 or ref.shape[0] != self.spec.nx:
@@ -108,17 +109,24 @@ class MPCController:
     def target(self) -> np.ndarray:
         """The goal of each node of this step's OCP, (nx, N+1), or the one goal (nx,). With a
         control reference (``ocp.plan.track_controls``) its nu rows follow, (nx + nu, N+1): the
-        plan's control at each node, zero beyond the plan's end."""
-        if self.reference is None:
-            return self.goal
-        t, N, T = len(self.memory.records), self.spec.horizon, self.reference.shape[1]
+        plan's control at each node, beyond the plan's end the steady-state control ``u_target``
+        (``structured.target_control``) or zero. Without a plan, ``u_target`` is every node's."""
+        t, N = len(self.memory.records), self.spec.horizon
         nodes = np.arange(t, t + N + 1)
-        goals = self.reference[:, np.minimum(nodes, T - 1)]
-        if self.control_reference is None:
+        if self.reference is None:
+            if self.u_target is None:
+                return self.goal
+            goals = np.tile(self.goal.reshape(-1, 1), (1, N + 1))
+        else:
+            goals = self.reference[:, np.minimum(nodes, self.reference.shape[1] - 1)]
+        if self.control_reference is None and self.u_target is None:
             return goals
         U_ref = np.zeros((self.spec.nu, N + 1))
-        inside = nodes < self.control_reference.shape[1]
-        U_ref[:, inside] = self.control_reference[:, nodes[inside]]
+        if self.u_target is not None:
+            U_ref[:] = self.u_target.reshape(-1, 1)
+        if self.control_reference is not None:
+            inside = nodes < self.control_reference.shape[1]
+            U_ref[:, inside] = self.control_reference[:, nodes[inside]]
         return np.vstack([goals, U_ref])
 
     @property
@@ -221,7 +229,7 @@ class LTVController(MPCController):
                  AB_horizon: ca.Function | None = None, exact_horizon: ca.Function | None = None,
                  wrap_indices: tuple = (), disturbance_gain: float = 0.0,
                  disturbance_indices: tuple | None = None, fallback_tangent: str = "lagged",
-                 certify: bool = False, gap_retry: bool = True):
+                 certify: bool = False, gap_retry: bool = True, target_control: bool = False):
         """``AB``: (x, u) -> (A, B), the structured model (f = A (x - x_offset) + B u, the
         ``wrap_indices`` entries of x - x_offset wrapped to [-pi, pi)), or (x, u) -> (f, df/dx,
         df/du), the exact tangent of any dynamics function.
@@ -318,6 +326,7 @@ class LTVController(MPCController):
             self._d_mask = np.zeros(spec.nx)
             self._d_mask[list(disturbance_indices)] = 1.0
         self.d = np.zeros(spec.nx)         # the disturbance estimate added to the learned xdot
+        self.target_control = bool(target_control)
 
     def reset(self, goal: np.ndarray, reference: np.ndarray | None = None, guess: Plan | None = None) -> None:
         super().reset(goal, reference, guess)
@@ -339,6 +348,30 @@ class LTVController(MPCController):
         r = (x - prev.x) / self.spec.dt - f
         if np.all(np.isfinite(r)):
             self.d = (1.0 - self.disturbance_gain) * self.d + self.disturbance_gain * self._d_mask * r
+
+    def steady_control(self, iterations: int = 3) -> np.ndarray:
+        """The control that holds the goal under the model plus the disturbance estimate
+        (``structured.target_control``; offset-free MPC's target calculation): u_s minimising
+        ||f(goal, u_s) + d||^2 on the disturbance rows (all rows without ``disturbance_indices``),
+        by Gauss-Newton on B from u = 0 (one step is exact for a control-affine model), clipped to
+        the control bounds. Costing u - u_s instead of u, the OCP no longer trades the goal against
+        the torque that holding it takes: with a learned spring at rest (the 10-link chain, A's
+        angle columns) that trade left the chain standing 0.02-0.05 rad off its goal."""
+        rows = np.flatnonzero(self._d_mask)
+        X2 = np.tile(self.goal.reshape(-1, 1), (1, 2))
+        u = np.zeros(self.spec.nu)
+        for _ in range(iterations):
+            U2 = np.tile(u.reshape(-1, 1), (1, 2))
+            _, _, F, _, B = self._assemble(self.AB_pair(X2, U2), X2, U2, False)
+            step = np.linalg.lstsq(B[0][rows], F[rows, 0], rcond=None)[0]
+            u_next = np.clip(u - step, self.spec.u_lower, self.spec.u_upper)
+            if not np.all(np.isfinite(u_next)):
+                return u
+            done = np.max(np.abs(u_next - u)) <= 1e-9 * (1.0 + np.max(np.abs(u)))
+            u = u_next
+            if done:
+                break
+        return u
 
     def linearize(self, plan: Plan, exact: bool = False) -> tuple:
         """f_bar, A, B along the plan's first N nodes, from one call on the whole horizon
@@ -421,6 +454,8 @@ class LTVController(MPCController):
 
     def _plan(self, x, guess):
         self._update_disturbance(x)
+        if self.target_control:
+            self.u_target = self.steady_control()
         plan, total_time, total_iters, status, solves = guess, 0.0, 0, "no_solve", 0
         iterations = self.first_iterations if self.memory.plan is None else self.sqp_iterations
         exact = self.exact_map is not None and self._hold > 0
