@@ -51,11 +51,6 @@ def _graded(ocp, factor: float, rates: bool):
     return out
 
 
-def _gain(gain: float):
-    """The offset-free estimate's gain (structured.disturbance_gain)."""
-    return lambda p: replace(p, structured=replace(p.structured, disturbance_gain=gain))
-
-
 def _plan(ocp, iterations: int = 40):
     """``ocp.plan`` with the reachability weights (benchmarks/chain_oracle.py ``reach_plan``)."""
     from chain_oracle import reach_plan
@@ -72,6 +67,11 @@ def _planned(ocp, **changes):
 def _structured(**changes):
     """A variant that changes the problem's structured section."""
     return lambda p: replace(p, structured=replace(p.structured, **changes))
+
+
+def _gain(gain: float):
+    """The offset-free estimate's gain (structured.disturbance_gain)."""
+    return _structured(disturbance_gain=gain)
 
 
 def _rate_rows(p):

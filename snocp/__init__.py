@@ -15,7 +15,7 @@ from snocp.config import ConfigError, Problem, load_problem
 from snocp.cost import Cost
 from snocp.plants import Plant, get_plant, register_plant
 
-__version__ = "0.17.0"
+__version__ = "0.18.0"
 
 
 def problem(sections: dict, name: str = "problem", base_dir: str = ".", source: str = "<python>") -> Problem:

@@ -355,8 +355,9 @@ class LTVController(MPCController):
         ||f(goal, u_s) + d||^2 on the disturbance rows (all rows without ``disturbance_indices``),
         by Gauss-Newton on B from u = 0 (one step is exact for a control-affine model), clipped to
         the control bounds. Costing u - u_s instead of u, the OCP no longer trades the goal against
-        the torque that holding it takes: with a learned spring at rest (the 10-link chain, A's
-        angle columns) that trade left the chain standing 0.02-0.05 rad off its goal."""
+        the torque that holding it takes (a push, a learned spring): on the 10-link chain, with d
+        on every row, the final error median over 80 held-out episodes went 0.0259 -> 0.0154
+        (docs/chain.md, 0.18)."""
         rows = np.flatnonzero(self._d_mask)
         X2 = np.tile(self.goal.reshape(-1, 1), (1, 2))
         u = np.zeros(self.spec.nu)
