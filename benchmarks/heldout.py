@@ -94,6 +94,7 @@ VARIANTS = {
     "target": _structured(target_control=True),
     "d-all": _structured(disturbance_indices=None),
     "d-rates-no-target": lambda p: _structured(target_control=False)(_rate_rows(p)),
+    "d-all-target": _structured(disturbance_indices=None, target_control=True),   # the 10-link file's, for another file
     "rate-bound-1.5": _ocp(lambda o: _rate_bound(o, 1.5, 100.0)),
     "rates-x5": _ocp(lambda o: _rates(o, 5.0)),
     "rates-x10": _ocp(lambda o: _rates(o, 10.0)),
