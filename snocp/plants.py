@@ -457,6 +457,11 @@ def resolve(env_id: str, dt: float | None, kwargs: dict, imports: tuple[str, ...
         except Exception as exc:     # noqa: BLE001
             raise PlantError("env.entry_point", f"cannot load {entry_point!r}: {type(exc).__name__}: {exc}") from None
         gym.register(id=env_id, entry_point=ctor)
+    plant = _PLANTS.get(env_id)
+    if env_id not in gym.registry and plant is not None and plant.entry_point is not None:
+        # its module registered it when first imported; gymnasium has since dropped the id (a
+        # caller cleaned its registry) and a second import is cached, so register it again
+        register_plant(plant)
     if env_id not in gym.registry:
         known = sorted(set(registered_plants()) | {k for k in gym.registry if "/" not in k or k.startswith("snocp/")})
         close = difflib.get_close_matches(env_id, known, n=1)

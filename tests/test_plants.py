@@ -160,3 +160,14 @@ def test_a_bad_log_without_a_plant_names_the_problem_file_and_data_source(tmp_pa
         problem_from_dict(doc, "lift.yaml", tmp_path)
     msg = str(info.value)
     assert msg.startswith("lift.yaml: data.source: ") and "log.csv" in msg and "\n" not in msg
+
+
+def test_a_registered_plant_whose_gymnasium_id_was_dropped_resolves_again():
+    """A user's module registers its plant once, on first import; if gymnasium's registry loses
+    the id afterwards (a caller restoring its registry), resolving the plant registers it again
+    instead of reporting an unknown id that its own hint names."""
+    plant = register_plant(Plant(id="test/DroppedDrift-v0", entry_point="gymnasium.envs.classic_control:PendulumEnv",
+                                 max_episode_steps=50))
+    del gym.registry[plant.id]
+    setup = resolve(plant.id, None, {})
+    assert plant.id in gym.registry and setup.dt == pytest.approx(0.05)
