@@ -28,7 +28,8 @@ validation loss is for the epochs of one training.
 Each round is cached under its own hash, a chain: h_r = hash(h_{r-1}, r, the aggregation
 settings but ``rounds``, and the sections the closed loop depends on), h_0 = the first model's.
 Raising ``rounds`` reuses the finished rounds; an interrupted round leaves nothing (every file
-is written under a temporary name and renamed):
+is written under a temporary name and renamed); each is built under its lock, one chain with
+the first model's (snocp.artifacts.LockChain), so runs at once build a round once:
 
     <results>/cache/round-<h>.npz     the round's transitions; its metrics in the meta
     <results>/cache/round-<h>.pt      the model trained on random data + rounds 1..r
@@ -43,6 +44,7 @@ import hashlib
 import json
 import sys
 import time
+from contextlib import nullcontext
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -52,6 +54,7 @@ from snocp import data as data_mod
 from snocp import members as members_mod
 from snocp import train as train_mod
 from snocp.api import Controller, make_mpc
+from snocp.artifacts import LockChain
 from snocp.config import AggregationConfig, Problem, _jsonable
 from snocp.data import Dataset, concat
 from snocp.evaluate import Episode, episode_setup, run_episode, wrapped_error
@@ -209,10 +212,11 @@ def _log(msg: str, progress: bool) -> None:
 
 
 def collect_round(problem: Problem, r: int, h: str, prev: Artifacts, data_so_far: Dataset, cache: Path,
-                  force: bool, progress: bool) -> tuple[Dataset, bool]:
+                  force: bool, progress: bool, *, locks: LockChain) -> tuple[Dataset, bool]:
     """Round r's transitions (collected on the model of ``prev`` unless cached), their figures in
     the meta; whether they were collected now."""
     data_path = cache / f"round-{h}.npz"
+    locks.take(data_path)
     if not force and data_path.exists():
         return data_mod.load(data_path), False
     t0 = time.monotonic()
@@ -233,15 +237,17 @@ def collect_round(problem: Problem, r: int, h: str, prev: Artifacts, data_so_far
 
 
 def run_round(problem: Problem, r: int, h: str, prev: Artifacts, data_so_far: Dataset, cache: Path,
-              force: bool, progress: bool, random_samples: int = 0) -> tuple[Round, Dataset, bool]:
+              force: bool, progress: bool, random_samples: int = 0, *,
+              locks: LockChain) -> tuple[Round, Dataset, bool]:
     """Round r: its transitions (collected unless cached), the model retrained on everything
     so far (unless cached), its export. The samples after the first ``random_samples`` (the
     random-control data's) are the closed loop's, drawn ``aggregation.repeat`` times per epoch.
     Returns the round, the data so far, whether anything was built."""
     agg = problem.data.aggregation
     data_path, ckpt_path = cache / f"round-{h}.npz", cache / f"round-{h}.pt"
-    new, built = collect_round(problem, r, h, prev, data_so_far, cache, force, progress)
+    new, built = collect_round(problem, r, h, prev, data_so_far, cache, force, progress, locks=locks)
     data_now = concat([data_so_far, new])
+    locks.take(ckpt_path)
     checkpoint = None
     if not force and not built and ckpt_path.exists():
         checkpoint = train_mod.load_checkpoint(ckpt_path)
@@ -266,6 +272,7 @@ def run_round(problem: Problem, r: int, h: str, prev: Artifacts, data_so_far: Da
         train_mod.save_checkpoint(checkpoint, ckpt_path)
         built = True
     export_dir = cache / f"export-{export_hash(h, problem.ocp.fd_method)}"
+    locks.take(export_dir)
     t0 = time.monotonic()
     built |= export(checkpoint, export_dir, export_hash(h, problem.ocp.fd_method), problem.ocp.fd_method, built)
     m = {**new.meta, "samples": data_now.samples, "val_loss": float(checkpoint["val_loss"]),
@@ -287,10 +294,17 @@ def select(measured: list[dict]) -> int:
 
 
 def aggregate(problem: Problem, first: Artifacts, results_dir: str | Path = "results", force: bool = False,
-              progress: bool = True) -> Artifacts:
+              progress: bool = True, locks: LockChain | None = None) -> Artifacts:
     """Run (or reuse) the rounds of ``data.aggregation`` after ``first`` (the random-control
     data's artifacts); return the last round's artifacts (``select: best``: the best model's), one
-    metrics entry per round in ``rounds``."""
+    metrics entry per round in ``rounds``. ``locks``: the chain that holds the lock of ``first``'s
+    export (``snocp.pipeline.build``'s), continued through the rounds; without it, a chain of its own."""
+    with LockChain(progress) if locks is None else nullcontext(locks) as chain:
+        return _aggregate(problem, first, results_dir, force, progress, chain)
+
+
+def _aggregate(problem: Problem, first: Artifacts, results_dir: str | Path, force: bool, progress: bool,
+               locks: LockChain) -> Artifacts:
     agg = problem.data.aggregation
     cache = Path(results_dir) / "cache"
     data_so_far = data_mod.load(first.data_path)
@@ -298,7 +312,7 @@ def aggregate(problem: Problem, first: Artifacts, results_dir: str | Path = "res
     prev, rounds, built, models = first, [], list(first.built), [first]
     for r, h in enumerate(round_hashes(problem, first.checkpoint["hash"]), start=1):
         rnd, data_so_far, made = run_round(problem, r, h, prev, data_so_far, cache, force, progress,
-                                           random_samples=first_samples)
+                                           random_samples=first_samples, locks=locks)
         rounds.append(rnd.metrics)
         if made:
             built.append(f"round {r}")
@@ -308,7 +322,7 @@ def aggregate(problem: Problem, first: Artifacts, results_dir: str | Path = "res
         return Artifacts(prev.data_path, prev.checkpoint_path, prev.export_dir, prev.checkpoint, built, rounds)
     r = agg.rounds + 1
     h = round_hashes(problem, first.checkpoint["hash"], r)[-1]
-    last, made = collect_round(problem, r, h, prev, data_so_far, cache, force, progress)
+    last, made = collect_round(problem, r, h, prev, data_so_far, cache, force, progress, locks=locks)
     if made:
         built.append(f"measure round {agg.rounds}")
     # The episodes of round k + 1 are the model of round k's (k = 0: the first model's).

@@ -11,6 +11,11 @@ the last round's (its data, model and export), so every command uses the aggrega
 Every artifact is written under a temporary name and renamed into place when complete, so an
 interrupted run leaves nothing that a later run would take as finished. A cached artifact
 whose recorded hash or dimensions do not match the problem is rebuilt, never used.
+
+Every entry is built under its lock (``<entry>.lock``, snocp.artifacts.LockChain), taken hand
+over hand in the order above: runs of the same problem started at once on one results folder
+build each artifact once, the others wait for it and reuse it. A run that finds everything
+cached takes no lock.
 """
 from __future__ import annotations
 
@@ -19,11 +24,12 @@ import json
 import shutil
 import sys
 import tempfile
+from contextlib import ExitStack
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from snocp import export as export_mod
-from snocp.artifacts import current_umask, write_json
+from snocp.artifacts import LockChain, current_umask, entry_lock, write_json
 from snocp.config import Problem, hashed_fields
 
 FORMAT_VERSION = "1"
@@ -121,16 +127,37 @@ def _checkpoint_ok(ckpt: dict, problem: Problem, model_hash: str) -> bool:
     return (ckpt.get("hash") == model_hash and ckpt.get("nx") == problem.nx and ckpt.get("nu") == problem.nu)
 
 
+def _cached(problem: Problem, h: dict[str, str], ckpt_path: Path, export_dir: Path) -> bool:
+    """Whether the checkpoint and a complete export of it that matches the problem are there."""
+    return ckpt_path.exists() and export_complete(export_dir, h["export"]) and _info_ok(export_dir, problem, h["model"])
+
+
 def build(problem: Problem, results_dir: str | Path = "results", force: bool = False,
           progress: bool = True) -> Artifacts:
-    """Make sure data, checkpoint and exports exist for ``problem``; build what is missing."""
+    """Make sure data, checkpoint and exports exist for ``problem``; build what is missing, each
+    entry under its lock (another run building it meanwhile: wait, then reuse it)."""
     cache = Path(results_dir) / "cache"
     h = hashes(problem)
     data_path = cache / f"data-{h['data']}.npz"
     ckpt_path = cache / f"model-{h['model']}.pt"
     export_dir = cache / f"export-{h['export']}"
+    if (not force and problem.data.aggregation is None and data_path.exists()
+            and _cached(problem, h, ckpt_path, export_dir)):
+        return Artifacts(data_path, ckpt_path, export_dir, None, [])   # finished artifacts: read without locks
+    with LockChain(progress) as locks:
+        return _build(problem, results_dir, h, force, progress, locks)
+
+
+def _build(problem: Problem, results_dir: str | Path, h: dict[str, str], force: bool, progress: bool,
+           locks: LockChain) -> Artifacts:
+    """``build`` with ``locks``: each entry is looked at only once its lock is held."""
+    cache = Path(results_dir) / "cache"
+    data_path = cache / f"data-{h['data']}.npz"
+    ckpt_path = cache / f"model-{h['model']}.pt"
+    export_dir = cache / f"export-{h['export']}"
     built: list[str] = []
 
+    locks.take(data_path)
     dataset = None
     if force or not data_path.exists():
         from snocp import data as data_mod
@@ -166,8 +193,9 @@ def build(problem: Problem, results_dir: str | Path = "results", force: bool = F
         data_mod.save(dataset, data_path)
         built.append("data")
 
-    if (not force and "data" not in built and ckpt_path.exists() and export_complete(export_dir, h["export"])
-            and _info_ok(export_dir, problem, h["model"]) and problem.data.aggregation is None):
+    locks.take(ckpt_path)                # (before the data's lock is released: see LockChain)
+    if (not force and "data" not in built and _cached(problem, h, ckpt_path, export_dir)
+            and problem.data.aggregation is None):
         return Artifacts(data_path, ckpt_path, export_dir, None, built)   # the checkpoint loads on first use
     from snocp import data as data_mod
     from snocp import train as train_mod
@@ -194,45 +222,51 @@ def build(problem: Problem, results_dir: str | Path = "results", force: bool = F
         built.append("model")
         _log(f"train loss {checkpoint['train_loss']:.4g}, validation loss {checkpoint['val_loss']:.4g}", progress)
 
+    locks.take(export_dir)
     if export(checkpoint, export_dir, h["export"], problem.ocp.fd_method, force or "model" in built):
         built.append("export")
     artifacts = Artifacts(data_path, ckpt_path, export_dir, checkpoint, built)
     if problem.data.aggregation is not None:
         from snocp.aggregate import aggregate
 
-        artifacts = aggregate(problem, artifacts, results_dir, force=force, progress=progress)
+        artifacts = aggregate(problem, artifacts, results_dir, force=force, progress=progress, locks=locks)
     return artifacts
 
 
 def _fit_members(problem: Problem, dataset, cache: Path, force: bool, progress: bool) -> dict:
     """``train.members``: each member is cached as the one model of its seed would be (a problem
     with ``train.seed + k`` reuses it, and an interrupted run keeps the finished members); the
-    missing ones are fitted (side by side with ``train.processes``), then averaged (snocp.members)."""
+    missing ones are fitted (side by side with ``train.processes``), then averaged (snocp.members).
+    Every member's entry is locked (in the order of k, so of the seed) while they are fitted."""
     from snocp import members as members_mod
     from snocp import train as train_mod
 
     K, fits, missing = problem.train.members, {}, []
-    for k in range(K):
-        member = replace(problem, train=members_mod.member_train(problem.train, k))
-        hk = hashes(member)
-        path = cache / f"model-{hk['model']}.pt"
-        ckpt = train_mod.load_checkpoint(path) if not force and path.exists() else None
-        if ckpt is not None and _checkpoint_ok(ckpt, member, hk["model"]):
+    with ExitStack() as held:
+        for k in range(K):
+            member = replace(problem, train=members_mod.member_train(problem.train, k))
+            hk = hashes(member)
+            path = cache / f"model-{hk['model']}.pt"
+            held.enter_context(entry_lock(path, progress))
+            ckpt = train_mod.load_checkpoint(path) if not force and path.exists() else None
+            if ckpt is not None and _checkpoint_ok(ckpt, member, hk["model"]):
+                fits[k] = ckpt
+            else:
+                missing.append((k, hk, path))
+        _log(f"training {len(missing)} of {K} members (train.members; {K - len(missing)} cached) on "
+             f"{dataset.samples} samples" + (f", {problem.train.processes} at a time" if len(missing) > 1 else ""),
+             progress)
+        where = {k: (hk, path) for k, hk, path in missing}
+
+        def save(k: int, ckpt: dict) -> None:       # as each member is done: an interruption keeps it
+            hk, path = where[k]
+            ckpt.update(hash=hk["model"], data_hash=hk["data"])
+            train_mod.save_checkpoint(ckpt, path)
             fits[k] = ckpt
-        else:
-            missing.append((k, hk, path))
-    _log(f"training {len(missing)} of {K} members (train.members; {K - len(missing)} cached) on "
-         f"{dataset.samples} samples" + (f", {problem.train.processes} at a time" if len(missing) > 1 else ""), progress)
-    where = {k: (hk, path) for k, hk, path in missing}
+            _log(f"member {k + 1}/{K} (train.seed {problem.train.seed + k}): validation loss {ckpt['val_loss']:.4g}",
+                 progress)
 
-    def save(k: int, ckpt: dict) -> None:       # as each member is done: an interruption keeps it
-        hk, path = where[k]
-        ckpt.update(hash=hk["model"], data_hash=hk["data"])
-        train_mod.save_checkpoint(ckpt, path)
-        fits[k] = ckpt
-        _log(f"member {k + 1}/{K} (train.seed {problem.train.seed + k}): validation loss {ckpt['val_loss']:.4g}", progress)
-
-    members_mod.fit_members(dataset, problem.model, problem.train, list(where), progress, on_fit=save)
+        members_mod.fit_members(dataset, problem.model, problem.train, list(where), progress, on_fit=save)
     mean = members_mod.average([fits[k] for k in range(K)], dataset, problem.train)
     # The mean's validation loss is measured where no member trained: with K members that is about
     # val_fraction^K of the data (at 0.2 and K = 4, one trajectory), so say how many samples it saw
