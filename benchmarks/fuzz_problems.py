@@ -105,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--tracebacks", action="store_true", help="print the last frames of each distinct failure")
     args = ap.parse_args(argv)
 
-    import snocp  # noqa: F401  (registers the envs)
+    import snocp  # noqa: F401  (snocp's gymnasium ids, registered as gymnasium is imported)
 
     record = {"tried": collections.Counter(), "loaded": collections.Counter(), "rejected": collections.Counter(),
               "failure": collections.Counter(), "kinds": collections.Counter(), "elsewhere": collections.Counter(),

@@ -1,8 +1,10 @@
 """snocp: optimal control with learned, structured neural dynamics xdot = A(x,u) x + B(x,u) u.
 
 Pipeline: collect (data, logs) -> train (train) -> export (export) -> solve (ocp, mpc) -> evaluate.
-Importing snocp registers its own plants (``snocp.envs``) in the plant registry (``snocp.plants``),
-the same one a user's ``register_plant`` adds to.
+snocp's own plants (``snocp.envs``) are in the plant registry (``snocp.plants``), the same one a
+user's ``register_plant`` adds to; they load on first use, so importing snocp imports neither
+gymnasium nor PyBullet (their gymnasium ids are registered when gymnasium is imported), nor
+CasADi until ``Cost`` or a problem's solve needs it.
 
 The Python route, as the YAML one::
 
@@ -10,12 +12,29 @@ The Python route, as the YAML one::
     metrics = snocp.solve(problem)                                     # what metrics.json holds
     ctrl = snocp.load_controller(problem, mode="structured")           # obs -> action
 """
-from snocp import envs as _envs  # noqa: F401  (registers snocp's plants)
+from snocp import envs as _envs
 from snocp.config import ConfigError, Problem, load_problem
-from snocp.cost import Cost
-from snocp.plants import Plant, get_plant, register_plant
 
 __version__ = "0.18.0"
+
+_envs.register_ids_with_gymnasium()    # snocp's gymnasium ids: now, or when gymnasium is imported
+# Imported on first use: the plant registry (gymnasium with it) and the cost (CasADi with it).
+_LAZY = {"Plant": "snocp.plants", "get_plant": "snocp.plants", "register_plant": "snocp.plants",
+         "Cost": "snocp.cost"}
+
+
+def __getattr__(name: str):
+    import importlib
+
+    if name in _LAZY:
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    if name in ("plants", "cost"):          # as before, when importing snocp imported them
+        return importlib.import_module(f"snocp.{name}")
+    raise AttributeError(f"module 'snocp' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_LAZY))
 
 
 def problem(sections: dict, name: str = "problem", base_dir: str = ".", source: str = "<python>") -> Problem:

@@ -12,7 +12,28 @@ from snocp.modes import COMPARE_MODES, MODE_NAMES as MODES, help_text
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message):  # one line, status 2, like every other input error
-        self.exit(2, f"{self.prog}: {message}\n")
+        self.exit(2, f"{self.prog}: {_did_you_mean(message)}\n")
+
+
+def _did_you_mean(message: str) -> str:
+    """argparse's "argument COMMAND: invalid choice: 'slove' (choose from 'solve', ...)" as
+    "invalid choice: 'slove' (did you mean 'solve'?)" (the choices listed when none is close)."""
+    import ast
+    import difflib
+
+    m = re.fullmatch(r"(?:argument (?P<arg>[^:]+): )?invalid choice: (?P<value>.+?) \(choose from (?P<choices>.*)\)",
+                     message, re.S)
+    if not m:
+        return message
+    try:
+        value = ast.literal_eval(m["value"])
+        choices = [ast.literal_eval(c.strip()) for c in m["choices"].split(",")]
+    except (ValueError, SyntaxError):
+        return message
+    close = difflib.get_close_matches(str(value), [str(c) for c in choices], n=1)
+    hint = f"did you mean '{close[0]}'?" if close else f"choose from {', '.join(map(str, choices))}"
+    where = f"argument {m['arg']}: " if m["arg"] and m["arg"] != "COMMAND" else ""
+    return f"{where}invalid choice: {m['value']} ({hint})"
 
 
 def _goal(text: str) -> list[float]:

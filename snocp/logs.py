@@ -10,8 +10,9 @@ successor, is dropped). See ``docs/own-system.md`` for the file format.
 
 A log is user input, so every problem is a :class:`snocp.config.ConfigError` whose message is
 one line naming the file and the array or the CSV row (1-based line number, header = line 1) at
-fault, e.g. ``data/log.csv: row 17: u1: expected a finite number, got 'nan'``. ``file_hash`` is
-the content hash that caches what is learned from the file.
+fault, e.g. ``data/log.csv: row 17: x1: expected a finite number, got 'nan'``. The last row of
+each trajectory may hold no control (NaN, or empty CSV cells): it is dropped anyway.
+``file_hash`` is the content hash that caches what is learned from the file.
 
 This module imports no torch: validating a log must be quick.
 """
@@ -37,6 +38,9 @@ TRAJ_COLUMNS = ("traj", "trajectory", "episode")   # accepted names of the traje
 # trajectory; the file's steps against the caller's dt).
 DT_RTOL = 1e-6
 HASH_CHARS = 12   # hex characters of sha256 kept: the cache key
+# The last row of each trajectory has no successor, so no step follows its control: it may hold
+# none (NaN, or an empty CSV cell). Any other row needs one.
+NO_CONTROL = "only the last row of each trajectory may hold no control"
 
 # Locates sample i of a field in messages: "f.npz: x: index 3" or "f.csv: row 5: x0".
 _At = Callable[[int, str], str]
@@ -155,7 +159,12 @@ def _read_npz(name: str, raw: bytes, nx: int | None, nu: int | None) -> tuple[di
     if u.ndim != 2 or u.shape[0] != S or (nu is not None and u.shape[1] != nu):
         raise ConfigError(f"{name}: u: expected a ({S}, {nu if nu is not None else 'M'}) array (a row per step "
                           f"of x), got shape {u.shape}")
-    fields = {"x": _finite_npz(name, "x", x), "u": _finite_npz(name, "u", u), "names": {"traj": "traj"},
+    x = _finite_npz(name, "x", x)
+    u = u.astype(np.float64)
+    last = None
+    if np.isnan(u).any():        # the last row of each trajectory may hold no control
+        last = _last_rows(_traj_npz(name, arrays["traj"], S) if "traj" in arrays else [0] * S)
+    fields = {"x": x, "u": _finite_npz(name, "u", u, last), "names": {"traj": "traj"},
               "kind": "array",
               "state_columns": [f"x{i}" for i in range(N)], "control_columns": [f"u{j}" for j in range(u.shape[1])]}
     if "xdot" in arrays:
@@ -183,14 +192,26 @@ def _read_npz(name: str, raw: bytes, nx: int | None, nu: int | None) -> tuple[di
     return fields, at
 
 
-def _finite_npz(name: str, key: str, a: np.ndarray) -> np.ndarray:
+def _finite_npz(name: str, key: str, a: np.ndarray, no_control: np.ndarray | None = None) -> np.ndarray:
+    """``a`` as float64, every entry finite; ``no_control`` (a flag per row): rows that may hold
+    NaN (a trajectory's last row, which holds no control)."""
     a = a.astype(np.float64)
-    bad = np.argwhere(~np.isfinite(a))
+    bad = ~np.isfinite(a)
+    if no_control is not None:
+        bad &= ~(np.isnan(a) & no_control[:, None])
+    bad = np.argwhere(bad)
     if bad.size:
         idx = tuple(int(i) for i in bad[0])
         shown = idx[0] if len(idx) == 1 else idx
-        raise ConfigError(f"{name}: {key}: expected finite values, got {a[idx]} at index {shown}")
+        hint = f" ({NO_CONTROL})" if no_control is not None and np.isnan(a[idx]) else ""
+        raise ConfigError(f"{name}: {key}: expected finite values, got {a[idx]} at index {shown}{hint}")
     return a
+
+
+def _last_rows(ids: Sequence) -> np.ndarray:
+    """A flag per row: the row ends its trajectory (a run of equal ids)."""
+    ids = list(ids)
+    return np.array([i == len(ids) - 1 or ids[i] != ids[i + 1] for i in range(len(ids))], dtype=bool)
 
 
 def _traj_npz(name: str, a: np.ndarray, S: int) -> list:
@@ -289,7 +310,8 @@ def _read_csv(name: str, raw: bytes, nx: int | None, nu: int | None,
     # All numeric columns in one pass, in header order, so that the first bad cell is the one reported.
     times = [c for c in ("t", "dt") if c in index]
     numeric = sorted(set(states) | set(controls) | set(xdots) | set(times), key=index.get)
-    values = _numbers(rows, index, numeric, at)
+    last = _last_rows([row[index[trajs[0]]].strip() for row in rows] if trajs else [0] * len(rows))
+    values = _numbers(rows, index, numeric, at, set(controls), last)
     col = {c: values[:, k] for k, c in enumerate(numeric)}
     used = set(numeric) | set(trajs)
     fields = {"x": np.stack([col[c] for c in states], axis=1), "u": np.stack([col[c] for c in controls], axis=1),
@@ -310,25 +332,39 @@ def _read_csv(name: str, raw: bytes, nx: int | None, nu: int | None,
     return fields, at
 
 
-def _numbers(rows: list, index: dict, cols: list, at: _At) -> np.ndarray:
-    """The columns ``cols`` as an (S, len(cols)) float array; the first bad cell (by row) is the error."""
+def _numbers(rows: list, index: dict, cols: list, at: _At, controls: set = frozenset(),
+             last: np.ndarray | None = None) -> np.ndarray:
+    """The columns ``cols`` as an (S, len(cols)) float array; the first bad cell (by row) is the
+    error. A cell of a ``controls`` column on a ``last`` row (a trajectory's last) may be empty
+    or NaN: NaN, no control."""
     js = [index[c] for c in cols]
+    may_lack = np.zeros((len(rows), len(cols)), dtype=bool)
+    if last is not None:
+        may_lack[:, [k for k, c in enumerate(cols) if c in controls]] = last[:, None]
+
+    def bad_cell(i: int, k: int, text: str, what: str) -> ConfigError:
+        hint = f" ({NO_CONTROL})" if cols[k] in controls and (not text or text.lower() == "nan") else ""
+        return ConfigError(f"{at(i, cols[k])}: expected {what}, got {text!r}{hint}")
     try:
         a = np.array([[float(row[j]) for j in js] for row in rows], dtype=np.float64).reshape(len(rows), len(js))
     except ValueError:
-        for i, row in enumerate(rows):   # rare: walk the cells again to name the first bad one
-            for c, j in zip(cols, js):
+        a = np.empty((len(rows), len(js)))
+        for i, row in enumerate(rows):   # rare: walk the cells to name the first bad one
+            for k, j in enumerate(js):
+                text = row[j].strip()
+                if not text and may_lack[i, k]:
+                    a[i, k] = np.nan
+                    continue
                 try:
-                    v = float(row[j])
+                    a[i, k] = float(text)
                 except ValueError:
-                    raise ConfigError(f"{at(i, c)}: expected a number, got {row[j].strip()!r}") from None
-                if not np.isfinite(v):
-                    raise ConfigError(f"{at(i, c)}: expected a finite number, got {row[j].strip()!r}")
-        raise
-    bad = np.argwhere(~np.isfinite(a))
+                    raise bad_cell(i, k, text, "a number") from None
+                if not (np.isfinite(a[i, k]) or (np.isnan(a[i, k]) and may_lack[i, k])):
+                    raise bad_cell(i, k, text, "a finite number")
+    bad = np.argwhere(~np.isfinite(a) & ~(np.isnan(a) & may_lack))
     if bad.size:
         i, k = (int(v) for v in bad[0])
-        raise ConfigError(f"{at(i, cols[k])}: expected a finite number, got {rows[i][js[k]].strip()!r}")
+        raise bad_cell(i, k, rows[i][js[k]].strip(), "a finite number")
     return a
 
 
@@ -402,8 +438,10 @@ def _assemble(name: str, f: dict, at: _At, caller_dt: float | None, rtol: float)
                           "given")
 
     if "xdot" in f:
-        keep = np.ones(S, dtype=bool)
-        xdot = f["xdot"]
+        keep = ~np.isnan(u).any(axis=1)     # a trajectory's last row may hold no control: no sample
+        if not keep.any():
+            raise ConfigError(f"{name}: u: no row holds a control ({NO_CONTROL})")
+        xdot = f["xdot"][keep]
         xdot_source = "file"
     else:
         # As snocp.data.collect: xdot[k] = (x[k+1] - x[k]) / dt with u[k] applied in between, so the

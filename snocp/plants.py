@@ -26,6 +26,10 @@ symbols and the plant's ``integrator`` over one step (``euler``, ``rk4``,
 ``semi_implicit_euler`` with ``substeps`` from the env's keyword of that name, or a function
 ``(f, x, u, dt, substeps) -> x_next``). :meth:`Plant.dynamics` turns them into a CasADi Function;
 ``oracle`` and ``analyze`` derive every true Jacobian from it with ``casadi.jacobian``.
+
+snocp's own plants (``snocp.envs.BUILTIN``) load on first use: importing this module registers
+their gymnasium ids, and the registry imports a plant's module the first time it is asked about
+its id (``get_plant``, ``registered_plants``, ``resolve``).
 """
 from __future__ import annotations
 
@@ -44,6 +48,10 @@ from typing import Any, Callable
 
 import gymnasium as gym
 import numpy as np
+
+from snocp.envs import BUILTIN, register_ids
+
+register_ids()       # snocp's own ids (gymnasium imports an env's module when it makes the env)
 
 
 class PlantError(ValueError):
@@ -153,6 +161,9 @@ class Plant:
 
 
 _PLANTS: dict[str, Plant] = {}
+# snocp's own plants not loaded yet (id -> module): each module is imported, and its PLANT
+# registered, the first time the registry is asked about its id (snocp.envs.BUILTIN).
+_PENDING: dict[str, str] = {env_id: module for env_id, (module, _, _) in BUILTIN.items()}
 
 
 def register_plant(plant: Plant) -> Plant:
@@ -160,18 +171,31 @@ def register_plant(plant: Plant) -> Plant:
     point and gymnasium does not know the id yet, register the id with gymnasium."""
     if plant.integrator not in INTEGRATORS and not callable(plant.integrator):
         raise ValueError(f"{plant.id}: integrator: expected one of {', '.join(INTEGRATORS)} or a function")
+    _PENDING.pop(plant.id, None)           # a spec of one of snocp's ids replaces snocp's own
     _PLANTS[plant.id] = plant
     if plant.entry_point is not None and plant.id not in gym.registry:
         gym.register(id=plant.id, entry_point=plant.entry_point, max_episode_steps=plant.max_episode_steps)
     return plant
 
 
+def _known(env_id: str) -> Plant | None:
+    """The registered spec of ``env_id`` (one of snocp's own loaded now if it is one), or None."""
+    module = _PENDING.get(env_id)
+    if module is not None:
+        plant = getattr(importlib.import_module(module), "PLANT", None)
+        if plant is not None and env_id in _PENDING:    # (None: the module is being imported right now)
+            register_plant(plant)
+    return _PLANTS.get(env_id)
+
+
 def get_plant(env_id: str) -> Plant:
     """The registered spec of ``env_id``, or the defaults for any other gymnasium id."""
-    return _PLANTS.get(env_id) or Plant(id=env_id)
+    return _known(env_id) or Plant(id=env_id)
 
 
 def registered_plants() -> tuple[str, ...]:
+    for env_id in list(_PENDING):
+        _known(env_id)
     return tuple(_PLANTS)
 
 
@@ -413,7 +437,7 @@ def _setup_by_id(env_id: str, kwargs: dict, max_episode_steps, dt: float, nx: in
                  plant: Plant | None = None, env_spec: Any = None) -> PlantSetup:
     if env_id not in gym.registry and env_spec is not None:      # registered by the user's script
         gym.registry[env_id] = env_spec
-    known = _PLANTS.get(env_id) or plant or Plant(id=env_id)
+    known = _known(env_id) or plant or Plant(id=env_id)
     return PlantSetup(known, kwargs, max_episode_steps, dt, nx, nu)
 
 
@@ -457,7 +481,7 @@ def resolve(env_id: str, dt: float | None, kwargs: dict, imports: tuple[str, ...
         except Exception as exc:     # noqa: BLE001
             raise PlantError("env.entry_point", f"cannot load {entry_point!r}: {type(exc).__name__}: {exc}") from None
         gym.register(id=env_id, entry_point=ctor)
-    plant = _PLANTS.get(env_id)
+    plant = _known(env_id)
     if env_id not in gym.registry and plant is not None and plant.entry_point is not None:
         # its module registered it when first imported; gymnasium has since dropped the id (a
         # caller cleaned its registry) and a second import is cached, so register it again

@@ -327,6 +327,77 @@ def test_fd_ipopt_merges_over_the_quasi_newton_defaults(tmp_path):
     assert fd == {**FD_IPOPT, "limited_memory_max_history": 8} and fd["limited_memory_update_type"] == "sr1"
 
 
+# IPOPT's options, checked by IPOPT itself: (field, value, the message after "<file>: ").
+IPOPT_CASES = [
+    ("ocp.ipopt.warm_start_init_point", "abc", "ocp.ipopt.warm_start_init_point: expected one of no, yes, got 'abc'"),
+    ("ocp.ipopt.warm_start_init_point", 1, "ocp.ipopt.warm_start_init_point: expected one of no, yes, got 1"),
+    ("ocp.ipopt.warm_start_init_point", True,
+     "ocp.ipopt.warm_start_init_point: expected a string or number, got True (YAML reads yes as a boolean: quote it"),
+    ("ocp.ipopt.hessian_approximation", "limited",
+     "ocp.ipopt.hessian_approximation: expected one of exact, limited-memory, got 'limited'"),
+    ("ocp.ipopt.linear_solver", "foo", "ocp.ipopt.linear_solver: expected one of ma27, ma57,"),
+    ("ocp.ipopt.max_iter", "abc", "ocp.ipopt.max_iter: expected an integer, got 'abc'"),
+    ("ocp.ipopt.max_iter", 2.5, "ocp.ipopt.max_iter: expected an integer, got 2.5"),
+    ("ocp.ipopt.max_iter", -3, "ocp.ipopt.max_iter: expected an integer >= 0, got -3"),
+    ("ocp.ipopt.max_iter", 2 ** 31, "ocp.ipopt.max_iter: expected an integer of at most 2147483647"),
+    ("ocp.ipopt.max_iter", 10 ** 400, "ocp.ipopt.max_iter: expected a finite number, got an integer of 401 digits"),
+    ("ocp.ipopt.tol", "abc", "ocp.ipopt.tol: expected a number, got 'abc'"),
+    ("ocp.ipopt.tol", "nan", "ocp.ipopt.tol: expected a finite number, got nan"),
+    ("ocp.ipopt.tol", 0, "ocp.ipopt.tol: expected a number > 0, got 0"),
+    ("ocp.ipopt.print_level", 99, "ocp.ipopt.print_level: expected an integer >= 0 and <= 12, got 99"),
+    ("ocp.ipopt.max_itr", 5, "ocp.ipopt.max_itr: not an IPOPT option (did you mean 'max_iter'?)"),
+    ("ocp.ipopt.output_file", 3, "ocp.ipopt.output_file: expected a file name (a string), got 3"),
+    ("ocp.fd_ipopt", {"limited_memory_update_type": "bfgs2"},
+     "ocp.fd_ipopt.limited_memory_update_type: expected one of bfgs, sr1, got 'bfgs2'"),
+    ("structured.ipopt", {"mehrotra_algorithm": "maybe"},
+     "structured.ipopt.mehrotra_algorithm: expected one of yes, no, got 'maybe'"),
+    ("structured.ipopt", {"bound_frac": 0.7}, "structured.ipopt.bound_frac: expected a number > 0 and <= 0.5, got 0.7"),
+]
+
+
+@pytest.mark.parametrize("field,value,message", IPOPT_CASES,
+                         ids=[f"{f}-{i}" for i, (f, _, _) in enumerate(IPOPT_CASES)])
+def test_ipopt_options_are_checked_by_ipopt(tmp_path, field, value, message):
+    p = tmp_path / "x.yaml"
+    p.write_text(yaml.safe_dump(_with(field, value), sort_keys=False))
+    with pytest.raises(ConfigError) as exc:
+        load_problem(p, resolve=False)
+    msg = str(exc.value)
+    assert msg.startswith(f"{p}: {message}") and "\n" not in msg, msg
+
+
+def test_ipopt_options_ipopt_takes_load_once_checked_and_touch_no_file(tmp_path, monkeypatch):
+    """Settings IPOPT takes load as written (IPOPT's settings are case-insensitive); an option set
+    is tried once per process; output_file is not acted on while loading."""
+    from snocp import config
+
+    monkeypatch.chdir(tmp_path)
+    opts = {"max_iter": 50, "tol": 1e-7, "warm_start_init_point": "YES", "mu_strategy": "adaptive",
+            "hessian_approximation": "limited-memory", "max_wall_time": 1e20, "output_file": "ipopt.log"}
+    p = tmp_path / "x.yaml"
+    p.write_text(yaml.safe_dump(_with("ocp.ipopt", opts), sort_keys=False))
+    assert load_problem(p, resolve=False).ocp.ipopt == opts
+    misses = config._ipopt_rejects.cache_info().misses
+    assert load_problem(p, resolve=False).ocp.ipopt == opts
+    assert config._ipopt_rejects.cache_info().misses == misses        # the second load asks IPOPT nothing
+    assert sorted(f.name for f in tmp_path.iterdir()) == ["x.yaml"]
+    for value in (False, 3, 2.5):               # refused, still without IPOPT acting on the option
+        p.write_text(yaml.safe_dump(_with("ocp.ipopt.output_file", value), sort_keys=False))
+        with pytest.raises(ConfigError, match=r"ocp.ipopt.output_file: expected a "):
+            load_problem(p, resolve=False)
+    assert sorted(f.name for f in tmp_path.iterdir()) == ["x.yaml"]
+
+
+def test_a_bad_ipopt_option_is_one_line_at_the_cli(tmp_path):
+    p = tmp_path / "x.yaml"
+    p.write_text(yaml.safe_dump(_with("ocp.ipopt.warm_start_init_point", "abc"), sort_keys=False))
+    out = subprocess.run([sys.executable, "-m", "snocp.cli", "solve", str(p), "--results-dir", str(tmp_path / "r")],
+                         capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert out.returncode == 2
+    assert out.stderr.strip() == f"{p}: ocp.ipopt.warm_start_init_point: expected one of no, yes, got 'abc'"
+    assert out.stdout == "" and not (tmp_path / "r").exists()
+
+
 def test_state_offset_defaults_to_the_goal_state():
     """0.3: a problem without model.state_offset puts x_o at task.goal_state (A is exact there);
     an explicit null keeps the paper's x_o = 0; a zero goal leaves the field None (same cache)."""

@@ -2,14 +2,17 @@
 
 A property-based test over every shipped problem file: one or two fields anywhere in the document
 tree (every section, every leaf, ``env.kwargs`` entries, IPOPT options, list entries) are mutated
--- a wrong type, NaN, +-inf, a huge or negative number, a list of the wrong length or with a bad
-entry, a deleted key, an emptied section, an unknown key, an optional field set to a bad value --
-and the result is written to a temporary YAML file and given to ``snocp.config.load_problem``.
+-- a wrong type, NaN, +-inf, a huge or negative number, a string (for every leaf, IPOPT's
+options' included, with words of IPOPT's own vocabulary among them), a list of the wrong length or
+with a bad entry, a deleted key, an emptied section, an unknown key, an optional field set to a
+bad value -- and the result is written to a temporary YAML file and given to
+``snocp.config.load_problem``.
 
-The property: it loads (a :class:`~snocp.config.Problem`), or it raises
-:class:`~snocp.config.ConfigError` whose message is ONE line ``<path>: FIELD: message`` where FIELD
-is a field of the schema or of the mutated document (a file-level message only when the whole
-document was replaced). Any other exception type, a multi-line message, or a file written by
+The property: it loads (a :class:`~snocp.config.Problem` whose IPOPT option sets IPOPT takes, see
+:func:`ipopt_refused`), or it raises :class:`~snocp.config.ConfigError` whose message is ONE line
+``<path>: FIELD: message`` where FIELD is a field of the schema or of the mutated document (a
+file-level message only when the whole document was replaced). Any other exception type, a
+multi-line message, a loaded problem with options IPOPT refuses, or a file written by
 ``load_problem`` (it runs in an empty temporary working directory) is a failure.
 
 CI runs a bounded, derandomized number of examples per file; ``SNOCP_FUZZ_EXAMPLES`` raises it,
@@ -88,11 +91,20 @@ STRING_POOL = (
     "snocp.envs.cartpole_swingup:CartPoleSwingUpEnv", "log.csv", "yes", "no", "on", "null", "~", "",
     " ", "abc", "1e-3", "1.5", "-1", "nan", ".nan", "inf", "-inf", ".inf", "0x10", "1_000", "a: b", "x\ny",
 )
+# Strings of IPOPT's own vocabulary (settings of its enumerated options, near misses), so that a
+# string drawn for an option reaches IPOPT's check of valid and invalid settings alike.
+OPTION_STRINGS = (
+    "exact", "limited-memory", "limited", "mumps", "ma27", "ma57", "spral", "adaptive", "monotone", "YES", "No",
+    "bfgs", "sr1", "none", "gradient-based", "yes ", "mehrotra", "probing", "quality-function", "sb",
+)
 KEY_POOL = (
     "bogus", "horizn", "Q2", "extra", "x", "dt", "seed", "ipopt", "kwargs", "success", "tolerance", "id",
     "substeps", "max_torque", "max_speed", "max_angle", "max_accel", "x_threshold", "max_cart_speed",
     "start_low", "start_high", "max_episode_steps", "render_mode", "goal_velocity", "g", "joint_damping",
     "max_iter", "tol", "print_level", "linear_solver", "Horizon", "goal state", "ocp.horizon",
+    # IPOPT options (unknown keys drawn in ocp.ipopt, ocp.fd_ipopt, structured.ipopt get these too)
+    "warm_start_init_point", "hessian_approximation", "mu_strategy", "mu_init", "max_itr", "acceptable_tol",
+    "limited_memory_max_history", "bound_frac", "output_file", "option_file_name", "print_options_documentation",
 )
 # Left out on purpose: env.kwargs.n_links (a huge chain arm would take minutes to build in PyBullet).
 EXCLUDED_KEYWORDS = ("self", "n_links")
@@ -210,7 +222,7 @@ negative_numbers = st.sampled_from([0, 0.0, -0.0, -1, -1.5, -1e-9, -100, -(2 ** 
 scalars = st.one_of(
     st.none(), st.booleans(), special_floats, huge_numbers, negative_numbers,
     st.integers(-10, 10), st.floats(allow_nan=True, allow_infinity=True),
-    st.sampled_from(STRING_POOL), st.text(max_size=8),
+    st.sampled_from(STRING_POOL), st.sampled_from(OPTION_STRINGS), st.text(max_size=8),
 )
 wrong_types = st.one_of(
     st.none(), st.booleans(), st.sampled_from(STRING_POOL), st.text(max_size=8),
@@ -222,6 +234,9 @@ keys = st.one_of(st.sampled_from(KEY_POOL + tuple(k for ks in SCHEMA.values() fo
                  st.text(min_size=1, max_size=8), st.integers(-2, 2), st.booleans(), st.none())
 
 
+# A string for any leaf (a number, a boolean, an option's value): the pool, IPOPT's words, any text.
+strings = st.one_of(st.sampled_from(STRING_POOL), st.sampled_from(OPTION_STRINGS), st.text(max_size=8))
+
 GENERIC = (
     wrong_types.map(lambda v: ("wrong-type", v)),
     st.just(("nan", NAN)), special_floats.map(lambda v: ("inf", v)),
@@ -231,8 +246,11 @@ GENERIC = (
 
 
 def specific_values(original: Any) -> list[st.SearchStrategy[tuple[str, Any]]]:
-    """(kind, value) replacements made for what ``original`` is: a number, a string, a list, ..."""
+    """(kind, value) replacements made for what ``original`` is: a number, a string, a list, ...;
+    for every leaf (and a key not in the file) also a string."""
     options = []
+    if not isinstance(original, (list, dict)):
+        options.append(strings.map(lambda v: ("string", v)))
     if isinstance(original, (int, float)) and not isinstance(original, bool):
         variants = [v for v in (_try(lambda: -original), _try(lambda: original * 1e6), _try(lambda: original + 0.5),
                                 _try(lambda: float(original)), _try(lambda: int(original)), str(original),
@@ -303,7 +321,15 @@ def _resize(items: list, k: int) -> list:
 
 # How often each operation is drawn: mostly replacements, the whole document seldom.
 OPS = (("replace",) * 12 + ("delete",) * 3 + ("empty",) * 2 + ("unknown-key",) * 3 + ("absent-key",) * 3
-       + ("kwarg",) * 3 + ("root",))
+       + ("kwarg",) * 3 + ("leaf-string",) * 3 + ("option",) * 2 + ("root",))
+# The mappings handed to IPOPT, and option names to set in them: IPOPT's (enumerated, integer,
+# real, file-naming) and near misses.
+OPTION_SECTIONS = (("ocp", "ipopt"), ("ocp", "fd_ipopt"), ("structured", "ipopt"))
+IPOPT_KEYS = ("max_iter", "tol", "warm_start_init_point", "mu_init", "print_level", "linear_solver",
+              "hessian_approximation", "mu_strategy", "limited_memory_update_type", "limited_memory_max_history",
+              "bound_frac", "acceptable_tol", "max_wall_time", "mehrotra_algorithm", "nlp_scaling_method",
+              "output_file", "option_file_name", "hsllib", "print_options_documentation", "sb", "max_itr",
+              "Tol", "warm_start", "bogus")
 
 
 def constructor_keywords(env_id: Any) -> dict:
@@ -354,6 +380,21 @@ def one_mutation(draw, doc: Any) -> Mutation:
             return Mutation(f"kwarg:{kind}", ("env", "kwargs", key), value)
         if isinstance(env, dict):
             return Mutation(f"kwarg:{kind}", ("env", "kwargs"), {key: value})
+        op = "replace"
+    if op == "leaf-string":      # any leaf of the tree (list entries and option values included), uniformly
+        leaves = [p for p in existing if not isinstance(get_node(doc, p), (dict, list))]
+        if leaves:
+            return Mutation("leaf-string", draw(st.sampled_from(leaves)), draw(strings))
+        op = "replace"
+    if op == "option":           # an entry of a mapping IPOPT is given (the mapping made if absent)
+        section, key = draw(st.sampled_from(OPTION_SECTIONS)), draw(st.sampled_from(IPOPT_KEYS))
+        parent = doc.get(section[0])
+        value = draw(st.one_of(strings, scalars))
+        if isinstance(parent, dict):
+            opts = parent.get(section[1])
+            if isinstance(opts, dict):
+                return Mutation("option", section + (key,), value)
+            return Mutation("option", section, {key: value})
         op = "replace"
     if op == "unknown-key":
         where = draw(st.sampled_from(dict_paths(doc)))
@@ -458,7 +499,9 @@ def check_one(doc: Any, muts: list[Mutation], quiet: bool = False) -> Outcome:
         try:
             with _quiet_warnings() if quiet else contextlib.nullcontext():
                 result = load_problem(path)
-            out = (Outcome("loaded") if isinstance(result, Problem)
+            refused = ipopt_refused(result) if isinstance(result, Problem) else None
+            out = (Outcome("failure", problem=f"loaded, but {refused}") if refused
+                   else Outcome("loaded") if isinstance(result, Problem)
                    else Outcome("failure", problem=f"load_problem returned {type(result).__name__}, not a Problem"))
         except ConfigError as exc:
             out = _judge(str(exc), str(path), fields, whole_document)
@@ -478,6 +521,47 @@ def check_one(doc: Any, muts: list[Mutation], quiet: bool = False) -> Outcome:
         changed = sorted(set(after) ^ set(before) | {k for k in after if before.get(k) != after[k]})
         out = Outcome("failure", message=out.message, problem=f"load_problem wrote files: {', '.join(changed)}")
     return out
+
+
+# Options IPOPT would act on as the probe is made (a file written or read): not tried here either.
+IPOPT_FILE_OPTIONS = ("output_file", "option_file_name")
+_IPOPT_VERDICTS: dict[tuple, str | None] = {}
+
+
+def ipopt_refused(problem) -> str | None:
+    """Whether IPOPT refuses an option set of a loaded problem, as the MPC would pass it: ocp.ipopt
+    (the NLP modes), ocp.ipopt under ocp.fd_ipopt (the fd mode), structured.ipopt (the LTV QPs).
+    Each set is given to a one-variable NLP, made and solved (independently of snocp.config)."""
+    sets = {"ocp.ipopt": problem.ocp.ipopt, "ocp.fd_ipopt": {**problem.ocp.ipopt, **problem.ocp.fd_ipopt}}
+    if problem.structured.ipopt is not None:
+        sets["structured.ipopt"] = problem.structured.ipopt
+    for where, opts in sets.items():
+        opts = {k: v for k, v in opts.items() if k not in IPOPT_FILE_OPTIONS}
+        key = tuple((k, type(v).__name__, v) for k, v in opts.items())
+        if key not in _IPOPT_VERDICTS:
+            _IPOPT_VERDICTS[key] = _ipopt_verdict(opts)
+        if _IPOPT_VERDICTS[key]:
+            return f"IPOPT refuses {where} {opts!r}: {_IPOPT_VERDICTS[key]}"
+    return None
+
+
+def _ipopt_verdict(opts: dict) -> str | None:
+    import io
+
+    import casadi as ca
+
+    x = ca.MX.sym("x")
+    buf = io.StringIO()
+    try:
+        with contextlib.redirect_stdout(buf):
+            solver = ca.nlpsol("fuzz_ipopt", "ipopt", {"x": x, "f": x ** 2},
+                               {"ipopt": {"print_level": 0, "sb": "yes", "option_file_name": "", **opts},
+                                "print_time": False, "error_on_fail": False})
+            solver(x0=1)
+    except Exception as exc:   # noqa: BLE001 (CasADi's RuntimeError, or a value it cannot convert)
+        return f"{type(exc).__name__}: {str(exc).strip().splitlines()[-1]}"
+    status = solver.stats().get("return_status")
+    return f"its solve ends with {status}" if status == "Invalid_Option" else None
 
 
 def _has_nonfinite(node: Any) -> bool:
@@ -564,7 +648,7 @@ def fuzz_settings(examples: int, derandomize: bool = True, **extra) -> settings:
 
 @pytest.mark.parametrize("rel", PROBLEM_FILES)
 def test_mutated_problem_loads_or_names_the_field(rel):
-    import snocp  # noqa: F401  (registers the envs)
+    import snocp  # noqa: F401  (snocp's gymnasium ids, registered as gymnasium is imported)
 
     doc = base_doc(rel)
     assert check_one(doc, []).status == "loaded", f"{rel} itself does not load"
@@ -597,3 +681,37 @@ def test_the_harness_sees_a_bad_message(tmp_path):
     assert not _judge("ocp.horizon: bad", "f.yaml", fields, False).ok
     assert _judge("f.yaml: file is empty, expected a mapping", "f.yaml", fields, True).ok
     assert not _judge("f.yaml: file is empty, expected a mapping", "f.yaml", fields, False).ok
+
+
+def test_the_harness_sees_ipopt_options_ipopt_refuses():
+    """A loaded problem whose IPOPT options IPOPT refuses is a failure of the property (the check
+    is the harness's own, not snocp.config's)."""
+    from types import SimpleNamespace
+
+    def problem(ipopt, fd=None, structured=None):
+        return SimpleNamespace(ocp=SimpleNamespace(ipopt=ipopt, fd_ipopt=fd or {}),
+                               structured=SimpleNamespace(ipopt=structured))
+    assert ipopt_refused(problem({"max_iter": 10, "warm_start_init_point": "yes"})) is None
+    assert "ocp.ipopt" in ipopt_refused(problem({"warm_start_init_point": "abc"}))
+    assert "ocp.fd_ipopt" in ipopt_refused(problem({}, fd={"limited_memory_update_type": "x"}))
+    assert "structured.ipopt" in ipopt_refused(problem({}, structured={"max_iter": "abc"}))
+    assert ipopt_refused(problem({"output_file": "never_written.txt"})) is None
+
+
+@pytest.mark.parametrize("path,value", [
+    (("ocp", "ipopt", "warm_start_init_point"), "abc"),
+    (("ocp", "ipopt", "max_iter"), "abc"),
+    (("ocp", "ipopt", "tol"), "yes"),
+    (("ocp", "ipopt", "mu_init"), "limited-memory"),
+    (("ocp", "ipopt", "max_itr"), "exact"),
+    (("ocp", "fd_ipopt"), {"hessian_approximation": "sr1"}),
+    (("structured", "ipopt"), {"mu_strategy": ""}),
+])
+def test_a_string_for_an_ipopt_option_is_rejected_naming_it(path, value):
+    import snocp  # noqa: F401
+
+    doc = base_doc("problems/mountain_car.yaml")
+    m = Mutation("string", path, value)
+    out = check_one(mutate(doc, [m]), [m])
+    named = ".".join(path) + ("." + next(iter(value)) if isinstance(value, dict) else "")
+    assert out.status == "rejected" and out.field == named, out

@@ -176,6 +176,97 @@ def test_csv_dt_column_and_xdot_columns_and_named_columns(tmp_path):
     np.testing.assert_allclose(ds2.xdot, fd, rtol=1e-9)
 
 
+def _no_last_control(u, traj):
+    """u with NaN on the last row of each trajectory (a log that ends each run with a state only)."""
+    u = u.astype(float).copy()
+    last = [k for k in range(len(traj)) if k == len(traj) - 1 or traj[k + 1] != traj[k]]
+    u[last] = np.nan
+    return u, last
+
+
+def test_npz_last_row_of_each_trajectory_may_hold_no_control(tmp_path):
+    dt = 0.05
+    x, u, traj = rollout([6, 3, 9], dt)
+    full = tmp_path / "full.npz"
+    np.savez(full, x=x, u=u, traj=traj, dt=dt)
+    u_nan, last = _no_last_control(u, traj)
+    path = tmp_path / "log.npz"
+    np.savez(path, x=x, u=u_nan, traj=traj, dt=dt)
+    ds, ref = load_log(path), load_log(full)
+    for a, b in ((ds.x, ref.x), (ds.u, ref.u), (ds.xdot, ref.xdot), (ds.traj, ref.traj)):
+        np.testing.assert_array_equal(a, b)           # the rows without a control are the dropped ones
+    assert np.isfinite(ds.u).all() and ds.meta["samples"] == 15
+    # Without traj: one trajectory, so only the file's last row may lack its control.
+    np.savez(path, x=x, u=np.vstack([u[:-1], [[np.nan]]]), dt=dt)
+    assert load_log(path).meta["samples"] == len(x) - 1
+    # With xdot in the file the row without a control is dropped too (no sample without u).
+    xdot = x @ A.T + u @ B.T
+    np.savez(path, x=x, u=u_nan, traj=traj, xdot=xdot, dt=dt)
+    ds = load_log(path)
+    keep = np.setdiff1d(np.arange(len(x)), last)
+    np.testing.assert_array_equal(ds.xdot, xdot[keep])
+    np.testing.assert_array_equal(ds.u, u[keep])
+
+
+def test_npz_no_control_elsewhere_is_an_error(tmp_path):
+    x, u, traj = rollout([6, 3], 0.1)
+    u_nan, _ = _no_last_control(u, traj)
+    u_nan[2, 0] = np.nan                               # not a trajectory's last row
+    path = tmp_path / "log.npz"
+    np.savez(path, x=x, u=u_nan, traj=traj, dt=0.1)
+    assert error(path) == ("%s: u: expected finite values, got nan at index (2, 0) (only the last row of each "
+                           "trajectory may hold no control)" % path)
+    u_inf, _ = _no_last_control(u, traj)
+    u_inf[5, 0] = np.inf                               # a last row, but inf is not "no control"
+    np.savez(path, x=x, u=u_inf, traj=traj, dt=0.1)
+    assert error(path) == f"{path}: u: expected finite values, got inf at index (5, 0)"
+    x_nan = x.copy()
+    x_nan[5, 1] = np.nan                               # the last row's state is still needed
+    np.savez(path, x=x_nan, u=u_nan, traj=traj, dt=0.1)
+    assert error(path) == f"{path}: x: expected finite values, got nan at index (5, 1)"
+
+
+@pytest.mark.parametrize("blank", ["", "nan", "NaN"])
+def test_csv_last_row_of_each_trajectory_may_hold_no_control(tmp_path, blank):
+    dt = 0.02
+    x, u, traj = rollout([5, 8], dt)
+    _, last = _no_last_control(u, traj)
+    rows = [[traj[k], *map(repr, map(float, x[k])), blank if k in last else repr(float(u[k, 0]))]
+            for k in range(len(x))]
+    path = write_csv(tmp_path / "log.csv", ["traj", "x0", "x1", "u0"], rows)
+    ds = load_log(path, dt=dt)
+    keep, xdot = finite_difference(x, traj, dt)
+    np.testing.assert_array_equal(ds.x, x[keep])
+    np.testing.assert_array_equal(ds.u, u[keep])
+    np.testing.assert_allclose(ds.xdot, xdot, rtol=1e-12, atol=1e-12)
+    assert ds.meta["samples"] == 11
+    # the same cell on another row: an error naming the rule
+    rows[2][3] = blank
+    write_csv(path, ["traj", "x0", "x1", "u0"], rows)
+    what = "a number" if blank == "" else "a finite number"
+    assert error(path, dt=dt) == (f"{path}: row 4: u0: expected {what}, got {blank!r} (only the last row of each "
+                                  "trajectory may hold no control)")
+
+
+def test_csv_last_row_without_traj_column_and_with_xdot(csvlog):
+    # no traj column: one trajectory, whose last row (line 21) may lack its controls
+    rows = [[0.1 * k, 0.2 * k, 0.5, -0.5] for k in range(20)]
+    rows[-1][2:] = ["", ""]
+    path = csvlog(header=["x0", "x1", "u0", "u1"], rows=rows)
+    assert load_log(path, dt=0.1).meta["samples"] == 19
+    rows[-2][3] = ""
+    path = csvlog(header=["x0", "x1", "u0", "u1"], rows=rows)
+    assert error(path, dt=0.1) == ("data/log.csv: row 20: u1: expected a number, got '' (only the last row of each "
+                                   "trajectory may hold no control)")
+    # with xdot columns every row is a sample, but not one without a control
+    rows = [[k // 10, 0.1 * k, 0.2 * k, 0.5, -0.5, 1.0, 2.0] for k in range(20)]
+    rows[9][3:5] = ["nan", "nan"]
+    path = csvlog(header=["traj", "x0", "x1", "u0", "u1", "xdot0", "xdot1"], rows=rows)
+    ds = load_log(path, dt=0.1)
+    assert ds.meta["samples"] == 19 and np.isfinite(ds.u).all()
+    np.testing.assert_array_equal(ds.traj, np.repeat([0, 1], [9, 10]))
+
+
 def test_file_hash_follows_content(tmp_path):
     p = tmp_path / "a.csv"
     p.write_text("x0,u0\n1,2\n")
@@ -235,7 +326,8 @@ def test_npz_non_finite(npz, field, index, shown):
     a = np.ones((10, 2 if field != "u" else 1))
     a[index] = np.nan
     a[9, 0] = np.inf   # a later bad value: the first one is reported
-    assert error(npz(**{field: a})) == f"log.npz: {field}: expected finite values, got nan at index {shown}"
+    hint = " (only the last row of each trajectory may hold no control)" if field == "u" else ""
+    assert error(npz(**{field: a})) == f"log.npz: {field}: expected finite values, got nan at index {shown}{hint}"
 
 
 def test_npz_non_numeric_and_object_arrays(npz):
@@ -309,7 +401,10 @@ def csvlog(tmp_path, monkeypatch):
 
 
 def test_csv_non_finite_message(csvlog):
-    assert error(csvlog({(17, "u1"): "nan"}), dt=0.1) == "data/log.csv: row 17: u1: expected a finite number, got 'nan'"
+    assert error(csvlog({(17, "x1"): "nan"}), dt=0.1) == "data/log.csv: row 17: x1: expected a finite number, got 'nan'"
+    assert error(csvlog({(17, "u1"): "nan"}), dt=0.1) == (
+        "data/log.csv: row 17: u1: expected a finite number, got 'nan' (only the last row of each trajectory may "
+        "hold no control)")
 
 
 @pytest.mark.parametrize("value, what", [("abc", "expected a number, got 'abc'"), ("", "expected a number, got ''"),
@@ -322,8 +417,8 @@ def test_csv_bad_cells(csvlog, value, what):
 
 def test_csv_row_numbers_count_blank_lines(csvlog):
     # a blank line after data row 3 (line 4) shifts every later line by one
-    path = csvlog({(8, "u0"): "nan"}, blank_after=2)
-    assert error(path, dt=0.1) == "data/log.csv: row 9: u0: expected a finite number, got 'nan'"
+    path = csvlog({(8, "x0"): "nan"}, blank_after=2)
+    assert error(path, dt=0.1) == "data/log.csv: row 9: x0: expected a finite number, got 'nan'"
 
 
 def test_csv_wrong_field_count(csvlog):

@@ -171,3 +171,66 @@ def test_a_registered_plant_whose_gymnasium_id_was_dropped_resolves_again():
     del gym.registry[plant.id]
     setup = resolve(plant.id, None, {})
     assert plant.id in gym.registry and setup.dt == pytest.approx(0.05)
+
+
+def _fresh_python(code: str) -> str:
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    return out.stdout.strip()
+
+
+def test_import_snocp_loads_neither_pybullet_nor_gymnasium():
+    assert _fresh_python("import snocp, sys; print('pybullet' in sys.modules, 'gymnasium' in sys.modules)") == \
+        "False False"
+
+
+def test_snocp_plants_load_on_first_use():
+    """After ``import snocp``, importing gymnasium registers snocp's ids; the registry loads a plant's
+    spec when asked (still without PyBullet), and PyBullet comes with the first PyBullet env."""
+    code = """
+import sys
+import snocp
+import gymnasium as gym
+ids = ("snocp/TwoLinkArm-v0", "snocp/CartPoleSwingUp-v0", "snocp/ChainArm-v0")
+print(all(i in gym.registry for i in ids), "pybullet" in sys.modules)
+print(snocp.get_plant("snocp/TwoLinkArm-v0").state_setter, "pybullet" in sys.modules)
+gym.make("snocp/CartPoleSwingUp-v0").reset(seed=0)
+print("pybullet" in sys.modules)
+gym.make("snocp/TwoLinkArm-v0", dt=0.05).reset(seed=0)
+print("pybullet" in sys.modules)
+"""
+    assert _fresh_python(code).splitlines() == ["True False", "True False", "False", "True"]
+
+
+def test_gymnasium_imported_first_gets_the_ids_at_import_snocp():
+    assert _fresh_python("import gymnasium as gym, snocp; print('snocp/ChainArm-v0' in gym.registry)") == "True"
+
+
+def test_the_table_of_snocps_plants_matches_their_modules():
+    import importlib
+
+    from snocp.envs import BUILTIN
+
+    for env_id, (module, cls, limit) in BUILTIN.items():
+        plant = importlib.import_module(module).PLANT
+        assert plant.id == env_id and get_plant(env_id) is plant
+        assert plant.entry_point == (f"{module}:{cls}" if cls else None)
+        assert plant.max_episode_steps == limit
+        if cls:
+            assert gym.registry[env_id].entry_point == plant.entry_point
+            assert gym.registry[env_id].max_episode_steps == limit
+
+
+def test_a_spec_registered_for_a_snocp_id_before_its_first_use_is_kept():
+    code = """
+import snocp
+from snocp.plants import Plant, get_plant, register_plant, registered_plants
+mine = register_plant(Plant(id="snocp/CartPoleSwingUp-v0", entry_point="snocp.envs.cartpole_swingup:CartPoleSwingUpEnv",
+                            dt_kwarg="dt", state_labels=("mine",)))
+registered_plants()
+print(get_plant("snocp/CartPoleSwingUp-v0") is mine)
+"""
+    assert _fresh_python(code) == "True"

@@ -52,6 +52,10 @@ CASES = [
     ("goal of the wrong length", with_("task.goal_state", [0.0, 0.0, 0.0])),
     ("module that does not import", with_("env.import", "no_such_module_xyz")),
     ("cost function that does not load", with_("ocp.stage_cost", "no_such_file.py:stage")),
+    ("IPOPT setting it does not take", with_("ocp.ipopt.warm_start_init_point", "abc")),
+    ("IPOPT integer option given a fraction", with_("ocp.ipopt.max_iter", 2.5)),
+    ("IPOPT number out of its range", with_("ocp.ipopt.tol", -1)),
+    ("misspelt IPOPT option", with_("ocp.ipopt.max_itr", 50)),
     ("empty file", ""),
     ("invalid YAML", "ocp: [1, 2\n"),
     ("not a mapping", "- 1\n- 2\n"),
@@ -76,6 +80,7 @@ def main() -> None:
         for name, args in [("missing file", ["solve", "nope.yaml"]), ("a directory", ["solve", "problems"]),
                            ("--goal of the wrong length", ["solve", "problems/arm_reach.yaml", "--goal", "1,2,3"]),
                            ("mistyped --modes", ["solve", "problems/arm_reach.yaml", "--modes", "autodif"]),
+                           ("mistyped command", ["slove", "problems/arm_reach.yaml"]),
                            ("goal not numbers", ["solve", "problems/arm_reach.yaml", "--goal", "a,b"])]:
             code, msg = run(args)
             print(f"| {name} | {code} | `{msg}` |")

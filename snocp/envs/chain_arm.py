@@ -19,8 +19,8 @@ import tempfile
 
 import gymnasium as gym
 import numpy as np
-import pybullet as pb
 
+from snocp.envs import pybullet as pb    # imported when the first env is made
 from snocp.plants import Plant, check_positive
 
 LINK_LENGTH, LINK_MASS = 0.5, 1.0

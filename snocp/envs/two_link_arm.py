@@ -28,8 +28,8 @@ from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
-import pybullet as pb
 
+from snocp.envs import pybullet as pb    # imported when the first env is made
 from snocp.plants import Plant, check_positive
 
 URDF = Path(__file__).with_name("assets") / "two_link_arm.urdf"
