@@ -1,5 +1,6 @@
 # Mountain car (gymnasium's own MountainCarContinuous-v0): swing back, then climb to the flag.
-# Every field is explained in docs/pipeline.md (the problem-file fields); the choices are discussed in docs/mountain_car.md.
+# Every field is explained in docs/pipeline.md (the problem-file fields); the choices are discussed
+# in docs/mountain_car.md; what it measures today in docs/results.md.
 name: mountain_car
 
 env:
@@ -24,7 +25,7 @@ model:
   # xdot = A (x - x_o) + B u: x_o at the valley bottom (-pi/6, 0), the true equilibrium at rest
   # with zero force. With x_o = 0 the model must have an equilibrium at x = 0, where gravity
   # (-0.0025 cos 3x) is strongest, and A must hold -0.0025 cos(3x) / x, singular there: with
-  # x_o = 0 (same data, training and OCP) neither mode reached the goal in 5 trial episodes. With
+  # x_o = 0 (same data, training and OCP) neither mode reached the goal. With
   # x_o at the bottom A's gravity entry is the smooth secant -0.0025 sin(3y) / y, y = x + pi/6.
   state_offset: [-0.5235987755982988, 0.0]
   control_affine: true      # A(x), B(x): B is exactly df/du (the force enters linearly)
@@ -38,9 +39,8 @@ train:
 
 ocp:
   # 50 steps: most of a swing-back-and-climb (~75-85 env steps from gymnasium's starts), so with the
-  # strong terminal cost the plan sees that going left first pays. At 30 the modes push right and
-  # stall; at 60 every mode reaches the goal in 4/5 and at 70-80 in none, the exact-derivative
-  # modes included (docs/mountain_car.md).
+  # strong terminal cost the plan sees that going left first pays. At 30-40 the modes push right and
+  # stall; at 70-80 every mode fails, the exact-derivative modes included (docs/mountain_car.md).
   horizon: 50
   # Position to the goal at every step: reach it soon. No velocity weight: gymnasium only asks for
   # v >= 0 at the flag, and a pull towards v = 0 would work against the swing.
@@ -66,7 +66,13 @@ structured:
   sqp_iterations: 2
   proximal_weight: 0.0
   step_tolerance: 1.0e-4
-  qp_solver: hpipm          # the LTV QP in HPIPM: the same closed loop as IPOPT QPs, 2.2x faster step
+  qp_solver: hpipm          # the LTV QP in HPIPM (stage-structured)
+  # No exact-tangent fallback: the fallback's steps plan on the exact tangent, whose plans reach
+  # the flag more slowly; near the flag the learned model overstates the force (dv/du 1.9e-3
+  # against the true 1.5e-3 at x = 0.45) and understates gravity, so a slow approach can stall
+  # just short of 0.45, where the model says the car still climbs. Held-out seed sweeps with and
+  # without the fallback: docs/results.md; why: docs/mountain_car.md.
+  exact_fallback: false
 
 task:
   goal_state: [0.5, 0.0]    # just beyond the flag at 0.45, so the plan does not stop short of it
