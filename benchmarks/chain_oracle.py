@@ -1,5 +1,5 @@
 """The N-link chain's controller on the exact model: how much of the reaching task the MPC can do
-at all, beside what it does on the learned model (issue 13: is the model or the controller the limit?).
+at all, beside what it does on the learned model (is the model or the controller the limit?).
 
 ``oracle`` is the problem's structured-section SQP (the same cost, horizon, real-time iteration,
 QP solver and offset-free estimate) linearised on the chain's true equations

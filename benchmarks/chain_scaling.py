@@ -22,7 +22,7 @@ long chain needs to stay controllable:
   rates were fit to 11-18 % error and the 6-link episodes failed).
 
 For N = 6, 8 and 10 the problem is the shipped file ``problems/chain<N>_reach.yaml`` (the same
-settings, written out, plus what those sizes need: ``data.aggregation``, see docs/chain.md);
+settings, written out, plus what those sizes need: ``data.aggregation``, see docs/high-dimensional.md);
 ``--trajectories``, ``--epochs`` and ``--hold-steps`` override the file only when given.
 ``--random-only`` drops the files' ``data.aggregation`` and spends its sample budget on random
 rollouts instead (``equal_budget``): what aggregation buys at the same number of samples.

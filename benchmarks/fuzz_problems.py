@@ -1,4 +1,4 @@
-"""Fuzz the shipped problem files with many examples (issue 14, item 7; the nightly-style run).
+"""Fuzz the shipped problem files with many examples (the nightly-style run).
 
     python benchmarks/fuzz_problems.py --examples 2000
 

@@ -28,7 +28,7 @@ setting found here goes into the problem file as it is.
     python benchmarks/mppi_tuning.py problems/arm_reach.yaml --grid best --json out.jsonl
     python benchmarks/mppi_tuning.py problems/arm_reach.yaml --set K=1000,T=20,sigma=0.12:0.04,lambda=0.05 --per-episode
 
-The grids (``--grid NAME``, see ``GRIDS``) are the ones docs/mppi.md reports.
+The grids (``--grid NAME``, see ``GRIDS``) are the ones docs/studies/mppi.md reports.
 """
 from __future__ import annotations
 
@@ -88,7 +88,7 @@ GRIDS = {
               + [dict(num_samples=4000, horizon=20, sigma=(0.12, 0.04), **{"lambda": 0.05}),
                  dict(num_samples=1000, horizon=20, sigma=(0.12, 0.04), variant="kmppi", num_support_pts=7,
                       kernel_sigma=3.0, **{"lambda": 0.05})]),
-    # arm, docs/mppi.md's summary table: the file, the coarse and the refined best, their budgets, seeds
+    # arm, docs/studies/mppi.md's summary table: the file, the coarse and the refined best, their budgets, seeds
     "final": ([{}, dict(num_samples=1000, sigma=(0.15,), **{"lambda": 0.1}),
                dict(num_samples=1000, sigma=(0.15, 0.05), **{"lambda": 0.1}),
                dict(variant="smppi", delta_t=0.05, num_samples=1000, sigma=(0.2,), **{"lambda": 0.01})]

@@ -1,4 +1,4 @@
-"""Issue 15: does the structured SQP reach the optimum where exact derivatives do?
+"""Does the structured SQP reach the optimum where exact derivatives do?
 
 For one problem file, every variant below runs on the same seeded episodes in one process (so
 step times compare as ratios within the run), and prints success, median and p90 step time,

@@ -1,5 +1,6 @@
 # Two-link arm reaching: drive both joint angles to a goal and stop there.
-# Every field is explained in docs/pipeline.md (the problem-file fields).
+# Every field is explained in docs/pipeline.md (the problem-file fields); the choices in
+# docs/arm_reach.md; what it measures today in docs/results.md.
 name: arm_reach
 
 env:
@@ -48,15 +49,15 @@ ocp:
 
 structured:
   method: ltv
-  sqp_iterations: 1         # one re-linearisation per MPC step (real-time iteration): 4 ms, same success as 2
-  line_search: true         # needed for far goals (2.5, -2.5): 0/4 without, 4/4 with
+  sqp_iterations: 1         # one re-linearisation per MPC step (real-time iteration): the same success as 2
+  line_search: true         # needed for far goals such as (2.5, -2.5) (docs/arm_reach.md)
   proximal_weight: 0.0
   step_tolerance: 1.0e-4
-  qp_solver: hpipm          # the LTV QP in HPIPM (stage-structured): same plans as IPOPT, 2.6x faster step
+  qp_solver: hpipm          # the LTV QP in HPIPM (stage-structured): the same plans as IPOPT, faster
 
-# Sampling MPC on the same learned model (snocp compare's mppi row). The best of about 100
-# settings tuned as pytorch-mppi's README suggests (docs/mppi.md): 5/10 (2-5/10 over noise
-# seeds) at 1000 rollouts of 20 steps per control step, about 25x the structured step.
+# Sampling MPC on the same learned model (snocp compare's mppi row): the best of about 100
+# settings tuned as pytorch-mppi's README suggests (docs/studies/mppi.md), 1000 rollouts of 20 steps per
+# control step; its success and step time are in docs/results.md.
 mppi:
   num_samples: 1000
   lambda: 0.05

@@ -1,6 +1,7 @@
 # Cart-pole swing-up: swing the pole from hanging down (theta = 0) to upright (theta = pi)
 # by accelerating the cart, and balance it there.
-# Every field is explained in docs/pipeline.md (the problem-file fields).
+# Every field is explained in docs/pipeline.md (the problem-file fields); the choices in
+# docs/cartpole_swingup.md; what it measures today in docs/results.md.
 name: cartpole_swingup
 
 env:
@@ -63,7 +64,7 @@ structured:
   line_search: true
   proximal_weight: 0.0
   step_tolerance: 1.0e-4
-  qp_solver: hpipm          # the LTV QP in HPIPM: the same closed loop as IPOPT QPs, 4.7x faster step
+  qp_solver: hpipm          # the LTV QP in HPIPM: the same closed loop as IPOPT QPs, faster
   ipopt:                    # (with qp_solver: ipopt) the LTV QPs solve more reliably from IPOPT's own starting point
     max_iter: 300
     tol: 1.0e-6

@@ -1,8 +1,8 @@
 # 6-link planar chain reaching (state 12, control 6): drive every joint angle to a goal
 # within +-0.5 rad and stop there. The two-link arm (problems/arm_reach.yaml) with every per-joint
 # entry repeated 6 times, except for what a long chain needs to stay controllable (the scaling
-# study of docs/performance.md, benchmarks/chain_scaling.py; results in docs/chain.md).
-# Every field is explained in docs/pipeline.md (the problem-file fields).
+# study of benchmarks/chain_scaling.py). The settings are explained in docs/high-dimensional.md,
+# every field in docs/pipeline.md; what it measures today in docs/results.md.
 name: chain6_reach
 
 env:
@@ -30,9 +30,9 @@ data:
   # Closed-loop data aggregation (snocp/aggregate.py): after the random-torque data and the first
   # model, each round runs the structured MPC from starts and goals of the evaluation's boxes
   # (seeds 1000 + round, disjoint from evaluation.seed), with noise on the applied torques, adds
-  # those transitions and retrains from the previous weights (docs/chain.md).
+  # those transitions and retrains from the previous weights (docs/high-dimensional.md).
   aggregation:
-    rounds: 5               # 7/10 -> 10/10; 10.5 min in all (docs/chain.md)
+    rounds: 5               # the first model alone misses goals that the rounds' model reaches
     episodes: 20            # per round
     steps: 100              # per episode (as evaluation.steps)
     noise: 0.1              # Gaussian std on each applied torque, in half-ranges of its limit
@@ -41,7 +41,7 @@ data:
     seed: 1000
 
 model:
-  hidden: [128, 128]        # 64 wide fit the 6-link chain worse (docs/performance.md)
+  hidden: [128, 128]        # 64 wide fit the 6-link chain worse (docs/high-dimensional.md)
   activation: tanh
   control_affine: true      # A(x), B(x): torques enter linearly, so B is exactly df/du
 
@@ -76,10 +76,10 @@ structured:
   proximal_weight: 0.0
   step_tolerance: 1.0e-4
   # HPIPM (snocp/qp.py) on the LTV QP: the same closed loop as IPOPT's (success, cost) at a
-  # fifth of the step time (docs/chain.md).
+  # fraction of the step time.
   qp_solver: hpipm
   # Offset-free MPC (snocp/mpc.py): a constant disturbance on the joint accelerations, filtered
-  # from the one-step prediction errors, added to the model along the plan (docs/chain.md).
+  # from the one-step prediction errors, added to the model along the plan (docs/high-dimensional.md).
   disturbance_gain: 0.3
   disturbance_indices: [1, 3, 5, 7, 9, 11]
 

@@ -1,8 +1,8 @@
 # 8-link planar chain reaching (state 16, control 8): drive every joint angle to a goal
 # within +-0.5 rad and stop there. The two-link arm (problems/arm_reach.yaml) with every per-joint
 # entry repeated 8 times, except for what a long chain needs to stay controllable (the scaling
-# study of docs/performance.md, benchmarks/chain_scaling.py; results in docs/chain.md).
-# Every field is explained in docs/pipeline.md (the problem-file fields).
+# study of benchmarks/chain_scaling.py). The settings are explained in docs/high-dimensional.md,
+# every field in docs/pipeline.md; what it measures today in docs/results.md.
 name: chain8_reach
 
 env:
@@ -30,9 +30,9 @@ data:
   # Closed-loop data aggregation (snocp/aggregate.py): after the random-torque data and the first
   # model, each round runs the structured MPC from starts and goals of the evaluation's boxes
   # (seeds 1000 + round, disjoint from evaluation.seed), with noise on the applied torques, adds
-  # those transitions and retrains from the previous weights (docs/chain.md).
+  # those transitions and retrains from the previous weights (docs/high-dimensional.md).
   aggregation:
-    rounds: 10              # raw coordinates: 1/10 -> 7/10 with the offset-free MPC below; normalized: 10/10 (docs/chain.md)
+    rounds: 10              # the closed loop's own data: what the first model misses, the rounds reach
     episodes: 20            # per round
     steps: 100              # per episode (as evaluation.steps)
     noise: 0.1              # Gaussian std on each applied torque, in half-ranges of its limit
@@ -41,13 +41,12 @@ data:
     seed: 1000
 
 model:
-  hidden: [128, 128]        # 64 fit the 6-link chain worse (docs/performance.md)
+  hidden: [128, 128]        # 64 fit the 6-link chain worse (docs/high-dimensional.md)
   activation: tanh
   control_affine: true      # A(x), B(x): torques enter linearly, so B is exactly df/du
   # A, B learned around the least-squares linear model on standardized inputs (folded into a plain
-  # net for the export): validation loss halved, and the rounds' models steady (docs/chain.md, 0.6).
-  # The raw ensemble of 0.5 (model.ensemble: 3 of 64) gave 9/10, but 4/10 and 0/10 after rounds
-  # 8 and 9; normalized, the ensemble gave 4/10.
+  # net for the export): the validation loss halved, and the rounds' models steadier than without it
+  # or with model.ensemble (docs/high-dimensional.md).
   normalize: true
 
 train:
@@ -61,9 +60,8 @@ train:
 ocp:
   horizon: 30
   Q: [10.0, 0.5, 10.0, 0.5, 10.0, 0.5, 10.0, 0.5, 10.0, 0.5, 10.0, 0.5, 10.0, 0.5, 10.0, 0.5]
-  # 0.03 / (tau_i / 1.5)^2, so every joint's full torque costs the same. 0.1 / (...) until 0.6:
-  # 0.3 of it in the rounds and the evaluation gave 10/10 and 35/40 held out against 10/10 and
-  # 31/40, and the rounds' own success 0.85-1.0 from round 7 on (docs/chain.md, 0.7).
+  # 0.03 / (tau_i / 1.5)^2, so every joint's full torque costs the same (0.3 of 0.1 / (...), which
+  # did better held out and in the rounds).
   R: [0.000117187, 0.000199917, 0.000370371, 0.000768, 0.001875, 0.00592593, 0.03, 0.03]
   Q_terminal: [100.0, 10.0, 100.0, 10.0, 100.0, 10.0, 100.0, 10.0, 100.0, 10.0, 100.0, 10.0, 100.0, 10.0, 100.0, 10.0]
   x_lower: [-2.9, -8.0, -2.9, -8.0, -2.9, -8.0, -2.9, -8.0, -2.9, -8.0, -2.9, -8.0, -2.9, -8.0, -2.9, -8.0]
@@ -83,10 +81,10 @@ structured:
   proximal_weight: 0.0
   step_tolerance: 1.0e-4
   # HPIPM (snocp/qp.py) on the LTV QP: the same closed loop as IPOPT's (success, cost) at a
-  # fifth of the step time (docs/chain.md).
+  # fraction of the step time.
   qp_solver: hpipm
   # Offset-free MPC (snocp/mpc.py): a constant disturbance on the joint accelerations, filtered
-  # from the one-step prediction errors, added to the model along the plan (docs/chain.md).
+  # from the one-step prediction errors, added to the model along the plan (docs/high-dimensional.md).
   disturbance_gain: 0.3
   disturbance_indices: [1, 3, 5, 7, 9, 11, 13, 15]
 

@@ -22,7 +22,7 @@ one's or a round's) whose closed loop did best: the success of the episodes it d
 r + 1's for the model of round r; for the last round's model, one more batch of episodes, seed
 ``aggregation.seed + rounds + 1``, run only to measure it), ties broken by the lower final-error
 median, then by the later model. A round's retraining can make the closed loop worse while the
-validation loss barely moves (docs/chain.md), so the closed loop is the measure, as the
+validation loss barely moves (docs/high-dimensional.md), so the closed loop is the measure, as the
 validation loss is for the epochs of one training.
 
 Each round is cached under its own hash, a chain: h_r = hash(h_{r-1}, r, the aggregation
@@ -177,7 +177,7 @@ def horizon_error(problem: Problem, checkpoint: dict, data: Dataset) -> tuple[fl
     under the recorded controls, and the norm of the (angle-wrapped) error to the recorded state
     at the end, over the entries the success tolerance checks (all with ``kind: terminated``), in
     the units of ``final_error``. Median and 90th percentile over the starts (nan if none). The
-    one-step loss does not show a drift that builds up along the plan; this does (docs/chain.md)."""
+    one-step loss does not show a drift that builds up along the plan; this does (docs/high-dimensional.md)."""
     import torch
 
     H, dt = problem.ocp.horizon, problem.env.dt

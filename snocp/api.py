@@ -156,6 +156,7 @@ class Controller:
 
     @property
     def records(self):
+        """The steps since the last ``reset``, one :class:`snocp.mpc.StepRecord` each."""
         return self.mpc.records
 
 

@@ -1,9 +1,9 @@
 """CasADi Functions called on preallocated numpy arrays, for the MPC's per-step path.
 
 A plain ``f(numpy_array)`` call converts every argument to a ``DM`` and every result back to
-numpy: about 15 us plus 40 ns per number in, 5 us plus 35 ns per number out on this machine, so a
+numpy: about 15 us plus 40 ns per number in, 5 us plus 35 ns per number out on a 2-core AMD EPYC, so a
 QP call with the whole horizon's A, B and plan spent more time converting than HPIPM spent
-solving (docs/performance.md, section 2c). CasADi's ``Function.buffer()`` evaluates on memory the
+solving (docs/performance.md, docs/studies/solvers.md). CasADi's ``Function.buffer()`` evaluates on memory the
 caller owns; ``BufferedFunction`` keeps one numpy array per input and output bound to it, so a call
 is a copy into the input arrays, the evaluation, and a copy out.
 """

@@ -297,6 +297,11 @@ class EvaluationConfig:
 
 @dataclass(frozen=True)
 class Problem:
+    """A validated problem: one attribute per section of the problem file (``env``, ``data``,
+    ``model``, ``train``, ``ocp``, ``structured``, ``task``, ``evaluation``, ``mppi``), each a frozen
+    dataclass with the file's fields and their defaults (docs/pipeline.md). Made by
+    :func:`snocp.load_problem` or :func:`snocp.problem`; change a field with
+    ``dataclasses.replace``."""
     name: str
     path: str
     env: EnvConfig

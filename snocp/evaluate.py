@@ -36,6 +36,10 @@ def make_plant(problem: Problem):
 
 @dataclass
 class Episode:
+    """One episode of one mode: its start and goal, the plant's states ``X`` and the applied
+    controls ``U``, the per-step ``records`` (:class:`snocp.mpc.StepRecord`), whether the plant
+    terminated, the success judged on the plant's state, the final error, the closed-loop cost and
+    the env's return; ``failed`` when too many solves in a row failed."""
     index: int
     mode: str
     x0: np.ndarray
@@ -260,7 +264,7 @@ class Workers:
 @contextlib.contextmanager
 def _main_module_hidden():
     """Spawned workers re-run the parent's ``__main__`` (a user's script) unless it looks like an
-    interactive session; hide it while the pool starts, so a script needs no ``__main__`` guard.
+    interactive interpreter; hide it while the pool starts, so a script needs no ``__main__`` guard.
     The workers import what they need themselves (``_init_worker``)."""
     main = sys.modules.get("__main__")
     saved = {k: getattr(main, k) for k in ("__file__", "__spec__") if main is not None and hasattr(main, k)}

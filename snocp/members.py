@@ -11,7 +11,7 @@ its own seed, and averages again).
 Why not ``model.ensemble``: there the members differ only in their initial weights and are judged
 together (one split, the same batches, the epoch of the best mean). On the 10-link chain three
 seeds' models averaged gave 60/80 held out against 50, 18 and 45 for the members, and
-``model.ensemble: 3`` 2/10 (docs/chain.md, 0.13; ``benchmarks/seed_average.py``).
+``model.ensemble: 3`` 2/10 (docs/studies/chain-n10.md; ``benchmarks/seed_average.py``).
 
 The members' fits are independent, so ``train.processes`` > 1 runs them side by side in spawned
 processes (the same fits as one after the other; each fit uses ``train.threads`` threads).

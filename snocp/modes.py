@@ -44,7 +44,8 @@ def _sqp(derivatives: str):
             spec = replace(spec, ipopt=dict(st.ipopt))
         exact = None
         if derivatives == "AB" and st.exact_fallback:
-            # The globalisation of the structured SQP: the exact tangent where A, B stall (issue 15).
+            # The globalisation of the structured SQP: the exact tangent where A, B stall
+            # (docs/studies/structured-sqp.md).
             exact = export.tangent_function(export.load_function(Path(export_dir) / export.MODE_FILES["autodiff"]))
         # The horizon-wide passes batched (one pass of each subnet for all nodes), where the
         # weights are at hand; finite differences stay on the mapped function they difference.

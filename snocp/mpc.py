@@ -16,7 +16,7 @@ control, keep the plan. Two ways to solve, by mode:
   Gauss-Newton SQP, so the derivative source can be compared with everything else equal.
   With ``structured.exact_fallback`` the structured SQP also holds the exact tangent and
   switches to it for the rest of an MPC step (and ``fallback_hold`` further steps) once an
-  iteration on A, B stalls: its fixed points are not KKT points of the learned OCP (issue 15).
+  iteration on A, B stalls: its fixed points are not KKT points of the learned OCP (docs/studies/structured-sqp.md).
   With ``structured.fallback_tangent: lagged`` (the default) the fallback does not evaluate J at
   every iterate: its QP Jacobian is A, B at the iterate plus the correction J - [A B] taken where
   J was last evaluated (one exact pass at the stall, again whenever the corrected iteration
@@ -55,6 +55,9 @@ USABLE_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level", "Maximum_Ite
 
 @dataclass
 class StepRecord:
+    """One MPC step as ``steps.csv`` holds it: the measured state, the applied control, the
+    controller's whole call and the solver's share of it (seconds), iterations, the last solve's
+    status, and whether the step applied the shifted previous plan because its solve failed."""
     x: np.ndarray
     u: np.ndarray
     step_time: float          # whole controller call, seconds
@@ -357,7 +360,7 @@ class LTVController(MPCController):
         the control bounds. Costing u - u_s instead of u, the OCP no longer trades the goal against
         the torque that holding it takes (a push, a learned spring): on the 10-link chain, with d
         on every row, the final error median over 80 held-out episodes went 0.0259 -> 0.0154
-        (docs/chain.md, 0.18)."""
+        (docs/studies/chain-n10.md)."""
         rows = np.flatnonzero(self._d_mask)
         X2 = np.tile(self.goal.reshape(-1, 1), (1, 2))
         u = np.zeros(self.spec.nu)

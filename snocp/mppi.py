@@ -9,7 +9,7 @@ unit of violation). Settings come from the ``mppi`` section of the problem file
 
 Besides samples, temperature, noise, horizon and seed, the controller takes pytorch-mppi's
 other knobs, each a field of the ``mppi`` section of the same name (each default is plain MPPI;
-``docs/mppi.md`` says what they did on the shipped problems, ``benchmarks/mppi_tuning.py``
+``docs/studies/mppi.md`` says what they did on the shipped problems, ``benchmarks/mppi_tuning.py``
 sweeps them):
 
 - ``terminal_weight``: multiplies the OCP's terminal cost (pytorch-mppi's README: a terminal

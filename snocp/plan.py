@@ -7,13 +7,13 @@ over the rest of the episode instead (the same mode's solver and derivatives, co
 plan's own weights), and the MPC tracks that plan node by node (``MPCController.target``). With
 ``replan_every`` K it plans again from the measured state every K steps, over the steps that
 remain, warm-started from the last plan, so that a learned model's long open-loop plan, which
-drifts from the plant, is corrected (on the 10-link chain it did not help: docs/chain.md, 0.11).
+drifts from the plant, is corrected (on the 10-link chain it did not help: docs/studies/chain-n10.md).
 
 With ``track_controls`` the tracker also takes the plan's controls as its control reference: its
 stage cost is l(x, u - u_plan, x_plan), so the plan's torques are fed forward and the OCP costs
 only the correction (without it, u' R u pulls every control toward zero, away from the plan's). On
 the 10-link chain's exact plans, a tracker with the true f and A and the learned B follows 9 of 10
-with it and 5 without; the learned f's errors along fast plans it does not fix (docs/chain.md, 0.17).
+with it and 5 without; the learned f's errors along fast plans it does not fix (docs/studies/chain-n10.md).
 
 The planner of each length is built once (``build(steps)``, from ``api.make_mpc``) and kept.
 """

@@ -109,7 +109,17 @@ INTEGRATORS = {"euler": euler, "rk4": rk4, "semi_implicit_euler": semi_implicit_
 # ----------------------------------------------------------------------------- the spec
 @dataclass(frozen=True)
 class Plant:
-    """What snocp knows about one gymnasium id beyond gymnasium itself (see the module docstring)."""
+    """What snocp knows about one gymnasium id beyond gymnasium itself.
+
+    Register one with :func:`register_plant`, e.g. ``snocp.register_plant(snocp.Plant(id="my/Env-v0",
+    entry_point="my_env:MyEnv", dt_kwarg="dt", state_setter=True))`` in the file that ``env.import``
+    names. The time step comes from ``dt_kwarg`` (the constructor takes it), else from the env's
+    ``dt_attribute`` or ``fixed_dt``, else from the problem's ``env.dt``. ``state_setter``: True when
+    ``env.reset(options={"state": x})`` starts the plant in ``x``, or a function ``(env, x) -> None``;
+    without one, start boxes are rejected. ``vector_field(x, u)`` (CasADi symbols, continuous time)
+    with its ``integrator`` gives the true dynamics that the ``oracle`` mode and ``snocp analyze`` use.
+    The labels name the states and controls in plots and ``steps.csv``.
+    """
     id: str
     entry_point: str | Callable | None = None   # registered with gymnasium if the id is not yet
     dt_kwarg: str | None = None                 # constructor keyword taking the time step

@@ -36,7 +36,7 @@ QP_SOLVERS = ("ipopt", "hpipm")
 HPIPM_STATUS = {0: "Solve_Succeeded", 1: "Maximum_Iterations_Exceeded", 2: "HPIPM_Min_Step_Length",
                 3: "HPIPM_NaN_In_Computations"}
 # HPIPM's defaults for this QP: "speed" solved the arm's QP in 0.47 ms against 0.85 ms for
-# "robust" at the same answer (DESIGN.md); ``warm_start`` 1 starts HPIPM from the primal guess
+# "robust" at the same answer (docs/studies/solvers.md); ``warm_start`` 1 starts HPIPM from the primal guess
 # (the shifted plan), which took a perturbed arm QP from 8 to 5 iterations; infinite bounds
 # become +-inf, and HPIPM's 1e8 default stalled the soft QP at iter_max (see ``default_inf``).
 HPIPM_DEFAULTS = {"mode": "speed", "iter_max": 50, "warm_start": 1}
@@ -126,7 +126,7 @@ class StageQP:
                       "inf": opts.pop("inf", default_inf(spec)), "hpipm": hpipm, "error_on_fail": False, **opts}
         self.solver = ca.conic("ltv_qp", "hpipm", {"h": H.sparsity(), "a": A_qp.sparsity()}, conic_opts)
 
-        # One call: data, then the solver (every output kept: see DESIGN.md on hpipm inside MX).
+        # One call: data, then the solver (every output of the conic call kept in the MX graph).
         p_mx = [ca.MX.sym(data.name_in(i), data.sparsity_in(i)) for i in range(data.n_in())]
         w0 = ca.MX.sym("w0", n)
         Hm, qm, Am, lbam, ubam, lbxm, ubxm = data(*p_mx)

@@ -138,8 +138,8 @@ def control_loss(model: StructuredDynamics, x: torch.Tensor, u: torch.Tensor, xd
     about the inertia M), each control's entry times ``u_weight`` (1 / its spread); the mean of 1/2
     its squared norm. The one-step loss weighs each direction of B by the acceleration it gives, so
     a direction in which full torque barely moves the system (the 10-link chain turning as one body)
-    is fit to no relative accuracy: there the learned B overstated the motion 1.9-3.7x (docs/chain.md,
-    0.16). Mapped by about M, an error counts by the torque it would take, in every direction alike.
+    is fit to no relative accuracy: there the learned B overstated the motion 1.9-3.7x (docs/studies/chain-n10.md).
+    Mapped by about M, an error counts by the torque it would take, in every direction alike.
     A fixed metric, not the learned B's inverse: through that one the fits diverged (near-singular B)."""
     e = (xdot - (model(x, u) if pred is None else pred))[..., list(rows)]
     return 0.5 * (((e @ metric.T) * u_weight) ** 2).sum(dim=-1).mean()
@@ -196,7 +196,7 @@ def epoch_lr(lr: float, lr_final: float | None, epoch: int, epochs: int) -> floa
     """Adam's rate in ``epoch`` (0-based) of ``epochs``: ``lr`` throughout, or with ``lr_final``
     (``train.lr_final``) a half cosine from ``lr`` at the first epoch to ``lr_final`` at the last.
     The common schedule to end a fit in a minimum rather than bouncing around one at a constant
-    rate; on the 10-link chain it fit the training data closer and controlled worse (docs/chain.md, 0.14)."""
+    rate; on the 10-link chain it fit the training data closer and controlled worse (docs/studies/chain-n10.md)."""
     if lr_final is None or epochs <= 1:
         return lr
     lo = min(lr_final, lr)     # a round's lower retraining rate (data.aggregation.lr) decays to at most itself

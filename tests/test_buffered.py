@@ -1,4 +1,4 @@
-"""Issue 12: the per-step path without DM conversions (snocp.buffered) and the batched horizon pass
+"""The per-step path without DM conversions (snocp.buffered) and the batched horizon pass
 (export.ab_horizon_function) give the values of the plain CasADi calls they replace."""
 from __future__ import annotations
 

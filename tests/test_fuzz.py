@@ -1,4 +1,4 @@
-"""Bad input, fuzzed (issue 14, item 7).
+"""Bad input, fuzzed.
 
 A property-based test over every shipped problem file: one or two fields anywhere in the document
 tree (every section, every leaf, ``env.kwargs`` entries, IPOPT options, list entries) are mutated

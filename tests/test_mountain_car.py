@@ -129,7 +129,7 @@ def test_controller_drives_a_plain_gymnasium_env(tmp_path):
     cfg = copy.deepcopy(yaml.safe_load((ROOT / "problems" / "mountain_car.yaml").read_text()))
     cfg["name"] = "mountain_car_small"
     cfg["data"].update(trajectories=40, max_steps=100)
-    # 10 epochs, not 5: on a 5-epoch model the structured mode's exact-tangent fallback (issue 15)
+    # 10 epochs, not 5: on a 5-epoch model the structured mode's exact-tangent fallback
     # met QPs that hit IPOPT's iteration cap on 2 of 20 steps; from 10 epochs on, none do.
     cfg["train"].update(epochs=10)
     cfg["model"]["hidden"] = [16, 16]

@@ -1,4 +1,4 @@
-"""Issue 12: the LTV QP in HPIPM (snocp.qp) against the same QP in IPOPT, and the controller on it."""
+"""The LTV QP in HPIPM (snocp.qp) against the same QP in IPOPT, and the controller on it."""
 from __future__ import annotations
 
 from dataclasses import replace

@@ -1,4 +1,4 @@
-"""The multi-step (rollout) prediction loss, ``train.rollout_steps`` (issue 13): windows follow one
+"""The multi-step (rollout) prediction loss, ``train.rollout_steps``: windows follow one
 trajectory's Euler chain and never cross into the next, H = 1 is the one-step loss, the true
 dynamics have no rollout loss, a fit with H > 1 descends the H-step loss and keeps the epoch of the
 lowest validation objective, and the fields are validated and hashed only when set."""

@@ -117,7 +117,7 @@ def test_ctrl_c_during_the_episodes_stops_at_once_without_casadi_warning(small_a
 
 
 def test_every_command_says_what_it_reused_and_compare_prints_an_aligned_table(small_arm, tmp_path):
-    """train, export and compare print the cache line as solve does (issue 14, item 4), PyBullet's
+    """train, export and compare print the cache line as solve does, PyBullet's
     banner never shows (main process and workers), and compare's printed table has its columns
     aligned (every row as wide as the header, one separator line)."""
     import shutil

@@ -1,4 +1,4 @@
-"""Issue 15: the structured SQP and the optimum of the learned OCP.
+"""The structured SQP and the optimum of the learned OCP.
 
 A small control-affine model of a pendulum in (cos, sin, thdot) coordinates, fitted in seconds
 to its closed-form xdot: the Jacobian-consistency term (train.jacobian_weight) must bring A

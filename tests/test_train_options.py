@@ -1,4 +1,4 @@
-"""Training options of issue 13's long chains: ``train.precision: float32`` (the fit in single
+"""Training options of the long chains: ``train.precision: float32`` (the fit in single
 precision, the checkpoint in double) and the per-sample draw counts that
 ``data.aggregation.repeat`` gives the closed-loop samples."""
 from __future__ import annotations

@@ -41,7 +41,7 @@ ocp:
 structured:
   sqp_iterations: 8
   first_iterations: 30
-  qp_solver: hpipm          # the LTV QPs in HPIPM: 0.27x the exact-tangent SQP's step here (0.61x with IPOPT QPs)
+  qp_solver: hpipm          # the LTV QPs in HPIPM (stage-structured): the same plans as IPOPT QPs, faster
 
 task:
   goal_state: [1.0, 0.0, 0.0]       # upright at rest: cos = 1, sin = 0

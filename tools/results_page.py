@@ -1,0 +1,383 @@
+"""Write docs/results.md, the one page that holds snocp's measured figures.
+
+    python tools/results_page.py --run            # run the measurements below, then write the page
+    python tools/results_page.py                  # write the page from the run folders already there
+    python tools/results_page.py --run --cold-dir /tmp/snocp-cold --tests
+
+The page is generated from what `snocp solve` and `snocp compare` wrote into the results folder
+(`<results>/<name>/latest-solve/metrics.json`, `<results>/arm_reach/latest-compare/compare.json`),
+so every figure on it names the command that reproduces it. `--run` runs those commands first, one
+after the other and with `--workers 1` (one episode at a time, the cleanest timings):
+
+    snocp solve problems/arm_reach.yaml --workers 1
+    snocp solve problems/cartpole_swingup.yaml --workers 1
+    snocp solve problems/mountain_car.yaml --workers 1
+    snocp compare problems/arm_reach.yaml --workers 1
+    python benchmarks/solvers.py problems/arm_reach.yaml --episodes 10
+    python benchmarks/derivatives.py problems/arm_reach.yaml
+
+`--cold-dir DIR` also times the same solves from an empty cache in DIR (data collection, training
+and export included; run when DIR does not exist or with `--run`, else read from DIR's run folders). `--tests` times `python -m pytest -q`. Timings that the
+page does not re-measure (the test suite, the cold runs) are kept in `<results>/results_page.json`
+between runs, with their date. Figures that take longer than a run of this script (the seed sweeps,
+the N-link chains) are carried in CARRIED below with the date and command that produced them.
+Other pages link docs/results.md instead of restating its numbers; tests/test_docs.py checks that.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+PROBLEMS = ("arm_reach", "cartpole_swingup", "mountain_car")
+COMPARE = "arm_reach"
+# Benchmarks whose printed table goes onto the page as it is (kept in results_page.json).
+BENCHMARKS = {
+    "solvers": ("Solver backends on the arm",
+                ["benchmarks/solvers.py", "problems/arm_reach.yaml", "--episodes", "10"],
+                "The SQP modes' LTV QPs in IPOPT and in HPIPM (`structured.qp_solver`), the nonlinear NLP in "
+                "IPOPT and in fatrop (`ocp.solver`), the same episodes for every row, one process."),
+    "derivatives": ("Derivative cost on the arm",
+                    ["benchmarks/derivatives.py", "problems/arm_reach.yaml"],
+                    "One call of the network and of each Jacobian (per call, and mapped over the horizon's "
+                    "30 nodes), interleaved batches in one process, every call on a CasADi function buffer; "
+                    "the ratio is to f alone."),
+}
+
+
+def sh(*args: str) -> str:
+    return subprocess.run(args, cwd=ROOT, capture_output=True, text=True, check=False).stdout.strip()
+
+
+def machine() -> str:
+    model = "unknown CPU"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.lower().startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        model = platform.processor() or model
+    load = ", ".join(f"{x:.1f}" for x in os.getloadavg()) if hasattr(os, "getloadavg") else "n/a"
+    return f"{os.cpu_count()} cores, {model}, {platform.system()} {platform.machine()}; load average {load} when the page was written"
+
+
+def commit() -> str:
+    head = sh("git", "rev-parse", "--short", "HEAD") or "unknown"
+    dirty = sh("git", "status", "--porcelain", "--untracked-files=no")
+    return f"{head} (with uncommitted changes)" if dirty else head
+
+
+def timed(cmd: list[str], capture: bool = False) -> float | tuple[float, str]:
+    print("$", " ".join(cmd), flush=True)
+    t = time.perf_counter()
+    p = subprocess.run(cmd, cwd=ROOT, check=False, text=True, stdout=subprocess.PIPE if capture else None)
+    if p.returncode != 0:
+        sys.exit(f"{' '.join(cmd)}: exit status {p.returncode}")
+    return (time.perf_counter() - t, p.stdout) if capture else time.perf_counter() - t
+
+
+def wall_seconds(run_dir: Path, record: dict) -> float | None:
+    """From the run's start (metrics' run.started) to its metrics file being written."""
+    try:
+        start = datetime.strptime(record["run"]["started"], "%Y-%m-%dT%H:%M:%S%z").timestamp()
+    except (KeyError, ValueError):
+        return None
+    return max(0.0, run_dir.stat().st_mtime - start)
+
+
+def load(path: Path) -> dict | None:
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
+def fmt(x, digits=3) -> str:
+    if x is None or (isinstance(x, float) and x != x):
+        return "n/a"
+    if isinstance(x, float):
+        return f"{x:.{digits}g}"
+    return str(x)
+
+
+def minutes(s: float | None) -> str:
+    if s is None:
+        return "n/a"
+    return f"{s:.0f} s" if s < 90 else f"{int(s // 60)} min {s % 60:02.0f} s"
+
+
+def successes(m: dict) -> str:
+    n = m["episodes"]
+    return f"{round(m['success_rate'] * n)}/{n}"
+
+
+# Figures this script does not re-measure: each with its date, the commit it was measured at and
+# the command that reproduces it.
+CARRIED = {
+    "mountain_car_sweeps": {
+        "date": "2026-12-24", "commit": "b4d0727",
+        "text": """\
+Held-out episodes of the mountain car, measured with the seed-sweep command
+([seed-sweeps.md](seed-sweeps.md)) on the file's model with HPIPM QPs; "the fallback" is the
+structured mode's exact-tangent fallback (`structured.exact_fallback`, the code default, which
+`problems/mountain_car.yaml` turns off):
+
+```bash
+python benchmarks/sweep.py problems/mountain_car.yaml --seed 1000 --episodes 300
+python benchmarks/sweep.py problems/mountain_car.yaml --seed 2000 --episodes 400
+python benchmarks/sweep.py problems/mountain_car.yaml --seed 3000 --episodes 500
+python benchmarks/sweep.py problems/mountain_car.yaml --seed 1000 --episodes 300 --set structured.exact_fallback=true
+python benchmarks/sweep.py problems/mountain_car.yaml --seed 1000 --episodes 100 --modes structured,autodiff
+```
+
+| variant | seeds x episodes | reached the flag | mean env return |
+|---|---|---|---|
+| the file as shipped, structured | 1000 x 300, 2000 x 400, 3000 x 500 | 1200/1200 | 94.75 (min 94.52) |
+| the file as shipped, structured | 1000 x 100 | 100/100 | 94.76 |
+| the file as shipped, autodiff | 1000 x 100 | 100/100 | 93.40 |
+| with the fallback, structured | 1000 x 300, 2000 x 400 | 691/700 | |
+| with the fallback, structured | 1000 x 300 | 296/300 | |
+| with the fallback and `structured.disturbance_gain: 0.3` (not shipped) | 1000 x 300, 2000 x 400 | 700/700 | 94.2-94.3 |
+
+Bisected on the seed-1000 sweep of 300 episodes: commit ef1b1bc (the fallback made the default,
+`fallback_hold` 5) took it from 300/300 (mean return 94.75) at its parent to 284/300 (88.0). The
+failing episodes stall at x = 0.438, just short of the flag at 0.45 ([mountain_car.md](mountain_car.md)
+says why). The step times of the 100-episode sweep, on a loaded machine: structured 0.97-1.2 ms
+median, autodiff 26-64 ms.""",
+    },
+    "chains": {
+        "date": "2026-12-22", "commit": "75a7326",
+        "text": """\
+The N-link chains take 10 to 30 minutes each to train from an empty cache, so their figures are
+carried from the measurements made at version 0.18.0 (commit 75a7326, 2026-12-22, on the same
+2-core machine type), not re-run by this script. "File" is each file's own 10 episodes
+(`evaluation.seed: 1`); "held out" is 20 episodes per seed on other seeds (2 and up), the same
+model:
+
+```bash
+snocp solve problems/chain6_reach.yaml --workers 1
+snocp solve problems/chain8_reach.yaml --workers 1
+snocp solve problems/chain10_reach.yaml --workers 1
+python benchmarks/heldout.py --problem problems/chain10_reach.yaml --variants base --seeds 2 3 4 5 6 7 8 9
+python benchmarks/chain_oracle.py --problem problems/chain10_reach.yaml [--plan]
+```
+
+| problem | state | file | held out | from an empty cache |
+|---|---|---|---|---|
+| `chain6_reach.yaml` | 12 | 10/10 | 40/40 | about 10.5 min |
+| `chain8_reach.yaml` | 16 | 10/10 | 35/40 | 20-28 min |
+| `chain10_reach.yaml` | 20 | 8/10 | 124/160 | 23.4 min |
+
+On the 10-link chain's exact equations (`benchmarks/chain_oracle.py`) the same controller
+reaches 39/50 heading for the goal, and 48/50 when it plans each episode first and tracks the
+plan (`--plan`). The road to these settings: [the 10-link chain study](studies/chain-n10.md).""",
+    },
+}
+
+
+def solve_table(results: Path) -> tuple[list[str], dict]:
+    lines = ["| problem | mode | success | final error median | step ms median | step ms p90 | solver ms median | "
+             "fallback steps | mean env return |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    stamps = {}
+    for name in PROBLEMS:
+        run = results / name / "latest-solve"
+        rec = load(run / "metrics.json")
+        if rec is None:
+            lines.append(f"| {name} | not run | | | | | | | |")
+            continue
+        stamps[name] = rec["run"]
+        for mode, m in rec["modes"].items():
+            st, so = m["step_time_ms"], m["solver_time_ms"]
+            lines.append(f"| {name} | {mode} | {successes(m)} | {fmt(m['final_error']['median'])} | "
+                         f"{st['median']:.2f} | {st['p90']:.2f} | {so['median']:.2f} | {m['fallback_steps']} | "
+                         f"{fmt(m.get('mean_env_return'), 4)} |")
+    return lines, stamps
+
+
+def compare_table(results: Path) -> tuple[list[str], dict | None]:
+    run = results / COMPARE / "latest-compare"
+    rec = load(run / "compare.json")
+    if rec is None or not (run / "compare.csv").is_file():
+        return ["(not run: `snocp compare problems/arm_reach.yaml --workers 1`)"], None
+    rows = list(csv.DictReader((run / "compare.csv").open()))
+    cols = ["mode", "success_rate", "final_error_median", "closed_loop_cost_median", "step_time_ms_median",
+            "step_time_ms_p90", "step_time_ms_mean", "solver_time_ms_median", "ipopt_iterations_median",
+            "fallback_steps"]
+    lines = ["| mode | success | final error median | cost median | step ms median | step ms p90 | step ms mean | "
+             "solver ms median | iterations median | fallback steps |", "|---" * len(cols) + "|"]
+    n = rec["modes"][rows[0]["mode"]]["episodes"] if rows else 0
+    for r in rows:
+        m = rec["modes"].get(r["mode"], {})
+        cells = [r["mode"], successes(m) if m else r["success_rate"]]
+        for c in cols[2:]:
+            v = r.get(c, "")
+            try:
+                v = float(v)
+                cells.append(f"{v:.2f}" if c.startswith(("step", "solver")) else fmt(v, 4))
+            except ValueError:
+                cells.append(v)
+        lines.append("| " + " | ".join(cells) + " |")
+    wall = wall_seconds(run / "compare.json", rec)
+    rec["run"]["wall"] = wall
+    rec["run"]["episodes"] = n
+    return lines, rec["run"]
+
+
+def stamp_line(run: dict) -> str:
+    v = run.get("versions", {})
+    return (f"snocp {v.get('snocp', '?')}, casadi {v.get('casadi', '?')}, torch {v.get('torch', '?')}, "
+            f"started {run.get('started', '?')}")
+
+
+def write_page(results: Path, out: Path, state: dict) -> None:
+    solve_lines, solve_stamps = solve_table(results)
+    cmp_lines, cmp_run = compare_table(results)
+    now = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    version = next((r["versions"]["snocp"] for r in solve_stamps.values() if "versions" in r), "?")
+    page = [
+        "# Results",
+        "",
+        "<!-- Generated by tools/results_page.py: edit that script, not this page. -->",
+        "",
+        "Every figure of snocp's documentation is on this page, once; the other pages link here. "
+        "It is written by `python tools/results_page.py` from the run folders that `snocp solve` and "
+        "`snocp compare` write, and each table names the command that reproduces it. Timings depend "
+        "on the machine and on what else runs on it: read ratios within one table, not across machines.",
+        "",
+        f"- **snocp version:** {version}",
+        f"- **commit:** {commit()}",
+        f"- **page written:** {now}",
+        f"- **machine:** {machine()}",
+        *([f"- **note:** {state['note']}"] if state.get("note") else []),
+        "",
+        "## The shipped problems, `snocp solve`",
+        "",
+        "Each problem file's own episodes and modes (`evaluation`), the model cached, one episode at a "
+        "time. \"step ms\" is the wall time of one MPC step (the controller's whole call), \"solver ms\" "
+        "the QP or NLP solve inside it; the run times are below.",
+        "",
+        "```bash",
+        *[f"snocp solve problems/{p}.yaml --workers 1" for p in PROBLEMS],
+        "```",
+        "",
+        *solve_lines,
+        "",
+        "Runs: " + "; ".join(f"{p}: {stamp_line(r)}" for p, r in solve_stamps.items()) + ".",
+        "",
+        "Success is judged on the plant's own state: the arm's joint angles within tolerance at the last "
+        "step, the cart-pole held upright for the last second, the mountain car at the flag "
+        "(gymnasium's own termination); see [the pipeline](pipeline.md), \"Evaluate\".",
+        "",
+        "## Every mode on the arm, `snocp compare`",
+        "",
+        "```bash",
+        "snocp compare problems/arm_reach.yaml --workers 1",
+        "```",
+        "",
+        *cmp_lines,
+        "",
+    ]
+    if cmp_run:
+        page += [f"{cmp_run['episodes']} episodes per mode; the whole command took {minutes(cmp_run.get('wall'))} "
+                 f"({stamp_line(cmp_run)}). The modes are described in [the pipeline](pipeline.md).", ""]
+    for key, (title, cmd, what) in BENCHMARKS.items():
+        b = state.get(key)
+        page += [f"## {title}", "", "```bash", "python " + " ".join(cmd), "```", "", what, ""]
+        if b:
+            page += ["```", b["output"].rstrip(), "```", "",
+                     f"(measured {b['date']} at commit {b['commit']}; the command took {minutes(b['seconds'])}.)", ""]
+        else:
+            page += ["(not run yet: `python tools/results_page.py --backends`)", ""]
+    page += ["## Run times", "",
+             "Wall time of the whole command. \"cached\" reuses the data, model and export of an earlier run "
+             "(the table above); \"empty cache\" collects the data, trains and exports first.", "",
+             "| command | cached | empty cache |", "|---|---|---|"]
+    cold = state.get("cold", {})
+    for p in PROBLEMS:
+        rec = load(results / p / "latest-solve" / "metrics.json")
+        w = wall_seconds(results / p / "latest-solve" / "metrics.json", rec) if rec else None
+        page.append(f"| `snocp solve problems/{p}.yaml --workers 1` | {minutes(w)} | {minutes(cold.get(p))} |")
+    if cmp_run:
+        page.append(f"| `snocp compare problems/{COMPARE}.yaml --workers 1` | {minutes(cmp_run.get('wall'))} | |")
+    tests = state.get("tests")
+    if tests:
+        page.append(f"| `python -m pytest -q` (the test suite) | {minutes(tests['seconds'])} | |")
+    page.append("")
+    notes = []
+    if cold:
+        notes.append(f"empty-cache runs measured {state.get('cold_date', '?')} with "
+                     "`snocp solve problems/NAME.yaml --workers 1 --results-dir DIR` into an empty DIR")
+    if tests:
+        notes.append(f"the test suite measured {tests['date']} at commit {tests['commit']}: {tests.get('summary', '')}")
+    if notes:
+        page += ["(" + "; ".join(notes) + ".)", ""]
+    page += ["## Held-out seeds: the mountain car", "",
+             f"Carried from measurements of {CARRIED['mountain_car_sweeps']['date']} at commit "
+             f"{CARRIED['mountain_car_sweeps']['commit']}, not re-run by this script.", "",
+             CARRIED["mountain_car_sweeps"]["text"], "",
+             "## High-dimensional systems: the N-link chains", "",
+             CARRIED["chains"]["text"], ""]
+    out.write_text("\n".join(page))
+    print(f"wrote {out.relative_to(ROOT) if out.is_relative_to(ROOT) else out}")
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--run", action="store_true", help="run the solves and the compare first")
+    ap.add_argument("--cold-dir", metavar="DIR", help="also time each solve from an empty cache in DIR")
+    ap.add_argument("--backends", action="store_true", help="run the solver and derivative benchmarks")
+    ap.add_argument("--tests", action="store_true", help="also time the test suite (python -m pytest -q)")
+    ap.add_argument("--note", help="a line about the measurement conditions, kept for later runs ('' clears it)")
+    ap.add_argument("--results-dir", default="results", help="the results folder to read (default: results)")
+    ap.add_argument("--out", default=str(ROOT / "docs" / "results.md"))
+    a = ap.parse_args(argv)
+    results = (ROOT / a.results_dir).resolve()
+    state_path = results / "results_page.json"
+    state = load(state_path) or {}
+    snocp = [sys.executable, "-m", "snocp.cli"]
+    if a.run:
+        for p in PROBLEMS:
+            timed([*snocp, "solve", f"problems/{p}.yaml", "--workers", "1", "--results-dir", str(results), "--quiet"])
+        timed([*snocp, "compare", f"problems/{COMPARE}.yaml", "--workers", "1", "--results-dir", str(results),
+               "--quiet"])
+    if a.run or a.backends:
+        for key, (_, cmd, _) in BENCHMARKS.items():
+            seconds, output = timed([sys.executable, *cmd, "--results-dir", str(results)], capture=True)
+            state[key] = {"output": output, "seconds": seconds, "commit": commit(),
+                          "date": datetime.now(timezone.utc).strftime("%Y-%m-%d")}
+    if a.cold_dir:
+        cold = Path(a.cold_dir)
+        if a.run or not cold.exists():
+            for p in PROBLEMS:
+                timed([*snocp, "solve", f"problems/{p}.yaml", "--workers", "1", "--results-dir", str(cold), "--quiet"])
+        state["cold"], state["cold_date"] = {}, None
+        for p in PROBLEMS:                                 # the wall time each run recorded
+            rec = load(cold / p / "latest-solve" / "metrics.json")
+            if rec and rec["run"]["cache"]["built"]:
+                state["cold"][p] = wall_seconds(cold / p / "latest-solve" / "metrics.json", rec)
+                state["cold_date"] = rec["run"]["started"][:10]
+    if a.tests:
+        print("$ python -m pytest -q", flush=True)
+        t = time.perf_counter()
+        p = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider"], cwd=ROOT, text=True,
+                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, check=False)
+        print(p.stdout[-3000:])
+        summary = next((line.strip("= ") for line in reversed(p.stdout.splitlines()) if " in " in line), "")
+        state["tests"] = {"seconds": time.perf_counter() - t, "commit": commit(), "summary": summary,
+                          "date": datetime.now(timezone.utc).strftime("%Y-%m-%d")}
+    if a.note is not None:
+        state["note"] = a.note
+    results.mkdir(parents=True, exist_ok=True)
+    state_path.write_text(json.dumps(state, indent=1))
+    write_page(results, Path(a.out), state)
+
+
+if __name__ == "__main__":
+    main()
