@@ -1,10 +1,10 @@
 """What the scaling benchmarks share: the markdown rows (one per mode of a solve result) and the
 main of a one-axis sweep."""
+
 from __future__ import annotations
 
-
 DEFAULT_MODES = "structured,autodiff_sqp,autodiff"
-HEADER = ("| mode | success | step ms median | step ms p90 | solver ms median | {extra} | step time / structured's |")
+HEADER = "| mode | success | step ms median | step ms p90 | solver ms median | {extra} | step time / structured's |"
 
 
 def modes_arg(text: str) -> tuple[str, ...]:
@@ -27,13 +27,27 @@ def print_mode_rows(lead: list, res: dict, extra: str = "val_loss", success: boo
     ref = m["structured"]["step_time_ms"]["median"]
     for mode, s in m.items():
         cell = f"{res['model']['val_loss']:.3g}" if extra == "val_loss" else f"{s['ipopt_iterations']['median']:.0f}"
-        cells = [*lead, mode, f"{s['success_rate']:.2f}" if success else "-", f"{s['step_time_ms']['median']:.2f}",
-                 f"{s['step_time_ms']['p90']:.2f}", f"{s['solver_time_ms']['median']:.2f}", cell,
-                 f"{s['step_time_ms']['median'] / ref:.2f}"]
+        cells = [
+            *lead,
+            mode,
+            f"{s['success_rate']:.2f}" if success else "-",
+            f"{s['step_time_ms']['median']:.2f}",
+            f"{s['step_time_ms']['p90']:.2f}",
+            f"{s['solver_time_ms']['median']:.2f}",
+            cell,
+            f"{s['step_time_ms']['median'] / ref:.2f}",
+        ]
         print("| " + " | ".join(str(c) for c in cells) + " |", flush=True)
-    return [{"mode": mode, "step_ms_median": s["step_time_ms"]["median"], "step_ms_p90": s["step_time_ms"]["p90"],
-             "solver_ms_median": s["solver_time_ms"]["median"], "success_rate": s["success_rate"] if success else None}
-            for mode, s in m.items()]
+    return [
+        {
+            "mode": mode,
+            "step_ms_median": s["step_time_ms"]["median"],
+            "step_ms_p90": s["step_time_ms"]["p90"],
+            "solver_ms_median": s["solver_time_ms"]["median"],
+            "success_rate": s["success_rate"] if success else None,
+        }
+        for mode, s in m.items()
+    ]
 
 
 def save_sweep(name: str, column: str, points: list[tuple], results_dir: str = "results") -> None:
@@ -93,17 +107,26 @@ def run_sweep(name: str, column: str, values, make_problem, extra: str = "val_lo
     ap.add_argument("--problem", default="problems/arm_reach.yaml")
     ap.add_argument("--results-dir", default="results")
     ap.add_argument("--episodes", type=int, default=3)
-    ap.add_argument("--modes", type=modes_arg, default=modes_arg(DEFAULT_MODES),
-                    help=f"comma-separated modes, structured first (default {DEFAULT_MODES})")
-    ap.add_argument("--values", type=lambda t: tuple(int(v) for v in t.split(",")), default=tuple(values),
-                    help=f"comma-separated {column} values (default {','.join(map(str, values))})")
+    ap.add_argument(
+        "--modes",
+        type=modes_arg,
+        default=modes_arg(DEFAULT_MODES),
+        help=f"comma-separated modes, structured first (default {DEFAULT_MODES})",
+    )
+    ap.add_argument(
+        "--values",
+        type=lambda t: tuple(int(v) for v in t.split(",")),
+        default=tuple(values),
+        help=f"comma-separated {column} values (default {','.join(map(str, values))})",
+    )
     args = ap.parse_args()
     values = args.values
     base = load_problem(args.problem)
     print_header([column], "iterations median" if extra == "iterations" else "val loss")
     points = []
     for v in values:
-        res = solve(make_problem(base, v), args.results_dir, episodes=args.episodes, progress=False, workers=1,
-                    modes=args.modes)
+        res = solve(
+            make_problem(base, v), args.results_dir, episodes=args.episodes, progress=False, workers=1, modes=args.modes
+        )
         points += [(v, row) for row in print_mode_rows([v], res, extra=extra)]
     save_sweep(name, column, points, args.results_dir)

@@ -7,6 +7,7 @@ success rate and median final error per goal and mode. ``--plan-steps N``: both 
 episode first (``ocp.plan`` with the reachability weights of benchmarks/chain_oracle.py: Q x 1e-4,
 Q_terminal x 100, R as it is, arriving at step N), then track the plan.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -24,23 +25,31 @@ def main() -> None:
     ap.add_argument("--results-dir", default="results")
     ap.add_argument("--episodes", type=int, default=3)
     ap.add_argument("--plan-steps", type=int, default=None, help="plan, then track: the plan arrives at this step")
-    ap.add_argument("--track-controls", action="store_true",
-                    help="with --plan-steps: the tracker's control cost on u - u_plan (plan.track_controls)")
+    ap.add_argument(
+        "--track-controls",
+        action="store_true",
+        help="with --plan-steps: the tracker's control cost on u - u_plan (plan.track_controls)",
+    )
     args = ap.parse_args()
     problem = load_problem(args.problem)
     if args.plan_steps:
         from chain_oracle import reach_plan
 
         plan = reach_plan(problem.ocp).plan
-        problem = replace(problem, ocp=replace(problem.ocp, plan=replace(plan, steps=args.plan_steps,
-                                                                          track_controls=args.track_controls)))
+        problem = replace(
+            problem,
+            ocp=replace(problem.ocp, plan=replace(plan, steps=args.plan_steps, track_controls=args.track_controls)),
+        )
     print("| goal (theta1, theta2) | structured success | structured err med | autodiff success | autodiff err med |")
     print("|---|---|---|---|---|")
     for goal in GOALS:
         m = solve(problem, args.results_dir, goal=list(goal), episodes=args.episodes, progress=False)["modes"]
         s, a = m["structured"], m["autodiff"]
-        print(f"| {goal} | {s['success_rate']:.2f} | {s['final_error']['median']:.3g} | "
-              f"{a['success_rate']:.2f} | {a['final_error']['median']:.3g} |", flush=True)
+        print(
+            f"| {goal} | {s['success_rate']:.2f} | {s['final_error']['median']:.3g} | "
+            f"{a['success_rate']:.2f} | {a['final_error']['median']:.3g} |",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

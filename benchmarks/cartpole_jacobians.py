@@ -8,6 +8,7 @@ of the autodiff Jacobian against the truth (over the whole 4x4 block).
 
     python benchmarks/cartpole_jacobians.py problems/cartpole_swingup.yaml [--results-dir DIR]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -35,13 +36,15 @@ def main() -> None:
     x, u = ca.MX.sym("x", 4), ca.MX.sym("u", 1)
     J = ca.Function("J", [x, u], [ca.jacobian(f(x, u), x)])
     print(f"model.state_offset = {problem.model.state_offset}")
-    print(f"{'state':>10}  {'A[3,:] learned':>30}  {'autodiff df/dx[3,:]':>30}  {'true df/dx[3,:]':>30}  "
-          f"{'relerr A':>8}  {'relerr AD':>9}")
+    print(
+        f"{'state':>10}  {'A[3,:] learned':>30}  {'autodiff df/dx[3,:]':>30}  {'true df/dx[3,:]':>30}  "
+        f"{'relerr A':>8}  {'relerr AD':>9}"
+    )
     for name, xs in STATES.items():
         A = np.array(AB(xs, 0.0)[0])
         Jad = np.array(J(xs, 0.0))
         At, _ = true_jacobians(problem, xs, [0.0])
-        rel = lambda M: np.linalg.norm(M - At) / np.linalg.norm(At)  # noqa: E731
+        rel = lambda M, At=At: np.linalg.norm(M - At) / np.linalg.norm(At)
         row = lambda M: np.array2string(M[3], precision=2, suppress_small=True)  # noqa: E731
         print(f"{name:>10}  {row(A):>30}  {row(Jad):>30}  {row(At):>30}  {rel(A):8.3f}  {rel(Jad):9.3f}")
 

@@ -57,6 +57,7 @@ diag(u_max) (the acceleration full torque gives where it gives the least), learn
                                       [--cross-plan] [--ramp S] [--rest-free plan|both]
                                       [--hybrid ttt lll ttl tlt ltt]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -87,15 +88,17 @@ def exact_tangent(problem, jit: bool) -> ca.Function:
     sub = casadi_step(n, dt, substeps, kw.get("joint_damping", 0.0))
     if jit:
         x, u = ca.SX.sym("x", 2 * n), ca.SX.sym("u", n)
-        sub = ca.Function("chain_substep", [x, u], sub(x, u), {"jit": True, "compiler": "shell",
-                                                              "jit_options": {"flags": ["-O1"]}})
+        sub = ca.Function(
+            "chain_substep", [x, u], sub(x, u), {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O1"]}}
+        )
     X, U = ca.MX.sym("x", 2 * n), ca.MX.sym("u", n)
     xk, Jx, Ju = X, ca.MX.eye(2 * n), ca.MX.zeros(2 * n, n)
     for _ in range(substeps):
         xk, a, b = sub(xk, U)
         Jx, Ju = a @ Jx, a @ Ju + b
-    return ca.Function("f_tangent", [X, U], [(xk - X) / dt, (Jx - ca.MX.eye(2 * n)) / dt, Ju / dt],
-                       ["x", "u"], ["f", "A", "B"])
+    return ca.Function(
+        "f_tangent", [X, U], [(xk - X) / dt, (Jx - ca.MX.eye(2 * n)) / dt, Ju / dt], ["x", "u"], ["f", "A", "B"]
+    )
 
 
 def oracle_controller(problem, tangent: ca.Function, export_dir) -> LTVController:
@@ -113,12 +116,26 @@ def _oracle_sqp(problem, tangent: ca.Function, export_dir) -> LTVController:
     spec = ocp_spec(problem, export_dir)
     if problem.ocp.Q_terminal == LQR_TERMINAL:
         P = lqr_weight_at_goal(problem, tangent)
-        spec = replace(spec, Q_terminal=P, cost=from_config(problem.ocp, problem.task, problem.nx, problem.nu,
-                                                            problem.base_dir, P))
-    return LTVController(spec, tangent, st.sqp_iterations, st.step_tolerance,
-                         problem.model.state_offset, st.first_iterations, st.line_search, None, st.stall_ratio,
-                         st.fallback_hold, st.qp_solver, st.qp_options, st.fallback_hold_max,
-                         disturbance_gain=st.disturbance_gain, disturbance_indices=st.disturbance_indices)
+        spec = replace(
+            spec, Q_terminal=P, cost=from_config(problem.ocp, problem.task, problem.nx, problem.nu, problem.base_dir, P)
+        )
+    return LTVController(
+        spec,
+        tangent,
+        st.sqp_iterations,
+        st.step_tolerance,
+        problem.model.state_offset,
+        st.first_iterations,
+        st.line_search,
+        None,
+        st.stall_ratio,
+        st.fallback_hold,
+        st.qp_solver,
+        st.qp_options,
+        st.fallback_hold_max,
+        disturbance_gain=st.disturbance_gain,
+        disturbance_indices=st.disturbance_indices,
+    )
 
 
 class PlannedOnce:
@@ -147,19 +164,44 @@ def reach_plan(ocp, iterations: int = 40):
     """``ocp.plan`` with the weights of the reachability test: the stage Q x 1e-4, Q_terminal x 100
     (Q x 100 when it is ``lqr``), R as it is; the whole episode, planned once."""
     terminal = ocp.Q if isinstance(ocp.Q_terminal, str) else ocp.Q_terminal
-    return replace(ocp, plan=PlanConfig(iterations=iterations, Q=tuple(1e-4 * np.array(ocp.Q)),
-                                        Q_terminal=tuple(100.0 * np.array(terminal))))
+    return replace(
+        ocp,
+        plan=PlanConfig(
+            iterations=iterations, Q=tuple(1e-4 * np.array(ocp.Q)), Q_terminal=tuple(100.0 * np.array(terminal))
+        ),
+    )
 
 
 def whole_episode_planner(problem, tangent: ca.Function, iterations: int) -> PlannedOnce:
     """The reachability test of ``--whole-episode`` (module docstring)."""
     o, st = problem.ocp, problem.structured
     terminal = o.Q if isinstance(o.Q_terminal, str) else o.Q_terminal
-    p = replace(problem, ocp=replace(o, horizon=problem.evaluation.steps, Q=tuple(1e-4 * np.array(o.Q)),
-                                     Q_terminal=tuple(100 * np.array(terminal))))
-    return PlannedOnce(LTVController(ocp_spec(p), tangent, iterations, 1e-6, p.model.state_offset, iterations,
-                                     True, None, st.stall_ratio, st.fallback_hold, st.qp_solver, st.qp_options,
-                                     st.fallback_hold_max))
+    p = replace(
+        problem,
+        ocp=replace(
+            o,
+            horizon=problem.evaluation.steps,
+            Q=tuple(1e-4 * np.array(o.Q)),
+            Q_terminal=tuple(100 * np.array(terminal)),
+        ),
+    )
+    return PlannedOnce(
+        LTVController(
+            ocp_spec(p),
+            tangent,
+            iterations,
+            1e-6,
+            p.model.state_offset,
+            iterations,
+            True,
+            None,
+            st.stall_ratio,
+            st.fallback_hold,
+            st.qp_solver,
+            st.qp_options,
+            st.fallback_hold_max,
+        )
+    )
 
 
 def jacobian_table(problem, export_dir, tangent: ca.Function, samples: int = 20) -> None:
@@ -168,8 +210,10 @@ def jacobian_table(problem, export_dir, tangent: ca.Function, samples: int = 20)
     its angle rows predict there (the chain at rest stays at rest: true 0)."""
     from snocp import export
 
-    learned = {name: export.tangent_function(export.load_function(Path(export_dir) / export.MODE_FILES[name]))
-               for name in ("structured", "autodiff")}
+    learned = {
+        name: export.tangent_function(export.load_function(Path(export_dir) / export.MODE_FILES[name]))
+        for name in ("structured", "autodiff")
+    }
     ev, nx, nu = problem.evaluation, problem.nx, problem.nu
     rng = np.random.default_rng(0)
     states = [np.array(problem.task.goal_state, dtype=float)]
@@ -177,10 +221,14 @@ def jacobian_table(problem, export_dir, tangent: ca.Function, samples: int = 20)
         x = np.array(problem.task.goal_state, dtype=float)
         x[list(problem.task.goal_indices)] = rng.uniform(ev.goal_low, ev.goal_high)
         states.append(x)
-    print("\nAt rest (zero rates and torques; the goal state, then the mean over "
-          f"{samples} random goals): relative error against the true Jacobians")
-    print("| derivatives | at | A (all) | d accelerations / d angles (true 0): norm | d accelerations / d rates | B | "
-          "B's weakest direction (rad/s^2 at full torque): learned / true | the angle rows' xdot (true 0): max rad/s |")
+    print(
+        "\nAt rest (zero rates and torques; the goal state, then the mean over "
+        f"{samples} random goals): relative error against the true Jacobians"
+    )
+    print(
+        "| derivatives | at | A (all) | d accelerations / d angles (true 0): norm | d accelerations / d rates | B | "
+        "B's weakest direction (rad/s^2 at full torque): learned / true | the angle rows' xdot (true 0): max rad/s |"
+    )
     print("|---|---|---|---|---|---|---|---|")
     u_max = np.array(problem.ocp.u_upper, dtype=float)
     weakest = lambda B: np.linalg.svd(B[acc] * u_max, compute_uv=False)[-1]
@@ -191,19 +239,30 @@ def jacobian_table(problem, export_dir, tangent: ca.Function, samples: int = 20)
             _, At, Bt = (np.array(v) for v in tangent(x, np.zeros(nu)))
             fl, Al, Bl = (np.array(v) for v in f(x, np.zeros(nu)))
             rel = lambda a, b: np.linalg.norm(a - b) / max(np.linalg.norm(b), 1e-12)
-            rows.append((rel(Al, At), np.linalg.norm(Al[acc, ang]), rel(Al[acc, rate], At[acc, rate]), rel(Bl, Bt),
-                         weakest(Bl), weakest(Bt), np.abs(fl.ravel()[ang]).max()))
+            rows.append(
+                (
+                    rel(Al, At),
+                    np.linalg.norm(Al[acc, ang]),
+                    rel(Al[acc, rate], At[acc, rate]),
+                    rel(Bl, Bt),
+                    weakest(Bl),
+                    weakest(Bt),
+                    np.abs(fl.ravel()[ang]).max(),
+                )
+            )
         rows = np.array(rows)
         for label, r in (("goal state", rows[0]), (f"{samples} goals", rows[1:].mean(axis=0))):
-            print(f"| {name} | {label} | {r[0]:.3f} | {r[1]:.2f} | {r[2]:.3f} | {r[3]:.3f} | {r[4]:.3f} / {r[5]:.3f} | "
-                  f"{r[6]:.3f} |")
+            print(
+                f"| {name} | {label} | {r[0]:.3f} | {r[1]:.2f} | {r[2]:.3f} | {r[3]:.3f} | {r[4]:.3f} / {r[5]:.3f} | "
+                f"{r[6]:.3f} |"
+            )
 
 
 def quintic_ramp(x0: np.ndarray, goal: np.ndarray, steps: int, dt: float) -> np.ndarray:
     """(2N, steps + 1) states: each joint's quintic from its angle and speed in x0 (zero
     acceleration) to its goal angle at rest, and its derivative as the speed; x = (angle, speed, ...)."""
     T, tau = steps * dt, np.arange(steps + 1) / steps
-    M = np.array([[1.0, 1.0, 1.0], [3.0, 4.0, 5.0], [6.0, 12.0, 20.0]])   # p(1), p'(1), p''(1) of c3..c5
+    M = np.array([[1.0, 1.0, 1.0], [3.0, 4.0, 5.0], [6.0, 12.0, 20.0]])  # p(1), p'(1), p''(1) of c3..c5
     ref = np.empty((x0.size, steps + 1))
     for j in range(x0.size // 2):
         p0, v0 = x0[2 * j], x0[2 * j + 1] * T
@@ -237,8 +296,10 @@ def _learned_AB(problem, export_dir) -> tuple[ca.Function, np.ndarray]:
     """The learned model's exported (x, u) -> (A, B) and its state offset x_o (f = A (x - x_o) + B u)."""
     from snocp.export import MODE_FILES, load_function
 
-    return (load_function(Path(export_dir) / MODE_FILES["AB"]),
-            np.array(problem.model.state_offset or np.zeros(problem.nx), dtype=float))
+    return (
+        load_function(Path(export_dir) / MODE_FILES["AB"]),
+        np.array(problem.model.state_offset or np.zeros(problem.nx), dtype=float),
+    )
 
 
 def rest_free_tangent(problem, export_dir) -> ca.Function:
@@ -270,8 +331,9 @@ def learned_controller(problem, art, rest_free: str | None = None):
 
 def run(problem, mode: str, mpc, ramp: int | None = None) -> list:
     controller = Controller(problem, mpc, mode) if ramp is None else RampController(problem, mpc, mode, ramp)
-    return [run_episode(problem, controller, i, x0, goal, seed)
-            for i, (x0, goal, seed) in enumerate(episode_setup(problem))]
+    return [
+        run_episode(problem, controller, i, x0, goal, seed) for i, (x0, goal, seed) in enumerate(episode_setup(problem))
+    ]
 
 
 def main() -> None:
@@ -279,31 +341,64 @@ def main() -> None:
     ap.add_argument("--problem", default=str(ROOT / "problems" / "chain10_reach.yaml"))
     ap.add_argument("--results-dir", default="results")
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
-    ap.add_argument("--episodes", type=int, nargs="+", default=[10, 20, 20],
-                    help="episodes per seed (one number: the same for every seed; 0 with --jacobians: that table alone)")
+    ap.add_argument(
+        "--episodes",
+        type=int,
+        nargs="+",
+        default=[10, 20, 20],
+        help="episodes per seed (one number: the same for every seed; 0 with --jacobians: that table alone)",
+    )
     ap.add_argument("--horizon", type=int, default=None, help="override ocp.horizon (both modes)")
-    ap.add_argument("--lqr-terminal", action="store_true",
-                    help="ocp.Q_terminal: lqr for both controllers (each from its own model), the model unchanged")
-    ap.add_argument("--plan", action="store_true",
-                    help="ocp.plan for both controllers: plan each episode (the reachability weights of "
-                         "--whole-episode, each on its own model), then track the plan")
+    ap.add_argument(
+        "--lqr-terminal",
+        action="store_true",
+        help="ocp.Q_terminal: lqr for both controllers (each from its own model), the model unchanged",
+    )
+    ap.add_argument(
+        "--plan",
+        action="store_true",
+        help="ocp.plan for both controllers: plan each episode (the reachability weights of "
+        "--whole-episode, each on its own model), then track the plan",
+    )
     ap.add_argument("--no-jit", action="store_true")
-    ap.add_argument("--whole-episode", action="store_true",
-                    help="for each episode the oracle misses: is it reachable at all (one open-loop plan)")
+    ap.add_argument(
+        "--whole-episode",
+        action="store_true",
+        help="for each episode the oracle misses: is it reachable at all (one open-loop plan)",
+    )
     ap.add_argument("--plan-iterations", type=int, default=40, help="SQP iterations of that plan")
     ap.add_argument("--jacobians", action="store_true", help="the learned A, B against the true ones, at rest")
-    ap.add_argument("--ramp", type=int, default=None, metavar="S",
-                    help="both controllers track a quintic joint-space ramp to the goal in S steps")
-    ap.add_argument("--rest-free", choices=("plan", "both"), default=None,
-                    help="the learned model without its drift at rest, in the planner (plan) or everywhere (both)")
-    ap.add_argument("--cross-plan", action="store_true",
-                    help="both models' plans: their speeds, the learned model's error along each, and the "
-                         "learned tracker on the exact plan (implies --plan)")
-    ap.add_argument("--hybrid", nargs="+", default=None, metavar="CODE",
-                    help="the tracker on the exact plan with f, A, B each true (t) or learned (l), e.g. ttl "
-                         "(implies --plan)")
-    ap.add_argument("--track-controls", action="store_true",
-                    help="with a plan: the trackers' control cost on u - u_plan (plan.track_controls)")
+    ap.add_argument(
+        "--ramp",
+        type=int,
+        default=None,
+        metavar="S",
+        help="both controllers track a quintic joint-space ramp to the goal in S steps",
+    )
+    ap.add_argument(
+        "--rest-free",
+        choices=("plan", "both"),
+        default=None,
+        help="the learned model without its drift at rest, in the planner (plan) or everywhere (both)",
+    )
+    ap.add_argument(
+        "--cross-plan",
+        action="store_true",
+        help="both models' plans: their speeds, the learned model's error along each, and the "
+        "learned tracker on the exact plan (implies --plan)",
+    )
+    ap.add_argument(
+        "--hybrid",
+        nargs="+",
+        default=None,
+        metavar="CODE",
+        help="the tracker on the exact plan with f, A, B each true (t) or learned (l), e.g. ttl (implies --plan)",
+    )
+    ap.add_argument(
+        "--track-controls",
+        action="store_true",
+        help="with a plan: the trackers' control cost on u - u_plan (plan.track_controls)",
+    )
     args = ap.parse_args()
     if args.track_controls and not (args.plan or args.cross_plan or args.hybrid):
         raise SystemExit("--track-controls: the trackers follow a plan only with --plan, --cross-plan or --hybrid")
@@ -311,15 +406,16 @@ def main() -> None:
         raise SystemExit(f"--hybrid: expected codes of three letters t or l (f, A, B), got {' '.join(args.hybrid)}")
     problem = load_problem(args.problem)
     if problem.env.id != "snocp/ChainArm-v0":
-        raise SystemExit(f"{args.problem}: env.id: expected snocp/ChainArm-v0 (the chain's equations), "
-                         f"got {problem.env.id}")
+        raise SystemExit(
+            f"{args.problem}: env.id: expected snocp/ChainArm-v0 (the chain's equations), got {problem.env.id}"
+        )
     episodes = args.episodes * len(args.seeds) if len(args.episodes) == 1 else args.episodes
     if len(episodes) != len(args.seeds):
         raise SystemExit(f"--episodes: expected one number or one per seed ({len(args.seeds)}), got {len(episodes)}")
-    art = build(problem, args.results_dir)      # the file's model (its rounds are keyed by its controller)
-    if args.horizon:                             # the controllers' horizon only
+    art = build(problem, args.results_dir)  # the file's model (its rounds are keyed by its controller)
+    if args.horizon:  # the controllers' horizon only
         problem = replace(problem, ocp=replace(problem.ocp, horizon=args.horizon))
-    if args.plan or args.cross_plan or args.hybrid:   # the controllers' plan only
+    if args.plan or args.cross_plan or args.hybrid:  # the controllers' plan only
         problem = replace(problem, ocp=reach_plan(problem.ocp))
         if args.track_controls:
             problem = replace(problem, ocp=replace(problem.ocp, plan=replace(problem.ocp.plan, track_controls=True)))
@@ -327,20 +423,22 @@ def main() -> None:
         raise SystemExit("--ramp: expected a number of steps >= 1, without a plan (--plan, --cross-plan, ocp.plan)")
     if args.rest_free == "plan" and problem.ocp.plan is None:
         raise SystemExit("--rest-free plan: the controllers plan only with --plan (or ocp.plan in the file)")
-    if args.lqr_terminal:                        # the controllers' terminal weight only
+    if args.lqr_terminal:  # the controllers' terminal weight only
         problem = replace(problem, ocp=replace(problem.ocp, Q_terminal=LQR_TERMINAL))
     jit = not args.no_jit and shutil.which("gcc") is not None
     tangent = exact_tangent(problem, jit)
-    print(f"{args.problem}: oracle (true equations, {'JIT' if jit else 'interpreted'}) and structured "
-          f"(model {art.model_info.get('hash')}), horizon {problem.ocp.horizon}, terminal weight "
-          f"{'lqr' if args.lqr_terminal else 'Q_terminal'}, {'plan then track' if problem.ocp.plan else 'no plan'}"
-          f"{f', ramp {args.ramp} steps' if args.ramp else ''}"
-          f"{f', learned model without its drift at rest ({args.rest_free})' if args.rest_free else ''}",
-          flush=True)
+    print(
+        f"{args.problem}: oracle (true equations, {'JIT' if jit else 'interpreted'}) and structured "
+        f"(model {art.model_info.get('hash')}), horizon {problem.ocp.horizon}, terminal weight "
+        f"{'lqr' if args.lqr_terminal else 'Q_terminal'}, {'plan then track' if problem.ocp.plan else 'no plan'}"
+        f"{f', ramp {args.ramp} steps' if args.ramp else ''}"
+        f"{f', learned model without its drift at rest ({args.rest_free})' if args.rest_free else ''}",
+        flush=True,
+    )
     if args.jacobians:
         jacobian_table(problem, art.export_dir, tangent)
         print()
-    if not any(episodes):                        # --episodes 0: the table alone
+    if not any(episodes):  # --episodes 0: the table alone
         return
     if args.cross_plan:
         cross_plan(problem, art, tangent, args.seeds, episodes)
@@ -348,8 +446,10 @@ def main() -> None:
     if args.hybrid:
         hybrid_tracking(problem, art, tangent, args.seeds, episodes, args.hybrid)
         return
-    print("| seed | episodes | oracle success | structured success | oracle final error median | "
-          "structured final error median | both fail | oracle s | structured s |")
+    print(
+        "| seed | episodes | oracle success | structured success | oracle final error median | "
+        "structured final error median | both fail | oracle s | structured s |"
+    )
     print("|---|---|---|---|---|---|---|---|---|")
     totals, missed = np.zeros(3, dtype=int), []
     for seed, n in zip(args.seeds, episodes):
@@ -362,13 +462,18 @@ def main() -> None:
         so, sl = sum(e.success for e in oracle), sum(e.success for e in learned)
         both = sum(not a.success and not b.success for a, b in zip(oracle, learned))
         totals += (n, so, sl)
-        print(f"| {seed} | {n} | {so}/{n} | {sl}/{n} | {np.median([e.final_error for e in oracle]):.4f} | "
-              f"{np.median([e.final_error for e in learned]):.4f} | {both} | {t1 - t0:.0f} | {t2 - t1:.0f} |", flush=True)
+        print(
+            f"| {seed} | {n} | {so}/{n} | {sl}/{n} | {np.median([e.final_error for e in oracle]):.4f} | "
+            f"{np.median([e.final_error for e in learned]):.4f} | {both} | {t1 - t0:.0f} | {t2 - t1:.0f} |",
+            flush=True,
+        )
         if args.whole_episode:
             missed.append((p, [e.index for e in oracle if not e.success]))
     n, so, sl = totals
-    print(f"all: oracle {so}/{n} = {so / n:.2f}, structured {sl}/{n} = {sl / n:.2f} "
-          f"(structured / oracle {sl / max(so, 1):.2f})")
+    print(
+        f"all: oracle {so}/{n} = {so / n:.2f}, structured {sl}/{n} = {sl / n:.2f} "
+        f"(structured / oracle {sl / max(so, 1):.2f})"
+    )
     if missed:
         reachability(missed, tangent, args.plan_iterations)
 
@@ -377,8 +482,10 @@ def _speeds_and_error(plan, tangent: ca.Function, learned: ca.Function, scale: n
     """A plan's mean and max joint speed, and the learned model's RMS xdot error along it (each
     entry over ``scale``)."""
     X, U = plan.X, plan.U
-    err = [(np.array(learned(X[:, k], U[:, k])).ravel() - np.array(tangent(X[:, k], U[:, k])[0]).ravel()) / scale
-           for k in range(U.shape[1])]
+    err = [
+        (np.array(learned(X[:, k], U[:, k])).ravel() - np.array(tangent(X[:, k], U[:, k])[0]).ravel()) / scale
+        for k in range(U.shape[1])
+    ]
     rates = np.abs(X[1::2])
     return rates.mean(), rates.max(), float(np.sqrt(np.mean(np.square(err))))
 
@@ -391,12 +498,29 @@ def cross_plan(problem, art, tangent: ca.Function, seeds: list[int], episodes: l
     data = np.load(art.data_path)
     scale = data["xdot"].std(axis=0)
     pick = np.random.default_rng(0).choice(len(data["x"]), 300, replace=False)
-    random_err = float(np.sqrt(np.mean(np.square(
-        [(np.array(learned(data["x"][i], data["u"][i])).ravel() - np.array(tangent(data["x"][i], data["u"][i])[0]).ravel())
-         / scale for i in pick]))))
-    print(f"the learned model's RMS error (xdot over its training std) on 300 random training samples: {random_err:.3f}")
-    print("| seed | episode | exact plan: mean / max joint speed | its error | learned plan: mean / max joint speed | "
-          "its error | learned tracker on the exact plan: success | final error | s |")
+    random_err = float(
+        np.sqrt(
+            np.mean(
+                np.square(
+                    [
+                        (
+                            np.array(learned(data["x"][i], data["u"][i])).ravel()
+                            - np.array(tangent(data["x"][i], data["u"][i])[0]).ravel()
+                        )
+                        / scale
+                        for i in pick
+                    ]
+                )
+            )
+        )
+    )
+    print(
+        f"the learned model's RMS error (xdot over its training std) on 300 random training samples: {random_err:.3f}"
+    )
+    print(
+        "| seed | episode | exact plan: mean / max joint speed | its error | learned plan: mean / max joint speed | "
+        "its error | learned tracker on the exact plan: success | final error | s |"
+    )
     print("|---|---|---|---|---|---|---|---|---|")
     reached = total = 0
     for seed, n in zip(seeds, episodes):
@@ -418,7 +542,10 @@ def cross_plan(problem, art, tangent: ca.Function, seeds: list[int], episodes: l
             else:
                 row += "failed | - | "
             reached, total = reached + e.success, total + 1
-            print(row + f"{'yes' if e.success else 'no'} | {e.final_error:.3f} | {time.monotonic() - t0:.0f} |", flush=True)
+            print(
+                row + f"{'yes' if e.success else 'no'} | {e.final_error:.3f} | {time.monotonic() - t0:.0f} |",
+                flush=True,
+            )
     print(f"the learned tracker on the exact plan: {reached}/{total}")
 
 
@@ -432,7 +559,9 @@ def hybrid_tangent(problem, export_dir, tangent: ca.Function, code: str) -> ca.F
     return ca.Function("f_tangent", [X, U], [parts[c][i] for i, c in enumerate(code)], ["x", "u"], ["f", "A", "B"])
 
 
-def hybrid_tracking(problem, art, tangent: ca.Function, seeds: list[int], episodes: list[int], codes: list[str]) -> None:
+def hybrid_tracking(
+    problem, art, tangent: ca.Function, seeds: list[int], episodes: list[int], codes: list[str]
+) -> None:
     """The ``--hybrid`` table (module docstring): one row per code, the exact plan tracked."""
     print("| f, A, B from (t true, l learned) | seed | episodes | success | final error median | failed episodes | s |")
     print("|---|---|---|---|---|---|---|")
@@ -443,19 +572,28 @@ def hybrid_tracking(problem, art, tangent: ca.Function, seeds: list[int], episod
             tracker = _oracle_sqp(p, hybrid_tangent(p, art.export_dir, tangent, code), art.export_dir)
             tracker.planner = exact.planner
             t0 = time.monotonic()
-            out = [run_episode(p, Controller(p, tracker, "structured"), i, x0, goal, reset_seed)
-                   for i, (x0, goal, reset_seed) in enumerate(episode_setup(p))]
-            print(f"| {code} | {seed} | {n} | {sum(e.success for e in out)}/{n} | "
-                  f"{np.median([e.final_error for e in out]):.3f} | {[e.index for e in out if not e.success]} | "
-                  f"{time.monotonic() - t0:.0f} |", flush=True)
+            out = [
+                run_episode(p, Controller(p, tracker, "structured"), i, x0, goal, reset_seed)
+                for i, (x0, goal, reset_seed) in enumerate(episode_setup(p))
+            ]
+            print(
+                f"| {code} | {seed} | {n} | {sum(e.success for e in out)}/{n} | "
+                f"{np.median([e.final_error for e in out]):.3f} | {[e.index for e in out if not e.success]} | "
+                f"{time.monotonic() - t0:.0f} |",
+                flush=True,
+            )
 
 
 def reachability(missed: list, tangent: ca.Function, iterations: int) -> None:
     """The ``--whole-episode`` table: the episodes the oracle MPC missed, planned whole, open loop."""
-    print(f"\nEpisodes the oracle MPC missed, planned once over the whole episode ({iterations} SQP "
-          "iterations) and applied open loop:")
-    print("| seed | episode | reached (open loop) | max angle error | max rate error | "
-          "steps at a torque limit (most-saturated joint) | plan s |")
+    print(
+        f"\nEpisodes the oracle MPC missed, planned once over the whole episode ({iterations} SQP "
+        "iterations) and applied open loop:"
+    )
+    print(
+        "| seed | episode | reached (open loop) | max angle error | max rate error | "
+        "steps at a torque limit (most-saturated joint) | plan s |"
+    )
     print("|---|---|---|---|---|---|---|")
     reached = total = 0
     for p, indices in missed:
@@ -467,8 +605,11 @@ def reachability(missed: list, tangent: ca.Function, iterations: int) -> None:
             err = np.abs(e.X[-1] - e.goal)
             at_limit = np.mean(np.abs(e.U) >= 0.99 * np.array(p.ocp.u_upper), axis=0).max()
             reached, total = reached + e.success, total + 1
-            print(f"| {p.evaluation.seed} | {i} | {'yes' if e.success else 'no'} | {err[0::2].max():.4f} | "
-                  f"{err[1::2].max():.4f} | {at_limit:.0%} | {time.monotonic() - t0:.0f} |", flush=True)
+            print(
+                f"| {p.evaluation.seed} | {i} | {'yes' if e.success else 'no'} | {err[0::2].max():.4f} | "
+                f"{err[1::2].max():.4f} | {at_limit:.0%} | {time.monotonic() - t0:.0f} |",
+                flush=True,
+            )
     print(f"reachable in the episode's time: {reached} of the {total} episodes the oracle MPC missed")
 
 

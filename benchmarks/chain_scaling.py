@@ -27,8 +27,10 @@ settings, written out, plus what those sizes need: ``data.aggregation``, see doc
 ``--random-only`` drops the files' ``data.aggregation`` and spends its sample budget on random
 rollouts instead (``equal_budget``): what aggregation buys at the same number of samples.
 
-    python benchmarks/chain_scaling.py [--links 2 4 6 8 10] [--episodes 2] [--steps 100] [--nlp-steps 10] [--random-only]
+    python benchmarks/chain_scaling.py [--links 2 4 6 8 10] [--episodes 2] [--steps 100] [--nlp-steps 10]
+                                       [--random-only]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -47,10 +49,10 @@ except ImportError:  # pragma: no cover
 
 TAU, V_TERMINAL, SUBSTEPS = 1.5, 3.0, 20
 TRAJECTORIES, MAX_STEPS, EPOCHS, HIDDEN = 600, 200, 150, (128, 128)
-REACH = 0.5        # rad: starts and goal angles drawn in [-REACH, REACH] per joint
-HOLD_STEPS = 1     # each random torque is held this many env steps (data.hold_steps)
+REACH = 0.5  # rad: starts and goal angles drawn in [-REACH, REACH] per joint
+HOLD_STEPS = 1  # each random torque is held this many env steps (data.hold_steps)
 ROOT = Path(__file__).resolve().parents[1]
-FILES = {n: ROOT / "problems" / f"chain{n}_reach.yaml" for n in (6, 8, 10)}   # the shipped chain problems
+FILES = {n: ROOT / "problems" / f"chain{n}_reach.yaml" for n in (6, 8, 10)}  # the shipped chain problems
 
 
 def torque_limits(n: int) -> tuple:
@@ -58,27 +60,64 @@ def torque_limits(n: int) -> tuple:
     return tuple(TAU * max(1.0, (k / 2.0) ** 2) for k in range(n, 0, -1))
 
 
-def chain_problem(base, n: int, episodes: int, steps: int, hold_steps: int = HOLD_STEPS,
-                  trajectories: int = TRAJECTORIES, epochs: int = EPOCHS):
+def chain_problem(
+    base,
+    n: int,
+    episodes: int,
+    steps: int,
+    hold_steps: int = HOLD_STEPS,
+    trajectories: int = TRAJECTORIES,
+    epochs: int = EPOCHS,
+):
     tile = lambda pair: tuple(pair) * n  # noqa: E731  (per joint: angle, speed)
     tau = torque_limits(n)
-    env = replace(base.env, id="snocp/ChainArm-v0",
-                  kwargs={"n_links": n, "substeps": SUBSTEPS, "max_torque": list(tau),
-                          "joint_damping": [t / V_TERMINAL for t in tau], "max_speed": 10.0, "max_angle": 3.0})
-    data = replace(base.data, trajectories=trajectories, max_steps=MAX_STEPS, hold_steps=hold_steps,
-                   start_low=tile((-1.5, -1.0)), start_high=tile((1.5, 1.0)))
+    env = replace(
+        base.env,
+        id="snocp/ChainArm-v0",
+        kwargs={
+            "n_links": n,
+            "substeps": SUBSTEPS,
+            "max_torque": list(tau),
+            "joint_damping": [t / V_TERMINAL for t in tau],
+            "max_speed": 10.0,
+            "max_angle": 3.0,
+        },
+    )
+    data = replace(
+        base.data,
+        trajectories=trajectories,
+        max_steps=MAX_STEPS,
+        hold_steps=hold_steps,
+        start_low=tile((-1.5, -1.0)),
+        start_high=tile((1.5, 1.0)),
+    )
     model = replace(base.model, hidden=HIDDEN)
     train = replace(base.train, epochs=epochs, normalize_loss=True)
-    ocp = replace(base.ocp, Q=tile((10.0, 0.5)), Q_terminal=tile((100.0, 10.0)),
-                  R=tuple(0.1 / (t / TAU) ** 2 for t in tau), x_lower=tile((-2.9, -8.0)), x_upper=tile((2.9, 8.0)),
-                  u_lower=tuple(-t for t in tau), u_upper=tau)
+    ocp = replace(
+        base.ocp,
+        Q=tile((10.0, 0.5)),
+        Q_terminal=tile((100.0, 10.0)),
+        R=tuple(0.1 / (t / TAU) ** 2 for t in tau),
+        x_lower=tile((-2.9, -8.0)),
+        x_upper=tile((2.9, 8.0)),
+        u_lower=tuple(-t for t in tau),
+        u_upper=tau,
+    )
     angles = tuple(range(0, 2 * n, 2))
     task = replace(base.task, goal_state=(0.0,) * (2 * n), goal_indices=angles, angle_indices=angles)
-    ev = replace(base.evaluation, episodes=episodes, steps=steps, start_low=tile((-REACH, -0.5)),
-                 start_high=tile((REACH, 0.5)), goal_low=(-REACH,) * n, goal_high=(REACH,) * n,
-                 success=replace(base.evaluation.success, tolerance=tile((0.05, 0.1))))
-    return replace(base, name=f"chain_{n}", env=env, data=data, model=model, train=train, ocp=ocp, task=task,
-                   evaluation=ev)
+    ev = replace(
+        base.evaluation,
+        episodes=episodes,
+        steps=steps,
+        start_low=tile((-REACH, -0.5)),
+        start_high=tile((REACH, 0.5)),
+        goal_low=(-REACH,) * n,
+        goal_high=(REACH,) * n,
+        success=replace(base.evaluation.success, tolerance=tile((0.05, 0.1))),
+    )
+    return replace(
+        base, name=f"chain_{n}", env=env, data=data, model=model, train=train, ocp=ocp, task=task, evaluation=ev
+    )
 
 
 def equal_budget(problem):
@@ -91,20 +130,31 @@ def equal_budget(problem):
         return problem
     batches = agg.rounds + (agg.select == "best")
     extra = batches * agg.episodes * (agg.steps or problem.evaluation.steps)
-    data = replace(problem.data, aggregation=None,
-                   trajectories=problem.data.trajectories + math.ceil(extra / problem.data.max_steps))
+    data = replace(
+        problem.data,
+        aggregation=None,
+        trajectories=problem.data.trajectories + math.ceil(extra / problem.data.max_steps),
+    )
     return replace(problem, name=f"{problem.name}_random_only", data=data)
 
 
-def file_problem(n: int, episodes: int, steps: int, hold_steps: int | None, trajectories: int | None,
-                 epochs: int | None, random_only: bool = False):
+def file_problem(
+    n: int,
+    episodes: int,
+    steps: int,
+    hold_steps: int | None,
+    trajectories: int | None,
+    epochs: int | None,
+    random_only: bool = False,
+):
     """``problems/chain<n>_reach.yaml`` with the benchmark's episodes and steps, and the data and
     training arguments that were given on the command line (None: the file's)."""
     p = load_problem(FILES[n])
-    data = replace(p.data, **{k: v for k, v in (("hold_steps", hold_steps), ("trajectories", trajectories))
-                              if v is not None})
+    data = replace(
+        p.data, **{k: v for k, v in (("hold_steps", hold_steps), ("trajectories", trajectories)) if v is not None}
+    )
     train = replace(p.train, epochs=epochs) if epochs is not None else p.train
-    if data.aggregation is not None and data.aggregation.steps is None:   # the rounds keep the file's episodes
+    if data.aggregation is not None and data.aggregation.steps is None:  # the rounds keep the file's episodes
         data = replace(data, aggregation=replace(data.aggregation, steps=p.evaluation.steps))
     p = replace(p, data=data, train=train, evaluation=replace(p.evaluation, episodes=episodes, steps=steps))
     return equal_budget(p) if random_only else p
@@ -114,8 +164,15 @@ def problem_for(base, n: int, episodes: int, steps: int, args):
     """The file's problem for N = 6, 8, 10; the arm's with N-fold entries (``chain_problem``) otherwise."""
     if n in FILES:
         return file_problem(n, episodes, steps, args.hold_steps, args.trajectories, args.epochs, args.random_only)
-    return chain_problem(base, n, episodes, steps, args.hold_steps or HOLD_STEPS, args.trajectories or TRAJECTORIES,
-                         args.epochs or EPOCHS)
+    return chain_problem(
+        base,
+        n,
+        episodes,
+        steps,
+        args.hold_steps or HOLD_STEPS,
+        args.trajectories or TRAJECTORIES,
+        args.epochs or EPOCHS,
+    )
 
 
 def main() -> None:
@@ -125,18 +182,37 @@ def main() -> None:
     ap.add_argument("--links", type=int, nargs="+", default=[2, 4, 6, 8, 10])
     ap.add_argument("--episodes", type=int, default=2)
     ap.add_argument("--steps", type=int, default=100)
-    ap.add_argument("--modes", type=modes_arg, default=modes_arg("structured,autodiff_sqp"),
-                    help="modes run on every episode, structured first (default structured,autodiff_sqp)")
-    ap.add_argument("--hold-steps", type=int, default=None,
-                    help=f"data.hold_steps of the chain problems (default: the file's; {HOLD_STEPS} for N = 2, 4)")
-    ap.add_argument("--trajectories", type=int, default=None,
-                    help=f"random-torque rollouts per N (default: the file's; {TRAJECTORIES} for N = 2, 4)")
+    ap.add_argument(
+        "--modes",
+        type=modes_arg,
+        default=modes_arg("structured,autodiff_sqp"),
+        help="modes run on every episode, structured first (default structured,autodiff_sqp)",
+    )
+    ap.add_argument(
+        "--hold-steps",
+        type=int,
+        default=None,
+        help=f"data.hold_steps of the chain problems (default: the file's; {HOLD_STEPS} for N = 2, 4)",
+    )
+    ap.add_argument(
+        "--trajectories",
+        type=int,
+        default=None,
+        help=f"random-torque rollouts per N (default: the file's; {TRAJECTORIES} for N = 2, 4)",
+    )
     ap.add_argument("--epochs", type=int, default=None, help=f"default: the file's; {EPOCHS} for N = 2, 4")
-    ap.add_argument("--random-only", action="store_true",
-                    help="N = 6, 8, 10: no data.aggregation, its sample budget as random rollouts (equal_budget)")
-    ap.add_argument("--nlp-steps", type=int, default=10,
-                    help="IPOPT on the full NLP (autodiff) is timed on the first K steps of episode 0 only, "
-                         "next to structured on the same steps (0: skip)")
+    ap.add_argument(
+        "--random-only",
+        action="store_true",
+        help="N = 6, 8, 10: no data.aggregation, its sample budget as random rollouts (equal_budget)",
+    )
+    ap.add_argument(
+        "--nlp-steps",
+        type=int,
+        default=10,
+        help="IPOPT on the full NLP (autodiff) is timed on the first K steps of episode 0 only, "
+        "next to structured on the same steps (0: skip)",
+    )
     args = ap.parse_args()
     base = load_problem(args.problem)
     print_header(["links N", "state 2N", "episodes x steps"], "val loss")

@@ -12,6 +12,7 @@ falls on every variant alike instead of on one.
 
     python benchmarks/derivatives.py problems/arm_reach.yaml [--results-dir results] [--repeats 15]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -43,7 +44,7 @@ def interleaved_medians(calls: dict, repeats: int, number: int) -> dict:
     """Median seconds per call of each (fn, args) in ``calls``, batches interleaved."""
     samples = {k: [] for k in calls}
     for fn, a in calls.values():
-        fn(*a)                                  # warm up
+        fn(*a)  # warm up
     for _ in range(repeats):
         for k, (fn, a) in calls.items():
             samples[k].append(time_batch(fn, a, number))
@@ -61,22 +62,36 @@ def main() -> None:
     load = lambda m: export.load_function(art.export_dir / export.MODE_FILES[m])  # noqa: E731
     f = load("autodiff")
     AB = load("AB")
-    variants = {"f alone": f, "AB alone (the structured Jacobian)": AB,
-                "f + structured Jacobian": with_jacobians(load("structured")),
-                "f + autodiff Jacobian": with_jacobians(f), "f + finite-difference Jacobian": with_jacobians(load("fd"))}
+    variants = {
+        "f alone": f,
+        "AB alone (the structured Jacobian)": AB,
+        "f + structured Jacobian": with_jacobians(load("structured")),
+        "f + autodiff Jacobian": with_jacobians(f),
+        "f + finite-difference Jacobian": with_jacobians(load("fd")),
+    }
     N = problem.ocp.horizon
     rng = np.random.default_rng(0)
     x1, u1 = rng.uniform(-1, 1, problem.nx), rng.uniform(-1, 1, problem.nu)
     xN, uN = rng.uniform(-1, 1, (problem.nx, N)), rng.uniform(-1, 1, (problem.nu, N))
-    print(f"{problem.name}: N={problem.nx}, M={problem.nu}, hidden={list(problem.model.hidden)}, horizon={N}; "
-          f"median of {args.repeats} batches")
+    print(
+        f"{problem.name}: N={problem.nx}, M={problem.nu}, hidden={list(problem.model.hidden)}, horizon={N}; "
+        f"median of {args.repeats} batches"
+    )
     print(f"{'variant':>36}  {'per call us':>11}  {'ratio':>6}  {'per horizon us':>14}  {'ratio':>6}")
     net = export.weights_from_checkpoint(art.checkpoint)
-    batched = {"AB, batched horizon pass": export.ab_horizon_function(net, N),
-               "f + autodiff Jacobian, batched": export.tangent_horizon_function(net, N)}
+    batched = {
+        "AB, batched horizon pass": export.ab_horizon_function(net, N),
+        "f + autodiff Jacobian, batched": export.tangent_horizon_function(net, N),
+    }
     one = interleaved_medians({k: (BufferedFunction(fn), [x1, u1]) for k, fn in variants.items()}, args.repeats, 1000)
-    hor = interleaved_medians({**{k: (BufferedFunction(fn.map(N)), [xN, uN]) for k, fn in variants.items()},
-                               **{k: (BufferedFunction(fn), [xN, uN]) for k, fn in batched.items()}}, args.repeats, 100)
+    hor = interleaved_medians(
+        {
+            **{k: (BufferedFunction(fn.map(N)), [xN, uN]) for k, fn in variants.items()},
+            **{k: (BufferedFunction(fn), [xN, uN]) for k, fn in batched.items()},
+        },
+        args.repeats,
+        100,
+    )
     base = (one["f alone"], hor["f alone"])
     for name in list(variants) + list(batched):
         per_call = f"{one[name] * 1e6:11.2f}  {one[name] / base[0]:6.2f}" if name in one else f"{'-':>11}  {'-':>6}"

@@ -8,6 +8,7 @@ many loaded, how many were rejected with a proper one-line message, and every fa
 mutated path, value, exception type, message). ``--minimize`` then shrinks one example of each
 distinct failure with hypothesis. Exit status 1 if any failure was found.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -20,10 +21,19 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from hypothesis import Phase, find, given, seed, settings  # noqa: E402
+from hypothesis import Phase, find, given, seed, settings  # noqa: E402  (after the path)
 
-from tests.test_fuzz import (PROBLEM_FILES, base_doc, check_one, describe, field_name, fuzz_settings,  # noqa: E402
-                             mutate, mutations, short)
+from tests.test_fuzz import (  # noqa: E402
+    PROBLEM_FILES,
+    base_doc,
+    check_one,
+    describe,
+    field_name,
+    fuzz_settings,  # noqa: E402
+    mutate,
+    mutations,
+    short,
+)
 
 
 def _nonfinite_value(v) -> bool:
@@ -68,10 +78,15 @@ def run_file(rel: str, examples: int, seed_value: int, record: dict) -> None:
         elif out.status == "rejected" and len(muts) == 1 and muts[0].path and out.field:
             mutated = field_name(muts[0].path[:-1] if muts[0].kind == "unknown-key" else muts[0].path)
             named = out.field
-            related = (named == mutated or mutated.startswith(named + ".") or named.startswith(mutated + ".")
-                       or (muts[0].kind == "unknown-key" and named.startswith(mutated)))
+            related = (
+                named == mutated
+                or mutated.startswith(named + ".")
+                or named.startswith(mutated + ".")
+                or (muts[0].kind == "unknown-key" and named.startswith(mutated))
+            )
             if not related:
                 record["elsewhere"][(rel, mutated, named)] += 1
+
     prop()
 
 
@@ -83,13 +98,14 @@ def minimize(rel: str, sig: tuple, found: list, examples: int):
     def same(muts):
         try:
             mutated = mutate(doc, muts)
-        except (KeyError, IndexError, TypeError):     # a mutation inside what another one made
+        except (KeyError, IndexError, TypeError):  # a mutation inside what another one made
             return False
         out = check_one(mutated, muts, quiet=True)
         return out.status == "failure" and signature(out) == sig
+
     try:
         muts = find(mutations(doc), same, settings=fuzz_settings(max(examples, 2000)))
-    except Exception:   # noqa: BLE001 (hypothesis.errors.NoSuchExample: not found again in the budget)
+    except Exception:  # noqa: BLE001 (hypothesis.errors.NoSuchExample: not found again in the budget)
         muts = next(([m] for m in found if len(found) > 1 and m.path and same([m])), None)
         if muts is None:
             return None, None
@@ -107,34 +123,52 @@ def main(argv: list[str] | None = None) -> int:
 
     import snocp  # noqa: F401  (snocp's gymnasium ids, registered as gymnasium is imported)
 
-    record = {"tried": collections.Counter(), "loaded": collections.Counter(), "rejected": collections.Counter(),
-              "failure": collections.Counter(), "kinds": collections.Counter(), "elsewhere": collections.Counter(),
-              "failures": [], "time": [], "nonfinite": []}
+    record = {
+        "tried": collections.Counter(),
+        "loaded": collections.Counter(),
+        "rejected": collections.Counter(),
+        "failure": collections.Counter(),
+        "kinds": collections.Counter(),
+        "elsewhere": collections.Counter(),
+        "failures": [],
+        "time": [],
+        "nonfinite": [],
+    }
     t0 = time.perf_counter()
     for rel in args.files:
         t = time.perf_counter()
         run_file(rel, args.examples, args.seed, record)
-        print(f"{rel}: {record['tried'][rel]} tried, {record['loaded'][rel]} loaded, "
-              f"{record['rejected'][rel]} rejected with a proper message, {record['failure'][rel]} failures "
-              f"({time.perf_counter() - t:.1f} s)", flush=True)
+        print(
+            f"{rel}: {record['tried'][rel]} tried, {record['loaded'][rel]} loaded, "
+            f"{record['rejected'][rel]} rejected with a proper message, {record['failure'][rel]} failures "
+            f"({time.perf_counter() - t:.1f} s)",
+            flush=True,
+        )
     total = {k: sum(record[k].values()) for k in ("tried", "loaded", "rejected", "failure")}
-    print(f"\ntotal: {total['tried']} mutations tried, {total['loaded']} loaded, {total['rejected']} rejected with "
-          f"a proper message, {total['failure']} failures ({time.perf_counter() - t0:.1f} s)")
+    print(
+        f"\ntotal: {total['tried']} mutations tried, {total['loaded']} loaded, {total['rejected']} rejected with "
+        f"a proper message, {total['failure']} failures ({time.perf_counter() - t0:.1f} s)"
+    )
     print("mutation kinds: " + ", ".join(f"{k} {n}" for k, n in sorted(record["kinds"].items())))
     slow = sorted(record["time"], reverse=True)[:3]
     print("slowest loads: " + "; ".join(f"{s:.2f} s {rel} [{d}]" for s, rel, d in slow))
 
     if record["elsewhere"]:
-        print(f"\nrejected naming another field than the one mutated (single mutations; often right, e.g. "
-              f"start_high for a missing start_low -- worth a look): {sum(record['elsewhere'].values())}")
+        print(
+            f"\nrejected naming another field than the one mutated (single mutations; often right, e.g. "
+            f"start_high for a missing start_low -- worth a look): {sum(record['elsewhere'].values())}"
+        )
         for (rel, mutated, named), n in record["elsewhere"].most_common(25):
             print(f"  {n:5d}  {rel}: mutated {mutated or '<document>'} -> named {named}")
 
     if record["nonfinite"]:
-        print(f"\nloaded although the document holds a NaN or an inf (allowed where inf means unbounded, "
-              f"e.g. ocp.x_lower; worth a look elsewhere): {len(record['nonfinite'])}")
-        fields = collections.Counter((rel, field_name(m.path)) for rel, muts in record["nonfinite"] for m in muts
-                                     if _nonfinite_value(m.value))
+        print(
+            f"\nloaded although the document holds a NaN or an inf (allowed where inf means unbounded, "
+            f"e.g. ocp.x_lower; worth a look elsewhere): {len(record['nonfinite'])}"
+        )
+        fields = collections.Counter(
+            (rel, field_name(m.path)) for rel, muts in record["nonfinite"] for m in muts if _nonfinite_value(m.value)
+        )
         for (rel, f), n in fields.most_common(25):
             print(f"  {n:5d}  {rel}: {f}")
 

@@ -11,6 +11,7 @@ structured mode (or ``--mode``) on those seeded episodes, the same in every row.
     python benchmarks/heldout.py [--problem problems/chain10_reach.yaml] [--seeds 2 3 4 5] [--episodes 20]
                                  [--variants base rates-x10 lqr ...] [--mode structured]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -94,7 +95,7 @@ VARIANTS = {
     "target": _structured(target_control=True),
     "d-all": _structured(disturbance_indices=None),
     "d-rates-no-target": lambda p: _structured(target_control=False)(_rate_rows(p)),
-    "d-all-target": _structured(disturbance_indices=None, target_control=True),   # the 10-link file's, for another file
+    "d-all-target": _structured(disturbance_indices=None, target_control=True),  # the 10-link file's, for another file
     "rate-bound-1.5": _ocp(lambda o: _rate_bound(o, 1.5, 100.0)),
     "rates-x5": _ocp(lambda o: _rates(o, 5.0)),
     "rates-x10": _ocp(lambda o: _rates(o, 10.0)),
@@ -126,10 +127,10 @@ VARIANTS = {
     "plan-70-track-u": _ocp(lambda o: _planned(o, steps=70, track_controls=True)),
     "replan-10-track-u": _ocp(lambda o: _planned(o, replan_every=10, track_controls=True)),
     # the plan's stage weights: the file's rate entries (a slower plan), or Q x 0.01 with Q_terminal x 10
-    "plan-70-slow": _ocp(lambda o: _planned(o, steps=70, Q=tuple(
-        q if i % 2 else 1e-4 * q for i, q in enumerate(o.Q)))),
-    "plan-70-mid": _ocp(lambda o: _planned(o, steps=70, Q=tuple(0.01 * np.array(o.Q)),
-                                           Q_terminal=tuple(10.0 * np.array(o.Q_terminal)))),
+    "plan-70-slow": _ocp(lambda o: _planned(o, steps=70, Q=tuple(q if i % 2 else 1e-4 * q for i, q in enumerate(o.Q)))),
+    "plan-70-mid": _ocp(
+        lambda o: _planned(o, steps=70, Q=tuple(0.01 * np.array(o.Q)), Q_terminal=tuple(10.0 * np.array(o.Q_terminal)))
+    ),
 }
 
 
@@ -157,16 +158,22 @@ def main() -> None:
     if problem.evaluation.seed in args.seeds:
         raise SystemExit(f"--seeds: {problem.evaluation.seed} is {args.problem}'s evaluation.seed (not held out)")
     art = build(problem, args.results_dir)
-    print(f"{args.problem}: model {art.model_info.get('hash')}, mode {args.mode}, "
-          f"{args.episodes} episodes per seed, seeds {args.seeds}", flush=True)
+    print(
+        f"{args.problem}: model {art.model_info.get('hash')}, mode {args.mode}, "
+        f"{args.episodes} episodes per seed, seeds {args.seeds}",
+        flush=True,
+    )
     print("| variant | " + " | ".join(f"seed {s}" for s in args.seeds) + " | all | success | final error median | s |")
     print("|---" * (len(args.seeds) + 5) + "|")
     for name in args.variants:
         t0 = time.monotonic()
         counts, errors = held_out(VARIANTS[name](problem), art, args.seeds, args.episodes, args.mode)
         total, n = sum(counts), args.episodes * len(args.seeds)
-        print(f"| {name} | " + " | ".join(str(c) for c in counts) + f" | {total}/{n} | {total / n:.2f} | "
-              f"{np.median(errors):.4f} | {time.monotonic() - t0:.0f} |", flush=True)
+        print(
+            f"| {name} | " + " | ".join(str(c) for c in counts) + f" | {total}/{n} | {total / n:.2f} | "
+            f"{np.median(errors):.4f} | {time.monotonic() - t0:.0f} |",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

@@ -6,6 +6,7 @@ time, the median solver time, the success rate, and the ratio of its step time t
 
     python benchmarks/horizon_scaling.py [--problem problems/arm_reach.yaml] [--episodes 3] [--values 10,20,40,80]
 """
+
 from __future__ import annotations
 
 from dataclasses import replace

@@ -30,6 +30,7 @@ setting found here goes into the problem file as it is.
 
 The grids (``--grid NAME``, see ``GRIDS``) are the ones docs/studies/mppi.md reports.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -42,8 +43,16 @@ from dataclasses import replace
 import numpy as np
 import torch
 
-ALIASES = {"K": "num_samples", "samples": "num_samples", "T": "horizon", "lam": "lambda",
-           "tw": "terminal_weight", "null": "sample_null_action", "abs": "noise_abs_cost", "it": "iterations"}
+ALIASES = {
+    "K": "num_samples",
+    "samples": "num_samples",
+    "T": "horizon",
+    "lam": "lambda",
+    "tw": "terminal_weight",
+    "null": "sample_null_action",
+    "abs": "noise_abs_cost",
+    "it": "iterations",
+}
 INT_KEYS = {"num_samples", "horizon", "iterations", "num_support_pts", "seed"}
 BOOL_KEYS = {"sample_null_action", "noise_abs_cost"}
 STR_KEYS = {"variant"}
@@ -61,45 +70,91 @@ GRIDS = {
     "coarse": _grid(num_samples=[1000], **{"lambda": [0.01, 0.1, 1.0, 10.0]}, sigma=[0.15, 0.5, 1.0]),
     # arm, smoothing (README: "Explicit smoothing algorithms"): KMPPI's control points and kernel
     # width (in steps; the points are T/(n-1) steps apart), SMPPI's rate noise
-    "smooth": (_grid(variant=["kmppi"], num_support_pts=[5], kernel_sigma=[4.0, 7.0], **{"lambda": [0.1, 1.0]},
-                     sigma=[0.15, 0.3])
-               + _grid(variant=["kmppi"], num_support_pts=[10], kernel_sigma=[2.0, 3.0], **{"lambda": [0.1, 1.0]},
-                       sigma=[0.15, 0.3])
-               + _grid(variant=["smppi"], w_action_seq_cost=[0.0, 1.0], delta_t=[0.05], **{"lambda": [0.1, 1.0]},
-                       sigma=[0.5, 2.0])),
+    "smooth": (
+        _grid(
+            variant=["kmppi"], num_support_pts=[5], kernel_sigma=[4.0, 7.0], **{"lambda": [0.1, 1.0]}, sigma=[0.15, 0.3]
+        )
+        + _grid(
+            variant=["kmppi"],
+            num_support_pts=[10],
+            kernel_sigma=[2.0, 3.0],
+            **{"lambda": [0.1, 1.0]},
+            sigma=[0.15, 0.3],
+        )
+        + _grid(
+            variant=["smppi"], w_action_seq_cost=[0.0, 1.0], delta_t=[0.05], **{"lambda": [0.1, 1.0]}, sigma=[0.5, 2.0]
+        )
+    ),
     # arm, SMPPI refined around the smooth grid's best (rate noise 0.5 N m/s, lambda 0.1)
-    "smppi": _grid(variant=["smppi"], delta_t=[0.05], w_action_seq_cost=[0.0, 10.0], **{"lambda": [0.01, 0.03, 0.1]},
-                   sigma=[0.2, 0.35, 0.5]),
+    "smppi": _grid(
+        variant=["smppi"],
+        delta_t=[0.05],
+        w_action_seq_cost=[0.0, 10.0],
+        **{"lambda": [0.01, 0.03, 0.1]},
+        sigma=[0.2, 0.35, 0.5],
+    ),
     # arm, plain MPPI refined: less noise on the light outer joint, a shorter horizon
-    "refine": _grid(num_samples=[1000], sigma=[(0.15, 0.05), (0.1, 0.03)], horizon=[20, 30],
-                    **{"lambda": [0.03, 0.1, 0.3]}),
+    "refine": _grid(
+        num_samples=[1000], sigma=[(0.15, 0.05), (0.1, 0.03)], horizon=[20, 30], **{"lambda": [0.03, 0.1, 0.3]}
+    ),
     # arm, the refined settings on all episodes, and the budget they need (K, T)
-    "best": ([{}]
-             + [dict(num_samples=k, horizon=t, sigma=(0.15, 0.05), **{"lambda": 0.1})
-                for k, t in ((1000, 20), (1000, 15), (2000, 20), (500, 20), (250, 20))]
-             + [dict(num_samples=1000, horizon=20, sigma=(0.1, 0.03), **{"lambda": 0.03}),
-                dict(num_samples=1000, horizon=20, sigma=(0.12, 0.04), **{"lambda": 0.05})]),
+    "best": (
+        [{}]
+        + [
+            dict(num_samples=k, horizon=t, sigma=(0.15, 0.05), **{"lambda": 0.1})
+            for k, t in ((1000, 20), (1000, 15), (2000, 20), (500, 20), (250, 20))
+        ]
+        + [
+            dict(num_samples=1000, horizon=20, sigma=(0.1, 0.03), **{"lambda": 0.03}),
+            dict(num_samples=1000, horizon=20, sigma=(0.12, 0.04), **{"lambda": 0.05}),
+        ]
+    ),
     # arm, the best of "best" with a stronger terminal cost (README: near the goal but not reaching it)
-    "terminal": ([dict(num_samples=1000, horizon=20, sigma=sg, terminal_weight=tw, **{"lambda": lam})
-                  for sg, lam in (((0.12, 0.04), 0.05), ((0.15, 0.05), 0.1)) for tw in (3.0, 10.0)]
-                 + [dict(num_samples=1000, horizon=25, sigma=(0.12, 0.04), terminal_weight=10.0, **{"lambda": 0.05})]),
+    "terminal": (
+        [
+            dict(num_samples=1000, horizon=20, sigma=sg, terminal_weight=tw, **{"lambda": lam})
+            for sg, lam in (((0.12, 0.04), 0.05), ((0.15, 0.05), 0.1))
+            for tw in (3.0, 10.0)
+        ]
+        + [dict(num_samples=1000, horizon=25, sigma=(0.12, 0.04), terminal_weight=10.0, **{"lambda": 0.05})]
+    ),
     # arm, the best setting with other noise seeds, 4x the samples, and KMPPI's smoothing on top
-    "check": ([dict(num_samples=1000, horizon=20, sigma=(0.12, 0.04), seed=sd, **{"lambda": 0.05}) for sd in (1, 2)]
-              + [dict(num_samples=4000, horizon=20, sigma=(0.12, 0.04), **{"lambda": 0.05}),
-                 dict(num_samples=1000, horizon=20, sigma=(0.12, 0.04), variant="kmppi", num_support_pts=7,
-                      kernel_sigma=3.0, **{"lambda": 0.05})]),
+    "check": (
+        [dict(num_samples=1000, horizon=20, sigma=(0.12, 0.04), seed=sd, **{"lambda": 0.05}) for sd in (1, 2)]
+        + [
+            dict(num_samples=4000, horizon=20, sigma=(0.12, 0.04), **{"lambda": 0.05}),
+            dict(
+                num_samples=1000,
+                horizon=20,
+                sigma=(0.12, 0.04),
+                variant="kmppi",
+                num_support_pts=7,
+                kernel_sigma=3.0,
+                **{"lambda": 0.05},
+            ),
+        ]
+    ),
     # arm, docs/studies/mppi.md's summary table: the file, the coarse and the refined best, their budgets, seeds
-    "final": ([{}, dict(num_samples=1000, sigma=(0.15,), **{"lambda": 0.1}),
-               dict(num_samples=1000, sigma=(0.15, 0.05), **{"lambda": 0.1}),
-               dict(variant="smppi", delta_t=0.05, num_samples=1000, sigma=(0.2,), **{"lambda": 0.01})]
-              + [dict(num_samples=k, horizon=20, sigma=(0.12, 0.04), seed=sd, **{"lambda": 0.05})
-                 for k, sd in ((1000, 0), (1000, 1), (1000, 2), (500, 0), (4000, 0))]),
+    "final": (
+        [
+            {},
+            dict(num_samples=1000, sigma=(0.15,), **{"lambda": 0.1}),
+            dict(num_samples=1000, sigma=(0.15, 0.05), **{"lambda": 0.1}),
+            dict(variant="smppi", delta_t=0.05, num_samples=1000, sigma=(0.2,), **{"lambda": 0.01}),
+        ]
+        + [
+            dict(num_samples=k, horizon=20, sigma=(0.12, 0.04), seed=sd, **{"lambda": 0.05})
+            for k, sd in ((1000, 0), (1000, 1), (1000, 2), (500, 0), (4000, 0))
+        ]
+    ),
     # cart-pole swing-up (no mppi section: K 500, lambda 1, sigma 5 N, T 50): what the arm's
     # sweep and docs/results.md's four settings did not try: smoothing and a stronger terminal cost
-    "cartpole": [{}, dict(num_samples=1000, sigma=10.0, terminal_weight=10.0, **{"lambda": 1.0}),
-                 dict(num_samples=1000, sigma=10.0, variant="kmppi", num_support_pts=8, kernel_sigma=4.0,
-                      **{"lambda": 1.0}),
-                 dict(num_samples=1000, sigma=100.0, variant="smppi", delta_t=0.05, **{"lambda": 1.0})],
+    "cartpole": [
+        {},
+        dict(num_samples=1000, sigma=10.0, terminal_weight=10.0, **{"lambda": 1.0}),
+        dict(num_samples=1000, sigma=10.0, variant="kmppi", num_support_pts=8, kernel_sigma=4.0, **{"lambda": 1.0}),
+        dict(num_samples=1000, sigma=100.0, variant="smppi", delta_t=0.05, **{"lambda": 1.0}),
+    ],
 }
 
 
@@ -147,8 +202,10 @@ def with_setting(problem, setting: dict):
     fields = {f.name for f in dataclasses.fields(problem.mppi)}
     unknown = sorted(set(s) - fields)
     if unknown:
-        raise SystemExit(f"mppi_tuning: unknown setting key(s) {', '.join(unknown)} (the mppi fields: "
-                         f"{', '.join(sorted(fields - {'lambda_', 'noise_sigma'}))}, lambda, sigma)")
+        raise SystemExit(
+            f"mppi_tuning: unknown setting key(s) {', '.join(unknown)} (the mppi fields: "
+            f"{', '.join(sorted(fields - {'lambda_', 'noise_sigma'}))}, lambda, sigma)"
+        )
     return replace(problem, mppi=replace(problem.mppi, **s))
 
 
@@ -177,13 +234,20 @@ def summarize(problem, episodes, ref_ms: float | None, budget: int | None) -> di
         err_r.append(float(np.max(err[rsel])) if rsel.any() else float("nan"))
     ms = np.array([r.step_time * 1e3 for e in episodes for r in e.records])
     med = float(np.median(ms))
-    return {"episodes": len(episodes), "success": int(sum(e.success for e in episodes)),
-            "final_error_median": float(np.median([e.final_error for e in episodes])),
-            "goal_ok": int(sum(ok_g)), "rest_ok": int(sum(ok_r)),
-            "goal_err_median": float(np.median(err_g)), "rest_err_median": float(np.median(err_r)),
-            "cost_median": float(np.median([e.cost for e in episodes])),
-            "step_ms_median": med, "step_ms_p90": float(np.percentile(ms, 90)),
-            "ratio_to_structured": med / ref_ms if ref_ms else float("nan"), "rollouts_per_step": budget}
+    return {
+        "episodes": len(episodes),
+        "success": int(sum(e.success for e in episodes)),
+        "final_error_median": float(np.median([e.final_error for e in episodes])),
+        "goal_ok": int(sum(ok_g)),
+        "rest_ok": int(sum(ok_r)),
+        "goal_err_median": float(np.median(err_g)),
+        "rest_err_median": float(np.median(err_r)),
+        "cost_median": float(np.median([e.cost for e in episodes])),
+        "step_ms_median": med,
+        "step_ms_p90": float(np.percentile(ms, 90)),
+        "ratio_to_structured": med / ref_ms if ref_ms else float("nan"),
+        "rollouts_per_step": budget,
+    }
 
 
 def per_episode(problem, episodes) -> list[str]:
@@ -197,30 +261,54 @@ def per_episode(problem, episodes) -> list[str]:
     gidx[list(problem.task.goal_indices) or list(problem.task.angle_indices) or list(range(problem.nx))] = True
     gsel, rsel = checked & gidx, checked & ~gidx
     last = max(1, int(round(1.0 / problem.env.dt)))
-    out = ["| episode | start-goal distance | success | goal error at 1/2, 2/3, 5/6, end | other error at 1/2, 2/3, "
-           "5/6, end | share of the last 1 s within tolerance | largest control change per step, last 1 s |",
-           "|---|---|---|---|---|---|---|"]
+    out = [
+        "| episode | start-goal distance | success | goal error at 1/2, 2/3, 5/6, end | other error at 1/2, 2/3, "
+        "5/6, end | share of the last 1 s within tolerance | largest control change per step, last 1 s |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for e in episodes:
         err = np.abs(wrapped_error(problem, e.X, e.goal))
         n = len(e.X) - 1
         at = [n // 2, (2 * n) // 3, (5 * n) // 6, n]
-        fmt = lambda sel: " / ".join(f"{err[k][sel].max():.3g}" if sel.any() else "-" for k in at)
+        fmt = lambda sel, err=err, at=at: " / ".join(f"{err[k][sel].max():.3g}" if sel.any() else "-" for k in at)
         du = np.abs(np.diff(e.U[-last:], axis=0)).max() if len(e.U) > 1 else float("nan")
-        out.append(f"| {e.index} | {err[0][gsel].max() if gsel.any() else float('nan'):.2f} | {'yes' if e.success else 'no'} "
-                   f"| {fmt(gsel)} | {fmt(rsel)} | {np.mean(_within(problem, e.X[-last:], e.goal)):.2f} | {du:.2f} |")
+        out.append(
+            f"| {e.index} | {err[0][gsel].max() if gsel.any() else float('nan'):.2f} | {'yes' if e.success else 'no'} "
+            f"| {fmt(gsel)} | {fmt(rsel)} | {np.mean(_within(problem, e.X[-last:], e.goal)):.2f} | {du:.2f} |"
+        )
     return out
 
 
-COLUMNS = ("setting", "success", "final_error_median", "goal_ok", "rest_ok", "goal_err_median", "rest_err_median",
-           "step_ms_median", "step_ms_p90", "ratio_to_structured", "rollouts_per_step")
+COLUMNS = (
+    "setting",
+    "success",
+    "final_error_median",
+    "goal_ok",
+    "rest_ok",
+    "goal_err_median",
+    "rest_err_median",
+    "step_ms_median",
+    "step_ms_p90",
+    "ratio_to_structured",
+    "rollouts_per_step",
+)
 
 
 def row(name: str, m: dict) -> str:
     n = m["episodes"]
-    cells = [name, f"{m['success']}/{n}", f"{m['final_error_median']:.3g}", f"{m['goal_ok']}/{n}",
-             f"{m['rest_ok']}/{n}", f"{m['goal_err_median']:.3g}", f"{m['rest_err_median']:.3g}",
-             f"{m['step_ms_median']:.3g}", f"{m['step_ms_p90']:.3g}", f"{m['ratio_to_structured']:.3g}",
-             "-" if m["rollouts_per_step"] is None else f"{m['rollouts_per_step']}"]
+    cells = [
+        name,
+        f"{m['success']}/{n}",
+        f"{m['final_error_median']:.3g}",
+        f"{m['goal_ok']}/{n}",
+        f"{m['rest_ok']}/{n}",
+        f"{m['goal_err_median']:.3g}",
+        f"{m['rest_err_median']:.3g}",
+        f"{m['step_ms_median']:.3g}",
+        f"{m['step_ms_p90']:.3g}",
+        f"{m['ratio_to_structured']:.3g}",
+        "-" if m["rollouts_per_step"] is None else f"{m['rollouts_per_step']}",
+    ]
     return "| " + " | ".join(cells) + " |"
 
 
@@ -228,9 +316,17 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("problem", help="problem file, e.g. problems/arm_reach.yaml")
     ap.add_argument("--grid", action="append", default=[], choices=sorted(GRIDS), help="a named list of settings")
-    ap.add_argument("--set", action="append", default=[], dest="settings", metavar="K=V,...",
-                    help="one setting (repeatable), e.g. K=1000,lambda=1,sigma=0.5,T=30")
-    ap.add_argument("--episodes", type=int, default=None, help="first N of the problem's seeded episodes (default: all)")
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        dest="settings",
+        metavar="K=V,...",
+        help="one setting (repeatable), e.g. K=1000,lambda=1,sigma=0.5,T=30",
+    )
+    ap.add_argument(
+        "--episodes", type=int, default=None, help="first N of the problem's seeded episodes (default: all)"
+    )
     ap.add_argument("--steps", type=int, default=None, help="override evaluation.steps")
     ap.add_argument("--results-dir", default="results", help="where the cached data, model and export live")
     ap.add_argument("--no-structured", action="store_true", help="skip the structured reference run")
@@ -257,24 +353,34 @@ def main(argv=None) -> int:
         ctrl = Controller(problem, mpc, mode, artifacts)
         return [run_episode(problem, ctrl, i, x0, g, seed) for i, (x0, g, seed) in enumerate(setup)]
 
-    print(f"# {problem.name}: {len(setup)} episodes x {problem.evaluation.steps} steps, one thread; "
-          f"success = {problem.evaluation.success.kind} within {list(problem.evaluation.success.tolerance)}")
+    print(
+        f"# {problem.name}: {len(setup)} episodes x {problem.evaluation.steps} steps, one thread; "
+        f"success = {problem.evaluation.success.kind} within {list(problem.evaluation.success.tolerance)}"
+    )
     print("| " + " | ".join(COLUMNS) + " |")
     print("|" + "---|" * len(COLUMNS))
     ref = None
     if not args.no_structured:
         t0 = time.time()
-        m = summarize(problem, run(make_mpc(problem, artifacts.export_dir, "structured", artifacts.checkpoint),
-                                   "structured"), None, None)
+        m = summarize(
+            problem,
+            run(make_mpc(problem, artifacts.export_dir, "structured", artifacts.checkpoint), "structured"),
+            None,
+            None,
+        )
         ref = m["step_ms_median"]
         m["ratio_to_structured"] = 1.0
         print(row("structured", m), flush=True)
         print(f"  structured: {time.time() - t0:.0f} s", file=sys.stderr)
     for s in settings:
         t0 = time.time()
-        if ref is not None:      # the machine's load changes: time structured again beside each setting
-            again = summarize(problem, run(make_mpc(problem, artifacts.export_dir, "structured", artifacts.checkpoint),
-                                           "structured"), None, None)
+        if ref is not None:  # the machine's load changes: time structured again beside each setting
+            again = summarize(
+                problem,
+                run(make_mpc(problem, artifacts.export_dir, "structured", artifacts.checkpoint), "structured"),
+                None,
+                None,
+            )
             ref = again["step_ms_median"]
         mpc = make_controller(problem, artifacts.checkpoint, s)
         eps = run(mpc, "mppi")
@@ -286,8 +392,16 @@ def main(argv=None) -> int:
         print(f"  {label(s)}: {time.time() - t0:.0f} s", file=sys.stderr)
         if args.json:
             with open(args.json, "a") as f:
-                f.write(json.dumps({"problem": problem.name, "setting": {k: list(v) if isinstance(v, tuple) else v
-                                                                        for k, v in s.items()}, **m}) + "\n")
+                f.write(
+                    json.dumps(
+                        {
+                            "problem": problem.name,
+                            "setting": {k: list(v) if isinstance(v, tuple) else v for k, v in s.items()},
+                            **m,
+                        }
+                    )
+                    + "\n"
+                )
     return 0
 
 

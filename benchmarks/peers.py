@@ -31,6 +31,7 @@ cost sum_k (x_k - g)' Q (x_k - g) + u_k' R u_k + (x_N - g)' Q_N (x_N - g), state
 The peers are optional (``pip install do-mpc==5.1.2 && pip install --no-deps mpc==0.0.6``;
 mpc 0.0.6 pins numpy<2 but runs on numpy 2); a missing one is skipped with one line.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -82,9 +83,18 @@ class _PeerController:
             u = np.zeros(self.nu)
         u = np.clip(u, self.u_lower, self.u_upper)
         self.consecutive_failures = 0 if ok else self.consecutive_failures + 1
-        self.records.append(StepRecord(x=x.copy(), u=u.copy(), step_time=time.perf_counter() - t0,
-                                       solver_time=solver_time, iterations=iters, status=status,
-                                       fallback=not ok, solves=1))
+        self.records.append(
+            StepRecord(
+                x=x.copy(),
+                u=u.copy(),
+                step_time=time.perf_counter() - t0,
+                solver_time=solver_time,
+                iterations=iters,
+                status=status,
+                fallback=not ok,
+                solves=1,
+            )
+        )
         return u
 
     def _reset(self) -> None:
@@ -124,11 +134,11 @@ class DoMPCController(_PeerController):
         lterm = sum(Q[i] * e[i] ** 2 for i in range(nx)) + sum(R[j] * u[j] ** 2 for j in range(nu))
         mterm = sum(QN[i] * e[i] ** 2 for i in range(nx))
         mpc.set_objective(lterm=lterm, mterm=mterm)
-        mpc.set_rterm(u=0.0)                            # no input-change penalty (snocp has none)
+        mpc.set_rterm(u=0.0)  # no input-change penalty (snocp has none)
         xl, xu = np.array(o.x_lower, float), np.array(o.x_upper, float)
-        mpc.bounds["lower", "_x", "x"] = xl             # nodes 1..N-1
+        mpc.bounds["lower", "_x", "x"] = xl  # nodes 1..N-1
         mpc.bounds["upper", "_x", "x"] = xu
-        mpc.terminal_bounds["lower", "x"] = xl          # node N (unbounded unless set)
+        mpc.terminal_bounds["lower", "x"] = xl  # node N (unbounded unless set)
         mpc.terminal_bounds["upper", "x"] = xu
         mpc.bounds["lower", "_u", "u"] = self.u_lower
         mpc.bounds["upper", "_u", "u"] = self.u_upper
@@ -154,8 +164,7 @@ class DoMPCController(_PeerController):
         u = mpc.make_step(x.reshape(-1, 1))
         st = mpc.solver_stats
         status = str(st.get("return_status", "unknown"))
-        return (u, status, status in self.USABLE, int(st.get("iter_count", 0)),
-                float(st.get("t_wall_total", np.nan)))
+        return (u, status, status in self.USABLE, int(st.get("iter_count", 0)), float(st.get("t_wall_total", np.nan)))
 
 
 class MPCPytorchController(_PeerController):
@@ -189,7 +198,7 @@ class MPCPytorchController(_PeerController):
         stage = torch.diag(torch.tensor([*o.Q, *o.R], dtype=dtype))
         last = torch.diag(torch.tensor([*o.Q_terminal, *o.R], dtype=dtype))
         # 0.5 tau' C tau + c' tau with C = 2 diag(Q, R): the same cost as snocp's (not half of it).
-        self.C = (2 * torch.stack([stage] * N + [last])).unsqueeze(1)          # (T, 1, nx+nu, nx+nu)
+        self.C = (2 * torch.stack([stage] * N + [last])).unsqueeze(1)  # (T, 1, nx+nu, nx+nu)
         self.u_lo = torch.tensor(self.u_lower, dtype=dtype).expand(self.T, 1, nu).clone()
         self.u_hi = torch.tensor(self.u_upper, dtype=dtype).expand(self.T, 1, nu).clone()
         self.cost = None
@@ -197,21 +206,34 @@ class MPCPytorchController(_PeerController):
 
     def _reset(self) -> None:
         torch = self.torch
-        tau_goal = torch.cat([torch.as_tensor(self.goal, dtype=torch.float64), torch.zeros(self.nu, dtype=torch.float64)])
-        c = -(self.C @ tau_goal)                                                # (T, 1, nx+nu)
+        tau_goal = torch.cat(
+            [torch.as_tensor(self.goal, dtype=torch.float64), torch.zeros(self.nu, dtype=torch.float64)]
+        )
+        c = -(self.C @ tau_goal)  # (T, 1, nx+nu)
         self.cost = self.mpc_mod.QuadCost(self.C, c)
-        self.u_init = None                                                       # zeros: its default
+        self.u_init = None  # zeros: its default
 
     def _solve(self, x):
         torch, M = self.torch, self.mpc_mod
         grad = M.GradMethods.ANALYTIC if self.vectorised else M.GradMethods.AUTO_DIFF
-        ctrl = M.MPC(self.nx, self.nu, self.T, u_lower=self.u_lo, u_upper=self.u_hi, lqr_iter=self.lqr_iter,
-                     u_init=self.u_init, grad_method=grad, n_batch=1, backprop=False, exit_unconverged=False,
-                     verbose=-1)
+        ctrl = M.MPC(
+            self.nx,
+            self.nu,
+            self.T,
+            u_lower=self.u_lo,
+            u_upper=self.u_hi,
+            lqr_iter=self.lqr_iter,
+            u_init=self.u_init,
+            grad_method=grad,
+            n_batch=1,
+            backprop=False,
+            exit_unconverged=False,
+            verbose=-1,
+        )
         x_t = torch.as_tensor(x, dtype=torch.float64).reshape(1, self.nx)
         _, U, _ = ctrl(x_t, self.cost, self.dyn)
         U = U.detach()
-        self.u_init = torch.cat([U[1:], U[-1:]], dim=0)                          # shifted warm start
+        self.u_init = torch.cat([U[1:], U[-1:]], dim=0)  # shifted warm start
         return U[0, 0].numpy(), "box-DDP", True, 0, 0.0
 
 
@@ -222,7 +244,9 @@ def _check_ocp(problem) -> list[str]:
     if o.stage_cost is not None or o.terminal_cost is not None:
         raise SystemExit(f"{problem.path}: ocp.stage_cost: the peers take the quadratic cost (Q, R, Q_terminal) only")
     if isinstance(o.Q_terminal, str):
-        raise SystemExit(f"{problem.path}: ocp.Q_terminal: the peers take a diagonal terminal weight, got {o.Q_terminal}")
+        raise SystemExit(
+            f"{problem.path}: ocp.Q_terminal: the peers take a diagonal terminal weight, got {o.Q_terminal}"
+        )
     notes = []
     if o.wrap_angles:
         notes.append("snocp wraps angle errors (ocp.wrap_angles), the peers do not")
@@ -240,14 +264,22 @@ def build_rows(problem, artifacts) -> list[tuple[str, object, str]]:
     rows, missing = [], []
     qp = problem.structured.qp_solver
     for mode in SNOCP_MODES:
-        note = {"structured": f"snocp's OCP: the reference (SQP, QPs in {qp}, as the problem file sets)",
-                "autodiff_sqp": f"the same SQP on the exact Jacobian (QPs in {qp})",
-                "autodiff": "IPOPT on the NLP, exact derivatives"}[mode]
+        note = {
+            "structured": f"snocp's OCP: the reference (SQP, QPs in {qp}, as the problem file sets)",
+            "autodiff_sqp": f"the same SQP on the exact Jacobian (QPs in {qp})",
+            "autodiff": "IPOPT on the NLP, exact derivatives",
+        }[mode]
         rows.append((f"snocp {mode}", make_mpc(problem, artifacts.export_dir, mode, artifacts.checkpoint), note))
     if qp != "ipopt":
         p = replace(problem, structured=replace(problem.structured, qp_solver="ipopt"))
-        rows.insert(1, ("snocp structured (ipopt QP)", make_mpc(p, artifacts.export_dir, "structured", artifacts.checkpoint),
-                        "the same SQP with its QPs in IPOPT (structured.qp_solver: ipopt)"))
+        rows.insert(
+            1,
+            (
+                "snocp structured (ipopt QP)",
+                make_mpc(p, artifacts.export_dir, "structured", artifacts.checkpoint),
+                "the same SQP with its QPs in IPOPT (structured.qp_solver: ipopt)",
+            ),
+        )
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -259,12 +291,27 @@ def build_rows(problem, artifacts) -> list[tuple[str, object, str]]:
         base = "same OCP; terminal bounds set; rterm 0; warm start: do-mpc's own (previous solution, unshifted)"
         defaults = "IPOPT defaults as do-mpc leaves them (tol 1e-8, mu_init 0.1, max_iter 3000)"
         options = "IPOPT with ocp.ipopt, as snocp's autodiff"
-        rows.append(("do-mpc (its IPOPT defaults)", DoMPCController(problem, F, None, "MX"),
-                     f"{base}; MX model (F one call per node, as in snocp); {defaults}"))
-        rows.append(("do-mpc (problem's IPOPT options)", DoMPCController(problem, F, dict(problem.ocp.ipopt), "MX"),
-                     f"{base}; MX model; {options}"))
-        rows.append(("do-mpc (SX model, problem's IPOPT)", DoMPCController(problem, F, dict(problem.ocp.ipopt), "SX"),
-                     f"{base}; do-mpc's default SX model: F inlined into the graph; {options}"))
+        rows.append(
+            (
+                "do-mpc (its IPOPT defaults)",
+                DoMPCController(problem, F, None, "MX"),
+                f"{base}; MX model (F one call per node, as in snocp); {defaults}",
+            )
+        )
+        rows.append(
+            (
+                "do-mpc (problem's IPOPT options)",
+                DoMPCController(problem, F, dict(problem.ocp.ipopt), "MX"),
+                f"{base}; MX model; {options}",
+            )
+        )
+        rows.append(
+            (
+                "do-mpc (SX model, problem's IPOPT)",
+                DoMPCController(problem, F, dict(problem.ocp.ipopt), "SX"),
+                f"{base}; do-mpc's default SX model: F inlined into the graph; {options}",
+            )
+        )
     try:
         import mpc  # noqa: F401
     except ImportError:
@@ -273,11 +320,18 @@ def build_rows(problem, artifacts) -> list[tuple[str, object, str]]:
         from snocp.train import build_model
 
         model = build_model(artifacts.checkpoint)
-        base = (f"NO state bounds (box-DDP bounds u only); T = N+1 stages; lqr_iter {LQR_ITER}; "
-                "warm start: previous u shifted")
+        base = (
+            f"NO state bounds (box-DDP bounds u only); T = N+1 stages; lqr_iter {LQR_ITER}; "
+            "warm start: previous u shifted"
+        )
         rows.append(("mpc.pytorch box-DDP (autograd)", MPCPytorchController(problem, model), base))
-        rows.append(("mpc.pytorch box-DDP (vectorised jac)", MPCPytorchController(problem, model, vectorised=True),
-                     base + "; Jacobians by torch.func.vmap(jacrev) via GradMethods.ANALYTIC"))
+        rows.append(
+            (
+                "mpc.pytorch box-DDP (vectorised jac)",
+                MPCPytorchController(problem, model, vectorised=True),
+                base + "; Jacobians by torch.func.vmap(jacrev) via GradMethods.ANALYTIC",
+            )
+        )
     if missing:
         print(f"peers: {' and '.join(missing)} not installed, skipping their rows: {INSTALL}", file=sys.stderr)
     return rows
@@ -316,8 +370,12 @@ def main() -> None:
             ep = run_episode(problem, ctrl, i, x0, g, seed)
             episodes[name].append(ep)
             ms = np.median([r.step_time for r in ep.records]) * 1e3
-            print(f"episode {i + 1}/{len(setup)} {name}: {'ok' if ep.success else 'FAIL'}, final error "
-                  f"{ep.final_error:.3g}, step ms median {ms:.2f}", file=sys.stderr, flush=True)
+            print(
+                f"episode {i + 1}/{len(setup)} {name}: {'ok' if ep.success else 'FAIL'}, final error "
+                f"{ep.final_error:.3g}, step ms median {ms:.2f}",
+                file=sys.stderr,
+                flush=True,
+            )
 
     stats = {name: mode_metrics(eps) for name, eps in episodes.items()}
     from snocp.mpc import USABLE_STATUSES as USABLE
@@ -333,10 +391,20 @@ def main() -> None:
         if outside:
             note += f"; {outside} closed-loop states outside the state box"
         if s["fallback_steps"]:
-            note += f"; {s['fallback_steps']} failed solves ({', '.join(k for k in s['solver_status'] if k not in USABLE)})"
-        table.append([name, f"{n_ok}/{s['episodes']}", f"{s['final_error']['median']:.3g}",
-                      f"{s['step_time_ms']['median']:.2f}", f"{s['step_time_ms']['p90']:.2f}",
-                      f"{s['step_time_ms']['median'] / ref:.2f}", note])
+            note += (
+                f"; {s['fallback_steps']} failed solves ({', '.join(k for k in s['solver_status'] if k not in USABLE)})"
+            )
+        table.append(
+            [
+                name,
+                f"{n_ok}/{s['episodes']}",
+                f"{s['final_error']['median']:.3g}",
+                f"{s['step_time_ms']['median']:.2f}",
+                f"{s['step_time_ms']['p90']:.2f}",
+                f"{s['step_time_ms']['median'] / ref:.2f}",
+                note,
+            ]
+        )
     wall = time.perf_counter() - wall0
     command = "python benchmarks/peers.py " + " ".join(sys.argv[1:])
     print(aligned(header[:-1], [r[:-1] for r in table]))
@@ -345,25 +413,53 @@ def main() -> None:
         print(f"  {r[0]}: {r[-1]}")
     for n in extra_notes:
         print(f"note: {n}")
-    print(f"{problem.name}, {args.episodes} episodes, horizon {problem.ocp.horizon}, one thread, one process; "
-          f"wall time {wall:.0f} s")
+    print(
+        f"{problem.name}, {args.episodes} episodes, horizon {problem.ocp.horizon}, one thread, one process; "
+        f"wall time {wall:.0f} s"
+    )
 
     out = Path(args.results_dir) / "benchmarks"
     out.mkdir(parents=True, exist_ok=True)
     buf = io.StringIO()
     w = csv.writer(buf)
-    w.writerow(["row", "successes", "episodes", "final_error_median", "step_ms_median", "step_ms_p90",
-                "step_ms_p99", "ratio_to_structured", "fallback_steps", "notes"])
+    w.writerow(
+        [
+            "row",
+            "successes",
+            "episodes",
+            "final_error_median",
+            "step_ms_median",
+            "step_ms_p90",
+            "step_ms_p99",
+            "ratio_to_structured",
+            "fallback_steps",
+            "notes",
+        ]
+    )
     for (name, _, _), cells in zip(ctrls, table):
         s = stats[name]
-        w.writerow([name, int(round(s["success_rate"] * s["episodes"])), s["episodes"],
-                    f"{s['final_error']['median']:.6g}", f"{s['step_time_ms']['median']:.4f}",
-                    f"{s['step_time_ms']['p90']:.4f}", f"{s['step_time_ms']['p99']:.4f}",
-                    f"{s['step_time_ms']['median'] / ref:.4f}", s["fallback_steps"], cells[-1]])
+        w.writerow(
+            [
+                name,
+                int(round(s["success_rate"] * s["episodes"])),
+                s["episodes"],
+                f"{s['final_error']['median']:.6g}",
+                f"{s['step_time_ms']['median']:.4f}",
+                f"{s['step_time_ms']['p90']:.4f}",
+                f"{s['step_time_ms']['p99']:.4f}",
+                f"{s['step_time_ms']['median'] / ref:.4f}",
+                s["fallback_steps"],
+                cells[-1],
+            ]
+        )
     write_text(out / "peers.csv", buf.getvalue())
-    md = [f"`{command}` ({problem.name}, {args.episodes} episodes, horizon {problem.ocp.horizon}, one thread, "
-          f"one process, wall time {wall:.0f} s)", "",
-          "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    md = [
+        f"`{command}` ({problem.name}, {args.episodes} episodes, horizon {problem.ocp.horizon}, one thread, "
+        f"one process, wall time {wall:.0f} s)",
+        "",
+        "| " + " | ".join(header) + " |",
+        "|" + "---|" * len(header),
+    ]
     md += ["| " + " | ".join(r) + " |" for r in table]
     md += [""] + [f"Note: {n}" for n in extra_notes]
     write_text(out / "peers.md", "\n".join(md).rstrip() + "\n")

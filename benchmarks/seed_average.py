@@ -12,6 +12,7 @@ as the pipeline's (``train.seed`` is in their hash); an average is built in seco
     python benchmarks/seed_average.py [--problem problems/chain10_reach.yaml] [--train-seeds 0 1 2]
                                       [--seeds 2 3 4 5] [--episodes 20] [--mode structured]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -22,8 +23,8 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-
 from heldout import held_out
+
 from snocp import data as data_mod
 from snocp.config import load_problem
 from snocp.members import average
@@ -66,12 +67,20 @@ def main() -> None:
     for s in args.train_seeds:
         t0 = time.monotonic()
         arts[s] = build(replace(first, train=replace(first.train, seed=s)), args.results_dir)
-        print(f"train.seed {s}: model {arts[s].model_info['hash']}, validation loss "
-              f"{arts[s].model_info['val_loss']:.4g} ({time.monotonic() - t0:.0f} s)", flush=True)
-    print(f"{args.problem}: first models (no aggregation), mode {args.mode}, {args.episodes} episodes per "
-          f"held-out seed {args.seeds}")
-    print("| model | train seeds | " + " | ".join(f"seed {s}" for s in args.seeds)
-          + " | all | success | final error median |")
+        print(
+            f"train.seed {s}: model {arts[s].model_info['hash']}, validation loss "
+            f"{arts[s].model_info['val_loss']:.4g} ({time.monotonic() - t0:.0f} s)",
+            flush=True,
+        )
+    print(
+        f"{args.problem}: first models (no aggregation), mode {args.mode}, {args.episodes} episodes per "
+        f"held-out seed {args.seeds}"
+    )
+    print(
+        "| model | train seeds | "
+        + " | ".join(f"seed {s}" for s in args.seeds)
+        + " | all | success | final error median |"
+    )
     print("|---" * (len(args.seeds) + 5) + "|")
     singles = []
     for k in range(1, len(args.train_seeds) + 1):
@@ -82,10 +91,16 @@ def main() -> None:
             if k == 1:
                 singles.append(total)
             name = "one model" if k == 1 else f"mean of {k}"
-            print(f"| {name} | {' '.join(map(str, subset))} | " + " | ".join(map(str, counts))
-                  + f" | {total}/{n} | {total / n:.2f} | {np.median(errors):.4f} |", flush=True)
-    print(f"single models: mean {np.mean(singles):.1f}, min {min(singles)}, max {max(singles)} "
-          f"of {args.episodes * len(args.seeds)}")
+            print(
+                f"| {name} | {' '.join(map(str, subset))} | "
+                + " | ".join(map(str, counts))
+                + f" | {total}/{n} | {total / n:.2f} | {np.median(errors):.4f} |",
+                flush=True,
+            )
+    print(
+        f"single models: mean {np.mean(singles):.1f}, min {min(singles)}, max {max(singles)} "
+        f"of {args.episodes * len(args.seeds)}"
+    )
 
 
 if __name__ == "__main__":

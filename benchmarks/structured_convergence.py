@@ -33,6 +33,7 @@ the Jacobian-consistency term); the fit cost (validation loss) and the median re
     python benchmarks/structured_convergence.py examples/gym_pendulum/swingup.yaml \\
         --episodes 5 --jacobian-weight 0
 """
+
 from __future__ import annotations
 
 import argparse
@@ -48,20 +49,34 @@ VARIANTS = {
     "structured": ("structured", {"exact_fallback": False}),
     "structured+fallback": ("structured", {"exact_fallback": True, "fallback_hold": 0}),
     "structured+fallback_hold5": ("structured", {"exact_fallback": True, "fallback_hold": 5}),
-    "structured+fallback_hold5_doubling": ("structured", {"exact_fallback": True, "fallback_hold": 5,
-                                                          "fallback_hold_max": 80}),
-    "structured+fallback_hold5_ABtrials": ("structured", {"exact_fallback": True, "fallback_hold": 5,
-                                                          "fallback_tangent": "exact", "exact_trials": False}),
-    "structured+fallback_hold5_lagged": ("structured", {"exact_fallback": True, "fallback_hold": 5,
-                                                        "fallback_tangent": "lagged"}),
-    "structured+fallback_hold5_lagged_certify": ("structured", {"exact_fallback": True, "fallback_hold": 5,
-                                                                "fallback_tangent": "lagged", "certify": True}),
-    "structured+fallback_hold5_lagged_timer": ("structured", {"exact_fallback": True, "fallback_hold": 5,
-                                                              "fallback_tangent": "lagged", "gap_retry": False}),
-    "structured+fallback_lagged_keep": ("structured", {"exact_fallback": True, "fallback_hold": 10 ** 9,
-                                                       "fallback_tangent": "lagged"}),
-    "structured+fallback_hold5_exact": ("structured", {"exact_fallback": True, "fallback_hold": 5,
-                                                       "fallback_tangent": "exact"}),
+    "structured+fallback_hold5_doubling": (
+        "structured",
+        {"exact_fallback": True, "fallback_hold": 5, "fallback_hold_max": 80},
+    ),
+    "structured+fallback_hold5_ABtrials": (
+        "structured",
+        {"exact_fallback": True, "fallback_hold": 5, "fallback_tangent": "exact", "exact_trials": False},
+    ),
+    "structured+fallback_hold5_lagged": (
+        "structured",
+        {"exact_fallback": True, "fallback_hold": 5, "fallback_tangent": "lagged"},
+    ),
+    "structured+fallback_hold5_lagged_certify": (
+        "structured",
+        {"exact_fallback": True, "fallback_hold": 5, "fallback_tangent": "lagged", "certify": True},
+    ),
+    "structured+fallback_hold5_lagged_timer": (
+        "structured",
+        {"exact_fallback": True, "fallback_hold": 5, "fallback_tangent": "lagged", "gap_retry": False},
+    ),
+    "structured+fallback_lagged_keep": (
+        "structured",
+        {"exact_fallback": True, "fallback_hold": 10**9, "fallback_tangent": "lagged"},
+    ),
+    "structured+fallback_hold5_exact": (
+        "structured",
+        {"exact_fallback": True, "fallback_hold": 5, "fallback_tangent": "exact"},
+    ),
     "autodiff_sqp": ("autodiff_sqp", {}),
     "autodiff": ("autodiff", {}),
 }
@@ -80,15 +95,16 @@ def run(problem, results_dir: str, episodes: int, variants: list[str]) -> list[d
     torch.set_num_threads(1)
     artifacts = build(problem, results_dir, progress=False)
     ck = artifacts.checkpoint
-    if ck.get("jacobian_gap") is None:            # checkpoints from before the consistency term
+    if ck.get("jacobian_gap") is None:  # checkpoints from before the consistency term
         from snocp.data import load as load_dataset
         from snocp.train import build_model, relative_jacobian_gap, split
 
         ds = load_dataset(artifacts.data_path)
         _, va = split(ds, problem.train.val_fraction, problem.train.seed)
         va = va[:2000]
-        ck["jacobian_gap"] = relative_jacobian_gap(build_model(ck), torch.from_numpy(ds.x[va]).double(),
-                                                   torch.from_numpy(ds.u[va]).double())
+        ck["jacobian_gap"] = relative_jacobian_gap(
+            build_model(ck), torch.from_numpy(ds.x[va]).double(), torch.from_numpy(ds.u[va]).double()
+        )
     ctrls, eps = {}, {name: [] for name in variants}
     for name in variants:
         mode, overrides = VARIANTS[name]
@@ -107,18 +123,28 @@ def run(problem, results_dir: str, episodes: int, variants: list[str]) -> list[d
     rows = []
     for name in variants:
         e_ = eps[name]
-        steps = np.concatenate([[r.step_time for r in e.records[1:]] for e in e_]) * 1e3   # step 0: cold start
+        steps = np.concatenate([[r.step_time for r in e.records[1:]] for e in e_]) * 1e3  # step 0: cold start
         solves = np.concatenate([[r.solves for r in e.records[1:]] for e in e_])
         mpc = ctrls[name][1].mpc
         exact = getattr(mpc, "exact_iterations", 0) if getattr(mpc, "exact_map", None) is not None else 0
-        rows.append({"variant": name, "success": sum(bool(e.success) for e in e_), "episodes": len(e_),
-                     "step_med": float(np.median(steps)), "step_p90": float(np.percentile(steps, 90)),
-                     "qps_mean": float(np.mean(solves)), "exact_share": exact / max(1, sum(r.solves for e in e_ for r in e.records)),
-                     "exact_passes": getattr(mpc, "exact_evaluations", 0) / max(1, sum(len(e.records) for e in e_))
-                     if getattr(mpc, "exact_map", None) is not None else np.nan,
-                     "cost_med": float(np.median([e.cost for e in e_])),
-                     "jacobian_weight": problem.train.jacobian_weight,
-                     "val_loss": ck.get("val_loss"), "jacobian_gap": ck.get("jacobian_gap")})
+        rows.append(
+            {
+                "variant": name,
+                "success": sum(bool(e.success) for e in e_),
+                "episodes": len(e_),
+                "step_med": float(np.median(steps)),
+                "step_p90": float(np.percentile(steps, 90)),
+                "qps_mean": float(np.mean(solves)),
+                "exact_share": exact / max(1, sum(r.solves for e in e_ for r in e.records)),
+                "exact_passes": getattr(mpc, "exact_evaluations", 0) / max(1, sum(len(e.records) for e in e_))
+                if getattr(mpc, "exact_map", None) is not None
+                else np.nan,
+                "cost_med": float(np.median([e.cost for e in e_])),
+                "jacobian_weight": problem.train.jacobian_weight,
+                "val_loss": ck.get("val_loss"),
+                "jacobian_gap": ck.get("jacobian_gap"),
+            }
+        )
     return rows
 
 
@@ -140,21 +166,28 @@ def main(argv=None) -> int:
         base = replace(base, structured=replace(base.structured, qp_solver=args.qp_solver))
     if args.no_offset:
         base = replace(base, name=base.name + "_no_offset", model=replace(base.model, state_offset=None))
-    weights = [float(w) for w in args.jacobian_weight.split(",")] if args.jacobian_weight else [base.train.jacobian_weight]
+    weights = (
+        [float(w) for w in args.jacobian_weight.split(",")] if args.jacobian_weight else [base.train.jacobian_weight]
+    )
     variants = args.variants.split(",")
     print(f"{base.name} (horizon {base.ocp.horizon}), {args.episodes} episodes, variants interleaved in one process")
-    print(f"{'jac_w':>7} {'val_loss':>10} {'A gap':>7} {'variant':>20} {'success':>8} {'step med':>9} "
-          f"{'p90':>7} {'x autodiff_sqp':>14} {'QPs':>5} {'exact':>6} {'J/step':>6} {'cost med':>9}")
+    print(
+        f"{'jac_w':>7} {'val_loss':>10} {'A gap':>7} {'variant':>20} {'success':>8} {'step med':>9} "
+        f"{'p90':>7} {'x autodiff_sqp':>14} {'QPs':>5} {'exact':>6} {'J/step':>6} {'cost med':>9}"
+    )
     for w in weights:
         problem = replace(base, train=replace(base.train, jacobian_weight=w))
         rows = run(problem, args.results_dir, args.episodes, variants)
         ref = next((r["step_med"] for r in rows if r["variant"] == "autodiff_sqp"), np.nan)
         for r in rows:
             gap = r["jacobian_gap"]
-            print(f"{w:7.3g} {r['val_loss']:10.3g} {'' if gap is None else f'{gap:.3f}':>7} {r['variant']:>20} "
-                  f"{r['success']:>4}/{r['episodes']:<3} {r['step_med']:9.2f} {r['step_p90']:7.2f} "
-                  f"{r['step_med'] / ref:14.2f} {r['qps_mean']:5.2f} {r['exact_share']:6.2f} {r['exact_passes']:6.2f} "
-                  f"{r['cost_med']:9.4g}", flush=True)
+            print(
+                f"{w:7.3g} {r['val_loss']:10.3g} {'' if gap is None else f'{gap:.3f}':>7} {r['variant']:>20} "
+                f"{r['success']:>4}/{r['episodes']:<3} {r['step_med']:9.2f} {r['step_p90']:7.2f} "
+                f"{r['step_med'] / ref:14.2f} {r['qps_mean']:5.2f} {r['exact_share']:6.2f} {r['exact_passes']:6.2f} "
+                f"{r['cost_med']:9.4g}",
+                flush=True,
+            )
     return 0
 
 

@@ -18,9 +18,11 @@ the figure and the floor; with ``--baseline`` also when any episode's success, s
 iterations, final error, closed-loop cost or return differs from the recorded baseline beyond
 float noise (the guard for changes that must keep behaviour).
 """
+
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import sys
 import time
@@ -32,10 +34,13 @@ import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 FLOORS = ROOT / "benchmarks" / "floors.yaml"
-BASELINES = ROOT / "benchmarks" / "baselines"     # per-episode figures recorded by --record
+BASELINES = ROOT / "benchmarks" / "baselines"  # per-episode figures recorded by --record
 # floor name -> (the figure of a mode's summary, whether the floor is a minimum)
-FLOOR_KINDS = {"success_rate": ("success_rate", True), "mean_env_return": ("mean_env_return", True),
-               "final_error_median": ("final_error_median", False)}
+FLOOR_KINDS = {
+    "success_rate": ("success_rate", True),
+    "mean_env_return": ("mean_env_return", True),
+    "final_error_median": ("final_error_median", False),
+}
 
 
 def summary(episodes) -> dict:
@@ -56,25 +61,45 @@ def summary(episodes) -> dict:
         "final_error_max": float(err.max()),
         "step_ms_median": float(np.median(step_ms)) if len(step_ms) else float("nan"),
         "step_ms_p90": float(np.percentile(step_ms, 90)) if len(step_ms) else float("nan"),
-        "failed": [{"index": e.index, "steps": len(e.U), "env_return": e.env_return, "final_error": e.final_error}
-                   for e in episodes if not e.success],
+        "failed": [
+            {"index": e.index, "steps": len(e.U), "env_return": e.env_return, "final_error": e.final_error}
+            for e in episodes
+            if not e.success
+        ],
     }
 
 
-def sweep(problem, artifacts, modes: tuple[str, ...], seed: int, episodes: int, workers: int = 1,
-          progress: bool = True) -> dict:
+def sweep(
+    problem, artifacts, modes: tuple[str, ...], seed: int, episodes: int, workers: int = 1, progress: bool = True
+) -> dict:
     """Every mode on ``episodes`` episodes drawn from ``seed``: the summary per mode and every episode."""
     from snocp.evaluate import evaluate
 
     q = replace(problem, evaluation=replace(problem.evaluation, seed=seed, episodes=episodes))
     results = evaluate(q, artifacts, modes, episodes, workers=workers, progress=progress)
-    return {"problem": str(problem.path), "name": problem.name, "seed": seed, "episodes": episodes,
-            "model": artifacts.model_info.get("hash"),
-            "modes": {m: summary(eps) for m, eps in results.items()},
-            "episode_records": {m: [{"index": e.index, "success": bool(e.success), "steps": len(e.U),
-                                     "env_return": e.env_return, "final_error": e.final_error, "cost": e.cost,
-                                     "iterations": int(sum(r.iterations for r in e.records))}
-                                    for e in eps] for m, eps in results.items()}}
+    return {
+        "problem": str(problem.path),
+        "name": problem.name,
+        "seed": seed,
+        "episodes": episodes,
+        "model": artifacts.model_info.get("hash"),
+        "modes": {m: summary(eps) for m, eps in results.items()},
+        "episode_records": {
+            m: [
+                {
+                    "index": e.index,
+                    "success": bool(e.success),
+                    "steps": len(e.U),
+                    "env_return": e.env_return,
+                    "final_error": e.final_error,
+                    "cost": e.cost,
+                    "iterations": int(sum(r.iterations for r in e.records)),
+                }
+                for e in eps
+            ]
+            for m, eps in results.items()
+        },
+    }
 
 
 def baseline_path(name: str) -> Path:
@@ -96,11 +121,14 @@ def changed_episodes(result: dict, baseline: dict, rtol: float = 1e-6) -> list[s
             if b is None:
                 continue
             diffs = [k for k in ("success", "steps", "iterations") if r[k] != b[k]]
-            diffs += [k for k in ("final_error", "cost", "env_return")
-                      if not np.isclose(r[k], b[k], rtol=rtol, atol=1e-12)]
+            diffs += [
+                k for k in ("final_error", "cost", "env_return") if not np.isclose(r[k], b[k], rtol=rtol, atol=1e-12)
+            ]
             if diffs:
-                out.append(f"{result['name']}: {mode} episode {r['index']}: "
-                           + ", ".join(f"{k} {b[k]:.10g} -> {r[k]:.10g}" for k in diffs))
+                out.append(
+                    f"{result['name']}: {mode} episode {r['index']}: "
+                    + ", ".join(f"{k} {b[k]:.10g} -> {r[k]:.10g}" for k in diffs)
+                )
     return out
 
 
@@ -119,8 +147,10 @@ def below_floors(result: dict, floors: dict) -> list[str]:
             value = got[key]
             if not np.isfinite(value) or (value < floor if is_min else value > floor):
                 bound = ">=" if is_min else "<="
-                out.append(f"{result['name']}: {mode}: {kind} {value:.4g}, expected {bound} {floor:g} "
-                           f"({got['successes']}/{got['episodes']} episodes of seed {result['seed']})")
+                out.append(
+                    f"{result['name']}: {mode}: {kind} {value:.4g}, expected {bound} {floor:g} "
+                    f"({got['successes']}/{got['episodes']} episodes of seed {result['seed']})"
+                )
     return out
 
 
@@ -132,25 +162,34 @@ def load_floors(path: Path = FLOORS) -> dict:
         for mode, limits in entry["floors"].items():
             bad = set(limits) - set(FLOOR_KINDS) - {"episodes"}
             if bad:
-                raise SystemExit(f"{path}: {name}.floors.{mode}: unknown floor {sorted(bad)[0]!r}, "
-                                 f"expected one of {', '.join(FLOOR_KINDS)}")
+                raise SystemExit(
+                    f"{path}: {name}.floors.{mode}: unknown floor {sorted(bad)[0]!r}, "
+                    f"expected one of {', '.join(FLOOR_KINDS)}"
+                )
     return table
 
 
 def print_result(result: dict) -> None:
     settings = f", {' '.join(result.get('settings', []))}" if result.get("settings") else ""
-    print(f"{result['problem']}: model {result['model']}, {result['episodes']} episodes of seed {result['seed']}{settings}")
+    print(
+        f"{result['problem']}: model {result['model']}, {result['episodes']} episodes of seed "
+        f"{result['seed']}{settings}"
+    )
     print("| mode | success | env return mean (min, p10, std) | final error median (p90, max) | step ms median (p90) |")
     print("|---|---|---|---|---|")
     for mode, s in result["modes"].items():
-        print(f"| {mode} | {s['successes']}/{s['episodes']} = {s['success_rate']:.2f} | "
-              f"{s['mean_env_return']:.2f} ({s['env_return_min']:.2f}, {s['env_return_p10']:.2f}, "
-              f"{s['env_return_std']:.2f}) | {s['final_error_median']:.4f} ({s['final_error_p90']:.4f}, "
-              f"{s['final_error_max']:.4f}) | {s['step_ms_median']:.2f} ({s['step_ms_p90']:.2f}) |")
+        print(
+            f"| {mode} | {s['successes']}/{s['episodes']} = {s['success_rate']:.2f} | "
+            f"{s['mean_env_return']:.2f} ({s['env_return_min']:.2f}, {s['env_return_p10']:.2f}, "
+            f"{s['env_return_std']:.2f}) | {s['final_error_median']:.4f} ({s['final_error_p90']:.4f}, "
+            f"{s['final_error_max']:.4f}) | {s['step_ms_median']:.2f} ({s['step_ms_p90']:.2f}) |"
+        )
     for mode, s in result["modes"].items():
         for f in s["failed"]:
-            print(f"  failed: {mode} episode {f['index']}: {f['steps']} steps, return {f['env_return']:.2f}, "
-                  f"final error {f['final_error']:.4f}")
+            print(
+                f"  failed: {mode} episode {f['index']}: {f['steps']} steps, return {f['env_return']:.2f}, "
+                f"final error {f['final_error']:.4f}"
+            )
 
 
 def write_result(result: dict, path: Path) -> None:
@@ -180,25 +219,39 @@ def with_settings(path: str, settings: list[str]):
     return problem_from_dict(doc, shown, Path(path).resolve().parent, Path(path).stem)
 
 
-def run_one(problem_path: str, seed: int, episodes: int, modes: tuple[str, ...] | None, workers: int,
-            results_dir: str, out: Path | None, progress: bool, settings: list[str] = ()) -> dict:
+def run_one(
+    problem_path: str,
+    seed: int,
+    episodes: int,
+    modes: tuple[str, ...] | None,
+    workers: int,
+    results_dir: str,
+    out: Path | None,
+    progress: bool,
+    settings: list[str] = (),
+) -> dict:
     from snocp.pipeline import build
+    from snocp.runs import describe
 
     problem = with_settings(problem_path, list(settings))
     if seed == problem.evaluation.seed:
         raise SystemExit(f"--seed: {seed} is {problem_path}'s evaluation.seed (not held out)")
     agg = problem.data.aggregation
     if agg is not None and agg.seed <= seed <= agg.seed + agg.rounds + 1:
-        raise SystemExit(f"--seed: {seed} seeds one of {problem_path}'s aggregation rounds "
-                         f"({agg.seed}-{agg.seed + agg.rounds + 1}: training data, not held out)")
+        raise SystemExit(
+            f"--seed: {seed} seeds one of {problem_path}'s aggregation rounds "
+            f"({agg.seed}-{agg.seed + agg.rounds + 1}: training data, not held out)"
+        )
     artifacts = build(problem, results_dir, progress=progress)
     t0 = time.monotonic()
     result = sweep(problem, artifacts, modes or problem.evaluation.modes, seed, episodes, workers, progress)
     result["seconds"] = time.monotonic() - t0
     result["settings"] = list(settings)
+    result["run"] = describe(problem, "sweep", {"seed": seed, "episodes": episodes, "workers": workers})
     print_result(result)
     print(f"{time.monotonic() - t0:.0f} s", flush=True)
-    path = out or Path(results_dir) / "sweeps" / f"{problem.name}-seed{seed}-{episodes}.json"
+    variant = "-" + hashlib.sha256(" ".join(settings).encode()).hexdigest()[:8] if settings else ""
+    path = out or Path(results_dir) / "sweeps" / f"{problem.name}-seed{seed}-{episodes}{variant}.json"
     write_result(result, path)
     print(f"written: {path}")
     return result
@@ -212,16 +265,28 @@ def check_floors(name: str, entry: dict, args, failures: list[str]) -> list[dict
         groups.setdefault(int(limits.get("episodes", entry["episodes"])), []).append(mode)
     results = []
     for episodes, group in groups.items():
-        result = run_one(str(ROOT / entry["problem"]), entry["seed"], episodes, tuple(group), args.workers,
-                         args.results_dir, None, not args.quiet)
+        result = run_one(
+            str(ROOT / entry["problem"]),
+            entry["seed"],
+            episodes,
+            tuple(group),
+            args.workers,
+            args.results_dir,
+            None,
+            not args.quiet,
+        )
         failures += below_floors(result, {m: entry["floors"][m] for m in group})
         results.append(result)
     return results
 
 
 def record_baseline(name: str, entry: dict, results: list[dict]) -> None:
-    merged = {"name": name, "seed": entry["seed"], "model": results[-1]["model"],
-              "episode_records": {m: r["episode_records"][m] for r in results for m in r["episode_records"]}}
+    merged = {
+        "name": name,
+        "seed": entry["seed"],
+        "model": results[-1]["model"],
+        "episode_records": {m: r["episode_records"][m] for r in results for m in r["episode_records"]},
+    }
     write_result(merged, baseline_path(name))
     print(f"recorded: {baseline_path(name)}")
 
@@ -239,22 +304,41 @@ def against_baseline(name: str, results: list[dict]) -> list[str]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("problem", nargs="*", help="problem files (with --check: names in the floors file)")
-    ap.add_argument("--seed", type=int, default=1000, help="the episodes' seed (keep it off the file's evaluation.seed)")
+    ap.add_argument(
+        "--seed", type=int, default=1000, help="the episodes' seed (keep it off the file's evaluation.seed)"
+    )
     ap.add_argument("--episodes", type=int, default=100)
     ap.add_argument("--modes", help="comma-separated modes (default: the file's evaluation.modes)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--results-dir", default="results")
-    ap.add_argument("--out", type=Path, help="the JSON to write (default: <results>/sweeps/<name>-seed<S>-<N>.json)")
+    ap.add_argument(
+        "--out",
+        type=Path,
+        help="the JSON to write (default: <results>/sweeps/<name>-seed<S>-<N>.json; "
+        "with --set, a hash of the settings added to the name)",
+    )
     ap.add_argument("--check", action="store_true", help="run the floors file's problems and check their floors")
     ap.add_argument("--ci", action="store_true", help="with --check: only the floors marked ci: true")
     ap.add_argument("--floors", type=Path, default=FLOORS)
-    ap.add_argument("--record", action="store_true",
-                    help="with --check: write every episode's figures to benchmarks/baselines/NAME.json")
-    ap.add_argument("--baseline", action="store_true",
-                    help="with --check: also fail when an episode's figures differ from the recorded baseline "
-                         "(a change that should keep behaviour, such as a refactor)")
-    ap.add_argument("--set", dest="settings", action="append", default=[], metavar="FIELD=VALUE",
-                    help="change a field of the problem, e.g. --set structured.disturbance_gain=0.3 (repeatable)")
+    ap.add_argument(
+        "--record",
+        action="store_true",
+        help="with --check: write every episode's figures to benchmarks/baselines/NAME.json",
+    )
+    ap.add_argument(
+        "--baseline",
+        action="store_true",
+        help="with --check: also fail when an episode's figures differ from the recorded baseline "
+        "(a change that should keep behaviour, such as a refactor)",
+    )
+    ap.add_argument(
+        "--set",
+        dest="settings",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="change a field of the problem, e.g. --set structured.disturbance_gain=0.3 (repeatable)",
+    )
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
     modes = tuple(m.strip() for m in args.modes.split(",")) if args.modes else None
@@ -262,8 +346,17 @@ def main(argv: list[str] | None = None) -> int:
         if not args.problem:
             ap.error("give a problem file, or --check")
         for path in args.problem:
-            run_one(path, args.seed, args.episodes, modes, args.workers, args.results_dir, args.out, not args.quiet,
-                    args.settings)
+            run_one(
+                path,
+                args.seed,
+                args.episodes,
+                modes,
+                args.workers,
+                args.results_dir,
+                args.out,
+                not args.quiet,
+                args.settings,
+            )
         return 0
     table = load_floors(args.floors)
     unknown = [n for n in args.problem if n not in table]
@@ -281,8 +374,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"below floor: {line}", file=sys.stderr)
     for line in changes:
         print(f"changed: {line}", file=sys.stderr)
-    print(f"floors: {len(names)} problem(s), {len(failures)} below floor"
-          + (f"; {len(changes)} episode(s) changed against the baseline" if args.baseline else ""))
+    print(
+        f"floors: {len(names)} problem(s), {len(failures)} below floor"
+        + (f"; {len(changes)} episode(s) changed against the baseline" if args.baseline else "")
+    )
     return 1 if failures or changes else 0
 
 
@@ -291,6 +386,6 @@ if __name__ == "__main__":
 
     try:
         sys.exit(main())
-    except ConfigError as exc:              # bad input: one line, as snocp's own commands
+    except ConfigError as exc:  # bad input: one line, as snocp's own commands
         print(exc, file=sys.stderr)
         sys.exit(2)

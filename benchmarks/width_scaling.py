@@ -7,6 +7,7 @@ of its step time to structured's.
 
     python benchmarks/width_scaling.py [--problem problems/arm_reach.yaml] [--episodes 3]
 """
+
 from __future__ import annotations
 
 from dataclasses import replace

@@ -12,15 +12,15 @@ The Python route, as the YAML one::
     metrics = snocp.solve(problem)                                     # what metrics.json holds
     ctrl = snocp.load_controller(problem, mode="structured")           # obs -> action
 """
+
 from snocp import envs as _envs
 from snocp.config import ConfigError, Problem, load_problem
 
 __version__ = "0.18.0"
 
-_envs.register_ids_with_gymnasium()    # snocp's gymnasium ids: now, or when gymnasium is imported
+_envs.register_ids_with_gymnasium()  # snocp's gymnasium ids: now, or when gymnasium is imported
 # Imported on first use: the plant registry (gymnasium with it) and the cost (CasADi with it).
-_LAZY = {"Plant": "snocp.plants", "get_plant": "snocp.plants", "register_plant": "snocp.plants",
-         "Cost": "snocp.cost"}
+_LAZY = {"Plant": "snocp.plants", "get_plant": "snocp.plants", "register_plant": "snocp.plants", "Cost": "snocp.cost"}
 
 
 def __getattr__(name: str):
@@ -28,7 +28,7 @@ def __getattr__(name: str):
 
     if name in _LAZY:
         return getattr(importlib.import_module(_LAZY[name]), name)
-    if name in ("plants", "cost"):          # as before, when importing snocp imported them
+    if name in ("plants", "cost"):  # as before, when importing snocp imported them
         return importlib.import_module(f"snocp.{name}")
     raise AttributeError(f"module 'snocp' has no attribute {name!r}")
 
@@ -65,5 +65,16 @@ def load_controller(problem: Problem | str, mode: str = "structured", **kwargs):
     return _load(problem, mode=mode, **kwargs)
 
 
-__all__ = ["Cost", "ConfigError", "Plant", "Problem", "get_plant", "load_controller", "load_problem", "problem",
-           "register_plant", "solve", "__version__"]
+__all__ = [
+    "Cost",
+    "ConfigError",
+    "Plant",
+    "Problem",
+    "get_plant",
+    "load_controller",
+    "load_problem",
+    "problem",
+    "register_plant",
+    "solve",
+    "__version__",
+]

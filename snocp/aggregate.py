@@ -38,6 +38,7 @@ the first model's (snocp.artifacts.LockChain), so runs at once build a round onc
 The measurement of the last model is round R + 1's transitions (``round-<h_{R+1}>.npz``), so
 raising ``rounds`` later reuses them.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -61,12 +62,13 @@ from snocp.evaluate import Episode, episode_setup, run_episode, wrapped_error
 from snocp.pipeline import Artifacts, export
 from snocp.progress import bar as progress_bar
 
-MODE = "structured"       # the controller whose closed loop is aggregated (the paper's method)
+MODE = "structured"  # the controller whose closed loop is aggregated (the paper's method)
 
 
 @dataclass
 class Round:
     """One finished round: where its files are, and its figures (an entry of metrics.json)."""
+
     hash: str
     data_path: Path
     checkpoint_path: Path
@@ -97,7 +99,7 @@ class NoisyController(Controller):
         if noisy:
             u = np.clip(u + self.rng.normal(0.0, self.std), self.low, self.high)
         u = u.astype(np.float32)
-        if noisy and hasattr(self.mpc, "applied"):   # the offset-free estimate must not read the noise as a disturbance
+        if noisy and hasattr(self.mpc, "applied"):  # the offset-free estimate must not read the noise as a disturbance
             self.mpc.applied(u)
         self.k += 1
         return u
@@ -108,11 +110,17 @@ def round_hashes(problem: Problem, model_hash: str, rounds: int | None = None) -
     ``rounds`` overrides ``aggregation.rounds``."""
     agg = problem.data.aggregation
     ev = problem.evaluation
-    loop = {"aggregation": {k: v for k, v in _jsonable(agg).items() if k not in ("rounds", "select")},
-            "steps": agg.steps or ev.steps,
-            "episodes_from": _jsonable({k: getattr(ev, k) for k in ("start_low", "start_high", "goal_low", "goal_high",
-                                                                     "success", "max_failed_solves")}),
-            "controller": problem.section_hash("ocp", "structured", "task")}
+    loop = {
+        "aggregation": {k: v for k, v in _jsonable(agg).items() if k not in ("rounds", "select")},
+        "steps": agg.steps or ev.steps,
+        "episodes_from": _jsonable(
+            {
+                k: getattr(ev, k)
+                for k in ("start_low", "start_high", "goal_low", "goal_high", "success", "max_failed_solves")
+            }
+        ),
+        "controller": problem.section_hash("ocp", "structured", "task"),
+    }
     blob = json.dumps(loop, sort_keys=True)
     out, h = [], model_hash
     for r in range(1, (rounds or agg.rounds) + 1):
@@ -128,8 +136,9 @@ def export_hash(round_hash: str, fd_method: str) -> str:
 def episodes_problem(problem: Problem, r: int) -> Problem:
     """The problem whose seeded episodes are round r's: the aggregation's seed and step count."""
     agg = problem.data.aggregation
-    return replace(problem, evaluation=replace(problem.evaluation, seed=agg.seed + r,
-                                               steps=agg.steps or problem.evaluation.steps))
+    return replace(
+        problem, evaluation=replace(problem.evaluation, seed=agg.seed + r, steps=agg.steps or problem.evaluation.steps)
+    )
 
 
 def noise_std(problem: Problem, agg: AggregationConfig) -> np.ndarray:
@@ -137,8 +146,7 @@ def noise_std(problem: Problem, agg: AggregationConfig) -> np.ndarray:
     return agg.noise * 0.5 * (np.array(problem.ocp.u_upper) - np.array(problem.ocp.u_lower))
 
 
-def closed_loop_episodes(problem: Problem, export_dir: Path, checkpoint: dict, r: int,
-                         progress: bool) -> list[Episode]:
+def closed_loop_episodes(problem: Problem, export_dir: Path, checkpoint: dict, r: int, progress: bool) -> list[Episode]:
     """Round r's noisy structured-mode episodes on the plant (model of round r - 1)."""
     agg = problem.data.aggregation
     ep_problem = episodes_problem(problem, r)
@@ -149,8 +157,13 @@ def closed_loop_episodes(problem: Problem, export_dir: Path, checkpoint: dict, r
     bar = progress_bar(total=agg.episodes, desc=desc, unit="ep", enabled=progress)
     try:
         for i, (x0, goal, seed) in enumerate(episode_setup(ep_problem, agg.episodes)):
-            ctrl = NoisyController(ep_problem, mpc, std, np.random.default_rng((agg.seed + r, i)),
-                                   ep_problem.evaluation.steps - agg.quiet_steps)
+            ctrl = NoisyController(
+                ep_problem,
+                mpc,
+                std,
+                np.random.default_rng((agg.seed + r, i)),
+                ep_problem.evaluation.steps - agg.quiet_steps,
+            )
             out.append(run_episode(ep_problem, ctrl, i, x0, goal, seed))
             bar.update(1)
             bar.set_postfix(ok=sum(e.success for e in out))
@@ -166,7 +179,7 @@ def transitions(episodes: list[Episode], dt: float, first_traj: int) -> Dataset:
         n = len(e.U)
         xs.append(e.X[:n])
         us.append(e.U)
-        xdots.append((e.X[1:n + 1] - e.X[:n]) / dt)
+        xdots.append((e.X[1 : n + 1] - e.X[:n]) / dt)
         trajs.append(np.full(n, first_traj + k))
     return Dataset(np.concatenate(xs), np.concatenate(us), np.concatenate(xdots), np.concatenate(trajs), {})
 
@@ -211,8 +224,18 @@ def _log(msg: str, progress: bool) -> None:
         print(msg, file=sys.stderr, flush=True)
 
 
-def collect_round(problem: Problem, r: int, h: str, prev: Artifacts, data_so_far: Dataset, cache: Path,
-                  force: bool, progress: bool, *, locks: LockChain) -> tuple[Dataset, bool]:
+def collect_round(
+    problem: Problem,
+    r: int,
+    h: str,
+    prev: Artifacts,
+    data_so_far: Dataset,
+    cache: Path,
+    force: bool,
+    progress: bool,
+    *,
+    locks: LockChain,
+) -> tuple[Dataset, bool]:
     """Round r's transitions (collected on the model of ``prev`` unless cached), their figures in
     the meta; whether they were collected now."""
     data_path = cache / f"round-{h}.npz"
@@ -223,22 +246,37 @@ def collect_round(problem: Problem, r: int, h: str, prev: Artifacts, data_so_far
     episodes = closed_loop_episodes(problem, prev.export_dir, prev.checkpoint, r, progress)
     new = transitions(episodes, problem.env.dt, int(data_so_far.traj.max()) + 1)
     before = _with_loss_weight(prev.checkpoint, data_so_far, problem)
-    new.meta = {"hash": h, "round": r, "episodes": len(episodes),
-                "success_rate": float(np.mean([e.success for e in episodes])),
-                "terminated_episodes": int(sum(e.terminated for e in episodes)),
-                "final_error_median": float(np.median([e.final_error for e in episodes])),
-                "new_samples": new.samples, "samples_before": data_so_far.samples,
-                "loss_on_new_data": train_mod.dataset_loss(before, new),   # before training on it
-                "val_loss_before": float(prev.checkpoint["val_loss"]),
-                "collect_s": time.monotonic() - t0}
+    new.meta = {
+        "hash": h,
+        "round": r,
+        "episodes": len(episodes),
+        "success_rate": float(np.mean([e.success for e in episodes])),
+        "terminated_episodes": int(sum(e.terminated for e in episodes)),
+        "final_error_median": float(np.median([e.final_error for e in episodes])),
+        "new_samples": new.samples,
+        "samples_before": data_so_far.samples,
+        "loss_on_new_data": train_mod.dataset_loss(before, new),  # before training on it
+        "val_loss_before": float(prev.checkpoint["val_loss"]),
+        "collect_s": time.monotonic() - t0,
+    }
     new.meta["horizon_error_median"], new.meta["horizon_error_p90"] = horizon_error(problem, prev.checkpoint, new)
     data_mod.save(new, data_path)
     return new, True
 
 
-def run_round(problem: Problem, r: int, h: str, prev: Artifacts, data_so_far: Dataset, cache: Path,
-              force: bool, progress: bool, random_samples: int = 0, *,
-              locks: LockChain) -> tuple[Round, Dataset, bool]:
+def run_round(
+    problem: Problem,
+    r: int,
+    h: str,
+    prev: Artifacts,
+    data_so_far: Dataset,
+    cache: Path,
+    force: bool,
+    progress: bool,
+    random_samples: int = 0,
+    *,
+    locks: LockChain,
+) -> tuple[Round, Dataset, bool]:
     """Round r: its transitions (collected unless cached), the model retrained on everything
     so far (unless cached), its export. The samples after the first ``random_samples`` (the
     random-control data's) are the closed loop's, drawn ``aggregation.repeat`` times per epoch.
@@ -255,19 +293,26 @@ def run_round(problem: Problem, r: int, h: str, prev: Artifacts, data_so_far: Da
             _log(f"{ckpt_path}: does not match round {r} (hash or samples); retraining", progress)
             checkpoint = None
     if checkpoint is None:
-        _log(f"round {r}: retraining on {data_now.samples} samples ({new.samples} new) from the previous weights",
-             progress)
+        _log(
+            f"round {r}: retraining on {data_now.samples} samples ({new.samples} new) from the previous weights",
+            progress,
+        )
         t0 = time.monotonic()
         repeat = None
         if agg.repeat > 1:
             repeat = np.where(np.arange(data_now.samples) >= random_samples, agg.repeat, 1)
         retrain = dict(epochs=agg.epochs, lr=agg.lr, rollout_steps=agg.rollout_steps, repeat=repeat)
-        if problem.train.members > 1:      # every member from its own weights, averaged again
-            checkpoint = members_mod.refit(prev.checkpoint, data_now, problem.model, problem.train, progress,
-                                           **retrain)
+        if problem.train.members > 1:  # every member from its own weights, averaged again
+            checkpoint = members_mod.refit(prev.checkpoint, data_now, problem.model, problem.train, progress, **retrain)
         else:
-            checkpoint = train_mod.fit(data_now, problem.model, problem.train, progress,
-                                       init_state=train_mod.retrain_state(prev.checkpoint), **retrain)
+            checkpoint = train_mod.fit(
+                data_now,
+                problem.model,
+                problem.train,
+                progress,
+                init_state=train_mod.retrain_state(prev.checkpoint),
+                **retrain,
+            )
         checkpoint.update(hash=h, round=r, train_s=time.monotonic() - t0)
         train_mod.save_checkpoint(checkpoint, ckpt_path)
         built = True
@@ -275,26 +320,42 @@ def run_round(problem: Problem, r: int, h: str, prev: Artifacts, data_so_far: Da
     locks.take(export_dir)
     t0 = time.monotonic()
     built |= export(checkpoint, export_dir, export_hash(h, problem.ocp.fd_method), problem.ocp.fd_method, built)
-    m = {**new.meta, "samples": data_now.samples, "val_loss": float(checkpoint["val_loss"]),
-         "train_loss": float(checkpoint["train_loss"]), "train_s": float(checkpoint.get("train_s", float("nan"))),
-         "reused": not built}
-    horizon = (f", {problem.ocp.horizon}-step prediction error {m['horizon_error_median']:.3g} median"
-               if "horizon_error_median" in m else "")       # (not in the rounds cached before 0.7)
-    _log(f"round {r}: success {m['success_rate']:.2f} of {m['episodes']} noisy episodes, loss on the new data "
-         f"{m['loss_on_new_data']:.4g}{horizon} (validation loss before {m['val_loss_before']:.4g}, after "
-         f"{m['val_loss']:.4g})", progress)
+    m = {
+        **new.meta,
+        "samples": data_now.samples,
+        "val_loss": float(checkpoint["val_loss"]),
+        "train_loss": float(checkpoint["train_loss"]),
+        "train_s": float(checkpoint.get("train_s", float("nan"))),
+        "reused": not built,
+    }
+    horizon = (
+        f", {problem.ocp.horizon}-step prediction error {m['horizon_error_median']:.3g} median"
+        if "horizon_error_median" in m
+        else ""
+    )  # (not in the rounds cached before 0.7)
+    _log(
+        f"round {r}: success {m['success_rate']:.2f} of {m['episodes']} noisy episodes, loss on the new data "
+        f"{m['loss_on_new_data']:.4g}{horizon} (validation loss before {m['val_loss_before']:.4g}, after "
+        f"{m['val_loss']:.4g})",
+        progress,
+    )
     return Round(h, data_path, ckpt_path, export_dir, checkpoint, m), data_now, built
 
 
 def select(measured: list[dict]) -> int:
     """The index of the best model: measured[k] the figures of the episodes model k drove (k = 0
     the first model); the highest success, then the lowest final-error median, then the latest."""
-    return max(range(len(measured)),
-               key=lambda k: (measured[k]["success_rate"], -measured[k]["final_error_median"], k))
+    return max(range(len(measured)), key=lambda k: (measured[k]["success_rate"], -measured[k]["final_error_median"], k))
 
 
-def aggregate(problem: Problem, first: Artifacts, results_dir: str | Path = "results", force: bool = False,
-              progress: bool = True, locks: LockChain | None = None) -> Artifacts:
+def aggregate(
+    problem: Problem,
+    first: Artifacts,
+    results_dir: str | Path = "results",
+    force: bool = False,
+    progress: bool = True,
+    locks: LockChain | None = None,
+) -> Artifacts:
     """Run (or reuse) the rounds of ``data.aggregation`` after ``first`` (the random-control
     data's artifacts); return the last round's artifacts (``select: best``: the best model's), one
     metrics entry per round in ``rounds``. ``locks``: the chain that holds the lock of ``first``'s
@@ -303,16 +364,18 @@ def aggregate(problem: Problem, first: Artifacts, results_dir: str | Path = "res
         return _aggregate(problem, first, results_dir, force, progress, chain)
 
 
-def _aggregate(problem: Problem, first: Artifacts, results_dir: str | Path, force: bool, progress: bool,
-               locks: LockChain) -> Artifacts:
+def _aggregate(
+    problem: Problem, first: Artifacts, results_dir: str | Path, force: bool, progress: bool, locks: LockChain
+) -> Artifacts:
     agg = problem.data.aggregation
     cache = Path(results_dir) / "cache"
     data_so_far = data_mod.load(first.data_path)
     first_samples = data_so_far.samples
     prev, rounds, built, models = first, [], list(first.built), [first]
     for r, h in enumerate(round_hashes(problem, first.checkpoint["hash"]), start=1):
-        rnd, data_so_far, made = run_round(problem, r, h, prev, data_so_far, cache, force, progress,
-                                           random_samples=first_samples, locks=locks)
+        rnd, data_so_far, made = run_round(
+            problem, r, h, prev, data_so_far, cache, force, progress, random_samples=first_samples, locks=locks
+        )
         rounds.append(rnd.metrics)
         if made:
             built.append(f"round {r}")
@@ -326,19 +389,33 @@ def _aggregate(problem: Problem, first: Artifacts, results_dir: str | Path, forc
     if made:
         built.append(f"measure round {agg.rounds}")
     # The episodes of round k + 1 are the model of round k's (k = 0: the first model's).
-    measured = [{k: m[k] for k in ("success_rate", "final_error_median", "episodes")}
-                for m in rounds + [last.meta]]
+    measured = [{k: m[k] for k in ("success_rate", "final_error_median", "episodes")} for m in rounds + [last.meta]]
     k = select(measured)
     for i, m in enumerate(rounds):
-        m["model_success"] = measured[i + 1]["success_rate"]      # the closed loop of this round's model
-    _log(f"selected the {'first model' if k == 0 else f'model of round {k}'}: success {measured[k]['success_rate']:.2f} "
-         f"of its {measured[k]['episodes']} episodes (the last round's model: {measured[-1]['success_rate']:.2f})",
-         progress)
+        m["model_success"] = measured[i + 1]["success_rate"]  # the closed loop of this round's model
+    _log(
+        f"selected the {'first model' if k == 0 else f'model of round {k}'}: success {measured[k]['success_rate']:.2f} "
+        f"of its {measured[k]['episodes']} episodes (the last round's model: {measured[-1]['success_rate']:.2f})",
+        progress,
+    )
     best = models[k]
-    selection = {"selected_round": k, "first_model_success": measured[0]["success_rate"],
-                 "measure": {key: last.meta.get(key) for key in ("hash", "round", "episodes", "success_rate",
-                                                                 "final_error_median", "terminated_episodes",
-                                                                 "samples_before", "loss_on_new_data",
-                                                                 "val_loss_before", "horizon_error_median")}}
-    return Artifacts(best.data_path, best.checkpoint_path, best.export_dir, best.checkpoint, built, rounds,
-                     selection)
+    selection = {
+        "selected_round": k,
+        "first_model_success": measured[0]["success_rate"],
+        "measure": {
+            key: last.meta.get(key)
+            for key in (
+                "hash",
+                "round",
+                "episodes",
+                "success_rate",
+                "final_error_median",
+                "terminated_episodes",
+                "samples_before",
+                "loss_on_new_data",
+                "val_loss_before",
+                "horizon_error_median",
+            )
+        },
+    }
+    return Artifacts(best.data_path, best.checkpoint_path, best.export_dir, best.checkpoint, built, rounds, selection)

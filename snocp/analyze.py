@@ -62,6 +62,7 @@ medians and a Spearman rank correlation.
 ``analyze`` writes ``<results>/<problem>/jacobians.json`` and ``jacobians.png``; ``table``
 formats the result for printing.
 """
+
 from __future__ import annotations
 
 import csv
@@ -80,16 +81,20 @@ from snocp.api import has_oracle, true_dynamics
 from snocp.artifacts import atomic_path, write_json
 from snocp.config import ConfigError, Problem
 
-SETS = ("random", "data", "closed_loop")      # and closed_loop_autodiff when steps.csv has autodiff rows
+SETS = ("random", "data", "closed_loop")  # and closed_loop_autodiff when steps.csv has autodiff rows
 SOURCES = ("structured", "autodiff")
 REFERENCES = ("plant_step", "autodiff_vs_plant_step", "structured_vs_secant")
 BLOCKS = ("A", "B")
-PAIRS = {"structured": ("structured", "truth"), "autodiff": ("autodiff", "truth"),         # name: (source, reference)
-         "plant_step": ("plant_step", "truth"), "autodiff_vs_plant_step": ("autodiff", "plant_step"),
-         "structured_vs_secant": ("structured", "secant")}
-FD_STEP = 1e-6          # central finite-difference step of the simulator's plant step (a float64 state)
+PAIRS = {
+    "structured": ("structured", "truth"),
+    "autodiff": ("autodiff", "truth"),  # name: (source, reference)
+    "plant_step": ("plant_step", "truth"),
+    "autodiff_vs_plant_step": ("autodiff", "plant_step"),
+    "structured_vs_secant": ("structured", "secant"),
+}
+FD_STEP = 1e-6  # central finite-difference step of the simulator's plant step (a float64 state)
 FD_STEP_FLOAT32 = 1e-3  # the same where the simulator's state is only float32 (its observation)
-SECANT_NODES = 8        # Gauss-Legendre nodes of the secant integral
+SECANT_NODES = 8  # Gauss-Legendre nodes of the secant integral
 
 
 def _log(msg: str, progress: bool) -> None:
@@ -112,16 +117,22 @@ def _batch(problem: Problem, x, u) -> tuple[np.ndarray, np.ndarray, bool]:
 def missing_truth(problem: Problem) -> str | None:
     """Why ``problem`` has nothing to compare the model's Jacobians with (one line), or None."""
     setup = problem.plant
-    how = ("register a snocp.plants.Plant for it with a vector_field (true dynamics in CasADi) or a state_setter "
-           "(then finite differences of the simulator are the truth), see docs/own-system.md")
+    how = (
+        "register a snocp.plants.Plant for it with a vector_field (true dynamics in CasADi) or a state_setter "
+        "(then finite differences of the simulator are the truth), see docs/own-system.md"
+    )
     if setup is None:
-        return (f"{problem.path}: analyze: the problem has no plant (data.source without env.id), so there is no "
-                f"truth to compare the model's Jacobians with; name the plant in env.id and {how}")
+        return (
+            f"{problem.path}: analyze: the problem has no plant (data.source without env.id), so there is no "
+            f"truth to compare the model's Jacobians with; name the plant in env.id and {how}"
+        )
     plant = setup.plant
     if plant.has_dynamics or plant.can_set_state:
         return None
-    return (f"{problem.path}: analyze: {plant.id} has neither true dynamics nor a state setter, so there is no "
-            f"truth to compare the model's Jacobians with; {how}")
+    return (
+        f"{problem.path}: analyze: {plant.id} has neither true dynamics nor a state setter, so there is no "
+        f"truth to compare the model's Jacobians with; {how}"
+    )
 
 
 def _jacobian_function(f: ca.Function, nx: int, nu: int) -> ca.Function:
@@ -144,8 +155,10 @@ def _mapped(fn: ca.Function, x: np.ndarray, u: np.ndarray) -> list[np.ndarray]:
 
 def _dynamics(problem: Problem, dt: float | None = None) -> ca.Function:
     if not has_oracle(problem):
-        raise ValueError(f"{problem.path}: no true dynamics for {problem.env.id} "
-                         "(register a snocp.plants.Plant with a vector_field, see docs/own-system.md)")
+        raise ValueError(
+            f"{problem.path}: no true dynamics for {problem.env.id} "
+            "(register a snocp.plants.Plant with a vector_field, see docs/own-system.md)"
+        )
     return true_dynamics(problem, dt)
 
 
@@ -214,8 +227,10 @@ class SimulatorStep:
     def __init__(self, problem: Problem, h: float | None = None):
         setup = problem.plant
         if setup is None or not setup.plant.can_set_state:
-            raise ValueError(f"{problem.path}: {problem.env.id} has no state setter (Plant.state_setter), so its "
-                             "one-step map cannot be differenced (see docs/own-system.md)")
+            raise ValueError(
+                f"{problem.path}: {problem.env.id} has no state setter (Plant.state_setter), so its "
+                "one-step map cannot be differenced (see docs/own-system.md)"
+            )
         self.nx, self.dt = problem.nx, float(problem.env.dt)
         self.env = setup.make()
         try:
@@ -225,8 +240,7 @@ class SimulatorStep:
                 obs, _ = self.env.reset(seed=0)
                 obs, *_ = self.env.step(np.clip(np.zeros(problem.nu), self.lo, self.hi).astype(space.dtype))
                 state = getattr(self.env.unwrapped, "state", None)
-                exact = (state is not None and np.shape(state) == np.shape(obs)
-                         and np.asarray(state).dtype == np.float64)
+                exact = state is not None and np.shape(state) == np.shape(obs) and np.asarray(state).dtype == np.float64
                 h = FD_STEP if exact or np.asarray(obs).dtype == np.float64 else FD_STEP_FLOAT32
         except BaseException:
             self.env.close()
@@ -234,9 +248,9 @@ class SimulatorStep:
         self.h = float(h)
 
     def quotient(self, z: np.ndarray) -> np.ndarray:
-        x = z[:self.nx]
+        x = z[: self.nx]
         self.env.reset(options={"state": x})
-        obs, *_ = self.env.step(z[self.nx:])
+        obs, *_ = self.env.step(z[self.nx :])
         return (data_mod.plant_state(self.env, obs) - x) / self.dt
 
     def __call__(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -320,14 +334,18 @@ class _Truth:
             integ = plant.integrator
             integ = integ if isinstance(integ, str) else getattr(integ, "__name__", "?")
             substeps = _substeps(self.problem)
-            return (f"casadi.jacobian of the continuous-time vector field {name}"
-                    + (f" ({doc[0].rstrip('.')})" if doc else "")
-                    + f"; plant_step: casadi.jacobian of its one-step map over dt = {self.problem.env.dt:g} "
-                      f"({integ}" + (f", {substeps} substeps" if substeps is not None else "") + "), (x_next - x) / dt")
-        return (f"no true dynamics for {plant.id} (no Plant.vector_field): the truth is the plant_step reference, "
-                f"central finite differences (h = {self.sim.h:g}) of one simulator step (x_next - x) / dt through the "
-                "state setter, so plant_step is 0 and autodiff_vs_plant_step repeats autodiff (register a "
-                "vector_field for the continuous-time truth, docs/own-system.md)")
+            return (
+                f"casadi.jacobian of the continuous-time vector field {name}"
+                + (f" ({doc[0].rstrip('.')})" if doc else "")
+                + f"; plant_step: casadi.jacobian of its one-step map over dt = {self.problem.env.dt:g} "
+                f"({integ}" + (f", {substeps} substeps" if substeps is not None else "") + "), (x_next - x) / dt"
+            )
+        return (
+            f"no true dynamics for {plant.id} (no Plant.vector_field): the truth is the plant_step reference, "
+            f"central finite differences (h = {self.sim.h:g}) of one simulator step (x_next - x) / dt through the "
+            "state setter, so plant_step is 0 and autodiff_vs_plant_step repeats autodiff (register a "
+            "vector_field for the continuous-time truth, docs/own-system.md)"
+        )
 
     def field(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """f (S, N) of the truth: the vector field, or the simulator's one-step quotient."""
@@ -346,7 +364,7 @@ class _Truth:
 
     def secant(self, x: np.ndarray, u: np.ndarray, xo: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         wrap = self.problem.model.wrap_indices
-        if wrap:        # the model's secant runs from x_o to the equivalent state within half a turn of it
+        if wrap:  # the model's secant runs from x_o to the equivalent state within half a turn of it
             from snocp.export import offset_error
 
             x = xo.reshape(1, -1) + offset_error(np.atleast_2d(x).T, xo, wrap).T
@@ -409,8 +427,9 @@ def _spearman(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.corrcoef(ra, rb)[0, 1])
 
 
-def compare(problem: Problem, export_dir: str | Path, x, u, x_offset=None, scale=None,
-            truth: _Truth | None = None) -> dict:
+def compare(
+    problem: Problem, export_dir: str | Path, x, u, x_offset=None, scale=None, truth: _Truth | None = None
+) -> dict:
     """Per-sample derivatives and errors at (x, u): the core of :func:`analyze`.
 
     Returns arrays: ``J[source][block]`` (the derivatives, sources structured, autodiff,
@@ -433,8 +452,13 @@ def compare(problem: Problem, export_dir: str | Path, x, u, x_offset=None, scale
     finally:
         if own:
             truth.close()
-    J = {"structured": dict(zip(BLOCKS, model["structured"])), "autodiff": dict(zip(BLOCKS, model["autodiff"])),
-         "plant_step": {"A": Ap, "B": Bp}, "truth": {"A": At, "B": Bt}, "secant": {"A": As, "B": Bs}}
+    J = {
+        "structured": dict(zip(BLOCKS, model["structured"])),
+        "autodiff": dict(zip(BLOCKS, model["autodiff"])),
+        "plant_step": {"A": Ap, "B": Bp},
+        "truth": {"A": At, "B": Bt},
+        "secant": {"A": As, "B": Bs},
+    }
     pairs = PAIRS
     rel = {n: {b: rel_error(J[s][b], J[r][b]) for b in BLOCKS} for n, (s, r) in pairs.items()}
     abs_ = {n: {b: np.linalg.norm(J[s][b] - J[r][b], axis=(-2, -1)) for b in BLOCKS} for n, (s, r) in pairs.items()}
@@ -442,16 +466,33 @@ def compare(problem: Problem, export_dir: str | Path, x, u, x_offset=None, scale
     scale = np.ones(problem.nx) if scale is None else np.where(np.asarray(scale) > 0, scale, 1.0)
     from snocp.export import offset_error
 
-    dist = np.linalg.norm(offset_error(x.T, xo, problem.model.wrap_indices).T / scale, axis=1)   # as the model's offset
-    return {"x": x, "u": u, "J": J, "rel": rel, "abs": abs_, "cos": cos, "f": model["f"], "xdot": xdot,
-            "distance": dist}
+    dist = np.linalg.norm(offset_error(x.T, xo, problem.model.wrap_indices).T / scale, axis=1)  # as the model's offset
+    return {
+        "x": x,
+        "u": u,
+        "J": J,
+        "rel": rel,
+        "abs": abs_,
+        "cos": cos,
+        "f": model["f"],
+        "xdot": xdot,
+        "distance": dist,
+    }
 
 
 def _summarize(c: dict, bins: int = 4) -> dict:
-    blocks = {b: {n: {"rel_error": _stats(c["rel"][n][b]), "abs_error": _stats(c["abs"][n][b]),
-                      "cosine": _stats(c["cos"][n][b]),
-                      "ref_norm": _stats(np.linalg.norm(c["J"][PAIRS[n][1]][b], axis=(-2, -1)))}
-                  for n in (*SOURCES, *REFERENCES)} for b in BLOCKS}
+    blocks = {
+        b: {
+            n: {
+                "rel_error": _stats(c["rel"][n][b]),
+                "abs_error": _stats(c["abs"][n][b]),
+                "cosine": _stats(c["cos"][n][b]),
+                "ref_norm": _stats(np.linalg.norm(c["J"][PAIRS[n][1]][b], axis=(-2, -1))),
+            }
+            for n in (*SOURCES, *REFERENCES)
+        }
+        for b in BLOCKS
+    }
     err = np.linalg.norm(c["f"] - c["xdot"], axis=1)
     rms = float(np.sqrt(np.mean(np.sum(c["xdot"] ** 2, axis=1))))
     rel_pred = err / rms if rms > 0 else np.full(len(err), np.nan)
@@ -468,13 +509,18 @@ def _summarize(c: dict, bins: int = 4) -> dict:
     return {
         "count": int(len(c["x"])),
         "blocks": blocks,
-        "prediction": {"rel_error": _stats(rel_pred), "rmse": float(np.sqrt(np.mean(err ** 2))), "rms_xdot": rms,
-                       "truth": "the plant's one-step quotient (x_next - x) / dt, what the data holds",
-                       "rel_error_is": "||f_model - xdot|| / RMS over the set of ||xdot||"},
+        "prediction": {
+            "rel_error": _stats(rel_pred),
+            "rmse": float(np.sqrt(np.mean(err**2))),
+            "rms_xdot": rms,
+            "truth": "the plant's one-step quotient (x_next - x) / dt, what the data holds",
+            "rel_error_is": "||f_model - xdot|| / RMS over the set of ||xdot||",
+        },
         "distance_from_offset": {
             "bins": table,
-            "spearman_A_rel_error": {n: _spearman(d, c["rel"][n]["A"])
-                                     for n in ("structured", "autodiff", "structured_vs_secant")},
+            "spearman_A_rel_error": {
+                n: _spearman(d, c["rel"][n]["A"]) for n in ("structured", "autodiff", "structured_vs_secant")
+            },
         },
     }
 
@@ -510,21 +556,28 @@ def _steps_rows(problem: Problem, results_dir: Path, mode: str) -> tuple[Path, l
         reader = csv.reader(fh)
         head = next(reader, [])
         if len(head) < 3 + nx + nu or head[0] != "mode":
-            return path, [], (f"skipped: {path} has {len(head)} columns, expected mode, episode, step, "
-                              f"{nx} states and {nu} controls")
+            return (
+                path,
+                [],
+                (
+                    f"skipped: {path} has {len(head)} columns, expected mode, episode, step, "
+                    f"{nx} states and {nu} controls"
+                ),
+            )
         return path, [r for r in reader if r and r[0] == mode], None
 
 
-def _closed_loop_set(problem: Problem, results_dir: Path, checkpoint: dict, n: int, rng: np.random.Generator,
-                     mode: str = "structured") -> tuple[np.ndarray | None, np.ndarray | None, list]:
+def _closed_loop_set(
+    problem: Problem, results_dir: Path, checkpoint: dict, n: int, rng: np.random.Generator, mode: str = "structured"
+) -> tuple[np.ndarray | None, np.ndarray | None, list]:
     nx, nu = problem.nx, problem.nu
     path, rows, why = _steps_rows(problem, results_dir, mode)
     if why is not None:
         return None, None, [why]
     if not rows:
         return None, None, [f"skipped: {path} has no rows of mode {mode}"]
-    x = np.array([[float(v) for v in r[3:3 + nx]] for r in rows])
-    u = np.array([[float(v) for v in r[3 + nx:3 + nx + nu]] for r in rows])
+    x = np.array([[float(v) for v in r[3 : 3 + nx]] for r in rows])
+    u = np.array([[float(v) for v in r[3 + nx : 3 + nx + nu]] for r in rows])
     notes = [f"{len(rows)} {mode}-mode steps in {path}"]
     if len(x) > n:
         idx = np.sort(rng.choice(len(x), n, replace=False))
@@ -537,11 +590,15 @@ def _closed_loop_set(problem: Problem, results_dir: Path, checkpoint: dict, n: i
         run_hash = None
     if run_hash != checkpoint.get("hash"):
         if _same_weights(results_dir / "cache" / f"model-{run_hash}.pt", checkpoint):
-            notes.append(f"the run was made with model {run_hash} (per {metrics_path.name}), whose weights are "
-                         f"identical to the analysed {checkpoint.get('hash')} (only the hash differs)")
+            notes.append(
+                f"the run was made with model {run_hash} (per {metrics_path.name}), whose weights are "
+                f"identical to the analysed {checkpoint.get('hash')} (only the hash differs)"
+            )
         else:
-            notes.append(f"the run was made with model {run_hash} (per {metrics_path.name}), not the analysed "
-                         f"{checkpoint.get('hash')}: the states are those another model's controller visited")
+            notes.append(
+                f"the run was made with model {run_hash} (per {metrics_path.name}), not the analysed "
+                f"{checkpoint.get('hash')}: the states are those another model's controller visited"
+            )
     return x, u, notes
 
 
@@ -559,17 +616,20 @@ def _same_weights(path: Path, checkpoint: dict) -> bool:
 
     def offset(c: dict) -> tuple:
         return tuple(float(v) for v in (c["model"].get("state_offset") or [0.0] * c["nx"]))
+
     if ckpt.get("nx") != checkpoint.get("nx") or offset(ckpt) != offset(checkpoint):
         return False
     mine = checkpoint["state_dict"]
     keys = [k for k in mine if not k.endswith("x_offset")]
-    return all(k in other and tuple(other[k].shape) == tuple(mine[k].shape) and bool((other[k] == mine[k]).all())
-               for k in keys)
+    return all(
+        k in other and tuple(other[k].shape) == tuple(mine[k].shape) and bool((other[k] == mine[k]).all()) for k in keys
+    )
 
 
 # ----------------------------------------------------------------------------- analyze
-def analyze(problem: Problem, results_dir: str | Path = "results", samples: int = 200, seed: int = 0,
-            progress: bool = True) -> dict:
+def analyze(
+    problem: Problem, results_dir: str | Path = "results", samples: int = 200, seed: int = 0, progress: bool = True
+) -> dict:
     """Compare the learned A, B (and the network's autodiff Jacobian) with the plant's Jacobians.
 
     Builds or loads the model with :func:`snocp.pipeline.build`, evaluates the ``random``,
@@ -583,7 +643,7 @@ def analyze(problem: Problem, results_dir: str | Path = "results", samples: int 
         raise ValueError(f"samples: expected a positive integer, got {samples}")
     results_dir = Path(results_dir)
     why = missing_truth(problem)
-    if why is not None:           # no truth: the model against its data only
+    if why is not None:  # no truth: the model against its data only
         art = build(problem, results_dir, progress=progress)
         return analyze_model_only(problem, results_dir, art, samples, seed, progress, why)
     art = build(problem, results_dir, progress=progress)
@@ -610,7 +670,7 @@ def _analyze(problem: Problem, results_dir: Path, art, truth: _Truth, samples: i
     sets["data"] = (dataset.x[idx], dataset.u[idx], [f"{len(idx)} of the {dataset.samples} training-set samples"])
     sets["closed_loop"] = _closed_loop_set(problem, results_dir, art.checkpoint, samples, rngs[2])
     extra = _closed_loop_set(problem, results_dir, art.checkpoint, samples, rngs[3], mode="autodiff")
-    if extra[0] is not None:      # for contrast: the states the autodiff controller visited
+    if extra[0] is not None:  # for contrast: the states the autodiff controller visited
         sets["closed_loop_autodiff"] = extra
 
     out = {
@@ -623,9 +683,12 @@ def _analyze(problem: Problem, results_dir: Path, art, truth: _Truth, samples: i
         "truth": truth.description,
         "distance": "||(x - x_o) / sigma||, sigma the dataset's per-entry standard deviation",
         "distance_scale": [float(v) for v in scale],
-        "secant": {"valid": secant_ok, "f_at_offset": [float(v) for v in f_o],
-                   "note": "A_sec = int_0^1 df/dx(x_o + s (x - x_o), 0) ds, B_sec = df/du(x, u); an exact "
-                           "A (x - x_o) + B u split of a control-affine f only if f(x_o, 0) = 0"},
+        "secant": {
+            "valid": secant_ok,
+            "f_at_offset": [float(v) for v in f_o],
+            "note": "A_sec = int_0^1 df/dx(x_o + s (x - x_o), 0) ds, B_sec = df/du(x, u); an exact "
+            "A (x - x_o) + B u split of a control-affine f only if f(x_o, 0) = 0",
+        },
         "sets": {},
     }
     computed = {}
@@ -642,12 +705,13 @@ def _analyze(problem: Problem, results_dir: Path, art, truth: _Truth, samples: i
             replay = np.abs(c["xdot"] - dataset.xdot[idx])
             out["sets"][name]["replay_max_abs_error"] = float(replay.max())
             err = np.linalg.norm(c["f"] - dataset.xdot[idx], axis=1)
-            out["sets"][name]["prediction"]["rmse_vs_dataset_xdot"] = float(np.sqrt(np.mean(err ** 2)))
+            out["sets"][name]["prediction"]["rmse_vs_dataset_xdot"] = float(np.sqrt(np.mean(err**2)))
     return _write(problem, results_dir, out, computed, plot, samples, seed, progress)
 
 
-def _write(problem: Problem, results_dir: Path, out: dict, computed: dict, plotter, samples: int, seed: int,
-           progress: bool) -> dict:
+def _write(
+    problem: Problem, results_dir: Path, out: dict, computed: dict, plotter, samples: int, seed: int, progress: bool
+) -> dict:
     """jacobians.json and jacobians.png into a new analyze run folder; ``out`` gains their paths."""
     from snocp import runs
 
@@ -670,19 +734,20 @@ def _transitions(problem: Problem, results_dir: Path, mode: str = "structured") 
     if why is not None:
         return None, None, None, [why]
     x, u, xdot = [], [], []
-    for a, b in zip(rows, rows[1:]):          # consecutive steps of one episode
-        if a[1] == b[1] and int(b[2]) == int(a[2]) + 1 and all(v != "" for v in a[3:3 + nx + nu]):
-            xa, xb = np.array(a[3:3 + nx], float), np.array(b[3:3 + nx], float)
+    for a, b in zip(rows, rows[1:]):  # consecutive steps of one episode
+        if a[1] == b[1] and int(b[2]) == int(a[2]) + 1 and all(v != "" for v in a[3 : 3 + nx + nu]):
+            xa, xb = np.array(a[3 : 3 + nx], float), np.array(b[3 : 3 + nx], float)
             x.append(xa)
-            u.append(np.array(a[3 + nx:3 + nx + nu], float))
+            u.append(np.array(a[3 + nx : 3 + nx + nu], float))
             xdot.append((xb - xa) / problem.env.dt)
     if not x:
         return None, None, None, [f"skipped: {path} has no consecutive {mode}-mode steps"]
     return np.array(x), np.array(u), np.array(xdot), [f"{len(x)} {mode}-mode transitions in {path}"]
 
 
-def analyze_model_only(problem: Problem, results_dir: Path, art, samples: int, seed: int, progress: bool,
-                       why: str) -> dict:
+def analyze_model_only(
+    problem: Problem, results_dir: Path, art, samples: int, seed: int, progress: bool, why: str
+) -> dict:
     """The analysis without a truth (``why`` says why there is none): the model's one-step
     prediction against its data and against the latest solve run's transitions, and the learned
     A, B against the model's own Jacobian. Writes ``jacobians.json`` and ``.png`` as :func:`analyze`."""
@@ -690,8 +755,12 @@ def analyze_model_only(problem: Problem, results_dir: Path, art, samples: int, s
     rng = np.random.default_rng(seed)
     sets = {}
     idx = np.sort(rng.choice(dataset.samples, min(samples, dataset.samples), replace=False))
-    sets["data"] = (dataset.x[idx], dataset.u[idx], dataset.xdot[idx],
-                    [f"{len(idx)} of the {dataset.samples} training-set samples"])
+    sets["data"] = (
+        dataset.x[idx],
+        dataset.u[idx],
+        dataset.xdot[idx],
+        [f"{len(idx)} of the {dataset.samples} training-set samples"],
+    )
     x, u, xdot, notes = _transitions(problem, Path(results_dir))
     if x is not None and len(x) > samples:
         keep = np.sort(rng.choice(len(x), samples, replace=False))
@@ -699,11 +768,17 @@ def analyze_model_only(problem: Problem, results_dir: Path, art, samples: int, s
         notes.append(f"subsampled to {samples}")
     sets["closed_loop"] = (x, u, xdot, notes)
     reason = why.split("analyze: ", 1)[-1]
-    out = {"problem": problem.name, "env": problem.env.id, "model_hash": art.model_info.get("hash"),
-           "state_offset": [float(v) for v in (problem.model.state_offset or [0.0] * problem.nx)],
-           "samples": samples, "seed": seed, "model_only": True,
-           "truth": f"none ({reason}): the model is checked against data only",
-           "sets": {}}
+    out = {
+        "problem": problem.name,
+        "env": problem.env.id,
+        "model_hash": art.model_info.get("hash"),
+        "state_offset": [float(v) for v in (problem.model.state_offset or [0.0] * problem.nx)],
+        "samples": samples,
+        "seed": seed,
+        "model_only": True,
+        "truth": f"none ({reason}): the model is checked against data only",
+        "sets": {},
+    }
     computed = {}
     for name, (x, u, xdot, notes) in sets.items():
         if x is None:
@@ -712,16 +787,22 @@ def analyze_model_only(problem: Problem, results_dir: Path, art, samples: int, s
         _log(f"{name}: {len(x)} states", progress)
         m = model_derivatives(art.export_dir, x, u)
         err = np.linalg.norm(m["f"] - xdot, axis=1)
-        rms = float(np.sqrt(np.mean(np.sum(xdot ** 2, axis=1))))
+        rms = float(np.sqrt(np.mean(np.sum(xdot**2, axis=1))))
         rel_pred = err / rms if rms > 0 else np.full(len(err), np.nan)
         rel = {b: rel_error(S, J) for b, S, J in zip(BLOCKS, m["structured"], m["autodiff"])}
         computed[name] = {"prediction": rel_pred, "rel": rel}
         out["sets"][name] = {
-            "skipped": False, "notes": notes, "count": int(len(x)),
-            "prediction": {"rel_error": _stats(rel_pred), "rmse": float(np.sqrt(np.mean(err ** 2))), "rms_xdot": rms,
-                           "truth": "the plant's one-step quotient (x_next - x) / dt: the data's xdot, or the "
-                                    "solve run's consecutive states",
-                           "rel_error_is": "||f_model - xdot|| / RMS over the set of ||xdot||"},
+            "skipped": False,
+            "notes": notes,
+            "count": int(len(x)),
+            "prediction": {
+                "rel_error": _stats(rel_pred),
+                "rmse": float(np.sqrt(np.mean(err**2))),
+                "rms_xdot": rms,
+                "truth": "the plant's one-step quotient (x_next - x) / dt: the data's xdot, or the "
+                "solve run's consecutive states",
+                "rel_error_is": "||f_model - xdot|| / RMS over the set of ||xdot||",
+            },
             "blocks": {b: {"structured_vs_autodiff": {"rel_error": _stats(rel[b])}} for b in BLOCKS},
         }
     return _write(problem, results_dir, out, computed, _plot_model_only, samples, seed, progress)
@@ -735,11 +816,20 @@ def _plot_model_only(computed: dict, problem: Problem, path: Path) -> None:
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
     names = list(computed)
-    panels = ((axes[0], "one-step prediction ||f - xdot|| / rms||xdot||", [computed[n]["prediction"] for n in names],
-               [SET_LABELS.get(n, n) for n in names]),
-              (axes[1], "learned A, B vs the model's own Jacobian (relative Frobenius)",
-               [computed[n]["rel"][b] for n in names for b in BLOCKS],
-               [f"{SET_LABELS.get(n, n)}\n{b}" for n in names for b in BLOCKS]))
+    panels = (
+        (
+            axes[0],
+            "one-step prediction ||f - xdot|| / rms||xdot||",
+            [computed[n]["prediction"] for n in names],
+            [SET_LABELS.get(n, n) for n in names],
+        ),
+        (
+            axes[1],
+            "learned A, B vs the model's own Jacobian (relative Frobenius)",
+            [computed[n]["rel"][b] for n in names for b in BLOCKS],
+            [f"{SET_LABELS.get(n, n)}\n{b}" for n in names for b in BLOCKS],
+        ),
+    )
     for ax, title, data, labels in panels:
         data = [v[np.isfinite(v) & (v > 0)] for v in data]
         data = [v if len(v) else np.array([np.nan]) for v in data]
@@ -749,8 +839,11 @@ def _plot_model_only(computed: dict, problem: Problem, path: Path) -> None:
         ax.set_yscale("log")
         ax.set_title(title, fontsize=10)
         ax.grid(alpha=0.3, axis="y")
-    fig.suptitle(f"{problem.name}: the model against data only (no true dynamics or state setter for "
-                 f"{problem.env.id or 'a plant'}); box p25-p75, whiskers p10-p90", fontsize=10)
+    fig.suptitle(
+        f"{problem.name}: the model against data only (no true dynamics or state setter for "
+        f"{problem.env.id or 'a plant'}); box p25-p75, whiskers p10-p90",
+        fontsize=10,
+    )
     fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=100, format="png")
@@ -769,13 +862,21 @@ def _finite_json(obj):
 
 
 # ----------------------------------------------------------------------------- outputs
-COLORS = {"structured": "tab:red", "autodiff": "tab:blue", "plant_step": "tab:gray",
-          "structured_vs_secant": "tab:orange"}
+COLORS = {
+    "structured": "tab:red",
+    "autodiff": "tab:blue",
+    "plant_step": "tab:gray",
+    "structured_vs_secant": "tab:orange",
+}
 MARKERS = {"random": "o", "data": "s", "closed_loop": "^", "closed_loop_autodiff": "v"}
 
 
-SET_LABELS = {"random": "random", "data": "data", "closed_loop": "closed loop\n(structured)",
-              "closed_loop_autodiff": "closed loop\n(autodiff)"}
+SET_LABELS = {
+    "random": "random",
+    "data": "data",
+    "closed_loop": "closed loop\n(structured)",
+    "closed_loop_autodiff": "closed loop\n(autodiff)",
+}
 
 
 def plot(computed: dict, problem: Problem, path: str | Path) -> None:
@@ -812,26 +913,39 @@ def plot(computed: dict, problem: Problem, path: str | Path) -> None:
         ax.set_ylabel("relative error ||J - J_ref||_F / ||J_ref||_F")
         ax.set_title(f"{block}-block (df/d{'x' if block == 'A' else 'u'}); box p25-p75, whiskers p10-p90", fontsize=10)
         ax.grid(alpha=0.3, axis="y")
-    labels = {"structured": "structured A, B vs true", "autodiff": "autodiff vs true",
-              "plant_step": "plant one-step quotient vs true (floor)", "structured_vs_secant": "structured A vs secant"}
-    axes[0].legend([plt.Rectangle((0, 0), 1, 1, color=COLORS[n], alpha=0.6) for n in labels], labels.values(),
-                   fontsize=8, loc="best")
+    labels = {
+        "structured": "structured A, B vs true",
+        "autodiff": "autodiff vs true",
+        "plant_step": "plant one-step quotient vs true (floor)",
+        "structured_vs_secant": "structured A vs secant",
+    }
+    axes[0].legend(
+        [plt.Rectangle((0, 0), 1, 1, color=COLORS[n], alpha=0.6) for n in labels],
+        labels.values(),
+        fontsize=8,
+        loc="best",
+    )
     ax = axes[2]
     for set_name, c in computed.items():
         for n in ("structured", "autodiff"):
             ax.scatter(c["distance"], c["rel"][n]["A"], s=9, alpha=0.45, color=COLORS[n], marker=MARKERS[set_name])
-    handles = [Line2D([], [], ls="", marker="o", color=COLORS[n], label=f"{n} A vs true")
-               for n in ("structured", "autodiff")]
-    handles += [Line2D([], [], ls="", marker=MARKERS[s], color="black", label=SET_LABELS.get(s, s).replace("\n", " "))
-                for s in computed]
+    handles = [
+        Line2D([], [], ls="", marker="o", color=COLORS[n], label=f"{n} A vs true") for n in ("structured", "autodiff")
+    ]
+    handles += [
+        Line2D([], [], ls="", marker=MARKERS[s], color="black", label=SET_LABELS.get(s, s).replace("\n", " "))
+        for s in computed
+    ]
     ax.legend(handles=handles, fontsize=8, loc="best")
     ax.set_yscale("log")
     ax.set_xlabel("distance from x_o, ||(x - x_o) / sigma||  (sigma: dataset std per entry)")
     ax.set_ylabel("A-block relative error")
     ax.set_title("A-block error vs distance from x_o", fontsize=10)
     ax.grid(alpha=0.3)
-    fig.suptitle(f"{problem.name}: learned A, B and the network's autodiff Jacobian vs the plant's Jacobian "
-                 f"(x_o = {[round(v, 3) for v in (problem.model.state_offset or [0.0] * problem.nx)]})")
+    fig.suptitle(
+        f"{problem.name}: learned A, B and the network's autodiff Jacobian vs the plant's Jacobian "
+        f"(x_o = {[round(v, 3) for v in (problem.model.state_offset or [0.0] * problem.nx)]})"
+    )
     fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=100, format="png")
@@ -845,22 +959,39 @@ def _fmt(v) -> str:
 
 
 def _table_model_only(result: dict) -> str:
-    out = [f"model check: {result['problem']} ({result['env']}), model {result['model_hash']}",
-           f"truth: {result['truth']}"]
+    out = [
+        f"model check: {result['problem']} ({result['env']}), model {result['model_hash']}",
+        f"truth: {result['truth']}",
+    ]
     head = ["set", "n", "one-step relerr med", "p90", "A vs own Jacobian med", "p90", "B vs own Jacobian med", "p90"]
     rows = []
     for name, s in result["sets"].items():
         if s.get("skipped"):
             continue
-        p, a, b = (s["prediction"]["rel_error"], s["blocks"]["A"]["structured_vs_autodiff"]["rel_error"],
-                   s["blocks"]["B"]["structured_vs_autodiff"]["rel_error"])
-        rows.append([name, str(s["count"]), _fmt(p["median"]), _fmt(p["p90"]), _fmt(a["median"]), _fmt(a["p90"]),
-                     _fmt(b["median"]), _fmt(b["p90"])])
+        p, a, b = (
+            s["prediction"]["rel_error"],
+            s["blocks"]["A"]["structured_vs_autodiff"]["rel_error"],
+            s["blocks"]["B"]["structured_vs_autodiff"]["rel_error"],
+        )
+        rows.append(
+            [
+                name,
+                str(s["count"]),
+                _fmt(p["median"]),
+                _fmt(p["p90"]),
+                _fmt(a["median"]),
+                _fmt(a["p90"]),
+                _fmt(b["median"]),
+                _fmt(b["p90"]),
+            ]
+        )
     out.append(aligned_rows(head, rows))
     for name, s in result["sets"].items():
         out += [f"{name}: {note}" for note in s["notes"]]
-    out.append("not checked: the model's Jacobians against the plant's (register a Plant with a vector_field or a "
-               "state_setter, docs/own-system.md)")
+    out.append(
+        "not checked: the model's Jacobians against the plant's (register a Plant with a vector_field or a "
+        "state_setter, docs/own-system.md)"
+    )
     out.append("")
     out += verdict(result)
     return "\n".join(out)
@@ -871,6 +1002,7 @@ def aligned_rows(head: list[str], rows: list[list[str]]) -> str:
 
     def line(cells):
         return "  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(cells, widths)))
+
     return "\n".join([line(head), line(["-" * w for w in widths]), *[line(r) for r in rows]])
 
 
@@ -878,11 +1010,25 @@ def table(result: dict) -> str:
     """A fixed-width table of the per-set, per-block, per-source figures."""
     if result.get("model_only"):
         return _table_model_only(result)
-    out = [f"jacobians: {result['problem']} ({result['env']}), model {result['model_hash']}, "
-           f"x_o = {[round(v, 4) for v in result['state_offset']]}",
-           f"truth: {result['truth']}"]
-    head = ["set", "n", "block", "source", "relerr med", "p10", "p90", "cos med", "cos p10", "cos p90",
-            "abserr med", "|ref| med"]
+    out = [
+        f"jacobians: {result['problem']} ({result['env']}), model {result['model_hash']}, "
+        f"x_o = {[round(v, 4) for v in result['state_offset']]}",
+        f"truth: {result['truth']}",
+    ]
+    head = [
+        "set",
+        "n",
+        "block",
+        "source",
+        "relerr med",
+        "p10",
+        "p90",
+        "cos med",
+        "cos p10",
+        "cos p90",
+        "abserr med",
+        "|ref| med",
+    ]
     rows = []
     for set_name, s in result["sets"].items():
         if s.get("skipped"):
@@ -890,22 +1036,38 @@ def table(result: dict) -> str:
         for block in BLOCKS:
             for n in (*SOURCES, *REFERENCES):
                 if block == "B" and n == "structured_vs_secant":
-                    continue            # B_sec is the true B: the row would repeat "structured"
+                    continue  # B_sec is the true B: the row would repeat "structured"
                 e = s["blocks"][block][n]
                 r, c = e["rel_error"], e["cosine"]
-                rows.append([set_name, str(s["count"]), block, n, _fmt(r["median"]), _fmt(r["p10"]), _fmt(r["p90"]),
-                             _fmt(c["median"]), _fmt(c["p10"]), _fmt(c["p90"]), _fmt(e["abs_error"]["median"]),
-                             _fmt(e["ref_norm"]["median"])])
+                rows.append(
+                    [
+                        set_name,
+                        str(s["count"]),
+                        block,
+                        n,
+                        _fmt(r["median"]),
+                        _fmt(r["p10"]),
+                        _fmt(r["p90"]),
+                        _fmt(c["median"]),
+                        _fmt(c["p10"]),
+                        _fmt(c["p90"]),
+                        _fmt(e["abs_error"]["median"]),
+                        _fmt(e["ref_norm"]["median"]),
+                    ]
+                )
     widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h) for i, h in enumerate(head)]
     left = {0, 2, 3}
 
     def line(cells):
         return "  ".join(c.ljust(w) if i in left else c.rjust(w) for i, (c, w) in enumerate(zip(cells, widths)))
+
     out += [line(head), line(["-" * w for w in widths]), *[line(r) for r in rows]]
-    out.append("(reference is the true Jacobian, except: autodiff_vs_plant_step against plant_step, the Jacobian of "
-               "the plant's one-step (x_next - x)/dt that the data holds; structured_vs_secant (A only: B_sec is "
-               "the true B) "
-               "against the secant split through x_o. |ref|: Frobenius norm of the reference)")
+    out.append(
+        "(reference is the true Jacobian, except: autodiff_vs_plant_step against plant_step, the Jacobian of "
+        "the plant's one-step (x_next - x)/dt that the data holds; structured_vs_secant (A only: B_sec is "
+        "the true B) "
+        "against the secant split through x_o. |ref|: Frobenius norm of the reference)"
+    )
     out.append("")
     out.append("A-block relative error (median) by distance from x_o, quartile bins; Spearman rho(distance, error):")
     dhead = ["set", "distance", "n", "structured", "autodiff", "vs secant"]
@@ -915,14 +1077,25 @@ def table(result: dict) -> str:
             continue
         d = s["distance_from_offset"]
         for b in d["bins"]:
-            drows.append([set_name, f"{b['distance_low']:.2f}-{b['distance_high']:.2f}", str(b["count"]),
-                          _fmt(b["structured"]), _fmt(b["autodiff"]), _fmt(b["structured_vs_secant"])])
+            drows.append(
+                [
+                    set_name,
+                    f"{b['distance_low']:.2f}-{b['distance_high']:.2f}",
+                    str(b["count"]),
+                    _fmt(b["structured"]),
+                    _fmt(b["autodiff"]),
+                    _fmt(b["structured_vs_secant"]),
+                ]
+            )
         rho = d["spearman_A_rel_error"]
-        drows.append([set_name, "rho", "", _fmt(rho["structured"]), _fmt(rho["autodiff"]),
-                      _fmt(rho["structured_vs_secant"])])
+        drows.append(
+            [set_name, "rho", "", _fmt(rho["structured"]), _fmt(rho["autodiff"]), _fmt(rho["structured_vs_secant"])]
+        )
     dw = [max(len(h), *(len(r[i]) for r in drows)) if drows else len(h) for i, h in enumerate(dhead)]
+
     def dline(cells):
         return "  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(cells, dw)))
+
     out += [dline(dhead), dline(["-" * w for w in dw]), *[dline(r) for r in drows]]
     out.append("")
     for set_name, s in result["sets"].items():
@@ -931,9 +1104,11 @@ def table(result: dict) -> str:
             continue
         p = s["prediction"]
         extra = f", replay max |dxdot| {s['replay_max_abs_error']:.2g}" if "replay_max_abs_error" in s else ""
-        out.append(f"{set_name}: one-step prediction ||f - xdot|| / rms||xdot||: "
-                   f"median {_fmt(p['rel_error']['median'])} (p90 {_fmt(p['rel_error']['p90'])}); "
-                   f"rmse {_fmt(p['rmse'])}, rms||xdot|| {_fmt(p['rms_xdot'])}{extra}")
+        out.append(
+            f"{set_name}: one-step prediction ||f - xdot|| / rms||xdot||: "
+            f"median {_fmt(p['rel_error']['median'])} (p90 {_fmt(p['rel_error']['p90'])}); "
+            f"rmse {_fmt(p['rmse'])}, rms||xdot|| {_fmt(p['rms_xdot'])}{extra}"
+        )
         for note in s["notes"][1:]:
             out.append(f"  note: {note}")
     if not result["secant"]["valid"]:
@@ -944,8 +1119,8 @@ def table(result: dict) -> str:
 
 
 # Rules of thumb for the verdict (medians over the training data's states; see docs/own-system.md).
-PREDICTION_GOOD, PREDICTION_POOR = 0.05, 0.25     # one-step ||f - xdot|| / rms||xdot||
-JACOBIAN_GOOD, JACOBIAN_POOR = 0.2, 0.5           # relative Frobenius error of a df/dx block
+PREDICTION_GOOD, PREDICTION_POOR = 0.05, 0.25  # one-step ||f - xdot|| / rms||xdot||
+JACOBIAN_GOOD, JACOBIAN_POOR = 0.2, 0.5  # relative Frobenius error of a df/dx block
 
 
 def _fit_lines(pred: float) -> list[str]:
@@ -953,8 +1128,10 @@ def _fit_lines(pred: float) -> list[str]:
         return [f"- the fit is good: one-step error {pred:.2g} of the xdot scale"]
     if pred <= PREDICTION_POOR:
         return [f"- the fit is fair: one-step error {pred:.2g} of the xdot scale; more data or epochs may help"]
-    return [f"- the fit is poor: one-step error {pred:.2g} of the xdot scale; fix the data and training "
-            "(data.start_low/high, data.hold_steps, train.epochs, train.normalize_loss) before the controller"]
+    return [
+        f"- the fit is poor: one-step error {pred:.2g} of the xdot scale; fix the data and training "
+        "(data.start_low/high, data.hold_steps, train.epochs, train.normalize_loss) before the controller"
+    ]
 
 
 def verdict(result: dict) -> list[str]:
@@ -973,19 +1150,33 @@ def verdict(result: dict) -> list[str]:
             # goal, where any model with x_o there is exact, and the median would hide the swing.
             c = cl["prediction"]["rmse"] / max(cl["prediction"]["rms_xdot"], 1e-300)
             worse = c > max(2 * pred, PREDICTION_GOOD)
-            lines.append(f"- on the states the structured controller visited the one-step error is {c:.2g} "
-                         "(RMS over the run's transitions)"
-                         + ("; the controller goes where the data is thin: collect there (data.start_low/high, "
-                            "data.aggregation)" if worse else ", as on the training data"))
+            lines.append(
+                f"- on the states the structured controller visited the one-step error is {c:.2g} "
+                "(RMS over the run's transitions)"
+                + (
+                    "; the controller goes where the data is thin: collect there (data.start_low/high, "
+                    "data.aggregation)"
+                    if worse
+                    else ", as on the training data"
+                )
+            )
         else:
-            lines.append("- closed loop not checked: " + ("no plant to run (data.source alone)" if result["env"] is None
-                                                          else "run `snocp solve` first, then analyze again"))
+            lines.append(
+                "- closed loop not checked: "
+                + (
+                    "no plant to run (data.source alone)"
+                    if result["env"] is None
+                    else "run `snocp solve` first, then analyze again"
+                )
+            )
         lines.append("- the model's derivative against the plant's: not checked (no truth)")
         own = s["blocks"]["A"]["structured_vs_autodiff"]["rel_error"]["median"]
         if own > JACOBIAN_POOR:
-            lines.append(f"- the learned A is {own:.2g} off the model's own Jacobian (a secant through x_o): the "
-                         "structured mode leans on its exact-tangent fallback; model.state_offset at the goal "
-                         "makes A exact there")
+            lines.append(
+                f"- the learned A is {own:.2g} off the model's own Jacobian (a secant through x_o): the "
+                "structured mode leans on its exact-tangent fallback; model.state_offset at the goal "
+                "makes A exact there"
+            )
         else:
             lines.append(f"- the learned A is {own:.2g} off the model's own Jacobian: the structured SQP can use it")
         return lines
@@ -993,15 +1184,23 @@ def verdict(result: dict) -> list[str]:
     learned = s["blocks"]["A"]["structured"]["rel_error"]["median"]
     lines += _fit_lines(pred)
     if exact <= JACOBIAN_GOOD:
-        lines.append(f"- the model's exact derivative matches the plant's ({exact:.2g} off): gradient MPC can work on it")
+        lines.append(
+            f"- the model's exact derivative matches the plant's ({exact:.2g} off): gradient MPC can work on it"
+        )
     elif exact <= JACOBIAN_POOR:
-        lines.append(f"- the model's exact derivative is {exact:.2g} off the plant's: expect a model-limited controller")
+        lines.append(
+            f"- the model's exact derivative is {exact:.2g} off the plant's: expect a model-limited controller"
+        )
     else:
-        lines.append(f"- the model's exact derivative is {exact:.2g} off the plant's: gradient MPC on it is unlikely to "
-                     "work; improve the model first")
+        lines.append(
+            f"- the model's exact derivative is {exact:.2g} off the plant's: gradient MPC on it is unlikely to "
+            "work; improve the model first"
+        )
     if learned > JACOBIAN_POOR:
-        lines.append(f"- the learned A is {learned:.2g} off the Jacobian (a secant through x_o): the structured mode "
-                     "leans on its exact-tangent fallback; model.state_offset at the goal makes A exact there")
+        lines.append(
+            f"- the learned A is {learned:.2g} off the Jacobian (a secant through x_o): the structured mode "
+            "leans on its exact-tangent fallback; model.state_offset at the goal makes A exact there"
+        )
     else:
         lines.append(f"- the learned A is {learned:.2g} off the Jacobian: the structured SQP can use it directly")
     return lines

@@ -1,4 +1,5 @@
 """``load_controller``: a problem file in, a ready receding-horizon controller out."""
+
 from __future__ import annotations
 
 from dataclasses import replace
@@ -13,9 +14,8 @@ from snocp.ocp import OCPSpec
 from snocp.pipeline import Artifacts, build
 from snocp.plan import EpisodePlanner
 
-
 _COSTS: dict = {}
-_TERMINAL_WEIGHTS: dict = {}     # (export_dir, ocp and task sections, dt) -> P of ocp.Q_terminal: lqr
+_TERMINAL_WEIGHTS: dict = {}  # (export_dir, ocp and task sections, dt) -> P of ocp.Q_terminal: lqr
 
 
 def problem_cost(problem: Problem, export_dir: str | Path | None = None) -> Cost:
@@ -23,11 +23,17 @@ def problem_cost(problem: Problem, export_dir: str | Path | None = None) -> Cost
     once per trained model, whose export in ``export_dir`` gives the terminal weight)."""
     lqr = problem.ocp.Q_terminal == LQR_TERMINAL
     if lqr and export_dir is None:
-        raise ValueError(f"{problem.path}: ocp.Q_terminal: {LQR_TERMINAL} is computed from the trained model: "
-                         "pass its export_dir")
+        raise ValueError(
+            f"{problem.path}: ocp.Q_terminal: {LQR_TERMINAL} is computed from the trained model: pass its export_dir"
+        )
     # Functions given in Python are told apart by identity (two lambdas share a qualified name).
-    key = (problem.path, problem.section_hash("ocp", "task"), id(problem.ocp.stage_cost), id(problem.ocp.terminal_cost),
-           str(export_dir) if lqr else None)
+    key = (
+        problem.path,
+        problem.section_hash("ocp", "task"),
+        id(problem.ocp.stage_cost),
+        id(problem.ocp.terminal_cost),
+        str(export_dir) if lqr else None,
+    )
     if key not in _COSTS:
         P = terminal_weight(problem, export_dir) if lqr else None
         _COSTS[key] = from_config(problem.ocp, problem.task, problem.nx, problem.nu, problem.base_dir, P)
@@ -68,12 +74,25 @@ def ocp_spec(problem: Problem, export_dir: str | Path | None = None) -> OCPSpec:
     o = problem.ocp
     cost = problem_cost(problem, export_dir)
     Q_terminal = o.Q_terminal if o.Q_terminal != LQR_TERMINAL else terminal_weight(problem, export_dir)
-    return OCPSpec(nx=problem.nx, nu=problem.nu, horizon=o.horizon, dt=problem.env.dt, Q=o.Q, R=o.R,
-                   Q_terminal=Q_terminal, x_lower=o.x_lower, x_upper=o.x_upper, u_lower=o.u_lower,
-                   u_upper=o.u_upper, ipopt=dict(o.ipopt),
-                   proximal_weight=problem.structured.proximal_weight,
-                   soft_bound_weight=o.soft_bound_weight, cost=cost,
-                   solver=o.solver, fatrop=dict(o.fatrop))
+    return OCPSpec(
+        nx=problem.nx,
+        nu=problem.nu,
+        horizon=o.horizon,
+        dt=problem.env.dt,
+        Q=o.Q,
+        R=o.R,
+        Q_terminal=Q_terminal,
+        x_lower=o.x_lower,
+        x_upper=o.x_upper,
+        u_lower=o.u_lower,
+        u_upper=o.u_upper,
+        ipopt=dict(o.ipopt),
+        proximal_weight=problem.structured.proximal_weight,
+        soft_bound_weight=o.soft_bound_weight,
+        cost=cost,
+        solver=o.solver,
+        fatrop=dict(o.fatrop),
+    )
 
 
 def has_oracle(problem: Problem) -> bool:
@@ -84,7 +103,9 @@ def has_oracle(problem: Problem) -> bool:
 def true_dynamics(problem: Problem, dt: float | None = None):
     """The plant's true (x, u) -> xdot as a CasADi Function (see ``Plant.dynamics``)."""
     if not has_oracle(problem):
-        raise ValueError(f"{problem.path}: no true dynamics for {problem.env.id} (register a Plant with a vector_field)")
+        raise ValueError(
+            f"{problem.path}: no true dynamics for {problem.env.id} (register a Plant with a vector_field)"
+        )
     return problem.plant.plant.dynamics(problem.nx, problem.nu, dt, problem.env.kwargs)
 
 
@@ -103,8 +124,13 @@ def make_mpc(problem: Problem, export_dir: Path, mode: str, checkpoint: dict | N
 
 def episode_planner(problem: Problem, build) -> EpisodePlanner:
     """The planner of ``ocp.plan``: ``build(plan problem) -> controller`` for each plan length."""
-    return EpisodePlanner(lambda n: build(plan_problem(problem, n)), plan_steps(problem),
-                          problem.ocp.plan.replan_every, problem.ocp.horizon, problem.ocp.plan.track_controls)
+    return EpisodePlanner(
+        lambda n: build(plan_problem(problem, n)),
+        plan_steps(problem),
+        problem.ocp.plan.replan_every,
+        problem.ocp.horizon,
+        problem.ocp.plan.track_controls,
+    )
 
 
 def plan_steps(problem: Problem) -> int:
@@ -117,10 +143,21 @@ def plan_problem(problem: Problem, steps: int | None = None) -> Problem:
     :func:`plan_steps`) with the plan's weights, solved to convergence (``plan.iterations`` SQP
     iterations on the first step, which is the only one it solves), without an offset-free estimate."""
     o, plan, st = problem.ocp, problem.ocp.plan, problem.structured
-    ocp = replace(o, horizon=steps or plan_steps(problem), plan=None, Q=plan.Q or o.Q, R=plan.R or o.R,
-                  Q_terminal=plan.Q_terminal or o.Q_terminal)
-    structured = replace(st, sqp_iterations=plan.iterations, first_iterations=plan.iterations, disturbance_gain=0.0,
-                         disturbance_indices=None)
+    ocp = replace(
+        o,
+        horizon=steps or plan_steps(problem),
+        plan=None,
+        Q=plan.Q or o.Q,
+        R=plan.R or o.R,
+        Q_terminal=plan.Q_terminal or o.Q_terminal,
+    )
+    structured = replace(
+        st,
+        sqp_iterations=plan.iterations,
+        first_iterations=plan.iterations,
+        disturbance_gain=0.0,
+        disturbance_indices=None,
+    )
     return replace(problem, ocp=ocp, structured=structured)
 
 
@@ -160,13 +197,18 @@ class Controller:
         return self.mpc.records
 
 
-def load_controller(problem: str | Path | Problem, mode: str = "structured", results_dir: str | Path = "results",
-                    force: bool = False, progress: bool = True) -> Controller:
+def load_controller(
+    problem: str | Path | Problem,
+    mode: str = "structured",
+    results_dir: str | Path = "results",
+    force: bool = False,
+    progress: bool = True,
+) -> Controller:
     """Load a problem (file or object), build missing artifacts as ``snocp solve`` does (for a
     problem with ``data.source``, from the log alone: no plant needed), return a Controller."""
     from snocp import modes
 
-    modes.get(mode)                                   # an unknown mode fails before any work
+    modes.get(mode)  # an unknown mode fails before any work
     if not isinstance(problem, Problem):
         problem = load_problem(problem)
     artifacts = build(problem, results_dir, force=force, progress=progress)

@@ -1,5 +1,6 @@
 """Atomic writes: an artifact appears under its final name only once it is complete. Cache entry
 locks: of the runs that need one entry at once, one builds it while the others wait, then reuse it."""
+
 from __future__ import annotations
 
 import errno
@@ -7,13 +8,13 @@ import json
 import os
 import sys
 import tempfile
+from collections.abc import Iterator
 from contextlib import contextmanager, suppress
 from pathlib import Path
-from typing import Iterator
 
 try:
     import fcntl
-except ImportError:        # not POSIX: entries are built without locks
+except ImportError:  # not POSIX: entries are built without locks
     fcntl = None  # type: ignore[assignment]
 
 
@@ -31,7 +32,7 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + path.suffix, dir=path.parent)
     os.close(fd)
-    os.chmod(tmp, 0o666 & ~current_umask())   # mkstemp makes it private (0600); results are not
+    os.chmod(tmp, 0o666 & ~current_umask())  # mkstemp makes it private (0600); results are not
     tmp_path = Path(tmp)
     try:
         yield tmp_path
@@ -66,7 +67,7 @@ def _acquire(entry: Path, progress: bool) -> int | None:
     while True:
         try:
             entry.parent.mkdir(parents=True, exist_ok=True)
-            fd = os.open(lock, os.O_RDONLY | os.O_CREAT | os.O_CLOEXEC, 0o666)   # (flock needs no write)
+            fd = os.open(lock, os.O_RDONLY | os.O_CREAT | os.O_CLOEXEC, 0o666)  # (flock needs no write)
         except OSError as exc:
             if exc.errno in (errno.EACCES, errno.EPERM, errno.EROFS):
                 return None
@@ -87,12 +88,12 @@ def _acquire(entry: Path, progress: bool) -> int | None:
         except BaseException:
             os.close(fd)
             raise
-        os.close(fd)                       # released and unlinked meanwhile: lock the file now there
+        os.close(fd)  # released and unlinked meanwhile: lock the file now there
 
 
 def _release(entry: Path, fd: int | None) -> None:
     if fd is not None:
-        with suppress(OSError):            # (before unlocking: see _acquire; kept in a read-only cache)
+        with suppress(OSError):  # (before unlocking: see _acquire; kept in a read-only cache)
             entry.with_name(entry.name + ".lock").unlink()
         fcntl.flock(fd, fcntl.LOCK_UN)
         os.close(fd)
@@ -137,7 +138,7 @@ class LockChain:
             held, self._held = self._held, None
             _release(*held)
 
-    def __enter__(self) -> "LockChain":
+    def __enter__(self) -> LockChain:
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -7,6 +7,7 @@ solving (docs/performance.md, docs/studies/solvers.md). CasADi's ``Function.buff
 caller owns; ``BufferedFunction`` keeps one numpy array per input and output bound to it, so a call
 is a copy into the input arrays, the evaluation, and a copy out.
 """
+
 from __future__ import annotations
 
 import casadi as ca
@@ -40,8 +41,11 @@ class BufferedFunction:
         """(shape of the numpy value, the nonzero array bound to the buffer, the nonzeros'
         (row, column) in the matrix (None: dense, column-major))."""
         shape = () if sp.numel() == 1 else (sp.size1(),) if sp.size2() == 1 else (sp.size1(), sp.size2())
-        where = None if sp.is_dense() else (np.array(sp.row(), dtype=int), np.array(sp.get_col(), dtype=int),
-                                          sp.size1(), sp.size2())
+        where = (
+            None
+            if sp.is_dense()
+            else (np.array(sp.row(), dtype=int), np.array(sp.get_col(), dtype=int), sp.size1(), sp.size2())
+        )
         return shape, np.zeros(sp.nnz()), where
 
     def __call__(self, *args) -> list[np.ndarray]:
@@ -49,15 +53,20 @@ class BufferedFunction:
             raise TypeError(f"{self.fn.name()}: expected {len(self._in)} arguments, got {len(args)}")
         for i, ((shape, nz, where), a) in enumerate(zip(self._in, args)):
             a = np.asarray(a, dtype=float)
-            if (a.ndim > 1 and a.shape != shape and not (a.shape[1:] == (1,) and shape == a.shape[:1])
-                    and not (shape == () and a.size == 1)):
-                raise ValueError(f"{self.fn.name()}: input {i} ({self.fn.name_in(i)}): expected shape {shape}, "
-                                 f"got {a.shape}")
+            if (
+                a.ndim > 1
+                and a.shape != shape
+                and not (a.shape[1:] == (1,) and shape == a.shape[:1])
+                and not (shape == () and a.size == 1)
+            ):
+                raise ValueError(
+                    f"{self.fn.name()}: input {i} ({self.fn.name_in(i)}): expected shape {shape}, got {a.shape}"
+                )
             if where is None:
                 nz[:] = a.reshape(-1, order="F") if a.ndim > 1 else a
             else:
                 nz[:] = a.reshape(where[2], where[3], order="F")[where[0], where[1]]
-        with interrupts.solving():               # a Ctrl-C inside the call is held until it returns
+        with interrupts.solving():  # a Ctrl-C inside the call is held until it returns
             self._eval()
         if self._buffer.ret():
             raise RuntimeError(f"{self.fn.name()}: evaluation failed (return code {self._buffer.ret()})")

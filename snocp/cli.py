@@ -1,4 +1,5 @@
 """The ``snocp`` command: parse, call, print. Errors are one line and exit status 2."""
+
 from __future__ import annotations
 
 import argparse
@@ -7,7 +8,8 @@ import re
 import sys
 
 from snocp.config import ConfigError, load_problem
-from snocp.modes import COMPARE_MODES, MODE_NAMES as MODES, help_text
+from snocp.modes import COMPARE_MODES, help_text
+from snocp.modes import MODE_NAMES as MODES
 
 
 class _Parser(argparse.ArgumentParser):
@@ -21,8 +23,9 @@ def _did_you_mean(message: str) -> str:
     import ast
     import difflib
 
-    m = re.fullmatch(r"(?:argument (?P<arg>[^:]+): )?invalid choice: (?P<value>.+?) \(choose from (?P<choices>.*)\)",
-                     message, re.S)
+    m = re.fullmatch(
+        r"(?:argument (?P<arg>[^:]+): )?invalid choice: (?P<value>.+?) \(choose from (?P<choices>.*)\)", message, re.S
+    )
     if not m:
         return message
     try:
@@ -51,7 +54,7 @@ def _modes(text: str) -> tuple[str, ...]:
     bad = [m for m in modes if m not in MODES]
     if bad or not modes or len(set(modes)) != len(modes):
         hints = []
-        for m in bad:                     # a hint for every mistyped name
+        for m in bad:  # a hint for every mistyped name
             close = difflib.get_close_matches(m, MODES, n=1)
             if close:
                 hints.append(f"'{m}': did you mean '{close[0]}'?")
@@ -63,8 +66,12 @@ def _modes(text: str) -> tuple[str, ...]:
 def _common(p: argparse.ArgumentParser, force: bool = True) -> None:
     """The arguments every command shares."""
     p.add_argument("problem", help="the problem file (YAML), e.g. problems/arm_reach.yaml (docs/pipeline.md)")
-    p.add_argument("--results-dir", default="results", metavar="DIR",
-                   help="where results and the artifact cache go (default: results)")
+    p.add_argument(
+        "--results-dir",
+        default="results",
+        metavar="DIR",
+        help="where results and the artifact cache go (default: results)",
+    )
     if force:
         p.add_argument("--force", action="store_true", help="rebuild data, model and exports even if cached")
     p.add_argument("--quiet", action="store_true", help="no progress output (the result table is still printed)")
@@ -73,35 +80,63 @@ def _common(p: argparse.ArgumentParser, force: bool = True) -> None:
 def build_parser() -> argparse.ArgumentParser:
     from snocp import __version__
 
-    p = _Parser(prog="snocp", description="Optimal control with learned, structured neural dynamics.",
-                epilog="Run 'snocp COMMAND --help' for a command's arguments; docs/quickstart.md to start.")
+    p = _Parser(
+        prog="snocp",
+        description="Optimal control with learned, structured neural dynamics.",
+        epilog="Run 'snocp COMMAND --help' for a command's arguments; docs/quickstart.md to start.",
+    )
     p.add_argument("--version", action="version", version=f"snocp {__version__}")
     sub = p.add_subparsers(dest="command", parser_class=_Parser, metavar="COMMAND")
-    s = sub.add_parser("solve", help="collect, train, export, then run MPC in every mode and compare",
-                       description="Build what the problem needs (cached), run its modes on the same seeded "
-                                   "episodes, write plots, steps.csv and metrics.json into <results>/<name>/.")
+    s = sub.add_parser(
+        "solve",
+        help="collect, train, export, then run MPC in every mode and compare",
+        description="Build what the problem needs (cached), run its modes on the same seeded "
+        "episodes, write plots, steps.csv and metrics.json into <results>/<name>/.",
+    )
     _common(s)
     s.add_argument("--goal", type=_goal, metavar="G1,G2", help="goal values for task.goal_indices, e.g. 0.5,-1.0")
     s.add_argument("--episodes", type=int, metavar="N", help="override evaluation.episodes")
-    s.add_argument("--modes", type=_modes, metavar="M1,M2",
-                   help=f"override evaluation.modes, comma-separated ({help_text()})")
-    s.add_argument("--workers", type=int, default=2, metavar="K",
-                   help="parallel episode processes (default 2; 1 = in this process, for the cleanest timings)")
+    s.add_argument(
+        "--modes", type=_modes, metavar="M1,M2", help=f"override evaluation.modes, comma-separated ({help_text()})"
+    )
+    s.add_argument(
+        "--workers",
+        type=int,
+        default=2,
+        metavar="K",
+        help="parallel episode processes (default 2; 1 = in this process, for the cleanest timings)",
+    )
 
-    c = sub.add_parser("compare", help=f"every controller ({', '.join(COMPARE_MODES)}) on the same episodes",
-                       description="Every mode on the same episodes: compare.csv, compare.md and plots.")
+    c = sub.add_parser(
+        "compare",
+        help=f"every controller ({', '.join(COMPARE_MODES)}) on the same episodes",
+        description="Every mode on the same episodes: compare.csv, compare.md and plots.",
+    )
     _common(c)
     c.add_argument("--episodes", type=int, metavar="N", help="override evaluation.episodes")
-    c.add_argument("--workers", type=int, default=2, metavar="K",
-                   help="parallel episode processes (default 2; 1 = in this process)")
-    c.add_argument("--modes", type=_modes, metavar="M1,M2",
-                   help=f"the modes to run (default {','.join(COMPARE_MODES)}; any mode of 'snocp solve --help')")
-    c.add_argument("--ray", metavar="ADDRESS",
-                   help="run episodes on a Ray cluster ('local' starts one here); needs the ray extra")
+    c.add_argument(
+        "--workers",
+        type=int,
+        default=2,
+        metavar="K",
+        help="parallel episode processes (default 2; 1 = in this process)",
+    )
+    c.add_argument(
+        "--modes",
+        type=_modes,
+        metavar="M1,M2",
+        help=f"the modes to run (default {','.join(COMPARE_MODES)}; any mode of 'snocp solve --help')",
+    )
+    c.add_argument(
+        "--ray", metavar="ADDRESS", help="run episodes on a Ray cluster ('local' starts one here); needs the ray extra"
+    )
 
-    t = sub.add_parser("train", help="collect (or read data.source), train and export the model; no episodes",
-                       description="Build data, model and exports only. With data.source (a log of a real "
-                                   "system) no plant is needed; drive the model with snocp.load_controller.")
+    t = sub.add_parser(
+        "train",
+        help="collect (or read data.source), train and export the model; no episodes",
+        description="Build data, model and exports only. With data.source (a log of a real "
+        "system) no plant is needed; drive the model with snocp.load_controller.",
+    )
     _common(t)
 
     e = sub.add_parser("export", help="build the model and write its CasADi functions (and C code)")
@@ -110,8 +145,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     a = sub.add_parser("analyze", help="learned A, B against the plant's true Jacobians (docs/jacobians.md)")
     _common(a, force=False)
-    a.add_argument("--samples", type=int, default=200, metavar="N",
-                   help="states per sample set (random, data, closed loop; default 200)")
+    a.add_argument(
+        "--samples",
+        type=int,
+        default=200,
+        metavar="N",
+        help="states per sample set (random, data, closed loop; default 200)",
+    )
     return p
 
 
@@ -121,14 +161,18 @@ def _check_modes(problem, modes) -> None:
 
     for mode in modes:
         if TABLE[mode].needs_oracle and not has_oracle(problem):
-            raise ConfigError(f"{problem.path}: mode {mode}: no true dynamics for {problem.env.id} "
-                              "(a Plant with a vector_field, docs/own-system.md)")
+            raise ConfigError(
+                f"{problem.path}: mode {mode}: no true dynamics for {problem.env.id} "
+                "(a Plant with a vector_field, docs/own-system.md)"
+            )
 
 
 def _needs_plant(problem, command: str) -> None:
     if problem.plant is None:
-        raise ConfigError(f"{problem.path}: env.id: snocp {command} runs episodes on a plant and this problem names "
-                          "none; drive the model from data.source with snocp.load_controller")
+        raise ConfigError(
+            f"{problem.path}: env.id: snocp {command} runs episodes on a plant and this problem names "
+            "none; drive the model from data.source with snocp.load_controller"
+        )
 
 
 def _join_negative_goal(argv: list[str]) -> list[str]:
@@ -152,7 +196,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from snocp import interrupts
 
-    interrupts.install()     # SIGTERM unwinds like Ctrl-C, so temporary files are removed
+    interrupts.install()  # SIGTERM unwinds like Ctrl-C, so temporary files are removed
     try:
         if args.command == "solve":
             problem = load_problem(args.problem)
@@ -160,8 +204,10 @@ def main(argv: list[str] | None = None) -> int:
             if args.episodes is not None and args.episodes < 1:
                 raise ConfigError(f"--episodes: expected a positive integer, got {args.episodes}")
             if args.goal is not None and len(args.goal) != len(problem.task.goal_indices):
-                raise ConfigError(f"--goal: expected {len(problem.task.goal_indices)} values "
-                                  f"(state entries {list(problem.task.goal_indices)}), got {len(args.goal)}")
+                raise ConfigError(
+                    f"--goal: expected {len(problem.task.goal_indices)} values "
+                    f"(state entries {list(problem.task.goal_indices)}), got {len(args.goal)}"
+                )
             if args.goal is not None and not all(math.isfinite(g) for g in args.goal):
                 raise ConfigError(f"--goal: expected finite numbers, got {args.goal}")
             _check_modes(problem, args.modes or problem.evaluation.modes)
@@ -170,8 +216,16 @@ def main(argv: list[str] | None = None) -> int:
 
             if args.workers < 1:
                 raise ConfigError(f"--workers: expected a positive integer, got {args.workers}")
-            m = solve(problem, args.results_dir, force=args.force, goal=args.goal, episodes=args.episodes,
-                      modes=args.modes, progress=not args.quiet, workers=args.workers)
+            m = solve(
+                problem,
+                args.results_dir,
+                force=args.force,
+                goal=args.goal,
+                episodes=args.episodes,
+                modes=args.modes,
+                progress=not args.quiet,
+                workers=args.workers,
+            )
             print(table(m))
             print(f"results: {m['results_dir']}")
         elif args.command == "compare":
@@ -181,7 +235,9 @@ def main(argv: list[str] | None = None) -> int:
                 try:
                     import ray  # noqa: F401
                 except ImportError:
-                    raise ConfigError("--ray: Ray is not installed; pip install 'snocp[ray]' (or use --workers)") from None
+                    raise ConfigError(
+                        "--ray: Ray is not installed; pip install 'snocp[ray]' (or use --workers)"
+                    ) from None
             if args.workers < 1 or (args.episodes is not None and args.episodes < 1):
                 raise ConfigError("--workers/--episodes: expected positive integers")
             if args.modes:
@@ -189,8 +245,16 @@ def main(argv: list[str] | None = None) -> int:
             from snocp.compare import compare, text_table
             from snocp.runs import cache_line, header
 
-            rows, info = compare(problem, args.results_dir, args.episodes, args.workers, args.modes, not args.quiet,
-                                 force=args.force, ray_address=args.ray)
+            rows, info = compare(
+                problem,
+                args.results_dir,
+                args.episodes,
+                args.workers,
+                args.modes,
+                not args.quiet,
+                force=args.force,
+                ray_address=args.ray,
+            )
             print(f"run: {header(info)}")
             print(cache_line(info["cache"]))
             print(text_table(rows))
@@ -203,14 +267,15 @@ def main(argv: list[str] | None = None) -> int:
             art = build(problem, args.results_dir, force=args.force, progress=not args.quiet)
             ck = art.model_info
             print(cache_line(art.cache_summary()))
-            print(f"model: {ck['samples']} samples, train loss {ck['train_loss']:.4g}, validation loss "
-                  f"{ck['val_loss']:.4g} ({'built' if 'model' in art.built else 'cached'})")
+            print(
+                f"model: {ck['samples']} samples, train loss {ck['train_loss']:.4g}, validation loss "
+                f"{ck['val_loss']:.4g} ({'built' if 'model' in art.built else 'cached'})"
+            )
             print(f"exports: {art.export_dir}")
         elif args.command == "export":
             problem = load_problem(args.problem)
             from snocp import export
             from snocp.pipeline import build
-
             from snocp.runs import cache_line
 
             art = build(problem, args.results_dir, progress=not args.quiet)
@@ -223,14 +288,15 @@ def main(argv: list[str] | None = None) -> int:
             problem = load_problem(args.problem)
             if args.samples < 1:
                 raise ConfigError(f"--samples: expected a positive integer, got {args.samples}")
-            from snocp.analyze import analyze, table as jtable
+            from snocp.analyze import analyze
+            from snocp.analyze import table as jtable
 
             print(jtable(analyze(problem, args.results_dir, args.samples, 0, not args.quiet)))
         return 0
     except ConfigError as exc:
         print(str(exc), file=sys.stderr)
         return 2
-    except (ValueError, TypeError, OSError) as exc:   # input the schema cannot see (e.g. env kwargs)
+    except (ValueError, TypeError, OSError) as exc:  # input the schema cannot see (e.g. env kwargs)
         print(f"snocp: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else exc!r}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -8,6 +8,7 @@ Episodes are independent jobs (mode, episode) on a process pool; each is seeded 
 start, goal and reset seed, so the numbers do not depend on the worker count (timings do:
 with more workers than cores, episodes share cores; use ``--workers 1`` for clean timings).
 """
+
 from __future__ import annotations
 
 import csv
@@ -15,9 +16,9 @@ import io
 from pathlib import Path
 
 from snocp import report, runs
+from snocp.api import has_oracle
 from snocp.artifacts import atomic_path, write_json, write_text
 from snocp.config import Problem
-from snocp.api import has_oracle
 from snocp.evaluate import Episode, Workers, evaluate
 from snocp.modes import COMPARE_MODES, MODES
 from snocp.pipeline import build
@@ -30,27 +31,51 @@ def available_modes(problem: Problem, modes: tuple[str, ...] | None = None) -> t
     return tuple(m for m in modes if not MODES[m].needs_oracle or has_oracle(problem))
 
 
-COLUMNS = ("mode", "success_rate", "final_error_median", "closed_loop_cost_median", "step_time_ms_median",
-           "step_time_ms_p90", "step_time_ms_mean", "step_time_ratio_to_structured", "solver_time_ms_median",
-           "ipopt_iterations_median", "failures", "fallback_steps", "mean_env_return")
+COLUMNS = (
+    "mode",
+    "success_rate",
+    "final_error_median",
+    "closed_loop_cost_median",
+    "step_time_ms_median",
+    "step_time_ms_p90",
+    "step_time_ms_mean",
+    "step_time_ratio_to_structured",
+    "solver_time_ms_median",
+    "ipopt_iterations_median",
+    "failures",
+    "fallback_steps",
+    "mean_env_return",
+)
 
 
 def rows(results: dict[str, list[Episode]]) -> list[dict]:
     out = []
-    ref = (report.mode_metrics(results["structured"])["step_time_ms"]["median"] if "structured" in results
-           else float("nan"))
+    ref = (
+        report.mode_metrics(results["structured"])["step_time_ms"]["median"]
+        if "structured" in results
+        else float("nan")
+    )
     for mode, eps in results.items():
         m = report.mode_metrics(eps)
-        out.append({"mode": mode, "success_rate": m["success_rate"], "final_error_median": m["final_error"]["median"],
-                    "closed_loop_cost_median": m["closed_loop_cost"]["median"],
-                    "step_time_ms_median": m["step_time_ms"]["median"], "step_time_ms_p90": m["step_time_ms"]["p90"],
-                    "step_time_ms_mean": m["step_time_ms"]["mean"],
-                    "step_time_ratio_to_structured": m["step_time_ms"]["median"] / ref,
-                    "solver_time_ms_median": m["solver_time_ms"]["median"],
-                    "ipopt_iterations_median": (m["ipopt_iterations"]["median"] if MODES[mode].solver == "ipopt"
-                                                else float("nan")),
-                    "failures": sum(not e.success for e in eps), "fallback_steps": m["fallback_steps"],
-                    "mean_env_return": m["mean_env_return"]})
+        out.append(
+            {
+                "mode": mode,
+                "success_rate": m["success_rate"],
+                "final_error_median": m["final_error"]["median"],
+                "closed_loop_cost_median": m["closed_loop_cost"]["median"],
+                "step_time_ms_median": m["step_time_ms"]["median"],
+                "step_time_ms_p90": m["step_time_ms"]["p90"],
+                "step_time_ms_mean": m["step_time_ms"]["mean"],
+                "step_time_ratio_to_structured": m["step_time_ms"]["median"] / ref,
+                "solver_time_ms_median": m["solver_time_ms"]["median"],
+                "ipopt_iterations_median": (
+                    m["ipopt_iterations"]["median"] if MODES[mode].solver == "ipopt" else float("nan")
+                ),
+                "failures": sum(not e.success for e in eps),
+                "fallback_steps": m["fallback_steps"],
+                "mean_env_return": m["mean_env_return"],
+            }
+        )
     return out
 
 
@@ -83,21 +108,41 @@ def _plots(out_dir: Path, problem: Problem, results: dict[str, list[Episode]]) -
     with atomic_path(out_dir / "compare_distributions.png") as tmp:
         fig.savefig(tmp, dpi=110, format="png")
     plt.close(fig)
-    overlay_plot({m: eps[0] for m, eps in results.items() if eps}, problem,
-                 f"{problem.name} - episode 0, all modes", out_dir / "compare_states.png")
+    overlay_plot(
+        {m: eps[0] for m, eps in results.items() if eps},
+        problem,
+        f"{problem.name} - episode 0, all modes",
+        out_dir / "compare_states.png",
+    )
 
 
-def compare(problem: Problem, results_dir: str | Path = "results", episodes: int | None = None, workers: int = 2,
-            modes: tuple[str, ...] | None = None, progress: bool = True, force: bool = False,
-            ray_address: str | None = None) -> tuple[list[dict], dict]:
+def compare(
+    problem: Problem,
+    results_dir: str | Path = "results",
+    episodes: int | None = None,
+    workers: int = 2,
+    modes: tuple[str, ...] | None = None,
+    progress: bool = True,
+    force: bool = False,
+    ray_address: str | None = None,
+) -> tuple[list[dict], dict]:
     """Every mode on the same episodes; returns (the table's rows, the run's record) and writes
     compare.csv, compare.md, compare.json and the plots into a new run folder."""
-    info = runs.describe(problem, "compare", {"episodes": episodes, "modes": list(modes) if modes else None,
-                                              "workers": workers, "ray": ray_address, "force": force or None})
+    info = runs.describe(
+        problem,
+        "compare",
+        {
+            "episodes": episodes,
+            "modes": list(modes) if modes else None,
+            "workers": workers,
+            "ray": ray_address,
+            "force": force or None,
+        },
+    )
     modes = available_modes(problem, modes)
     if not modes:
         raise ValueError(f"{problem.path}: no mode left to compare on {problem.env.id}")
-    with Workers(problem, modes, workers, ray_address) as pool:    # the workers start while the artifacts load
+    with Workers(problem, modes, workers, ray_address) as pool:  # the workers start while the artifacts load
         artifacts = build(problem, results_dir, force=force, progress=progress)
         info["cache"] = artifacts.cache_summary()
         results = evaluate(problem, artifacts, modes, episodes, workers=pool, progress=progress)
@@ -110,8 +155,10 @@ def compare(problem: Problem, results_dir: str | Path = "results", episodes: int
         info["results_dir"] = str(runs.final_path(out_dir))
         write_text(out_dir / "compare.csv", buf.getvalue())
         write_text(out_dir / "compare.md", markdown(table_rows))
-        write_json(out_dir / "compare.json", {"problem": problem.name, "run": info,
-                                              "modes": {m: report.mode_metrics(e) for m, e in results.items()}})
+        write_json(
+            out_dir / "compare.json",
+            {"problem": problem.name, "run": info, "modes": {m: report.mode_metrics(e) for m, e in results.items()}},
+        )
         _plots(out_dir, problem, results)
     return table_rows, info
 

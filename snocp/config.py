@@ -6,6 +6,7 @@ returns a frozen :class:`Problem`; every error is a :class:`ConfigError` whose m
 line naming the file and the field, e.g. ``problems/x.yaml: ocp.horizon: expected a positive
 integer, got -3``.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -22,26 +23,50 @@ from typing import Any
 import yaml
 
 from snocp.modes import MODE_NAMES as MODES  # noqa: E402  (the one table of modes)
+
 ACTIVATIONS = ("tanh", "relu", "softplus", "sigmoid")
-LQR_TERMINAL = "lqr"     # ocp.Q_terminal: P of the LQR of the model linearised at the goal (api.terminal_weight)
+LQR_TERMINAL = "lqr"  # ocp.Q_terminal: P of the LQR of the model linearised at the goal (api.terminal_weight)
 SUCCESS_KINDS = ("final_state", "hold", "terminated")
 STRUCTURED_METHODS = ("ltv", "nlp")
 QP_SOLVERS = ("ipopt", "hpipm")
-FALLBACK_TANGENTS = ("exact", "lagged")   # structured.fallback_tangent (snocp.mpc.LTVController)
+FALLBACK_TANGENTS = ("exact", "lagged")  # structured.fallback_tangent (snocp.mpc.LTVController)
 NLP_SOLVERS = ("ipopt", "fatrop")
-HPIPM_OPTIONS = ("mode", "mu0", "alpha_min", "res_g_max", "res_b_max", "res_d_max", "res_m_max", "iter_max",
-                 "stat_max", "pred_corr", "cond_pred_corr", "itref_pred_max", "itref_corr_max", "reg_prim",
-                 "lq_fact", "lam_min", "t_min", "warm_start", "abs_form", "comp_dual_sol", "comp_res_exit")
+HPIPM_OPTIONS = (
+    "mode",
+    "mu0",
+    "alpha_min",
+    "res_g_max",
+    "res_b_max",
+    "res_d_max",
+    "res_m_max",
+    "iter_max",
+    "stat_max",
+    "pred_corr",
+    "cond_pred_corr",
+    "itref_pred_max",
+    "itref_corr_max",
+    "reg_prim",
+    "lq_fact",
+    "lam_min",
+    "t_min",
+    "warm_start",
+    "abs_form",
+    "comp_dual_sol",
+    "comp_res_exit",
+)
 HPIPM_MODES = ("speed_abs", "speed", "balance", "robust")
-MPPI_VARIANTS = ("mppi", "smppi", "kmppi")      # plain, smooth (noise on the rate), kernel-interpolated
+MPPI_VARIANTS = ("mppi", "smppi", "kmppi")  # plain, smooth (noise on the rate), kernel-interpolated
 MPPI_VARIANT_KEYS = {"smppi": ("w_action_seq_cost", "delta_t"), "kmppi": ("num_support_pts", "kernel_sigma")}
-PRECISIONS = ("float64", "float32")   # train.precision
+PRECISIONS = ("float64", "float32")  # train.precision
 # The fd mode's quasi-Newton Hessian (finite differences give first derivatives only). SR1 with
 # 20 pairs instead of IPOPT's BFGS with 6: on the cart-pole 11 iterations instead of 24, 413 ms
 # per step instead of 672, and the exact-Hessian swing-up (cost 1489, BFGS 2886; docs/results.md).
-FD_METHODS = ("forward", "backward", "central", "smoothing")   # CasADi's fd_method values
-FD_IPOPT = {"hessian_approximation": "limited-memory", "limited_memory_update_type": "sr1",
-            "limited_memory_max_history": 20}
+FD_METHODS = ("forward", "backward", "central", "smoothing")  # CasADi's fd_method values
+FD_IPOPT = {
+    "hessian_approximation": "limited-memory",
+    "limited_memory_update_type": "sr1",
+    "limited_memory_max_history": 20,
+}
 
 
 class ConfigError(ValueError):
@@ -51,10 +76,10 @@ class ConfigError(ValueError):
 # ----------------------------------------------------------------------------- sections
 @dataclass(frozen=True)
 class EnvConfig:
-    id: str | None                 # None: no plant (a model learned from a log only)
-    dt: float | None               # None until resolved from the env (see snocp.plants)
+    id: str | None  # None: no plant (a model learned from a log only)
+    dt: float | None  # None until resolved from the env (see snocp.plants)
     kwargs: dict = field(default_factory=dict)
-    imports: tuple = field(default=(), metadata={"hash_if_set": True})       # modules imported first
+    imports: tuple = field(default=(), metadata={"hash_if_set": True})  # modules imported first
     entry_point: str | None = field(default=None, metadata={"hash_if_set": True})
     state_labels: tuple = field(default=(), metadata={"hash_if_set": True})
     control_labels: tuple = field(default=(), metadata={"hash_if_set": True})
@@ -63,14 +88,15 @@ class EnvConfig:
 @dataclass(frozen=True)
 class AggregationConfig:
     """``data.aggregation``: rounds of closed-loop data after the random-control data (snocp.aggregate)."""
-    rounds: int = 3                 # closed-loop rounds, each: episodes -> add the data -> retrain -> export
-    episodes: int = 10              # structured-mode MPC episodes per round
-    steps: int | None = None        # steps per episode; None = evaluation.steps
-    noise: float = 0.1              # exploration: Gaussian std on each applied control, in half-ranges of its box
-    quiet_steps: int = 0            # the last steps of each episode without noise (it settles; success is judged)
-    epochs: int | None = None       # retraining epochs per round (from the previous weights); None = train.epochs
-    seed: int = 1000                # round r draws starts, goals and noise from seed + r (never evaluation.seed)
-    lr: float | None = field(default=None, metadata={"hash_if_set": True})   # retraining Adam rate; None = train.lr
+
+    rounds: int = 3  # closed-loop rounds, each: episodes -> add the data -> retrain -> export
+    episodes: int = 10  # structured-mode MPC episodes per round
+    steps: int | None = None  # steps per episode; None = evaluation.steps
+    noise: float = 0.1  # exploration: Gaussian std on each applied control, in half-ranges of its box
+    quiet_steps: int = 0  # the last steps of each episode without noise (it settles; success is judged)
+    epochs: int | None = None  # retraining epochs per round (from the previous weights); None = train.epochs
+    seed: int = 1000  # round r draws starts, goals and noise from seed + r (never evaluation.seed)
+    lr: float | None = field(default=None, metadata={"hash_if_set": True})  # retraining Adam rate; None = train.lr
     # the retraining's multi-step loss horizon (train.rollout_steps); None = train.rollout_steps
     rollout_steps: int | None = field(default=None, metadata={"hash_if_set": True})
     # Which model the problem uses: "last" (the last round's) or "best": the one whose closed loop
@@ -91,6 +117,7 @@ class ProbeConfig:
     each state, one control drawn in the action box, one step): data where random rollouts do
     not go, e.g. at rest across the whole range of angles (a rollout of random controls leaves rest
     at once)."""
+
     samples: int
     state_low: tuple
     state_high: tuple
@@ -112,9 +139,9 @@ class DataConfig:
     # centre: trajectory i uses control_scales[i % len]. None = (1.0,), the whole box.
     control_scales: tuple | None = field(default=None, metadata={"hash_if_set": True})
     source: str | None = field(default=None, metadata={"hash_if_set": True})  # a log file instead of collection
-    state_columns: tuple | None = field(default=None, metadata={"hash_if_set": True})    # CSV column names
+    state_columns: tuple | None = field(default=None, metadata={"hash_if_set": True})  # CSV column names
     control_columns: tuple | None = field(default=None, metadata={"hash_if_set": True})
-    probes: ProbeConfig | None = field(default=None, metadata={"hash_if_set": True})   # added to the collected data
+    probes: ProbeConfig | None = field(default=None, metadata={"hash_if_set": True})  # added to the collected data
     # Not in the data's (or the model's) hash: each round is an artifact keyed by a hash of its own
     # (snocp.aggregate), so the random-control data and first model stay shared with and without it.
     aggregation: AggregationConfig | None = field(default=None, metadata={"own_hash": True})
@@ -124,9 +151,9 @@ class DataConfig:
 class ModelConfig:
     hidden: tuple = (64, 64)
     activation: str = "tanh"
-    state_offset: tuple | None = None   # x_o in xdot = A (x - x_o) + B u; None = zeros (the paper's form);
-                                        # a problem file without the key gets task.goal_state
-    control_affine: bool = False        # True: the subnets read x only, so B = df/du exactly
+    state_offset: tuple | None = None  # x_o in xdot = A (x - x_o) + B u; None = zeros (the paper's form);
+    # a problem file without the key gets task.goal_state
+    control_affine: bool = False  # True: the subnets read x only, so B = df/du exactly
     # State entries whose x - x_o is wrapped to [-pi, pi) (model.wrap_offset: task.angle_indices):
     # an angle a full turn from x_o (the same upright, reached by swinging the other way) has no
     # offset, so A is a local secant there too. In the model hash only when set.
@@ -176,7 +203,7 @@ class TrainConfig:
     # K > 1: K models fitted independently, with the seeds seed, seed + 1, ..., each its own initial
     # weights, batches and train/validation split, and averaged into one structured net (snocp.members)
     members: int = field(default=1, metadata={"hash_if_set": True})
-    processes: int = 1        # processes that fit the members side by side (not in the hash: same result)
+    processes: int = 1  # processes that fit the members side by side (not in the hash: same result)
 
 
 @dataclass(frozen=True)
@@ -185,11 +212,12 @@ class PlanConfig:
     the rest of the episode (the same mode's solver, converged), which the receding-horizon OCP
     then tracks node by node (snocp.plan, snocp.mpc): a short horizon that follows a long plan
     instead of heading straight for the goal."""
-    steps: int | None = None        # nodes of the plan; None = the episode's steps (evaluation.steps)
-    iterations: int = 40            # SQP iterations of the plan (the SQP modes; IPOPT: ocp.ipopt)
+
+    steps: int | None = None  # nodes of the plan; None = the episode's steps (evaluation.steps)
+    iterations: int = 40  # SQP iterations of the plan (the SQP modes; IPOPT: ocp.ipopt)
     # plan again (the rest of the episode) every this many steps; None = once
     replan_every: int | None = field(default=None, metadata={"hash_if_set": True})
-    Q: tuple | None = None          # the plan's weights (the built-in cost); None = ocp.Q, ocp.R, ocp.Q_terminal
+    Q: tuple | None = None  # the plan's weights (the built-in cost); None = ocp.Q, ocp.R, ocp.Q_terminal
     R: tuple | None = None
     Q_terminal: tuple | None = None
     # the tracker's stage cost on u - u_plan (the plan's controls as feed-forward) instead of on u
@@ -201,7 +229,7 @@ class OCPConfig:
     horizon: int
     Q: tuple
     R: tuple
-    Q_terminal: tuple | str      # a diagonal, or LQR_TERMINAL (api.terminal_weight)
+    Q_terminal: tuple | str  # a diagonal, or LQR_TERMINAL (api.terminal_weight)
     x_lower: tuple
     x_upper: tuple
     u_lower: tuple
@@ -209,11 +237,11 @@ class OCPConfig:
     ipopt: dict = field(default_factory=dict)
     soft_bound_weight: float = 0.0
     fd_ipopt: dict = field(default_factory=lambda: dict(FD_IPOPT))  # the fd mode's IPOPT options over ipopt
-    fd_method: str = "forward"     # CasADi's finite-difference scheme for the fd and fd_sqp modes
+    fd_method: str = "forward"  # CasADi's finite-difference scheme for the fd and fd_sqp modes
     wrap_angles: bool = field(default=False, metadata={"hash_if_set": True})  # task.angle_indices errors wrapped
-    stage_cost: Any = field(default=None, metadata={"hash_if_set": True})     # "module:function" or a callable
+    stage_cost: Any = field(default=None, metadata={"hash_if_set": True})  # "module:function" or a callable
     terminal_cost: Any = field(default=None, metadata={"hash_if_set": True})
-    solver: str = field(default="ipopt", metadata={"hash_if_set": True})      # the nonlinear NLP's: ipopt | fatrop
+    solver: str = field(default="ipopt", metadata={"hash_if_set": True})  # the nonlinear NLP's: ipopt | fatrop
     fatrop: dict = field(default_factory=dict, metadata={"hash_if_set": True})  # fatrop's options
     plan: PlanConfig | None = field(default=None, metadata={"hash_if_set": True})  # plan the episode, then track
 
@@ -226,16 +254,16 @@ class StructuredConfig:
     step_tolerance: float = 1e-4
     first_iterations: int | None = None
     line_search: bool = True
-    ipopt: dict | None = None        # IPOPT options for the LTV QPs (default: ocp.ipopt)
-    exact_fallback: bool = True      # a stalled SQP on A, B finishes its MPC step on the exact tangent
-    stall_ratio: float = 0.5         # stalled: line search failed, or step > stall_ratio * previous step
-    fallback_hold: int = 5           # after a stall, this many MPC steps start on the exact tangent
+    ipopt: dict | None = None  # IPOPT options for the LTV QPs (default: ocp.ipopt)
+    exact_fallback: bool = True  # a stalled SQP on A, B finishes its MPC step on the exact tangent
+    stall_ratio: float = 0.5  # stalled: line search failed, or step > stall_ratio * previous step
+    fallback_hold: int = 5  # after a stall, this many MPC steps start on the exact tangent
     fallback_hold_max: int | None = None  # each stall in a row doubles the hold, up to this (None: no doubling)
     # The fallback's QP Jacobian: "exact" J at every iterate, or "lagged": A, B plus J - [A B] taken
     # where J was last evaluated (again at every stall). Hashed only if set (cached rounds stay valid).
     fallback_tangent: str = field(default="lagged", metadata={"hash_if_set": True})
-    qp_solver: str = "ipopt"         # the LTV QPs' solver: "ipopt" or "hpipm" (snocp.qp, stage-structured)
-    qp_options: dict = field(default_factory=dict)   # hpipm: {"inf": ..., "hpipm": {mode, iter_max, ...}}
+    qp_solver: str = "ipopt"  # the LTV QPs' solver: "ipopt" or "hpipm" (snocp.qp, stage-structured)
+    qp_options: dict = field(default_factory=dict)  # hpipm: {"inf": ..., "hpipm": {mode, iter_max, ...}}
     # Offset-free MPC: a constant disturbance on xdot, filtered from the one-step prediction
     # errors (gain, 0 = off), on these state entries (None = all). Hashed only if set, so the
     # cached aggregation rounds (whose hash covers the structured section) stay valid.
@@ -250,21 +278,21 @@ class StructuredConfig:
 class MPPIConfig:
     num_samples: int = 500
     lambda_: float = 1.0
-    noise_sigma: tuple | None = None    # per control; None = a quarter of the control range
-    horizon: int | None = None          # None = ocp.horizon
+    noise_sigma: tuple | None = None  # per control; None = a quarter of the control range
+    horizon: int | None = None  # None = ocp.horizon
     seed: int = 0
     # pytorch-mppi's other knobs (snocp.mppi.MPPIController; each default is the plain MPPI of
     # before). hash_if_set: a problem that does not set them keeps its run's problem hash.
-    terminal_weight: float = field(default=1.0, metadata={"hash_if_set": True})    # x the OCP's terminal cost
-    variant: str = field(default="mppi", metadata={"hash_if_set": True})           # mppi | smppi | kmppi
-    iterations: int = field(default=1, metadata={"hash_if_set": True})             # MPPI updates per control step
+    terminal_weight: float = field(default=1.0, metadata={"hash_if_set": True})  # x the OCP's terminal cost
+    variant: str = field(default="mppi", metadata={"hash_if_set": True})  # mppi | smppi | kmppi
+    iterations: int = field(default=1, metadata={"hash_if_set": True})  # MPPI updates per control step
     sample_null_action: bool = field(default=False, metadata={"hash_if_set": True})
     noise_abs_cost: bool = field(default=False, metadata={"hash_if_set": True})
-    bound_penalty: float = field(default=1e3, metadata={"hash_if_set": True})      # x the state-bound violation
+    bound_penalty: float = field(default=1e3, metadata={"hash_if_set": True})  # x the state-bound violation
     w_action_seq_cost: float = field(default=1.0, metadata={"hash_if_set": True})  # smppi only
-    delta_t: float = field(default=1.0, metadata={"hash_if_set": True})            # smppi only
+    delta_t: float = field(default=1.0, metadata={"hash_if_set": True})  # smppi only
     num_support_pts: int | None = field(default=None, metadata={"hash_if_set": True})  # kmppi; None = horizon // 2
-    kernel_sigma: float = field(default=1.0, metadata={"hash_if_set": True})       # kmppi only
+    kernel_sigma: float = field(default=1.0, metadata={"hash_if_set": True})  # kmppi only
 
 
 @dataclass(frozen=True)
@@ -302,6 +330,7 @@ class Problem:
     dataclass with the file's fields and their defaults (docs/pipeline.md). Made by
     :func:`snocp.load_problem` or :func:`snocp.problem`; change a field with
     ``dataclasses.replace``."""
+
     name: str
     path: str
     env: EnvConfig
@@ -313,8 +342,8 @@ class Problem:
     task: TaskConfig
     evaluation: EvaluationConfig
     mppi: MPPIConfig = field(default_factory=MPPIConfig)
-    base_dir: str = "."            # where relative paths of the problem (env.import, data.source) start
-    plant: Any = None              # snocp.plants.PlantSetup once resolved; None without a plant
+    base_dir: str = "."  # where relative paths of the problem (env.import, data.source) start
+    plant: Any = None  # snocp.plants.PlantSetup once resolved; None without a plant
 
     @property
     def nx(self) -> int:
@@ -335,11 +364,15 @@ def hashed_fields(obj: Any) -> dict:
     metadata ``hash_if_set`` and count only when changed from their default, so the caches of
     problems that do not use them stay valid. Fields with ``own_hash`` (``data.aggregation``) are
     left out: what they make is cached under hashes of its own."""
+
     def default(f):
         return f.default_factory() if f.default is dataclasses.MISSING else f.default
-    return {f.name: getattr(obj, f.name) for f in dataclasses.fields(obj)
-            if not f.metadata.get("own_hash")
-            and not (f.metadata.get("hash_if_set") and getattr(obj, f.name) == default(f))}
+
+    return {
+        f.name: getattr(obj, f.name)
+        for f in dataclasses.fields(obj)
+        if not f.metadata.get("own_hash") and not (f.metadata.get("hash_if_set") and getattr(obj, f.name) == default(f))
+    }
 
 
 def _jsonable(obj: Any) -> Any:
@@ -351,7 +384,7 @@ def _jsonable(obj: Any) -> Any:
         return [_jsonable(v) for v in obj]
     if isinstance(obj, float) and math.isinf(obj):
         return "inf" if obj > 0 else "-inf"
-    if callable(obj):                  # a cost or entry point given in Python: named by where it lives
+    if callable(obj):  # a cost or entry point given in Python: named by where it lives
         return f"{getattr(obj, '__module__', '?')}:{getattr(obj, '__qualname__', repr(obj))}"
     return obj
 
@@ -387,7 +420,7 @@ class _Reader:
             return default
         return self.data[key]
 
-    def section(self, key: str, allowed: tuple[str, ...], required: bool = True) -> "_Reader":
+    def section(self, key: str, allowed: tuple[str, ...], required: bool = True) -> _Reader:
         if key not in self.data or (self.data[key] is None and not required):
             if required:
                 raise self.error(key, "required section is missing")
@@ -403,8 +436,14 @@ class _Reader:
             raise self.error(key, f"expected {what}, got {v}")
         return v
 
-    def float(self, key: str, default: Any = ..., minimum: float | None = None,
-              positive: bool = False, maximum: float | None = None) -> float:
+    def float(
+        self,
+        key: str,
+        default: Any = ...,
+        minimum: float | None = None,
+        positive: bool = False,
+        maximum: float | None = None,
+    ) -> float:
         v = self.get(key, default)
         v = _number(v)
         if v is None:
@@ -429,8 +468,16 @@ class _Reader:
             raise self.error(key, f"expected one of {', '.join(choices)}, got {_show(v)}{hint}")
         return v
 
-    def vector(self, key: str, length: int | None = None, default: Any = ..., minimum: float | None = None,
-               allow_inf: bool = False, allow_null: bool = False, null_entry: float | None = None) -> tuple | None:
+    def vector(
+        self,
+        key: str,
+        length: int | None = None,
+        default: Any = ...,
+        minimum: float | None = None,
+        allow_inf: bool = False,
+        allow_null: bool = False,
+        null_entry: float | None = None,
+    ) -> tuple | None:
         """A list of numbers; ``null_entry`` (e.g. -inf for a lower bound) replaces null entries."""
         v = self.get(key, default)
         if v is None and allow_null:
@@ -472,7 +519,7 @@ def _number(v: Any) -> float | None:
     if isinstance(v, int):
         try:
             return float(v)
-        except OverflowError:           # an integer beyond any float: as good as infinite
+        except OverflowError:  # an integer beyond any float: as good as infinite
             return math.inf if v > 0 else -math.inf
     if isinstance(v, float):
         return v
@@ -516,7 +563,7 @@ def _ipopt_options(r: _Reader, key: str, solver: str = "IPOPT") -> dict | None:
         if isinstance(v, int) and not isinstance(v, bool) and abs(v) > IPOPT_INT_MAX:
             try:
                 float(v)
-            except OverflowError:           # an integer beyond any float
+            except OverflowError:  # an integer beyond any float
                 raise r.error(where, f"expected a finite number, got an integer of {len(str(abs(v)))} digits") from None
         if isinstance(v, float) and not math.isfinite(v):
             raise r.error(where, f"expected a finite number, got {v}")
@@ -529,12 +576,12 @@ def _ipopt_options(r: _Reader, key: str, solver: str = "IPOPT") -> dict | None:
 # ----------------------------------------------------------------------------- IPOPT's own check
 # IPOPT's integer options are C ints; CasADi passes a float to one truncated, and a larger
 # integer wrapped around.
-IPOPT_INT_MAX = 2 ** 31 - 1
+IPOPT_INT_MAX = 2**31 - 1
 # Options naming a file: IPOPT writes (output_file) or reads (option_file_name) it as soon as the
 # solver is made, so they are checked as strings only, and the probe reads no options file.
 IPOPT_FILE_OPTIONS = ("output_file", "option_file_name")
 _IPOPT_PROBE_BASE = {"print_level": 1, "sb": "yes", "option_file_name": ""}
-_NOT_A_SETTING = "snocp-not-a-setting"     # a string no enumerated IPOPT option accepts
+_NOT_A_SETTING = "snocp-not-a-setting"  # a string no enumerated IPOPT option accepts
 
 
 def _check_ipopt(r: _Reader, key: str, opts: dict) -> None:
@@ -555,13 +602,15 @@ def _check_ipopt(r: _Reader, key: str, opts: dict) -> None:
                 if isinstance(v, float) and not v.is_integer():
                     raise r.error(where, f"expected an integer, got {v!r}")
                 if abs(v) > IPOPT_INT_MAX:
-                    raise r.error(where, f"expected an integer of at most {IPOPT_INT_MAX} (IPOPT's integers are "
-                                         f"32-bit), got {v:.6g}")
-            elif isinstance(v, int) and abs(v) >= 2 ** 63:
-                v = opts[k] = float(v)      # beyond CasADi's 64-bit integers
+                    raise r.error(
+                        where,
+                        f"expected an integer of at most {IPOPT_INT_MAX} (IPOPT's integers are 32-bit), got {v:.6g}",
+                    )
+            elif isinstance(v, int) and abs(v) >= 2**63:
+                v = opts[k] = float(v)  # beyond CasADi's 64-bit integers
         probe[k] = v
     if not probe or _ipopt_rejects(_frozen(probe)) is None or _ipopt_rejects(()) is not None:
-        return              # taken; or no IPOPT to ask (a CasADi without it: the solve says so)
+        return  # taken; or no IPOPT to ask (a CasADi without it: the solve says so)
     for k, v in probe.items():
         text = _ipopt_rejects(_frozen({k: v}))
         if text is not None:
@@ -589,18 +638,22 @@ def _ipopt_rejects(frozen: tuple) -> str | None:
     out = io.StringIO()
     try:
         with contextlib.redirect_stdout(out):
-            solver = ca.nlpsol("snocp_ipopt_probe", "ipopt", {"x": x, "f": (x - 1) ** 2, "g": x},
-                               {"ipopt": opts, "print_time": False, "error_on_fail": False})
+            solver = ca.nlpsol(
+                "snocp_ipopt_probe",
+                "ipopt",
+                {"x": x, "f": (x - 1) ** 2, "g": x},
+                {"ipopt": opts, "print_time": False, "error_on_fail": False},
+            )
             solver(x0=0, lbg=-10, ubg=10)
-    except Exception as exc:       # noqa: BLE001 (CasADi's RuntimeError; a value it cannot convert)
+    except Exception as exc:  # noqa: BLE001 (CasADi's RuntimeError; a value it cannot convert)
         return f"{type(exc).__name__}: {exc}\n{out.getvalue()}"
     status = solver.stats().get("return_status", "")
     return f"{status}\n{out.getvalue()}" if status == "Invalid_Option" else None
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _ipopt_kind(name: str) -> str | None:
-    """"integer", "real" or "string": the type IPOPT gives option ``name`` (None if unknown),
+    """ "integer", "real" or "string": the type IPOPT gives option ``name`` (None if unknown),
     from CasADi's complaint when it is given a value of another type."""
     text = _ipopt_doc(name)
     if '"is_int()"' in text:
@@ -630,8 +683,11 @@ def _ipopt_reason(name: str, value: Any, text: str) -> str:
         return f"expected a number, got {_show(value)}"
     if '"is_string()"' in text:
         settings = _ipopt_settings(_ipopt_doc(name))
-        return f"expected one of {', '.join(settings)}, got {_show(value)}" if settings else \
-            f"expected a string, got {_show(value)}"
+        return (
+            f"expected one of {', '.join(settings)}, got {_show(value)}"
+            if settings
+            else f"expected a string, got {_show(value)}"
+        )
     if "is not a valid setting" in text:
         settings = _ipopt_settings(text)
         if settings:
@@ -648,7 +704,7 @@ def _ipopt_settings(text: str) -> list[str]:
     if "Valid Settings:" not in lines:
         return []
     out = []
-    for line in lines[lines.index("Valid Settings:") + 1:]:
+    for line in lines[lines.index("Valid Settings:") + 1 :]:
         if not line.startswith("\t"):
             break
         out.append(line.split()[0] if line.split() else "")
@@ -664,8 +720,9 @@ def _ipopt_range(text: str) -> str | None:
     if not kind or not bounds:
         return None
     lo, lo_op, hi_op, hi = bounds.groups()
-    parts = ([f"{'>' if lo_op == '<' else '>='} {lo}"] if lo != "-inf" else []) + \
-            ([f"{hi_op} {hi}"] if hi != "+inf" else [])
+    parts = ([f"{'>' if lo_op == '<' else '>='} {lo}"] if lo != "-inf" else []) + (
+        [f"{hi_op} {hi}"] if hi != "+inf" else []
+    )
     what = "an integer" if kind.group(1) == "Integer" else "a number"
     return " ".join([what, " and ".join(parts)]) if parts else what
 
@@ -675,7 +732,7 @@ def _ipopt_gist(text: str | None) -> str:
     lines = [ln.strip() for ln in (text or "").splitlines() if ln.strip()]
     for ln in lines:
         if ln.startswith("Exception message:"):
-            return ln[len("Exception message:"):].strip()[:160]
+            return ln[len("Exception message:") :].strip()[:160]
     for ln in lines:
         if ln.startswith("Setting:"):
             return ln[:160]
@@ -684,7 +741,7 @@ def _ipopt_gist(text: str | None) -> str:
     return (lines[-1] if lines else "no explanation")[:160]
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _ipopt_option_names() -> tuple[str, ...]:
     """Every option IPOPT registers, from its own documentation (for a did-you-mean)."""
     import contextlib
@@ -697,11 +754,22 @@ def _ipopt_option_names() -> tuple[str, ...]:
     out = io.StringIO()
     try:
         with contextlib.redirect_stdout(out):
-            ca.nlpsol("snocp_ipopt_doc", "ipopt", {"x": x, "f": x ** 2},
-                      {"ipopt": {"print_level": 5, "sb": "yes", "option_file_name": "",
-                                 "print_options_documentation": "yes", "print_advanced_options": "yes"},
-                       "print_time": False})
-    except Exception:      # noqa: BLE001 (no list, no hint)
+            ca.nlpsol(
+                "snocp_ipopt_doc",
+                "ipopt",
+                {"x": x, "f": x**2},
+                {
+                    "ipopt": {
+                        "print_level": 5,
+                        "sb": "yes",
+                        "option_file_name": "",
+                        "print_options_documentation": "yes",
+                        "print_advanced_options": "yes",
+                    },
+                    "print_time": False,
+                },
+            )
+    except Exception:  # noqa: BLE001 (no list, no hint)
         return ()
     return tuple(dict.fromkeys(re.findall(r"^([A-Za-z][A-Za-z0-9_]*) {2,}\S", out.getvalue(), re.M)))
 
@@ -717,17 +785,26 @@ def _fatrop_options(r: _Reader, key: str) -> dict:
     return opts
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _fatrop_rejects(name: str, value: Any) -> str | None:
     import casadi as ca
 
     x, u = ca.MX.sym("x"), ca.MX.sym("u")
     x1 = ca.MX.sym("x1")
-    nlp = {"x": ca.vertcat(x, u, x1), "f": x1 ** 2 + u ** 2, "g": ca.vertcat(x1 - x - u, x - 1)}
+    nlp = {"x": ca.vertcat(x, u, x1), "f": x1**2 + u**2, "g": ca.vertcat(x1 - x - u, x - 1)}
     try:
-        solver = ca.nlpsol("probe", "fatrop", nlp, {"structure_detection": "auto", "equality": [True, True],
-                                                     "print_time": False, "error_on_fail": False,
-                                                     "fatrop": {"print_level": 0, name: value}})
+        solver = ca.nlpsol(
+            "probe",
+            "fatrop",
+            nlp,
+            {
+                "structure_detection": "auto",
+                "equality": [True, True],
+                "print_time": False,
+                "error_on_fail": False,
+                "fatrop": {"print_level": 0, name: value},
+            },
+        )
         solver(x0=0, lbg=0, ubg=0)
     except RuntimeError as exc:
         text = str(exc).strip().splitlines()[-1]
@@ -748,11 +825,24 @@ def _qp_options(r: _Reader, key: str) -> dict:
         h = opts.section("hpipm", HPIPM_OPTIONS)
         out["hpipm"] = {}
         for k in h.data:
-            out["hpipm"][k] = (h.str(k, choices=HPIPM_MODES) if k == "mode"
-                               else h.float(k, minimum=0.0) if k in ("mu0", "alpha_min", "res_g_max", "res_b_max",
-                                                                     "res_d_max", "res_m_max", "reg_prim",
-                                                                     "lam_min", "t_min")
-                               else h.int(k, minimum=0))
+            out["hpipm"][k] = (
+                h.str(k, choices=HPIPM_MODES)
+                if k == "mode"
+                else h.float(k, minimum=0.0)
+                if k
+                in (
+                    "mu0",
+                    "alpha_min",
+                    "res_g_max",
+                    "res_b_max",
+                    "res_d_max",
+                    "res_m_max",
+                    "reg_prim",
+                    "lam_min",
+                    "t_min",
+                )
+                else h.int(k, minimum=0)
+            )
     return out
 
 
@@ -812,20 +902,29 @@ def load_problem(path: str | os.PathLike, resolve: bool = True) -> Problem:
     return problem_from_dict(doc, shown, Path(path).resolve().parent, Path(path).stem, resolve=resolve)
 
 
-def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.PathLike = ".",
-                      default_name: str = "problem", resolve: bool = True) -> Problem:
+def problem_from_dict(
+    doc: dict,
+    shown: str = "<problem>",
+    base_dir: str | os.PathLike = ".",
+    default_name: str = "problem",
+    resolve: bool = True,
+) -> Problem:
     """The problem of a mapping with the problem file's sections: the same schema, checks and
     messages as a YAML file (``shown`` names the source in errors). In Python, ``ocp.stage_cost``,
     ``ocp.terminal_cost`` and ``env.entry_point`` may also be the objects themselves."""
     if not isinstance(doc, dict):
         raise ConfigError(f"{shown}: expected a mapping of problem sections, got {type(doc).__name__}")
-    top = _Reader(shown, "", doc, ("name", "env", "data", "model", "train", "ocp", "structured",
-                                   "task", "evaluation", "mppi"))
+    top = _Reader(
+        shown, "", doc, ("name", "env", "data", "model", "train", "ocp", "structured", "task", "evaluation", "mppi")
+    )
     name = top.str("name", default_name)
 
     has_source = isinstance(doc.get("data"), dict) and doc["data"].get("source") is not None
-    e = top.section("env", ("id", "dt", "kwargs", "import", "entry_point", "state_labels", "control_labels"),
-                    required=not has_source)
+    e = top.section(
+        "env",
+        ("id", "dt", "kwargs", "import", "entry_point", "state_labels", "control_labels"),
+        required=not has_source,
+    )
     env_id = e.str("id") if (e.has("id") or not has_source) else None
     kwargs = e.get("kwargs", {}) or {}
     if not isinstance(kwargs, dict):
@@ -835,7 +934,11 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
     if not isinstance(imports, list) or not all(isinstance(m, str) and m for m in imports):
         raise e.error("import", f"expected a module name or .py path, or a list of them, got {_show(imports)}")
     entry_point = e.get("entry_point", None)
-    if entry_point is not None and not callable(entry_point) and (not isinstance(entry_point, str) or ":" not in entry_point):
+    if (
+        entry_point is not None
+        and not callable(entry_point)
+        and (not isinstance(entry_point, str) or ":" not in entry_point)
+    ):
         raise e.error("entry_point", f"expected 'module:Class' (or 'file.py:Class'), got {_show(entry_point)}")
     labels = {}
     for key in ("state_labels", "control_labels"):
@@ -843,8 +946,14 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
         if not isinstance(v, list) or not all(isinstance(x, str) for x in v):
             raise e.error(key, f"expected a list of strings, got {_show(v)}")
         labels[key] = tuple(v)
-    env = EnvConfig(id=env_id, dt=e.float("dt", positive=True) if e.has("dt") else None, kwargs=dict(kwargs),
-                    imports=tuple(imports), entry_point=entry_point, **labels)
+    env = EnvConfig(
+        id=env_id,
+        dt=e.float("dt", positive=True) if e.has("dt") else None,
+        kwargs=dict(kwargs),
+        imports=tuple(imports),
+        entry_point=entry_point,
+        **labels,
+    )
 
     t = top.section("task", ("goal_state", "goal_indices", "angle_indices"))
     goal_state = t.vector("goal_state")
@@ -854,14 +963,36 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
     state_keys = [k for k in ("Q", "Q_terminal", "x_lower", "x_upper") if isinstance(ocp_raw.get(k), list)]
     lengths = {len(ocp_raw[k]) for k in state_keys}
     if len(state_keys) >= 2 and len(lengths) == 1 and nx not in lengths:
-        raise t.error("goal_state", f"expected {lengths.pop()} entries (as {', '.join('ocp.' + k for k in state_keys)}), "
-                                    f"got {nx}")
-    task = TaskConfig(goal_state=goal_state, goal_indices=t.indices("goal_indices", nx),
-                      angle_indices=t.indices("angle_indices", nx))
+        raise t.error(
+            "goal_state", f"expected {lengths.pop()} entries (as {', '.join('ocp.' + k for k in state_keys)}), got {nx}"
+        )
+    task = TaskConfig(
+        goal_state=goal_state, goal_indices=t.indices("goal_indices", nx), angle_indices=t.indices("angle_indices", nx)
+    )
 
-    o = top.section("ocp", ("horizon", "Q", "R", "Q_terminal", "x_lower", "x_upper", "u_lower",
-                            "u_upper", "ipopt", "soft_bound_weight", "fd_ipopt", "fd_method", "wrap_angles",
-                            "stage_cost", "terminal_cost", "solver", "fatrop", "plan"))
+    o = top.section(
+        "ocp",
+        (
+            "horizon",
+            "Q",
+            "R",
+            "Q_terminal",
+            "x_lower",
+            "x_upper",
+            "u_lower",
+            "u_upper",
+            "ipopt",
+            "soft_bound_weight",
+            "fd_ipopt",
+            "fd_method",
+            "wrap_angles",
+            "stage_cost",
+            "terminal_cost",
+            "solver",
+            "fatrop",
+            "plan",
+        ),
+    )
     u_lower = o.vector("u_lower")
     nu = len(u_lower)
     u_upper = o.vector("u_upper", nu)
@@ -869,17 +1000,26 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
     x_lower = o.vector("x_lower", nx, allow_inf=True, null_entry=-math.inf)
     x_upper = o.vector("x_upper", nx, allow_inf=True, null_entry=math.inf)
     _check_bounds(o, "x_lower", "x_upper", x_lower, x_upper)
-    ocp = OCPConfig(horizon=o.int("horizon", minimum=1), Q=o.vector("Q", nx, minimum=0.0),
-                    R=o.vector("R", nu, minimum=0.0), Q_terminal=_terminal_weight(o, nx),
-                    x_lower=x_lower, x_upper=x_upper, u_lower=u_lower, u_upper=u_upper,
-                    ipopt=_ipopt_options(o, "ipopt") or {},
-                    soft_bound_weight=o.float("soft_bound_weight", 0.0, minimum=0.0),
-                    fd_ipopt={**FD_IPOPT, **(_ipopt_options(o, "fd_ipopt") or {})},
-                    fd_method=o.str("fd_method", "forward", choices=FD_METHODS),
-                    wrap_angles=_bool(o, "wrap_angles", False),
-                    stage_cost=_function_ref(o, "stage_cost"), terminal_cost=_function_ref(o, "terminal_cost"),
-                    solver=o.str("solver", "ipopt", choices=NLP_SOLVERS),
-                    fatrop=_fatrop_options(o, "fatrop"), plan=_plan(o, nx, nu))
+    ocp = OCPConfig(
+        horizon=o.int("horizon", minimum=1),
+        Q=o.vector("Q", nx, minimum=0.0),
+        R=o.vector("R", nu, minimum=0.0),
+        Q_terminal=_terminal_weight(o, nx),
+        x_lower=x_lower,
+        x_upper=x_upper,
+        u_lower=u_lower,
+        u_upper=u_upper,
+        ipopt=_ipopt_options(o, "ipopt") or {},
+        soft_bound_weight=o.float("soft_bound_weight", 0.0, minimum=0.0),
+        fd_ipopt={**FD_IPOPT, **(_ipopt_options(o, "fd_ipopt") or {})},
+        fd_method=o.str("fd_method", "forward", choices=FD_METHODS),
+        wrap_angles=_bool(o, "wrap_angles", False),
+        stage_cost=_function_ref(o, "stage_cost"),
+        terminal_cost=_function_ref(o, "terminal_cost"),
+        solver=o.str("solver", "ipopt", choices=NLP_SOLVERS),
+        fatrop=_fatrop_options(o, "fatrop"),
+        plan=_plan(o, nx, nu),
+    )
     if ocp.wrap_angles and not task.angle_indices:
         raise o.error("wrap_angles", "task.angle_indices is empty: no angle to wrap")
     if ocp.Q_terminal == LQR_TERMINAL:
@@ -888,8 +1028,24 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
         if min(ocp.R) <= 0:
             raise o.error("Q_terminal", f"{LQR_TERMINAL} needs every entry of ocp.R > 0, got {min(ocp.R)}")
 
-    d = top.section("data", ("trajectories", "max_steps", "seed", "start_low", "start_high", "hold_steps", "source",
-                             "state_columns", "control_columns", "aggregation", "control_scales", "probes"), required=False)
+    d = top.section(
+        "data",
+        (
+            "trajectories",
+            "max_steps",
+            "seed",
+            "start_low",
+            "start_high",
+            "hold_steps",
+            "source",
+            "state_columns",
+            "control_columns",
+            "aggregation",
+            "control_scales",
+            "probes",
+        ),
+        required=False,
+    )
     source = d.str("source") if d.has("source") else None
     columns = {}
     for key, n in (("state_columns", nx), ("control_columns", nu)):
@@ -907,105 +1063,191 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
                 raise d.error(key, "data.source is set: the data come from that file, not from collection")
         if not (Path(base_dir) / source).is_file():
             raise d.error("source", f"no such file {source!r} (relative to {base_dir})")
-    data = DataConfig(trajectories=d.int("trajectories", 500, minimum=1), max_steps=d.int("max_steps", 500, minimum=1),
-                      seed=d.int("seed", 0, minimum=0), hold_steps=d.int("hold_steps", 1, minimum=1),
-                      start_low=d.vector("start_low", nx, None, allow_null=True),
-                      start_high=d.vector("start_high", nx, None, allow_null=True), source=source,
-                      control_scales=_control_scales(d), probes=_probes(d, env, nx),
-                      aggregation=_aggregation(d, env), **columns)
+    data = DataConfig(
+        trajectories=d.int("trajectories", 500, minimum=1),
+        max_steps=d.int("max_steps", 500, minimum=1),
+        seed=d.int("seed", 0, minimum=0),
+        hold_steps=d.int("hold_steps", 1, minimum=1),
+        start_low=d.vector("start_low", nx, None, allow_null=True),
+        start_high=d.vector("start_high", nx, None, allow_null=True),
+        source=source,
+        control_scales=_control_scales(d),
+        probes=_probes(d, env, nx),
+        aggregation=_aggregation(d, env),
+        **columns,
+    )
     if (data.start_low is None) != (data.start_high is None):
         raise d.error("start_high", "start_low and start_high must be given together")
     if data.start_low is not None:
         _check_bounds(d, "start_low", "start_high", data.start_low, data.start_high)
 
-    m = top.section("model", ("hidden", "activation", "state_offset", "control_affine", "wrap_offset", "ensemble",
-                                     "normalize", "zero_A_columns"),
-                    required=False)
+    m = top.section(
+        "model",
+        (
+            "hidden",
+            "activation",
+            "state_offset",
+            "control_affine",
+            "wrap_offset",
+            "ensemble",
+            "normalize",
+            "zero_A_columns",
+        ),
+        required=False,
+    )
     control_affine = m.get("control_affine", False)
     if not isinstance(control_affine, bool):
         raise m.error("control_affine", f"expected true or false, got {_show(control_affine)}")
     hidden = m.get("hidden", [64, 64])
-    if (not isinstance(hidden, list) or not hidden
-            or any(isinstance(h, bool) or not isinstance(h, int) or h < 1 for h in hidden)):
+    if (
+        not isinstance(hidden, list)
+        or not hidden
+        or any(isinstance(h, bool) or not isinstance(h, int) or h < 1 for h in hidden)
+    ):
         raise m.error("hidden", f"expected a non-empty list of positive layer widths, got {_show(hidden)}")
-    if "state_offset" in m.data:        # a vector, or null for the paper's x_o = 0
+    if "state_offset" in m.data:  # a vector, or null for the paper's x_o = 0
         state_offset = m.vector("state_offset", nx, None, allow_null=True)
-    else:                                # absent: at the task's goal state, where A is then exact
+    else:  # absent: at the task's goal state, where A is then exact
         state_offset = task.goal_state if any(v != 0 for v in task.goal_state) else None
-    wrap_offset = _bool(m, "wrap_offset", ocp.wrap_angles)    # absent: as the cost wraps its angles
+    wrap_offset = _bool(m, "wrap_offset", ocp.wrap_angles)  # absent: as the cost wraps its angles
     if wrap_offset and not task.angle_indices:
         raise m.error("wrap_offset", "task.angle_indices is empty: no angle to wrap")
-    model = ModelConfig(hidden=tuple(hidden), activation=m.str("activation", "tanh", choices=ACTIVATIONS),
-                        state_offset=state_offset, control_affine=control_affine,
-                        wrap_indices=tuple(task.angle_indices) if wrap_offset else (),
-                        ensemble=m.int("ensemble", 1, minimum=1), normalize=_bool(m, "normalize", False),
-                        zero_A_columns=m.indices("zero_A_columns", nx))
+    model = ModelConfig(
+        hidden=tuple(hidden),
+        activation=m.str("activation", "tanh", choices=ACTIVATIONS),
+        state_offset=state_offset,
+        control_affine=control_affine,
+        wrap_indices=tuple(task.angle_indices) if wrap_offset else (),
+        ensemble=m.int("ensemble", 1, minimum=1),
+        normalize=_bool(m, "normalize", False),
+        zero_A_columns=m.indices("zero_A_columns", nx),
+    )
     if model.zero_A_columns and not model.normalize:
         raise m.error("zero_A_columns", "needs model.normalize: true (the zero columns are set in its scaling)")
 
-    tr = top.section("train", ("epochs", "batch_size", "lr", "val_fraction", "seed", "threads", "normalize_loss",
-                                     "jacobian_weight", "rollout_steps", "rollout_weight", "precision", "members",
-                                     "processes", "lr_final", "weight_decay", "control_loss_weight",
-                                     "control_loss_rows"),
-                     required=False)
+    tr = top.section(
+        "train",
+        (
+            "epochs",
+            "batch_size",
+            "lr",
+            "val_fraction",
+            "seed",
+            "threads",
+            "normalize_loss",
+            "jacobian_weight",
+            "rollout_steps",
+            "rollout_weight",
+            "precision",
+            "members",
+            "processes",
+            "lr_final",
+            "weight_decay",
+            "control_loss_weight",
+            "control_loss_rows",
+        ),
+        required=False,
+    )
     normalize_loss = tr.get("normalize_loss", False)
     if not isinstance(normalize_loss, bool):
         raise tr.error("normalize_loss", f"expected true or false, got {_show(normalize_loss)}")
-    train = TrainConfig(epochs=tr.int("epochs", 30, minimum=1), batch_size=tr.int("batch_size", 256, minimum=1),
-                        lr=tr.float("lr", 1e-3, positive=True),
-                        val_fraction=tr.float("val_fraction", 0.5, positive=True, maximum=0.95),
-                        seed=tr.int("seed", 0, minimum=0), threads=tr.int("threads", 1, minimum=1),
-                        normalize_loss=normalize_loss,
-                        jacobian_weight=tr.float("jacobian_weight", 0.0, minimum=0.0),
-                        rollout_steps=tr.int("rollout_steps", 1, minimum=1),
-                        rollout_weight=tr.float("rollout_weight", 1.0, minimum=0.0),
-                        precision=tr.str("precision", "float64", choices=PRECISIONS),
-                        members=tr.int("members", 1, minimum=1), processes=tr.int("processes", 1, minimum=1),
-                        lr_final=None if tr.get("lr_final", None) is None else tr.float("lr_final", positive=True),
-                        weight_decay=tr.float("weight_decay", 0.0, minimum=0.0),
-                        control_loss_weight=tr.float("control_loss_weight", 0.0, minimum=0.0),
-                        control_loss_rows=(tuple(tr.indices("control_loss_rows", nx))
-                                           if tr.has("control_loss_rows") else None))
+    train = TrainConfig(
+        epochs=tr.int("epochs", 30, minimum=1),
+        batch_size=tr.int("batch_size", 256, minimum=1),
+        lr=tr.float("lr", 1e-3, positive=True),
+        val_fraction=tr.float("val_fraction", 0.5, positive=True, maximum=0.95),
+        seed=tr.int("seed", 0, minimum=0),
+        threads=tr.int("threads", 1, minimum=1),
+        normalize_loss=normalize_loss,
+        jacobian_weight=tr.float("jacobian_weight", 0.0, minimum=0.0),
+        rollout_steps=tr.int("rollout_steps", 1, minimum=1),
+        rollout_weight=tr.float("rollout_weight", 1.0, minimum=0.0),
+        precision=tr.str("precision", "float64", choices=PRECISIONS),
+        members=tr.int("members", 1, minimum=1),
+        processes=tr.int("processes", 1, minimum=1),
+        lr_final=None if tr.get("lr_final", None) is None else tr.float("lr_final", positive=True),
+        weight_decay=tr.float("weight_decay", 0.0, minimum=0.0),
+        control_loss_weight=tr.float("control_loss_weight", 0.0, minimum=0.0),
+        control_loss_rows=(tuple(tr.indices("control_loss_rows", nx)) if tr.has("control_loss_rows") else None),
+    )
     if train.control_loss_weight > 0 and (train.control_loss_rows is None or len(train.control_loss_rows) != nu):
-        raise tr.error("control_loss_rows", f"expected {nu} state indices (one xdot row per control) with "
-                       f"control_loss_weight > 0, got "
-                       f"{_show(tr.get('control_loss_rows')) if tr.has('control_loss_rows') else 'none'}")
+        raise tr.error(
+            "control_loss_rows",
+            f"expected {nu} state indices (one xdot row per control) with "
+            f"control_loss_weight > 0, got "
+            f"{_show(tr.get('control_loss_rows')) if tr.has('control_loss_rows') else 'none'}",
+        )
     if train.lr_final is not None and train.lr_final > train.lr:
-        raise tr.error("lr_final", f"expected a number <= train.lr ({train.lr:g}): the rate decays, got {train.lr_final:g}")
+        raise tr.error(
+            "lr_final", f"expected a number <= train.lr ({train.lr:g}): the rate decays, got {train.lr_final:g}"
+        )
 
-    s = top.section("structured", ("method", "sqp_iterations", "proximal_weight", "step_tolerance",
-                                   "first_iterations", "line_search", "ipopt", "exact_fallback", "stall_ratio",
-                                   "fallback_hold", "fallback_hold_max", "fallback_tangent", "qp_solver",
-                                   "qp_options", "disturbance_gain", "disturbance_indices", "target_control"),
-                    required=False)
+    s = top.section(
+        "structured",
+        (
+            "method",
+            "sqp_iterations",
+            "proximal_weight",
+            "step_tolerance",
+            "first_iterations",
+            "line_search",
+            "ipopt",
+            "exact_fallback",
+            "stall_ratio",
+            "fallback_hold",
+            "fallback_hold_max",
+            "fallback_tangent",
+            "qp_solver",
+            "qp_options",
+            "disturbance_gain",
+            "disturbance_indices",
+            "target_control",
+        ),
+        required=False,
+    )
     line_search = s.get("line_search", True)
     if not isinstance(line_search, bool):
         raise s.error("line_search", f"expected true or false, got {_show(line_search)}")
     exact_fallback = s.get("exact_fallback", True)
     if not isinstance(exact_fallback, bool):
         raise s.error("exact_fallback", f"expected true or false, got {_show(exact_fallback)}")
-    structured = StructuredConfig(method=s.str("method", "ltv", choices=STRUCTURED_METHODS),
-                                  sqp_iterations=s.int("sqp_iterations", 2, minimum=1),
-                                  proximal_weight=s.float("proximal_weight", 0.0, minimum=0.0),
-                                  step_tolerance=s.float("step_tolerance", 1e-4, positive=True),
-                                  first_iterations=s.int("first_iterations", None, minimum=1) if s.has("first_iterations") else None,
-                                  line_search=line_search, ipopt=_ipopt_options(s, "ipopt"),
-                                  exact_fallback=exact_fallback,
-                                  stall_ratio=s.float("stall_ratio", 0.5, positive=True),
-                                  fallback_hold=s.int("fallback_hold", 5, minimum=0),
-                                  fallback_hold_max=(s.int("fallback_hold_max", minimum=0)
-                                                     if s.has("fallback_hold_max") else None),
-                                  fallback_tangent=s.str("fallback_tangent", "lagged", choices=FALLBACK_TANGENTS),
-                                  qp_solver=s.str("qp_solver", "ipopt", choices=QP_SOLVERS),
-                                  qp_options=_qp_options(s, "qp_options"),
-                                  disturbance_gain=s.float("disturbance_gain", 0.0, minimum=0.0, maximum=1.0),
-                                  disturbance_indices=(tuple(s.indices("disturbance_indices", nx))
-                                                       if s.has("disturbance_indices") else None),
-                                  target_control=_bool(s, "target_control", False))
+    structured = StructuredConfig(
+        method=s.str("method", "ltv", choices=STRUCTURED_METHODS),
+        sqp_iterations=s.int("sqp_iterations", 2, minimum=1),
+        proximal_weight=s.float("proximal_weight", 0.0, minimum=0.0),
+        step_tolerance=s.float("step_tolerance", 1e-4, positive=True),
+        first_iterations=s.int("first_iterations", None, minimum=1) if s.has("first_iterations") else None,
+        line_search=line_search,
+        ipopt=_ipopt_options(s, "ipopt"),
+        exact_fallback=exact_fallback,
+        stall_ratio=s.float("stall_ratio", 0.5, positive=True),
+        fallback_hold=s.int("fallback_hold", 5, minimum=0),
+        fallback_hold_max=(s.int("fallback_hold_max", minimum=0) if s.has("fallback_hold_max") else None),
+        fallback_tangent=s.str("fallback_tangent", "lagged", choices=FALLBACK_TANGENTS),
+        qp_solver=s.str("qp_solver", "ipopt", choices=QP_SOLVERS),
+        qp_options=_qp_options(s, "qp_options"),
+        disturbance_gain=s.float("disturbance_gain", 0.0, minimum=0.0, maximum=1.0),
+        disturbance_indices=(tuple(s.indices("disturbance_indices", nx)) if s.has("disturbance_indices") else None),
+        target_control=_bool(s, "target_control", False),
+    )
 
-    plantless = env.id is None       # a model from a log, driven by the user's own loop: no episodes here
-    ev = top.section("evaluation", ("episodes", "steps", "seed", "modes", "success", "start_low", "start_high",
-                                    "goal_low", "goal_high", "max_failed_solves"), required=not plantless)
+    plantless = env.id is None  # a model from a log, driven by the user's own loop: no episodes here
+    ev = top.section(
+        "evaluation",
+        (
+            "episodes",
+            "steps",
+            "seed",
+            "modes",
+            "success",
+            "start_low",
+            "start_high",
+            "goal_low",
+            "goal_high",
+            "max_failed_solves",
+        ),
+        required=not plantless,
+    )
     modes = ev.get("modes", ["structured", "autodiff"])
     if not isinstance(modes, list) or not modes:
         raise ev.error("modes", f"expected a non-empty list of modes, got {_show(modes)}")
@@ -1018,20 +1260,27 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
         raise ev.error("modes", "modes must not repeat")
     sc = ev.section("success", ("kind", "tolerance", "hold_time"), required=not plantless)
     kind = sc.str("kind", "final_state" if plantless else ..., choices=SUCCESS_KINDS)
-    tol = () if kind == "terminated" else sc.vector("tolerance", nx, [None] * nx if plantless else ..., minimum=0.0,
-                                                    allow_inf=True, null_entry=math.inf)
-    success = SuccessConfig(kind=kind, tolerance=tol,
-                            hold_time=sc.float("hold_time", 0.0, minimum=0.0))
+    tol = (
+        ()
+        if kind == "terminated"
+        else sc.vector(
+            "tolerance", nx, [None] * nx if plantless else ..., minimum=0.0, allow_inf=True, null_entry=math.inf
+        )
+    )
+    success = SuccessConfig(kind=kind, tolerance=tol, hold_time=sc.float("hold_time", 0.0, minimum=0.0))
     ng = len(task.goal_indices)
     evaluation = EvaluationConfig(
         episodes=ev.int("episodes", 1 if plantless else ..., minimum=1),
-        steps=ev.int("steps", 1 if plantless else ..., minimum=1), seed=ev.int("seed", 0, minimum=0),
-        modes=tuple(modes), success=success,
+        steps=ev.int("steps", 1 if plantless else ..., minimum=1),
+        seed=ev.int("seed", 0, minimum=0),
+        modes=tuple(modes),
+        success=success,
         start_low=ev.vector("start_low", nx, None, allow_null=True),
         start_high=ev.vector("start_high", nx, None, allow_null=True),
         goal_low=ev.vector("goal_low", ng, None, allow_null=True) if ng else None,
         goal_high=ev.vector("goal_high", ng, None, allow_null=True) if ng else None,
-        max_failed_solves=ev.int("max_failed_solves", 20, minimum=1))
+        max_failed_solves=ev.int("max_failed_solves", 20, minimum=1),
+    )
     if (evaluation.start_low is None) != (evaluation.start_high is None):
         raise ev.error("start_high", "start_low and start_high must be given together")
     if evaluation.start_low is not None:
@@ -1047,8 +1296,20 @@ def problem_from_dict(doc: dict, shown: str = "<problem>", base_dir: str | os.Pa
 
     mppi = _mppi(top, nu, ocp.horizon)
 
-    problem = Problem(name=name, path=shown, env=env, data=data, model=model, train=train, ocp=ocp,
-                      structured=structured, task=task, evaluation=evaluation, mppi=mppi, base_dir=str(base_dir))
+    problem = Problem(
+        name=name,
+        path=shown,
+        env=env,
+        data=data,
+        model=model,
+        train=train,
+        ocp=ocp,
+        structured=structured,
+        task=task,
+        evaluation=evaluation,
+        mppi=mppi,
+        base_dir=str(base_dir),
+    )
     _check_cost(problem)
     return resolve_plant(problem) if resolve else problem
 
@@ -1063,7 +1324,7 @@ def _check_cost(problem: Problem) -> None:
     field_name = "ocp.terminal_cost" if o.stage_cost is None else "ocp.stage_cost"
     try:
         from_config(o, problem.task, problem.nx, problem.nu, problem.base_dir)
-    except Exception as exc:     # noqa: BLE001 (the user's code: any failure, reported in one line)
+    except Exception as exc:  # noqa: BLE001 (the user's code: any failure, reported in one line)
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         if msg.startswith("ocp."):
             raise ConfigError(f"{problem.path}: {msg}") from None
@@ -1076,40 +1337,66 @@ def _mppi(top: _Reader, nu: int, ocp_horizon: int) -> MPPIConfig:
     """The ``mppi`` section (absent: the defaults). The variant's own knobs are refused for another
     variant (they would do nothing); KMPPI's control points fit in its horizon, and its kernel
     width leaves their kernel matrix invertible."""
-    mp = top.section("mppi", ("num_samples", "lambda", "noise_sigma", "horizon", "seed", "terminal_weight", "variant",
-                              "iterations", "sample_null_action", "noise_abs_cost", "bound_penalty",
-                              "w_action_seq_cost", "delta_t", "num_support_pts", "kernel_sigma"), required=False)
-    mppi = MPPIConfig(num_samples=mp.int("num_samples", 500, minimum=1),
-                      lambda_=mp.float("lambda", 1.0, positive=True),
-                      noise_sigma=mp.vector("noise_sigma", nu, None, minimum=0.0, allow_null=True),
-                      horizon=mp.int("horizon", None, minimum=1) if mp.has("horizon") else None,
-                      seed=mp.int("seed", 0, minimum=0),
-                      terminal_weight=mp.float("terminal_weight", 1.0, minimum=0.0),
-                      variant=mp.str("variant", "mppi", choices=MPPI_VARIANTS),
-                      iterations=mp.int("iterations", 1, minimum=1),
-                      sample_null_action=_bool(mp, "sample_null_action", False),
-                      noise_abs_cost=_bool(mp, "noise_abs_cost", False),
-                      bound_penalty=mp.float("bound_penalty", 1e3, minimum=0.0),
-                      w_action_seq_cost=mp.float("w_action_seq_cost", 1.0, minimum=0.0),
-                      delta_t=mp.float("delta_t", 1.0, positive=True),
-                      num_support_pts=mp.int("num_support_pts", minimum=1) if mp.has("num_support_pts") else None,
-                      kernel_sigma=mp.float("kernel_sigma", 1.0, positive=True))
+    mp = top.section(
+        "mppi",
+        (
+            "num_samples",
+            "lambda",
+            "noise_sigma",
+            "horizon",
+            "seed",
+            "terminal_weight",
+            "variant",
+            "iterations",
+            "sample_null_action",
+            "noise_abs_cost",
+            "bound_penalty",
+            "w_action_seq_cost",
+            "delta_t",
+            "num_support_pts",
+            "kernel_sigma",
+        ),
+        required=False,
+    )
+    mppi = MPPIConfig(
+        num_samples=mp.int("num_samples", 500, minimum=1),
+        lambda_=mp.float("lambda", 1.0, positive=True),
+        noise_sigma=mp.vector("noise_sigma", nu, None, minimum=0.0, allow_null=True),
+        horizon=mp.int("horizon", None, minimum=1) if mp.has("horizon") else None,
+        seed=mp.int("seed", 0, minimum=0),
+        terminal_weight=mp.float("terminal_weight", 1.0, minimum=0.0),
+        variant=mp.str("variant", "mppi", choices=MPPI_VARIANTS),
+        iterations=mp.int("iterations", 1, minimum=1),
+        sample_null_action=_bool(mp, "sample_null_action", False),
+        noise_abs_cost=_bool(mp, "noise_abs_cost", False),
+        bound_penalty=mp.float("bound_penalty", 1e3, minimum=0.0),
+        w_action_seq_cost=mp.float("w_action_seq_cost", 1.0, minimum=0.0),
+        delta_t=mp.float("delta_t", 1.0, positive=True),
+        num_support_pts=mp.int("num_support_pts", minimum=1) if mp.has("num_support_pts") else None,
+        kernel_sigma=mp.float("kernel_sigma", 1.0, positive=True),
+    )
     for variant, keys in MPPI_VARIANT_KEYS.items():
         for key in keys:
             if mp.has(key) and mppi.variant != variant:
                 raise mp.error(key, f"a setting of variant {variant} only (mppi.variant is {mppi.variant})")
     horizon = mppi.horizon or ocp_horizon
     if mppi.num_support_pts is not None and mppi.num_support_pts > horizon:
-        raise mp.error("num_support_pts", f"expected at most the MPPI horizon's {horizon} steps "
-                                          f"(mppi.horizon or ocp.horizon), got {mppi.num_support_pts}")
+        raise mp.error(
+            "num_support_pts",
+            f"expected at most the MPPI horizon's {horizon} steps "
+            f"(mppi.horizon or ocp.horizon), got {mppi.num_support_pts}",
+        )
     if mppi.variant == "kmppi":
-        n = mppi.num_support_pts or max(1, horizon // 2)        # snocp.mppi's default
+        n = mppi.num_support_pts or max(1, horizon // 2)  # snocp.mppi's default
         cond = _kernel_condition(horizon, n, mppi.kernel_sigma)
         if not cond <= MAX_KERNEL_CONDITION:
             points = f"{n} control points ({_spacing(horizon, n):.3g} steps apart)" if n > 1 else "1 control point"
-            raise mp.error("kernel_sigma", f"at width {mppi.kernel_sigma:g} steps the RBF kernel of the {points} is "
-                                           f"numerically singular (condition number {cond:.2g}); expected a width "
-                                           f"of about the points' spacing")
+            raise mp.error(
+                "kernel_sigma",
+                f"at width {mppi.kernel_sigma:g} steps the RBF kernel of the {points} is "
+                f"numerically singular (condition number {cond:.2g}); expected a width "
+                f"of about the points' spacing",
+            )
     return mppi
 
 
@@ -1117,11 +1404,11 @@ def _spacing(horizon: int, n: int) -> float:
     """Steps between KMPPI's n support points, spread over the horizon's steps 0..T-1."""
     try:
         return (horizon - 1) / (n - 1) if n > 1 else 0.0
-    except OverflowError:                   # a horizon of more steps than a float holds
+    except OverflowError:  # a horizon of more steps than a float holds
         return math.inf
 
 
-MAX_KERNEL_CONDITION = 1e13     # KMPPI solves with its support points' kernel matrix: ~1e-3 relative error here
+MAX_KERNEL_CONDITION = 1e13  # KMPPI solves with its support points' kernel matrix: ~1e-3 relative error here
 
 
 def _kernel_condition(horizon: int, n: int, width: float) -> float:
@@ -1132,15 +1419,15 @@ def _kernel_condition(horizon: int, n: int, width: float) -> float:
     import numpy as np
 
     try:
-        scale = 1e-8 + 2 * width ** 2       # as pytorch-mppi computes it (a Python float: may overflow)
+        scale = 1e-8 + 2 * width**2  # as pytorch-mppi computes it (a Python float: may overflow)
     except OverflowError:
         return math.inf
     spacing = _spacing(horizon, n)
-    if n == 1 or math.isinf(spacing):       # one point, or points too far apart to see each other: [[1]], I
+    if n == 1 or math.isinf(spacing):  # one point, or points too far apart to see each other: [[1]], I
         return 1.0
     tk = spacing * np.arange(min(n, 200), dtype=float)
     with np.errstate(all="ignore"):
-        return float(np.linalg.cond(np.exp(-(tk[:, None] - tk[None, :]) ** 2 / scale)))
+        return float(np.linalg.cond(np.exp(-((tk[:, None] - tk[None, :]) ** 2) / scale)))
 
 
 def _control_scales(d: _Reader) -> tuple | None:
@@ -1155,18 +1442,37 @@ def _aggregation(d: _Reader, env: EnvConfig) -> AggregationConfig | None:
     """``data.aggregation`` (absent or null: no aggregation); it runs the plant, so it needs env.id."""
     if not d.has("aggregation"):
         return None
-    a = d.section("aggregation", ("rounds", "episodes", "steps", "noise", "quiet_steps", "epochs", "seed", "lr",
-                                  "rollout_steps", "select", "repeat"))
+    a = d.section(
+        "aggregation",
+        (
+            "rounds",
+            "episodes",
+            "steps",
+            "noise",
+            "quiet_steps",
+            "epochs",
+            "seed",
+            "lr",
+            "rollout_steps",
+            "select",
+            "repeat",
+        ),
+    )
     if env.id is None:
         raise d.error("aggregation", "runs the closed loop on the plant, and the problem names none (env.id)")
-    return AggregationConfig(rounds=a.int("rounds", 3, minimum=1), episodes=a.int("episodes", 10, minimum=1),
-                             steps=a.int("steps", minimum=1) if a.has("steps") else None,
-                             noise=a.float("noise", 0.1, minimum=0.0), quiet_steps=a.int("quiet_steps", 0, minimum=0),
-                             epochs=a.int("epochs", minimum=1) if a.has("epochs") else None,
-                             seed=a.int("seed", 1000, minimum=0),
-                             lr=a.float("lr", positive=True) if a.has("lr") else None,
-                             rollout_steps=a.int("rollout_steps", minimum=1) if a.has("rollout_steps") else None,
-                             select=a.str("select", "last", choices=SELECT), repeat=a.int("repeat", 1, minimum=1))
+    return AggregationConfig(
+        rounds=a.int("rounds", 3, minimum=1),
+        episodes=a.int("episodes", 10, minimum=1),
+        steps=a.int("steps", minimum=1) if a.has("steps") else None,
+        noise=a.float("noise", 0.1, minimum=0.0),
+        quiet_steps=a.int("quiet_steps", 0, minimum=0),
+        epochs=a.int("epochs", minimum=1) if a.has("epochs") else None,
+        seed=a.int("seed", 1000, minimum=0),
+        lr=a.float("lr", positive=True) if a.has("lr") else None,
+        rollout_steps=a.int("rollout_steps", minimum=1) if a.has("rollout_steps") else None,
+        select=a.str("select", "last", choices=SELECT),
+        repeat=a.int("repeat", 1, minimum=1),
+    )
 
 
 def _probes(d: _Reader, env: EnvConfig, nx: int) -> ProbeConfig | None:
@@ -1179,9 +1485,13 @@ def _probes(d: _Reader, env: EnvConfig, nx: int) -> ProbeConfig | None:
     for key in ("state_low", "state_high"):
         if not p.has(key):
             raise p.error(key, f"expected a list of {nx} numbers (the box the probes' states are drawn from)")
-    probes = ProbeConfig(samples=p.int("samples", minimum=1), state_low=p.vector("state_low", nx),
-                         state_high=p.vector("state_high", nx), seed=p.int("seed", 1, minimum=0),
-                         control_scale=p.float("control_scale", 1.0, minimum=0.0, maximum=1.0))
+    probes = ProbeConfig(
+        samples=p.int("samples", minimum=1),
+        state_low=p.vector("state_low", nx),
+        state_high=p.vector("state_high", nx),
+        seed=p.int("seed", 1, minimum=0),
+        control_scale=p.float("control_scale", 1.0, minimum=0.0, maximum=1.0),
+    )
     _check_bounds(p, "state_low", "state_high", probes.state_low, probes.state_high)
     return probes
 
@@ -1197,10 +1507,13 @@ def _plan(o: _Reader, nx: int, nu: int) -> PlanConfig | None:
             if o.get("stage_cost", None) is not None:
                 raise p.error(key, "the plan's own weights need the built-in cost (Q, R): ocp.stage_cost is set")
             weights[key] = p.vector(key, n, minimum=0.0)
-    return PlanConfig(steps=p.int("steps", minimum=1) if p.has("steps") else None,
-                      iterations=p.int("iterations", 40, minimum=1),
-                      replan_every=p.int("replan_every", minimum=1) if p.get("replan_every", None) is not None else None,
-                      track_controls=_bool(p, "track_controls", False), **weights)
+    return PlanConfig(
+        steps=p.int("steps", minimum=1) if p.has("steps") else None,
+        iterations=p.int("iterations", 40, minimum=1),
+        replan_every=p.int("replan_every", minimum=1) if p.get("replan_every", None) is not None else None,
+        track_controls=_bool(p, "track_controls", False),
+        **weights,
+    )
 
 
 def _check_aggregation(d: _Reader, agg: AggregationConfig | None, evaluation: EvaluationConfig) -> None:
@@ -1212,13 +1525,19 @@ def _check_aggregation(d: _Reader, agg: AggregationConfig | None, evaluation: Ev
         return
     steps = agg.steps or evaluation.steps
     if agg.quiet_steps > steps:
-        raise d.error("aggregation.quiet_steps", f"expected at most the round episodes' {steps} steps "
-                                                 f"(data.aggregation.steps or evaluation.steps), got {agg.quiet_steps}")
+        raise d.error(
+            "aggregation.quiet_steps",
+            f"expected at most the round episodes' {steps} steps "
+            f"(data.aggregation.steps or evaluation.steps), got {agg.quiet_steps}",
+        )
     last = agg.seed + agg.rounds + (agg.select == "best")
     if agg.seed < evaluation.seed <= last:
-        raise d.error("aggregation.seed", f"expected the rounds' seeds {agg.seed + 1}..{last} (seed + 1 .. seed + rounds"
-                                          f"{' + 1' if agg.select == 'best' else ''}) disjoint from evaluation.seed, "
-                                          f"got {agg.seed} (evaluation.seed {evaluation.seed})")
+        raise d.error(
+            "aggregation.seed",
+            f"expected the rounds' seeds {agg.seed + 1}..{last} (seed + 1 .. seed + rounds"
+            f"{' + 1' if agg.select == 'best' else ''}) disjoint from evaluation.seed, "
+            f"got {agg.seed} (evaluation.seed {evaluation.seed})",
+        )
 
 
 def _bool(r: _Reader, key: str, default: bool) -> bool:
@@ -1252,10 +1571,14 @@ def resolve_plant(problem: Problem) -> Problem:
             from snocp.logs import load_log
 
             try:
-                dt = load_log(Path(problem.base_dir) / problem.data.source, nx=problem.nx, nu=problem.nu,
-                              state_columns=problem.data.state_columns,
-                              control_columns=problem.data.control_columns).meta["dt"]
-            except ConfigError as exc:       # the log's own complaint, under the field that names the log
+                dt = load_log(
+                    Path(problem.base_dir) / problem.data.source,
+                    nx=problem.nx,
+                    nu=problem.nu,
+                    state_columns=problem.data.state_columns,
+                    control_columns=problem.data.control_columns,
+                ).meta["dt"]
+            except ConfigError as exc:  # the log's own complaint, under the field that names the log
                 raise ConfigError(f"{shown}: data.source: {exc}") from None
         problem = dataclasses.replace(problem, env=dataclasses.replace(env, dt=float(dt)))
         _check_hold_time(problem)
@@ -1265,31 +1588,40 @@ def resolve_plant(problem: Problem) -> Problem:
     except PlantError as exc:
         raise ConfigError(f"{shown}: {exc.field}: {exc}") from None
     if setup.nx != problem.nx:
-        raise ConfigError(f"{shown}: task.goal_state: expected {setup.nx} entries (the env's observation), "
-                          f"got {problem.nx}")
+        raise ConfigError(
+            f"{shown}: task.goal_state: expected {setup.nx} entries (the env's observation), got {problem.nx}"
+        )
     if setup.nu != problem.nu:
         raise ConfigError(f"{shown}: ocp.u_lower: expected {setup.nu} entries (the env's action), got {problem.nu}")
     import gymnasium as gym
 
     spec = gym.registry.get(env.id)
     limit = setup.max_episode_steps or getattr(spec, "max_episode_steps", None)
-    if limit is not None:              # gymnasium's TimeLimit would end every episode early, silently
+    if limit is not None:  # gymnasium's TimeLimit would end every episode early, silently
         agg = problem.data.aggregation
-        for where, steps in (("evaluation.steps", problem.evaluation.steps),
-                             ("data.aggregation.steps", agg.steps if agg is not None else None)):
+        for where, steps in (
+            ("evaluation.steps", problem.evaluation.steps),
+            ("data.aggregation.steps", agg.steps if agg is not None else None),
+        ):
             if steps is not None and steps > limit:
-                raise ConfigError(f"{shown}: {where}: expected at most {limit} (the env's max_episode_steps: "
-                                  "raise it in env.kwargs), "
-                                  f"got {steps}")
+                raise ConfigError(
+                    f"{shown}: {where}: expected at most {limit} (the env's max_episode_steps: "
+                    "raise it in env.kwargs), "
+                    f"got {steps}"
+                )
     if not setup.plant.can_set_state:
         for section, key in (("data", "start_low"), ("evaluation", "start_low")):
             if getattr(getattr(problem, section), key) is not None:
-                raise ConfigError(f"{shown}: {section}.{key}: {env.id} has no state setter (no Plant.state_setter, "
-                                  "see docs/own-system.md), so episodes start from the env's own seeded reset; "
-                                  "remove the start box")
+                raise ConfigError(
+                    f"{shown}: {section}.{key}: {env.id} has no state setter (no Plant.state_setter, "
+                    "see docs/own-system.md), so episodes start from the env's own seeded reset; "
+                    "remove the start box"
+                )
         if problem.data.probes is not None:
-            raise ConfigError(f"{shown}: data.probes: {env.id} has no state setter (no Plant.state_setter, see "
-                              "docs/own-system.md), so the plant cannot be put in a probe's state; remove data.probes")
+            raise ConfigError(
+                f"{shown}: data.probes: {env.id} has no state setter (no Plant.state_setter, see "
+                "docs/own-system.md), so the plant cannot be put in a probe's state; remove data.probes"
+            )
     problem = dataclasses.replace(problem, env=dataclasses.replace(env, dt=setup.dt), plant=setup)
     _check_hold_time(problem)
     return problem
@@ -1298,5 +1630,7 @@ def resolve_plant(problem: Problem) -> Problem:
 def _check_hold_time(problem: Problem) -> None:
     ev = problem.evaluation
     if ev.success.kind == "hold" and ev.success.hold_time > ev.steps * problem.env.dt:
-        raise ConfigError(f"{problem.path}: evaluation.success.hold_time: expected at most the episode length "
-                          f"evaluation.steps * env.dt = {ev.steps * problem.env.dt:g} s, got {ev.success.hold_time:g}")
+        raise ConfigError(
+            f"{problem.path}: evaluation.success.hold_time: expected at most the episode length "
+            f"evaluation.steps * env.dt = {ev.steps * problem.env.dt:g} s, got {ev.success.hold_time:g}"
+        )

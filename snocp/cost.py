@@ -11,10 +11,11 @@ so that a goal near +-pi costs the same from either side (e_i^2 = 2 (1 - cos(x_i
 to (x_i - goal_i)^2 to fourth order near the goal). User costs (:meth:`Cost.custom`): Python
 functions of CasADi symbols ``stage(x, u, goal)`` and ``terminal(x, goal)`` returning scalars.
 """
+
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import casadi as ca
 import numpy as np
@@ -22,14 +23,14 @@ import numpy as np
 
 @dataclass(frozen=True)
 class Cost:
-    stage: ca.Function        # (x, u, goal) -> scalar
-    terminal: ca.Function     # (x, goal) -> scalar
-    quadratic_form: bool      # l, m quadratic in (x, u): the SQP's subproblem is then a QP
+    stage: ca.Function  # (x, u, goal) -> scalar
+    terminal: ca.Function  # (x, goal) -> scalar
+    quadratic_form: bool  # l, m quadratic in (x, u): the SQP's subproblem is then a QP
     name: str = "quadratic"
 
     # -------------------------------------------------------------------------- constructors
     @classmethod
-    def quadratic(cls, Q, R, Q_terminal, angles: tuple = ()) -> "Cost":
+    def quadratic(cls, Q, R, Q_terminal, angles: tuple = ()) -> Cost:
         nx, nu = len(Q), len(R)
         x, u, g = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("goal", nx)
         e = x - g
@@ -39,18 +40,23 @@ class Cost:
         stage = ca.Function("l", [x, u, g], [ca.dot(e * Qd, e) + ca.dot(u * Rd, u)], ["x", "u", "goal"], ["l"])
         m = ca.bilin(ca.DM(QN), e, e) if QN.ndim == 2 else ca.dot(e * ca.DM(QN), e)
         terminal = ca.Function("m", [x, g], [m], ["x", "goal"], ["m"])
-        return cls(stage, terminal, quadratic_form=not angles, name="quadratic" + (" (wrapped angles)" if angles else ""))
+        return cls(
+            stage, terminal, quadratic_form=not angles, name="quadratic" + (" (wrapped angles)" if angles else "")
+        )
 
     @classmethod
-    def custom(cls, nx: int, nu: int, stage: Callable, terminal: Callable | None = None,
-               name: str = "custom") -> "Cost":
+    def custom(cls, nx: int, nu: int, stage: Callable, terminal: Callable | None = None, name: str = "custom") -> Cost:
         """A user's cost from functions of CasADi symbols; ``terminal`` None means m = 0."""
         x, u, g = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("goal", nx)
         l_expr = _scalar(stage(x, u, g), "stage cost")
         m_expr = _scalar(terminal(x, g), "terminal cost") if terminal is not None else ca.SX(0)
         quad = all(_is_quadratic(ex, ca.vertcat(x, u)) for ex in (l_expr, m_expr))
-        return cls(ca.Function("l", [x, u, g], [l_expr], ["x", "u", "goal"], ["l"]),
-                   ca.Function("m", [x, g], [m_expr], ["x", "goal"], ["m"]), quad, name)
+        return cls(
+            ca.Function("l", [x, u, g], [l_expr], ["x", "u", "goal"], ["l"]),
+            ca.Function("m", [x, g], [m_expr], ["x", "goal"], ["m"]),
+            quad,
+            name,
+        )
 
     # -------------------------------------------------------------------------- evaluation
     def trajectory(self, X, U, goal) -> ca.Function | float:
@@ -60,7 +66,7 @@ class Cost:
         l(x_k, u_k - u_ref_k, goal_k) (tracking a plan's controls: e' Q e + (u - u_ref)' R (u - u_ref))."""
         nx, N = X.shape[0], U.shape[1]
         G = reference(goal, N)
-        if G.shape[0] > nx:                # the control reference (``ocp.plan.track_controls``) below the goals
+        if G.shape[0] > nx:  # the control reference (``ocp.plan.track_controls``) below the goals
             U, G = U - G[nx:, :N], G[:nx, :]
         total = ca.sum2(self.stage.map(N)(X[:, :N], U, G[:, :N])) + self.terminal(X[:, N], G[:, N])
         return total if isinstance(total, (ca.MX, ca.SX)) else float(total)
@@ -105,13 +111,17 @@ def lqr_terminal_weight(A: np.ndarray, B: np.ndarray, Q, R, tol: float = 1e-10, 
             BtP = B.T @ P
             K = np.linalg.solve(R + BtP @ B, BtP @ A)
             residual = np.linalg.norm(Q + A.T @ P @ A - A.T @ P @ B @ K - P)
-            ok = bool(residual <= 1e-6 * max(1.0, np.linalg.norm(P))           # False for nan too
-                      and np.max(np.abs(np.linalg.eigvals(A - B @ K))) < 1.0)
+            ok = bool(
+                residual <= 1e-6 * max(1.0, np.linalg.norm(P))  # False for nan too
+                and np.max(np.abs(np.linalg.eigvals(A - B @ K))) < 1.0
+            )
     except np.linalg.LinAlgError:
         ok = False
     if not ok:
-        raise ValueError("the LQR terminal weight: the Riccati equation has no stabilizing solution "
-                         "(the model linearised at the goal cannot be stabilized)")
+        raise ValueError(
+            "the LQR terminal weight: the Riccati equation has no stabilizing solution "
+            "(the model linearised at the goal cannot be stabilized)"
+        )
     return P
 
 
@@ -158,5 +168,6 @@ def from_config(ocp, task, nx: int, nu: int, base_dir: str = ".", terminal_weigh
 
     def get(ref):
         return ref if callable(ref) or ref is None else load_object(ref, base_dir)
+
     name = ocp.stage_cost if isinstance(ocp.stage_cost, str) else getattr(ocp.stage_cost, "__name__", "custom")
     return Cost.custom(nx, nu, get(ocp.stage_cost), get(ocp.terminal_cost), name=name)

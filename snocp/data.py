@@ -8,12 +8,13 @@ difference of consecutive states, ``(x_next - x) / dt``: the paper's ``(x(t) - x
 with ``u`` the control applied between the two states, which is what an explicit Euler step of
 the model reproduces.
 """
+
 from __future__ import annotations
 
 import json
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import gymnasium as gym
 import numpy as np
@@ -24,10 +25,10 @@ from snocp.progress import bar as progress_bar
 
 @dataclass
 class Dataset:
-    x: np.ndarray        # (S, N) states
-    u: np.ndarray        # (S, M) controls
-    xdot: np.ndarray     # (S, N) finite-difference derivatives
-    traj: np.ndarray     # (S,) trajectory index of each sample
+    x: np.ndarray  # (S, N) states
+    u: np.ndarray  # (S, M) controls
+    xdot: np.ndarray  # (S, N) finite-difference derivatives
+    traj: np.ndarray  # (S,) trajectory index of each sample
     meta: dict
 
     @property
@@ -54,9 +55,18 @@ def control_box(env: gym.Env, scale: float = 1.0) -> tuple[np.ndarray, np.ndarra
     return mid - scale * half, mid + scale * half
 
 
-def collect(make_env: Callable[[], gym.Env], dt: float, trajectories: int, max_steps: int, seed: int,
-            start_low: tuple | None = None, start_high: tuple | None = None,
-            progress: bool = True, hold_steps: int = 1, control_scales: tuple | None = None) -> Dataset:
+def collect(
+    make_env: Callable[[], gym.Env],
+    dt: float,
+    trajectories: int,
+    max_steps: int,
+    seed: int,
+    start_low: tuple | None = None,
+    start_high: tuple | None = None,
+    progress: bool = True,
+    hold_steps: int = 1,
+    control_scales: tuple | None = None,
+) -> Dataset:
     """Run ``trajectories`` random-control rollouts and return the (x, u, xdot) tuples. Controls are
     uniform in the action box, or with ``control_scales`` in the box shrunk about its centre to
     control_scales[i % len] of its half-width for trajectory i: slow rollouts as well as fast ones
@@ -93,14 +103,30 @@ def collect(make_env: Callable[[], gym.Env], dt: float, trajectories: int, max_s
     finally:
         bar.close()
         env.close()
-    meta = {"trajectories": trajectories, "max_steps": max_steps, "seed": seed, "dt": dt, "hold_steps": hold_steps,
-            "samples": len(xs), "mean_length": float(np.mean(lengths)),
-            **({"control_scales": list(scales)} if control_scales else {})}
+    meta = {
+        "trajectories": trajectories,
+        "max_steps": max_steps,
+        "seed": seed,
+        "dt": dt,
+        "hold_steps": hold_steps,
+        "samples": len(xs),
+        "mean_length": float(np.mean(lengths)),
+        **({"control_scales": list(scales)} if control_scales else {}),
+    }
     return Dataset(np.array(xs), np.array(us), np.array(xdots), np.array(trajs), meta)
 
 
-def probe(make_env: Callable[[], gym.Env], dt: float, samples: int, state_low: tuple, state_high: tuple,
-          seed: int, first_traj: int = 0, progress: bool = True, control_scale: float = 1.0) -> Dataset:
+def probe(
+    make_env: Callable[[], gym.Env],
+    dt: float,
+    samples: int,
+    state_low: tuple,
+    state_high: tuple,
+    seed: int,
+    first_traj: int = 0,
+    progress: bool = True,
+    control_scale: float = 1.0,
+) -> Dataset:
     """``samples`` one-step transitions: the plant set to a state drawn uniformly in
     [state_low, state_high], one control uniform in the action box (shrunk about its centre to
     ``control_scale`` of its half-width: 0 is the centre alone), one step. Each is a
@@ -131,16 +157,26 @@ def probe(make_env: Callable[[], gym.Env], dt: float, samples: int, state_low: t
 
 def concat(parts: list[Dataset]) -> Dataset:
     """One dataset of several, trajectory indices kept apart."""
-    return Dataset(*(np.concatenate([getattr(p, k) for p in parts]) for k in ("x", "u", "xdot", "traj")),
-                   meta={"samples": int(sum(p.samples for p in parts)),
-                         **({"dt": parts[0].meta["dt"]} if parts and parts[0].meta.get("dt") else {})})
+    return Dataset(
+        *(np.concatenate([getattr(p, k) for p in parts]) for k in ("x", "u", "xdot", "traj")),
+        meta={
+            "samples": int(sum(p.samples for p in parts)),
+            **({"dt": parts[0].meta["dt"]} if parts and parts[0].meta.get("dt") else {}),
+        },
+    )
 
 
 def save(dataset: Dataset, path: str | os.PathLike) -> None:
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as fh:
-            np.savez(fh, x=dataset.x, u=dataset.u, xdot=dataset.xdot, traj=dataset.traj,
-                     meta=np.array(json.dumps(dataset.meta)))
+            np.savez(
+                fh,
+                x=dataset.x,
+                u=dataset.u,
+                xdot=dataset.xdot,
+                traj=dataset.traj,
+                meta=np.array(json.dumps(dataset.meta)),
+            )
 
 
 def load(path: str | os.PathLike) -> Dataset:

@@ -9,6 +9,7 @@ Success is judged on the plant's own state, never on the model:
 - ``terminated``: the plant itself signalled success by terminating (gymnasium's mountain car
   at its goal) within the step limit.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -20,17 +21,19 @@ from dataclasses import dataclass
 import numpy as np
 
 from snocp.api import Controller, problem_cost
-from snocp.progress import bar as progress_bar
 from snocp.config import Problem
 from snocp.data import plant_state
 from snocp.plants import defined_in_main, import_user_modules
+from snocp.progress import bar as progress_bar
 
 
 def make_plant(problem: Problem):
     """A fresh env of the problem's plant."""
     if problem.plant is None:
-        raise ValueError(f"{problem.path}: env.id: this command runs the plant, and the problem names none "
-                         "(a model trained from data.source is used through snocp.load_controller)")
+        raise ValueError(
+            f"{problem.path}: env.id: this command runs the plant, and the problem names none "
+            "(a model trained from data.source is used through snocp.load_controller)"
+        )
     return problem.plant.make()
 
 
@@ -40,19 +43,20 @@ class Episode:
     controls ``U``, the per-step ``records`` (:class:`snocp.mpc.StepRecord`), whether the plant
     terminated, the success judged on the plant's state, the final error, the closed-loop cost and
     the env's return; ``failed`` when too many solves in a row failed."""
+
     index: int
     mode: str
     x0: np.ndarray
     goal: np.ndarray
-    X: np.ndarray                # (T+1, N) plant states
-    U: np.ndarray                # (T, M) applied controls
+    X: np.ndarray  # (T+1, N) plant states
+    U: np.ndarray  # (T, M) applied controls
     records: list
     terminated: bool
     success: bool
     final_error: float
     cost: float
     env_return: float
-    failed: bool = False         # stopped early after too many failed solves
+    failed: bool = False  # stopped early after too many failed solves
 
 
 def wrapped_error(problem: Problem, x: np.ndarray, goal: np.ndarray) -> np.ndarray:
@@ -67,7 +71,9 @@ def _within(problem: Problem, x: np.ndarray, goal: np.ndarray) -> np.ndarray:
     return np.all(np.abs(wrapped_error(problem, x, goal)) <= tol, axis=-1)
 
 
-def episode_setup(problem: Problem, episodes: int | None = None) -> list[tuple[np.ndarray | None, np.ndarray | None, int]]:
+def episode_setup(
+    problem: Problem, episodes: int | None = None
+) -> list[tuple[np.ndarray | None, np.ndarray | None, int]]:
     """Seeded (start state, goal values, reset seed) for each episode; the same for every mode."""
     ev = problem.evaluation
     rng = np.random.default_rng(ev.seed)
@@ -79,8 +85,9 @@ def episode_setup(problem: Problem, episodes: int | None = None) -> list[tuple[n
     return out
 
 
-def run_episode(problem: Problem, controller: Controller, index: int, x0: np.ndarray | None,
-                goal: np.ndarray | None, seed: int) -> Episode:
+def run_episode(
+    problem: Problem, controller: Controller, index: int, x0: np.ndarray | None, goal: np.ndarray | None, seed: int
+) -> Episode:
     """One closed-loop episode on a fresh plant."""
     env = make_plant(problem)
     try:
@@ -115,12 +122,25 @@ def run_episode(problem: Problem, controller: Controller, index: int, x0: np.nda
             success = bool(_within(problem, X[-1], g)) and not failed and not terminated
         else:
             hold = max(1, int(round(sc.hold_time / problem.env.dt)))
-            success = (len(X) > hold and not terminated and not failed and bool(np.all(_within(problem, X[-hold:], g))))
-    spec = getattr(controller.mpc, "spec", None)       # the controller's own OCP cost (the same in every mode)
+            success = len(X) > hold and not terminated and not failed and bool(np.all(_within(problem, X[-hold:], g)))
+    spec = getattr(controller.mpc, "spec", None)  # the controller's own OCP cost (the same in every mode)
     objective = spec.objective if spec is not None else problem_cost(problem)
-    cost = float(np.sum(objective.stage_batch(X[:len(U)], U, g))) if len(U) else 0.0
-    return Episode(index, controller.mode, X[0], g, X, U, list(controller.records), bool(terminated), success,
-                   final_error, cost, ret, failed)
+    cost = float(np.sum(objective.stage_batch(X[: len(U)], U, g))) if len(U) else 0.0
+    return Episode(
+        index,
+        controller.mode,
+        X[0],
+        g,
+        X,
+        U,
+        list(controller.records),
+        bool(terminated),
+        success,
+        final_error,
+        cost,
+        ret,
+        failed,
+    )
 
 
 _WORKER: dict = {}
@@ -143,8 +163,10 @@ def _init_worker(imports: tuple, base_dir: str, problem_blob: bytes, torch_neede
     hold the functions the pickled problem refers to), then unpickle the problem. torch (about a
     second per process) only where a mode runs the torch model."""
     import snocp  # noqa: F401  (registers snocp's own plants)
-    from snocp import api  # noqa: F401  (what every job needs: imported while the parent still builds)
-    from snocp import interrupts
+    from snocp import (
+        api,  # noqa: F401  (what every job needs: imported while the parent still builds)
+        interrupts,
+    )
 
     interrupts.ignore_in_worker()
     if torch_needed:
@@ -161,9 +183,11 @@ def next_job(pending: list[tuple], cost: dict[str, list[float]]) -> int:
     """Index of the job to start next (longest processing time first, learned online): a mode with
     no finished episode yet first (so that it is measured), else the mode whose finished episodes
     took longest on average; within a mode, the jobs in their order."""
+
     def key(k: int) -> tuple:
         seconds = cost.get(pending[k][0])
         return (seconds is None, sum(seconds) / len(seconds) if seconds else 0.0, -k)
+
     return max(range(len(pending)), key=key)
 
 
@@ -180,14 +204,19 @@ class Workers:
         self.problem, self.pool, self.ray = problem, None, ray_address is not None
         if workers > 1 and _defined_in_main(problem):
             # Functions defined in the user's script cannot be imported by another process.
-            print("evaluate: the problem uses functions or an env class defined in __main__; running in this "
-                  "process (put them in a module to use workers)", file=sys.stderr)
+            print(
+                "evaluate: the problem uses functions or an env class defined in __main__; running in this "
+                "process (put them in a module to use workers)",
+                file=sys.stderr,
+            )
             workers, ray_address, self.ray = 1, None, False
         args = (problem.env.imports, problem.base_dir, pickle.dumps(problem), _needs_torch(modes))
         if ray_address is not None:
             from ray.util.multiprocessing import Pool as RayPool
 
-            self.pool = RayPool(workers, _init_worker, args, ray_address=None if ray_address == "local" else ray_address)
+            self.pool = RayPool(
+                workers, _init_worker, args, ray_address=None if ray_address == "local" else ray_address
+            )
         elif workers > 1:
             with _main_module_hidden():
                 self.pool = mp.get_context("spawn").Pool(workers, _init_worker, args)
@@ -213,15 +242,19 @@ class Workers:
 
         pending = list(jobs)
         done: queue.Queue = queue.Queue()
-        cost: dict[str, list[float]] = {}          # mode -> wall seconds of its finished episodes
+        cost: dict[str, list[float]] = {}  # mode -> wall seconds of its finished episodes
         in_flight = 0
 
         def submit() -> None:
             nonlocal in_flight
             job = pending.pop(next_job(pending, cost))
             t0 = time.monotonic()
-            self.pool.apply_async(_run_job, (job,), callback=lambda ep, m=job[0]: done.put((ep, m, time.monotonic() - t0)),
-                                  error_callback=lambda exc: done.put((exc, None, 0.0)))
+            self.pool.apply_async(
+                _run_job,
+                (job,),
+                callback=lambda ep, m=job[0]: done.put((ep, m, time.monotonic() - t0)),
+                error_callback=lambda exc: done.put((exc, None, 0.0)),
+            )
             in_flight += 1
 
         while pending and in_flight < self.workers:
@@ -234,7 +267,7 @@ class Workers:
             cost.setdefault(mode, []).append(seconds)
             if pending:
                 submit()
-            else:                   # a worker with nothing left to run: ready it to draw (``render``)
+            else:  # a worker with nothing left to run: ready it to draw (``render``)
                 self.pool.apply_async(_import_plots)
             yield ep
 
@@ -254,7 +287,7 @@ class Workers:
             self.pool.terminate()
             self.pool = None
 
-    def __enter__(self) -> "Workers":
+    def __enter__(self) -> Workers:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -280,10 +313,11 @@ def _main_module_hidden():
 def _defined_in_main(problem: Problem) -> bool:
     refs = (problem.ocp.stage_cost, problem.ocp.terminal_cost, problem.env.entry_point)
     plant = problem.plant.plant if problem.plant is not None else None
-    if plant is not None and not problem.env.imports:    # a plant registered by the script itself
+    if plant is not None and not problem.env.imports:  # a plant registered by the script itself
         refs += (plant.vector_field, plant.state_setter, plant.wrapper, plant.entry_point)
-    return (any(callable(r) and getattr(r, "__module__", "") == "__main__" for r in refs)
-            or (problem.plant is not None and defined_in_main(problem.plant.plant.id)))
+    return any(callable(r) and getattr(r, "__module__", "") == "__main__" for r in refs) or (
+        problem.plant is not None and defined_in_main(problem.plant.plant.id)
+    )
 
 
 def _run_job(job: tuple) -> Episode:
@@ -297,9 +331,16 @@ def _run_job(job: tuple) -> Episode:
     return run_episode(problem, ctrls[key], index, x0, goal, seed)
 
 
-def evaluate(problem: Problem, artifacts, modes: tuple[str, ...], episodes: int | None = None,
-             goal: np.ndarray | None = None, workers: int | Workers = 1, progress: bool = True,
-             ray_address: str | None = None) -> dict[str, list[Episode]]:
+def evaluate(
+    problem: Problem,
+    artifacts,
+    modes: tuple[str, ...],
+    episodes: int | None = None,
+    goal: np.ndarray | None = None,
+    workers: int | Workers = 1,
+    progress: bool = True,
+    ray_address: str | None = None,
+) -> dict[str, list[Episode]]:
     """Every mode on the same seeded episodes; ``goal`` overrides the sampled goals.
 
     The (mode, episode) jobs run on ``workers`` processes (1 = in this process), or on a
@@ -312,8 +353,9 @@ def evaluate(problem: Problem, artifacts, modes: tuple[str, ...], episodes: int 
     pool = workers if isinstance(workers, Workers) else Workers(problem, modes, workers, ray_address)
     # Another process gets the artifacts without the checkpoint (a mode that needs it, mppi, loads it from its file).
     art = artifacts if pool.pool is None else artifacts.without_checkpoint()
-    jobs = [(m, i, x0, goal if goal is not None else g, seed, art)
-            for i, (x0, g, seed) in enumerate(setup) for m in modes]
+    jobs = [
+        (m, i, x0, goal if goal is not None else g, seed, art) for i, (x0, g, seed) in enumerate(setup) for m in modes
+    ]
     bar = progress_bar(total=len(jobs), desc="evaluate", unit="ep", enabled=progress)
     out: dict[str, list[Episode]] = {m: [] for m in modes}
     try:

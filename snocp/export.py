@@ -15,6 +15,7 @@ the ``model.wrap_offset`` angle entries of x - x_o wrapped to [-pi, pi), see ``o
 
 ``AB`` is (x, u) -> (A, B) itself.
 """
+
 from __future__ import annotations
 
 import os
@@ -27,13 +28,18 @@ import numpy as np
 
 from snocp.artifacts import atomic_path
 
-MODE_FILES = {"structured": "dynamics_structured.casadi", "autodiff": "dynamics_autodiff.casadi",
-              "fd": "dynamics_fd.casadi", "AB": "AB.casadi"}
+MODE_FILES = {
+    "structured": "dynamics_structured.casadi",
+    "autodiff": "dynamics_autodiff.casadi",
+    "fd": "dynamics_fd.casadi",
+    "AB": "AB.casadi",
+}
 
 
 @dataclass(frozen=True)
 class NetWeights:
     """The two subnets as lists of (W, b) layers, plus the activation between layers."""
+
     nx: int
     nu: int
     A_layers: tuple
@@ -49,14 +55,22 @@ def weights_from_checkpoint(checkpoint: dict) -> NetWeights:
 
     def layers(prefix: str) -> tuple:
         idx = sorted({int(k.split(".")[1]) for k in sd if k.startswith(prefix + ".")})
-        return tuple((sd[f"{prefix}.{i}.weight"].double().numpy().copy(), sd[f"{prefix}.{i}.bias"].double().numpy().copy())
-                     for i in idx)
+        return tuple(
+            (sd[f"{prefix}.{i}.weight"].double().numpy().copy(), sd[f"{prefix}.{i}.bias"].double().numpy().copy())
+            for i in idx
+        )
 
     offset = checkpoint["model"].get("state_offset") or (0.0,) * checkpoint["nx"]
-    return NetWeights(checkpoint["nx"], checkpoint["nu"], layers("A_net"), layers("B_net"),
-                      checkpoint["model"]["activation"], tuple(float(v) for v in offset),
-                      bool(checkpoint["model"].get("control_affine", False)),
-                      tuple(int(i) for i in checkpoint["model"].get("wrap_indices", ())))
+    return NetWeights(
+        checkpoint["nx"],
+        checkpoint["nu"],
+        layers("A_net"),
+        layers("B_net"),
+        checkpoint["model"]["activation"],
+        tuple(float(v) for v in offset),
+        bool(checkpoint["model"].get("control_affine", False)),
+        tuple(int(i) for i in checkpoint["model"].get("wrap_indices", ())),
+    )
 
 
 def offset_error(X, x_offset, wrap_indices: tuple = ()):
@@ -73,7 +87,7 @@ def offset_error(X, x_offset, wrap_indices: tuple = ()):
     if not wrap_indices:
         return dX
     floor = np.floor if numeric else ca.floor
-    rows = [dX[i:i + 1, :] for i in range(dX.shape[0])]
+    rows = [dX[i : i + 1, :] for i in range(dX.shape[0])]
     for i in wrap_indices:
         rows[i] = rows[i] - 2 * np.pi * floor((rows[i] + np.pi) / (2 * np.pi))
     return np.vstack(rows) if numeric else ca.vertcat(*rows)
@@ -142,8 +156,9 @@ def ab_horizon_function(net: NetWeights, horizon: int) -> ca.Function:
                 h = _act(h, net.activation)
         return ca.reshape(h, rows, cols * N)
 
-    return ca.Function("AB_horizon", [X, U], [batched(net.A_layers, nx, nx), batched(net.B_layers, nx, nu)],
-                       ["X", "U"], ["A", "B"])
+    return ca.Function(
+        "AB_horizon", [X, U], [batched(net.A_layers, nx, nx), batched(net.B_layers, nx, nu)], ["X", "U"], ["A", "B"]
+    )
 
 
 def tangent_horizon_function(net: NetWeights, horizon: int) -> ca.Function:
@@ -157,13 +172,15 @@ def tangent_horizon_function(net: NetWeights, horizon: int) -> ca.Function:
     A, B = ab_horizon_function(net, N)(X, U)
     dX = offset_error(X, net.x_offset, net.wrap_indices)
     # Block k of A is A[:, k nx:(k + 1) nx], so column j of every block is A[:, j::nx].
-    xdot = sum(A[:, j::nx] * ca.repmat(dX[j, :], nx, 1) for j in range(nx)) \
-        + sum(B[:, j::nu] * ca.repmat(U[j, :], nx, 1) for j in range(nu))
+    xdot = sum(A[:, j::nx] * ca.repmat(dX[j, :], nx, 1) for j in range(nx)) + sum(
+        B[:, j::nu] * ca.repmat(U[j, :], nx, 1) for j in range(nu)
+    )
     Jx, Ju = ca.jacobian(ca.vec(xdot), X), ca.jacobian(ca.vec(xdot), U)
-    df_dx = ca.horzcat(*[Jx[k * nx:(k + 1) * nx, k * nx:(k + 1) * nx] for k in range(N)])
-    df_du = ca.horzcat(*[Ju[k * nx:(k + 1) * nx, k * nu:(k + 1) * nu] for k in range(N)])
-    return ca.Function("tangent_horizon", [X, U], [xdot, ca.densify(df_dx), ca.densify(df_du)],
-                       ["X", "U"], ["f", "A", "B"])
+    df_dx = ca.horzcat(*[Jx[k * nx : (k + 1) * nx, k * nx : (k + 1) * nx] for k in range(N)])
+    df_du = ca.horzcat(*[Ju[k * nx : (k + 1) * nx, k * nu : (k + 1) * nu] for k in range(N)])
+    return ca.Function(
+        "tangent_horizon", [X, U], [xdot, ca.densify(df_dx), ca.densify(df_du)], ["X", "U"], ["f", "A", "B"]
+    )
 
 
 def dynamics_function(net: NetWeights, mode: str, fd_method: str = "forward") -> ca.Function:
@@ -172,18 +189,31 @@ def dynamics_function(net: NetWeights, mode: str, fd_method: str = "forward") ->
     if mode == "structured":
         x_ab, u_ab = ca.MX.sym("x_ab", net.nx), ca.MX.sym("u_ab", net.nu)
         A, B = _AB_expr(net, x_ab, u_ab)
-        linear = ca.Function("f_frozen_AB", [x, u, x_ab, u_ab],
-                             [ca.mtimes(A, offset_error(x, net.x_offset, net.wrap_indices)) + ca.mtimes(B, u)],
-                             {"is_diff_in": [True, True, False, False], "never_inline": True})
+        linear = ca.Function(
+            "f_frozen_AB",
+            [x, u, x_ab, u_ab],
+            [ca.mtimes(A, offset_error(x, net.x_offset, net.wrap_indices)) + ca.mtimes(B, u)],
+            {"is_diff_in": [True, True, False, False], "never_inline": True},
+        )
         return ca.Function("f_structured", [x, u], [linear(x, u, x, u)], ["x", "u"], ["xdot"])
     A, B = _AB_expr(net, x, u)
     xdot = ca.mtimes(A, offset_error(x, net.x_offset, net.wrap_indices)) + ca.mtimes(B, u)
     if mode == "autodiff":
         return ca.Function("f_autodiff", [x, u], [xdot], ["x", "u"], ["xdot"])
     if mode == "fd":
-        inner = ca.Function("f_net", [x, u], [xdot],
-                            {"enable_fd": True, "fd_method": fd_method, "enable_forward": False,
-                             "enable_reverse": False, "enable_jacobian": True, "never_inline": True})
+        inner = ca.Function(
+            "f_net",
+            [x, u],
+            [xdot],
+            {
+                "enable_fd": True,
+                "fd_method": fd_method,
+                "enable_forward": False,
+                "enable_reverse": False,
+                "enable_jacobian": True,
+                "never_inline": True,
+            },
+        )
         return ca.Function("f_fd", [x, u], [inner(x, u)], ["x", "u"], ["xdot"])
     raise ValueError(f"unknown mode {mode!r}")
 
@@ -193,8 +223,9 @@ def tangent_function(f: ca.Function) -> ca.Function:
     (autodiff, or finite differences for the ``fd`` function)."""
     x, u = ca.MX.sym("x", f.size1_in(0)), ca.MX.sym("u", f.size1_in(1))
     xdot = f(x, u)
-    return ca.Function("f_tangent", [x, u], [xdot, ca.jacobian(xdot, x), ca.jacobian(xdot, u)],
-                       ["x", "u"], ["f", "A", "B"])
+    return ca.Function(
+        "f_tangent", [x, u], [xdot, ca.jacobian(xdot, x), ca.jacobian(xdot, u)], ["x", "u"], ["f", "A", "B"]
+    )
 
 
 def save_function(fn: ca.Function, path: str | os.PathLike) -> None:
@@ -217,15 +248,21 @@ def load_function(path: str | os.PathLike) -> ca.Function:
     return ca.Function.load(str(path))
 
 
-WEIGHTS_FILE = "weights.npz"      # the NetWeights, so that loading an export needs no torch
+WEIGHTS_FILE = "weights.npz"  # the NetWeights, so that loading an export needs no torch
 
 
 def save_weights(net: NetWeights, path: str | os.PathLike) -> None:
     """Write ``net`` as plain arrays (``load_weights`` reads them back without torch)."""
-    arrays = {"nx": np.array(net.nx), "nu": np.array(net.nu), "activation": np.array(net.activation),
-              "x_offset": np.array(net.x_offset, float), "control_affine": np.array(net.control_affine),
-              "wrap_indices": np.array(net.wrap_indices, int),
-              "A_depth": np.array(len(net.A_layers)), "B_depth": np.array(len(net.B_layers))}
+    arrays = {
+        "nx": np.array(net.nx),
+        "nu": np.array(net.nu),
+        "activation": np.array(net.activation),
+        "x_offset": np.array(net.x_offset, float),
+        "control_affine": np.array(net.control_affine),
+        "wrap_indices": np.array(net.wrap_indices, int),
+        "A_depth": np.array(len(net.A_layers)),
+        "B_depth": np.array(len(net.B_layers)),
+    }
     for name, layers in (("A", net.A_layers), ("B", net.B_layers)):
         for i, (W, b) in enumerate(layers):
             arrays[f"{name}_W{i}"], arrays[f"{name}_b{i}"] = W, b
@@ -244,13 +281,20 @@ def weights_of(export_dir: str | os.PathLike, checkpoint: dict | None = None) ->
 
 def load_weights(path: str | os.PathLike) -> NetWeights:
     with np.load(path) as z:
+
         def layers(name: str) -> tuple:
             return tuple((z[f"{name}_W{i}"].copy(), z[f"{name}_b{i}"].copy()) for i in range(int(z[f"{name}_depth"])))
 
-        return NetWeights(int(z["nx"]), int(z["nu"]), layers("A"), layers("B"), str(z["activation"]),
-                          tuple(float(v) for v in z["x_offset"]), bool(z["control_affine"]),
-                          tuple(int(i) for i in z["wrap_indices"]))
-
+        return NetWeights(
+            int(z["nx"]),
+            int(z["nu"]),
+            layers("A"),
+            layers("B"),
+            str(z["activation"]),
+            tuple(float(v) for v in z["x_offset"]),
+            bool(z["control_affine"]),
+            tuple(int(i) for i in z["wrap_indices"]),
+        )
 
 
 def generate_c(net: NetWeights, directory: str | os.PathLike, name: str = "snocp_dynamics") -> Path:
@@ -267,13 +311,12 @@ def generate_c(net: NetWeights, directory: str | os.PathLike, name: str = "snocp
     f = dynamics_function(net, "structured")
     y = f(x, u)
     f_c = ca.Function("f", [x, u], [y], ["x", "u"], ["xdot"])
-    f_jac = ca.Function("f_jac", [x, u], [y, ca.jacobian(y, x), ca.jacobian(y, u)],
-                        ["x", "u"], ["xdot", "A", "B"])
+    f_jac = ca.Function("f_jac", [x, u], [y, ca.jacobian(y, x), ca.jacobian(y, u)], ["x", "u"], ["xdot", "A", "B"])
     ab = ab_function(net)
     gen = ca.CodeGenerator(f"{name}.c", {"with_header": True})
     for fn in (f_c, ab, f_jac):
         gen.add(fn)
-    with tempfile.TemporaryDirectory(dir=directory) as tmp:   # then rename both files into place
+    with tempfile.TemporaryDirectory(dir=directory) as tmp:  # then rename both files into place
         gen.generate(tmp + "/")
         for ext in (".h", ".c"):
             os.replace(Path(tmp) / f"{name}{ext}", directory / f"{name}{ext}")

@@ -6,11 +6,12 @@ and the run goes on. With :func:`install` (the ``snocp`` command does it) a sign
 only sets a flag: the solve finishes (milliseconds) and :func:`solving` raises KeyboardInterrupt
 right after it; anywhere else the signal raises KeyboardInterrupt at once, as Python's own would.
 """
+
 from __future__ import annotations
 
 import signal
+from collections.abc import Iterator
 from contextlib import contextmanager
-from typing import Iterator
 
 _state = {"installed": False, "requested": False, "in_solver": False}
 
@@ -18,7 +19,7 @@ _state = {"installed": False, "requested": False, "in_solver": False}
 def _on_signal(signum, frame) -> None:
     if not _state["in_solver"]:
         raise KeyboardInterrupt
-    _state["requested"] = True          # held until the solver returns (``solving``)
+    _state["requested"] = True  # held until the solver returns (``solving``)
 
 
 def install() -> None:
@@ -43,5 +44,5 @@ def solving() -> Iterator[None]:
     finally:
         _state["in_solver"] = outer
     if _state["requested"] and _state["installed"] and not outer:
-        _state["requested"] = False     # raised once: a caller that catches it can go on solving
+        _state["requested"] = False  # raised once: a caller that catches it can go on solving
         raise KeyboardInterrupt

@@ -16,6 +16,7 @@ each trajectory may hold no control (NaN, or empty CSV cells): it is dropped any
 
 This module imports no torch: validating a log must be quick.
 """
+
 from __future__ import annotations
 
 import csv
@@ -24,8 +25,8 @@ import io
 import os
 import re
 import zipfile
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Callable, Sequence
 
 import numpy as np
 
@@ -33,11 +34,11 @@ from snocp.config import ConfigError
 from snocp.data import Dataset
 
 SUFFIXES = (".npz", ".csv")
-TRAJ_COLUMNS = ("traj", "trajectory", "episode")   # accepted names of the trajectory-id column
+TRAJ_COLUMNS = ("traj", "trajectory", "episode")  # accepted names of the trajectory-id column
 # Relative tolerance within which time steps count as equal (a t column's steps within a
 # trajectory; the file's steps against the caller's dt).
 DT_RTOL = 1e-6
-HASH_CHARS = 12   # hex characters of sha256 kept: the cache key
+HASH_CHARS = 12  # hex characters of sha256 kept: the cache key
 # The last row of each trajectory has no successor, so no step follows its control: it may hold
 # none (NaN, or an empty CSV cell). Any other row needs one.
 NO_CONTROL = "only the last row of each trajectory may hold no control"
@@ -51,9 +52,16 @@ def file_hash(path: str | os.PathLike) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:HASH_CHARS]
 
 
-def load_log(path: str | os.PathLike, dt: float | None = None, nx: int | None = None, nu: int | None = None,
-             state_columns: Sequence[str] | None = None, control_columns: Sequence[str] | None = None,
-             *, dt_rtol: float = DT_RTOL) -> Dataset:
+def load_log(
+    path: str | os.PathLike,
+    dt: float | None = None,
+    nx: int | None = None,
+    nu: int | None = None,
+    state_columns: Sequence[str] | None = None,
+    control_columns: Sequence[str] | None = None,
+    *,
+    dt_rtol: float = DT_RTOL,
+) -> Dataset:
     """Read a logged-trajectory file (``.npz`` or ``.csv``) into a :class:`Dataset`.
 
     ``dt`` is the time step when the file gives none (a file that does give one must agree with
@@ -66,8 +74,9 @@ def load_log(path: str | os.PathLike, dt: float | None = None, nx: int | None = 
     _check_args(name, dt, nx, nu, state_columns, control_columns, dt_rtol)
     suffix = path.suffix.lower()
     if suffix not in SUFFIXES:
-        raise ConfigError(f"{name}: unknown file type {path.suffix or '(no extension)'!r}: expected one of "
-                          f"{', '.join(SUFFIXES)}")
+        raise ConfigError(
+            f"{name}: unknown file type {path.suffix or '(no extension)'!r}: expected one of {', '.join(SUFFIXES)}"
+        )
     try:
         # Parse the very bytes that are hashed, so the cache key always describes what was read.
         raw = path.read_bytes()
@@ -78,8 +87,9 @@ def load_log(path: str | os.PathLike, dt: float | None = None, nx: int | None = 
     if suffix == ".npz":
         if state_columns is not None or control_columns is not None:
             which = "state_columns" if state_columns is not None else "control_columns"
-            raise ConfigError(f"{name}: {which}: only a CSV file has named columns (an .npz file's x and u "
-                              "columns are positional)")
+            raise ConfigError(
+                f"{name}: {which}: only a CSV file has named columns (an .npz file's x and u columns are positional)"
+            )
         fields, at = _read_npz(name, raw, nx, nu)
     else:
         fields, at = _read_csv(name, raw, nx, nu, state_columns, control_columns)
@@ -99,8 +109,10 @@ def _check_args(name: str, dt, nx, nu, state_columns, control_columns, dt_rtol) 
     for label, n in (("nx", nx), ("nu", nu)):
         if n is not None and not (isinstance(n, (int, np.integer)) and not isinstance(n, bool) and n > 0):
             raise ConfigError(f"{name}: {label}: expected a positive integer, got {n!r}")
-    for label, cols, n, n_label in (("state_columns", state_columns, nx, "nx"),
-                                    ("control_columns", control_columns, nu, "nu")):
+    for label, cols, n, n_label in (
+        ("state_columns", state_columns, nx, "nx"),
+        ("control_columns", control_columns, nu, "nu"),
+    ):
         if cols is None:
             continue
         if isinstance(cols, str) or not all(isinstance(c, str) and c.strip() for c in cols) or not cols:
@@ -157,16 +169,23 @@ def _read_npz(name: str, raw: bytes, nx: int | None, nu: int | None) -> tuple[di
         raise ConfigError(f"{name}: x: no steps (shape {x.shape})")
     u = arrays["u"]
     if u.ndim != 2 or u.shape[0] != S or (nu is not None and u.shape[1] != nu):
-        raise ConfigError(f"{name}: u: expected a ({S}, {nu if nu is not None else 'M'}) array (a row per step "
-                          f"of x), got shape {u.shape}")
+        raise ConfigError(
+            f"{name}: u: expected a ({S}, {nu if nu is not None else 'M'}) array (a row per step "
+            f"of x), got shape {u.shape}"
+        )
     x = _finite_npz(name, "x", x)
     u = u.astype(np.float64)
     last = None
-    if np.isnan(u).any():        # the last row of each trajectory may hold no control
+    if np.isnan(u).any():  # the last row of each trajectory may hold no control
         last = _last_rows(_traj_npz(name, arrays["traj"], S) if "traj" in arrays else [0] * S)
-    fields = {"x": x, "u": _finite_npz(name, "u", u, last), "names": {"traj": "traj"},
-              "kind": "array",
-              "state_columns": [f"x{i}" for i in range(N)], "control_columns": [f"u{j}" for j in range(u.shape[1])]}
+    fields = {
+        "x": x,
+        "u": _finite_npz(name, "u", u, last),
+        "names": {"traj": "traj"},
+        "kind": "array",
+        "state_columns": [f"x{i}" for i in range(N)],
+        "control_columns": [f"u{j}" for j in range(u.shape[1])],
+    }
     if "xdot" in arrays:
         if arrays["xdot"].shape != x.shape:
             raise ConfigError(f"{name}: xdot: expected a ({S}, {N}) array like x, got shape {arrays['xdot'].shape}")
@@ -179,7 +198,7 @@ def _read_npz(name: str, raw: bytes, nx: int | None, nu: int | None) -> tuple[di
         d = arrays["dt"]
         if d.shape in ((), (1,)):
             d = np.full(S, float(d.reshape(-1)[0]))
-            fields["dt_scalar"] = True   # messages then name the array, not an index
+            fields["dt_scalar"] = True  # messages then name the array, not an index
         elif d.shape != (S,):
             raise ConfigError(f"{name}: dt: expected a scalar or a ({S},) array, got shape {d.shape}")
         fields["dt"] = d.astype(np.float64)
@@ -228,25 +247,32 @@ def _traj_npz(name: str, a: np.ndarray, S: int) -> list:
 
 
 # ----------------------------------------------------------------------------- csv
-def _read_csv(name: str, raw: bytes, nx: int | None, nu: int | None,
-              state_columns: Sequence[str] | None, control_columns: Sequence[str] | None) -> tuple[dict, _At]:
+def _read_csv(
+    name: str,
+    raw: bytes,
+    nx: int | None,
+    nu: int | None,
+    state_columns: Sequence[str] | None,
+    control_columns: Sequence[str] | None,
+) -> tuple[dict, _At]:
     try:
-        text = raw.decode("utf-8-sig")   # -sig: spreadsheets often write a byte-order mark
+        text = raw.decode("utf-8-sig")  # -sig: spreadsheets often write a byte-order mark
     except UnicodeDecodeError as exc:
         raise ConfigError(f"{name}: not a UTF-8 text file (undecodable byte at offset {exc.start})") from None
     reader = csv.reader(io.StringIO(text, newline=""))
     header, rows, lines = None, [], []
     try:
         for row in reader:
-            if not any(cell.strip() for cell in row):   # blank lines (e.g. a trailing one) carry nothing
+            if not any(cell.strip() for cell in row):  # blank lines (e.g. a trailing one) carry nothing
                 continue
             if header is None:
                 header = [cell.strip() for cell in row]
                 header_line = reader.line_num
                 continue
             if len(row) != len(header):
-                raise ConfigError(f"{name}: row {reader.line_num}: expected {len(header)} fields as in the header, "
-                                  f"got {len(row)}")
+                raise ConfigError(
+                    f"{name}: row {reader.line_num}: expected {len(header)} fields as in the header, got {len(row)}"
+                )
             rows.append(row)
             lines.append(reader.line_num)
     except csv.Error as exc:
@@ -272,8 +298,10 @@ def _read_csv(name: str, raw: bytes, nx: int | None, nu: int | None,
             return cols
         numbered = sorted((int(m.group(1)), c) for c in header if (m := re.fullmatch(prefix + r"(\d+)", c)))
         if not numbered:
-            raise ConfigError(f"{where}: no {kind} columns: expected {prefix}0, {prefix}1, ... or pass "
-                              f"{kind}_columns= (columns: {listing})")
+            raise ConfigError(
+                f"{where}: no {kind} columns: expected {prefix}0, {prefix}1, ... or pass "
+                f"{kind}_columns= (columns: {listing})"
+            )
         count = n if n is not None else len(numbered)
         want = [f"{prefix}{i}" for i in range(count)]
         missing = [c for c in want if c not in index]
@@ -314,9 +342,15 @@ def _read_csv(name: str, raw: bytes, nx: int | None, nu: int | None,
     values = _numbers(rows, index, numeric, at, set(controls), last)
     col = {c: values[:, k] for k, c in enumerate(numeric)}
     used = set(numeric) | set(trajs)
-    fields = {"x": np.stack([col[c] for c in states], axis=1), "u": np.stack([col[c] for c in controls], axis=1),
-              "names": {c: c for c in times}, "kind": "column", "state_columns": states,
-              "control_columns": controls, "ignored_columns": [c for c in header if c not in used]}
+    fields = {
+        "x": np.stack([col[c] for c in states], axis=1),
+        "u": np.stack([col[c] for c in controls], axis=1),
+        "names": {c: c for c in times},
+        "kind": "column",
+        "state_columns": states,
+        "control_columns": controls,
+        "ignored_columns": [c for c in header if c not in used],
+    }
     if xdots:
         fields["xdot"] = np.stack([col[c] for c in xdots], axis=1)
     for c in times:
@@ -332,8 +366,9 @@ def _read_csv(name: str, raw: bytes, nx: int | None, nu: int | None,
     return fields, at
 
 
-def _numbers(rows: list, index: dict, cols: list, at: _At, controls: set = frozenset(),
-             last: np.ndarray | None = None) -> np.ndarray:
+def _numbers(
+    rows: list, index: dict, cols: list, at: _At, controls: set = frozenset(), last: np.ndarray | None = None
+) -> np.ndarray:
     """The columns ``cols`` as an (S, len(cols)) float array; the first bad cell (by row) is the
     error. A cell of a ``controls`` column on a ``last`` row (a trajectory's last) may be empty
     or NaN: NaN, no control."""
@@ -345,11 +380,12 @@ def _numbers(rows: list, index: dict, cols: list, at: _At, controls: set = froze
     def bad_cell(i: int, k: int, text: str, what: str) -> ConfigError:
         hint = f" ({NO_CONTROL})" if cols[k] in controls and (not text or text.lower() == "nan") else ""
         return ConfigError(f"{at(i, cols[k])}: expected {what}, got {text!r}{hint}")
+
     try:
         a = np.array([[float(row[j]) for j in js] for row in rows], dtype=np.float64).reshape(len(rows), len(js))
     except ValueError:
         a = np.empty((len(rows), len(js)))
-        for i, row in enumerate(rows):   # rare: walk the cells to name the first bad one
+        for i, row in enumerate(rows):  # rare: walk the cells to name the first bad one
             for k, j in enumerate(js):
                 text = row[j].strip()
                 if not text and may_lack[i, k]:
@@ -360,7 +396,7 @@ def _numbers(rows: list, index: dict, cols: list, at: _At, controls: set = froze
                 except ValueError:
                     raise bad_cell(i, k, text, "a number") from None
                 if not (np.isfinite(a[i, k]) or (np.isnan(a[i, k]) and may_lack[i, k])):
-                    raise bad_cell(i, k, text, "a finite number")
+                    raise bad_cell(i, k, text, "a finite number") from None
     bad = np.argwhere(~np.isfinite(a) & ~(np.isnan(a) & may_lack))
     if bad.size:
         i, k = (int(v) for v in bad[0])
@@ -381,15 +417,17 @@ def _assemble(name: str, f: dict, at: _At, caller_dt: float | None, rtol: float)
     for i in range(1, S):
         if ids[i] != ids[i - 1]:
             if ids[i] in seen:
-                raise ConfigError(f"{at(i, traj_name)}: trajectory {ids[i]!r} resumes after another trajectory "
-                                  "(the steps of a trajectory must be contiguous)")
+                raise ConfigError(
+                    f"{at(i, traj_name)}: trajectory {ids[i]!r} resumes after another trajectory "
+                    "(the steps of a trajectory must be contiguous)"
+                )
             seen.add(ids[i])
             starts.append(i)
     bounds = list(zip(starts, starts[1:] + [S]))
 
     # Per-step time step from the file; NaN where the file does not say (a one-step trajectory's t).
     step_dt = np.full(S, np.nan)
-    src = np.arange(S)   # the index to name when step i's dt is at fault
+    src = np.arange(S)  # the index to name when step i's dt is at fault
 
     def dt_at(i: int) -> str:
         if "dt" in f:
@@ -411,34 +449,38 @@ def _assemble(name: str, f: dict, at: _At, caller_dt: float | None, rtol: float)
             bad = np.flatnonzero(d <= 0)
             if bad.size:
                 k = a + int(bad[0]) + 1
-                raise ConfigError(f"{at(k, names['t'])}: time must increase within a trajectory, got {t[k]} "
-                                  f"after {t[k - 1]}")
+                raise ConfigError(
+                    f"{at(k, names['t'])}: time must increase within a trajectory, got {t[k]} after {t[k - 1]}"
+                )
             bad = np.flatnonzero(np.abs(d - d[0]) > rtol * d[0])
             if bad.size:
                 k = a + int(bad[0]) + 1
-                raise ConfigError(f"{at(k, names['t'])}: time step {d[bad[0]]:.9g} differs from the trajectory's "
-                                  f"first step {d[0]:.9g} (relative tolerance {rtol:g}); the log must be evenly "
-                                  "sampled (a dropped row?)")
-            step_dt[a:b - 1] = d
-            step_dt[b - 1] = d[0]   # constant within the trajectory, so the last row's step is known too
-            src[a:b - 1] += 1       # step k of a t column is named by the row that ends it
+                raise ConfigError(
+                    f"{at(k, names['t'])}: time step {d[bad[0]]:.9g} differs from the trajectory's "
+                    f"first step {d[0]:.9g} (relative tolerance {rtol:g}); the log must be evenly "
+                    "sampled (a dropped row?)"
+                )
+            step_dt[a : b - 1] = d
+            step_dt[b - 1] = d[0]  # constant within the trajectory, so the last row's step is known too
+            src[a : b - 1] += 1  # step k of a t column is named by the row that ends it
     known = np.isfinite(step_dt)
     if caller_dt is not None:
         off = np.flatnonzero(known & (np.abs(step_dt - caller_dt) > rtol * caller_dt))
         if off.size:
             i = int(off[0])
-            raise ConfigError(f"{dt_at(i)}: the file's time step {step_dt[i]:.9g} contradicts "
-                              f"dt={caller_dt:g} given by the caller")
+            raise ConfigError(
+                f"{dt_at(i)}: the file's time step {step_dt[i]:.9g} contradicts dt={caller_dt:g} given by the caller"
+            )
         step_dt = np.full(S, float(caller_dt))
     elif not known.any():
         if "t" in f:
-            raise ConfigError(f"{name}: {names['t']}: no time step: every trajectory has a single row, so t gives "
-                              "no step; pass dt")
-        raise ConfigError(f"{name}: dt: no time step: the file has no 'dt' or 't' {f['kind']} and no dt was "
-                          "given")
+            raise ConfigError(
+                f"{name}: {names['t']}: no time step: every trajectory has a single row, so t gives no step; pass dt"
+            )
+        raise ConfigError(f"{name}: dt: no time step: the file has no 'dt' or 't' {f['kind']} and no dt was given")
 
     if "xdot" in f:
-        keep = ~np.isnan(u).any(axis=1)     # a trajectory's last row may hold no control: no sample
+        keep = ~np.isnan(u).any(axis=1)  # a trajectory's last row may hold no control: no sample
         if not keep.any():
             raise ConfigError(f"{name}: u: no row holds a control ({NO_CONTROL})")
         xdot = f["xdot"][keep]
@@ -457,12 +499,19 @@ def _assemble(name: str, f: dict, at: _At, caller_dt: float | None, rtol: float)
         xdot_source = "finite_difference"
     traj = np.repeat(np.arange(len(bounds)), [b - a for a, b in bounds])[keep]
     dts = step_dt[keep]
-    dts = dts[np.isfinite(dts)]   # not empty: some step is known (checked above) and kept
+    dts = dts[np.isfinite(dts)]  # not empty: some step is known (checked above) and kept
     samples = int(keep.sum())
-    meta = {"dt": float(caller_dt) if caller_dt is not None else float(np.median(dts)),
-            "samples": samples, "trajectories": len(bounds), "mean_length": samples / len(bounds),
-            "dt_min": float(dts.min()), "dt_max": float(dts.max()), "xdot": xdot_source,
-            "state_columns": f["state_columns"], "control_columns": f["control_columns"]}
+    meta = {
+        "dt": float(caller_dt) if caller_dt is not None else float(np.median(dts)),
+        "samples": samples,
+        "trajectories": len(bounds),
+        "mean_length": samples / len(bounds),
+        "dt_min": float(dts.min()),
+        "dt_max": float(dts.max()),
+        "xdot": xdot_source,
+        "state_columns": f["state_columns"],
+        "control_columns": f["control_columns"],
+    }
     if f.get("ignored_columns"):
         meta["ignored_columns"] = f["ignored_columns"]
     return Dataset(x[keep], u[keep], np.asarray(xdot, dtype=np.float64), traj.astype(np.int64), meta)

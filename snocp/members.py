@@ -16,6 +16,7 @@ seeds' models averaged gave 60/80 held out against 50, 18 and 45 for the members
 The members' fits are independent, so ``train.processes`` > 1 runs them side by side in spawned
 processes (the same fits as one after the other; each fit uses ``train.threads`` threads).
 """
+
 from __future__ import annotations
 
 import multiprocessing as mp
@@ -41,15 +42,31 @@ def _fit(job: tuple) -> dict:
     return train_mod.fit(dataset, model_cfg, train_cfg, progress, label=label, **kwargs)
 
 
-def fit_members(dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, which: list[int],
-                progress: bool = True, init_states: list[dict] | None = None,
-                on_fit: Callable[[int, dict], None] | None = None, **kwargs) -> list[dict]:
+def fit_members(
+    dataset: Dataset,
+    model_cfg: ModelConfig,
+    train_cfg: TrainConfig,
+    which: list[int],
+    progress: bool = True,
+    init_states: list[dict] | None = None,
+    on_fit: Callable[[int, dict], None] | None = None,
+    **kwargs,
+) -> list[dict]:
     """The fits of the members ``which`` (indices k, seed ``train.seed + k``), from ``init_states``
     (one per member) if given; ``kwargs`` as ``train.fit``'s (epochs, lr, rollout_steps, repeat).
     ``on_fit(k, checkpoint)`` is called as each fit is done (in order), before the next ones end."""
     K = train_cfg.members
-    jobs = [(dataset, model_cfg, member_train(train_cfg, k), progress, f"train member {k + 1}/{K}",
-             {**kwargs, "init_state": init_states[i] if init_states else None}) for i, k in enumerate(which)]
+    jobs = [
+        (
+            dataset,
+            model_cfg,
+            member_train(train_cfg, k),
+            progress,
+            f"train member {k + 1}/{K}",
+            {**kwargs, "init_state": init_states[i] if init_states else None},
+        )
+        for i, k in enumerate(which)
+    ]
     out = []
 
     def collect(results) -> None:
@@ -62,7 +79,7 @@ def fit_members(dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig
         with mp.get_context("spawn").Pool(min(train_cfg.processes, len(jobs))) as pool:
             collect(pool.imap(_fit, jobs, chunksize=1))
     else:
-        collect(map(_fit, jobs))         # lazily: each fit is handed over before the next starts
+        collect(map(_fit, jobs))  # lazily: each fit is handed over before the next starts
     return out
 
 
@@ -74,9 +91,17 @@ def average(members: list[dict], dataset: Dataset, train_cfg: TrainConfig) -> di
     ckpt = {k: v for k, v in first.items() if k not in ("state_dict", "train_state", "history")}
     ckpt["state_dict"] = average_state_dicts([m["state_dict"] for m in members])
     ckpt["model"] = {**first["model"], "hidden": [len(members) * h for h in first["model"]["hidden"]]}
-    ckpt["members"] = [{"seed": m["train"]["seed"], "val_loss": m["val_loss"], "train_loss": m["train_loss"],
-                        "hash": m.get("hash"), "state": train_mod.retrain_state(m), "history": m["history"]}
-                       for m in members]
+    ckpt["members"] = [
+        {
+            "seed": m["train"]["seed"],
+            "val_loss": m["val_loss"],
+            "train_loss": m["train_loss"],
+            "hash": m.get("hash"),
+            "state": train_mod.retrain_state(m),
+            "history": m["history"],
+        }
+        for m in members
+    ]
     common = None
     for m in members:
         _, va = train_mod.split(dataset, train_cfg.val_fraction, m["train"]["seed"])
@@ -85,21 +110,32 @@ def average(members: list[dict], dataset: Dataset, train_cfg: TrainConfig) -> di
     t = {k: torch.from_numpy(np.ascontiguousarray(getattr(dataset, k)[common])).double() for k in ("x", "u", "xdot")}
     w = first.get("loss_weight")
     with torch.no_grad():
-        val = (float(train_mod.loss_fn(model, t["x"], t["u"], t["xdot"],
-                                       None if w is None else torch.tensor(w, dtype=torch.float64)))
-               if len(common) else float("nan"))
-    ckpt.update(val_loss=val, val_samples=int(len(common)),
-                train_loss=float(np.mean([m["train_loss"] for m in members])),
-                member_val_losses=[float(m["val_loss"]) for m in members],
-                jacobian_gap=(train_mod.relative_jacobian_gap(model, t["x"][:2000], t["u"][:2000])
-                              if len(common) else float("nan")))
+        val = (
+            float(
+                train_mod.loss_fn(
+                    model, t["x"], t["u"], t["xdot"], None if w is None else torch.tensor(w, dtype=torch.float64)
+                )
+            )
+            if len(common)
+            else float("nan")
+        )
+    ckpt.update(
+        val_loss=val,
+        val_samples=int(len(common)),
+        train_loss=float(np.mean([m["train_loss"] for m in members])),
+        member_val_losses=[float(m["val_loss"]) for m in members],
+        jacobian_gap=(
+            train_mod.relative_jacobian_gap(model, t["x"][:2000], t["u"][:2000]) if len(common) else float("nan")
+        ),
+    )
     for key in ("val_rollout_loss", "val_objective"):
-        ckpt.pop(key, None)                     # the first member's: not the mean's
+        ckpt.pop(key, None)  # the first member's: not the mean's
     return ckpt
 
 
-def refit(checkpoint: dict, dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig,
-          progress: bool = True, **kwargs) -> dict:
+def refit(
+    checkpoint: dict, dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, progress: bool = True, **kwargs
+) -> dict:
     """Every member of ``checkpoint`` retrained from its own weights on ``dataset``, averaged again."""
     states = [m["state"] for m in checkpoint["members"]]
     fits = fit_members(dataset, model_cfg, train_cfg, list(range(len(states))), progress, states, **kwargs)

@@ -21,6 +21,7 @@ rows. The transformation is affine on the first and last layers, so ``fold_norma
 writes the trained net as a plain one with the same A, B, which is what the checkpoint's
 ``state_dict`` and the export hold.
 """
+
 from __future__ import annotations
 
 import math
@@ -45,8 +46,14 @@ NORMALIZATION = ("in_shift", "in_scale", "A_shift", "A_scale", "B_shift", "B_sca
 
 def _register_normalization(module: nn.Module, n_in: int, nx: int, nu: int) -> None:
     """The identity normalization's buffers (``set_normalization`` fills them)."""
-    for name, n, v in (("in_shift", n_in, 0.0), ("in_scale", n_in, 1.0), ("A_shift", nx * nx, 0.0),
-                       ("A_scale", nx * nx, 1.0), ("B_shift", nx * nu, 0.0), ("B_scale", nx * nu, 1.0)):
+    for name, n, v in (
+        ("in_shift", n_in, 0.0),
+        ("in_scale", n_in, 1.0),
+        ("A_shift", nx * nx, 0.0),
+        ("A_scale", nx * nx, 1.0),
+        ("B_shift", nx * nu, 0.0),
+        ("B_scale", nx * nu, 1.0),
+    ):
         module.register_buffer(name, torch.full((n,), v, dtype=torch.float64))
 
 
@@ -61,9 +68,17 @@ def _normalized(module: nn.Module, z: torch.Tensor, net: nn.Module, which: str) 
 class StructuredDynamics(nn.Module):
     """f(x, u) = A(x, u) (x - x_o) + B(x, u) u with A, B the outputs of two subnets."""
 
-    def __init__(self, nx: int, nu: int, hidden: tuple[int, ...] = (64, 64), activation: str = "tanh",
-                 state_offset: tuple | None = None, control_affine: bool = False, wrap_indices: tuple = (),
-                 normalize: bool = False):
+    def __init__(
+        self,
+        nx: int,
+        nu: int,
+        hidden: tuple[int, ...] = (64, 64),
+        activation: str = "tanh",
+        state_offset: tuple | None = None,
+        control_affine: bool = False,
+        wrap_indices: tuple = (),
+        normalize: bool = False,
+    ):
         super().__init__()
         self.nx, self.nu, self.control_affine, self.normalize = nx, nu, control_affine, bool(normalize)
         offset = torch.zeros(nx) if state_offset is None else torch.tensor(state_offset, dtype=torch.float64)
@@ -110,10 +125,12 @@ class _StackedMLP(nn.Module):
     def __init__(self, nets: list[nn.Sequential]):
         super().__init__()
         linears = [[m for m in net if isinstance(m, nn.Linear)] for net in nets]
-        self.weights = nn.ParameterList([nn.Parameter(torch.stack([ls[i].weight.detach() for ls in linears]))
-                                         for i in range(len(linears[0]))])
-        self.biases = nn.ParameterList([nn.Parameter(torch.stack([ls[i].bias.detach() for ls in linears]))
-                                        for i in range(len(linears[0]))])
+        self.weights = nn.ParameterList(
+            [nn.Parameter(torch.stack([ls[i].weight.detach() for ls in linears])) for i in range(len(linears[0]))]
+        )
+        self.biases = nn.ParameterList(
+            [nn.Parameter(torch.stack([ls[i].bias.detach() for ls in linears])) for i in range(len(linears[0]))]
+        )
         self.act = type(next(m for m in nets[0] if not isinstance(m, nn.Linear)))() if len(linears[0]) > 1 else None
 
     def forward(self, z: torch.Tensor) -> torch.Tensor:
@@ -137,20 +154,30 @@ class EnsembleDynamics(nn.Module):
     K times as wide (first layers stacked, hidden-to-hidden layers block-diagonal, the last layer
     averaging), so the export, the MPC and every checkpoint reader work unchanged."""
 
-    def __init__(self, k: int, nx: int, nu: int, hidden: tuple[int, ...] = (64, 64), activation: str = "tanh",
-                 state_offset: tuple | None = None, control_affine: bool = False, wrap_indices: tuple = (),
-                 normalize: bool = False):
+    def __init__(
+        self,
+        k: int,
+        nx: int,
+        nu: int,
+        hidden: tuple[int, ...] = (64, 64),
+        activation: str = "tanh",
+        state_offset: tuple | None = None,
+        control_affine: bool = False,
+        wrap_indices: tuple = (),
+        normalize: bool = False,
+    ):
         super().__init__()
         self.k = k
-        members = [StructuredDynamics(nx, nu, hidden, activation, state_offset, control_affine, wrap_indices)
-                   for _ in range(k)]
+        members = [
+            StructuredDynamics(nx, nu, hidden, activation, state_offset, control_affine, wrap_indices) for _ in range(k)
+        ]
         self.register_buffer("x_offset", members[0].x_offset.clone())
         self.wrap_indices = members[0].wrap_indices
         self.nx, self.nu, self.control_affine, self.normalize = nx, nu, control_affine, bool(normalize)
         self.hidden, self.activation = tuple(hidden), activation
         self.A_net = _StackedMLP([m.A_net for m in members])
         self.B_net = _StackedMLP([m.B_net for m in members])
-        if self.normalize:   # one normalization for all members, so their mean folds as one net's
+        if self.normalize:  # one normalization for all members, so their mean folds as one net's
             _register_normalization(self, nx if control_affine else nx + nu, nx, nu)
 
     set_normalization = StructuredDynamics.set_normalization
@@ -189,9 +216,15 @@ class EnsembleDynamics(nn.Module):
         return tuple(self.k * h for h in self.hidden)
 
     def merged(self) -> StructuredDynamics:
-        m = StructuredDynamics(self.nx, self.nu, self.merged_hidden(), self.activation,
-                               tuple(self.x_offset.tolist()), self.control_affine,
-                               self.wrap_indices).to(self.x_offset.dtype)
+        m = StructuredDynamics(
+            self.nx,
+            self.nu,
+            self.merged_hidden(),
+            self.activation,
+            tuple(self.x_offset.tolist()),
+            self.control_affine,
+            self.wrap_indices,
+        ).to(self.x_offset.dtype)
         m.load_state_dict(self.merged_state_dict())
         return m
 
@@ -221,14 +254,14 @@ def average_state_dicts(states: list[dict]) -> dict:
     for net in ("A_net", "B_net"):
         layers = sorted({int(k.split(".")[1]) for k in states[0] if k.startswith(net + ".")})
         for j, i in enumerate(layers):
-            W = torch.stack([s[f"{net}.{i}.weight"].detach() for s in states])     # (K, out, in)
+            W = torch.stack([s[f"{net}.{i}.weight"].detach() for s in states])  # (K, out, in)
             b = torch.stack([s[f"{net}.{i}.bias"].detach() for s in states])
-            if j == len(layers) - 1:             # the last layer averages the members
+            if j == len(layers) - 1:  # the last layer averages the members
                 Wm = (W / K).permute(1, 0, 2).reshape(W.shape[1], -1) if len(layers) > 1 else W.mean(0)
                 bm = b.mean(0)
-            elif j == 0:                         # every member reads the input: stack the rows
+            elif j == 0:  # every member reads the input: stack the rows
                 Wm, bm = W.reshape(-1, W.shape[-1]), b.reshape(-1)
-            else:                                # hidden to hidden: block-diagonal
+            else:  # hidden to hidden: block-diagonal
                 Wm, bm = torch.block_diag(*W), b.reshape(-1)
             out[f"{net}.{i}.weight"], out[f"{net}.{i}.bias"] = Wm.clone(), bm.clone()
     return out
@@ -242,16 +275,22 @@ def fold_normalization(state: dict) -> dict:
     for net in ("A", "B"):
         layers = sorted({int(k.split(".")[1]) for k in state if k.startswith(f"{net}_net.")})
         first, last = f"{net}_net.{layers[0]}", f"{net}_net.{layers[-1]}"
-        W, b = out[f"{first}.weight"], out[f"{first}.bias"]          # W ((z - shift) / scale) + b
+        W, b = out[f"{first}.weight"], out[f"{first}.bias"]  # W ((z - shift) / scale) + b
         out[f"{first}.weight"], out[f"{first}.bias"] = W / scale, b - W @ (shift / scale)
         s_out, c_out = state[f"{net}_scale"], state[f"{net}_shift"]
-        W, b = out[f"{last}.weight"], out[f"{last}.bias"]            # c + s * (W h + b)
+        W, b = out[f"{last}.weight"], out[f"{last}.bias"]  # c + s * (W h + b)
         out[f"{last}.weight"], out[f"{last}.bias"] = s_out[:, None] * W, c_out + s_out * b
     return out
 
 
-def linear_normalization(x: torch.Tensor, u: torch.Tensor, xdot: torch.Tensor, dx: torch.Tensor,
-                         control_affine: bool, zero_A_columns: tuple = ()) -> dict:
+def linear_normalization(
+    x: torch.Tensor,
+    u: torch.Tensor,
+    xdot: torch.Tensor,
+    dx: torch.Tensor,
+    control_affine: bool,
+    zero_A_columns: tuple = (),
+) -> dict:
     """The normalization of ``model.normalize`` from training samples: the subnets' input mean and
     std; A_0, B_0 of the least-squares fit xdot = A_0 dx + B_0 u (dx = x - x_o); and per entry
     S_A[i, j] = r_i / (std(dx_j) sqrt(N + M)) (S_B with std(u_j)), r_i the fit's residual std in
@@ -266,11 +305,16 @@ def linear_normalization(x: torch.Tensor, u: torch.Tensor, xdot: torch.Tensor, d
     theta = torch.zeros(xdot.shape[1], reg.shape[1], dtype=reg.dtype)
     # gelsd (SVD): rank-safe like the default gelsy, and bitwise reproducible across processes
     # (gelsy's results differed at the rounding level from one process to the next)
-    theta[:, keep] = torch.linalg.lstsq(reg[:, keep], xdot, driver="gelsd").solution.T   # xdot ~ reg theta^T
+    theta[:, keep] = torch.linalg.lstsq(reg[:, keep], xdot, driver="gelsd").solution.T  # xdot ~ reg theta^T
     residual = (xdot - reg @ theta.T).std(dim=0)
     spread = reg.std(dim=0).clamp_min(1e-8)
     scale = residual.clamp_min(1e-8)[:, None] / spread[None, :] / math.sqrt(int(keep.sum()))
     scale = scale * keep[None, :].to(scale.dtype)
-    return {"in_shift": z.mean(dim=0), "in_scale": z.std(dim=0).clamp_min(1e-8),
-            "A_shift": theta[:, :nx].reshape(-1), "A_scale": scale[:, :nx].reshape(-1),
-            "B_shift": theta[:, nx:].reshape(-1), "B_scale": scale[:, nx:].reshape(-1)}
+    return {
+        "in_shift": z.mean(dim=0),
+        "in_scale": z.std(dim=0).clamp_min(1e-8),
+        "A_shift": theta[:, :nx].reshape(-1),
+        "A_scale": scale[:, :nx].reshape(-1),
+        "B_shift": theta[:, nx:].reshape(-1),
+        "B_scale": scale[:, nx:].reshape(-1),
+    }

@@ -6,12 +6,13 @@ Every controller follows one protocol (``snocp.mpc.MPCController`` and ``snocp.m
 ``reset(goal)``, ``__call__(x) -> u``, ``records`` (one ``StepRecord`` per step) and
 ``consecutive_failures``.
 """
+
 from __future__ import annotations
 
 import difflib
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Callable
 
 
 @dataclass(frozen=True)
@@ -19,17 +20,18 @@ class Mode:
     name: str
     doc: str
     color: str
-    build: Callable            # (problem, export_dir, checkpoint) -> controller
-    needs_oracle: bool = False      # the plant's true dynamics (Plant.vector_field)
+    build: Callable  # (problem, export_dir, checkpoint) -> controller
+    needs_oracle: bool = False  # the plant's true dynamics (Plant.vector_field)
     needs_checkpoint: bool = False  # the torch model itself (not only its CasADi export)
     in_compare: bool = True
-    solver: str = "ipopt"           # what its step time is spent in: "ipopt" or "sampling"
+    solver: str = "ipopt"  # what its step time is spent in: "ipopt" or "sampling"
 
 
 # --------------------------------------------------------------------------------- builders
 def _sqp(derivatives: str):
     """The SQP with the structured section's settings on one derivative source: the learned A, B
     ("AB"), or the exact tangent of the network by autodiff or finite differences."""
+
     def build(problem, export_dir: Path, checkpoint):
         from snocp import export
         from snocp.api import ocp_spec
@@ -57,17 +59,35 @@ def _sqp(derivatives: str):
                 exact_pass = export.tangent_horizon_function(net, spec.horizon) if exact is not None else None
             elif derivatives == "autodiff":
                 horizon_pass = export.tangent_horizon_function(net, spec.horizon)
-        return LTVController(spec, lin, st.sqp_iterations, st.step_tolerance, problem.model.state_offset,
-                             st.first_iterations, st.line_search, exact, st.stall_ratio, st.fallback_hold,
-                             st.qp_solver, st.qp_options, st.fallback_hold_max, AB_horizon=horizon_pass,
-                             exact_horizon=exact_pass, wrap_indices=problem.model.wrap_indices,
-                             disturbance_gain=st.disturbance_gain, disturbance_indices=st.disturbance_indices,
-                             fallback_tangent=st.fallback_tangent, target_control=st.target_control)
+        return LTVController(
+            spec,
+            lin,
+            st.sqp_iterations,
+            st.step_tolerance,
+            problem.model.state_offset,
+            st.first_iterations,
+            st.line_search,
+            exact,
+            st.stall_ratio,
+            st.fallback_hold,
+            st.qp_solver,
+            st.qp_options,
+            st.fallback_hold_max,
+            AB_horizon=horizon_pass,
+            exact_horizon=exact_pass,
+            wrap_indices=problem.model.wrap_indices,
+            disturbance_gain=st.disturbance_gain,
+            disturbance_indices=st.disturbance_indices,
+            fallback_tangent=st.fallback_tangent,
+            target_control=st.target_control,
+        )
+
     return build
 
 
 def _nlp(function: str):
     """IPOPT on the full nonlinear NLP, with the derivatives the exported ``function`` carries."""
+
     def build(problem, export_dir: Path, checkpoint):
         from snocp import export
         from snocp.api import ocp_spec
@@ -80,6 +100,7 @@ def _nlp(function: str):
             # (IPOPT's quasi-Newton Hessian has no fatrop counterpart: fd stays on IPOPT.)
             spec = replace(spec, ipopt={**spec.ipopt, **problem.ocp.fd_ipopt}, solver="ipopt")
         return NLPController(spec, export.load_function(Path(export_dir) / export.MODE_FILES[function]))
+
     return build
 
 
@@ -105,30 +126,67 @@ def _mppi(problem, export_dir: Path, checkpoint):
         raise ValueError("mode mppi needs the trained checkpoint")
     mp = problem.mppi
     sigma = mp.noise_sigma or tuple(0.25 * (h - l) for l, h in zip(problem.ocp.u_lower, problem.ocp.u_upper))
-    return MPPIController(ocp_spec(problem, export_dir), build_model(checkpoint), mp.num_samples, mp.lambda_, sigma,
-                          mp.horizon or problem.ocp.horizon, mp.seed, bound_penalty=mp.bound_penalty,
-                          terminal_weight=mp.terminal_weight, variant=mp.variant,
-                          sample_null_action=mp.sample_null_action, noise_abs_cost=mp.noise_abs_cost,
-                          iterations=mp.iterations, w_action_seq_cost=mp.w_action_seq_cost, delta_t=mp.delta_t,
-                          num_support_pts=mp.num_support_pts, kernel_sigma=mp.kernel_sigma)
+    return MPPIController(
+        ocp_spec(problem, export_dir),
+        build_model(checkpoint),
+        mp.num_samples,
+        mp.lambda_,
+        sigma,
+        mp.horizon or problem.ocp.horizon,
+        mp.seed,
+        bound_penalty=mp.bound_penalty,
+        terminal_weight=mp.terminal_weight,
+        variant=mp.variant,
+        sample_null_action=mp.sample_null_action,
+        noise_abs_cost=mp.noise_abs_cost,
+        iterations=mp.iterations,
+        w_action_seq_cost=mp.w_action_seq_cost,
+        delta_t=mp.delta_t,
+        num_support_pts=mp.num_support_pts,
+        kernel_sigma=mp.kernel_sigma,
+    )
 
 
 # --------------------------------------------------------------------------------- the table
 _TABLE = (
-    Mode("structured", "the paper's method: an SQP whose QP constraint Jacobians are the learned A, B "
-                       "(structured.method nlp: IPOPT on the NLP with A, B as its Jacobian)", "tab:red", _structured),
-    Mode("autodiff_sqp", "the same SQP linearised with the network's exact Jacobian (CasADi autodiff)",
-         "tab:olive", _sqp("autodiff")),
+    Mode(
+        "structured",
+        "the paper's method: an SQP whose QP constraint Jacobians are the learned A, B "
+        "(structured.method nlp: IPOPT on the NLP with A, B as its Jacobian)",
+        "tab:red",
+        _structured,
+    ),
+    Mode(
+        "autodiff_sqp",
+        "the same SQP linearised with the network's exact Jacobian (CasADi autodiff)",
+        "tab:olive",
+        _sqp("autodiff"),
+    ),
     Mode("fd_sqp", "the same SQP linearised with finite-difference Jacobians", "tab:cyan", _sqp("fd")),
     Mode("autodiff", "IPOPT on the full NLP, exact derivatives by autodiff", "tab:blue", _nlp("autodiff")),
-    Mode("fd", "IPOPT on the full NLP, finite-difference derivatives, quasi-Newton Hessian", "tab:green",
-         _nlp("fd")),
-    Mode("structured_nlp", "IPOPT on the full NLP with A, B as its constraint Jacobian (the paper taken literally)",
-         "tab:orange", _nlp("structured"), in_compare=False),
-    Mode("oracle", "the same OCP on the plant's true equations (a Plant with a vector_field)", "tab:purple",
-         _oracle, needs_oracle=True),
-    Mode("mppi", "sampling MPC (pytorch-mppi) on the learned torch model, the same cost", "tab:brown", _mppi,
-         needs_checkpoint=True, solver="sampling"),
+    Mode("fd", "IPOPT on the full NLP, finite-difference derivatives, quasi-Newton Hessian", "tab:green", _nlp("fd")),
+    Mode(
+        "structured_nlp",
+        "IPOPT on the full NLP with A, B as its constraint Jacobian (the paper taken literally)",
+        "tab:orange",
+        _nlp("structured"),
+        in_compare=False,
+    ),
+    Mode(
+        "oracle",
+        "the same OCP on the plant's true equations (a Plant with a vector_field)",
+        "tab:purple",
+        _oracle,
+        needs_oracle=True,
+    ),
+    Mode(
+        "mppi",
+        "sampling MPC (pytorch-mppi) on the learned torch model, the same cost",
+        "tab:brown",
+        _mppi,
+        needs_checkpoint=True,
+        solver="sampling",
+    ),
 )
 MODES: dict[str, Mode] = {m.name: m for m in _TABLE}
 MODE_NAMES: tuple[str, ...] = tuple(MODES)

@@ -9,7 +9,8 @@ control, keep the plan. Two ways to solve, by mode:
   literally, kept measurable as ``structured_nlp``.
 - ``LTVController`` (structured): an SQP in which every iteration freezes f, A and B along the
   current plan (one network evaluation per node gives all three), solves the convex LTV QP
-  (IPOPT, or HPIPM with ``structured.qp_solver``), and re-linearises along the new plan, up to ``sqp_iterations`` times per step.
+  (IPOPT, or HPIPM with ``structured.qp_solver``), and re-linearises along the new plan, up to
+  ``sqp_iterations`` times per step.
   Its fixed points satisfy the learned nonlinear dynamics exactly; only the optimality
   condition uses A, B in place of the exact Jacobian. The same SQP runs on the exact tangent
   (f, df/dx, df/du from autodiff or finite differences: ``autodiff_sqp``, ``fd_sqp``), a
@@ -34,6 +35,7 @@ on xdot, filtered from the one-step prediction errors, is added to the learned f
 A solve that fails (IPOPT error, non-finite numbers) never stops the loop: the controller applies
 the shifted previous plan's first control and records the fallback.
 """
+
 from __future__ import annotations
 
 import time
@@ -49,8 +51,13 @@ from snocp.ocp import MultipleShootingOCP, OCPSpec, Plan, SolveResult
 from snocp.plan import EpisodePlanner
 
 FALLBACK_TANGENTS = ("exact", "lagged")
-USABLE_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level", "Maximum_Iterations_Exceeded",
-                   "Maximum_CpuTime_Exceeded", "Maximum_WallTime_Exceeded")
+USABLE_STATUSES = (
+    "Solve_Succeeded",
+    "Solved_To_Acceptable_Level",
+    "Maximum_Iterations_Exceeded",
+    "Maximum_CpuTime_Exceeded",
+    "Maximum_WallTime_Exceeded",
+)
 
 
 @dataclass
@@ -58,18 +65,19 @@ class StepRecord:
     """One MPC step as ``steps.csv`` holds it: the measured state, the applied control, the
     controller's whole call and the solver's share of it (seconds), iterations, the last solve's
     status, and whether the step applied the shifted previous plan because its solve failed."""
+
     x: np.ndarray
     u: np.ndarray
-    step_time: float          # whole controller call, seconds
-    solver_time: float        # IPOPT's own time summed over the solves of this step, seconds
-    iterations: int           # IPOPT iterations summed over the solves of this step
+    step_time: float  # whole controller call, seconds
+    solver_time: float  # IPOPT's own time summed over the solves of this step, seconds
+    iterations: int  # IPOPT iterations summed over the solves of this step
     status: str
     fallback: bool
     solves: int = 1
 
 
 def _usable(res: SolveResult) -> bool:
-    return (res.status in USABLE_STATUSES and np.all(np.isfinite(res.plan.X)) and np.all(np.isfinite(res.plan.U)))
+    return res.status in USABLE_STATUSES and np.all(np.isfinite(res.plan.X)) and np.all(np.isfinite(res.plan.U))
 
 
 @dataclass
@@ -85,14 +93,14 @@ class MPCController:
     def __init__(self, spec: OCPSpec):
         self.spec = spec
         self.goal = np.zeros(spec.nx)
-        self.reference: np.ndarray | None = None   # (nx, T): the goal of each step of the episode
-        self.control_reference: np.ndarray | None = None   # (nu, T'): the control of each step (plan.track_controls)
-        self.u_target: np.ndarray | None = None    # (nu,): this step's steady-state control (target_control)
+        self.reference: np.ndarray | None = None  # (nx, T): the goal of each step of the episode
+        self.control_reference: np.ndarray | None = None  # (nu, T'): the control of each step (plan.track_controls)
+        self.u_target: np.ndarray | None = None  # (nu,): this step's steady-state control (target_control)
         self.planner: EpisodePlanner | None = None  # ocp.plan: plans of the rest of the episode (snocp.plan)
-        self.episode_plan: Plan | None = None      # the planned states and controls, in episode time
+        self.episode_plan: Plan | None = None  # the planned states and controls, in episode time
         self._first_guess: Plan | None = None
         self.memory = _Memory()
-        self.fault_steps: set[int] = set()    # steps at which to force a failed solve (fault injection)
+        self.fault_steps: set[int] = set()  # steps at which to force a failed solve (fault injection)
 
     def reset(self, goal: np.ndarray, reference: np.ndarray | None = None, guess: Plan | None = None) -> None:
         """A new episode towards ``goal``; with ``reference`` (nx, T), node k of step t's OCP
@@ -166,9 +174,18 @@ class MPCController:
         if not np.all(np.isfinite(u)):
             u = np.clip(np.zeros(self.spec.nu), self.spec.u_lower, self.spec.u_upper)
             mem.plan = self.ocp.initial_plan(x)
-        mem.records.append(StepRecord(x=x.copy(), u=u.copy(), step_time=time.perf_counter() - t0,
-                                      solver_time=solver_time + plan_time, iterations=iters + plan_iterations,
-                                      status=status, fallback=fallback, solves=solves))
+        mem.records.append(
+            StepRecord(
+                x=x.copy(),
+                u=u.copy(),
+                step_time=time.perf_counter() - t0,
+                solver_time=solver_time + plan_time,
+                iterations=iters + plan_iterations,
+                status=status,
+                fallback=fallback,
+                solves=solves,
+            )
+        )
         return u
 
     def _plan_episode(self, x: np.ndarray, t: int) -> tuple[float, int]:
@@ -188,8 +205,8 @@ class MPCController:
         if self.planner.track_controls:
             self.control_reference = self.episode_plan.U
         if P.U.shape[1] >= N:
-            self._first_guess = Plan(P.X[:, :N + 1].copy(), P.U[:, :N].copy())
-            self.memory.plan = None        # the step starts on the new plan, not on the shifted old one
+            self._first_guess = Plan(P.X[:, : N + 1].copy(), P.U[:, :N].copy())
+            self.memory.plan = None  # the step starts on the new plan, not on the shifted old one
         return solver_time, iterations
 
     def applied(self, u: np.ndarray) -> None:
@@ -224,15 +241,32 @@ class LTVController(MPCController):
     step of an episode (when there is no previous plan to shift), ``sqp_iterations`` afterwards.
     """
 
-    def __init__(self, spec: OCPSpec, AB: ca.Function, sqp_iterations: int = 2, step_tolerance: float = 1e-4,
-                 x_offset: np.ndarray | None = None, first_iterations: int | None = None,
-                 line_search: bool = True, exact: ca.Function | None = None, stall_ratio: float = 0.5,
-                 fallback_hold: int = 0, qp_solver: str = "ipopt", qp_options: dict | None = None,
-                 fallback_hold_max: int | None = None, exact_trials: bool = True,
-                 AB_horizon: ca.Function | None = None, exact_horizon: ca.Function | None = None,
-                 wrap_indices: tuple = (), disturbance_gain: float = 0.0,
-                 disturbance_indices: tuple | None = None, fallback_tangent: str = "lagged",
-                 certify: bool = False, gap_retry: bool = True, target_control: bool = False):
+    def __init__(
+        self,
+        spec: OCPSpec,
+        AB: ca.Function,
+        sqp_iterations: int = 2,
+        step_tolerance: float = 1e-4,
+        x_offset: np.ndarray | None = None,
+        first_iterations: int | None = None,
+        line_search: bool = True,
+        exact: ca.Function | None = None,
+        stall_ratio: float = 0.5,
+        fallback_hold: int = 0,
+        qp_solver: str = "ipopt",
+        qp_options: dict | None = None,
+        fallback_hold_max: int | None = None,
+        exact_trials: bool = True,
+        AB_horizon: ca.Function | None = None,
+        exact_horizon: ca.Function | None = None,
+        wrap_indices: tuple = (),
+        disturbance_gain: float = 0.0,
+        disturbance_indices: tuple | None = None,
+        fallback_tangent: str = "lagged",
+        certify: bool = False,
+        gap_retry: bool = True,
+        target_control: bool = False,
+    ):
         """``AB``: (x, u) -> (A, B), the structured model (f = A (x - x_offset) + B u, the
         ``wrap_indices`` entries of x - x_offset wrapped to [-pi, pi)), or (x, u) -> (f, df/dx,
         df/du), the exact tangent of any dynamics function.
@@ -277,8 +311,10 @@ class LTVController(MPCController):
             raise ValueError(f"LTVController: expected (x, u) -> (A, B) or (f, A, B), got {AB.n_out()} outputs")
         for name, fn, n_out in (("AB_horizon", AB_horizon, AB.n_out()), ("exact_horizon", exact_horizon, 3)):
             if fn is not None and (fn.n_out() != n_out or fn.size2_in(0) != spec.horizon):
-                raise ValueError(f"LTVController: {name} must give the {n_out} outputs of the per-node function "
-                                 f"on {spec.horizon} columns")
+                raise ValueError(
+                    f"LTVController: {name} must give the {n_out} outputs of the per-node function "
+                    f"on {spec.horizon} columns"
+                )
         if exact_horizon is not None and exact is None:
             raise ValueError("LTVController: exact_horizon without exact")
         self.tangent = AB.n_out() == 3
@@ -289,6 +325,7 @@ class LTVController(MPCController):
             self.qp = self.ocp
         elif qp_solver == "hpipm":
             from snocp.qp import StageQP
+
             self.qp = StageQP(spec, qp_options)
         else:
             raise ValueError(f"LTVController: unknown qp_solver {qp_solver!r} (expected 'ipopt' or 'hpipm')")
@@ -301,34 +338,35 @@ class LTVController(MPCController):
         self.nu_penalty = 1.0
         self.AB_pair = BufferedFunction(AB.map(2))
         self._trial_fn = BufferedFunction(self._trial_function(horizon_pass, not self.tangent))
-        self._carry = None                 # (plan, its linearisation, on the exact tangent?, its d) of the last step
+        self._carry = None  # (plan, its linearisation, on the exact tangent?, its d) of the last step
         self.exact_map = self.exact_pair = self._trial_exact_fn = None
         if exact is not None:
             exact_pass = exact.map(spec.horizon) if exact_horizon is None else exact_horizon
             self.exact_map, self.exact_pair = BufferedFunction(exact_pass), BufferedFunction(exact.map(2))
             self._trial_exact_fn = BufferedFunction(self._trial_function(exact_pass, False))
         self.stall_ratio = stall_ratio
-        self.exact_iterations = 0          # SQP iterations taken on the exact tangent (globalisation)
+        self.exact_iterations = 0  # SQP iterations taken on the exact tangent (globalisation)
         self.fallback_hold = fallback_hold
         self.fallback_hold_max = max(fallback_hold, fallback_hold_max or 0)
-        self.exact_trials = exact_trials     # line-search trial points on the exact tangent while it holds
+        self.exact_trials = exact_trials  # line-search trial points on the exact tangent while it holds
         if fallback_tangent not in FALLBACK_TANGENTS:
-            raise ValueError(f"LTVController: fallback_tangent must be one of {FALLBACK_TANGENTS}, "
-                             f"got {fallback_tangent!r}")
+            raise ValueError(
+                f"LTVController: fallback_tangent must be one of {FALLBACK_TANGENTS}, got {fallback_tangent!r}"
+            )
         self.fallback_tangent = fallback_tangent
         self.certify = certify
         self.gap_retry = gap_retry
-        self._gap = None                   # lagged: ||J - [A B]|| / ||J|| along the plan at the last J
-        self.exact_evaluations = 0         # horizon passes of the exact tangent (the fallback's cost)
-        self._E = self._E_at = None        # lagged: J - [A B] along the plan, and the nodes it was taken at
-        self._hold = 0                     # MPC steps still to start on the fallback (exact or lagged tangent)
-        self._next_hold = fallback_hold    # the hold after the next stall
+        self._gap = None  # lagged: ||J - [A B]|| / ||J|| along the plan at the last J
+        self.exact_evaluations = 0  # horizon passes of the exact tangent (the fallback's cost)
+        self._E = self._E_at = None  # lagged: J - [A B] along the plan, and the nodes it was taken at
+        self._hold = 0  # MPC steps still to start on the fallback (exact or lagged tangent)
+        self._next_hold = fallback_hold  # the hold after the next stall
         self.disturbance_gain = float(disturbance_gain)
         self._d_mask = np.ones(spec.nx)
         if disturbance_indices is not None:
             self._d_mask = np.zeros(spec.nx)
             self._d_mask[list(disturbance_indices)] = 1.0
-        self.d = np.zeros(spec.nx)         # the disturbance estimate added to the learned xdot
+        self.d = np.zeros(spec.nx)  # the disturbance estimate added to the learned xdot
         self.target_control = bool(target_control)
 
     def reset(self, goal: np.ndarray, reference: np.ndarray | None = None, guess: Plan | None = None) -> None:
@@ -380,7 +418,7 @@ class LTVController(MPCController):
     def linearize(self, plan: Plan, exact: bool = False) -> tuple:
         """f_bar, A, B along the plan's first N nodes, from one call on the whole horizon
         (``exact``: with the exact tangent function)."""
-        X_bar, U_bar = plan.X[:, :self.spec.horizon], plan.U
+        X_bar, U_bar = plan.X[:, : self.spec.horizon], plan.U
         self.exact_evaluations += exact
         out = (self.exact_map if exact else self.AB_map)(X_bar, U_bar)
         return self._assemble(out, X_bar, U_bar, exact)
@@ -406,7 +444,7 @@ class LTVController(MPCController):
         X, U, goal = ca.MX.sym("X", nx, N + 1), ca.MX.sym("U", nu, N), ca.MX.sym("goal", nx + nu, N + 1)
         ins = [X, U, goal] + ([ca.MX.sym("S", nx, N)] if self.ocp.soft else [])
         out = mapped(X[:, :N], U)
-        if structured:                     # f = A (x - x_o) + B u, node by node
+        if structured:  # f = A (x - x_o) + B u, node by node
             A_k, B_k = ca.MX.sym("A", nx, nx), ca.MX.sym("B", nx, nu)
             dx, u = ca.MX.sym("dx", nx), ca.MX.sym("u", nu)
             f = ca.Function("f", [A_k, B_k, dx, u], [ca.mtimes(A_k, dx) + ca.mtimes(B_k, u)]).map(N)
@@ -429,8 +467,9 @@ class LTVController(MPCController):
             F = F + self.d[:, None]
         return (plan.X[:, :N], plan.U, F, A, B), float(out[3])
 
-    def _shifted_linearization(self, guess: Plan, previous: tuple, exact: bool = False,
-                               previous_d: np.ndarray | None = None) -> tuple:
+    def _shifted_linearization(
+        self, guess: Plan, previous: tuple, exact: bool = False, previous_d: np.ndarray | None = None
+    ) -> tuple:
         """The linearisation along the shifted plan from the one the last step accepted: nodes
         1..N-2 are that step's nodes 2..N-1 (the same points), so only node 0 (the measured state)
         and node N-1 (the repeated end of the plan) are evaluated: one network pass on 2 nodes
@@ -464,9 +503,15 @@ class LTVController(MPCController):
         iterations = self.first_iterations if self.memory.plan is None else self.sqp_iterations
         exact = self.exact_map is not None and self._hold > 0
         lagged = self.exact_map is not None and self.fallback_tangent == "lagged"
-        ab_here, refresh = None, False     # lagged: the pure A, B at the plan; J wanted at the plan
-        predicted = (lagged and not exact and self.gap_retry and self._E is not None and self._gap is not None
-                     and self._gap > self.stall_ratio)
+        ab_here, refresh = None, False  # lagged: the pure A, B at the plan; J wanted at the plan
+        predicted = (
+            lagged
+            and not exact
+            and self.gap_retry
+            and self._E is not None
+            and self._gap is not None
+            and self._gap > self.stall_ratio
+        )
         if predicted:
             # The hold is over, but A, B were as far from J as the stall test tolerates at the last
             # J (relative gap > stall_ratio, the contraction the SQP demands): a retry on A, B is
@@ -481,13 +526,19 @@ class LTVController(MPCController):
         carry, self._carry = self._carry, None
         E, E_at = self._E, self._E_at
         self._E = self._E_at = None
-        if (carry is not None and carry[0] is self.memory.plan and carry[1] is not None and carry[2] == exact
-                and self.spec.horizon >= 3 and not refresh):
+        if (
+            carry is not None
+            and carry[0] is self.memory.plan
+            and carry[1] is not None
+            and carry[2] == exact
+            and self.spec.horizon >= 3
+            and not refresh
+        ):
             lin, lin_exact = self._shifted_linearization(plan, carry[1], exact, carry[3]), exact
             if lagged and exact and E is not None:
                 self._E, self._E_at = self._shifted_correction(E, E_at)
         if lagged and exact and lin is not None and (self._E is None or refresh):
-            lin = None                     # a fallback step with no correction at hand: J here
+            lin = None  # a fallback step with no correction at hand: J here
         for it in range(iterations):
             if exact and lagged:
                 if lin is None:
@@ -496,7 +547,7 @@ class LTVController(MPCController):
                     else:
                         lin = self._corrected(ab_here)
                 lin_exact, refresh = True, False
-                lin_fresh = self._drift(plan) < self.step_tolerance    # J (to tolerance) at this plan
+                lin_fresh = self._drift(plan) < self.step_tolerance  # J (to tolerance) at this plan
             elif lin is None or (exact and not lin_exact):
                 lin, lin_exact = self.linearize(plan, exact), exact
             if not all(np.all(np.isfinite(a)) for a in lin):
@@ -520,17 +571,17 @@ class LTVController(MPCController):
             step = max(np.max(np.abs(new.X - plan.X)), np.max(np.abs(new.U - plan.U)))
             plan = new
             if exact and lagged:
-                ab_here, lin = lin, None   # (None without a line search: evaluated afresh)
+                ab_here, lin = lin, None  # (None without a line search: evaluated afresh)
             if step < self.step_tolerance:
                 if exact and lagged and self.certify and not lin_fresh and it + 1 < iterations:
-                    refresh = True         # converged on a lagged tangent: confirm on J at this plan
+                    refresh = True  # converged on a lagged tangent: confirm on J at this plan
                     last_step = np.inf
                     continue
                 break
             if exact and lagged and not lin_fresh and (not decreased or step > self.stall_ratio * last_step):
-                refresh = True             # the lagged tangent stalls: J at the new plan
+                refresh = True  # the lagged tangent stalls: J at the new plan
             if self.exact_map is not None and not exact and (not decreased or step > self.stall_ratio * last_step):
-                exact = stalled = True         # stalled on A, B: finish this MPC step on the exact tangent
+                exact = stalled = True  # stalled on A, B: finish this MPC step on the exact tangent
                 self._hold = self._next_hold
                 self._next_hold = min(2 * self._next_hold, self.fallback_hold_max)
                 if lagged:
@@ -539,7 +590,7 @@ class LTVController(MPCController):
         if exact and lagged and lin is None:
             if self._E is not None and ab_here is not None and not refresh:
                 lin, lin_exact = self._corrected(ab_here), True
-            else:                          # (a pending refresh: the next step starts on J)
+            else:  # (a pending refresh: the next step starts on J)
                 self._E = self._E_at = None
         if started_on_AB and not stalled:
             self._next_hold = self.fallback_hold
@@ -564,8 +615,10 @@ class LTVController(MPCController):
         """The correction for the shifted plan: it rides along with the nodes it was taken at
         (node k of the shifted plan is node k + 1 of the last), the two new nodes copying their
         neighbours' (their linearisation itself is exact: ``_shifted_linearization``)."""
-        return (tuple(np.concatenate([e[1:], e[-1:]]) for e in E),
-                tuple(np.hstack([a[:, 1:], a[:, -1:]]) for a in E_at))
+        return (
+            tuple(np.concatenate([e[1:], e[-1:]]) for e in E),
+            tuple(np.hstack([a[:, 1:], a[:, -1:]]) for a in E_at),
+        )
 
     def _corrected(self, ab: tuple) -> tuple:
         """A, B at the plan plus the lagged correction: J at the nodes it was taken at, moved by
@@ -580,22 +633,33 @@ class LTVController(MPCController):
         N = self.spec.horizon
         return max(np.max(np.abs(plan.X[:, :N] - self._E_at[0])), np.max(np.abs(plan.U - self._E_at[1])))
 
-    def _line_search(self, plan: Plan, target: Plan, x: np.ndarray, F: np.ndarray,
-                     exact: bool = False, cost: float | None = None) -> tuple[Plan, tuple, bool]:
+    def _line_search(
+        self, plan: Plan, target: Plan, x: np.ndarray, F: np.ndarray, exact: bool = False, cost: float | None = None
+    ) -> tuple[Plan, tuple, bool]:
         """Backtrack from the full QP step until the merit decreases (at most 5 halvings).
         Returns the accepted plan, its linearisation (reused by the next SQP iteration) and
         whether the merit decreased (False: the last, shortest candidate is returned)."""
         nx, N = self.spec.nx, self.spec.horizon
-        lam = target.lam_g[nx: nx * (N + 1)] if target.lam_g is not None else np.zeros(1)
+        lam = target.lam_g[nx : nx * (N + 1)] if target.lam_g is not None else np.zeros(1)
         self.nu_penalty = max(self.nu_penalty, 1.1 * float(np.max(np.abs(lam))))
-        plan = Plan(plan.X.copy(), plan.U.copy(), plan.lam_g, plan.lam_x,
-                    None if target.S is None else (plan.S if plan.S is not None else np.zeros_like(target.S)))
+        plan = Plan(
+            plan.X.copy(),
+            plan.U.copy(),
+            plan.lam_g,
+            plan.lam_x,
+            None if target.S is None else (plan.S if plan.S is not None else np.zeros_like(target.S)),
+        )
         plan.X[:, 0] = x
-        m0 = self.merit(plan, x, F, cost)         # cost: the plan's, if the QP call computed it
+        m0 = self.merit(plan, x, F, cost)  # cost: the plan's, if the QP call computed it
         t = 1.0
         for _ in range(6):
-            cand = Plan(plan.X + t * (target.X - plan.X), plan.U + t * (target.U - plan.U), target.lam_g, target.lam_x,
-                        None if target.S is None else plan.S + t * (target.S - plan.S))
+            cand = Plan(
+                plan.X + t * (target.X - plan.X),
+                plan.U + t * (target.U - plan.U),
+                target.lam_g,
+                target.lam_x,
+                None if target.S is None else plan.S + t * (target.S - plan.S),
+            )
             lin, cost = self._trial(cand, exact)
             if self.merit(cand, x, lin[2], cost) < m0:
                 return cand, lin, True

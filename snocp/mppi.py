@@ -29,6 +29,7 @@ at random points shows the torch form equals the CasADi cost (the same numbers, 
 steps); any other cost goes through CasADi as before (``torch_cost=False`` forces CasADi; not a
 problem-file field, as it changes no number).
 """
+
 from __future__ import annotations
 
 import math
@@ -49,10 +50,12 @@ def _torch_quadratic(spec: OCPSpec):
     if not cost.name.startswith("quadratic"):
         return None
     nx, nu = spec.nx, spec.nu
-    Q, R, QN = (torch.tensor(np.asarray(v, dtype=float), dtype=torch.float64) for v in (spec.Q, spec.R, spec.Q_terminal))
+    Q, R, QN = (
+        torch.tensor(np.asarray(v, dtype=float), dtype=torch.float64) for v in (spec.Q, spec.R, spec.Q_terminal)
+    )
     if Q.numel() != nx or R.numel() != nu or QN.numel() not in (nx, nx * nx):
         return None
-    full = QN.numel() == nx * nx and nx > 1             # ocp.Q_terminal: lqr (a matrix)
+    full = QN.numel() == nx * nx and nx > 1  # ocp.Q_terminal: lqr (a matrix)
     QN = QN.reshape(nx, nx) if full else QN.reshape(nx)
     # Which entries are wrapped: a full turn off the goal costs (almost) nothing there.
     zero_g, zero_u = np.zeros(nx), np.zeros((1, nu))
@@ -78,18 +81,34 @@ def _torch_quadratic(spec: OCPSpec):
     rng = np.random.default_rng(0)
     X, U, G = rng.normal(scale=3.0, size=(64, nx)), rng.normal(size=(64, nu)), rng.normal(size=nx)
     t = lambda a: torch.from_numpy(a)
-    ok = (np.allclose(stage(t(X), t(U), t(G)).numpy(), cost.stage_batch(X, U, G), rtol=1e-10, atol=1e-12)
-          and np.allclose(terminal(t(X), t(G)).numpy(), cost.terminal_batch(X, G), rtol=1e-10, atol=1e-12))
+    ok = np.allclose(
+        stage(t(X), t(U), t(G)).numpy(), cost.stage_batch(X, U, G), rtol=1e-10, atol=1e-12
+    ) and np.allclose(terminal(t(X), t(G)).numpy(), cost.terminal_batch(X, G), rtol=1e-10, atol=1e-12)
     return (stage, terminal) if ok else None
 
 
 class MPPIController:
-    def __init__(self, spec: OCPSpec, model: torch.nn.Module, num_samples: int, lambda_: float,
-                 noise_sigma: tuple, horizon: int, seed: int = 0, bound_penalty: float = 1e3,
-                 terminal_weight: float = 1.0, variant: str = "mppi", sample_null_action: bool = False,
-                 noise_abs_cost: bool = False, iterations: int = 1, w_action_seq_cost: float = 1.0,
-                 delta_t: float = 1.0, num_support_pts: int | None = None, kernel_sigma: float = 1.0,
-                 torch_cost: bool = True):
+    def __init__(
+        self,
+        spec: OCPSpec,
+        model: torch.nn.Module,
+        num_samples: int,
+        lambda_: float,
+        noise_sigma: tuple,
+        horizon: int,
+        seed: int = 0,
+        bound_penalty: float = 1e3,
+        terminal_weight: float = 1.0,
+        variant: str = "mppi",
+        sample_null_action: bool = False,
+        noise_abs_cost: bool = False,
+        iterations: int = 1,
+        w_action_seq_cost: float = 1.0,
+        delta_t: float = 1.0,
+        num_support_pts: int | None = None,
+        kernel_sigma: float = 1.0,
+        torch_cost: bool = True,
+    ):
         from pytorch_mppi import mppi as _lib
 
         if variant not in VARIANTS:
@@ -137,22 +156,46 @@ class MPPIController:
 
         u_lo = torch.tensor(spec.u_lower, dtype=torch.float64)
         u_hi = torch.tensor(spec.u_upper, dtype=torch.float64)
-        common = dict(num_samples=self.num_samples, horizon=self.horizon, lambda_=lambda_,
-                      terminal_state_cost=terminal_cost, sample_null_action=sample_null_action,
-                      noise_abs_cost=noise_abs_cost)
+        common = dict(
+            num_samples=self.num_samples,
+            horizon=self.horizon,
+            lambda_=lambda_,
+            terminal_state_cost=terminal_cost,
+            sample_null_action=sample_null_action,
+            noise_abs_cost=noise_abs_cost,
+        )
         sigma = torch.diag(torch.tensor(noise_sigma, dtype=torch.float64) ** 2)
         if variant == "mppi":
             make = lambda: _lib.MPPI(dynamics, running_cost, spec.nx, sigma, u_min=u_lo, u_max=u_hi, **common)
         elif variant == "smppi":
             # The sampled control is the action's rate; its bounds allow crossing the box in one step.
             rate = (u_hi - u_lo) / delta_t
-            make = lambda: _lib.SMPPI(dynamics, running_cost, spec.nx, sigma, u_min=-rate, u_max=rate,
-                                              action_min=u_lo, action_max=u_hi, w_action_seq_cost=w_action_seq_cost,
-                                              delta_t=delta_t, **common)
+            make = lambda: _lib.SMPPI(
+                dynamics,
+                running_cost,
+                spec.nx,
+                sigma,
+                u_min=-rate,
+                u_max=rate,
+                action_min=u_lo,
+                action_max=u_hi,
+                w_action_seq_cost=w_action_seq_cost,
+                delta_t=delta_t,
+                **common,
+            )
         else:
             kernel = _lib.RBFKernel(sigma=kernel_sigma)
-            make = lambda: _lib.KMPPI(dynamics, running_cost, spec.nx, sigma, u_min=u_lo, u_max=u_hi,
-                                              num_support_pts=self.num_support_pts, kernel=kernel, **common)
+            make = lambda: _lib.KMPPI(
+                dynamics,
+                running_cost,
+                spec.nx,
+                sigma,
+                u_min=u_lo,
+                u_max=u_hi,
+                num_support_pts=self.num_support_pts,
+                kernel=kernel,
+                **common,
+            )
         self._make = make
         self.mppi = self._make()
         self.records: list[StepRecord] = []
@@ -181,7 +224,16 @@ class MPPIController:
         u = np.clip(u if ok else np.zeros(self.spec.nu), self.spec.u_lower, self.spec.u_upper)
         dt = time.perf_counter() - t0
         self.consecutive_failures = 0 if ok else self.consecutive_failures + 1
-        self.records.append(StepRecord(x=np.asarray(x, float).copy(), u=u.copy(), step_time=dt, solver_time=dt,
-                                       iterations=0, status="mppi" if ok else "NonFinite",
-                                       fallback=not ok, solves=1))
+        self.records.append(
+            StepRecord(
+                x=np.asarray(x, float).copy(),
+                u=u.copy(),
+                step_time=dt,
+                solver_time=dt,
+                iterations=0,
+                status="mppi" if ok else "NonFinite",
+                fallback=not ok,
+                solves=1,
+            )
+        )
         return u

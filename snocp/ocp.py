@@ -18,6 +18,7 @@ evaluated along a reference plan (x_bar, u_bar) and passed in as parameters. The
 a convex QP, re-linearised by the MPC along each new plan (an SQP whose constraint Jacobians
 are the learned A and B).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -43,11 +44,11 @@ class OCPSpec:
     u_lower: tuple
     u_upper: tuple
     ipopt: dict = field(default_factory=dict)
-    proximal_weight: float = 0.0   # LTV only: rho ||w - w_bar||^2 keeps each step near the linearisation
+    proximal_weight: float = 0.0  # LTV only: rho ||w - w_bar||^2 keeps each step near the linearisation
     soft_bound_weight: float = 0.0  # > 0: state bounds become soft with this L1 penalty
-    cost: Cost | None = None        # None: quadratic tracking with Q, R, Q_terminal
-    solver: str = "ipopt"           # the nonlinear NLP's solver: "ipopt" or "fatrop" (stage-structured)
-    fatrop: dict = field(default_factory=dict)   # fatrop's options (solver "fatrop")
+    cost: Cost | None = None  # None: quadratic tracking with Q, R, Q_terminal
+    solver: str = "ipopt"  # the nonlinear NLP's solver: "ipopt" or "fatrop" (stage-structured)
+    fatrop: dict = field(default_factory=dict)  # fatrop's options (solver "fatrop")
 
     @property
     def objective(self) -> Cost:
@@ -57,11 +58,12 @@ class OCPSpec:
 @dataclass
 class Plan:
     """A primal-dual point of the NLP: states X (nx, N+1), controls U (nu, N), multipliers."""
+
     X: np.ndarray
     U: np.ndarray
     lam_g: np.ndarray | None = None
     lam_x: np.ndarray | None = None
-    S: np.ndarray | None = None      # state-bound slacks (nx, N) when the bounds are soft
+    S: np.ndarray | None = None  # state-bound slacks (nx, N) when the bounds are soft
 
 
 @dataclass
@@ -70,10 +72,10 @@ class SolveResult:
     status: str
     success: bool
     iterations: int
-    solver_time: float       # IPOPT's own wall time, seconds
+    solver_time: float  # IPOPT's own wall time, seconds
     cost: float
     max_violation: float
-    guess_cost: float | None = None   # the objective at the guess, where a solver computes it anyway
+    guess_cost: float | None = None  # the objective at the guess, where a solver computes it anyway
 
 
 class MultipleShootingOCP:
@@ -97,7 +99,7 @@ class MultipleShootingOCP:
             X = ca.MX.sym("X", nx, N + 1)
             U = ca.MX.sym("U", nu, N)
         x_init = ca.MX.sym("x_init", nx)
-        x_goal = ca.MX.sym("x_goal", nx + nu, N + 1)   # each node's goal and control reference (snocp.cost.reference)
+        x_goal = ca.MX.sym("x_goal", nx + nu, N + 1)  # each node's goal and control reference (snocp.cost.reference)
         params = [x_init, x_goal]
 
         # State derivative on every interval, all nodes in one mapped call.
@@ -130,7 +132,9 @@ class MultipleShootingOCP:
             ubg += [np.full(nx * N, np.inf), x_hi]
             x_lo, x_hi = np.full(nx * N, -np.inf), np.full(nx * N, np.inf)
         self.lbx = np.concatenate([-free, x_lo, np.tile(spec.u_lower, N)] + ([np.zeros(nx * N)] if self.soft else []))
-        self.ubx = np.concatenate([free, x_hi, np.tile(spec.u_upper, N)] + ([np.full(nx * N, np.inf)] if self.soft else []))
+        self.ubx = np.concatenate(
+            [free, x_hi, np.tile(spec.u_upper, N)] + ([np.full(nx * N, np.inf)] if self.soft else [])
+        )
         self.lbg, self.ubg = np.concatenate(lbg), np.concatenate(ubg)
         g = ca.vertcat(*g)
 
@@ -153,9 +157,19 @@ class MultipleShootingOCP:
         if self.fatrop:
             # Fatrop: the same NLP, stage by stage, its Riccati-based interior point.
             nlp, equality = self._stagewise(nlp, xs, us, ss, X, dt * xdot)
-            self.solver = ca.nlpsol("ocp", "fatrop", nlp, {
-                "structure_detection": "auto", "equality": equality, "print_time": False, "record_time": True,
-                "error_on_fail": False, "fatrop": {"print_level": 0, **spec.fatrop}})
+            self.solver = ca.nlpsol(
+                "ocp",
+                "fatrop",
+                nlp,
+                {
+                    "structure_detection": "auto",
+                    "equality": equality,
+                    "print_time": False,
+                    "record_time": True,
+                    "error_on_fail": False,
+                    "fatrop": {"print_level": 0, **spec.fatrop},
+                },
+            )
             return
         ipopt = {"print_level": 0, "sb": "yes", **spec.ipopt}
         if self.linearized:
@@ -166,7 +180,9 @@ class MultipleShootingOCP:
             # (A non-quadratic cost keeps IPOPT's Hessian updates; the constraints stay linear.)
             qp = {"hessian_constant": "yes", "mehrotra_algorithm": "yes"} if objective.quadratic_form else {}
             ipopt = {**qp, "jac_c_constant": "yes", "jac_d_constant": "yes", **ipopt}
-        self.solver = ca.nlpsol("ocp", "ipopt", nlp, {"ipopt": ipopt, "print_time": False, "record_time": True, "error_on_fail": False})
+        self.solver = ca.nlpsol(
+            "ocp", "ipopt", nlp, {"ipopt": ipopt, "print_time": False, "record_time": True, "error_on_fail": False}
+        )
 
     def _stagewise(self, nlp: dict, xs: list, us: list, ss: list, X: ca.MX, step: ca.MX) -> tuple[dict, list]:
         """The NLP reordered for fatrop: w = (x_0, u_0, s_1, x_1, u_1, s_2, ..., x_N) and, per
@@ -192,13 +208,15 @@ class MultipleShootingOCP:
             g_perm += list(nx + k * nx + np.arange(nx))
             equality += [True] * nx
             if k == 0:
-                g += [nlp["g"][:nx]]                 # x_0 - x_init, as in the NLP
+                g += [nlp["g"][:nx]]  # x_0 - x_init, as in the NLP
                 g_perm += list(range(nx))
                 equality += [True] * nx
             if self.soft:
                 nxt = X[:, k] + step[:, k]
                 g += [nxt + ss[k], nxt - ss[k]]
-                g_perm += list(nx * (N + 1) + k * nx + np.arange(nx)) + list(nx * (N + 1) + nx * N + k * nx + np.arange(nx))
+                g_perm += list(nx * (N + 1) + k * nx + np.arange(nx)) + list(
+                    nx * (N + 1) + nx * N + k * nx + np.arange(nx)
+                )
                 equality += [False] * (2 * nx)
         self._w_perm, self._g_perm = np.array(w_perm), np.array(g_perm)
         self.lbx, self.ubx = self.lbx[self._w_perm], self.ubx[self._w_perm]
@@ -211,7 +229,7 @@ class MultipleShootingOCP:
         lam = lam_g.copy()
         if self.soft:
             nx, N = self.spec.nx, self.spec.horizon
-            lam[nx:nx * (N + 1)] += lam[nx * (N + 1):nx * (2 * N + 1)] + lam[nx * (2 * N + 1):]
+            lam[nx : nx * (N + 1)] += lam[nx * (N + 1) : nx * (2 * N + 1)] + lam[nx * (2 * N + 1) :]
         return lam[self._g_perm]
 
     def _from_stage_multipliers(self, lam_stage: np.ndarray) -> np.ndarray:
@@ -219,7 +237,7 @@ class MultipleShootingOCP:
         lam[self._g_perm] = lam_stage
         if self.soft:
             nx, N = self.spec.nx, self.spec.horizon
-            lam[nx:nx * (N + 1)] -= lam[nx * (N + 1):nx * (2 * N + 1)] + lam[nx * (2 * N + 1):]
+            lam[nx : nx * (N + 1)] -= lam[nx * (N + 1) : nx * (2 * N + 1)] + lam[nx * (2 * N + 1) :]
         return lam
 
     # ---------------------------------------------------------------------------------------------
@@ -229,8 +247,9 @@ class MultipleShootingOCP:
         u0 = np.clip(np.zeros(self.spec.nu), self.spec.u_lower, self.spec.u_upper)
         return Plan(np.tile(np.asarray(x_init, float).reshape(-1, 1), (1, N + 1)), np.tile(u0.reshape(-1, 1), (1, N)))
 
-    def solve(self, x_init: np.ndarray, x_goal: np.ndarray, guess: Plan,
-              linearization: tuple | None = None) -> SolveResult:
+    def solve(
+        self, x_init: np.ndarray, x_goal: np.ndarray, guess: Plan, linearization: tuple | None = None
+    ) -> SolveResult:
         """Solve from ``guess`` (primal and, if present, dual warm start).
 
         ``linearization`` = (X_bar, U_bar, F_bar, A (N, nx, nx), B (N, nx, nu)) for the LTV problem.
@@ -239,15 +258,26 @@ class MultipleShootingOCP:
         p = [np.asarray(x_init, float).ravel(), reference(x_goal, N, nx + self.spec.nu).ravel(order="F")]
         if self.linearized:
             X_bar, U_bar, F_bar, A, B = linearization
-            p += [X_bar.ravel(order="F"), U_bar.ravel(order="F"), F_bar.ravel(order="F"),
-                  np.concatenate(list(A), axis=1).ravel(order="F"), np.concatenate(list(B), axis=1).ravel(order="F")]
+            p += [
+                X_bar.ravel(order="F"),
+                U_bar.ravel(order="F"),
+                F_bar.ravel(order="F"),
+                np.concatenate(list(A), axis=1).ravel(order="F"),
+                np.concatenate(list(B), axis=1).ravel(order="F"),
+            ]
         p = np.concatenate(p)
         parts = [guess.X.ravel(order="F"), guess.U.ravel(order="F")]
         if self.soft:
             parts.append(np.zeros(nx * N) if guess.S is None else guess.S.ravel(order="F"))
         w0 = np.concatenate(parts)
-        args = {"x0": w0[self._w_perm] if self.fatrop else w0, "p": p,
-                "lbx": self.lbx, "ubx": self.ubx, "lbg": self.lbg, "ubg": self.ubg}
+        args = {
+            "x0": w0[self._w_perm] if self.fatrop else w0,
+            "p": p,
+            "lbx": self.lbx,
+            "ubx": self.ubx,
+            "lbg": self.lbg,
+            "ubg": self.ubg,
+        }
         if guess.lam_g is not None:
             args["lam_g0"], args["lam_x0"] = guess.lam_g, guess.lam_x
             if self.fatrop:
@@ -257,19 +287,24 @@ class MultipleShootingOCP:
         stats = self.solver.stats()
         w, g = np.array(sol["x"]).ravel(), np.array(sol["g"]).ravel()
         lam_g, lam_x = np.array(sol["lam_g"]).ravel(), np.array(sol["lam_x"]).ravel()
-        if self.fatrop:                         # back to the NLP layout
+        if self.fatrop:  # back to the NLP layout
             w, lam_x = self._unpermute(w, self._w_perm), self._unpermute(lam_x, self._w_perm)
             g, lam_g = self._unpermute(g, self._g_perm), self._from_stage_multipliers(lam_g)
         X, U, *S = self._split(w, self._w_blocks)
-        g = g[: nx * (N + 1)]                                    # the continuity constraints
+        g = g[: nx * (N + 1)]  # the continuity constraints
         plan = Plan(X, U, lam_g, lam_x, S[0] if S else None)
         status = stats.get("return_status", "unknown")
-        if self.fatrop:                         # fatrop returns a number; 0 is success
+        if self.fatrop:  # fatrop returns a number; 0 is success
             status = "Solve_Succeeded" if status == 0 and stats.get("success", False) else f"Fatrop_Status_{status}"
-        return SolveResult(plan=plan, status=str(status),
-                           success=bool(stats.get("success", False)), iterations=int(stats.get("iter_count", -1)),
-                           solver_time=float(stats.get("t_wall_total", np.nan)),
-                           cost=float(sol["f"]), max_violation=float(np.max(np.abs(g))) if g.size else 0.0)
+        return SolveResult(
+            plan=plan,
+            status=str(status),
+            success=bool(stats.get("success", False)),
+            iterations=int(stats.get("iter_count", -1)),
+            solver_time=float(stats.get("t_wall_total", np.nan)),
+            cost=float(sol["f"]),
+            max_violation=float(np.max(np.abs(g))) if g.size else 0.0,
+        )
 
     def cost(self, plan: Plan, x_goal: np.ndarray) -> float:
         """The objective of ``plan`` (without the LTV proximal term)."""
@@ -289,7 +324,7 @@ class MultipleShootingOCP:
     def _split(v: np.ndarray, blocks: list) -> list[np.ndarray]:
         out, i = [], 0
         for rows, cols in blocks:
-            out.append(v[i:i + rows * cols].reshape((rows, cols), order="F"))
+            out.append(v[i : i + rows * cols].reshape((rows, cols), order="F"))
             i += rows * cols
         return out
 
@@ -307,5 +342,5 @@ class MultipleShootingOCP:
         if plan.lam_g is not None:
             lam_g = self._shift_vector(plan.lam_g, self._g_blocks)
             lam_x = self._shift_vector(plan.lam_x, self._w_blocks)
-            lam_x[:nx] = 0.0                                   # node 0 has no state bounds
+            lam_x[:nx] = 0.0  # node 0 has no state bounds
         return Plan(X, U, lam_g, lam_x, S)

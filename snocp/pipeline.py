@@ -17,6 +17,7 @@ over hand in the order above: runs of the same problem started at once on one re
 build each artifact once, the others wait for it and reuse it. A run that finds everything
 cached takes no lock.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -33,7 +34,7 @@ from snocp.artifacts import LockChain, current_umask, entry_lock, write_json
 from snocp.config import Problem, hashed_fields
 
 FORMAT_VERSION = "1"
-MODEL_INFO_FILE = "model.json"    # in an export: the checkpoint's samples, losses and hashes
+MODEL_INFO_FILE = "model.json"  # in an export: the checkpoint's samples, losses and hashes
 _MODEL_INFO = ("samples", "train_loss", "val_loss", "hash", "data_hash", "nx", "nu")
 
 
@@ -41,13 +42,14 @@ _MODEL_INFO = ("samples", "train_loss", "val_loss", "hash", "data_hash", "nx", "
 class Artifacts:
     """What ``build`` made or found. The torch checkpoint is loaded on first use of ``checkpoint``:
     a cached run whose modes need only the export (every mode but mppi) never imports torch."""
+
     data_path: Path
     checkpoint_path: Path
     export_dir: Path
     loaded_checkpoint: dict | None
     built: list[str]
-    rounds: list[dict] = field(default_factory=list)   # data.aggregation: one entry per round (snocp.aggregate)
-    selection: dict | None = None                      # data.aggregation.select best: which model, and why
+    rounds: list[dict] = field(default_factory=list)  # data.aggregation: one entry per round (snocp.aggregate)
+    selection: dict | None = None  # data.aggregation.select best: which model, and why
 
     @property
     def checkpoint(self) -> dict:
@@ -57,8 +59,10 @@ class Artifacts:
             ckpt = load_checkpoint(self.checkpoint_path)
             expected = self.model_info.get("hash")
             if ckpt.get("hash") != expected:
-                raise ValueError(f"{self.checkpoint_path}: records model {ckpt.get('hash')}, but its export "
-                                 f"{self.export_dir.name} was made from {expected}: rerun with --force")
+                raise ValueError(
+                    f"{self.checkpoint_path}: records model {ckpt.get('hash')}, but its export "
+                    f"{self.export_dir.name} was made from {expected}: rerun with --force"
+                )
             self.loaded_checkpoint = ckpt
         return self.loaded_checkpoint
 
@@ -79,7 +83,7 @@ class Artifacts:
         """What this command reused from the cache and what it built (``runs.cache_line`` prints it)."""
         return {"reused": [k for k in ("data", "model", "export") if k not in self.built], "built": list(self.built)}
 
-    def without_checkpoint(self) -> "Artifacts":
+    def without_checkpoint(self) -> Artifacts:
         """A copy that does not carry the loaded checkpoint (what worker processes get)."""
         return replace(self, loaded_checkpoint=None)
 
@@ -91,7 +95,9 @@ def _log(msg: str, progress: bool) -> None:
 
 def _content_hash(problem: Problem) -> str:
     """The bytes of what the problem reads from files: a data log, and user modules imported by path."""
-    files = [p for p in problem.env.imports if p.endswith(".py")] + ([problem.data.source] if problem.data.source else [])
+    files = [p for p in problem.env.imports if p.endswith(".py")] + (
+        [problem.data.source] if problem.data.source else []
+    )
     h = hashlib.sha256()
     for f in files:
         h.update((Path(problem.base_dir) / f).read_bytes())
@@ -103,16 +109,19 @@ def hashes(problem: Problem) -> dict[str, str]:
     # fit differs after 2 epochs), so a count other than the default 1 is in the hash (1 is not:
     # the caches made before stay valid)
     # (train.processes: each member's fit is the same in a process of its own)
-    train = {k: v for k, v in hashed_fields(problem.train).items()
-             if k != "processes" and (k != "threads" or v != 1)}
+    train = {k: v for k, v in hashed_fields(problem.train).items() if k != "processes" and (k != "threads" or v != 1)}
     files = _content_hash(problem)
     # model.normalize's least-squares start is bitwise reproducible since 0.10 (gelsd, snocp.model):
     # the models of the earlier code get another hash, so that a cache holds only reproducible ones
     fit_code = " lstsq=gelsd" if problem.model.normalize else ""
-    model = problem.section_hash("env", "data", "model",
-                                 extra=FORMAT_VERSION + files + repr(sorted(train.items())) + fit_code)
-    return {"data": problem.section_hash("env", "data", extra=FORMAT_VERSION + files), "model": model,
-            "export": hashlib.sha256(f"{model} fd_method={problem.ocp.fd_method}".encode()).hexdigest()[:12]}
+    model = problem.section_hash(
+        "env", "data", "model", extra=FORMAT_VERSION + files + repr(sorted(train.items())) + fit_code
+    )
+    return {
+        "data": problem.section_hash("env", "data", extra=FORMAT_VERSION + files),
+        "model": model,
+        "export": hashlib.sha256(f"{model} fd_method={problem.ocp.fd_method}".encode()).hexdigest()[:12],
+    }
 
 
 def _info_ok(export_dir: Path, problem: Problem, model_hash: str) -> bool:
@@ -124,7 +133,7 @@ def _info_ok(export_dir: Path, problem: Problem, model_hash: str) -> bool:
 
 
 def _checkpoint_ok(ckpt: dict, problem: Problem, model_hash: str) -> bool:
-    return (ckpt.get("hash") == model_hash and ckpt.get("nx") == problem.nx and ckpt.get("nu") == problem.nu)
+    return ckpt.get("hash") == model_hash and ckpt.get("nx") == problem.nx and ckpt.get("nu") == problem.nu
 
 
 def _cached(problem: Problem, h: dict[str, str], ckpt_path: Path, export_dir: Path) -> bool:
@@ -132,8 +141,9 @@ def _cached(problem: Problem, h: dict[str, str], ckpt_path: Path, export_dir: Pa
     return ckpt_path.exists() and export_complete(export_dir, h["export"]) and _info_ok(export_dir, problem, h["model"])
 
 
-def build(problem: Problem, results_dir: str | Path = "results", force: bool = False,
-          progress: bool = True) -> Artifacts:
+def build(
+    problem: Problem, results_dir: str | Path = "results", force: bool = False, progress: bool = True
+) -> Artifacts:
     """Make sure data, checkpoint and exports exist for ``problem``; build what is missing, each
     entry under its lock (another run building it meanwhile: wait, then reuse it)."""
     cache = Path(results_dir) / "cache"
@@ -141,15 +151,20 @@ def build(problem: Problem, results_dir: str | Path = "results", force: bool = F
     data_path = cache / f"data-{h['data']}.npz"
     ckpt_path = cache / f"model-{h['model']}.pt"
     export_dir = cache / f"export-{h['export']}"
-    if (not force and problem.data.aggregation is None and data_path.exists()
-            and _cached(problem, h, ckpt_path, export_dir)):
-        return Artifacts(data_path, ckpt_path, export_dir, None, [])   # finished artifacts: read without locks
+    if (
+        not force
+        and problem.data.aggregation is None
+        and data_path.exists()
+        and _cached(problem, h, ckpt_path, export_dir)
+    ):
+        return Artifacts(data_path, ckpt_path, export_dir, None, [])  # finished artifacts: read without locks
     with LockChain(progress) as locks:
         return _build(problem, results_dir, h, force, progress, locks)
 
 
-def _build(problem: Problem, results_dir: str | Path, h: dict[str, str], force: bool, progress: bool,
-           locks: LockChain) -> Artifacts:
+def _build(
+    problem: Problem, results_dir: str | Path, h: dict[str, str], force: bool, progress: bool, locks: LockChain
+) -> Artifacts:
     """``build`` with ``locks``: each entry is looked at only once its lock is held."""
     cache = Path(results_dir) / "cache"
     data_path = cache / f"data-{h['data']}.npz"
@@ -167,25 +182,49 @@ def _build(problem: Problem, results_dir: str | Path, h: dict[str, str], force: 
 
             source = Path(problem.base_dir) / problem.data.source
             _log(f"reading the logged trajectories of {source}", progress)
-            dataset = load_log(source, dt=problem.env.dt, nx=problem.nx, nu=problem.nu,
-                               state_columns=problem.data.state_columns, control_columns=problem.data.control_columns)
+            dataset = load_log(
+                source,
+                dt=problem.env.dt,
+                nx=problem.nx,
+                nu=problem.nu,
+                state_columns=problem.data.state_columns,
+                control_columns=problem.data.control_columns,
+            )
             if abs(dataset.meta["dt"] - problem.env.dt) > 1e-9 * problem.env.dt:
-                raise ValueError(f"{source}: dt: the log's step is {dataset.meta['dt']:g}, the problem's "
-                                 f"env.dt is {problem.env.dt:g}")
+                raise ValueError(
+                    f"{source}: dt: the log's step is {dataset.meta['dt']:g}, the problem's "
+                    f"env.dt is {problem.env.dt:g}"
+                )
         else:
             if problem.plant is None:
                 raise ValueError(f"{problem.path}: data: no plant to collect from (give env.id or data.source)")
             _log(f"collecting {problem.data.trajectories} random-control trajectories on {problem.env.id}", progress)
-            dataset = data_mod.collect(problem.plant.make, problem.env.dt, problem.data.trajectories,
-                                       problem.data.max_steps, problem.data.seed, problem.data.start_low,
-                                       problem.data.start_high, progress, problem.data.hold_steps,
-                                       problem.data.control_scales)
+            dataset = data_mod.collect(
+                problem.plant.make,
+                problem.env.dt,
+                problem.data.trajectories,
+                problem.data.max_steps,
+                problem.data.seed,
+                problem.data.start_low,
+                problem.data.start_high,
+                progress,
+                problem.data.hold_steps,
+                problem.data.control_scales,
+            )
             probes = problem.data.probes
             if probes is not None:
                 _log(f"probing {probes.samples} states of the box data.probes on {problem.env.id}", progress)
-                extra = data_mod.probe(problem.plant.make, problem.env.dt, probes.samples, probes.state_low,
-                                       probes.state_high, probes.seed, int(dataset.traj.max(initial=-1)) + 1, progress,
-                                       probes.control_scale)
+                extra = data_mod.probe(
+                    problem.plant.make,
+                    problem.env.dt,
+                    probes.samples,
+                    probes.state_low,
+                    probes.state_high,
+                    probes.seed,
+                    int(dataset.traj.max(initial=-1)) + 1,
+                    progress,
+                    probes.control_scale,
+                )
                 meta = {**dataset.meta, "probes": probes.samples, "samples": dataset.samples + extra.samples}
                 dataset = data_mod.concat([dataset, extra])
                 dataset.meta = meta
@@ -193,10 +232,14 @@ def _build(problem: Problem, results_dir: str | Path, h: dict[str, str], force: 
         data_mod.save(dataset, data_path)
         built.append("data")
 
-    locks.take(ckpt_path)                # (before the data's lock is released: see LockChain)
-    if (not force and "data" not in built and _cached(problem, h, ckpt_path, export_dir)
-            and problem.data.aggregation is None):
-        return Artifacts(data_path, ckpt_path, export_dir, None, built)   # the checkpoint loads on first use
+    locks.take(ckpt_path)  # (before the data's lock is released: see LockChain)
+    if (
+        not force
+        and "data" not in built
+        and _cached(problem, h, ckpt_path, export_dir)
+        and problem.data.aggregation is None
+    ):
+        return Artifacts(data_path, ckpt_path, export_dir, None, built)  # the checkpoint loads on first use
     from snocp import data as data_mod
     from snocp import train as train_mod
 
@@ -209,8 +252,10 @@ def _build(problem: Problem, results_dir: str | Path, h: dict[str, str], force: 
     if checkpoint is None:
         dataset = dataset or data_mod.load(data_path)
         if dataset.x.shape[1] != problem.nx or dataset.u.shape[1] != problem.nu:
-            raise ValueError(f"{data_path}: dataset has N={dataset.x.shape[1]}, M={dataset.u.shape[1]} but the "
-                             f"problem has N={problem.nx}, M={problem.nu}")
+            raise ValueError(
+                f"{data_path}: dataset has N={dataset.x.shape[1]}, M={dataset.u.shape[1]} but the "
+                f"problem has N={problem.nx}, M={problem.nu}"
+            )
         if problem.train.members > 1:
             checkpoint = _fit_members(problem, dataset, cache, force, progress)
         else:
@@ -253,34 +298,45 @@ def _fit_members(problem: Problem, dataset, cache: Path, force: bool, progress: 
                 fits[k] = ckpt
             else:
                 missing.append((k, hk, path))
-        _log(f"training {len(missing)} of {K} members (train.members; {K - len(missing)} cached) on "
-             f"{dataset.samples} samples" + (f", {problem.train.processes} at a time" if len(missing) > 1 else ""),
-             progress)
+        _log(
+            f"training {len(missing)} of {K} members (train.members; {K - len(missing)} cached) on "
+            f"{dataset.samples} samples" + (f", {problem.train.processes} at a time" if len(missing) > 1 else ""),
+            progress,
+        )
         where = {k: (hk, path) for k, hk, path in missing}
 
-        def save(k: int, ckpt: dict) -> None:       # as each member is done: an interruption keeps it
+        def save(k: int, ckpt: dict) -> None:  # as each member is done: an interruption keeps it
             hk, path = where[k]
             ckpt.update(hash=hk["model"], data_hash=hk["data"])
             train_mod.save_checkpoint(ckpt, path)
             fits[k] = ckpt
-            _log(f"member {k + 1}/{K} (train.seed {problem.train.seed + k}): validation loss {ckpt['val_loss']:.4g}",
-                 progress)
+            _log(
+                f"member {k + 1}/{K} (train.seed {problem.train.seed + k}): validation loss {ckpt['val_loss']:.4g}",
+                progress,
+            )
 
         members_mod.fit_members(dataset, problem.model, problem.train, list(where), progress, on_fit=save)
     mean = members_mod.average([fits[k] for k in range(K)], dataset, problem.train)
     # The mean's validation loss is measured where no member trained: with K members that is about
     # val_fraction^K of the data (at 0.2 and K = 4, one trajectory), so say how many samples it saw
-    _log(f"the members' mean: validation loss {mean['val_loss']:.4g} on the {mean['val_samples']} samples in "
-         f"every member's validation split (the members' own: "
-         f"{', '.join(f'{v:.4g}' for v in mean['member_val_losses'])})", progress)
+    _log(
+        f"the members' mean: validation loss {mean['val_loss']:.4g} on the {mean['val_samples']} samples in "
+        f"every member's validation split (the members' own: "
+        f"{', '.join(f'{v:.4g}' for v in mean['member_val_losses'])})",
+        progress,
+    )
     return mean
 
 
 def export_complete(export_dir: Path, export_hash: str) -> bool:
     """Whether ``export_dir`` holds a finished export of this hash, with its torch-free weights and model info."""
     marker = export_dir / "COMPLETE"
-    return (marker.exists() and marker.read_text().strip() == export_hash
-            and (export_dir / export_mod.WEIGHTS_FILE).exists() and (export_dir / MODEL_INFO_FILE).exists())
+    return (
+        marker.exists()
+        and marker.read_text().strip() == export_hash
+        and (export_dir / export_mod.WEIGHTS_FILE).exists()
+        and (export_dir / MODEL_INFO_FILE).exists()
+    )
 
 
 def _write_model_files(checkpoint: dict, directory: Path) -> None:
@@ -299,20 +355,22 @@ def export(checkpoint: dict, export_dir: Path, export_hash: str, fd_method: str,
     marker = export_dir / "COMPLETE"
     if not force and marker.exists() and marker.read_text().strip() == export_hash:
         info = export_dir / MODEL_INFO_FILE
-        if (not export_complete(export_dir, export_hash)        # an export of snocp <= 0.4: add the files
-                or json.loads(info.read_text()) != _model_info(checkpoint)):
+        if (
+            not export_complete(export_dir, export_hash)  # an export of snocp <= 0.4: add the files
+            or json.loads(info.read_text()) != _model_info(checkpoint)
+        ):
             _write_model_files(checkpoint, export_dir)
         return False
     cache = export_dir.parent
     cache.mkdir(parents=True, exist_ok=True)
-    tmp_dir = Path(tempfile.mkdtemp(prefix=f".{export_dir.name}.", dir=cache))   # private to this run
-    tmp_dir.chmod(0o777 & ~current_umask())      # mkdtemp makes it 0700; the export is not private
+    tmp_dir = Path(tempfile.mkdtemp(prefix=f".{export_dir.name}.", dir=cache))  # private to this run
+    tmp_dir.chmod(0o777 & ~current_umask())  # mkdtemp makes it 0700; the export is not private
     export_mod.export_all(export_mod.weights_from_checkpoint(checkpoint), tmp_dir, fd_method)
     _write_model_files(checkpoint, tmp_dir)
     (tmp_dir / "COMPLETE").write_text(export_hash + "\n")
     shutil.rmtree(export_dir, ignore_errors=True)
     try:
         tmp_dir.rename(export_dir)
-    except OSError:                      # another run committed the same export meanwhile
+    except OSError:  # another run committed the same export meanwhile
         shutil.rmtree(tmp_dir, ignore_errors=True)
     return True

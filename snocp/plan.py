@@ -17,9 +17,10 @@ with it and 5 without; the learned f's errors along fast plans it does not fix (
 
 The planner of each length is built once (``build(steps)``, from ``api.make_mpc``) and kept.
 """
+
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
@@ -30,12 +31,18 @@ class EpisodePlanner:
     """Plans of the rest of an episode of ``steps`` steps: at step 0, and every ``replan_every``
     steps while at least ``min_steps`` remain (None: at step 0 only)."""
 
-    def __init__(self, build: Callable[[int], "object"], steps: int, replan_every: int | None = None,
-                 min_steps: int = 1, track_controls: bool = False):
+    def __init__(
+        self,
+        build: Callable[[int], object],
+        steps: int,
+        replan_every: int | None = None,
+        min_steps: int = 1,
+        track_controls: bool = False,
+    ):
         self.build, self.steps, self.replan_every, self.min_steps = build, int(steps), replan_every, int(min_steps)
-        self.track_controls = track_controls   # the tracker's control cost on u - u_plan, not on u
+        self.track_controls = track_controls  # the tracker's control cost on u - u_plan, not on u
         self._planners: dict[int, object] = {}
-        self.last = None                  # the controller of the last plan (its records, its plan)
+        self.last = None  # the controller of the last plan (its records, its plan)
 
     def due(self, t: int) -> bool:
         if t == 0:
@@ -57,7 +64,7 @@ class EpisodePlanner:
         mpc = self.last = self.planner(n)
         guess = None
         if previous is not None and previous.U.shape[1] >= self.steps:
-            guess = Plan(previous.X[:, t:self.steps + 1].copy(), previous.U[:, t:self.steps].copy())
+            guess = Plan(previous.X[:, t : self.steps + 1].copy(), previous.U[:, t : self.steps].copy())
         mpc.reset(goal, guess=guess)
         mpc(x)
         rec = mpc.records[-1]

@@ -31,6 +31,7 @@ snocp's own plants (``snocp.envs.BUILTIN``) load on first use: importing this mo
 their gymnasium ids, and the registry imports a plant's module the first time it is asked about
 its id (``get_plant``, ``registered_plants``, ``resolve``).
 """
+
 from __future__ import annotations
 
 import difflib
@@ -42,23 +43,24 @@ import math
 import pickle
 import re
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
 from snocp.envs import BUILTIN, register_ids
 
-register_ids()       # snocp's own ids (gymnasium imports an env's module when it makes the env)
+register_ids()  # snocp's own ids (gymnasium imports an env's module when it makes the env)
 
 
 class PlantError(ValueError):
     """A plant that cannot be made as the problem asks; ``field`` names the problem-file field."""
 
     def __init__(self, field: str, message: str):
-        super().__init__(" ".join(message.split("\n")).strip())   # an error is one line, whatever the user's text held
+        super().__init__(" ".join(message.split("\n")).strip())  # an error is one line, whatever the user's text held
         self.field = field
 
 
@@ -120,21 +122,22 @@ class Plant:
     with its ``integrator`` gives the true dynamics that the ``oracle`` mode and ``snocp analyze`` use.
     The labels name the states and controls in plots and ``steps.csv``.
     """
+
     id: str
-    entry_point: str | Callable | None = None   # registered with gymnasium if the id is not yet
-    dt_kwarg: str | None = None                 # constructor keyword taking the time step
-    dt_attribute: str = "dt"                    # env.unwrapped attribute declaring a fixed step
-    fixed_dt: float | None = None               # an implicit fixed step the env does not declare
-    time_unit: str = "s"                        # axis label of plots ("step" for a discrete plant)
+    entry_point: str | Callable | None = None  # registered with gymnasium if the id is not yet
+    dt_kwarg: str | None = None  # constructor keyword taking the time step
+    dt_attribute: str = "dt"  # env.unwrapped attribute declaring a fixed step
+    fixed_dt: float | None = None  # an implicit fixed step the env does not declare
+    time_unit: str = "s"  # axis label of plots ("step" for a discrete plant)
     state_labels: tuple = ()
     control_labels: tuple = ()
     state_setter: bool | Callable | None = None  # True: the reset(options={"state": x}) protocol
-    wrapper: str | Callable | None = None       # applied to the made env (e.g. an adapter adding a state setter)
-    vector_field: Callable | None = None        # (x, u) -> xdot in CasADi symbols, continuous time
+    wrapper: str | Callable | None = None  # applied to the made env (e.g. an adapter adding a state setter)
+    vector_field: Callable | None = None  # (x, u) -> xdot in CasADi symbols, continuous time
     integrator: str | Callable = "euler"
-    substeps_kwarg: str | None = None           # env keyword holding the integrator's substeps
-    substeps: int = 1                           # the integrator's substeps when no keyword holds them
-    max_episode_steps: int | None = None        # gymnasium's TimeLimit when the id is registered here
+    substeps_kwarg: str | None = None  # env keyword holding the integrator's substeps
+    substeps: int = 1  # the integrator's substeps when no keyword holds them
+    max_episode_steps: int | None = None  # gymnasium's TimeLimit when the id is registered here
 
     @property
     def has_dynamics(self) -> bool:
@@ -181,7 +184,7 @@ def register_plant(plant: Plant) -> Plant:
     point and gymnasium does not know the id yet, register the id with gymnasium."""
     if plant.integrator not in INTEGRATORS and not callable(plant.integrator):
         raise ValueError(f"{plant.id}: integrator: expected one of {', '.join(INTEGRATORS)} or a function")
-    _PENDING.pop(plant.id, None)           # a spec of one of snocp's ids replaces snocp's own
+    _PENDING.pop(plant.id, None)  # a spec of one of snocp's ids replaces snocp's own
     _PLANTS[plant.id] = plant
     if plant.entry_point is not None and plant.id not in gym.registry:
         gym.register(id=plant.id, entry_point=plant.entry_point, max_episode_steps=plant.max_episode_steps)
@@ -193,7 +196,7 @@ def _known(env_id: str) -> Plant | None:
     module = _PENDING.get(env_id)
     if module is not None:
         plant = getattr(importlib.import_module(module), "PLANT", None)
-        if plant is not None and env_id in _PENDING:    # (None: the module is being imported right now)
+        if plant is not None and env_id in _PENDING:  # (None: the module is being imported right now)
             register_plant(plant)
     return _PLANTS.get(env_id)
 
@@ -264,7 +267,7 @@ def env_constructor(env_id: str) -> Callable | None:
     try:
         module, name = entry.split(":")
         return getattr(importlib.import_module(module), name)
-    except Exception:    # noqa: BLE001 (an entry point gymnasium itself would fail on later)
+    except Exception:  # noqa: BLE001 (an entry point gymnasium itself would fail on later)
         return None
 
 
@@ -292,7 +295,7 @@ def _expected(param: inspect.Parameter) -> type | None:
     ann = param.annotation
     if isinstance(ann, str):
         parts = [a.strip() for a in ann.split("|")]
-        if "list" in parts or "tuple" in parts:      # ``float | list``: one number, or one per entry
+        if "list" in parts or "tuple" in parts:  # ``float | list``: one number, or one per entry
             return list
         ann = {"int": int, "float": float, "bool": bool, "str": str}.get(parts[0])
     if ann in (int, float, bool, str):
@@ -323,6 +326,7 @@ def _check_value(key: str, value: Any, expected: type | None) -> Any:
         if isinstance(v, float) and not math.isfinite(v):
             raise PlantError(where, f"expected a finite number, got {v}")
         return v
+
     value = _yaml_number(value)
     if isinstance(value, list):
         value = [_yaml_number(v) for v in value]
@@ -348,7 +352,7 @@ def _check_value(key: str, value: Any, expected: type | None) -> Any:
             raise bad("a string")
         return value
     if expected in (list, tuple) and not isinstance(value, (list, tuple, int, float)):
-        raise bad("a list of numbers")       # (a number stands for one per entry, as the chain's max_torque)
+        raise bad("a list of numbers")  # (a number stands for one per entry, as the chain's max_torque)
     if isinstance(value, (list, tuple)):
         for i, v in enumerate(value):
             if isinstance(v, float) and not math.isfinite(v):
@@ -364,16 +368,20 @@ def check_kwargs(plant: Plant, kwargs: dict) -> tuple[dict, int | None]:
     kwargs = dict(kwargs)
     limit = kwargs.pop("max_episode_steps", None)
     if limit is not None and (isinstance(limit, bool) or not isinstance(limit, int) or limit < 1):
-        raise PlantError("env.kwargs.max_episode_steps",
-                         f"expected a positive integer (gymnasium's TimeLimit), got {limit!r}")
+        raise PlantError(
+            "env.kwargs.max_episode_steps", f"expected a positive integer (gymnasium's TimeLimit), got {limit!r}"
+        )
     if plant.dt_kwarg and plant.dt_kwarg in kwargs:
-        raise PlantError(f"env.kwargs.{plant.dt_kwarg}",
-                         "set the time step as env.dt (it is passed to the env and used by the model)")
+        raise PlantError(
+            f"env.kwargs.{plant.dt_kwarg}",
+            "set the time step as env.dt (it is passed to the env and used by the model)",
+        )
     sig = _signature(plant.id)
     if sig is None:
         return kwargs, limit
-    params = {k: p for k, p in sig.parameters.items()
-              if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) and k != "self"}
+    params = {
+        k: p for k, p in sig.parameters.items() if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) and k != "self"
+    }
     takes_any = any(p.kind == p.VAR_KEYWORD for p in sig.parameters.values())
     valid = tuple(k for k in params if k not in (plant.dt_kwarg,)) + ("max_episode_steps",)
     out = {}
@@ -403,8 +411,9 @@ def _declared_dt(env: gym.Env, plant: Plant) -> float | None:
 @dataclass(frozen=True)
 class PlantSetup:
     """A problem's plant, resolved: what to call and the time step it runs at."""
+
     plant: Plant
-    kwargs: dict = field(default_factory=dict)      # for the constructor (dt included where it takes one)
+    kwargs: dict = field(default_factory=dict)  # for the constructor (dt included where it takes one)
     max_episode_steps: int | None = None
     dt: float = 1.0
     nx: int = 0
@@ -415,8 +424,19 @@ class PlantSetup:
         # problem's user modules), so a Plant holding lambdas or local functions still travels.
         # The Plant and gymnasium's EnvSpec travel too where they pickle, for an id that a user's
         # script registered itself (a worker that does not know the id registers them).
-        return (_setup_by_id, (self.plant.id, self.kwargs, self.max_episode_steps, self.dt, self.nx, self.nu,
-                               _portable(self.plant), _portable(gym.registry.get(self.plant.id))))
+        return (
+            _setup_by_id,
+            (
+                self.plant.id,
+                self.kwargs,
+                self.max_episode_steps,
+                self.dt,
+                self.nx,
+                self.nu,
+                _portable(self.plant),
+                _portable(gym.registry.get(self.plant.id)),
+            ),
+        )
 
     def make(self) -> gym.Env:
         """A fresh env; with a function state setter, wrapped so that the state-setter protocol holds."""
@@ -443,9 +463,17 @@ def _portable(obj: Any) -> Any:
     return None if b"__main__" in blob else obj
 
 
-def _setup_by_id(env_id: str, kwargs: dict, max_episode_steps, dt: float, nx: int, nu: int,
-                 plant: Plant | None = None, env_spec: Any = None) -> PlantSetup:
-    if env_id not in gym.registry and env_spec is not None:      # registered by the user's script
+def _setup_by_id(
+    env_id: str,
+    kwargs: dict,
+    max_episode_steps,
+    dt: float,
+    nx: int,
+    nu: int,
+    plant: Plant | None = None,
+    env_spec: Any = None,
+) -> PlantSetup:
+    if env_id not in gym.registry and env_spec is not None:  # registered by the user's script
         gym.registry[env_id] = env_spec
     known = _known(env_id) or plant or Plant(id=env_id)
     return PlantSetup(known, kwargs, max_episode_steps, dt, nx, nu)
@@ -476,19 +504,25 @@ class StateSetter(gym.Wrapper):
         return (np.asarray(state, dtype=self.observation_space.dtype) if out is None else out), info
 
 
-def resolve(env_id: str, dt: float | None, kwargs: dict, imports: tuple[str, ...] = (),
-            base_dir: str | Path | None = None, entry_point: str | None = None) -> PlantSetup:
+def resolve(
+    env_id: str,
+    dt: float | None,
+    kwargs: dict,
+    imports: tuple[str, ...] = (),
+    base_dir: str | Path | None = None,
+    entry_point: str | None = None,
+) -> PlantSetup:
     """Import the user's modules, register ``entry_point``, check the kwargs, make the env once,
     and fix the time step (see the module docstring). Errors are PlantErrors naming the field."""
     for spec in imports:
         try:
             import_module(spec, base_dir)
-        except Exception as exc:     # noqa: BLE001 (any failure of the user's module is reported in one line)
+        except Exception as exc:  # noqa: BLE001 (any failure of the user's module is reported in one line)
             raise PlantError("env.import", f"cannot import {spec!r}: {type(exc).__name__}: {exc}") from None
     if entry_point is not None and env_id not in gym.registry:
         try:
             ctor = load_object(entry_point, base_dir)
-        except Exception as exc:     # noqa: BLE001
+        except Exception as exc:  # noqa: BLE001
             raise PlantError("env.entry_point", f"cannot load {entry_point!r}: {type(exc).__name__}: {exc}") from None
         gym.register(id=env_id, entry_point=ctor)
     plant = _known(env_id)
@@ -500,8 +534,11 @@ def resolve(env_id: str, dt: float | None, kwargs: dict, imports: tuple[str, ...
         known = sorted(set(registered_plants()) | {k for k in gym.registry if "/" not in k or k.startswith("snocp/")})
         close = difflib.get_close_matches(env_id, known, n=1)
         hint = f" (did you mean '{close[0]}'?)" if close else ""
-        raise PlantError("env.id", f"{env_id!r} is not a registered gymnasium id{hint}; name the module that "
-                                   "registers it in env.import, or give env.entry_point 'module:Class'")
+        raise PlantError(
+            "env.id",
+            f"{env_id!r} is not a registered gymnasium id{hint}; name the module that "
+            "registers it in env.import, or give env.entry_point 'module:Class'",
+        )
     plant = get_plant(env_id)
     ctor_kwargs, limit = check_kwargs(plant, kwargs)
     if plant.dt_kwarg:
@@ -515,7 +552,7 @@ def resolve(env_id: str, dt: float | None, kwargs: dict, imports: tuple[str, ...
         env = setup.make()
     except PlantError:
         raise
-    except Exception as exc:     # noqa: BLE001 (the env's own complaint, in one line)
+    except Exception as exc:  # noqa: BLE001 (the env's own complaint, in one line)
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         # An env that names the keyword at fault ("substeps: expected ...") gets that field.
         named = [k for k in kwargs if msg.startswith(f"{k}:")]
@@ -525,22 +562,30 @@ def resolve(env_id: str, dt: float | None, kwargs: dict, imports: tuple[str, ...
         obs_space, act_space = env.observation_space, env.action_space
         for what, space in (("observation", obs_space), ("action", act_space)):
             if not isinstance(space, gym.spaces.Box) or len(space.shape) != 1:
-                raise PlantError("env.id", f"{env_id}: expected a 1-D Box {what} space, got {space}; "
-                                           "wrap the env so that its observation is the state (docs/own-system.md)")
+                raise PlantError(
+                    "env.id",
+                    f"{env_id}: expected a 1-D Box {what} space, got {space}; "
+                    "wrap the env so that its observation is the state (docs/own-system.md)",
+                )
         declared = None if plant.dt_kwarg else _declared_dt(env, plant)
     finally:
         env.close()
     if not plant.dt_kwarg:
         if declared is not None:
             if dt is not None and not math.isclose(dt, declared, rel_tol=1e-9):
-                where = (f"env.unwrapped.{plant.dt_attribute}" if plant.fixed_dt is None
-                         else "its fixed step")
-                raise PlantError("env.dt", f"{env_id} declares its time step ({where} = {declared:g}); "
-                                           f"got {dt:g}: remove env.dt or make it {declared:g}")
+                where = f"env.unwrapped.{plant.dt_attribute}" if plant.fixed_dt is None else "its fixed step"
+                raise PlantError(
+                    "env.dt",
+                    f"{env_id} declares its time step ({where} = {declared:g}); "
+                    f"got {dt:g}: remove env.dt or make it {declared:g}",
+                )
             dt = declared
         elif dt is None:
-            raise PlantError("env.dt", f"{env_id} declares no time step (no env.unwrapped.{plant.dt_attribute}): "
-                                       "expected env.dt, the seconds per env step")
+            raise PlantError(
+                "env.dt",
+                f"{env_id} declares no time step (no env.unwrapped.{plant.dt_attribute}): "
+                "expected env.dt, the seconds per env step",
+            )
     return replace(setup, dt=float(dt), nx=int(obs_space.shape[0]), nu=int(act_space.shape[0]))
 
 

@@ -18,6 +18,7 @@ In the per-mode plots each episode's goal is dashed in the episode's colour; a g
 same for every episode is drawn once, dashed dark grey. Legends sit below the axes, outside
 the data. The figures are built by ``_state_figure`` / ``_overlay_figure`` (returned, for tests).
 """
+
 from __future__ import annotations
 
 import math
@@ -39,9 +40,9 @@ from snocp.modes import color as mode_color  # noqa: E402
 
 Criteria = dict[int, tuple[float, str]]
 
-SHARED = "0.25"             # a goal common to every episode (dark grey)
-CRITERION = "black"         # a success criterion of the env (the mountain car's flag)
-BOUND = "0.55"              # control and state bounds
+SHARED = "0.25"  # a goal common to every episode (dark grey)
+CRITERION = "black"  # a success criterion of the env (the mountain car's flag)
+BOUND = "0.55"  # control and state bounds
 XBOUND_STYLE = (0, (1, 3))  # state bounds: sparse dots
 
 
@@ -52,8 +53,8 @@ def labels_of(problem) -> tuple[list[str], list[str], str]:
 
     plant = problem.plant.plant if problem.plant is not None else Plant(id=str(problem.env.id))
     xs, us = plant.labels(problem.nx, problem.nu)
-    xs = list(problem.env.state_labels) + xs[len(problem.env.state_labels):]
-    us = list(problem.env.control_labels) + us[len(problem.env.control_labels):]
+    xs = list(problem.env.state_labels) + xs[len(problem.env.state_labels) :]
+    us = list(problem.env.control_labels) + us[len(problem.env.control_labels) :]
     unit = "env step" if plant.time_unit == "step" else f"time [{plant.time_unit}]"
     return xs, us, unit
 
@@ -80,6 +81,7 @@ class Mark:
     """What a state panel shows of success: ``band`` (goal +- tolerance), ``target`` (the goal of
     a ``terminated`` problem), ``cost`` (an unchecked but weighted goal), ``criterion`` (a
     line at ``value`` with ``label``, not the goal)."""
+
     kind: str
     tolerance: float = 0.0
     value: float = math.nan
@@ -92,7 +94,7 @@ def goal_marks(problem, criteria: Criteria | None = None) -> list[Mark | None]:
     sc = problem.evaluation.success
     o = problem.ocp
     nx = problem.nx
-    terminal = o.Q if isinstance(o.Q_terminal, str) else o.Q_terminal     # lqr: P weights what Q weights
+    terminal = o.Q if isinstance(o.Q_terminal, str) else o.Q_terminal  # lqr: P weights what Q weights
     weighted = [o.Q[i] > 0 or terminal[i] > 0 for i in range(nx)]
     goal_idx = set(problem.task.goal_indices) or set(range(nx))
     marks: list[Mark | None] = []
@@ -140,16 +142,16 @@ def _centres(problem, i: int, goal: float, lo: float, hi: float, width: float) -
     return sorted({goal} | {goal + k * two_pi for k in range(k_lo, k_hi + 1)})
 
 
-def _draw_mark(ax, mark: Mark, problem, i: int, goal: float, color, t0: float, t1: float,
-               lo: float, hi: float) -> None:
+def _draw_mark(ax, mark: Mark, problem, i: int, goal: float, color, t0: float, t1: float, lo: float, hi: float) -> None:
     if mark.kind == "criterion":
         ax.axhline(mark.value, color=CRITERION, lw=1.4, ls="-.", gid="criterion", zorder=1)
         return
     width = mark.tolerance if mark.kind == "band" else 0.0
     for c in _centres(problem, i, goal, lo, hi, width):
         if mark.kind == "band":
-            ax.fill_between([t0, t1], [c - width] * 2, [c + width] * 2, color=color, alpha=0.13, lw=0,
-                            gid="band", zorder=0)
+            ax.fill_between(
+                [t0, t1], [c - width] * 2, [c + width] * 2, color=color, alpha=0.13, lw=0, gid="band", zorder=0
+            )
         if mark.kind == "cost":
             ax.plot([t0, t1], [c, c], color=color, lw=0.8, ls=":", gid="cost_target", zorder=1)
         else:
@@ -157,8 +159,7 @@ def _draw_mark(ax, mark: Mark, problem, i: int, goal: float, color, t0: float, t
 
 
 def _layout(problem, n_panels: int):
-    fig, axes = plt.subplots(n_panels, 1, figsize=(8, 1.55 * n_panels + 1.6), sharex=True,
-                             layout="constrained")
+    fig, axes = plt.subplots(n_panels, 1, figsize=(8, 1.55 * n_panels + 1.6), sharex=True, layout="constrained")
     return fig, list(np.atleast_1d(axes))
 
 
@@ -188,7 +189,7 @@ def _state_bounds(axes_x: list, problem) -> bool:
 
 def _control_trace(ax, t: np.ndarray, u: np.ndarray, **kw) -> None:
     if len(u):
-        ax.step(t[:len(u) + 1], np.append(u, u[-1]), where="post", **kw)
+        ax.step(t[: len(u) + 1], np.append(u, u[-1]), where="post", **kw)
 
 
 def _data_range(episodes, i: int) -> tuple[float, float]:
@@ -202,8 +203,7 @@ def _hold_window(axes_x: list, problem, t_end: float) -> bool:
     if sc.kind != "hold" or sc.hold_time <= 0:
         return False
     for ax in axes_x:
-        ax.axvspan(max(0.0, t_end - sc.hold_time), t_end, color="gold", alpha=0.12, lw=0, gid="hold_window",
-                   zorder=0)
+        ax.axvspan(max(0.0, t_end - sc.hold_time), t_end, color="gold", alpha=0.12, lw=0, gid="hold_window", zorder=0)
     return True
 
 
@@ -215,8 +215,12 @@ def _mark_handles(marks: list[Mark | None], goals: list[tuple[str, str]], held: 
         h += [Line2D([], [], color=c, lw=1.1, ls="--", label=text) for c, text in goals]
         h.append(Patch(color="0.4", alpha=0.25, lw=0, label="success tolerance (goal +- tol)"))
     if "target" in kinds:
-        h += [Line2D([], [], color=c, lw=1.1, ls="--",
-                     label=text.replace("goal", "target") + ", success = env termination") for c, text in goals]
+        h += [
+            Line2D(
+                [], [], color=c, lw=1.1, ls="--", label=text.replace("goal", "target") + ", success = env termination"
+            )
+            for c, text in goals
+        ]
     if "cost" in kinds:
         h.append(Line2D([], [], color=SHARED, lw=0.8, ls=":", label="cost target (not checked for success)"))
     for m in marks:
@@ -239,8 +243,7 @@ def _finish(fig, axes_x, axes_u, problem, handles: list, title: str, time_label:
     axes_u_or_x = axes_u or axes_x
     axes_u_or_x[-1].set_xlabel(time_label)
     fig.suptitle(title, fontsize=10)
-    fig.legend(handles=handles, loc="outside lower center", ncol=min(3, len(handles)), fontsize=8,
-               frameon=False)
+    fig.legend(handles=handles, loc="outside lower center", ncol=min(3, len(handles)), fontsize=8, frameon=False)
 
 
 def _episode_colour(e: Episode, n: int):
@@ -261,8 +264,9 @@ def _state_figure(episodes: list[Episode], problem, title: str, criteria: Criter
     t_end = max(len(e.X) - 1 for e in episodes) * dt
     for e in episodes:
         t = np.arange(len(e.X)) * dt
-        kw = dict(color=_episode_colour(e, n), lw=1.2, alpha=0.9 if e.success else 0.6,
-                  ls="-" if e.success else ":", zorder=2)
+        kw = dict(
+            color=_episode_colour(e, n), lw=1.2, alpha=0.9 if e.success else 0.6, ls="-" if e.success else ":", zorder=2
+        )
         for i, ax in enumerate(axes_x):
             ax.plot(t, e.X[:, i], gid="state", **kw)
         U = np.asarray(e.U, float).reshape(len(e.U), -1) if len(e.U) else np.zeros((0, nu))
@@ -288,12 +292,20 @@ def _state_figure(episodes: list[Episode], problem, title: str, criteria: Criter
     handles = [Line2D([], [], color="0.4", lw=1.2, label="succeeded (colour: episode)")]
     if not all(e.success for e in episodes):
         handles.append(Line2D([], [], color="0.4", lw=1.2, ls=":", label="failed"))
-    goal_kinds = ([("0.4", "goal (episode's colour)")] if distinct else []) + \
-        ([(SHARED, "goal (all episodes)")] if shared else [])
+    goal_kinds = ([("0.4", "goal (episode's colour)")] if distinct else []) + (
+        [(SHARED, "goal (all episodes)")] if shared else []
+    )
     handles += _mark_handles(marks, goal_kinds, held, x_bounds)
     ok = sum(e.success for e in episodes)
-    _finish(fig, axes_x, axes_u, problem, handles,
-            f"{title}: {ok}/{len(episodes)} episodes succeed\n{criterion_text(problem, criteria)}", time_label)
+    _finish(
+        fig,
+        axes_x,
+        axes_u,
+        problem,
+        handles,
+        f"{title}: {ok}/{len(episodes)} episodes succeed\n{criterion_text(problem, criteria)}",
+        time_label,
+    )
     return fig
 
 
@@ -346,8 +358,9 @@ def state_plot(episodes: list[Episode], problem, title: str, path: Path, criteri
     _save(_state_figure(episodes, problem, title, criteria), Path(path))
 
 
-def overlay_plot(by_mode: dict[str, Episode], problem, title: str, path: Path,
-                 criteria: Criteria | None = None) -> None:
+def overlay_plot(
+    by_mode: dict[str, Episode], problem, title: str, path: Path, criteria: Criteria | None = None
+) -> None:
     """One episode, every mode overlaid in its colour (``snocp.modes.color``), the same panels."""
     _save(_overlay_figure(by_mode, problem, title, criteria), Path(path))
 
@@ -356,12 +369,24 @@ def figures(results: dict[str, list[Episode]], problem) -> list[tuple]:
     """What ``write`` draws: (file name, figure builder, its arguments) for ``states_<mode>.png``
     per mode and, with several modes, ``states_overlay.png``."""
     criteria = success_lines(problem)
-    out = [(f"states_{mode}.png", _state_figure, (eps, problem, f"{problem.name} - {mode}", criteria))
-           for mode, eps in results.items() if eps]
+    out = [
+        (f"states_{mode}.png", _state_figure, (eps, problem, f"{problem.name} - {mode}", criteria))
+        for mode, eps in results.items()
+        if eps
+    ]
     if len(results) > 1 and all(results.values()):
-        out.append(("states_overlay.png", _overlay_figure,
-                    ({m: eps[0] for m, eps in results.items()}, problem, f"{problem.name} - episode 0, all modes",
-                     criteria)))
+        out.append(
+            (
+                "states_overlay.png",
+                _overlay_figure,
+                (
+                    {m: eps[0] for m, eps in results.items()},
+                    problem,
+                    f"{problem.name} - episode 0, all modes",
+                    criteria,
+                ),
+            )
+        )
     return out
 
 
@@ -398,7 +423,7 @@ def aggregation_plot(rounds: list[dict], path: Path, title: str = "", selection:
     was trained on. The validation loss after the round's retraining is drawn beside the loss.
     With ``selection`` (``select: best``) the last model's measurement is the point after the
     last round, and the selected model's episodes are ringed."""
-    points = rounds + ([selection["measure"]] if selection else [])   # the last model's episodes: round R + 1's
+    points = rounds + ([selection["measure"]] if selection else [])  # the last model's episodes: round R + 1's
     r = [m["round"] for m in points]
     samples = [m["samples_before"] for m in points]
     success = [m["success_rate"] for m in points]
@@ -406,15 +431,28 @@ def aggregation_plot(rounds: list[dict], path: Path, title: str = "", selection:
     for col, (xs, xlabel) in enumerate(((r, "round"), (samples, "samples the driving model was trained on"))):
         axes[0, col].plot(xs, success, "o-", color="C0")
         if selection:
-            k = selection["selected_round"]        # model k drove round k + 1's episodes
-            axes[0, col].plot([xs[k]], [success[k]], "o", ms=14, mfc="none", color="C3",
-                              label=f"selected: {'the first model' if k == 0 else f'round {k} model'}")
+            k = selection["selected_round"]  # model k drove round k + 1's episodes
+            axes[0, col].plot(
+                [xs[k]],
+                [success[k]],
+                "o",
+                ms=14,
+                mfc="none",
+                color="C3",
+                label=f"selected: {'the first model' if k == 0 else f'round {k} model'}",
+            )
             axes[0, col].legend(loc="best", fontsize=8)
         axes[0, col].set_ylim(-0.05, 1.05)
-        axes[1, col].semilogy(xs, [m["loss_on_new_data"] for m in points], "o-", color="C1",
-                              label="on the round's new data, before retraining")
-        axes[1, col].semilogy(xs, [m["val_loss_before"] for m in points], "s--", color="0.5",
-                              label="validation loss of that model")
+        axes[1, col].semilogy(
+            xs,
+            [m["loss_on_new_data"] for m in points],
+            "o-",
+            color="C1",
+            label="on the round's new data, before retraining",
+        )
+        axes[1, col].semilogy(
+            xs, [m["val_loss_before"] for m in points], "s--", color="0.5", label="validation loss of that model"
+        )
         axes[1, col].set_xlabel(xlabel)
         for ax in axes[:, col]:
             ax.grid(True, alpha=0.3)

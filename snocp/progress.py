@@ -1,5 +1,6 @@
 """Progress for long work (collection, training, evaluation): a tqdm bar on a terminal; in a log
 (stderr not a terminal) one plain line now and then instead of a redraw per item."""
+
 from __future__ import annotations
 
 import sys
@@ -7,7 +8,7 @@ import time
 
 from tqdm import tqdm
 
-LOG_INTERVAL_S = 15.0     # seconds between lines in a log
+LOG_INTERVAL_S = 15.0  # seconds between lines in a log
 
 
 class _LogLines:
@@ -29,8 +30,11 @@ class _LogLines:
         pct = f" ({100 * self.n / self.total:.0f} %)" if self.total else ""
         of = f"/{self.total}" if self.total is not None else ""
         post = f", {self.postfix}" if self.postfix else ""
-        print(f"{self.desc}: {self.n}{of} {self.unit}{pct}, {time.monotonic() - self.t0:.0f} s{post}",
-              file=self.file, flush=True)
+        print(
+            f"{self.desc}: {self.n}{of} {self.unit}{pct}, {time.monotonic() - self.t0:.0f} s{post}",
+            file=self.file,
+            flush=True,
+        )
 
     def update(self, k: int = 1) -> None:
         self.n += k

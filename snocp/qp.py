@@ -21,6 +21,7 @@ QP data and calls the solver, so a QP is one call from Python. Its result is ret
 layout of the IPOPT NLP (``MultipleShootingOCP``: w = (vec X, vec U, vec S), g = (x_0 rows,
 gaps, soft rows)), so plans, shifts, merits and warm starts are shared by both backends.
 """
+
 from __future__ import annotations
 
 import time
@@ -33,8 +34,12 @@ from snocp.cost import reference
 from snocp.ocp import OCPSpec, Plan, SolveResult
 
 QP_SOLVERS = ("ipopt", "hpipm")
-HPIPM_STATUS = {0: "Solve_Succeeded", 1: "Maximum_Iterations_Exceeded", 2: "HPIPM_Min_Step_Length",
-                3: "HPIPM_NaN_In_Computations"}
+HPIPM_STATUS = {
+    0: "Solve_Succeeded",
+    1: "Maximum_Iterations_Exceeded",
+    2: "HPIPM_Min_Step_Length",
+    3: "HPIPM_NaN_In_Computations",
+}
 # HPIPM's defaults for this QP: "speed" solved the arm's QP in 0.47 ms against 0.85 ms for
 # "robust" at the same answer (docs/studies/solvers.md); ``warm_start`` 1 starts HPIPM from the primal guess
 # (the shifted plan), which took a perturbed arm QP from 8 to 5 iterations; infinite bounds
@@ -56,21 +61,21 @@ class StageQP:
         nx, nu, N, dt = spec.nx, spec.nu, spec.horizon, spec.dt
         self.soft = spec.soft_bound_weight > 0
         ns = nx if self.soft else 0
-        nz = nx + nu + ns                       # variables of stages 0..N-1
+        nz = nx + nu + ns  # variables of stages 0..N-1
         n = N * nz + nx
 
         # Where each NLP block lives in the stage-ordered w.
         stage = np.arange(N)[:, None] * nz
-        self._ix = np.concatenate([(stage + np.arange(nx)).ravel(), N * nz + np.arange(nx)])   # vec X, (nx, N+1) order F
-        self._iu = (stage + nx + np.arange(nu)).ravel()                                         # vec U
-        self._is = (stage + nx + nu + np.arange(ns)).ravel()                                    # vec S (s_1..s_N)
+        self._ix = np.concatenate([(stage + np.arange(nx)).ravel(), N * nz + np.arange(nx)])  # vec X, (nx, N+1) order F
+        self._iu = (stage + nx + np.arange(nu)).ravel()  # vec U
+        self._is = (stage + nx + nu + np.arange(ns)).ravel()  # vec S (s_1..s_N)
 
         # Symbols: the variables and the QP's parameters.
         w = ca.SX.sym("w", n)
         x_init, x_goal = ca.SX.sym("x_init", nx), ca.SX.sym("x_goal", nx + nu, N + 1)
         X_bar, U_bar, F_bar = ca.SX.sym("X_bar", nx, N), ca.SX.sym("U_bar", nu, N), ca.SX.sym("F_bar", nx, N)
         A_all, B_all = ca.SX.sym("A", nx, nx * N), ca.SX.sym("B", nx, nu * N)
-        w_exp = ca.SX.sym("w_exp", n)         # the expansion point of the cost (the guess)
+        w_exp = ca.SX.sym("w_exp", n)  # the expansion point of the cost (the guess)
         X = ca.reshape(w[self._ix], nx, N + 1)
         U = ca.reshape(w[self._iu], nu, N)
         S = ca.reshape(w[self._is], ns, N) if self.soft else None
@@ -79,9 +84,9 @@ class StageQP:
         rows, lba, uba = [], [], []
         x_lo, x_hi = ca.DM(spec.x_lower), ca.DM(spec.x_upper)
         for k in range(N):
-            A_k, B_k = A_all[:, k * nx:(k + 1) * nx], B_all[:, k * nu:(k + 1) * nu]
+            A_k, B_k = A_all[:, k * nx : (k + 1) * nx], B_all[:, k * nu : (k + 1) * nu]
             c = dt * (F_bar[:, k] - ca.mtimes(A_k, X_bar[:, k]) - ca.mtimes(B_k, U_bar[:, k]))
-            nxt = X[:, k] + dt * (ca.mtimes(A_k, X[:, k]) + ca.mtimes(B_k, U[:, k]))   # Ad x_k + Bd u_k
+            nxt = X[:, k] + dt * (ca.mtimes(A_k, X[:, k]) + ca.mtimes(B_k, U[:, k]))  # Ad x_k + Bd u_k
             rows.append(nxt - X[:, k + 1])
             lba.append(-c), uba.append(-c)
             if self.soft:
@@ -89,14 +94,14 @@ class StageQP:
                 lba += [x_lo - c, ca.DM.zeros(nx) - np.inf]
                 uba += [ca.DM.zeros(nx) + np.inf, x_hi - c]
         g = ca.vertcat(*rows)
-        A_qp = ca.jacobian(g, w)                                      # linear in w: depends on A, B only
-        g_0 = ca.substitute(g, w, ca.DM.zeros(n))                   # g = A_qp w + g_0 (zero here)
+        A_qp = ca.jacobian(g, w)  # linear in w: depends on A, B only
+        g_0 = ca.substitute(g, w, ca.DM.zeros(n))  # g = A_qp w + g_0 (zero here)
 
         # Cost: second-order expansion at w_exp.
         J = spec.objective.trajectory(X, U, x_goal)
         if self.soft:
             J += spec.soft_bound_weight * ca.sum1(ca.vec(S))
-        plain = ca.Function("J_plain", [w, x_goal], [J])      # without the proximal term: the merit's cost
+        plain = ca.Function("J_plain", [w, x_goal], [J])  # without the proximal term: the merit's cost
         if spec.proximal_weight > 0:
             J += spec.proximal_weight * (ca.sumsqr(X[:, :N] - X_bar) + ca.sumsqr(U - U_bar))
         H, grad = ca.hessian(J, w)
@@ -117,13 +122,23 @@ class StageQP:
         lbx_e, ubx_e = ca.DM(lbx) * mask + pin, ca.DM(ubx) * mask + pin
 
         params = [x_init, x_goal, X_bar, U_bar, F_bar, A_all, B_all, w_exp]
-        data = ca.Function("qp_data", params, [H, q, A_qp, ca.vertcat(*lba) - g_0, ca.vertcat(*uba) - g_0, lbx_e, ubx_e])
-        objective = ca.Function("J", [w, x_goal, X_bar, U_bar], [J])    # the true objective, as IPOPT reports it
+        data = ca.Function(
+            "qp_data", params, [H, q, A_qp, ca.vertcat(*lba) - g_0, ca.vertcat(*uba) - g_0, lbx_e, ubx_e]
+        )
+        objective = ca.Function("J", [w, x_goal, X_bar, U_bar], [J])  # the true objective, as IPOPT reports it
 
         opts = dict(options or {})
         hpipm = {**HPIPM_DEFAULTS, **opts.pop("hpipm", {})}
-        conic_opts = {"N": N, "nx": [nx] * (N + 1), "nu": [nu + ns] * N + [0], "ng": [2 * ns] * N + [0],
-                      "inf": opts.pop("inf", default_inf(spec)), "hpipm": hpipm, "error_on_fail": False, **opts}
+        conic_opts = {
+            "N": N,
+            "nx": [nx] * (N + 1),
+            "nu": [nu + ns] * N + [0],
+            "ng": [2 * ns] * N + [0],
+            "inf": opts.pop("inf", default_inf(spec)),
+            "hpipm": hpipm,
+            "error_on_fail": False,
+            **opts,
+        }
         self.solver = ca.conic("ltv_qp", "hpipm", {"h": H.sparsity(), "a": A_qp.sparsity()}, conic_opts)
 
         # One call: data, then the solver (every output of the conic call kept in the MX graph).
@@ -132,9 +147,12 @@ class StageQP:
         Hm, qm, Am, lbam, ubam, lbxm, ubxm = data(*p_mx)
         sol = self.solver(h=Hm, g=qm, a=Am, lba=lbam, uba=ubam, lbx=lbxm, ubx=ubxm, x0=w0)
         cost = objective(sol["x"], p_mx[1], p_mx[2], p_mx[3])
-        guess_cost = plain(p_mx[-1], p_mx[1])          # at w_exp: where the line search starts
-        self.call = BufferedFunction(ca.Function("ltv_qp_solve", p_mx + [w0],
-                                                 [sol["x"], cost, sol["lam_a"], sol["lam_x"], sol["cost"], guess_cost]))
+        guess_cost = plain(p_mx[-1], p_mx[1])  # at w_exp: where the line search starts
+        self.call = BufferedFunction(
+            ca.Function(
+                "ltv_qp_solve", p_mx + [w0], [sol["x"], cost, sol["lam_a"], sol["lam_x"], sol["cost"], guess_cost]
+            )
+        )
         self.n, self.ns, self.nz = n, ns, nz
 
     # ---------------------------------------------------------------------------------------------
@@ -151,22 +169,43 @@ class StageQP:
         nx, nu, N = self.spec.nx, self.spec.nu, self.spec.horizon
         X_bar, U_bar, F_bar, A, B = linearization
         w_exp = self.stage_vector(guess.X, guess.U, guess.S)
-        args = [np.asarray(x_init, float), reference(x_goal, N, nx + nu), X_bar, U_bar, F_bar,
-                A.transpose(1, 0, 2).reshape(nx, N * nx), B.transpose(1, 0, 2).reshape(nx, N * nu), w_exp, w_exp]
+        args = [
+            np.asarray(x_init, float),
+            reference(x_goal, N, nx + nu),
+            X_bar,
+            U_bar,
+            F_bar,
+            A.transpose(1, 0, 2).reshape(nx, N * nx),
+            B.transpose(1, 0, 2).reshape(nx, N * nu),
+            w_exp,
+            w_exp,
+        ]
         t0 = time.perf_counter()
         w, cost, lam_a, lam_xs, _, guess_cost = self.call(*args)
         wall = time.perf_counter() - t0
-        stats = self.call.stats()             # the embedded solver's statistics
+        stats = self.call.stats()  # the embedded solver's statistics
         X = w[self._ix].reshape((nx, N + 1), order="F")
         U = w[self._iu].reshape((nu, N), order="F")
         S = w[self._is].reshape((nx, N), order="F") if self.soft else None
         plan = Plan(X, U, *self._nlp_multipliers(lam_a, lam_xs), S)
-        gaps = X[:, 1:] - X[:, :-1] - np.einsum("kij,jk->ik", A, X[:, :-1] - X_bar) * self.spec.dt \
-            - np.einsum("kij,jk->ik", B, U - U_bar) * self.spec.dt - self.spec.dt * F_bar
+        gaps = (
+            X[:, 1:]
+            - X[:, :-1]
+            - np.einsum("kij,jk->ik", A, X[:, :-1] - X_bar) * self.spec.dt
+            - np.einsum("kij,jk->ik", B, U - U_bar) * self.spec.dt
+            - self.spec.dt * F_bar
+        )
         code = int(stats.get("return_status", -1))
-        return SolveResult(plan=plan, status=HPIPM_STATUS.get(code, f"HPIPM_Status_{code}"),
-                           success=code == 0, iterations=int(stats.get("iter_count", -1)), solver_time=wall,
-                           cost=float(cost), max_violation=float(np.max(np.abs(gaps))), guess_cost=float(guess_cost))
+        return SolveResult(
+            plan=plan,
+            status=HPIPM_STATUS.get(code, f"HPIPM_Status_{code}"),
+            success=code == 0,
+            iterations=int(stats.get("iter_count", -1)),
+            solver_time=wall,
+            cost=float(cost),
+            max_violation=float(np.max(np.abs(gaps))),
+            guess_cost=float(guess_cost),
+        )
 
     def _nlp_multipliers(self, lam_a: np.ndarray, lam_xs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """HPIPM's multipliers in the IPOPT NLP's layout.
@@ -177,11 +216,11 @@ class StageQP:
         nx, N, ns = self.spec.nx, self.spec.horizon, self.ns
         per = lam_a.reshape(N, nx + 2 * ns)
         pi = per[:, :nx]
-        lo, hi = per[:, nx:nx + ns], per[:, nx + ns:]
+        lo, hi = per[:, nx : nx + ns], per[:, nx + ns :]
         gap = -pi - (lo + hi) if self.soft else -pi
         parts = [lam_xs[self._ix[:nx]], gap.ravel()]
         if self.soft:
             parts += [lo.ravel(), hi.ravel()]
         lam_x = np.concatenate([lam_xs[self._ix], lam_xs[self._iu], lam_xs[self._is]])
-        lam_x[:nx] = 0.0                       # node 0 is pinned by a constraint in the NLP, not a bound
+        lam_x[:nx] = 0.0  # node 0 is pinned by a constraint in the NLP, not a bound
         return np.concatenate(parts), lam_x

@@ -1,4 +1,5 @@
 """Per-mode metrics, the per-step CSV, metrics.json and the printed table."""
+
 from __future__ import annotations
 
 import csv
@@ -28,8 +29,12 @@ def mode_metrics(episodes: list[Episode]) -> dict:
         "success_rate": float(np.mean([e.success for e in episodes])) if episodes else 0.0,
         "final_error": {"median": _pct(errors, 50), "max": float(np.max(errors)) if errors else float("nan")},
         "closed_loop_cost": {"median": _pct([e.cost for e in episodes], 50)},
-        "step_time_ms": {"median": _pct(step_ms, 50), "p90": _pct(step_ms, 90), "p99": _pct(step_ms, 99),
-                         "mean": float(np.mean(step_ms)) if step_ms else float("nan")},   # compute per step
+        "step_time_ms": {
+            "median": _pct(step_ms, 50),
+            "p90": _pct(step_ms, 90),
+            "p99": _pct(step_ms, 99),
+            "mean": float(np.mean(step_ms)) if step_ms else float("nan"),
+        },  # compute per step
         "solver_time_ms": {"median": _pct(solver_ms, 50), "p90": _pct(solver_ms, 90), "p99": _pct(solver_ms, 99)},
         "ipopt_iterations": {"median": _pct(iters, 50), "p90": _pct(iters, 90)},
         "solver_status": dict(sorted(Counter(r.status for r in recs).items())),
@@ -43,10 +48,16 @@ def mode_metrics(episodes: list[Episode]) -> dict:
 
 def metrics(problem_name: str, model: dict, results: dict[str, list[Episode]]) -> dict:
     """``model``: the checkpoint's samples, train_loss, val_loss and hash (``Artifacts.model_info``)."""
-    out = {"problem": problem_name,
-           "model": {"samples": int(model["samples"]), "train_loss": float(model["train_loss"]),
-                     "val_loss": float(model["val_loss"]), "hash": model.get("hash")},
-           "modes": {m: mode_metrics(eps) for m, eps in results.items()}}
+    out = {
+        "problem": problem_name,
+        "model": {
+            "samples": int(model["samples"]),
+            "train_loss": float(model["train_loss"]),
+            "val_loss": float(model["val_loss"]),
+            "hash": model.get("hash"),
+        },
+        "modes": {m: mode_metrics(eps) for m, eps in results.items()},
+    }
     modes = out["modes"]
     if "structured" in modes and len(modes) > 1:
         s, c = modes["structured"], {}
@@ -54,8 +65,9 @@ def metrics(problem_name: str, model: dict, results: dict[str, list[Episode]]) -
             if name == "structured":
                 continue
             c[f"step_time_ratio_{name}_over_structured"] = a["step_time_ms"]["median"] / s["step_time_ms"]["median"]
-            c[f"solver_time_ratio_{name}_over_structured"] = (a["solver_time_ms"]["median"]
-                                                              / s["solver_time_ms"]["median"])
+            c[f"solver_time_ratio_{name}_over_structured"] = (
+                a["solver_time_ms"]["median"] / s["solver_time_ms"]["median"]
+            )
             c[f"success_rate_difference_structured_minus_{name}"] = s["success_rate"] - a["success_rate"]
         out["comparison"] = c
     return out
@@ -66,14 +78,39 @@ def steps_csv(results: dict[str, list[Episode]], state_labels: list[str], contro
     (mode, episode, step, the N states, the M controls, the N goal entries, then the timings)."""
     buf = io.StringIO()
     w = csv.writer(buf)
-    w.writerow(["mode", "episode", "step", *state_labels, *control_labels, *[f"goal {s}" for s in state_labels],
-                "step_time_ms", "solver_time_ms", "ipopt_iterations", "status", "fallback"])
+    w.writerow(
+        [
+            "mode",
+            "episode",
+            "step",
+            *state_labels,
+            *control_labels,
+            *[f"goal {s}" for s in state_labels],
+            "step_time_ms",
+            "solver_time_ms",
+            "ipopt_iterations",
+            "status",
+            "fallback",
+        ]
+    )
     for mode, eps in results.items():
         for e in eps:
             for k, r in enumerate(e.records):
-                w.writerow([mode, e.index, k, *[f"{v:.6g}" for v in r.x], *[f"{v:.6g}" for v in r.u],
-                            *[f"{v:.6g}" for v in e.goal], f"{r.step_time * 1e3:.4f}",
-                            f"{r.solver_time * 1e3:.4f}", r.iterations, r.status, int(r.fallback)])
+                w.writerow(
+                    [
+                        mode,
+                        e.index,
+                        k,
+                        *[f"{v:.6g}" for v in r.x],
+                        *[f"{v:.6g}" for v in r.u],
+                        *[f"{v:.6g}" for v in e.goal],
+                        f"{r.step_time * 1e3:.4f}",
+                        f"{r.solver_time * 1e3:.4f}",
+                        r.iterations,
+                        r.status,
+                        int(r.fallback),
+                    ]
+                )
     return buf.getvalue()
 
 
@@ -83,19 +120,38 @@ def aligned(header: list[str], rows: list[list[str]]) -> str:
 
     def line(cells):
         return "  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(cells, widths)))
+
     return "\n".join([line(header), line(["-" * w for w in widths]), *[line(r) for r in rows]])
 
 
 def table(m: dict) -> str:
     """A short fixed-width table of the per-mode figures, headed by what produced them."""
-    cols = [("mode", "{}"), ("success", "{:.2f}"), ("err med", "{:.3g}"), ("err max", "{:.3g}"),
-            ("cost med", "{:.4g}"), ("step ms med", "{:.2f}"), ("step ms p90", "{:.2f}"),
-            ("solver ms med", "{:.2f}"), ("iters med", "{:.0f}"), ("fallbacks", "{}")]
+    cols = [
+        ("mode", "{}"),
+        ("success", "{:.2f}"),
+        ("err med", "{:.3g}"),
+        ("err max", "{:.3g}"),
+        ("cost med", "{:.4g}"),
+        ("step ms med", "{:.2f}"),
+        ("step ms p90", "{:.2f}"),
+        ("solver ms med", "{:.2f}"),
+        ("iters med", "{:.0f}"),
+        ("fallbacks", "{}"),
+    ]
     rows = []
     for mode, s in m["modes"].items():
-        vals = [mode, s["success_rate"], s["final_error"]["median"], s["final_error"]["max"],
-                s["closed_loop_cost"]["median"], s["step_time_ms"]["median"], s["step_time_ms"]["p90"],
-                s["solver_time_ms"]["median"], s["ipopt_iterations"]["median"], s["fallback_steps"]]
+        vals = [
+            mode,
+            s["success_rate"],
+            s["final_error"]["median"],
+            s["final_error"]["max"],
+            s["closed_loop_cost"]["median"],
+            s["step_time_ms"]["median"],
+            s["step_time_ms"]["p90"],
+            s["solver_time_ms"]["median"],
+            s["ipopt_iterations"]["median"],
+            s["fallback_steps"],
+        ]
         rows.append([fmt.format(v) for (_, fmt), v in zip(cols, vals)])
     out = []
     if "run" in m:
@@ -106,19 +162,26 @@ def table(m: dict) -> str:
             out.append(cache_line(m["run"]["cache"]))
     out.append(aligned([c[0] for c in cols], rows))
     if any(s["terminated_episodes"] for s in m["modes"].values()):
-        out.append("mean env return: " + ", ".join(f"{mode} {s['mean_env_return']:.2f}" for mode, s in m["modes"].items()))
+        out.append(
+            "mean env return: " + ", ".join(f"{mode} {s['mean_env_return']:.2f}" for mode, s in m["modes"].items())
+        )
     mdl = m["model"]
-    out.append(f"model: {mdl['samples']} samples, train loss {mdl['train_loss']:.4g}, "
-               f"validation loss {mdl['val_loss']:.4g}")
+    out.append(
+        f"model: {mdl['samples']} samples, train loss {mdl['train_loss']:.4g}, validation loss {mdl['val_loss']:.4g}"
+    )
     for rnd in m.get("aggregation", {}).get("rounds", []):
-        out.append(f"aggregation round {rnd['round']}: success {rnd['success_rate']:.2f} of {rnd['episodes']} "
-                   f"noisy episodes, loss on its new data {rnd['loss_on_new_data']:.4g}, {rnd['samples']} samples "
-                   f"after it, validation loss {rnd['val_loss']:.4g}")
+        out.append(
+            f"aggregation round {rnd['round']}: success {rnd['success_rate']:.2f} of {rnd['episodes']} "
+            f"noisy episodes, loss on its new data {rnd['loss_on_new_data']:.4g}, {rnd['samples']} samples "
+            f"after it, validation loss {rnd['val_loss']:.4g}"
+        )
     c = m.get("comparison", {})
     for name in m["modes"]:
         if f"step_time_ratio_{name}_over_structured" in c:
-            out.append(f"{name} / structured: step time x{c[f'step_time_ratio_{name}_over_structured']:.2f}, "
-                       f"solver time x{c[f'solver_time_ratio_{name}_over_structured']:.2f}")
+            out.append(
+                f"{name} / structured: step time x{c[f'step_time_ratio_{name}_over_structured']:.2f}, "
+                f"solver time x{c[f'solver_time_ratio_{name}_over_structured']:.2f}"
+            )
     return "\n".join(out)
 
 

@@ -1,4 +1,6 @@
-"""``snocp solve`` (and ``snocp.solve``): build what the problem needs, run every mode on the same episodes, write results."""
+"""``snocp solve`` (and ``snocp.solve``): build what the problem needs, run every mode on the same
+episodes, write results."""
+
 from __future__ import annotations
 
 import shutil
@@ -14,27 +16,44 @@ from snocp.evaluate import Workers, evaluate
 from snocp.pipeline import build
 
 
-def solve(problem: Problem, results_dir: str | Path = "results", force: bool = False, goal=None,
-          episodes: int | None = None, modes: tuple[str, ...] | None = None, progress: bool = True,
-          workers: int = 1) -> dict:
+def solve(
+    problem: Problem,
+    results_dir: str | Path = "results",
+    force: bool = False,
+    goal=None,
+    episodes: int | None = None,
+    modes: tuple[str, ...] | None = None,
+    progress: bool = True,
+    workers: int = 1,
+) -> dict:
     """Run ``snocp solve``; return the metrics dict, also written to the run's folder
     ``<results>/<name>/runs/<id>/metrics.json`` (``<results>/<name>/latest`` points to it)."""
-    info = runs.describe(problem, "solve", {"goal": None if goal is None else [float(g) for g in goal],
-                                            "episodes": episodes, "modes": list(modes) if modes else None,
-                                            "workers": workers, "force": force or None})
+    info = runs.describe(
+        problem,
+        "solve",
+        {
+            "goal": None if goal is None else [float(g) for g in goal],
+            "episodes": episodes,
+            "modes": list(modes) if modes else None,
+            "workers": workers,
+            "force": force or None,
+        },
+    )
     if modes:
         problem = replace(problem, evaluation=replace(problem.evaluation, modes=tuple(modes)))
     if goal is not None:
-        goal_state(problem, goal)                              # validates the goal before any work
+        goal_state(problem, goal)  # validates the goal before any work
     modes = problem.evaluation.modes
-    with Workers(problem, modes, workers) as pool:             # the workers start while the artifacts load
+    with Workers(problem, modes, workers) as pool:  # the workers start while the artifacts load
         artifacts = build(problem, results_dir, force=force, progress=progress)
         from snocp import plots  # noqa: F401                  (matplotlib: while the workers start, too)
 
         if progress:
             n = episodes or problem.evaluation.episodes
-            print(f"running {n} episodes x {len(modes)} modes ({', '.join(modes)}) on {workers} worker(s)",
-                  file=sys.stderr)
+            print(
+                f"running {n} episodes x {len(modes)} modes ({', '.join(modes)}) on {workers} worker(s)",
+                file=sys.stderr,
+            )
         results = evaluate(problem, artifacts, modes, episodes, goal=goal, workers=pool, progress=progress)
         m = _write(problem, results_dir, info, artifacts, results, goal, pool)
     return m
@@ -48,11 +67,11 @@ def _write(problem: Problem, results_dir, info: dict, artifacts, results: dict, 
     m = report.metrics(problem.name, artifacts.model_info, results)
     m["goal"] = None if goal is None else [float(g) for g in goal]
     m["run"] = {**info, "cache": artifacts.cache_summary()}
-    if artifacts.rounds:                               # data.aggregation: one entry per round
+    if artifacts.rounds:  # data.aggregation: one entry per round
         m["aggregation"] = {"rounds": artifacts.rounds, **(artifacts.selection or {})}
     with runs.new_run(results_dir, problem.name, "solve") as out_dir:
         m["results_dir"] = str(runs.final_path(out_dir))
-        for fname in export.MODE_FILES.values():       # the exported functions, beside the results
+        for fname in export.MODE_FILES.values():  # the exported functions, beside the results
             with atomic_path(out_dir / fname) as tmp:
                 shutil.copyfile(artifacts.export_dir / fname, tmp)
         report.write(out_dir, m, results, problem)

@@ -9,6 +9,7 @@ pointers move (each an atomic symlink replace); an interrupted run leaves no fol
 take as finished. Earlier runs are never touched. :func:`describe` is what each run records about
 itself (the command, its overrides, the problem's hash, the versions).
 """
+
 from __future__ import annotations
 
 import importlib.metadata
@@ -16,9 +17,9 @@ import os
 import shutil
 import sys
 import time
+from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Iterator
 
 from snocp.artifacts import current_umask
 
@@ -60,7 +61,7 @@ def final_path(run_dir: Path) -> Path:
     """Where a partial run folder will be once published (for messages and metrics)."""
     name = run_dir.name
     if name.startswith(".") and name.endswith(".partial"):
-        return run_dir.with_name(name[1:-len(".partial")])
+        return run_dir.with_name(name[1 : -len(".partial")])
     return run_dir
 
 
@@ -82,23 +83,30 @@ def describe(problem, command: str, overrides: dict) -> dict:
         m = sys.modules.get(mod)
         if m is not None:
             versions[mod] = getattr(m, "__version__", "?")
-        else:                                   # not imported by this run (a cached run needs no torch)
+        else:  # not imported by this run (a cached run needs no torch)
             try:
                 versions[mod] = importlib.metadata.version(mod)
             except importlib.metadata.PackageNotFoundError:
                 pass
     sections = ("env", "data", "model", "train", "ocp", "structured", "task", "evaluation", "mppi")
-    return {"command": command, "problem_file": problem.path, "problem_hash": problem.section_hash(*sections),
-            "overrides": {k: v for k, v in overrides.items() if v is not None},
-            "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "versions": versions}
+    return {
+        "command": command,
+        "problem_file": problem.path,
+        "problem_hash": problem.section_hash(*sections),
+        "overrides": {k: v for k, v in overrides.items() if v is not None},
+        "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "versions": versions,
+    }
 
 
 def header(info: dict) -> str:
     """One line for the printed table: which run produced it."""
     over = ", ".join(f"{k}={v}" for k, v in info["overrides"].items()) or "none"
     v = info["versions"]
-    return (f"{info['command']} of {info['problem_file']} (problem {info['problem_hash']}); overrides: {over}; "
-            f"snocp {v['snocp']}, casadi {v['casadi']}")
+    return (
+        f"{info['command']} of {info['problem_file']} (problem {info['problem_hash']}); overrides: {over}; "
+        f"snocp {v['snocp']}, casadi {v['casadi']}"
+    )
 
 
 def cache_line(cache: dict) -> str:

@@ -4,6 +4,7 @@ The split is by trajectory (whole rollouts go to one side), so the validation lo
 prediction on unseen rollouts rather than on neighbours of training samples. The checkpoint
 keeps the weights with the lowest validation loss, the loss history, and the config that made it.
 """
+
 from __future__ import annotations
 
 import math
@@ -14,26 +15,31 @@ import numpy as np
 import torch
 
 from snocp.artifacts import atomic_path
-from snocp.progress import bar as progress_bar
 from snocp.config import ModelConfig, TrainConfig
 from snocp.data import Dataset
-from snocp.model import (EnsembleDynamics, EnsembleMean, StructuredDynamics, fold_normalization,
-                         linear_normalization)
+from snocp.model import EnsembleDynamics, EnsembleMean, StructuredDynamics, fold_normalization, linear_normalization
+from snocp.progress import bar as progress_bar
 
 
-def loss_fn(model: StructuredDynamics, x: torch.Tensor, u: torch.Tensor, xdot: torch.Tensor,
-            weight: torch.Tensor | None = None, pred: torch.Tensor | None = None) -> torch.Tensor:
+def loss_fn(
+    model: StructuredDynamics,
+    x: torch.Tensor,
+    u: torch.Tensor,
+    xdot: torch.Tensor,
+    weight: torch.Tensor | None = None,
+    pred: torch.Tensor | None = None,
+) -> torch.Tensor:
     """Mean over samples of 1/2 ||f(x, u) - xdot||^2 (the paper's sum, divided by the count);
     with ``weight``, each entry's error is multiplied by its weight first. ``pred``: f(x, u)
     already computed (shared with ``control_loss``)."""
     err = (model(x, u) if pred is None else pred) - xdot
     if weight is not None:
         err = err * weight
-    return 0.5 * (err ** 2).sum(dim=-1).mean()
+    return 0.5 * (err**2).sum(dim=-1).mean()
 
 
 JACOBIAN_BATCH = 64
-DTYPES = {"float64": torch.float64, "float32": torch.float32}   # train.precision
+DTYPES = {"float64": torch.float64, "float32": torch.float32}  # train.precision
 
 
 def dataset_dt(dataset: Dataset) -> float:
@@ -75,8 +81,9 @@ def window_index(succ: np.ndarray, starts: np.ndarray, steps: int) -> tuple[np.n
     return idx[0], np.stack(idx, axis=1)
 
 
-def rollout_loss(model: StructuredDynamics, windows: torch.Tensor, t: dict, dt: float,
-                 weight: torch.Tensor | None = None) -> torch.Tensor:
+def rollout_loss(
+    model: StructuredDynamics, windows: torch.Tensor, t: dict, dt: float, weight: torch.Tensor | None = None
+) -> torch.Tensor:
     """The multi-step prediction loss: from each window's first state, H explicit Euler steps of
     the model under the recorded controls (as the MPC predicts), and the mean over the H steps and
     the windows of 1/2 ||(x_hat_k - x_k) / (k dt)||^2 (entries weighted as the one-step loss's), x_k
@@ -93,7 +100,7 @@ def rollout_loss(model: StructuredDynamics, windows: torch.Tensor, t: dict, dt: 
         err = (xh - (t["x"][i] + dt * t["xdot"][i])) / ((k + 1) * dt)
         if weight is not None:
             err = err * weight
-        total = total + 0.5 * (err ** 2).sum(dim=-1).mean()
+        total = total + 0.5 * (err**2).sum(dim=-1).mean()
     return total / H
 
 
@@ -101,6 +108,7 @@ def jacobian_gap(model: StructuredDynamics, x: torch.Tensor, u: torch.Tensor) ->
     """(df/dx - A, df/du - B) at every sample, (batch, nx, nx) and (batch, nx, nu): how far the
     subnets' A, B are from the Jacobian of the model's own f = A (x - x_o) + B u
     (= dA/dx (x - x_o) + dB/dx u and its u-counterpart). Differentiable in the weights."""
+
     def f_one(xi, ui):
         return model(xi.unsqueeze(0), ui.unsqueeze(0)).squeeze(0)
 
@@ -109,14 +117,15 @@ def jacobian_gap(model: StructuredDynamics, x: torch.Tensor, u: torch.Tensor) ->
     return fx - A, fu - B
 
 
-def jacobian_loss(model: StructuredDynamics, x: torch.Tensor, u: torch.Tensor,
-                  weight: torch.Tensor | None = None) -> torch.Tensor:
+def jacobian_loss(
+    model: StructuredDynamics, x: torch.Tensor, u: torch.Tensor, weight: torch.Tensor | None = None
+) -> torch.Tensor:
     """Mean over samples of 1/2 (||df/dx - A||_F^2 + ||df/du - B||_F^2), rows scaled like the fit
     loss's entries when ``weight`` is given."""
     gx, gu = jacobian_gap(model, x, u)
     if weight is not None:
         gx, gu = gx * weight[:, None], gu * weight[:, None]
-    return 0.5 * ((gx ** 2).sum(dim=(-2, -1)) + (gu ** 2).sum(dim=(-2, -1))).mean()
+    return 0.5 * ((gx**2).sum(dim=(-2, -1)) + (gu**2).sum(dim=(-2, -1))).mean()
 
 
 def control_metric(x: torch.Tensor, u: torch.Tensor, xdot: torch.Tensor, dx: torch.Tensor, rows: tuple) -> torch.Tensor:
@@ -130,9 +139,16 @@ def control_metric(x: torch.Tensor, u: torch.Tensor, xdot: torch.Tensor, dx: tor
     return torch.linalg.inv(B0)
 
 
-def control_loss(model: StructuredDynamics, x: torch.Tensor, u: torch.Tensor, xdot: torch.Tensor,
-                 rows: tuple, metric: torch.Tensor, u_weight: torch.Tensor,
-                 pred: torch.Tensor | None = None) -> torch.Tensor:
+def control_loss(
+    model: StructuredDynamics,
+    x: torch.Tensor,
+    u: torch.Tensor,
+    xdot: torch.Tensor,
+    rows: tuple,
+    metric: torch.Tensor,
+    u_weight: torch.Tensor,
+    pred: torch.Tensor | None = None,
+) -> torch.Tensor:
     """The one-step error in control space (``train.control_loss_weight``): the error of xdot on the
     rows ``rows`` (e.g. a mechanical system's accelerations) mapped by ``metric`` (``control_metric``,
     about the inertia M), each control's entry times ``u_weight`` (1 / its spread); the mean of 1/2
@@ -199,13 +215,22 @@ def epoch_lr(lr: float, lr_final: float | None, epoch: int, epochs: int) -> floa
     rate; on the 10-link chain it fit the training data closer and controlled worse (docs/studies/chain-n10.md)."""
     if lr_final is None or epochs <= 1:
         return lr
-    lo = min(lr_final, lr)     # a round's lower retraining rate (data.aggregation.lr) decays to at most itself
+    lo = min(lr_final, lr)  # a round's lower retraining rate (data.aggregation.lr) decays to at most itself
     return lo + 0.5 * (lr - lo) * (1.0 + math.cos(math.pi * epoch / (epochs - 1)))
 
 
-def fit(dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, progress: bool = True,
-        init_state: dict | None = None, epochs: int | None = None, lr: float | None = None,
-        rollout_steps: int | None = None, repeat: np.ndarray | None = None, label: str = "train") -> dict:
+def fit(
+    dataset: Dataset,
+    model_cfg: ModelConfig,
+    train_cfg: TrainConfig,
+    progress: bool = True,
+    init_state: dict | None = None,
+    epochs: int | None = None,
+    lr: float | None = None,
+    rollout_steps: int | None = None,
+    repeat: np.ndarray | None = None,
+    label: str = "train",
+) -> dict:
     """Train a StructuredDynamics on ``dataset``; return a checkpoint dict. ``init_state`` (a
     checkpoint's state_dict) starts from those weights instead of a fresh initialisation (data
     aggregation retrains from the previous round); ``epochs``, ``lr`` and ``rollout_steps``
@@ -219,20 +244,30 @@ def fit(dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, progre
     passes on every H-th batch), and the checkpoint keeps the epoch with the lowest validation
     one-step + rollout loss (``val_objective``); ``val_loss`` stays the one-step loss."""
     torch.manual_seed(train_cfg.seed)
-    torch.set_num_threads(train_cfg.threads)   # small MLPs: one thread is fastest and never oversubscribes
+    torch.set_num_threads(train_cfg.threads)  # small MLPs: one thread is fastest and never oversubscribes
     dtype = DTYPES[getattr(train_cfg, "precision", "float64")]
     nx, nu = dataset.x.shape[1], dataset.u.shape[1]
     K = int(getattr(model_cfg, "ensemble", 1))
     normalize = bool(getattr(model_cfg, "normalize", False))
-    args = (nx, nu, model_cfg.hidden, model_cfg.activation, model_cfg.state_offset, model_cfg.control_affine,
-            model_cfg.wrap_indices, normalize)
+    args = (
+        nx,
+        nu,
+        model_cfg.hidden,
+        model_cfg.activation,
+        model_cfg.state_offset,
+        model_cfg.control_affine,
+        model_cfg.wrap_indices,
+        normalize,
+    )
     if K > 1:
         ensemble = EnsembleDynamics(K, *args).to(dtype)
         if init_state is not None:
             if not any(k.startswith("A_net.weights.") for k in init_state):
-                raise ValueError("model.ensemble: retraining needs the members' weights (a checkpoint's "
-                                 "'train_state'), not the merged network's")
-        model, predict = ensemble, EnsembleMean(ensemble)   # trained: each member's loss; judged: their mean
+                raise ValueError(
+                    "model.ensemble: retraining needs the members' weights (a checkpoint's "
+                    "'train_state'), not the merged network's"
+                )
+        model, predict = ensemble, EnsembleMean(ensemble)  # trained: each member's loss; judged: their mean
     else:
         model = predict = StructuredDynamics(*args).to(dtype)
     if normalize and init_state is not None and "in_scale" not in init_state:
@@ -242,22 +277,29 @@ def fit(dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, progre
     # epoch kept is the best one of the objective trained (not of the unweighted mix)
     va_drawn = _drawn(va, repeat)
     t = {k: torch.from_numpy(np.ascontiguousarray(getattr(dataset, k))).to(dtype) for k in ("x", "u", "xdot")}
-    if init_state is not None:   # retraining keeps the first model's normalization (it is in the state)
+    if init_state is not None:  # retraining keeps the first model's normalization (it is in the state)
         model.load_state_dict(init_state)
-    elif normalize:              # from the training half only, as the loss weight
+    elif normalize:  # from the training half only, as the loss weight
         ti = torch.from_numpy(tr)
-        model.set_normalization(linear_normalization(t["x"][ti], t["u"][ti], t["xdot"][ti],
-                                                     StructuredDynamics.offset_error(model, t["x"][ti]),
-                                                     model_cfg.control_affine,
-                                                     tuple(getattr(model_cfg, "zero_A_columns", ()))))
+        model.set_normalization(
+            linear_normalization(
+                t["x"][ti],
+                t["u"][ti],
+                t["xdot"][ti],
+                StructuredDynamics.offset_error(model, t["x"][ti]),
+                model_cfg.control_affine,
+                tuple(getattr(model_cfg, "zero_A_columns", ())),
+            )
+        )
     weight = loss_weight(dataset, tr, train_cfg)
     weight = None if weight is None else weight.to(dtype)
     c_w, c_rows = train_cfg.control_loss_weight, train_cfg.control_loss_rows
-    if c_w > 0:   # the metric and each control's spread from the training half, as the loss weight
+    if c_w > 0:  # the metric and each control's spread from the training half, as the loss weight
         ti = torch.from_numpy(tr)
         xt = t["x"][ti].double()
-        metric = control_metric(xt, t["u"][ti].double(), t["xdot"][ti].double(),
-                                StructuredDynamics.offset_error(model, xt).double(), c_rows).to(dtype)
+        metric = control_metric(
+            xt, t["u"][ti].double(), t["xdot"][ti].double(), StructuredDynamics.offset_error(model, xt).double(), c_rows
+        ).to(dtype)
         u_weight = (1.0 / t["u"][ti].std(dim=0).clamp_min(1e-8)).to(dtype)
     H = int(rollout_steps or train_cfg.rollout_steps)
     if H > 1:
@@ -268,9 +310,17 @@ def fit(dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, progre
         _, val_windows = window_index(succ, va_drawn, H)
         val_windows = torch.from_numpy(val_windows)
     drawn = _drawn(tr, repeat)
-    lr0, n_epochs, lr_final, decay = lr or train_cfg.lr, epochs or train_cfg.epochs, train_cfg.lr_final, train_cfg.weight_decay
-    opt = (torch.optim.AdamW(model.parameters(), lr=lr0, weight_decay=decay) if decay > 0
-           else torch.optim.Adam(model.parameters(), lr=lr0))
+    lr0, n_epochs, lr_final, decay = (
+        lr or train_cfg.lr,
+        epochs or train_cfg.epochs,
+        train_cfg.lr_final,
+        train_cfg.weight_decay,
+    )
+    opt = (
+        torch.optim.AdamW(model.parameters(), lr=lr0, weight_decay=decay)
+        if decay > 0
+        else torch.optim.Adam(model.parameters(), lr=lr0)
+    )
     gen = torch.Generator().manual_seed(train_cfg.seed)
     history, best = [], (float("inf"), None, 0.0, {})
     bar = progress_bar(range(n_epochs), desc=label, unit="epoch", enabled=progress)
@@ -281,12 +331,12 @@ def fit(dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, progre
         perm = torch.from_numpy(drawn)[torch.randperm(len(drawn), generator=gen)]
         total = 0.0
         for start in range(0, len(perm), train_cfg.batch_size):
-            idx = perm[start:start + train_cfg.batch_size]
+            idx = perm[start : start + train_cfg.batch_size]
             xb, ub, xdb = t["x"][idx], t["u"][idx], t["xdot"][idx]
             pred = model(xb, ub)
             loss = loss_fn(model, xb, ub, xdb, weight, pred=pred)
             if train_cfg.jacobian_weight > 0:
-                j = idx[:JACOBIAN_BATCH]   # the batch's first samples: the Jacobian costs nx + nu passes each
+                j = idx[:JACOBIAN_BATCH]  # the batch's first samples: the Jacobian costs nx + nu passes each
                 loss = loss + train_cfg.jacobian_weight * jacobian_loss(predict, t["x"][j], t["u"][j], weight)
             if c_w > 0:
                 loss = loss + c_w * control_loss(model, xb, ub, xdb, c_rows, metric, u_weight, pred=pred)
@@ -304,15 +354,22 @@ def fit(dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, progre
         with torch.no_grad():
             vi = torch.from_numpy(va_drawn)
             val_pred = predict(t["x"][vi], t["u"][vi])
-            val_loss = float(loss_fn(predict, t["x"][vi], t["u"][vi], t["xdot"][vi], weight, pred=val_pred)) if len(va) else train_loss
+            val_loss = (
+                float(loss_fn(predict, t["x"][vi], t["u"][vi], t["xdot"][vi], weight, pred=val_pred))
+                if len(va)
+                else train_loss
+            )
             entry = {"epoch": epoch, "train_loss": train_loss, "val_loss": val_loss, "lr": opt.param_groups[0]["lr"]}
             objective = val_loss
             if H > 1 and len(val_windows):
                 entry["val_rollout_loss"] = float(rollout_loss(predict, val_windows, t, dt, weight))
                 objective = val_loss + train_cfg.rollout_weight * entry["val_rollout_loss"]
             if c_w > 0 and len(va):
-                entry["val_control_loss"] = float(control_loss(predict, t["x"][vi], t["u"][vi], t["xdot"][vi],
-                                                               c_rows, metric, u_weight, pred=val_pred))
+                entry["val_control_loss"] = float(
+                    control_loss(
+                        predict, t["x"][vi], t["u"][vi], t["xdot"][vi], c_rows, metric, u_weight, pred=val_pred
+                    )
+                )
                 objective = objective + c_w * entry["val_control_loss"]
         if not np.isfinite(train_loss):
             raise FloatingPointError(f"training diverged at epoch {epoch} (loss {train_loss})")
@@ -321,7 +378,7 @@ def fit(dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, progre
             best = (objective, {k: v.detach().clone() for k, v in model.state_dict().items()}, train_loss, entry)
         bar.set_postfix(train=f"{train_loss:.3g}", val=f"{val_loss:.3g}")
     model.load_state_dict(best[1])
-    model, predict = model.double(), predict.double()   # the checkpoint is float64 whatever the training's type
+    model, predict = model.double(), predict.double()  # the checkpoint is float64 whatever the training's type
     best = (best[0], {k: v.double() if v.is_floating_point() else v for k, v in best[1].items()}, best[2], best[3])
     t = {k: v.double() for k, v in t.items()}
     best_entry = best[3]
@@ -339,13 +396,26 @@ def fit(dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, progre
         best = (best[0], model.state_dict(), best[2], best[3])
     vi = torch.from_numpy(va[:2000]) if len(va) else torch.from_numpy(tr[:2000])
     jac_gap = relative_jacobian_gap(model, t["x"][vi], t["u"][vi])
-    return {"state_dict": best[1], "nx": nx, "nu": nu, "model": model_dict, "train": asdict(train_cfg), **extra,
-            "jacobian_gap": jac_gap,
-            "loss_weight": None if weight is None else weight.tolist(),   # the loss's per-entry weight   # median ||df/dx - A||_F / ||df/dx||_F on (up to 2000) validation samples
-            "train_loss": best[2], "val_loss": best_entry["val_loss"], "history": history,
-            "rollout_steps": H, "val_rollout_loss": best_entry.get("val_rollout_loss"),
-            "val_objective": best[0],
-            "samples": dataset.samples, "train_samples": int(len(tr)), "val_samples": int(len(va))}
+    return {
+        "state_dict": best[1],
+        "nx": nx,
+        "nu": nu,
+        "model": model_dict,
+        "train": asdict(train_cfg),
+        **extra,
+        # median ||df/dx - A||_F / ||df/dx||_F on (up to 2000) validation samples
+        "jacobian_gap": jac_gap,
+        "loss_weight": None if weight is None else weight.tolist(),  # the loss's per-entry weight
+        "train_loss": best[2],
+        "val_loss": best_entry["val_loss"],
+        "history": history,
+        "rollout_steps": H,
+        "val_rollout_loss": best_entry.get("val_rollout_loss"),
+        "val_objective": best[0],
+        "samples": dataset.samples,
+        "train_samples": int(len(tr)),
+        "val_samples": int(len(va)),
+    }
 
 
 def retrain_state(checkpoint: dict) -> dict:
@@ -355,10 +425,15 @@ def retrain_state(checkpoint: dict) -> dict:
 
 
 def build_model(checkpoint: dict) -> StructuredDynamics:
-    model = StructuredDynamics(checkpoint["nx"], checkpoint["nu"], tuple(checkpoint["model"]["hidden"]),
-                               checkpoint["model"]["activation"], checkpoint["model"].get("state_offset"),
-                               checkpoint["model"].get("control_affine", False),
-                               tuple(checkpoint["model"].get("wrap_indices", ()))).double()
+    model = StructuredDynamics(
+        checkpoint["nx"],
+        checkpoint["nu"],
+        tuple(checkpoint["model"]["hidden"]),
+        checkpoint["model"]["activation"],
+        checkpoint["model"].get("state_offset"),
+        checkpoint["model"].get("control_affine", False),
+        tuple(checkpoint["model"].get("wrap_indices", ())),
+    ).double()
     model.load_state_dict(checkpoint["state_dict"])
     model.eval()
     return model

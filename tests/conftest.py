@@ -1,4 +1,5 @@
 """Shared fixtures: a small arm problem (little data, short horizon) built once per test run."""
+
 from __future__ import annotations
 
 import copy

@@ -1,6 +1,7 @@
 """Closed-loop data aggregation (snocp.aggregate, ``data.aggregation``) on the small arm: a round
 adds the controller's own transitions and retrains from the previous weights, rounds are cached
 by hashes of their own and reused, bad fields are one-line errors, metrics.json has the rounds."""
+
 from __future__ import annotations
 
 import json
@@ -58,13 +59,18 @@ def test_a_round_adds_closed_loop_transitions_and_retrains(small_arm, results, t
     assert np.allclose((new.x[1:] - new.x[:-1])[same], new.xdot[:-1][same] * problem.env.dt)
     assert set(np.unique(new.traj)).isdisjoint(np.unique(base.traj))
     # noisy controls stay within the control box
-    assert np.all(new.u >= np.array(problem.ocp.u_lower) - 1e-6) and np.all(new.u <= np.array(problem.ocp.u_upper) + 1e-6)
+    assert np.all(new.u >= np.array(problem.ocp.u_lower) - 1e-6) and np.all(
+        new.u <= np.array(problem.ocp.u_upper) + 1e-6
+    )
     # retrained on random data + the round, from the previous weights (3 epochs: close to them)
     assert art.checkpoint["samples"] == base.samples + new.samples == rnd["samples"]
     assert len(art.checkpoint["history"]) == AGG["epochs"]
     assert art.checkpoint_path != first.checkpoint_path and art.export_dir != first.export_dir
-    changed = [not torch.equal(art.checkpoint["state_dict"][k], first.checkpoint["state_dict"][k])
-               for k in first.checkpoint["state_dict"] if k.endswith("weight")]
+    changed = [
+        not torch.equal(art.checkpoint["state_dict"][k], first.checkpoint["state_dict"][k])
+        for k in first.checkpoint["state_dict"]
+        if k.endswith("weight")
+    ]
     assert any(changed)
     assert np.isfinite(rnd["loss_on_new_data"]) and rnd["loss_on_new_data"] > 0
     assert rnd["val_loss_before"] == pytest.approx(first.checkpoint["val_loss"])
@@ -92,16 +98,24 @@ def test_cache_key_follows_the_aggregation_settings(tmp_path):
 
     base = round_keys(rounds=2)
     assert len(set(base)) == 2
-    assert round_keys(rounds=3)[:2] == base                # more rounds: the first ones are the same
-    for change in ({"noise": 0.3}, {"episodes": 3}, {"steps": 13}, {"epochs": 4}, {"seed": 7}, {"quiet_steps": 2},
-                   {"lr": 1e-4}, {"repeat": 3}):
+    assert round_keys(rounds=3)[:2] == base  # more rounds: the first ones are the same
+    for change in (
+        {"noise": 0.3},
+        {"episodes": 3},
+        {"steps": 13},
+        {"epochs": 4},
+        {"seed": 7},
+        {"quiet_steps": 2},
+        {"lr": 1e-4},
+        {"repeat": 3},
+    ):
         assert round_keys(rounds=2, **change)[0] != base[0], change
     cfg = agg_config(rounds=2)
-    cfg["ocp"]["horizon"] = 10                           # the closed loop depends on the controller
+    cfg["ocp"]["horizon"] = 10  # the closed loop depends on the controller
     p = load_problem(write_problem(tmp_path / "q.yaml", cfg))
     assert round_hashes(p, hashes(p)["model"])[0] != base[0]
     cfg = agg_config(rounds=2)
-    cfg["evaluation"]["episodes"] = 5                     # only what the evaluation runs: rounds kept
+    cfg["evaluation"]["episodes"] = 5  # only what the evaluation runs: rounds kept
     p = load_problem(write_problem(tmp_path / "r.yaml", cfg))
     assert round_hashes(p, hashes(p)["model"]) == base
 
@@ -111,7 +125,7 @@ def test_a_rerun_reuses_finished_rounds(results, tmp_path):
     first = build(one, results, progress=False)
     two = load_problem(write_problem(tmp_path / "two.yaml", agg_config(rounds=2)))
     second = build(two, results, progress=False)
-    assert second.built == ["round 2"]                    # round 1 reused, round 2 run
+    assert second.built == ["round 2"]  # round 1 reused, round 2 run
     assert second.rounds[0] == {**first.rounds[0], "reused": True}
     assert second.rounds[1]["samples_before"] == first.rounds[0]["samples"]
     again = build(two, results, progress=False)
@@ -127,8 +141,11 @@ def test_a_rerun_reuses_finished_rounds(results, tmp_path):
 def test_quiet_steps_apply_the_plan_unperturbed(results, tmp_path):
     """With every step quiet the noise never reaches the plant: the transitions are the noiseless
     closed loop's, sample for sample (the MPC is deterministic)."""
-    quiet = build(load_problem(write_problem(tmp_path / "q.yaml", agg_config(noise=0.5, quiet_steps=AGG["steps"]))),
-                  results, progress=False)
+    quiet = build(
+        load_problem(write_problem(tmp_path / "q.yaml", agg_config(noise=0.5, quiet_steps=AGG["steps"]))),
+        results,
+        progress=False,
+    )
     clean = build(load_problem(write_problem(tmp_path / "c.yaml", agg_config(noise=0.0))), results, progress=False)
     noisy = build(load_problem(write_problem(tmp_path / "n.yaml", agg_config(noise=0.5))), results, progress=False)
     q, c, n = (data_mod.load(a.data_path) for a in (quiet, clean, noisy))
@@ -147,9 +164,12 @@ BAD = [
     ({"noise": float("nan")}, "data.aggregation.noise: expected a finite number, got nan"),
     ({"steps": 0}, "data.aggregation.steps: expected a positive integer, got 0"),
     ({"epochs": True}, "data.aggregation.epochs: expected an integer, got True"),
-    ({"seed": 0, "rounds": 3}, "data.aggregation.seed: expected the rounds' seeds 1..3 (seed + 1 .. seed + rounds) "
-                               "disjoint from evaluation.seed, got 0 (evaluation.seed 1)"),
-    ({"seed": 0, "rounds": 1}, "data.aggregation.seed: expected the rounds' seeds 1..1"),   # round 1 draws seed + 1
+    (
+        {"seed": 0, "rounds": 3},
+        "data.aggregation.seed: expected the rounds' seeds 1..3 (seed + 1 .. seed + rounds) "
+        "disjoint from evaluation.seed, got 0 (evaluation.seed 1)",
+    ),
+    ({"seed": 0, "rounds": 1}, "data.aggregation.seed: expected the rounds' seeds 1..1"),  # round 1 draws seed + 1
     ({"select": "first"}, "data.aggregation.select: expected one of last, best, got 'first'"),
     ({"repeat": 0}, "data.aggregation.repeat: expected a positive integer, got 0"),
     ({"round": 2}, "data.aggregation.round: unknown key (did you mean 'rounds'?)"),
@@ -171,14 +191,19 @@ def test_aggregation_not_a_mapping(tmp_path):
     p = write_problem(tmp_path / "x.yaml", cfg)
     with pytest.raises(ConfigError, match=r"data.aggregation: expected a mapping, got list"):
         load_problem(p)
-    cfg["data"]["aggregation"] = None                     # null: no aggregation
+    cfg["data"]["aggregation"] = None  # null: no aggregation
     assert load_problem(write_problem(tmp_path / "y.yaml", cfg)).data.aggregation is None
 
 
 def test_cli_bad_aggregation_field_exit_2(tmp_path):
     p = write_problem(tmp_path / "x.yaml", agg_config(rounds=-1))
-    out = subprocess.run([sys.executable, "-m", "snocp.cli", "solve", str(p), "--results-dir", str(tmp_path / "r")],
-                         capture_output=True, text=True, cwd=ROOT, timeout=60)
+    out = subprocess.run(
+        [sys.executable, "-m", "snocp.cli", "solve", str(p), "--results-dir", str(tmp_path / "r")],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=60,
+    )
     assert out.returncode == 2
     lines = [ln for ln in out.stderr.splitlines() if ln.strip() and "pybullet build time" not in ln]
     assert lines == [f"{p}: data.aggregation.rounds: expected a positive integer, got -1"], out.stderr
@@ -195,7 +220,7 @@ def test_metrics_json_carries_the_rounds(results, tmp_path):
     assert [r["round"] for r in rounds] == [1, 2] == [r["round"] for r in m["aggregation"]["rounds"]]
     for key in ("success_rate", "loss_on_new_data", "val_loss", "samples", "new_samples", "collect_s", "train_s"):
         assert all(np.isfinite(r[key]) for r in rounds), key
-    assert on_disk["model"]["samples"] == rounds[-1]["samples"]          # the final model is evaluated
+    assert on_disk["model"]["samples"] == rounds[-1]["samples"]  # the final model is evaluated
     assert on_disk["run"]["cache"]["built"] == ["round 1", "round 2"]
     assert (results / problem.name / "latest" / "aggregation.png").stat().st_size > 0
 
@@ -214,10 +239,13 @@ def test_select_prefers_success_then_final_error_then_the_later_model():
 def test_select_best_seeds_include_the_measurement(tmp_path):
     cfg = agg_config(seed=3, rounds=1)
     cfg["evaluation"]["seed"] = 5
-    assert load_problem(write_problem(tmp_path / "a.yaml", cfg)).data.aggregation.select == "last"   # seed 4 only
-    cfg["data"]["aggregation"]["select"] = "best"                                                     # seeds 4, 5
-    with pytest.raises(ConfigError, match=r"data.aggregation.seed: expected the rounds' seeds 4..5 \(seed \+ 1 .. "
-                                          r"seed \+ rounds \+ 1\) disjoint from evaluation.seed"):
+    assert load_problem(write_problem(tmp_path / "a.yaml", cfg)).data.aggregation.select == "last"  # seed 4 only
+    cfg["data"]["aggregation"]["select"] = "best"  # seeds 4, 5
+    with pytest.raises(
+        ConfigError,
+        match=r"data.aggregation.seed: expected the rounds' seeds 4..5 \(seed \+ 1 .. "
+        r"seed \+ rounds \+ 1\) disjoint from evaluation.seed",
+    ):
         load_problem(write_problem(tmp_path / "b.yaml", cfg))
 
 
@@ -228,11 +256,11 @@ def test_select_best_measures_the_last_model_and_uses_the_best(small_arm, result
     last = load_problem(write_problem(tmp_path / "last.yaml", agg_config(rounds=2)))
     best = load_problem(write_problem(tmp_path / "best.yaml", agg_config(rounds=2, select="best")))
     h = round_hashes(best, first.checkpoint["hash"], 3)
-    assert round_hashes(last, first.checkpoint["hash"]) == h[:2]          # select is not in the rounds' hash
+    assert round_hashes(last, first.checkpoint["hash"]) == h[:2]  # select is not in the rounds' hash
     art = build(best, results, progress=False)
     assert art.built == ["round 1", "round 2", "measure round 2"]
     sel = art.selection
-    measure = data_mod.load(results / "cache" / f"round-{h[2]}.npz")      # the measurement is round 3's data
+    measure = data_mod.load(results / "cache" / f"round-{h[2]}.npz")  # the measurement is round 3's data
     assert sel["measure"]["round"] == 3 and sel["measure"]["hash"] == h[2] == measure.meta["hash"]
     assert 0 < measure.samples <= AGG["episodes"] * AGG["steps"]
     # model k drove round k + 1's episodes; the one chosen did best among them
@@ -241,7 +269,9 @@ def test_select_best_measures_the_last_model_and_uses_the_best(small_arm, result
     k = sel["selected_round"]
     assert measured[k] == max(measured)
     expected = first.checkpoint_path if k == 0 else results / "cache" / f"round-{h[k - 1]}.pt"
-    assert art.checkpoint_path == expected and art.checkpoint["hash"] == (first.checkpoint["hash"] if k == 0 else h[k - 1])
+    assert art.checkpoint_path == expected and art.checkpoint["hash"] == (
+        first.checkpoint["hash"] if k == 0 else h[k - 1]
+    )
     # cached: nothing rebuilt, the same choice; one more round reuses the measurement as its data
     again = build(best, results, progress=False)
     assert again.built == [] and again.selection == sel
@@ -283,8 +313,8 @@ def test_horizon_error_is_zero_on_the_models_own_rollouts_and_sees_a_drift(small
     med, p90 = horizon_error(problem, first.checkpoint, data)
     assert med < 1e-9 and p90 < 1e-9
     c = 0.01
-    drifted = rollouts(lambda x, u: model_xdot(x, u) + c * np.eye(problem.nx)[1])   # a plant the model misses
+    drifted = rollouts(lambda x, u: model_xdot(x, u) + c * np.eye(problem.nx)[1])  # a plant the model misses
     med2, _ = horizon_error(problem, first.checkpoint, drifted)
-    assert 0.5 * H * dt * c < med2 < 2 * H * dt * c           # 1.12x here: the drift also moves the angle
-    short = Dataset(*(a[:H - 1] for a in (data.x, data.u, data.xdot, data.traj)), {"dt": dt})
+    assert 0.5 * H * dt * c < med2 < 2 * H * dt * c  # 1.12x here: the drift also moves the angle
+    short = Dataset(*(a[: H - 1] for a in (data.x, data.u, data.xdot, data.traj)), {"dt": dt})
     assert all(np.isnan(horizon_error(problem, first.checkpoint, short)))

@@ -1,4 +1,5 @@
 """snocp.analyze: the plants' true Jacobians, the model's derivatives, and the analysis outputs."""
+
 from __future__ import annotations
 
 import json
@@ -50,9 +51,9 @@ def test_arm_truth_at_rest_is_kinematics_and_inverse_mass(arm_problem):
     A, B = an.true_jacobians(arm_problem, x, np.zeros(2))
     assert A.shape == (4, 4) and B.shape == (4, 2)
     e = np.eye(4)
-    np.testing.assert_allclose(A[0], e[1], atol=1e-8)        # d(theta1)/dt = theta1_dot
-    np.testing.assert_allclose(A[2], e[3], atol=1e-8)        # d(theta2)/dt = theta2_dot
-    np.testing.assert_allclose(A[[1, 3]], 0.0, atol=1e-6)    # at rest, no gravity: qdd does not move
+    np.testing.assert_allclose(A[0], e[1], atol=1e-8)  # d(theta1)/dt = theta1_dot
+    np.testing.assert_allclose(A[2], e[3], atol=1e-8)  # d(theta2)/dt = theta2_dot
+    np.testing.assert_allclose(A[[1, 3]], 0.0, atol=1e-6)  # at rest, no gravity: qdd does not move
     Minv = np.linalg.inv(_arm_mass(x[2]))
     np.testing.assert_allclose(B[[1, 3]], Minv, rtol=1e-10)  # d(qdd)/d(tau) = M^-1
     np.testing.assert_allclose(B[[0, 2]], 0.0, atol=1e-8)
@@ -68,8 +69,9 @@ def test_arm_truth_matches_an_analytic_arm_away_from_rest(arm_problem):
         J = _fd(_arm_f, np.concatenate([x[k], u[k]]), 1e-5)
         np.testing.assert_allclose(A[k], J[:, :4], rtol=1e-6, atol=1e-6)
         np.testing.assert_allclose(B[k], J[:, 4:], rtol=1e-6, atol=1e-6)
-        np.testing.assert_allclose(an.true_vector_field(arm_problem, x[k], u[k]),
-                                   _arm_f(np.concatenate([x[k], u[k]])), rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(
+            an.true_vector_field(arm_problem, x[k], u[k]), _arm_f(np.concatenate([x[k], u[k]])), rtol=1e-10, atol=1e-12
+        )
 
 
 def test_cartpole_truth_is_the_jacobian_of_the_vector_field():
@@ -81,7 +83,7 @@ def test_cartpole_truth_is_the_jacobian_of_the_vector_field():
     A, B = an.true_jacobians(problem, x, u)
     assert A.shape == (6, 4, 4) and B.shape == (6, 4, 1)
     np.testing.assert_allclose(an.true_vector_field(problem, x, u), dynamics(x, u), rtol=1e-12, atol=1e-12)
-    for k in range(6):        # independent: finite differences of the numpy vector field
+    for k in range(6):  # independent: finite differences of the numpy vector field
         J = _fd(lambda z: dynamics(z[:4], z[4:]), np.concatenate([x[k], u[k]]))
         np.testing.assert_allclose(np.hstack([A[k], B[k]]), J, atol=1e-6)
     # the analytic entries, exactly: d(theta_ddot)/d(theta) = (u sin(theta) - g cos(theta)) / l
@@ -100,11 +102,11 @@ def test_mountain_car_truth_is_the_euler_consistent_step():
     from snocp.envs.mountain_car import true_step
 
     problem = load_problem(ROOT / "problems" / "mountain_car.yaml")
-    x, u = np.array([-0.7, 0.01]), np.array([0.3])                    # far from every clip
+    x, u = np.array([-0.7, 0.01]), np.array([0.3])  # far from every clip
     A, B = an.true_jacobians(problem, x, u)
     J = _fd(lambda z: true_step(z[:2], z[2:])[0] - z[:2], np.concatenate([x, u]))
     np.testing.assert_allclose(np.hstack([A, B]), J, atol=1e-8)
-    Ap, Bp, g = an.plant_step(problem, x, u)                          # dt = 1: the same map
+    Ap, Bp, g = an.plant_step(problem, x, u)  # dt = 1: the same map
     np.testing.assert_allclose(np.hstack([Ap, Bp]), J, atol=1e-8)
     np.testing.assert_allclose(g, true_step(x, u)[0] - x, atol=1e-12)
 
@@ -119,7 +121,7 @@ def test_plant_step_is_the_jacobian_of_the_simulators_own_step(problem_file, ato
     u = rng.uniform(problem.ocp.u_lower, problem.ocp.u_upper, size=(3, problem.nu)) * 0.8
     A, B, g = an.plant_step(problem, x, u)
     with an.SimulatorStep(problem) as sim:
-        assert sim.h == an.FD_STEP                   # both keep a float64 state
+        assert sim.h == an.FD_STEP  # both keep a float64 state
         Af, Bf, gf = sim(x, u)
     scale = max(np.abs(A).max(), np.abs(B).max())
     np.testing.assert_allclose(A, Af, atol=atol * scale)
@@ -136,8 +138,14 @@ def _linear_net(nx, nu, A0, B0, WA=None, WB=None, x_offset=None):
     nz = nx + nu
     WA = np.zeros((nx * nx, nz)) if WA is None else WA
     WB = np.zeros((nx * nu, nz)) if WB is None else WB
-    return export.NetWeights(nx, nu, ((WA, np.asarray(A0, float).ravel()),), ((WB, np.asarray(B0, float).ravel()),),
-                             "tanh", tuple(x_offset if x_offset is not None else [0.0] * nx))
+    return export.NetWeights(
+        nx,
+        nu,
+        ((WA, np.asarray(A0, float).ravel()),),
+        ((WB, np.asarray(B0, float).ravel()),),
+        "tanh",
+        tuple(x_offset if x_offset is not None else [0.0] * nx),
+    )
 
 
 def test_model_derivatives_are_A_B_and_the_exact_jacobian(tmp_path):
@@ -211,12 +219,21 @@ def _results_dir_sharing_cache(small_arm, tmp_path: Path) -> Path:
 
 def _write_steps(path: Path, problem, X, U, mode_of_row):
     path.parent.mkdir(parents=True, exist_ok=True)
-    head = ["mode", "episode", "step", *[f"x{i}" for i in range(problem.nx)], *[f"u{i}" for i in range(problem.nu)],
-            "status"]
+    head = [
+        "mode",
+        "episode",
+        "step",
+        *[f"x{i}" for i in range(problem.nx)],
+        *[f"u{i}" for i in range(problem.nu)],
+        "status",
+    ]
     lines = [",".join(head)]
     for k, (x, u) in enumerate(zip(X, U)):
-        lines.append(",".join([mode_of_row(k), "0", str(k), *[f"{v:.6g}" for v in x], *[f"{v:.6g}" for v in u],
-                               "Solve_Succeeded"]))
+        lines.append(
+            ",".join(
+                [mode_of_row(k), "0", str(k), *[f"{v:.6g}" for v in x], *[f"{v:.6g}" for v in u], "Solve_Succeeded"]
+            )
+        )
     path.write_text("\n".join(lines) + "\n")
 
 
@@ -260,8 +277,10 @@ def test_analyze_small_arm_writes_json_and_png(small_arm, tmp_path):
     ds = data_mod.load(art.data_path)
     from snocp.runs import new_run
 
-    with new_run(results, problem.name, "solve") as run_dir:   # a solve run's steps.csv
-        _write_steps(run_dir / "steps.csv", problem, ds.x[:50], ds.u[:50], lambda k: "structured" if k < 35 else "autodiff")
+    with new_run(results, problem.name, "solve") as run_dir:  # a solve run's steps.csv
+        _write_steps(
+            run_dir / "steps.csv", problem, ds.x[:50], ds.u[:50], lambda k: "structured" if k < 35 else "autodiff"
+        )
     r = an.analyze(problem, results, samples=20, seed=1, progress=False)
     cl = r["sets"]["closed_loop"]
     assert not cl["skipped"] and cl["count"] == 20 and any("35 structured-mode" in n for n in cl["notes"])
@@ -348,8 +367,14 @@ def test_analyze_without_dynamics_falls_back_to_finite_differences_of_the_simula
     from snocp.config import problem_from_dict
     from snocp.plants import Plant, register_plant
 
-    register_plant(Plant(id="test/CartPoleNoDyn-v0", entry_point="snocp.envs.cartpole_swingup:CartPoleSwingUpEnv",
-                         dt_kwarg="dt", state_setter=True))
+    register_plant(
+        Plant(
+            id="test/CartPoleNoDyn-v0",
+            entry_point="snocp.envs.cartpole_swingup:CartPoleSwingUpEnv",
+            dt_kwarg="dt",
+            state_setter=True,
+        )
+    )
     problem = problem_from_dict(_cartpole_config("test/CartPoleNoDyn-v0", starts=True), "nodyn.yaml", tmp_path)
     assert problem.plant.plant.can_set_state and not problem.plant.plant.has_dynamics
     with pytest.raises(ValueError, match="no true dynamics"):
@@ -363,10 +388,10 @@ def test_analyze_without_dynamics_falls_back_to_finite_differences_of_the_simula
         s = r["sets"][name]
         assert not s["skipped"] and s["count"] == 6
         _all_stats_finite(s)
-        for blk in an.BLOCKS:      # the plant step is the truth itself
+        for blk in an.BLOCKS:  # the plant step is the truth itself
             assert s["blocks"][blk]["plant_step"]["rel_error"]["median"] == 0.0
             assert s["blocks"][blk]["autodiff_vs_plant_step"] == s["blocks"][blk]["autodiff"]
-    assert r["sets"]["data"]["replay_max_abs_error"] < 1e-5           # the simulator replays its own data
+    assert r["sets"]["data"]["replay_max_abs_error"] < 1e-5  # the simulator replays its own data
     assert (tmp_path / "results" / problem.name / "latest-analyze" / "jacobians.png").exists()
 
     # the finite-difference truth is the real cart-pole's CasADi plant step at the same states
@@ -389,8 +414,9 @@ def test_analyze_without_dynamics_or_state_setter_checks_the_model_against_data(
     from snocp.plants import Plant, register_plant
     from snocp.run import solve
 
-    register_plant(Plant(id="test/CartPoleBare-v0", entry_point="snocp.envs.cartpole_swingup:CartPoleSwingUpEnv",
-                         dt_kwarg="dt"))
+    register_plant(
+        Plant(id="test/CartPoleBare-v0", entry_point="snocp.envs.cartpole_swingup:CartPoleSwingUpEnv", dt_kwarg="dt")
+    )
     problem = problem_from_dict(_cartpole_config("test/CartPoleBare-v0", starts=False), "bare.yaml", tmp_path)
     results = tmp_path / "results"
     r = an.analyze(problem, results, samples=8, progress=False)
@@ -409,8 +435,8 @@ def test_analyze_without_dynamics_or_state_setter_checks_the_model_against_data(
     solve(problem, results, episodes=1, modes=("structured",), progress=False)
     x, u, xdot, _ = an._transitions(problem, results)
     m = json.loads((results / problem.name / "latest-solve" / "metrics.json").read_text())
-    assert len(x) == m["modes"]["structured"]["steps"] - 1 > 0     # every consecutive pair of the episode
-    real = load_problem(ROOT / "problems" / "cartpole_swingup.yaml")      # the same cart-pole, with dynamics
+    assert len(x) == m["modes"]["structured"]["steps"] - 1 > 0  # every consecutive pair of the episode
+    real = load_problem(ROOT / "problems" / "cartpole_swingup.yaml")  # the same cart-pole, with dynamics
     np.testing.assert_allclose(xdot[:5], an.plant_step(real, x[:5], u[:5])[2], rtol=1e-4, atol=1e-4)
     r = an.analyze(problem, results, samples=8, progress=False)
     assert not r["sets"]["closed_loop"]["skipped"] and r["sets"]["closed_loop"]["count"] == 8
@@ -422,10 +448,9 @@ def test_analyze_without_dynamics_or_state_setter_checks_the_model_against_data(
     cfg = _cartpole_config("test/CartPoleUnregistered-v0", starts=False)
     cfg["env"]["entry_point"] = "snocp.envs.cartpole_swingup:CartPoleSwingUpEnv"
     cfg["env"]["kwargs"] = {}
-    del cfg["env"]["dt"]                            # the env declares its own (env.unwrapped.dt)
+    del cfg["env"]["dt"]  # the env declares its own (env.unwrapped.dt)
     path = tmp_path / "unregistered.yaml"
     path.write_text(yaml.safe_dump(cfg, sort_keys=False))
     assert cli.main(["analyze", str(path), "--results-dir", str(results), "--quiet"]) == 0
     out = capsys.readouterr().out
     assert "model check:" in out and "verdict" in out and "Traceback" not in out
-

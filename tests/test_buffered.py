@@ -1,5 +1,6 @@
 """The per-step path without DM conversions (snocp.buffered) and the batched horizon pass
 (export.ab_horizon_function) give the values of the plain CasADi calls they replace."""
+
 from __future__ import annotations
 
 import casadi as ca
@@ -18,8 +19,9 @@ def test_buffered_function_returns_what_the_plain_call_returns():
     x, M = ca.MX.sym("x", 3), ca.MX.sym("M", ca.Sparsity.lower(3))
     Y = ca.MX.sym("Y", 2, 4)
     y = ca.mtimes(M, x)
-    f = ca.Function("f", [x, M, Y], [y, ca.jacobian(y, x), ca.sumsqr(x) + ca.sum1(ca.sum2(Y)), 2 * Y,
-                                     ca.MX(ca.Sparsity(2, 1))])
+    f = ca.Function(
+        "f", [x, M, Y], [y, ca.jacobian(y, x), ca.sumsqr(x) + ca.sum1(ca.sum2(Y)), 2 * Y, ca.MX(ca.Sparsity(2, 1))]
+    )
     fb = BufferedFunction(f)
     rng = np.random.default_rng(0)
     first = None
@@ -31,13 +33,13 @@ def test_buffered_function_returns_what_the_plain_call_returns():
             assert np.array_equal(o, np.array(r).reshape(o.shape))
         if first is None:
             first, kept = out, [o.copy() for o in out]
-    assert all(np.array_equal(a, b) for a, b in zip(first, kept))      # not overwritten by later calls
+    assert all(np.array_equal(a, b) for a, b in zip(first, kept))  # not overwritten by later calls
     with pytest.raises(TypeError, match="expected 3 arguments"):
         fb(np.zeros(3))
     # the same number of entries in the wrong shape is refused, not read in the wrong order
     with pytest.raises(ValueError, match=r"input 2 \(i2\): expected shape \(2, 4\), got \(4, 2\)"):
         fb(np.zeros(3), np.eye(3), np.zeros((4, 2)))
-    col = fb(np.arange(3.0).reshape(3, 1), np.eye(3), np.ones((2, 4)))     # a column for a vector is fine
+    col = fb(np.arange(3.0).reshape(3, 1), np.eye(3), np.ones((2, 4)))  # a column for a vector is fine
     assert np.array_equal(col[0], np.arange(3.0))
 
 
@@ -54,10 +56,10 @@ def test_a_caught_interrupt_does_not_stop_the_next_solve():
     try:
         with pytest.raises(KeyboardInterrupt):
             with interrupts.solving():
-                os.kill(os.getpid(), signal.SIGINT)      # lands inside the "solve": held
-        with interrupts.solving():                       # the next solve runs to its end
+                os.kill(os.getpid(), signal.SIGINT)  # lands inside the "solve": held
+        with interrupts.solving():  # the next solve runs to its end
             pass
-        with pytest.raises(KeyboardInterrupt):           # outside a solve: at once, as Python's own
+        with pytest.raises(KeyboardInterrupt):  # outside a solve: at once, as Python's own
             os.kill(os.getpid(), signal.SIGINT)
         with interrupts.solving():
             pass
@@ -81,9 +83,13 @@ def test_horizon_pass_equals_the_mapped_network(control_affine, activation):
 
     net = export.NetWeights(nx, nu, layers(nx * nx), layers(nx * nu), activation, (0.3, -0.2, 0.1), control_affine)
     X, U = rng.normal(size=(nx, N)), rng.normal(size=(nu, N))
-    pairs = [(export.ab_function(net).map(N), export.ab_horizon_function(net, N)),
-             (export.tangent_function(export.dynamics_function(net, "autodiff")).map(N),
-              export.tangent_horizon_function(net, N))]
+    pairs = [
+        (export.ab_function(net).map(N), export.ab_horizon_function(net, N)),
+        (
+            export.tangent_function(export.dynamics_function(net, "autodiff")).map(N),
+            export.tangent_horizon_function(net, N),
+        ),
+    ]
     for mapped, batched in pairs:
         out_m, out_b = mapped(X, U), batched(X, U)
         assert len(out_m) == len(out_b)

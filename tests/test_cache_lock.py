@@ -1,5 +1,6 @@
 """Runs at once on one results folder: each cache entry is built once, under its lock
 (snocp.artifacts), the other runs wait and reuse it; a killed holder never blocks a later run."""
+
 from __future__ import annotations
 
 import re
@@ -16,13 +17,15 @@ from snocp.config import load_problem
 from snocp.pipeline import hashes
 from tests.conftest import ROOT, small_arm_config, write_problem
 
-TIMEOUT_S = 120          # generous: the machine may be loaded; a run takes a few seconds
+TIMEOUT_S = 120  # generous: the machine may be loaded; a run takes a few seconds
 
-HOLD = ("import sys, time\n"
-        "from snocp.artifacts import entry_lock\n"
-        "with entry_lock(sys.argv[1]):\n"
-        "    print('locked', flush=True)\n"
-        "    time.sleep(600)\n")
+HOLD = (
+    "import sys, time\n"
+    "from snocp.artifacts import entry_lock\n"
+    "with entry_lock(sys.argv[1]):\n"
+    "    print('locked', flush=True)\n"
+    "    time.sleep(600)\n"
+)
 
 
 def tiny_problem(tmp_path: Path) -> Path:
@@ -77,13 +80,16 @@ def test_two_runs_at_once_build_each_artifact_once(tmp_path):
     assert sum(err.count("training the structured model") for err in stderrs) == 1, stderrs
     assert sum(err.count("collecting ") for err in stderrs) == 1, stderrs
     waiter = stderrs[[built(out) for out in outs].index([])]
-    for entry in (data_path, cache / f"model-{h['model']}.pt"):      # it waited for the model's training too
+    for entry in (data_path, cache / f"model-{h['model']}.pt"):  # it waited for the model's training too
         assert waiter.count(f"waiting for {entry}: another snocp run is building it") == 1, waiter
     # the same model: one checkpoint of the problem's hash, one export of it, nothing else left
     exports = {re.search(r"^exports: (.*)$", out, re.M).group(1) for out in outs}
     assert exports == {str(cache / f"export-{h['export']}")}, outs
-    assert sorted(p.name for p in cache.iterdir()) == [data_path.name, f"export-{h['export']}",
-                                                       f"model-{h['model']}.pt"]
+    assert sorted(p.name for p in cache.iterdir()) == [
+        data_path.name,
+        f"export-{h['export']}",
+        f"model-{h['model']}.pt",
+    ]
     assert train.load_checkpoint(cache / f"model-{h['model']}.pt")["hash"] == h["model"]
 
 
@@ -97,22 +103,23 @@ def test_a_killed_holder_does_not_block_a_later_run(tmp_path):
     lock_path = data_path.with_name(data_path.name + ".lock")
 
     def hold() -> subprocess.Popen:
-        proc = subprocess.Popen([sys.executable, "-c", HOLD, str(data_path)], cwd=ROOT, stdout=subprocess.PIPE,
-                                text=True)
-        assert proc.stdout.readline().strip() == "locked"            # (blocks until it holds the lock)
+        proc = subprocess.Popen(
+            [sys.executable, "-c", HOLD, str(data_path)], cwd=ROOT, stdout=subprocess.PIPE, text=True
+        )
+        assert proc.stdout.readline().strip() == "locked"  # (blocks until it holds the lock)
         return proc
 
     first = hold()
     first.kill()
     first.wait(timeout=TIMEOUT_S)
-    assert lock_path.exists()                 # left behind by the killed holder: stale, but not locked
-    second = hold()                           # takes it at once
+    assert lock_path.exists()  # left behind by the killed holder: stale, but not locked
+    second = hold()  # takes it at once
     err = tmp_path / "train.err"
     try:
         run = start_train(problem_path, results, err)
         wait_for(err, f"waiting for {data_path}: another snocp run is building it", run)
         time.sleep(0.5)
-        assert run.poll() is None                                     # blocked while the holder lives
+        assert run.poll() is None  # blocked while the holder lives
         second.send_signal(signal.SIGKILL)
         second.wait(timeout=TIMEOUT_S)
         out, _ = run.communicate(timeout=TIMEOUT_S)
@@ -148,7 +155,7 @@ def test_waiting_is_said_once_and_not_when_quiet(tmp_path, capsys):
     for progress in (True, False):
         got = threading.Event()
 
-        def wait() -> None:
+        def wait(progress: bool = progress, got: threading.Event = got) -> None:
             with entry_lock(entry, progress=progress):
                 got.set()
 
@@ -157,7 +164,7 @@ def test_waiting_is_said_once_and_not_when_quiet(tmp_path, capsys):
             waiter = threading.Thread(target=wait)
             waiter.start()
             deadline = time.monotonic() + 0.5 if not progress else time.monotonic() + TIMEOUT_S
-            while time.monotonic() < deadline and "waiting for" not in err:   # (progress: until it says so)
+            while time.monotonic() < deadline and "waiting for" not in err:  # (progress: until it says so)
                 err += capsys.readouterr().err
                 time.sleep(0.05)
             assert not got.is_set()

@@ -1,4 +1,5 @@
 """The cart-pole swing-up plant: gymnasium API, equilibria, signs, integration accuracy, limits."""
+
 from __future__ import annotations
 
 import math
@@ -10,8 +11,8 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import snocp  # noqa: F401  (registers snocp's gymnasium ids)
-from snocp.plants import make_env
 from snocp.envs.cartpole_swingup import GRAVITY, LENGTH, PLANT, CartPoleSwingUpEnv, dynamics
+from snocp.plants import make_env
 
 ENV_ID = "snocp/CartPoleSwingUp-v0"
 G, L = GRAVITY, LENGTH
@@ -117,12 +118,15 @@ def test_positive_cart_acceleration_swings_the_pole_backward():
     assert x[3] == pytest.approx(-u / L * dt * (1 - (OMEGA * dt) ** 2 / 6), rel=1e-5)
 
 
-@pytest.mark.parametrize("theta, u, expected", [
-    (math.pi, 2.0, +2.0 / 0.5),                                    # upright: cos = -1, pushes forward
-    (math.pi / 2, 3.0, -9.8 / 0.5),                                # horizontal: u has no effect
-    (math.pi / 3, 3.0, -(3.0 * 0.5 + 9.8 * math.sqrt(3) / 2) / 0.5),
-    (-2 * math.pi / 3, -4.0, -(-4.0 * -0.5 + 9.8 * -math.sqrt(3) / 2) / 0.5),
-])
+@pytest.mark.parametrize(
+    "theta, u, expected",
+    [
+        (math.pi, 2.0, +2.0 / 0.5),  # upright: cos = -1, pushes forward
+        (math.pi / 2, 3.0, -9.8 / 0.5),  # horizontal: u has no effect
+        (math.pi / 3, 3.0, -(3.0 * 0.5 + 9.8 * math.sqrt(3) / 2) / 0.5),
+        (-2 * math.pi / 3, -4.0, -(-4.0 * -0.5 + 9.8 * -math.sqrt(3) / 2) / 0.5),
+    ],
+)
 def test_vector_field_matches_hand_values(theta, u, expected):
     f = dynamics([0.7, -1.2, theta, 0.4], [u])
     np.testing.assert_allclose(f, [-1.2, u, 0.4, expected], rtol=0, atol=1e-12)
@@ -165,8 +169,9 @@ def test_small_swing_matches_the_linearized_closed_form():
     np.testing.assert_allclose(X[:, 1], x0[1] + u * t, rtol=0, atol=1e-12)
 
 
-@pytest.mark.parametrize("x0, u", [([2.39, 2.0, 0.0, 0.0], 0.0), ([-2.39, -2.0, 0.0, 0.0], 0.0),
-                                   ([2.399, 0.0, 0.0, 0.0], 10.0)])
+@pytest.mark.parametrize(
+    "x0, u", [([2.39, 2.0, 0.0, 0.0], 0.0), ([-2.39, -2.0, 0.0, 0.0], 0.0), ([2.399, 0.0, 0.0, 0.0], 10.0)]
+)
 def test_leaving_the_track_terminates(x0, u):
     env = make()
     start(env, x0)
@@ -183,8 +188,13 @@ def test_staying_on_the_track_does_not_terminate():
     assert not terminated
 
 
-@pytest.mark.parametrize("x0, u", [([0.0, 9.99, 0.0, 0.0], 10.0),          # cart speed
-                                   ([0.0, 0.0, -math.pi / 2, 14.99], 0.0)])  # pole speed
+@pytest.mark.parametrize(
+    "x0, u",
+    [
+        ([0.0, 9.99, 0.0, 0.0], 10.0),  # cart speed
+        ([0.0, 0.0, -math.pi / 2, 14.99], 0.0),
+    ],
+)  # pole speed
 def test_speed_limits_terminate(x0, u):
     env = make()
     start(env, x0)
@@ -248,7 +258,9 @@ def test_casadi_vector_field_is_the_numpy_one_and_its_jacobian_matches_central_d
         u0 = rng.uniform(-10, 10, size=1)
         np.testing.assert_allclose(np.array(f(x0, u0)).ravel(), dynamics(x0, u0), rtol=1e-12, atol=1e-12)
         A, B = (np.array(M) for M in jac(x0, u0))
-        A_fd = np.stack([(dynamics(x0 + eps * e, u0) - dynamics(x0 - eps * e, u0)) / (2 * eps) for e in np.eye(4)], axis=1)
+        A_fd = np.stack(
+            [(dynamics(x0 + eps * e, u0) - dynamics(x0 - eps * e, u0)) / (2 * eps) for e in np.eye(4)], axis=1
+        )
         B_fd = ((dynamics(x0, u0 + eps) - dynamics(x0, u0 - eps)) / (2 * eps))[:, None]
         np.testing.assert_allclose(A, A_fd, rtol=0, atol=1e-6)
         np.testing.assert_allclose(B, B_fd, rtol=0, atol=1e-6)
@@ -295,10 +307,10 @@ def test_short_mpc_run_balances_on_the_oracle_and_runs_on_a_small_learned_model(
     oracle = Controller(problem, make_mpc(problem, art.export_dir, "oracle"), "oracle")
     ep = run_episode(problem, oracle, 0, x0, None, 0)
     assert not ep.terminated and np.all(np.abs(ep.X[:, 2] - np.pi) < 0.3)
-    assert abs(ep.X[-1, 2] - np.pi) < 0.05                       # balanced, the tilt removed
+    assert abs(ep.X[-1, 2] - np.pi) < 0.05  # balanced, the tilt removed
     for mode in ("structured", "autodiff"):
         ctrl = Controller(problem, make_mpc(problem, art.export_dir, mode), mode)
         ep = run_episode(problem, ctrl, 0, x0, None, 0)
         assert len(ep.records) >= 1 and np.all(np.isfinite(ep.U))
         assert np.all(np.abs(ep.U) <= 10.0 + 1e-9)
-        assert sum(r.fallback for r in ep.records) <= len(ep.records) // 4, mode   # mostly real solves
+        assert sum(r.fallback for r in ep.records) <= len(ep.records) // 4, mode  # mostly real solves

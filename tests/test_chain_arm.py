@@ -1,4 +1,5 @@
 """The N-link chain (scaling studies): gymnasium API, and N = 2 is the two-link arm."""
+
 from __future__ import annotations
 
 import gymnasium as gym
@@ -25,7 +26,7 @@ def test_two_links_behave_like_the_two_link_arm():
         chain.step(np.array([0.5, -0.3]))
         arm.step(np.array([0.5, -0.3]))
     assert np.max(np.abs(chain.state - arm.state)) < 1e-3
-    assert np.max(np.abs(chain.state - x)) > 0.1          # and it moved
+    assert np.max(np.abs(chain.state - x)) > 0.1  # and it moved
     chain.close()
     arm.close()
 
@@ -35,7 +36,7 @@ def test_joint_friction_gives_the_terminal_speed_and_torques_are_per_joint():
     here, time constant I / b = 0.83 s); per-joint limits shape the action box."""
     env = ChainArmEnv(n_links=1, max_torque=0.3, joint_damping=0.1, substeps=20, max_angle=100.0)
     env.reset(options={"state": np.zeros(2)})
-    for _ in range(100):                                   # 5 s
+    for _ in range(100):  # 5 s
         _, _, terminated, _, _ = env.step(np.array([0.3]))
         assert not terminated
     assert abs(env.state[1] - 3.0) < 0.03, env.state
@@ -51,8 +52,9 @@ def test_the_casadi_equations_reproduce_pybullet_steps():
     from snocp.envs.chain_arm import casadi_step
 
     n, dt, substeps, damping = 4, 0.05, 20, [2.0, 1.0, 0.5, 0.25]
-    env = gym.make("snocp/ChainArm-v0", n_links=n, dt=dt, substeps=substeps, max_torque=[6.0, 3.0, 1.5, 1.5],
-                   joint_damping=damping)
+    env = gym.make(
+        "snocp/ChainArm-v0", n_links=n, dt=dt, substeps=substeps, max_torque=[6.0, 3.0, 1.5, 1.5], joint_damping=damping
+    )
     sub = casadi_step(n, dt, substeps, damping)
     rng = np.random.default_rng(3)
     for _ in range(3):
@@ -63,7 +65,7 @@ def test_the_casadi_equations_reproduce_pybullet_steps():
         xk = x
         for _ in range(substeps):
             xk = np.array(sub(xk, u)[0]).ravel()
-        assert np.abs(xk - x).max() > 0.05                   # it moved
+        assert np.abs(xk - x).max() > 0.05  # it moved
         np.testing.assert_allclose(xk, env.unwrapped.state, atol=1e-6)
     env.close()
 
@@ -108,7 +110,7 @@ def test_the_oracle_benchmarks_tangent_is_the_chained_maps_jacobian(tmp_path):
     x0, u0 = rng.uniform(-0.5, 0.5, 12), rng.uniform(-3, 3, 6)
     for mine, ref in zip(tangent(x0, u0), whole(x0, u0)):
         np.testing.assert_allclose(np.array(mine), np.array(ref), atol=1e-9)
-    assert np.abs(np.array(tangent(x0, u0)[1])).max() > 1.0     # a real Jacobian, not zeros
+    assert np.abs(np.array(tangent(x0, u0)[1])).max() > 1.0  # a real Jacobian, not zeros
 
 
 def test_the_whole_episode_plan_reaches_a_goal_open_loop(tmp_path):
@@ -128,13 +130,15 @@ def test_the_whole_episode_plan_reaches_a_goal_open_loop(tmp_path):
     cfg = yaml.safe_load((Path(__file__).resolve().parents[1] / "problems" / "chain6_reach.yaml").read_text())
     cfg["evaluation"].update(steps=40, episodes=1)
     problem = load_problem(write_problem(tmp_path / "c6.yaml", cfg))
-    problem = replace(problem, evaluation=replace(problem.evaluation, success=replace(
-        problem.evaluation.success, tolerance=(0.05, 0.1) * 6)))
+    problem = replace(
+        problem,
+        evaluation=replace(problem.evaluation, success=replace(problem.evaluation.success, tolerance=(0.05, 0.1) * 6)),
+    )
     planner = mod.whole_episode_planner(problem, mod.exact_tangent(problem, jit=False), 30)
     x0, goal, seed = episode_setup(problem)[0]
     episode = run_episode(problem, Controller(problem, planner, "plan"), 0, x0, goal, seed)
-    assert len(planner.records) == 1                      # planned once, then replayed
-    assert np.abs(episode.X[0, 0::2] - episode.goal[0::2]).max() > 0.2     # a real move
+    assert len(planner.records) == 1  # planned once, then replayed
+    assert np.abs(episode.X[0, 0::2] - episode.goal[0::2]).max() > 0.2  # a real move
     assert episode.success, np.abs(episode.X[-1] - episode.goal).max()
 
 
@@ -151,7 +155,7 @@ def test_the_ramp_starts_at_the_state_ends_at_rest_on_the_goal_and_its_speeds_ar
     np.testing.assert_allclose(ref[:, -1], goal, atol=1e-12)
     slope = np.gradient(ref[0::2], dt, axis=1)
     np.testing.assert_allclose(slope[:, 2:-2], ref[1::2, 2:-2], atol=2e-3)
-    assert np.abs(ref[0] - np.linspace(0.3, -0.1, steps + 1)).max() > 0.01    # a quintic, not a line
+    assert np.abs(ref[0] - np.linspace(0.3, -0.1, steps + 1)).max() > 0.01  # a quintic, not a line
 
 
 def test_the_rest_free_model_has_no_drift_at_rest_and_keeps_the_learned_B(small_arm):
@@ -174,10 +178,11 @@ def test_the_rest_free_model_has_no_drift_at_rest_and_keeps_the_learned_B(small_
         x, u = rng.uniform(-1, 1, problem.nx), rng.uniform(-1, 1, problem.nu)
         x_r = x * np.tile([1.0, 0.0], problem.nx // 2)
         fr, A, B = (np.array(v) for v in tangent(x, u))
-        np.testing.assert_allclose(fr.ravel(), (np.array(f(x, u)) - np.array(f(x_r, np.zeros(problem.nu)))).ravel(),
-                                   atol=1e-10)
+        np.testing.assert_allclose(
+            fr.ravel(), (np.array(f(x, u)) - np.array(f(x_r, np.zeros(problem.nu)))).ravel(), atol=1e-10
+        )
         np.testing.assert_allclose(B, np.array(AB(x, u)[1]), atol=1e-12)
-    assert drift > 1e-3                        # the learned model does drift at rest: the test sees the removal
+    assert drift > 1e-3  # the learned model does drift at rest: the test sees the removal
 
 
 def test_the_hybrid_tangent_takes_each_part_from_its_source(small_arm):
@@ -202,4 +207,4 @@ def test_the_hybrid_tangent_takes_each_part_from_its_source(small_arm):
         got = [np.array(v) for v in mod.hybrid_tangent(problem, art.export_dir, true, code)(x, u)]
         for part, letter, g in zip(range(3), code, got):
             np.testing.assert_allclose(g.ravel(), (exact if letter == "t" else learned)[part].ravel(), atol=1e-10)
-    assert np.abs(learned[2] - exact[2]).max() > 1e-3      # the sources differ, so a wrong pick would show
+    assert np.abs(learned[2] - exact[2]).max() > 1e-3  # the sources differ, so a wrong pick would show

@@ -1,4 +1,5 @@
 """snocp compare: all seven modes on the same episodes; numbers independent of the worker count."""
+
 from __future__ import annotations
 
 import csv
@@ -21,15 +22,28 @@ def test_compare_rows_files_and_worker_independence(small_arm, tmp_path):
     text_one = (results / problem.name / "latest-compare" / "compare.csv").read_text()
     two, _ = compare(problem, results, workers=2, modes=modes, progress=False)
     assert [r["mode"] for r in one] == list(modes)
-    timing = {"step_time_ms_median", "step_time_ms_p90", "step_time_ms_mean", "solver_time_ms_median",
-              "step_time_ratio_to_structured"}
+    timing = {
+        "step_time_ms_median",
+        "step_time_ms_p90",
+        "step_time_ms_mean",
+        "solver_time_ms_median",
+        "step_time_ratio_to_structured",
+    }
     for a, b in zip(one, two):
         for k in a:
             if k not in timing:
                 assert (a[k] == b[k]) or (isinstance(a[k], float) and np.isnan(a[k]) and np.isnan(b[k])), (a["mode"], k)
     rows = list(csv.DictReader(text_one.splitlines()))
-    assert {"mode", "success_rate", "final_error_median", "closed_loop_cost_median", "step_time_ms_median",
-            "step_time_ms_p90", "ipopt_iterations_median", "failures"} <= set(rows[0])
+    assert {
+        "mode",
+        "success_rate",
+        "final_error_median",
+        "closed_loop_cost_median",
+        "step_time_ms_median",
+        "step_time_ms_p90",
+        "ipopt_iterations_median",
+        "failures",
+    } <= set(rows[0])
     assert all(0 < float(r["step_time_ms_mean"]) < float("inf") for r in rows)
     for f in ("compare.md", "compare_distributions.png", "compare_states.png"):
         assert (results / problem.name / "latest-compare" / f).exists()

@@ -1,5 +1,6 @@
 """The one cost object: the same l(x, u, goal), m(x, goal) in the NLP, the SQP's merit, MPPI and
 the evaluation; the wrapped angle error; user costs from a file or from Python."""
+
 from __future__ import annotations
 
 import copy
@@ -13,7 +14,6 @@ import yaml
 from snocp.config import ConfigError, problem_from_dict
 from snocp.cost import Cost
 from snocp.ocp import MultipleShootingOCP, OCPSpec
-
 from tests.conftest import ROOT
 
 
@@ -27,7 +27,9 @@ def test_quadratic_cost_matches_the_formula_and_knows_it_is_quadratic():
     X, U = np.random.default_rng(0).normal(size=(2, 6)), np.random.default_rng(1).normal(size=(1, 5))
     total = sum(float(c.stage(X[:, k], U[:, k], g)) for k in range(5)) + float(c.terminal(X[:, 5], g))
     assert c.trajectory(X, U, g) == pytest.approx(total)
-    np.testing.assert_allclose(c.stage_batch(X[:, :5].T, U.T, g), [float(c.stage(X[:, k], U[:, k], g)) for k in range(5)])
+    np.testing.assert_allclose(
+        c.stage_batch(X[:, :5].T, U.T, g), [float(c.stage(X[:, k], U[:, k], g)) for k in range(5)]
+    )
 
 
 def test_wrapped_angles_cost_the_same_from_either_side_of_pi():
@@ -36,13 +38,14 @@ def test_wrapped_angles_cost_the_same_from_either_side_of_pi():
     near, far = float(c.stage([math.pi - 0.1, 0], [0], g)), float(c.stage([-math.pi + 0.1, 0], [0], g))
     assert near == pytest.approx(far) and near == pytest.approx(4 * math.sin(0.05) ** 2)
     plain = Cost.quadratic((1.0, 0.0), (0.0,), (1.0, 0.0))
-    assert float(plain.stage([-math.pi + 0.1, 0], [0], g)) > 30 * far     # unwrapped: (2 pi - 0.1)^2
+    assert float(plain.stage([-math.pi + 0.1, 0], [0], g)) > 30 * far  # unwrapped: (2 pi - 0.1)^2
     assert not c.quadratic_form
 
 
 def test_custom_cost_drives_the_nlp():
     """A user cost that only asks x0 to reach 0.5: the OCP's plan ends there, and its objective
     is the user's function (not Q, R)."""
+
     def stage(x, u, goal):
         return 10 * (x[0] - 0.5) ** 2 + 0.01 * u[0] ** 2
 
@@ -53,8 +56,21 @@ def test_custom_cost_drives_the_nlp():
     assert cost.quadratic_form
     x, u = ca.MX.sym("x", 2), ca.MX.sym("u", 1)
     f = ca.Function("f", [x, u], [ca.vertcat(x[1], u[0])])
-    sp = OCPSpec(nx=2, nu=1, horizon=30, dt=0.1, Q=(0.0, 0.0), R=(0.0,), Q_terminal=(0.0, 0.0),
-                 x_lower=(-10, -10), x_upper=(10, 10), u_lower=(-5,), u_upper=(5,), ipopt={"tol": 1e-10}, cost=cost)
+    sp = OCPSpec(
+        nx=2,
+        nu=1,
+        horizon=30,
+        dt=0.1,
+        Q=(0.0, 0.0),
+        R=(0.0,),
+        Q_terminal=(0.0, 0.0),
+        x_lower=(-10, -10),
+        x_upper=(10, 10),
+        u_lower=(-5,),
+        u_upper=(5,),
+        ipopt={"tol": 1e-10},
+        cost=cost,
+    )
     ocp = MultipleShootingOCP(sp, f)
     res = ocp.solve(np.zeros(2), np.zeros(2), ocp.initial_plan(np.zeros(2)))
     assert res.success and abs(res.plan.X[0, -1] - 0.5) < 1e-2
@@ -74,7 +90,8 @@ def _arm_doc():
 def test_cost_from_a_file_named_in_the_problem(tmp_path):
     (tmp_path / "mycost.py").write_text(
         "def stage(x, u, goal):\n    return (x[0] - goal[0]) ** 2 + 0.1 * u[0] ** 2\n"
-        "def terminal(x, goal):\n    return 5 * (x[0] - goal[0]) ** 2\n")
+        "def terminal(x, goal):\n    return 5 * (x[0] - goal[0]) ** 2\n"
+    )
     from snocp.api import ocp_spec, problem_cost
 
     doc = _arm_doc()
@@ -104,12 +121,25 @@ def test_mppi_and_the_evaluation_use_the_same_cost():
     from snocp.mppi import MPPIController
 
     cost = Cost.quadratic((1.0, 2.0), (0.5,), (3.0, 4.0))
-    sp = OCPSpec(nx=2, nu=1, horizon=5, dt=0.1, Q=(1.0, 2.0), R=(0.5,), Q_terminal=(3.0, 4.0),
-                 x_lower=(-np.inf, -np.inf), x_upper=(np.inf, np.inf), u_lower=(-1,), u_upper=(1,), cost=cost)
+    sp = OCPSpec(
+        nx=2,
+        nu=1,
+        horizon=5,
+        dt=0.1,
+        Q=(1.0, 2.0),
+        R=(0.5,),
+        Q_terminal=(3.0, 4.0),
+        x_lower=(-np.inf, -np.inf),
+        x_upper=(np.inf, np.inf),
+        u_lower=(-1,),
+        u_upper=(1,),
+        cost=cost,
+    )
 
     class Zero(torch.nn.Module):
         def forward(self, x, u):
             return torch.zeros_like(x)
+
     ctrl = MPPIController(sp, Zero(), 20, 1.0, (0.3,), 5)
     ctrl.reset(np.array([0.1, 0.2]))
     X, U = np.random.default_rng(2).normal(size=(7, 2)), np.random.default_rng(3).normal(size=(7, 1))

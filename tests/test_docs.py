@@ -9,6 +9,7 @@ software. Dated records are exempt from the figures check: docs/studies/ (each s
 figures of its own date and commit), the changelog, and docs/seed-sweeps.md (the seed-sweep
 command's own records).
 """
+
 from __future__ import annotations
 
 import re
@@ -26,8 +27,19 @@ STEP_TIME = re.compile(r"(?<![\w.])(\d+(?:\.\d+)?)\s?ms\b")
 SUCCESS = re.compile(r"(?<![\w./-])(\d+)/(\d+)(?![\w/])")
 # Words about how the project was built rather than about the software.
 # (spelt in pieces, so that a grep of the repository for these words finds the pages, not this test)
-NOTEBOOK = re.compile("|".join([r"\bsess" + r"ions?\b", r"\biss" + r"ues? \d+", "this mach" + "ine",
-                                "this proj" + "ect's", "design no" + "tes", r"DESI" + r"GN\.md"]), re.IGNORECASE)
+NOTEBOOK = re.compile(
+    "|".join(
+        [
+            r"\bsess" + r"ions?\b",
+            r"\biss" + r"ues? \d+",
+            "this mach" + "ine",
+            "this proj" + "ect's",
+            "design no" + "tes",
+            r"DESI" + r"GN\.md",
+        ]
+    ),
+    re.IGNORECASE,
+)
 FIRST_PERSON = re.compile(r"(?:^|[\s(\"])(?:I|I'm|I've|I'd|we|We|our|Our|my|My)(?=[\s,.;:)])")
 
 
@@ -62,7 +74,7 @@ def test_the_results_page_is_generated_and_stamped():
     for stamp in ("**snocp version:**", "**commit:**", "**page written:**", "**machine:**"):
         assert stamp in text, stamp
     assert re.search(r"\*\*machine:\*\* \d+ cores, ", text), "the machine line names the cores and the CPU"
-    assert "snocp solve problems/arm_reach.yaml --workers 1" in text      # each table names its command
+    assert "snocp solve problems/arm_reach.yaml --workers 1" in text  # each table names its command
     assert "| structured |" in text or "| arm_reach | structured |" in text
 
 
@@ -76,20 +88,26 @@ def test_a_page_states_only_figures_the_results_page_holds(page):
                 missing.append(fig)
         elif fig not in counts:
             missing.append(fig)
-    assert not missing, (f"{page.relative_to(ROOT)} states {', '.join(sorted(set(missing)))}, which "
-                         "docs/results.md does not hold: link docs/results.md instead")
+    assert not missing, (
+        f"{page.relative_to(ROOT)} states {', '.join(sorted(set(missing)))}, which "
+        "docs/results.md does not hold: link docs/results.md instead"
+    )
 
 
-@pytest.mark.parametrize("path", sorted((ROOT / "problems").glob("*.yaml")) + sorted((ROOT / "examples").glob("*/*.yaml")),
-                         ids=lambda p: p.name)
+@pytest.mark.parametrize(
+    "path",
+    sorted((ROOT / "problems").glob("*.yaml")) + sorted((ROOT / "examples").glob("*/*.yaml")),
+    ids=lambda p: p.name,
+)
 def test_problem_file_comments_state_no_figures(path):
     comments = "\n".join(line.split("#", 1)[1] for line in path.read_text().splitlines() if "#" in line)
     found = figures(comments)
     assert not found, f"{path.relative_to(ROOT)}: comments state {', '.join(found)}: link docs/results.md instead"
 
 
-@pytest.mark.parametrize("page", user_pages() + sorted((DOCS / "studies").glob("*.md")) + [ROOT / "CHANGELOG.md"],
-                         ids=lambda p: p.name)
+@pytest.mark.parametrize(
+    "page", user_pages() + sorted((DOCS / "studies").glob("*.md")) + [ROOT / "CHANGELOG.md"], ids=lambda p: p.name
+)
 def test_pages_speak_of_the_software(page):
     text = prose(page)
     assert not NOTEBOOK.findall(text), f"{page.relative_to(ROOT)}: {NOTEBOOK.findall(text)}"
@@ -106,8 +124,14 @@ def test_no_page_is_a_version_log():
 def test_the_readme_is_short_and_links_the_user_pages():
     text = (ROOT / "README.md").read_text()
     assert len(text.splitlines()) <= 90
-    for target in ("docs/troubleshooting.md", "docs/results.md", "docs/quickstart.md", "docs/pipeline.md",
-                   "docs/own-system.md", "CHANGELOG.md"):
+    for target in (
+        "docs/troubleshooting.md",
+        "docs/results.md",
+        "docs/quickstart.md",
+        "docs/pipeline.md",
+        "docs/own-system.md",
+        "CHANGELOG.md",
+    ):
         assert target in text, target
     assert "pip install -c constraints.txt -e ." in text
     assert "snocp solve problems/arm_reach.yaml" in text

@@ -1,6 +1,7 @@
 """The worked examples of docs/own-system.md, run as a user would (small budgets): a plant in a
 user's own file, gymnasium's Pendulum-v1 from a problem file alone, and a model learned from a
 log of a machine snocp has no simulator of, driven in the user's own loop."""
+
 from __future__ import annotations
 
 import copy
@@ -44,7 +45,7 @@ def test_own_plant_file_runs_with_spawned_workers(tmp_path):
     assert all(v["steps"] == 2 * 15 for v in m["modes"].values())
     csv = (tmp_path / problem.name / "latest-solve" / "steps.csv").read_text().splitlines()
     assert len(csv) == 1 + 2 * 2 * 15
-    for name in ("states_structured.png", "states_oracle.png", "states_overlay.png"):   # drawn on the workers too
+    for name in ("states_structured.png", "states_oracle.png", "states_overlay.png"):  # drawn on the workers too
         assert (tmp_path / problem.name / "latest-solve" / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
@@ -54,16 +55,18 @@ def test_user_script_needs_no_main_guard(tmp_path):
     doc = _small(yaml.safe_load((EXAMPLES / "own_plant" / "swingup.yaml").read_text()))
     doc["evaluation"].update(episodes=2, steps=5)
     script = tmp_path / "run.py"
-    script.write_text(textwrap.dedent(f"""
+    script.write_text(
+        textwrap.dedent(f"""
         import snocp
         doc = {doc!r}
         problem = snocp.problem(doc, name="script_small", base_dir={str(tmp_path)!r})
-        m = snocp.solve(problem, {str(tmp_path / 'r')!r}, modes=("structured",), progress=False, workers=2)
+        m = snocp.solve(problem, {str(tmp_path / "r")!r}, modes=("structured",), progress=False, workers=2)
         print("SUCCESS_RATE", m["modes"]["structured"]["success_rate"])
-    """))
+    """)
+    )
     out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, cwd=tmp_path, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
-    assert out.stdout.count("SUCCESS_RATE") == 1         # the workers did not re-run the script
+    assert out.stdout.count("SUCCESS_RATE") == 1  # the workers did not re-run the script
 
 
 @pytest.mark.parametrize("where", ["module", "script"])
@@ -76,7 +79,7 @@ def test_env_registered_by_the_users_script_runs_with_workers(tmp_path, where):
     doc["evaluation"].update(episodes=2, steps=5)
     del doc["env"]["import"]
     doc["env"]["id"] = "mine/Pendulum-v0"
-    for section in ("data", "evaluation"):          # a bare gymnasium id: no state setter, no start boxes
+    for section in ("data", "evaluation"):  # a bare gymnasium id: no state setter, no start boxes
         for k in ("start_low", "start_high"):
             doc[section].pop(k, None)
     if where == "module":
@@ -84,14 +87,20 @@ def test_env_registered_by_the_users_script_runs_with_workers(tmp_path, where):
     else:
         cls = "import torque_pendulum\nclass TorquePendulumEnv(torque_pendulum.TorquePendulumEnv):\n    pass"
     script = tmp_path / "run.py"
-    script.write_text("\n".join([
-        "import gymnasium as gym",
-        "import snocp",
-        cls,
-        'gym.register(id="mine/Pendulum-v0", entry_point=TorquePendulumEnv, max_episode_steps=500)',
-        f"problem = snocp.problem({doc!r}, name='registered_{where}', base_dir={str(tmp_path)!r})",
-        f"m = snocp.solve(problem, {str(tmp_path / 'r')!r}, modes=('structured',), progress=False, workers=2)",
-        'print("STEPS", m["modes"]["structured"]["steps"])', ""]))
+    script.write_text(
+        "\n".join(
+            [
+                "import gymnasium as gym",
+                "import snocp",
+                cls,
+                'gym.register(id="mine/Pendulum-v0", entry_point=TorquePendulumEnv, max_episode_steps=500)',
+                f"problem = snocp.problem({doc!r}, name='registered_{where}', base_dir={str(tmp_path)!r})",
+                f"m = snocp.solve(problem, {str(tmp_path / 'r')!r}, modes=('structured',), progress=False, workers=2)",
+                'print("STEPS", m["modes"]["structured"]["steps"])',
+                "",
+            ]
+        )
+    )
     out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, cwd=tmp_path, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
     assert "STEPS 10" in out.stdout
@@ -102,7 +111,7 @@ def test_gymnasium_pendulum_from_a_problem_file_alone(tmp_path):
     src = EXAMPLES / "gym_pendulum" / "swingup.yaml"
     doc = yaml.safe_load(src.read_text())
     problem = snocp.load_problem(src)
-    assert problem.env.dt == 0.05 and problem.nx == 3          # the step Pendulum-v1 declares
+    assert problem.env.dt == 0.05 and problem.nx == 3  # the step Pendulum-v1 declares
     bad = copy.deepcopy(doc)
     bad["env"]["dt"] = 0.1
     with pytest.raises(ConfigError, match=r"env.dt: Pendulum-v1 declares its time step \(env.unwrapped.dt = 0.05\)"):
@@ -117,8 +126,13 @@ def test_gymnasium_pendulum_from_a_problem_file_alone(tmp_path):
         problem_from_dict(bad, "p.yaml")
     small = _small(doc)
     small["data"]["max_steps"] = 30
-    m = snocp.solve(problem_from_dict(small, str(src), src.parent, "pend_small"), tmp_path,
-                    modes=("structured", "autodiff_sqp"), progress=False, workers=1)
+    m = snocp.solve(
+        problem_from_dict(small, str(src), src.parent, "pend_small"),
+        tmp_path,
+        modes=("structured", "autodiff_sqp"),
+        progress=False,
+        workers=1,
+    )
     assert m["modes"]["structured"]["steps"] == 2 * 15
 
 
@@ -126,16 +140,26 @@ def test_logged_data_to_the_users_own_loop(tmp_path):
     """record a log -> ``snocp train`` (no plant) -> load_controller drives the 'machine'."""
     work = tmp_path / "logged_data"
     shutil.copytree(EXAMPLES / "logged_data", work, ignore=shutil.ignore_patterns("log.csv", "results"))
-    rec = subprocess.run([sys.executable, "record_log.py", "120"], cwd=work, capture_output=True, text=True, timeout=120)
+    rec = subprocess.run(
+        [sys.executable, "record_log.py", "120"], cwd=work, capture_output=True, text=True, timeout=120
+    )
     assert rec.returncode == 0, rec.stderr
-    tr = subprocess.run([sys.executable, "-m", "snocp.cli", "train", "lift.yaml", "--results-dir", "results", "--quiet"],
-                        cwd=work, capture_output=True, text=True, timeout=300)
+    tr = subprocess.run(
+        [sys.executable, "-m", "snocp.cli", "train", "lift.yaml", "--results-dir", "results", "--quiet"],
+        cwd=work,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert tr.returncode == 0 and "exports:" in tr.stdout, tr.stderr
-    solve = subprocess.run([sys.executable, "-m", "snocp.cli", "solve", "lift.yaml"], cwd=work,
-                           capture_output=True, text=True, timeout=60)
+    solve = subprocess.run(
+        [sys.executable, "-m", "snocp.cli", "solve", "lift.yaml"], cwd=work, capture_output=True, text=True, timeout=60
+    )
     assert solve.returncode == 2 and "Traceback" not in solve.stderr, solve.stderr
-    assert solve.stderr.strip() == ("lift.yaml: env.id: snocp solve runs episodes on a plant and this problem names "
-                                    "none; drive the model from data.source with snocp.load_controller"), solve.stderr
+    assert solve.stderr.strip() == (
+        "lift.yaml: env.id: snocp solve runs episodes on a plant and this problem names "
+        "none; drive the model from data.source with snocp.load_controller"
+    ), solve.stderr
     drive = subprocess.run([sys.executable, "drive.py"], cwd=work, capture_output=True, text=True, timeout=300)
     assert drive.returncode == 0, drive.stdout + drive.stderr[-2000:]
     finals = [float(line.split("=")[1].split()[0]) for line in drive.stdout.splitlines() if line.startswith("goal")]
@@ -151,7 +175,8 @@ def test_own_plant_on_ray_workers(tmp_path):
     doc = _small(yaml.safe_load(src.read_text()))
     doc["evaluation"].update(episodes=2, steps=5)
     problem = problem_from_dict(doc, str(src), src.parent, "own_ray")
-    rows, info = compare(problem, tmp_path, workers=2, modes=("structured", "oracle"), progress=False,
-                         ray_address="local")
+    rows, info = compare(
+        problem, tmp_path, workers=2, modes=("structured", "oracle"), progress=False, ray_address="local"
+    )
     assert [r["mode"] for r in rows] == ["structured", "oracle"] and info["overrides"]["ray"] == "local"
     assert all(r["fallback_steps"] == 0 for r in rows)

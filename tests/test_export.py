@@ -1,4 +1,5 @@
 """The CasADi export reproduces the torch model, and its derivatives are what each mode claims."""
+
 from __future__ import annotations
 
 import subprocess
@@ -58,8 +59,8 @@ def test_structured_jacobian_is_A_B_and_autodiff_is_not(small_arm):
         Ax, Au = (np.array(m) for m in J_a(x, u))
         gap.append(np.max(np.abs(Ax - A)))
         Fx, Fu = (np.array(m) for m in J_fd(x, u))
-        assert np.max(np.abs(Fx - Ax)) < 1e-5 and np.max(np.abs(Fu - Au)) < 1e-5   # fd approximates autodiff
-        assert np.max(np.abs(Fx - Ax)) > 1e-14                                  # ... by differencing, not AD
+        assert np.max(np.abs(Fx - Ax)) < 1e-5 and np.max(np.abs(Fu - Au)) < 1e-5  # fd approximates autodiff
+        assert np.max(np.abs(Fx - Ax)) > 1e-14  # ... by differencing, not AD
     assert min(gap) > 1e-6, "the autodiff Jacobian must include the dA/dx x terms that A alone lacks"
 
 
@@ -72,8 +73,9 @@ def test_fd_method_is_the_configured_scheme(small_arm):
     err = {}
     for method in ("forward", "central"):
         J = _jacobians(export.dynamics_function(net, "fd", method))
-        err[method] = np.median([np.max(np.abs(np.array(J(x, u)[0]) - np.array(J_a(x, u)[0])))
-                                 for x, u in zip(*_points(problem))])
+        err[method] = np.median(
+            [np.max(np.abs(np.array(J(x, u)[0]) - np.array(J_a(x, u)[0]))) for x, u in zip(*_points(problem))]
+        )
     assert 0 < err["central"] < err["forward"] < 1e-5, err
 
 
@@ -83,29 +85,42 @@ def test_solver_sees_A_and_B(small_arm):
     f = export.load_function(art.export_dir / "dynamics_structured.casadi")
     AB = export.load_function(art.export_dir / "AB.casadi")
     nx, nu, N, dt = problem.nx, problem.nu, 3, problem.env.dt
-    spec = OCPSpec(nx=nx, nu=nu, horizon=N, dt=dt, Q=(1,) * nx, R=(1,) * nu, Q_terminal=(1,) * nx,
-                   x_lower=(-10,) * nx, x_upper=(10,) * nx, u_lower=(-1,) * nu, u_upper=(1,) * nu)
+    spec = OCPSpec(
+        nx=nx,
+        nu=nu,
+        horizon=N,
+        dt=dt,
+        Q=(1,) * nx,
+        R=(1,) * nu,
+        Q_terminal=(1,) * nx,
+        x_lower=(-10,) * nx,
+        x_upper=(10,) * nx,
+        u_lower=(-1,) * nu,
+        u_upper=(1,) * nu,
+    )
     ocp = MultipleShootingOCP(spec, f)
     jac_g = ocp.solver.get_function("nlp_jac_g")
     rng = np.random.default_rng(1)
     X, U = rng.uniform(-1, 1, (nx, N + 1)), rng.uniform(-1, 1, (nu, N))
     w = np.concatenate([X.ravel(order="F"), U.ravel(order="F")])
-    J = np.array(jac_g(w, np.zeros(nx + (nx + nu) * (N + 1)))[1])   # p: x_init, each node's goal and control reference
+    J = np.array(jac_g(w, np.zeros(nx + (nx + nu) * (N + 1)))[1])  # p: x_init, each node's goal and control reference
     for k in range(N):
-        rows = slice(nx * (k + 1), nx * (k + 2))               # gap k: x_{k+1} - x_k - dt f(x_k, u_k)
+        rows = slice(nx * (k + 1), nx * (k + 2))  # gap k: x_{k+1} - x_k - dt f(x_k, u_k)
         A, B = (np.array(m) for m in AB(X[:, k], U[:, k]))
-        dX = J[rows, nx * k: nx * (k + 1)]
-        dU = J[rows, nx * (N + 1) + nu * k: nx * (N + 1) + nu * (k + 1)]
+        dX = J[rows, nx * k : nx * (k + 1)]
+        dU = J[rows, nx * (N + 1) + nu * k : nx * (N + 1) + nu * (k + 1)]
         assert np.allclose(dX, -(np.eye(nx) + dt * A), atol=1e-9)
         assert np.allclose(dU, -dt * B, atol=1e-9)
 
 
 def test_exports_load_without_torch(small_arm):
     _, art, _ = small_arm
-    code = ("import sys; sys.modules['torch'] = None\n"
-            "import casadi as ca, numpy as np\n"
-            f"f = ca.Function.load({str(art.export_dir / 'dynamics_structured.casadi')!r})\n"
-            "print(np.array(f(np.zeros(4), np.ones(2))).ravel().tolist())\n")
+    code = (
+        "import sys; sys.modules['torch'] = None\n"
+        "import casadi as ca, numpy as np\n"
+        f"f = ca.Function.load({str(art.export_dir / 'dynamics_structured.casadi')!r})\n"
+        "print(np.array(f(np.zeros(4), np.ones(2))).ravel().tolist())\n"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     assert len(eval(out.stdout)) == 4
@@ -132,8 +147,12 @@ def test_state_offset_exports_exactly_and_keeps_A_as_the_jacobian():
     torch.manual_seed(1)
     offset = (0.0, 0.5, 3.14159265)
     model = StructuredDynamics(3, 1, (8,), "tanh", offset).double()
-    ckpt = {"state_dict": model.state_dict(), "nx": 3, "nu": 1,
-            "model": {"hidden": [8], "activation": "tanh", "state_offset": list(offset)}}
+    ckpt = {
+        "state_dict": model.state_dict(),
+        "nx": 3,
+        "nu": 1,
+        "model": {"hidden": [8], "activation": "tanh", "state_offset": list(offset)},
+    }
     net = export.weights_from_checkpoint(ckpt)
     f_s, AB = export.dynamics_function(net, "structured"), export.ab_function(net)
     x, u = np.array([0.3, -0.2, 2.9]), np.array([0.7])
@@ -155,9 +174,18 @@ def test_wrapped_offset_exports_exactly_is_periodic_and_keeps_A_as_the_jacobian(
     torch.manual_seed(2)
     offset = (np.pi, 0.0)
     model = StructuredDynamics(2, 1, (8,), "tanh", offset, True, (0,)).double()
-    ckpt = {"state_dict": model.state_dict(), "nx": 2, "nu": 1,
-            "model": {"hidden": [8], "activation": "tanh", "state_offset": list(offset), "control_affine": True,
-                      "wrap_indices": [0]}}
+    ckpt = {
+        "state_dict": model.state_dict(),
+        "nx": 2,
+        "nu": 1,
+        "model": {
+            "hidden": [8],
+            "activation": "tanh",
+            "state_offset": list(offset),
+            "control_affine": True,
+            "wrap_indices": [0],
+        },
+    }
     net = export.weights_from_checkpoint(ckpt)
     assert net.wrap_indices == (0,)
     X = np.array([[-np.pi + 0.1, 0.2, np.pi - 0.05, 3 * np.pi + 0.3], [0.3, -1.0, 0.0, 2.0]])
@@ -167,7 +195,7 @@ def test_wrapped_offset_exports_exactly_is_periodic_and_keeps_A_as_the_jacobian(
         dx = model.offset_error(torch.from_numpy(X.T)).numpy().T
         dx_turn = model.offset_error(torch.from_numpy(X.T + [2 * np.pi, 0.0])).numpy().T
     assert np.allclose(dx, dx_turn, atol=1e-12) and np.all(np.abs(dx[0]) <= np.pi)
-    assert np.allclose(dx, export.offset_error(X, offset, (0,)), atol=1e-12)      # numpy, as the controller takes it
+    assert np.allclose(dx, export.offset_error(X, offset, (0,)), atol=1e-12)  # numpy, as the controller takes it
     for mode in ("structured", "autodiff", "fd"):
         f = export.dynamics_function(net, mode)
         got = np.hstack([np.array(f(X[:, k], U[:, k])) for k in range(X.shape[1])])
@@ -189,8 +217,12 @@ def test_codegen_compiles_and_matches_python(small_arm, tmp_path):
     c_file = export.generate_c(net, tmp_path)
     assert c_file.exists() and c_file.with_suffix(".h").exists()
     so = tmp_path / "snocp_dynamics.so"
-    out = subprocess.run(["gcc", "-O2", "-shared", "-fPIC", str(c_file), "-o", str(so), "-lm"],
-                         capture_output=True, text=True, timeout=120)
+    out = subprocess.run(
+        ["gcc", "-O2", "-shared", "-fPIC", str(c_file), "-o", str(so), "-lm"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert out.returncode == 0, out.stderr
     f_c, jac_c = ca.external("f", str(so)), ca.external("f_jac", str(so))
     f_py = export.load_function(art.export_dir / "dynamics_structured.casadi")
@@ -207,14 +239,18 @@ def test_control_affine_model_has_B_as_the_exact_input_jacobian():
 
     torch.manual_seed(2)
     model = StructuredDynamics(3, 2, (8,), "tanh", None, control_affine=True).double()
-    ckpt = {"state_dict": model.state_dict(), "nx": 3, "nu": 2,
-            "model": {"hidden": [8], "activation": "tanh", "control_affine": True}}
+    ckpt = {
+        "state_dict": model.state_dict(),
+        "nx": 3,
+        "nu": 2,
+        "model": {"hidden": [8], "activation": "tanh", "control_affine": True},
+    }
     net = export.weights_from_checkpoint(ckpt)
     x, u = np.array([0.3, -0.2, 0.9]), np.array([0.7, -1.1])
     with torch.no_grad():
         ref = model(torch.from_numpy(x), torch.from_numpy(u)).numpy()
     f_ad = export.dynamics_function(net, "autodiff")
     assert np.max(np.abs(np.array(f_ad(x, u)).ravel() - ref)) < 1e-6
-    _, Ju = (np.array(m) for m in _jacobians(f_ad)(x, u))      # the exact df/du ...
+    _, Ju = (np.array(m) for m in _jacobians(f_ad)(x, u))  # the exact df/du ...
     B = np.array(export.ab_function(net)(x, u)[1])
-    assert np.max(np.abs(Ju - B)) < 1e-12                      # ... is B
+    assert np.max(np.abs(Ju - B)) < 1e-12  # ... is B

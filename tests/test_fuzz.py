@@ -19,6 +19,7 @@ CI runs a bounded, derandomized number of examples per file; ``SNOCP_FUZZ_EXAMPL
 and ``python benchmarks/fuzz_problems.py --examples 2000`` runs the same property (the code below,
 :func:`mutations` and :func:`check_one`) with many examples and prints the counts.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -39,10 +40,17 @@ from hypothesis import strategies as st
 
 ROOT = Path(__file__).resolve().parents[1]
 
-PROBLEM_FILES = ("problems/arm_reach.yaml", "problems/cartpole_swingup.yaml", "problems/mountain_car.yaml",
-                 "examples/gym_pendulum/swingup.yaml", "examples/own_plant/swingup.yaml",
-                 "examples/logged_data/lift.yaml", "problems/chain6_reach.yaml", "problems/chain8_reach.yaml",
-                 "problems/chain10_reach.yaml")
+PROBLEM_FILES = (
+    "problems/arm_reach.yaml",
+    "problems/cartpole_swingup.yaml",
+    "problems/mountain_car.yaml",
+    "examples/gym_pendulum/swingup.yaml",
+    "examples/own_plant/swingup.yaml",
+    "examples/logged_data/lift.yaml",
+    "problems/chain6_reach.yaml",
+    "problems/chain8_reach.yaml",
+    "problems/chain10_reach.yaml",
+)
 
 # Examples per file in CI (the whole file runs in well under 40 s on 2 cores); the arm makes a
 # PyBullet client per load, so it gets a share of its own.
@@ -57,54 +65,250 @@ CHAIN_EXAMPLES = int(os.environ.get("SNOCP_FUZZ_EXAMPLES", "100"))
 SCHEMA: dict[str, tuple[str, ...]] = {
     "": ("name", "env", "data", "model", "train", "ocp", "structured", "task", "evaluation", "mppi"),
     "env": ("id", "dt", "kwargs", "import", "entry_point", "state_labels", "control_labels"),
-    "data": ("trajectories", "max_steps", "seed", "start_low", "start_high", "hold_steps", "source",
-             "state_columns", "control_columns", "aggregation", "control_scales", "probes"),
+    "data": (
+        "trajectories",
+        "max_steps",
+        "seed",
+        "start_low",
+        "start_high",
+        "hold_steps",
+        "source",
+        "state_columns",
+        "control_columns",
+        "aggregation",
+        "control_scales",
+        "probes",
+    ),
     "data.probes": ("samples", "state_low", "state_high", "seed", "control_scale"),
-    "data.aggregation": ("rounds", "episodes", "steps", "noise", "quiet_steps", "epochs", "seed", "lr",
-                         "rollout_steps", "select"),
+    "data.aggregation": (
+        "rounds",
+        "episodes",
+        "steps",
+        "noise",
+        "quiet_steps",
+        "epochs",
+        "seed",
+        "lr",
+        "rollout_steps",
+        "select",
+    ),
     "model": ("hidden", "activation", "state_offset", "control_affine", "wrap_offset"),
-    "train": ("epochs", "batch_size", "lr", "val_fraction", "seed", "threads", "normalize_loss", "members",
-              "processes", "lr_final", "weight_decay"),
-    "ocp": ("horizon", "Q", "R", "Q_terminal", "x_lower", "x_upper", "u_lower", "u_upper", "ipopt",
-            "soft_bound_weight", "fd_ipopt", "fd_method", "wrap_angles", "stage_cost", "terminal_cost"),
-    "structured": ("method", "sqp_iterations", "proximal_weight", "step_tolerance", "first_iterations",
-                   "line_search", "ipopt", "exact_fallback", "stall_ratio", "fallback_hold", "fallback_hold_max",
-                   "fallback_tangent", "qp_solver", "qp_options", "disturbance_gain", "disturbance_indices"),
+    "train": (
+        "epochs",
+        "batch_size",
+        "lr",
+        "val_fraction",
+        "seed",
+        "threads",
+        "normalize_loss",
+        "members",
+        "processes",
+        "lr_final",
+        "weight_decay",
+    ),
+    "ocp": (
+        "horizon",
+        "Q",
+        "R",
+        "Q_terminal",
+        "x_lower",
+        "x_upper",
+        "u_lower",
+        "u_upper",
+        "ipopt",
+        "soft_bound_weight",
+        "fd_ipopt",
+        "fd_method",
+        "wrap_angles",
+        "stage_cost",
+        "terminal_cost",
+    ),
+    "structured": (
+        "method",
+        "sqp_iterations",
+        "proximal_weight",
+        "step_tolerance",
+        "first_iterations",
+        "line_search",
+        "ipopt",
+        "exact_fallback",
+        "stall_ratio",
+        "fallback_hold",
+        "fallback_hold_max",
+        "fallback_tangent",
+        "qp_solver",
+        "qp_options",
+        "disturbance_gain",
+        "disturbance_indices",
+    ),
     "task": ("goal_state", "goal_indices", "angle_indices"),
-    "evaluation": ("episodes", "steps", "seed", "modes", "success", "start_low", "start_high", "goal_low",
-                   "goal_high", "max_failed_solves"),
+    "evaluation": (
+        "episodes",
+        "steps",
+        "seed",
+        "modes",
+        "success",
+        "start_low",
+        "start_high",
+        "goal_low",
+        "goal_high",
+        "max_failed_solves",
+    ),
     "evaluation.success": ("kind", "tolerance", "hold_time"),
-    "mppi": ("num_samples", "lambda", "noise_sigma", "horizon", "seed", "terminal_weight", "variant", "iterations",
-             "sample_null_action", "noise_abs_cost", "bound_penalty", "w_action_seq_cost", "delta_t",
-             "num_support_pts", "kernel_sigma"),
+    "mppi": (
+        "num_samples",
+        "lambda",
+        "noise_sigma",
+        "horizon",
+        "seed",
+        "terminal_weight",
+        "variant",
+        "iterations",
+        "sample_null_action",
+        "noise_abs_cost",
+        "bound_penalty",
+        "w_action_seq_cost",
+        "delta_t",
+        "num_support_pts",
+        "kernel_sigma",
+    ),
 }
-SCHEMA_FIELDS = frozenset({s for s in SCHEMA if s} | {f"{s}.{k}" if s else k for s, keys in SCHEMA.items() for k in keys})
+SCHEMA_FIELDS = frozenset(
+    {s for s in SCHEMA if s} | {f"{s}.{k}" if s else k for s, keys in SCHEMA.items() for k in keys}
+)
 
 # Strings a user might plausibly write, so that a mutation also reaches the checks behind a valid
 # choice (another env id, success kind, mode, ...). Only harmless importable names.
 STRING_POOL = (
-    "snocp/TwoLinkArm-v0", "snocp/CartPoleSwingUp-v0", "snocp/ChainArm-v0", "MountainCarContinuous-v0",
-    "Pendulum-v1", "CartPole-v1", "snocp/TwoLinkArm-v1", "NoSuchEnv-v0",
-    "final_state", "hold", "terminated", "structured", "autodiff", "autodiff_sqp", "fd", "fd_sqp", "oracle",
-    "mppi", "smppi", "kmppi", "ltv", "nlp", "tanh", "relu", "softplus", "sigmoid", "forward", "central", "smoothing",
-    "math", "math:sqrt", "math:pi", "no_such_module_xyz", "no_such_module_xyz:f", "cost.py:f", "x.py",
-    "snocp.envs.cartpole_swingup:CartPoleSwingUpEnv", "log.csv", "yes", "no", "on", "null", "~", "",
-    " ", "abc", "1e-3", "1.5", "-1", "nan", ".nan", "inf", "-inf", ".inf", "0x10", "1_000", "a: b", "x\ny",
+    "snocp/TwoLinkArm-v0",
+    "snocp/CartPoleSwingUp-v0",
+    "snocp/ChainArm-v0",
+    "MountainCarContinuous-v0",
+    "Pendulum-v1",
+    "CartPole-v1",
+    "snocp/TwoLinkArm-v1",
+    "NoSuchEnv-v0",
+    "final_state",
+    "hold",
+    "terminated",
+    "structured",
+    "autodiff",
+    "autodiff_sqp",
+    "fd",
+    "fd_sqp",
+    "oracle",
+    "mppi",
+    "smppi",
+    "kmppi",
+    "ltv",
+    "nlp",
+    "tanh",
+    "relu",
+    "softplus",
+    "sigmoid",
+    "forward",
+    "central",
+    "smoothing",
+    "math",
+    "math:sqrt",
+    "math:pi",
+    "no_such_module_xyz",
+    "no_such_module_xyz:f",
+    "cost.py:f",
+    "x.py",
+    "snocp.envs.cartpole_swingup:CartPoleSwingUpEnv",
+    "log.csv",
+    "yes",
+    "no",
+    "on",
+    "null",
+    "~",
+    "",
+    " ",
+    "abc",
+    "1e-3",
+    "1.5",
+    "-1",
+    "nan",
+    ".nan",
+    "inf",
+    "-inf",
+    ".inf",
+    "0x10",
+    "1_000",
+    "a: b",
+    "x\ny",
 )
 # Strings of IPOPT's own vocabulary (settings of its enumerated options, near misses), so that a
 # string drawn for an option reaches IPOPT's check of valid and invalid settings alike.
 OPTION_STRINGS = (
-    "exact", "limited-memory", "limited", "mumps", "ma27", "ma57", "spral", "adaptive", "monotone", "YES", "No",
-    "bfgs", "sr1", "none", "gradient-based", "yes ", "mehrotra", "probing", "quality-function", "sb",
+    "exact",
+    "limited-memory",
+    "limited",
+    "mumps",
+    "ma27",
+    "ma57",
+    "spral",
+    "adaptive",
+    "monotone",
+    "YES",
+    "No",
+    "bfgs",
+    "sr1",
+    "none",
+    "gradient-based",
+    "yes ",
+    "mehrotra",
+    "probing",
+    "quality-function",
+    "sb",
 )
 KEY_POOL = (
-    "bogus", "horizn", "Q2", "extra", "x", "dt", "seed", "ipopt", "kwargs", "success", "tolerance", "id",
-    "substeps", "max_torque", "max_speed", "max_angle", "max_accel", "x_threshold", "max_cart_speed",
-    "start_low", "start_high", "max_episode_steps", "render_mode", "goal_velocity", "g", "joint_damping",
-    "max_iter", "tol", "print_level", "linear_solver", "Horizon", "goal state", "ocp.horizon",
+    "bogus",
+    "horizn",
+    "Q2",
+    "extra",
+    "x",
+    "dt",
+    "seed",
+    "ipopt",
+    "kwargs",
+    "success",
+    "tolerance",
+    "id",
+    "substeps",
+    "max_torque",
+    "max_speed",
+    "max_angle",
+    "max_accel",
+    "x_threshold",
+    "max_cart_speed",
+    "start_low",
+    "start_high",
+    "max_episode_steps",
+    "render_mode",
+    "goal_velocity",
+    "g",
+    "joint_damping",
+    "max_iter",
+    "tol",
+    "print_level",
+    "linear_solver",
+    "Horizon",
+    "goal state",
+    "ocp.horizon",
     # IPOPT options (unknown keys drawn in ocp.ipopt, ocp.fd_ipopt, structured.ipopt get these too)
-    "warm_start_init_point", "hessian_approximation", "mu_strategy", "mu_init", "max_itr", "acceptable_tol",
-    "limited_memory_max_history", "bound_frac", "output_file", "option_file_name", "print_options_documentation",
+    "warm_start_init_point",
+    "hessian_approximation",
+    "mu_strategy",
+    "mu_init",
+    "max_itr",
+    "acceptable_tol",
+    "limited_memory_max_history",
+    "bound_frac",
+    "output_file",
+    "option_file_name",
+    "print_options_documentation",
 )
 # Left out on purpose: env.kwargs.n_links (a huge chain arm would take minutes to build in PyBullet).
 EXCLUDED_KEYWORDS = ("self", "n_links")
@@ -173,6 +377,7 @@ def doc_fields(doc: Any) -> set[str]:
         elif isinstance(node, list):
             for v in node:
                 walk(v, prefix)
+
     walk(doc, "")
     return out
 
@@ -183,8 +388,8 @@ _ABSENT = object()
 
 @dataclass(frozen=True)
 class Mutation:
-    kind: str          # wrong-type, nan, inf, huge, negative, wrong-length, bad-entry, delete, empty, ...
-    path: tuple        # key path in the document; () = the whole document
+    kind: str  # wrong-type, nan, inf, huge, negative, wrong-length, bad-entry, delete, empty, ...
+    path: tuple  # key path in the document; () = the whole document
     value: Any = None  # ignored for kind == "delete"
 
     def __str__(self) -> str:
@@ -199,7 +404,7 @@ class Mutation:
 
 def short(v: Any, n: int = 60) -> str:
     text = repr(v)
-    return text if len(text) <= n else text[:n - 3] + "..."
+    return text if len(text) <= n else text[: n - 3] + "..."
 
 
 def apply(doc: Any, m: Mutation) -> Any:
@@ -216,22 +421,41 @@ def apply(doc: Any, m: Mutation) -> Any:
 
 NAN, INF = float("nan"), float("inf")
 special_floats = st.sampled_from([NAN, INF, -INF])
-huge_numbers = st.sampled_from([1e308, -1e308, 1.7976931348623157e308, 10 ** 20, -10 ** 20, 2 ** 63, 2 ** 64 + 1,
-                                10 ** 400, 1e-320, 123456789.0])
-negative_numbers = st.sampled_from([0, 0.0, -0.0, -1, -1.5, -1e-9, -100, -(2 ** 31)])
+huge_numbers = st.sampled_from(
+    [1e308, -1e308, 1.7976931348623157e308, 10**20, -(10**20), 2**63, 2**64 + 1, 10**400, 1e-320, 123456789.0]
+)
+negative_numbers = st.sampled_from([0, 0.0, -0.0, -1, -1.5, -1e-9, -100, -(2**31)])
 scalars = st.one_of(
-    st.none(), st.booleans(), special_floats, huge_numbers, negative_numbers,
-    st.integers(-10, 10), st.floats(allow_nan=True, allow_infinity=True),
-    st.sampled_from(STRING_POOL), st.sampled_from(OPTION_STRINGS), st.text(max_size=8),
+    st.none(),
+    st.booleans(),
+    special_floats,
+    huge_numbers,
+    negative_numbers,
+    st.integers(-10, 10),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.sampled_from(STRING_POOL),
+    st.sampled_from(OPTION_STRINGS),
+    st.text(max_size=8),
 )
 wrong_types = st.one_of(
-    st.none(), st.booleans(), st.sampled_from(STRING_POOL), st.text(max_size=8),
-    st.just([]), st.just({}), st.lists(scalars, min_size=1, max_size=4),
+    st.none(),
+    st.booleans(),
+    st.sampled_from(STRING_POOL),
+    st.text(max_size=8),
+    st.just([]),
+    st.just({}),
+    st.lists(scalars, min_size=1, max_size=4),
     st.dictionaries(st.sampled_from(KEY_POOL), scalars, min_size=1, max_size=3),
-    st.just([[1.0, 2.0]]), st.just({"a": {"b": 1}}),
+    st.just([[1.0, 2.0]]),
+    st.just({"a": {"b": 1}}),
 )
-keys = st.one_of(st.sampled_from(KEY_POOL + tuple(k for ks in SCHEMA.values() for k in ks)),
-                 st.text(min_size=1, max_size=8), st.integers(-2, 2), st.booleans(), st.none())
+keys = st.one_of(
+    st.sampled_from(KEY_POOL + tuple(k for ks in SCHEMA.values() for k in ks)),
+    st.text(min_size=1, max_size=8),
+    st.integers(-2, 2),
+    st.booleans(),
+    st.none(),
+)
 
 
 # A string for any leaf (a number, a boolean, an option's value): the pool, IPOPT's words, any text.
@@ -239,8 +463,10 @@ strings = st.one_of(st.sampled_from(STRING_POOL), st.sampled_from(OPTION_STRINGS
 
 GENERIC = (
     wrong_types.map(lambda v: ("wrong-type", v)),
-    st.just(("nan", NAN)), special_floats.map(lambda v: ("inf", v)),
-    huge_numbers.map(lambda v: ("huge", v)), negative_numbers.map(lambda v: ("negative", v)),
+    st.just(("nan", NAN)),
+    special_floats.map(lambda v: ("inf", v)),
+    huge_numbers.map(lambda v: ("huge", v)),
+    negative_numbers.map(lambda v: ("negative", v)),
     scalars.map(lambda v: ("scalar", v)),
 )
 
@@ -252,9 +478,20 @@ def specific_values(original: Any) -> list[st.SearchStrategy[tuple[str, Any]]]:
     if not isinstance(original, (list, dict)):
         options.append(strings.map(lambda v: ("string", v)))
     if isinstance(original, (int, float)) and not isinstance(original, bool):
-        variants = [v for v in (_try(lambda: -original), _try(lambda: original * 1e6), _try(lambda: original + 0.5),
-                                _try(lambda: float(original)), _try(lambda: int(original)), str(original),
-                                _try(lambda: -abs(original) - 1), _try(lambda: original * 1e-9)) if v is not _ABSENT]
+        variants = [
+            v
+            for v in (
+                _try(lambda: -original),
+                _try(lambda: original * 1e6),
+                _try(lambda: original + 0.5),
+                _try(lambda: float(original)),
+                _try(lambda: int(original)),
+                str(original),
+                _try(lambda: -abs(original) - 1),
+                _try(lambda: original * 1e-9),
+            )
+            if v is not _ABSENT
+        ]
         options.append(st.sampled_from(variants).map(lambda v: ("number", v)))
     elif isinstance(original, bool):
         options.append(st.sampled_from([not original, "true", "false", 1, 0, str(original)]).map(lambda v: ("bool", v)))
@@ -266,15 +503,26 @@ def specific_values(original: Any) -> list[st.SearchStrategy[tuple[str, Any]]]:
         lengths = sorted({0, 1, max(n - 1, 0), n + 1, 2 * n, 10} - {n})
         options += [st.sampled_from(lengths).map(lambda k: ("wrong-length", _resize(original, k)))] * 2
         if n:
-            options += [st.tuples(st.integers(0, n - 1), scalars)
-                        .map(lambda t: ("bad-entry", original[:t[0]] + [t[1]] + original[t[0] + 1:]))] * 2
-            options.append(st.sampled_from([[None] * n, [[x] for x in original], [str(x) for x in original],
-                                            [-abs(x) - 1 if _num(x) else x for x in original],
-                                            list(reversed(original))])
-                           .map(lambda v: ("entries", v)))
+            options += [
+                st.tuples(st.integers(0, n - 1), scalars).map(
+                    lambda t: ("bad-entry", original[: t[0]] + [t[1]] + original[t[0] + 1 :])
+                )
+            ] * 2
+            options.append(
+                st.sampled_from(
+                    [
+                        [None] * n,
+                        [[x] for x in original],
+                        [str(x) for x in original],
+                        [-abs(x) - 1 if _num(x) else x for x in original],
+                        list(reversed(original)),
+                    ]
+                ).map(lambda v: ("entries", v))
+            )
     elif isinstance(original, dict):
-        options.append(st.sampled_from([{}, None, [], list(original.values()), list(original)])
-                       .map(lambda v: ("empty", v)))
+        options.append(
+            st.sampled_from([{}, None, [], list(original.values()), list(original)]).map(lambda v: ("empty", v))
+        )
     return options
 
 
@@ -282,7 +530,7 @@ def draw_value(draw, original: Any) -> tuple[str, Any]:
     """A replacement for ``original`` (``_ABSENT``: a key not in the file): half of the time one
     made for its kind of value, else a generic bad value (a wrong type, NaN, inf, huge, negative)."""
     specific = specific_values(original)
-    share = 3 if isinstance(original, list) else 1      # lists: wrong lengths and bad entries, mostly
+    share = 3 if isinstance(original, list) else 1  # lists: wrong lengths and bad entries, mostly
     pool = specific if specific and draw(st.integers(0, share)) != 0 else GENERIC
     return draw(draw(st.sampled_from(pool)))
 
@@ -304,7 +552,7 @@ def draw_path(draw, doc: Any) -> tuple:
 def _try(f) -> Any:
     try:
         return f()
-    except (OverflowError, ValueError):     # e.g. float(10 ** 400), int(nan): no such variant
+    except (OverflowError, ValueError):  # e.g. float(10 ** 400), int(nan): no such variant
         return _ABSENT
 
 
@@ -320,16 +568,46 @@ def _resize(items: list, k: int) -> list:
 
 
 # How often each operation is drawn: mostly replacements, the whole document seldom.
-OPS = (("replace",) * 12 + ("delete",) * 3 + ("empty",) * 2 + ("unknown-key",) * 3 + ("absent-key",) * 3
-       + ("kwarg",) * 3 + ("leaf-string",) * 3 + ("option",) * 2 + ("root",))
+OPS = (
+    ("replace",) * 12
+    + ("delete",) * 3
+    + ("empty",) * 2
+    + ("unknown-key",) * 3
+    + ("absent-key",) * 3
+    + ("kwarg",) * 3
+    + ("leaf-string",) * 3
+    + ("option",) * 2
+    + ("root",)
+)
 # The mappings handed to IPOPT, and option names to set in them: IPOPT's (enumerated, integer,
 # real, file-naming) and near misses.
 OPTION_SECTIONS = (("ocp", "ipopt"), ("ocp", "fd_ipopt"), ("structured", "ipopt"))
-IPOPT_KEYS = ("max_iter", "tol", "warm_start_init_point", "mu_init", "print_level", "linear_solver",
-              "hessian_approximation", "mu_strategy", "limited_memory_update_type", "limited_memory_max_history",
-              "bound_frac", "acceptable_tol", "max_wall_time", "mehrotra_algorithm", "nlp_scaling_method",
-              "output_file", "option_file_name", "hsllib", "print_options_documentation", "sb", "max_itr",
-              "Tol", "warm_start", "bogus")
+IPOPT_KEYS = (
+    "max_iter",
+    "tol",
+    "warm_start_init_point",
+    "mu_init",
+    "print_level",
+    "linear_solver",
+    "hessian_approximation",
+    "mu_strategy",
+    "limited_memory_update_type",
+    "limited_memory_max_history",
+    "bound_frac",
+    "acceptable_tol",
+    "max_wall_time",
+    "mehrotra_algorithm",
+    "nlp_scaling_method",
+    "output_file",
+    "option_file_name",
+    "hsllib",
+    "print_options_documentation",
+    "sb",
+    "max_itr",
+    "Tol",
+    "warm_start",
+    "bogus",
+)
 
 
 def constructor_keywords(env_id: Any) -> dict:
@@ -347,14 +625,14 @@ def constructor_keywords(env_id: Any) -> dict:
         for k, p in inspect.signature(entry).parameters.items():
             if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) and k not in EXCLUDED_KEYWORDS:
                 out[k] = None if p.default is p.empty else p.default
-    except Exception:     # noqa: BLE001 (an id the mutation made up: no keywords to draw from)
+    except Exception:  # noqa: BLE001 (an id the mutation made up: no keywords to draw from)
         pass
     return out
 
 
 @st.composite
 def one_mutation(draw, doc: Any) -> Mutation:
-    if not isinstance(doc, dict):        # the whole document was already replaced
+    if not isinstance(doc, dict):  # the whole document was already replaced
         return Mutation("root", (), draw(st.sampled_from([None, {}, [], "abc", 1])))
     existing = node_paths(doc)
     absent = [(s,) for s in SCHEMA[""] if s not in doc]
@@ -370,7 +648,7 @@ def one_mutation(draw, doc: Any) -> Mutation:
     op = draw(st.sampled_from(OPS))
     if op == "root":
         return Mutation("root", (), draw(st.sampled_from([None, {}, [], "abc", 1, [doc]])))
-    if op == "kwarg":            # an env.kwargs entry the constructor takes (the section made if absent)
+    if op == "kwarg":  # an env.kwargs entry the constructor takes (the section made if absent)
         env = doc.get("env")
         kwargs = env.get("kwargs") if isinstance(env, dict) else None
         known = constructor_keywords(env.get("id") if isinstance(env, dict) else None)
@@ -381,12 +659,12 @@ def one_mutation(draw, doc: Any) -> Mutation:
         if isinstance(env, dict):
             return Mutation(f"kwarg:{kind}", ("env", "kwargs"), {key: value})
         op = "replace"
-    if op == "leaf-string":      # any leaf of the tree (list entries and option values included), uniformly
+    if op == "leaf-string":  # any leaf of the tree (list entries and option values included), uniformly
         leaves = [p for p in existing if not isinstance(get_node(doc, p), (dict, list))]
         if leaves:
             return Mutation("leaf-string", draw(st.sampled_from(leaves)), draw(strings))
         op = "replace"
-    if op == "option":           # an entry of a mapping IPOPT is given (the mapping made if absent)
+    if op == "option":  # an entry of a mapping IPOPT is given (the mapping made if absent)
         section, key = draw(st.sampled_from(OPTION_SECTIONS)), draw(st.sampled_from(IPOPT_KEYS))
         parent = doc.get(section[0])
         value = draw(st.one_of(strings, scalars))
@@ -446,14 +724,14 @@ def _quiet_warnings():
 # ----------------------------------------------------------------------------- the property
 @dataclass
 class Outcome:
-    status: str                  # "loaded", "rejected", or "failure"
-    message: str = ""            # the ConfigError's (or other exception's) message
-    field: str | None = None     # the field a ConfigError named
-    problem: str = ""            # why a failure is one
+    status: str  # "loaded", "rejected", or "failure"
+    message: str = ""  # the ConfigError's (or other exception's) message
+    field: str | None = None  # the field a ConfigError named
+    problem: str = ""  # why a failure is one
     exc_type: str = ""
     traceback: str = ""
     exception: BaseException | None = dataclasses.field(default=None, repr=False)
-    nonfinite: bool = False      # the document holds a NaN or an inf somewhere (informational)
+    nonfinite: bool = False  # the document holds a NaN or an inf somewhere (informational)
 
     @property
     def ok(self) -> bool:
@@ -486,10 +764,10 @@ def check_one(doc: Any, muts: list[Mutation], quiet: bool = False) -> Outcome:
     from snocp.config import ConfigError, Problem, load_problem
 
     text = yaml.safe_dump(doc, sort_keys=False)
-    seen = yaml.safe_load(text)          # what load_problem reads: its fields are the document's
+    seen = yaml.safe_load(text)  # what load_problem reads: its fields are the document's
     whole_document = any(not m.path for m in muts) or not isinstance(seen, dict)
     fields = set(SCHEMA_FIELDS) | doc_fields(seen)
-    registry = set(gym.registry)         # an env.entry_point registers the id: undone after the call
+    registry = set(gym.registry)  # an env.entry_point registers the id: undone after the call
     old_cwd = os.getcwd()
     with tempfile.TemporaryDirectory(prefix="snocp_fuzz_") as tmp:
         path = Path(tmp) / "problem.yaml"
@@ -500,17 +778,26 @@ def check_one(doc: Any, muts: list[Mutation], quiet: bool = False) -> Outcome:
             with _quiet_warnings() if quiet else contextlib.nullcontext():
                 result = load_problem(path)
             refused = ipopt_refused(result) if isinstance(result, Problem) else None
-            out = (Outcome("failure", problem=f"loaded, but {refused}") if refused
-                   else Outcome("loaded") if isinstance(result, Problem)
-                   else Outcome("failure", problem=f"load_problem returned {type(result).__name__}, not a Problem"))
+            out = (
+                Outcome("failure", problem=f"loaded, but {refused}")
+                if refused
+                else Outcome("loaded")
+                if isinstance(result, Problem)
+                else Outcome("failure", problem=f"load_problem returned {type(result).__name__}, not a Problem")
+            )
         except ConfigError as exc:
             out = _judge(str(exc), str(path), fields, whole_document)
             out.exc_type, out.exception = type(exc).__name__, exc
             out.traceback = "".join(traceback.format_exception(type(exc), exc, exc.__traceback__))
-        except Exception as exc:     # noqa: BLE001 (what the property is about)
-            out = Outcome("failure", message=str(exc), problem=f"raised {type(exc).__name__}, not ConfigError",
-                          exc_type=type(exc).__name__, exception=exc,
-                          traceback="".join(traceback.format_exception(type(exc), exc, exc.__traceback__)))
+        except Exception as exc:  # noqa: BLE001 (what the property is about)
+            out = Outcome(
+                "failure",
+                message=str(exc),
+                problem=f"raised {type(exc).__name__}, not ConfigError",
+                exc_type=type(exc).__name__,
+                exception=exc,
+                traceback="".join(traceback.format_exception(type(exc), exc, exc.__traceback__)),
+            )
         finally:
             os.chdir(old_cwd)
             for env_id in set(gym.registry) - registry:
@@ -554,11 +841,18 @@ def _ipopt_verdict(opts: dict) -> str | None:
     buf = io.StringIO()
     try:
         with contextlib.redirect_stdout(buf):
-            solver = ca.nlpsol("fuzz_ipopt", "ipopt", {"x": x, "f": x ** 2},
-                               {"ipopt": {"print_level": 0, "sb": "yes", "option_file_name": "", **opts},
-                                "print_time": False, "error_on_fail": False})
+            solver = ca.nlpsol(
+                "fuzz_ipopt",
+                "ipopt",
+                {"x": x, "f": x**2},
+                {
+                    "ipopt": {"print_level": 0, "sb": "yes", "option_file_name": "", **opts},
+                    "print_time": False,
+                    "error_on_fail": False,
+                },
+            )
             solver(x0=1)
-    except Exception as exc:   # noqa: BLE001 (CasADi's RuntimeError, or a value it cannot convert)
+    except Exception as exc:  # noqa: BLE001 (CasADi's RuntimeError, or a value it cannot convert)
         return f"{type(exc).__name__}: {str(exc).strip().splitlines()[-1]}"
     status = solver.stats().get("return_status")
     return f"its solve ends with {status}" if status == "Invalid_Option" else None
@@ -577,18 +871,19 @@ def _has_nonfinite(node: Any) -> bool:
 def _judge(msg: str, shown: str, fields: set[str], whole_document: bool) -> Outcome:
     def bad(problem: str) -> Outcome:
         return Outcome("failure", message=msg, problem=problem)
+
     if "\n" in msg or "\r" in msg:
         return bad("multi-line ConfigError message")
     prefix = f"{shown}: "
     if not msg.startswith(prefix):
         return bad(f"message does not start with '{prefix}'")
-    rest = msg[len(prefix):]
+    rest = msg[len(prefix) :]
     name = named_field(rest, fields)
     if name is None:
         if whole_document and rest.strip():
             return Outcome("rejected", message=msg, field="")
         return bad("message names no field of the schema or the document")
-    if not rest[len(name) + 2:].strip():
+    if not rest[len(name) + 2 :].strip():
         return bad("message is empty after the field")
     return Outcome("rejected", message=msg, field=name)
 
@@ -603,11 +898,10 @@ def example_folder(rel: str) -> Path:
     if folder.name != "logged_data":
         return folder
     if rel not in _RECORDED:
+        import atexit
         import shutil
         import subprocess
         import sys
-
-        import atexit
 
         top = tempfile.mkdtemp(prefix="snocp_fuzz_log_")
         atexit.register(shutil.rmtree, top, ignore_errors=True)
@@ -642,8 +936,14 @@ def fuzz_settings(examples: int, derandomize: bool = True, **extra) -> settings:
     """Derandomized (the same examples every run), no example database, no deadline; without the
     explain phase, whose line tracing through gymnasium and PyBullet makes a failing run minutes long."""
     extra.setdefault("phases", [Phase.explicit, Phase.generate, Phase.shrink])
-    return settings(max_examples=examples, deadline=None, derandomize=derandomize, database=None,
-                    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large], **extra)
+    return settings(
+        max_examples=examples,
+        deadline=None,
+        derandomize=derandomize,
+        database=None,
+        suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+        **extra,
+    )
 
 
 @pytest.mark.parametrize("rel", PROBLEM_FILES)
@@ -660,10 +960,12 @@ def test_mutated_problem_loads_or_names_the_field(rel):
         out = check_one(mutate(doc, muts), muts)
         if out.status == "failure":
             if out.exception is not None and out.problem.startswith("raised"):
-                raise out.exception          # the real traceback, for the report
+                raise out.exception  # the real traceback, for the report
             where = "\n".join(out.traceback.rstrip().splitlines()[-7:-1])
-            raise AssertionError(f"{rel}: {describe(muts)}: {out.problem}: {out.message!r}"
-                                 + (f"\nraised at:\n{where}" if where else ""))
+            raise AssertionError(
+                f"{rel}: {describe(muts)}: {out.problem}: {out.message!r}" + (f"\nraised at:\n{where}" if where else "")
+            )
+
     prop()
 
 
@@ -689,8 +991,10 @@ def test_the_harness_sees_ipopt_options_ipopt_refuses():
     from types import SimpleNamespace
 
     def problem(ipopt, fd=None, structured=None):
-        return SimpleNamespace(ocp=SimpleNamespace(ipopt=ipopt, fd_ipopt=fd or {}),
-                               structured=SimpleNamespace(ipopt=structured))
+        return SimpleNamespace(
+            ocp=SimpleNamespace(ipopt=ipopt, fd_ipopt=fd or {}), structured=SimpleNamespace(ipopt=structured)
+        )
+
     assert ipopt_refused(problem({"max_iter": 10, "warm_start_init_point": "yes"})) is None
     assert "ocp.ipopt" in ipopt_refused(problem({"warm_start_init_point": "abc"}))
     assert "ocp.fd_ipopt" in ipopt_refused(problem({}, fd={"limited_memory_update_type": "x"}))
@@ -698,15 +1002,18 @@ def test_the_harness_sees_ipopt_options_ipopt_refuses():
     assert ipopt_refused(problem({"output_file": "never_written.txt"})) is None
 
 
-@pytest.mark.parametrize("path,value", [
-    (("ocp", "ipopt", "warm_start_init_point"), "abc"),
-    (("ocp", "ipopt", "max_iter"), "abc"),
-    (("ocp", "ipopt", "tol"), "yes"),
-    (("ocp", "ipopt", "mu_init"), "limited-memory"),
-    (("ocp", "ipopt", "max_itr"), "exact"),
-    (("ocp", "fd_ipopt"), {"hessian_approximation": "sr1"}),
-    (("structured", "ipopt"), {"mu_strategy": ""}),
-])
+@pytest.mark.parametrize(
+    "path,value",
+    [
+        (("ocp", "ipopt", "warm_start_init_point"), "abc"),
+        (("ocp", "ipopt", "max_iter"), "abc"),
+        (("ocp", "ipopt", "tol"), "yes"),
+        (("ocp", "ipopt", "mu_init"), "limited-memory"),
+        (("ocp", "ipopt", "max_itr"), "exact"),
+        (("ocp", "fd_ipopt"), {"hessian_approximation": "sr1"}),
+        (("structured", "ipopt"), {"mu_strategy": ""}),
+    ],
+)
 def test_a_string_for_an_ipopt_option_is_rejected_naming_it(path, value):
     import snocp  # noqa: F401
 

@@ -4,6 +4,7 @@ The expected xdot is always computed here, independently, as (x[k+1] - x[k]) / d
 trajectory, or from a known linear system x[k+1] = x[k] + dt (A x[k] + B u[k]) so that the pairing
 of u[k] with the step from x[k] to x[k+1] is checked too.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -120,7 +121,7 @@ def test_npz_with_xdot_keeps_every_step(tmp_path):
     path = tmp_path / "xd.npz"
     np.savez(path, x=x, u=u, traj=traj, xdot=xdot, dt=0.1)
     ds = load_log(path)
-    np.testing.assert_array_equal(ds.xdot, xdot)   # taken as given, nothing dropped
+    np.testing.assert_array_equal(ds.xdot, xdot)  # taken as given, nothing dropped
     np.testing.assert_array_equal(ds.x, x)
     np.testing.assert_array_equal(ds.traj, np.repeat([0, 1, 2], [4, 1, 3]))
     assert ds.meta["samples"] == 8 and ds.meta["xdot"] == "file"
@@ -130,12 +131,14 @@ def test_csv_several_trajectories_with_dt_from_caller(tmp_path):
     dt = 0.02
     x, u, traj = rollout([5, 8], dt)
     # Columns in any order, an extra column ignored, 'episode' naming the trajectory.
-    rows = [[repr(float(u[k, 0])), repr(float(x[k, 1])), f"ep{traj[k]}", "note", repr(float(x[k, 0]))]
-            for k in range(len(x))]
+    rows = [
+        [repr(float(u[k, 0])), repr(float(x[k, 1])), f"ep{traj[k]}", "note", repr(float(x[k, 0]))]
+        for k in range(len(x))
+    ]
     path = write_csv(tmp_path / "log.csv", ["u0", "x1", "episode", "comment", "x0"], rows)
     ds = load_log(path, dt=dt)
     keep, xdot = finite_difference(x, traj, dt)
-    np.testing.assert_array_equal(ds.x, x[keep])   # repr() round-trips floats exactly
+    np.testing.assert_array_equal(ds.x, x[keep])  # repr() round-trips floats exactly
     np.testing.assert_allclose(ds.xdot, xdot, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(ds.xdot, ds.x @ A.T + ds.u @ B.T, rtol=1e-9, atol=1e-9)
     np.testing.assert_array_equal(ds.traj, np.repeat([0, 1], [4, 7]))
@@ -152,11 +155,11 @@ def test_csv_t_column(tmp_path):
     path = write_csv(tmp_path / "t.csv", ["trajectory", "t", "x0", "x1", "u0"], rows)
     ds = load_log(path)
     keep, xdot = finite_difference(x, traj, dt)
-    np.testing.assert_allclose(ds.xdot, xdot, rtol=1e-9)   # t differences carry float rounding
+    np.testing.assert_allclose(ds.xdot, xdot, rtol=1e-9)  # t differences carry float rounding
     np.testing.assert_allclose(ds.xdot, ds.x @ A.T + ds.u @ B.T, rtol=1e-6, atol=1e-9)
     assert ds.meta["dt"] == pytest.approx(dt, rel=1e-9)
     assert ds.meta["trajectories"] == 3 and ds.meta["samples"] == 12
-    assert load_log(path, dt=dt).meta["dt"] == dt   # the caller's dt agrees with the t column
+    assert load_log(path, dt=dt).meta["dt"] == dt  # the caller's dt agrees with the t column
 
 
 def test_csv_dt_column_and_xdot_columns_and_named_columns(tmp_path):
@@ -194,7 +197,7 @@ def test_npz_last_row_of_each_trajectory_may_hold_no_control(tmp_path):
     np.savez(path, x=x, u=u_nan, traj=traj, dt=dt)
     ds, ref = load_log(path), load_log(full)
     for a, b in ((ds.x, ref.x), (ds.u, ref.u), (ds.xdot, ref.xdot), (ds.traj, ref.traj)):
-        np.testing.assert_array_equal(a, b)           # the rows without a control are the dropped ones
+        np.testing.assert_array_equal(a, b)  # the rows without a control are the dropped ones
     assert np.isfinite(ds.u).all() and ds.meta["samples"] == 15
     # Without traj: one trajectory, so only the file's last row may lack its control.
     np.savez(path, x=x, u=np.vstack([u[:-1], [[np.nan]]]), dt=dt)
@@ -211,17 +214,19 @@ def test_npz_last_row_of_each_trajectory_may_hold_no_control(tmp_path):
 def test_npz_no_control_elsewhere_is_an_error(tmp_path):
     x, u, traj = rollout([6, 3], 0.1)
     u_nan, _ = _no_last_control(u, traj)
-    u_nan[2, 0] = np.nan                               # not a trajectory's last row
+    u_nan[2, 0] = np.nan  # not a trajectory's last row
     path = tmp_path / "log.npz"
     np.savez(path, x=x, u=u_nan, traj=traj, dt=0.1)
-    assert error(path) == ("%s: u: expected finite values, got nan at index (2, 0) (only the last row of each "
-                           "trajectory may hold no control)" % path)
+    assert error(path) == (
+        f"{path}: u: expected finite values, got nan at index (2, 0) (only the last row of each "
+        "trajectory may hold no control)"
+    )
     u_inf, _ = _no_last_control(u, traj)
-    u_inf[5, 0] = np.inf                               # a last row, but inf is not "no control"
+    u_inf[5, 0] = np.inf  # a last row, but inf is not "no control"
     np.savez(path, x=x, u=u_inf, traj=traj, dt=0.1)
     assert error(path) == f"{path}: u: expected finite values, got inf at index (5, 0)"
     x_nan = x.copy()
-    x_nan[5, 1] = np.nan                               # the last row's state is still needed
+    x_nan[5, 1] = np.nan  # the last row's state is still needed
     np.savez(path, x=x_nan, u=u_nan, traj=traj, dt=0.1)
     assert error(path) == f"{path}: x: expected finite values, got nan at index (5, 1)"
 
@@ -231,8 +236,9 @@ def test_csv_last_row_of_each_trajectory_may_hold_no_control(tmp_path, blank):
     dt = 0.02
     x, u, traj = rollout([5, 8], dt)
     _, last = _no_last_control(u, traj)
-    rows = [[traj[k], *map(repr, map(float, x[k])), blank if k in last else repr(float(u[k, 0]))]
-            for k in range(len(x))]
+    rows = [
+        [traj[k], *map(repr, map(float, x[k])), blank if k in last else repr(float(u[k, 0]))] for k in range(len(x))
+    ]
     path = write_csv(tmp_path / "log.csv", ["traj", "x0", "x1", "u0"], rows)
     ds = load_log(path, dt=dt)
     keep, xdot = finite_difference(x, traj, dt)
@@ -244,8 +250,9 @@ def test_csv_last_row_of_each_trajectory_may_hold_no_control(tmp_path, blank):
     rows[2][3] = blank
     write_csv(path, ["traj", "x0", "x1", "u0"], rows)
     what = "a number" if blank == "" else "a finite number"
-    assert error(path, dt=dt) == (f"{path}: row 4: u0: expected {what}, got {blank!r} (only the last row of each "
-                                  "trajectory may hold no control)")
+    assert error(path, dt=dt) == (
+        f"{path}: row 4: u0: expected {what}, got {blank!r} (only the last row of each trajectory may hold no control)"
+    )
 
 
 def test_csv_last_row_without_traj_column_and_with_xdot(csvlog):
@@ -256,8 +263,9 @@ def test_csv_last_row_without_traj_column_and_with_xdot(csvlog):
     assert load_log(path, dt=0.1).meta["samples"] == 19
     rows[-2][3] = ""
     path = csvlog(header=["x0", "x1", "u0", "u1"], rows=rows)
-    assert error(path, dt=0.1) == ("data/log.csv: row 20: u1: expected a number, got '' (only the last row of each "
-                                   "trajectory may hold no control)")
+    assert error(path, dt=0.1) == (
+        "data/log.csv: row 20: u1: expected a number, got '' (only the last row of each trajectory may hold no control)"
+    )
     # with xdot columns every row is a sample, but not one without a control
     rows = [[k // 10, 0.1 * k, 0.2 * k, 0.5, -0.5, 1.0, 2.0] for k in range(20)]
     rows[9][3:5] = ["nan", "nan"]
@@ -293,6 +301,7 @@ def npz(tmp_path, monkeypatch):
         arrays = {k: v for k, v in {**base, **over}.items() if k not in drop}
         np.savez("log.npz", **arrays)
         return "log.npz"
+
     return make
 
 
@@ -306,26 +315,30 @@ def test_npz_missing_array(npz, drop):
     assert msg.startswith(f"log.npz: {drop}: missing array")
 
 
-@pytest.mark.parametrize("over, kwargs, field, shape", [
-    ({"x": np.zeros(10)}, {}, "x", "(10,)"),
-    ({"u": np.zeros((9, 1))}, {}, "u", "(9, 1)"),
-    ({}, {"nu": 2}, "u", "(10, 1)"),
-    ({"u": np.zeros(10)}, {}, "u", "(10,)"),
-    ({"xdot": np.zeros((10, 3))}, {}, "xdot", "(10, 3)"),
-    ({"traj": np.zeros((10, 1))}, {}, "traj", "(10, 1)"),
-    ({"dt": np.full(4, 0.1)}, {}, "dt", "(4,)"),
-])
+@pytest.mark.parametrize(
+    "over, kwargs, field, shape",
+    [
+        ({"x": np.zeros(10)}, {}, "x", "(10,)"),
+        ({"u": np.zeros((9, 1))}, {}, "u", "(9, 1)"),
+        ({}, {"nu": 2}, "u", "(10, 1)"),
+        ({"u": np.zeros(10)}, {}, "u", "(10,)"),
+        ({"xdot": np.zeros((10, 3))}, {}, "xdot", "(10, 3)"),
+        ({"traj": np.zeros((10, 1))}, {}, "traj", "(10, 1)"),
+        ({"dt": np.full(4, 0.1)}, {}, "dt", "(4,)"),
+    ],
+)
 def test_npz_wrong_shapes(npz, over, kwargs, field, shape):
     msg = error(npz(**over), **kwargs)
     assert msg.startswith(f"log.npz: {field}: expected a") and msg.endswith(f"got shape {shape}")
 
 
-@pytest.mark.parametrize("field, index, shown", [("x", (3, 1), "(3, 1)"), ("u", (7, 0), "(7, 0)"),
-                                                 ("xdot", (2, 0), "(2, 0)")])
+@pytest.mark.parametrize(
+    "field, index, shown", [("x", (3, 1), "(3, 1)"), ("u", (7, 0), "(7, 0)"), ("xdot", (2, 0), "(2, 0)")]
+)
 def test_npz_non_finite(npz, field, index, shown):
     a = np.ones((10, 2 if field != "u" else 1))
     a[index] = np.nan
-    a[9, 0] = np.inf   # a later bad value: the first one is reported
+    a[9, 0] = np.inf  # a later bad value: the first one is reported
     hint = " (only the last row of each trajectory may hold no control)" if field == "u" else ""
     assert error(npz(**{field: a})) == f"log.npz: {field}: expected finite values, got nan at index {shown}{hint}"
 
@@ -395,8 +408,9 @@ def csvlog(tmp_path, monkeypatch):
     def make(edits=None, header=HEADER, rows=None, **kw):
         rows = [list(r) for r in (rows if rows is not None else good_rows())]
         for (line, col), value in (edits or {}).items():
-            rows[line - 2][header.index(col)] = value   # line 1 is the header
+            rows[line - 2][header.index(col)] = value  # line 1 is the header
         return str(write_csv(tmp_path / "data" / "log.csv", header, rows, **kw).relative_to(tmp_path))
+
     return make
 
 
@@ -404,11 +418,18 @@ def test_csv_non_finite_message(csvlog):
     assert error(csvlog({(17, "x1"): "nan"}), dt=0.1) == "data/log.csv: row 17: x1: expected a finite number, got 'nan'"
     assert error(csvlog({(17, "u1"): "nan"}), dt=0.1) == (
         "data/log.csv: row 17: u1: expected a finite number, got 'nan' (only the last row of each trajectory may "
-        "hold no control)")
+        "hold no control)"
+    )
 
 
-@pytest.mark.parametrize("value, what", [("abc", "expected a number, got 'abc'"), ("", "expected a number, got ''"),
-                                         ("inf", "expected a finite number, got 'inf'")])
+@pytest.mark.parametrize(
+    "value, what",
+    [
+        ("abc", "expected a number, got 'abc'"),
+        ("", "expected a number, got ''"),
+        ("inf", "expected a finite number, got 'inf'"),
+    ],
+)
 def test_csv_bad_cells(csvlog, value, what):
     # a bad cell in a later row of an earlier column must not win over the first bad row
     path = csvlog({(5, "x1"): value, (9, "x0"): "oops"})
@@ -427,18 +448,24 @@ def test_csv_wrong_field_count(csvlog):
     assert error(csvlog(rows=rows), dt=0.1) == "data/log.csv: row 8: expected 5 fields as in the header, got 4"
 
 
-@pytest.mark.parametrize("header, kwargs, expect", [
-    (["traj", "x0", "x1", "a", "b"], {}, "row 1 (header): no control columns"),
-    (["traj", "x0", "x2", "u0", "u1"], {}, "row 1 (header): missing state column 'x1'"),
-    (["traj", "x0", "x1", "u0", "u1"], {"nx": 3}, "row 1 (header): missing state column 'x2'"),
-    (["traj", "x0", "x1", "u0", "u1"], {"nu": 1}, "row 1 (header): unexpected control column 'u1' but nu=1"),
-    (["traj", "x0", "x1", "u0", "u1"], {"state_columns": ["x0", "theta"]},
-     "row 1 (header): missing state column 'theta'"),
-    (["traj", "x0", "x0", "u0", "u1"], {}, "row 1 (header): column 'x0' appears twice"),
-    (["traj", "x0", "x1", "u0", "episode"], {}, "row 1 (header): columns 'traj' and 'episode' both name"),
-    (["t", "x0", "x1", "u0", "dt"], {}, "row 1 (header): columns 't' and 'dt' both give the time"),
-    (["traj", "x0", "x1", "u0", "xdot0"], {}, "row 1 (header): missing column 'xdot1'"),
-])
+@pytest.mark.parametrize(
+    "header, kwargs, expect",
+    [
+        (["traj", "x0", "x1", "a", "b"], {}, "row 1 (header): no control columns"),
+        (["traj", "x0", "x2", "u0", "u1"], {}, "row 1 (header): missing state column 'x1'"),
+        (["traj", "x0", "x1", "u0", "u1"], {"nx": 3}, "row 1 (header): missing state column 'x2'"),
+        (["traj", "x0", "x1", "u0", "u1"], {"nu": 1}, "row 1 (header): unexpected control column 'u1' but nu=1"),
+        (
+            ["traj", "x0", "x1", "u0", "u1"],
+            {"state_columns": ["x0", "theta"]},
+            "row 1 (header): missing state column 'theta'",
+        ),
+        (["traj", "x0", "x0", "u0", "u1"], {}, "row 1 (header): column 'x0' appears twice"),
+        (["traj", "x0", "x1", "u0", "episode"], {}, "row 1 (header): columns 'traj' and 'episode' both name"),
+        (["t", "x0", "x1", "u0", "dt"], {}, "row 1 (header): columns 't' and 'dt' both give the time"),
+        (["traj", "x0", "x1", "u0", "xdot0"], {}, "row 1 (header): missing column 'xdot1'"),
+    ],
+)
 def test_csv_header_errors(csvlog, header, kwargs, expect):
     msg = error(csvlog(header=header), dt=0.1, **kwargs)
     assert msg.startswith(f"data/log.csv: {expect}"), msg
@@ -449,11 +476,14 @@ def test_csv_state_columns_count_against_nx(csvlog):
     assert msg == "data/log.csv: state_columns: 2 names given but nx=3"
 
 
-@pytest.mark.parametrize("value, expect", [
-    ("0", "row 6: dt: expected a positive finite time step, got 0.0"),
-    ("-0.1", "row 6: dt: expected a positive finite time step, got -0.1"),
-    ("nan", "row 6: dt: expected a finite number, got 'nan'"),
-])
+@pytest.mark.parametrize(
+    "value, expect",
+    [
+        ("0", "row 6: dt: expected a positive finite time step, got 0.0"),
+        ("-0.1", "row 6: dt: expected a positive finite time step, got -0.1"),
+        ("nan", "row 6: dt: expected a finite number, got 'nan'"),
+    ],
+)
 def test_csv_bad_dt_column(csvlog, value, expect):
     rows = [r + [0.1] for r in good_rows()]
     path = csvlog({(6, "dt"): value}, header=HEADER + ["dt"], rows=rows)
@@ -465,12 +495,12 @@ def t_rows(dt=0.1):
 
 
 def test_csv_t_must_increase(csvlog):
-    path = csvlog({(7, "t"): "0.4"}, header=HEADER + ["t"], rows=t_rows())   # row 6 has t = 0.4
+    path = csvlog({(7, "t"): "0.4"}, header=HEADER + ["t"], rows=t_rows())  # row 6 has t = 0.4
     assert error(path).startswith("data/log.csv: row 7: t: time must increase within a trajectory, got 0.4 after 0.4")
 
 
 def test_csv_t_step_must_be_constant(csvlog):
-    path = csvlog({(16, "t"): "0.4000005"}, header=HEADER + ["t"], rows=t_rows())   # 2nd trajectory: 0.4 expected
+    path = csvlog({(16, "t"): "0.4000005"}, header=HEADER + ["t"], rows=t_rows())  # 2nd trajectory: 0.4 expected
     msg = error(path)
     assert msg.startswith("data/log.csv: row 16: t: time step 0.1000005 differs from the trajectory's first step 0.1")
     # within the relative tolerance it is accepted
@@ -485,7 +515,7 @@ def test_csv_t_contradicts_caller_dt(csvlog):
 def test_csv_no_dt(csvlog):
     msg = error(csvlog())
     assert msg.startswith("data/log.csv: dt: no time step") and "column" in msg
-    rows = [[k, 1.0, 2.0, 0.5, 0.5, 0.0, 0.0, 0.3] for k in range(3)]   # one row per trajectory: t gives no step
+    rows = [[k, 1.0, 2.0, 0.5, 0.5, 0.0, 0.0, 0.3] for k in range(3)]  # one row per trajectory: t gives no step
     path = csvlog(header=HEADER + ["xdot0", "xdot1", "t"], rows=rows)
     assert error(path).startswith("data/log.csv: t: no time step: every trajectory has a single row")
     assert load_log(path, dt=0.1).meta["samples"] == 3
@@ -498,9 +528,10 @@ def test_caller_dt_must_be_positive_finite(csvlog, dt):
 
 def test_csv_short_trajectory(csvlog):
     rows = good_rows()
-    rows[10][0] = 7   # row 12: trajectory 7 of one step between 0 and 1
+    rows[10][0] = 7  # row 12: trajectory 7 of one step between 0 and 1
     assert error(csvlog(rows=rows), dt=0.1).startswith(
-        "data/log.csv: row 12: traj: trajectory '7' has 1 step; forming xdot needs at least 2")
+        "data/log.csv: row 12: traj: trajectory '7' has 1 step; forming xdot needs at least 2"
+    )
     # with xdot columns a one-step trajectory is fine: nothing is differenced
     rows = [r + [0.0, 0.0] for r in rows]
     assert load_log(csvlog(rows=rows, header=HEADER + ["xdot0", "xdot1"]), dt=0.1).meta["trajectories"] == 3
@@ -508,15 +539,17 @@ def test_csv_short_trajectory(csvlog):
 
 def test_csv_single_row_without_traj(csvlog):
     path = csvlog(header=["x0", "u0"], rows=[[1.0, 2.0]])
-    assert error(path, dt=0.1) == ("data/log.csv: the log has 1 step; forming xdot needs at least 2 "
-                                   "(or give xdot in the file)")
+    assert error(path, dt=0.1) == (
+        "data/log.csv: the log has 1 step; forming xdot needs at least 2 (or give xdot in the file)"
+    )
 
 
 def test_csv_non_contiguous_trajectory(csvlog):
     rows = good_rows()
-    rows[15][0] = 0   # row 17: trajectory 0 again, inside trajectory 1
+    rows[15][0] = 0  # row 17: trajectory 0 again, inside trajectory 1
     assert error(csvlog(rows=rows), dt=0.1).startswith(
-        "data/log.csv: row 17: traj: trajectory '0' resumes after another trajectory")
+        "data/log.csv: row 17: traj: trajectory '0' resumes after another trajectory"
+    )
 
 
 def test_csv_empty_id(csvlog):
@@ -558,7 +591,7 @@ def test_unreadable_contents(tmp_path):
     assert error(p).startswith(f"{p}: not a readable .npz file")
     q = tmp_path / "arr.npz"
     with open(q, "wb") as fh:
-        np.save(fh, np.zeros(3))   # a .npy under an .npz name
+        np.save(fh, np.zeros(3))  # a .npy under an .npz name
     assert error(q).startswith(f"{q}: not an .npz archive")
     c = tmp_path / "latin.csv"
     c.write_bytes("x0,u0\n1,\xe9\n".encode("latin-1"))

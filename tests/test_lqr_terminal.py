@@ -1,5 +1,6 @@
 """``ocp.Q_terminal: lqr``: the terminal weight as the LQR cost-to-go of the learned model at the goal
 (snocp.cost.lqr_terminal_weight, snocp.api.terminal_weight), validated in the problem file."""
+
 from __future__ import annotations
 
 import copy
@@ -10,7 +11,6 @@ import pytest
 
 from snocp.config import ConfigError, problem_from_dict
 from snocp.cost import Cost, lqr_terminal_weight
-
 from tests.test_cost import _arm_doc
 
 
@@ -44,12 +44,13 @@ def test_the_weight_is_the_riccati_fixed_point_and_its_gain_stabilizes():
     # A random stabilizable pair with full matrices.
     A2, B2 = np.eye(3) + 0.1 * rng.normal(size=(3, 3)), rng.normal(size=(3, 2))
     Q2 = np.eye(3) + 0.1 * np.ones((3, 3))
-    np.testing.assert_allclose(lqr_terminal_weight(A2, B2, Q2, np.eye(2)),
-                               _riccati_fixed_point(A2, B2, Q2, np.eye(2)), rtol=1e-8)
+    np.testing.assert_allclose(
+        lqr_terminal_weight(A2, B2, Q2, np.eye(2)), _riccati_fixed_point(A2, B2, Q2, np.eye(2)), rtol=1e-8
+    )
 
 
 def test_an_unstabilizable_pair_and_a_zero_R_are_refused():
-    A = np.diag([1.1, 1.0])                     # the first mode grows and no input reaches it
+    A = np.diag([1.1, 1.0])  # the first mode grows and no input reaches it
     B = np.array([[0.0], [1.0]])
     with pytest.raises(ValueError, match="no stabilizing solution"):
         lqr_terminal_weight(A, B, [1.0, 1.0], [1.0])
@@ -71,8 +72,10 @@ def test_the_field_is_validated(tmp_path):
     doc["ocp"]["Q_terminal"] = "lqr"
     problem = problem_from_dict(doc, "p.yaml", tmp_path)
     assert problem.ocp.Q_terminal == "lqr"
-    for value, message in (("LQR", "expected a list of 4 numbers >= 0 or 'lqr', got 'LQR'"),
-                           (3.0, "expected a non-empty list of numbers")):
+    for value, message in (
+        ("LQR", "expected a list of 4 numbers >= 0 or 'lqr', got 'LQR'"),
+        (3.0, "expected a non-empty list of numbers"),
+    ):
         bad = copy.deepcopy(doc)
         bad["ocp"]["Q_terminal"] = value
         with pytest.raises(ConfigError, match=f"p.yaml: ocp.Q_terminal: {message}"):
@@ -102,8 +105,7 @@ def test_the_weight_comes_from_the_trained_model_and_every_mode_shares_it(small_
     _, Ac, Bc = (np.array(v) for v in f(np.array(problem.task.goal_state), np.zeros(problem.nu)))
     dt = problem.env.dt
     A, B = np.eye(problem.nx) + dt * Ac, dt * Bc
-    np.testing.assert_allclose(P, _riccati_fixed_point(A, B, np.diag(problem.ocp.Q), np.diag(problem.ocp.R)),
-                               rtol=1e-6)
+    np.testing.assert_allclose(P, _riccati_fixed_point(A, B, np.diag(problem.ocp.Q), np.diag(problem.ocp.R)), rtol=1e-6)
     assert not np.allclose(P, np.diag(problem.ocp.Q_terminal))
     specs = {m: make_mpc(lqr, artifacts.export_dir, m).spec for m in ("structured", "autodiff_sqp", "autodiff")}
     x, g = np.array([0.3, -0.2, 0.1, 0.4]), np.array(problem.task.goal_state, float)
@@ -122,7 +124,18 @@ def test_mppi_takes_the_full_terminal_matrix():
     from snocp.ocp import OCPSpec
 
     P = np.array([[2.0, 0.5], [0.5, 1.0]])
-    sp = OCPSpec(nx=2, nu=1, horizon=5, dt=0.1, Q=(1.0, 2.0), R=(0.5,), Q_terminal=P,
-                 x_lower=(-np.inf, -np.inf), x_upper=(np.inf, np.inf), u_lower=(-1,), u_upper=(1,),
-                 cost=Cost.quadratic((1.0, 2.0), (0.5,), P))
-    assert _torch_quadratic(sp) is not None        # it checks itself against the CasADi cost
+    sp = OCPSpec(
+        nx=2,
+        nu=1,
+        horizon=5,
+        dt=0.1,
+        Q=(1.0, 2.0),
+        R=(0.5,),
+        Q_terminal=P,
+        x_lower=(-np.inf, -np.inf),
+        x_upper=(np.inf, np.inf),
+        u_lower=(-1,),
+        u_upper=(1,),
+        cost=Cost.quadratic((1.0, 2.0), (0.5,), P),
+    )
+    assert _torch_quadratic(sp) is not None  # it checks itself against the CasADi cost

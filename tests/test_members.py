@@ -1,6 +1,7 @@
 """train.members (snocp/members.py): K models fitted with the seeds train.seed + k, each cached as
 that seed's one model would be, averaged into one structured net; the same fits in processes of
 their own; retraining (data aggregation) refits every member from its own weights."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -35,8 +36,10 @@ def test_members_are_the_seeds_models_averaged_each_cached_as_its_seeds(tmp_path
     assert "model" not in again.built
     data = data_mod.load(art.data_path)
     x, u = torch.from_numpy(data.x[:50]).double(), torch.from_numpy(data.u[:50]).double()
-    seed_models = [train_mod.build_model(train_mod.load_checkpoint(tmp_path / "r" / "cache" / f"model-{m['hash']}.pt"))
-                   for m in ck["members"]]
+    seed_models = [
+        train_mod.build_model(train_mod.load_checkpoint(tmp_path / "r" / "cache" / f"model-{m['hash']}.pt"))
+        for m in ck["members"]
+    ]
     with torch.no_grad():
         mean = sum(m(x, u) for m in seed_models) / 2
         assert torch.allclose(train_mod.build_model(ck)(x, u), mean, atol=1e-12)
@@ -63,8 +66,9 @@ def test_refit_retrains_every_member_from_its_own_weights(tmp_path):
         changed = [not torch.equal(before["state"][k], after["state"][k]) for k in before["state"]]
         assert any(changed)
     # from its own weights, not afresh: one epoch from the trained members stays near them
-    fresh = members_mod.average(members_mod.fit_members(data, problem.model, problem.train, [0, 1], False, epochs=1),
-                                data, problem.train)
+    fresh = members_mod.average(
+        members_mod.fit_members(data, problem.model, problem.train, [0, 1], False, epochs=1), data, problem.train
+    )
     assert again["val_loss"] < fresh["val_loss"]
 
 
@@ -84,7 +88,7 @@ def test_an_interrupted_members_fit_keeps_the_members_done(tmp_path, monkeypatch
         pass
     else:
         raise AssertionError("the second member's fit was not reached")
-    first = load_problem(write_problem(tmp_path / "s.yaml", _cfg()))       # member 1 = train.seed's one model
+    first = load_problem(write_problem(tmp_path / "s.yaml", _cfg()))  # member 1 = train.seed's one model
     assert (tmp_path / "r" / "cache" / f"model-{hashes(first)['model']}.pt").exists()
     assert not (tmp_path / "r" / "cache" / f"model-{hashes(problem)['model']}.pt").exists()
     monkeypatch.setattr(train_mod, "fit", real_fit)

@@ -1,4 +1,5 @@
 """The mountain car: gymnasium's own env behind the adapter, its dynamics, and a small MPC loop."""
+
 from __future__ import annotations
 
 import copy
@@ -9,8 +10,8 @@ import numpy as np
 import pytest
 import yaml
 
-from snocp.plants import make_env
 from snocp.envs.mountain_car import BOTTOM, MountainCarAdapter, true_step
+from snocp.plants import make_env
 from tests.conftest import ROOT, write_problem
 
 ZERO = np.zeros(1, dtype=np.float32)
@@ -29,7 +30,7 @@ def test_plant_is_gymnasiums_own_env(env):
     inner = env.unwrapped
     assert type(inner).__module__ == "gymnasium.envs.classic_control.continuous_mountain_car"
     assert type(inner).__name__ == "Continuous_MountainCarEnv"
-    assert env.spec.max_episode_steps == 999            # gymnasium's TimeLimit is kept
+    assert env.spec.max_episode_steps == 999  # gymnasium's TimeLimit is kept
     assert env.action_space.shape == (1,) and env.action_space.dtype == np.float32
 
 
@@ -48,7 +49,7 @@ def test_reset_without_state_is_gymnasiums_reset(env):
         obs, _ = env.reset(seed=seed)
         ref, _ = plain.reset(seed=seed)
         assert np.array_equal(obs, ref) and -0.6 <= obs[0] <= -0.4 and obs[1] == 0.0
-    obs, _ = env.reset(seed=3, options={"low": -0.3, "high": -0.2})   # other options pass through
+    obs, _ = env.reset(seed=3, options={"low": -0.3, "high": -0.2})  # other options pass through
     assert -0.3 <= obs[0] <= -0.2
     obs, _ = env.reset(seed=3, options={"state": None})
     assert -0.6 <= obs[0] <= -0.4
@@ -56,7 +57,7 @@ def test_reset_without_state_is_gymnasiums_reset(env):
 
 
 def test_reset_accepts_a_float32_observation_at_the_box_edge(env):
-    edge = np.array([-1.2, 0.07], dtype=np.float32)     # float32(-1.2) < -1.2, float32(0.07) > 0.07
+    edge = np.array([-1.2, 0.07], dtype=np.float32)  # float32(-1.2) < -1.2, float32(0.07) > 0.07
     obs, _ = env.reset(options={"state": edge})
     assert np.array_equal(obs, edge) and np.array_equal(env.state, edge.astype(np.float64))
 
@@ -98,13 +99,13 @@ def test_a_hand_computed_step(env):
 
 
 def test_limits_wall_and_goal(env):
-    env.reset(options={"state": [-1.19, -0.05]})                  # into the left wall: stops dead
+    env.reset(options={"state": [-1.19, -0.05]})  # into the left wall: stops dead
     env.step(ZERO)
     assert np.allclose(env.state, [-1.2, 0.0], atol=1e-6)
-    env.reset(options={"state": [-0.52, 0.069]})                   # speed is clipped at 0.07
+    env.reset(options={"state": [-0.52, 0.069]})  # speed is clipped at 0.07
     env.step(np.ones(1, dtype=np.float32))
     assert env.state[1] == pytest.approx(0.07, abs=1e-7)
-    env.reset(options={"state": [0.44, 0.02]})                     # the goal: x >= 0.45 terminates, +100
+    env.reset(options={"state": [0.44, 0.02]})  # the goal: x >= 0.45 terminates, +100
     _, reward, terminated, _, _ = env.step(np.array([0.5], dtype=np.float32))
     assert terminated and reward == pytest.approx(100.0 - 0.1 * 0.25)
 
@@ -113,7 +114,7 @@ def test_true_step_matches_the_env(env):
     rng = np.random.default_rng(0)
     for _ in range(200):
         x = rng.uniform([-1.2, -0.07], [0.6, 0.07])
-        a = rng.uniform(-1.2, 1.2)                                  # beyond the box: the force is clipped
+        a = rng.uniform(-1.2, 1.2)  # beyond the box: the force is clipped
         env.reset(options={"state": x})
         _, _, terminated, _, _ = env.step(np.array([a], dtype=np.float32))
         expected, done = true_step(x, a)
@@ -149,6 +150,8 @@ def test_controller_drives_a_plain_gymnasium_env(tmp_path):
         if terminated or truncated:
             break
     assert len(ctrl.records) > 0
-    assert not any(r.fallback for r in ctrl.records)                       # every step solved
-    assert all(r.status in ("Solve_Succeeded", "Solved_To_Acceptable_Level") for r in ctrl.records), [r.status for r in ctrl.records]
+    assert not any(r.fallback for r in ctrl.records)  # every step solved
+    assert all(r.status in ("Solve_Succeeded", "Solved_To_Acceptable_Level") for r in ctrl.records), [
+        r.status for r in ctrl.records
+    ]
     env.close()

@@ -1,4 +1,5 @@
 """Closed loop on the PyBullet arm with a small learned model, and the MPC's failure handling."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -33,10 +34,10 @@ def test_injected_solver_failure_falls_back_to_the_shifted_plan(small_arm):
     ctrl(x)
     planned_next_u = mpc.memory.plan.U[:, 1].copy()
     mpc.fault_steps = {1, 2}
-    u1 = ctrl(x)                                   # step 1: forced failure
+    u1 = ctrl(x)  # step 1: forced failure
     assert np.allclose(u1, planned_next_u, atol=1e-6)
     ctrl(x)
-    u3 = ctrl(x)                                   # step 3: solves again
+    u3 = ctrl(x)  # step 3: solves again
     recs = ctrl.records
     assert [r.fallback for r in recs] == [False, True, True, False]
     assert [r.status for r in recs][1:3] == ["Injected_Fault", "Injected_Fault"]
@@ -73,7 +74,7 @@ def test_load_controller_drives_a_plain_gymnasium_loop(small_arm, tmp_path):
     problem, _, results = small_arm
     path = write_problem(tmp_path / "arm_small.yaml", small_arm_config())
     ctrl = snocp.load_controller(path, mode="structured", results_dir=results, progress=False)
-    assert ctrl.artifacts.built == []                       # reuses what the fixture built
+    assert ctrl.artifacts.built == []  # reuses what the fixture built
     assert ctrl.episode_steps == problem.evaluation.steps
     env = gym.make("snocp/TwoLinkArm-v0", dt=problem.env.dt)
     obs, _ = env.reset(options={"state": [0.5, 0.0, 0.5, 0.0]})
@@ -84,7 +85,7 @@ def test_load_controller_drives_a_plain_gymnasium_loop(small_arm, tmp_path):
         assert np.all(np.abs(action) <= 1.5)
         obs, _, terminated, truncated, _ = env.step(action)
         assert not terminated
-    assert abs(obs[0]) + abs(obs[2]) < 0.6                  # moved toward the goal from 1.0
+    assert abs(obs[0]) + abs(obs[2]) < 0.6  # moved toward the goal from 1.0
     with pytest.raises(ValueError, match="goal: expected 2 values"):
         ctrl.reset(goal=[0.1])
     env.close()
@@ -129,7 +130,7 @@ def test_ltv_linearisation_is_the_per_node_AB(small_arm):
         A_k, B_k = (np.array(m) for m in AB(plan.X[:, k], plan.U[:, k]))
         assert np.allclose(A[k], A_k, atol=1e-12) and np.allclose(B[k], B_k, atol=1e-12)
         assert np.allclose(F_bar[:, k], np.array(f(plan.X[:, k], plan.U[:, k])).ravel(), atol=1e-10)
-    assert not np.allclose(A[0], A[5])                      # the nodes really differ
+    assert not np.allclose(A[0], A[5])  # the nodes really differ
 
 
 def test_tangent_linearisation_is_the_exact_jacobian(small_arm):
@@ -159,4 +160,4 @@ def test_tangent_linearisation_is_the_exact_jacobian(small_arm):
         assert np.allclose(F_bar[:, k], f_np(x_k, u_k), atol=1e-10)
         assert np.allclose(A[k], J_x, atol=1e-4) and np.allclose(B[k], J_u, atol=1e-4), name
     A_learned = np.array(AB(x_k, u_k)[0])
-    assert np.max(np.abs(A_learned - J_x)) > 1e-2           # the structured A is not the tangent
+    assert np.max(np.abs(A_learned - J_x)) > 1e-2  # the structured A is not the tangent

@@ -1,4 +1,5 @@
 """The MPPI controller's knobs (snocp.mppi) and the tuning benchmark's setting parser."""
+
 import importlib.util
 from pathlib import Path
 
@@ -22,9 +23,20 @@ class Damped(torch.nn.Module):
 
 def spec(angles=(), cost=None):
     Q, R, QN = (1.0, 0.1), (0.01,), (10.0, 1.0)
-    return OCPSpec(nx=2, nu=1, horizon=10, dt=0.1, Q=Q, R=R, Q_terminal=QN, x_lower=(-np.inf, -5.0),
-                   x_upper=(np.inf, 5.0), u_lower=(-1.0,), u_upper=(1.0,),
-                   cost=cost if cost is not None else Cost.quadratic(Q, R, QN, angles))
+    return OCPSpec(
+        nx=2,
+        nu=1,
+        horizon=10,
+        dt=0.1,
+        Q=Q,
+        R=R,
+        Q_terminal=QN,
+        x_lower=(-np.inf, -5.0),
+        x_upper=(np.inf, 5.0),
+        u_lower=(-1.0,),
+        u_upper=(1.0,),
+        cost=cost if cost is not None else Cost.quadratic(Q, R, QN, angles),
+    )
 
 
 def actions(ctrl, steps=5):
@@ -58,9 +70,16 @@ def test_a_user_cost_goes_through_casadi():
     assert MPPIController(spec(), Damped(), 16, 1.0, (0.3,), 5).torch_cost
 
 
-@pytest.mark.parametrize("kw", [dict(variant="smppi", w_action_seq_cost=0.5), dict(variant="kmppi", num_support_pts=4),
-                                dict(iterations=3), dict(sample_null_action=True, noise_abs_cost=True),
-                                dict(terminal_weight=10.0)])
+@pytest.mark.parametrize(
+    "kw",
+    [
+        dict(variant="smppi", w_action_seq_cost=0.5),
+        dict(variant="kmppi", num_support_pts=4),
+        dict(iterations=3),
+        dict(sample_null_action=True, noise_abs_cost=True),
+        dict(terminal_weight=10.0),
+    ],
+)
 def test_every_knob_runs_within_the_bounds(kw):
     ctrl = MPPIController(spec(), Damped(), 32, 1.0, (0.5,), 10, **kw)
     u = actions(ctrl)
@@ -79,8 +98,11 @@ def test_the_terminal_weight_scales_the_terminal_cost():
     c1 = MPPIController(spec(), Damped(), 8, 1.0, (0.3,), 4)
     c5 = MPPIController(spec(), Damped(), 8, 1.0, (0.3,), 4, terminal_weight=5.0)
     states = torch.randn(1, 8, 4, 2, dtype=torch.float64)
-    np.testing.assert_allclose(c5.mppi.terminal_state_cost(states, None).numpy(),
-                               5.0 * c1.mppi.terminal_state_cost(states, None).numpy(), rtol=1e-12)
+    np.testing.assert_allclose(
+        c5.mppi.terminal_state_cost(states, None).numpy(),
+        5.0 * c1.mppi.terminal_state_cost(states, None).numpy(),
+        rtol=1e-12,
+    )
 
 
 def test_bad_knobs_are_refused():
@@ -96,8 +118,16 @@ def test_the_tuning_benchmark_parses_settings():
     mod = importlib.util.module_from_spec(sp)
     sp.loader.exec_module(mod)
     s = mod.parse_setting("K=500,lambda=0.1,sigma=0.2:0.3,T=40,tw=10,variant=kmppi,null=1,it=2")
-    assert s == {"num_samples": 500, "lambda": 0.1, "sigma": (0.2, 0.3), "horizon": 40, "terminal_weight": 10.0,
-                 "variant": "kmppi", "sample_null_action": True, "iterations": 2}
+    assert s == {
+        "num_samples": 500,
+        "lambda": 0.1,
+        "sigma": (0.2, 0.3),
+        "horizon": 40,
+        "terminal_weight": 10.0,
+        "variant": "kmppi",
+        "sample_null_action": True,
+        "iterations": 2,
+    }
     assert mod.label(s).startswith("K=500,lambda=0.1,sigma=0.2:0.3,T=40,tw=10")
 
 
@@ -126,9 +156,17 @@ def _untrained_checkpoint(problem):
     m = problem.model
     torch.manual_seed(0)
     net = StructuredDynamics(problem.nx, problem.nu, m.hidden, m.activation, m.state_offset, m.control_affine).double()
-    return {"nx": problem.nx, "nu": problem.nu, "state_dict": net.state_dict(),
-            "model": {"hidden": list(m.hidden), "activation": m.activation, "state_offset": m.state_offset,
-                      "control_affine": m.control_affine}}
+    return {
+        "nx": problem.nx,
+        "nu": problem.nu,
+        "state_dict": net.state_dict(),
+        "model": {
+            "hidden": list(m.hidden),
+            "activation": m.activation,
+            "state_offset": m.state_offset,
+            "control_affine": m.control_affine,
+        },
+    }
 
 
 def _build(problem):
@@ -145,19 +183,27 @@ def test_the_problem_file_defaults_are_the_controllers():
     from snocp.config import MPPIConfig
 
     params = inspect.signature(MPPIController).parameters
-    knobs = [f.name for f in dataclasses.fields(MPPIConfig)
-             if f.name not in ("num_samples", "lambda_", "noise_sigma", "horizon")]
+    knobs = [
+        f.name
+        for f in dataclasses.fields(MPPIConfig)
+        if f.name not in ("num_samples", "lambda_", "noise_sigma", "horizon")
+    ]
     assert set(knobs) < set(params)
     for name in knobs:
         assert getattr(MPPIConfig(), name) == params[name].default, name
 
 
-@pytest.mark.parametrize("fields,library", [
-    (dict(terminal_weight=3.0, iterations=2, sample_null_action=True, noise_abs_cost=True, bound_penalty=50.0),
-     "MPPI"),
-    (dict(variant="smppi", w_action_seq_cost=0.5, delta_t=0.05), "SMPPI"),
-    (dict(variant="kmppi", num_support_pts=6, kernel_sigma=3.0), "KMPPI"),
-])
+@pytest.mark.parametrize(
+    "fields,library",
+    [
+        (
+            dict(terminal_weight=3.0, iterations=2, sample_null_action=True, noise_abs_cost=True, bound_penalty=50.0),
+            "MPPI",
+        ),
+        (dict(variant="smppi", w_action_seq_cost=0.5, delta_t=0.05), "SMPPI"),
+        (dict(variant="kmppi", num_support_pts=6, kernel_sigma=3.0), "KMPPI"),
+    ],
+)
 def test_every_mppi_field_reaches_the_controller(tmp_path, fields, library):
     problem = _arm_problem(tmp_path, **fields)
     for k, v in fields.items():
@@ -177,10 +223,11 @@ def test_every_mppi_field_reaches_the_controller(tmp_path, fields, library):
     if library == "KMPPI":
         assert lib.num_support_pts == 6 and lib.interpolation_kernel.sigma == 3.0
     states = torch.zeros(1, 3, 2, 4, dtype=torch.float64)
-    states[..., 0] = 1.0                  # 1 rad off the goal at the end: terminal cost 100 x weight
-    np.testing.assert_allclose(lib.terminal_state_cost(states, None).numpy(),
-                               100.0 * fields.get("terminal_weight", 1.0))
-    x = np.array([2.0, 0.0, 0.0, 0.0])    # 2.9 - 2.0 rad: within the bounds; 3.0 is 0.1 past x_upper
+    states[..., 0] = 1.0  # 1 rad off the goal at the end: terminal cost 100 x weight
+    np.testing.assert_allclose(
+        lib.terminal_state_cost(states, None).numpy(), 100.0 * fields.get("terminal_weight", 1.0)
+    )
+    x = np.array([2.0, 0.0, 0.0, 0.0])  # 2.9 - 2.0 rad: within the bounds; 3.0 is 0.1 past x_upper
     u, g = np.zeros(2), np.zeros(4)
     ctrl.reset(g)
     inside = lib.running_cost(torch.tensor(x[None]), torch.tensor(u[None])).item()
@@ -192,7 +239,7 @@ def test_every_mppi_field_reaches_the_controller(tmp_path, fields, library):
 def test_kmppi_without_support_points_takes_half_the_horizon(tmp_path):
     ctrl = _build(_arm_problem(tmp_path, variant="kmppi"))
     assert ctrl.num_support_pts == ctrl.mppi.num_support_pts == 10
-    one = _build(_arm_problem(tmp_path, variant="kmppi", horizon=1))     # pytorch-mppi's T // 2 would be 0
+    one = _build(_arm_problem(tmp_path, variant="kmppi", horizon=1))  # pytorch-mppi's T // 2 would be 0
     assert one.num_support_pts == 1
     u = actions_arm(one)
     assert np.all(np.isfinite(u))
@@ -212,6 +259,6 @@ def test_the_tuning_benchmark_writes_a_setting_over_the_mppi_fields(tmp_path):
     p = mod.with_setting(base, mod.parse_setting("K=500,lambda=0.1,sigma=0.2,tw=10,variant=kmppi,kernel_sigma=3"))
     assert (p.mppi.num_samples, p.mppi.lambda_, p.mppi.noise_sigma) == (500, 0.1, (0.2, 0.2))
     assert (p.mppi.terminal_weight, p.mppi.variant, p.mppi.kernel_sigma) == (10.0, "kmppi", 3.0)
-    assert (p.mppi.horizon, p.mppi.seed) == (base.mppi.horizon, base.mppi.seed)     # unset: the file's
+    assert (p.mppi.horizon, p.mppi.seed) == (base.mppi.horizon, base.mppi.seed)  # unset: the file's
     with pytest.raises(SystemExit, match="unknown setting key"):
         mod.with_setting(base, {"samples_typo": 3})

@@ -1,6 +1,7 @@
 """model.normalize: the subnets learn A, B around the least-squares linear model on standardized
 inputs; the checkpoint holds the plain net it folds into (what the export reads), and retraining
 starts from the normalized one."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -16,7 +17,7 @@ from snocp.pipeline import hashes
 from tests.conftest import euler_rollouts, small_arm_config, write_problem
 
 DT = 0.05
-SCALES = np.array([1.0, 300.0])   # rows of very different size: a rate ~1 and an acceleration ~100s
+SCALES = np.array([1.0, 300.0])  # rows of very different size: a rate ~1 and an acceleration ~100s
 
 
 def _data(trajectories: int = 16, steps: int = 30, seed: int = 0) -> Dataset:
@@ -27,6 +28,7 @@ def _data(trajectories: int = 16, steps: int = 30, seed: int = 0) -> Dataset:
     def field(x, u):
         theta, omega = x[0], x[1] / k
         return np.array([omega, k * (-np.sin(theta) - 0.3 * omega + (1 + 0.5 * np.cos(theta)) * u[0])])
+
     return euler_rollouts(field, 2, trajectories, steps, seed, DT)
 
 
@@ -46,13 +48,15 @@ def test_the_folded_net_has_the_normalized_nets_A_and_B(affine, hidden):
     with torch.no_grad():
         for a, b in zip(m.AB(x, u), plain.AB(x, u)):
             assert torch.allclose(a, b, rtol=1e-10, atol=1e-10)
-        assert not torch.allclose(m(x, u), StructuredDynamics(3, 2, hidden, "tanh", (0.1, -0.2, 0.0), affine,
-                                                              (0,)).double()(x, u))
+        assert not torch.allclose(
+            m(x, u), StructuredDynamics(3, 2, hidden, "tanh", (0.1, -0.2, 0.0), affine, (0,)).double()(x, u)
+        )
     # A_0, B_0 are the least-squares linear model: with zero subnet output the net is that model
     reg = torch.cat([m.offset_error(x), u], dim=1)
     theta = torch.linalg.lstsq(reg, xdot).solution.T
     assert torch.allclose(stats["A_shift"].reshape(3, 3), theta[:, :3]) and torch.allclose(
-        stats["B_shift"].reshape(3, 2), theta[:, 3:])
+        stats["B_shift"].reshape(3, 2), theta[:, 3:]
+    )
     ens = EnsembleDynamics(3, 3, 2, hidden, "tanh", None, affine, (), normalize=True).double()
     ens.set_normalization(linear_normalization(x, u, xdot, x, affine))
     with torch.no_grad():
@@ -74,17 +78,27 @@ def test_training_normalized_fits_rows_of_different_scale_better_and_retrains_fr
     w = torch.tensor(norm["loss_weight"], dtype=torch.float64)
     with torch.no_grad():
         assert float(train_mod.loss_fn(net, t["x"][va], t["u"][va], t["xdot"][va], w)) == pytest.approx(
-            norm["val_loss"], rel=1e-9)
+            norm["val_loss"], rel=1e-9
+        )
     weights = export.weights_from_checkpoint(norm)
     assert weights.A_layers[0][0].shape == (16, 2)
     # retraining keeps the normalization of the first model and refuses the folded weights
-    again = train_mod.fit(data, cfg, TrainConfig(epochs=2, batch_size=32, normalize_loss=True), progress=False,
-                          init_state=train_mod.retrain_state(norm))
+    again = train_mod.fit(
+        data,
+        cfg,
+        TrainConfig(epochs=2, batch_size=32, normalize_loss=True),
+        progress=False,
+        init_state=train_mod.retrain_state(norm),
+    )
     assert torch.equal(again["train_state"]["A_shift"], norm["train_state"]["A_shift"])
     with pytest.raises(ValueError, match="model.normalize"):
         train_mod.fit(data, cfg, TrainConfig(epochs=1), progress=False, init_state=norm["state_dict"])
-    ens = train_mod.fit(data, ModelConfig(hidden=(8,), control_affine=True, normalize=True, ensemble=2),
-                        TrainConfig(epochs=2, batch_size=32, normalize_loss=True), progress=False)
+    ens = train_mod.fit(
+        data,
+        ModelConfig(hidden=(8,), control_affine=True, normalize=True, ensemble=2),
+        TrainConfig(epochs=2, batch_size=32, normalize_loss=True),
+        progress=False,
+    )
     assert ens["model"]["hidden"] == [16] and "in_scale" in ens["train_state"]
 
 
@@ -105,25 +119,28 @@ def test_the_field_is_validated_and_in_the_model_hash_only_when_set(tmp_path):
 def _free_rotor_data(trajectories: int = 16, steps: int = 30, seed: int = 0) -> Dataset:
     """A damped rotor with no restoring force, x = (angle, rate): at rest it stays where it is,
     so the drift is (rate, -0.5 rate), with no term in the angle: A's angle column is zero."""
-    return euler_rollouts(lambda x, u: np.array([x[1], -0.5 * x[1] + (1 + 0.3 * np.cos(x[0])) * u[0]]),
-                          2, trajectories, steps, seed, DT)
+    return euler_rollouts(
+        lambda x, u: np.array([x[1], -0.5 * x[1] + (1 + 0.3 * np.cos(x[0])) * u[0]]), 2, trajectories, steps, seed, DT
+    )
 
 
 def test_zero_A_columns_are_exactly_zero_in_training_the_checkpoint_and_the_export():
     data = _free_rotor_data()
-    cfg = ModelConfig(hidden=(16,), control_affine=True, state_offset=(0.4, 0.0), normalize=True,
-                      zero_A_columns=(0,))
+    cfg = ModelConfig(hidden=(16,), control_affine=True, state_offset=(0.4, 0.0), normalize=True, zero_A_columns=(0,))
     ck = train_mod.fit(data, cfg, TrainConfig(epochs=40, batch_size=32, lr=3e-3), progress=False)
-    free = train_mod.fit(data, ModelConfig(hidden=(16,), control_affine=True, state_offset=(0.4, 0.0),
-                                           normalize=True), TrainConfig(epochs=40, batch_size=32, lr=3e-3),
-                         progress=False)
+    free = train_mod.fit(
+        data,
+        ModelConfig(hidden=(16,), control_affine=True, state_offset=(0.4, 0.0), normalize=True),
+        TrainConfig(epochs=40, batch_size=32, lr=3e-3),
+        progress=False,
+    )
     x = torch.from_numpy(data.x[:200])
     u = torch.from_numpy(data.u[:200])
     A, _ = train_mod.build_model(ck).AB(x, u)
-    assert torch.all(A[:, :, 0] == 0)                          # the folded net: exactly zero
+    assert torch.all(A[:, :, 0] == 0)  # the folded net: exactly zero
     A_free, _ = train_mod.build_model(free).AB(x, u)
-    assert float(A_free[:, :, 0].abs().max()) > 1e-3           # the free fit does put something there
-    assert ck["val_loss"] < 1.5 * free["val_loss"]              # the truth has the zero column: as good a fit
+    assert float(A_free[:, :, 0].abs().max()) > 1e-3  # the free fit does put something there
+    assert ck["val_loss"] < 1.5 * free["val_loss"]  # the truth has the zero column: as good a fit
     # the export (CasADi, from the plain weights) has the zero column too
     ab = export.ab_function(export.weights_from_checkpoint(ck))
     A_ca = np.array(ab(data.x[7], data.u[7])[0])
@@ -180,7 +197,9 @@ def test_a_normalized_fit_is_bitwise_the_same_in_every_process():
     from pathlib import Path
 
     code = _FIT_IN_A_FRESH_PROCESS.format(root=str(Path(__file__).resolve().parents[1]))
-    runs = {tuple(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                                 check=True).stdout.split()) for _ in range(4)}
-    assert len(runs) == 1, runs                       # float32 and float64 alike
+    runs = {
+        tuple(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split())
+        for _ in range(4)
+    }
+    assert len(runs) == 1, runs  # float32 and float64 alike
     assert all(len(digests) == 2 and all(len(d) == 64 for d in digests) for digests in runs), runs

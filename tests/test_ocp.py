@@ -1,4 +1,5 @@
 """The OCP reproduces known answers: the discrete LQR gain on a linear system."""
+
 from __future__ import annotations
 
 import casadi as ca
@@ -31,9 +32,20 @@ def linear_functions():
 
 def spec(horizon=15, u_bound=1e3):
     # The cost sums x'Qx + u'Ru per interval with no dt factor, so the discrete LQR uses Q, R as they are.
-    return OCPSpec(nx=2, nu=1, horizon=horizon, dt=DT, Q=tuple(np.diag(Q)), R=tuple(np.diag(R)),
-                   Q_terminal=(1.0, 1.0), x_lower=(-1e3, -1e3), x_upper=(1e3, 1e3),
-                   u_lower=(-u_bound,), u_upper=(u_bound,), ipopt={"tol": 1e-10})
+    return OCPSpec(
+        nx=2,
+        nu=1,
+        horizon=horizon,
+        dt=DT,
+        Q=tuple(np.diag(Q)),
+        R=tuple(np.diag(R)),
+        Q_terminal=(1.0, 1.0),
+        x_lower=(-1e3, -1e3),
+        x_upper=(1e3, 1e3),
+        u_lower=(-u_bound,),
+        u_upper=(u_bound,),
+        ipopt={"tol": 1e-10},
+    )
 
 
 def test_dare_reference_is_stabilising():
@@ -81,7 +93,7 @@ def test_input_bounds_are_respected():
     res = ocp.solve(x0, np.zeros(2), ocp.initial_plan(x0))
     assert res.success
     assert np.all(np.abs(res.plan.U) <= 0.05 + 1e-7)
-    assert np.isclose(np.max(np.abs(res.plan.U)), 0.05, atol=1e-6)   # the bound is active
+    assert np.isclose(np.max(np.abs(res.plan.U)), 0.05, atol=1e-6)  # the bound is active
 
 
 def test_shift_moves_plan_and_duals_by_one_node():
@@ -105,12 +117,12 @@ def test_soft_state_bounds_keep_a_violated_start_feasible(controller):
     f, AB = linear_functions()
     hard = replace(spec(horizon=10, u_bound=1.0), x_lower=(-0.5, -0.2), x_upper=(0.5, 0.2))
     soft = replace(hard, soft_bound_weight=100.0)
-    x0 = np.array([0.0, 0.6])                              # velocity beyond its bound 0.2
+    x0 = np.array([0.0, 0.6])  # velocity beyond its bound 0.2
     ocp_hard, ocp_soft = MultipleShootingOCP(hard, f), MultipleShootingOCP(soft, f)
     assert not ocp_hard.solve(x0, np.zeros(2), ocp_hard.initial_plan(x0)).success
     res = ocp_soft.solve(x0, np.zeros(2), ocp_soft.initial_plan(x0))
     assert res.success and res.max_violation < 1e-8
-    assert np.max(res.plan.X[1, 1:]) > 0.2                 # the bound is exceeded at first ...
+    assert np.max(res.plan.X[1, 1:]) > 0.2  # the bound is exceeded at first ...
     assert np.all(np.abs(res.plan.X[1, -3:]) <= 0.2 + 1e-6)  # ... and restored
     sp = soft
     mpc = NLPController(sp, f) if controller == "nlp" else LTVController(sp, AB, sqp_iterations=1)

@@ -1,5 +1,6 @@
 """Offset-free MPC (structured.disturbance_gain): the controller estimates a constant additive
 disturbance on xdot from its one-step prediction errors and plans with it."""
+
 from __future__ import annotations
 
 from dataclasses import replace
@@ -22,15 +23,19 @@ def test_disturbance_estimate_converges_to_a_constant_bias_and_is_planned_with(s
     dt = problem.env.dt
     errors = {}
     for gain in (0.0, 0.5):
-        p = replace(problem, structured=replace(problem.structured, disturbance_gain=gain, disturbance_indices=(1, 3),
-                                                qp_solver="hpipm"))
+        p = replace(
+            problem,
+            structured=replace(
+                problem.structured, disturbance_gain=gain, disturbance_indices=(1, 3), qp_solver="hpipm"
+            ),
+        )
         ctrl = make_mpc(p, art.export_dir, "structured", art.checkpoint)
         ctrl.reset(np.array([0.3, 0.0, -0.3, 0.0]))
         x, err = np.array([0.0, 0.0, 0.0, 0.0]), []
         for _ in range(30):
             u = ctrl(x)
             predicted = ctrl.memory.plan.X[:, 1]
-            x = x + dt * (np.array(f(x, u)).ravel() + c)          # the plant: the model plus c
+            x = x + dt * (np.array(f(x, u)).ravel() + c)  # the plant: the model plus c
             err.append(np.abs(predicted - x).max())
         errors[gain] = err
         if gain == 0.0:
@@ -41,11 +46,14 @@ def test_disturbance_estimate_converges_to_a_constant_bias_and_is_planned_with(s
     assert np.median(errors[0.5][-10:]) < 0.1 * np.median(errors[0.0][-10:])
 
 
-@pytest.mark.parametrize("field,value,message", [
-    ("disturbance_gain", 1.5, "structured.disturbance_gain: expected a number <= 1.0, got 1.5"),
-    ("disturbance_gain", -0.1, "structured.disturbance_gain: expected a number >= 0.0, got -0.1"),
-    ("disturbance_indices", [0, 9], "structured.disturbance_indices: expected state indices in 0..3, got 9"),
-])
+@pytest.mark.parametrize(
+    "field,value,message",
+    [
+        ("disturbance_gain", 1.5, "structured.disturbance_gain: expected a number <= 1.0, got 1.5"),
+        ("disturbance_gain", -0.1, "structured.disturbance_gain: expected a number >= 0.0, got -0.1"),
+        ("disturbance_indices", [0, 9], "structured.disturbance_indices: expected state indices in 0..3, got 9"),
+    ],
+)
 def test_disturbance_fields_are_checked(field, value, message):
     import yaml
 
@@ -65,8 +73,10 @@ def test_exploration_noise_is_not_read_as_a_disturbance(small_arm):
 
     problem, art, _ = small_arm
     f = export.load_function(art.export_dir / export.MODE_FILES["autodiff"])
-    p = replace(problem, structured=replace(problem.structured, disturbance_gain=0.5, disturbance_indices=(1, 3),
-                                            qp_solver="hpipm"))
+    p = replace(
+        problem,
+        structured=replace(problem.structured, disturbance_gain=0.5, disturbance_indices=(1, 3), qp_solver="hpipm"),
+    )
     std = 0.3 * 0.5 * (np.array(p.ocp.u_upper) - np.array(p.ocp.u_lower))
     mpc = make_mpc(p, art.export_dir, "structured", art.checkpoint)
     noisy = NoisyController(p, mpc, std, np.random.default_rng(0), noisy_steps=20)
@@ -74,10 +84,10 @@ def test_exploration_noise_is_not_read_as_a_disturbance(small_arm):
     x = np.zeros(4)
     for _ in range(15):
         u = np.asarray(noisy(x), dtype=float)
-        assert np.array_equal(mpc.records[-1].u, u)       # the applied (noisy) control is the one recorded
-        x = x + p.env.dt * np.array(f(x, u)).ravel()      # the plant: the model itself
+        assert np.array_equal(mpc.records[-1].u, u)  # the applied (noisy) control is the one recorded
+        x = x + p.env.dt * np.array(f(x, u)).ravel()  # the plant: the model itself
     assert np.abs(mpc.d).max() < 1e-6
-    mpc.reset(np.zeros(4))                                # without the correction d would carry B * noise
+    mpc.reset(np.zeros(4))  # without the correction d would carry B * noise
     x = np.zeros(4)
     for _ in range(15):
         u = mpc(x)
@@ -90,15 +100,19 @@ def test_the_steady_control_holds_the_goal_under_the_model_plus_d(small_arm):
     estimate on the disturbance rows (the velocity entries here), and stays inside the control box."""
     problem, art, _ = small_arm
     f = export.load_function(art.export_dir / export.MODE_FILES["autodiff"])
-    p = replace(problem, structured=replace(problem.structured, disturbance_gain=0.5, disturbance_indices=(1, 3),
-                                            qp_solver="hpipm", target_control=True))
+    p = replace(
+        problem,
+        structured=replace(
+            problem.structured, disturbance_gain=0.5, disturbance_indices=(1, 3), qp_solver="hpipm", target_control=True
+        ),
+    )
     mpc = make_mpc(p, art.export_dir, "structured", art.checkpoint)
     goal = np.array([0.4, 0.0, -0.3, 0.0])
     mpc.reset(goal)
     mpc.d = np.array([0.0, 0.7, 0.0, -0.4])
     u_s = mpc.steady_control()
     assert np.abs((np.array(f(goal, u_s)).ravel() + mpc.d)[[1, 3]]).max() < 1e-6
-    mpc.d = np.array([0.0, 1e4, 0.0, -1e4])                  # no torque in the box can hold that
+    mpc.d = np.array([0.0, 1e4, 0.0, -1e4])  # no torque in the box can hold that
     u_s = mpc.steady_control()
     assert np.all(u_s >= np.array(p.ocp.u_lower) - 1e-12) and np.all(u_s <= np.array(p.ocp.u_upper) + 1e-12)
     assert np.isclose(np.abs(u_s).max(), p.ocp.u_upper[0])
@@ -116,9 +130,17 @@ def test_target_control_removes_the_offset_that_a_dear_holding_torque_leaves(sma
     goal = np.array([0.3, 0.0, -0.3, 0.0])
     final = {}
     for target in (False, True):
-        p = replace(problem, ocp=replace(problem.ocp, R=tuple(30.0 * np.array(problem.ocp.R))),
-                    structured=replace(problem.structured, disturbance_gain=0.5, disturbance_indices=(1, 3),
-                                       qp_solver="hpipm", target_control=target))
+        p = replace(
+            problem,
+            ocp=replace(problem.ocp, R=tuple(30.0 * np.array(problem.ocp.R))),
+            structured=replace(
+                problem.structured,
+                disturbance_gain=0.5,
+                disturbance_indices=(1, 3),
+                qp_solver="hpipm",
+                target_control=target,
+            ),
+        )
         mpc = make_mpc(p, art.export_dir, "structured", art.checkpoint)
         mpc.reset(goal)
         x = np.zeros(4)
@@ -128,7 +150,7 @@ def test_target_control_removes_the_offset_that_a_dear_holding_torque_leaves(sma
         assert (mpc.u_target is not None) is target
         assert mpc.target().shape == ((6, p.ocp.horizon + 1) if target else (4,))
         final[target] = np.abs((x - goal)[[0, 2]]).max()
-    assert final[False] > 0.015 and final[True] < 0.2 * final[False]      # measured: 0.022 and 0.0020
+    assert final[False] > 0.015 and final[True] < 0.2 * final[False]  # measured: 0.022 and 0.0020
 
 
 def test_target_control_is_checked_and_hashed_only_if_set():
@@ -143,7 +165,11 @@ def test_target_control_is_checked_and_hashed_only_if_set():
         problem_from_dict(doc, "arm.yaml", resolve=False)
     assert "structured.target_control: expected true or false, got 'yes'" in str(exc.value)
     doc["structured"]["target_control"] = False
-    assert problem_from_dict(doc, "arm.yaml", resolve=False).section_hash("structured") == base.section_hash("structured")
+    assert problem_from_dict(doc, "arm.yaml", resolve=False).section_hash("structured") == base.section_hash(
+        "structured"
+    )
     doc["structured"]["target_control"] = True
     assert problem_from_dict(doc, "arm.yaml", resolve=False).structured.target_control is True
-    assert problem_from_dict(doc, "arm.yaml", resolve=False).section_hash("structured") != base.section_hash("structured")
+    assert problem_from_dict(doc, "arm.yaml", resolve=False).section_hash("structured") != base.section_hash(
+        "structured"
+    )

@@ -1,4 +1,5 @@
 """The plants' true dynamics (``Plant.dynamics``, ``snocp.api.true_dynamics``) agree with the plants themselves."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -52,7 +53,7 @@ def test_mountain_car_one_step_reproduces_one_gymnasium_step():
     f = true_dynamics(problem, problem.env.dt)
     env = gym.make(MOUNTAIN_CAR)
     try:
-        for x0, a in (([-0.3, 0.01], 0.6), ([-0.9, -0.02], -1.0), ([0.1, 0.03], 0.2)):   # away from every clip
+        for x0, a in (([-0.3, 0.01], 0.6), ([-0.9, -0.02], -1.0), ([0.1, 0.03], 0.2)):  # away from every clip
             env.reset(seed=0)
             env.unwrapped.state = np.array(x0)
             obs, *_ = env.step(np.array([a], dtype=np.float32))
@@ -95,7 +96,7 @@ def test_true_dynamics_of_a_problem_uses_its_time_step_and_substeps():
     f = true_dynamics(problem, problem.env.dt)
     np.testing.assert_allclose(x0 + problem.env.dt * _eval(f, x0, u), env.unwrapped.state, atol=1e-9)
     env.close()
-    one = get_plant(CARTPOLE).dynamics(4, 1, problem.env.dt, {"substeps": 1})    # a different integration
+    one = get_plant(CARTPOLE).dynamics(4, 1, problem.env.dt, {"substeps": 1})  # a different integration
     assert not np.allclose(_eval(one, x0, u), _eval(f, x0, u), atol=1e-6)
 
 

@@ -1,4 +1,5 @@
 """The artifact cache: reuse, rebuild on change or mismatch, atomic writes, reproducibility."""
+
 from __future__ import annotations
 
 import json
@@ -24,22 +25,24 @@ def test_second_build_reuses_everything(small_arm):
 def test_hash_follows_the_sections_that_made_the_artifact(tmp_path):
     cfg = small_arm_config()
     a = load_problem(write_problem(tmp_path / "a.yaml", cfg))
-    cfg["ocp"]["horizon"] = 7                      # solve-time only: same data and model
+    cfg["ocp"]["horizon"] = 7  # solve-time only: same data and model
     b = load_problem(write_problem(tmp_path / "b.yaml", cfg))
-    cfg["train"]["epochs"] = 3                     # changes the model, not the data
+    cfg["train"]["epochs"] = 3  # changes the model, not the data
     c = load_problem(write_problem(tmp_path / "c.yaml", cfg))
     assert hashes(a) == hashes(b)
     assert hashes(a)["data"] == hashes(c)["data"] and hashes(a)["model"] != hashes(c)["model"]
     cfg["train"]["epochs"] = a.train.epochs
-    cfg["ocp"]["fd_method"] = "central"           # changes the exported fd function, not the model
+    cfg["ocp"]["fd_method"] = "central"  # changes the exported fd function, not the model
     d = load_problem(write_problem(tmp_path / "d.yaml", cfg))
     assert hashes(a)["model"] == hashes(d)["model"] and hashes(a)["export"] != hashes(d)["export"]
     cfg["ocp"]["fd_method"] = a.ocp.fd_method
-    cfg["train"]["threads"] = 1                    # the default: the same cache key as without it
+    cfg["train"]["threads"] = 1  # the default: the same cache key as without it
     e = load_problem(write_problem(tmp_path / "e.yaml", cfg))
-    cfg["train"]["threads"] = 2                    # other float rounding: another model
+    cfg["train"]["threads"] = 2  # other float rounding: another model
     f = load_problem(write_problem(tmp_path / "f.yaml", cfg))
-    assert hashes(a) == hashes(e) and hashes(a)["data"] == hashes(f)["data"] and hashes(a)["model"] != hashes(f)["model"]
+    assert (
+        hashes(a) == hashes(e) and hashes(a)["data"] == hashes(f)["data"] and hashes(a)["model"] != hashes(f)["model"]
+    )
 
 
 def test_mismatched_checkpoint_is_rebuilt_not_used(small_arm, tmp_path):
@@ -56,7 +59,7 @@ def test_mismatched_checkpoint_is_rebuilt_not_used(small_arm, tmp_path):
     lazy = build(problem, tmp_path / "r", progress=False)
     assert lazy.built == [] and lazy.model_info["hash"] == hashes(problem)["model"]
     with pytest.raises(ValueError, match="rerun with --force"):
-        lazy.checkpoint
+        _ = lazy.checkpoint
     # Without a usable export record, the mismatched checkpoint is found at once and rebuilt.
     (lazy.export_dir / "model.json").unlink()
     rebuilt = build(problem, tmp_path / "r", progress=False)
@@ -79,7 +82,8 @@ def test_a_cached_run_needs_no_torch(small_arm, tmp_path):
         "for mode in ('structured', 'autodiff_sqp', 'autodiff'):\n"
         "    c = controller_for(p, art, mode)\n"
         "    c.reset(); c(p.task.goal_state)\n"
-        "print(art.built, art.model_info['samples'], 'torch' in sys.modules)\n")
+        "print(art.built, art.model_info['samples'], 'torch' in sys.modules)\n"
+    )
     import subprocess
     import sys
 
@@ -130,7 +134,7 @@ def test_same_config_same_metrics(tmp_path):
         m = json.loads(json.dumps(m))
         m.pop("results_dir")
         m.pop("comparison", None)
-        run = m.pop("run")                                  # when and from what cache: differs by design
+        run = m.pop("run")  # when and from what cache: differs by design
         m["problem_hash"] = run["problem_hash"]
         for s in m["modes"].values():
             for k in ("step_time_ms", "solver_time_ms"):
@@ -142,8 +146,15 @@ def test_same_config_same_metrics(tmp_path):
     csv1 = (tmp_path / "r1" / problem.name / "latest" / "steps.csv").read_text().splitlines()
     drop = lambda rows: [",".join(r.split(",")[:-5] + r.split(",")[-3:]) for r in rows]  # noqa: E731
     assert drop(csv0) == drop(csv1)
-    for f in ("metrics.json", "steps.csv", "states_structured.png", "states_overlay.png", "AB.casadi",
-              "dynamics_structured.casadi", "dynamics_autodiff.casadi"):
+    for f in (
+        "metrics.json",
+        "steps.csv",
+        "states_structured.png",
+        "states_overlay.png",
+        "AB.casadi",
+        "dynamics_structured.casadi",
+        "dynamics_autodiff.casadi",
+    ):
         assert (tmp_path / "r0" / problem.name / "latest" / f).exists(), f
     m = json.loads((tmp_path / "r0" / problem.name / "latest" / "metrics.json").read_text())
     assert set(m["modes"]) == {"structured", "autodiff"}
@@ -170,8 +181,9 @@ def test_normalized_loss_is_keyed_and_fits_small_entries(tmp_path):
     ds = Dataset(x, u, xdot, np.arange(2000) % 20, {})
     rel = {}
     for norm in (False, True):
-        ck = train.fit(ds, ModelConfig(hidden=(32, 32)), TrainConfig(epochs=40, batch_size=64, normalize_loss=norm),
-                       progress=False)
+        ck = train.fit(
+            ds, ModelConfig(hidden=(32, 32)), TrainConfig(epochs=40, batch_size=64, normalize_loss=norm), progress=False
+        )
         with torch.no_grad():
             pred = train.build_model(ck)(torch.from_numpy(x), torch.from_numpy(u)).numpy()
         rel[norm] = np.sqrt(np.mean((pred[:, 0] - xdot[:, 0]) ** 2)) / xdot[:, 0].std()
@@ -190,12 +202,22 @@ def test_control_scales_shrink_the_random_controls_per_trajectory(tmp_path):
     scaled = load_problem(write_problem(tmp_path / "b.yaml", cfg))
     assert hashes(plain)["data"] != hashes(scaled)["data"]
     d = scaled.data
-    data = data_mod.collect(scaled.plant.make, scaled.env.dt, d.trajectories, d.max_steps, d.seed, d.start_low,
-                            d.start_high, False, d.hold_steps, d.control_scales)
+    data = data_mod.collect(
+        scaled.plant.make,
+        scaled.env.dt,
+        d.trajectories,
+        d.max_steps,
+        d.seed,
+        d.start_low,
+        d.start_high,
+        False,
+        d.hold_steps,
+        d.control_scales,
+    )
     limit = np.array(scaled.ocp.u_upper)
     full, quarter = data.traj % 2 == 0, data.traj % 2 == 1
     assert np.all(np.abs(data.u[quarter]) <= 0.25 * limit + 1e-9)
-    assert np.abs(data.u[full]).max(axis=0) == pytest.approx(limit, rel=0.05)     # the whole box is used
+    assert np.abs(data.u[full]).max(axis=0) == pytest.approx(limit, rel=0.05)  # the whole box is used
     assert np.abs(data.xdot[quarter][:, 1::2]).mean() < 0.6 * np.abs(data.xdot[full][:, 1::2]).mean()
     assert data.meta["control_scales"] == [1.0, 0.25]
 
@@ -209,17 +231,22 @@ def test_probes_add_one_step_transitions_from_the_state_box(tmp_path):
     cfg = small_arm_config()
     cfg["data"].update(trajectories=3, max_steps=20)
     plain = load_problem(write_problem(tmp_path / "a.yaml", cfg))
-    cfg["data"]["probes"] = {"samples": 40, "state_low": [-2.0, 0.0, -1.0, 0.0], "state_high": [2.0, 0.0, 1.0, 0.0],
-                             "seed": 3}
+    cfg["data"]["probes"] = {
+        "samples": 40,
+        "state_low": [-2.0, 0.0, -1.0, 0.0],
+        "state_high": [2.0, 0.0, 1.0, 0.0],
+        "seed": 3,
+    }
     probed = load_problem(write_problem(tmp_path / "b.yaml", cfg))
     assert hashes(plain)["data"] != hashes(probed)["data"]
     p = probed.data.probes
-    data = data_mod.probe(probed.plant.make, probed.env.dt, p.samples, p.state_low, p.state_high, p.seed,
-                          first_traj=7, progress=False)
+    data = data_mod.probe(
+        probed.plant.make, probed.env.dt, p.samples, p.state_low, p.state_high, p.seed, first_traj=7, progress=False
+    )
     assert data.samples == 40 and list(data.traj) == list(range(7, 47))
     assert np.all(data.x[:, [1, 3]] == 0.0)
     assert np.all(np.abs(data.x[:, 0]) <= 2.0) and np.all(np.abs(data.x[:, 2]) <= 1.0)
-    assert data.x[:, 0].std() > 0.5                                  # drawn across the box, not one state
+    assert data.x[:, 0].std() > 0.5  # drawn across the box, not one state
     limit = np.array(probed.ocp.u_upper)
     assert np.all(np.abs(data.u) <= limit) and np.all(np.abs(data.u).max(axis=0) > 0.5 * limit)
     # the recorded xdot is the plant's own step from that state under that control
@@ -227,14 +254,16 @@ def test_probes_add_one_step_transitions_from_the_state_box(tmp_path):
     for i in (0, 17, 39):
         obs, _ = env.reset(options={"state": data.x[i]})
         obs, *_ = env.step(data.u[i].astype(env.action_space.dtype))
-        np.testing.assert_allclose(data.xdot[i], (data_mod.plant_state(env, obs) - data.x[i]) / probed.env.dt,
-                                   atol=1e-9)
+        np.testing.assert_allclose(
+            data.xdot[i], (data_mod.plant_state(env, obs) - data.x[i]) / probed.env.dt, atol=1e-9
+        )
     env.close()
     # control_scale 0: the centre of the box (no torque), so a probe at rest shows the drift alone
-    still = data_mod.probe(probed.plant.make, probed.env.dt, 5, p.state_low, p.state_high, p.seed,
-                           progress=False, control_scale=0.0)
+    still = data_mod.probe(
+        probed.plant.make, probed.env.dt, 5, p.state_low, p.state_high, p.seed, progress=False, control_scale=0.0
+    )
     assert np.all(still.u == 0.5 * (np.array(probed.ocp.u_lower) + limit))
-    np.testing.assert_array_equal(still.x, data.x[:5])            # the same states: the seed draws them
+    np.testing.assert_array_equal(still.x, data.x[:5])  # the same states: the seed draws them
     # the pipeline appends them to the rollouts
     from snocp.pipeline import build
 
@@ -243,4 +272,3 @@ def test_probes_add_one_step_transitions_from_the_state_box(tmp_path):
     assert ds.meta["probes"] == 40 and ds.samples == ds.meta["samples"]
     assert np.sum(np.all(ds.x[:, [1, 3]] == 0.0, axis=1)) >= 40
     assert len(np.unique(ds.traj)) == 3 + 40
-

@@ -1,5 +1,6 @@
 """``ocp.plan``: a per-node reference in the cost, the OCP and the QP, and the MPC that plans the
 whole episode at its first step and then tracks that plan (snocp.mpc, snocp.api.plan_problem)."""
+
 from __future__ import annotations
 
 from dataclasses import replace
@@ -17,9 +18,20 @@ from snocp.qp import StageQP
 
 
 def _spec(horizon: int = 10) -> OCPSpec:
-    return OCPSpec(nx=4, nu=2, horizon=horizon, dt=0.05, Q=(10, .5, 10, .5), R=(.1, .1), Q_terminal=(100, 10, 100, 10),
-                   x_lower=(-2.9, -8, -2.9, -8), x_upper=(2.9, 8, 2.9, 8), u_lower=(-1.5, -1.5), u_upper=(1.5, 1.5),
-                   ipopt={"tol": 1e-10})
+    return OCPSpec(
+        nx=4,
+        nu=2,
+        horizon=horizon,
+        dt=0.05,
+        Q=(10, 0.5, 10, 0.5),
+        R=(0.1, 0.1),
+        Q_terminal=(100, 10, 100, 10),
+        x_lower=(-2.9, -8, -2.9, -8),
+        x_upper=(2.9, 8, 2.9, 8),
+        u_lower=(-1.5, -1.5),
+        u_upper=(1.5, 1.5),
+        ipopt={"tol": 1e-10},
+    )
 
 
 def _double_integrators(spec: OCPSpec) -> tuple[np.ndarray, np.ndarray]:
@@ -39,10 +51,14 @@ def test_a_reference_gives_each_node_its_own_goal():
     cost = Cost.quadratic((1.0, 2.0, 3.0), (0.5,), (10.0, 20.0, 30.0))
     N = 6
     X, U, ref = rng.normal(size=(3, N + 1)), rng.normal(size=(1, N)), rng.normal(size=(3, N + 1))
-    by_node = sum(float(cost.stage(X[:, k], U[:, k], ref[:, k])) for k in range(N)) + float(cost.terminal(X[:, N], ref[:, N]))
+    by_node = sum(float(cost.stage(X[:, k], U[:, k], ref[:, k])) for k in range(N)) + float(
+        cost.terminal(X[:, N], ref[:, N])
+    )
     assert np.isclose(cost.trajectory(X, U, ref), by_node, rtol=1e-12)
     goal = ref[:, 2]
-    assert np.isclose(cost.trajectory(X, U, goal), cost.trajectory(X, U, np.tile(goal[:, None], (1, N + 1))), rtol=1e-12)
+    assert np.isclose(
+        cost.trajectory(X, U, goal), cost.trajectory(X, U, np.tile(goal[:, None], (1, N + 1))), rtol=1e-12
+    )
     assert not np.isclose(cost.trajectory(X, U, ref), cost.trajectory(X, U, goal))
 
 
@@ -55,7 +71,7 @@ def test_hpipm_and_ipopt_track_the_same_reference():
     A, B = _double_integrators(spec)
     x0 = np.zeros(nx)
     t = np.arange(N + 1) * spec.dt
-    ref = np.vstack([0.5 * t, np.full(N + 1, 0.5), -0.5 * t, np.full(N + 1, -0.5)])   # a ramp at 0.5 per s
+    ref = np.vstack([0.5 * t, np.full(N + 1, 0.5), -0.5 * t, np.full(N + 1, -0.5)])  # a ramp at 0.5 per s
     guess = ref_ocp.initial_plan(x0)
     F = np.einsum("kij,jk->ik", A, guess.X[:, :N])
     lin = (guess.X[:, :N], guess.U, F, A, B)
@@ -63,7 +79,7 @@ def test_hpipm_and_ipopt_track_the_same_reference():
     assert a.status == "Solve_Succeeded" and b.success
     assert np.allclose(a.plan.X, b.plan.X, atol=1e-4) and np.isclose(a.cost, b.cost, rtol=1e-4)
     assert np.isclose(b.cost, ref_ocp.cost(b.plan, ref), rtol=1e-6)
-    end = qp.solve(x0, ref[:, -1], guess, lin)          # the ramp's end as one goal for every node
+    end = qp.solve(x0, ref[:, -1], guess, lin)  # the ramp's end as one goal for every node
     mid = N // 2
     assert abs(b.plan.X[0, mid] - ref[0, mid]) < abs(end.plan.X[0, mid] - ref[0, mid])
 
@@ -72,12 +88,12 @@ def test_the_target_window_moves_with_the_step_and_ends_on_the_goal():
     spec = _spec(horizon=3)
     mpc = MPCController(spec)
     goal = np.array([9.0, 0.0, -9.0, 0.0])
-    ref = np.arange(4 * 5, dtype=float).reshape(4, 5)           # 5 steps of reference
+    ref = np.arange(4 * 5, dtype=float).reshape(4, 5)  # 5 steps of reference
     mpc.reset(goal)
     assert np.array_equal(mpc.target(), goal)
     mpc.reset(goal, reference=ref)
     assert np.array_equal(mpc.target(), ref[:, :4])
-    mpc.memory.records = [None] * 3                             # step 3: columns 3, 4, then the goal
+    mpc.memory.records = [None] * 3  # step 3: columns 3, 4, then the goal
     assert np.array_equal(mpc.target(), np.hstack([ref[:, 3:5], goal[:, None], goal[:, None]]))
     mpc.reset(goal)
     assert mpc.reference is None
@@ -91,7 +107,9 @@ def test_the_mpc_plans_the_episode_then_tracks_the_plan(small_arm):
     record counts its iterations, and the next episode plans anew."""
     problem, art, _ = small_arm
     steps = problem.evaluation.steps
-    p = replace(problem, ocp=replace(problem.ocp, plan=PlanConfig(iterations=15, Q=tuple(1e-3 * np.array(problem.ocp.Q)))))
+    p = replace(
+        problem, ocp=replace(problem.ocp, plan=PlanConfig(iterations=15, Q=tuple(1e-3 * np.array(problem.ocp.Q))))
+    )
     pp = plan_problem(p)
     assert pp.ocp.horizon == steps and pp.ocp.plan is None and pp.structured.first_iterations == 15
     assert pp.ocp.Q == tuple(1e-3 * np.array(problem.ocp.Q)) and pp.ocp.R == problem.ocp.R
@@ -102,7 +120,7 @@ def test_the_mpc_plans_the_episode_then_tracks_the_plan(small_arm):
     assert ctrl.mpc.planner.last.spec.horizon == steps
     plan = ctrl.mpc.planner.last.memory.plan
     assert plan.X.shape == (4, steps + 1) and np.allclose(plan.X[:, 0], x0)
-    assert np.array_equal(ctrl.mpc.reference[:, :steps + 1], plan.X)
+    assert np.array_equal(ctrl.mpc.reference[:, : steps + 1], plan.X)
     assert np.array_equal(ctrl.mpc.reference[:, -1], e.goal)
     planner_iterations = ctrl.mpc.planner.last.records[0].iterations
     assert planner_iterations > 0 and e.records[0].iterations > planner_iterations
@@ -110,7 +128,7 @@ def test_the_mpc_plans_the_episode_then_tracks_the_plan(small_arm):
     plain = Controller(problem, make_mpc(problem, art.export_dir, "structured"), "structured")
     assert plain.mpc.planner is None
     alone = run_episode(problem, plain, 0, x0, goal, seed=0)
-    off = lambda ep: np.abs(ep.X - plan.X.T[:len(ep.X)]).mean()
+    off = lambda ep: np.abs(ep.X - plan.X.T[: len(ep.X)]).mean()
     assert off(e) < 0.8 * off(alone)
     first_reference = ctrl.mpc.reference.copy()
     run_episode(p, ctrl, 1, x0, np.array([0.3, -0.3]), seed=1)
@@ -121,19 +139,19 @@ def test_replanning_plans_the_rest_of_the_episode_from_the_measured_state(small_
     """replan_every K: plans at steps 0, K, 2K, ... while at least the OCP's horizon remains, each
     over the steps left and from the measured state; the reference from there on is the new plan."""
     problem, art, _ = small_arm
-    steps, N = problem.evaluation.steps, problem.ocp.horizon            # 30 and 12
+    steps = problem.evaluation.steps  # 30
     p = replace(problem, ocp=replace(problem.ocp, plan=PlanConfig(iterations=10, replan_every=10)))
     ctrl = Controller(p, make_mpc(p, art.export_dir, "structured"), "structured")
     e = run_episode(p, ctrl, 0, np.array([0.6, 0.0, -0.6, 0.0]), np.array([-0.2, 0.4]), seed=0)
     planner = ctrl.mpc.planner
-    assert [t for t in range(steps) if planner.due(t)] == [0, 10]       # at 20 only 10 < 12 steps remain
+    assert [t for t in range(steps) if planner.due(t)] == [0, 10]  # at 20 only 10 < 12 steps remain
     assert sorted(planner._planners) == [steps - 10, steps]
-    last = planner.last.memory.plan                                      # the plan made at step 10
+    last = planner.last.memory.plan  # the plan made at step 10
     assert last.X.shape == (4, steps - 10 + 1)
     assert np.allclose(last.X[:, 0], e.X[10])
-    assert np.array_equal(ctrl.mpc.reference[:, 10:steps + 1], last.X)
+    assert np.array_equal(ctrl.mpc.reference[:, 10 : steps + 1], last.X)
     assert np.array_equal(ctrl.mpc.episode_plan.U[:, 10:], last.U)
-    assert e.records[10].iterations > e.records[11].iterations          # step 10's record counts the plan
+    assert e.records[10].iterations > e.records[11].iterations  # step 10's record counts the plan
 
 
 def test_a_control_reference_costs_each_control_its_deviation_from_the_plan():
@@ -142,8 +160,15 @@ def test_a_control_reference_costs_each_control_its_deviation_from_the_plan():
     rng = np.random.default_rng(1)
     cost = Cost.quadratic((1.0, 2.0, 3.0), (0.5,), (10.0, 20.0, 30.0))
     N = 5
-    X, U, ref, U_ref = rng.normal(size=(3, N + 1)), rng.normal(size=(1, N)), rng.normal(size=(3, N + 1)), rng.normal(size=(1, N + 1))
-    by_node = sum(float(cost.stage(X[:, k], U[:, k] - U_ref[:, k], ref[:, k])) for k in range(N)) + float(cost.terminal(X[:, N], ref[:, N]))
+    X, U, ref, U_ref = (
+        rng.normal(size=(3, N + 1)),
+        rng.normal(size=(1, N)),
+        rng.normal(size=(3, N + 1)),
+        rng.normal(size=(1, N + 1)),
+    )
+    by_node = sum(float(cost.stage(X[:, k], U[:, k] - U_ref[:, k], ref[:, k])) for k in range(N)) + float(
+        cost.terminal(X[:, N], ref[:, N])
+    )
     assert np.isclose(cost.trajectory(X, U, np.vstack([ref, U_ref])), by_node, rtol=1e-12)
     assert cost.trajectory(X, U, np.vstack([ref, 0 * U_ref])) == cost.trajectory(X, U, ref)
     spec = _spec(horizon=N)
@@ -152,7 +177,9 @@ def test_a_control_reference_costs_each_control_its_deviation_from_the_plan():
     ocp = MultipleShootingOCP(spec, None)
     expected = spec.objective.trajectory(plan_X, plan_U - controls[:, :N], goals)
     assert np.isclose(ocp.cost(Plan(plan_X, plan_U), np.vstack([goals, controls])), expected, rtol=1e-12)
-    assert np.isclose(ocp.cost(Plan(plan_X, plan_U), goals), spec.objective.trajectory(plan_X, plan_U, goals), rtol=1e-12)
+    assert np.isclose(
+        ocp.cost(Plan(plan_X, plan_U), goals), spec.objective.trajectory(plan_X, plan_U, goals), rtol=1e-12
+    )
 
 
 def test_hpipm_and_ipopt_track_a_control_reference():
@@ -180,10 +207,10 @@ def test_the_target_carries_the_plans_controls_and_zeros_beyond_its_end():
     mpc = MPCController(spec)
     goal = np.array([9.0, 0.0, -9.0, 0.0])
     ref = np.arange(4 * 5, dtype=float).reshape(4, 5)
-    U = 100 + np.arange(2 * 4, dtype=float).reshape(2, 4)       # 4 steps of planned controls
+    U = 100 + np.arange(2 * 4, dtype=float).reshape(2, 4)  # 4 steps of planned controls
     mpc.reset(goal, reference=ref)
     mpc.control_reference = U
-    mpc.memory.records = [None] * 2                              # step 2: nodes 2, 3, 4, 5
+    mpc.memory.records = [None] * 2  # step 2: nodes 2, 3, 4, 5
     target = mpc.target()
     assert target.shape == (6, 4)
     assert np.array_equal(target[:4], np.hstack([ref[:, 2:5], goal[:, None]]))
@@ -209,6 +236,6 @@ def test_track_controls_feeds_the_plans_controls_forward(small_arm):
         plan = mpc.planner.last.memory.plan
         assert (mpc.control_reference is mpc.episode_plan.U) if track else mpc.control_reference is None
         if track:
-            assert np.array_equal(mpc.target()[4:, :-1], plan.U[:, 1:p.ocp.horizon + 1])   # step 1's window
+            assert np.array_equal(mpc.target()[4:, :-1], plan.U[:, 1 : p.ocp.horizon + 1])  # step 1's window
         first[track] = np.abs(u - plan.U[:, 0]).max()
-    assert first[True] < 1e-4 and first[False] > 100 * first[True]      # measured: 1.4e-6 and 0.012
+    assert first[True] < 1e-4 and first[False] > 100 * first[True]  # measured: 1.4e-6 and 0.012

@@ -1,5 +1,6 @@
 """The plant registry: any gymnasium id, a user's env by file path or entry point, the time step
 from the env or the file, the state-setter protocol, and the Python route's messages."""
+
 from __future__ import annotations
 
 import copy
@@ -12,7 +13,6 @@ import yaml
 import snocp
 from snocp.config import ConfigError, problem_from_dict
 from snocp.plants import Plant, PlantError, get_plant, make_env, register_plant, resolve
-
 from tests.conftest import ROOT
 
 ENV_FILE = '''
@@ -50,18 +50,21 @@ def test_every_snocp_plant_is_in_the_one_registry():
 
     for env_id in ("snocp/TwoLinkArm-v0", "snocp/CartPoleSwingUp-v0", "snocp/ChainArm-v0", "MountainCarContinuous-v0"):
         assert env_id in registered_plants() and env_id in gym.registry
-    assert get_plant("Pendulum-v1") == Plant(id="Pendulum-v1")            # defaults for any other id
+    assert get_plant("Pendulum-v1") == Plant(id="Pendulum-v1")  # defaults for any other id
 
 
 def test_entry_point_by_file_path_and_dt_required_when_the_env_declares_none(tmp_path):
     (tmp_path / "drift.py").write_text(ENV_FILE)
     doc = _doc({"id": "test/Drift-v0", "entry_point": "drift.py:Drift", "kwargs": {"gain": 2}})
-    with pytest.raises(ConfigError, match=r"p.yaml: env.dt: test/Drift-v0 declares no time step \(no "
-                                          r"env.unwrapped.dt\): expected env.dt"):
+    with pytest.raises(
+        ConfigError,
+        match=r"p.yaml: env.dt: test/Drift-v0 declares no time step \(no "
+        r"env.unwrapped.dt\): expected env.dt",
+    ):
         problem_from_dict(doc, "p.yaml", tmp_path)
     doc["env"]["dt"] = 0.1
     problem = problem_from_dict(doc, "p.yaml", tmp_path)
-    assert problem.env.dt == 0.1 and problem.plant.kwargs == {"gain": 2.0}     # int -> the float default's type
+    assert problem.env.dt == 0.1 and problem.plant.kwargs == {"gain": 2.0}  # int -> the float default's type
     assert not problem.plant.plant.can_set_state
     doc["env"]["kwargs"] = {"steps_per_call": 1.5}
     with pytest.raises(ConfigError, match="env.kwargs.steps_per_call: expected an integer, got 1.5"):
@@ -74,8 +77,11 @@ def test_spaces_must_be_boxes():
 
 
 def test_unknown_id_suggests_a_close_one_and_how_to_register():
-    with pytest.raises(PlantError, match=r"'Pendulum-v2' is not a registered gymnasium id \(did you mean 'Pendulum-v1'\?\); "
-                                         r"name the module that registers it in env.import"):
+    with pytest.raises(
+        PlantError,
+        match=r"'Pendulum-v2' is not a registered gymnasium id \(did you mean 'Pendulum-v1'\?\); "
+        r"name the module that registers it in env.import",
+    ):
         resolve("Pendulum-v2", None, {})
 
 
@@ -83,23 +89,30 @@ def test_a_state_setter_function_gives_the_protocol(tmp_path):
     def set_state(env, x):
         env.unwrapped.state = np.array([np.arctan2(x[1], x[0]), x[2]])
 
-    register_plant(Plant(id="test/SettablePendulum-v0",
-                         entry_point="gymnasium.envs.classic_control.pendulum:PendulumEnv",
-                         state_setter=set_state, max_episode_steps=200))
+    register_plant(
+        Plant(
+            id="test/SettablePendulum-v0",
+            entry_point="gymnasium.envs.classic_control.pendulum:PendulumEnv",
+            state_setter=set_state,
+            max_episode_steps=200,
+        )
+    )
     env = make_env("test/SettablePendulum-v0")
     obs, _ = env.reset(seed=0, options={"state": [0.0, 1.0, 0.5]})
     np.testing.assert_allclose(obs, [0.0, 1.0, 0.5], atol=1e-6)
     np.testing.assert_allclose(env.unwrapped.state, [np.pi / 2, 0.5])
     obs2, *_ = env.step(np.zeros(1, dtype=np.float32))
-    assert obs2[1] == pytest.approx(1.0, abs=1e-2)                      # it really started upright
+    assert obs2[1] == pytest.approx(1.0, abs=1e-2)  # it really started upright
     doc = _doc({"id": "test/SettablePendulum-v0"})
     doc["task"]["goal_state"] = [1.0, 0.0, 0.0]
-    doc["ocp"].update(Q=[1, 1, 1], Q_terminal=[1, 1, 1], x_lower=[-2, -2, -9], x_upper=[2, 2, 9], u_lower=[-2], u_upper=[2])
-    doc["evaluation"].update(start_low=[1, 0, 0], start_high=[1, 0, 0], steps=100)   # (the id's TimeLimit: 200)
+    doc["ocp"].update(
+        Q=[1, 1, 1], Q_terminal=[1, 1, 1], x_lower=[-2, -2, -9], x_upper=[2, 2, 9], u_lower=[-2], u_upper=[2]
+    )
+    doc["evaluation"].update(start_low=[1, 0, 0], start_high=[1, 0, 0], steps=100)  # (the id's TimeLimit: 200)
     doc["evaluation"]["success"] = {"kind": "final_state", "tolerance": [0.1, 0.1, 0.1]}
     doc["model"]["state_offset"] = None
     problem = problem_from_dict(doc, "p.yaml", tmp_path)
-    assert problem.env.dt == 0.05 and problem.plant.plant.can_set_state   # Pendulum's own dt attribute
+    assert problem.env.dt == 0.05 and problem.plant.plant.can_set_state  # Pendulum's own dt attribute
 
 
 def test_python_route_gives_the_yaml_routes_messages():
@@ -115,8 +128,15 @@ def test_python_route_gives_the_yaml_routes_messages():
 def test_plant_setup_travels_to_workers_by_id():
     import pickle
 
-    register_plant(Plant(id="test/Lambda-v0", entry_point="snocp.envs.cartpole_swingup:CartPoleSwingUpEnv",
-                         dt_kwarg="dt", state_setter=True, vector_field=lambda x, u: x))   # a lambda: not picklable
+    register_plant(
+        Plant(
+            id="test/Lambda-v0",
+            entry_point="snocp.envs.cartpole_swingup:CartPoleSwingUpEnv",
+            dt_kwarg="dt",
+            state_setter=True,
+            vector_field=lambda x, u: x,
+        )
+    )  # a lambda: not picklable
     setup = resolve("test/Lambda-v0", 0.05, {})
     again = pickle.loads(pickle.dumps(setup))
     assert again.plant is get_plant("test/Lambda-v0") and again.dt == 0.05 and again.kwargs == setup.kwargs
@@ -138,9 +158,12 @@ def test_env_kwargs_take_yaml_exponent_numbers_as_every_field_does():
 def test_more_evaluation_steps_than_the_envs_time_limit_is_an_error(tmp_path):
     """gymnasium's TimeLimit would end every episode at max_episode_steps without a word."""
     doc = yaml.safe_load((ROOT / "examples" / "gym_pendulum" / "swingup.yaml").read_text())
-    doc["evaluation"]["steps"] = 201                     # Pendulum-v1 is registered with 200
-    with pytest.raises(ConfigError, match=r"^x\.yaml: evaluation\.steps: expected at most 200 \(the env's "
-                                          r"max_episode_steps: raise it in env\.kwargs\), got 201$"):
+    doc["evaluation"]["steps"] = 201  # Pendulum-v1 is registered with 200
+    with pytest.raises(
+        ConfigError,
+        match=r"^x\.yaml: evaluation\.steps: expected at most 200 \(the env's "
+        r"max_episode_steps: raise it in env\.kwargs\), got 201$",
+    ):
         problem_from_dict(doc, "x.yaml", tmp_path)
     doc["env"].setdefault("kwargs", {})["max_episode_steps"] = 300
     assert problem_from_dict(doc, "x.yaml", tmp_path).evaluation.steps == 201
@@ -151,11 +174,15 @@ def test_a_bad_log_without_a_plant_names_the_problem_file_and_data_source(tmp_pa
     import subprocess
     import sys
 
-    shutil.copytree(ROOT / "examples" / "logged_data", tmp_path, dirs_exist_ok=True,
-                    ignore=shutil.ignore_patterns("log.csv", "results"))
+    shutil.copytree(
+        ROOT / "examples" / "logged_data",
+        tmp_path,
+        dirs_exist_ok=True,
+        ignore=shutil.ignore_patterns("log.csv", "results"),
+    )
     subprocess.run([sys.executable, "record_log.py", "5"], cwd=tmp_path, check=True, capture_output=True, timeout=120)
     doc = yaml.safe_load((tmp_path / "lift.yaml").read_text())
-    doc["data"].pop("state_columns", None)               # the log's columns are not x0, x1, ...
+    doc["data"].pop("state_columns", None)  # the log's columns are not x0, x1, ...
     with pytest.raises(ConfigError) as info:
         problem_from_dict(doc, "lift.yaml", tmp_path)
     msg = str(info.value)
@@ -166,8 +193,9 @@ def test_a_registered_plant_whose_gymnasium_id_was_dropped_resolves_again():
     """A user's module registers its plant once, on first import; if gymnasium's registry loses
     the id afterwards (a caller restoring its registry), resolving the plant registers it again
     instead of reporting an unknown id that its own hint names."""
-    plant = register_plant(Plant(id="test/DroppedDrift-v0", entry_point="gymnasium.envs.classic_control:PendulumEnv",
-                                 max_episode_steps=50))
+    plant = register_plant(
+        Plant(id="test/DroppedDrift-v0", entry_point="gymnasium.envs.classic_control:PendulumEnv", max_episode_steps=50)
+    )
     del gym.registry[plant.id]
     setup = resolve(plant.id, None, {})
     assert plant.id in gym.registry and setup.dt == pytest.approx(0.05)
@@ -183,8 +211,10 @@ def _fresh_python(code: str) -> str:
 
 
 def test_import_snocp_loads_neither_pybullet_nor_gymnasium():
-    assert _fresh_python("import snocp, sys; print('pybullet' in sys.modules, 'gymnasium' in sys.modules)") == \
-        "False False"
+    assert (
+        _fresh_python("import snocp, sys; print('pybullet' in sys.modules, 'gymnasium' in sys.modules)")
+        == "False False"
+    )
 
 
 def test_snocp_plants_load_on_first_use():

@@ -1,4 +1,5 @@
 """The plots draw what success means: checked on the matplotlib figures of synthetic episodes."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -55,14 +56,18 @@ def episode(index: int, mode: str, x0, goal, steps: int, nu: int, success: bool 
 
 def car_episodes(car, mode="structured", n=3):
     # Ends at the flag (0.45..0.47), as a terminated gymnasium episode does.
-    return [episode(k, mode, [-0.5 - 0.02 * k, 0.0], car.task.goal_state, 80 + 5 * k, car.nu,
-                    x_end=[0.45 + 0.01 * k, 0.03]) for k in range(n)]
+    return [
+        episode(k, mode, [-0.5 - 0.02 * k, 0.0], car.task.goal_state, 80 + 5 * k, car.nu, x_end=[0.45 + 0.01 * k, 0.03])
+        for k in range(n)
+    ]
 
 
 def arm_episodes(arm, mode="structured", n=3):
     goals = [[0.8, 0.0, -0.6, 0.0], [-1.2, 0.0, 0.4, 0.0], [0.3, 0.0, 1.3, 0.0]]
-    return [episode(k, mode, [0.0, 0.5, 0.0, -0.5], goals[k], arm.evaluation.steps, arm.nu, success=k != 1)
-            for k in range(n)]
+    return [
+        episode(k, mode, [0.0, 0.5, 0.0, -0.5], goals[k], arm.evaluation.steps, arm.nu, success=k != 1)
+        for k in range(n)
+    ]
 
 
 def lines(ax, gid):
@@ -118,8 +123,9 @@ def test_mountain_car_draws_the_flag_not_the_goal(car):
 
 
 def test_mountain_car_overlay_draws_the_flag(car):
-    fig = plots._overlay_figure({"structured": car_episodes(car, "structured")[0],
-                                 "autodiff": car_episodes(car, "autodiff")[0]}, car, "car")
+    fig = plots._overlay_figure(
+        {"structured": car_episodes(car, "structured")[0], "autodiff": car_episodes(car, "autodiff")[0]}, car, "car"
+    )
     assert levels(fig.axes[0]) == [pytest.approx(0.45)]
     assert goal_artists(fig.axes[1]) == []
     assert_legends_outside(fig)
@@ -143,7 +149,7 @@ def test_criteria_argument_is_used(car):
 def test_arm_goal_lines_in_episode_colours(arm):
     eps = arm_episodes(arm)
     fig = plots._state_figure(eps, arm, "arm")
-    for i in arm.task.goal_indices:                  # the joint angles: one goal per episode
+    for i in arm.task.goal_indices:  # the joint angles: one goal per episode
         ax = fig.axes[i]
         traj = {round(float(l.get_ydata()[-1]), 9): to_rgba(l.get_color()) for l in lines(ax, "state")}
         goals = lines(ax, "goal")
@@ -158,11 +164,11 @@ def test_arm_goal_lines_in_episode_colours(arm):
         assert len(traj) == len(eps)
         bands = [c for c in ax.collections if c.get_gid() == "band"]
         assert len(bands) == len(eps)
-        for e, b in zip(eps, bands):                  # goal +- tolerance
+        for e, b in zip(eps, bands):  # goal +- tolerance
             ys = b.get_paths()[0].vertices[:, 1]
             tol = arm.evaluation.success.tolerance[i]
             assert ys.min() == pytest.approx(e.goal[i] - tol) and ys.max() == pytest.approx(e.goal[i] + tol)
-    for i in (1, 3):                                  # velocities: the same goal 0 for all, drawn once
+    for i in (1, 3):  # velocities: the same goal 0 for all, drawn once
         assert levels(fig.axes[i], {"goal"}) == [pytest.approx(0.0)]
 
 
@@ -173,16 +179,16 @@ def test_arm_panels_controls_and_bounds(arm):
     assert len(fig.axes) == arm.nx + arm.nu
     assert [ax.get_ylabel() for ax in fig.axes] == xs + us
     assert fig.axes[-1].get_xlabel() == time_label == "time [s]"
-    for j, ax in enumerate(fig.axes[arm.nx:]):
+    for j, ax in enumerate(fig.axes[arm.nx :]):
         assert sorted(levels(ax, {"u_bound"})) == [pytest.approx(arm.ocp.u_lower[j]), pytest.approx(arm.ocp.u_upper[j])]
         for b in lines(ax, "u_bound"):
             assert b.get_linewidth() < 1.0
             r, g, bl, _ = to_rgba(b.get_color())
-            assert r == g == bl                        # grey
+            assert r == g == bl  # grey
         controls = lines(ax, "control")
         assert len(controls) == len(eps)
         assert controls[0].get_drawstyle() == "steps-post"
-    for ax in fig.axes[:arm.nx]:
+    for ax in fig.axes[: arm.nx]:
         assert lines(ax, "u_bound") == []
     t = fig.axes[0].get_lines()[0].get_xdata()
     assert t[1] - t[0] == pytest.approx(arm.env.dt)
@@ -196,7 +202,7 @@ def test_overlay_mode_colours_and_panels(arm):
     for ax in fig.axes:
         cols = [to_rgba(l.get_color()) for l in lines(ax, "state") + lines(ax, "control")]
         assert cols == [to_rgba(mode_color(m)) for m in by_mode]
-    for j, ax in enumerate(fig.axes[arm.nx:]):
+    for j, ax in enumerate(fig.axes[arm.nx :]):
         assert sorted(levels(ax, {"u_bound"})) == [pytest.approx(arm.ocp.u_lower[j]), pytest.approx(arm.ocp.u_upper[j])]
     assert levels(fig.axes[0], {"goal"}) == [pytest.approx(0.8)]
     texts = [t.get_text() for t in fig.legends[0].get_texts()]

@@ -1,4 +1,5 @@
 """The LTV QP in HPIPM (snocp.qp) against the same QP in IPOPT, and the controller on it."""
+
 from __future__ import annotations
 
 from dataclasses import replace
@@ -13,9 +14,22 @@ from snocp.qp import StageQP
 
 
 def _spec(soft: float, **kw) -> OCPSpec:
-    return OCPSpec(nx=4, nu=2, horizon=12, dt=0.05, Q=(10, .5, 10, .5), R=(.1, .1), Q_terminal=(100, 10, 100, 10),
-                   x_lower=(-2.9, -8, -2.9, -8), x_upper=(2.9, 8, 2.9, 8), u_lower=(-1.5, -1.5), u_upper=(1.5, 1.5),
-                   ipopt={"tol": 1e-10}, soft_bound_weight=soft, **kw)
+    return OCPSpec(
+        nx=4,
+        nu=2,
+        horizon=12,
+        dt=0.05,
+        Q=(10, 0.5, 10, 0.5),
+        R=(0.1, 0.1),
+        Q_terminal=(100, 10, 100, 10),
+        x_lower=(-2.9, -8, -2.9, -8),
+        x_upper=(2.9, 8, 2.9, 8),
+        u_lower=(-1.5, -1.5),
+        u_upper=(1.5, 1.5),
+        ipopt={"tol": 1e-10},
+        soft_bound_weight=soft,
+        **kw,
+    )
 
 
 @pytest.mark.parametrize("soft,proximal", [(0.0, 0.0), (1000.0, 0.0), (0.0, 0.5)])
@@ -30,20 +44,25 @@ def test_hpipm_solves_the_ipopt_ltv_qp(soft, proximal):
     for _ in range(10):
         x0 = rng.uniform(-1, 1, nx)
         goal = np.r_[rng.uniform(-2.5, 2.5), 0, rng.uniform(-2.5, 2.5), 0]
-        lin = (rng.normal(0, .5, (nx, N)), rng.normal(0, .5, (nu, N)), rng.normal(0, 3, (nx, N)),
-               rng.normal(0, 1, (N, nx, nx)), rng.normal(0, 1, (N, nx, nu)))
+        lin = (
+            rng.normal(0, 0.5, (nx, N)),
+            rng.normal(0, 0.5, (nu, N)),
+            rng.normal(0, 3, (nx, N)),
+            rng.normal(0, 1, (N, nx, nx)),
+            rng.normal(0, 1, (N, nx, nu)),
+        )
         guess = ref.initial_plan(x0)
         a, b = ref.solve(x0, goal, guess, lin), qp.solve(x0, goal, guess, lin)
         assert a.status == "Solve_Succeeded" and b.status == "Solve_Succeeded" and b.success
         assert np.allclose(a.plan.X, b.plan.X, atol=1e-4) and np.allclose(a.plan.U, b.plan.U, atol=1e-4)
-        assert np.isclose(a.cost, b.cost, rtol=5e-5, atol=1e-6)      # HPIPM "speed" tolerances
+        assert np.isclose(a.cost, b.cost, rtol=5e-5, atol=1e-6)  # HPIPM "speed" tolerances
         assert b.max_violation < 1e-6
-        assert np.isclose(b.guess_cost, ref.cost(guess, goal), rtol=1e-12)     # the line search's start
+        assert np.isclose(b.guess_cost, ref.cost(guess, goal), rtol=1e-12)  # the line search's start
         assert np.allclose(a.plan.lam_g, b.plan.lam_g, atol=1e-3 * max(1.0, np.abs(a.plan.lam_g).max()))
         if soft:
             assert np.allclose(a.plan.S, b.plan.S, atol=1e-4)
         active += int(np.sum(np.isclose(np.abs(b.plan.U), 1.5, atol=1e-6)))
-    assert active > 0                      # the bounds were exercised, not only the unconstrained QP
+    assert active > 0  # the bounds were exercised, not only the unconstrained QP
 
 
 def test_hpipm_controller_matches_the_ipopt_controller(small_arm):
@@ -80,8 +99,9 @@ def test_an_infeasible_qp_is_recorded_in_both_backends(small_arm, qp_solver):
 
 def test_hpipm_iteration_limit_is_recorded(small_arm):
     problem, art, _ = small_arm
-    p = replace(problem, structured=replace(problem.structured, qp_solver="hpipm",
-                                            qp_options={"hpipm": {"iter_max": 1}}))
+    p = replace(
+        problem, structured=replace(problem.structured, qp_solver="hpipm", qp_options={"hpipm": {"iter_max": 1}})
+    )
     ctrl = Controller(p, make_mpc(p, art.export_dir, "structured"), "structured")
     ctrl.reset([0.3, -0.3])
     ctrl(np.array([0.5, 0.0, -0.5, 0.0]))
@@ -96,13 +116,13 @@ def test_the_shifted_linearisation_equals_a_fresh_one(small_arm):
     ctrl.reset([0.3, -0.3])
     x = np.array([0.2, 0.1, -0.1, 0.0])
     ctrl(x)
-    plan, lin, on_exact, _ = mpc._carry            # (plan, linearisation, on the exact tangent?, its d)
+    plan, lin, on_exact, _ = mpc._carry  # (plan, linearisation, on the exact tangent?, its d)
     assert plan is mpc.memory.plan and lin is not None and not on_exact
     guess = mpc.ocp.shift(plan)
     guess.X[:, 0] = x + 0.01
     for a, b in zip(mpc._shifted_linearization(guess, lin), mpc.linearize(guess)):
         assert np.allclose(a, b, atol=1e-12)
-    assert mpc.exact_map is not None                  # the fallback's tangent: the same on the exact path
+    assert mpc.exact_map is not None  # the fallback's tangent: the same on the exact path
     on_tangent = mpc.linearize(plan, exact=True)
     for a, b in zip(mpc._shifted_linearization(guess, on_tangent, exact=True), mpc.linearize(guess, exact=True)):
         assert np.allclose(a, b, atol=1e-12)
@@ -120,33 +140,39 @@ def test_the_lagged_fallback_is_the_default_and_shifts_with_the_plan(small_arm):
         assert mpc.fallback_tangent == "lagged" and mpc.gap_retry and mpc.exact_map is not None
         ctrl = Controller(p, mpc, "structured")
         ctrl.reset([0.3, -0.3])
-        mpc._hold = 3                                  # as after a stall: the next steps on the fallback
+        mpc._hold = 3  # as after a stall: the next steps on the fallback
         x = np.array([0.2, 0.1, -0.1, 0.0])
         ctrl(x)
         plan, lin, on_fallback, _ = mpc._carry
         assert on_fallback and plan is mpc.memory.plan and mpc._E is not None and mpc.exact_evaluations == 1
         N = mpc.spec.horizon
-        mpc._refresh(plan)                             # E taken at the accepted plan itself
+        mpc._refresh(plan)  # E taken at the accepted plan itself
         E, E_at = mpc._shifted_correction(mpc._E, mpc._E_at)
         guess = mpc.ocp.shift(plan)
-        assert np.array_equal(E_at[0][:, :N - 1], guess.X[:, :N - 1])
+        assert np.array_equal(E_at[0][:, : N - 1], guess.X[:, : N - 1])
         saved = mpc._E
         mpc._E = E
         moved, fresh = mpc._corrected(mpc.linearize(guess)), mpc.linearize(guess, exact=True)
         mpc._E = saved
         for a, b in zip(moved[3:], fresh[3:]):
-            assert np.allclose(a[:N - 1], b[:N - 1], atol=1e-12)
+            assert np.allclose(a[: N - 1], b[: N - 1], atol=1e-12)
         passes = mpc.exact_evaluations
-        ctrl(x + 0.01)                                 # the next step on the fallback, from the carry
+        ctrl(x + 0.01)  # the next step on the fallback, from the carry
         assert mpc.records[-1].solves >= 1 and mpc.exact_evaluations == passes
 
 
-@pytest.mark.parametrize("structured,message", [
-    ({"qp_solver": "hpipn"}, "structured.qp_solver: expected one of"),
-    ({"qp_options": {"hpipm": {"mode": "fast"}}}, "structured.qp_options.hpipm.mode: expected one of"),
-    ({"qp_options": {"hpipm": {"iter_mx": 3}}}, "structured.qp_options.hpipm.iter_mx: unknown key (did you mean 'iter_max'?)"),
-    ({"qp_options": {"inf": -1.0}}, "structured.qp_options.inf: expected a positive number"),
-])
+@pytest.mark.parametrize(
+    "structured,message",
+    [
+        ({"qp_solver": "hpipn"}, "structured.qp_solver: expected one of"),
+        ({"qp_options": {"hpipm": {"mode": "fast"}}}, "structured.qp_options.hpipm.mode: expected one of"),
+        (
+            {"qp_options": {"hpipm": {"iter_mx": 3}}},
+            "structured.qp_options.hpipm.iter_mx: unknown key (did you mean 'iter_max'?)",
+        ),
+        ({"qp_options": {"inf": -1.0}}, "structured.qp_options.inf: expected a positive number"),
+    ],
+)
 def test_qp_solver_fields_are_validated(structured, message):
     import copy
 

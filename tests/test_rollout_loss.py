@@ -2,6 +2,7 @@
 trajectory's Euler chain and never cross into the next, H = 1 is the one-step loss, the true
 dynamics have no rollout loss, a fit with H > 1 descends the H-step loss and keeps the epoch of the
 lowest validation objective, and the fields are validated and hashed only when set."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -17,7 +18,7 @@ from snocp.pipeline import hashes
 from tests.conftest import euler_rollouts, small_arm_config, write_problem
 
 DT = 0.05
-A_TRUE = np.array([[0.0, 1.0], [-4.0, -0.4]])      # a lightly damped oscillator
+A_TRUE = np.array([[0.0, 1.0], [-4.0, -0.4]])  # a lightly damped oscillator
 B_TRUE = np.array([[0.0], [2.0]])
 
 
@@ -40,7 +41,7 @@ def test_windows_follow_one_trajectory_and_the_true_model_has_no_rollout_loss():
     data = _linear_data(trajectories=3, steps=10)
     assert train_mod.dataset_dt(Dataset(data.x, data.u, data.xdot, data.traj, {})) == pytest.approx(DT)
     succ = train_mod.successors(data, DT)
-    assert (succ >= 0).sum() == 3 * 9                       # every step but each trajectory's last
+    assert (succ >= 0).sum() == 3 * 9  # every step but each trajectory's last
     starts, win = train_mod.window_index(succ, np.arange(data.samples), 4)
     assert len(starts) == 3 * 7 and win.shape == (21, 4)
     assert np.all(data.traj[win] == data.traj[win[:, :1]])  # never across a trajectory boundary
@@ -60,7 +61,8 @@ def test_one_step_is_the_fit_loss_and_h_steps_are_euler_steps_of_the_model():
     _, win1 = train_mod.window_index(train_mod.successors(data, DT), np.arange(data.samples), 1)
     with torch.no_grad():
         assert float(train_mod.rollout_loss(model, torch.from_numpy(win1), t, DT, w)) == pytest.approx(
-            float(train_mod.loss_fn(model, t["x"], t["u"], t["xdot"], w)), rel=1e-12)
+            float(train_mod.loss_fn(model, t["x"], t["u"], t["xdot"], w)), rel=1e-12
+        )
         # H = 3 by hand: Euler steps of the model from the window's first state, each k-step
         # error divided by k dt (the mean xdot error over the k steps)
         _, win3 = train_mod.window_index(train_mod.successors(data, DT), np.arange(data.samples), 3)
@@ -69,8 +71,8 @@ def test_one_step_is_the_fit_loss_and_h_steps_are_euler_steps_of_the_model():
         for k in range(3):
             i = win3[:, k]
             xh = xh + DT * model(xh, t["u"][i])
-            err = (xh - (t["x"][i] + DT * t["xdot"][i])) / ((k + 1) * DT) * w   # the recorded next state
-            want += 0.5 * float((err ** 2).sum(dim=1).mean()) / 3
+            err = (xh - (t["x"][i] + DT * t["xdot"][i])) / ((k + 1) * DT) * w  # the recorded next state
+            want += 0.5 * float((err**2).sum(dim=1).mean()) / 3
     assert got == pytest.approx(want, rel=1e-10)
 
 
@@ -79,14 +81,19 @@ def test_training_with_rollout_steps_lowers_the_rollout_loss():
     objective), and keeps the epoch with the lowest validation one-step + rollout loss."""
     data = _linear_data(seed=0)
     model_cfg = ModelConfig(hidden=(16,), activation="tanh", control_affine=True)
-    one = train_mod.fit(data, model_cfg, TrainConfig(epochs=8, batch_size=64, lr=3e-3, normalize_loss=True),
-                        progress=False)
+    one = train_mod.fit(
+        data, model_cfg, TrainConfig(epochs=8, batch_size=64, lr=3e-3, normalize_loss=True), progress=False
+    )
     assert one["rollout_steps"] == 1 and one["val_rollout_loss"] is None
     assert "val_rollout_loss" not in one["history"][-1]
     H = 8
-    multi = train_mod.fit(data, model_cfg, TrainConfig(epochs=8, batch_size=64, lr=1e-3, normalize_loss=True,
-                                                       rollout_steps=H, rollout_weight=2.0),
-                          progress=False, init_state=one["state_dict"])
+    multi = train_mod.fit(
+        data,
+        model_cfg,
+        TrainConfig(epochs=8, batch_size=64, lr=1e-3, normalize_loss=True, rollout_steps=H, rollout_weight=2.0),
+        progress=False,
+        init_state=one["state_dict"],
+    )
     assert multi["rollout_steps"] == H
     t = _tensors(data)
     _, va = train_mod.split(data, 0.5, 0)
@@ -178,11 +185,12 @@ def test_an_ensemble_is_one_structured_net_of_the_members_mean(tmp_path):
                 assert torch.allclose(a, b, atol=1e-12)
             members = ens(x, u)
             assert members.shape == (3, 9, 2) and torch.allclose(members.mean(0), mean(x, u))
-            assert not torch.allclose(members[0], members[1])      # own initialisations
+            assert not torch.allclose(members[0], members[1])  # own initialisations
     data = _linear_data(trajectories=12, steps=30)
     cfg = ModelConfig(hidden=(8,), activation="tanh", control_affine=True, ensemble=3)
-    ck = train_mod.fit(data, cfg, TrainConfig(epochs=3, batch_size=64, normalize_loss=True, rollout_steps=4),
-                       progress=False)
+    ck = train_mod.fit(
+        data, cfg, TrainConfig(epochs=3, batch_size=64, normalize_loss=True, rollout_steps=4), progress=False
+    )
     assert ck["model"]["hidden"] == [24] and ck["model"]["ensemble"] == 3
     net = train_mod.build_model(ck)
     t = _tensors(data)
@@ -192,8 +200,13 @@ def test_an_ensemble_is_one_structured_net_of_the_members_mean(tmp_path):
         assert float(train_mod.loss_fn(net, t["x"][va], t["u"][va], t["xdot"][va], w)) == pytest.approx(ck["val_loss"])
     weights = export.weights_from_checkpoint(ck)
     assert weights.A_layers[0][0].shape == (24, 2)
-    again = train_mod.fit(data, cfg, TrainConfig(epochs=1, batch_size=64, normalize_loss=True), progress=False,
-                          init_state=ck["train_state"])
+    again = train_mod.fit(
+        data,
+        cfg,
+        TrainConfig(epochs=1, batch_size=64, normalize_loss=True),
+        progress=False,
+        init_state=ck["train_state"],
+    )
     assert again["model"]["hidden"] == [24]
     with pytest.raises(ValueError, match="members"):
         train_mod.fit(data, cfg, TrainConfig(epochs=1), progress=False, init_state=ck["state_dict"])

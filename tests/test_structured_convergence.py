@@ -6,6 +6,7 @@ toward the model's own df/dx, and the structured SQP with the exact-tangent fall
 from a perturbed start, on the plan of the SQP on the exact tangent (autodiff_sqp) to solver
 tolerance.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -48,8 +49,19 @@ def test_consistency_term_pulls_A_toward_the_models_jacobian(models):
     assert models[0.3]["jacobian_gap"] == pytest.approx(gap[0.3], rel=0.5)
 
 
-SPEC = dict(nx=3, nu=1, horizon=15, dt=0.05, Q=(1.0, 1.0, 0.1), R=(0.01,), Q_terminal=(10.0, 10.0, 1.0),
-            x_lower=(-1.5, -1.5, -9.0), x_upper=(1.5, 1.5, 9.0), u_lower=(-2.0,), u_upper=(2.0,))
+SPEC = dict(
+    nx=3,
+    nu=1,
+    horizon=15,
+    dt=0.05,
+    Q=(1.0, 1.0, 0.1),
+    R=(0.01,),
+    Q_terminal=(10.0, 10.0, 1.0),
+    x_lower=(-1.5, -1.5, -9.0),
+    x_upper=(1.5, 1.5, 9.0),
+    u_lower=(-2.0,),
+    u_upper=(2.0,),
+)
 X0, GOAL = np.array([np.cos(2.5), np.sin(2.5), 0.5]), np.array([1.0, 0.0, 0.0])
 
 
@@ -61,7 +73,9 @@ def _perturbed_optimum(net, spec):
     plan, *_, ok = ref._plan(X0, ref.ocp.initial_plan(X0))
     assert ok
     rng = np.random.default_rng(0)
-    start = type(plan)(plan.X + 0.05 * rng.standard_normal(plan.X.shape), plan.U + 0.05 * rng.standard_normal(plan.U.shape))
+    start = type(plan)(
+        plan.X + 0.05 * rng.standard_normal(plan.X.shape), plan.U + 0.05 * rng.standard_normal(plan.U.shape)
+    )
     start.X[:, 0] = X0
     ref_plan, *_ = ref._plan(X0, start)
     return tangent, start, ref_plan
@@ -70,7 +84,7 @@ def _perturbed_optimum(net, spec):
 def test_structured_with_fallback_reaches_the_exact_sqp_plan(models):
     """Both fallback tangents (J at every iterate; A, B plus the lagged correction, the default)
     end on the exact SQP's plan; the lagged one with a fraction of the exact horizon passes."""
-    net = export.weights_from_checkpoint(models[0.0])       # the unregularised model: A far from df/dx
+    net = export.weights_from_checkpoint(models[0.0])  # the unregularised model: A far from df/dx
     spec = OCPSpec(**SPEC, ipopt={"tol": 1e-10, "max_iter": 300})
     tangent, start, ref_plan = _perturbed_optimum(net, spec)
 
@@ -82,11 +96,11 @@ def test_structured_with_fallback_reaches_the_exact_sqp_plan(models):
     err = lambda p: max(np.max(np.abs(p.X - ref_plan.X)), np.max(np.abs(p.U - ref_plan.U)))  # noqa: E731
     bare = controller(export.ab_function(net))
     bare_plan, *_ = bare._plan(X0, start)
-    assert err(bare_plan) > 1e-3, err(bare_plan)           # without the fallback: the structured fixed point
+    assert err(bare_plan) > 1e-3, err(bare_plan)  # without the fallback: the structured fixed point
     passes = {}
     for tangent_kind in ("exact", "lagged"):
         fb = controller(export.ab_function(net), exact=tangent, fallback_tangent=tangent_kind)
-        assert controller(export.ab_function(net), exact=tangent).fallback_tangent == "lagged"   # the default
+        assert controller(export.ab_function(net), exact=tangent).fallback_tangent == "lagged"  # the default
         fb_plan, *_ = fb._plan(X0, start)
         assert err(fb_plan) < 1e-6, (tangent_kind, err(fb_plan), err(bare_plan))
         assert fb.exact_iterations > 0
@@ -112,16 +126,18 @@ def test_lagged_correction_is_the_exact_tangent_where_taken(models):
         assert np.allclose(a, b, atol=1e-12)
     assert c._drift(plan) == 0.0
     ab = c.linearize(plan)
-    gap = np.sqrt(np.sum((J[3] - ab[3]) ** 2) + np.sum((J[4] - ab[4]) ** 2)) / np.sqrt(np.sum(J[3] ** 2) + np.sum(J[4] ** 2))
+    gap = np.sqrt(np.sum((J[3] - ab[3]) ** 2) + np.sum((J[4] - ab[4]) ** 2)) / np.sqrt(
+        np.sum(J[3] ** 2) + np.sum(J[4] ** 2)
+    )
     assert c._gap == pytest.approx(gap, rel=1e-12) and c._gap > 0.01
     shifted = c.ocp.shift(plan)
     c._E, c._E_at = c._shifted_correction(c._E, c._E_at)
     moved = c._corrected(c.linearize(shifted))
     fresh = c.linearize(shifted, exact=True)
     N = spec.horizon
-    for a, b in zip(moved[3:], fresh[3:]):                   # nodes 1..N-2 are the old nodes 2..N-1
-        assert np.allclose(a[1:N - 1], b[1:N - 1], atol=1e-12)
-    assert c._drift(shifted) > 0.0                           # node 0: a new point
+    for a, b in zip(moved[3:], fresh[3:]):  # nodes 1..N-2 are the old nodes 2..N-1
+        assert np.allclose(a[1 : N - 1], b[1 : N - 1], atol=1e-12)
+    assert c._drift(shifted) > 0.0  # node 0: a new point
 
 
 def test_a_stale_correction_is_caught_and_retaken(models):
@@ -131,8 +147,9 @@ def test_a_stale_correction_is_caught_and_retaken(models):
     net = export.weights_from_checkpoint(models[0.0])
     spec = OCPSpec(**SPEC, ipopt={"tol": 1e-10, "max_iter": 300})
     tangent, start, ref_plan = _perturbed_optimum(net, spec)
-    c = LTVController(spec, export.ab_function(net), sqp_iterations=40, step_tolerance=1e-9, exact=tangent,
-                      first_iterations=40)
+    c = LTVController(
+        spec, export.ab_function(net), sqp_iterations=40, step_tolerance=1e-9, exact=tangent, first_iterations=40
+    )
     c.reset(GOAL)
     refresh, calls = c._refresh, []
 
@@ -159,12 +176,13 @@ def test_a_hold_ends_on_A_B_only_where_they_are_near_J(models, gap_retry):
     net = export.weights_from_checkpoint(models[0.0])
     spec = OCPSpec(**SPEC)
     tangent = export.tangent_function(export.dynamics_function(net, "autodiff"))
-    c = LTVController(spec, export.ab_function(net), sqp_iterations=6, exact=tangent, fallback_hold=2,
-                      gap_retry=gap_retry)
+    c = LTVController(
+        spec, export.ab_function(net), sqp_iterations=6, exact=tangent, fallback_hold=2, gap_retry=gap_retry
+    )
     c.reset(GOAL)
     c._hold = 2
     x = X0
-    for _ in range(2):                                       # two steps on the (lagged) fallback
+    for _ in range(2):  # two steps on the (lagged) fallback
         c(x)
     assert c._hold == 0 and c._E is not None
     for gap, predicted in ((0.9, gap_retry), (0.1, False)):
@@ -172,12 +190,12 @@ def test_a_hold_ends_on_A_B_only_where_they_are_near_J(models, gap_retry):
         qps_on_J, passes = c.exact_iterations, c.exact_evaluations
         c(x)
         solves = c.records[-1].solves
-        if predicted:                                        # no QP on A, B; J re-taken; hold renewed
+        if predicted:  # no QP on A, B; J re-taken; hold renewed
             assert c.exact_iterations - qps_on_J == solves and c.exact_evaluations > passes
             assert c._hold == c.fallback_hold
-        else:                                                # the first QP on A, B
+        else:  # the first QP on A, B
             assert c.exact_iterations - qps_on_J < solves
-        if c._E is None:                                     # (ended on a pending re-take: one more step)
+        if c._E is None:  # (ended on a pending re-take: one more step)
             c._hold = 1
             c(x)
             assert c._E is not None
@@ -188,17 +206,29 @@ def test_stalls_in_a_row_double_the_hold_up_to_its_cap(models):
     (2, 4, 8, 8), so a system where A, B never converge stops paying for a stalled retry every
     few steps; a step on A, B without a stall resets it."""
     net = export.weights_from_checkpoint(models[0.0])
-    spec = OCPSpec(nx=3, nu=1, horizon=15, dt=0.05, Q=(1.0, 1.0, 0.1), R=(0.01,), Q_terminal=(10.0, 10.0, 1.0),
-                   x_lower=(-1.5, -1.5, -9.0), x_upper=(1.5, 1.5, 9.0), u_lower=(-2.0,), u_upper=(2.0,))
+    spec = OCPSpec(
+        nx=3,
+        nu=1,
+        horizon=15,
+        dt=0.05,
+        Q=(1.0, 1.0, 0.1),
+        R=(0.01,),
+        Q_terminal=(10.0, 10.0, 1.0),
+        x_lower=(-1.5, -1.5, -9.0),
+        x_upper=(1.5, 1.5, 9.0),
+        u_lower=(-2.0,),
+        u_upper=(2.0,),
+    )
     tangent = export.tangent_function(export.dynamics_function(net, "autodiff"))
     x0, goal = np.array([np.cos(2.5), np.sin(2.5), 0.5]), np.array([1.0, 0.0, 0.0])
-    c = LTVController(spec, export.ab_function(net), sqp_iterations=6, exact=tangent, fallback_hold=2,
-                      fallback_hold_max=8)
+    c = LTVController(
+        spec, export.ab_function(net), sqp_iterations=6, exact=tangent, fallback_hold=2, fallback_hold_max=8
+    )
     c.reset(goal)
     start = c.ocp.initial_plan(x0)
     holds = []
     for _ in range(20):
-        if c._hold == 0:                       # this step starts on A, B
+        if c._hold == 0:  # this step starts on A, B
             c._plan(x0, start)
             holds.append(c._hold)
         else:
@@ -206,6 +236,6 @@ def test_stalls_in_a_row_double_the_hold_up_to_its_cap(models):
     assert holds[:4] == [2, 4, 8, 8], holds
     c._next_hold = 8
     c._hold = 0
-    c.exact_map = None                         # no tangent: the step runs on A, B without a stall check
+    c.exact_map = None  # no tangent: the step runs on A, B without a stall check
     c._plan(x0, start)
     assert c._next_hold == 2

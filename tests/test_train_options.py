@@ -1,6 +1,7 @@
 """Training options of the long chains: ``train.precision: float32`` (the fit in single
 precision, the checkpoint in double) and the per-sample draw counts that
 ``data.aggregation.repeat`` gives the closed-loop samples."""
+
 from __future__ import annotations
 
 from dataclasses import replace
@@ -31,9 +32,9 @@ def test_float32_training_fits_as_well_and_stores_a_float64_checkpoint():
     double = train_mod.fit(data, MODEL, cfg, progress=False)
     single = train_mod.fit(data, MODEL, replace(cfg, precision="float32"), progress=False)
     assert all(v.dtype == torch.float64 for v in single["state_dict"].values() if v.is_floating_point())
-    assert single["val_loss"] < 0.05 * double["history"][0]["val_loss"]      # it learned
-    assert single["val_loss"] == pytest.approx(double["val_loss"], rel=0.3)   # and as far as float64 did
-    model = train_mod.build_model(single)                                     # the export's path reads it
+    assert single["val_loss"] < 0.05 * double["history"][0]["val_loss"]  # it learned
+    assert single["val_loss"] == pytest.approx(double["val_loss"], rel=0.3)  # and as far as float64 did
+    model = train_mod.build_model(single)  # the export's path reads it
     x = torch.zeros(1, 2, dtype=torch.float64)
     assert model(x, torch.ones(1, 1, dtype=torch.float64)).dtype == torch.float64
 
@@ -44,8 +45,11 @@ def test_repeat_weights_the_samples_it_repeats():
     picks the epoch kept) moves it towards the second half's B."""
     first = _data(trajectories=12, seed=1)
     second = _data(lambda x, u: A_TRUE @ x + 2 * B_TRUE @ u, trajectories=12, seed=2)
-    data = Dataset(*(np.concatenate([getattr(first, k), getattr(second, k)]) for k in ("x", "u", "xdot")),
-                   np.concatenate([first.traj, second.traj + 12]), {"dt": DT})
+    data = Dataset(
+        *(np.concatenate([getattr(first, k), getattr(second, k)]) for k in ("x", "u", "xdot")),
+        np.concatenate([first.traj, second.traj + 12]),
+        {"dt": DT},
+    )
     cfg = TrainConfig(epochs=60, batch_size=32, lr=3e-3, val_fraction=0.25)
     ones = np.ones(data.samples, dtype=int)
     heavy = np.where(np.arange(data.samples) >= first.samples, 5, 1)
@@ -58,10 +62,10 @@ def test_repeat_weights_the_samples_it_repeats():
             return float((model(x, u) - model(x, 0 * u))[:, 1].mean()) / B_TRUE[1, 0]
 
     plain = b_gain()
-    assert b_gain(repeat=ones) == pytest.approx(plain)          # repeat 1 is the plain epoch
+    assert b_gain(repeat=ones) == pytest.approx(plain)  # repeat 1 is the plain epoch
     weighted = b_gain(repeat=heavy)
-    assert 1.2 < plain < 1.8                                    # the compromise
-    assert weighted > plain + 0.2                               # 5:1 pulls it to the second half
+    assert 1.2 < plain < 1.8  # the compromise
+    assert weighted > plain + 0.2  # 5:1 pulls it to the second half
 
 
 def test_precision_is_validated_and_hashed_only_when_set(tmp_path):
@@ -101,7 +105,7 @@ def test_lr_final_is_the_rate_adam_steps_with():
     assert all(torch.equal(a, b) for a, b in zip(constant["state_dict"].values(), same["state_dict"].values()))
     lrs = [h["lr"] for h in decayed["history"]]
     assert lrs[0] == pytest.approx(3e-3) and lrs[-1] == pytest.approx(3e-5)
-    assert decayed["history"][0]["train_loss"] == constant["history"][0]["train_loss"]   # epoch 0 at lr
+    assert decayed["history"][0]["train_loss"] == constant["history"][0]["train_loss"]  # epoch 0 at lr
     assert decayed["history"][-1]["train_loss"] != constant["history"][-1]["train_loss"]
 
 
@@ -131,8 +135,7 @@ def test_weight_decay_pulls_a_normalized_net_toward_its_least_squares_model():
     decayed = train_mod.fit(data, model_cfg, replace(cfg, weight_decay=50.0), progress=False)
 
     def net_norm(ckpt) -> float:
-        return float(sum(v.norm() ** 2 for k, v in ckpt["train_state"].items()
-                         if k.endswith("weight")) ** 0.5)
+        return float(sum(v.norm() ** 2 for k, v in ckpt["train_state"].items() if k.endswith("weight")) ** 0.5)
 
     def gap_to_start(ckpt) -> float:
         """mean |A - A_shift|: how far the learned A is from the least-squares A, over the data."""
@@ -178,7 +181,7 @@ def test_the_control_metric_is_the_least_squares_models_inverse_B():
     data, B = _two_controls_data()
     t = {k: torch.from_numpy(getattr(data, k)) for k in ("x", "u", "xdot")}
     W = train_mod.control_metric(t["x"], t["u"], t["xdot"], t["x"], (0, 1))
-    np.testing.assert_allclose(W.numpy(), np.linalg.inv(B), atol=1e-8)     # exact data: B_0 = B
+    np.testing.assert_allclose(W.numpy(), np.linalg.inv(B), atol=1e-8)  # exact data: B_0 = B
     with pytest.raises(ValueError, match=r"control_loss_rows: the least-squares B has no inverse on the rows \[0, 0\]"):
         train_mod.control_metric(t["x"], t["u"], t["xdot"], t["x"], (0, 0))
 
@@ -193,9 +196,11 @@ def test_the_control_loss_counts_an_error_by_the_control_it_would_take():
     metric, u_weight = torch.from_numpy(np.linalg.inv(B)), torch.ones(2, dtype=torch.float64)
     losses = {}
     for name, d in (("strong", Uo[:, 0]), ("weak", Uo[:, 1])):
-        model = lambda x_, u_, d=d: xdot + 0.01 * torch.from_numpy(d)            # f = the truth + an error along d
-        losses[name] = (float(train_mod.control_loss(model, x, u, xdot, (0, 1), metric, u_weight)),
-                        float(train_mod.loss_fn(model, x, u, xdot)))
+        model = lambda x_, u_, d=d: xdot + 0.01 * torch.from_numpy(d)  # f = the truth + an error along d
+        losses[name] = (
+            float(train_mod.control_loss(model, x, u, xdot, (0, 1), metric, u_weight)),
+            float(train_mod.loss_fn(model, x, u, xdot)),
+        )
     assert losses["weak"][1] == pytest.approx(losses["strong"][1])
     assert losses["weak"][0] / losses["strong"][0] == pytest.approx((s[0] / s[1]) ** 2, rel=1e-9)
     assert (s[0] / s[1]) ** 2 > 1e3
@@ -204,13 +209,14 @@ def test_the_control_loss_counts_an_error_by_the_control_it_would_take():
 def test_a_fit_with_the_control_loss_reports_it_and_keeps_the_one_step_loss_as_val_loss():
     data, _ = _two_controls_data()
     model_cfg = ModelConfig(hidden=(8,), control_affine=True, state_offset=(0.0, 0.0))
-    cfg = TrainConfig(epochs=3, batch_size=32, lr=3e-3, val_fraction=0.25, control_loss_weight=0.01,
-                      control_loss_rows=(0, 1))
+    cfg = TrainConfig(
+        epochs=3, batch_size=32, lr=3e-3, val_fraction=0.25, control_loss_weight=0.01, control_loss_rows=(0, 1)
+    )
     ckpt = train_mod.fit(data, model_cfg, cfg, progress=False)
     last = ckpt["history"][-1]
     assert last["val_control_loss"] > 0.0 and np.isfinite(last["val_control_loss"])
     best = min(ckpt["history"], key=lambda e: e["val_loss"] + 0.01 * e["val_control_loss"])
-    assert ckpt["val_loss"] == pytest.approx(best["val_loss"])     # the epoch kept is the objective's best
+    assert ckpt["val_loss"] == pytest.approx(best["val_loss"])  # the epoch kept is the objective's best
 
 
 def test_the_control_loss_is_validated_and_hashed_only_when_set(tmp_path):
@@ -219,8 +225,11 @@ def test_the_control_loss_is_validated_and_hashed_only_when_set(tmp_path):
     cfg["train"]["control_loss_weight"] = 0.0
     assert hashes(load_problem(write_problem(tmp_path / "b.yaml", cfg))) == base
     cfg["train"]["control_loss_weight"] = 0.01
-    with pytest.raises(ConfigError, match=r"train\.control_loss_rows: expected 2 state indices \(one xdot row per "
-                                          r"control\) with control_loss_weight > 0, got none"):
+    with pytest.raises(
+        ConfigError,
+        match=r"train\.control_loss_rows: expected 2 state indices \(one xdot row per "
+        r"control\) with control_loss_weight > 0, got none",
+    ):
         load_problem(write_problem(tmp_path / "c.yaml", cfg))
     cfg["train"]["control_loss_rows"] = [1, 3]
     assert hashes(load_problem(write_problem(tmp_path / "d.yaml", cfg)))["model"] != base["model"]

@@ -1,4 +1,5 @@
 """The PyBullet two-link arm: gymnasium API, torques act, the dynamics match the rigid-body formulas."""
+
 from __future__ import annotations
 
 import gymnasium as gym
@@ -75,5 +76,5 @@ def test_step_limit_is_gymnasiums_time_limit():
     env.close()
     raw = TwoLinkArmEnv()
     raw.reset(seed=0)
-    assert not any(raw.step(np.zeros(2))[3] for _ in range(600))     # the env itself never truncates
+    assert not any(raw.step(np.zeros(2))[3] for _ in range(600))  # the env itself never truncates
     raw.close()

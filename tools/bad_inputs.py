@@ -1,7 +1,8 @@
 """Run `snocp solve` on a set of broken problem files and print each message as a markdown table.
 
-    python tools/bad_inputs.py > docs/errors.md-table     (docs/errors.md holds its output)
+python tools/bad_inputs.py > docs/errors.md-table     (docs/errors.md holds its output)
 """
+
 from __future__ import annotations
 
 import copy
@@ -77,11 +78,14 @@ def main() -> None:
             (p.write_bytes if isinstance(content, bytes) else p.write_text)(content)
             code, msg = run(["solve", str(p), "--results-dir", str(Path(d) / "r")])
             print(f"| {name} | {code} | `{msg.replace(d, '/tmp')}` |")
-        for name, args in [("missing file", ["solve", "nope.yaml"]), ("a directory", ["solve", "problems"]),
-                           ("--goal of the wrong length", ["solve", "problems/arm_reach.yaml", "--goal", "1,2,3"]),
-                           ("mistyped --modes", ["solve", "problems/arm_reach.yaml", "--modes", "autodif"]),
-                           ("mistyped command", ["slove", "problems/arm_reach.yaml"]),
-                           ("goal not numbers", ["solve", "problems/arm_reach.yaml", "--goal", "a,b"])]:
+        for name, args in [
+            ("missing file", ["solve", "nope.yaml"]),
+            ("a directory", ["solve", "problems"]),
+            ("--goal of the wrong length", ["solve", "problems/arm_reach.yaml", "--goal", "1,2,3"]),
+            ("mistyped --modes", ["solve", "problems/arm_reach.yaml", "--modes", "autodif"]),
+            ("mistyped command", ["slove", "problems/arm_reach.yaml"]),
+            ("goal not numbers", ["solve", "problems/arm_reach.yaml", "--goal", "a,b"]),
+        ]:
             code, msg = run(args)
             print(f"| {name} | {code} | `{msg}` |")
 

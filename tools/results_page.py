@@ -17,12 +17,14 @@ after the other and with `--workers 1` (one episode at a time, the cleanest timi
     python benchmarks/derivatives.py problems/arm_reach.yaml
 
 `--cold-dir DIR` also times the same solves from an empty cache in DIR (data collection, training
-and export included; run when DIR does not exist or with `--run`, else read from DIR's run folders). `--tests` times `python -m pytest -q`. Timings that the
-page does not re-measure (the test suite, the cold runs) are kept in `<results>/results_page.json`
-between runs, with their date. Figures that take longer than a run of this script (the seed sweeps,
-the N-link chains) are carried in CARRIED below with the date and command that produced them.
+and export included; run when DIR does not exist or with `--run`, else read from DIR's run folders).
+`--tests` times `python -m pytest -q`. Timings that the page does not re-measure (the test suite,
+the cold runs) are kept in `<results>/results_page.json` between runs, with their date. The seed
+sweeps' table is read from `<results>/sweeps/*.json` (`benchmarks/sweep.py`). The N-link chains'
+own-file figures are carried in CARRIED below with the date and command that produced them.
 Other pages link docs/results.md instead of restating its numbers; tests/test_docs.py checks that.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -41,15 +43,19 @@ PROBLEMS = ("arm_reach", "cartpole_swingup", "mountain_car")
 COMPARE = "arm_reach"
 # Benchmarks whose printed table goes onto the page as it is (kept in results_page.json).
 BENCHMARKS = {
-    "solvers": ("Solver backends on the arm",
-                ["benchmarks/solvers.py", "problems/arm_reach.yaml", "--episodes", "10"],
-                "The SQP modes' LTV QPs in IPOPT and in HPIPM (`structured.qp_solver`), the nonlinear NLP in "
-                "IPOPT and in fatrop (`ocp.solver`), the same episodes for every row, one process."),
-    "derivatives": ("Derivative cost on the arm",
-                    ["benchmarks/derivatives.py", "problems/arm_reach.yaml"],
-                    "One call of the network and of each Jacobian (per call, and mapped over the horizon's "
-                    "30 nodes), interleaved batches in one process, every call on a CasADi function buffer; "
-                    "the ratio is to f alone."),
+    "solvers": (
+        "Solver backends on the arm",
+        ["benchmarks/solvers.py", "problems/arm_reach.yaml", "--episodes", "10"],
+        "The SQP modes' LTV QPs in IPOPT and in HPIPM (`structured.qp_solver`), the nonlinear NLP in "
+        "IPOPT and in fatrop (`ocp.solver`), the same episodes for every row, one process.",
+    ),
+    "derivatives": (
+        "Derivative cost on the arm",
+        ["benchmarks/derivatives.py", "problems/arm_reach.yaml"],
+        "One call of the network and of each Jacobian (per call, and mapped over the horizon's "
+        "30 nodes), interleaved batches in one process, every call on a CasADi function buffer; "
+        "the ratio is to f alone.",
+    ),
 }
 
 
@@ -67,7 +73,10 @@ def machine() -> str:
     except OSError:
         model = platform.processor() or model
     load = ", ".join(f"{x:.1f}" for x in os.getloadavg()) if hasattr(os, "getloadavg") else "n/a"
-    return f"{os.cpu_count()} cores, {model}, {platform.system()} {platform.machine()}; load average {load} when the page was written"
+    return (
+        f"{os.cpu_count()} cores, {model}, {platform.system()} {platform.machine()}; "
+        f"load average {load} when the page was written"
+    )
 
 
 def commit() -> str:
@@ -120,39 +129,9 @@ def successes(m: dict) -> str:
 # Figures this script does not re-measure: each with its date, the commit it was measured at and
 # the command that reproduces it.
 CARRIED = {
-    "mountain_car_sweeps": {
-        "date": "2026-12-24", "commit": "b4d0727",
-        "text": """\
-Held-out episodes of the mountain car, measured with the seed-sweep command
-([seed-sweeps.md](seed-sweeps.md)) on the file's model with HPIPM QPs; "the fallback" is the
-structured mode's exact-tangent fallback (`structured.exact_fallback`, the code default, which
-`problems/mountain_car.yaml` turns off):
-
-```bash
-python benchmarks/sweep.py problems/mountain_car.yaml --seed 1000 --episodes 300
-python benchmarks/sweep.py problems/mountain_car.yaml --seed 2000 --episodes 400
-python benchmarks/sweep.py problems/mountain_car.yaml --seed 3000 --episodes 500
-python benchmarks/sweep.py problems/mountain_car.yaml --seed 1000 --episodes 300 --set structured.exact_fallback=true
-python benchmarks/sweep.py problems/mountain_car.yaml --seed 1000 --episodes 100 --modes structured,autodiff
-```
-
-| variant | seeds x episodes | reached the flag | mean env return |
-|---|---|---|---|
-| the file as shipped, structured | 1000 x 300, 2000 x 400, 3000 x 500 | 1200/1200 | 94.75 (min 94.52) |
-| the file as shipped, structured | 1000 x 100 | 100/100 | 94.76 |
-| the file as shipped, autodiff | 1000 x 100 | 100/100 | 93.40 |
-| with the fallback, structured | 1000 x 300, 2000 x 400 | 691/700 | |
-| with the fallback, structured | 1000 x 300 | 296/300 | |
-| with the fallback and `structured.disturbance_gain: 0.3` (not shipped) | 1000 x 300, 2000 x 400 | 700/700 | 94.2-94.3 |
-
-Bisected on the seed-1000 sweep of 300 episodes: commit ef1b1bc (the fallback made the default,
-`fallback_hold` 5) took it from 300/300 (mean return 94.75) at its parent to 284/300 (88.0). The
-failing episodes stall at x = 0.438, just short of the flag at 0.45 ([mountain_car.md](mountain_car.md)
-says why). The step times of the 100-episode sweep, on a loaded machine: structured 0.97-1.2 ms
-median, autodiff 26-64 ms.""",
-    },
     "chains": {
-        "date": "2026-12-22", "commit": "75a7326",
+        "date": "2026-12-22",
+        "commit": "75a7326",
         "text": """\
 The N-link chains take 10 to 30 minutes each to train from an empty cache, so their figures are
 carried from the measurements made at version 0.18.0 (commit 75a7326, 2026-12-22, on the same
@@ -181,10 +160,44 @@ plan (`--plan`). The road to these settings: [the 10-link chain study](studies/c
 }
 
 
+def sweep_table(results: Path) -> list[str]:
+    """The seed sweeps of the shipped problem files (``benchmarks/sweep.py``, no ``--set``) that
+    ran on the files as they are now (the same problem hash), newest first per problem."""
+    from snocp.config import load_problem
+
+    sections = ("env", "data", "model", "train", "ocp", "structured", "task", "evaluation", "mppi")
+    current = {}
+    for path in sorted((ROOT / "problems").glob("*.yaml")):
+        problem = load_problem(path, resolve=False)
+        current[problem.name] = problem.section_hash(*sections)
+    rows = []
+    for path in sorted((results / "sweeps").glob("*.json")):
+        r = load(path)
+        run = (r or {}).get("run")
+        if not run or r.get("settings") or current.get(r["name"]) != run["problem_hash"]:
+            continue  # a variant, or a sweep of an earlier version of the file
+        for mode, s in r["modes"].items():
+            rows.append((r["name"], mode, r["seed"], s, r["model"], run["started"][:10]))
+    lines = [
+        "| problem | mode | seed x episodes | success | mean env return (min) | final error median (p90) | "
+        "step ms median | model | date |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, mode, seed, s, model, date in sorted(rows, key=lambda t: (t[0], t[1], -t[3]["episodes"])):
+        lines.append(
+            f"| {name} | {mode} | {seed} x {s['episodes']} | {s['successes']}/{s['episodes']} | "
+            f"{s['mean_env_return']:.2f} ({s['env_return_min']:.2f}) | {s['final_error_median']:.4f} "
+            f"({s['final_error_p90']:.4f}) | {s['step_ms_median']:.2f} | {model} | {date} |"
+        )
+    return lines if rows else ["(no sweep of the current files yet: `python benchmarks/sweep.py --check`)"]
+
+
 def solve_table(results: Path) -> tuple[list[str], dict]:
-    lines = ["| problem | mode | success | final error median | step ms median | step ms p90 | solver ms median | "
-             "fallback steps | mean env return |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| problem | mode | success | final error median | step ms median | step ms p90 | solver ms median | "
+        "fallback steps | mean env return |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     stamps = {}
     for name in PROBLEMS:
         run = results / name / "latest-solve"
@@ -195,9 +208,11 @@ def solve_table(results: Path) -> tuple[list[str], dict]:
         stamps[name] = rec["run"]
         for mode, m in rec["modes"].items():
             st, so = m["step_time_ms"], m["solver_time_ms"]
-            lines.append(f"| {name} | {mode} | {successes(m)} | {fmt(m['final_error']['median'])} | "
-                         f"{st['median']:.2f} | {st['p90']:.2f} | {so['median']:.2f} | {m['fallback_steps']} | "
-                         f"{fmt(m.get('mean_env_return'), 4)} |")
+            lines.append(
+                f"| {name} | {mode} | {successes(m)} | {fmt(m['final_error']['median'])} | "
+                f"{st['median']:.2f} | {st['p90']:.2f} | {so['median']:.2f} | {m['fallback_steps']} | "
+                f"{fmt(m.get('mean_env_return'), 4)} |"
+            )
     return lines, stamps
 
 
@@ -207,11 +222,23 @@ def compare_table(results: Path) -> tuple[list[str], dict | None]:
     if rec is None or not (run / "compare.csv").is_file():
         return ["(not run: `snocp compare problems/arm_reach.yaml --workers 1`)"], None
     rows = list(csv.DictReader((run / "compare.csv").open()))
-    cols = ["mode", "success_rate", "final_error_median", "closed_loop_cost_median", "step_time_ms_median",
-            "step_time_ms_p90", "step_time_ms_mean", "solver_time_ms_median", "ipopt_iterations_median",
-            "fallback_steps"]
-    lines = ["| mode | success | final error median | cost median | step ms median | step ms p90 | step ms mean | "
-             "solver ms median | iterations median | fallback steps |", "|---" * len(cols) + "|"]
+    cols = [
+        "mode",
+        "success_rate",
+        "final_error_median",
+        "closed_loop_cost_median",
+        "step_time_ms_median",
+        "step_time_ms_p90",
+        "step_time_ms_mean",
+        "solver_time_ms_median",
+        "ipopt_iterations_median",
+        "fallback_steps",
+    ]
+    lines = [
+        "| mode | success | final error median | cost median | step ms median | step ms p90 | step ms mean | "
+        "solver ms median | iterations median | fallback steps |",
+        "|---" * len(cols) + "|",
+    ]
     n = rec["modes"][rows[0]["mode"]]["episodes"] if rows else 0
     for r in rows:
         m = rec["modes"].get(r["mode"], {})
@@ -232,8 +259,10 @@ def compare_table(results: Path) -> tuple[list[str], dict | None]:
 
 def stamp_line(run: dict) -> str:
     v = run.get("versions", {})
-    return (f"snocp {v.get('snocp', '?')}, casadi {v.get('casadi', '?')}, torch {v.get('torch', '?')}, "
-            f"started {run.get('started', '?')}")
+    return (
+        f"snocp {v.get('snocp', '?')}, casadi {v.get('casadi', '?')}, torch {v.get('torch', '?')}, "
+        f"started {run.get('started', '?')}"
+    )
 
 
 def write_page(results: Path, out: Path, state: dict) -> None:
@@ -260,7 +289,7 @@ def write_page(results: Path, out: Path, state: dict) -> None:
         "## The shipped problems, `snocp solve`",
         "",
         "Each problem file's own episodes and modes (`evaluation`), the model cached, one episode at a "
-        "time. \"step ms\" is the wall time of one MPC step (the controller's whole call), \"solver ms\" "
+        'time. "step ms" is the wall time of one MPC step (the controller\'s whole call), "solver ms" '
         "the QP or NLP solve inside it; the run times are below.",
         "",
         "```bash",
@@ -273,7 +302,7 @@ def write_page(results: Path, out: Path, state: dict) -> None:
         "",
         "Success is judged on the plant's own state: the arm's joint angles within tolerance at the last "
         "step, the cart-pole held upright for the last second, the mountain car at the flag "
-        "(gymnasium's own termination); see [the pipeline](pipeline.md), \"Evaluate\".",
+        '(gymnasium\'s own termination); see [the pipeline](pipeline.md), "Evaluate".',
         "",
         "## Every mode on the arm, `snocp compare`",
         "",
@@ -285,20 +314,34 @@ def write_page(results: Path, out: Path, state: dict) -> None:
         "",
     ]
     if cmp_run:
-        page += [f"{cmp_run['episodes']} episodes per mode; the whole command took {minutes(cmp_run.get('wall'))} "
-                 f"({stamp_line(cmp_run)}). The modes are described in [the pipeline](pipeline.md).", ""]
+        page += [
+            f"{cmp_run['episodes']} episodes per mode; the whole command took {minutes(cmp_run.get('wall'))} "
+            f"({stamp_line(cmp_run)}). The modes are described in [the pipeline](pipeline.md).",
+            "",
+        ]
     for key, (title, cmd, what) in BENCHMARKS.items():
         b = state.get(key)
         page += [f"## {title}", "", "```bash", "python " + " ".join(cmd), "```", "", what, ""]
         if b:
-            page += ["```", b["output"].rstrip(), "```", "",
-                     f"(measured {b['date']} at commit {b['commit']}; the command took {minutes(b['seconds'])}.)", ""]
+            page += [
+                "```",
+                b["output"].rstrip(),
+                "```",
+                "",
+                f"(measured {b['date']} at commit {b['commit']}; the command took {minutes(b['seconds'])}.)",
+                "",
+            ]
         else:
             page += ["(not run yet: `python tools/results_page.py --backends`)", ""]
-    page += ["## Run times", "",
-             "Wall time of the whole command. \"cached\" reuses the data, model and export of an earlier run "
-             "(the table above); \"empty cache\" collects the data, trains and exports first.", "",
-             "| command | cached | empty cache |", "|---|---|---|"]
+    page += [
+        "## Run times",
+        "",
+        'Wall time of the whole command. "cached" reuses the data, model and export of an earlier run '
+        '(the table above); "empty cache" collects the data, trains and exports first.',
+        "",
+        "| command | cached | empty cache |",
+        "|---|---|---|",
+    ]
     cold = state.get("cold", {})
     for p in PROBLEMS:
         rec = load(results / p / "latest-solve" / "metrics.json")
@@ -312,18 +355,32 @@ def write_page(results: Path, out: Path, state: dict) -> None:
     page.append("")
     notes = []
     if cold:
-        notes.append(f"empty-cache runs measured {state.get('cold_date', '?')} with "
-                     "`snocp solve problems/NAME.yaml --workers 1 --results-dir DIR` into an empty DIR")
+        notes.append(
+            f"empty-cache runs measured {state.get('cold_date', '?')} with "
+            "`snocp solve problems/NAME.yaml --workers 1 --results-dir DIR` into an empty DIR"
+        )
     if tests:
         notes.append(f"the test suite measured {tests['date']} at commit {tests['commit']}: {tests.get('summary', '')}")
     if notes:
         page += ["(" + "; ".join(notes) + ".)", ""]
-    page += ["## Held-out seeds: the mountain car", "",
-             f"Carried from measurements of {CARRIED['mountain_car_sweeps']['date']} at commit "
-             f"{CARRIED['mountain_car_sweeps']['commit']}, not re-run by this script.", "",
-             CARRIED["mountain_car_sweeps"]["text"], "",
-             "## High-dimensional systems: the N-link chains", "",
-             CARRIED["chains"]["text"], ""]
+    page += [
+        "## Held-out seeds: the seed sweeps",
+        "",
+        "Each shipped problem's modes on episodes the file was not tuned on (their floors: "
+        "`benchmarks/floors.yaml`; the command and the mountain car's regression: [seed sweeps](seed-sweeps.md)). "
+        "The chains sweep the structured mode only.",
+        "",
+        "```bash",
+        "python benchmarks/sweep.py --check          # every problem of benchmarks/floors.yaml, with its seed",
+        "```",
+        "",
+        *sweep_table(results),
+        "",
+        "## High-dimensional systems: the N-link chains",
+        "",
+        CARRIED["chains"]["text"],
+        "",
+    ]
     out.write_text("\n".join(page))
     print(f"wrote {out.relative_to(ROOT) if out.is_relative_to(ROOT) else out}")
 
@@ -345,20 +402,25 @@ def main(argv: list[str] | None = None) -> None:
     if a.run:
         for p in PROBLEMS:
             timed([*snocp, "solve", f"problems/{p}.yaml", "--workers", "1", "--results-dir", str(results), "--quiet"])
-        timed([*snocp, "compare", f"problems/{COMPARE}.yaml", "--workers", "1", "--results-dir", str(results),
-               "--quiet"])
+        timed(
+            [*snocp, "compare", f"problems/{COMPARE}.yaml", "--workers", "1", "--results-dir", str(results), "--quiet"]
+        )
     if a.run or a.backends:
         for key, (_, cmd, _) in BENCHMARKS.items():
             seconds, output = timed([sys.executable, *cmd, "--results-dir", str(results)], capture=True)
-            state[key] = {"output": output, "seconds": seconds, "commit": commit(),
-                          "date": datetime.now(timezone.utc).strftime("%Y-%m-%d")}
+            state[key] = {
+                "output": output,
+                "seconds": seconds,
+                "commit": commit(),
+                "date": datetime.now(timezone.utc).strftime("%Y-%m-%d"),
+            }
     if a.cold_dir:
         cold = Path(a.cold_dir)
         if a.run or not cold.exists():
             for p in PROBLEMS:
                 timed([*snocp, "solve", f"problems/{p}.yaml", "--workers", "1", "--results-dir", str(cold), "--quiet"])
         state["cold"], state["cold_date"] = {}, None
-        for p in PROBLEMS:                                 # the wall time each run recorded
+        for p in PROBLEMS:  # the wall time each run recorded
             rec = load(cold / p / "latest-solve" / "metrics.json")
             if rec and rec["run"]["cache"]["built"]:
                 state["cold"][p] = wall_seconds(cold / p / "latest-solve" / "metrics.json", rec)
@@ -366,12 +428,22 @@ def main(argv: list[str] | None = None) -> None:
     if a.tests:
         print("$ python -m pytest -q", flush=True)
         t = time.perf_counter()
-        p = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider"], cwd=ROOT, text=True,
-                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, check=False)
+        p = subprocess.run(
+            [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider"],
+            cwd=ROOT,
+            text=True,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            check=False,
+        )
         print(p.stdout[-3000:])
         summary = next((line.strip("= ") for line in reversed(p.stdout.splitlines()) if " in " in line), "")
-        state["tests"] = {"seconds": time.perf_counter() - t, "commit": commit(), "summary": summary,
-                          "date": datetime.now(timezone.utc).strftime("%Y-%m-%d")}
+        state["tests"] = {
+            "seconds": time.perf_counter() - t,
+            "commit": commit(),
+            "summary": summary,
+            "date": datetime.now(timezone.utc).strftime("%Y-%m-%d"),
+        }
     if a.note is not None:
         state["note"] = a.note
     results.mkdir(parents=True, exist_ok=True)

@@ -5,15 +5,16 @@
 snocp builds nothing that needs a plant: the model comes from the log, the MPC runs on it, and
 this loop reads the machine, asks the controller, applies the command.
 """
+
 from __future__ import annotations
 
 import sys
 from pathlib import Path
 
 import numpy as np
+from machine import Machine
 
 import snocp
-from machine import Machine
 
 HERE = Path(__file__).parent
 
@@ -25,11 +26,13 @@ def main(results_dir: str = "results", steps: int = 150) -> list[float]:
         m = Machine(seed=2)
         m.start([0.0, 0.0])
         ctrl.reset(goal=[goal])
-        for _ in range(steps):                       # 3 s
+        for _ in range(steps):  # 3 s
             m.apply(ctrl(m.read()))
         errors.append(abs(m.x[0] - goal))
-        print(f"goal {goal:+.2f} rad: theta after {steps * 0.02:.1f} s = {m.x[0]:+.4f} rad, "
-              f"speed {m.x[1]:+.4f} rad/s, median step {np.median([r.step_time for r in ctrl.records]) * 1e3:.1f} ms")
+        print(
+            f"goal {goal:+.2f} rad: theta after {steps * 0.02:.1f} s = {m.x[0]:+.4f} rad, "
+            f"speed {m.x[1]:+.4f} rad/s, median step {np.median([r.step_time for r in ctrl.records]) * 1e3:.1f} ms"
+        )
     return errors
 
 

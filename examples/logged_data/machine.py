@@ -8,6 +8,7 @@ log that ``record_log.py`` writes, and the controller is driven by ``drive.py``'
 
 State (theta [rad], theta_dot [rad/s]), sampled every DT = 0.02 s.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -25,7 +26,7 @@ class Machine:
         self.x = np.asarray(x0, dtype=float).copy()
 
     def read(self) -> np.ndarray:
-        return self.x + self.rng.normal(0.0, 1e-4, 2)        # encoder noise
+        return self.x + self.rng.normal(0.0, 1e-4, 2)  # encoder noise
 
     def apply(self, u) -> None:
         """Hold the command for one sample period (fine internal steps, as physics would)."""

@@ -13,6 +13,7 @@ in x (the state-setter protocol). The episode never ends by itself; gymnasium's 
 
 Importing this file registers the gymnasium id and its snocp Plant: that is all snocp needs.
 """
+
 from __future__ import annotations
 
 import casadi as ca
@@ -65,7 +66,16 @@ class TorquePendulumEnv(gym.Env):
         return x.astype(np.float32), reward, False, False, {}
 
 
-snocp.register_plant(snocp.Plant(
-    id="examples/TorquePendulum-v0", entry_point=TorquePendulumEnv, max_episode_steps=500,
-    state_labels=("theta [rad]", "theta_dot [rad/s]"), control_labels=("torque [N m]",),
-    state_setter=True, vector_field=vector_field, integrator="rk4", substeps=SUBSTEPS))
+snocp.register_plant(
+    snocp.Plant(
+        id="examples/TorquePendulum-v0",
+        entry_point=TorquePendulumEnv,
+        max_episode_steps=500,
+        state_labels=("theta [rad]", "theta_dot [rad/s]"),
+        control_labels=("torque [N m]",),
+        state_setter=True,
+        vector_field=vector_field,
+        integrator="rk4",
+        substeps=SUBSTEPS,
+    )
+)

@@ -7,6 +7,7 @@ about them (``snocp.plants``): the same registry a user's plant goes into. Impor
 package imports neither gymnasium nor PyBullet; PyBullet is imported when a PyBullet env is
 first made (:data:`pybullet`).
 """
+
 from __future__ import annotations
 
 import os
@@ -51,9 +52,10 @@ class _AfterGymnasium:
         def exec_and_register(module):
             exec_module(module)
             register_ids()
+
         try:
             loader.exec_module = exec_and_register
-        except (AttributeError, TypeError):     # a loader that takes no attribute: snocp.plants registers them
+        except (AttributeError, TypeError):  # a loader that takes no attribute: snocp.plants registers them
             pass
         return spec
 

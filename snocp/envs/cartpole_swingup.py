@@ -26,6 +26,7 @@ never truncates: ``gymnasium.make`` adds the TimeLimit (500 steps unless ``max_e
 ``casadi_vector_field`` is the same vector field in CasADi symbols (the plant's true dynamics,
 with RK4 as its integrator, for the ``oracle`` mode and ``snocp analyze``).
 """
+
 from __future__ import annotations
 
 import gymnasium as gym
@@ -33,16 +34,16 @@ import numpy as np
 
 from snocp.plants import Plant, check_positive
 
-GRAVITY = 9.8          # m/s^2, gymnasium CartPole's gravity
-LENGTH = 0.5           # m, gymnasium CartPole's pole half-length, used as the pendulum length
-DT = 0.02              # s, gymnasium CartPole's tau
-SUBSTEPS = 4           # RK4 steps per env step
-MAX_ACCEL = 10.0       # m/s^2, the action box
-X_THRESHOLD = 2.4      # m, track half-length (terminates), as in CartPole
+GRAVITY = 9.8  # m/s^2, gymnasium CartPole's gravity
+LENGTH = 0.5  # m, gymnasium CartPole's pole half-length, used as the pendulum length
+DT = 0.02  # s, gymnasium CartPole's tau
+SUBSTEPS = 4  # RK4 steps per env step
+MAX_ACCEL = 10.0  # m/s^2, the action box
+X_THRESHOLD = 2.4  # m, track half-length (terminates), as in CartPole
 MAX_CART_SPEED = 10.0  # m/s, safety limit on |x_dot| (terminates)
-MAX_SPEED = 15.0       # rad/s, safety limit on |theta_dot| (terminates)
+MAX_SPEED = 15.0  # rad/s, safety limit on |theta_dot| (terminates)
 MAX_ANGLE = 2 * np.pi  # rad, safety limit on |theta|: a pole that spins a full turn has failed
-START_NOISE = 0.05     # default start: hanging at rest, each entry uniform in +-START_NOISE
+START_NOISE = 0.05  # default start: hanging at rest, each entry uniform in +-START_NOISE
 
 
 def dynamics(x, u, g: float = GRAVITY, l: float = LENGTH) -> np.ndarray:
@@ -72,12 +73,27 @@ class CartPoleSwingUpEnv(gym.Env):
 
     metadata = {"render_modes": []}
 
-    def __init__(self, dt: float = DT, substeps: int = SUBSTEPS, max_accel: float = MAX_ACCEL,
-                 x_threshold: float = X_THRESHOLD, max_cart_speed: float = MAX_CART_SPEED,
-                 max_speed: float = MAX_SPEED, max_angle: float = MAX_ANGLE,
-                 start_low: list | None = None, start_high: list | None = None):
-        check_positive(dt=dt, substeps=substeps, max_accel=max_accel, x_threshold=x_threshold,
-                       max_cart_speed=max_cart_speed, max_speed=max_speed, max_angle=max_angle)
+    def __init__(
+        self,
+        dt: float = DT,
+        substeps: int = SUBSTEPS,
+        max_accel: float = MAX_ACCEL,
+        x_threshold: float = X_THRESHOLD,
+        max_cart_speed: float = MAX_CART_SPEED,
+        max_speed: float = MAX_SPEED,
+        max_angle: float = MAX_ANGLE,
+        start_low: list | None = None,
+        start_high: list | None = None,
+    ):
+        check_positive(
+            dt=dt,
+            substeps=substeps,
+            max_accel=max_accel,
+            x_threshold=x_threshold,
+            max_cart_speed=max_cart_speed,
+            max_speed=max_speed,
+            max_angle=max_angle,
+        )
         self.dt, self.substeps = float(dt), int(substeps)
         self.max_accel, self.x_threshold = float(max_accel), float(x_threshold)
         self.max_cart_speed, self.max_speed = float(max_cart_speed), float(max_speed)
@@ -122,8 +138,7 @@ class CartPoleSwingUpEnv(gym.Env):
         self._x = x
         self._steps += 1
         off_track = bool(abs(x[0]) > self.x_threshold)
-        unsafe = bool(abs(x[1]) > self.max_cart_speed or abs(x[3]) > self.max_speed
-                      or abs(x[2]) > self.max_angle)
+        unsafe = bool(abs(x[1]) > self.max_cart_speed or abs(x[3]) > self.max_speed or abs(x[2]) > self.max_angle)
         terminated = off_track or unsafe
         reward = -float(np.cos(x[2])) - 0.01 * float(x[0] ** 2)  # nominal; the OCP carries the real task cost
         return self._obs(), reward, terminated, False, {"unsafe": unsafe, "off_track": off_track}
@@ -136,8 +151,15 @@ def casadi_vector_field(x, u):
     return ca.vertcat(x[1], u[0], x[3], -(u[0] * ca.cos(x[2]) + GRAVITY * ca.sin(x[2])) / LENGTH)
 
 
-PLANT = Plant(id="snocp/CartPoleSwingUp-v0", entry_point=f"{__name__}:CartPoleSwingUpEnv", dt_kwarg="dt",
-              state_labels=("x [m]", "x_dot [m/s]", "theta [rad]", "theta_dot [rad/s]"),
-              control_labels=("cart acceleration [m/s^2]",), state_setter=True,
-              vector_field=casadi_vector_field, integrator="rk4", substeps_kwarg="substeps",
-              max_episode_steps=500)
+PLANT = Plant(
+    id="snocp/CartPoleSwingUp-v0",
+    entry_point=f"{__name__}:CartPoleSwingUpEnv",
+    dt_kwarg="dt",
+    state_labels=("x [m]", "x_dot [m/s]", "theta [rad]", "theta_dot [rad/s]"),
+    control_labels=("cart acceleration [m/s^2]",),
+    state_setter=True,
+    vector_field=casadi_vector_field,
+    integrator="rk4",
+    substeps_kwarg="substeps",
+    max_episode_steps=500,
+)

@@ -12,6 +12,7 @@ inner motors to be controllable). One step lasts ``dt`` seconds in ``substeps`` 
 torques re-applied at each, as PyBullet clears them); a joint speed above ``max_speed`` or an
 angle beyond ``max_angle`` terminates; gymnasium's TimeLimit truncates (``max_episode_steps``).
 """
+
 from __future__ import annotations
 
 import os
@@ -20,7 +21,7 @@ import tempfile
 import gymnasium as gym
 import numpy as np
 
-from snocp.envs import pybullet as pb    # imported when the first env is made
+from snocp.envs import pybullet as pb  # imported when the first env is made
 from snocp.plants import Plant, check_positive
 
 LINK_LENGTH, LINK_MASS = 0.5, 1.0
@@ -28,16 +29,22 @@ LINK_LENGTH, LINK_MASS = 0.5, 1.0
 
 def chain_urdf(n_links: int, length: float = LINK_LENGTH, mass: float = LINK_MASS) -> str:
     izz = mass * length**2 / 12
-    links = ['<link name="base"><inertial><origin xyz="0 0 0"/><mass value="0"/>'
-             '<inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"/></inertial></link>']
+    links = [
+        '<link name="base"><inertial><origin xyz="0 0 0"/><mass value="0"/>'
+        '<inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"/></inertial></link>'
+    ]
     joints = []
     for i in range(n_links):
-        links.append(f'<link name="link{i}"><inertial><origin xyz="{length / 2} 0 0"/><mass value="{mass}"/>'
-                     f'<inertia ixx="0.0005" ixy="0" ixz="0" iyy="{izz}" iyz="0" izz="{izz}"/></inertial></link>')
+        links.append(
+            f'<link name="link{i}"><inertial><origin xyz="{length / 2} 0 0"/><mass value="{mass}"/>'
+            f'<inertia ixx="0.0005" ixy="0" ixz="0" iyy="{izz}" iyz="0" izz="{izz}"/></inertial></link>'
+        )
         parent = "base" if i == 0 else f"link{i - 1}"
         offset = 0.0 if i == 0 else length
-        joints.append(f'<joint name="j{i}" type="continuous"><parent link="{parent}"/><child link="link{i}"/>'
-                      f'<origin xyz="{offset} 0 0"/><axis xyz="0 0 1"/></joint>')
+        joints.append(
+            f'<joint name="j{i}" type="continuous"><parent link="{parent}"/><child link="link{i}"/>'
+            f'<origin xyz="{offset} 0 0"/><axis xyz="0 0 1"/></joint>'
+        )
     return '<?xml version="1.0"?><robot name="chain">' + "".join(links + joints) + "</robot>"
 
 
@@ -56,9 +63,16 @@ class ChainArmEnv(gym.Env):
 
     metadata = {"render_modes": []}
 
-    def __init__(self, n_links: int = 3, dt: float = 0.05, substeps: int = 5, max_torque: float | list = 1.5,
-                 max_speed: float = 10.0, max_angle: float = 3.0,
-                 joint_damping: float | list = 0.0):
+    def __init__(
+        self,
+        n_links: int = 3,
+        dt: float = 0.05,
+        substeps: int = 5,
+        max_torque: float | list = 1.5,
+        max_speed: float = 10.0,
+        max_angle: float = 3.0,
+        joint_damping: float | list = 0.0,
+    ):
         check_positive(n_links=n_links, dt=dt, substeps=substeps, max_speed=max_speed, max_angle=max_angle)
         self.n, self.dt, self.substeps = int(n_links), float(dt), int(substeps)
         self.max_torque = _per_joint(max_torque, self.n, "max_torque")
@@ -68,23 +82,26 @@ class ChainArmEnv(gym.Env):
         self.max_speed, self.max_angle = float(max_speed), float(max_angle)
         high = np.tile([max_angle, max_speed], self.n).astype(np.float32) * 1.5
         self.observation_space = gym.spaces.Box(-high, high, dtype=np.float32)
-        self.action_space = gym.spaces.Box(-self.max_torque.astype(np.float32), self.max_torque.astype(np.float32),
-                                           dtype=np.float32)
+        self.action_space = gym.spaces.Box(
+            -self.max_torque.astype(np.float32), self.max_torque.astype(np.float32), dtype=np.float32
+        )
         self._client = pb.connect(pb.DIRECT)
         pb.setTimeStep(self.dt / self.substeps, physicsClientId=self._client)
         fd, path = tempfile.mkstemp(suffix=".urdf")
         with os.fdopen(fd, "w") as fh:
             fh.write(chain_urdf(self.n))
         try:
-            self._robot = pb.loadURDF(path, useFixedBase=True, flags=pb.URDF_USE_INERTIA_FROM_FILE,
-                                      physicsClientId=self._client)
+            self._robot = pb.loadURDF(
+                path, useFixedBase=True, flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=self._client
+            )
         finally:
             os.unlink(path)
         self._joints = list(range(self.n))
         for j in self._joints:
             pb.changeDynamics(self._robot, j, linearDamping=0.0, angularDamping=0.0, physicsClientId=self._client)
-        pb.setJointMotorControlArray(self._robot, self._joints, pb.VELOCITY_CONTROL, forces=[0.0] * self.n,
-                                     physicsClientId=self._client)
+        pb.setJointMotorControlArray(
+            self._robot, self._joints, pb.VELOCITY_CONTROL, forces=[0.0] * self.n, physicsClientId=self._client
+        )
         self._steps = 0
 
     @property
@@ -111,8 +128,9 @@ class ChainArmEnv(gym.Env):
                 js = pb.getJointStates(self._robot, self._joints, physicsClientId=self._client)
                 qd = np.array([j[1] for j in js])
                 applied = tau - self.joint_damping * qd
-            pb.setJointMotorControlArray(self._robot, self._joints, pb.TORQUE_CONTROL, forces=applied.tolist(),
-                                         physicsClientId=self._client)
+            pb.setJointMotorControlArray(
+                self._robot, self._joints, pb.TORQUE_CONTROL, forces=applied.tolist(), physicsClientId=self._client
+            )
             pb.stepSimulation(physicsClientId=self._client)
         self._steps += 1
         x = self.state
@@ -126,8 +144,14 @@ class ChainArmEnv(gym.Env):
         self._client = None
 
 
-def casadi_step(n_links: int, dt: float, substeps: int, joint_damping: float | list = 0.0,
-                length: float = LINK_LENGTH, mass: float = LINK_MASS):
+def casadi_step(
+    n_links: int,
+    dt: float,
+    substeps: int,
+    joint_damping: float | list = 0.0,
+    length: float = LINK_LENGTH,
+    mass: float = LINK_MASS,
+):
     """The chain's true equations as CasADi SX: one physics substep (x, tau) -> (x_next, dx_next/dx,
     dx_next/dtau), with x = (theta_1, theta_1_dot, ...) and PyBullet's semi-implicit Euler of
     length dt / substeps. M(q) = sum_i m J_i^T J_i + I_zz e_i^T e_i (J_i the Jacobian of link i's
@@ -140,7 +164,7 @@ def casadi_step(n_links: int, dt: float, substeps: int, joint_damping: float | l
     inertia = mass * length**2 / 12
     phi, joint, M = 0, ca.SX.zeros(2), ca.SX.zeros(n, n)
     for i in range(n):
-        phi = phi + q[i]                                  # link i's absolute angle
+        phi = phi + q[i]  # link i's absolute angle
         direction = ca.vertcat(ca.cos(phi), ca.sin(phi))
         J = ca.jacobian(joint + length / 2 * direction, q)
         e = ca.horzcat(ca.SX.ones(1, i + 1), ca.SX.zeros(1, n - i - 1))
@@ -153,9 +177,19 @@ def casadi_step(n_links: int, dt: float, substeps: int, joint_damping: float | l
     x_next = ca.vertcat(*[v for i in range(n) for v in (q[i] + h * qd_next[i], qd_next[i])])
     x = ca.SX.sym("x", 2 * n)
     x_next = ca.substitute(x_next, ca.vertcat(q, qd), ca.vertcat(x[0::2], x[1::2]))
-    return ca.Function("chain_substep", [x, tau], [x_next, ca.jacobian(x_next, x), ca.jacobian(x_next, tau)],
-                       ["x", "u"], ["x_next", "A", "B"])
+    return ca.Function(
+        "chain_substep",
+        [x, tau],
+        [x_next, ca.jacobian(x_next, x), ca.jacobian(x_next, tau)],
+        ["x", "u"],
+        ["x_next", "A", "B"],
+    )
 
 
-PLANT = Plant(id="snocp/ChainArm-v0", entry_point=f"{__name__}:ChainArmEnv", dt_kwarg="dt", state_setter=True,
-              max_episode_steps=500)     # labels: x0, x1, ... (theta_i, theta_i_dot interleaved)
+PLANT = Plant(
+    id="snocp/ChainArm-v0",
+    entry_point=f"{__name__}:ChainArmEnv",
+    dt_kwarg="dt",
+    state_setter=True,
+    max_episode_steps=500,
+)  # labels: x0, x1, ... (theta_i, theta_i_dot interleaved)

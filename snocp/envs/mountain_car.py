@@ -25,6 +25,7 @@ usual) and then sets ``env.unwrapped.state`` to exactly that state.
 ``casadi_vector_field`` is its per-step difference in CasADi symbols (up to the clipping), the
 true dynamics for the ``oracle`` mode and ``snocp analyze``.
 """
+
 from __future__ import annotations
 
 import math
@@ -38,7 +39,7 @@ MIN_POSITION, MAX_POSITION = -1.2, 0.6
 MAX_SPEED = 0.07
 GOAL_POSITION = 0.45
 POWER, GRAVITY = 0.0015, 0.0025
-BOTTOM = -math.pi / 6          # cos(3 x) = 0: the valley bottom, an equilibrium at rest with action 0
+BOTTOM = -math.pi / 6  # cos(3 x) = 0: the valley bottom, an equilibrium at rest with action 0
 
 
 def true_step(state, action: float) -> tuple[np.ndarray, bool]:
@@ -78,10 +79,12 @@ class MountainCarAdapter(gym.Wrapper):
         inner = self.env.unwrapped
         lo = np.array([inner.min_position, -inner.max_speed], dtype=np.float64)
         hi = np.array([inner.max_position, inner.max_speed], dtype=np.float64)
-        if np.any(x < lo - 1e-6) or np.any(x > hi + 1e-6):     # 1e-6: a float32 observation is accepted
-            raise ValueError(f"options['state']: {x.tolist()} is outside the env's box "
-                             f"position in [{lo[0]}, {hi[0]}], |velocity| <= {hi[1]}")
-        inner.state = x.copy()     # float64, as gymnasium's own reset stores it
+        if np.any(x < lo - 1e-6) or np.any(x > hi + 1e-6):  # 1e-6: a float32 observation is accepted
+            raise ValueError(
+                f"options['state']: {x.tolist()} is outside the env's box "
+                f"position in [{lo[0]}, {hi[0]}], |velocity| <= {hi[1]}"
+            )
+        inner.state = x.copy()  # float64, as gymnasium's own reset stores it
         return x.astype(np.float32), info
 
     @property
@@ -95,9 +98,16 @@ def casadi_vector_field(x, u):
     import casadi as ca
 
     dv = POWER * u[0] - GRAVITY * ca.cos(3 * x[0])
-    return ca.vertcat(x[1] + dv, dv)          # x' = x + v', v' = v + dv
+    return ca.vertcat(x[1] + dv, dv)  # x' = x + v', v' = v + dv
 
 
-PLANT = Plant(id="MountainCarContinuous-v0", fixed_dt=1.0, time_unit="step",
-              state_labels=("position", "velocity"), control_labels=("force",), state_setter=True,
-              wrapper=f"{__name__}:MountainCarAdapter", vector_field=casadi_vector_field)
+PLANT = Plant(
+    id="MountainCarContinuous-v0",
+    fixed_dt=1.0,
+    time_unit="step",
+    state_labels=("position", "velocity"),
+    control_labels=("force",),
+    state_setter=True,
+    wrapper=f"{__name__}:MountainCarAdapter",
+    vector_field=casadi_vector_field,
+)

@@ -22,6 +22,7 @@ adds the TimeLimit, 500 steps unless ``max_episode_steps``). ``casadi_vector_fie
 equation above in CasADi symbols, the true dynamics for the ``oracle`` mode and ``snocp analyze``;
 PyBullet integrates it by semi-implicit Euler over the substeps.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -29,11 +30,11 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
-from snocp.envs import pybullet as pb    # imported when the first env is made
+from snocp.envs import pybullet as pb  # imported when the first env is made
 from snocp.plants import Plant, check_positive
 
 URDF = Path(__file__).with_name("assets") / "two_link_arm.urdf"
-LINK_MASS, LINK_LENGTH = 1.0, 0.5    # kg, m: the uniform rods of the URDF
+LINK_MASS, LINK_LENGTH = 1.0, 0.5  # kg, m: the uniform rods of the URDF
 JOINTS = (0, 1)
 
 
@@ -42,9 +43,16 @@ class TwoLinkArmEnv(gym.Env):
 
     metadata = {"render_modes": []}
 
-    def __init__(self, dt: float = 0.05, substeps: int = 5, max_torque: float = 1.5,
-                 max_speed: float = 10.0, max_angle: float = 3.0,
-                 start_low: list | None = None, start_high: list | None = None):
+    def __init__(
+        self,
+        dt: float = 0.05,
+        substeps: int = 5,
+        max_torque: float = 1.5,
+        max_speed: float = 10.0,
+        max_angle: float = 3.0,
+        start_low: list | None = None,
+        start_high: list | None = None,
+    ):
         check_positive(dt=dt, substeps=substeps, max_torque=max_torque, max_speed=max_speed, max_angle=max_angle)
         self.dt, self.substeps = float(dt), int(substeps)
         self.max_torque, self.max_speed, self.max_angle = float(max_torque), float(max_speed), float(max_angle)
@@ -56,12 +64,14 @@ class TwoLinkArmEnv(gym.Env):
         self._client = pb.connect(pb.DIRECT)
         pb.setGravity(0, 0, -9.81, physicsClientId=self._client)
         pb.setTimeStep(self.dt / self.substeps, physicsClientId=self._client)
-        self._robot = pb.loadURDF(str(URDF), useFixedBase=True, flags=pb.URDF_USE_INERTIA_FROM_FILE,
-                                  physicsClientId=self._client)
+        self._robot = pb.loadURDF(
+            str(URDF), useFixedBase=True, flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=self._client
+        )
         for j in JOINTS:
             pb.changeDynamics(self._robot, j, linearDamping=0.0, angularDamping=0.0, physicsClientId=self._client)
-        pb.setJointMotorControlArray(self._robot, JOINTS, pb.VELOCITY_CONTROL, forces=[0.0, 0.0],
-                                     physicsClientId=self._client)
+        pb.setJointMotorControlArray(
+            self._robot, JOINTS, pb.VELOCITY_CONTROL, forces=[0.0, 0.0], physicsClientId=self._client
+        )
         self._steps = 0
 
     # -- state access -------------------------------------------------------------------
@@ -84,8 +94,11 @@ class TwoLinkArmEnv(gym.Env):
 
     def bias_torque(self, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
         """Coriolis, centrifugal and gravity torques b(q, qd): qdd = M^-1 (tau - b)."""
-        return np.array(pb.calculateInverseDynamics(self._robot, [float(v) for v in q], [float(v) for v in qd],
-                                                    [0.0, 0.0], physicsClientId=self._client))
+        return np.array(
+            pb.calculateInverseDynamics(
+                self._robot, [float(v) for v in q], [float(v) for v in qd], [0.0, 0.0], physicsClientId=self._client
+            )
+        )
 
     # -- gymnasium API ------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -101,15 +114,21 @@ class TwoLinkArmEnv(gym.Env):
     def step(self, action):
         tau = np.clip(np.asarray(action, dtype=np.float64).reshape(2), -self.max_torque, self.max_torque)
         for _ in range(self.substeps):  # PyBullet clears applied torques after every physics step
-            pb.setJointMotorControlArray(self._robot, JOINTS, pb.TORQUE_CONTROL, forces=tau.tolist(),
-                                         physicsClientId=self._client)
+            pb.setJointMotorControlArray(
+                self._robot, JOINTS, pb.TORQUE_CONTROL, forces=tau.tolist(), physicsClientId=self._client
+            )
             pb.stepSimulation(physicsClientId=self._client)
         self._steps += 1
         x = self._state()
         unsafe = bool(np.any(np.abs(x[[1, 3]]) > self.max_speed) or np.any(np.abs(x[[0, 2]]) > self.max_angle))
         reward = -float(x[0] ** 2 + x[2] ** 2)  # nominal; the OCP carries the real task cost
-        return np.clip(x, self.observation_space.low, self.observation_space.high).astype(np.float32), \
-            reward, unsafe, False, {"unsafe": unsafe}
+        return (
+            np.clip(x, self.observation_space.low, self.observation_space.high).astype(np.float32),
+            reward,
+            unsafe,
+            False,
+            {"unsafe": unsafe},
+        )
 
     def close(self):
         if self._client is not None and pb.isConnected(self._client):
@@ -128,14 +147,21 @@ def casadi_vector_field(x, u):
     m12 = inertia + m * (lc**2 + l * lc * ca.cos(q2))
     m22 = inertia + m * lc**2
     h = m * l * lc * ca.sin(q2)
-    b1, b2 = -h * (2 * q1d * q2d + q2d**2), h * q1d**2          # Coriolis and centrifugal torques
+    b1, b2 = -h * (2 * q1d * q2d + q2d**2), h * q1d**2  # Coriolis and centrifugal torques
     r1, r2 = u[0] - b1, u[1] - b2
     det = m11 * m22 - m12**2
     return ca.vertcat(q1d, (m22 * r1 - m12 * r2) / det, q2d, (m11 * r2 - m12 * r1) / det)
 
 
-PLANT = Plant(id="snocp/TwoLinkArm-v0", entry_point=f"{__name__}:TwoLinkArmEnv", dt_kwarg="dt",
-              state_labels=("theta1 [rad]", "theta1_dot [rad/s]", "theta2 [rad]", "theta2_dot [rad/s]"),
-              control_labels=("tau1 [N m]", "tau2 [N m]"), state_setter=True,
-              vector_field=casadi_vector_field, integrator="semi_implicit_euler", substeps_kwarg="substeps",
-              max_episode_steps=500)
+PLANT = Plant(
+    id="snocp/TwoLinkArm-v0",
+    entry_point=f"{__name__}:TwoLinkArmEnv",
+    dt_kwarg="dt",
+    state_labels=("theta1 [rad]", "theta1_dot [rad/s]", "theta2 [rad]", "theta2_dot [rad/s]"),
+    control_labels=("tau1 [N m]", "tau2 [N m]"),
+    state_setter=True,
+    vector_field=casadi_vector_field,
+    integrator="semi_implicit_euler",
+    substeps_kwarg="substeps",
+    max_episode_steps=500,
+)
