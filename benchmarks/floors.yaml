@@ -43,3 +43,11 @@ chain6_reach:
   ci: false
   floors:
     structured: {success_rate: 0.95, final_error_median: 0.03}
+
+chain8_reach:
+  problem: problems/chain8_reach.yaml
+  seed: 5000
+  episodes: 100
+  ci: false
+  floors:
+    structured: {success_rate: 0.92, final_error_median: 0.03}
