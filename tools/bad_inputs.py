@@ -74,10 +74,10 @@ def main() -> None:
     print("| input | exit | message |\n|---|---|---|")
     with tempfile.TemporaryDirectory() as d:
         for name, content in CASES:
-            p = Path(d) / "x.yaml"
+            p = Path(d) / "problem.yaml"
             (p.write_bytes if isinstance(content, bytes) else p.write_text)(content)
             code, msg = run(["solve", str(p), "--results-dir", str(Path(d) / "r")])
-            print(f"| {name} | {code} | `{msg.replace(d, '/tmp')}` |")
+            print(f"| {name} | {code} | `{msg.replace(d + '/', '')}` |")  # names relative to the folder
         for name, args in [
             ("missing file", ["solve", "nope.yaml"]),
             ("a directory", ["solve", "problems"]),
