@@ -215,6 +215,8 @@ def with_settings(path: str, settings: list[str]):
         node = doc
         for key in parents:
             node = node.setdefault(key, {})
+            if not isinstance(node, dict):
+                raise SystemExit(f"--set {setting}: {key} is not a section of {path}")
         node[leaf] = yaml.safe_load(value)
     return problem_from_dict(doc, shown, Path(path).resolve().parent, Path(path).stem)
 
@@ -342,6 +344,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
     modes = tuple(m.strip() for m in args.modes.split(",")) if args.modes else None
+    from snocp.modes import MODE_NAMES
+
+    unknown_modes = [m for m in modes or () if m not in MODE_NAMES]
+    if unknown_modes:
+        ap.error(f"--modes: {unknown_modes[0]!r} is not a mode ({', '.join(MODE_NAMES)})")
     if not args.check:
         if not args.problem:
             ap.error("give a problem file, or --check")
