@@ -51,3 +51,11 @@ chain8_reach:
   ci: false
   floors:
     structured: {success_rate: 0.92, final_error_median: 0.03}
+
+chain10_reach:
+  problem: problems/chain10_reach.yaml
+  seed: 5000
+  episodes: 100
+  ci: false
+  floors:
+    structured: {success_rate: 0.75, final_error_median: 0.025}

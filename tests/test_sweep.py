@@ -1,0 +1,183 @@
+"""The seed sweep and its floors (benchmarks/sweep.py, benchmarks/floors.yaml): the check fails on a
+model that cannot do the task, names the figure and the floor, and every shipped problem has floors."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import yaml
+
+from tests.conftest import write_problem
+
+ROOT = Path(__file__).resolve().parents[1]
+SWEEP = ROOT / "benchmarks" / "sweep.py"
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+import sweep  # noqa: E402  (benchmarks/ is not a package)
+
+
+def _result(success: float, ret: float, err: float) -> dict:
+    return {
+        "name": "p",
+        "seed": 7,
+        "modes": {
+            "structured": {
+                "success_rate": success,
+                "mean_env_return": ret,
+                "final_error_median": err,
+                "successes": int(round(100 * success)) if success == success else 0,
+                "episodes": 100,
+            }
+        },
+    }
+
+
+def test_below_floors_sees_each_kind_of_floor():
+    floors = {"structured": {"success_rate": 1.0, "mean_env_return": 93.0, "final_error_median": 0.05}}
+    assert sweep.below_floors(_result(1.0, 93.0, 0.05), floors) == []  # at the floor: passes
+    low = sweep.below_floors(_result(0.99, 92.9, 0.051), floors)
+    assert [line.split(": ")[2].split()[0] for line in low] == ["success_rate", "mean_env_return", "final_error_median"]
+    assert "expected >= 1" in low[0] and "99/100 episodes of seed 7" in low[0]
+    assert "expected <= 0.05" in low[2]
+    assert sweep.below_floors(_result(float("nan"), 95.0, 0.0), {"structured": {"success_rate": 0.5}})
+    assert sweep.below_floors(_result(1.0, 95.0, 0.0), {"autodiff": {"success_rate": 0.5}}) == ["p: autodiff: not run"]
+
+
+def test_every_shipped_problem_has_floors():
+    table = sweep.load_floors()
+    shipped = {p.stem for p in (ROOT / "problems").glob("*.yaml")}
+    assert shipped <= set(table)
+    for name, entry in table.items():
+        problem = yaml.safe_load((ROOT / entry["problem"]).read_text())
+        assert problem["name"] == name
+        assert entry["seed"] != problem["evaluation"]["seed"]  # held out
+        assert "structured" in entry["floors"]
+    assert table["mountain_car"]["ci"] and table["mountain_car"]["episodes"] >= 100
+    assert table["mountain_car"]["floors"]["structured"] == {"success_rate": 1.0, "mean_env_return": 93.0}
+
+
+def test_the_check_fails_on_a_broken_model(tmp_path):
+    """The mountain car trained for one epoch on 30 rollouts (a model that has learned nothing
+    useful): ``--check`` exits 1 and names the problem, the mode, the figure and its floor."""
+    cfg = yaml.safe_load((ROOT / "problems" / "mountain_car.yaml").read_text())
+    cfg["name"] = "mountain_car_broken"
+    cfg["data"].update(trajectories=30, max_steps=50)
+    cfg["train"].update(epochs=1)
+    cfg["evaluation"].update(steps=150)
+    write_problem(tmp_path / "mountain_car_broken.yaml", cfg)
+    floors = {
+        "mountain_car_broken": {
+            "problem": str(tmp_path / "mountain_car_broken.yaml"),
+            "seed": 1000,
+            "episodes": 4,
+            "ci": True,
+            "floors": {"structured": {"success_rate": 1.0, "mean_env_return": 93.0}},
+        }
+    }
+    (tmp_path / "floors.yaml").write_text(yaml.safe_dump(floors))
+    out = subprocess.run(
+        [
+            sys.executable,
+            str(SWEEP),
+            "--check",
+            "--ci",
+            "--floors",
+            str(tmp_path / "floors.yaml"),
+            "--results-dir",
+            str(tmp_path / "results"),
+            "--workers",
+            "1",
+            "--quiet",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert out.returncode == 1, out.stdout + out.stderr
+    assert "below floor: mountain_car_broken: structured: success_rate 0, expected >= 1" in out.stderr
+    assert "mean_env_return" in out.stderr
+    assert "floors: 1 problem(s), 2 below floor" in out.stdout
+    assert list((tmp_path / "results" / "sweeps").glob("mountain_car_broken-seed1000-4.json"))
+
+
+def test_settings_change_the_problem_and_are_checked(tmp_path):
+    problem = sweep.with_settings(
+        str(ROOT / "problems" / "mountain_car.yaml"), ["ocp.horizon=40", "structured.disturbance_gain=0.5"]
+    )
+    assert problem.ocp.horizon == 40 and problem.structured.disturbance_gain == 0.5
+    out = subprocess.run(
+        [
+            sys.executable,
+            str(SWEEP),
+            str(ROOT / "problems" / "mountain_car.yaml"),
+            "--set",
+            "ocp.horizon=abc",
+            "--results-dir",
+            str(tmp_path),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert out.returncode != 0
+    assert "ocp.horizon" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_the_baseline_check_names_every_changed_episode():
+    rec = {
+        "index": 0,
+        "success": True,
+        "steps": 80,
+        "iterations": 400,
+        "final_error": 0.0488,
+        "cost": 70.3,
+        "env_return": 94.7,
+    }
+    baseline = {"episode_records": {"structured": [rec, {**rec, "index": 1}]}}
+    same = {
+        "name": "p",
+        "episode_records": {"structured": [dict(rec, final_error=0.0488 * (1 + 1e-9)), {**rec, "index": 1}]},
+    }
+    assert sweep.changed_episodes(same, baseline) == []  # float noise passes
+    moved = {
+        "name": "p",
+        "episode_records": {"structured": [rec, {**rec, "index": 1, "iterations": 401, "cost": 70.4}]},
+    }
+    assert sweep.changed_episodes(moved, baseline) == [
+        "p: structured episode 1: iterations 400 -> 401, cost 70.3 -> 70.4"
+    ]
+    assert sweep.changed_episodes({"name": "p", "episode_records": {"autodiff": [rec]}}, baseline) == [
+        "p: autodiff: no baseline episodes"
+    ]
+
+
+def test_every_ci_floor_has_a_recorded_baseline_of_its_episodes():
+    table = sweep.load_floors()
+    for name, entry in table.items():
+        if not entry.get("ci"):
+            continue
+        import json
+
+        baseline = json.loads(sweep.baseline_path(name).read_text())
+        for mode, limits in entry["floors"].items():
+            assert len(baseline["episode_records"][mode]) == limits.get("episodes", entry["episodes"])
+
+
+def test_a_sweep_seed_of_the_aggregation_rounds_is_refused(tmp_path):
+    out = subprocess.run(
+        [
+            sys.executable,
+            str(SWEEP),
+            str(ROOT / "problems" / "chain6_reach.yaml"),
+            "--seed",
+            "1003",
+            "--results-dir",
+            str(tmp_path),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert out.returncode != 0 and "aggregation rounds" in out.stderr and "Traceback" not in out.stderr
