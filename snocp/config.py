@@ -313,9 +313,9 @@ class TaskConfig:
 class EvaluationConfig:
     episodes: int
     steps: int
-    seed: int
-    modes: tuple
     success: SuccessConfig
+    seed: int = 0
+    modes: tuple = ("structured", "autodiff")
     start_low: tuple | None = None
     start_high: tuple | None = None
     goal_low: tuple | None = None
@@ -365,14 +365,31 @@ def hashed_fields(obj: Any) -> dict:
     problems that do not use them stay valid. Fields with ``own_hash`` (``data.aggregation``) are
     left out: what they make is cached under hashes of its own."""
 
-    def default(f):
-        return f.default_factory() if f.default is dataclasses.MISSING else f.default
-
     return {
         f.name: getattr(obj, f.name)
         for f in dataclasses.fields(obj)
-        if not f.metadata.get("own_hash") and not (f.metadata.get("hash_if_set") and getattr(obj, f.name) == default(f))
+        if not f.metadata.get("own_hash")
+        and not (f.metadata.get("hash_if_set") and getattr(obj, f.name) == _field_default(f))
     }
+
+
+def _field_default(f: dataclasses.Field) -> Any:
+    """A dataclass field's default (a fresh value of its default_factory), or ``...`` if it has none."""
+    if f.default is not dataclasses.MISSING:
+        return f.default
+    if f.default_factory is not dataclasses.MISSING:
+        return f.default_factory()
+    return ...
+
+
+def default(section: type, name: str) -> Any:
+    """The default of field ``name`` of the section dataclass ``section`` (e.g.
+    ``default(StructuredConfig, "fallback_hold")``), or ``...`` for a field the file must give:
+    the one place each problem-file default is written."""
+    fields = {f.name: f for f in dataclasses.fields(section)}
+    if name not in fields:
+        raise KeyError(f"{section.__name__} has no field {name!r}")
+    return _field_default(fields[name])
 
 
 def _jsonable(obj: Any) -> Any:
@@ -390,11 +407,19 @@ def _jsonable(obj: Any) -> Any:
 
 
 # ----------------------------------------------------------------------------- readers
-class _Reader:
-    """Typed access to one mapping of the problem file, with errors that name the field."""
+_SCHEMA = object()  # a reader's default default: the field's own, from the section's dataclass
+_FIELD_OF_KEY = {"lambda": "lambda_", "import": "imports"}  # file keys that are not Python names
 
-    def __init__(self, file: str, prefix: str, data: Any, allowed: tuple[str, ...]):
-        self.file, self.prefix = file, prefix
+
+class _Reader:
+    """Typed access to one mapping of the problem file, with errors that name the field.
+
+    With ``schema`` (the section's dataclass), a key read without a default takes the field's
+    default from the dataclass, and is required where the field has none; ``...`` as the
+    default makes a key required. A default of None also admits an explicit null (None)."""
+
+    def __init__(self, file: str, prefix: str, data: Any, allowed: tuple[str, ...], schema: type | None = None):
+        self.file, self.prefix, self.schema = file, prefix, schema
         if not isinstance(data, dict):
             raise self.error("", f"expected a mapping, got {_show(data)}")
         self.data = data
@@ -413,22 +438,43 @@ class _Reader:
     def has(self, key: str) -> bool:
         return key in self.data and self.data[key] is not None
 
-    def get(self, key: str, default: Any = ...) -> Any:
+    def default(self, key: str) -> Any:
+        """The schema's default of ``key`` as the file would write it (a tuple as a list), or
+        ``...`` (required) without a schema or where the field has no default."""
+        if self.schema is None:
+            return ...
+        v = default(self.schema, _FIELD_OF_KEY.get(key, key))
+        return list(v) if isinstance(v, tuple) else v
+
+    def _default(self, key: str, given: Any) -> Any:
+        return self.default(key) if given is _SCHEMA else given
+
+    def get(self, key: str, default: Any = _SCHEMA) -> Any:
         if key not in self.data:
+            default = self._default(key, default)
             if default is ...:
                 raise self.error(key, "required field is missing")
             return default
         return self.data[key]
 
-    def section(self, key: str, allowed: tuple[str, ...], required: bool = True) -> _Reader:
+    def section(self, key: str, allowed: tuple[str, ...], required: bool = True, schema: type | None = None) -> _Reader:
         if key not in self.data or (self.data[key] is None and not required):
             if required:
                 raise self.error(key, "required section is missing")
-            return _Reader(self.file, self.name(key), {}, allowed)
-        return _Reader(self.file, self.name(key), self.data[key], allowed)
+            return _Reader(self.file, self.name(key), {}, allowed, schema)
+        return _Reader(self.file, self.name(key), self.data[key], allowed, schema)
 
-    def int(self, key: str, default: Any = ..., minimum: int | None = None) -> int:
+    def bool(self, key: str, default: Any = _SCHEMA) -> bool:
         v = self.get(key, default)
+        if not isinstance(v, bool):
+            raise self.error(key, f"expected true or false, got {_show(v)}")
+        return v
+
+    def int(self, key: str, default: Any = _SCHEMA, minimum: int | None = None) -> int | None:
+        default = self._default(key, default)
+        v = self.get(key, default)
+        if v is None and default is None:
+            return None
         if isinstance(v, bool) or not isinstance(v, int):
             raise self.error(key, f"expected an integer, got {_show(v)}")
         if minimum is not None and v < minimum:
@@ -439,15 +485,18 @@ class _Reader:
     def float(
         self,
         key: str,
-        default: Any = ...,
+        default: Any = _SCHEMA,
         minimum: float | None = None,
         positive: bool = False,
         maximum: float | None = None,
-    ) -> float:
-        v = self.get(key, default)
-        v = _number(v)
+    ) -> float | None:
+        default = self._default(key, default)
+        raw = self.get(key, default)
+        if raw is None and default is None:
+            return None
+        v = _number(raw)
         if v is None:
-            raise self.error(key, f"expected a number, got {_show(self.get(key, default))}")
+            raise self.error(key, f"expected a number, got {_show(raw)}")
         if not math.isfinite(v):
             raise self.error(key, f"expected a finite number, got {v}")
         if positive and v <= 0:
@@ -458,8 +507,11 @@ class _Reader:
             raise self.error(key, f"expected a number <= {maximum}, got {v}")
         return v
 
-    def str(self, key: str, default: Any = ..., choices: tuple[str, ...] | None = None) -> str:
+    def str(self, key: str, default: Any = _SCHEMA, choices: tuple[str, ...] | None = None) -> str | None:
+        default = self._default(key, default)
         v = self.get(key, default)
+        if v is None and default is None:
+            return None
         if not isinstance(v, str) or not v:
             raise self.error(key, f"expected a non-empty string, got {_show(v)}")
         if choices and v not in choices:
@@ -472,15 +524,15 @@ class _Reader:
         self,
         key: str,
         length: int | None = None,
-        default: Any = ...,
+        default: Any = _SCHEMA,
         minimum: float | None = None,
         allow_inf: bool = False,
-        allow_null: bool = False,
         null_entry: float | None = None,
     ) -> tuple | None:
         """A list of numbers; ``null_entry`` (e.g. -inf for a lower bound) replaces null entries."""
+        default = self._default(key, default)
         v = self.get(key, default)
-        if v is None and allow_null:
+        if v is None and default is None:
             return None
         if not isinstance(v, (list, tuple)) or not v:
             raise self.error(key, f"expected a non-empty list of numbers, got {_show(v)}")
@@ -501,8 +553,11 @@ class _Reader:
             raise self.error(key, f"expected {length} entries, got {len(out)}")
         return tuple(out)
 
-    def indices(self, key: str, n: int) -> tuple:
-        v = self.get(key, [])
+    def indices(self, key: str, n: int) -> tuple | None:
+        default = self._default(key, _SCHEMA)
+        v = self.get(key, default)
+        if v is None and default is None:
+            return None
         if not isinstance(v, (list, tuple)):
             raise self.error(key, f"expected a list of state indices, got {_show(v)}")
         for item in v:
@@ -544,9 +599,10 @@ def _show(v: Any) -> str:
 
 def _ipopt_options(r: _Reader, key: str, solver: str = "IPOPT") -> dict | None:
     """A mapping of IPOPT (or fatrop) options: strings or finite numbers (numeric strings become
-    numbers). IPOPT's are then checked by IPOPT itself (:func:`_check_ipopt`)."""
+    numbers). IPOPT's are then checked by IPOPT itself (:func:`_check_ipopt`). Absent or null:
+    the field's default."""
     if not r.has(key):
-        return None
+        return r.default(key)
     ipopt = r.get(key)
     if not isinstance(ipopt, dict):
         raise r.error(key, f"expected a mapping of {solver} options, got {_show(ipopt)}")
@@ -777,7 +833,7 @@ def _ipopt_option_names() -> tuple[str, ...]:
 def _fatrop_options(r: _Reader, key: str) -> dict:
     """fatrop's options, checked by fatrop itself on a one-stage problem (CasADi passes them on
     unchecked, and fatrop rejects an unknown one only when it solves)."""
-    opts = _ipopt_options(r, key, "fatrop") or {}
+    opts = _ipopt_options(r, key, "fatrop")
     for k, v in opts.items():
         problem = _fatrop_rejects(k, v)
         if problem:
@@ -816,7 +872,7 @@ def _qp_options(r: _Reader, key: str) -> dict:
     """HPIPM's options as CasADi's conic takes them: ``inf`` (the number that stands for an
     infinite bound) and ``hpipm`` (a mapping of HPIPM's own settings)."""
     if not r.has(key):
-        return {}
+        return r.default(key)
     opts = r.section(key, ("inf", "hpipm"))
     out = {}
     if opts.has("inf"):
@@ -848,7 +904,7 @@ def _qp_options(r: _Reader, key: str) -> dict:
 
 def _terminal_weight(o, nx: int) -> tuple | str:
     """ocp.Q_terminal: a diagonal, or ``lqr`` (the LQR cost-to-go of the model at the goal)."""
-    v = o.get("Q_terminal", ...)
+    v = o.get("Q_terminal")
     if isinstance(v, str):
         if v != LQR_TERMINAL:
             raise o.error("Q_terminal", f"expected a list of {nx} numbers >= 0 or '{LQR_TERMINAL}', got {_show(v)}")
@@ -924,16 +980,17 @@ def problem_from_dict(
         "env",
         ("id", "dt", "kwargs", "import", "entry_point", "state_labels", "control_labels"),
         required=not has_source,
+        schema=EnvConfig,
     )
     env_id = e.str("id") if (e.has("id") or not has_source) else None
-    kwargs = e.get("kwargs", {}) or {}
+    kwargs = e.get("kwargs") or e.default("kwargs")  # null (or empty): none
     if not isinstance(kwargs, dict):
         raise e.error("kwargs", f"expected a mapping, got {_show(kwargs)}")
-    imports = e.get("import", [])
+    imports = e.get("import")
     imports = [imports] if isinstance(imports, str) else imports
     if not isinstance(imports, list) or not all(isinstance(m, str) and m for m in imports):
         raise e.error("import", f"expected a module name or .py path, or a list of them, got {_show(imports)}")
-    entry_point = e.get("entry_point", None)
+    entry_point = e.get("entry_point")
     if (
         entry_point is not None
         and not callable(entry_point)
@@ -942,7 +999,7 @@ def problem_from_dict(
         raise e.error("entry_point", f"expected 'module:Class' (or 'file.py:Class'), got {_show(entry_point)}")
     labels = {}
     for key in ("state_labels", "control_labels"):
-        v = e.get(key, [])
+        v = e.get(key)
         if not isinstance(v, list) or not all(isinstance(x, str) for x in v):
             raise e.error(key, f"expected a list of strings, got {_show(v)}")
         labels[key] = tuple(v)
@@ -955,7 +1012,7 @@ def problem_from_dict(
         **labels,
     )
 
-    t = top.section("task", ("goal_state", "goal_indices", "angle_indices"))
+    t = top.section("task", ("goal_state", "goal_indices", "angle_indices"), schema=TaskConfig)
     goal_state = t.vector("goal_state")
     nx = len(goal_state)
     # A goal of the wrong length would otherwise be reported at the first state vector read.
@@ -992,6 +1049,7 @@ def problem_from_dict(
             "fatrop",
             "plan",
         ),
+        schema=OCPConfig,
     )
     u_lower = o.vector("u_lower")
     nu = len(u_lower)
@@ -1009,14 +1067,14 @@ def problem_from_dict(
         x_upper=x_upper,
         u_lower=u_lower,
         u_upper=u_upper,
-        ipopt=_ipopt_options(o, "ipopt") or {},
-        soft_bound_weight=o.float("soft_bound_weight", 0.0, minimum=0.0),
-        fd_ipopt={**FD_IPOPT, **(_ipopt_options(o, "fd_ipopt") or {})},
-        fd_method=o.str("fd_method", "forward", choices=FD_METHODS),
-        wrap_angles=_bool(o, "wrap_angles", False),
+        ipopt=_ipopt_options(o, "ipopt"),
+        soft_bound_weight=o.float("soft_bound_weight", minimum=0.0),
+        fd_ipopt={**o.default("fd_ipopt"), **_ipopt_options(o, "fd_ipopt")},  # merged over the default
+        fd_method=o.str("fd_method", choices=FD_METHODS),
+        wrap_angles=o.bool("wrap_angles"),
         stage_cost=_function_ref(o, "stage_cost"),
         terminal_cost=_function_ref(o, "terminal_cost"),
-        solver=o.str("solver", "ipopt", choices=NLP_SOLVERS),
+        solver=o.str("solver", choices=NLP_SOLVERS),
         fatrop=_fatrop_options(o, "fatrop"),
         plan=_plan(o, nx, nu),
     )
@@ -1045,11 +1103,12 @@ def problem_from_dict(
             "probes",
         ),
         required=False,
+        schema=DataConfig,
     )
-    source = d.str("source") if d.has("source") else None
+    source = d.str("source")
     columns = {}
     for key, n in (("state_columns", nx), ("control_columns", nu)):
-        v = d.get(key, None)
+        v = d.get(key)
         if v is not None:
             if source is None or not source.endswith(".csv"):
                 raise d.error(key, "names columns of a CSV data.source")
@@ -1064,12 +1123,12 @@ def problem_from_dict(
         if not (Path(base_dir) / source).is_file():
             raise d.error("source", f"no such file {source!r} (relative to {base_dir})")
     data = DataConfig(
-        trajectories=d.int("trajectories", 500, minimum=1),
-        max_steps=d.int("max_steps", 500, minimum=1),
-        seed=d.int("seed", 0, minimum=0),
-        hold_steps=d.int("hold_steps", 1, minimum=1),
-        start_low=d.vector("start_low", nx, None, allow_null=True),
-        start_high=d.vector("start_high", nx, None, allow_null=True),
+        trajectories=d.int("trajectories", minimum=1),
+        max_steps=d.int("max_steps", minimum=1),
+        seed=d.int("seed", minimum=0),
+        hold_steps=d.int("hold_steps", minimum=1),
+        start_low=d.vector("start_low", nx),
+        start_high=d.vector("start_high", nx),
         source=source,
         control_scales=_control_scales(d),
         probes=_probes(d, env, nx),
@@ -1094,11 +1153,10 @@ def problem_from_dict(
             "zero_A_columns",
         ),
         required=False,
+        schema=ModelConfig,
     )
-    control_affine = m.get("control_affine", False)
-    if not isinstance(control_affine, bool):
-        raise m.error("control_affine", f"expected true or false, got {_show(control_affine)}")
-    hidden = m.get("hidden", [64, 64])
+    control_affine = m.bool("control_affine")
+    hidden = m.get("hidden")
     if (
         not isinstance(hidden, list)
         or not hidden
@@ -1106,20 +1164,20 @@ def problem_from_dict(
     ):
         raise m.error("hidden", f"expected a non-empty list of positive layer widths, got {_show(hidden)}")
     if "state_offset" in m.data:  # a vector, or null for the paper's x_o = 0
-        state_offset = m.vector("state_offset", nx, None, allow_null=True)
+        state_offset = m.vector("state_offset", nx)
     else:  # absent: at the task's goal state, where A is then exact
         state_offset = task.goal_state if any(v != 0 for v in task.goal_state) else None
-    wrap_offset = _bool(m, "wrap_offset", ocp.wrap_angles)  # absent: as the cost wraps its angles
+    wrap_offset = m.bool("wrap_offset", ocp.wrap_angles)  # absent: as the cost wraps its angles
     if wrap_offset and not task.angle_indices:
         raise m.error("wrap_offset", "task.angle_indices is empty: no angle to wrap")
     model = ModelConfig(
         hidden=tuple(hidden),
-        activation=m.str("activation", "tanh", choices=ACTIVATIONS),
+        activation=m.str("activation", choices=ACTIVATIONS),
         state_offset=state_offset,
         control_affine=control_affine,
         wrap_indices=tuple(task.angle_indices) if wrap_offset else (),
-        ensemble=m.int("ensemble", 1, minimum=1),
-        normalize=_bool(m, "normalize", False),
+        ensemble=m.int("ensemble", minimum=1),
+        normalize=m.bool("normalize"),
         zero_A_columns=m.indices("zero_A_columns", nx),
     )
     if model.zero_A_columns and not model.normalize:
@@ -1147,28 +1205,26 @@ def problem_from_dict(
             "control_loss_rows",
         ),
         required=False,
+        schema=TrainConfig,
     )
-    normalize_loss = tr.get("normalize_loss", False)
-    if not isinstance(normalize_loss, bool):
-        raise tr.error("normalize_loss", f"expected true or false, got {_show(normalize_loss)}")
     train = TrainConfig(
-        epochs=tr.int("epochs", 30, minimum=1),
-        batch_size=tr.int("batch_size", 256, minimum=1),
-        lr=tr.float("lr", 1e-3, positive=True),
-        val_fraction=tr.float("val_fraction", 0.5, positive=True, maximum=0.95),
-        seed=tr.int("seed", 0, minimum=0),
-        threads=tr.int("threads", 1, minimum=1),
-        normalize_loss=normalize_loss,
-        jacobian_weight=tr.float("jacobian_weight", 0.0, minimum=0.0),
-        rollout_steps=tr.int("rollout_steps", 1, minimum=1),
-        rollout_weight=tr.float("rollout_weight", 1.0, minimum=0.0),
-        precision=tr.str("precision", "float64", choices=PRECISIONS),
-        members=tr.int("members", 1, minimum=1),
-        processes=tr.int("processes", 1, minimum=1),
-        lr_final=None if tr.get("lr_final", None) is None else tr.float("lr_final", positive=True),
-        weight_decay=tr.float("weight_decay", 0.0, minimum=0.0),
-        control_loss_weight=tr.float("control_loss_weight", 0.0, minimum=0.0),
-        control_loss_rows=(tuple(tr.indices("control_loss_rows", nx)) if tr.has("control_loss_rows") else None),
+        epochs=tr.int("epochs", minimum=1),
+        batch_size=tr.int("batch_size", minimum=1),
+        lr=tr.float("lr", positive=True),
+        val_fraction=tr.float("val_fraction", positive=True, maximum=0.95),
+        seed=tr.int("seed", minimum=0),
+        threads=tr.int("threads", minimum=1),
+        normalize_loss=tr.bool("normalize_loss"),
+        jacobian_weight=tr.float("jacobian_weight", minimum=0.0),
+        rollout_steps=tr.int("rollout_steps", minimum=1),
+        rollout_weight=tr.float("rollout_weight", minimum=0.0),
+        precision=tr.str("precision", choices=PRECISIONS),
+        members=tr.int("members", minimum=1),
+        processes=tr.int("processes", minimum=1),
+        lr_final=tr.float("lr_final", positive=True),
+        weight_decay=tr.float("weight_decay", minimum=0.0),
+        control_loss_weight=tr.float("control_loss_weight", minimum=0.0),
+        control_loss_rows=tr.indices("control_loss_rows", nx),
     )
     if train.control_loss_weight > 0 and (train.control_loss_rows is None or len(train.control_loss_rows) != nu):
         raise tr.error(
@@ -1204,31 +1260,26 @@ def problem_from_dict(
             "target_control",
         ),
         required=False,
+        schema=StructuredConfig,
     )
-    line_search = s.get("line_search", True)
-    if not isinstance(line_search, bool):
-        raise s.error("line_search", f"expected true or false, got {_show(line_search)}")
-    exact_fallback = s.get("exact_fallback", True)
-    if not isinstance(exact_fallback, bool):
-        raise s.error("exact_fallback", f"expected true or false, got {_show(exact_fallback)}")
     structured = StructuredConfig(
-        method=s.str("method", "ltv", choices=STRUCTURED_METHODS),
-        sqp_iterations=s.int("sqp_iterations", 2, minimum=1),
-        proximal_weight=s.float("proximal_weight", 0.0, minimum=0.0),
-        step_tolerance=s.float("step_tolerance", 1e-4, positive=True),
-        first_iterations=s.int("first_iterations", None, minimum=1) if s.has("first_iterations") else None,
-        line_search=line_search,
+        method=s.str("method", choices=STRUCTURED_METHODS),
+        sqp_iterations=s.int("sqp_iterations", minimum=1),
+        proximal_weight=s.float("proximal_weight", minimum=0.0),
+        step_tolerance=s.float("step_tolerance", positive=True),
+        first_iterations=s.int("first_iterations", minimum=1),
+        line_search=s.bool("line_search"),
         ipopt=_ipopt_options(s, "ipopt"),
-        exact_fallback=exact_fallback,
-        stall_ratio=s.float("stall_ratio", 0.5, positive=True),
-        fallback_hold=s.int("fallback_hold", 5, minimum=0),
-        fallback_hold_max=(s.int("fallback_hold_max", minimum=0) if s.has("fallback_hold_max") else None),
-        fallback_tangent=s.str("fallback_tangent", "lagged", choices=FALLBACK_TANGENTS),
-        qp_solver=s.str("qp_solver", "ipopt", choices=QP_SOLVERS),
+        exact_fallback=s.bool("exact_fallback"),
+        stall_ratio=s.float("stall_ratio", positive=True),
+        fallback_hold=s.int("fallback_hold", minimum=0),
+        fallback_hold_max=s.int("fallback_hold_max", minimum=0),
+        fallback_tangent=s.str("fallback_tangent", choices=FALLBACK_TANGENTS),
+        qp_solver=s.str("qp_solver", choices=QP_SOLVERS),
         qp_options=_qp_options(s, "qp_options"),
-        disturbance_gain=s.float("disturbance_gain", 0.0, minimum=0.0, maximum=1.0),
-        disturbance_indices=(tuple(s.indices("disturbance_indices", nx)) if s.has("disturbance_indices") else None),
-        target_control=_bool(s, "target_control", False),
+        disturbance_gain=s.float("disturbance_gain", minimum=0.0, maximum=1.0),
+        disturbance_indices=s.indices("disturbance_indices", nx),
+        target_control=s.bool("target_control"),
     )
 
     plantless = env.id is None  # a model from a log, driven by the user's own loop: no episodes here
@@ -1247,8 +1298,9 @@ def problem_from_dict(
             "max_failed_solves",
         ),
         required=not plantless,
+        schema=EvaluationConfig,
     )
-    modes = ev.get("modes", ["structured", "autodiff"])
+    modes = ev.get("modes")
     if not isinstance(modes, list) or not modes:
         raise ev.error("modes", f"expected a non-empty list of modes, got {_show(modes)}")
     for mode in modes:
@@ -1258,8 +1310,8 @@ def problem_from_dict(
             raise ev.error("modes", f"expected modes from {', '.join(MODES)}, got {_show(mode)}{hint}")
     if len(set(modes)) != len(modes):
         raise ev.error("modes", "modes must not repeat")
-    sc = ev.section("success", ("kind", "tolerance", "hold_time"), required=not plantless)
-    kind = sc.str("kind", "final_state" if plantless else ..., choices=SUCCESS_KINDS)
+    sc = ev.section("success", ("kind", "tolerance", "hold_time"), required=not plantless, schema=SuccessConfig)
+    kind = sc.str("kind", sc.default("kind") if plantless else ..., choices=SUCCESS_KINDS)
     tol = (
         ()
         if kind == "terminated"
@@ -1267,19 +1319,19 @@ def problem_from_dict(
             "tolerance", nx, [None] * nx if plantless else ..., minimum=0.0, allow_inf=True, null_entry=math.inf
         )
     )
-    success = SuccessConfig(kind=kind, tolerance=tol, hold_time=sc.float("hold_time", 0.0, minimum=0.0))
+    success = SuccessConfig(kind=kind, tolerance=tol, hold_time=sc.float("hold_time", minimum=0.0))
     ng = len(task.goal_indices)
     evaluation = EvaluationConfig(
         episodes=ev.int("episodes", 1 if plantless else ..., minimum=1),
         steps=ev.int("steps", 1 if plantless else ..., minimum=1),
-        seed=ev.int("seed", 0, minimum=0),
+        seed=ev.int("seed", minimum=0),
         modes=tuple(modes),
         success=success,
-        start_low=ev.vector("start_low", nx, None, allow_null=True),
-        start_high=ev.vector("start_high", nx, None, allow_null=True),
-        goal_low=ev.vector("goal_low", ng, None, allow_null=True) if ng else None,
-        goal_high=ev.vector("goal_high", ng, None, allow_null=True) if ng else None,
-        max_failed_solves=ev.int("max_failed_solves", 20, minimum=1),
+        start_low=ev.vector("start_low", nx),
+        start_high=ev.vector("start_high", nx),
+        goal_low=ev.vector("goal_low", ng) if ng else None,
+        goal_high=ev.vector("goal_high", ng) if ng else None,
+        max_failed_solves=ev.int("max_failed_solves", minimum=1),
     )
     if (evaluation.start_low is None) != (evaluation.start_high is None):
         raise ev.error("start_high", "start_low and start_high must be given together")
@@ -1357,23 +1409,24 @@ def _mppi(top: _Reader, nu: int, ocp_horizon: int) -> MPPIConfig:
             "kernel_sigma",
         ),
         required=False,
+        schema=MPPIConfig,
     )
     mppi = MPPIConfig(
-        num_samples=mp.int("num_samples", 500, minimum=1),
-        lambda_=mp.float("lambda", 1.0, positive=True),
-        noise_sigma=mp.vector("noise_sigma", nu, None, minimum=0.0, allow_null=True),
-        horizon=mp.int("horizon", None, minimum=1) if mp.has("horizon") else None,
-        seed=mp.int("seed", 0, minimum=0),
-        terminal_weight=mp.float("terminal_weight", 1.0, minimum=0.0),
-        variant=mp.str("variant", "mppi", choices=MPPI_VARIANTS),
-        iterations=mp.int("iterations", 1, minimum=1),
-        sample_null_action=_bool(mp, "sample_null_action", False),
-        noise_abs_cost=_bool(mp, "noise_abs_cost", False),
-        bound_penalty=mp.float("bound_penalty", 1e3, minimum=0.0),
-        w_action_seq_cost=mp.float("w_action_seq_cost", 1.0, minimum=0.0),
-        delta_t=mp.float("delta_t", 1.0, positive=True),
-        num_support_pts=mp.int("num_support_pts", minimum=1) if mp.has("num_support_pts") else None,
-        kernel_sigma=mp.float("kernel_sigma", 1.0, positive=True),
+        num_samples=mp.int("num_samples", minimum=1),
+        lambda_=mp.float("lambda", positive=True),
+        noise_sigma=mp.vector("noise_sigma", nu, minimum=0.0),
+        horizon=mp.int("horizon", minimum=1),
+        seed=mp.int("seed", minimum=0),
+        terminal_weight=mp.float("terminal_weight", minimum=0.0),
+        variant=mp.str("variant", choices=MPPI_VARIANTS),
+        iterations=mp.int("iterations", minimum=1),
+        sample_null_action=mp.bool("sample_null_action"),
+        noise_abs_cost=mp.bool("noise_abs_cost"),
+        bound_penalty=mp.float("bound_penalty", minimum=0.0),
+        w_action_seq_cost=mp.float("w_action_seq_cost", minimum=0.0),
+        delta_t=mp.float("delta_t", positive=True),
+        num_support_pts=mp.int("num_support_pts", minimum=1),
+        kernel_sigma=mp.float("kernel_sigma", positive=True),
     )
     for variant, keys in MPPI_VARIANT_KEYS.items():
         for key in keys:
@@ -1387,7 +1440,7 @@ def _mppi(top: _Reader, nu: int, ocp_horizon: int) -> MPPIConfig:
             f"(mppi.horizon or ocp.horizon), got {mppi.num_support_pts}",
         )
     if mppi.variant == "kmppi":
-        n = mppi.num_support_pts or max(1, horizon // 2)  # snocp.mppi's default
+        n = kmppi_support_pts(mppi.num_support_pts, horizon)
         cond = _kernel_condition(horizon, n, mppi.kernel_sigma)
         if not cond <= MAX_KERNEL_CONDITION:
             points = f"{n} control points ({_spacing(horizon, n):.3g} steps apart)" if n > 1 else "1 control point"
@@ -1398,6 +1451,12 @@ def _mppi(top: _Reader, nu: int, ocp_horizon: int) -> MPPIConfig:
                 f"of about the points' spacing",
             )
     return mppi
+
+
+def kmppi_support_pts(num_support_pts: int | None, horizon: int) -> int:
+    """KMPPI's control points: ``mppi.num_support_pts``, or by default half the horizon's steps
+    (pytorch-mppi's horizon // 2, at least 1 for a 1-step horizon)."""
+    return int(num_support_pts) if num_support_pts else max(1, horizon // 2)
 
 
 def _spacing(horizon: int, n: int) -> float:
@@ -1432,7 +1491,7 @@ def _kernel_condition(horizon: int, n: int, width: float) -> float:
 
 def _control_scales(d: _Reader) -> tuple | None:
     """``data.control_scales``: amplitudes in (0, 1] of the random controls (absent or null: None)."""
-    v = d.vector("control_scales", None, None, allow_null=True)
+    v = d.vector("control_scales")
     if v is not None and not all(0.0 < a <= 1.0 for a in v):
         raise d.error("control_scales", f"expected numbers in (0, 1] (fractions of the control box), got {list(v)}")
     return v
@@ -1457,29 +1516,30 @@ def _aggregation(d: _Reader, env: EnvConfig) -> AggregationConfig | None:
             "select",
             "repeat",
         ),
+        schema=AggregationConfig,
     )
     if env.id is None:
         raise d.error("aggregation", "runs the closed loop on the plant, and the problem names none (env.id)")
     return AggregationConfig(
-        rounds=a.int("rounds", 3, minimum=1),
-        episodes=a.int("episodes", 10, minimum=1),
-        steps=a.int("steps", minimum=1) if a.has("steps") else None,
-        noise=a.float("noise", 0.1, minimum=0.0),
-        quiet_steps=a.int("quiet_steps", 0, minimum=0),
-        epochs=a.int("epochs", minimum=1) if a.has("epochs") else None,
-        seed=a.int("seed", 1000, minimum=0),
-        lr=a.float("lr", positive=True) if a.has("lr") else None,
-        rollout_steps=a.int("rollout_steps", minimum=1) if a.has("rollout_steps") else None,
-        select=a.str("select", "last", choices=SELECT),
-        repeat=a.int("repeat", 1, minimum=1),
+        rounds=a.int("rounds", minimum=1),
+        episodes=a.int("episodes", minimum=1),
+        steps=a.int("steps", minimum=1),
+        noise=a.float("noise", minimum=0.0),
+        quiet_steps=a.int("quiet_steps", minimum=0),
+        epochs=a.int("epochs", minimum=1),
+        seed=a.int("seed", minimum=0),
+        lr=a.float("lr", positive=True),
+        rollout_steps=a.int("rollout_steps", minimum=1),
+        select=a.str("select", choices=SELECT),
+        repeat=a.int("repeat", minimum=1),
     )
 
 
 def _probes(d: _Reader, env: EnvConfig, nx: int) -> ProbeConfig | None:
     """``data.probes`` (absent or null: none); it sets the plant's state, so it needs env.id."""
-    if d.get("probes", None) is None:
+    if d.get("probes") is None:
         return None
-    p = d.section("probes", ("samples", "state_low", "state_high", "seed", "control_scale"))
+    p = d.section("probes", ("samples", "state_low", "state_high", "seed", "control_scale"), schema=ProbeConfig)
     if env.id is None:
         raise d.error("probes", "sets the plant's state, and the problem names no plant (env.id)")
     for key in ("state_low", "state_high"):
@@ -1489,8 +1549,8 @@ def _probes(d: _Reader, env: EnvConfig, nx: int) -> ProbeConfig | None:
         samples=p.int("samples", minimum=1),
         state_low=p.vector("state_low", nx),
         state_high=p.vector("state_high", nx),
-        seed=p.int("seed", 1, minimum=0),
-        control_scale=p.float("control_scale", 1.0, minimum=0.0, maximum=1.0),
+        seed=p.int("seed", minimum=0),
+        control_scale=p.float("control_scale", minimum=0.0, maximum=1.0),
     )
     _check_bounds(p, "state_low", "state_high", probes.state_low, probes.state_high)
     return probes
@@ -1498,20 +1558,22 @@ def _probes(d: _Reader, env: EnvConfig, nx: int) -> ProbeConfig | None:
 
 def _plan(o: _Reader, nx: int, nu: int) -> PlanConfig | None:
     """``ocp.plan`` (absent or null: none); its own weights only for the built-in cost."""
-    if o.get("plan", None) is None:
+    if o.get("plan") is None:
         return None
-    p = o.section("plan", ("steps", "iterations", "replan_every", "Q", "R", "Q_terminal", "track_controls"))
+    p = o.section(
+        "plan", ("steps", "iterations", "replan_every", "Q", "R", "Q_terminal", "track_controls"), schema=PlanConfig
+    )
     weights = {}
     for key, n in (("Q", nx), ("R", nu), ("Q_terminal", nx)):
         if p.has(key):
-            if o.get("stage_cost", None) is not None:
+            if o.get("stage_cost") is not None:
                 raise p.error(key, "the plan's own weights need the built-in cost (Q, R): ocp.stage_cost is set")
             weights[key] = p.vector(key, n, minimum=0.0)
     return PlanConfig(
-        steps=p.int("steps", minimum=1) if p.has("steps") else None,
-        iterations=p.int("iterations", 40, minimum=1),
-        replan_every=p.int("replan_every", minimum=1) if p.get("replan_every", None) is not None else None,
-        track_controls=_bool(p, "track_controls", False),
+        steps=p.int("steps", minimum=1),
+        iterations=p.int("iterations", minimum=1),
+        replan_every=p.int("replan_every", minimum=1),
+        track_controls=p.bool("track_controls"),
         **weights,
     )
 
@@ -1540,17 +1602,10 @@ def _check_aggregation(d: _Reader, agg: AggregationConfig | None, evaluation: Ev
         )
 
 
-def _bool(r: _Reader, key: str, default: bool) -> bool:
-    v = r.get(key, default)
-    if not isinstance(v, bool):
-        raise r.error(key, f"expected true or false, got {_show(v)}")
-    return v
-
-
 def _function_ref(r: _Reader, key: str) -> Any:
     """A cost function: 'module:function' / 'file.py:function' (checked when the cost is built), or
     in Python the function itself."""
-    v = r.get(key, None)
+    v = r.get(key)
     if v is None or callable(v):
         return v
     if not isinstance(v, str) or v.count(":") < 1 or not v.rpartition(":")[2]:

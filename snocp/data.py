@@ -20,6 +20,7 @@ import gymnasium as gym
 import numpy as np
 
 from snocp.artifacts import atomic_path
+from snocp.config import DataConfig, ProbeConfig
 from snocp.progress import bar as progress_bar
 
 
@@ -61,11 +62,11 @@ def collect(
     trajectories: int,
     max_steps: int,
     seed: int,
-    start_low: tuple | None = None,
-    start_high: tuple | None = None,
+    start_low: tuple | None = DataConfig.start_low,
+    start_high: tuple | None = DataConfig.start_high,
     progress: bool = True,
-    hold_steps: int = 1,
-    control_scales: tuple | None = None,
+    hold_steps: int = DataConfig.hold_steps,
+    control_scales: tuple | None = DataConfig.control_scales,
 ) -> Dataset:
     """Run ``trajectories`` random-control rollouts and return the (x, u, xdot) tuples. Controls are
     uniform in the action box, or with ``control_scales`` in the box shrunk about its centre to
@@ -125,7 +126,7 @@ def probe(
     seed: int,
     first_traj: int = 0,
     progress: bool = True,
-    control_scale: float = 1.0,
+    control_scale: float = ProbeConfig.control_scale,
 ) -> Dataset:
     """``samples`` one-step transitions: the plant set to a state drawn uniformly in
     [state_low, state_high], one control uniform in the action box (shrunk about its centre to

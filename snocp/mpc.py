@@ -45,6 +45,7 @@ import casadi as ca
 import numpy as np
 
 from snocp.buffered import BufferedFunction
+from snocp.config import ModelConfig, StructuredConfig
 from snocp.cost import reference
 from snocp.export import offset_error
 from snocp.ocp import MultipleShootingOCP, OCPSpec, Plan, SolveResult
@@ -245,29 +246,31 @@ class LTVController(MPCController):
         self,
         spec: OCPSpec,
         AB: ca.Function,
-        sqp_iterations: int = 2,
-        step_tolerance: float = 1e-4,
+        sqp_iterations: int = StructuredConfig.sqp_iterations,
+        step_tolerance: float = StructuredConfig.step_tolerance,
         x_offset: np.ndarray | None = None,
-        first_iterations: int | None = None,
-        line_search: bool = True,
+        first_iterations: int | None = StructuredConfig.first_iterations,
+        line_search: bool = StructuredConfig.line_search,
         exact: ca.Function | None = None,
-        stall_ratio: float = 0.5,
-        fallback_hold: int = 0,
-        qp_solver: str = "ipopt",
+        stall_ratio: float = StructuredConfig.stall_ratio,
+        fallback_hold: int = StructuredConfig.fallback_hold,
+        qp_solver: str = StructuredConfig.qp_solver,
         qp_options: dict | None = None,
-        fallback_hold_max: int | None = None,
+        fallback_hold_max: int | None = StructuredConfig.fallback_hold_max,
         exact_trials: bool = True,
         AB_horizon: ca.Function | None = None,
         exact_horizon: ca.Function | None = None,
-        wrap_indices: tuple = (),
-        disturbance_gain: float = 0.0,
-        disturbance_indices: tuple | None = None,
-        fallback_tangent: str = "lagged",
+        wrap_indices: tuple = ModelConfig.wrap_indices,
+        disturbance_gain: float = StructuredConfig.disturbance_gain,
+        disturbance_indices: tuple | None = StructuredConfig.disturbance_indices,
+        fallback_tangent: str = StructuredConfig.fallback_tangent,
         certify: bool = False,
         gap_retry: bool = True,
-        target_control: bool = False,
+        target_control: bool = StructuredConfig.target_control,
     ):
-        """``AB``: (x, u) -> (A, B), the structured model (f = A (x - x_offset) + B u, the
+        """The defaults of the problem's settings are the schema's (``snocp.config.StructuredConfig``).
+
+        ``AB``: (x, u) -> (A, B), the structured model (f = A (x - x_offset) + B u, the
         ``wrap_indices`` entries of x - x_offset wrapped to [-pi, pi)), or (x, u) -> (f, df/dx,
         df/du), the exact tangent of any dynamics function.
 

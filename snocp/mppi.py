@@ -39,6 +39,7 @@ import numpy as np
 import torch
 
 from snocp.config import MPPI_VARIANTS as VARIANTS
+from snocp.config import MPPIConfig, kmppi_support_pts
 from snocp.mpc import StepRecord
 from snocp.ocp import OCPSpec
 
@@ -96,19 +97,20 @@ class MPPIController:
         lambda_: float,
         noise_sigma: tuple,
         horizon: int,
-        seed: int = 0,
-        bound_penalty: float = 1e3,
-        terminal_weight: float = 1.0,
-        variant: str = "mppi",
-        sample_null_action: bool = False,
-        noise_abs_cost: bool = False,
-        iterations: int = 1,
-        w_action_seq_cost: float = 1.0,
-        delta_t: float = 1.0,
-        num_support_pts: int | None = None,
-        kernel_sigma: float = 1.0,
+        seed: int = MPPIConfig.seed,
+        bound_penalty: float = MPPIConfig.bound_penalty,
+        terminal_weight: float = MPPIConfig.terminal_weight,
+        variant: str = MPPIConfig.variant,
+        sample_null_action: bool = MPPIConfig.sample_null_action,
+        noise_abs_cost: bool = MPPIConfig.noise_abs_cost,
+        iterations: int = MPPIConfig.iterations,
+        w_action_seq_cost: float = MPPIConfig.w_action_seq_cost,
+        delta_t: float = MPPIConfig.delta_t,
+        num_support_pts: int | None = MPPIConfig.num_support_pts,
+        kernel_sigma: float = MPPIConfig.kernel_sigma,
         torch_cost: bool = True,
     ):
+        """The defaults of the problem's settings are the schema's (``snocp.config.MPPIConfig``)."""
         from pytorch_mppi import mppi as _lib
 
         if variant not in VARIANTS:
@@ -123,8 +125,7 @@ class MPPIController:
         self.sample_null_action, self.noise_abs_cost = bool(sample_null_action), bool(noise_abs_cost)
         self.w_action_seq_cost, self.delta_t = float(w_action_seq_cost), float(delta_t)
         self.kernel_sigma = float(kernel_sigma)
-        # pytorch-mppi's default is horizon // 2, none at all for a 1-step horizon
-        self.num_support_pts = int(num_support_pts) if num_support_pts else max(1, self.horizon // 2)
+        self.num_support_pts = kmppi_support_pts(num_support_pts, self.horizon)
         dt = spec.dt
         cost = spec.objective
         fast = _torch_quadratic(spec) if torch_cost else None

@@ -27,6 +27,7 @@ import casadi as ca
 import numpy as np
 
 from snocp import interrupts
+from snocp.config import OCPConfig, StructuredConfig
 from snocp.cost import Cost, reference
 
 
@@ -44,10 +45,11 @@ class OCPSpec:
     u_lower: tuple
     u_upper: tuple
     ipopt: dict = field(default_factory=dict)
-    proximal_weight: float = 0.0  # LTV only: rho ||w - w_bar||^2 keeps each step near the linearisation
-    soft_bound_weight: float = 0.0  # > 0: state bounds become soft with this L1 penalty
+    # LTV only: rho ||w - w_bar||^2 keeps each step near the linearisation
+    proximal_weight: float = StructuredConfig.proximal_weight
+    soft_bound_weight: float = OCPConfig.soft_bound_weight  # > 0: state bounds become soft with this L1 penalty
     cost: Cost | None = None  # None: quadratic tracking with Q, R, Q_terminal
-    solver: str = "ipopt"  # the nonlinear NLP's solver: "ipopt" or "fatrop" (stage-structured)
+    solver: str = OCPConfig.solver  # the nonlinear NLP's solver: "ipopt" or "fatrop" (stage-structured)
     fatrop: dict = field(default_factory=dict)  # fatrop's options (solver "fatrop")
 
     @property

@@ -245,10 +245,10 @@ def fit(
     one-step + rollout loss (``val_objective``); ``val_loss`` stays the one-step loss."""
     torch.manual_seed(train_cfg.seed)
     torch.set_num_threads(train_cfg.threads)  # small MLPs: one thread is fastest and never oversubscribes
-    dtype = DTYPES[getattr(train_cfg, "precision", "float64")]
+    dtype = DTYPES[train_cfg.precision]
     nx, nu = dataset.x.shape[1], dataset.u.shape[1]
-    K = int(getattr(model_cfg, "ensemble", 1))
-    normalize = bool(getattr(model_cfg, "normalize", False))
+    K = int(model_cfg.ensemble)
+    normalize = bool(model_cfg.normalize)
     args = (
         nx,
         nu,
@@ -288,7 +288,7 @@ def fit(
                 t["xdot"][ti],
                 StructuredDynamics.offset_error(model, t["x"][ti]),
                 model_cfg.control_affine,
-                tuple(getattr(model_cfg, "zero_A_columns", ())),
+                tuple(model_cfg.zero_A_columns),
             )
         )
     weight = loss_weight(dataset, tr, train_cfg)
