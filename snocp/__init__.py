@@ -13,8 +13,17 @@ The Python route, as the YAML one::
     ctrl = snocp.load_controller(problem, mode="structured")           # obs -> action
 """
 
-from snocp import envs as _envs
-from snocp.config import ConfigError, Problem, load_problem
+import os as _os
+
+import numpy as _numpy  # noqa: F401  (loaded first, so its own BLAS keeps its thread count)
+
+# CasADi's BLAS (its own OpenBLAS, loaded with the first IPOPT, HPIPM or batched network call)
+# at one thread, in this process as in the episode workers: the same rounding whatever the
+# worker count (a second thread changes the sums' order), and the workers already fill the cores.
+_os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+from snocp import envs as _envs  # noqa: E402
+from snocp.config import ConfigError, Problem, load_problem  # noqa: E402
 
 __version__ = "0.18.0"
 

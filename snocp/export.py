@@ -136,9 +136,7 @@ def ab_horizon_function(net: NetWeights, horizon: int) -> ca.Function:
     one matrix-matrix product, computed by the BLAS that CasADi ships where it has one (the arm's
     horizon pass: 147 us against 304 us for the mapped function, docs/performance.md)."""
     N, nx, nu = horizon, net.nx, net.nu
-    # CasADi's BLAS (its own OpenBLAS) starts a thread pool when it loads unless told otherwise;
-    # these products are small, and snocp's worker processes already fill the cores.
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    # CasADi's BLAS runs at one thread (snocp/__init__.py sets it before CasADi loads it).
     blas = "classic" if ca.has_blas("classic") else "reference"
     X, U = ca.MX.sym("X", nx, N), ca.MX.sym("U", nu, N)
     z = X if net.control_affine else ca.vertcat(X, U)

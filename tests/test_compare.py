@@ -66,3 +66,20 @@ def test_ray_pool_gives_the_same_numbers(small_arm, tmp_path):
     for a, b in zip(local, on_ray):
         for k in ("success_rate", "final_error_median", "closed_loop_cost_median", "failures"):
             assert a[k] == b[k], (a["mode"], k)
+
+
+def test_casadis_blas_runs_at_one_thread_in_every_process():
+    """Episodes give the same figures on any worker count only if every process sums in the same
+    order: CasADi's BLAS (loaded by the first IPOPT, HPIPM or batched network call; in the parent
+    the problem file's IPOPT check loads it) must start at one thread in the parent as in the
+    workers. With two threads in the parent, the 10-link chain's episodes differed from the
+    workers' at the ninth digit, and one of 100 held-out episodes ended elsewhere."""
+    import subprocess
+    import sys
+
+    code = (
+        "import os; os.environ.pop('OPENBLAS_NUM_THREADS', None); import snocp, sys; "
+        "print(os.environ.get('OPENBLAS_NUM_THREADS'), 'numpy' in sys.modules, 'casadi' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert out == ["1", "True", "False"]  # set before CasADi loads; numpy's own BLAS loaded first, untouched
