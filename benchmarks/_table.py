@@ -100,7 +100,7 @@ def run_sweep(name: str, column: str, values, make_problem, extra: str = "val_lo
     its rows (``extra``: "val_loss" or "iterations", the column before the ratio)."""
     import argparse
 
-    from snocp.config import load_problem
+    from snocp.problem import load_problem
     from snocp.run import solve
 
     ap = argparse.ArgumentParser()

@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 from dataclasses import replace
 
-from snocp.config import load_problem
+from snocp.problem import load_problem
 from snocp.run import solve
 
 GOALS = [(2.5, 2.5), (2.5, -2.5), (-2.5, 2.5), (-2.5, -2.5), (2.8, 0.0), (-2.8, 0.0), (0.0, 2.8), (0.0, -2.8)]

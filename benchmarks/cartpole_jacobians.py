@@ -18,8 +18,8 @@ import numpy as np
 
 from snocp import export
 from snocp.analyze import true_jacobians
-from snocp.config import load_problem
 from snocp.pipeline import build
+from snocp.problem import load_problem
 
 STATES = {"hanging": [0.0, 0.0, 0.05, 0.0], "mid-swing": [0.0, 0.0, 1.5, 2.0], "upright": [0.0, 0.0, 3.1, 0.0]}
 

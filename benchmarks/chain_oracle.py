@@ -70,12 +70,12 @@ import casadi as ca
 import numpy as np
 
 from snocp.api import Controller, episode_planner, lqr_weight_at_goal, make_mpc, ocp_spec
-from snocp.config import LQR_TERMINAL, PlanConfig, load_problem
 from snocp.cost import from_config
 from snocp.envs.chain_arm import casadi_step
 from snocp.evaluate import episode_setup, run_episode
 from snocp.mpc import LTVController
 from snocp.pipeline import build
+from snocp.problem import LQR_TERMINAL, PlanConfig, load_problem
 
 ROOT = Path(__file__).resolve().parents[1]
 

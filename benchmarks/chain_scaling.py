@@ -38,7 +38,7 @@ import math
 from dataclasses import replace
 from pathlib import Path
 
-from snocp.config import load_problem
+from snocp.problem import load_problem
 from snocp.run import solve
 
 try:

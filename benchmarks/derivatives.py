@@ -23,8 +23,8 @@ import numpy as np
 
 from snocp import export
 from snocp.buffered import BufferedFunction
-from snocp.config import load_problem
 from snocp.pipeline import build
+from snocp.problem import load_problem
 
 
 def with_jacobians(f: ca.Function) -> ca.Function:

@@ -21,9 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
-from snocp.config import load_problem
 from snocp.evaluate import evaluate
 from snocp.pipeline import build
+from snocp.problem import load_problem
 
 ROOT = Path(__file__).resolve().parents[1]
 

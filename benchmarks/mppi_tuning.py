@@ -336,9 +336,9 @@ def main(argv=None) -> int:
 
     torch.set_num_threads(1)
     from snocp.api import Controller, make_mpc
-    from snocp.config import load_problem
     from snocp.evaluate import episode_setup, run_episode
     from snocp.pipeline import build
+    from snocp.problem import load_problem
 
     problem = load_problem(args.problem)
     if args.steps:

@@ -26,9 +26,9 @@ import numpy as np
 from heldout import held_out
 
 from snocp import data as data_mod
-from snocp.config import load_problem
 from snocp.members import average
 from snocp.pipeline import Artifacts, build, export
+from snocp.problem import load_problem
 from snocp.train import save_checkpoint
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -42,8 +42,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from snocp.config import load_problem
 from snocp.pipeline import build
+from snocp.problem import load_problem
 
 VARIANTS = {
     "structured": ("structured", {"exact_fallback": False}),

@@ -202,7 +202,7 @@ def write_result(result: dict, path: Path) -> None:
 def with_settings(path: str, settings: list[str]):
     """The problem of ``path`` with ``FIELD=VALUE`` settings (a dotted field, a YAML value) applied:
     the same checks as the file; the model is rebuilt only if a setting is in its hash."""
-    from snocp.config import load_problem, problem_from_dict, read_yaml
+    from snocp.problem import load_problem, problem_from_dict, read_yaml
 
     if not settings:
         return load_problem(path)
@@ -389,7 +389,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    from snocp.config import ConfigError
+    from snocp.problem import ConfigError
 
     try:
         sys.exit(main())

@@ -23,7 +23,8 @@ import numpy as _numpy  # noqa: F401  (loaded first, so its own BLAS keeps its t
 _os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 from snocp import envs as _envs  # noqa: E402
-from snocp.config import ConfigError, Problem, load_problem  # noqa: E402
+from snocp.problem import ConfigError, Problem, load_problem  # noqa: E402
+from snocp.problem.load import problem  # noqa: E402  (the attribute snocp.problem: this function)
 
 __version__ = "0.18.0"
 
@@ -44,16 +45,6 @@ def __getattr__(name: str):
 
 def __dir__():
     return sorted(set(globals()) | set(_LAZY))
-
-
-def problem(sections: dict, name: str = "problem", base_dir: str = ".", source: str = "<python>") -> Problem:
-    """A problem from a mapping with the problem file's sections: the same validation and the same
-    one-line errors (naming ``source`` and the field) as a YAML file. In Python,
-    ``ocp.stage_cost`` / ``ocp.terminal_cost`` may be functions of CasADi symbols and
-    ``env.entry_point`` an env class."""
-    from snocp.config import problem_from_dict
-
-    return problem_from_dict(sections, source, base_dir, name)
 
 
 def solve(problem: Problem | str, results_dir: str = "results", **kwargs) -> dict:

@@ -56,10 +56,11 @@ from snocp import members as members_mod
 from snocp import train as train_mod
 from snocp.api import Controller, make_mpc
 from snocp.artifacts import LockChain
-from snocp.config import AggregationConfig, Problem, _jsonable
 from snocp.data import Dataset, concat
 from snocp.evaluate import Episode, episode_setup, run_episode, wrapped_error
 from snocp.pipeline import Artifacts, export
+from snocp.problem import AggregationConfig, Problem
+from snocp.problem.hashing import _jsonable
 from snocp.progress import bar as progress_bar
 
 MODE = "structured"  # the controller whose closed loop is aggregated (the paper's method)

@@ -79,7 +79,7 @@ from snocp import data as data_mod
 from snocp import export
 from snocp.api import has_oracle, true_dynamics
 from snocp.artifacts import atomic_path, write_json
-from snocp.config import ConfigError, Problem
+from snocp.problem import ConfigError, Problem
 
 SETS = ("random", "data", "closed_loop")  # and closed_loop_autodiff when steps.csv has autodiff rows
 SOURCES = ("structured", "autodiff")

@@ -7,12 +7,12 @@ from pathlib import Path
 
 import numpy as np
 
-from snocp.config import LQR_TERMINAL, Problem, load_problem
 from snocp.cost import Cost, from_config
 from snocp.mpc import MPCController
 from snocp.ocp import OCPSpec
 from snocp.pipeline import Artifacts, build
 from snocp.plan import EpisodePlanner
+from snocp.problem import LQR_TERMINAL, Problem, load_problem
 
 _COSTS: dict = {}
 _TERMINAL_WEIGHTS: dict = {}  # (export_dir, ocp and task sections, dt) -> P of ocp.Q_terminal: lqr

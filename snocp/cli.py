@@ -7,9 +7,9 @@ import math
 import re
 import sys
 
-from snocp.config import ConfigError, load_problem
 from snocp.modes import COMPARE_MODES, help_text
 from snocp.modes import MODE_NAMES as MODES
+from snocp.problem import ConfigError, load_problem
 
 
 class _Parser(argparse.ArgumentParser):

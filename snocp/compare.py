@@ -18,10 +18,10 @@ from pathlib import Path
 from snocp import report, runs
 from snocp.api import has_oracle
 from snocp.artifacts import atomic_path, write_json, write_text
-from snocp.config import Problem
 from snocp.evaluate import Episode, Workers, evaluate
 from snocp.modes import COMPARE_MODES, MODES
 from snocp.pipeline import build
+from snocp.problem import Problem
 
 
 def available_modes(problem: Problem, modes: tuple[str, ...] | None = None) -> tuple[str, ...]:

@@ -20,7 +20,7 @@ import gymnasium as gym
 import numpy as np
 
 from snocp.artifacts import atomic_path
-from snocp.config import DataConfig, ProbeConfig
+from snocp.problem import DataConfig, ProbeConfig
 from snocp.progress import bar as progress_bar
 
 

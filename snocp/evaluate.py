@@ -21,9 +21,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from snocp.api import Controller, problem_cost
-from snocp.config import Problem
 from snocp.data import plant_state
 from snocp.plants import defined_in_main, import_user_modules
+from snocp.problem import Problem
 from snocp.progress import bar as progress_bar
 
 

@@ -8,7 +8,7 @@ collection forms it: ``(x[k+1] - x[k]) / dt`` within a trajectory, ``u[k]`` bein
 applied between ``x[k]`` and ``x[k+1]`` (so the last step of each trajectory, which has no
 successor, is dropped). See ``docs/own-system.md`` for the file format.
 
-A log is user input, so every problem is a :class:`snocp.config.ConfigError` whose message is
+A log is user input, so every problem is a :class:`snocp.problem.ConfigError` whose message is
 one line naming the file and the array or the CSV row (1-based line number, header = line 1) at
 fault, e.g. ``data/log.csv: row 17: x1: expected a finite number, got 'nan'``. The last row of
 each trajectory may hold no control (NaN, or empty CSV cells): it is dropped anyway.
@@ -30,8 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
-from snocp.config import ConfigError
 from snocp.data import Dataset
+from snocp.problem import ConfigError
 
 SUFFIXES = (".npz", ".csv")
 TRAJ_COLUMNS = ("traj", "trajectory", "episode")  # accepted names of the trajectory-id column

@@ -27,9 +27,9 @@ import numpy as np
 import torch
 
 from snocp import train as train_mod
-from snocp.config import ModelConfig, TrainConfig
 from snocp.data import Dataset
 from snocp.model import average_state_dicts
+from snocp.problem import ModelConfig, TrainConfig
 
 
 def member_train(train_cfg: TrainConfig, k: int) -> TrainConfig:

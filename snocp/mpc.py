@@ -45,11 +45,11 @@ import casadi as ca
 import numpy as np
 
 from snocp.buffered import BufferedFunction
-from snocp.config import ModelConfig, StructuredConfig
 from snocp.cost import reference
 from snocp.export import offset_error
 from snocp.ocp import MultipleShootingOCP, OCPSpec, Plan, SolveResult
 from snocp.plan import EpisodePlanner
+from snocp.problem import ModelConfig, StructuredConfig
 
 FALLBACK_TANGENTS = ("exact", "lagged")
 USABLE_STATUSES = (
@@ -268,7 +268,7 @@ class LTVController(MPCController):
         gap_retry: bool = True,
         target_control: bool = StructuredConfig.target_control,
     ):
-        """The defaults of the problem's settings are the schema's (``snocp.config.StructuredConfig``).
+        """The defaults of the problem's settings are the schema's (``snocp.problem.StructuredConfig``).
 
         ``AB``: (x, u) -> (A, B), the structured model (f = A (x - x_offset) + B u, the
         ``wrap_indices`` entries of x - x_offset wrapped to [-pi, pi)), or (x, u) -> (f, df/dx,

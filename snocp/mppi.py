@@ -38,10 +38,10 @@ import time
 import numpy as np
 import torch
 
-from snocp.config import MPPI_VARIANTS as VARIANTS
-from snocp.config import MPPIConfig, kmppi_support_pts
 from snocp.mpc import StepRecord
 from snocp.ocp import OCPSpec
+from snocp.problem import MPPI_VARIANTS as VARIANTS
+from snocp.problem import MPPIConfig, kmppi_support_pts
 
 
 def _torch_quadratic(spec: OCPSpec):
@@ -110,7 +110,7 @@ class MPPIController:
         kernel_sigma: float = MPPIConfig.kernel_sigma,
         torch_cost: bool = True,
     ):
-        """The defaults of the problem's settings are the schema's (``snocp.config.MPPIConfig``)."""
+        """The defaults of the problem's settings are the schema's (``snocp.problem.MPPIConfig``)."""
         from pytorch_mppi import mppi as _lib
 
         if variant not in VARIANTS:

@@ -27,8 +27,8 @@ import casadi as ca
 import numpy as np
 
 from snocp import interrupts
-from snocp.config import OCPConfig, StructuredConfig
 from snocp.cost import Cost, reference
+from snocp.problem import OCPConfig, StructuredConfig
 
 
 @dataclass(frozen=True)

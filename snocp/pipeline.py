@@ -31,7 +31,7 @@ from pathlib import Path
 
 from snocp import export as export_mod
 from snocp.artifacts import LockChain, current_umask, entry_lock, write_json
-from snocp.config import Problem, hashed_fields
+from snocp.problem import Problem, hashed_fields
 
 FORMAT_VERSION = "1"
 MODEL_INFO_FILE = "model.json"  # in an export: the checkpoint's samples, losses and hashes

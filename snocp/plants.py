@@ -52,6 +52,7 @@ import gymnasium as gym
 import numpy as np
 
 from snocp.envs import BUILTIN, register_ids
+from snocp.problem.reader import _key_text
 
 register_ids()  # snocp's own ids (gymnasium imports an env's module when it makes the env)
 
@@ -387,8 +388,6 @@ def check_kwargs(plant: Plant, kwargs: dict) -> tuple[dict, int | None]:
     out = {}
     for key, value in kwargs.items():
         if not isinstance(key, str) or not key.isidentifier():
-            from snocp.config import _key_text
-
             raise PlantError(f"env.kwargs.{_key_text(key)}", f"expected a keyword name of {plant.id}, got {key!r}")
         if key not in params:
             if takes_any:

@@ -11,9 +11,9 @@ from pathlib import Path
 from snocp import export, report, runs
 from snocp.api import goal_state
 from snocp.artifacts import atomic_path
-from snocp.config import Problem
 from snocp.evaluate import Workers, evaluate
 from snocp.pipeline import build
+from snocp.problem import Problem
 
 
 def solve(

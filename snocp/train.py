@@ -15,9 +15,9 @@ import numpy as np
 import torch
 
 from snocp.artifacts import atomic_path
-from snocp.config import ModelConfig, TrainConfig
 from snocp.data import Dataset
 from snocp.model import EnsembleDynamics, EnsembleMean, StructuredDynamics, fold_normalization, linear_normalization
+from snocp.problem import ModelConfig, TrainConfig
 from snocp.progress import bar as progress_bar
 
 

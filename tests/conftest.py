@@ -52,8 +52,8 @@ def write_problem(path: Path, cfg: dict) -> Path:
 @pytest.fixture(scope="session")
 def small_arm(tmp_path_factory):
     """(problem, artifacts, results_dir) of a small trained arm model."""
-    from snocp.config import load_problem
     from snocp.pipeline import build
+    from snocp.problem import load_problem
 
     d = tmp_path_factory.mktemp("arm_small")
     path = write_problem(d / "arm_small.yaml", small_arm_config())

@@ -16,8 +16,8 @@ import torch
 from snocp import data as data_mod
 from snocp import train as train_mod
 from snocp.aggregate import round_hashes
-from snocp.config import ConfigError, load_problem
 from snocp.pipeline import build, hashes
+from snocp.problem import ConfigError, load_problem
 from tests.conftest import ROOT, small_arm_config, write_problem
 
 AGG = {"rounds": 1, "episodes": 2, "steps": 12, "noise": 0.2, "epochs": 3, "seed": 100}

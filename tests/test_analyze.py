@@ -13,7 +13,7 @@ import pytest
 from snocp import analyze as an
 from snocp import data as data_mod
 from snocp import export
-from snocp.config import load_problem
+from snocp.problem import load_problem
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -364,8 +364,8 @@ def _cartpole_config(env_id: str, starts: bool) -> dict:
 
 
 def test_analyze_without_dynamics_falls_back_to_finite_differences_of_the_simulator(tmp_path):
-    from snocp.config import problem_from_dict
     from snocp.plants import Plant, register_plant
+    from snocp.problem import problem_from_dict
 
     register_plant(
         Plant(
@@ -410,8 +410,8 @@ def test_analyze_without_dynamics_or_state_setter_checks_the_model_against_data(
     training data and on the solve run's transitions, and A, B against the model's own Jacobian;
     it says what is not checked and what to register for it."""
     from snocp import cli
-    from snocp.config import problem_from_dict
     from snocp.plants import Plant, register_plant
+    from snocp.problem import problem_from_dict
     from snocp.run import solve
 
     register_plant(

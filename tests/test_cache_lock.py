@@ -13,8 +13,8 @@ from pathlib import Path
 
 from snocp import train
 from snocp.artifacts import entry_lock
-from snocp.config import load_problem
 from snocp.pipeline import hashes
+from snocp.problem import load_problem
 from tests.conftest import ROOT, small_arm_config, write_problem
 
 TIMEOUT_S = 120  # generous: the machine may be loaded; a run takes a few seconds

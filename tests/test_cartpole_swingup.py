@@ -286,9 +286,9 @@ def test_short_mpc_run_balances_on_the_oracle_and_runs_on_a_small_learned_model(
     import yaml
 
     from snocp.api import Controller, make_mpc
-    from snocp.config import load_problem
     from snocp.evaluate import run_episode
     from snocp.pipeline import build
+    from snocp.problem import load_problem
 
     root = Path(__file__).resolve().parents[1]
     cfg = copy.deepcopy(yaml.safe_load((root / "problems" / "cartpole_swingup.yaml").read_text()))

@@ -89,8 +89,8 @@ def test_the_oracle_benchmarks_tangent_is_the_chained_maps_jacobian(tmp_path):
     import casadi as ca
     import yaml
 
-    from snocp.config import load_problem
     from snocp.envs.chain_arm import casadi_step
+    from snocp.problem import load_problem
     from tests.conftest import write_problem
 
     mod = _chain_oracle()
@@ -122,8 +122,8 @@ def test_the_whole_episode_plan_reaches_a_goal_open_loop(tmp_path):
     import yaml
 
     from snocp.api import Controller
-    from snocp.config import load_problem
     from snocp.evaluate import episode_setup, run_episode
+    from snocp.problem import load_problem
     from tests.conftest import write_problem
 
     mod = _chain_oracle()

@@ -7,7 +7,7 @@ import csv
 import numpy as np
 
 from snocp.compare import compare
-from snocp.config import load_problem
+from snocp.problem import load_problem
 from tests.conftest import small_arm_config, write_problem
 
 

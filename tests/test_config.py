@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from snocp.config import ConfigError, load_problem
+from snocp.problem import ConfigError, load_problem
 
 ROOT = Path(__file__).resolve().parents[1]
 BASE = yaml.safe_load((ROOT / "problems" / "arm_reach.yaml").read_text())
@@ -428,7 +428,7 @@ def test_fixed_step_env_rejects_another_dt(tmp_path):
 
 
 def test_fd_ipopt_merges_over_the_quasi_newton_defaults(tmp_path):
-    from snocp.config import FD_IPOPT
+    from snocp.problem import FD_IPOPT
 
     p = tmp_path / "fd.yaml"
     p.write_text(yaml.safe_dump(_with("ocp.fd_ipopt", {"limited_memory_max_history": 8}), sort_keys=False))
@@ -491,7 +491,7 @@ def test_ipopt_options_are_checked_by_ipopt(tmp_path, field, value, message):
 def test_ipopt_options_ipopt_takes_load_once_checked_and_touch_no_file(tmp_path, monkeypatch):
     """Settings IPOPT takes load as written (IPOPT's settings are case-insensitive); an option set
     is tried once per process; output_file is not acted on while loading."""
-    from snocp import config
+    from snocp.problem import solver_options
 
     monkeypatch.chdir(tmp_path)
     opts = {
@@ -506,9 +506,9 @@ def test_ipopt_options_ipopt_takes_load_once_checked_and_touch_no_file(tmp_path,
     p = tmp_path / "x.yaml"
     p.write_text(yaml.safe_dump(_with("ocp.ipopt", opts), sort_keys=False))
     assert load_problem(p, resolve=False).ocp.ipopt == opts
-    misses = config._ipopt_rejects.cache_info().misses
+    misses = solver_options._ipopt_rejects.cache_info().misses
     assert load_problem(p, resolve=False).ocp.ipopt == opts
-    assert config._ipopt_rejects.cache_info().misses == misses  # the second load asks IPOPT nothing
+    assert solver_options._ipopt_rejects.cache_info().misses == misses  # the second load asks IPOPT nothing
     assert sorted(f.name for f in tmp_path.iterdir()) == ["x.yaml"]
     for value in (False, 3, 2.5):  # refused, still without IPOPT acting on the option
         p.write_text(yaml.safe_dump(_with("ocp.ipopt.output_file", value), sort_keys=False))
@@ -537,7 +537,7 @@ def test_state_offset_defaults_to_the_goal_state():
     an explicit null keeps the paper's x_o = 0; a zero goal leaves the field None (same cache)."""
     import yaml
 
-    from snocp.config import problem_from_dict
+    from snocp.problem import problem_from_dict
 
     doc = yaml.safe_load((ROOT / "problems" / "cartpole_swingup.yaml").read_text())
     doc["model"].pop("state_offset")
@@ -555,7 +555,7 @@ def test_wrap_offset_follows_the_cost_and_needs_angles():
     is refused."""
     import yaml
 
-    from snocp.config import problem_from_dict
+    from snocp.problem import problem_from_dict
 
     own = load_problem(ROOT / "examples" / "own_plant" / "swingup.yaml")
     assert own.ocp.wrap_angles and own.model.wrap_indices == tuple(own.task.angle_indices) == (0,)

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 import yaml
 
-from snocp.config import ConfigError, problem_from_dict
 from snocp.cost import Cost
 from snocp.ocp import MultipleShootingOCP, OCPSpec
+from snocp.problem import ConfigError, problem_from_dict
 from tests.conftest import ROOT
 
 

@@ -15,7 +15,7 @@ import pytest
 import yaml
 
 import snocp
-from snocp.config import ConfigError, problem_from_dict
+from snocp.problem import ConfigError, problem_from_dict
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "examples"

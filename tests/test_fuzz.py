@@ -6,10 +6,10 @@ tree (every section, every leaf, ``env.kwargs`` entries, IPOPT options, list ent
 options' included, with words of IPOPT's own vocabulary among them), a list of the wrong length or
 with a bad entry, a deleted key, an emptied section, an unknown key, an optional field set to a
 bad value -- and the result is written to a temporary YAML file and given to
-``snocp.config.load_problem``.
+``snocp.problem.load_problem``.
 
-The property: it loads (a :class:`~snocp.config.Problem` whose IPOPT option sets IPOPT takes, see
-:func:`ipopt_refused`), or it raises :class:`~snocp.config.ConfigError` whose message is ONE line
+The property: it loads (a :class:`~snocp.problem.Problem` whose IPOPT option sets IPOPT takes, see
+:func:`ipopt_refused`), or it raises :class:`~snocp.problem.ConfigError` whose message is ONE line
 ``<path>: FIELD: message`` where FIELD is a field of the schema or of the mutated document (a
 file-level message only when the whole document was replaced). Any other exception type, a
 multi-line message, a loaded problem with options IPOPT refuses, or a file written by
@@ -60,7 +60,7 @@ ARM_EXAMPLES = int(os.environ.get("SNOCP_FUZZ_EXAMPLES", "300"))
 # gets fewer examples than the arm.
 CHAIN_EXAMPLES = int(os.environ.get("SNOCP_FUZZ_EXAMPLES", "100"))
 
-# The problem-file schema (docs/pipeline.md; snocp/config.py problem_from_dict). A message may name
+# The problem-file schema (docs/pipeline.md; snocp/problem/load.py, problem_from_dict). A message may name
 # one of these fields or any key of the mutated document (env.kwargs.*, ocp.ipopt.*, an unknown key).
 SCHEMA: dict[str, tuple[str, ...]] = {
     "": ("name", "env", "data", "model", "train", "ocp", "structured", "task", "evaluation", "mppi"),
@@ -363,7 +363,7 @@ def show_path(path: tuple, last_is_key: bool = False) -> str:
 def doc_fields(doc: Any) -> set[str]:
     """The dotted field names of every mapping key in the document (lists collapse to their field),
     each also as a one-line message shows it (a key such as ' ' or 'a\\n' in its repr)."""
-    from snocp.config import _key_text
+    from snocp.problem.reader import _key_text
 
     out = set()
 
@@ -761,7 +761,7 @@ def check_one(doc: Any, muts: list[Mutation], quiet: bool = False) -> Outcome:
     """Write ``doc`` to a YAML file in an empty temporary working directory, load it, and judge it."""
     import gymnasium as gym
 
-    from snocp.config import ConfigError, Problem, load_problem
+    from snocp.problem import ConfigError, Problem, load_problem
 
     text = yaml.safe_dump(doc, sort_keys=False)
     seen = yaml.safe_load(text)  # what load_problem reads: its fields are the document's
@@ -818,7 +818,7 @@ _IPOPT_VERDICTS: dict[tuple, str | None] = {}
 def ipopt_refused(problem) -> str | None:
     """Whether IPOPT refuses an option set of a loaded problem, as the MPC would pass it: ocp.ipopt
     (the NLP modes), ocp.ipopt under ocp.fd_ipopt (the fd mode), structured.ipopt (the LTV QPs).
-    Each set is given to a one-variable NLP, made and solved (independently of snocp.config)."""
+    Each set is given to a one-variable NLP, made and solved (independently of snocp.problem)."""
     sets = {"ocp.ipopt": problem.ocp.ipopt, "ocp.fd_ipopt": {**problem.ocp.ipopt, **problem.ocp.fd_ipopt}}
     if problem.structured.ipopt is not None:
         sets["structured.ipopt"] = problem.structured.ipopt
@@ -987,7 +987,7 @@ def test_the_harness_sees_a_bad_message(tmp_path):
 
 def test_the_harness_sees_ipopt_options_ipopt_refuses():
     """A loaded problem whose IPOPT options IPOPT refuses is a failure of the property (the check
-    is the harness's own, not snocp.config's)."""
+    is the harness's own, not snocp.problem's)."""
     from types import SimpleNamespace
 
     def problem(ipopt, fd=None, structured=None):

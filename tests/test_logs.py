@@ -15,8 +15,8 @@ import sys
 import numpy as np
 import pytest
 
-from snocp.config import ConfigError
 from snocp.logs import file_hash, load_log
+from snocp.problem import ConfigError
 
 A = np.array([[0.0, 1.0], [-2.0, -0.3]])
 B = np.array([[0.0], [1.5]])

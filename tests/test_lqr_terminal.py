@@ -9,8 +9,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from snocp.config import ConfigError, problem_from_dict
 from snocp.cost import Cost, lqr_terminal_weight
+from snocp.problem import ConfigError, problem_from_dict
 from tests.test_cost import _arm_doc
 
 

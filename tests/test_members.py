@@ -10,8 +10,8 @@ import torch
 from snocp import data as data_mod
 from snocp import members as members_mod
 from snocp import train as train_mod
-from snocp.config import load_problem
 from snocp.pipeline import build, hashes
+from snocp.problem import load_problem
 from tests.conftest import small_arm_config, write_problem
 
 

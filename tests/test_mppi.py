@@ -140,7 +140,7 @@ def _arm_problem(tmp_path, **mppi):
     (no plant: the controller needs only the OCP and the model)."""
     import yaml
 
-    from snocp.config import load_problem
+    from snocp.problem import load_problem
 
     doc = yaml.safe_load((ROOT / "problems" / "arm_reach.yaml").read_text())
     doc["mppi"].update(mppi)
@@ -180,7 +180,7 @@ def test_the_problem_file_defaults_are_the_controllers():
     import dataclasses
     import inspect
 
-    from snocp.config import MPPIConfig
+    from snocp.problem import MPPIConfig
 
     params = inspect.signature(MPPIController).parameters
     knobs = [

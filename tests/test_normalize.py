@@ -10,10 +10,10 @@ import torch
 
 from snocp import export
 from snocp import train as train_mod
-from snocp.config import ConfigError, ModelConfig, TrainConfig, load_problem
 from snocp.data import Dataset
 from snocp.model import EnsembleDynamics, StructuredDynamics, fold_normalization, linear_normalization
 from snocp.pipeline import hashes
+from snocp.problem import ConfigError, ModelConfig, TrainConfig, load_problem
 from tests.conftest import euler_rollouts, small_arm_config, write_problem
 
 DT = 0.05
@@ -174,7 +174,7 @@ import hashlib, sys
 import numpy as np, torch
 sys.path.insert(0, {root!r})
 from snocp import train
-from snocp.config import ModelConfig, TrainConfig
+from snocp.problem import ModelConfig, TrainConfig
 from snocp.data import Dataset
 rng = np.random.default_rng(0)
 x, u = rng.normal(size=(600, 6)), rng.normal(size=(600, 3))

@@ -10,7 +10,7 @@ import pytest
 
 from snocp import export
 from snocp.api import make_mpc
-from snocp.config import ConfigError, problem_from_dict
+from snocp.problem import ConfigError, problem_from_dict
 
 
 def test_disturbance_estimate_converges_to_a_constant_bias_and_is_planned_with(small_arm):

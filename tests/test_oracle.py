@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from snocp.api import has_oracle, true_dynamics
-from snocp.config import load_problem
 from snocp.envs.two_link_arm import TwoLinkArmEnv
 from snocp.plants import Plant, get_plant
+from snocp.problem import load_problem
 
 ROOT = Path(__file__).resolve().parents[1]
 ARM, CARTPOLE, MOUNTAIN_CAR = "snocp/TwoLinkArm-v0", "snocp/CartPoleSwingUp-v0", "MountainCarContinuous-v0"

@@ -10,8 +10,8 @@ import torch
 
 from snocp import train
 from snocp.artifacts import atomic_path, current_umask, write_text
-from snocp.config import load_problem
 from snocp.pipeline import build, hashes
+from snocp.problem import load_problem
 from tests.conftest import small_arm_config, write_problem
 
 
@@ -74,7 +74,7 @@ def test_a_cached_run_needs_no_torch(small_arm, tmp_path):
     problem, art, results = small_arm
     code = (
         "import sys\n"
-        "from snocp.config import load_problem\n"
+        "from snocp.problem import load_problem\n"
         "from snocp.pipeline import build\n"
         "from snocp.api import controller_for\n"
         f"p = load_problem({str(problem.path)!r})\n"
@@ -164,8 +164,8 @@ def test_same_config_same_metrics(tmp_path):
 def test_normalized_loss_is_keyed_and_fits_small_entries(tmp_path):
     """train.normalize_loss: a new model hash only when on; and on data whose xdot entries differ
     in scale by 1000x it fits the small entry far better than the plain loss does."""
-    from snocp.config import ModelConfig, TrainConfig
     from snocp.data import Dataset
+    from snocp.problem import ModelConfig, TrainConfig
 
     cfg = small_arm_config()
     a = load_problem(write_problem(tmp_path / "a.yaml", cfg))

@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 from snocp.api import Controller, goal_state, make_mpc, plan_problem
-from snocp.config import PlanConfig
 from snocp.cost import Cost
 from snocp.evaluate import run_episode
 from snocp.mpc import MPCController
 from snocp.ocp import MultipleShootingOCP, OCPSpec, Plan
+from snocp.problem import PlanConfig
 from snocp.qp import StageQP
 
 

@@ -11,8 +11,8 @@ import pytest
 import yaml
 
 import snocp
-from snocp.config import ConfigError, problem_from_dict
 from snocp.plants import Plant, PlantError, get_plant, make_env, register_plant, resolve
+from snocp.problem import ConfigError, problem_from_dict
 from tests.conftest import ROOT
 
 ENV_FILE = '''

@@ -176,7 +176,7 @@ def test_the_lagged_fallback_is_the_default_and_shifts_with_the_plan(small_arm):
 def test_qp_solver_fields_are_validated(structured, message):
     import copy
 
-    from snocp.config import ConfigError, problem_from_dict
+    from snocp.problem import ConfigError, problem_from_dict
     from tests.conftest import small_arm_config
 
     cfg = copy.deepcopy(small_arm_config())
@@ -224,7 +224,7 @@ def test_fatrop_autodiff_controller_reaches_toward_the_goal(small_arm):
 def test_ocp_solver_is_validated():
     import copy
 
-    from snocp.config import ConfigError, problem_from_dict
+    from snocp.problem import ConfigError, problem_from_dict
     from tests.conftest import small_arm_config
 
     cfg = copy.deepcopy(small_arm_config())

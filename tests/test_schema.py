@@ -1,4 +1,4 @@
-"""Each problem-file default is written once, in the section dataclasses of snocp/config.py: a file
+"""Each problem-file default is written once, in the section dataclasses of snocp/problem/schema.py: a file
 that sets no optional field loads as exactly those defaults, the consumers' keyword defaults for
 the problem's settings are the same values, and the field table of docs/pipeline.md states them."""
 
@@ -12,11 +12,12 @@ from pathlib import Path
 import pytest
 import yaml
 
-from snocp import config as C
 from snocp import data as data_mod
 from snocp.mpc import LTVController
 from snocp.mppi import MPPIController
 from snocp.ocp import OCPSpec
+from snocp.problem import load_problem
+from snocp.problem import schema as C
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -66,7 +67,7 @@ RESOLVED = {"env.dt"}
 def _load(tmp_path: Path, doc: dict) -> C.Problem:
     path = tmp_path / "minimal.yaml"
     path.write_text(yaml.safe_dump(doc))
-    return C.load_problem(path, resolve=False)
+    return load_problem(path, resolve=False)
 
 
 def _given(doc: dict, section: str) -> dict:

@@ -14,10 +14,10 @@ import pytest
 import torch
 
 from snocp import export
-from snocp.config import ModelConfig, TrainConfig
 from snocp.data import Dataset
 from snocp.mpc import LTVController
 from snocp.ocp import OCPSpec
+from snocp.problem import ModelConfig, TrainConfig
 from snocp.train import build_model, fit, relative_jacobian_gap
 
 

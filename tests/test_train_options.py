@@ -11,9 +11,9 @@ import pytest
 import torch
 
 from snocp import train as train_mod
-from snocp.config import ConfigError, ModelConfig, TrainConfig, load_problem
 from snocp.data import Dataset
 from snocp.pipeline import hashes
+from snocp.problem import ConfigError, ModelConfig, TrainConfig, load_problem
 from tests.conftest import euler_rollouts, small_arm_config, write_problem
 
 DT = 0.05

@@ -163,7 +163,7 @@ plan (`--plan`). The road to these settings: [the 10-link chain study](studies/c
 def sweep_table(results: Path) -> list[str]:
     """The seed sweeps of the shipped problem files (``benchmarks/sweep.py``, no ``--set``) that
     ran on the files as they are now (the same problem hash), newest first per problem."""
-    from snocp.config import load_problem
+    from snocp.problem import load_problem
 
     sections = ("env", "data", "model", "train", "ocp", "structured", "task", "evaluation", "mppi")
     current = {}

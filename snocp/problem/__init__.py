@@ -1,0 +1,100 @@
+"""The problem layer: the problem-file schema and its validation.
+
+A problem file is YAML with the sections ``env``, ``data``, ``model``, ``train``, ``ocp``,
+``structured``, ``task``, ``evaluation`` and ``mppi`` (see ``docs/pipeline.md``). ``load_problem``
+returns a frozen :class:`Problem`; every error is a :class:`ConfigError` whose message is one
+line naming the file and the field, e.g. ``problems/x.yaml: ocp.horizon: expected a positive
+integer, got -3``.
+
+The modules import one way: ``hashing`` <- ``schema`` (the section dataclasses, their defaults)
+<- ``reader`` (typed reads with one-line errors) <- ``solver_options`` (IPOPT's, fatrop's, HPIPM's)
+<- ``learning_sections``, ``control_sections`` (one parser per section) <- ``load`` (files and
+mappings), which also uses ``resolve`` (the user's cost and the plant, on a parsed problem; it
+imports ``schema`` only).
+
+The attribute ``snocp.problem`` is the function :func:`snocp.problem.load.problem` (a problem from
+a mapping, ``snocp.problem({...})``), not this package: import the package's names with
+``from snocp.problem import ...``.
+"""
+
+from snocp.problem.hashing import hashed_fields
+from snocp.problem.load import SECTIONS, load_problem, problem_from_dict, read_yaml
+from snocp.problem.resolve import check_cost, resolve_plant
+from snocp.problem.schema import (
+    ACTIVATIONS,
+    FALLBACK_TANGENTS,
+    FD_IPOPT,
+    FD_METHODS,
+    HPIPM_MODES,
+    HPIPM_OPTIONS,
+    LQR_TERMINAL,
+    MODES,
+    MPPI_VARIANT_KEYS,
+    MPPI_VARIANTS,
+    NLP_SOLVERS,
+    PRECISIONS,
+    QP_SOLVERS,
+    SELECT,
+    STRUCTURED_METHODS,
+    SUCCESS_KINDS,
+    AggregationConfig,
+    ConfigError,
+    DataConfig,
+    EnvConfig,
+    EvaluationConfig,
+    ModelConfig,
+    MPPIConfig,
+    OCPConfig,
+    PlanConfig,
+    ProbeConfig,
+    Problem,
+    StructuredConfig,
+    SuccessConfig,
+    TaskConfig,
+    TrainConfig,
+    default,
+    kmppi_support_pts,
+)
+
+__all__ = [
+    "ACTIVATIONS",
+    "FALLBACK_TANGENTS",
+    "FD_IPOPT",
+    "FD_METHODS",
+    "HPIPM_MODES",
+    "HPIPM_OPTIONS",
+    "LQR_TERMINAL",
+    "MODES",
+    "MPPI_VARIANT_KEYS",
+    "MPPI_VARIANTS",
+    "NLP_SOLVERS",
+    "PRECISIONS",
+    "QP_SOLVERS",
+    "SECTIONS",
+    "SELECT",
+    "STRUCTURED_METHODS",
+    "SUCCESS_KINDS",
+    "AggregationConfig",
+    "ConfigError",
+    "DataConfig",
+    "EnvConfig",
+    "EvaluationConfig",
+    "MPPIConfig",
+    "ModelConfig",
+    "OCPConfig",
+    "PlanConfig",
+    "ProbeConfig",
+    "Problem",
+    "StructuredConfig",
+    "SuccessConfig",
+    "TaskConfig",
+    "TrainConfig",
+    "check_cost",
+    "default",
+    "hashed_fields",
+    "kmppi_support_pts",
+    "load_problem",
+    "problem_from_dict",
+    "read_yaml",
+    "resolve_plant",
+]

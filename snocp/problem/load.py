@@ -1,0 +1,112 @@
+"""Loading a problem: a YAML file (:func:`read_yaml`, :func:`load_problem`) or a mapping of its
+sections (:func:`problem_from_dict`), each section parsed and checked in turn. Every error is a
+:class:`ConfigError` whose message is one line naming the file and the field, e.g.
+``problems/x.yaml: ocp.horizon: expected a positive integer, got -3``."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import yaml
+
+from snocp.problem.control_sections import parse_evaluation, parse_mppi, parse_ocp, parse_structured, parse_task
+from snocp.problem.learning_sections import check_aggregation, parse_data, parse_env, parse_model, parse_train
+from snocp.problem.reader import _Reader
+from snocp.problem.resolve import check_cost, resolve_plant
+from snocp.problem.schema import ConfigError, Problem
+
+SECTIONS = ("name", "env", "data", "model", "train", "ocp", "structured", "task", "evaluation", "mppi")
+
+
+def read_yaml(path: str | os.PathLike) -> tuple[str, dict]:
+    """Read a problem file into a mapping; every failure is a one-line ConfigError."""
+    shown = str(path)
+    p = Path(path)
+    if not p.exists():
+        raise ConfigError(f"{shown}: no such file")
+    if p.is_dir():
+        raise ConfigError(f"{shown}: is a directory, expected a YAML problem file")
+    try:
+        raw = p.read_bytes()
+    except OSError as exc:
+        raise ConfigError(f"{shown}: cannot read: {exc.strerror}") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        raise ConfigError(f"{shown}: not a text file (invalid UTF-8), expected YAML") from None
+    if "\x00" in text:
+        raise ConfigError(f"{shown}: not a text file (binary data), expected YAML")
+    try:
+        doc = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = getattr(exc, "problem", None) or "syntax error"
+        raise ConfigError(f"{shown}: invalid YAML{where}: {problem}") from None
+    if doc is None:
+        raise ConfigError(f"{shown}: file is empty, expected a mapping of problem sections")
+    if not isinstance(doc, dict):
+        raise ConfigError(f"{shown}: expected a mapping of problem sections, got {type(doc).__name__}")
+    return shown, doc
+
+
+def load_problem(path: str | os.PathLike, resolve: bool = True) -> Problem:
+    """Load and validate a problem file; with ``resolve``, also make its plant once (the env id,
+    kwargs, time step and dimensions are checked before any work)."""
+    shown, doc = read_yaml(path)
+    return problem_from_dict(doc, shown, Path(path).resolve().parent, Path(path).stem, resolve=resolve)
+
+
+def problem_from_dict(
+    doc: dict,
+    shown: str = "<problem>",
+    base_dir: str | os.PathLike = ".",
+    default_name: str = "problem",
+    resolve: bool = True,
+) -> Problem:
+    """The problem of a mapping with the problem file's sections: the same schema, checks and
+    messages as a YAML file (``shown`` names the source in errors). In Python, ``ocp.stage_cost``,
+    ``ocp.terminal_cost`` and ``env.entry_point`` may also be the objects themselves.
+
+    The sections are read in the order their checks depend on each other: the task's goal gives
+    the state's size, the ocp's control bounds the control's."""
+    if not isinstance(doc, dict):
+        raise ConfigError(f"{shown}: expected a mapping of problem sections, got {type(doc).__name__}")
+    top = _Reader(shown, "", doc, SECTIONS)
+    name = top.str("name", default_name)
+    env = parse_env(top)
+    task = parse_task(top)
+    ocp = parse_ocp(top, task)
+    nx, nu = len(task.goal_state), len(ocp.u_lower)
+    data = parse_data(top, env, nx, nu, base_dir)
+    model = parse_model(top, task, ocp)
+    train = parse_train(top, nx, nu)
+    structured = parse_structured(top, nx)
+    evaluation = parse_evaluation(top, env, task)
+    check_aggregation(top, data.aggregation, evaluation)
+    mppi = parse_mppi(top, nu, ocp.horizon)
+    problem = Problem(
+        name=name,
+        path=shown,
+        env=env,
+        data=data,
+        model=model,
+        train=train,
+        ocp=ocp,
+        structured=structured,
+        task=task,
+        evaluation=evaluation,
+        mppi=mppi,
+        base_dir=str(base_dir),
+    )
+    check_cost(problem)
+    return resolve_plant(problem) if resolve else problem
+
+
+def problem(sections: dict, name: str = "problem", base_dir: str = ".", source: str = "<python>") -> Problem:
+    """A problem from a mapping with the problem file's sections: the same validation and the same
+    one-line errors (naming ``source`` and the field) as a YAML file. In Python,
+    ``ocp.stage_cost`` / ``ocp.terminal_cost`` may be functions of CasADi symbols and
+    ``env.entry_point`` an env class."""
+    return problem_from_dict(sections, source, base_dir, name)
