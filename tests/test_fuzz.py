@@ -38,6 +38,10 @@ import yaml
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
+from snocp.problem import control_sections as control
+from snocp.problem import learning_sections as learning
+from snocp.problem import load
+
 ROOT = Path(__file__).resolve().parents[1]
 
 PROBLEM_FILES = (
@@ -60,118 +64,23 @@ ARM_EXAMPLES = int(os.environ.get("SNOCP_FUZZ_EXAMPLES", "300"))
 # gets fewer examples than the arm.
 CHAIN_EXAMPLES = int(os.environ.get("SNOCP_FUZZ_EXAMPLES", "100"))
 
-# The problem-file schema (docs/pipeline.md; snocp/problem/load.py, problem_from_dict). A message may name
+# The problem-file schema: the keys each section's parser accepts (snocp/problem). A message may name
 # one of these fields or any key of the mutated document (env.kwargs.*, ocp.ipopt.*, an unknown key).
 SCHEMA: dict[str, tuple[str, ...]] = {
-    "": ("name", "env", "data", "model", "train", "ocp", "structured", "task", "evaluation", "mppi"),
-    "env": ("id", "dt", "kwargs", "import", "entry_point", "state_labels", "control_labels"),
-    "data": (
-        "trajectories",
-        "max_steps",
-        "seed",
-        "start_low",
-        "start_high",
-        "hold_steps",
-        "source",
-        "state_columns",
-        "control_columns",
-        "aggregation",
-        "control_scales",
-        "probes",
-    ),
-    "data.probes": ("samples", "state_low", "state_high", "seed", "control_scale"),
-    "data.aggregation": (
-        "rounds",
-        "episodes",
-        "steps",
-        "noise",
-        "quiet_steps",
-        "epochs",
-        "seed",
-        "lr",
-        "rollout_steps",
-        "select",
-    ),
-    "model": ("hidden", "activation", "state_offset", "control_affine", "wrap_offset"),
-    "train": (
-        "epochs",
-        "batch_size",
-        "lr",
-        "val_fraction",
-        "seed",
-        "threads",
-        "normalize_loss",
-        "members",
-        "processes",
-        "lr_final",
-        "weight_decay",
-    ),
-    "ocp": (
-        "horizon",
-        "Q",
-        "R",
-        "Q_terminal",
-        "x_lower",
-        "x_upper",
-        "u_lower",
-        "u_upper",
-        "ipopt",
-        "soft_bound_weight",
-        "fd_ipopt",
-        "fd_method",
-        "wrap_angles",
-        "stage_cost",
-        "terminal_cost",
-    ),
-    "structured": (
-        "method",
-        "sqp_iterations",
-        "proximal_weight",
-        "step_tolerance",
-        "first_iterations",
-        "line_search",
-        "ipopt",
-        "exact_fallback",
-        "stall_ratio",
-        "fallback_hold",
-        "fallback_hold_max",
-        "fallback_tangent",
-        "qp_solver",
-        "qp_options",
-        "disturbance_gain",
-        "disturbance_indices",
-    ),
-    "task": ("goal_state", "goal_indices", "angle_indices"),
-    "evaluation": (
-        "episodes",
-        "steps",
-        "seed",
-        "modes",
-        "success",
-        "start_low",
-        "start_high",
-        "goal_low",
-        "goal_high",
-        "max_failed_solves",
-    ),
-    "evaluation.success": ("kind", "tolerance", "hold_time"),
-    "mppi": (
-        "num_samples",
-        "lambda",
-        "noise_sigma",
-        "horizon",
-        "seed",
-        "terminal_weight",
-        "variant",
-        "iterations",
-        "sample_null_action",
-        "noise_abs_cost",
-        "bound_penalty",
-        "w_action_seq_cost",
-        "delta_t",
-        "num_support_pts",
-        "kernel_sigma",
-    ),
+    "": load.SECTIONS,
+    "env": learning.ENV_KEYS,
+    "data": learning.DATA_KEYS,
+    "data.probes": learning.PROBE_KEYS,
+    "data.aggregation": learning.AGGREGATION_KEYS,
+    "model": learning.MODEL_KEYS,
+    "train": learning.TRAIN_KEYS,
+    "ocp": control.OCP_KEYS,
+    "ocp.plan": control.PLAN_KEYS,
+    "structured": control.STRUCTURED_KEYS,
+    "task": control.TASK_KEYS,
+    "evaluation": control.EVALUATION_KEYS,
+    "evaluation.success": control.SUCCESS_KEYS,
+    "mppi": control.MPPI_KEYS,
 }
 SCHEMA_FIELDS = frozenset(
     {s for s in SCHEMA if s} | {f"{s}.{k}" if s else k for s, keys in SCHEMA.items() for k in keys}
