@@ -61,8 +61,8 @@ def save_sweep(name: str, column: str, points: list[tuple], results_dir: str = "
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from snocp.artifacts import atomic_path
-    from snocp.modes import color as mode_color
+    from snocp.control.modes import color as mode_color
+    from snocp.util.artifacts import atomic_path
 
     out = Path(results_dir) / "benchmarks"
     out.mkdir(parents=True, exist_ok=True)
@@ -101,7 +101,7 @@ def run_sweep(name: str, column: str, values, make_problem, extra: str = "val_lo
     import argparse
 
     from snocp.problem import load_problem
-    from snocp.run import solve
+    from snocp.runs.solve import solve
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--problem", default="problems/arm_reach.yaml")

@@ -14,7 +14,7 @@ import argparse
 from dataclasses import replace
 
 from snocp.problem import load_problem
-from snocp.run import solve
+from snocp.runs.solve import solve
 
 GOALS = [(2.5, 2.5), (2.5, -2.5), (-2.5, 2.5), (-2.5, -2.5), (2.8, 0.0), (-2.8, 0.0), (0.0, 2.8), (0.0, -2.8)]
 

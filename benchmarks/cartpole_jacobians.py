@@ -2,7 +2,7 @@
 
 Builds (or loads from the cache) the model of a cart-pole problem file and prints, at hanging,
 mid-swing and upright states, the theta_ddot row of the learned A, of the autodiff Jacobian of
-the same network, and of the true Jacobian (``snocp.analyze.true_jacobians``: ``casadi.jacobian``
+the same network, and of the true Jacobian (``snocp.runs.analyze.true_jacobians``: ``casadi.jacobian``
 of the plant's vector field), with the relative Frobenius error of A and
 of the autodiff Jacobian against the truth (over the whole 4x4 block).
 
@@ -16,10 +16,10 @@ import argparse
 import casadi as ca
 import numpy as np
 
-from snocp import export
-from snocp.analyze import true_jacobians
-from snocp.pipeline import build
+from snocp.model import export
 from snocp.problem import load_problem
+from snocp.runs.analyze import true_jacobians
+from snocp.runs.pipeline import build
 
 STATES = {"hanging": [0.0, 0.0, 0.05, 0.0], "mid-swing": [0.0, 0.0, 1.5, 2.0], "upright": [0.0, 0.0, 3.1, 0.0]}
 

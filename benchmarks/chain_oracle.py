@@ -3,7 +3,7 @@ at all, beside what it does on the learned model (is the model or the controller
 
 ``oracle`` is the problem's structured-section SQP (the same cost, horizon, real-time iteration,
 QP solver and offset-free estimate) linearised on the chain's true equations
-(``snocp.envs.chain_arm.casadi_step``: the env's substeps of PyBullet's semi-implicit Euler,
+(``snocp.plants.envs.chain_arm.casadi_step``: the env's substeps of PyBullet's semi-implicit Euler,
 chained, with their Jacobians), so its predictions are the plant's to 1e-7. ``structured`` is the
 problem's structured mode on its cached (or newly trained) model. Both run the same seeded
 episodes: the evaluation's, with ``evaluation.seed`` replaced by each of ``--seeds``.
@@ -69,13 +69,13 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from snocp.api import Controller, episode_planner, lqr_weight_at_goal, make_mpc, ocp_spec
-from snocp.cost import from_config
-from snocp.envs.chain_arm import casadi_step
-from snocp.evaluate import episode_setup, run_episode
-from snocp.mpc import LTVController
-from snocp.pipeline import build
+from snocp.control.factory import Controller, episode_planner, lqr_weight_at_goal, make_mpc, ocp_spec
+from snocp.control.mpc import LTVController
+from snocp.plants.envs.chain_arm import casadi_step
 from snocp.problem import LQR_TERMINAL, PlanConfig, load_problem
+from snocp.problem.cost import from_config
+from snocp.runs.episodes import episode_setup, run_episode
+from snocp.runs.pipeline import build
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -208,7 +208,7 @@ def jacobian_table(problem, export_dir, tangent: ca.Function, samples: int = 20)
     """The ``--jacobians`` table: the learned model's A, B (the structured export's, i.e. the
     subnets' outputs, and the net's exact Jacobian) against the true ones, at rest, and the drift
     its angle rows predict there (the chain at rest stays at rest: true 0)."""
-    from snocp import export
+    from snocp.model import export
 
     learned = {
         name: export.tangent_function(export.load_function(Path(export_dir) / export.MODE_FILES[name]))
@@ -294,7 +294,7 @@ class RampController(Controller):
 
 def _learned_AB(problem, export_dir) -> tuple[ca.Function, np.ndarray]:
     """The learned model's exported (x, u) -> (A, B) and its state offset x_o (f = A (x - x_o) + B u)."""
-    from snocp.export import MODE_FILES, load_function
+    from snocp.model.export import MODE_FILES, load_function
 
     return (
         load_function(Path(export_dir) / MODE_FILES["AB"]),
@@ -492,7 +492,7 @@ def _speeds_and_error(plan, tangent: ca.Function, learned: ca.Function, scale: n
 
 def cross_plan(problem, art, tangent: ca.Function, seeds: list[int], episodes: list[int]) -> None:
     """The ``--cross-plan`` table (module docstring)."""
-    from snocp.export import MODE_FILES, load_function
+    from snocp.model.export import MODE_FILES, load_function
 
     learned = load_function(Path(art.export_dir) / MODE_FILES["structured"])
     data = np.load(art.data_path)

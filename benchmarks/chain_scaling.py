@@ -39,7 +39,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from snocp.problem import load_problem
-from snocp.run import solve
+from snocp.runs.solve import solve
 
 try:
     from _table import modes_arg, print_header, print_mode_rows, save_sweep  # run as a script

@@ -5,7 +5,7 @@ function mapped over N shooting nodes, as the OCP calls it), each as the median 
 batches, all in one process, and prints the ratio of each to f alone. Two more horizon rows are
 the batched passes the SQP controllers use since 0.4 (``export.ab_horizon_function`` for A, B and
 ``export.tangent_horizon_function`` for the exact tangent: one pass of each subnet for all
-nodes). Every call goes through a function buffer (``snocp.buffered``), as the controllers call
+nodes). Every call goes through a function buffer (``snocp.control.buffered``), as the controllers call
 them, so no numpy-to-DM conversion is timed. The batches of all
 variants are interleaved (variant 1, 2, ..., 1, 2, ...), so a slow spell of a shared machine
 falls on every variant alike instead of on one.
@@ -21,10 +21,10 @@ import time
 import casadi as ca
 import numpy as np
 
-from snocp import export
-from snocp.buffered import BufferedFunction
-from snocp.pipeline import build
+from snocp.control.buffered import BufferedFunction
+from snocp.model import export
 from snocp.problem import load_problem
+from snocp.runs.pipeline import build
 
 
 def with_jacobians(f: ca.Function) -> ca.Function:

@@ -21,9 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
-from snocp.evaluate import evaluate
-from snocp.pipeline import build
 from snocp.problem import load_problem
+from snocp.runs.episodes import evaluate
+from snocp.runs.pipeline import build
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -1,16 +1,16 @@
 """Peers on the same learned model and the same OCP: do-mpc and mpc.pytorch beside snocp's modes.
 
-One process, one thread, the problem's seeded episodes (``snocp.evaluate.episode_setup``), every
+One process, one thread, the problem's seeded episodes (``snocp.runs.episodes.episode_setup``), every
 row on every episode, interleaved (episode 1: row 1, 2, ...; episode 2: ...), so a slow spell of a
 shared machine falls on all rows alike. Success and final error are judged by
-``snocp.evaluate.run_episode``, exactly as ``snocp solve`` judges them; the step time is the wall
+``snocp.runs.episodes.run_episode``, exactly as ``snocp solve`` judges them; the step time is the wall
 time of the controller call.
 
 The OCP of every row: horizon ``ocp.horizon``, explicit Euler x + dt f(x, u) at ``env.dt``, the
 cost sum_k (x_k - g)' Q (x_k - g) + u_k' R u_k + (x_N - g)' Q_N (x_N - g), state bounds on nodes
 1..N, input bounds on every control. Rows:
 
-- snocp ``structured``, ``autodiff_sqp``, ``autodiff`` (``snocp.api.make_mpc``);
+- snocp ``structured``, ``autodiff_sqp``, ``autodiff`` (``snocp.control.factory.make_mpc``);
 - do-mpc 5.1.2: a discrete-time model x+ = x + dt F(x, u) with F the exported
   ``dynamics_autodiff.casadi``, ``lterm``/``mterm`` the cost above, ``rterm`` zero, bounds on x
   (nodes 1..N-1 by do-mpc's ``bounds``, node N by its ``terminal_bounds``, which do-mpc leaves
@@ -52,7 +52,7 @@ LQR_ITER = 10
 
 # ------------------------------------------------------------------------------- peer controllers
 class _PeerController:
-    """The controller protocol of ``snocp.mpc.MPCController``: reset(goal), __call__(x) -> u,
+    """The controller protocol of ``snocp.control.mpc.MPCController``: reset(goal), __call__(x) -> u,
     records, consecutive_failures. Subclasses implement ``_solve(x) -> (u, status, ok, iters,
     solver_time)``."""
 
@@ -72,7 +72,7 @@ class _PeerController:
         self._reset()
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
-        from snocp.mpc import StepRecord
+        from snocp.control.mpc import StepRecord
 
         t0 = time.perf_counter()
         x = np.asarray(x, float).reshape(self.nx)
@@ -259,7 +259,7 @@ def build_rows(problem, artifacts) -> list[tuple[str, object, str]]:
     """(name, controller with the protocol, notes) for every row that can run here."""
     import casadi as ca
 
-    from snocp.api import make_mpc
+    from snocp.control.factory import make_mpc
 
     rows, missing = [], []
     qp = problem.structured.qp_solver
@@ -317,7 +317,7 @@ def build_rows(problem, artifacts) -> list[tuple[str, object, str]]:
     except ImportError:
         missing.append("mpc.pytorch")
     else:
-        from snocp.train import build_model
+        from snocp.model.train import build_model
 
         model = build_model(artifacts.checkpoint)
         base = (
@@ -349,11 +349,11 @@ def main() -> None:
 
     torch.set_num_threads(1)
     import snocp
-    from snocp.api import Controller
-    from snocp.artifacts import write_text
-    from snocp.evaluate import episode_setup, run_episode
-    from snocp.pipeline import build
-    from snocp.report import aligned, mode_metrics
+    from snocp.control.factory import Controller
+    from snocp.runs.episodes import episode_setup, run_episode
+    from snocp.runs.pipeline import build
+    from snocp.runs.report import aligned, mode_metrics
+    from snocp.util.artifacts import write_text
 
     wall0 = time.perf_counter()
     problem = snocp.load_problem(args.problem)
@@ -378,7 +378,7 @@ def main() -> None:
             )
 
     stats = {name: mode_metrics(eps) for name, eps in episodes.items()}
-    from snocp.mpc import USABLE_STATUSES as USABLE
+    from snocp.control.mpc import USABLE_STATUSES as USABLE
 
     ref = stats["snocp structured"]["step_time_ms"]["median"]
     header = ["row", "success", "final error median", "step ms median", "step ms p90", "x structured", "notes"]

@@ -4,7 +4,7 @@ batches and train/validation split; everything else is the file's), then the mea
 of two or more of those models as one net, all run on the same held-out episodes.
 
 The mean of structured models is structured (A = mean A_k, B = mean B_k), and
-``snocp.members.average`` writes it as one net K times as wide, the form
+``snocp.model.members.average`` writes it as one net K times as wide, the form
 ``model.ensemble`` exports; so this measures what an ensemble of independently trained members
 would give, and the spread that a single model's figure is one draw from. The models are cached
 as the pipeline's (``train.seed`` is in their hash); an average is built in seconds.
@@ -25,17 +25,17 @@ from pathlib import Path
 import numpy as np
 from heldout import held_out
 
-from snocp import data as data_mod
-from snocp.members import average
-from snocp.pipeline import Artifacts, build, export
+from snocp.data import collect as data_mod
+from snocp.model.members import average
+from snocp.model.train import save_checkpoint
 from snocp.problem import load_problem
-from snocp.train import save_checkpoint
+from snocp.runs.pipeline import Artifacts, build, export
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def averaged(arts: list[Artifacts], problem, results_dir: str) -> Artifacts:
-    """The mean of the models of ``arts`` (snocp.members.average, as ``train.members`` makes it) as
+    """The mean of the models of ``arts`` (snocp.model.members.average, as ``train.members`` makes it) as
     one cached checkpoint and export."""
     ckpts = [a.checkpoint for a in arts]
     h = hashlib.sha256(("mean of " + " ".join(c["hash"] for c in ckpts)).encode()).hexdigest()[:12]

@@ -41,9 +41,9 @@ def run(path: str, episodes: int, results_dir: str, variants: tuple = ROWS) -> l
     import torch
 
     import snocp
-    from snocp.api import Controller, make_mpc
-    from snocp.evaluate import episode_setup, run_episode
-    from snocp.pipeline import build
+    from snocp.control.factory import Controller, make_mpc
+    from snocp.runs.episodes import episode_setup, run_episode
+    from snocp.runs.pipeline import build
 
     torch.set_num_threads(1)
     problem = snocp.load_problem(path)
@@ -115,7 +115,7 @@ def main(argv=None) -> int:
         bad = [":".join(r) for r in rows_asked if r not in ROWS]
         if bad:
             ap.error(f"--rows: unknown {', '.join(bad)} (expected some of {', '.join(m + ':' + s for m, s in ROWS)})")
-    from snocp.report import aligned
+    from snocp.runs.report import aligned
 
     t0 = time.perf_counter()
     rows = [r for path in args.problems for r in run(path, args.episodes, args.results_dir, rows_asked)]

@@ -42,8 +42,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from snocp.pipeline import build
 from snocp.problem import load_problem
+from snocp.runs.pipeline import build
 
 VARIANTS = {
     "structured": ("structured", {"exact_fallback": False}),
@@ -89,15 +89,15 @@ def run(problem, results_dir: str, episodes: int, variants: list[str]) -> list[d
     episode 1, ...) in this process, so that load on the machine falls on all variants alike."""
     import torch
 
-    from snocp.api import Controller, make_mpc
-    from snocp.evaluate import episode_setup, run_episode
+    from snocp.control.factory import Controller, make_mpc
+    from snocp.runs.episodes import episode_setup, run_episode
 
     torch.set_num_threads(1)
     artifacts = build(problem, results_dir, progress=False)
     ck = artifacts.checkpoint
     if ck.get("jacobian_gap") is None:  # checkpoints from before the consistency term
-        from snocp.data import load as load_dataset
-        from snocp.train import build_model, relative_jacobian_gap, split
+        from snocp.data.collect import load as load_dataset
+        from snocp.model.train import build_model, relative_jacobian_gap, split
 
         ds = load_dataset(artifacts.data_path)
         _, va = split(ds, problem.train.val_fraction, problem.train.seed)

@@ -73,7 +73,7 @@ def sweep(
     problem, artifacts, modes: tuple[str, ...], seed: int, episodes: int, workers: int = 1, progress: bool = True
 ) -> dict:
     """Every mode on ``episodes`` episodes drawn from ``seed``: the summary per mode and every episode."""
-    from snocp.evaluate import evaluate
+    from snocp.runs.episodes import evaluate
 
     q = replace(problem, evaluation=replace(problem.evaluation, seed=seed, episodes=episodes))
     results = evaluate(q, artifacts, modes, episodes, workers=workers, progress=progress)
@@ -193,7 +193,7 @@ def print_result(result: dict) -> None:
 
 
 def write_result(result: dict, path: Path) -> None:
-    from snocp.artifacts import write_json
+    from snocp.util.artifacts import write_json
 
     path.parent.mkdir(parents=True, exist_ok=True)
     write_json(path, result)
@@ -232,8 +232,8 @@ def run_one(
     progress: bool,
     settings: list[str] = (),
 ) -> dict:
-    from snocp.pipeline import build
-    from snocp.runs import describe
+    from snocp.runs.folders import describe
+    from snocp.runs.pipeline import build
 
     problem = with_settings(problem_path, list(settings))
     if seed == problem.evaluation.seed:
@@ -344,7 +344,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
     modes = tuple(m.strip() for m in args.modes.split(",")) if args.modes else None
-    from snocp.modes import MODE_NAMES
+    from snocp.control.modes import MODE_NAMES
 
     unknown_modes = [m for m in modes or () if m not in MODE_NAMES]
     if unknown_modes:

@@ -85,10 +85,10 @@ structured:
   line_search: true
   proximal_weight: 0.0
   step_tolerance: 1.0e-4
-  # HPIPM (snocp/qp.py) on the LTV QP: the same closed loop as IPOPT's (success, cost) at a
+  # HPIPM (snocp/control/qp.py) on the LTV QP: the same closed loop as IPOPT's (success, cost) at a
   # fraction of the step time.
   qp_solver: hpipm
-  # Offset-free MPC (snocp/mpc.py), as the 8-link file. Gain 0.6 rather than 0.3: the estimate
+  # Offset-free MPC (snocp/control/mpc.py), as the 8-link file. Gain 0.6 rather than 0.3: the estimate
   # follows the learned model's spurious spring at rest faster (docs/high-dimensional.md).
   disturbance_gain: 0.6
   # On every state entry, not only the rates: the learned angle rows put 0.03-0.11 rad/s of drift

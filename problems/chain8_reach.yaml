@@ -27,7 +27,7 @@ data:
   seed: 0
   start_low:  [-1.5, -1.0, -1.5, -1.0, -1.5, -1.0, -1.5, -1.0, -1.5, -1.0, -1.5, -1.0, -1.5, -1.0, -1.5, -1.0]
   start_high: [1.5, 1.0, 1.5, 1.0, 1.5, 1.0, 1.5, 1.0, 1.5, 1.0, 1.5, 1.0, 1.5, 1.0, 1.5, 1.0]
-  # Closed-loop data aggregation (snocp/aggregate.py): after the random-torque data and the first
+  # Closed-loop data aggregation (snocp/runs/aggregate.py): after the random-torque data and the first
   # model, each round runs the structured MPC from starts and goals of the evaluation's boxes
   # (seeds 1000 + round, disjoint from evaluation.seed), with noise on the applied torques, adds
   # those transitions and retrains from the previous weights (docs/high-dimensional.md).
@@ -80,10 +80,10 @@ structured:
   line_search: true
   proximal_weight: 0.0
   step_tolerance: 1.0e-4
-  # HPIPM (snocp/qp.py) on the LTV QP: the same closed loop as IPOPT's (success, cost) at a
+  # HPIPM (snocp/control/qp.py) on the LTV QP: the same closed loop as IPOPT's (success, cost) at a
   # fraction of the step time.
   qp_solver: hpipm
-  # Offset-free MPC (snocp/mpc.py): a constant disturbance on the joint accelerations, filtered
+  # Offset-free MPC (snocp/control/mpc.py): a constant disturbance on the joint accelerations, filtered
   # from the one-step prediction errors, added to the model along the plan (docs/high-dimensional.md).
   disturbance_gain: 0.3
   disturbance_indices: [1, 3, 5, 7, 9, 11, 13, 15]

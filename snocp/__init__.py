@@ -1,7 +1,7 @@
 """snocp: optimal control with learned, structured neural dynamics xdot = A(x,u) x + B(x,u) u.
 
 Pipeline: collect (data, logs) -> train (train) -> export (export) -> solve (ocp, mpc) -> evaluate.
-snocp's own plants (``snocp.envs``) are in the plant registry (``snocp.plants``), the same one a
+snocp's own plants (``snocp.plants.envs``) are in the plant registry (``snocp.plants.registry``), the same one a
 user's ``register_plant`` adds to; they load on first use, so importing snocp imports neither
 gymnasium nor PyBullet (their gymnasium ids are registered when gymnasium is imported), nor
 CasADi until ``Cost`` or a problem's solve needs it.
@@ -22,7 +22,7 @@ import numpy as _numpy  # noqa: F401  (loaded first, so its own BLAS keeps its t
 # worker count (a second thread changes the sums' order), and the workers already fill the cores.
 _os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-from snocp import envs as _envs  # noqa: E402
+from snocp.plants import envs as _envs  # noqa: E402
 from snocp.problem import ConfigError, Problem, load_problem  # noqa: E402
 from snocp.problem.load import problem  # noqa: E402  (the attribute snocp.problem: this function)
 
@@ -30,7 +30,12 @@ __version__ = "0.18.0"
 
 _envs.register_ids_with_gymnasium()  # snocp's gymnasium ids: now, or when gymnasium is imported
 # Imported on first use: the plant registry (gymnasium with it) and the cost (CasADi with it).
-_LAZY = {"Plant": "snocp.plants", "get_plant": "snocp.plants", "register_plant": "snocp.plants", "Cost": "snocp.cost"}
+_LAZY = {
+    "Plant": "snocp.plants.registry",
+    "get_plant": "snocp.plants.registry",
+    "register_plant": "snocp.plants.registry",
+    "Cost": "snocp.problem.cost",
+}
 
 
 def __getattr__(name: str):
@@ -51,7 +56,7 @@ def solve(problem: Problem | str, results_dir: str = "results", **kwargs) -> dic
     """Build what the problem needs, run its modes on its episodes, write the results; return the
     metrics (the content of ``<results_dir>/<name>/metrics.json``). Keywords as ``snocp solve``:
     ``force``, ``goal``, ``episodes``, ``modes``, ``progress``, ``workers``."""
-    from snocp.run import solve as _solve
+    from snocp.runs.solve import solve as _solve
 
     if not isinstance(problem, Problem):
         problem = load_problem(problem)
@@ -60,7 +65,7 @@ def solve(problem: Problem | str, results_dir: str = "results", **kwargs) -> dic
 
 def load_controller(problem: Problem | str, mode: str = "structured", **kwargs):
     """Build (or load from cache) everything a problem needs and return an MPC controller."""
-    from snocp.api import load_controller as _load
+    from snocp.control.factory import load_controller as _load
 
     return _load(problem, mode=mode, **kwargs)
 

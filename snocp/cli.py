@@ -7,8 +7,8 @@ import math
 import re
 import sys
 
-from snocp.modes import COMPARE_MODES, help_text
-from snocp.modes import MODE_NAMES as MODES
+from snocp.control.modes import COMPARE_MODES, help_text
+from snocp.control.modes import MODE_NAMES as MODES
 from snocp.problem import ConfigError, load_problem
 
 
@@ -156,8 +156,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _check_modes(problem, modes) -> None:
-    from snocp.api import has_oracle
-    from snocp.modes import MODES as TABLE
+    from snocp.control.factory import has_oracle
+    from snocp.control.modes import MODES as TABLE
 
     for mode in modes:
         if TABLE[mode].needs_oracle and not has_oracle(problem):
@@ -194,7 +194,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 2
-    from snocp import interrupts
+    from snocp.util import interrupts
 
     interrupts.install()  # SIGTERM unwinds like Ctrl-C, so temporary files are removed
     try:
@@ -211,8 +211,8 @@ def main(argv: list[str] | None = None) -> int:
             if args.goal is not None and not all(math.isfinite(g) for g in args.goal):
                 raise ConfigError(f"--goal: expected finite numbers, got {args.goal}")
             _check_modes(problem, args.modes or problem.evaluation.modes)
-            from snocp.report import table
-            from snocp.run import solve
+            from snocp.runs.report import table
+            from snocp.runs.solve import solve
 
             if args.workers < 1:
                 raise ConfigError(f"--workers: expected a positive integer, got {args.workers}")
@@ -242,8 +242,8 @@ def main(argv: list[str] | None = None) -> int:
                 raise ConfigError("--workers/--episodes: expected positive integers")
             if args.modes:
                 _check_modes(problem, args.modes)
-            from snocp.compare import compare, text_table
-            from snocp.runs import cache_line, header
+            from snocp.runs.compare import compare, text_table
+            from snocp.runs.folders import cache_line, header
 
             rows, info = compare(
                 problem,
@@ -261,8 +261,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"results: {info['results_dir']} (compare.csv, compare.md)")
         elif args.command == "train":
             problem = load_problem(args.problem)
-            from snocp.pipeline import build
-            from snocp.runs import cache_line
+            from snocp.runs.folders import cache_line
+            from snocp.runs.pipeline import build
 
             art = build(problem, args.results_dir, force=args.force, progress=not args.quiet)
             ck = art.model_info
@@ -274,9 +274,9 @@ def main(argv: list[str] | None = None) -> int:
             print(f"exports: {art.export_dir}")
         elif args.command == "export":
             problem = load_problem(args.problem)
-            from snocp import export
-            from snocp.pipeline import build
-            from snocp.runs import cache_line
+            from snocp.model import export
+            from snocp.runs.folders import cache_line
+            from snocp.runs.pipeline import build
 
             art = build(problem, args.results_dir, progress=not args.quiet)
             print(cache_line(art.cache_summary()))
@@ -288,8 +288,8 @@ def main(argv: list[str] | None = None) -> int:
             problem = load_problem(args.problem)
             if args.samples < 1:
                 raise ConfigError(f"--samples: expected a positive integer, got {args.samples}")
-            from snocp.analyze import analyze
-            from snocp.analyze import table as jtable
+            from snocp.runs.analyze import analyze
+            from snocp.runs.analyze import table as jtable
 
             print(jtable(analyze(problem, args.results_dir, args.samples, 0, not args.quiet)))
         return 0

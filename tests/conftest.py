@@ -30,7 +30,7 @@ def euler_rollouts(field, nx: int, trajectories: int, steps: int, seed: int, dt:
     each trajectory from its own uniform start in [-1, 1]^nx (``meta['dt']`` = dt)."""
     import numpy as np
 
-    from snocp.data import Dataset
+    from snocp.data.collect import Dataset
 
     rng = np.random.default_rng(seed)
     xs, us, xdots, trajs = [], [], [], []
@@ -52,8 +52,8 @@ def write_problem(path: Path, cfg: dict) -> Path:
 @pytest.fixture(scope="session")
 def small_arm(tmp_path_factory):
     """(problem, artifacts, results_dir) of a small trained arm model."""
-    from snocp.pipeline import build
     from snocp.problem import load_problem
+    from snocp.runs.pipeline import build
 
     d = tmp_path_factory.mktemp("arm_small")
     path = write_problem(d / "arm_small.yaml", small_arm_config())

@@ -1,4 +1,4 @@
-"""Closed-loop data aggregation (snocp.aggregate, ``data.aggregation``) on the small arm: a round
+"""Closed-loop data aggregation (snocp.runs.aggregate, ``data.aggregation``) on the small arm: a round
 adds the controller's own transitions and retrains from the previous weights, rounds are cached
 by hashes of their own and reused, bad fields are one-line errors, metrics.json has the rounds."""
 
@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 import torch
 
-from snocp import data as data_mod
-from snocp import train as train_mod
-from snocp.aggregate import round_hashes
-from snocp.pipeline import build, hashes
+from snocp.data import collect as data_mod
+from snocp.model import train as train_mod
 from snocp.problem import ConfigError, load_problem
+from snocp.runs.aggregate import round_hashes
+from snocp.runs.pipeline import build, hashes
 from tests.conftest import ROOT, small_arm_config, write_problem
 
 AGG = {"rounds": 1, "episodes": 2, "steps": 12, "noise": 0.2, "epochs": 3, "seed": 100}
@@ -80,8 +80,8 @@ def test_a_round_adds_closed_loop_transitions_and_retrains(small_arm, results, t
 
 
 def test_round_episodes_are_disjoint_from_the_evaluation(tmp_path):
-    from snocp.aggregate import episodes_problem
-    from snocp.evaluate import episode_setup
+    from snocp.runs.aggregate import episodes_problem
+    from snocp.runs.episodes import episode_setup
 
     problem = load_problem(write_problem(tmp_path / "agg.yaml", agg_config()))
     evaluation = episode_setup(problem)
@@ -211,7 +211,7 @@ def test_cli_bad_aggregation_field_exit_2(tmp_path):
 
 
 def test_metrics_json_carries_the_rounds(results, tmp_path):
-    from snocp.run import solve
+    from snocp.runs.solve import solve
 
     problem = load_problem(write_problem(tmp_path / "agg.yaml", agg_config(rounds=2)))
     m = solve(problem, results, episodes=1, modes=("structured",), progress=False)
@@ -226,7 +226,7 @@ def test_metrics_json_carries_the_rounds(results, tmp_path):
 
 
 def test_select_prefers_success_then_final_error_then_the_later_model():
-    from snocp.aggregate import select
+    from snocp.runs.aggregate import select
 
     def m(success, error):
         return {"success_rate": success, "final_error_median": error}
@@ -250,7 +250,7 @@ def test_select_best_seeds_include_the_measurement(tmp_path):
 
 
 def test_select_best_measures_the_last_model_and_uses_the_best(small_arm, results, tmp_path):
-    from snocp.plots import aggregation_plot
+    from snocp.runs.plots import aggregation_plot
 
     _, first, _ = small_arm
     last = load_problem(write_problem(tmp_path / "last.yaml", agg_config(rounds=2)))
@@ -286,8 +286,8 @@ def test_select_best_measures_the_last_model_and_uses_the_best(small_arm, result
 def test_horizon_error_is_zero_on_the_models_own_rollouts_and_sees_a_drift(small_arm, tmp_path):
     """Along Euler rollouts of the model itself the horizon prediction is exact; on a plant with
     a constant 0.01 more in one xdot entry it is off by about horizon x dt x 0.01 at the end."""
-    from snocp.aggregate import horizon_error
-    from snocp.data import Dataset
+    from snocp.data.collect import Dataset
+    from snocp.runs.aggregate import horizon_error
 
     _, first, _ = small_arm
     problem = load_problem(write_problem(tmp_path / "agg.yaml", agg_config()))

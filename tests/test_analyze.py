@@ -1,4 +1,4 @@
-"""snocp.analyze: the plants' true Jacobians, the model's derivatives, and the analysis outputs."""
+"""snocp.runs.analyze: the plants' true Jacobians, the model's derivatives, and the analysis outputs."""
 
 from __future__ import annotations
 
@@ -10,10 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from snocp import analyze as an
-from snocp import data as data_mod
-from snocp import export
+from snocp.data import collect as data_mod
+from snocp.model import export
 from snocp.problem import load_problem
+from snocp.runs import analyze as an
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -75,7 +75,7 @@ def test_arm_truth_matches_an_analytic_arm_away_from_rest(arm_problem):
 
 
 def test_cartpole_truth_is_the_jacobian_of_the_vector_field():
-    from snocp.envs.cartpole_swingup import dynamics
+    from snocp.plants.envs.cartpole_swingup import dynamics
 
     problem = load_problem(ROOT / "problems" / "cartpole_swingup.yaml")
     rng = np.random.default_rng(0)
@@ -87,7 +87,7 @@ def test_cartpole_truth_is_the_jacobian_of_the_vector_field():
         J = _fd(lambda z: dynamics(z[:4], z[4:]), np.concatenate([x[k], u[k]]))
         np.testing.assert_allclose(np.hstack([A[k], B[k]]), J, atol=1e-6)
     # the analytic entries, exactly: d(theta_ddot)/d(theta) = (u sin(theta) - g cos(theta)) / l
-    from snocp.envs.cartpole_swingup import GRAVITY, LENGTH
+    from snocp.plants.envs.cartpole_swingup import GRAVITY, LENGTH
 
     th, a = x[:, 2], u[:, 0]
     np.testing.assert_allclose(A[:, 3, 2], (a * np.sin(th) - GRAVITY * np.cos(th)) / LENGTH, rtol=1e-12)
@@ -99,7 +99,7 @@ def test_cartpole_truth_is_the_jacobian_of_the_vector_field():
 
 
 def test_mountain_car_truth_is_the_euler_consistent_step():
-    from snocp.envs.mountain_car import true_step
+    from snocp.plants.envs.mountain_car import true_step
 
     problem = load_problem(ROOT / "problems" / "mountain_car.yaml")
     x, u = np.array([-0.7, 0.01]), np.array([0.3])  # far from every clip
@@ -250,7 +250,7 @@ def test_analyze_small_arm_writes_json_and_png(small_arm, tmp_path):
     problem, art, _ = small_arm
     results = _results_dir_sharing_cache(small_arm, tmp_path)
     r = an.analyze(problem, results, samples=30, seed=0, progress=False)
-    assert r["truth"].startswith("casadi.jacobian of the continuous-time vector field snocp.envs.two_link_arm")
+    assert r["truth"].startswith("casadi.jacobian of the continuous-time vector field snocp.plants.envs.two_link_arm")
     out_dir = results / problem.name / "latest-analyze"
     assert r["sets"]["closed_loop"]["skipped"] and "steps.csv" in r["sets"]["closed_loop"]["notes"][0]
     for name in ("random", "data"):
@@ -275,7 +275,7 @@ def test_analyze_small_arm_writes_json_and_png(small_arm, tmp_path):
 
     # with a steps.csv: the structured rows are the closed-loop set, the autodiff rows a second one
     ds = data_mod.load(art.data_path)
-    from snocp.runs import new_run
+    from snocp.runs.folders import new_run
 
     with new_run(results, problem.name, "solve") as run_dir:  # a solve run's steps.csv
         _write_steps(
@@ -333,7 +333,7 @@ def test_secant_split_reproduces_the_vector_field(problem_file):
 
 
 def test_cartpole_secant_is_the_gravity_secant_through_upright():
-    from snocp.envs.cartpole_swingup import GRAVITY, LENGTH
+    from snocp.plants.envs.cartpole_swingup import GRAVITY, LENGTH
 
     problem = load_problem(ROOT / "problems" / "cartpole_swingup.yaml")
     xo = np.array([0.0, 0.0, math.pi, 0.0])
@@ -364,13 +364,13 @@ def _cartpole_config(env_id: str, starts: bool) -> dict:
 
 
 def test_analyze_without_dynamics_falls_back_to_finite_differences_of_the_simulator(tmp_path):
-    from snocp.plants import Plant, register_plant
+    from snocp.plants.registry import Plant, register_plant
     from snocp.problem import problem_from_dict
 
     register_plant(
         Plant(
             id="test/CartPoleNoDyn-v0",
-            entry_point="snocp.envs.cartpole_swingup:CartPoleSwingUpEnv",
+            entry_point="snocp.plants.envs.cartpole_swingup:CartPoleSwingUpEnv",
             dt_kwarg="dt",
             state_setter=True,
         )
@@ -410,12 +410,16 @@ def test_analyze_without_dynamics_or_state_setter_checks_the_model_against_data(
     training data and on the solve run's transitions, and A, B against the model's own Jacobian;
     it says what is not checked and what to register for it."""
     from snocp import cli
-    from snocp.plants import Plant, register_plant
+    from snocp.plants.registry import Plant, register_plant
     from snocp.problem import problem_from_dict
-    from snocp.run import solve
+    from snocp.runs.solve import solve
 
     register_plant(
-        Plant(id="test/CartPoleBare-v0", entry_point="snocp.envs.cartpole_swingup:CartPoleSwingUpEnv", dt_kwarg="dt")
+        Plant(
+            id="test/CartPoleBare-v0",
+            entry_point="snocp.plants.envs.cartpole_swingup:CartPoleSwingUpEnv",
+            dt_kwarg="dt",
+        )
     )
     problem = problem_from_dict(_cartpole_config("test/CartPoleBare-v0", starts=False), "bare.yaml", tmp_path)
     results = tmp_path / "results"
@@ -446,7 +450,7 @@ def test_analyze_without_dynamics_or_state_setter_checks_the_model_against_data(
     import yaml
 
     cfg = _cartpole_config("test/CartPoleUnregistered-v0", starts=False)
-    cfg["env"]["entry_point"] = "snocp.envs.cartpole_swingup:CartPoleSwingUpEnv"
+    cfg["env"]["entry_point"] = "snocp.plants.envs.cartpole_swingup:CartPoleSwingUpEnv"
     cfg["env"]["kwargs"] = {}
     del cfg["env"]["dt"]  # the env declares its own (env.unwrapped.dt)
     path = tmp_path / "unregistered.yaml"

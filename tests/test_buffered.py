@@ -1,4 +1,4 @@
-"""The per-step path without DM conversions (snocp.buffered) and the batched horizon pass
+"""The per-step path without DM conversions (snocp.control.buffered) and the batched horizon pass
 (export.ab_horizon_function) give the values of the plain CasADi calls they replace."""
 
 from __future__ import annotations
@@ -7,10 +7,10 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from snocp import export
-from snocp.api import Controller, make_mpc
-from snocp.buffered import BufferedFunction
-from snocp.evaluate import run_episode
+from snocp.control.buffered import BufferedFunction
+from snocp.control.factory import Controller, make_mpc
+from snocp.model import export
+from snocp.runs.episodes import run_episode
 
 
 def test_buffered_function_returns_what_the_plain_call_returns():
@@ -49,7 +49,7 @@ def test_a_caught_interrupt_does_not_stop_the_next_solve():
     import os
     import signal
 
-    from snocp import interrupts
+    from snocp.util import interrupts
 
     old = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
     interrupts.install()

@@ -1,5 +1,5 @@
 """Runs at once on one results folder: each cache entry is built once, under its lock
-(snocp.artifacts), the other runs wait and reuse it; a killed holder never blocks a later run."""
+(snocp.util.artifacts), the other runs wait and reuse it; a killed holder never blocks a later run."""
 
 from __future__ import annotations
 
@@ -11,17 +11,17 @@ import threading
 import time
 from pathlib import Path
 
-from snocp import train
-from snocp.artifacts import entry_lock
-from snocp.pipeline import hashes
+from snocp.model import train
 from snocp.problem import load_problem
+from snocp.runs.pipeline import hashes
+from snocp.util.artifacts import entry_lock
 from tests.conftest import ROOT, small_arm_config, write_problem
 
 TIMEOUT_S = 120  # generous: the machine may be loaded; a run takes a few seconds
 
 HOLD = (
     "import sys, time\n"
-    "from snocp.artifacts import entry_lock\n"
+    "from snocp.util.artifacts import entry_lock\n"
     "with entry_lock(sys.argv[1]):\n"
     "    print('locked', flush=True)\n"
     "    time.sleep(600)\n"

@@ -6,8 +6,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.utils.env_checker import check_env
 
-from snocp.envs.chain_arm import ChainArmEnv
-from snocp.envs.two_link_arm import TwoLinkArmEnv
+from snocp.plants.envs.chain_arm import ChainArmEnv
+from snocp.plants.envs.two_link_arm import TwoLinkArmEnv
 
 
 def test_registered_and_passes_check_env():
@@ -49,7 +49,7 @@ def test_joint_friction_gives_the_terminal_speed_and_torques_are_per_joint():
 def test_the_casadi_equations_reproduce_pybullet_steps():
     """chain_arm.casadi_step (the exact-model reference of benchmarks/chain_oracle.py) chained over
     the env's substeps gives PyBullet's step, with damping and per-joint torques."""
-    from snocp.envs.chain_arm import casadi_step
+    from snocp.plants.envs.chain_arm import casadi_step
 
     n, dt, substeps, damping = 4, 0.05, 20, [2.0, 1.0, 0.5, 0.25]
     env = gym.make(
@@ -89,7 +89,7 @@ def test_the_oracle_benchmarks_tangent_is_the_chained_maps_jacobian(tmp_path):
     import casadi as ca
     import yaml
 
-    from snocp.envs.chain_arm import casadi_step
+    from snocp.plants.envs.chain_arm import casadi_step
     from snocp.problem import load_problem
     from tests.conftest import write_problem
 
@@ -121,9 +121,9 @@ def test_the_whole_episode_plan_reaches_a_goal_open_loop(tmp_path):
 
     import yaml
 
-    from snocp.api import Controller
-    from snocp.evaluate import episode_setup, run_episode
+    from snocp.control.factory import Controller
     from snocp.problem import load_problem
+    from snocp.runs.episodes import episode_setup, run_episode
     from tests.conftest import write_problem
 
     mod = _chain_oracle()
@@ -161,7 +161,7 @@ def test_the_ramp_starts_at_the_state_ends_at_rest_on_the_goal_and_its_speeds_ar
 def test_the_rest_free_model_has_no_drift_at_rest_and_keeps_the_learned_B(small_arm):
     """chain_oracle.py --rest-free: f(x, u) - f(x_r, 0) is zero at rest with no torque at any angle
     (where the learned model drifts), equals f minus that drift elsewhere, and keeps B."""
-    from snocp import export
+    from snocp.model import export
 
     mod = _chain_oracle()
     problem, art, _ = small_arm
@@ -190,7 +190,7 @@ def test_the_hybrid_tangent_takes_each_part_from_its_source(small_arm):
     f = A x + B u with the structured export's A, B), as the three letters say."""
     import casadi as ca
 
-    from snocp import export
+    from snocp.model import export
 
     mod = _chain_oracle()
     problem, art, _ = small_arm

@@ -6,8 +6,8 @@ import csv
 
 import numpy as np
 
-from snocp.compare import compare
 from snocp.problem import load_problem
+from snocp.runs.compare import compare
 from tests.conftest import small_arm_config, write_problem
 
 

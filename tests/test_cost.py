@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 import yaml
 
-from snocp.cost import Cost
-from snocp.ocp import MultipleShootingOCP, OCPSpec
+from snocp.control.ocp import MultipleShootingOCP, OCPSpec
 from snocp.problem import ConfigError, problem_from_dict
+from snocp.problem.cost import Cost
 from tests.conftest import ROOT
 
 
@@ -92,7 +92,7 @@ def test_cost_from_a_file_named_in_the_problem(tmp_path):
         "def stage(x, u, goal):\n    return (x[0] - goal[0]) ** 2 + 0.1 * u[0] ** 2\n"
         "def terminal(x, goal):\n    return 5 * (x[0] - goal[0]) ** 2\n"
     )
-    from snocp.api import ocp_spec, problem_cost
+    from snocp.control.factory import ocp_spec, problem_cost
 
     doc = _arm_doc()
     doc["ocp"].update(stage_cost="mycost.py:stage", terminal_cost="mycost.py:terminal")
@@ -118,7 +118,7 @@ def test_mppi_and_the_evaluation_use_the_same_cost():
     pytest.importorskip("pytorch_mppi")
     import torch
 
-    from snocp.mppi import MPPIController
+    from snocp.control.mppi import MPPIController
 
     cost = Cost.quadratic((1.0, 2.0), (0.5,), (3.0, 4.0))
     sp = OCPSpec(

@@ -169,7 +169,7 @@ def test_logged_data_to_the_users_own_loop(tmp_path):
 def test_own_plant_on_ray_workers(tmp_path):
     """Ray's workers import the problem's plant file themselves, as the spawned pool's do."""
     pytest.importorskip("ray")
-    from snocp.compare import compare
+    from snocp.runs.compare import compare
 
     src = EXAMPLES / "own_plant" / "swingup.yaml"
     doc = _small(yaml.safe_load(src.read_text()))

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 import torch
 
-from snocp import export, train
-from snocp.ocp import MultipleShootingOCP, OCPSpec
+from snocp.control.ocp import MultipleShootingOCP, OCPSpec
+from snocp.model import export, train
 
 
 def _points(problem, n=20, seed=0):
@@ -128,7 +128,7 @@ def test_exports_load_without_torch(small_arm):
 
 @pytest.mark.parametrize("activation", ["tanh", "relu", "softplus", "sigmoid"])
 def test_every_activation_exports_exactly(activation):
-    from snocp.model import StructuredDynamics
+    from snocp.model.net import StructuredDynamics
 
     torch.manual_seed(0)
     model = StructuredDynamics(3, 2, (8, 8), activation).double()
@@ -142,7 +142,7 @@ def test_every_activation_exports_exactly(activation):
 
 
 def test_state_offset_exports_exactly_and_keeps_A_as_the_jacobian():
-    from snocp.model import StructuredDynamics
+    from snocp.model.net import StructuredDynamics
 
     torch.manual_seed(1)
     offset = (0.0, 0.5, 3.14159265)
@@ -169,7 +169,7 @@ def test_wrapped_offset_exports_exactly_is_periodic_and_keeps_A_as_the_jacobian(
     """0.4, model.wrap_offset: x - x_o wrapped to [-pi, pi) in the angle entries. Every exported
     function equals the torch model, the offset factor is 2 pi-periodic in the angle (the subnets'
     inputs are not), and the structured Jacobian is still A (the wrap has derivative 1)."""
-    from snocp.model import StructuredDynamics
+    from snocp.model.net import StructuredDynamics
 
     torch.manual_seed(2)
     offset = (np.pi, 0.0)
@@ -235,7 +235,7 @@ def test_codegen_compiles_and_matches_python(small_arm, tmp_path):
 
 
 def test_control_affine_model_has_B_as_the_exact_input_jacobian():
-    from snocp.model import StructuredDynamics
+    from snocp.model.net import StructuredDynamics
 
     torch.manual_seed(2)
     model = StructuredDynamics(3, 2, (8,), "tanh", None, control_affine=True).double()

@@ -125,7 +125,7 @@ STRING_POOL = (
     "no_such_module_xyz:f",
     "cost.py:f",
     "x.py",
-    "snocp.envs.cartpole_swingup:CartPoleSwingUpEnv",
+    "snocp.plants.envs.cartpole_swingup:CartPoleSwingUpEnv",
     "log.csv",
     "yes",
     "no",

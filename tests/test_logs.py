@@ -1,4 +1,4 @@
-"""snocp.logs: logged trajectories (npz, CSV) -> Dataset, and the one-line errors for bad logs.
+"""snocp.data.logs: logged trajectories (npz, CSV) -> Dataset, and the one-line errors for bad logs.
 
 The expected xdot is always computed here, independently, as (x[k+1] - x[k]) / dt within each
 trajectory, or from a known linear system x[k+1] = x[k] + dt (A x[k] + B u[k]) so that the pairing
@@ -15,7 +15,7 @@ import sys
 import numpy as np
 import pytest
 
-from snocp.logs import file_hash, load_log
+from snocp.data.logs import file_hash, load_log
 from snocp.problem import ConfigError
 
 A = np.array([[0.0, 1.0], [-2.0, -0.3]])
@@ -285,7 +285,7 @@ def test_file_hash_follows_content(tmp_path):
 
 
 def test_import_does_not_pull_torch():
-    code = "import sys, snocp.logs; assert 'torch' not in sys.modules, 'torch imported'"
+    code = "import sys, snocp.data.logs; assert 'torch' not in sys.modules, 'torch imported'"
     subprocess.run([sys.executable, "-c", code], check=True, capture_output=True)
 
 

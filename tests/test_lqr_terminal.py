@@ -1,5 +1,5 @@
 """``ocp.Q_terminal: lqr``: the terminal weight as the LQR cost-to-go of the learned model at the goal
-(snocp.cost.lqr_terminal_weight, snocp.api.terminal_weight), validated in the problem file."""
+(snocp.problem.cost.lqr_terminal_weight, snocp.control.factory.terminal_weight), validated in the problem file."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from snocp.cost import Cost, lqr_terminal_weight
 from snocp.problem import ConfigError, problem_from_dict
+from snocp.problem.cost import Cost, lqr_terminal_weight
 from tests.test_cost import _arm_doc
 
 
@@ -92,8 +92,8 @@ def test_the_field_is_validated(tmp_path):
 
 
 def test_the_weight_comes_from_the_trained_model_and_every_mode_shares_it(small_arm):
-    from snocp import export
-    from snocp.api import controller_for, make_mpc, ocp_spec, terminal_weight
+    from snocp.control.factory import controller_for, make_mpc, ocp_spec, terminal_weight
+    from snocp.model import export
 
     problem, artifacts, _ = small_arm
     lqr = replace(problem, ocp=replace(problem.ocp, Q_terminal="lqr"))
@@ -120,8 +120,8 @@ def test_the_weight_comes_from_the_trained_model_and_every_mode_shares_it(small_
 
 def test_mppi_takes_the_full_terminal_matrix():
     pytest.importorskip("pytorch_mppi")
-    from snocp.mppi import _torch_quadratic
-    from snocp.ocp import OCPSpec
+    from snocp.control.mppi import _torch_quadratic
+    from snocp.control.ocp import OCPSpec
 
     P = np.array([[2.0, 0.5], [0.5, 1.0]])
     sp = OCPSpec(

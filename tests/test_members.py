@@ -1,4 +1,4 @@
-"""train.members (snocp/members.py): K models fitted with the seeds train.seed + k, each cached as
+"""train.members (snocp/model/members.py): K models fitted with the seeds train.seed + k, each cached as
 that seed's one model would be, averaged into one structured net; the same fits in processes of
 their own; retraining (data aggregation) refits every member from its own weights."""
 
@@ -7,11 +7,11 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from snocp import data as data_mod
-from snocp import members as members_mod
-from snocp import train as train_mod
-from snocp.pipeline import build, hashes
+from snocp.data import collect as data_mod
+from snocp.model import members as members_mod
+from snocp.model import train as train_mod
 from snocp.problem import load_problem
+from snocp.runs.pipeline import build, hashes
 from tests.conftest import small_arm_config, write_problem
 
 

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 import yaml
 
-from snocp.envs.mountain_car import BOTTOM, MountainCarAdapter, true_step
-from snocp.plants import make_env
+from snocp.plants.envs.mountain_car import BOTTOM, MountainCarAdapter, true_step
+from snocp.plants.registry import make_env
 from tests.conftest import ROOT, write_problem
 
 ZERO = np.zeros(1, dtype=np.float32)

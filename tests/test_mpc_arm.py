@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from snocp.api import Controller, make_mpc
-from snocp.evaluate import run_episode
+from snocp.control.factory import Controller, make_mpc
+from snocp.runs.episodes import run_episode
 
 
 @pytest.mark.parametrize("mode", ["structured", "autodiff", "autodiff_sqp", "fd_sqp"])
@@ -95,8 +95,8 @@ def test_nan_from_the_network_falls_back_in_both_controllers(small_arm):
     """A model that outputs NaN (not a NaN state): LTV and NLP controllers fall back, no crash."""
     import casadi as ca
 
-    from snocp.api import ocp_spec
-    from snocp.mpc import LTVController, NLPController
+    from snocp.control.factory import ocp_spec
+    from snocp.control.mpc import LTVController, NLPController
 
     problem, art, _ = small_arm
     x, u = ca.MX.sym("x", 4), ca.MX.sym("u", 2)
@@ -112,10 +112,10 @@ def test_nan_from_the_network_falls_back_in_both_controllers(small_arm):
 
 def test_ltv_linearisation_is_the_per_node_AB(small_arm):
     """linearize() stacks A_k, B_k, f_k node by node (a state-dependent model, not constants)."""
-    from snocp import export
-    from snocp.api import ocp_spec
-    from snocp.mpc import LTVController
-    from snocp.ocp import Plan
+    from snocp.control.factory import ocp_spec
+    from snocp.control.mpc import LTVController
+    from snocp.control.ocp import Plan
+    from snocp.model import export
 
     problem, art, _ = small_arm
     AB = export.load_function(art.export_dir / "AB.casadi")
@@ -137,10 +137,10 @@ def test_tangent_linearisation_is_the_exact_jacobian(small_arm):
     """autodiff_sqp / fd_sqp linearise with df/dx, df/du (not the learned A, B): both agree
     with a numpy central difference of the network, and differ from A where the model is
     nonlinear in x."""
-    from snocp import export
-    from snocp.api import ocp_spec
-    from snocp.mpc import LTVController
-    from snocp.ocp import Plan
+    from snocp.control.factory import ocp_spec
+    from snocp.control.mpc import LTVController
+    from snocp.control.ocp import Plan
+    from snocp.model import export
 
     problem, art, _ = small_arm
     f = export.load_function(art.export_dir / "dynamics_autodiff.casadi")

@@ -1,4 +1,4 @@
-"""The MPPI controller's knobs (snocp.mppi) and the tuning benchmark's setting parser."""
+"""The MPPI controller's knobs (snocp.control.mppi) and the tuning benchmark's setting parser."""
 
 import importlib.util
 from pathlib import Path
@@ -9,9 +9,9 @@ import pytest
 pytest.importorskip("pytorch_mppi")
 import torch  # noqa: E402
 
-from snocp.cost import Cost  # noqa: E402
-from snocp.mppi import MPPIController, _torch_quadratic  # noqa: E402
-from snocp.ocp import OCPSpec  # noqa: E402
+from snocp.control.mppi import MPPIController, _torch_quadratic  # noqa: E402
+from snocp.control.ocp import OCPSpec  # noqa: E402
+from snocp.problem.cost import Cost  # noqa: E402
 
 
 class Damped(torch.nn.Module):
@@ -151,7 +151,7 @@ def _arm_problem(tmp_path, **mppi):
 
 def _untrained_checkpoint(problem):
     """A checkpoint of the problem's network with its initial weights (no data, no training)."""
-    from snocp.model import StructuredDynamics
+    from snocp.model.net import StructuredDynamics
 
     m = problem.model
     torch.manual_seed(0)
@@ -170,7 +170,7 @@ def _untrained_checkpoint(problem):
 
 
 def _build(problem):
-    from snocp import modes
+    from snocp.control import modes
 
     return modes.get("mppi").build(problem, None, _untrained_checkpoint(problem))
 

@@ -6,8 +6,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from snocp.mpc import LTVController, NLPController
-from snocp.ocp import MultipleShootingOCP, OCPSpec
+from snocp.control.mpc import LTVController, NLPController
+from snocp.control.ocp import MultipleShootingOCP, OCPSpec
 
 Ac = np.array([[0.0, 1.0], [-2.0, -0.3]])
 Bc = np.array([[0.0], [1.0]])

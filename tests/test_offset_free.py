@@ -8,8 +8,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from snocp import export
-from snocp.api import make_mpc
+from snocp.control.factory import make_mpc
+from snocp.model import export
 from snocp.problem import ConfigError, problem_from_dict
 
 
@@ -69,7 +69,7 @@ def test_disturbance_fields_are_checked(field, value, message):
 def test_exploration_noise_is_not_read_as_a_disturbance(small_arm):
     """Aggregation's noisy controller tells the MPC the control the plant received: on a plant that
     is exactly the learned model, d stays at zero under noise (it absorbed B * noise before)."""
-    from snocp.aggregate import NoisyController
+    from snocp.runs.aggregate import NoisyController
 
     problem, art, _ = small_arm
     f = export.load_function(art.export_dir / export.MODE_FILES["autodiff"])

@@ -1,4 +1,4 @@
-"""The plants' true dynamics (``Plant.dynamics``, ``snocp.api.true_dynamics``) agree with the plants themselves."""
+"""The plants' true dynamics (``Plant.dynamics``, ``factory.true_dynamics``) agree with the plants themselves."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from snocp.api import has_oracle, true_dynamics
-from snocp.envs.two_link_arm import TwoLinkArmEnv
-from snocp.plants import Plant, get_plant
+from snocp.control.factory import has_oracle, true_dynamics
+from snocp.plants.envs.two_link_arm import TwoLinkArmEnv
+from snocp.plants.registry import Plant, get_plant
 from snocp.problem import load_problem
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -38,7 +38,7 @@ def test_arm_vector_field_matches_pybullets_mass_matrix_and_inverse_dynamics():
 
 
 def test_cartpole_vector_field_matches_the_env_vector_field():
-    from snocp.envs.cartpole_swingup import dynamics
+    from snocp.plants.envs.cartpole_swingup import dynamics
 
     f = get_plant(CARTPOLE).dynamics(4, 1)
     rng = np.random.default_rng(1)
@@ -67,7 +67,7 @@ def test_mountain_car_one_step_reproduces_one_gymnasium_step():
 
 def test_one_step_maps_reproduce_the_plant_step():
     """With dt, the one-step quotient's Euler step is the plant's own step (cart-pole RK4, arm PyBullet)."""
-    from snocp.envs.cartpole_swingup import CartPoleSwingUpEnv
+    from snocp.plants.envs.cartpole_swingup import CartPoleSwingUpEnv
 
     env = CartPoleSwingUpEnv(dt=0.05, substeps=4)
     x0, u = np.array([0.1, 0.5, 2.0, -3.0]), np.array([4.0])

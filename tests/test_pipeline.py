@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 import torch
 
-from snocp import train
-from snocp.artifacts import atomic_path, current_umask, write_text
-from snocp.pipeline import build, hashes
+from snocp.model import train
 from snocp.problem import load_problem
+from snocp.runs.pipeline import build, hashes
+from snocp.util.artifacts import atomic_path, current_umask, write_text
 from tests.conftest import small_arm_config, write_problem
 
 
@@ -75,8 +75,8 @@ def test_a_cached_run_needs_no_torch(small_arm, tmp_path):
     code = (
         "import sys\n"
         "from snocp.problem import load_problem\n"
-        "from snocp.pipeline import build\n"
-        "from snocp.api import controller_for\n"
+        "from snocp.runs.pipeline import build\n"
+        "from snocp.control.factory import controller_for\n"
         f"p = load_problem({str(problem.path)!r})\n"
         f"art = build(p, {str(results)!r}, progress=False)\n"
         "for mode in ('structured', 'autodiff_sqp', 'autodiff'):\n"
@@ -121,7 +121,7 @@ def test_written_files_follow_the_umask_not_mkstemp(small_arm, tmp_path):
 
 def test_same_config_same_metrics(tmp_path):
     """Two runs from empty caches give identical numbers apart from timings."""
-    from snocp.run import solve
+    from snocp.runs.solve import solve
 
     cfg = small_arm_config()
     cfg["data"].update(trajectories=20, max_steps=50)
@@ -164,7 +164,7 @@ def test_same_config_same_metrics(tmp_path):
 def test_normalized_loss_is_keyed_and_fits_small_entries(tmp_path):
     """train.normalize_loss: a new model hash only when on; and on data whose xdot entries differ
     in scale by 1000x it fits the small entry far better than the plain loss does."""
-    from snocp.data import Dataset
+    from snocp.data.collect import Dataset
     from snocp.problem import ModelConfig, TrainConfig
 
     cfg = small_arm_config()
@@ -193,7 +193,7 @@ def test_normalized_loss_is_keyed_and_fits_small_entries(tmp_path):
 def test_control_scales_shrink_the_random_controls_per_trajectory(tmp_path):
     """data.control_scales [1, 0.25]: even trajectories draw from the whole torque box, odd ones
     from a quarter of it about its centre, and move the arm more slowly; keyed in the data hash."""
-    from snocp import data as data_mod
+    from snocp.data import collect as data_mod
 
     cfg = small_arm_config()
     cfg["data"].update(trajectories=6, max_steps=40)
@@ -226,7 +226,7 @@ def test_probes_add_one_step_transitions_from_the_state_box(tmp_path):
     """data.probes: each probe is the plant set to a state drawn in the box (here at rest, at any
     angle), one uniform control, one step; a trajectory of its own, keyed in the data hash, and
     appended to the random rollouts by the pipeline."""
-    from snocp import data as data_mod
+    from snocp.data import collect as data_mod
 
     cfg = small_arm_config()
     cfg["data"].update(trajectories=3, max_steps=20)
@@ -265,7 +265,7 @@ def test_probes_add_one_step_transitions_from_the_state_box(tmp_path):
     assert np.all(still.u == 0.5 * (np.array(probed.ocp.u_lower) + limit))
     np.testing.assert_array_equal(still.x, data.x[:5])  # the same states: the seed draws them
     # the pipeline appends them to the rollouts
-    from snocp.pipeline import build
+    from snocp.runs.pipeline import build
 
     art = build(probed, results_dir=tmp_path / "results", progress=False)
     ds = data_mod.load(art.data_path)

@@ -1,5 +1,5 @@
 """``ocp.plan``: a per-node reference in the cost, the OCP and the QP, and the MPC that plans the
-whole episode at its first step and then tracks that plan (snocp.mpc, snocp.api.plan_problem)."""
+whole episode at its first step and then tracks that plan (snocp.control.mpc, snocp.control.factory.plan_problem)."""
 
 from __future__ import annotations
 
@@ -8,13 +8,13 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from snocp.api import Controller, goal_state, make_mpc, plan_problem
-from snocp.cost import Cost
-from snocp.evaluate import run_episode
-from snocp.mpc import MPCController
-from snocp.ocp import MultipleShootingOCP, OCPSpec, Plan
+from snocp.control.factory import Controller, goal_state, make_mpc, plan_problem
+from snocp.control.mpc import MPCController
+from snocp.control.ocp import MultipleShootingOCP, OCPSpec, Plan
+from snocp.control.qp import StageQP
 from snocp.problem import PlanConfig
-from snocp.qp import StageQP
+from snocp.problem.cost import Cost
+from snocp.runs.episodes import run_episode
 
 
 def _spec(horizon: int = 10) -> OCPSpec:

@@ -11,7 +11,7 @@ import pytest
 import yaml
 
 import snocp
-from snocp.plants import Plant, PlantError, get_plant, make_env, register_plant, resolve
+from snocp.plants.registry import Plant, PlantError, get_plant, make_env, register_plant, resolve
 from snocp.problem import ConfigError, problem_from_dict
 from tests.conftest import ROOT
 
@@ -46,7 +46,7 @@ def _doc(env: dict) -> dict:
 
 
 def test_every_snocp_plant_is_in_the_one_registry():
-    from snocp.plants import registered_plants
+    from snocp.plants.registry import registered_plants
 
     for env_id in ("snocp/TwoLinkArm-v0", "snocp/CartPoleSwingUp-v0", "snocp/ChainArm-v0", "MountainCarContinuous-v0"):
         assert env_id in registered_plants() and env_id in gym.registry
@@ -131,7 +131,7 @@ def test_plant_setup_travels_to_workers_by_id():
     register_plant(
         Plant(
             id="test/Lambda-v0",
-            entry_point="snocp.envs.cartpole_swingup:CartPoleSwingUpEnv",
+            entry_point="snocp.plants.envs.cartpole_swingup:CartPoleSwingUpEnv",
             dt_kwarg="dt",
             state_setter=True,
             vector_field=lambda x, u: x,
@@ -145,7 +145,7 @@ def test_plant_setup_travels_to_workers_by_id():
 def test_env_kwargs_take_yaml_exponent_numbers_as_every_field_does():
     """YAML 1.1 reads 15e-1 (no dot) as a string; env.kwargs takes it as the number, as config does,
     in a list too, and still rejects a string that is no number."""
-    from snocp.plants import _check_value
+    from snocp.plants.registry import _check_value
 
     assert _check_value("max_torque", "15e-1", float) == 1.5
     assert _check_value("max_torque", ["1e1", 2.0], list) == [10.0, 2.0]
@@ -242,7 +242,7 @@ def test_gymnasium_imported_first_gets_the_ids_at_import_snocp():
 def test_the_table_of_snocps_plants_matches_their_modules():
     import importlib
 
-    from snocp.envs import BUILTIN
+    from snocp.plants.envs import BUILTIN
 
     for env_id, (module, cls, limit) in BUILTIN.items():
         plant = importlib.import_module(module).PLANT
@@ -257,8 +257,9 @@ def test_the_table_of_snocps_plants_matches_their_modules():
 def test_a_spec_registered_for_a_snocp_id_before_its_first_use_is_kept():
     code = """
 import snocp
-from snocp.plants import Plant, get_plant, register_plant, registered_plants
-mine = register_plant(Plant(id="snocp/CartPoleSwingUp-v0", entry_point="snocp.envs.cartpole_swingup:CartPoleSwingUpEnv",
+from snocp.plants.registry import Plant, get_plant, register_plant, registered_plants
+ENTRY = "snocp.plants.envs.cartpole_swingup:CartPoleSwingUpEnv"
+mine = register_plant(Plant(id="snocp/CartPoleSwingUp-v0", entry_point=ENTRY,
                             dt_kwarg="dt", state_labels=("mine",)))
 registered_plants()
 print(get_plant("snocp/CartPoleSwingUp-v0") is mine)

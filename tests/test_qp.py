@@ -1,4 +1,4 @@
-"""The LTV QP in HPIPM (snocp.qp) against the same QP in IPOPT, and the controller on it."""
+"""The LTV QP in HPIPM (snocp.control.qp) against the same QP in IPOPT, and the controller on it."""
 
 from __future__ import annotations
 
@@ -7,10 +7,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from snocp.api import Controller, make_mpc
-from snocp.evaluate import run_episode
-from snocp.ocp import MultipleShootingOCP, OCPSpec
-from snocp.qp import StageQP
+from snocp.control.factory import Controller, make_mpc
+from snocp.control.ocp import MultipleShootingOCP, OCPSpec
+from snocp.control.qp import StageQP
+from snocp.runs.episodes import run_episode
 
 
 def _spec(soft: float, **kw) -> OCPSpec:
@@ -192,8 +192,8 @@ def test_fatrop_solves_the_same_nlp_as_ipopt(small_arm, soft):
     """The nonlinear NLP on the learned model, laid out stage by stage for fatrop: the same plan
     and (converted back to the NLP's layout) the same multipliers as IPOPT, both at tight tolerance;
     a shifted warm start with those multipliers converges again."""
-    from snocp import export
-    from snocp.api import ocp_spec
+    from snocp.control.factory import ocp_spec
+    from snocp.model import export
 
     problem, art, _ = small_arm
     f = export.load_function(art.export_dir / export.MODE_FILES["autodiff"])
@@ -244,9 +244,9 @@ def test_ocp_solver_is_validated():
 def test_trial_function_equals_linearize_and_cost(small_arm):
     """The line search's one-call trial evaluation (f, A, B and the cost along a plan) equals
     ``linearize`` and the OCP's cost, with a nonzero x_o and on the exact tangent too."""
-    from snocp import export
-    from snocp.api import ocp_spec
-    from snocp.mpc import LTVController
+    from snocp.control.factory import ocp_spec
+    from snocp.control.mpc import LTVController
+    from snocp.model import export
 
     problem, art, _ = small_arm
     AB = export.load_function(art.export_dir / export.MODE_FILES["AB"])

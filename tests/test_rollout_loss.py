@@ -10,11 +10,11 @@ import pytest
 import torch
 from torch import nn
 
-from snocp import train as train_mod
-from snocp.aggregate import concat, round_hashes
-from snocp.data import Dataset
-from snocp.pipeline import hashes
+from snocp.data.collect import Dataset
+from snocp.model import train as train_mod
 from snocp.problem import ConfigError, ModelConfig, TrainConfig, load_problem
+from snocp.runs.aggregate import concat, round_hashes
+from snocp.runs.pipeline import hashes
 from tests.conftest import euler_rollouts, small_arm_config, write_problem
 
 DT = 0.05
@@ -146,10 +146,10 @@ def test_fields_are_validated_and_hashed_only_when_set(tmp_path):
 
 
 def test_separately_trained_nets_average_into_one_structured_net():
-    """snocp.model.average_state_dicts (benchmarks/seed_average.py, and the ensemble's merge):
+    """snocp.model.net.average_state_dicts (benchmarks/seed_average.py, and the ensemble's merge):
     K nets of one shape, each from its own initialisation, become one net K times as wide whose
     A, B and f are the members' mean."""
-    from snocp.model import StructuredDynamics, average_state_dicts
+    from snocp.model.net import StructuredDynamics, average_state_dicts
 
     for affine, hidden in ((True, (6, 5)), (False, (4,)), (True, ())):
         nets = []
@@ -170,8 +170,8 @@ def test_an_ensemble_is_one_structured_net_of_the_members_mean(tmp_path):
     """model.ensemble K: K members with their own losses; the checkpoint's network is their mean
     written as one StructuredDynamics K times as wide (so the export reads it as any other), and
     retraining starts from the members."""
-    from snocp import export
-    from snocp.model import EnsembleDynamics, EnsembleMean
+    from snocp.model import export
+    from snocp.model.net import EnsembleDynamics, EnsembleMean
 
     torch.manual_seed(0)
     for affine, hidden in ((True, (6, 5)), (False, (4,)), (True, (3, 4, 5))):

@@ -10,7 +10,7 @@ import sys
 
 import pytest
 
-from snocp.run import solve
+from snocp.runs.solve import solve
 from tests.conftest import ROOT
 
 
@@ -59,7 +59,7 @@ def test_an_interrupted_run_leaves_no_finished_folder(small_arm, tmp_path, monke
     problem, _, results = small_arm
     import shutil
 
-    from snocp import report
+    from snocp.runs import report
 
     r = tmp_path / "r"
     shutil.copytree(results / "cache", r / "cache")
@@ -74,7 +74,7 @@ def test_an_interrupted_run_leaves_no_finished_folder(small_arm, tmp_path, monke
 
 
 def test_log_progress_is_lines_not_redraws(monkeypatch, capsys):
-    from snocp import progress
+    from snocp.util import progress
 
     monkeypatch.setattr(progress, "LOG_INTERVAL_S", 0.0)
     monkeypatch.setattr(sys.stderr, "isatty", lambda: False, raising=False)
@@ -189,7 +189,7 @@ def test_every_command_says_what_it_reused_and_compare_prints_an_aligned_table(s
 
 
 def test_workers_start_the_slowest_mode_first_so_fast_episodes_fill_the_end():
-    from snocp.evaluate import next_job
+    from snocp.runs.episodes import next_job
 
     jobs = [(m, i) for i in range(3) for m in ("structured", "autodiff", "fd")]
     assert jobs[next_job(jobs, {})] == ("structured", 0)  # nothing measured: in order

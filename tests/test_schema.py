@@ -12,10 +12,10 @@ from pathlib import Path
 import pytest
 import yaml
 
-from snocp import data as data_mod
-from snocp.mpc import LTVController
-from snocp.mppi import MPPIController
-from snocp.ocp import OCPSpec
+from snocp.control.mpc import LTVController
+from snocp.control.mppi import MPPIController
+from snocp.control.ocp import OCPSpec
+from snocp.data import collect as data_mod
 from snocp.problem import load_problem
 from snocp.problem import schema as C
 

@@ -13,12 +13,12 @@ import numpy as np
 import pytest
 import torch
 
-from snocp import export
-from snocp.data import Dataset
-from snocp.mpc import LTVController
-from snocp.ocp import OCPSpec
+from snocp.control.mpc import LTVController
+from snocp.control.ocp import OCPSpec
+from snocp.data.collect import Dataset
+from snocp.model import export
+from snocp.model.train import build_model, fit, relative_jacobian_gap
 from snocp.problem import ModelConfig, TrainConfig
-from snocp.train import build_model, fit, relative_jacobian_gap
 
 
 def _pendulum_data(n: int = 3000, seed: int = 0) -> Dataset:

@@ -6,7 +6,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.utils.env_checker import check_env
 
-from snocp.envs.two_link_arm import TwoLinkArmEnv
+from snocp.plants.envs.two_link_arm import TwoLinkArmEnv
 
 M_LINK, L, LC, I = 1.0, 0.5, 0.25, 1.0 * 0.5**2 / 12
 
@@ -67,7 +67,7 @@ def test_speed_limit_terminates_and_reset_is_exact():
 
 
 def test_step_limit_is_gymnasiums_time_limit():
-    from snocp.plants import make_env
+    from snocp.plants.registry import make_env
 
     env = make_env("snocp/TwoLinkArm-v0", 0.05, {"max_episode_steps": 3})
     env.reset(seed=0)

@@ -11,7 +11,7 @@ from snocp.problem.schema import ConfigError, Problem
 
 def check_cost(problem: Problem) -> None:
     """Build the cost once, so that a user cost that cannot be imported or called fails here."""
-    from snocp.cost import from_config  # deferred: snocp.cost imports CasADi, importing snocp does not
+    from snocp.problem.cost import from_config  # deferred: snocp.problem.cost imports CasADi, importing snocp does not
 
     o = problem.ocp
     if o.stage_cost is None and o.terminal_cost is None:
@@ -29,16 +29,16 @@ def check_cost(problem: Problem) -> None:
 
 
 def resolve_plant(problem: Problem) -> Problem:
-    """Make the problem's plant once and check it against the problem (snocp.plants.resolve): the
+    """Make the problem's plant once and check it against the problem (snocp.plants.registry.resolve): the
     time step, the kwargs, the state and control dimensions, and start boxes against a state
     setter. Without a plant (``data.source`` and no ``env.id``) only the time step is settled."""
-    from snocp.plants import PlantError, resolve  # deferred: snocp.plants imports gymnasium
+    from snocp.plants.registry import PlantError, resolve  # deferred: snocp.plants.registry imports gymnasium
 
     shown, env = problem.path, problem.env
     if env.id is None:
         dt = env.dt
         if dt is None:
-            from snocp.logs import load_log  # deferred: snocp.logs imports snocp.problem, and gymnasium
+            from snocp.data.logs import load_log  # deferred: snocp.data.logs imports snocp.problem, and gymnasium
 
             try:
                 dt = load_log(

@@ -13,7 +13,7 @@ import json
 from dataclasses import dataclass, field
 from typing import Any
 
-from snocp.modes import MODE_NAMES as MODES  # noqa: F401  (the one table of modes)
+from snocp.control.modes import MODE_NAMES as MODES  # noqa: F401  (the one table of modes)
 from snocp.problem.hashing import _field_default, _jsonable
 
 ACTIVATIONS = ("tanh", "relu", "softplus", "sigmoid")
@@ -21,7 +21,7 @@ LQR_TERMINAL = "lqr"  # ocp.Q_terminal: P of the LQR of the model linearised at 
 SUCCESS_KINDS = ("final_state", "hold", "terminated")
 STRUCTURED_METHODS = ("ltv", "nlp")
 QP_SOLVERS = ("ipopt", "hpipm")
-FALLBACK_TANGENTS = ("exact", "lagged")  # structured.fallback_tangent (snocp.mpc.LTVController)
+FALLBACK_TANGENTS = ("exact", "lagged")  # structured.fallback_tangent (snocp.control.mpc.LTVController)
 NLP_SOLVERS = ("ipopt", "fatrop")
 HPIPM_OPTIONS = (
     "mode",
@@ -69,7 +69,7 @@ class ConfigError(ValueError):
 @dataclass(frozen=True)
 class EnvConfig:
     id: str | None  # None: no plant (a model learned from a log only)
-    dt: float | None  # None until resolved from the env (see snocp.plants)
+    dt: float | None  # None until resolved from the env (see snocp.plants.registry)
     kwargs: dict = field(default_factory=dict)
     imports: tuple = field(default=(), metadata={"hash_if_set": True})  # modules imported first
     entry_point: str | None = field(default=None, metadata={"hash_if_set": True})
@@ -79,7 +79,7 @@ class EnvConfig:
 
 @dataclass(frozen=True)
 class AggregationConfig:
-    """``data.aggregation``: rounds of closed-loop data after the random-control data (snocp.aggregate)."""
+    """``data.aggregation``: rounds of closed-loop data after the random-control data (snocp.runs.aggregate)."""
 
     rounds: int = 3  # closed-loop rounds, each: episodes -> add the data -> retrain -> export
     episodes: int = 10  # structured-mode MPC episodes per round
@@ -135,7 +135,7 @@ class DataConfig:
     control_columns: tuple | None = field(default=None, metadata={"hash_if_set": True})
     probes: ProbeConfig | None = field(default=None, metadata={"hash_if_set": True})  # added to the collected data
     # Not in the data's (or the model's) hash: each round is an artifact keyed by a hash of its own
-    # (snocp.aggregate), so the random-control data and first model stay shared with and without it.
+    # (snocp.runs.aggregate), so the random-control data and first model stay shared with and without it.
     aggregation: AggregationConfig | None = field(default=None, metadata={"own_hash": True})
 
 
@@ -151,14 +151,14 @@ class ModelConfig:
     # offset, so A is a local secant there too. In the model hash only when set.
     wrap_indices: tuple = field(default=(), metadata={"hash_if_set": True})
     # K > 1: K structured nets from their own random initialisations, each fitted with its own loss;
-    # the model is their mean, one structured net of K times the width (snocp.model.EnsembleDynamics)
+    # the model is their mean, one structured net of K times the width (snocp.model.net.EnsembleDynamics)
     ensemble: int = field(default=1, metadata={"hash_if_set": True})
     # True: the subnets learn A, B around the least-squares linear model, on standardized inputs
-    # (snocp.model.linear_normalization); folded into a plain net for the export
+    # (snocp.model.net.linear_normalization); folded into a plain net for the export
     normalize: bool = field(default=False, metadata={"hash_if_set": True})
     # State entries whose columns of A are zero: the drift does not grow with their offset (a
     # mechanism without gravity or springs: at rest, whatever its angles, it stays at rest). A
-    # structural prior of grey-box identification; with ``normalize`` (snocp.model.linear_normalization)
+    # structural prior of grey-box identification; with ``normalize`` (snocp.model.net.linear_normalization)
     zero_A_columns: tuple = field(default=(), metadata={"hash_if_set": True})
 
 
@@ -174,26 +174,26 @@ class TrainConfig:
     # w in w * mean(||df/dx - A||_F^2 + ||df/du - B||_F^2): pulls A, B toward the model's own Jacobian
     jacobian_weight: float = field(default=0.0, metadata={"hash_if_set": True})
     # H > 1: add the multi-step (rollout) prediction loss over H Euler steps of the model
-    # (snocp.train.rollout_loss), times rollout_weight; 1 = the one-step loss only (the paper's)
+    # (snocp.model.train.rollout_loss), times rollout_weight; 1 = the one-step loss only (the paper's)
     rollout_steps: int = field(default=1, metadata={"hash_if_set": True})
     rollout_weight: float = field(default=1.0, metadata={"hash_if_set": True})
-    # w > 0: add w * the one-step error in control space (snocp.train.control_loss) on the xdot rows
+    # w > 0: add w * the one-step error in control space (snocp.model.train.control_loss) on the xdot rows
     # control_loss_rows (one per control, e.g. the accelerations), so that directions in which the
     # controls barely move the system are fit as closely as the others
     control_loss_weight: float = field(default=0.0, metadata={"hash_if_set": True})
     control_loss_rows: tuple | None = field(default=None, metadata={"hash_if_set": True})
     # A number: Adam's rate decays from lr to lr_final over each fit's epochs on a half cosine
-    # (the last epoch at lr_final); None = the constant lr (snocp.train.epoch_lr)
+    # (the last epoch at lr_final); None = the constant lr (snocp.model.train.epoch_lr)
     lr_final: float | None = field(default=None, metadata={"hash_if_set": True})
     # Decoupled weight decay (AdamW) of every weight, per step lr * weight_decay. With
     # model.normalize the zero net is the least-squares linear model, so the decay pulls A, B
-    # toward it; 0 = plain Adam (snocp.train.fit)
+    # toward it; 0 = plain Adam (snocp.model.train.fit)
     weight_decay: float = field(default=0.0, metadata={"hash_if_set": True})
     # The floating-point type of the training ("float64" | "float32"): float32 fits about twice as
     # fast on a CPU; the checkpoint is float64 either way (the export and the MPC always are)
     precision: str = field(default="float64", metadata={"hash_if_set": True})
     # K > 1: K models fitted independently, with the seeds seed, seed + 1, ..., each its own initial
-    # weights, batches and train/validation split, and averaged into one structured net (snocp.members)
+    # weights, batches and train/validation split, and averaged into one structured net (snocp.model.members)
     members: int = field(default=1, metadata={"hash_if_set": True})
     processes: int = 1  # processes that fit the members side by side (not in the hash: same result)
 
@@ -202,7 +202,7 @@ class TrainConfig:
 class PlanConfig:
     """``ocp.plan``: at an episode's first step (and every ``replan_every`` steps), one plan over
     the rest of the episode (the same mode's solver, converged), which the receding-horizon OCP
-    then tracks node by node (snocp.plan, snocp.mpc): a short horizon that follows a long plan
+    then tracks node by node (snocp.control.plan, snocp.control.mpc): a short horizon that follows a long plan
     instead of heading straight for the goal."""
 
     steps: int | None = None  # nodes of the plan; None = the episode's steps (evaluation.steps)
@@ -254,7 +254,7 @@ class StructuredConfig:
     # The fallback's QP Jacobian: "exact" J at every iterate, or "lagged": A, B plus J - [A B] taken
     # where J was last evaluated (again at every stall). Hashed only if set (cached rounds stay valid).
     fallback_tangent: str = field(default="lagged", metadata={"hash_if_set": True})
-    qp_solver: str = "ipopt"  # the LTV QPs' solver: "ipopt" or "hpipm" (snocp.qp, stage-structured)
+    qp_solver: str = "ipopt"  # the LTV QPs' solver: "ipopt" or "hpipm" (snocp.control.qp, stage-structured)
     qp_options: dict = field(default_factory=dict)  # hpipm: {"inf": ..., "hpipm": {mode, iter_max, ...}}
     # Offset-free MPC: a constant disturbance on xdot, filtered from the one-step prediction
     # errors (gain, 0 = off), on these state entries (None = all). Hashed only if set, so the
@@ -262,7 +262,7 @@ class StructuredConfig:
     disturbance_gain: float = field(default=0.0, metadata={"hash_if_set": True})
     disturbance_indices: tuple | None = field(default=None, metadata={"hash_if_set": True})
     # The stage cost on u - u_s, u_s the control that holds the goal under the model plus the
-    # disturbance estimate (offset-free MPC's target calculation; snocp.mpc.LTVController.steady_control)
+    # disturbance estimate (offset-free MPC's target calculation; snocp.control.mpc.LTVController.steady_control)
     target_control: bool = field(default=False, metadata={"hash_if_set": True})
 
 
@@ -273,7 +273,7 @@ class MPPIConfig:
     noise_sigma: tuple | None = None  # per control; None = a quarter of the control range
     horizon: int | None = None  # None = ocp.horizon
     seed: int = 0
-    # pytorch-mppi's other knobs (snocp.mppi.MPPIController; each default is the plain MPPI of
+    # pytorch-mppi's other knobs (snocp.control.mppi.MPPIController; each default is the plain MPPI of
     # before). hash_if_set: a problem that does not set them keeps its run's problem hash.
     terminal_weight: float = field(default=1.0, metadata={"hash_if_set": True})  # x the OCP's terminal cost
     variant: str = field(default="mppi", metadata={"hash_if_set": True})  # mppi | smppi | kmppi
@@ -335,7 +335,7 @@ class Problem:
     evaluation: EvaluationConfig
     mppi: MPPIConfig = field(default_factory=MPPIConfig)
     base_dir: str = "."  # where relative paths of the problem (env.import, data.source) start
-    plant: Any = None  # snocp.plants.PlantSetup once resolved; None without a plant
+    plant: Any = None  # snocp.plants.registry.PlantSetup once resolved; None without a plant
 
     @property
     def nx(self) -> int:

@@ -1,0 +1,142 @@
+"""Independently fitted members, averaged (``train.members``): K fits of the same model on the same
+data, member k with the seed ``train.seed + k`` (its own initial weights, batches and
+train/validation split), and their mean as the model.
+
+The mean of structured models is structured (A = mean A_k, B = mean B_k, f = A (x - x_o) + B u),
+and ``snocp.model.net.average_state_dicts`` writes it as one net K times as wide, so the export, the
+MPC and every checkpoint reader take it as any other model. The checkpoint keeps each member's
+trained weights for retraining (data aggregation retrains every member from its own weights, with
+its own seed, and averages again).
+
+Why not ``model.ensemble``: there the members differ only in their initial weights and are judged
+together (one split, the same batches, the epoch of the best mean). On the 10-link chain three
+seeds' models averaged gave 60/80 held out against 50, 18 and 45 for the members, and
+``model.ensemble: 3`` 2/10 (docs/studies/chain-n10.md; ``benchmarks/seed_average.py``).
+
+The members' fits are independent, so ``train.processes`` > 1 runs them side by side in spawned
+processes (the same fits as one after the other; each fit uses ``train.threads`` threads).
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+from collections.abc import Callable
+from dataclasses import replace
+
+import numpy as np
+import torch
+
+from snocp.data.collect import Dataset
+from snocp.model import train as train_mod
+from snocp.model.net import average_state_dicts
+from snocp.problem import ModelConfig, TrainConfig
+
+
+def member_train(train_cfg: TrainConfig, k: int) -> TrainConfig:
+    """Member k's training settings: one model, seed ``train.seed + k``."""
+    return replace(train_cfg, seed=train_cfg.seed + k, members=1, processes=1)
+
+
+def _fit(job: tuple) -> dict:
+    dataset, model_cfg, train_cfg, progress, label, kwargs = job
+    return train_mod.fit(dataset, model_cfg, train_cfg, progress, label=label, **kwargs)
+
+
+def fit_members(
+    dataset: Dataset,
+    model_cfg: ModelConfig,
+    train_cfg: TrainConfig,
+    which: list[int],
+    progress: bool = True,
+    init_states: list[dict] | None = None,
+    on_fit: Callable[[int, dict], None] | None = None,
+    **kwargs,
+) -> list[dict]:
+    """The fits of the members ``which`` (indices k, seed ``train.seed + k``), from ``init_states``
+    (one per member) if given; ``kwargs`` as ``train.fit``'s (epochs, lr, rollout_steps, repeat).
+    ``on_fit(k, checkpoint)`` is called as each fit is done (in order), before the next ones end."""
+    K = train_cfg.members
+    jobs = [
+        (
+            dataset,
+            model_cfg,
+            member_train(train_cfg, k),
+            progress,
+            f"train member {k + 1}/{K}",
+            {**kwargs, "init_state": init_states[i] if init_states else None},
+        )
+        for i, k in enumerate(which)
+    ]
+    out = []
+
+    def collect(results) -> None:
+        for k, ckpt in zip(which, results):
+            if on_fit is not None:
+                on_fit(k, ckpt)
+            out.append(ckpt)
+
+    if train_cfg.processes > 1 and len(jobs) > 1:
+        with mp.get_context("spawn").Pool(min(train_cfg.processes, len(jobs))) as pool:
+            collect(pool.imap(_fit, jobs, chunksize=1))
+    else:
+        collect(map(_fit, jobs))  # lazily: each fit is handed over before the next starts
+    return out
+
+
+def average(members: list[dict], dataset: Dataset, train_cfg: TrainConfig) -> dict:
+    """The members' mean as one checkpoint. Its ``val_loss`` is the mean's loss on the samples in
+    every member's validation split (data none of them trained on; nan if there are none), its
+    ``train_loss`` the members' mean; ``members`` keeps each one's seed, losses and trained weights."""
+    first = members[0]
+    ckpt = {k: v for k, v in first.items() if k not in ("state_dict", "train_state", "history")}
+    ckpt["state_dict"] = average_state_dicts([m["state_dict"] for m in members])
+    ckpt["model"] = {**first["model"], "hidden": [len(members) * h for h in first["model"]["hidden"]]}
+    ckpt["members"] = [
+        {
+            "seed": m["train"]["seed"],
+            "val_loss": m["val_loss"],
+            "train_loss": m["train_loss"],
+            "hash": m.get("hash"),
+            "state": train_mod.retrain_state(m),
+            "history": m["history"],
+        }
+        for m in members
+    ]
+    common = None
+    for m in members:
+        _, va = train_mod.split(dataset, train_cfg.val_fraction, m["train"]["seed"])
+        common = va if common is None else np.intersect1d(common, va)
+    model = train_mod.build_model(ckpt)
+    t = {k: torch.from_numpy(np.ascontiguousarray(getattr(dataset, k)[common])).double() for k in ("x", "u", "xdot")}
+    w = first.get("loss_weight")
+    with torch.no_grad():
+        val = (
+            float(
+                train_mod.loss_fn(
+                    model, t["x"], t["u"], t["xdot"], None if w is None else torch.tensor(w, dtype=torch.float64)
+                )
+            )
+            if len(common)
+            else float("nan")
+        )
+    ckpt.update(
+        val_loss=val,
+        val_samples=int(len(common)),
+        train_loss=float(np.mean([m["train_loss"] for m in members])),
+        member_val_losses=[float(m["val_loss"]) for m in members],
+        jacobian_gap=(
+            train_mod.relative_jacobian_gap(model, t["x"][:2000], t["u"][:2000]) if len(common) else float("nan")
+        ),
+    )
+    for key in ("val_rollout_loss", "val_objective"):
+        ckpt.pop(key, None)  # the first member's: not the mean's
+    return ckpt
+
+
+def refit(
+    checkpoint: dict, dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, progress: bool = True, **kwargs
+) -> dict:
+    """Every member of ``checkpoint`` retrained from its own weights on ``dataset``, averaged again."""
+    states = [m["state"] for m in checkpoint["members"]]
+    fits = fit_members(dataset, model_cfg, train_cfg, list(range(len(states))), progress, states, **kwargs)
+    return average(fits, dataset, train_cfg)

@@ -1,0 +1,422 @@
+"""Closed-loop data aggregation (DAgger / PETS / MBPO style): the controller's own episodes
+become training data, so the model learns where the closed loop goes, not only where random
+controls went.
+
+After the random-control data and the first model (``snocp.runs.pipeline.build``), round r = 1..R of
+``data.aggregation``:
+
+1. runs the structured-mode MPC on the model of round r - 1 against the plant, from starts and
+   goals of the task's distribution (``evaluation.start_*``, ``goal_*``) drawn from the seed
+   ``aggregation.seed + r`` (never ``evaluation.seed``: the evaluation episodes stay unseen),
+   with Gaussian exploration noise on the applied control (none in the last ``quiet_steps``
+   steps, so that the episode settles and its success is judged as the evaluation's);
+2. measures the round r - 1 model's loss on those new transitions before training on them
+   (the prediction error where the closed loop took the plant), its open-loop prediction error
+   over the OCP's horizon along them (``horizon_error``: what the MPC plans with) and the
+   episodes' success;
+3. adds the transitions to the data (random data + rounds 1..r), retrains from the previous
+   weights for ``aggregation.epochs`` epochs (at ``aggregation.lr``), and exports.
+
+The problem then uses the last round's model, or with ``select: best`` the model (the first
+one's or a round's) whose closed loop did best: the success of the episodes it drove (round
+r + 1's for the model of round r; for the last round's model, one more batch of episodes, seed
+``aggregation.seed + rounds + 1``, run only to measure it), ties broken by the lower final-error
+median, then by the later model. A round's retraining can make the closed loop worse while the
+validation loss barely moves (docs/high-dimensional.md), so the closed loop is the measure, as the
+validation loss is for the epochs of one training.
+
+Each round is cached under its own hash, a chain: h_r = hash(h_{r-1}, r, the aggregation
+settings but ``rounds``, and the sections the closed loop depends on), h_0 = the first model's.
+Raising ``rounds`` reuses the finished rounds; an interrupted round leaves nothing (every file
+is written under a temporary name and renamed); each is built under its lock, one chain with
+the first model's (snocp.util.artifacts.LockChain), so runs at once build a round once:
+
+    <results>/cache/round-<h>.npz     the round's transitions; its metrics in the meta
+    <results>/cache/round-<h>.pt      the model trained on random data + rounds 1..r
+    <results>/cache/export-<h'>/      its CasADi functions (h' = hash(h, ocp.fd_method))
+
+The measurement of the last model is round R + 1's transitions (``round-<h_{R+1}>.npz``), so
+raising ``rounds`` later reuses them.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import sys
+import time
+from contextlib import nullcontext
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from snocp.control.factory import Controller, make_mpc
+from snocp.data import collect as data_mod
+from snocp.data.collect import Dataset, concat
+from snocp.model import members as members_mod
+from snocp.model import train as train_mod
+from snocp.problem import AggregationConfig, Problem
+from snocp.problem.hashing import _jsonable
+from snocp.runs.episodes import Episode, episode_setup, run_episode, wrapped_error
+from snocp.runs.pipeline import Artifacts, export
+from snocp.util.artifacts import LockChain
+from snocp.util.progress import bar as progress_bar
+
+MODE = "structured"  # the controller whose closed loop is aggregated (the paper's method)
+
+
+@dataclass
+class Round:
+    """One finished round: where its files are, and its figures (an entry of metrics.json)."""
+
+    hash: str
+    data_path: Path
+    checkpoint_path: Path
+    export_dir: Path
+    checkpoint: dict
+    metrics: dict
+
+
+class NoisyController(Controller):
+    """The MPC's control plus Gaussian exploration noise, clipped to the control box: the
+    applied control (and so the recorded one) differs from the plan, so the data also shows
+    the plant near, not only on, the controller's path. The first ``noisy_steps`` steps of an
+    episode are noisy, the rest not (``quiet_steps``: the plant settles, so the episode's
+    success means what the evaluation's does)."""
+
+    def __init__(self, problem: Problem, mpc, std: np.ndarray, rng: np.random.Generator, noisy_steps: int):
+        super().__init__(problem, mpc, MODE)
+        self.std, self.rng, self.noisy_steps, self.k = std, rng, noisy_steps, 0
+        self.low, self.high = np.array(problem.ocp.u_lower), np.array(problem.ocp.u_upper)
+
+    def reset(self, goal=None) -> None:
+        super().reset(goal)
+        self.k = 0
+
+    def __call__(self, obs) -> np.ndarray:
+        u = self.mpc(np.asarray(obs, dtype=float))
+        noisy = self.k < self.noisy_steps
+        if noisy:
+            u = np.clip(u + self.rng.normal(0.0, self.std), self.low, self.high)
+        u = u.astype(np.float32)
+        if noisy and hasattr(self.mpc, "applied"):  # the offset-free estimate must not read the noise as a disturbance
+            self.mpc.applied(u)
+        self.k += 1
+        return u
+
+
+def round_hashes(problem: Problem, model_hash: str, rounds: int | None = None) -> list[str]:
+    """h_1..h_R: each round's hash chained on the previous one (h_0 = the first model's);
+    ``rounds`` overrides ``aggregation.rounds``."""
+    agg = problem.data.aggregation
+    ev = problem.evaluation
+    loop = {
+        "aggregation": {k: v for k, v in _jsonable(agg).items() if k not in ("rounds", "select")},
+        "steps": agg.steps or ev.steps,
+        "episodes_from": _jsonable(
+            {
+                k: getattr(ev, k)
+                for k in ("start_low", "start_high", "goal_low", "goal_high", "success", "max_failed_solves")
+            }
+        ),
+        "controller": problem.section_hash("ocp", "structured", "task"),
+    }
+    blob = json.dumps(loop, sort_keys=True)
+    out, h = [], model_hash
+    for r in range(1, (rounds or agg.rounds) + 1):
+        h = hashlib.sha256(f"round {r} after {h}: {blob}".encode()).hexdigest()[:12]
+        out.append(h)
+    return out
+
+
+def export_hash(round_hash: str, fd_method: str) -> str:
+    return hashlib.sha256(f"{round_hash} fd_method={fd_method}".encode()).hexdigest()[:12]
+
+
+def episodes_problem(problem: Problem, r: int) -> Problem:
+    """The problem whose seeded episodes are round r's: the aggregation's seed and step count."""
+    agg = problem.data.aggregation
+    return replace(
+        problem, evaluation=replace(problem.evaluation, seed=agg.seed + r, steps=agg.steps or problem.evaluation.steps)
+    )
+
+
+def noise_std(problem: Problem, agg: AggregationConfig) -> np.ndarray:
+    """Per control: ``noise`` times half the width of its box."""
+    return agg.noise * 0.5 * (np.array(problem.ocp.u_upper) - np.array(problem.ocp.u_lower))
+
+
+def closed_loop_episodes(problem: Problem, export_dir: Path, checkpoint: dict, r: int, progress: bool) -> list[Episode]:
+    """Round r's noisy structured-mode episodes on the plant (model of round r - 1)."""
+    agg = problem.data.aggregation
+    ep_problem = episodes_problem(problem, r)
+    mpc = make_mpc(ep_problem, export_dir, MODE, checkpoint)
+    std = noise_std(problem, agg)
+    out = []
+    desc = f"aggregate round {r}/{agg.rounds}" if r <= agg.rounds else f"measure round {r - 1}'s model"
+    bar = progress_bar(total=agg.episodes, desc=desc, unit="ep", enabled=progress)
+    try:
+        for i, (x0, goal, seed) in enumerate(episode_setup(ep_problem, agg.episodes)):
+            ctrl = NoisyController(
+                ep_problem,
+                mpc,
+                std,
+                np.random.default_rng((agg.seed + r, i)),
+                ep_problem.evaluation.steps - agg.quiet_steps,
+            )
+            out.append(run_episode(ep_problem, ctrl, i, x0, goal, seed))
+            bar.update(1)
+            bar.set_postfix(ok=sum(e.success for e in out))
+    finally:
+        bar.close()
+    return out
+
+
+def transitions(episodes: list[Episode], dt: float, first_traj: int) -> Dataset:
+    """The episodes' (x, u, xdot) samples, as ``data.collect`` makes them, one trajectory each."""
+    xs, us, xdots, trajs = [], [], [], []
+    for k, e in enumerate(episodes):
+        n = len(e.U)
+        xs.append(e.X[:n])
+        us.append(e.U)
+        xdots.append((e.X[1 : n + 1] - e.X[:n]) / dt)
+        trajs.append(np.full(n, first_traj + k))
+    return Dataset(np.concatenate(xs), np.concatenate(us), np.concatenate(xdots), np.concatenate(trajs), {})
+
+
+def horizon_error(problem: Problem, checkpoint: dict, data: Dataset) -> tuple[float, float]:
+    """The model's open-loop prediction over the OCP's horizon along recorded transitions: from
+    every state with ``ocp.horizon`` recorded steps after it, that many Euler steps of the model
+    under the recorded controls, and the norm of the (angle-wrapped) error to the recorded state
+    at the end, over the entries the success tolerance checks (all with ``kind: terminated``), in
+    the units of ``final_error``. Median and 90th percentile over the starts (nan if none). The
+    one-step loss does not show a drift that builds up along the plan; this does (docs/high-dimensional.md)."""
+    import torch
+
+    H, dt = problem.ocp.horizon, problem.env.dt
+    starts, windows = train_mod.window_index(train_mod.successors(data, dt), np.arange(data.samples), H)
+    if not len(starts):
+        return float("nan"), float("nan")
+    model = train_mod.build_model(checkpoint)
+    x = torch.from_numpy(np.ascontiguousarray(data.x[starts])).double()
+    with torch.no_grad():
+        for k in range(H):
+            x = x + dt * model(x, torch.from_numpy(np.ascontiguousarray(data.u[windows[:, k]])).double())
+    end = windows[:, -1]
+    e = wrapped_error(problem, x.numpy(), data.x[end] + dt * data.xdot[end])
+    sc = problem.evaluation.success
+    checked = np.isfinite(np.array(sc.tolerance, float)) if sc.kind != "terminated" else np.ones(problem.nx, bool)
+    err = np.linalg.norm(e[:, checked], axis=1)
+    return float(np.median(err)), float(np.percentile(err, 90))
+
+
+def _with_loss_weight(checkpoint: dict, dataset: Dataset, problem: Problem) -> dict:
+    """A checkpoint from before ``loss_weight`` was stored: the weight recomputed from its data."""
+    if "loss_weight" in checkpoint:
+        return checkpoint
+    tr, _ = train_mod.split(dataset, problem.train.val_fraction, problem.train.seed)
+    w = train_mod.loss_weight(dataset, tr, problem.train)
+    return {**checkpoint, "loss_weight": None if w is None else w.tolist()}
+
+
+def _log(msg: str, progress: bool) -> None:
+    if progress:
+        print(msg, file=sys.stderr, flush=True)
+
+
+def collect_round(
+    problem: Problem,
+    r: int,
+    h: str,
+    prev: Artifacts,
+    data_so_far: Dataset,
+    cache: Path,
+    force: bool,
+    progress: bool,
+    *,
+    locks: LockChain,
+) -> tuple[Dataset, bool]:
+    """Round r's transitions (collected on the model of ``prev`` unless cached), their figures in
+    the meta; whether they were collected now."""
+    data_path = cache / f"round-{h}.npz"
+    locks.take(data_path)
+    if not force and data_path.exists():
+        return data_mod.load(data_path), False
+    t0 = time.monotonic()
+    episodes = closed_loop_episodes(problem, prev.export_dir, prev.checkpoint, r, progress)
+    new = transitions(episodes, problem.env.dt, int(data_so_far.traj.max()) + 1)
+    before = _with_loss_weight(prev.checkpoint, data_so_far, problem)
+    new.meta = {
+        "hash": h,
+        "round": r,
+        "episodes": len(episodes),
+        "success_rate": float(np.mean([e.success for e in episodes])),
+        "terminated_episodes": int(sum(e.terminated for e in episodes)),
+        "final_error_median": float(np.median([e.final_error for e in episodes])),
+        "new_samples": new.samples,
+        "samples_before": data_so_far.samples,
+        "loss_on_new_data": train_mod.dataset_loss(before, new),  # before training on it
+        "val_loss_before": float(prev.checkpoint["val_loss"]),
+        "collect_s": time.monotonic() - t0,
+    }
+    new.meta["horizon_error_median"], new.meta["horizon_error_p90"] = horizon_error(problem, prev.checkpoint, new)
+    data_mod.save(new, data_path)
+    return new, True
+
+
+def run_round(
+    problem: Problem,
+    r: int,
+    h: str,
+    prev: Artifacts,
+    data_so_far: Dataset,
+    cache: Path,
+    force: bool,
+    progress: bool,
+    random_samples: int = 0,
+    *,
+    locks: LockChain,
+) -> tuple[Round, Dataset, bool]:
+    """Round r: its transitions (collected unless cached), the model retrained on everything
+    so far (unless cached), its export. The samples after the first ``random_samples`` (the
+    random-control data's) are the closed loop's, drawn ``aggregation.repeat`` times per epoch.
+    Returns the round, the data so far, whether anything was built."""
+    agg = problem.data.aggregation
+    data_path, ckpt_path = cache / f"round-{h}.npz", cache / f"round-{h}.pt"
+    new, built = collect_round(problem, r, h, prev, data_so_far, cache, force, progress, locks=locks)
+    data_now = concat([data_so_far, new])
+    locks.take(ckpt_path)
+    checkpoint = None
+    if not force and not built and ckpt_path.exists():
+        checkpoint = train_mod.load_checkpoint(ckpt_path)
+        if checkpoint.get("hash") != h or checkpoint.get("samples") != data_now.samples:
+            _log(f"{ckpt_path}: does not match round {r} (hash or samples); retraining", progress)
+            checkpoint = None
+    if checkpoint is None:
+        _log(
+            f"round {r}: retraining on {data_now.samples} samples ({new.samples} new) from the previous weights",
+            progress,
+        )
+        t0 = time.monotonic()
+        repeat = None
+        if agg.repeat > 1:
+            repeat = np.where(np.arange(data_now.samples) >= random_samples, agg.repeat, 1)
+        retrain = dict(epochs=agg.epochs, lr=agg.lr, rollout_steps=agg.rollout_steps, repeat=repeat)
+        if problem.train.members > 1:  # every member from its own weights, averaged again
+            checkpoint = members_mod.refit(prev.checkpoint, data_now, problem.model, problem.train, progress, **retrain)
+        else:
+            checkpoint = train_mod.fit(
+                data_now,
+                problem.model,
+                problem.train,
+                progress,
+                init_state=train_mod.retrain_state(prev.checkpoint),
+                **retrain,
+            )
+        checkpoint.update(hash=h, round=r, train_s=time.monotonic() - t0)
+        train_mod.save_checkpoint(checkpoint, ckpt_path)
+        built = True
+    export_dir = cache / f"export-{export_hash(h, problem.ocp.fd_method)}"
+    locks.take(export_dir)
+    t0 = time.monotonic()
+    built |= export(checkpoint, export_dir, export_hash(h, problem.ocp.fd_method), problem.ocp.fd_method, built)
+    m = {
+        **new.meta,
+        "samples": data_now.samples,
+        "val_loss": float(checkpoint["val_loss"]),
+        "train_loss": float(checkpoint["train_loss"]),
+        "train_s": float(checkpoint.get("train_s", float("nan"))),
+        "reused": not built,
+    }
+    horizon = (
+        f", {problem.ocp.horizon}-step prediction error {m['horizon_error_median']:.3g} median"
+        if "horizon_error_median" in m
+        else ""
+    )  # (not in the rounds cached before 0.7)
+    _log(
+        f"round {r}: success {m['success_rate']:.2f} of {m['episodes']} noisy episodes, loss on the new data "
+        f"{m['loss_on_new_data']:.4g}{horizon} (validation loss before {m['val_loss_before']:.4g}, after "
+        f"{m['val_loss']:.4g})",
+        progress,
+    )
+    return Round(h, data_path, ckpt_path, export_dir, checkpoint, m), data_now, built
+
+
+def select(measured: list[dict]) -> int:
+    """The index of the best model: measured[k] the figures of the episodes model k drove (k = 0
+    the first model); the highest success, then the lowest final-error median, then the latest."""
+    return max(range(len(measured)), key=lambda k: (measured[k]["success_rate"], -measured[k]["final_error_median"], k))
+
+
+def aggregate(
+    problem: Problem,
+    first: Artifacts,
+    results_dir: str | Path = "results",
+    force: bool = False,
+    progress: bool = True,
+    locks: LockChain | None = None,
+) -> Artifacts:
+    """Run (or reuse) the rounds of ``data.aggregation`` after ``first`` (the random-control
+    data's artifacts); return the last round's artifacts (``select: best``: the best model's), one
+    metrics entry per round in ``rounds``. ``locks``: the chain that holds the lock of ``first``'s
+    export (``snocp.runs.pipeline.build``'s), continued through the rounds; without it, a chain of its own."""
+    with LockChain(progress) if locks is None else nullcontext(locks) as chain:
+        return _aggregate(problem, first, results_dir, force, progress, chain)
+
+
+def _aggregate(
+    problem: Problem, first: Artifacts, results_dir: str | Path, force: bool, progress: bool, locks: LockChain
+) -> Artifacts:
+    agg = problem.data.aggregation
+    cache = Path(results_dir) / "cache"
+    data_so_far = data_mod.load(first.data_path)
+    first_samples = data_so_far.samples
+    prev, rounds, built, models = first, [], list(first.built), [first]
+    for r, h in enumerate(round_hashes(problem, first.checkpoint["hash"]), start=1):
+        rnd, data_so_far, made = run_round(
+            problem, r, h, prev, data_so_far, cache, force, progress, random_samples=first_samples, locks=locks
+        )
+        rounds.append(rnd.metrics)
+        if made:
+            built.append(f"round {r}")
+        prev = Artifacts(rnd.data_path, rnd.checkpoint_path, rnd.export_dir, rnd.checkpoint, built)
+        models.append(prev)
+    if agg.select == "last":
+        return Artifacts(prev.data_path, prev.checkpoint_path, prev.export_dir, prev.checkpoint, built, rounds)
+    r = agg.rounds + 1
+    h = round_hashes(problem, first.checkpoint["hash"], r)[-1]
+    last, made = collect_round(problem, r, h, prev, data_so_far, cache, force, progress, locks=locks)
+    if made:
+        built.append(f"measure round {agg.rounds}")
+    # The episodes of round k + 1 are the model of round k's (k = 0: the first model's).
+    measured = [{k: m[k] for k in ("success_rate", "final_error_median", "episodes")} for m in rounds + [last.meta]]
+    k = select(measured)
+    for i, m in enumerate(rounds):
+        m["model_success"] = measured[i + 1]["success_rate"]  # the closed loop of this round's model
+    _log(
+        f"selected the {'first model' if k == 0 else f'model of round {k}'}: success {measured[k]['success_rate']:.2f} "
+        f"of its {measured[k]['episodes']} episodes (the last round's model: {measured[-1]['success_rate']:.2f})",
+        progress,
+    )
+    best = models[k]
+    selection = {
+        "selected_round": k,
+        "first_model_success": measured[0]["success_rate"],
+        "measure": {
+            key: last.meta.get(key)
+            for key in (
+                "hash",
+                "round",
+                "episodes",
+                "success_rate",
+                "final_error_median",
+                "terminated_episodes",
+                "samples_before",
+                "loss_on_new_data",
+                "val_loss_before",
+                "horizon_error_median",
+            )
+        },
+    }
+    return Artifacts(best.data_path, best.checkpoint_path, best.export_dir, best.checkpoint, built, rounds, selection)
