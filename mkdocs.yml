@@ -47,6 +47,7 @@ nav:
   - The pipeline and the problem file: pipeline.md
   - Your own system: own-system.md
   - Tuning and troubleshooting: troubleshooting.md
+  - Architecture: architecture.md
   - Bad input messages: errors.md
   - Shipped problems:
       - Two-link arm: arm_reach.md

@@ -61,7 +61,7 @@ def save_sweep(name: str, column: str, points: list[tuple], results_dir: str = "
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from snocp.control.modes import color as mode_color
+    from snocp.problem.modes import color as mode_color
     from snocp.util.artifacts import atomic_path
 
     out = Path(results_dir) / "benchmarks"

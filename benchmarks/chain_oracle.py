@@ -69,12 +69,13 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from snocp.control.factory import Controller, episode_planner, lqr_weight_at_goal, make_mpc, ocp_spec
+from snocp.control.factory import episode_planner, lqr_weight_at_goal, make_mpc, ocp_spec
 from snocp.control.mpc import LTVController
 from snocp.plants.envs.chain_arm import casadi_step
 from snocp.problem import LQR_TERMINAL, PlanConfig, load_problem
 from snocp.problem.cost import from_config
-from snocp.runs.episodes import episode_setup, run_episode
+from snocp.runs.controller import Controller
+from snocp.runs.episode import episode_setup, run_episode
 from snocp.runs.pipeline import build
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -22,8 +22,8 @@ from pathlib import Path
 import numpy as np
 
 from snocp.problem import load_problem
-from snocp.runs.episodes import evaluate
 from snocp.runs.pipeline import build
+from snocp.runs.workers import evaluate
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -1,6 +1,6 @@
 """MPPI tuned as its users would: a sweep of pytorch-mppi settings on a problem's seeded episodes.
 
-Every setting runs the problem's own seeded episodes (``snocp.runs.episodes.episode_setup``, the
+Every setting runs the problem's own seeded episodes (``snocp.runs.episode.episode_setup``, the
 episodes ``snocp solve`` and ``snocp compare`` run) on the learned model of the problem's cached
 pipeline, in this one process, torch at one thread. The structured mode runs the same episodes
 first in the same process, so the step-time ratio compares like with like. Per setting it prints:
@@ -20,7 +20,7 @@ of the problem file's ``mppi`` section (docs/pipeline.md): num_samples (K), lamb
 variant (mppi, smppi, kmppi), iterations, sample_null_action, noise_abs_cost, bound_penalty,
 w_action_seq_cost, delta_t, num_support_pts, kernel_sigma, seed. A setting is written over the
 problem's ``mppi`` section and the controller built from it as ``snocp compare`` builds it
-(``snocp.control.modes``), so unset keys keep the problem file's values (and the fields' defaults), and a
+(``snocp.problem.modes``), so unset keys keep the problem file's values (and the fields' defaults), and a
 setting found here goes into the problem file as it is.
 
     python benchmarks/mppi_tuning.py problems/arm_reach.yaml --grid coarse [--episodes 10]
@@ -210,15 +210,15 @@ def with_setting(problem, setting: dict):
 
 
 def make_controller(problem, checkpoint, setting: dict):
-    """The mppi mode's controller as ``snocp compare`` builds it (``snocp.control.modes``, from the problem
+    """The mppi mode's controller as ``snocp compare`` builds it (``snocp.problem.modes``, from the problem
     file's ``mppi`` section), with ``setting`` written over that section."""
-    from snocp.control import modes
+    from snocp.control.factory import BUILDERS
 
-    return modes.get("mppi").build(with_setting(problem, setting), None, checkpoint)
+    return BUILDERS["mppi"](with_setting(problem, setting), None, checkpoint)
 
 
 def summarize(problem, episodes, ref_ms: float | None, budget: int | None) -> dict:
-    from snocp.runs.episodes import wrapped_error
+    from snocp.runs.episode import wrapped_error
 
     tol = np.array(problem.evaluation.success.tolerance, float)
     checked = np.isfinite(tol)
@@ -253,7 +253,7 @@ def summarize(problem, episodes, ref_ms: float | None, budget: int | None) -> di
 def per_episode(problem, episodes) -> list[str]:
     """One line per episode: start-goal distance, goal / other errors at 1/2, 2/3, 5/6 and all of
     the episode, the share of its last second within tolerance, the largest control change there."""
-    from snocp.runs.episodes import _within, wrapped_error
+    from snocp.runs.episode import _within, wrapped_error
 
     tol = np.array(problem.evaluation.success.tolerance, float)
     checked = np.isfinite(tol)
@@ -335,9 +335,10 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     torch.set_num_threads(1)
-    from snocp.control.factory import Controller, make_mpc
+    from snocp.control.factory import make_mpc
     from snocp.problem import load_problem
-    from snocp.runs.episodes import episode_setup, run_episode
+    from snocp.runs.controller import Controller
+    from snocp.runs.episode import episode_setup, run_episode
     from snocp.runs.pipeline import build
 
     problem = load_problem(args.problem)

@@ -1,9 +1,9 @@
 """Peers on the same learned model and the same OCP: do-mpc and mpc.pytorch beside snocp's modes.
 
-One process, one thread, the problem's seeded episodes (``snocp.runs.episodes.episode_setup``), every
+One process, one thread, the problem's seeded episodes (``snocp.runs.episode.episode_setup``), every
 row on every episode, interleaved (episode 1: row 1, 2, ...; episode 2: ...), so a slow spell of a
 shared machine falls on all rows alike. Success and final error are judged by
-``snocp.runs.episodes.run_episode``, exactly as ``snocp solve`` judges them; the step time is the wall
+``snocp.runs.episode.run_episode``, exactly as ``snocp solve`` judges them; the step time is the wall
 time of the controller call.
 
 The OCP of every row: horizon ``ocp.horizon``, explicit Euler x + dt f(x, u) at ``env.dt``, the
@@ -349,8 +349,8 @@ def main() -> None:
 
     torch.set_num_threads(1)
     import snocp
-    from snocp.control.factory import Controller
-    from snocp.runs.episodes import episode_setup, run_episode
+    from snocp.runs.controller import Controller
+    from snocp.runs.episode import episode_setup, run_episode
     from snocp.runs.pipeline import build
     from snocp.runs.report import aligned, mode_metrics
     from snocp.util.artifacts import write_text

@@ -25,11 +25,12 @@ from pathlib import Path
 import numpy as np
 from heldout import held_out
 
-from snocp.data import collect as data_mod
+from snocp.data import dataset as dataset_mod
 from snocp.model.members import average
 from snocp.model.train import save_checkpoint
 from snocp.problem import load_problem
-from snocp.runs.pipeline import Artifacts, build, export
+from snocp.runs.cache import Artifacts, export
+from snocp.runs.pipeline import build
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -40,7 +41,7 @@ def averaged(arts: list[Artifacts], problem, results_dir: str) -> Artifacts:
     ckpts = [a.checkpoint for a in arts]
     h = hashlib.sha256(("mean of " + " ".join(c["hash"] for c in ckpts)).encode()).hexdigest()[:12]
     cache = Path(results_dir) / "cache"
-    checkpoint = average(ckpts, data_mod.load(arts[0].data_path), problem.train)
+    checkpoint = average(ckpts, dataset_mod.load(arts[0].data_path), problem.train)
     checkpoint["hash"] = h
     ckpt_path = cache / f"model-{h}.pt"
     save_checkpoint(checkpoint, ckpt_path)

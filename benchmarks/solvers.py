@@ -41,8 +41,9 @@ def run(path: str, episodes: int, results_dir: str, variants: tuple = ROWS) -> l
     import torch
 
     import snocp
-    from snocp.control.factory import Controller, make_mpc
-    from snocp.runs.episodes import episode_setup, run_episode
+    from snocp.control.factory import make_mpc
+    from snocp.runs.controller import Controller
+    from snocp.runs.episode import episode_setup, run_episode
     from snocp.runs.pipeline import build
 
     torch.set_num_threads(1)

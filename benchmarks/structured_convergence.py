@@ -89,14 +89,15 @@ def run(problem, results_dir: str, episodes: int, variants: list[str]) -> list[d
     episode 1, ...) in this process, so that load on the machine falls on all variants alike."""
     import torch
 
-    from snocp.control.factory import Controller, make_mpc
-    from snocp.runs.episodes import episode_setup, run_episode
+    from snocp.control.factory import make_mpc
+    from snocp.runs.controller import Controller
+    from snocp.runs.episode import episode_setup, run_episode
 
     torch.set_num_threads(1)
     artifacts = build(problem, results_dir, progress=False)
     ck = artifacts.checkpoint
     if ck.get("jacobian_gap") is None:  # checkpoints from before the consistency term
-        from snocp.data.collect import load as load_dataset
+        from snocp.data.dataset import load as load_dataset
         from snocp.model.train import build_model, relative_jacobian_gap, split
 
         ds = load_dataset(artifacts.data_path)

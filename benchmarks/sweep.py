@@ -73,7 +73,7 @@ def sweep(
     problem, artifacts, modes: tuple[str, ...], seed: int, episodes: int, workers: int = 1, progress: bool = True
 ) -> dict:
     """Every mode on ``episodes`` episodes drawn from ``seed``: the summary per mode and every episode."""
-    from snocp.runs.episodes import evaluate
+    from snocp.runs.workers import evaluate
 
     q = replace(problem, evaluation=replace(problem.evaluation, seed=seed, episodes=episodes))
     results = evaluate(q, artifacts, modes, episodes, workers=workers, progress=progress)
@@ -344,7 +344,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
     modes = tuple(m.strip() for m in args.modes.split(",")) if args.modes else None
-    from snocp.control.modes import MODE_NAMES
+    from snocp.problem.modes import MODE_NAMES
 
     unknown_modes = [m for m in modes or () if m not in MODE_NAMES]
     if unknown_modes:

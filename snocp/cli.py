@@ -7,9 +7,21 @@ import math
 import re
 import sys
 
-from snocp.control.modes import COMPARE_MODES, help_text
-from snocp.control.modes import MODE_NAMES as MODES
+from snocp.control.factory import has_oracle
+from snocp.model import export
 from snocp.problem import ConfigError, load_problem
+from snocp.problem.modes import COMPARE_MODES, help_text
+from snocp.problem.modes import MODE_NAMES as MODES
+from snocp.problem.modes import MODES as TABLE
+from snocp.runs.analyze import analyze
+from snocp.runs.analyze import table as jtable
+from snocp.runs.compare import compare, text_table
+from snocp.runs.folders import cache_line, header
+from snocp.runs.pipeline import build
+from snocp.runs.report import table
+from snocp.runs.solve import solve
+from snocp.util import interrupts
+from snocp.util.version import __version__
 
 
 class _Parser(argparse.ArgumentParser):
@@ -78,8 +90,6 @@ def _common(p: argparse.ArgumentParser, force: bool = True) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from snocp import __version__
-
     p = _Parser(
         prog="snocp",
         description="Optimal control with learned, structured neural dynamics.",
@@ -156,9 +166,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _check_modes(problem, modes) -> None:
-    from snocp.control.factory import has_oracle
-    from snocp.control.modes import MODES as TABLE
-
     for mode in modes:
         if TABLE[mode].needs_oracle and not has_oracle(problem):
             raise ConfigError(
@@ -194,8 +201,6 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 2
-    from snocp.util import interrupts
-
     interrupts.install()  # SIGTERM unwinds like Ctrl-C, so temporary files are removed
     try:
         if args.command == "solve":
@@ -211,9 +216,6 @@ def main(argv: list[str] | None = None) -> int:
             if args.goal is not None and not all(math.isfinite(g) for g in args.goal):
                 raise ConfigError(f"--goal: expected finite numbers, got {args.goal}")
             _check_modes(problem, args.modes or problem.evaluation.modes)
-            from snocp.runs.report import table
-            from snocp.runs.solve import solve
-
             if args.workers < 1:
                 raise ConfigError(f"--workers: expected a positive integer, got {args.workers}")
             m = solve(
@@ -242,9 +244,6 @@ def main(argv: list[str] | None = None) -> int:
                 raise ConfigError("--workers/--episodes: expected positive integers")
             if args.modes:
                 _check_modes(problem, args.modes)
-            from snocp.runs.compare import compare, text_table
-            from snocp.runs.folders import cache_line, header
-
             rows, info = compare(
                 problem,
                 args.results_dir,
@@ -261,9 +260,6 @@ def main(argv: list[str] | None = None) -> int:
             print(f"results: {info['results_dir']} (compare.csv, compare.md)")
         elif args.command == "train":
             problem = load_problem(args.problem)
-            from snocp.runs.folders import cache_line
-            from snocp.runs.pipeline import build
-
             art = build(problem, args.results_dir, force=args.force, progress=not args.quiet)
             ck = art.model_info
             print(cache_line(art.cache_summary()))
@@ -274,10 +270,6 @@ def main(argv: list[str] | None = None) -> int:
             print(f"exports: {art.export_dir}")
         elif args.command == "export":
             problem = load_problem(args.problem)
-            from snocp.model import export
-            from snocp.runs.folders import cache_line
-            from snocp.runs.pipeline import build
-
             art = build(problem, args.results_dir, progress=not args.quiet)
             print(cache_line(art.cache_summary()))
             print(f"exports: {art.export_dir}")
@@ -288,9 +280,6 @@ def main(argv: list[str] | None = None) -> int:
             problem = load_problem(args.problem)
             if args.samples < 1:
                 raise ConfigError(f"--samples: expected a positive integer, got {args.samples}")
-            from snocp.runs.analyze import analyze
-            from snocp.runs.analyze import table as jtable
-
             print(jtable(analyze(problem, args.results_dir, args.samples, 0, not args.quiet)))
         return 0
     except ConfigError as exc:

@@ -30,7 +30,7 @@ def euler_rollouts(field, nx: int, trajectories: int, steps: int, seed: int, dt:
     each trajectory from its own uniform start in [-1, 1]^nx (``meta['dt']`` = dt)."""
     import numpy as np
 
-    from snocp.data.collect import Dataset
+    from snocp.data.dataset import Dataset
 
     rng = np.random.default_rng(seed)
     xs, us, xdots, trajs = [], [], [], []

@@ -13,11 +13,12 @@ import numpy as np
 import pytest
 import torch
 
-from snocp.data import collect as data_mod
+from snocp.data import dataset as dataset_mod
 from snocp.model import train as train_mod
 from snocp.problem import ConfigError, load_problem
 from snocp.runs.aggregate import round_hashes
-from snocp.runs.pipeline import build, hashes
+from snocp.runs.cache import hashes
+from snocp.runs.pipeline import build
 from tests.conftest import ROOT, small_arm_config, write_problem
 
 AGG = {"rounds": 1, "episodes": 2, "steps": 12, "noise": 0.2, "epochs": 3, "seed": 100}
@@ -51,8 +52,8 @@ def test_a_round_adds_closed_loop_transitions_and_retrains(small_arm, results, t
     art = build(problem, results, progress=False)
     assert art.built == ["round 1"]
     (rnd,) = art.rounds
-    base = data_mod.load(first.data_path)
-    new = data_mod.load(art.data_path)
+    base = dataset_mod.load(first.data_path)
+    new = dataset_mod.load(art.data_path)
     # the closed loop's own transitions: at most episodes x steps, each a consistent Euler sample
     assert 0 < new.samples <= AGG["episodes"] * AGG["steps"] and rnd["new_samples"] == new.samples
     same = new.traj[1:] == new.traj[:-1]
@@ -81,7 +82,7 @@ def test_a_round_adds_closed_loop_transitions_and_retrains(small_arm, results, t
 
 def test_round_episodes_are_disjoint_from_the_evaluation(tmp_path):
     from snocp.runs.aggregate import episodes_problem
-    from snocp.runs.episodes import episode_setup
+    from snocp.runs.episode import episode_setup
 
     problem = load_problem(write_problem(tmp_path / "agg.yaml", agg_config()))
     evaluation = episode_setup(problem)
@@ -148,7 +149,7 @@ def test_quiet_steps_apply_the_plan_unperturbed(results, tmp_path):
     )
     clean = build(load_problem(write_problem(tmp_path / "c.yaml", agg_config(noise=0.0))), results, progress=False)
     noisy = build(load_problem(write_problem(tmp_path / "n.yaml", agg_config(noise=0.5))), results, progress=False)
-    q, c, n = (data_mod.load(a.data_path) for a in (quiet, clean, noisy))
+    q, c, n = (dataset_mod.load(a.data_path) for a in (quiet, clean, noisy))
     assert q.samples == c.samples and np.allclose(q.u, c.u, atol=1e-6) and np.allclose(q.x, c.x)
     assert n.samples != c.samples or not np.allclose(n.u, c.u, atol=1e-3)
 
@@ -260,7 +261,7 @@ def test_select_best_measures_the_last_model_and_uses_the_best(small_arm, result
     art = build(best, results, progress=False)
     assert art.built == ["round 1", "round 2", "measure round 2"]
     sel = art.selection
-    measure = data_mod.load(results / "cache" / f"round-{h[2]}.npz")  # the measurement is round 3's data
+    measure = dataset_mod.load(results / "cache" / f"round-{h[2]}.npz")  # the measurement is round 3's data
     assert sel["measure"]["round"] == 3 and sel["measure"]["hash"] == h[2] == measure.meta["hash"]
     assert 0 < measure.samples <= AGG["episodes"] * AGG["steps"]
     # model k drove round k + 1's episodes; the one chosen did best among them
@@ -286,7 +287,7 @@ def test_select_best_measures_the_last_model_and_uses_the_best(small_arm, result
 def test_horizon_error_is_zero_on_the_models_own_rollouts_and_sees_a_drift(small_arm, tmp_path):
     """Along Euler rollouts of the model itself the horizon prediction is exact; on a plant with
     a constant 0.01 more in one xdot entry it is off by about horizon x dt x 0.01 at the end."""
-    from snocp.data.collect import Dataset
+    from snocp.data.dataset import Dataset
     from snocp.runs.aggregate import horizon_error
 
     _, first, _ = small_arm

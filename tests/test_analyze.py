@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from snocp.data import collect as data_mod
+from snocp.data import dataset as dataset_mod
 from snocp.model import export
 from snocp.problem import load_problem
 from snocp.runs import analyze as an
@@ -274,7 +274,7 @@ def test_analyze_small_arm_writes_json_and_png(small_arm, tmp_path):
     assert again["sets"]["random"]["blocks"] == r["sets"]["random"]["blocks"]
 
     # with a steps.csv: the structured rows are the closed-loop set, the autodiff rows a second one
-    ds = data_mod.load(art.data_path)
+    ds = dataset_mod.load(art.data_path)
     from snocp.runs.folders import new_run
 
     with new_run(results, problem.name, "solve") as run_dir:  # a solve run's steps.csv
@@ -297,7 +297,7 @@ def test_trained_arm_derivatives_beat_misplaced_ones(small_arm):
     shifted onto the wrong rows is far worse.
     """
     problem, art, _ = small_arm
-    ds = data_mod.load(art.data_path)
+    ds = dataset_mod.load(art.data_path)
     idx = np.random.default_rng(0).choice(ds.samples, 40, replace=False)
     c = an.compare(problem, art.export_dir, ds.x[idx], ds.u[idx])
     T = c["J"]["truth"]
@@ -364,7 +364,8 @@ def _cartpole_config(env_id: str, starts: bool) -> dict:
 
 
 def test_analyze_without_dynamics_falls_back_to_finite_differences_of_the_simulator(tmp_path):
-    from snocp.plants.registry import Plant, register_plant
+    from snocp.plants.plant import Plant
+    from snocp.plants.registry import register_plant
     from snocp.problem import problem_from_dict
 
     register_plant(
@@ -410,7 +411,8 @@ def test_analyze_without_dynamics_or_state_setter_checks_the_model_against_data(
     training data and on the solve run's transitions, and A, B against the model's own Jacobian;
     it says what is not checked and what to register for it."""
     from snocp import cli
-    from snocp.plants.registry import Plant, register_plant
+    from snocp.plants.plant import Plant
+    from snocp.plants.registry import register_plant
     from snocp.problem import problem_from_dict
     from snocp.runs.solve import solve
 

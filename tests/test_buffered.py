@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 
 from snocp.control.buffered import BufferedFunction
-from snocp.control.factory import Controller, make_mpc
+from snocp.control.factory import make_mpc
 from snocp.model import export
-from snocp.runs.episodes import run_episode
+from snocp.runs.controller import Controller
+from snocp.runs.episode import run_episode
 
 
 def test_buffered_function_returns_what_the_plain_call_returns():

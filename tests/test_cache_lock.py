@@ -13,7 +13,7 @@ from pathlib import Path
 
 from snocp.model import train
 from snocp.problem import load_problem
-from snocp.runs.pipeline import hashes
+from snocp.runs.cache import hashes
 from snocp.util.artifacts import entry_lock
 from tests.conftest import ROOT, small_arm_config, write_problem
 

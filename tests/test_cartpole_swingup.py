@@ -12,7 +12,7 @@ from gymnasium.utils.env_checker import check_env
 
 import snocp  # noqa: F401  (registers snocp's gymnasium ids)
 from snocp.plants.envs.cartpole_swingup import GRAVITY, LENGTH, PLANT, CartPoleSwingUpEnv, dynamics
-from snocp.plants.registry import make_env
+from snocp.plants.setup import make_env
 
 ENV_ID = "snocp/CartPoleSwingUp-v0"
 G, L = GRAVITY, LENGTH
@@ -285,9 +285,10 @@ def test_short_mpc_run_balances_on_the_oracle_and_runs_on_a_small_learned_model(
 
     import yaml
 
-    from snocp.control.factory import Controller, make_mpc
+    from snocp.control.factory import make_mpc
     from snocp.problem import load_problem
-    from snocp.runs.episodes import run_episode
+    from snocp.runs.controller import Controller
+    from snocp.runs.episode import run_episode
     from snocp.runs.pipeline import build
 
     root = Path(__file__).resolve().parents[1]

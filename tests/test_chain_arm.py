@@ -121,9 +121,9 @@ def test_the_whole_episode_plan_reaches_a_goal_open_loop(tmp_path):
 
     import yaml
 
-    from snocp.control.factory import Controller
     from snocp.problem import load_problem
-    from snocp.runs.episodes import episode_setup, run_episode
+    from snocp.runs.controller import Controller
+    from snocp.runs.episode import episode_setup, run_episode
     from tests.conftest import write_problem
 
     mod = _chain_oracle()

@@ -210,7 +210,7 @@ def test_mppi_field_errors_name_file_and_field(tmp_path, fields, message):
 def test_mppi_fields_load_and_keep_the_cache_keys(tmp_path):
     """The knobs load as given; the data, model and export hashes never see the mppi section, and
     a run's problem hash sees the new knobs only when set off their defaults (hash_if_set)."""
-    from snocp.runs.pipeline import hashes
+    from snocp.runs.cache import hashes
 
     sections = ("env", "data", "model", "train", "ocp", "structured", "task", "evaluation", "mppi")
     base = load_problem(ROOT / "problems" / "arm_reach.yaml", resolve=False)
@@ -360,9 +360,9 @@ def test_sigterm_during_training_keeps_data_and_leaves_no_partial_model(tmp_path
     assert "Traceback" not in err and "interrupted" in err
     names = sorted(f.name for f in cache.iterdir())
     assert len(names) == 1 and names[0].startswith("data-") and names[0].endswith(".npz"), names
-    from snocp.data import collect as data
+    from snocp.data import dataset
 
-    assert data.load(cache / names[0]).samples > 0  # complete and loadable
+    assert dataset.load(cache / names[0]).samples > 0  # complete and loadable
 
     cfg["train"].update(epochs=1)
     cfg["evaluation"].update(episodes=1, steps=2)

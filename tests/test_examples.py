@@ -59,7 +59,7 @@ def test_user_script_needs_no_main_guard(tmp_path):
         textwrap.dedent(f"""
         import snocp
         doc = {doc!r}
-        problem = snocp.problem(doc, name="script_small", base_dir={str(tmp_path)!r})
+        problem = snocp.load_problem(doc, name="script_small", base_dir={str(tmp_path)!r})
         m = snocp.solve(problem, {str(tmp_path / "r")!r}, modes=("structured",), progress=False, workers=2)
         print("SUCCESS_RATE", m["modes"]["structured"]["success_rate"])
     """)
@@ -94,7 +94,7 @@ def test_env_registered_by_the_users_script_runs_with_workers(tmp_path, where):
                 "import snocp",
                 cls,
                 'gym.register(id="mine/Pendulum-v0", entry_point=TorquePendulumEnv, max_episode_steps=500)',
-                f"problem = snocp.problem({doc!r}, name='registered_{where}', base_dir={str(tmp_path)!r})",
+                f"problem = snocp.load_problem({doc!r}, name='registered_{where}', base_dir={str(tmp_path)!r})",
                 f"m = snocp.solve(problem, {str(tmp_path / 'r')!r}, modes=('structured',), progress=False, workers=2)",
                 'print("STEPS", m["modes"]["structured"]["steps"])',
                 "",

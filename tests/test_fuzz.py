@@ -272,7 +272,7 @@ def show_path(path: tuple, last_is_key: bool = False) -> str:
 def doc_fields(doc: Any) -> set[str]:
     """The dotted field names of every mapping key in the document (lists collapse to their field),
     each also as a one-line message shows it (a key such as ' ' or 'a\\n' in its repr)."""
-    from snocp.problem.reader import _key_text
+    from snocp.util.errors import key_text
 
     out = set()
 
@@ -281,7 +281,7 @@ def doc_fields(doc: Any) -> set[str]:
             for k, v in node.items():
                 name = f"{prefix}.{k}" if prefix else str(k)
                 out.add(name)
-                out.add(f"{prefix}.{_key_text(k)}" if prefix else _key_text(k))
+                out.add(f"{prefix}.{key_text(k)}" if prefix else key_text(k))
                 walk(v, name)
         elif isinstance(node, list):
             for v in node:

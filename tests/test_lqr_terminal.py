@@ -92,8 +92,9 @@ def test_the_field_is_validated(tmp_path):
 
 
 def test_the_weight_comes_from_the_trained_model_and_every_mode_shares_it(small_arm):
-    from snocp.control.factory import controller_for, make_mpc, ocp_spec, terminal_weight
+    from snocp.control.factory import make_mpc, ocp_spec, terminal_weight
     from snocp.model import export
+    from snocp.runs.controller import controller_for
 
     problem, artifacts, _ = small_arm
     lqr = replace(problem, ocp=replace(problem.ocp, Q_terminal="lqr"))

@@ -7,11 +7,12 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from snocp.data import collect as data_mod
+from snocp.data import dataset as dataset_mod
 from snocp.model import members as members_mod
 from snocp.model import train as train_mod
 from snocp.problem import load_problem
-from snocp.runs.pipeline import build, hashes
+from snocp.runs.cache import hashes
+from snocp.runs.pipeline import build
 from tests.conftest import small_arm_config, write_problem
 
 
@@ -34,7 +35,7 @@ def test_members_are_the_seeds_models_averaged_each_cached_as_its_seeds(tmp_path
     assert hashes(single)["model"] == ck["members"][1]["hash"] != hashes(problem)["model"]
     again = build(single, tmp_path / "r", progress=False)
     assert "model" not in again.built
-    data = data_mod.load(art.data_path)
+    data = dataset_mod.load(art.data_path)
     x, u = torch.from_numpy(data.x[:50]).double(), torch.from_numpy(data.u[:50]).double()
     seed_models = [
         train_mod.build_model(train_mod.load_checkpoint(tmp_path / "r" / "cache" / f"model-{m['hash']}.pt"))
@@ -58,7 +59,7 @@ def test_members_are_the_seeds_models_averaged_each_cached_as_its_seeds(tmp_path
 def test_refit_retrains_every_member_from_its_own_weights(tmp_path):
     problem = load_problem(write_problem(tmp_path / "m.yaml", _cfg(members=2)))
     art = build(problem, tmp_path / "r", progress=False)
-    data = data_mod.load(art.data_path)
+    data = dataset_mod.load(art.data_path)
     again = members_mod.refit(art.checkpoint, data, problem.model, problem.train, progress=False, epochs=1)
     assert [m["seed"] for m in again["members"]] == [m["seed"] for m in art.checkpoint["members"]]
     for before, after in zip(art.checkpoint["members"], again["members"]):

@@ -11,7 +11,7 @@ import pytest
 import yaml
 
 from snocp.plants.envs.mountain_car import BOTTOM, MountainCarAdapter, true_step
-from snocp.plants.registry import make_env
+from snocp.plants.setup import make_env
 from tests.conftest import ROOT, write_problem
 
 ZERO = np.zeros(1, dtype=np.float32)

@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from snocp.control.factory import Controller, make_mpc
-from snocp.runs.episodes import run_episode
+from snocp.control.factory import make_mpc
+from snocp.runs.controller import Controller
+from snocp.runs.episode import run_episode
 
 
 @pytest.mark.parametrize("mode", ["structured", "autodiff", "autodiff_sqp", "fd_sqp"])

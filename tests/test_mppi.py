@@ -170,9 +170,9 @@ def _untrained_checkpoint(problem):
 
 
 def _build(problem):
-    from snocp.control import modes
+    from snocp.control.factory import BUILDERS
 
-    return modes.get("mppi").build(problem, None, _untrained_checkpoint(problem))
+    return BUILDERS["mppi"](problem, None, _untrained_checkpoint(problem))
 
 
 def test_the_problem_file_defaults_are_the_controllers():

@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 import torch
 
-from snocp.data.collect import Dataset
+from snocp.data.dataset import Dataset
 from snocp.model import export
 from snocp.model import train as train_mod
 from snocp.model.net import EnsembleDynamics, StructuredDynamics, fold_normalization, linear_normalization
 from snocp.problem import ConfigError, ModelConfig, TrainConfig, load_problem
-from snocp.runs.pipeline import hashes
+from snocp.runs.cache import hashes
 from tests.conftest import euler_rollouts, small_arm_config, write_problem
 
 DT = 0.05
@@ -175,7 +175,7 @@ import numpy as np, torch
 sys.path.insert(0, {root!r})
 from snocp.model import train
 from snocp.problem import ModelConfig, TrainConfig
-from snocp.data.collect import Dataset
+from snocp.data.dataset import Dataset
 rng = np.random.default_rng(0)
 x, u = rng.normal(size=(600, 6)), rng.normal(size=(600, 3))
 xdot = x @ rng.normal(size=(6, 6)) + u @ rng.normal(size=(3, 6)) + 0.1 * np.tanh(x)

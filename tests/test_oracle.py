@@ -10,7 +10,8 @@ import pytest
 
 from snocp.control.factory import has_oracle, true_dynamics
 from snocp.plants.envs.two_link_arm import TwoLinkArmEnv
-from snocp.plants.registry import Plant, get_plant
+from snocp.plants.plant import Plant
+from snocp.plants.registry import get_plant
 from snocp.problem import load_problem
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -10,7 +10,8 @@ import torch
 
 from snocp.model import train
 from snocp.problem import load_problem
-from snocp.runs.pipeline import build, hashes
+from snocp.runs.cache import hashes
+from snocp.runs.pipeline import build
 from snocp.util.artifacts import atomic_path, current_umask, write_text
 from tests.conftest import small_arm_config, write_problem
 
@@ -76,7 +77,7 @@ def test_a_cached_run_needs_no_torch(small_arm, tmp_path):
         "import sys\n"
         "from snocp.problem import load_problem\n"
         "from snocp.runs.pipeline import build\n"
-        "from snocp.control.factory import controller_for\n"
+        "from snocp.runs.controller import controller_for\n"
         f"p = load_problem({str(problem.path)!r})\n"
         f"art = build(p, {str(results)!r}, progress=False)\n"
         "for mode in ('structured', 'autodiff_sqp', 'autodiff'):\n"
@@ -164,7 +165,7 @@ def test_same_config_same_metrics(tmp_path):
 def test_normalized_loss_is_keyed_and_fits_small_entries(tmp_path):
     """train.normalize_loss: a new model hash only when on; and on data whose xdot entries differ
     in scale by 1000x it fits the small entry far better than the plain loss does."""
-    from snocp.data.collect import Dataset
+    from snocp.data.dataset import Dataset
     from snocp.problem import ModelConfig, TrainConfig
 
     cfg = small_arm_config()
@@ -227,6 +228,7 @@ def test_probes_add_one_step_transitions_from_the_state_box(tmp_path):
     angle), one uniform control, one step; a trajectory of its own, keyed in the data hash, and
     appended to the random rollouts by the pipeline."""
     from snocp.data import collect as data_mod
+    from snocp.data import dataset as dataset_mod
 
     cfg = small_arm_config()
     cfg["data"].update(trajectories=3, max_steps=20)
@@ -241,7 +243,15 @@ def test_probes_add_one_step_transitions_from_the_state_box(tmp_path):
     assert hashes(plain)["data"] != hashes(probed)["data"]
     p = probed.data.probes
     data = data_mod.probe(
-        probed.plant.make, probed.env.dt, p.samples, p.state_low, p.state_high, p.seed, first_traj=7, progress=False
+        probed.plant.make,
+        probed.env.dt,
+        p.samples,
+        p.state_low,
+        p.state_high,
+        p.seed,
+        first_traj=7,
+        progress=False,
+        control_scale=p.control_scale,
     )
     assert data.samples == 40 and list(data.traj) == list(range(7, 47))
     assert np.all(data.x[:, [1, 3]] == 0.0)
@@ -260,7 +270,7 @@ def test_probes_add_one_step_transitions_from_the_state_box(tmp_path):
     env.close()
     # control_scale 0: the centre of the box (no torque), so a probe at rest shows the drift alone
     still = data_mod.probe(
-        probed.plant.make, probed.env.dt, 5, p.state_low, p.state_high, p.seed, progress=False, control_scale=0.0
+        probed.plant.make, probed.env.dt, 5, p.state_low, p.state_high, p.seed, 0, progress=False, control_scale=0.0
     )
     assert np.all(still.u == 0.5 * (np.array(probed.ocp.u_lower) + limit))
     np.testing.assert_array_equal(still.x, data.x[:5])  # the same states: the seed draws them
@@ -268,7 +278,7 @@ def test_probes_add_one_step_transitions_from_the_state_box(tmp_path):
     from snocp.runs.pipeline import build
 
     art = build(probed, results_dir=tmp_path / "results", progress=False)
-    ds = data_mod.load(art.data_path)
+    ds = dataset_mod.load(art.data_path)
     assert ds.meta["probes"] == 40 and ds.samples == ds.meta["samples"]
     assert np.sum(np.all(ds.x[:, [1, 3]] == 0.0, axis=1)) >= 40
     assert len(np.unique(ds.traj)) == 3 + 40

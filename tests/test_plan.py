@@ -8,13 +8,14 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from snocp.control.factory import Controller, goal_state, make_mpc, plan_problem
+from snocp.control.factory import make_mpc, plan_problem
 from snocp.control.mpc import MPCController
 from snocp.control.ocp import MultipleShootingOCP, OCPSpec, Plan
 from snocp.control.qp import StageQP
 from snocp.problem import PlanConfig
 from snocp.problem.cost import Cost
-from snocp.runs.episodes import run_episode
+from snocp.runs.controller import Controller, goal_state
+from snocp.runs.episode import run_episode
 
 
 def _spec(horizon: int = 10) -> OCPSpec:

@@ -11,7 +11,9 @@ import pytest
 import yaml
 
 import snocp
-from snocp.plants.registry import Plant, PlantError, get_plant, make_env, register_plant, resolve
+from snocp.plants.plant import Plant, PlantError
+from snocp.plants.registry import get_plant, register_plant
+from snocp.plants.setup import make_env, resolve
 from snocp.problem import ConfigError, problem_from_dict
 from tests.conftest import ROOT
 
@@ -119,9 +121,9 @@ def test_python_route_gives_the_yaml_routes_messages():
     doc = yaml.safe_load((ROOT / "problems" / "arm_reach.yaml").read_text())
     doc["ocp"]["horizon"] = -3
     with pytest.raises(ConfigError, match=r"^<python>: ocp.horizon: expected a positive integer, got -3$"):
-        snocp.problem(doc)
+        snocp.load_problem(doc)
     doc["ocp"]["horizon"] = 10
-    p = snocp.problem(doc, name="arm_py")
+    p = snocp.load_problem(doc, name="arm_py")
     assert p.name == "arm_reach" and p.ocp.horizon == 10 and p.env.dt == 0.05
 
 
@@ -145,7 +147,7 @@ def test_plant_setup_travels_to_workers_by_id():
 def test_env_kwargs_take_yaml_exponent_numbers_as_every_field_does():
     """YAML 1.1 reads 15e-1 (no dot) as a string; env.kwargs takes it as the number, as config does,
     in a list too, and still rejects a string that is no number."""
-    from snocp.plants.registry import _check_value
+    from snocp.plants.kwargs import _check_value
 
     assert _check_value("max_torque", "15e-1", float) == 1.5
     assert _check_value("max_torque", ["1e1", 2.0], list) == [10.0, 2.0]
@@ -257,7 +259,8 @@ def test_the_table_of_snocps_plants_matches_their_modules():
 def test_a_spec_registered_for_a_snocp_id_before_its_first_use_is_kept():
     code = """
 import snocp
-from snocp.plants.registry import Plant, get_plant, register_plant, registered_plants
+from snocp.plants.plant import Plant
+from snocp.plants.registry import get_plant, register_plant, registered_plants
 ENTRY = "snocp.plants.envs.cartpole_swingup:CartPoleSwingUpEnv"
 mine = register_plant(Plant(id="snocp/CartPoleSwingUp-v0", entry_point=ENTRY,
                             dt_kwarg="dt", state_labels=("mine",)))

@@ -14,10 +14,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.colors import to_rgba  # noqa: E402
 
-from snocp.control.modes import color as mode_color  # noqa: E402
 from snocp.problem import load_problem  # noqa: E402
+from snocp.problem.modes import color as mode_color  # noqa: E402
 from snocp.runs import plots  # noqa: E402
-from snocp.runs.episodes import Episode  # noqa: E402
+from snocp.runs.episode import Episode  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 GOAL_GIDS = {"goal", "criterion", "cost_target", "band"}

@@ -7,10 +7,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from snocp.control.factory import Controller, make_mpc
+from snocp.control.factory import make_mpc
 from snocp.control.ocp import MultipleShootingOCP, OCPSpec
 from snocp.control.qp import StageQP
-from snocp.runs.episodes import run_episode
+from snocp.runs.controller import Controller
+from snocp.runs.episode import run_episode
 
 
 def _spec(soft: float, **kw) -> OCPSpec:

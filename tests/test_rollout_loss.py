@@ -10,11 +10,11 @@ import pytest
 import torch
 from torch import nn
 
-from snocp.data.collect import Dataset
+from snocp.data.dataset import Dataset
 from snocp.model import train as train_mod
 from snocp.problem import ConfigError, ModelConfig, TrainConfig, load_problem
 from snocp.runs.aggregate import concat, round_hashes
-from snocp.runs.pipeline import hashes
+from snocp.runs.cache import hashes
 from tests.conftest import euler_rollouts, small_arm_config, write_problem
 
 DT = 0.05

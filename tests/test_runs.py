@@ -189,7 +189,7 @@ def test_every_command_says_what_it_reused_and_compare_prints_an_aligned_table(s
 
 
 def test_workers_start_the_slowest_mode_first_so_fast_episodes_fill_the_end():
-    from snocp.runs.episodes import next_job
+    from snocp.runs.workers import next_job
 
     jobs = [(m, i) for i in range(3) for m in ("structured", "autodiff", "fd")]
     assert jobs[next_job(jobs, {})] == ("structured", 0)  # nothing measured: in order

@@ -145,8 +145,6 @@ CONSUMERS = [
     (LTVController.__init__, (C.StructuredConfig, C.ModelConfig)),
     (MPPIController.__init__, (C.MPPIConfig,)),
     (OCPSpec, (C.OCPConfig, C.StructuredConfig)),
-    (data_mod.collect, (C.DataConfig,)),
-    (data_mod.probe, (C.ProbeConfig,)),
 ]
 
 
@@ -165,6 +163,12 @@ def test_consumer_defaults_are_the_schemas(fn, schemas):
         )
         matched += 1
     assert matched
+
+
+@pytest.mark.parametrize("fn", [data_mod.collect, data_mod.probe], ids=lambda f: f.__name__)
+def test_data_collection_restates_no_default(fn):
+    """Collection takes every setting from the problem's data section: no keyword default to drift."""
+    assert _keyword_defaults(fn) == {}
 
 
 # ----------------------------------------------------------------------------- docs/pipeline.md

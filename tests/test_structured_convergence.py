@@ -15,7 +15,7 @@ import torch
 
 from snocp.control.mpc import LTVController
 from snocp.control.ocp import OCPSpec
-from snocp.data.collect import Dataset
+from snocp.data.dataset import Dataset
 from snocp.model import export
 from snocp.model.train import build_model, fit, relative_jacobian_gap
 from snocp.problem import ModelConfig, TrainConfig

@@ -67,7 +67,7 @@ def test_speed_limit_terminates_and_reset_is_exact():
 
 
 def test_step_limit_is_gymnasiums_time_limit():
-    from snocp.plants.registry import make_env
+    from snocp.plants.setup import make_env
 
     env = make_env("snocp/TwoLinkArm-v0", 0.05, {"max_episode_steps": 3})
     env.reset(seed=0)

@@ -1,18 +1,22 @@
-"""``load_controller``: a problem file in, a ready receding-horizon controller out."""
+"""The controller factory: a problem and a trained model's export in, the controller of a mode
+out (:func:`make_mpc`). Each mode of :mod:`snocp.problem.modes` has one builder here
+(:data:`BUILDERS`); the OCP they share is :func:`ocp_spec`, its cost :func:`problem_cost`."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
-from snocp.control.mpc import MPCController
+from snocp.control.mpc import LTVController, MPCController, NLPController
 from snocp.control.ocp import OCPSpec
 from snocp.control.plan import EpisodePlanner
-from snocp.problem import LQR_TERMINAL, Problem, load_problem
-from snocp.problem.cost import Cost, from_config
-from snocp.runs.pipeline import Artifacts, build
+from snocp.model import export
+from snocp.problem import LQR_TERMINAL, Problem, modes
+from snocp.problem.cost import Cost, from_config, lqr_terminal_weight
+from snocp.problem.modes import MODE_NAMES
 
 _COSTS: dict = {}
 _TERMINAL_WEIGHTS: dict = {}  # (export_dir, ocp and task sections, dt) -> P of ocp.Q_terminal: lqr
@@ -44,8 +48,6 @@ def terminal_weight(problem: Problem, export_dir: str | Path) -> np.ndarray:
     """The matrix of ``ocp.Q_terminal: lqr``: :func:`lqr_weight_at_goal` of the learned model in
     ``export_dir`` with its exact Jacobian. The same P for every mode of one model, so their
     costs stay equal."""
-    from snocp.model import export
-
     key = (str(export_dir), problem.section_hash("ocp", "task"), problem.env.dt)
     if key not in _TERMINAL_WEIGHTS:
         f = export.tangent_function(export.load_function(Path(export_dir) / export.MODE_FILES["autodiff"]))
@@ -57,8 +59,6 @@ def lqr_weight_at_goal(problem: Problem, tangent) -> np.ndarray:
     """P of the infinite-horizon LQR with the stage weights Q, R on the dynamics ``tangent`` ((x, u)
     -> (f, df/dx, df/du)) linearised at ``task.goal_state`` and u = 0 (clipped to the bounds), in
     the OCP's Euler step x+ = x + dt f."""
-    from snocp.problem.cost import lqr_terminal_weight
-
     o, dt = problem.ocp, problem.env.dt
     u0 = np.clip(np.zeros(problem.nu), o.u_lower, o.u_upper)
     _, A, B = (np.array(v, dtype=float) for v in tangent(np.array(problem.task.goal_state, dtype=float), u0))
@@ -109,12 +109,132 @@ def true_dynamics(problem: Problem, dt: float | None = None):
     return problem.plant.plant.dynamics(problem.nx, problem.nu, dt, problem.env.kwargs)
 
 
-def make_mpc(problem: Problem, export_dir: Path, mode: str, checkpoint: dict | None = None) -> MPCController:
-    """The controller of ``mode`` (``snocp.control.modes``): MPC on the exported dynamics in ``export_dir``
-    (``oracle``: on the plant's true equations; ``mppi``: sampling on the torch model of ``checkpoint``)."""
-    from snocp.control import modes
+# --------------------------------------------------------------------------------- builders
+def _sqp(derivatives: str):
+    """The SQP with the structured section's settings on one derivative source: the learned A, B
+    ("AB"), or the exact tangent of the network by autodiff or finite differences."""
 
-    build = modes.get(mode).build
+    def build(problem, export_dir: Path, checkpoint):
+        spec = ocp_spec(problem, export_dir)
+        lin = export.load_function(Path(export_dir) / export.MODE_FILES[derivatives])
+        if derivatives != "AB":
+            lin = export.tangent_function(lin)
+        st = problem.structured
+        if st.ipopt is not None:
+            spec = replace(spec, ipopt=dict(st.ipopt))
+        exact = None
+        if derivatives == "AB" and st.exact_fallback:
+            # The globalisation of the structured SQP: the exact tangent where A, B stall
+            # (docs/studies/structured-sqp.md).
+            exact = export.tangent_function(export.load_function(Path(export_dir) / export.MODE_FILES["autodiff"]))
+        # The horizon-wide passes batched (one pass of each subnet for all nodes), where the
+        # weights are at hand; finite differences stay on the mapped function they difference.
+        horizon_pass = exact_pass = None
+        net = export.weights_of(export_dir, checkpoint)
+        if net is not None:
+            if derivatives == "AB":
+                horizon_pass = export.ab_horizon_function(net, spec.horizon)
+                exact_pass = export.tangent_horizon_function(net, spec.horizon) if exact is not None else None
+            elif derivatives == "autodiff":
+                horizon_pass = export.tangent_horizon_function(net, spec.horizon)
+        return LTVController(
+            spec,
+            lin,
+            st.sqp_iterations,
+            st.step_tolerance,
+            problem.model.state_offset,
+            st.first_iterations,
+            st.line_search,
+            exact,
+            st.stall_ratio,
+            st.fallback_hold,
+            st.qp_solver,
+            st.qp_options,
+            st.fallback_hold_max,
+            AB_horizon=horizon_pass,
+            exact_horizon=exact_pass,
+            wrap_indices=problem.model.wrap_indices,
+            disturbance_gain=st.disturbance_gain,
+            disturbance_indices=st.disturbance_indices,
+            fallback_tangent=st.fallback_tangent,
+            target_control=st.target_control,
+        )
+
+    return build
+
+
+def _nlp(function: str):
+    """IPOPT on the full nonlinear NLP, with the derivatives the exported ``function`` carries."""
+
+    def build(problem, export_dir: Path, checkpoint):
+        spec = ocp_spec(problem, export_dir)
+        if function == "fd":
+            # Finite differences give first derivatives; a Hessian by differencing them again is
+            # neither accurate nor affordable, so fd pairs with IPOPT's quasi-Newton Hessian.
+            # (IPOPT's quasi-Newton Hessian has no fatrop counterpart: fd stays on IPOPT.)
+            spec = replace(spec, ipopt={**spec.ipopt, **problem.ocp.fd_ipopt}, solver="ipopt")
+        return NLPController(spec, export.load_function(Path(export_dir) / export.MODE_FILES[function]))
+
+    return build
+
+
+def _structured(problem, export_dir: Path, checkpoint):
+    method = problem.structured.method
+    return (_sqp("AB") if method == "ltv" else _nlp("structured"))(problem, export_dir, checkpoint)
+
+
+def _oracle(problem, export_dir: Path, checkpoint):
+    # The plant's one-step map over dt as xdot, so the OCP's Euler step reproduces the plant.
+    return NLPController(ocp_spec(problem, export_dir), true_dynamics(problem, problem.env.dt))
+
+
+def _mppi(problem, export_dir: Path, checkpoint):
+    from snocp.control.mppi import MPPIController  # deferred: torch
+    from snocp.model.train import build_model  # deferred: torch
+
+    if checkpoint is None:
+        raise ValueError("mode mppi needs the trained checkpoint")
+    mp = problem.mppi
+    sigma = mp.noise_sigma or tuple(0.25 * (h - l) for l, h in zip(problem.ocp.u_lower, problem.ocp.u_upper))
+    return MPPIController(
+        ocp_spec(problem, export_dir),
+        build_model(checkpoint),
+        mp.num_samples,
+        mp.lambda_,
+        sigma,
+        mp.horizon or problem.ocp.horizon,
+        mp.seed,
+        bound_penalty=mp.bound_penalty,
+        terminal_weight=mp.terminal_weight,
+        variant=mp.variant,
+        sample_null_action=mp.sample_null_action,
+        noise_abs_cost=mp.noise_abs_cost,
+        iterations=mp.iterations,
+        w_action_seq_cost=mp.w_action_seq_cost,
+        delta_t=mp.delta_t,
+        num_support_pts=mp.num_support_pts,
+        kernel_sigma=mp.kernel_sigma,
+    )
+
+
+BUILDERS: dict[str, Callable] = {
+    "structured": _structured,
+    "autodiff_sqp": _sqp("autodiff"),
+    "fd_sqp": _sqp("fd"),
+    "autodiff": _nlp("autodiff"),
+    "fd": _nlp("fd"),
+    "structured_nlp": _nlp("structured"),
+    "oracle": _oracle,
+    "mppi": _mppi,
+}
+assert set(BUILDERS) == set(MODE_NAMES), "every mode of snocp.problem.modes has one builder"
+
+
+def make_mpc(problem: Problem, export_dir: Path, mode: str, checkpoint: dict | None = None) -> MPCController:
+    """The controller of ``mode`` (``snocp.problem.modes``): MPC on the exported dynamics in ``export_dir``
+    (``oracle``: on the plant's true equations; ``mppi``: sampling on the torch model of ``checkpoint``)."""
+    modes.get(mode)  # an unknown mode: a ValueError naming the closest
+    build = BUILDERS[mode]
     mpc = build(problem, export_dir, checkpoint)
     plan = problem.ocp.plan
     if plan is not None and isinstance(mpc, MPCController):
@@ -159,66 +279,3 @@ def plan_problem(problem: Problem, steps: int | None = None) -> Problem:
         disturbance_indices=None,
     )
     return replace(problem, ocp=ocp, structured=structured)
-
-
-def goal_state(problem: Problem, goal=None) -> np.ndarray:
-    """The full goal state: ``task.goal_state`` with ``goal`` written into ``task.goal_indices``."""
-    x_goal = np.array(problem.task.goal_state, dtype=float)
-    if goal is not None:
-        goal = np.asarray(goal, dtype=float).reshape(-1)
-        idx = list(problem.task.goal_indices)
-        if len(goal) != len(idx):
-            raise ValueError(f"goal: expected {len(idx)} values (state entries {idx}), got {len(goal)}")
-        if not np.all(np.isfinite(goal)):
-            raise ValueError("goal: expected finite numbers")
-        x_goal[idx] = goal
-    return x_goal
-
-
-class Controller:
-    """obs -> action for one problem and mode. Call ``reset(goal)`` at each episode start."""
-
-    def __init__(self, problem: Problem, mpc: MPCController, mode: str, artifacts: Artifacts | None = None):
-        self.problem, self.mpc, self.mode, self.artifacts = problem, mpc, mode, artifacts
-        self.episode_steps = problem.evaluation.steps
-        self.goal = goal_state(problem)
-        self.mpc.reset(self.goal)
-
-    def reset(self, goal=None) -> None:
-        self.goal = goal_state(self.problem, goal)
-        self.mpc.reset(self.goal)
-
-    def __call__(self, obs) -> np.ndarray:
-        return self.mpc(np.asarray(obs, dtype=float)).astype(np.float32)
-
-    @property
-    def records(self):
-        """The steps since the last ``reset``, one :class:`snocp.control.mpc.StepRecord` each."""
-        return self.mpc.records
-
-
-def load_controller(
-    problem: str | Path | Problem,
-    mode: str = "structured",
-    results_dir: str | Path = "results",
-    force: bool = False,
-    progress: bool = True,
-) -> Controller:
-    """Load a problem (file or object), build missing artifacts as ``snocp solve`` does (for a
-    problem with ``data.source``, from the log alone: no plant needed), return a Controller."""
-    from snocp.control import modes
-
-    modes.get(mode)  # an unknown mode fails before any work
-    if not isinstance(problem, Problem):
-        problem = load_problem(problem)
-    artifacts = build(problem, results_dir, force=force, progress=progress)
-    return controller_for(problem, artifacts, mode)
-
-
-def controller_for(problem: Problem, artifacts: Artifacts, mode: str) -> Controller:
-    """The Controller of ``mode`` on built ``artifacts``. Only a mode that needs the torch model
-    (mppi) gets the checkpoint; the others read the export alone, so they run without torch."""
-    from snocp.control import modes
-
-    checkpoint = artifacts.checkpoint if modes.get(mode).needs_checkpoint else None
-    return Controller(problem, make_mpc(problem, artifacts.export_dir, mode, checkpoint), mode, artifacts)

@@ -47,6 +47,7 @@ import numpy as np
 from snocp.control.buffered import BufferedFunction
 from snocp.control.ocp import MultipleShootingOCP, OCPSpec, Plan, SolveResult
 from snocp.control.plan import EpisodePlanner
+from snocp.control.qp import StageQP
 from snocp.model.export import offset_error
 from snocp.problem import ModelConfig, StructuredConfig
 from snocp.problem.cost import reference
@@ -327,8 +328,6 @@ class LTVController(MPCController):
         if qp_solver == "ipopt":
             self.qp = self.ocp
         elif qp_solver == "hpipm":
-            from snocp.control.qp import StageQP
-
             self.qp = StageQP(spec, qp_options)
         else:
             raise ValueError(f"LTVController: unknown qp_solver {qp_solver!r} (expected 'ipopt' or 'hpipm')")

@@ -4,7 +4,7 @@ The paper's foil: no derivatives at all, K sampled control sequences rolled out 
 learned torch network every step. Same running and terminal cost as the OCP, same control
 bounds; the state bounds enter as a penalty (MPPI has no constraints; ``bound_penalty`` per
 unit of violation). Settings come from the ``mppi`` section of the problem file
-(``snocp.control.modes`` builds the controller from it). Exposes the interface the evaluation uses:
+(``snocp.problem.modes`` builds the controller from it). Exposes the interface the evaluation uses:
 ``reset(goal)``, ``__call__(x) -> u``, ``records``, ``consecutive_failures``.
 
 Besides samples, temperature, noise, horizon and seed, the controller takes pytorch-mppi's

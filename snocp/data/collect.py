@@ -11,30 +11,13 @@ the model reproduces.
 
 from __future__ import annotations
 
-import json
-import os
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import gymnasium as gym
 import numpy as np
 
-from snocp.problem import DataConfig, ProbeConfig
-from snocp.util.artifacts import atomic_path
+from snocp.data.dataset import Dataset
 from snocp.util.progress import bar as progress_bar
-
-
-@dataclass
-class Dataset:
-    x: np.ndarray  # (S, N) states
-    u: np.ndarray  # (S, M) controls
-    xdot: np.ndarray  # (S, N) finite-difference derivatives
-    traj: np.ndarray  # (S,) trajectory index of each sample
-    meta: dict
-
-    @property
-    def samples(self) -> int:
-        return int(self.x.shape[0])
 
 
 def plant_state(env: gym.Env, obs: np.ndarray) -> np.ndarray:
@@ -62,11 +45,11 @@ def collect(
     trajectories: int,
     max_steps: int,
     seed: int,
-    start_low: tuple | None = DataConfig.start_low,
-    start_high: tuple | None = DataConfig.start_high,
-    progress: bool = True,
-    hold_steps: int = DataConfig.hold_steps,
-    control_scales: tuple | None = DataConfig.control_scales,
+    start_low: tuple | None,
+    start_high: tuple | None,
+    progress: bool,
+    hold_steps: int,
+    control_scales: tuple | None,
 ) -> Dataset:
     """Run ``trajectories`` random-control rollouts and return the (x, u, xdot) tuples. Controls are
     uniform in the action box, or with ``control_scales`` in the box shrunk about its centre to
@@ -124,9 +107,9 @@ def probe(
     state_low: tuple,
     state_high: tuple,
     seed: int,
-    first_traj: int = 0,
-    progress: bool = True,
-    control_scale: float = ProbeConfig.control_scale,
+    first_traj: int,
+    progress: bool,
+    control_scale: float,
 ) -> Dataset:
     """``samples`` one-step transitions: the plant set to a state drawn uniformly in
     [state_low, state_high], one control uniform in the action box (shrunk about its centre to
@@ -154,32 +137,3 @@ def probe(
         env.close()
     meta = {"probes": samples, "seed": seed, "dt": dt, "samples": samples, "control_scale": control_scale}
     return Dataset(np.array(xs), np.array(us), np.array(xdots), first_traj + np.arange(samples), meta)
-
-
-def concat(parts: list[Dataset]) -> Dataset:
-    """One dataset of several, trajectory indices kept apart."""
-    return Dataset(
-        *(np.concatenate([getattr(p, k) for p in parts]) for k in ("x", "u", "xdot", "traj")),
-        meta={
-            "samples": int(sum(p.samples for p in parts)),
-            **({"dt": parts[0].meta["dt"]} if parts and parts[0].meta.get("dt") else {}),
-        },
-    )
-
-
-def save(dataset: Dataset, path: str | os.PathLike) -> None:
-    with atomic_path(path) as tmp:
-        with open(tmp, "wb") as fh:
-            np.savez(
-                fh,
-                x=dataset.x,
-                u=dataset.u,
-                xdot=dataset.xdot,
-                traj=dataset.traj,
-                meta=np.array(json.dumps(dataset.meta)),
-            )
-
-
-def load(path: str | os.PathLike) -> Dataset:
-    with np.load(path) as z:
-        return Dataset(z["x"], z["u"], z["xdot"], z["traj"], json.loads(str(z["meta"])))

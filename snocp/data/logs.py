@@ -30,8 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
-from snocp.data.collect import Dataset
-from snocp.problem import ConfigError
+from snocp.data.dataset import Dataset
+from snocp.util.errors import ConfigError
 
 SUFFIXES = (".npz", ".csv")
 TRAJ_COLUMNS = ("traj", "trajectory", "episode")  # accepted names of the trajectory-id column

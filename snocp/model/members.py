@@ -26,7 +26,7 @@ from dataclasses import replace
 import numpy as np
 import torch
 
-from snocp.data.collect import Dataset
+from snocp.data.dataset import Dataset
 from snocp.model import train as train_mod
 from snocp.model.net import average_state_dicts
 from snocp.problem import ModelConfig, TrainConfig

@@ -14,7 +14,7 @@ from dataclasses import asdict
 import numpy as np
 import torch
 
-from snocp.data.collect import Dataset
+from snocp.data.dataset import Dataset
 from snocp.model.net import EnsembleDynamics, EnsembleMean, StructuredDynamics, fold_normalization, linear_normalization
 from snocp.problem import ModelConfig, TrainConfig
 from snocp.util.artifacts import atomic_path

@@ -11,10 +11,6 @@ The modules import one way: ``hashing`` <- ``schema`` (the section dataclasses, 
 <- ``learning_sections``, ``control_sections`` (one parser per section) <- ``load`` (files and
 mappings), which also uses ``resolve`` (the user's cost and the plant, on a parsed problem; it
 imports ``schema`` only).
-
-The attribute ``snocp.problem`` is the function :func:`snocp.problem.load.problem` (a problem from
-a mapping, ``snocp.problem({...})``), not this package: import the package's names with
-``from snocp.problem import ...``.
 """
 
 from snocp.problem.hashing import hashed_fields
@@ -38,7 +34,6 @@ from snocp.problem.schema import (
     STRUCTURED_METHODS,
     SUCCESS_KINDS,
     AggregationConfig,
-    ConfigError,
     DataConfig,
     EnvConfig,
     EvaluationConfig,
@@ -55,6 +50,7 @@ from snocp.problem.schema import (
     default,
     kmppi_support_pts,
 )
+from snocp.util.errors import ConfigError
 
 __all__ = [
     "ACTIVATIONS",

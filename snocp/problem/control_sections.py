@@ -284,7 +284,7 @@ def parse_evaluation(top: _Reader, env: EnvConfig, task: TaskConfig) -> Evaluati
 
 
 def _modes(ev: _Reader) -> tuple:
-    """``evaluation.modes``: a non-empty list of distinct modes (snocp.control.modes)."""
+    """``evaluation.modes``: a non-empty list of distinct modes (snocp.problem.modes)."""
     modes = ev.get("modes")
     if not isinstance(modes, list) or not modes:
         raise ev.error("modes", f"expected a non-empty list of modes, got {_show(modes)}")

@@ -20,6 +20,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from snocp.util.user_code import load_object
+
 
 @dataclass(frozen=True)
 class Cost:
@@ -161,10 +163,9 @@ def from_config(ocp, task, nx: int, nu: int, base_dir: str = ".", terminal_weigh
         Q_terminal = ocp.Q_terminal
         if isinstance(Q_terminal, str):
             if terminal_weight is None:
-                raise ValueError("ocp.Q_terminal: lqr is computed from the trained model (api.terminal_weight)")
+                raise ValueError("ocp.Q_terminal: lqr is computed from the trained model (factory.terminal_weight)")
             Q_terminal = terminal_weight
         return Cost.quadratic(ocp.Q, ocp.R, Q_terminal, tuple(task.angle_indices) if ocp.wrap_angles else ())
-    from snocp.plants.registry import load_object
 
     def get(ref):
         return ref if callable(ref) or ref is None else load_object(ref, base_dir)

@@ -14,7 +14,8 @@ from snocp.problem.control_sections import parse_evaluation, parse_mppi, parse_o
 from snocp.problem.learning_sections import check_aggregation, parse_data, parse_env, parse_model, parse_train
 from snocp.problem.reader import _Reader
 from snocp.problem.resolve import check_cost, resolve_plant
-from snocp.problem.schema import ConfigError, Problem
+from snocp.problem.schema import Problem
+from snocp.util.errors import ConfigError
 
 SECTIONS = ("name", "env", "data", "model", "train", "ocp", "structured", "task", "evaluation", "mppi")
 
@@ -51,11 +52,23 @@ def read_yaml(path: str | os.PathLike) -> tuple[str, dict]:
     return shown, doc
 
 
-def load_problem(path: str | os.PathLike, resolve: bool = True) -> Problem:
-    """Load and validate a problem file; with ``resolve``, also make its plant once (the env id,
-    kwargs, time step and dimensions are checked before any work)."""
-    shown, doc = read_yaml(path)
-    return problem_from_dict(doc, shown, Path(path).resolve().parent, Path(path).stem, resolve=resolve)
+def load_problem(
+    source: str | os.PathLike | dict,
+    resolve: bool = True,
+    *,
+    name: str | None = None,
+    base_dir: str | os.PathLike | None = None,
+) -> Problem:
+    """Load and validate a problem: a YAML file, or a mapping with the file's sections (in Python,
+    ``ocp.stage_cost`` / ``ocp.terminal_cost`` may be functions of CasADi symbols and
+    ``env.entry_point`` an env class). With ``resolve``, also make its plant once (the env id,
+    kwargs, time step and dimensions are checked before any work). Every error is one line naming
+    the source and the field."""
+    if isinstance(source, dict):
+        return problem_from_dict(source, "<python>", base_dir or ".", name or "problem", resolve=resolve)
+    shown, doc = read_yaml(source)
+    base = Path(source).resolve().parent if base_dir is None else Path(base_dir)
+    return problem_from_dict(doc, shown, base, name or Path(source).stem, resolve=resolve)
 
 
 def problem_from_dict(
@@ -102,11 +115,3 @@ def problem_from_dict(
     )
     check_cost(problem)
     return resolve_plant(problem) if resolve else problem
-
-
-def problem(sections: dict, name: str = "problem", base_dir: str = ".", source: str = "<python>") -> Problem:
-    """A problem from a mapping with the problem file's sections: the same validation and the same
-    one-line errors (naming ``source`` and the field) as a YAML file. In Python,
-    ``ocp.stage_cost`` / ``ocp.terminal_cost`` may be functions of CasADi symbols and
-    ``env.entry_point`` an env class."""
-    return problem_from_dict(sections, source, base_dir, name)

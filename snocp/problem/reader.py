@@ -7,7 +7,8 @@ import difflib
 import math
 from typing import Any
 
-from snocp.problem.schema import ConfigError, default
+from snocp.problem.schema import default
+from snocp.util.errors import ConfigError, key_text
 
 _SCHEMA = object()  # a reader's default default: the field's own, from the section's dataclass
 _FIELD_OF_KEY = {"lambda": "lambda_", "import": "imports"}  # file keys that are not Python names
@@ -29,7 +30,7 @@ class _Reader:
             if key not in allowed:
                 close = difflib.get_close_matches(str(key), allowed, n=1)
                 hint = f" (did you mean '{close[0]}'?)" if close else f" (valid: {', '.join(allowed)})"
-                raise self.error(_key_text(key), f"unknown key{hint}")
+                raise self.error(key_text(key), f"unknown key{hint}")
 
     def name(self, key: str) -> str:
         return f"{self.prefix}.{key}" if self.prefix and key else (self.prefix or key)
@@ -186,12 +187,6 @@ def _number(v: Any) -> float | None:
         except ValueError:
             return None
     return None
-
-
-def _key_text(key: Any) -> str:
-    """A key as a field name in a one-line message (repr where it would not print as one line)."""
-    text = str(key)
-    return text if text.isprintable() and text.strip() == text and text else repr(text)
 
 
 def _show(v: Any) -> str:

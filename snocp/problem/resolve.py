@@ -6,13 +6,18 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-from snocp.problem.schema import ConfigError, Problem
+import gymnasium as gym
+
+from snocp.data.logs import load_log
+from snocp.plants.plant import PlantError
+from snocp.plants.setup import resolve
+from snocp.problem.cost import from_config
+from snocp.problem.schema import Problem
+from snocp.util.errors import ConfigError
 
 
 def check_cost(problem: Problem) -> None:
     """Build the cost once, so that a user cost that cannot be imported or called fails here."""
-    from snocp.problem.cost import from_config  # deferred: snocp.problem.cost imports CasADi, importing snocp does not
-
     o = problem.ocp
     if o.stage_cost is None and o.terminal_cost is None:
         return
@@ -29,17 +34,13 @@ def check_cost(problem: Problem) -> None:
 
 
 def resolve_plant(problem: Problem) -> Problem:
-    """Make the problem's plant once and check it against the problem (snocp.plants.registry.resolve): the
+    """Make the problem's plant once and check it against the problem (snocp.plants.setup.resolve): the
     time step, the kwargs, the state and control dimensions, and start boxes against a state
     setter. Without a plant (``data.source`` and no ``env.id``) only the time step is settled."""
-    from snocp.plants.registry import PlantError, resolve  # deferred: snocp.plants.registry imports gymnasium
-
     shown, env = problem.path, problem.env
     if env.id is None:
         dt = env.dt
         if dt is None:
-            from snocp.data.logs import load_log  # deferred: snocp.data.logs imports snocp.problem, and gymnasium
-
             try:
                 dt = load_log(
                     Path(problem.base_dir) / problem.data.source,
@@ -63,8 +64,6 @@ def resolve_plant(problem: Problem) -> Problem:
         )
     if setup.nu != problem.nu:
         raise ConfigError(f"{shown}: ocp.u_lower: expected {setup.nu} entries (the env's action), got {problem.nu}")
-    import gymnasium as gym  # deferred: importing snocp imports no gymnasium
-
     spec = gym.registry.get(env.id)
     limit = setup.max_episode_steps or getattr(spec, "max_episode_steps", None)
     if limit is not None:  # gymnasium's TimeLimit would end every episode early, silently

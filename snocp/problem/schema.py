@@ -13,8 +13,8 @@ import json
 from dataclasses import dataclass, field
 from typing import Any
 
-from snocp.control.modes import MODE_NAMES as MODES  # noqa: F401  (the one table of modes)
 from snocp.problem.hashing import _field_default, _jsonable
+from snocp.problem.modes import MODE_NAMES as MODES  # noqa: F401  (the one table of modes)
 
 ACTIVATIONS = ("tanh", "relu", "softplus", "sigmoid")
 LQR_TERMINAL = "lqr"  # ocp.Q_terminal: P of the LQR of the model linearised at the goal (api.terminal_weight)
@@ -59,10 +59,6 @@ FD_IPOPT = {
     "limited_memory_update_type": "sr1",
     "limited_memory_max_history": 20,
 }
-
-
-class ConfigError(ValueError):
-    """A problem file that cannot be used; the message is one line for the user."""
 
 
 # ----------------------------------------------------------------------------- sections
@@ -335,7 +331,7 @@ class Problem:
     evaluation: EvaluationConfig
     mppi: MPPIConfig = field(default_factory=MPPIConfig)
     base_dir: str = "."  # where relative paths of the problem (env.import, data.source) start
-    plant: Any = None  # snocp.plants.registry.PlantSetup once resolved; None without a plant
+    plant: Any = None  # snocp.PlantSetup once resolved; None without a plant
 
     @property
     def nx(self) -> int:

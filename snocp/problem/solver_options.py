@@ -12,8 +12,9 @@ import math
 import re
 from typing import Any
 
-from snocp.problem.reader import _key_text, _number, _Reader, _show
+from snocp.problem.reader import _number, _Reader, _show
 from snocp.problem.schema import HPIPM_MODES, HPIPM_OPTIONS
+from snocp.util.errors import key_text
 
 
 def _ipopt_options(r: _Reader, key: str, solver: str = "IPOPT") -> dict | None:
@@ -27,7 +28,7 @@ def _ipopt_options(r: _Reader, key: str, solver: str = "IPOPT") -> dict | None:
         raise r.error(key, f"expected a mapping of {solver} options, got {_show(ipopt)}")
     out = {}
     for k, v in ipopt.items():
-        where = f"{key}.{_key_text(k)}"
+        where = f"{key}.{key_text(k)}"
         if not isinstance(v, (str, int, float)) or (isinstance(v, bool) and solver != "fatrop"):
             hint = ""
             if isinstance(v, bool) and solver == "IPOPT" and "yes" in _ipopt_settings(_ipopt_doc(str(k))):
@@ -65,7 +66,7 @@ def _check_ipopt(r: _Reader, key: str, opts: dict) -> None:
     explanation (the valid settings, the range) becomes the message."""
     probe = {}
     for k, v in opts.items():
-        where = f"{key}.{_key_text(k)}"
+        where = f"{key}.{key_text(k)}"
         if k in IPOPT_FILE_OPTIONS:
             if not isinstance(v, str):
                 raise r.error(where, f"expected a file name (a string), got {_show(v)}")
@@ -89,7 +90,7 @@ def _check_ipopt(r: _Reader, key: str, opts: dict) -> None:
     for k, v in probe.items():
         text = _ipopt_rejects(_frozen({k: v}))
         if text is not None:
-            raise r.error(f"{key}.{_key_text(k)}", _ipopt_reason(k, v, text))
+            raise r.error(f"{key}.{key_text(k)}", _ipopt_reason(k, v, text))
     text = _ipopt_rejects(_frozen(probe))
     raise r.error(key, f"rejected by IPOPT (the options together): {_ipopt_gist(text)}")
 

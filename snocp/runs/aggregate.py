@@ -51,15 +51,16 @@ from pathlib import Path
 
 import numpy as np
 
-from snocp.control.factory import Controller, make_mpc
-from snocp.data import collect as data_mod
-from snocp.data.collect import Dataset, concat
+from snocp.control.factory import make_mpc
+from snocp.data import dataset as dataset_mod
+from snocp.data.dataset import Dataset, concat
 from snocp.model import members as members_mod
 from snocp.model import train as train_mod
 from snocp.problem import AggregationConfig, Problem
 from snocp.problem.hashing import _jsonable
-from snocp.runs.episodes import Episode, episode_setup, run_episode, wrapped_error
-from snocp.runs.pipeline import Artifacts, export
+from snocp.runs.cache import Artifacts, export
+from snocp.runs.controller import Controller
+from snocp.runs.episode import Episode, episode_setup, run_episode, wrapped_error
 from snocp.util.artifacts import LockChain
 from snocp.util.progress import bar as progress_bar
 
@@ -242,7 +243,7 @@ def collect_round(
     data_path = cache / f"round-{h}.npz"
     locks.take(data_path)
     if not force and data_path.exists():
-        return data_mod.load(data_path), False
+        return dataset_mod.load(data_path), False
     t0 = time.monotonic()
     episodes = closed_loop_episodes(problem, prev.export_dir, prev.checkpoint, r, progress)
     new = transitions(episodes, problem.env.dt, int(data_so_far.traj.max()) + 1)
@@ -261,7 +262,7 @@ def collect_round(
         "collect_s": time.monotonic() - t0,
     }
     new.meta["horizon_error_median"], new.meta["horizon_error_p90"] = horizon_error(problem, prev.checkpoint, new)
-    data_mod.save(new, data_path)
+    dataset_mod.save(new, data_path)
     return new, True
 
 
@@ -370,7 +371,7 @@ def _aggregate(
 ) -> Artifacts:
     agg = problem.data.aggregation
     cache = Path(results_dir) / "cache"
-    data_so_far = data_mod.load(first.data_path)
+    data_so_far = dataset_mod.load(first.data_path)
     first_samples = data_so_far.samples
     prev, rounds, built, models = first, [], list(first.built), [first]
     for r, h in enumerate(round_hashes(problem, first.checkpoint["hash"]), start=1):

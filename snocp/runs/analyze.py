@@ -11,7 +11,7 @@ product A (x - x_o) + B u. This module measures how far apart they are, at three
   ``<results>/<problem>/steps.csv`` as written by ``snocp solve`` (skipped if absent); and, for
   contrast, ``closed_loop_autodiff``: those the ``autodiff`` controller visited, if present.
 
-The truth comes from the plant's spec (:class:`snocp.plants.registry.Plant`), for any plant:
+The truth comes from the plant's spec (:class:`snocp.Plant`), for any plant:
 
 - with true dynamics (``Plant.vector_field``): :func:`true_jacobians` is ``casadi.jacobian`` of
   the continuous-time vector field (:func:`snocp.control.factory.true_dynamics` with ``dt`` None), and the
@@ -77,8 +77,14 @@ import numpy as np
 
 from snocp.control.factory import has_oracle, true_dynamics
 from snocp.data import collect as data_mod
+from snocp.data import dataset as dataset_mod
 from snocp.model import export
+from snocp.model.export import offset_error
+from snocp.plants.constructor import env_constructor
 from snocp.problem import ConfigError, Problem
+from snocp.runs import folders as runs
+from snocp.runs.folders import latest
+from snocp.runs.pipeline import build
 from snocp.util.artifacts import atomic_path, write_json
 
 SETS = ("random", "data", "closed_loop")  # and closed_loop_autodiff when steps.csv has autodiff rows
@@ -118,7 +124,7 @@ def missing_truth(problem: Problem) -> str | None:
     """Why ``problem`` has nothing to compare the model's Jacobians with (one line), or None."""
     setup = problem.plant
     how = (
-        "register a snocp.plants.registry.Plant for it with a vector_field (true dynamics in CasADi) or a state_setter "
+        "register a snocp.Plant for it with a vector_field (true dynamics in CasADi) or a state_setter "
         "(then finite differences of the simulator are the truth), see docs/own-system.md"
     )
     if setup is None:
@@ -157,7 +163,7 @@ def _dynamics(problem: Problem, dt: float | None = None) -> ca.Function:
     if not has_oracle(problem):
         raise ValueError(
             f"{problem.path}: no true dynamics for {problem.env.id} "
-            "(register a snocp.plants.registry.Plant with a vector_field, see docs/own-system.md)"
+            "(register a snocp.Plant with a vector_field, see docs/own-system.md)"
         )
     return true_dynamics(problem, dt)
 
@@ -297,8 +303,6 @@ def plant_step(problem: Problem, x, u, h: float | None = None) -> tuple[np.ndarr
 
 def _substeps(problem: Problem) -> int | None:
     """The integrator's substeps of the plant step (the env keyword ``Plant.substeps_kwarg``)."""
-    from snocp.plants.registry import env_constructor
-
     setup = problem.plant
     key = setup.plant.substeps_kwarg
     if not key:
@@ -365,8 +369,6 @@ class _Truth:
     def secant(self, x: np.ndarray, u: np.ndarray, xo: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         wrap = self.problem.model.wrap_indices
         if wrap:  # the model's secant runs from x_o to the equivalent state within half a turn of it
-            from snocp.model.export import offset_error
-
             x = xo.reshape(1, -1) + offset_error(np.atleast_2d(x).T, xo, wrap).T
         if self.dynamics:
             return secant_jacobians(self.problem, x, u, xo)
@@ -464,8 +466,6 @@ def compare(
     abs_ = {n: {b: np.linalg.norm(J[s][b] - J[r][b], axis=(-2, -1)) for b in BLOCKS} for n, (s, r) in pairs.items()}
     cos = {n: {b: cosine(J[s][b], J[r][b]) for b in BLOCKS} for n, (s, r) in pairs.items()}
     scale = np.ones(problem.nx) if scale is None else np.where(np.asarray(scale) > 0, scale, 1.0)
-    from snocp.model.export import offset_error
-
     dist = np.linalg.norm(offset_error(x.T, xo, problem.model.wrap_indices).T / scale, axis=1)  # as the model's offset
     return {
         "x": x,
@@ -544,8 +544,6 @@ def _steps_rows(problem: Problem, results_dir: Path, mode: str) -> tuple[Path, l
     """(path, the rows of ``mode``, None) of the latest solve run's steps.csv, or (path, [], why skipped).
     Columns by position (steps.csv names them after the plant's labels): mode, episode, step,
     then the N states and the M controls."""
-    from snocp.runs.folders import latest
-
     path = latest(results_dir, problem.name, "solve") / "steps.csv"
     if problem.plant is None:
         return path, [], "skipped: no plant to run (a model learned from data.source alone)"
@@ -606,7 +604,7 @@ def _same_weights(path: Path, checkpoint: dict) -> bool:
     """Whether the cached checkpoint at ``path`` has exactly the weights of ``checkpoint``."""
     if not path.exists():
         return False
-    from snocp.model.train import load_checkpoint
+    from snocp.model.train import load_checkpoint  # deferred: torch
 
     try:
         ckpt = load_checkpoint(path)
@@ -637,8 +635,6 @@ def analyze(
     writes ``jacobians.json`` and ``jacobians.png`` into a new run folder
     (``<results_dir>/<problem.name>/latest-analyze``), and returns the dict.
     """
-    from snocp.runs.pipeline import build
-
     if samples < 1:
         raise ValueError(f"samples: expected a positive integer, got {samples}")
     results_dir = Path(results_dir)
@@ -655,7 +651,7 @@ def analyze(
 
 
 def _analyze(problem: Problem, results_dir: Path, art, truth: _Truth, samples: int, seed: int, progress: bool) -> dict:
-    dataset = data_mod.load(art.data_path)
+    dataset = dataset_mod.load(art.data_path)
     xo = np.array(problem.model.state_offset if problem.model.state_offset is not None else [0.0] * problem.nx)
     scale = dataset.x.std(axis=0)
     f_o = truth.field(xo[None], np.zeros((1, problem.nu)))[0]
@@ -713,8 +709,6 @@ def _write(
     problem: Problem, results_dir: Path, out: dict, computed: dict, plotter, samples: int, seed: int, progress: bool
 ) -> dict:
     """jacobians.json and jacobians.png into a new analyze run folder; ``out`` gains their paths."""
-    from snocp.runs import folders as runs
-
     out["run"] = runs.describe(problem, "analyze", {"samples": samples, "seed": seed})
     with runs.new_run(results_dir, problem.name, "analyze") as out_dir:
         final = runs.final_path(out_dir)
@@ -751,7 +745,7 @@ def analyze_model_only(
     """The analysis without a truth (``why`` says why there is none): the model's one-step
     prediction against its data and against the latest solve run's transitions, and the learned
     A, B against the model's own Jacobian. Writes ``jacobians.json`` and ``.png`` as :func:`analyze`."""
-    dataset = data_mod.load(art.data_path)
+    dataset = dataset_mod.load(art.data_path)
     rng = np.random.default_rng(seed)
     sets = {}
     idx = np.sort(rng.choice(dataset.samples, min(samples, dataset.samples), replace=False))

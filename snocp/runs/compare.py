@@ -16,12 +16,13 @@ import io
 from pathlib import Path
 
 from snocp.control.factory import has_oracle
-from snocp.control.modes import COMPARE_MODES, MODES
 from snocp.problem import Problem
+from snocp.problem.modes import COMPARE_MODES, MODES
 from snocp.runs import folders as runs
 from snocp.runs import report
-from snocp.runs.episodes import Episode, Workers, evaluate
+from snocp.runs.episode import Episode
 from snocp.runs.pipeline import build
+from snocp.runs.workers import Workers, evaluate
 from snocp.util.artifacts import atomic_path, write_json, write_text
 
 
@@ -69,9 +70,7 @@ def rows(results: dict[str, list[Episode]]) -> list[dict]:
                 "step_time_ms_mean": m["step_time_ms"]["mean"],
                 "step_time_ratio_to_structured": m["step_time_ms"]["median"] / ref,
                 "solver_time_ms_median": m["solver_time_ms"]["median"],
-                "ipopt_iterations_median": (
-                    m["ipopt_iterations"]["median"] if MODES[mode].solver == "ipopt" else float("nan")
-                ),
+                "ipopt_iterations_median": (m["ipopt_iterations"]["median"] if MODES[mode].iterates else float("nan")),
                 "failures": sum(not e.success for e in eps),
                 "fallback_steps": m["fallback_steps"],
                 "mean_env_return": m["mean_env_return"],
@@ -92,7 +91,7 @@ def _plots(out_dir: Path, problem: Problem, results: dict[str, list[Episode]]) -
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from snocp.runs.plots import overlay_plot
+    from snocp.runs.plots import overlay_plot  # deferred: matplotlib
 
     modes = list(results)
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))

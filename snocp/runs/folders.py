@@ -22,6 +22,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from snocp.util.artifacts import current_umask
+from snocp.util.version import __version__
 
 
 def problem_dir(results_dir: str | Path, name: str) -> Path:
@@ -75,8 +76,6 @@ def _point(link: Path, target: Path) -> None:
 def describe(problem, command: str, overrides: dict) -> dict:
     """What a run records about itself: the command, its overrides, the problem and the versions."""
     import casadi
-
-    from snocp import __version__
 
     versions = {"snocp": __version__, "casadi": casadi.__version__, "python": sys.version.split()[0]}
     for mod in ("torch", "gymnasium", "numpy"):

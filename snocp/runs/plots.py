@@ -34,8 +34,9 @@ from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
 from matplotlib.ticker import MaxNLocator  # noqa: E402
 
-from snocp.control.modes import color as mode_color  # noqa: E402
-from snocp.runs.episodes import Episode  # noqa: E402
+from snocp.plants.plant import Plant  # noqa: E402
+from snocp.problem.modes import color as mode_color  # noqa: E402
+from snocp.runs.episode import Episode  # noqa: E402
 from snocp.util.artifacts import atomic_path  # noqa: E402
 
 Criteria = dict[int, tuple[float, str]]
@@ -49,8 +50,6 @@ XBOUND_STYLE = (0, (1, 3))  # state bounds: sparse dots
 def labels_of(problem) -> tuple[list[str], list[str], str]:
     """State labels, control labels and the time axis label of a problem's plots and CSV columns:
     ``env.state_labels`` / ``env.control_labels`` of the problem file, else the Plant's."""
-    from snocp.plants.registry import Plant
-
     plant = problem.plant.plant if problem.plant is not None else Plant(id=str(problem.env.id))
     xs, us = plant.labels(problem.nx, problem.nu)
     xs = list(problem.env.state_labels) + xs[len(problem.env.state_labels) :]
@@ -361,7 +360,7 @@ def state_plot(episodes: list[Episode], problem, title: str, path: Path, criteri
 def overlay_plot(
     by_mode: dict[str, Episode], problem, title: str, path: Path, criteria: Criteria | None = None
 ) -> None:
-    """One episode, every mode overlaid in its colour (``snocp.control.modes.color``), the same panels."""
+    """One episode, every mode overlaid in its colour (``snocp.problem.modes.color``), the same panels."""
     _save(_overlay_figure(by_mode, problem, title, criteria), Path(path))
 
 
@@ -405,7 +404,7 @@ def render(spec: tuple) -> bytes:
 def write(out_dir: Path, results: dict[str, list[Episode]], problem, render_all=None) -> list[Path]:
     """``states_<mode>.png`` per mode and, with several modes, ``states_overlay.png``.
     ``render_all`` (a list of ``figures`` entries -> their PNG bytes, e.g.
-    ``snocp.runs.episodes.Workers.render``) draws them elsewhere; default: here, one after another."""
+    ``snocp.runs.workers.Workers.render``) draws them elsewhere; default: here, one after another."""
     specs = figures(results, problem)
     pngs = render_all(specs) if render_all is not None else [render(s) for s in specs]
     paths = []

@@ -9,7 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from snocp.runs.episodes import Episode
+from snocp.runs.episode import Episode
+from snocp.runs.folders import cache_line, header
 from snocp.util.artifacts import write_json, write_text
 
 
@@ -155,8 +156,6 @@ def table(m: dict) -> str:
         rows.append([fmt.format(v) for (_, fmt), v in zip(cols, vals)])
     out = []
     if "run" in m:
-        from snocp.runs.folders import cache_line, header
-
         out.append(f"run: {header(m['run'])}")
         if m["run"].get("cache"):
             out.append(cache_line(m["run"]["cache"]))
@@ -186,7 +185,7 @@ def table(m: dict) -> str:
 
 
 def write(out_dir: Path, m: dict, results: dict[str, list[Episode]], problem) -> list[Path]:
-    from snocp.runs.plots import labels_of
+    from snocp.runs.plots import labels_of  # deferred: matplotlib
 
     xs, us, _ = labels_of(problem)
     out_dir.mkdir(parents=True, exist_ok=True)

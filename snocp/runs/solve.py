@@ -8,18 +8,18 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-from snocp.control.factory import goal_state
 from snocp.model import export
-from snocp.problem import Problem
+from snocp.problem import Problem, load_problem
 from snocp.runs import folders as runs
 from snocp.runs import report
-from snocp.runs.episodes import Workers, evaluate
+from snocp.runs.controller import goal_state
 from snocp.runs.pipeline import build
+from snocp.runs.workers import Workers, evaluate
 from snocp.util.artifacts import atomic_path
 
 
 def solve(
-    problem: Problem,
+    problem: Problem | str | Path,
     results_dir: str | Path = "results",
     force: bool = False,
     goal=None,
@@ -29,7 +29,10 @@ def solve(
     workers: int = 1,
 ) -> dict:
     """Run ``snocp solve``; return the metrics dict, also written to the run's folder
-    ``<results>/<name>/runs/<id>/metrics.json`` (``<results>/<name>/latest`` points to it)."""
+    ``<results>/<name>/runs/<id>/metrics.json`` (``<results>/<name>/latest`` points to it). ``problem``:
+    a :class:`Problem` or the path of its file."""
+    if not isinstance(problem, Problem):
+        problem = load_problem(problem)
     info = runs.describe(
         problem,
         "solve",
@@ -64,7 +67,7 @@ def solve(
 def _write(problem: Problem, results_dir, info: dict, artifacts, results: dict, goal, pool: Workers) -> dict:
     """The run's folder: metrics, tables, steps.csv, the exported functions and the plots (drawn
     on ``pool``'s idle workers too)."""
-    from snocp.runs import plots
+    from snocp.runs import plots  # deferred: matplotlib
 
     m = report.metrics(problem.name, artifacts.model_info, results)
     m["goal"] = None if goal is None else [float(g) for g in goal]

@@ -2,7 +2,7 @@
 
 ``BUILTIN`` names them: their gymnasium ids are registered as soon as gymnasium is imported
 (:func:`register_ids`, with entry points that gymnasium imports when it makes the env), and
-their :class:`~snocp.plants.registry.Plant` specs enter the plant registry the first time it is asked
+their :class:`~snocp.Plant` specs enter the plant registry the first time it is asked
 about them (``snocp.plants.registry``): the same registry a user's plant goes into. Importing this
 package imports neither gymnasium nor PyBullet; PyBullet is imported when a PyBullet env is
 first made (:data:`pybullet`).

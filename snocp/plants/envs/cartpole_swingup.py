@@ -32,7 +32,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
-from snocp.plants.registry import Plant, check_positive
+from snocp.plants.plant import Plant, check_positive
 
 GRAVITY = 9.8  # m/s^2, gymnasium CartPole's gravity
 LENGTH = 0.5  # m, gymnasium CartPole's pole half-length, used as the pendulum length

@@ -22,7 +22,7 @@ import gymnasium as gym
 import numpy as np
 
 from snocp.plants.envs import pybullet as pb  # imported when the first env is made
-from snocp.plants.registry import Plant, check_positive
+from snocp.plants.plant import Plant, check_positive
 
 LINK_LENGTH, LINK_MASS = 0.5, 1.0
 

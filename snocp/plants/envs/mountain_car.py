@@ -33,7 +33,7 @@ import math
 import gymnasium as gym
 import numpy as np
 
-from snocp.plants.registry import Plant
+from snocp.plants.plant import Plant
 
 MIN_POSITION, MAX_POSITION = -1.2, 0.6
 MAX_SPEED = 0.07

@@ -31,7 +31,7 @@ import gymnasium as gym
 import numpy as np
 
 from snocp.plants.envs import pybullet as pb  # imported when the first env is made
-from snocp.plants.registry import Plant, check_positive
+from snocp.plants.plant import Plant, check_positive
 
 URDF = Path(__file__).with_name("assets") / "two_link_arm.urdf"
 LINK_MASS, LINK_LENGTH = 1.0, 0.5  # kg, m: the uniform rods of the URDF

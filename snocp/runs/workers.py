@@ -1,154 +1,28 @@
-"""Episodes: a plant and a controller -> trajectories, success, and per-mode metrics.
-
-Success is judged on the plant's own state, never on the model:
-
-- ``final_state``: at the last step every state entry with a finite tolerance is within it of
-  the goal (angles in ``task.angle_indices`` wrapped to [-pi, pi]);
-- ``hold``: the same holds at every step of the final ``hold_time`` seconds and the plant did
-  not terminate;
-- ``terminated``: the plant itself signalled success by terminating (gymnasium's mountain car
-  at its goal) within the step limit.
-"""
+"""Where episodes run: a pool of spawned processes, Ray, or this process (:class:`Workers`), and
+:func:`evaluate`, every (mode, episode) job of a problem on them. Each job is seeded by its own
+start, goal and reset seed, so the episodes do not depend on the worker count."""
 
 from __future__ import annotations
 
 import contextlib
-import math
 import pickle
 import sys
-from dataclasses import dataclass
 
 import numpy as np
 
-from snocp.control.factory import Controller, problem_cost
-from snocp.data.collect import plant_state
-from snocp.plants.registry import defined_in_main, import_user_modules
+from snocp.plants.setup import defined_in_main
 from snocp.problem import Problem
+from snocp.problem import modes as mode_table
+from snocp.runs.controller import controller_for
+from snocp.runs.episode import Episode, episode_setup, run_episode
+from snocp.util import interrupts
 from snocp.util.progress import bar as progress_bar
-
-
-def make_plant(problem: Problem):
-    """A fresh env of the problem's plant."""
-    if problem.plant is None:
-        raise ValueError(
-            f"{problem.path}: env.id: this command runs the plant, and the problem names none "
-            "(a model trained from data.source is used through snocp.load_controller)"
-        )
-    return problem.plant.make()
-
-
-@dataclass
-class Episode:
-    """One episode of one mode: its start and goal, the plant's states ``X`` and the applied
-    controls ``U``, the per-step ``records`` (:class:`snocp.control.mpc.StepRecord`), whether the plant
-    terminated, the success judged on the plant's state, the final error, the closed-loop cost and
-    the env's return; ``failed`` when too many solves in a row failed."""
-
-    index: int
-    mode: str
-    x0: np.ndarray
-    goal: np.ndarray
-    X: np.ndarray  # (T+1, N) plant states
-    U: np.ndarray  # (T, M) applied controls
-    records: list
-    terminated: bool
-    success: bool
-    final_error: float
-    cost: float
-    env_return: float
-    failed: bool = False  # stopped early after too many failed solves
-
-
-def wrapped_error(problem: Problem, x: np.ndarray, goal: np.ndarray) -> np.ndarray:
-    e = np.asarray(x, float) - goal
-    for i in problem.task.angle_indices:
-        e[..., i] = (e[..., i] + math.pi) % (2 * math.pi) - math.pi
-    return e
-
-
-def _within(problem: Problem, x: np.ndarray, goal: np.ndarray) -> np.ndarray:
-    tol = np.array(problem.evaluation.success.tolerance, float)
-    return np.all(np.abs(wrapped_error(problem, x, goal)) <= tol, axis=-1)
-
-
-def episode_setup(
-    problem: Problem, episodes: int | None = None
-) -> list[tuple[np.ndarray | None, np.ndarray | None, int]]:
-    """Seeded (start state, goal values, reset seed) for each episode; the same for every mode."""
-    ev = problem.evaluation
-    rng = np.random.default_rng(ev.seed)
-    out = []
-    for _ in range(episodes or ev.episodes):
-        x0 = rng.uniform(ev.start_low, ev.start_high) if ev.start_low is not None else None
-        goal = rng.uniform(ev.goal_low, ev.goal_high) if ev.goal_low is not None else None
-        out.append((x0, goal, int(rng.integers(2**31 - 1))))
-    return out
-
-
-def run_episode(
-    problem: Problem, controller: Controller, index: int, x0: np.ndarray | None, goal: np.ndarray | None, seed: int
-) -> Episode:
-    """One closed-loop episode on a fresh plant."""
-    env = make_plant(problem)
-    try:
-        obs, _ = env.reset(seed=seed, options={"state": x0} if x0 is not None else None)
-        controller.reset(goal)
-        x = plant_state(env, obs)
-        X, U, ret, terminated = [x], [], 0.0, False
-        for _ in range(problem.evaluation.steps):
-            u = controller(x)
-            obs, reward, terminated, truncated, _ = env.step(u)
-            x = plant_state(env, obs)
-            X.append(x)
-            U.append(np.asarray(u, float))
-            ret += float(reward)
-            if terminated or truncated or controller.mpc.consecutive_failures >= problem.evaluation.max_failed_solves:
-                break
-    finally:
-        env.close()
-    X, U = np.array(X), np.array(U).reshape(-1, problem.nu)
-    g = controller.goal
-    failed = controller.mpc.consecutive_failures >= problem.evaluation.max_failed_solves
-    sc = problem.evaluation.success
-    if sc.kind == "terminated":
-        success = bool(terminated) and not failed
-        idx = list(problem.task.goal_indices) or list(range(problem.nx))
-        final_error = float(np.max(np.maximum(g[idx] - X[-1, idx], 0.0)))
-    else:
-        checked = np.isfinite(np.array(sc.tolerance, float))
-        e = wrapped_error(problem, X[-1], g)
-        final_error = float(np.linalg.norm(e[checked]))
-        if sc.kind == "final_state":
-            success = bool(_within(problem, X[-1], g)) and not failed and not terminated
-        else:
-            hold = max(1, int(round(sc.hold_time / problem.env.dt)))
-            success = len(X) > hold and not terminated and not failed and bool(np.all(_within(problem, X[-hold:], g)))
-    spec = getattr(controller.mpc, "spec", None)  # the controller's own OCP cost (the same in every mode)
-    objective = spec.objective if spec is not None else problem_cost(problem)
-    cost = float(np.sum(objective.stage_batch(X[: len(U)], U, g))) if len(U) else 0.0
-    return Episode(
-        index,
-        controller.mode,
-        X[0],
-        g,
-        X,
-        U,
-        list(controller.records),
-        bool(terminated),
-        success,
-        final_error,
-        cost,
-        ret,
-        failed,
-    )
-
+from snocp.util.user_code import import_user_modules
 
 _WORKER: dict = {}
 
 
 def _needs_torch(modes: tuple[str, ...]) -> bool:
-    from snocp.control import modes as mode_table
-
     return any(mode_table.get(m).needs_checkpoint for m in modes)
 
 
@@ -162,10 +36,6 @@ def _init_worker(imports: tuple, base_dir: str, problem_blob: bytes, torch_neede
     """Worker start: import the problem's user modules first (they register the user's plant and
     hold the functions the pickled problem refers to), then unpickle the problem. torch (about a
     second per process) only where a mode runs the torch model."""
-    import snocp  # noqa: F401  (registers snocp's own plants)
-    from snocp.control import factory  # noqa: F401  (what every job needs: imported while the parent still builds)
-    from snocp.util import interrupts
-
     interrupts.ignore_in_worker()
     if torch_needed:
         _one_torch_thread()
@@ -272,7 +142,7 @@ class Workers:
     def render(self, specs: list[tuple]) -> list[bytes]:
         """``snocp.runs.plots.render`` of every spec: the first here, the others on the workers at the
         same time (they imported matplotlib while the last episodes ran)."""
-        from snocp.runs import plots
+        from snocp.runs import plots  # deferred: matplotlib
 
         if self.pool is None or self.ray or len(specs) < 2:
             return [plots.render(s) for s in specs]
@@ -319,8 +189,6 @@ def _defined_in_main(problem: Problem) -> bool:
 
 
 def _run_job(job: tuple) -> Episode:
-    from snocp.control.factory import controller_for
-
     mode, index, x0, goal, seed, art = job
     problem, ctrls = _WORKER["problem"], _WORKER["controllers"]
     key = (mode, str(art.export_dir))
