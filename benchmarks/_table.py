@@ -26,7 +26,7 @@ def print_mode_rows(lead: list, res: dict, extra: str = "val_loss", success: boo
     m = res["modes"]
     ref = m["structured"]["step_time_ms"]["median"]
     for mode, s in m.items():
-        cell = f"{res['model']['val_loss']:.3g}" if extra == "val_loss" else f"{s['ipopt_iterations']['median']:.0f}"
+        cell = f"{res['model']['val_loss']:.3g}" if extra == "val_loss" else f"{s['solver_iterations']['median']:.0f}"
         cells = [
             *lead,
             mode,

@@ -13,8 +13,9 @@ from snocp.problem import ConfigError, load_problem
 from snocp.problem.modes import COMPARE_MODES, help_text
 from snocp.problem.modes import MODE_NAMES as MODES
 from snocp.problem.modes import MODES as TABLE
-from snocp.runs.analyze import analyze
-from snocp.runs.analyze import table as jtable
+from snocp.runs import sweep
+from snocp.runs.analysis.analyze import analyze
+from snocp.runs.analysis.tables import table as jtable
 from snocp.runs.compare import compare, text_table
 from snocp.runs.folders import cache_line, header
 from snocp.runs.pipeline import build
@@ -162,6 +163,12 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="N",
         help="states per sample set (random, data, closed loop; default 200)",
     )
+
+    w = sub.add_parser(
+        "sweep",
+        help="a problem's modes on many held-out episodes; --check: the floors of a floors file (docs/seed-sweeps.md)",
+    )
+    sweep.add_arguments(w)
     return p
 
 
@@ -195,6 +202,107 @@ def _join_negative_goal(argv: list[str]) -> list[str]:
     return out
 
 
+def _solve(args: argparse.Namespace) -> None:
+    """``snocp solve``: the arguments checked against the problem, the run, its table."""
+    problem = load_problem(args.problem)
+    _needs_plant(problem, "solve")
+    if args.episodes is not None and args.episodes < 1:
+        raise ConfigError(f"--episodes: expected a positive integer, got {args.episodes}")
+    if args.goal is not None and len(args.goal) != len(problem.task.goal_indices):
+        raise ConfigError(
+            f"--goal: expected {len(problem.task.goal_indices)} values "
+            f"(state entries {list(problem.task.goal_indices)}), got {len(args.goal)}"
+        )
+    if args.goal is not None and not all(math.isfinite(g) for g in args.goal):
+        raise ConfigError(f"--goal: expected finite numbers, got {args.goal}")
+    _check_modes(problem, args.modes or problem.evaluation.modes)
+    if args.workers < 1:
+        raise ConfigError(f"--workers: expected a positive integer, got {args.workers}")
+    m = solve(
+        problem,
+        args.results_dir,
+        force=args.force,
+        goal=args.goal,
+        episodes=args.episodes,
+        modes=args.modes,
+        progress=not args.quiet,
+        workers=args.workers,
+    )
+    print(table(m))
+    print(f"results: {m['results_dir']}")
+
+
+def _compare(args: argparse.Namespace) -> None:
+    """``snocp compare``: every mode on the same episodes, the table and where it was written."""
+    problem = load_problem(args.problem)
+    _needs_plant(problem, "compare")
+    if args.ray:
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            raise ConfigError("--ray: Ray is not installed; pip install 'snocp[ray]' (or use --workers)") from None
+    if args.workers < 1 or (args.episodes is not None and args.episodes < 1):
+        raise ConfigError("--workers/--episodes: expected positive integers")
+    if args.modes:
+        _check_modes(problem, args.modes)
+    rows, info = compare(
+        problem,
+        args.results_dir,
+        args.episodes,
+        args.workers,
+        args.modes,
+        not args.quiet,
+        force=args.force,
+        ray_address=args.ray,
+    )
+    print(f"run: {header(info)}")
+    print(cache_line(info["cache"]))
+    print(text_table(rows))
+    print(f"results: {info['results_dir']} (compare.csv, compare.md)")
+
+
+def _train(args: argparse.Namespace) -> None:
+    """``snocp train``: data, model and exports built (or found cached), the model's losses."""
+    problem = load_problem(args.problem)
+    art = build(problem, args.results_dir, force=args.force, progress=not args.quiet)
+    ck = art.model_info
+    print(cache_line(art.cache_summary()))
+    print(
+        f"model: {ck['samples']} samples, train loss {ck['train_loss']:.4g}, validation loss "
+        f"{ck['val_loss']:.4g} ({'built' if 'model' in art.built else 'cached'})"
+    )
+    print(f"exports: {art.export_dir}")
+
+
+def _export(args: argparse.Namespace) -> None:
+    """``snocp export``: the exports built (or found cached), with ``--codegen`` the C code too."""
+    problem = load_problem(args.problem)
+    art = build(problem, args.results_dir, progress=not args.quiet)
+    print(cache_line(art.cache_summary()))
+    print(f"exports: {art.export_dir}")
+    if args.codegen:
+        path = export.generate_c(art.weights, args.codegen)
+        print(f"C code: {path} and {path.with_suffix('.h')}")
+
+
+def _analyze(args: argparse.Namespace) -> None:
+    """``snocp analyze``: the learned A, B against the plant's true Jacobians, as a table."""
+    problem = load_problem(args.problem)
+    if args.samples < 1:
+        raise ConfigError(f"--samples: expected a positive integer, got {args.samples}")
+    print(jtable(analyze(problem, args.results_dir, args.samples, 0, not args.quiet)))
+
+
+_COMMANDS = {  # each command's function (its return value, if any, is the exit status)
+    "solve": _solve,
+    "compare": _compare,
+    "train": _train,
+    "export": _export,
+    "analyze": _analyze,
+    "sweep": sweep.run,
+}
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(_join_negative_goal(list(sys.argv[1:] if argv is None else argv)))
@@ -203,85 +311,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     interrupts.install()  # SIGTERM unwinds like Ctrl-C, so temporary files are removed
     try:
-        if args.command == "solve":
-            problem = load_problem(args.problem)
-            _needs_plant(problem, "solve")
-            if args.episodes is not None and args.episodes < 1:
-                raise ConfigError(f"--episodes: expected a positive integer, got {args.episodes}")
-            if args.goal is not None and len(args.goal) != len(problem.task.goal_indices):
-                raise ConfigError(
-                    f"--goal: expected {len(problem.task.goal_indices)} values "
-                    f"(state entries {list(problem.task.goal_indices)}), got {len(args.goal)}"
-                )
-            if args.goal is not None and not all(math.isfinite(g) for g in args.goal):
-                raise ConfigError(f"--goal: expected finite numbers, got {args.goal}")
-            _check_modes(problem, args.modes or problem.evaluation.modes)
-            if args.workers < 1:
-                raise ConfigError(f"--workers: expected a positive integer, got {args.workers}")
-            m = solve(
-                problem,
-                args.results_dir,
-                force=args.force,
-                goal=args.goal,
-                episodes=args.episodes,
-                modes=args.modes,
-                progress=not args.quiet,
-                workers=args.workers,
-            )
-            print(table(m))
-            print(f"results: {m['results_dir']}")
-        elif args.command == "compare":
-            problem = load_problem(args.problem)
-            _needs_plant(problem, "compare")
-            if args.ray:
-                try:
-                    import ray  # noqa: F401
-                except ImportError:
-                    raise ConfigError(
-                        "--ray: Ray is not installed; pip install 'snocp[ray]' (or use --workers)"
-                    ) from None
-            if args.workers < 1 or (args.episodes is not None and args.episodes < 1):
-                raise ConfigError("--workers/--episodes: expected positive integers")
-            if args.modes:
-                _check_modes(problem, args.modes)
-            rows, info = compare(
-                problem,
-                args.results_dir,
-                args.episodes,
-                args.workers,
-                args.modes,
-                not args.quiet,
-                force=args.force,
-                ray_address=args.ray,
-            )
-            print(f"run: {header(info)}")
-            print(cache_line(info["cache"]))
-            print(text_table(rows))
-            print(f"results: {info['results_dir']} (compare.csv, compare.md)")
-        elif args.command == "train":
-            problem = load_problem(args.problem)
-            art = build(problem, args.results_dir, force=args.force, progress=not args.quiet)
-            ck = art.model_info
-            print(cache_line(art.cache_summary()))
-            print(
-                f"model: {ck['samples']} samples, train loss {ck['train_loss']:.4g}, validation loss "
-                f"{ck['val_loss']:.4g} ({'built' if 'model' in art.built else 'cached'})"
-            )
-            print(f"exports: {art.export_dir}")
-        elif args.command == "export":
-            problem = load_problem(args.problem)
-            art = build(problem, args.results_dir, progress=not args.quiet)
-            print(cache_line(art.cache_summary()))
-            print(f"exports: {art.export_dir}")
-            if args.codegen:
-                path = export.generate_c(art.weights, args.codegen)
-                print(f"C code: {path} and {path.with_suffix('.h')}")
-        elif args.command == "analyze":
-            problem = load_problem(args.problem)
-            if args.samples < 1:
-                raise ConfigError(f"--samples: expected a positive integer, got {args.samples}")
-            print(jtable(analyze(problem, args.results_dir, args.samples, 0, not args.quiet)))
-        return 0
+        return _COMMANDS[args.command](args) or 0
     except ConfigError as exc:
         print(str(exc), file=sys.stderr)
         return 2

@@ -1,4 +1,4 @@
-"""snocp.runs.analyze: the plants' true Jacobians, the model's derivatives, and the analysis outputs."""
+"""snocp.runs.analysis: the plants' true Jacobians, the model's derivatives, and the analysis outputs."""
 
 from __future__ import annotations
 
@@ -13,7 +13,8 @@ import pytest
 from snocp.data import dataset as dataset_mod
 from snocp.model import export
 from snocp.problem import load_problem
-from snocp.runs import analyze as an
+from snocp.runs.analysis import comparison, metrics, sets, tables, truth, verdict
+from snocp.runs.analysis.analyze import analyze
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -48,7 +49,7 @@ def _arm_f(z, m=1.0, l=0.5):
 
 def test_arm_truth_at_rest_is_kinematics_and_inverse_mass(arm_problem):
     x = np.array([0.4, 0.0, -1.1, 0.0])
-    A, B = an.true_jacobians(arm_problem, x, np.zeros(2))
+    A, B = truth.true_jacobians(arm_problem, x, np.zeros(2))
     assert A.shape == (4, 4) and B.shape == (4, 2)
     e = np.eye(4)
     np.testing.assert_allclose(A[0], e[1], atol=1e-8)  # d(theta1)/dt = theta1_dot
@@ -63,14 +64,17 @@ def test_arm_truth_matches_an_analytic_arm_away_from_rest(arm_problem):
     rng = np.random.default_rng(3)
     x = rng.uniform([-2, -4, -2, -4], [2, 4, 2, 4], size=(5, 4))
     u = rng.uniform(-1.5, 1.5, size=(5, 2))
-    A, B = an.true_jacobians(arm_problem, x, u)
+    A, B = truth.true_jacobians(arm_problem, x, u)
     assert A.shape == (5, 4, 4) and B.shape == (5, 4, 2)
     for k in range(5):
         J = _fd(_arm_f, np.concatenate([x[k], u[k]]), 1e-5)
         np.testing.assert_allclose(A[k], J[:, :4], rtol=1e-6, atol=1e-6)
         np.testing.assert_allclose(B[k], J[:, 4:], rtol=1e-6, atol=1e-6)
         np.testing.assert_allclose(
-            an.true_vector_field(arm_problem, x[k], u[k]), _arm_f(np.concatenate([x[k], u[k]])), rtol=1e-10, atol=1e-12
+            truth.true_vector_field(arm_problem, x[k], u[k]),
+            _arm_f(np.concatenate([x[k], u[k]])),
+            rtol=1e-10,
+            atol=1e-12,
         )
 
 
@@ -80,9 +84,9 @@ def test_cartpole_truth_is_the_jacobian_of_the_vector_field():
     problem = load_problem(ROOT / "problems" / "cartpole_swingup.yaml")
     rng = np.random.default_rng(0)
     x, u = rng.uniform(-3, 3, size=(6, 4)), rng.uniform(-10, 10, size=(6, 1))
-    A, B = an.true_jacobians(problem, x, u)
+    A, B = truth.true_jacobians(problem, x, u)
     assert A.shape == (6, 4, 4) and B.shape == (6, 4, 1)
-    np.testing.assert_allclose(an.true_vector_field(problem, x, u), dynamics(x, u), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(truth.true_vector_field(problem, x, u), dynamics(x, u), rtol=1e-12, atol=1e-12)
     for k in range(6):  # independent: finite differences of the numpy vector field
         J = _fd(lambda z: dynamics(z[:4], z[4:]), np.concatenate([x[k], u[k]]))
         np.testing.assert_allclose(np.hstack([A[k], B[k]]), J, atol=1e-6)
@@ -93,7 +97,7 @@ def test_cartpole_truth_is_the_jacobian_of_the_vector_field():
     np.testing.assert_allclose(A[:, 3, 2], (a * np.sin(th) - GRAVITY * np.cos(th)) / LENGTH, rtol=1e-12)
     np.testing.assert_allclose(B[:, 3, 0], -np.cos(th) / LENGTH, rtol=1e-12)
     # one sample: 1-D in, 2-D out
-    A0, B0 = an.true_jacobians(problem, x[0], u[0])
+    A0, B0 = truth.true_jacobians(problem, x[0], u[0])
     np.testing.assert_array_equal(A0, A[0])
     np.testing.assert_array_equal(B0, B[0])
 
@@ -103,10 +107,10 @@ def test_mountain_car_truth_is_the_euler_consistent_step():
 
     problem = load_problem(ROOT / "problems" / "mountain_car.yaml")
     x, u = np.array([-0.7, 0.01]), np.array([0.3])  # far from every clip
-    A, B = an.true_jacobians(problem, x, u)
+    A, B = truth.true_jacobians(problem, x, u)
     J = _fd(lambda z: true_step(z[:2], z[2:])[0] - z[:2], np.concatenate([x, u]))
     np.testing.assert_allclose(np.hstack([A, B]), J, atol=1e-8)
-    Ap, Bp, g = an.plant_step(problem, x, u)  # dt = 1: the same map
+    Ap, Bp, g = truth.plant_step(problem, x, u)  # dt = 1: the same map
     np.testing.assert_allclose(np.hstack([Ap, Bp]), J, atol=1e-8)
     np.testing.assert_allclose(g, true_step(x, u)[0] - x, atol=1e-12)
 
@@ -119,17 +123,17 @@ def test_plant_step_is_the_jacobian_of_the_simulators_own_step(problem_file, ato
     rng = np.random.default_rng(4)
     x = rng.uniform(-1.5, 1.5, size=(3, problem.nx))
     u = rng.uniform(problem.ocp.u_lower, problem.ocp.u_upper, size=(3, problem.nu)) * 0.8
-    A, B, g = an.plant_step(problem, x, u)
-    with an.SimulatorStep(problem) as sim:
-        assert sim.h == an.FD_STEP  # both keep a float64 state
+    A, B, g = truth.plant_step(problem, x, u)
+    with truth.SimulatorStep(problem) as sim:
+        assert sim.h == truth.FD_STEP  # both keep a float64 state
         Af, Bf, gf = sim(x, u)
     scale = max(np.abs(A).max(), np.abs(B).max())
     np.testing.assert_allclose(A, Af, atol=atol * scale)
     np.testing.assert_allclose(B, Bf, atol=atol * scale)
     np.testing.assert_allclose(g, gf, atol=atol * np.abs(g).max())
     # the plant step is close to the continuous-time truth (an O(dt) floor), not equal to it
-    At, _ = an.true_jacobians(problem, x, u)
-    assert 0 < np.median(an.rel_error(A, At)) < 0.3
+    At, _ = truth.true_jacobians(problem, x, u)
+    assert 0 < np.median(metrics.rel_error(A, At)) < 0.3
 
 
 # ----------------------------------------------------------------------------- the model
@@ -164,7 +168,7 @@ def test_model_derivatives_are_A_B_and_the_exact_jacobian(tmp_path):
         A, B = AB(z)
         return A @ (z[:nx] - xo) + B @ z[nx:]
 
-    d = an.model_derivatives(tmp_path, x, u)
+    d = comparison.model_derivatives(tmp_path, x, u)
     for k in range(4):
         z = np.concatenate([x[k], u[k]])
         A, B = AB(z)
@@ -182,29 +186,29 @@ def test_compare_is_zero_for_the_plants_own_linearisation_and_not_for_its_transp
     problem = load_problem(ROOT / "problems" / problem_file)
     x = np.array([0.5, 1.5, 2.0, -2.0])
     u = np.full(problem.nu, 0.7)
-    At, Bt = an.true_jacobians(problem, x, u)
+    At, Bt = truth.true_jacobians(problem, x, u)
     good, bad = tmp_path / "good", tmp_path / "bad"
     export.export_all(_linear_net(problem.nx, problem.nu, At, Bt), good)
     export.export_all(_linear_net(problem.nx, problem.nu, At.T, Bt), bad)
-    c = an.compare(problem, good, x[None], u[None])
-    for src in an.SOURCES:
-        for blk in an.BLOCKS:
+    c = comparison.compare(problem, good, x[None], u[None])
+    for src in metrics.SOURCES:
+        for blk in metrics.BLOCKS:
             assert c["rel"][src][blk][0] < 1e-9
             assert c["cos"][src][blk][0] == pytest.approx(1.0, abs=1e-9)
-    c_bad = an.compare(problem, bad, x[None], u[None])
+    c_bad = comparison.compare(problem, bad, x[None], u[None])
     assert c_bad["rel"]["structured"]["A"][0] > 0.5
     assert c_bad["rel"]["structured"]["B"][0] < 1e-9
     # the plant's own one-step quotient is close to the truth, its transpose is not
-    assert c["rel"]["plant_step"]["A"][0] < 0.3 < an.rel_error(c["J"]["plant_step"]["A"][0].T, At)
+    assert c["rel"]["plant_step"]["A"][0] < 0.3 < metrics.rel_error(c["J"]["plant_step"]["A"][0].T, At)
 
 
 def test_metrics():
     T = np.array([[[3.0, 0.0], [0.0, 4.0]]])
-    assert an.rel_error(T, T)[0] == 0.0
-    assert an.rel_error(2 * T, T)[0] == pytest.approx(1.0)
-    assert an.cosine(2 * T, T)[0] == pytest.approx(1.0)
-    assert an.cosine(-T, T)[0] == pytest.approx(-1.0)
-    assert np.isnan(an.rel_error(T, 0 * T)[0])
+    assert metrics.rel_error(T, T)[0] == 0.0
+    assert metrics.rel_error(2 * T, T)[0] == pytest.approx(1.0)
+    assert metrics.cosine(2 * T, T)[0] == pytest.approx(1.0)
+    assert metrics.cosine(-T, T)[0] == pytest.approx(-1.0)
+    assert np.isnan(metrics.rel_error(T, 0 * T)[0])
 
 
 # ----------------------------------------------------------------------------- analyze
@@ -238,8 +242,8 @@ def _write_steps(path: Path, problem, X, U, mode_of_row):
 
 
 def _all_stats_finite(set_result):
-    for blk in an.BLOCKS:
-        for name in (*an.SOURCES, *an.REFERENCES):
+    for blk in metrics.BLOCKS:
+        for name in (*metrics.SOURCES, *metrics.REFERENCES):
             e = set_result["blocks"][blk][name]
             for key in ("rel_error", "cosine", "abs_error"):
                 for q in ("median", "p10", "p90"):
@@ -249,7 +253,7 @@ def _all_stats_finite(set_result):
 def test_analyze_small_arm_writes_json_and_png(small_arm, tmp_path):
     problem, art, _ = small_arm
     results = _results_dir_sharing_cache(small_arm, tmp_path)
-    r = an.analyze(problem, results, samples=30, seed=0, progress=False)
+    r = analyze(problem, results, samples=30, seed=0, progress=False)
     assert r["truth"].startswith("casadi.jacobian of the continuous-time vector field snocp.plants.envs.two_link_arm")
     out_dir = results / problem.name / "latest-analyze"
     assert r["sets"]["closed_loop"]["skipped"] and "steps.csv" in r["sets"]["closed_loop"]["notes"][0]
@@ -263,14 +267,14 @@ def test_analyze_small_arm_writes_json_and_png(small_arm, tmp_path):
     assert on_disk["sets"]["data"]["blocks"]["A"]["structured"] == r["sets"]["data"]["blocks"]["A"]["structured"]
     assert (out_dir / "jacobians.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert not list(out_dir.glob(".*.tmp*"))
-    text = an.table(r)
+    text = tables.table(r)
     assert "random" in text and "structured" in text and "closed_loop: skipped" in text
     # the verdict reads the data set's medians
     pred = r["sets"]["data"]["prediction"]["rel_error"]["median"]
-    word = "good" if pred <= an.PREDICTION_GOOD else "fair" if pred <= an.PREDICTION_POOR else "poor"
+    word = "good" if pred <= verdict.PREDICTION_GOOD else "fair" if pred <= verdict.PREDICTION_POOR else "poor"
     assert f"- the fit is {word}: one-step error {pred:.2g}" in text
     # the same seed gives the same numbers
-    again = an.analyze(problem, results, samples=30, seed=0, progress=False)
+    again = analyze(problem, results, samples=30, seed=0, progress=False)
     assert again["sets"]["random"]["blocks"] == r["sets"]["random"]["blocks"]
 
     # with a steps.csv: the structured rows are the closed-loop set, the autodiff rows a second one
@@ -281,12 +285,12 @@ def test_analyze_small_arm_writes_json_and_png(small_arm, tmp_path):
         _write_steps(
             run_dir / "steps.csv", problem, ds.x[:50], ds.u[:50], lambda k: "structured" if k < 35 else "autodiff"
         )
-    r = an.analyze(problem, results, samples=20, seed=1, progress=False)
+    r = analyze(problem, results, samples=20, seed=1, progress=False)
     cl = r["sets"]["closed_loop"]
     assert not cl["skipped"] and cl["count"] == 20 and any("35 structured-mode" in n for n in cl["notes"])
     assert r["sets"]["closed_loop_autodiff"]["count"] == 15
     _all_stats_finite(cl)
-    assert "closed_loop" in an.table(r)
+    assert "closed_loop" in tables.table(r)
 
 
 def test_trained_arm_derivatives_beat_misplaced_ones(small_arm):
@@ -299,21 +303,21 @@ def test_trained_arm_derivatives_beat_misplaced_ones(small_arm):
     problem, art, _ = small_arm
     ds = dataset_mod.load(art.data_path)
     idx = np.random.default_rng(0).choice(ds.samples, 40, replace=False)
-    c = an.compare(problem, art.export_dir, ds.x[idx], ds.u[idx])
+    c = comparison.compare(problem, art.export_dir, ds.x[idx], ds.u[idx])
     T = c["J"]["truth"]
     kin, dyn = [0, 2], [1, 3]
-    for src in an.SOURCES:
+    for src in metrics.SOURCES:
         A, B = c["J"][src]["A"], c["J"][src]["B"]
-        good = np.median(an.rel_error(A[:, kin], T["A"][:, kin]))
-        transposed = np.median(an.rel_error(A.transpose(0, 2, 1)[:, kin], T["A"][:, kin]))
+        good = np.median(metrics.rel_error(A[:, kin], T["A"][:, kin]))
+        transposed = np.median(metrics.rel_error(A.transpose(0, 2, 1)[:, kin], T["A"][:, kin]))
         assert good < 0.6 and good < 0.5 * transposed, (src, good, transposed)
-        good_b = np.median(an.rel_error(B[:, dyn], T["B"][:, dyn]))
-        shifted = np.median(an.rel_error(B[:, kin], T["B"][:, dyn]))
+        good_b = np.median(metrics.rel_error(B[:, dyn], T["B"][:, dyn]))
+        shifted = np.median(metrics.rel_error(B[:, kin], T["B"][:, dyn]))
         assert good_b < 0.75 * shifted, (src, good_b, shifted)
     # the per-sample errors are those of A from AB.casadi against the truth, state by state
     AB = export.load_function(art.export_dir / "AB.casadi")
     A0, B0 = (np.array(m) for m in AB(ds.x[idx[0]], ds.u[idx[0]]))
-    At, Bt = an.true_jacobians(problem, ds.x[idx[0]], ds.u[idx[0]])
+    At, Bt = truth.true_jacobians(problem, ds.x[idx[0]], ds.u[idx[0]])
     assert c["rel"]["structured"]["A"][0] == pytest.approx(np.linalg.norm(A0 - At) / np.linalg.norm(At), rel=1e-9)
     assert c["rel"]["structured"]["B"][0] == pytest.approx(np.linalg.norm(B0 - Bt) / np.linalg.norm(Bt), rel=1e-9)
 
@@ -326,9 +330,9 @@ def test_secant_split_reproduces_the_vector_field(problem_file):
     lo, hi = np.array(problem.ocp.x_lower), np.array(problem.ocp.x_upper)
     x = rng.uniform(np.maximum(lo, -3), np.minimum(hi, 3), size=(4, problem.nx))
     u = rng.uniform(problem.ocp.u_lower, problem.ocp.u_upper, size=(4, problem.nu))
-    A, B = an.secant_jacobians(problem, x, u, xo)
+    A, B = truth.secant_jacobians(problem, x, u, xo)
     lhs = np.einsum("kij,kj->ki", A, x - xo) + np.einsum("kij,kj->ki", B, u)
-    rhs = an.true_vector_field(problem, x, u) - an.true_vector_field(problem, xo, np.zeros(problem.nu))
+    rhs = truth.true_vector_field(problem, x, u) - truth.true_vector_field(problem, xo, np.zeros(problem.nu))
     np.testing.assert_allclose(lhs, rhs, rtol=1e-5, atol=1e-6 * np.abs(rhs).max())
 
 
@@ -338,7 +342,7 @@ def test_cartpole_secant_is_the_gravity_secant_through_upright():
     problem = load_problem(ROOT / "problems" / "cartpole_swingup.yaml")
     xo = np.array([0.0, 0.0, math.pi, 0.0])
     for theta in (0.0, 1.0, 2.5, math.pi + 0.3):
-        A, _ = an.secant_jacobians(problem, [0.0, 0.0, theta, 0.0], [0.0], xo)
+        A, _ = truth.secant_jacobians(problem, [0.0, 0.0, theta, 0.0], [0.0], xo)
         expected = -GRAVITY / LENGTH * (math.sin(theta) - math.sin(math.pi)) / (theta - math.pi)
         assert A[3, 2] == pytest.approx(expected, rel=1e-8)
 
@@ -379,17 +383,17 @@ def test_analyze_without_dynamics_falls_back_to_finite_differences_of_the_simula
     problem = problem_from_dict(_cartpole_config("test/CartPoleNoDyn-v0", starts=True), "nodyn.yaml", tmp_path)
     assert problem.plant.plant.can_set_state and not problem.plant.plant.has_dynamics
     with pytest.raises(ValueError, match="no true dynamics"):
-        an.true_jacobians(problem, np.zeros(4), np.zeros(1))
+        truth.true_jacobians(problem, np.zeros(4), np.zeros(1))
 
-    r = an.analyze(problem, tmp_path / "results", samples=6, seed=0, progress=False)
+    r = analyze(problem, tmp_path / "results", samples=6, seed=0, progress=False)
     assert "no true dynamics" in r["truth"] and "finite differences" in r["truth"]
-    text = an.table(r)
+    text = tables.table(r)
     assert f"truth: {r['truth']}" in text
     for name in ("random", "data"):
         s = r["sets"][name]
         assert not s["skipped"] and s["count"] == 6
         _all_stats_finite(s)
-        for blk in an.BLOCKS:  # the plant step is the truth itself
+        for blk in metrics.BLOCKS:  # the plant step is the truth itself
             assert s["blocks"][blk]["plant_step"]["rel_error"]["median"] == 0.0
             assert s["blocks"][blk]["autodiff_vs_plant_step"] == s["blocks"][blk]["autodiff"]
     assert r["sets"]["data"]["replay_max_abs_error"] < 1e-5  # the simulator replays its own data
@@ -399,8 +403,8 @@ def test_analyze_without_dynamics_falls_back_to_finite_differences_of_the_simula
     real = load_problem(ROOT / "problems" / "cartpole_swingup.yaml")
     x = np.array([[0.1, -0.3, 2.0, 1.0], [0.0, 0.5, -1.0, -2.0]])
     u = np.array([[2.0], [-4.0]])
-    A, B, g = an.plant_step(problem, x, u)
-    Ar, Br, gr = an.plant_step(real, x, u)
+    A, B, g = truth.plant_step(problem, x, u)
+    Ar, Br, gr = truth.plant_step(real, x, u)
     np.testing.assert_allclose(A, Ar, atol=1e-6 * np.abs(Ar).max())
     np.testing.assert_allclose(B, Br, atol=1e-6 * np.abs(Br).max())
     np.testing.assert_allclose(g, gr, atol=1e-12)
@@ -425,28 +429,28 @@ def test_analyze_without_dynamics_or_state_setter_checks_the_model_against_data(
     )
     problem = problem_from_dict(_cartpole_config("test/CartPoleBare-v0", starts=False), "bare.yaml", tmp_path)
     results = tmp_path / "results"
-    r = an.analyze(problem, results, samples=8, progress=False)
+    r = analyze(problem, results, samples=8, progress=False)
     assert r["model_only"] and "neither true dynamics nor a state setter" in r["truth"]
     data = r["sets"]["data"]
     assert data["count"] == 8 and np.isfinite(data["prediction"]["rel_error"]["median"])
-    for b in an.BLOCKS:
+    for b in metrics.BLOCKS:
         assert np.isfinite(data["blocks"][b]["structured_vs_autodiff"]["rel_error"]["median"])
     assert r["sets"]["closed_loop"]["skipped"]
-    text = an.table(r)
+    text = tables.table(r)
     for part in ("not checked", "vector_field", "state_setter", "verdict", "the fit is", "run `snocp solve` first"):
         assert part in text, part
     assert (results / problem.name / "latest-analyze" / "jacobians.png").exists()
 
     # after a solve run, its transitions are the closed-loop set: the plant's own quotients
     solve(problem, results, episodes=1, modes=("structured",), progress=False)
-    x, u, xdot, _ = an._transitions(problem, results)
+    x, u, xdot, _ = sets.transitions(problem, results)
     m = json.loads((results / problem.name / "latest-solve" / "metrics.json").read_text())
     assert len(x) == m["modes"]["structured"]["steps"] - 1 > 0  # every consecutive pair of the episode
     real = load_problem(ROOT / "problems" / "cartpole_swingup.yaml")  # the same cart-pole, with dynamics
-    np.testing.assert_allclose(xdot[:5], an.plant_step(real, x[:5], u[:5])[2], rtol=1e-4, atol=1e-4)
-    r = an.analyze(problem, results, samples=8, progress=False)
+    np.testing.assert_allclose(xdot[:5], truth.plant_step(real, x[:5], u[:5])[2], rtol=1e-4, atol=1e-4)
+    r = analyze(problem, results, samples=8, progress=False)
     assert not r["sets"]["closed_loop"]["skipped"] and r["sets"]["closed_loop"]["count"] == 8
-    assert "on the states the structured controller visited" in an.table(r)
+    assert "on the states the structured controller visited" in tables.table(r)
 
     # the CLI: an id only named by its entry point gets the defaults (no dynamics, no state setter)
     import yaml

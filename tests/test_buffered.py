@@ -112,7 +112,7 @@ def test_structured_controller_with_the_horizon_pass_runs_the_same_closed_loop(s
     runs = {}
     for name, where in (("mapped", bare), ("batched", art.export_dir)):
         ctrl = Controller(problem, make_mpc(problem, where, "structured"), "structured")
-        assert (ctrl.mpc.AB_map.fn.name() == "AB_horizon") == (name == "batched")
+        assert (ctrl.mpc.linearizer.AB_map.fn.name() == "AB_horizon") == (name == "batched")
         runs[name] = run_episode(problem, ctrl, 0, x0, goal, seed=0)
     U = {k: np.array([r.u for r in v.records]) for k, v in runs.items()}
     assert U["mapped"].shape == U["batched"].shape and len(U["mapped"]) == problem.evaluation.steps

@@ -17,7 +17,7 @@ from tests.conftest import ROOT
         ("slove", "did you mean 'solve'?"),
         ("comprae", "did you mean 'compare'?"),
         ("trian", "did you mean 'train'?"),
-        ("xyz", "choose from solve, compare, train, export, analyze"),
+        ("xyz", "choose from solve, compare, train, export, analyze, sweep"),
     ],
 )
 def test_a_mistyped_command_gets_a_did_you_mean(capsys, command, hint):

@@ -41,7 +41,7 @@ def test_compare_rows_files_and_worker_independence(small_arm, tmp_path):
         "closed_loop_cost_median",
         "step_time_ms_median",
         "step_time_ms_p90",
-        "ipopt_iterations_median",
+        "solver_iterations_median",
         "failures",
     } <= set(rows[0])
     assert all(0 < float(r["step_time_ms_mean"]) < float("inf") for r in rows)

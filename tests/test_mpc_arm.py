@@ -93,17 +93,18 @@ def test_load_controller_drives_a_plain_gymnasium_loop(small_arm, tmp_path):
 
 
 def test_nan_from_the_network_falls_back_in_both_controllers(small_arm):
-    """A model that outputs NaN (not a NaN state): LTV and NLP controllers fall back, no crash."""
+    """A model that outputs NaN (not a NaN state): SQP and NLP controllers fall back, no crash."""
     import casadi as ca
 
     from snocp.control.factory import ocp_spec
-    from snocp.control.mpc import LTVController, NLPController
+    from snocp.control.mpc import NLPController
+    from snocp.control.sqp import SQPController
 
     problem, art, _ = small_arm
     x, u = ca.MX.sym("x", 4), ca.MX.sym("u", 2)
     nan_AB = ca.Function("AB", [x, u], [ca.DM.nan(4, 4) * ca.sum1(x), ca.DM.nan(4, 2)])
     nan_f = ca.Function("f", [x, u], [ca.DM.nan(4, 1) * ca.sum1(x) + u[0]])
-    for mpc in (LTVController(ocp_spec(problem), nan_AB), NLPController(ocp_spec(problem), nan_f)):
+    for mpc in (SQPController(ocp_spec(problem), nan_AB), NLPController(ocp_spec(problem), nan_f)):
         mpc.reset(np.zeros(4))
         for _ in range(3):
             u_out = mpc(np.array([0.1, 0.0, 0.2, 0.0]))
@@ -114,15 +115,15 @@ def test_nan_from_the_network_falls_back_in_both_controllers(small_arm):
 def test_ltv_linearisation_is_the_per_node_AB(small_arm):
     """linearize() stacks A_k, B_k, f_k node by node (a state-dependent model, not constants)."""
     from snocp.control.factory import ocp_spec
-    from snocp.control.mpc import LTVController
     from snocp.control.ocp import Plan
+    from snocp.control.sqp import SQPController
     from snocp.model import export
 
     problem, art, _ = small_arm
     AB = export.load_function(art.export_dir / "AB.casadi")
     f = export.load_function(art.export_dir / "dynamics_autodiff.casadi")
     spec = ocp_spec(problem)
-    mpc = LTVController(spec, AB)
+    mpc = SQPController(spec, AB)
     rng = np.random.default_rng(3)
     N = spec.horizon
     plan = Plan(rng.uniform(-1, 1, (4, N + 1)), rng.uniform(-1, 1, (2, N)))
@@ -139,8 +140,8 @@ def test_tangent_linearisation_is_the_exact_jacobian(small_arm):
     with a numpy central difference of the network, and differ from A where the model is
     nonlinear in x."""
     from snocp.control.factory import ocp_spec
-    from snocp.control.mpc import LTVController
     from snocp.control.ocp import Plan
+    from snocp.control.sqp import SQPController
     from snocp.model import export
 
     problem, art, _ = small_arm
@@ -156,7 +157,7 @@ def test_tangent_linearisation_is_the_exact_jacobian(small_arm):
     J_x = np.column_stack([(f_np(x_k + h * e, u_k) - f_np(x_k - h * e, u_k)) / (2 * h) for e in np.eye(4)])
     J_u = np.column_stack([(f_np(x_k, u_k + h * e) - f_np(x_k, u_k - h * e)) / (2 * h) for e in np.eye(2)])
     for name in ("dynamics_autodiff.casadi", "dynamics_fd.casadi"):
-        mpc = LTVController(spec, export.tangent_function(export.load_function(art.export_dir / name)))
+        mpc = SQPController(spec, export.tangent_function(export.load_function(art.export_dir / name)))
         _, _, F_bar, A, B = mpc.linearize(plan)
         assert np.allclose(F_bar[:, k], f_np(x_k, u_k), atol=1e-10)
         assert np.allclose(A[k], J_x, atol=1e-4) and np.allclose(B[k], J_u, atol=1e-4), name

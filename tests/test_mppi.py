@@ -1,6 +1,5 @@
 """The MPPI controller's knobs (snocp.control.mppi) and the tuning benchmark's setting parser."""
 
-import importlib.util
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +11,8 @@ import torch  # noqa: E402
 from snocp.control.mppi import MPPIController, _torch_quadratic  # noqa: E402
 from snocp.control.ocp import OCPSpec  # noqa: E402
 from snocp.problem.cost import Cost  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 class Damped(torch.nn.Module):
@@ -110,29 +111,6 @@ def test_bad_knobs_are_refused():
         MPPIController(spec(), Damped(), 8, 1.0, (0.3,), 4, variant="cem")
     with pytest.raises(ValueError, match="iterations"):
         MPPIController(spec(), Damped(), 8, 1.0, (0.3,), 4, iterations=0)
-
-
-def test_the_tuning_benchmark_parses_settings():
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "mppi_tuning.py"
-    sp = importlib.util.spec_from_file_location("mppi_tuning", path)
-    mod = importlib.util.module_from_spec(sp)
-    sp.loader.exec_module(mod)
-    s = mod.parse_setting("K=500,lambda=0.1,sigma=0.2:0.3,T=40,tw=10,variant=kmppi,null=1,it=2")
-    assert s == {
-        "num_samples": 500,
-        "lambda": 0.1,
-        "sigma": (0.2, 0.3),
-        "horizon": 40,
-        "terminal_weight": 10.0,
-        "variant": "kmppi",
-        "sample_null_action": True,
-        "iterations": 2,
-    }
-    assert mod.label(s).startswith("K=500,lambda=0.1,sigma=0.2:0.3,T=40,tw=10")
-
-
-# ----------------------------------------------------------------------------- problem-file fields
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def _arm_problem(tmp_path, **mppi):
@@ -248,17 +226,3 @@ def test_kmppi_without_support_points_takes_half_the_horizon(tmp_path):
 def actions_arm(ctrl, steps=2):
     ctrl.reset(np.zeros(4))
     return np.array([ctrl(np.array([0.5, 0.0, -0.5, 0.0])) for _ in range(steps)])
-
-
-def test_the_tuning_benchmark_writes_a_setting_over_the_mppi_fields(tmp_path):
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "mppi_tuning.py"
-    sp = importlib.util.spec_from_file_location("mppi_tuning", path)
-    mod = importlib.util.module_from_spec(sp)
-    sp.loader.exec_module(mod)
-    base = _arm_problem(tmp_path)
-    p = mod.with_setting(base, mod.parse_setting("K=500,lambda=0.1,sigma=0.2,tw=10,variant=kmppi,kernel_sigma=3"))
-    assert (p.mppi.num_samples, p.mppi.lambda_, p.mppi.noise_sigma) == (500, 0.1, (0.2, 0.2))
-    assert (p.mppi.terminal_weight, p.mppi.variant, p.mppi.kernel_sigma) == (10.0, "kmppi", 3.0)
-    assert (p.mppi.horizon, p.mppi.seed) == (base.mppi.horizon, base.mppi.seed)  # unset: the file's
-    with pytest.raises(SystemExit, match="unknown setting key"):
-        mod.with_setting(base, {"samples_typo": 3})

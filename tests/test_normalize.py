@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from snocp.data.dataset import Dataset
-from snocp.model import export
+from snocp.model import export, losses
 from snocp.model import train as train_mod
 from snocp.model.net import EnsembleDynamics, StructuredDynamics, fold_normalization, linear_normalization
 from snocp.problem import ConfigError, ModelConfig, TrainConfig, load_problem
@@ -77,7 +77,7 @@ def test_training_normalized_fits_rows_of_different_scale_better_and_retrains_fr
     _, va = train_mod.split(data, 0.5, 0)
     w = torch.tensor(norm["loss_weight"], dtype=torch.float64)
     with torch.no_grad():
-        assert float(train_mod.loss_fn(net, t["x"][va], t["u"][va], t["xdot"][va], w)) == pytest.approx(
+        assert float(losses.loss_fn(net, t["x"][va], t["u"][va], t["xdot"][va], w)) == pytest.approx(
             norm["val_loss"], rel=1e-9
         )
     weights = export.weights_from_checkpoint(norm)

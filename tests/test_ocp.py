@@ -6,8 +6,9 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from snocp.control.mpc import LTVController, NLPController
+from snocp.control.mpc import NLPController
 from snocp.control.ocp import MultipleShootingOCP, OCPSpec
+from snocp.control.sqp import SQPController, SQPOptions
 
 Ac = np.array([[0.0, 1.0], [-2.0, -0.3]])
 Bc = np.array([[0.0], [1.0]])
@@ -61,7 +62,7 @@ def test_first_control_is_the_lqr_gain(controller):
     _, K = dare(Ad, Bd, Q, R)
     f, AB = linear_functions()
     sp = spec(horizon=120)
-    mpc = NLPController(sp, f) if controller == "nlp" else LTVController(sp, AB, sqp_iterations=1)
+    mpc = NLPController(sp, f) if controller == "nlp" else SQPController(sp, AB, SQPOptions(sqp_iterations=1))
     for x0 in (np.array([1.0, 0.0]), np.array([-0.3, 0.8])):
         mpc.reset(np.zeros(2))
         u0 = mpc(x0)
@@ -125,7 +126,7 @@ def test_soft_state_bounds_keep_a_violated_start_feasible(controller):
     assert np.max(res.plan.X[1, 1:]) > 0.2  # the bound is exceeded at first ...
     assert np.all(np.abs(res.plan.X[1, -3:]) <= 0.2 + 1e-6)  # ... and restored
     sp = soft
-    mpc = NLPController(sp, f) if controller == "nlp" else LTVController(sp, AB, sqp_iterations=1)
+    mpc = NLPController(sp, f) if controller == "nlp" else SQPController(sp, AB, SQPOptions(sqp_iterations=1))
     mpc.reset(np.zeros(2))
     u = mpc(x0)
     assert mpc.records[-1].status == "Solve_Succeeded" and np.all(np.isfinite(u))

@@ -39,10 +39,10 @@ def test_disturbance_estimate_converges_to_a_constant_bias_and_is_planned_with(s
             err.append(np.abs(predicted - x).max())
         errors[gain] = err
         if gain == 0.0:
-            assert np.all(ctrl.d == 0.0)
+            assert np.all(ctrl.estimator.d == 0.0)
         else:
-            assert np.allclose(ctrl.d[[1, 3]], c[[1, 3]], atol=1e-3)
-            assert np.all(ctrl.d[[0, 2]] == 0.0)
+            assert np.allclose(ctrl.estimator.d[[1, 3]], c[[1, 3]], atol=1e-3)
+            assert np.all(ctrl.estimator.d[[0, 2]] == 0.0)
     assert np.median(errors[0.5][-10:]) < 0.1 * np.median(errors[0.0][-10:])
 
 
@@ -86,13 +86,13 @@ def test_exploration_noise_is_not_read_as_a_disturbance(small_arm):
         u = np.asarray(noisy(x), dtype=float)
         assert np.array_equal(mpc.records[-1].u, u)  # the applied (noisy) control is the one recorded
         x = x + p.env.dt * np.array(f(x, u)).ravel()  # the plant: the model itself
-    assert np.abs(mpc.d).max() < 1e-6
+    assert np.abs(mpc.estimator.d).max() < 1e-6
     mpc.reset(np.zeros(4))  # without the correction d would carry B * noise
     x = np.zeros(4)
     for _ in range(15):
         u = mpc(x)
         x = x + p.env.dt * np.array(f(x, np.clip(u + std, p.ocp.u_lower, p.ocp.u_upper))).ravel()
-    assert np.abs(mpc.d).max() > 1e-2
+    assert np.abs(mpc.estimator.d).max() > 1e-2
 
 
 def test_the_steady_control_holds_the_goal_under_the_model_plus_d(small_arm):
@@ -109,11 +109,11 @@ def test_the_steady_control_holds_the_goal_under_the_model_plus_d(small_arm):
     mpc = make_mpc(p, art.export_dir, "structured", art.checkpoint)
     goal = np.array([0.4, 0.0, -0.3, 0.0])
     mpc.reset(goal)
-    mpc.d = np.array([0.0, 0.7, 0.0, -0.4])
-    u_s = mpc.steady_control()
-    assert np.abs((np.array(f(goal, u_s)).ravel() + mpc.d)[[1, 3]]).max() < 1e-6
-    mpc.d = np.array([0.0, 1e4, 0.0, -1e4])  # no torque in the box can hold that
-    u_s = mpc.steady_control()
+    mpc.estimator.d = np.array([0.0, 0.7, 0.0, -0.4])
+    u_s = mpc.estimator.steady_control(goal)
+    assert np.abs((np.array(f(goal, u_s)).ravel() + mpc.estimator.d)[[1, 3]]).max() < 1e-6
+    mpc.estimator.d = np.array([0.0, 1e4, 0.0, -1e4])  # no torque in the box can hold that
+    u_s = mpc.estimator.steady_control(goal)
     assert np.all(u_s >= np.array(p.ocp.u_lower) - 1e-12) and np.all(u_s <= np.array(p.ocp.u_upper) + 1e-12)
     assert np.isclose(np.abs(u_s).max(), p.ocp.u_upper[0])
 

@@ -106,3 +106,27 @@ def test_a_plant_without_a_vector_field_has_no_dynamics():
     assert not plant.has_dynamics
     with pytest.raises(ValueError, match="no true dynamics"):
         plant.dynamics(4, 1)
+
+
+@pytest.mark.parametrize("n_links, damping", [(3, 0.0), (5, [0.3, 0.2, 0.1, 0.1, 0.05])])
+def test_chain_true_dynamics_read_the_env_kwargs_and_reproduce_pybullets_step(n_links, damping):
+    """The chain's vector field takes its kwargs (n_links, joint_damping) from the problem's env
+    section, so the oracle of any chain comes from the registry; one step of it over dt is the
+    PyBullet step to integration round-off."""
+    from snocp.plants.envs.chain_arm import ChainArmEnv
+
+    kwargs = {"n_links": n_links, "joint_damping": damping, "substeps": 4}
+    dt, nx = 0.05, 2 * n_links
+    f = get_plant("snocp/ChainArm-v0").dynamics(nx, n_links, dt, kwargs)
+    env = ChainArmEnv(dt=dt, max_torque=2.0, **kwargs)
+    rng = np.random.default_rng(2)
+    try:
+        for _ in range(3):
+            x, u = rng.uniform(-0.8, 0.8, nx), rng.uniform(-2, 2, n_links).astype(np.float32)
+            env.reset(options={"state": x})
+            obs, *_ = env.step(u)
+            predicted = x + dt * _eval(f, x, u.astype(np.float64))
+            assert np.abs(obs - x).max() > 0.02  # it moved
+            np.testing.assert_allclose(predicted, env.state, atol=1e-5)
+    finally:
+        env.close()

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from snocp.control.factory import make_mpc
+from snocp.control.fallback import shifted_correction
 from snocp.control.ocp import MultipleShootingOCP, OCPSpec
 from snocp.control.qp import StageQP
 from snocp.runs.controller import Controller
@@ -123,7 +124,7 @@ def test_the_shifted_linearisation_equals_a_fresh_one(small_arm):
     guess.X[:, 0] = x + 0.01
     for a, b in zip(mpc._shifted_linearization(guess, lin), mpc.linearize(guess)):
         assert np.allclose(a, b, atol=1e-12)
-    assert mpc.exact_map is not None  # the fallback's tangent: the same on the exact path
+    assert mpc.linearizer.has_exact  # the fallback's tangent: the same on the exact path
     on_tangent = mpc.linearize(plan, exact=True)
     for a, b in zip(mpc._shifted_linearization(guess, on_tangent, exact=True), mpc.linearize(guess, exact=True)):
         assert np.allclose(a, b, atol=1e-12)
@@ -138,23 +139,23 @@ def test_the_lagged_fallback_is_the_default_and_shifts_with_the_plan(small_arm):
     for qp_solver in ("ipopt", "hpipm"):
         p = replace(problem, structured=replace(problem.structured, qp_solver=qp_solver))
         mpc = make_mpc(p, art.export_dir, "structured")
-        assert mpc.fallback_tangent == "lagged" and mpc.gap_retry and mpc.exact_map is not None
+        assert mpc.options.fallback_tangent == "lagged" and mpc.options.gap_retry and mpc.linearizer.has_exact
         ctrl = Controller(p, mpc, "structured")
         ctrl.reset([0.3, -0.3])
-        mpc._hold = 3  # as after a stall: the next steps on the fallback
+        mpc.fallback.hold = 3  # as after a stall: the next steps on the fallback
         x = np.array([0.2, 0.1, -0.1, 0.0])
         ctrl(x)
         plan, lin, on_fallback, _ = mpc._carry
-        assert on_fallback and plan is mpc.memory.plan and mpc._E is not None and mpc.exact_evaluations == 1
+        assert on_fallback and plan is mpc.memory.plan and mpc.fallback.E is not None and mpc.exact_evaluations == 1
         N = mpc.spec.horizon
         mpc._refresh(plan)  # E taken at the accepted plan itself
-        E, E_at = mpc._shifted_correction(mpc._E, mpc._E_at)
+        E, E_at = shifted_correction(mpc.fallback.E, mpc.fallback.E_at)
         guess = mpc.ocp.shift(plan)
         assert np.array_equal(E_at[0][:, : N - 1], guess.X[:, : N - 1])
-        saved = mpc._E
-        mpc._E = E
-        moved, fresh = mpc._corrected(mpc.linearize(guess)), mpc.linearize(guess, exact=True)
-        mpc._E = saved
+        saved = mpc.fallback.E
+        mpc.fallback.E = E
+        moved, fresh = mpc.fallback.corrected(mpc.linearize(guess)), mpc.linearize(guess, exact=True)
+        mpc.fallback.E = saved
         for a, b in zip(moved[3:], fresh[3:]):
             assert np.allclose(a[: N - 1], b[: N - 1], atol=1e-12)
         passes = mpc.exact_evaluations
@@ -246,7 +247,7 @@ def test_trial_function_equals_linearize_and_cost(small_arm):
     """The line search's one-call trial evaluation (f, A, B and the cost along a plan) equals
     ``linearize`` and the OCP's cost, with a nonzero x_o and on the exact tangent too."""
     from snocp.control.factory import ocp_spec
-    from snocp.control.mpc import LTVController
+    from snocp.control.sqp import SQPController, SQPOptions
     from snocp.model import export
 
     problem, art, _ = small_arm
@@ -254,7 +255,7 @@ def test_trial_function_equals_linearize_and_cost(small_arm):
     tangent = export.tangent_function(export.load_function(art.export_dir / export.MODE_FILES["autodiff"]))
     for soft in (0.0, 100.0):
         spec = replace(ocp_spec(problem), soft_bound_weight=soft)
-        c = LTVController(spec, AB, x_offset=np.array([0.3, -0.1, 0.2, 0.05]), exact=tangent)
+        c = SQPController(spec, AB, SQPOptions(state_offset=(0.3, -0.1, 0.2, 0.05)), exact=tangent)
         c.reset(np.array([0.4, 0.0, -0.3, 0.0]))
         rng = np.random.default_rng(3)
         plan = c.ocp.initial_plan(np.zeros(4))

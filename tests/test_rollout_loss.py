@@ -11,6 +11,7 @@ import torch
 from torch import nn
 
 from snocp.data.dataset import Dataset
+from snocp.model import losses
 from snocp.model import train as train_mod
 from snocp.problem import ConfigError, ModelConfig, TrainConfig, load_problem
 from snocp.runs.aggregate import concat, round_hashes
@@ -39,17 +40,17 @@ def _tensors(data: Dataset) -> dict:
 
 def test_windows_follow_one_trajectory_and_the_true_model_has_no_rollout_loss():
     data = _linear_data(trajectories=3, steps=10)
-    assert train_mod.dataset_dt(Dataset(data.x, data.u, data.xdot, data.traj, {})) == pytest.approx(DT)
-    succ = train_mod.successors(data, DT)
+    assert losses.dataset_dt(Dataset(data.x, data.u, data.xdot, data.traj, {})) == pytest.approx(DT)
+    succ = losses.successors(data, DT)
     assert (succ >= 0).sum() == 3 * 9  # every step but each trajectory's last
-    starts, win = train_mod.window_index(succ, np.arange(data.samples), 4)
+    starts, win = losses.window_index(succ, np.arange(data.samples), 4)
     assert len(starts) == 3 * 7 and win.shape == (21, 4)
     assert np.all(data.traj[win] == data.traj[win[:, :1]])  # never across a trajectory boundary
     t = _tensors(data)
-    assert float(train_mod.rollout_loss(_True(), torch.from_numpy(win), t, DT)) < 1e-20
+    assert float(losses.rollout_loss(_True(), torch.from_numpy(win), t, DT)) < 1e-20
     # a window across the boundary would cost: the next trajectory's start is not the Euler step
     crossing = torch.tensor([[8, 9, 10, 11]])
-    assert float(train_mod.rollout_loss(_True(), crossing, t, DT)) > 1e-2
+    assert float(losses.rollout_loss(_True(), crossing, t, DT)) > 1e-2
 
 
 def test_one_step_is_the_fit_loss_and_h_steps_are_euler_steps_of_the_model():
@@ -58,15 +59,15 @@ def test_one_step_is_the_fit_loss_and_h_steps_are_euler_steps_of_the_model():
     model = train_mod.StructuredDynamics(2, 1, (8,), control_affine=True).double()
     t = _tensors(data)
     w = torch.tensor([1.0, 0.5], dtype=torch.float64)
-    _, win1 = train_mod.window_index(train_mod.successors(data, DT), np.arange(data.samples), 1)
+    _, win1 = losses.window_index(losses.successors(data, DT), np.arange(data.samples), 1)
     with torch.no_grad():
-        assert float(train_mod.rollout_loss(model, torch.from_numpy(win1), t, DT, w)) == pytest.approx(
-            float(train_mod.loss_fn(model, t["x"], t["u"], t["xdot"], w)), rel=1e-12
+        assert float(losses.rollout_loss(model, torch.from_numpy(win1), t, DT, w)) == pytest.approx(
+            float(losses.loss_fn(model, t["x"], t["u"], t["xdot"], w)), rel=1e-12
         )
         # H = 3 by hand: Euler steps of the model from the window's first state, each k-step
         # error divided by k dt (the mean xdot error over the k steps)
-        _, win3 = train_mod.window_index(train_mod.successors(data, DT), np.arange(data.samples), 3)
-        got = float(train_mod.rollout_loss(model, torch.from_numpy(win3), t, DT, w))
+        _, win3 = losses.window_index(losses.successors(data, DT), np.arange(data.samples), 3)
+        got = float(losses.rollout_loss(model, torch.from_numpy(win3), t, DT, w))
         xh, want = t["x"][win3[:, 0]], 0.0
         for k in range(3):
             i = win3[:, k]
@@ -97,11 +98,11 @@ def test_training_with_rollout_steps_lowers_the_rollout_loss():
     assert multi["rollout_steps"] == H
     t = _tensors(data)
     _, va = train_mod.split(data, 0.5, 0)
-    _, win = train_mod.window_index(train_mod.successors(data, DT), va, H)
+    _, win = losses.window_index(losses.successors(data, DT), va, H)
     w = torch.tensor(one["loss_weight"], dtype=torch.float64)
     with torch.no_grad():
-        before = float(train_mod.rollout_loss(train_mod.build_model(one), torch.from_numpy(win), t, DT, w))
-        after = float(train_mod.rollout_loss(train_mod.build_model(multi), torch.from_numpy(win), t, DT, w))
+        before = float(losses.rollout_loss(train_mod.build_model(one), torch.from_numpy(win), t, DT, w))
+        after = float(losses.rollout_loss(train_mod.build_model(multi), torch.from_numpy(win), t, DT, w))
     assert multi["val_rollout_loss"] == pytest.approx(after, rel=1e-9)
     assert after < 0.7 * before, (before, after)
     best = min(multi["history"], key=lambda e: e["val_loss"] + 2.0 * e["val_rollout_loss"])
@@ -146,7 +147,7 @@ def test_fields_are_validated_and_hashed_only_when_set(tmp_path):
 
 
 def test_separately_trained_nets_average_into_one_structured_net():
-    """snocp.model.net.average_state_dicts (benchmarks/seed_average.py, and the ensemble's merge):
+    """snocp.model.net.average_state_dicts (train.members' mean, snocp.model.members, and the ensemble's merge):
     K nets of one shape, each from its own initialisation, become one net K times as wide whose
     A, B and f are the members' mean."""
     from snocp.model.net import StructuredDynamics, average_state_dicts
@@ -197,7 +198,7 @@ def test_an_ensemble_is_one_structured_net_of_the_members_mean(tmp_path):
     w = torch.tensor(ck["loss_weight"], dtype=torch.float64)
     _, va = train_mod.split(data, 0.5, 0)
     with torch.no_grad():
-        assert float(train_mod.loss_fn(net, t["x"][va], t["u"][va], t["xdot"][va], w)) == pytest.approx(ck["val_loss"])
+        assert float(losses.loss_fn(net, t["x"][va], t["u"][va], t["xdot"][va], w)) == pytest.approx(ck["val_loss"])
     weights = export.weights_from_checkpoint(ck)
     assert weights.A_layers[0][0].shape == (24, 2)
     again = train_mod.fit(

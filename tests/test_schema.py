@@ -12,9 +12,10 @@ from pathlib import Path
 import pytest
 import yaml
 
-from snocp.control.mpc import LTVController
+from snocp.control.estimator import OffsetFreeOptions
 from snocp.control.mppi import MPPIController
 from snocp.control.ocp import OCPSpec
+from snocp.control.sqp import SQPOptions
 from snocp.data import collect as data_mod
 from snocp.problem import load_problem
 from snocp.problem import schema as C
@@ -142,7 +143,8 @@ def _keyword_defaults(fn) -> dict:
 
 
 CONSUMERS = [
-    (LTVController.__init__, (C.StructuredConfig, C.ModelConfig)),
+    (SQPOptions, (C.StructuredConfig, C.ModelConfig)),
+    (OffsetFreeOptions, (C.StructuredConfig,)),
     (MPPIController.__init__, (C.MPPIConfig,)),
     (OCPSpec, (C.OCPConfig, C.StructuredConfig)),
 ]
@@ -163,6 +165,37 @@ def test_consumer_defaults_are_the_schemas(fn, schemas):
         )
         matched += 1
     assert matched
+
+
+# The SQP's options that no problem file sets (not fields of the schema: SQPOptions states their defaults).
+SQP_OWN_OPTIONS = {"exact_trials", "certify", "gap_retry"}
+
+
+def test_the_sqp_options_are_the_problems_settings():
+    """``SQPOptions.from_config`` (the factory's) reads each of the SQP's settings from the field of
+    the same name of the problem's ``structured`` or ``model`` section: an option it forgets, or
+    reads from another field, fails; so does an option that is no field of either. A problem at the
+    schema's defaults gives the options' defaults."""
+    assert SQPOptions.from_config(C.StructuredConfig(), C.ModelConfig()) == SQPOptions()
+    sections = (C.StructuredConfig, C.ModelConfig)
+    checked = 0
+    for cls, part in ((SQPOptions, None), (OffsetFreeOptions, "offset_free")):
+        for f in dataclasses.fields(cls):
+            if f.name in SQP_OWN_OPTIONS or f.name == "offset_free":
+                assert not any(f.name in {g.name for g in dataclasses.fields(c)} for c in sections), f.name
+                continue
+            section = next((c for c in sections if f.name in {g.name for g in dataclasses.fields(c)}), None)
+            assert section is not None, f"{cls.__name__}.{f.name}: no field of the structured or model section"
+            marker = object()
+            st, model = C.StructuredConfig(), C.ModelConfig()
+            if section is C.StructuredConfig:
+                st = dataclasses.replace(st, **{f.name: marker})
+            else:
+                model = dataclasses.replace(model, **{f.name: marker})
+            options = SQPOptions.from_config(st, model)
+            assert getattr(getattr(options, part) if part else options, f.name) is marker, f.name
+            checked += 1
+    assert checked >= 15
 
 
 @pytest.mark.parametrize("fn", [data_mod.collect, data_mod.probe], ids=lambda f: f.__name__)

@@ -9,15 +9,19 @@ tolerance.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
 
-from snocp.control.mpc import LTVController
+from snocp.control.fallback import shifted_correction
 from snocp.control.ocp import OCPSpec
+from snocp.control.sqp import SQPController, SQPOptions
 from snocp.data.dataset import Dataset
 from snocp.model import export
-from snocp.model.train import build_model, fit, relative_jacobian_gap
+from snocp.model.losses import relative_jacobian_gap
+from snocp.model.train import build_model, fit
 from snocp.problem import ModelConfig, TrainConfig
 
 
@@ -63,12 +67,13 @@ SPEC = dict(
     u_upper=(2.0,),
 )
 X0, GOAL = np.array([np.cos(2.5), np.sin(2.5), 0.5]), np.array([1.0, 0.0, 0.0])
+CONVERGED = SQPOptions(sqp_iterations=40, step_tolerance=1e-9, first_iterations=40)  # to solver tolerance
 
 
 def _perturbed_optimum(net, spec):
     """autodiff_sqp's plan from X0, a perturbed copy of it, and autodiff_sqp's plan from that."""
     tangent = export.tangent_function(export.dynamics_function(net, "autodiff"))
-    ref = LTVController(spec, tangent, sqp_iterations=40, step_tolerance=1e-9, first_iterations=40)
+    ref = SQPController(spec, tangent, CONVERGED)
     ref.reset(GOAL)
     plan, *_, ok = ref._plan(X0, ref.ocp.initial_plan(X0))
     assert ok
@@ -89,7 +94,7 @@ def test_structured_with_fallback_reaches_the_exact_sqp_plan(models):
     tangent, start, ref_plan = _perturbed_optimum(net, spec)
 
     def controller(AB, exact=None, **kw):
-        c = LTVController(spec, AB, sqp_iterations=40, step_tolerance=1e-9, exact=exact, first_iterations=40, **kw)
+        c = SQPController(spec, AB, replace(CONVERGED, **kw), exact=exact)
         c.reset(GOAL)
         return c
 
@@ -100,7 +105,7 @@ def test_structured_with_fallback_reaches_the_exact_sqp_plan(models):
     passes = {}
     for tangent_kind in ("exact", "lagged"):
         fb = controller(export.ab_function(net), exact=tangent, fallback_tangent=tangent_kind)
-        assert controller(export.ab_function(net), exact=tangent).fallback_tangent == "lagged"  # the default
+        assert controller(export.ab_function(net), exact=tangent).options.fallback_tangent == "lagged"  # the default
         fb_plan, *_ = fb._plan(X0, start)
         assert err(fb_plan) < 1e-6, (tangent_kind, err(fb_plan), err(bare_plan))
         assert fb.exact_iterations > 0
@@ -115,29 +120,29 @@ def test_lagged_correction_is_the_exact_tangent_where_taken(models):
     net = export.weights_from_checkpoint(models[0.0])
     spec = OCPSpec(**SPEC)
     tangent = export.tangent_function(export.dynamics_function(net, "autodiff"))
-    c = LTVController(spec, export.ab_function(net), exact=tangent)
+    c = SQPController(spec, export.ab_function(net), exact=tangent)
     c.reset(GOAL)
     rng = np.random.default_rng(2)
     plan = c.ocp.initial_plan(X0)
     plan.X += rng.normal(0, 0.3, plan.X.shape)
     plan.U += rng.normal(0, 0.5, plan.U.shape)
     J = c._refresh(plan)
-    for a, b in zip(c._corrected(c.linearize(plan)), J):
+    for a, b in zip(c.fallback.corrected(c.linearize(plan)), J):
         assert np.allclose(a, b, atol=1e-12)
-    assert c._drift(plan) == 0.0
+    assert c.fallback.drift(plan) == 0.0
     ab = c.linearize(plan)
     gap = np.sqrt(np.sum((J[3] - ab[3]) ** 2) + np.sum((J[4] - ab[4]) ** 2)) / np.sqrt(
         np.sum(J[3] ** 2) + np.sum(J[4] ** 2)
     )
-    assert c._gap == pytest.approx(gap, rel=1e-12) and c._gap > 0.01
+    assert c.fallback.gap == pytest.approx(gap, rel=1e-12) and c.fallback.gap > 0.01
     shifted = c.ocp.shift(plan)
-    c._E, c._E_at = c._shifted_correction(c._E, c._E_at)
-    moved = c._corrected(c.linearize(shifted))
+    c.fallback.E, c.fallback.E_at = shifted_correction(c.fallback.E, c.fallback.E_at)
+    moved = c.fallback.corrected(c.linearize(shifted))
     fresh = c.linearize(shifted, exact=True)
     N = spec.horizon
     for a, b in zip(moved[3:], fresh[3:]):  # nodes 1..N-2 are the old nodes 2..N-1
         assert np.allclose(a[1 : N - 1], b[1 : N - 1], atol=1e-12)
-    assert c._drift(shifted) > 0.0  # node 0: a new point
+    assert c.fallback.drift(shifted) > 0.0  # node 0: a new point
 
 
 def test_a_stale_correction_is_caught_and_retaken(models):
@@ -147,9 +152,7 @@ def test_a_stale_correction_is_caught_and_retaken(models):
     net = export.weights_from_checkpoint(models[0.0])
     spec = OCPSpec(**SPEC, ipopt={"tol": 1e-10, "max_iter": 300})
     tangent, start, ref_plan = _perturbed_optimum(net, spec)
-    c = LTVController(
-        spec, export.ab_function(net), sqp_iterations=40, step_tolerance=1e-9, exact=tangent, first_iterations=40
-    )
+    c = SQPController(spec, export.ab_function(net), CONVERGED, exact=tangent)
     c.reset(GOAL)
     refresh, calls = c._refresh, []
 
@@ -157,8 +160,8 @@ def test_a_stale_correction_is_caught_and_retaken(models):
         J = refresh(plan, ab)
         calls.append(1)
         if len(calls) == 1:
-            c._E = tuple(-2.0 * e for e in c._E)
-            return c._corrected(ab if ab is not None else c.linearize(plan))
+            c.fallback.E = tuple(-2.0 * e for e in c.fallback.E)
+            return c.fallback.corrected(ab if ab is not None else c.linearize(plan))
         return J
 
     c._refresh = spoiled
@@ -176,29 +179,29 @@ def test_a_hold_ends_on_A_B_only_where_they_are_near_J(models, gap_retry):
     net = export.weights_from_checkpoint(models[0.0])
     spec = OCPSpec(**SPEC)
     tangent = export.tangent_function(export.dynamics_function(net, "autodiff"))
-    c = LTVController(
-        spec, export.ab_function(net), sqp_iterations=6, exact=tangent, fallback_hold=2, gap_retry=gap_retry
+    c = SQPController(
+        spec, export.ab_function(net), SQPOptions(sqp_iterations=6, fallback_hold=2, gap_retry=gap_retry), exact=tangent
     )
     c.reset(GOAL)
-    c._hold = 2
+    c.fallback.hold = 2
     x = X0
     for _ in range(2):  # two steps on the (lagged) fallback
         c(x)
-    assert c._hold == 0 and c._E is not None
+    assert c.fallback.hold == 0 and c.fallback.E is not None
     for gap, predicted in ((0.9, gap_retry), (0.1, False)):
-        c._hold, c._gap = 0, gap
+        c.fallback.hold, c.fallback.gap = 0, gap
         qps_on_J, passes = c.exact_iterations, c.exact_evaluations
         c(x)
         solves = c.records[-1].solves
         if predicted:  # no QP on A, B; J re-taken; hold renewed
             assert c.exact_iterations - qps_on_J == solves and c.exact_evaluations > passes
-            assert c._hold == c.fallback_hold
+            assert c.fallback.hold == c.options.fallback_hold
         else:  # the first QP on A, B
             assert c.exact_iterations - qps_on_J < solves
-        if c._E is None:  # (ended on a pending re-take: one more step)
-            c._hold = 1
+        if c.fallback.E is None:  # (ended on a pending re-take: one more step)
+            c.fallback.hold = 1
             c(x)
-            assert c._E is not None
+            assert c.fallback.E is not None
 
 
 def test_stalls_in_a_row_double_the_hold_up_to_its_cap(models):
@@ -221,21 +224,21 @@ def test_stalls_in_a_row_double_the_hold_up_to_its_cap(models):
     )
     tangent = export.tangent_function(export.dynamics_function(net, "autodiff"))
     x0, goal = np.array([np.cos(2.5), np.sin(2.5), 0.5]), np.array([1.0, 0.0, 0.0])
-    c = LTVController(
-        spec, export.ab_function(net), sqp_iterations=6, exact=tangent, fallback_hold=2, fallback_hold_max=8
+    c = SQPController(
+        spec, export.ab_function(net), SQPOptions(sqp_iterations=6, fallback_hold=2, fallback_hold_max=8), exact=tangent
     )
     c.reset(goal)
     start = c.ocp.initial_plan(x0)
     holds = []
     for _ in range(20):
-        if c._hold == 0:  # this step starts on A, B
+        if c.fallback.hold == 0:  # this step starts on A, B
             c._plan(x0, start)
-            holds.append(c._hold)
+            holds.append(c.fallback.hold)
         else:
             c._plan(x0, start)
     assert holds[:4] == [2, 4, 8, 8], holds
-    c._next_hold = 8
-    c._hold = 0
-    c.exact_map = None  # no tangent: the step runs on A, B without a stall check
+    c.fallback.next_hold = 8
+    c.fallback.hold = 0
+    c.linearizer.exact_map = None  # no tangent: the step runs on A, B without a stall check
     c._plan(x0, start)
-    assert c._next_hold == 2
+    assert c.fallback.next_hold == 2

@@ -1,4 +1,4 @@
-"""The seed sweep and its floors (benchmarks/sweep.py, benchmarks/floors.yaml): the check fails on a
+"""The seed sweep and its floors (``snocp sweep``, benchmarks/floors.yaml): the check fails on a
 model that cannot do the task, names the figure and the floor, and every shipped problem has floors."""
 
 from __future__ import annotations
@@ -9,13 +9,13 @@ from pathlib import Path
 
 import yaml
 
+from snocp.problem import load_problem
+from snocp.runs import sweep
 from tests.conftest import write_problem
 
 ROOT = Path(__file__).resolve().parents[1]
-SWEEP = ROOT / "benchmarks" / "sweep.py"
-sys.path.insert(0, str(ROOT / "benchmarks"))
-
-import sweep  # noqa: E402  (benchmarks/ is not a package)
+FLOORS = ROOT / "benchmarks" / "floors.yaml"
+SWEEP = [sys.executable, "-m", "snocp.cli", "sweep"]
 
 
 def _result(success: float, ret: float, err: float) -> dict:
@@ -46,7 +46,7 @@ def test_below_floors_sees_each_kind_of_floor():
 
 
 def test_every_shipped_problem_has_floors():
-    table = sweep.load_floors()
+    table = sweep.load_floors(FLOORS)
     shipped = {p.stem for p in (ROOT / "problems").glob("*.yaml")}
     assert shipped <= set(table)
     for name, entry in table.items():
@@ -79,8 +79,7 @@ def test_the_check_fails_on_a_broken_model(tmp_path):
     (tmp_path / "floors.yaml").write_text(yaml.safe_dump(floors))
     out = subprocess.run(
         [
-            sys.executable,
-            str(SWEEP),
+            *SWEEP,
             "--check",
             "--ci",
             "--floors",
@@ -103,14 +102,13 @@ def test_the_check_fails_on_a_broken_model(tmp_path):
 
 
 def test_settings_change_the_problem_and_are_checked(tmp_path):
-    problem = sweep.with_settings(
-        str(ROOT / "problems" / "mountain_car.yaml"), ["ocp.horizon=40", "structured.disturbance_gain=0.5"]
+    problem = load_problem(
+        ROOT / "problems" / "mountain_car.yaml", settings=["ocp.horizon=40", "structured.disturbance_gain=0.5"]
     )
     assert problem.ocp.horizon == 40 and problem.structured.disturbance_gain == 0.5
     out = subprocess.run(
         [
-            sys.executable,
-            str(SWEEP),
+            *SWEEP,
             str(ROOT / "problems" / "mountain_car.yaml"),
             "--set",
             "ocp.horizon=abc",
@@ -121,7 +119,7 @@ def test_settings_change_the_problem_and_are_checked(tmp_path):
         text=True,
         timeout=120,
     )
-    assert out.returncode != 0
+    assert out.returncode == 2
     assert "ocp.horizon" in out.stderr and "Traceback" not in out.stderr
 
 
@@ -154,13 +152,13 @@ def test_the_baseline_check_names_every_changed_episode():
 
 
 def test_every_ci_floor_has_a_recorded_baseline_of_its_episodes():
-    table = sweep.load_floors()
+    table = sweep.load_floors(FLOORS)
     for name, entry in table.items():
         if not entry.get("ci"):
             continue
         import json
 
-        baseline = json.loads(sweep.baseline_path(name).read_text())
+        baseline = json.loads(sweep.baseline_path(name, FLOORS).read_text())
         for mode, limits in entry["floors"].items():
             assert len(baseline["episode_records"][mode]) == limits.get("episodes", entry["episodes"])
 
@@ -168,8 +166,7 @@ def test_every_ci_floor_has_a_recorded_baseline_of_its_episodes():
 def test_a_sweep_seed_of_the_aggregation_rounds_is_refused(tmp_path):
     out = subprocess.run(
         [
-            sys.executable,
-            str(SWEEP),
+            *SWEEP,
             str(ROOT / "problems" / "chain6_reach.yaml"),
             "--seed",
             "1003",
@@ -180,4 +177,4 @@ def test_a_sweep_seed_of_the_aggregation_rounds_is_refused(tmp_path):
         text=True,
         timeout=120,
     )
-    assert out.returncode != 0 and "aggregation rounds" in out.stderr and "Traceback" not in out.stderr
+    assert out.returncode == 2 and "aggregation rounds" in out.stderr and "Traceback" not in out.stderr

@@ -11,6 +11,7 @@ import pytest
 import torch
 
 from snocp.data.dataset import Dataset
+from snocp.model import losses
 from snocp.model import train as train_mod
 from snocp.problem import ConfigError, ModelConfig, TrainConfig, load_problem
 from snocp.runs.cache import hashes
@@ -180,10 +181,10 @@ def _two_controls_data(seed: int = 0) -> Dataset:
 def test_the_control_metric_is_the_least_squares_models_inverse_B():
     data, B = _two_controls_data()
     t = {k: torch.from_numpy(getattr(data, k)) for k in ("x", "u", "xdot")}
-    W = train_mod.control_metric(t["x"], t["u"], t["xdot"], t["x"], (0, 1))
+    W = losses.control_metric(t["x"], t["u"], t["xdot"], t["x"], (0, 1))
     np.testing.assert_allclose(W.numpy(), np.linalg.inv(B), atol=1e-8)  # exact data: B_0 = B
     with pytest.raises(ValueError, match=r"control_loss_rows: the least-squares B has no inverse on the rows \[0, 0\]"):
-        train_mod.control_metric(t["x"], t["u"], t["xdot"], t["x"], (0, 0))
+        losses.control_metric(t["x"], t["u"], t["xdot"], t["x"], (0, 0))
 
 
 def test_the_control_loss_counts_an_error_by_the_control_it_would_take():
@@ -194,15 +195,15 @@ def test_the_control_loss_counts_an_error_by_the_control_it_would_take():
     xdot = -0.5 * x + u @ torch.from_numpy(B).T
     Uo, s, _ = np.linalg.svd(B)
     metric, u_weight = torch.from_numpy(np.linalg.inv(B)), torch.ones(2, dtype=torch.float64)
-    losses = {}
+    results = {}
     for name, d in (("strong", Uo[:, 0]), ("weak", Uo[:, 1])):
         model = lambda x_, u_, d=d: xdot + 0.01 * torch.from_numpy(d)  # f = the truth + an error along d
-        losses[name] = (
-            float(train_mod.control_loss(model, x, u, xdot, (0, 1), metric, u_weight)),
-            float(train_mod.loss_fn(model, x, u, xdot)),
+        results[name] = (
+            float(losses.control_loss(model, x, u, xdot, (0, 1), metric, u_weight)),
+            float(losses.loss_fn(model, x, u, xdot)),
         )
-    assert losses["weak"][1] == pytest.approx(losses["strong"][1])
-    assert losses["weak"][0] / losses["strong"][0] == pytest.approx((s[0] / s[1]) ** 2, rel=1e-9)
+    assert results["weak"][1] == pytest.approx(results["strong"][1])
+    assert results["weak"][0] / results["strong"][0] == pytest.approx((s[0] / s[1]) ** 2, rel=1e-9)
     assert (s[0] / s[1]) ** 2 > 1e3
 
 

@@ -20,7 +20,7 @@ after the other and with `--workers 1` (one episode at a time, the cleanest timi
 and export included; run when DIR does not exist or with `--run`, else read from DIR's run folders).
 `--tests` times `python -m pytest -q`. Timings that the page does not re-measure (the test suite,
 the cold runs) are kept in `<results>/results_page.json` between runs, with their date. The seed
-sweeps' table is read from `<results>/sweeps/*.json` (`benchmarks/sweep.py`). The N-link chains'
+sweeps' table is read from `<results>/sweeps/*.json` (`snocp sweep`). The N-link chains'
 own-file figures are carried in CARRIED below with the date and command that produced them.
 Other pages link docs/results.md instead of restating its numbers; tests/test_docs.py checks that.
 """
@@ -143,8 +143,7 @@ model:
 snocp solve problems/chain6_reach.yaml --workers 1
 snocp solve problems/chain8_reach.yaml --workers 1
 snocp solve problems/chain10_reach.yaml --workers 1
-python benchmarks/heldout.py --problem problems/chain10_reach.yaml --variants base --seeds 2 3 4 5 6 7 8 9
-python benchmarks/chain_oracle.py --problem problems/chain10_reach.yaml [--plan]
+for s in 2 3 4 5 6 7 8 9; do snocp sweep problems/chain10_reach.yaml --seed $s --episodes 20 --modes structured; done
 ```
 
 | problem | state | file | held out | from an empty cache |
@@ -153,15 +152,18 @@ python benchmarks/chain_oracle.py --problem problems/chain10_reach.yaml [--plan]
 | `chain8_reach.yaml` | 16 | 10/10 | 35/40 | 20-28 min |
 | `chain10_reach.yaml` | 20 | 8/10 | 124/160 | 23.4 min |
 
-On the 10-link chain's exact equations (`benchmarks/chain_oracle.py`) the same controller
-reaches 39/50 heading for the goal, and 48/50 when it plans each episode first and tracks the
-plan (`--plan`). The road to these settings: [the 10-link chain study](studies/chain-n10.md).""",
+On the 10-link chain's exact equations the same controller, the structured SQP, reaches 39/50
+heading for the goal, and 48/50 when it plans each episode first and tracks the plan (measured
+with `benchmarks/chain_oracle.py`, a script of commit 3141f0a, no longer in the repository). The
+`oracle` mode (`snocp compare problems/chain10_reach.yaml --modes structured,oracle`) solves the
+file's OCP with IPOPT on those equations instead; its figures are not carried here. The road to
+these settings, and how to rerun them: [the 10-link chain study](studies/chain-n10.md).""",
     },
 }
 
 
 def sweep_table(results: Path) -> list[str]:
-    """The seed sweeps of the shipped problem files (``benchmarks/sweep.py``, no ``--set``) that
+    """The seed sweeps of the shipped problem files (``snocp sweep``, no ``--set``) that
     ran on the files as they are now (the same problem hash), newest first per problem."""
     from snocp.problem import load_problem
 
@@ -189,7 +191,7 @@ def sweep_table(results: Path) -> list[str]:
             f"{s['mean_env_return']:.2f} ({s['env_return_min']:.2f}) | {s['final_error_median']:.4f} "
             f"({s['final_error_p90']:.4f}) | {s['step_ms_median']:.2f} | {model} | {date} |"
         )
-    return lines if rows else ["(no sweep of the current files yet: `python benchmarks/sweep.py --check`)"]
+    return lines if rows else ["(no sweep of the current files yet: `snocp sweep --check`)"]
 
 
 def solve_table(results: Path) -> tuple[list[str], dict]:
@@ -231,7 +233,7 @@ def compare_table(results: Path) -> tuple[list[str], dict | None]:
         "step_time_ms_p90",
         "step_time_ms_mean",
         "solver_time_ms_median",
-        "ipopt_iterations_median",
+        "solver_iterations_median",
         "fallback_steps",
     ]
     lines = [
@@ -371,7 +373,7 @@ def write_page(results: Path, out: Path, state: dict) -> None:
         "The chains sweep the structured mode only.",
         "",
         "```bash",
-        "python benchmarks/sweep.py --check          # every problem of benchmarks/floors.yaml, with its seed",
+        "snocp sweep --check          # every problem of benchmarks/floors.yaml, with its seed",
         "```",
         "",
         *sweep_table(results),

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import casadi as ca
 import numpy as np
+import numpy.typing as npt
 
 from snocp.util import interrupts
 
@@ -31,10 +32,11 @@ class BufferedFunction:
         self._buffer, self._eval = fn.buffer()
         self._in = [self._slot(fn.sparsity_in(i)) for i in range(fn.n_in())]
         self._out = [self._slot(fn.sparsity_out(i)) for i in range(fn.n_out())]
+        # (casadi's stub lists the C++ size argument, which the buffer typemap takes from the memoryview)
         for i, (_, nz, _) in enumerate(self._in):
-            self._buffer.set_arg(i, memoryview(nz))
+            self._buffer.set_arg(i, memoryview(nz))  # type: ignore[call-arg]
         for i, (_, nz, _) in enumerate(self._out):
-            self._buffer.set_res(i, memoryview(nz))
+            self._buffer.set_res(i, memoryview(nz))  # type: ignore[call-arg]
 
     @staticmethod
     def _slot(sp: ca.Sparsity) -> tuple:
@@ -48,7 +50,7 @@ class BufferedFunction:
         )
         return shape, np.zeros(sp.nnz()), where
 
-    def __call__(self, *args) -> list[np.ndarray]:
+    def __call__(self, *args: npt.ArrayLike) -> list[np.ndarray]:
         if len(args) != len(self._in):
             raise TypeError(f"{self.fn.name()}: expected {len(self._in)} arguments, got {len(args)}")
         for i, ((shape, nz, where), a) in enumerate(zip(self._in, args)):

@@ -8,13 +8,15 @@ from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
+import casadi as ca
 import numpy as np
 
-from snocp.control.mpc import LTVController, MPCController, NLPController
+from snocp.control.mpc import ClosedLoopController, MPCController, NLPController
 from snocp.control.ocp import OCPSpec
-from snocp.control.plan import EpisodePlanner
+from snocp.control.plan import EpisodePlanner, Planner
+from snocp.control.sqp import SQPController, SQPOptions
 from snocp.model import export
-from snocp.problem import LQR_TERMINAL, Problem, modes
+from snocp.problem import LQR_TERMINAL, PlanConfig, Problem, modes
 from snocp.problem.cost import Cost, from_config, lqr_terminal_weight
 from snocp.problem.modes import MODE_NAMES
 
@@ -26,22 +28,28 @@ def problem_cost(problem: Problem, export_dir: str | Path | None = None) -> Cost
     """The problem's cost object (built once per process and problem; with ``ocp.Q_terminal: lqr``
     once per trained model, whose export in ``export_dir`` gives the terminal weight)."""
     lqr = problem.ocp.Q_terminal == LQR_TERMINAL
-    if lqr and export_dir is None:
-        raise ValueError(
-            f"{problem.path}: ocp.Q_terminal: {LQR_TERMINAL} is computed from the trained model: pass its export_dir"
-        )
+    lqr_export = _lqr_export(problem, export_dir) if lqr else None
     # Functions given in Python are told apart by identity (two lambdas share a qualified name).
     key = (
         problem.path,
         problem.section_hash("ocp", "task"),
         id(problem.ocp.stage_cost),
         id(problem.ocp.terminal_cost),
-        str(export_dir) if lqr else None,
+        str(lqr_export) if lqr_export is not None else None,
     )
     if key not in _COSTS:
-        P = terminal_weight(problem, export_dir) if lqr else None
+        P = terminal_weight(problem, lqr_export) if lqr_export is not None else None
         _COSTS[key] = from_config(problem.ocp, problem.task, problem.nx, problem.nu, problem.base_dir, P)
     return _COSTS[key]
+
+
+def _lqr_export(problem: Problem, export_dir: str | Path | None) -> str | Path:
+    """The export whose model gives ``ocp.Q_terminal: lqr`` its matrix (an error without one)."""
+    if export_dir is None:
+        raise ValueError(
+            f"{problem.path}: ocp.Q_terminal: {LQR_TERMINAL} is computed from the trained model: pass its export_dir"
+        )
+    return export_dir
 
 
 def terminal_weight(problem: Problem, export_dir: str | Path) -> np.ndarray:
@@ -55,7 +63,7 @@ def terminal_weight(problem: Problem, export_dir: str | Path) -> np.ndarray:
     return _TERMINAL_WEIGHTS[key]
 
 
-def lqr_weight_at_goal(problem: Problem, tangent) -> np.ndarray:
+def lqr_weight_at_goal(problem: Problem, tangent: ca.Function) -> np.ndarray:
     """P of the infinite-horizon LQR with the stage weights Q, R on the dynamics ``tangent`` ((x, u)
     -> (f, df/dx, df/du)) linearised at ``task.goal_state`` and u = 0 (clipped to the bounds), in
     the OCP's Euler step x+ = x + dt f."""
@@ -73,7 +81,13 @@ def ocp_spec(problem: Problem, export_dir: str | Path | None = None) -> OCPSpec:
     needed only by ``ocp.Q_terminal: lqr``."""
     o = problem.ocp
     cost = problem_cost(problem, export_dir)
-    Q_terminal = o.Q_terminal if o.Q_terminal != LQR_TERMINAL else terminal_weight(problem, export_dir)
+    Q_terminal: tuple | np.ndarray
+    if isinstance(o.Q_terminal, str):  # LQR_TERMINAL, the one word the reader allows
+        Q_terminal = terminal_weight(problem, _lqr_export(problem, export_dir))
+    else:
+        Q_terminal = o.Q_terminal
+    if problem.env.dt is None:
+        raise ValueError(f"{problem.path}: env.dt: no time step (not resolved from a plant, nor set)")
     return OCPSpec(
         nx=problem.nx,
         nu=problem.nu,
@@ -100,7 +114,7 @@ def has_oracle(problem: Problem) -> bool:
     return problem.plant is not None and problem.plant.plant.has_dynamics
 
 
-def true_dynamics(problem: Problem, dt: float | None = None):
+def true_dynamics(problem: Problem, dt: float | None = None) -> ca.Function:
     """The plant's true (x, u) -> xdot as a CasADi Function (see ``Plant.dynamics``)."""
     if not has_oracle(problem):
         raise ValueError(
@@ -110,11 +124,15 @@ def true_dynamics(problem: Problem, dt: float | None = None):
 
 
 # --------------------------------------------------------------------------------- builders
-def _sqp(derivatives: str):
+# (problem, the trained model's export folder, its checkpoint if the mode needs it) -> the controller
+Builder = Callable[[Problem, Path, dict | None], ClosedLoopController]
+
+
+def _sqp(derivatives: str) -> Callable[[Problem, Path, dict | None], SQPController]:
     """The SQP with the structured section's settings on one derivative source: the learned A, B
     ("AB"), or the exact tangent of the network by autodiff or finite differences."""
 
-    def build(problem, export_dir: Path, checkpoint):
+    def build(problem: Problem, export_dir: Path, checkpoint: dict | None) -> SQPController:
         spec = ocp_spec(problem, export_dir)
         lin = export.load_function(Path(export_dir) / export.MODE_FILES[derivatives])
         if derivatives != "AB":
@@ -137,36 +155,16 @@ def _sqp(derivatives: str):
                 exact_pass = export.tangent_horizon_function(net, spec.horizon) if exact is not None else None
             elif derivatives == "autodiff":
                 horizon_pass = export.tangent_horizon_function(net, spec.horizon)
-        return LTVController(
-            spec,
-            lin,
-            st.sqp_iterations,
-            st.step_tolerance,
-            problem.model.state_offset,
-            st.first_iterations,
-            st.line_search,
-            exact,
-            st.stall_ratio,
-            st.fallback_hold,
-            st.qp_solver,
-            st.qp_options,
-            st.fallback_hold_max,
-            AB_horizon=horizon_pass,
-            exact_horizon=exact_pass,
-            wrap_indices=problem.model.wrap_indices,
-            disturbance_gain=st.disturbance_gain,
-            disturbance_indices=st.disturbance_indices,
-            fallback_tangent=st.fallback_tangent,
-            target_control=st.target_control,
-        )
+        options = SQPOptions.from_config(st, problem.model)
+        return SQPController(spec, lin, options, exact=exact, AB_horizon=horizon_pass, exact_horizon=exact_pass)
 
     return build
 
 
-def _nlp(function: str):
+def _nlp(function: str) -> Callable[[Problem, Path, dict | None], NLPController]:
     """IPOPT on the full nonlinear NLP, with the derivatives the exported ``function`` carries."""
 
-    def build(problem, export_dir: Path, checkpoint):
+    def build(problem: Problem, export_dir: Path, checkpoint: dict | None) -> NLPController:
         spec = ocp_spec(problem, export_dir)
         if function == "fd":
             # Finite differences give first derivatives; a Hessian by differencing them again is
@@ -178,17 +176,17 @@ def _nlp(function: str):
     return build
 
 
-def _structured(problem, export_dir: Path, checkpoint):
+def _structured(problem: Problem, export_dir: Path, checkpoint: dict | None) -> MPCController:
     method = problem.structured.method
     return (_sqp("AB") if method == "ltv" else _nlp("structured"))(problem, export_dir, checkpoint)
 
 
-def _oracle(problem, export_dir: Path, checkpoint):
+def _oracle(problem: Problem, export_dir: Path, checkpoint: dict | None) -> NLPController:
     # The plant's one-step map over dt as xdot, so the OCP's Euler step reproduces the plant.
     return NLPController(ocp_spec(problem, export_dir), true_dynamics(problem, problem.env.dt))
 
 
-def _mppi(problem, export_dir: Path, checkpoint):
+def _mppi(problem: Problem, export_dir: Path, checkpoint: dict | None) -> ClosedLoopController:
     from snocp.control.mppi import MPPIController  # deferred: torch
     from snocp.model.train import build_model  # deferred: torch
 
@@ -217,7 +215,7 @@ def _mppi(problem, export_dir: Path, checkpoint):
     )
 
 
-BUILDERS: dict[str, Callable] = {
+BUILDERS: dict[str, Builder] = {
     "structured": _structured,
     "autodiff_sqp": _sqp("autodiff"),
     "fd_sqp": _sqp("fd"),
@@ -230,7 +228,7 @@ BUILDERS: dict[str, Callable] = {
 assert set(BUILDERS) == set(MODE_NAMES), "every mode of snocp.problem.modes has one builder"
 
 
-def make_mpc(problem: Problem, export_dir: Path, mode: str, checkpoint: dict | None = None) -> MPCController:
+def make_mpc(problem: Problem, export_dir: Path, mode: str, checkpoint: dict | None = None) -> ClosedLoopController:
     """The controller of ``mode`` (``snocp.problem.modes``): MPC on the exported dynamics in ``export_dir``
     (``oracle``: on the plant's true equations; ``mppi``: sampling on the torch model of ``checkpoint``)."""
     modes.get(mode)  # an unknown mode: a ValueError naming the closest
@@ -238,31 +236,45 @@ def make_mpc(problem: Problem, export_dir: Path, mode: str, checkpoint: dict | N
     mpc = build(problem, export_dir, checkpoint)
     plan = problem.ocp.plan
     if plan is not None and isinstance(mpc, MPCController):
-        mpc.planner = episode_planner(problem, lambda p: build(p, export_dir, checkpoint))
+        mpc.planner = episode_planner(problem, lambda p: _receding(build(p, export_dir, checkpoint), mode))
     return mpc
 
 
-def episode_planner(problem: Problem, build) -> EpisodePlanner:
+def _receding(controller: ClosedLoopController, mode: str) -> MPCController:
+    """A controller that ``ocp.plan`` can plan with: an MPC one (it holds its plan)."""
+    if not isinstance(controller, MPCController):
+        raise TypeError(f"ocp.plan: mode {mode} plans with {type(controller).__name__}, not an MPC controller")
+    return controller
+
+
+def episode_planner(problem: Problem, build: Callable[[Problem], Planner]) -> EpisodePlanner:
     """The planner of ``ocp.plan``: ``build(plan problem) -> controller`` for each plan length."""
+    plan = _plan_config(problem)
     return EpisodePlanner(
         lambda n: build(plan_problem(problem, n)),
         plan_steps(problem),
-        problem.ocp.plan.replan_every,
+        plan.replan_every,
         problem.ocp.horizon,
-        problem.ocp.plan.track_controls,
+        plan.track_controls,
     )
+
+
+def _plan_config(problem: Problem) -> PlanConfig:
+    if problem.ocp.plan is None:
+        raise ValueError(f"{problem.path}: ocp.plan: not set (no episode plan)")
+    return problem.ocp.plan
 
 
 def plan_steps(problem: Problem) -> int:
     """The episode length that ``ocp.plan`` plans for: ``plan.steps``, else ``evaluation.steps``."""
-    return problem.ocp.plan.steps or problem.evaluation.steps
+    return _plan_config(problem).steps or problem.evaluation.steps
 
 
 def plan_problem(problem: Problem, steps: int | None = None) -> Problem:
     """The problem whose OCP is ``ocp.plan``'s: ``steps`` nodes (default: the whole episode,
     :func:`plan_steps`) with the plan's weights, solved to convergence (``plan.iterations`` SQP
     iterations on the first step, which is the only one it solves), without an offset-free estimate."""
-    o, plan, st = problem.ocp, problem.ocp.plan, problem.structured
+    o, plan, st = problem.ocp, _plan_config(problem), problem.structured
     ocp = replace(
         o,
         horizon=steps or plan_steps(problem),

@@ -32,8 +32,10 @@ problem-file field, as it changes no number).
 
 from __future__ import annotations
 
-import math
 import time
+from collections.abc import Callable
+from types import ModuleType
+from typing import Any
 
 import numpy as np
 import torch
@@ -43,42 +45,21 @@ from snocp.control.ocp import OCPSpec
 from snocp.problem import MPPI_VARIANTS as VARIANTS
 from snocp.problem import MPPIConfig, kmppi_support_pts
 
+Tensor = torch.Tensor
+StageCost = Callable[[Tensor, Tensor, Tensor], Tensor]  # (x, u, goal) -> l, batched over rows
+TerminalCost = Callable[[Tensor, Tensor], Tensor]  # (x, goal) -> m
+Rollout = Callable[[Tensor, Tensor], Tensor]  # pytorch-mppi's (x, u) -> x+, (x, u) -> cost, (states, actions) -> cost
 
-def _torch_quadratic(spec: OCPSpec):
-    """(stage, terminal) torch functions equal to the spec's cost, or None if it is not the
-    built-in quadratic (checked at random points against CasADi)."""
+
+def _torch_quadratic(spec: OCPSpec) -> tuple[StageCost, TerminalCost] | None:
+    """(stage, terminal) torch functions of the spec's cost (:meth:`Cost.torch_terms`), or None if
+    it has none or they do not equal the CasADi cost at random points."""
     cost = spec.objective
-    if not cost.name.startswith("quadratic"):
+    terms = cost.torch_terms()
+    if terms is None:
         return None
+    stage, terminal = terms
     nx, nu = spec.nx, spec.nu
-    Q, R, QN = (
-        torch.tensor(np.asarray(v, dtype=float), dtype=torch.float64) for v in (spec.Q, spec.R, spec.Q_terminal)
-    )
-    if Q.numel() != nx or R.numel() != nu or QN.numel() not in (nx, nx * nx):
-        return None
-    full = QN.numel() == nx * nx and nx > 1  # ocp.Q_terminal: lqr (a matrix)
-    QN = QN.reshape(nx, nx) if full else QN.reshape(nx)
-    # Which entries are wrapped: a full turn off the goal costs (almost) nothing there.
-    zero_g, zero_u = np.zeros(nx), np.zeros((1, nu))
-    wrapped = []
-    for i in range(nx):
-        x = np.zeros((1, nx))
-        x[0, i] = 2 * math.pi
-        wrapped.append(bool(cost.stage_batch(x, zero_u, zero_g)[0] < 1e-9 and cost.terminal_batch(x, zero_g)[0] < 1e-9))
-    mask = torch.tensor(wrapped)
-
-    def err(x, g):
-        e = x - g
-        return torch.where(mask, 2 * torch.sin(e / 2), e)
-
-    def stage(x, u, g):
-        e = err(x, g)
-        return (e * e * Q).sum(-1) + (u * u * R).sum(-1)
-
-    def terminal(x, g):
-        e = err(x, g)
-        return ((e @ QN) * e).sum(-1) if full else (e * e * QN).sum(-1)
-
     rng = np.random.default_rng(0)
     X, U, G = rng.normal(scale=3.0, size=(64, nx)), rng.normal(size=(64, nu)), rng.normal(size=nx)
     t = lambda a: torch.from_numpy(a)
@@ -126,37 +107,10 @@ class MPPIController:
         self.w_action_seq_cost, self.delta_t = float(w_action_seq_cost), float(delta_t)
         self.kernel_sigma = float(kernel_sigma)
         self.num_support_pts = kmppi_support_pts(num_support_pts, self.horizon)
-        dt = spec.dt
-        cost = spec.objective
         fast = _torch_quadratic(spec) if torch_cost else None
         self.torch_cost = fast is not None
-        lo = torch.tensor([v if np.isfinite(v) else -1e9 for v in spec.x_lower], dtype=torch.float64)
-        hi = torch.tensor([v if np.isfinite(v) else 1e9 for v in spec.x_upper], dtype=torch.float64)
         self.goal_t = torch.zeros(spec.nx, dtype=torch.float64)
-
-        def dynamics(x, u):
-            with torch.no_grad():
-                return x + dt * model(x, u)
-
-        def running_cost(x, u):
-            viol = torch.relu(x - hi) + torch.relu(lo - x)
-            if fast is not None:
-                stage = fast[0](x, u, self.goal_t)
-            else:
-                stage = torch.from_numpy(cost.stage_batch(x.numpy(), u.numpy(), self.goal_t.numpy()))
-            return stage + bound_penalty * viol.sum(-1)
-
-        def terminal_cost(states, actions):
-            last = states[..., -1, :]
-            if fast is not None:
-                m = fast[1](last, self.goal_t)
-            else:
-                m = torch.from_numpy(cost.terminal_batch(last.reshape(-1, spec.nx).numpy(), self.goal_t.numpy()))
-                m = m.reshape(last.shape[:-1])
-            return (terminal_weight * m).squeeze(0)
-
-        u_lo = torch.tensor(spec.u_lower, dtype=torch.float64)
-        u_hi = torch.tensor(spec.u_upper, dtype=torch.float64)
+        dynamics, running_cost, terminal_cost = self._rollout_functions(fast, bound_penalty, terminal_weight)
         common = dict(
             num_samples=self.num_samples,
             horizon=self.horizon,
@@ -166,12 +120,69 @@ class MPPIController:
             noise_abs_cost=noise_abs_cost,
         )
         sigma = torch.diag(torch.tensor(noise_sigma, dtype=torch.float64) ** 2)
-        if variant == "mppi":
-            make = lambda: _lib.MPPI(dynamics, running_cost, spec.nx, sigma, u_min=u_lo, u_max=u_hi, **common)
-        elif variant == "smppi":
+        self._make = self._sampler(
+            _lib, dynamics, running_cost, sigma, common, w_action_seq_cost, delta_t, kernel_sigma
+        )
+        self.mppi = self._make()
+        self.records: list[StepRecord] = []
+        self.consecutive_failures = 0
+
+    def _rollout_functions(
+        self, fast: tuple[StageCost, TerminalCost] | None, bound_penalty: float, terminal_weight: float
+    ) -> tuple[Rollout, Rollout, Rollout]:
+        """pytorch-mppi's dynamics (an Euler step of the torch model), running cost (the OCP's
+        stage cost plus the state-bound penalty) and terminal cost (the OCP's, times
+        ``terminal_weight``), towards the goal ``self.goal_t`` of the episode; ``fast``: the torch
+        form of the cost (:func:`_torch_quadratic`), else CasADi's."""
+        spec, model, dt = self.spec, self.model, self.spec.dt
+        cost = spec.objective
+        lo = torch.tensor([v if np.isfinite(v) else -1e9 for v in spec.x_lower], dtype=torch.float64)
+        hi = torch.tensor([v if np.isfinite(v) else 1e9 for v in spec.x_upper], dtype=torch.float64)
+
+        def dynamics(x: Tensor, u: Tensor) -> Tensor:
+            with torch.no_grad():
+                return x + dt * model(x, u)
+
+        def running_cost(x: Tensor, u: Tensor) -> Tensor:
+            viol = torch.relu(x - hi) + torch.relu(lo - x)
+            if fast is not None:
+                stage = fast[0](x, u, self.goal_t)
+            else:
+                stage = torch.from_numpy(cost.stage_batch(x.numpy(), u.numpy(), self.goal_t.numpy()))
+            return stage + bound_penalty * viol.sum(-1)
+
+        def terminal_cost(states: Tensor, actions: Tensor) -> Tensor:
+            last = states[..., -1, :]
+            if fast is not None:
+                m = fast[1](last, self.goal_t)
+            else:
+                m = torch.from_numpy(cost.terminal_batch(last.reshape(-1, spec.nx).numpy(), self.goal_t.numpy()))
+                m = m.reshape(last.shape[:-1])
+            return (terminal_weight * m).squeeze(0)
+
+        return dynamics, running_cost, terminal_cost
+
+    def _sampler(
+        self,
+        lib: ModuleType,
+        dynamics: Rollout,
+        running_cost: Rollout,
+        sigma: Tensor,
+        common: dict,
+        w_action_seq_cost: float,
+        delta_t: float,
+        kernel_sigma: float,
+    ) -> Callable[[], Any]:
+        """A function that makes a fresh pytorch-mppi controller of the variant (at every reset)."""
+        spec = self.spec
+        u_lo = torch.tensor(spec.u_lower, dtype=torch.float64)
+        u_hi = torch.tensor(spec.u_upper, dtype=torch.float64)
+        if self.variant == "mppi":
+            return lambda: lib.MPPI(dynamics, running_cost, spec.nx, sigma, u_min=u_lo, u_max=u_hi, **common)
+        if self.variant == "smppi":
             # The sampled control is the action's rate; its bounds allow crossing the box in one step.
             rate = (u_hi - u_lo) / delta_t
-            make = lambda: _lib.SMPPI(
+            return lambda: lib.SMPPI(
                 dynamics,
                 running_cost,
                 spec.nx,
@@ -184,23 +195,18 @@ class MPPIController:
                 delta_t=delta_t,
                 **common,
             )
-        else:
-            kernel = _lib.RBFKernel(sigma=kernel_sigma)
-            make = lambda: _lib.KMPPI(
-                dynamics,
-                running_cost,
-                spec.nx,
-                sigma,
-                u_min=u_lo,
-                u_max=u_hi,
-                num_support_pts=self.num_support_pts,
-                kernel=kernel,
-                **common,
-            )
-        self._make = make
-        self.mppi = self._make()
-        self.records: list[StepRecord] = []
-        self.consecutive_failures = 0
+        kernel = lib.RBFKernel(sigma=kernel_sigma)
+        return lambda: lib.KMPPI(
+            dynamics,
+            running_cost,
+            spec.nx,
+            sigma,
+            u_min=u_lo,
+            u_max=u_hi,
+            num_support_pts=self.num_support_pts,
+            kernel=kernel,
+            **common,
+        )
 
     @property
     def rollouts_per_step(self) -> int:

@@ -22,6 +22,7 @@ are the learned A and B).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TypeVar
 
 import casadi as ca
 import numpy as np
@@ -29,6 +30,12 @@ import numpy as np
 from snocp.problem import OCPConfig, StructuredConfig
 from snocp.problem.cost import Cost, reference
 from snocp.util import interrupts
+
+# The LTV problem's parameters along a plan: X_bar (nx, N), U_bar (nu, N), F_bar (nx, N) (the
+# dynamics' xdot at the plan's nodes), A (N, nx, nx), B (N, nx, nu).
+Linearization = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+
+Sym = TypeVar("Sym", ca.MX, ca.SX)  # an expression of either CasADi symbol type
 
 
 @dataclass(frozen=True)
@@ -39,7 +46,7 @@ class OCPSpec:
     dt: float
     Q: tuple
     R: tuple
-    Q_terminal: tuple
+    Q_terminal: tuple | np.ndarray  # a diagonal, or the matrix of ocp.Q_terminal: lqr
     x_lower: tuple
     x_upper: tuple
     u_lower: tuple
@@ -55,6 +62,15 @@ class OCPSpec:
     @property
     def objective(self) -> Cost:
         return self.cost if self.cost is not None else Cost.quadratic(self.Q, self.R, self.Q_terminal)
+
+    def soft_bound_penalty(self, S: Sym) -> Sym:
+        """w * sum(s): the L1 penalty of the state-bound slacks (the NLP's and the QP's)."""
+        return self.soft_bound_weight * ca.sum1(ca.vec(S))
+
+    def proximal_term(self, X: Sym, U: Sym, X_bar: Sym, U_bar: Sym) -> Sym:
+        """rho ||w - w_bar||^2 over the nodes 0..N-1 and the controls: the LTV step kept near the
+        linearisation point (the NLP's and the QP's)."""
+        return self.proximal_weight * (ca.sumsqr(X[:, : self.horizon] - X_bar) + ca.sumsqr(U - U_bar))
 
 
 @dataclass
@@ -86,37 +102,67 @@ class MultipleShootingOCP:
     def __init__(self, spec: OCPSpec, f: ca.Function | None = None):
         self.spec = spec
         self.linearized = f is None
-        nx, nu, N, dt = spec.nx, spec.nu, spec.horizon, spec.dt
-
         # Decision variables: states at every node, controls on every interval (fatrop: one
         # symbol per stage, so that the NLP can be laid out stage by stage, see _stagewise).
         self.fatrop = spec.solver == "fatrop" and not self.linearized
         self.soft = spec.soft_bound_weight > 0
-        if self.fatrop:
-            xs = [ca.MX.sym(f"x_{k}", nx) for k in range(N + 1)]
-            us = [ca.MX.sym(f"u_{k}", nu) for k in range(N)]
-            ss = [ca.MX.sym(f"s_{k + 1}", nx) for k in range(N)] if self.soft else []
-            X, U = ca.horzcat(*xs), ca.horzcat(*us)
+        stages = self._stage_symbols() if self.fatrop else None
+        if stages is not None:
+            X, U = ca.horzcat(*stages[0]), ca.horzcat(*stages[1])
         else:
-            X = ca.MX.sym("X", nx, N + 1)
-            U = ca.MX.sym("U", nu, N)
-        x_init = ca.MX.sym("x_init", nx)
-        x_goal = ca.MX.sym("x_goal", nx + nu, N + 1)  # each node's goal and control reference (cost.reference)
+            X = ca.MX.sym("X", spec.nx, spec.horizon + 1)
+            U = ca.MX.sym("U", spec.nu, spec.horizon)
+        x_init = ca.MX.sym("x_init", spec.nx)
+        # each node's goal and control reference (cost.reference)
+        x_goal = ca.MX.sym("x_goal", spec.nx + spec.nu, spec.horizon + 1)
         params = [x_init, x_goal]
+        xdot = self._dynamics(X, U, f, params)
+        g, S = self._constrain(X, xdot, x_init, stages)
+        objective = spec.objective
+        cost = self._objective(objective, X, U, S, x_goal, params)
 
-        # State derivative on every interval, all nodes in one mapped call.
-        if self.linearized:
-            X_bar, U_bar = ca.MX.sym("X_bar", nx, N), ca.MX.sym("U_bar", nu, N)
-            F_bar = ca.MX.sym("F_bar", nx, N)
-            A_all, B_all = ca.MX.sym("A", nx, nx * N), ca.MX.sym("B", nx, nu * N)
-            params += [X_bar, U_bar, F_bar, A_all, B_all]
-            dx, du = ca.MX.sym("dx", nx), ca.MX.sym("du", nu)
-            A, B, fb = ca.MX.sym("A_k", nx, nx), ca.MX.sym("B_k", nx, nu), ca.MX.sym("f_k", nx)
-            lin = ca.Function("f_lin", [dx, du, A, B, fb], [fb + ca.mtimes(A, dx) + ca.mtimes(B, du)])
-            xdot = lin.map(N)(X[:, :N] - X_bar, U - U_bar, A_all, B_all, F_bar)
-        else:
-            xdot = f.map(N)(X[:, :N], U)
+        # Solve with IPOPT.
+        nx, nu, N = spec.nx, spec.nu, spec.horizon
+        w = ca.vertcat(ca.vec(X), ca.vec(U), *([ca.vec(S)] if S is not None else []))
+        # Per-node blocks of w and g (rows, nodes), in order, for shifting a plan by one node.
+        self._w_blocks = [(nx, N + 1), (nu, N)] + ([(nx, N)] if self.soft else [])
+        self._g_blocks = [(nx, N + 1)] + ([(nx, N), (nx, N)] if self.soft else [])
+        nlp = {"x": w, "p": ca.vertcat(*[ca.vec(p) for p in params]), "f": cost, "g": g}
+        if stages is not None:
+            # Fatrop: the same NLP, stage by stage, its Riccati-based interior point.
+            nlp, equality = self._stagewise(nlp, *stages, X, spec.dt * xdot)
+            self.solver = ca.nlpsol("ocp", "fatrop", nlp, self._fatrop_options(equality))
+            return
+        self.solver = ca.nlpsol("ocp", "ipopt", nlp, self._ipopt_options(objective.quadratic_form))
 
+    def _stage_symbols(self) -> tuple[list[ca.MX], list[ca.MX], list[ca.MX]]:
+        """fatrop: one symbol per stage, states x_0..x_N, controls u_0..u_{N-1}, slacks s_1..s_N."""
+        nx, nu, N = self.spec.nx, self.spec.nu, self.spec.horizon
+        xs = [ca.MX.sym(f"x_{k}", nx) for k in range(N + 1)]
+        us = [ca.MX.sym(f"u_{k}", nu) for k in range(N)]
+        ss = [ca.MX.sym(f"s_{k + 1}", nx) for k in range(N)] if self.soft else []
+        return xs, us, ss
+
+    def _dynamics(self, X: ca.MX, U: ca.MX, f: ca.Function | None, params: list[ca.MX]) -> ca.MX:
+        """The state derivative on every interval, all nodes in one mapped call: ``f``, or (the
+        LTV form, f None) f_bar + A (x - x_bar) + B (u - u_bar) of parameters added to ``params``."""
+        nx, nu, N = self.spec.nx, self.spec.nu, self.spec.horizon
+        if f is not None:
+            return f.map(N)(X[:, :N], U)
+        X_bar, U_bar = ca.MX.sym("X_bar", nx, N), ca.MX.sym("U_bar", nu, N)
+        F_bar = ca.MX.sym("F_bar", nx, N)
+        A_all, B_all = ca.MX.sym("A", nx, nx * N), ca.MX.sym("B", nx, nu * N)
+        params += [X_bar, U_bar, F_bar, A_all, B_all]
+        dx, du = ca.MX.sym("dx", nx), ca.MX.sym("du", nu)
+        A, B, fb = ca.MX.sym("A_k", nx, nx), ca.MX.sym("B_k", nx, nu), ca.MX.sym("f_k", nx)
+        lin = ca.Function("f_lin", [dx, du, A, B, fb], [fb + ca.mtimes(A, dx) + ca.mtimes(B, du)])
+        return lin.map(N)(X[:, :N] - X_bar, U - U_bar, A_all, B_all, F_bar)
+
+    def _constrain(self, X: ca.MX, xdot: ca.MX, x_init: ca.MX, stages: tuple | None) -> tuple[ca.MX, ca.MX | None]:
+        """The constraints g, their bounds ``lbg``, ``ubg`` and the variables' ``lbx``, ``ubx``;
+        returns g and the slacks S (nx, N) of soft state bounds (None: hard bounds)."""
+        spec = self.spec
+        nx, N, dt = spec.nx, spec.horizon, spec.dt
         # Continuity constraints: the initial state, then one Euler gap per interval.
         gaps = X[:, 1:] - (X[:, :N] + dt * xdot)
         g = [X[:, 0] - x_init, ca.vec(gaps)]
@@ -127,8 +173,9 @@ class MultipleShootingOCP:
         x_lo = np.tile(np.array(spec.x_lower, float), N)
         x_hi = np.tile(np.array(spec.x_upper, float), N)
         free = np.full(nx, np.inf)
+        S = None
         if self.soft:
-            S = ca.horzcat(*ss) if self.fatrop else ca.MX.sym("S", nx, N)
+            S = ca.horzcat(*stages[2]) if stages is not None else ca.MX.sym("S", nx, N)
             g += [ca.vec(X[:, 1:] + S), ca.vec(X[:, 1:] - S)]
             lbg += [x_lo, np.full(nx * N, -np.inf)]
             ubg += [np.full(nx * N, np.inf), x_hi]
@@ -138,55 +185,49 @@ class MultipleShootingOCP:
             [free, x_hi, np.tile(spec.u_upper, N)] + ([np.full(nx * N, np.inf)] if self.soft else [])
         )
         self.lbg, self.ubg = np.concatenate(lbg), np.concatenate(ubg)
-        g = ca.vertcat(*g)
+        return ca.vertcat(*g), S
 
-        # The stage and terminal cost (one cost object for every consumer), plus the soft-bound penalty.
-        objective = spec.objective
+    def _objective(
+        self, objective: Cost, X: ca.MX, U: ca.MX, S: ca.MX | None, x_goal: ca.MX, params: list[ca.MX]
+    ) -> ca.MX:
+        """The stage and terminal cost (one cost object for every consumer), plus the soft-bound
+        penalty and (LTV) the proximal term on the distance to the linearisation point."""
+        spec = self.spec
         cost = objective.trajectory(X, U, x_goal)
-        if self.soft:
-            cost += spec.soft_bound_weight * ca.sum1(ca.vec(S))
+        if S is not None:
+            cost += spec.soft_bound_penalty(S)
         # The same objective as a function, for merit evaluations of plans in numpy.
-        self._cost_fn = ca.Function("J", [X, U, x_goal] + ([S] if self.soft else []), [cost])
+        self.cost_function = ca.Function("J", [X, U, x_goal] + ([S] if S is not None else []), [cost])
         if self.linearized and spec.proximal_weight > 0:
-            cost += spec.proximal_weight * (ca.sumsqr(X[:, :N] - X_bar) + ca.sumsqr(U - U_bar))
+            X_bar, U_bar = params[2], params[3]
+            cost += spec.proximal_term(X, U, X_bar, U_bar)
+        return cost
 
-        # Solve with IPOPT.
-        w = ca.vertcat(ca.vec(X), ca.vec(U), *([ca.vec(S)] if self.soft else []))
-        # Per-node blocks of w and g (rows, nodes), in order, for shifting a plan by one node.
-        self._w_blocks = [(nx, N + 1), (nu, N)] + ([(nx, N)] if self.soft else [])
-        self._g_blocks = [(nx, N + 1)] + ([(nx, N), (nx, N)] if self.soft else [])
-        nlp = {"x": w, "p": ca.vertcat(*[ca.vec(p) for p in params]), "f": cost, "g": g}
-        if self.fatrop:
-            # Fatrop: the same NLP, stage by stage, its Riccati-based interior point.
-            nlp, equality = self._stagewise(nlp, xs, us, ss, X, dt * xdot)
-            self.solver = ca.nlpsol(
-                "ocp",
-                "fatrop",
-                nlp,
-                {
-                    "structure_detection": "auto",
-                    "equality": equality,
-                    "print_time": False,
-                    "record_time": True,
-                    "error_on_fail": False,
-                    "fatrop": {"print_level": 0, **spec.fatrop},
-                },
-            )
-            return
-        ipopt = {"print_level": 0, "sb": "yes", **spec.ipopt}
+    def _fatrop_options(self, equality: list[bool]) -> dict:
+        return {
+            "structure_detection": "auto",
+            "equality": equality,
+            "print_time": False,
+            "record_time": True,
+            "error_on_fail": False,
+            "fatrop": {"print_level": 0, **self.spec.fatrop},
+        }
+
+    def _ipopt_options(self, quadratic_cost: bool) -> dict:
+        ipopt = {"print_level": 0, "sb": "yes", **self.spec.ipopt}
         if self.linearized:
             # A convex QP: constant derivatives, and Mehrotra's predictor-corrector, which IPOPT
             # recommends for convex QPs (with the default barrier update 15 of 900 cart-pole QPs
             # ended in a failed restoration, "Infeasible_Problem_Detected", though soft bounds
             # make every one of them feasible).
             # (A non-quadratic cost keeps IPOPT's Hessian updates; the constraints stay linear.)
-            qp = {"hessian_constant": "yes", "mehrotra_algorithm": "yes"} if objective.quadratic_form else {}
+            qp = {"hessian_constant": "yes", "mehrotra_algorithm": "yes"} if quadratic_cost else {}
             ipopt = {**qp, "jac_c_constant": "yes", "jac_d_constant": "yes", **ipopt}
-        self.solver = ca.nlpsol(
-            "ocp", "ipopt", nlp, {"ipopt": ipopt, "print_time": False, "record_time": True, "error_on_fail": False}
-        )
+        return {"ipopt": ipopt, "print_time": False, "record_time": True, "error_on_fail": False}
 
-    def _stagewise(self, nlp: dict, xs: list, us: list, ss: list, X: ca.MX, step: ca.MX) -> tuple[dict, list]:
+    def _stagewise(
+        self, nlp: dict, xs: list[ca.MX], us: list[ca.MX], ss: list[ca.MX], X: ca.MX, step: ca.MX
+    ) -> tuple[dict, list[bool]]:
         """The NLP reordered for fatrop: w = (x_0, u_0, s_1, x_1, u_1, s_2, ..., x_N) and, per
         stage k, the gap x_{k+1} - x_k - dt xdot_k, then the stage's other rows (x_0 = x_init at
         stage 0; with soft bounds the two bound rows of x_{k+1}, written through the dynamics
@@ -196,7 +237,11 @@ class MultipleShootingOCP:
         gaps, soft rows) to the stage layout, so plans and multipliers stay in the NLP layout."""
         nx, nu, N = self.spec.nx, self.spec.nu, self.spec.horizon
         ns = nx if self.soft else 0
-        w, w_perm, g, g_perm, equality = [], [], [], [], []
+        w: list[ca.MX] = []
+        g: list[ca.MX] = []
+        w_perm: list[int | np.integer] = []
+        g_perm: list[int | np.integer] = []
+        equality: list[bool] = []
         gaps = X[:, 1:] - X[:, :N] - step
         for k in range(N + 1):
             w += [xs[k]]
@@ -250,7 +295,7 @@ class MultipleShootingOCP:
         return Plan(np.tile(np.asarray(x_init, float).reshape(-1, 1), (1, N + 1)), np.tile(u0.reshape(-1, 1), (1, N)))
 
     def solve(
-        self, x_init: np.ndarray, x_goal: np.ndarray, guess: Plan, linearization: tuple | None = None
+        self, x_init: np.ndarray, x_goal: np.ndarray, guess: Plan, linearization: Linearization | None = None
     ) -> SolveResult:
         """Solve from ``guess`` (primal and, if present, dual warm start).
 
@@ -259,6 +304,8 @@ class MultipleShootingOCP:
         nx, N = self.spec.nx, self.spec.horizon
         p = [np.asarray(x_init, float).ravel(), reference(x_goal, N, nx + self.spec.nu).ravel(order="F")]
         if self.linearized:
+            if linearization is None:
+                raise ValueError("MultipleShootingOCP.solve: the LTV problem needs its linearization")
             X_bar, U_bar, F_bar, A, B = linearization
             p += [
                 X_bar.ravel(order="F"),
@@ -267,20 +314,19 @@ class MultipleShootingOCP:
                 np.concatenate(list(A), axis=1).ravel(order="F"),
                 np.concatenate(list(B), axis=1).ravel(order="F"),
             ]
-        p = np.concatenate(p)
         parts = [guess.X.ravel(order="F"), guess.U.ravel(order="F")]
         if self.soft:
             parts.append(np.zeros(nx * N) if guess.S is None else guess.S.ravel(order="F"))
         w0 = np.concatenate(parts)
         args = {
             "x0": w0[self._w_perm] if self.fatrop else w0,
-            "p": p,
+            "p": np.concatenate(p),
             "lbx": self.lbx,
             "ubx": self.ubx,
             "lbg": self.lbg,
             "ubg": self.ubg,
         }
-        if guess.lam_g is not None:
+        if guess.lam_g is not None and guess.lam_x is not None:
             args["lam_g0"], args["lam_x0"] = guess.lam_g, guess.lam_x
             if self.fatrop:
                 args["lam_g0"], args["lam_x0"] = self._to_stage_multipliers(guess.lam_g), guess.lam_x[self._w_perm]
@@ -314,7 +360,7 @@ class MultipleShootingOCP:
         if self.soft:
             args.append(plan.S if plan.S is not None else np.zeros((self.spec.nx, self.spec.horizon)))
         with interrupts.solving():
-            return float(self._cost_fn(*args))
+            return float(self.cost_function(*args))
 
     @staticmethod
     def _unpermute(v: np.ndarray, perm: np.ndarray) -> np.ndarray:
@@ -341,7 +387,7 @@ class MultipleShootingOCP:
         U = np.hstack([plan.U[:, 1:], plan.U[:, -1:]])
         S = None if plan.S is None else np.hstack([plan.S[:, 1:], plan.S[:, -1:]])
         lam_g = lam_x = None
-        if plan.lam_g is not None:
+        if plan.lam_g is not None and plan.lam_x is not None:
             lam_g = self._shift_vector(plan.lam_g, self._g_blocks)
             lam_x = self._shift_vector(plan.lam_x, self._w_blocks)
             lam_x[:nx] = 0.0  # node 0 has no state bounds

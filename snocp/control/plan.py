@@ -20,11 +20,38 @@ The planner of each length is built once (``build(steps)``, from ``api.make_mpc`
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from typing import Protocol
 
 import numpy as np
 
 from snocp.control.ocp import Plan
+
+
+class _Solved(Protocol):
+    """A step's record as the planner reads it (``snocp.control.mpc.StepRecord``)."""
+
+    fallback: bool
+    solver_time: float
+    iterations: int
+
+
+class _Held(Protocol):
+    plan: Plan | None  # the plan the controller holds after a step
+
+
+class Planner(Protocol):
+    """The controller that makes a plan (an ``snocp.control.mpc.MPCController`` of the plan's OCP)."""
+
+    @property
+    def memory(self) -> _Held: ...
+
+    @property
+    def records(self) -> Sequence[_Solved]: ...
+
+    def reset(self, goal: np.ndarray, reference: np.ndarray | None = None, guess: Plan | None = None) -> None: ...
+
+    def __call__(self, x: np.ndarray) -> np.ndarray: ...
 
 
 class EpisodePlanner:
@@ -33,7 +60,7 @@ class EpisodePlanner:
 
     def __init__(
         self,
-        build: Callable[[int], object],
+        build: Callable[[int], Planner],
         steps: int,
         replan_every: int | None = None,
         min_steps: int = 1,
@@ -41,15 +68,16 @@ class EpisodePlanner:
     ):
         self.build, self.steps, self.replan_every, self.min_steps = build, int(steps), replan_every, int(min_steps)
         self.track_controls = track_controls  # the tracker's control cost on u - u_plan, not on u
-        self._planners: dict[int, object] = {}
-        self.last = None  # the controller of the last plan (its records, its plan)
+        self._planners: dict[int, Planner] = {}
+        self.last: Planner | None = None  # the controller of the last plan (its records, its plan)
 
     def due(self, t: int) -> bool:
         if t == 0:
             return True
-        return bool(self.replan_every) and t % self.replan_every == 0 and self.steps - t >= self.min_steps
+        every = self.replan_every
+        return every is not None and every != 0 and t % every == 0 and self.steps - t >= self.min_steps
 
-    def planner(self, n: int):
+    def planner(self, n: int) -> Planner:
         """The controller whose OCP spans n steps (built on first use)."""
         if n not in self._planners:
             self._planners[n] = self.build(n)

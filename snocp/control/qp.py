@@ -33,7 +33,6 @@ from snocp.control.buffered import BufferedFunction
 from snocp.control.ocp import OCPSpec, Plan, SolveResult
 from snocp.problem.cost import reference
 
-QP_SOLVERS = ("ipopt", "hpipm")
 HPIPM_STATUS = {
     0: "Solve_Succeeded",
     1: "Maximum_Iterations_Exceeded",
@@ -58,57 +57,101 @@ class StageQP:
 
     def __init__(self, spec: OCPSpec, options: dict | None = None):
         self.spec = spec
-        nx, nu, N, dt = spec.nx, spec.nu, spec.horizon, spec.dt
+        nx, nu, N = spec.nx, spec.nu, spec.horizon
         self.soft = spec.soft_bound_weight > 0
-        ns = nx if self.soft else 0
-        nz = nx + nu + ns  # variables of stages 0..N-1
-        n = N * nz + nx
-
-        # Where each NLP block lives in the stage-ordered w.
-        stage = np.arange(N)[:, None] * nz
-        self._ix = np.concatenate([(stage + np.arange(nx)).ravel(), N * nz + np.arange(nx)])  # vec X, (nx, N+1) order F
-        self._iu = (stage + nx + np.arange(nu)).ravel()  # vec U
-        self._is = (stage + nx + nu + np.arange(ns)).ravel()  # vec S (s_1..s_N)
+        self.ns = nx if self.soft else 0
+        self.nz = nx + nu + self.ns  # variables of stages 0..N-1
+        self.n = N * self.nz + nx
+        self._ix, self._iu, self._is = self._layout()
 
         # Symbols: the variables and the QP's parameters.
-        w = ca.SX.sym("w", n)
+        w = ca.SX.sym("w", self.n)
         x_init, x_goal = ca.SX.sym("x_init", nx), ca.SX.sym("x_goal", nx + nu, N + 1)
         X_bar, U_bar, F_bar = ca.SX.sym("X_bar", nx, N), ca.SX.sym("U_bar", nu, N), ca.SX.sym("F_bar", nx, N)
         A_all, B_all = ca.SX.sym("A", nx, nx * N), ca.SX.sym("B", nx, nu * N)
-        w_exp = ca.SX.sym("w_exp", n)  # the expansion point of the cost (the guess)
+        w_exp = ca.SX.sym("w_exp", self.n)  # the expansion point of the cost (the guess)
         X = ca.reshape(w[self._ix], nx, N + 1)
         U = ca.reshape(w[self._iu], nu, N)
-        S = ca.reshape(w[self._is], ns, N) if self.soft else None
+        S = ca.reshape(w[self._is], self.ns, N) if self.soft else None
 
-        # Constraints, stage by stage: the dynamics gap, then (soft bounds) the two bound rows.
-        rows, lba, uba = [], [], []
+        g, lba, uba = self._constraints(X, U, S, X_bar, U_bar, F_bar, A_all, B_all)
+        A_qp = ca.jacobian(g, w)  # linear in w: depends on A, B only
+        g_0 = ca.substitute(g, w, ca.DM.zeros(self.n))  # g = A_qp w + g_0 (zero here)
+
+        # Cost: second-order expansion at w_exp.
+        J, plain = self._cost(w, X, U, S, x_goal, X_bar, U_bar)
+        H, grad = ca.hessian(J, w)
+        H = ca.substitute(H, w, w_exp)
+        q = ca.substitute(grad, w, w_exp) - ca.mtimes(H, w_exp)
+        lbx_e, ubx_e = self._variable_bounds(x_init)
+
+        params = [x_init, x_goal, X_bar, U_bar, F_bar, A_all, B_all, w_exp]
+        data = ca.Function("qp_data", params, [H, q, A_qp, lba - g_0, uba - g_0, lbx_e, ubx_e])
+        objective = ca.Function("J", [w, x_goal, X_bar, U_bar], [J])  # the true objective, as IPOPT reports it
+        self.solver = ca.conic(
+            "ltv_qp", "hpipm", {"h": H.sparsity(), "a": A_qp.sparsity()}, self._conic_options(options)
+        )
+        self.call = self._one_call(data, objective, plain)
+
+    def _layout(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Where each NLP block lives in the stage-ordered w: vec X ((nx, N+1), order F), vec U,
+        vec S (s_1..s_N)."""
+        nx, nu, N, nz = self.spec.nx, self.spec.nu, self.spec.horizon, self.nz
+        stage = np.arange(N)[:, None] * nz
+        ix = np.concatenate([(stage + np.arange(nx)).ravel(), N * nz + np.arange(nx)])
+        iu = (stage + nx + np.arange(nu)).ravel()
+        is_ = (stage + nx + nu + np.arange(self.ns)).ravel()
+        return ix, iu, is_
+
+    def _constraints(
+        self,
+        X: ca.SX,
+        U: ca.SX,
+        S: ca.SX | None,
+        X_bar: ca.SX,
+        U_bar: ca.SX,
+        F_bar: ca.SX,
+        A_all: ca.SX,
+        B_all: ca.SX,
+    ) -> tuple[ca.SX, ca.SX, ca.SX]:
+        """The constraint rows g and their bounds, stage by stage: the dynamics gap, then (soft
+        bounds) the two bound rows."""
+        spec = self.spec
+        nx, nu, N, dt = spec.nx, spec.nu, spec.horizon, spec.dt
+        rows: list[ca.SX] = []
+        lba: list[ca.SX | ca.DM] = []
+        uba: list[ca.SX | ca.DM] = []
         x_lo, x_hi = ca.DM(spec.x_lower), ca.DM(spec.x_upper)
         for k in range(N):
             A_k, B_k = A_all[:, k * nx : (k + 1) * nx], B_all[:, k * nu : (k + 1) * nu]
             c = dt * (F_bar[:, k] - ca.mtimes(A_k, X_bar[:, k]) - ca.mtimes(B_k, U_bar[:, k]))
             nxt = X[:, k] + dt * (ca.mtimes(A_k, X[:, k]) + ca.mtimes(B_k, U[:, k]))  # Ad x_k + Bd u_k
             rows.append(nxt - X[:, k + 1])
-            lba.append(-c), uba.append(-c)
-            if self.soft:
+            lba.append(-c)
+            uba.append(-c)
+            if S is not None:
                 rows += [nxt + S[:, k], nxt - S[:, k]]
                 lba += [x_lo - c, ca.DM.zeros(nx) - np.inf]
                 uba += [ca.DM.zeros(nx) + np.inf, x_hi - c]
-        g = ca.vertcat(*rows)
-        A_qp = ca.jacobian(g, w)  # linear in w: depends on A, B only
-        g_0 = ca.substitute(g, w, ca.DM.zeros(n))  # g = A_qp w + g_0 (zero here)
+        return ca.vertcat(*rows), ca.vertcat(*lba), ca.vertcat(*uba)
 
-        # Cost: second-order expansion at w_exp.
+    def _cost(
+        self, w: ca.SX, X: ca.SX, U: ca.SX, S: ca.SX | None, x_goal: ca.SX, X_bar: ca.SX, U_bar: ca.SX
+    ) -> tuple[ca.SX, ca.Function]:
+        """The QP's objective J (the problem's cost, the soft-bound penalty and the proximal term)
+        and the merit's cost, without the proximal term, as a function of (w, x_goal)."""
+        spec = self.spec
         J = spec.objective.trajectory(X, U, x_goal)
-        if self.soft:
-            J += spec.soft_bound_weight * ca.sum1(ca.vec(S))
+        if S is not None:
+            J += spec.soft_bound_penalty(S)
         plain = ca.Function("J_plain", [w, x_goal], [J])  # without the proximal term: the merit's cost
         if spec.proximal_weight > 0:
-            J += spec.proximal_weight * (ca.sumsqr(X[:, :N] - X_bar) + ca.sumsqr(U - U_bar))
-        H, grad = ca.hessian(J, w)
-        H = ca.substitute(H, w, w_exp)
-        q = ca.substitute(grad, w, w_exp) - ca.mtimes(H, w_exp)
+            J += spec.proximal_term(X, U, X_bar, U_bar)
+        return J, plain
 
-        # Variable bounds: x_0 pinned, then the boxes (free states under soft bounds), slacks >= 0.
+    def _variable_bounds(self, x_init: ca.SX) -> tuple[ca.SX, ca.SX]:
+        """Variable bounds: x_0 pinned, then the boxes (free states under soft bounds), slacks >= 0."""
+        spec, n, nx, N = self.spec, self.n, self.spec.nx, self.spec.horizon
         lbx, ubx = np.zeros(n), np.zeros(n)
         lbx[self._iu], ubx[self._iu] = np.tile(spec.u_lower, N), np.tile(spec.u_upper, N)
         state_lo = np.full(nx * N, -np.inf) if self.soft else np.tile(spec.x_lower, N)
@@ -119,41 +162,38 @@ class StageQP:
         pin[self._ix[:nx]] = x_init
         mask = np.ones(n)
         mask[self._ix[:nx]] = 0.0
-        lbx_e, ubx_e = ca.DM(lbx) * mask + pin, ca.DM(ubx) * mask + pin
+        return ca.DM(lbx) * mask + pin, ca.DM(ubx) * mask + pin
 
-        params = [x_init, x_goal, X_bar, U_bar, F_bar, A_all, B_all, w_exp]
-        data = ca.Function(
-            "qp_data", params, [H, q, A_qp, ca.vertcat(*lba) - g_0, ca.vertcat(*uba) - g_0, lbx_e, ubx_e]
-        )
-        objective = ca.Function("J", [w, x_goal, X_bar, U_bar], [J])  # the true objective, as IPOPT reports it
-
+    def _conic_options(self, options: dict | None) -> dict:
+        """CasADi's conic options for HPIPM: the stage dimensions, then ``options`` (``hpipm``:
+        HPIPM's own, over :data:`HPIPM_DEFAULTS`; ``inf``: see :func:`default_inf`)."""
+        nx, nu, N, ns = self.spec.nx, self.spec.nu, self.spec.horizon, self.ns
         opts = dict(options or {})
         hpipm = {**HPIPM_DEFAULTS, **opts.pop("hpipm", {})}
-        conic_opts = {
+        return {
             "N": N,
             "nx": [nx] * (N + 1),
             "nu": [nu + ns] * N + [0],
             "ng": [2 * ns] * N + [0],
-            "inf": opts.pop("inf", default_inf(spec)),
+            "inf": opts.pop("inf", default_inf(self.spec)),
             "hpipm": hpipm,
             "error_on_fail": False,
             **opts,
         }
-        self.solver = ca.conic("ltv_qp", "hpipm", {"h": H.sparsity(), "a": A_qp.sparsity()}, conic_opts)
 
-        # One call: data, then the solver (every output of the conic call kept in the MX graph).
+    def _one_call(self, data: ca.Function, objective: ca.Function, plain: ca.Function) -> BufferedFunction:
+        """One call: data, then the solver (every output of the conic call kept in the MX graph)."""
         p_mx = [ca.MX.sym(data.name_in(i), data.sparsity_in(i)) for i in range(data.n_in())]
-        w0 = ca.MX.sym("w0", n)
+        w0 = ca.MX.sym("w0", self.n)
         Hm, qm, Am, lbam, ubam, lbxm, ubxm = data(*p_mx)
         sol = self.solver(h=Hm, g=qm, a=Am, lba=lbam, uba=ubam, lbx=lbxm, ubx=ubxm, x0=w0)
         cost = objective(sol["x"], p_mx[1], p_mx[2], p_mx[3])
         guess_cost = plain(p_mx[-1], p_mx[1])  # at w_exp: where the line search starts
-        self.call = BufferedFunction(
+        return BufferedFunction(
             ca.Function(
                 "ltv_qp_solve", p_mx + [w0], [sol["x"], cost, sol["lam_a"], sol["lam_x"], sol["cost"], guess_cost]
             )
         )
-        self.n, self.ns, self.nz = n, ns, nz
 
     # ---------------------------------------------------------------------------------------------
     def stage_vector(self, X: np.ndarray, U: np.ndarray, S: np.ndarray | None) -> np.ndarray:

@@ -11,7 +11,8 @@ its own seed, and averages again).
 Why not ``model.ensemble``: there the members differ only in their initial weights and are judged
 together (one split, the same batches, the epoch of the best mean). On the 10-link chain three
 seeds' models averaged gave 60/80 held out against 50, 18 and 45 for the members, and
-``model.ensemble: 3`` 2/10 (docs/studies/chain-n10.md; ``benchmarks/seed_average.py``).
+``model.ensemble: 3`` 2/10 (docs/studies/chain-n10.md). A member alone is the model of its seed:
+``snocp sweep PROBLEM --set train.members=1 --set train.seed=K`` runs it from the cache.
 
 The members' fits are independent, so ``train.processes`` > 1 runs them side by side in spawned
 processes (the same fits as one after the other; each fit uses ``train.threads`` threads).
@@ -27,6 +28,7 @@ import numpy as np
 import torch
 
 from snocp.data.dataset import Dataset
+from snocp.model import losses
 from snocp.model import train as train_mod
 from snocp.model.net import average_state_dicts
 from snocp.problem import ModelConfig, TrainConfig
@@ -112,7 +114,7 @@ def average(members: list[dict], dataset: Dataset, train_cfg: TrainConfig) -> di
     with torch.no_grad():
         val = (
             float(
-                train_mod.loss_fn(
+                losses.loss_fn(
                     model, t["x"], t["u"], t["xdot"], None if w is None else torch.tensor(w, dtype=torch.float64)
                 )
             )
@@ -125,7 +127,7 @@ def average(members: list[dict], dataset: Dataset, train_cfg: TrainConfig) -> di
         train_loss=float(np.mean([m["train_loss"] for m in members])),
         member_val_losses=[float(m["val_loss"]) for m in members],
         jacobian_gap=(
-            train_mod.relative_jacobian_gap(model, t["x"][:2000], t["u"][:2000]) if len(common) else float("nan")
+            losses.relative_jacobian_gap(model, t["x"][:2000], t["u"][:2000]) if len(common) else float("nan")
         ),
     )
     for key in ("val_rollout_loss", "val_objective"):

@@ -35,6 +35,7 @@ its id (``get_plant``, ``registered_plants``, ``resolve``).
 
 from __future__ import annotations
 
+import inspect
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -119,11 +120,15 @@ class Plant:
     control_labels: tuple = ()
     state_setter: bool | Callable | None = None  # True: the reset(options={"state": x}) protocol
     wrapper: str | Callable | None = None  # applied to the made env (e.g. an adapter adding a state setter)
-    vector_field: Callable | None = None  # (x, u) -> xdot in CasADi symbols, continuous time
+    # (x, u) -> xdot in CasADi symbols, continuous time; or (x, u, kwargs) for a plant whose
+    # equations depend on its env kwargs (the constructor's defaults updated by env.kwargs)
+    vector_field: Callable | None = None
     integrator: str | Callable = "euler"
     substeps_kwarg: str | None = None  # env keyword holding the integrator's substeps
     substeps: int = 1  # the integrator's substeps when no keyword holds them
     max_episode_steps: int | None = None  # gymnasium's TimeLimit when the id is registered here
+    # (state index, value, label) of a success the env signals by terminating, drawn in the plots
+    success_marks: tuple = ()
 
     @property
     def has_dynamics(self) -> bool:
@@ -148,12 +153,24 @@ class Plant:
         if self.vector_field is None:
             raise ValueError(f"{self.id}: no true dynamics registered (Plant.vector_field)")
         x, u = ca.MX.sym("x", nx), ca.MX.sym("u", nu)
-        field_fn = ca.Function("f_field", [x, u], [self.vector_field(x, u)])
+        env_kwargs = {**default_kwargs(self.id), **(kwargs or {})}
+        xdot = self.vector_field(x, u, env_kwargs) if _takes_kwargs(self.vector_field) else self.vector_field(x, u)
+        field_fn = ca.Function("f_field", [x, u], [xdot])
         if dt is None:
             return ca.Function("f_true", [x, u], [field_fn(x, u)], ["x", "u"], ["xdot"])
         step = INTEGRATORS[self.integrator] if isinstance(self.integrator, str) else self.integrator
         substeps = self.substeps
         if self.substeps_kwarg:
-            substeps = int((kwargs or {}).get(self.substeps_kwarg, default_kwargs(self.id).get(self.substeps_kwarg, 1)))
+            substeps = int(env_kwargs.get(self.substeps_kwarg, 1))
         x_next = step(field_fn, x, u, dt, substeps)
         return ca.Function("f_true", [x, u], [(x_next - x) / dt], ["x", "u"], ["xdot"])
+
+
+def _takes_kwargs(vector_field: Callable) -> bool:
+    """Whether ``vector_field`` takes the env kwargs as a third argument."""
+    try:
+        params = inspect.signature(vector_field).parameters.values()
+    except (TypeError, ValueError):
+        return False
+    positional = [p for p in params if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]
+    return len(positional) >= 3 or any(p.kind == p.VAR_POSITIONAL for p in params)

@@ -125,16 +125,8 @@ class StateSetter(gym.Wrapper):
         return (np.asarray(state, dtype=self.observation_space.dtype) if out is None else out), info
 
 
-def resolve(
-    env_id: str,
-    dt: float | None,
-    kwargs: dict,
-    imports: tuple[str, ...] = (),
-    base_dir: str | Path | None = None,
-    entry_point: str | None = None,
-) -> PlantSetup:
-    """Import the user's modules, register ``entry_point``, check the kwargs, make the env once,
-    and fix the time step (see the module docstring). Errors are PlantErrors naming the field."""
+def _import_user_code(env_id: str, imports: tuple[str, ...], base_dir, entry_point: str | None) -> None:
+    """Import env.import's modules and register env.entry_point under ``env_id`` (when gymnasium lacks it)."""
     for spec in imports:
         try:
             import_module(spec, base_dir)
@@ -146,6 +138,10 @@ def resolve(
         except Exception as exc:  # noqa: BLE001
             raise PlantError("env.entry_point", f"cannot load {entry_point!r}: {type(exc).__name__}: {exc}") from None
         gym.register(id=env_id, entry_point=ctor)
+
+
+def _check_registered(env_id: str) -> None:
+    """Make sure gymnasium knows ``env_id`` (a known plant's id registered again), else an env.id error."""
     plant = _known(env_id)
     if env_id not in gym.registry and plant is not None and plant.entry_point is not None:
         # its module registered it when first imported; gymnasium has since dropped the id (a
@@ -160,17 +156,12 @@ def resolve(
             f"{env_id!r} is not a registered gymnasium id{hint}; name the module that "
             "registers it in env.import, or give env.entry_point 'module:Class'",
         )
-    plant = get_plant(env_id)
-    ctor_kwargs, limit = check_kwargs(plant, kwargs)
-    if plant.dt_kwarg:
-        if dt is None:
-            dt = default_kwargs(plant.id).get(plant.dt_kwarg)
-            if not isinstance(dt, (int, float)):
-                raise PlantError("env.dt", f"{env_id} takes its step as '{plant.dt_kwarg}': expected env.dt")
-        ctor_kwargs[plant.dt_kwarg] = float(dt)
-    setup = PlantSetup(plant, ctor_kwargs, limit, float(dt) if dt is not None else 1.0)
+
+
+def _make_checked(setup: PlantSetup, env_id: str, kwargs: dict) -> gym.Env:
+    """``setup.make()``, the env's own complaint turned into a PlantError naming the field at fault."""
     try:
-        env = setup.make()
+        return setup.make()
     except PlantError:
         raise
     except Exception as exc:  # noqa: BLE001 (the env's own complaint, in one line)
@@ -179,6 +170,10 @@ def resolve(
         named = [k for k in kwargs if msg.startswith(f"{k}:")]
         where = f"env.kwargs.{named[0]}" if named else ("env.kwargs" if kwargs else "env.id")
         raise PlantError(where, f"cannot make {env_id}: {type(exc).__name__}: {msg}") from None
+
+
+def _spaces(env: gym.Env, env_id: str, plant: Plant) -> tuple[gym.spaces.Box, gym.spaces.Box, float | None]:
+    """The env's observation and action spaces (1-D boxes) and the step it declares; closes the env."""
     try:
         obs_space, act_space = env.observation_space, env.action_space
         for what, space in (("observation", obs_space), ("action", act_space)):
@@ -191,22 +186,53 @@ def resolve(
         declared = None if plant.dt_kwarg else _declared_dt(env, plant)
     finally:
         env.close()
-    if not plant.dt_kwarg:
-        if declared is not None:
-            if dt is not None and not math.isclose(dt, declared, rel_tol=1e-9):
-                where = f"env.unwrapped.{plant.dt_attribute}" if plant.fixed_dt is None else "its fixed step"
-                raise PlantError(
-                    "env.dt",
-                    f"{env_id} declares its time step ({where} = {declared:g}); "
-                    f"got {dt:g}: remove env.dt or make it {declared:g}",
-                )
-            dt = declared
-        elif dt is None:
+    return obs_space, act_space, declared
+
+
+def _declared_step(env_id: str, plant: Plant, dt: float | None, declared: float | None) -> float:
+    """The step of a plant that takes none as a keyword: the one it declares (env.dt must agree), else env.dt."""
+    if declared is not None:
+        if dt is not None and not math.isclose(dt, declared, rel_tol=1e-9):
+            where = f"env.unwrapped.{plant.dt_attribute}" if plant.fixed_dt is None else "its fixed step"
             raise PlantError(
                 "env.dt",
-                f"{env_id} declares no time step (no env.unwrapped.{plant.dt_attribute}): "
-                "expected env.dt, the seconds per env step",
+                f"{env_id} declares its time step ({where} = {declared:g}); "
+                f"got {dt:g}: remove env.dt or make it {declared:g}",
             )
+        return declared
+    if dt is None:
+        raise PlantError(
+            "env.dt",
+            f"{env_id} declares no time step (no env.unwrapped.{plant.dt_attribute}): "
+            "expected env.dt, the seconds per env step",
+        )
+    return dt
+
+
+def resolve(
+    env_id: str,
+    dt: float | None,
+    kwargs: dict,
+    imports: tuple[str, ...] = (),
+    base_dir: str | Path | None = None,
+    entry_point: str | None = None,
+) -> PlantSetup:
+    """Import the user's modules, register ``entry_point``, check the kwargs, make the env once,
+    and fix the time step (see the module docstring). Errors are PlantErrors naming the field."""
+    _import_user_code(env_id, imports, base_dir, entry_point)
+    _check_registered(env_id)
+    plant = get_plant(env_id)
+    ctor_kwargs, limit = check_kwargs(plant, kwargs)
+    if plant.dt_kwarg:
+        if dt is None:
+            dt = default_kwargs(plant.id).get(plant.dt_kwarg)
+            if not isinstance(dt, (int, float)):
+                raise PlantError("env.dt", f"{env_id} takes its step as '{plant.dt_kwarg}': expected env.dt")
+        ctor_kwargs[plant.dt_kwarg] = float(dt)
+    setup = PlantSetup(plant, ctor_kwargs, limit, float(dt) if dt is not None else 1.0)
+    obs_space, act_space, declared = _spaces(_make_checked(setup, env_id, kwargs), env_id, plant)
+    if not plant.dt_kwarg:
+        dt = _declared_step(env_id, plant, dt, declared)
     return replace(setup, dt=float(dt), nx=int(obs_space.shape[0]), nu=int(act_space.shape[0]))
 
 

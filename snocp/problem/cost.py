@@ -14,13 +14,18 @@ functions of CasADi symbols ``stage(x, u, goal)`` and ``terminal(x, goal)`` retu
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, overload
 
 import casadi as ca
 import numpy as np
+import numpy.typing as npt
 
 from snocp.util.user_code import load_object
+
+if TYPE_CHECKING:  # (for the annotations only: the schema's package imports this module)
+    from snocp.problem.schema import OCPConfig, TaskConfig
 
 
 @dataclass(frozen=True)
@@ -29,10 +34,13 @@ class Cost:
     terminal: ca.Function  # (x, goal) -> scalar
     quadratic_form: bool  # l, m quadratic in (x, u): the SQP's subproblem is then a QP
     name: str = "quadratic"
+    weights: tuple | None = None  # the built-in quadratic's (Q, R, Q_terminal, angles); None: a user cost
 
     # -------------------------------------------------------------------------- constructors
     @classmethod
-    def quadratic(cls, Q, R, Q_terminal, angles: tuple = ()) -> Cost:
+    def quadratic(
+        cls, Q: Sequence[float], R: Sequence[float], Q_terminal: Sequence[float] | np.ndarray, angles: tuple = ()
+    ) -> Cost:
         nx, nu = len(Q), len(R)
         x, u, g = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("goal", nx)
         e = x - g
@@ -43,7 +51,11 @@ class Cost:
         m = ca.bilin(ca.DM(QN), e, e) if QN.ndim == 2 else ca.dot(e * ca.DM(QN), e)
         terminal = ca.Function("m", [x, g], [m], ["x", "goal"], ["m"])
         return cls(
-            stage, terminal, quadratic_form=not angles, name="quadratic" + (" (wrapped angles)" if angles else "")
+            stage,
+            terminal,
+            quadratic_form=not angles,
+            name="quadratic" + (" (wrapped angles)" if angles else ""),
+            weights=(tuple(Q), tuple(R), tuple(map(tuple, QN)) if QN.ndim == 2 else tuple(QN), tuple(angles)),
         )
 
     @classmethod
@@ -60,8 +72,44 @@ class Cost:
             name,
         )
 
+    # -------------------------------------------------------------------------- torch
+    def torch_terms(self) -> tuple[Callable, Callable] | None:
+        """The built-in quadratic's stage (x, u, goal) -> l and terminal (x, goal) -> m as batched
+        torch functions (rows of x, u; float64), the same formulas as the CasADi ones, for
+        sampling MPC's rollouts; None for a user cost (it goes through CasADi)."""
+        if self.weights is None:
+            return None
+        import torch  # torch only for MPPI: the other modes never load it
+
+        Q_, R_, QN_, angles = self.weights
+        nx = len(Q_)
+        Q, R = (torch.tensor(np.asarray(v, dtype=float), dtype=torch.float64) for v in (Q_, R_))
+        QN = torch.tensor(np.asarray(QN_, dtype=float), dtype=torch.float64)
+        full = QN.ndim == 2
+        mask = torch.tensor([i in angles for i in range(nx)])
+
+        def err(x: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
+            e = x - g
+            return torch.where(mask, 2 * torch.sin(e / 2), e)
+
+        def stage(x: torch.Tensor, u: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
+            e = err(x, g)
+            return (e * e * Q).sum(-1) + (u * u * R).sum(-1)
+
+        def terminal(x: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
+            e = err(x, g)
+            return ((e @ QN) * e).sum(-1) if full else (e * e * QN).sum(-1)
+
+        return stage, terminal
+
     # -------------------------------------------------------------------------- evaluation
-    def trajectory(self, X, U, goal) -> ca.Function | float:
+    @overload
+    def trajectory(self, X: ca.MX, U: ca.MX, goal: ca.MX) -> ca.MX: ...
+    @overload
+    def trajectory(self, X: ca.SX, U: ca.SX, goal: ca.SX) -> ca.SX: ...
+    @overload
+    def trajectory(self, X: np.ndarray, U: np.ndarray, goal: np.ndarray) -> float: ...
+    def trajectory(self, X: Any, U: Any, goal: Any) -> ca.MX | ca.SX | float:
         """J of a trajectory: X (nx, N+1), U (nu, N), numbers or CasADi symbols. ``goal``: one goal
         (nx,) for every node, or a reference (nx, N+1), column k the goal of node k; a reference of
         nx + nu rows also gives each node's control reference u_ref, and the stage cost is then
@@ -83,7 +131,13 @@ class Cost:
         return np.asarray(self.terminal.map(S)(X.T, np.tile(np.reshape(goal, (-1, 1)), (1, S)))).ravel()
 
 
-def reference(goal, N: int, rows: int | None = None):
+@overload
+def reference(goal: ca.MX, N: int, rows: int | None = None) -> ca.MX: ...
+@overload
+def reference(goal: ca.SX, N: int, rows: int | None = None) -> ca.SX: ...
+@overload
+def reference(goal: npt.ArrayLike, N: int, rows: int | None = None) -> np.ndarray: ...
+def reference(goal: Any, N: int, rows: int | None = None) -> ca.MX | ca.SX | np.ndarray:
     """The goal of each of the N+1 nodes, (nx, N+1): a goal (nx,) repeated, or a reference as it is.
     With ``rows`` (nx + nu: the OCPs' parameter), the rows that the goal does not give (the
     control reference) are zero."""
@@ -96,7 +150,9 @@ def reference(goal, N: int, rows: int | None = None):
     return g
 
 
-def lqr_terminal_weight(A: np.ndarray, B: np.ndarray, Q, R, tol: float = 1e-10, max_doublings: int = 60) -> np.ndarray:
+def lqr_terminal_weight(
+    A: np.ndarray, B: np.ndarray, Q: npt.ArrayLike, R: npt.ArrayLike, tol: float = 1e-10, max_doublings: int = 60
+) -> np.ndarray:
     """P of the discrete LQR of x+ = A x + B u with stage cost x' Q x + u' R u (Q, R diagonals or
     matrices, R > 0): the stabilizing solution of P = Q + A'PA - A'PB (R + B'PB)^-1 B'PA, the
     cost-to-go of the unconstrained infinite-horizon problem. Solved by the structure-preserving
@@ -114,7 +170,7 @@ def lqr_terminal_weight(A: np.ndarray, B: np.ndarray, Q, R, tol: float = 1e-10, 
             K = np.linalg.solve(R + BtP @ B, BtP @ A)
             residual = np.linalg.norm(Q + A.T @ P @ A - A.T @ P @ B @ K - P)
             ok = bool(
-                residual <= 1e-6 * max(1.0, np.linalg.norm(P))  # False for nan too
+                residual <= 1e-6 * max(1.0, float(np.linalg.norm(P)))  # False for nan too
                 and np.max(np.abs(np.linalg.eigvals(A - B @ K))) < 1.0
             )
     except np.linalg.LinAlgError:
@@ -134,14 +190,15 @@ def _doubling(A: np.ndarray, G: np.ndarray, H: np.ndarray, tol: float, max_doubl
         W = np.linalg.inv(np.eye(n) + G @ H)
         H_next = H + A.T @ H @ W @ A
         G, A = G + A @ W @ G @ A.T, A @ W @ A
-        done = np.linalg.norm(H_next - H) <= tol * max(1.0, np.linalg.norm(H_next))
+        done = np.linalg.norm(H_next - H) <= tol * max(1.0, float(np.linalg.norm(H_next)))
         H = H_next
         if done or not np.all(np.isfinite(H)):
             break
     return (H + H.T) / 2
 
 
-def _scalar(expr, what: str):
+def _scalar(expr: Any, what: str) -> ca.SX:
+    """A user function's value (an SX expression, or anything SX takes) as a 1 x 1 SX."""
     expr = ca.SX(expr) if not isinstance(expr, ca.SX) else expr
     if expr.shape != (1, 1):
         raise ValueError(f"{what}: expected a scalar expression, got shape {expr.shape}")
@@ -154,20 +211,24 @@ def _is_quadratic(expr: ca.SX, w: ca.SX) -> bool:
     return not ca.depends_on(H, w)
 
 
-def from_config(ocp, task, nx: int, nu: int, base_dir: str = ".", terminal_weight: np.ndarray | None = None) -> Cost:
+def from_config(
+    ocp: OCPConfig, task: TaskConfig, nx: int, nu: int, base_dir: str = ".", terminal_weight: np.ndarray | None = None
+) -> Cost:
     """The cost of a problem's ``ocp`` and ``task`` sections (user functions imported here).
     ``terminal_weight``: the matrix that ``ocp.Q_terminal: lqr`` stands for (``api.terminal_weight``)."""
     if ocp.stage_cost is None:
         if ocp.terminal_cost is not None:
             raise ValueError("ocp.terminal_cost: needs ocp.stage_cost (the built-in cost has its own terminal term)")
-        Q_terminal = ocp.Q_terminal
-        if isinstance(Q_terminal, str):
+        Q_terminal: tuple | np.ndarray
+        if isinstance(ocp.Q_terminal, str):
             if terminal_weight is None:
                 raise ValueError("ocp.Q_terminal: lqr is computed from the trained model (factory.terminal_weight)")
             Q_terminal = terminal_weight
+        else:
+            Q_terminal = ocp.Q_terminal
         return Cost.quadratic(ocp.Q, ocp.R, Q_terminal, tuple(task.angle_indices) if ocp.wrap_angles else ())
 
-    def get(ref):
+    def get(ref: Any) -> Any:  # a callable, None, or "module:function" (the user's)
         return ref if callable(ref) or ref is None else load_object(ref, base_dir)
 
     name = ocp.stage_cost if isinstance(ocp.stage_cost, str) else getattr(ocp.stage_cost, "__name__", "custom")

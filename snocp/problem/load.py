@@ -5,7 +5,9 @@ sections (:func:`problem_from_dict`), each section parsed and checked in turn. E
 
 from __future__ import annotations
 
+import copy
 import os
+from collections.abc import Sequence
 from pathlib import Path
 
 import yaml
@@ -58,17 +60,40 @@ def load_problem(
     *,
     name: str | None = None,
     base_dir: str | os.PathLike | None = None,
+    settings: Sequence[str] = (),
 ) -> Problem:
     """Load and validate a problem: a YAML file, or a mapping with the file's sections (in Python,
     ``ocp.stage_cost`` / ``ocp.terminal_cost`` may be functions of CasADi symbols and
     ``env.entry_point`` an env class). With ``resolve``, also make its plant once (the env id,
     kwargs, time step and dimensions are checked before any work). Every error is one line naming
-    the source and the field."""
+    the source and the field. ``settings`` (``FIELD=VALUE``, a dotted field and a YAML value, as
+    ``snocp sweep --set``) change fields before the checks."""
     if isinstance(source, dict):
-        return problem_from_dict(source, "<python>", base_dir or ".", name or "problem", resolve=resolve)
+        doc = with_settings(source, settings)
+        return problem_from_dict(doc, "<python>", base_dir or ".", name or "problem", resolve=resolve)
     shown, doc = read_yaml(source)
+    doc = with_settings(doc, settings)
     base = Path(source).resolve().parent if base_dir is None else Path(base_dir)
     return problem_from_dict(doc, shown, base, name or Path(source).stem, resolve=resolve)
+
+
+def with_settings(doc: dict, settings: Sequence[str]) -> dict:
+    """A copy of the problem mapping ``doc`` with each ``FIELD=VALUE`` setting applied."""
+    if not settings:
+        return doc
+    doc = copy.deepcopy(doc)
+    for setting in settings:
+        field, sep, value = setting.partition("=")
+        if not sep or not field:
+            raise ConfigError(f"--set: expected FIELD=VALUE such as structured.disturbance_gain=0.3, got {setting!r}")
+        *parents, leaf = field.split(".")
+        node = doc
+        for key in parents:
+            node = node.setdefault(key, {})
+            if not isinstance(node, dict):
+                raise ConfigError(f"--set {setting}: {key} is not a section")
+        node[leaf] = yaml.safe_load(value)
+    return doc
 
 
 def problem_from_dict(

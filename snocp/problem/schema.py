@@ -21,7 +21,7 @@ LQR_TERMINAL = "lqr"  # ocp.Q_terminal: P of the LQR of the model linearised at 
 SUCCESS_KINDS = ("final_state", "hold", "terminated")
 STRUCTURED_METHODS = ("ltv", "nlp")
 QP_SOLVERS = ("ipopt", "hpipm")
-FALLBACK_TANGENTS = ("exact", "lagged")  # structured.fallback_tangent (snocp.control.mpc.LTVController)
+FALLBACK_TANGENTS = ("exact", "lagged")  # structured.fallback_tangent (snocp.control.fallback)
 NLP_SOLVERS = ("ipopt", "fatrop")
 HPIPM_OPTIONS = (
     "mode",
@@ -258,7 +258,7 @@ class StructuredConfig:
     disturbance_gain: float = field(default=0.0, metadata={"hash_if_set": True})
     disturbance_indices: tuple | None = field(default=None, metadata={"hash_if_set": True})
     # The stage cost on u - u_s, u_s the control that holds the goal under the model plus the
-    # disturbance estimate (offset-free MPC's target calculation; snocp.control.mpc.LTVController.steady_control)
+    # disturbance estimate (offset-free MPC's target calculation; snocp.control.estimator.OffsetFree.steady_control)
     target_control: bool = field(default=False, metadata={"hash_if_set": True})
 
 

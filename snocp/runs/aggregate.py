@@ -54,6 +54,7 @@ import numpy as np
 from snocp.control.factory import make_mpc
 from snocp.data import dataset as dataset_mod
 from snocp.data.dataset import Dataset, concat
+from snocp.model import losses
 from snocp.model import members as members_mod
 from snocp.model import train as train_mod
 from snocp.problem import AggregationConfig, Problem
@@ -196,7 +197,7 @@ def horizon_error(problem: Problem, checkpoint: dict, data: Dataset) -> tuple[fl
     import torch
 
     H, dt = problem.ocp.horizon, problem.env.dt
-    starts, windows = train_mod.window_index(train_mod.successors(data, dt), np.arange(data.samples), H)
+    starts, windows = losses.window_index(losses.successors(data, dt), np.arange(data.samples), H)
     if not len(starts):
         return float("nan"), float("nan")
     model = train_mod.build_model(checkpoint)
@@ -217,7 +218,7 @@ def _with_loss_weight(checkpoint: dict, dataset: Dataset, problem: Problem) -> d
     if "loss_weight" in checkpoint:
         return checkpoint
     tr, _ = train_mod.split(dataset, problem.train.val_fraction, problem.train.seed)
-    w = train_mod.loss_weight(dataset, tr, problem.train)
+    w = losses.loss_weight(dataset, tr, problem.train)
     return {**checkpoint, "loss_weight": None if w is None else w.tolist()}
 
 

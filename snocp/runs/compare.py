@@ -43,7 +43,7 @@ COLUMNS = (
     "step_time_ms_mean",
     "step_time_ratio_to_structured",
     "solver_time_ms_median",
-    "ipopt_iterations_median",
+    "solver_iterations_median",
     "failures",
     "fallback_steps",
     "mean_env_return",
@@ -70,7 +70,9 @@ def rows(results: dict[str, list[Episode]]) -> list[dict]:
                 "step_time_ms_mean": m["step_time_ms"]["mean"],
                 "step_time_ratio_to_structured": m["step_time_ms"]["median"] / ref,
                 "solver_time_ms_median": m["solver_time_ms"]["median"],
-                "ipopt_iterations_median": (m["ipopt_iterations"]["median"] if MODES[mode].iterates else float("nan")),
+                "solver_iterations_median": (
+                    m["solver_iterations"]["median"] if MODES[mode].iterates else float("nan")
+                ),
                 "failures": sum(not e.success for e in eps),
                 "fallback_steps": m["fallback_steps"],
                 "mean_env_return": m["mean_env_return"],

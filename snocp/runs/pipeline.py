@@ -6,11 +6,12 @@ aggregated model."""
 from __future__ import annotations
 
 from contextlib import ExitStack
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from snocp.data import collect as data_mod
 from snocp.data import dataset as dataset_mod
+from snocp.data.dataset import Dataset
 from snocp.data.logs import load_log
 from snocp.problem import Problem, load_problem, modes
 from snocp.runs.cache import Artifacts, checkpoint_ok, export, hashes, is_cached, log_line
@@ -23,86 +24,49 @@ def build(
 ) -> Artifacts:
     """Make sure data, checkpoint and exports exist for ``problem``; build what is missing, each
     entry under its lock (another run building it meanwhile: wait, then reuse it)."""
-    cache = Path(results_dir) / "cache"
     h = hashes(problem)
-    data_path = cache / f"data-{h['data']}.npz"
-    ckpt_path = cache / f"model-{h['model']}.pt"
-    export_dir = cache / f"export-{h['export']}"
+    paths = _entries(results_dir, h)
     if (
         not force
         and problem.data.aggregation is None
-        and data_path.exists()
-        and is_cached(problem, h, ckpt_path, export_dir)
+        and paths.data.exists()
+        and is_cached(problem, h, paths.ckpt, paths.export_dir)
     ):
-        return Artifacts(data_path, ckpt_path, export_dir, None, [])  # finished artifacts: read without locks
+        return Artifacts(paths.data, paths.ckpt, paths.export_dir, None, [])  # finished artifacts: read without locks
     with LockChain(progress) as locks:
         return _build(problem, results_dir, h, force, progress, locks)
+
+
+@dataclass(frozen=True)
+class _Entries:
+    """The cache folder and the entries in it of a problem's hashes: data, checkpoint, export."""
+
+    cache: Path
+    data: Path
+    ckpt: Path
+    export_dir: Path
+
+
+def _entries(results_dir: str | Path, h: dict[str, str]) -> _Entries:
+    """The cache entries of the hashes ``h`` under ``results_dir``."""
+    cache = Path(results_dir) / "cache"
+    return _Entries(
+        cache, cache / f"data-{h['data']}.npz", cache / f"model-{h['model']}.pt", cache / f"export-{h['export']}"
+    )
 
 
 def _build(
     problem: Problem, results_dir: str | Path, h: dict[str, str], force: bool, progress: bool, locks: LockChain
 ) -> Artifacts:
     """``build`` with ``locks``: each entry is looked at only once its lock is held."""
-    cache = Path(results_dir) / "cache"
-    data_path = cache / f"data-{h['data']}.npz"
-    ckpt_path = cache / f"model-{h['model']}.pt"
-    export_dir = cache / f"export-{h['export']}"
+    paths = _entries(results_dir, h)
+    data_path, ckpt_path, export_dir = paths.data, paths.ckpt, paths.export_dir
     built: list[str] = []
 
     locks.take(data_path)
     dataset = None
     if force or not data_path.exists():
-        if problem.data.source is not None:
-            source = Path(problem.base_dir) / problem.data.source
-            log_line(f"reading the logged trajectories of {source}", progress)
-            dataset = load_log(
-                source,
-                dt=problem.env.dt,
-                nx=problem.nx,
-                nu=problem.nu,
-                state_columns=problem.data.state_columns,
-                control_columns=problem.data.control_columns,
-            )
-            if abs(dataset.meta["dt"] - problem.env.dt) > 1e-9 * problem.env.dt:
-                raise ValueError(
-                    f"{source}: dt: the log's step is {dataset.meta['dt']:g}, the problem's "
-                    f"env.dt is {problem.env.dt:g}"
-                )
-        else:
-            if problem.plant is None:
-                raise ValueError(f"{problem.path}: data: no plant to collect from (give env.id or data.source)")
-            log_line(
-                f"collecting {problem.data.trajectories} random-control trajectories on {problem.env.id}", progress
-            )
-            dataset = data_mod.collect(
-                problem.plant.make,
-                problem.env.dt,
-                problem.data.trajectories,
-                problem.data.max_steps,
-                problem.data.seed,
-                problem.data.start_low,
-                problem.data.start_high,
-                progress,
-                problem.data.hold_steps,
-                problem.data.control_scales,
-            )
-            probes = problem.data.probes
-            if probes is not None:
-                log_line(f"probing {probes.samples} states of the box data.probes on {problem.env.id}", progress)
-                extra = data_mod.probe(
-                    problem.plant.make,
-                    problem.env.dt,
-                    probes.samples,
-                    probes.state_low,
-                    probes.state_high,
-                    probes.seed,
-                    int(dataset.traj.max(initial=-1)) + 1,
-                    progress,
-                    probes.control_scale,
-                )
-                meta = {**dataset.meta, "probes": probes.samples, "samples": dataset.samples + extra.samples}
-                dataset = dataset_mod.concat([dataset, extra])
-                dataset.meta = meta
+        dataset = _read_log(problem, progress) if problem.data.source is not None else _collect(problem, progress)
         dataset.meta["hash"] = h["data"]
         dataset_mod.save(dataset, data_path)
         built.append("data")
@@ -115,8 +79,88 @@ def _build(
         and problem.data.aggregation is None
     ):
         return Artifacts(data_path, ckpt_path, export_dir, None, built)  # the checkpoint loads on first use
+    checkpoint = _checkpoint(problem, h, dataset, paths, force, progress, built)
+
+    locks.take(export_dir)
+    if export(checkpoint, export_dir, h["export"], problem.ocp.fd_method, force or "model" in built):
+        built.append("export")
+    artifacts = Artifacts(data_path, ckpt_path, export_dir, checkpoint, built)
+    if problem.data.aggregation is not None:
+        from snocp.runs.aggregate import aggregate  # deferred: torch (each round retrains)
+
+        artifacts = aggregate(problem, artifacts, results_dir, force=force, progress=progress, locks=locks)
+    return artifacts
+
+
+def _read_log(problem: Problem, progress: bool) -> Dataset:
+    """The dataset of ``data.source``, the user's log (its step must be env.dt)."""
+    source = Path(problem.base_dir) / problem.data.source
+    log_line(f"reading the logged trajectories of {source}", progress)
+    dataset = load_log(
+        source,
+        dt=problem.env.dt,
+        nx=problem.nx,
+        nu=problem.nu,
+        state_columns=problem.data.state_columns,
+        control_columns=problem.data.control_columns,
+    )
+    if abs(dataset.meta["dt"] - problem.env.dt) > 1e-9 * problem.env.dt:
+        raise ValueError(
+            f"{source}: dt: the log's step is {dataset.meta['dt']:g}, the problem's env.dt is {problem.env.dt:g}"
+        )
+    return dataset
+
+
+def _collect(problem: Problem, progress: bool) -> Dataset:
+    """The random-control trajectories collected on the plant, and ``data.probes``' samples with them."""
+    if problem.plant is None:
+        raise ValueError(f"{problem.path}: data: no plant to collect from (give env.id or data.source)")
+    log_line(f"collecting {problem.data.trajectories} random-control trajectories on {problem.env.id}", progress)
+    dataset = data_mod.collect(
+        problem.plant.make,
+        problem.env.dt,
+        problem.data.trajectories,
+        problem.data.max_steps,
+        problem.data.seed,
+        problem.data.start_low,
+        problem.data.start_high,
+        progress,
+        problem.data.hold_steps,
+        problem.data.control_scales,
+    )
+    probes = problem.data.probes
+    if probes is not None:
+        log_line(f"probing {probes.samples} states of the box data.probes on {problem.env.id}", progress)
+        extra = data_mod.probe(
+            problem.plant.make,
+            problem.env.dt,
+            probes.samples,
+            probes.state_low,
+            probes.state_high,
+            probes.seed,
+            int(dataset.traj.max(initial=-1)) + 1,
+            progress,
+            probes.control_scale,
+        )
+        meta = {**dataset.meta, "probes": probes.samples, "samples": dataset.samples + extra.samples}
+        dataset = dataset_mod.concat([dataset, extra])
+        dataset.meta = meta
+    return dataset
+
+
+def _checkpoint(
+    problem: Problem,
+    h: dict[str, str],
+    dataset: Dataset | None,
+    paths: _Entries,
+    force: bool,
+    progress: bool,
+    built: list,
+) -> dict:
+    """The model's checkpoint: the cached one where it matches the problem, else trained on the data and saved."""
     from snocp.model import train as train_mod  # deferred: torch
 
+    data_path, ckpt_path = paths.data, paths.ckpt
     checkpoint = None
     if not force and ckpt_path.exists() and "data" not in built:
         checkpoint = train_mod.load_checkpoint(ckpt_path)
@@ -131,7 +175,7 @@ def _build(
                 f"problem has N={problem.nx}, M={problem.nu}"
             )
         if problem.train.members > 1:
-            checkpoint = _fit_members(problem, dataset, cache, force, progress)
+            checkpoint = _fit_members(problem, dataset, paths.cache, force, progress)
         else:
             log_line(f"training the structured model on {dataset.samples} samples", progress)
             checkpoint = train_mod.fit(dataset, problem.model, problem.train, progress)
@@ -140,16 +184,7 @@ def _build(
         train_mod.save_checkpoint(checkpoint, ckpt_path)
         built.append("model")
         log_line(f"train loss {checkpoint['train_loss']:.4g}, validation loss {checkpoint['val_loss']:.4g}", progress)
-
-    locks.take(export_dir)
-    if export(checkpoint, export_dir, h["export"], problem.ocp.fd_method, force or "model" in built):
-        built.append("export")
-    artifacts = Artifacts(data_path, ckpt_path, export_dir, checkpoint, built)
-    if problem.data.aggregation is not None:
-        from snocp.runs.aggregate import aggregate  # deferred: torch (each round retrains)
-
-        artifacts = aggregate(problem, artifacts, results_dir, force=force, progress=progress, locks=locks)
-    return artifacts
+    return checkpoint
 
 
 def _fit_members(problem: Problem, dataset, cache: Path, force: bool, progress: bool) -> dict:

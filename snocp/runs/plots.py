@@ -59,19 +59,11 @@ def labels_of(problem) -> tuple[list[str], list[str], str]:
 
 
 def success_lines(problem) -> Criteria:
-    """Success criteria the plant's env states itself, as {state index: (value, label)}: for a
-    ``terminated`` problem whose env has ``goal_position`` (gymnasium's mountain car: success is
-    position >= goal_position), ``{0: (goal_position, "flag (success)")}``; else ``{}``."""
+    """Success criteria the plant states itself (``Plant.success_marks``), as {state index: (value,
+    label)}, for a ``terminated`` problem: the mountain car's flag; else ``{}``."""
     if problem.evaluation.success.kind != "terminated" or problem.plant is None:
         return {}
-    env = problem.plant.make()
-    try:
-        goal = getattr(env.unwrapped, "goal_position", None)
-    finally:
-        env.close()
-    if isinstance(goal, bool) or not isinstance(goal, (int, float, np.number)) or not math.isfinite(goal):
-        return {}
-    return {0: (float(goal), "flag (success)")}
+    return {int(i): (float(v), str(label)) for i, v, label in problem.plant.plant.success_marks}
 
 
 # --------------------------------------------------------------------------------- what to draw

@@ -37,7 +37,7 @@ def mode_metrics(episodes: list[Episode]) -> dict:
             "mean": float(np.mean(step_ms)) if step_ms else float("nan"),
         },  # compute per step
         "solver_time_ms": {"median": _pct(solver_ms, 50), "p90": _pct(solver_ms, 90), "p99": _pct(solver_ms, 99)},
-        "ipopt_iterations": {"median": _pct(iters, 50), "p90": _pct(iters, 90)},
+        "solver_iterations": {"median": _pct(iters, 50), "p90": _pct(iters, 90)},
         "solver_status": dict(sorted(Counter(r.status for r in recs).items())),
         "fallback_steps": int(sum(r.fallback for r in recs)),
         "failed_episodes": int(sum(e.failed for e in episodes)),
@@ -89,7 +89,7 @@ def steps_csv(results: dict[str, list[Episode]], state_labels: list[str], contro
             *[f"goal {s}" for s in state_labels],
             "step_time_ms",
             "solver_time_ms",
-            "ipopt_iterations",
+            "solver_iterations",
             "status",
             "fallback",
         ]
@@ -150,7 +150,7 @@ def table(m: dict) -> str:
             s["step_time_ms"]["median"],
             s["step_time_ms"]["p90"],
             s["solver_time_ms"]["median"],
-            s["ipopt_iterations"]["median"],
+            s["solver_iterations"]["median"],
             s["fallback_steps"],
         ]
         rows.append([fmt.format(v) for (_, fmt), v in zip(cols, vals)])

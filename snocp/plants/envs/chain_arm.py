@@ -144,19 +144,12 @@ class ChainArmEnv(gym.Env):
         self._client = None
 
 
-def casadi_step(
-    n_links: int,
-    dt: float,
-    substeps: int,
-    joint_damping: float | list = 0.0,
-    length: float = LINK_LENGTH,
-    mass: float = LINK_MASS,
+def accelerations(
+    n_links: int, joint_damping: float | list = 0.0, length: float = LINK_LENGTH, mass: float = LINK_MASS
 ):
-    """The chain's true equations as CasADi SX: one physics substep (x, tau) -> (x_next, dx_next/dx,
-    dx_next/dtau), with x = (theta_1, theta_1_dot, ...) and PyBullet's semi-implicit Euler of
-    length dt / substeps. M(q) = sum_i m J_i^T J_i + I_zz e_i^T e_i (J_i the Jacobian of link i's
-    centre of mass, e_i the row that sums its absolute angle), qdd = M^-1 (tau - D qd - c) with
-    c = dM/dt qd - 1/2 d(qd^T M qd)/dq. For the exact-model reference of benchmarks/chain_oracle.py."""
+    """The chain's true equations as a CasADi SX Function (q, qd, tau) -> qdd: M(q) qdd = tau - D qd
+    - c, M(q) = sum_i m J_i^T J_i + I_zz e_i^T e_i (J_i the Jacobian of link i's centre of mass, e_i
+    the row that sums its absolute angle), c = dM/dt qd - 1/2 d(qd^T M qd)/dq."""
     import casadi as ca
 
     n = int(n_links)
@@ -172,11 +165,38 @@ def casadi_step(
         joint = joint + length * direction
     c = ca.jacobian(M @ qd, q) @ qd - 0.5 * ca.gradient(qd.T @ M @ qd, q)
     damping = ca.DM(_per_joint(joint_damping, n, "joint_damping"))
+    return ca.Function("chain_qdd", [q, qd, tau], [ca.solve(M, tau - damping * qd - c)])
+
+
+def vector_field(x, u, kwargs: dict):
+    """xdot = (theta_1_dot, theta_1_ddot, ...) of the chain the env kwargs describe (``n_links``,
+    ``joint_damping``), for the plant registry's true dynamics (the ``oracle`` mode, ``snocp analyze``)."""
+    import casadi as ca
+
+    n = int(kwargs["n_links"])
+    qdd = accelerations(n, kwargs.get("joint_damping", 0.0))(x[0::2], x[1::2], u)
+    return ca.vertcat(*[v for i in range(n) for v in (x[2 * i + 1], qdd[i])])
+
+
+def casadi_step(
+    n_links: int,
+    dt: float,
+    substeps: int,
+    joint_damping: float | list = 0.0,
+    length: float = LINK_LENGTH,
+    mass: float = LINK_MASS,
+):
+    """One physics substep of the true equations (x, tau) -> (x_next, dx_next/dx, dx_next/dtau),
+    with x = (theta_1, theta_1_dot, ...) and PyBullet's semi-implicit Euler of length dt / substeps
+    (the velocities first, then the angles with the new velocities)."""
+    import casadi as ca
+
+    n = int(n_links)
+    x, tau = ca.SX.sym("x", 2 * n), ca.SX.sym("tau", n)
+    q, qd = x[0::2], x[1::2]
     h = dt / substeps
-    qd_next = qd + h * ca.solve(M, tau - damping * qd - c)
+    qd_next = qd + h * accelerations(n, joint_damping, length, mass)(q, qd, tau)
     x_next = ca.vertcat(*[v for i in range(n) for v in (q[i] + h * qd_next[i], qd_next[i])])
-    x = ca.SX.sym("x", 2 * n)
-    x_next = ca.substitute(x_next, ca.vertcat(q, qd), ca.vertcat(x[0::2], x[1::2]))
     return ca.Function(
         "chain_substep",
         [x, tau],
@@ -192,4 +212,7 @@ PLANT = Plant(
     dt_kwarg="dt",
     state_setter=True,
     max_episode_steps=500,
+    vector_field=vector_field,
+    integrator="semi_implicit_euler",
+    substeps_kwarg="substeps",
 )  # labels: x0, x1, ... (theta_i, theta_i_dot interleaved)

@@ -110,4 +110,5 @@ PLANT = Plant(
     state_setter=True,
     wrapper=f"{__name__}:MountainCarAdapter",
     vector_field=casadi_vector_field,
+    success_marks=((0, GOAL_POSITION, "flag (success)"),),  # terminated at position >= GOAL_POSITION
 )

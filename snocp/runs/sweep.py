@@ -1,0 +1,379 @@
+"""``snocp sweep``: a problem's modes on many held-out episodes, their success and spread, and a
+check against stored floors (a floors file such as the repository's ``benchmarks/floors.yaml``).
+
+Each episode draws its start, goal and reset seed from ``--seed`` (in place of the file's
+``evaluation.seed``), so a sweep sees episodes the problem file was never tuned on. The model
+is the file's (built or taken from the cache). Prints one row per mode (success, the env
+return's mean and spread, the final error's median and spread, the step time) and the
+failed episodes, and writes every episode to ``--out`` (JSON).
+
+    snocp sweep problems/mountain_car.yaml [--seed 1000] [--episodes 100] [--modes structured,autodiff]
+    snocp sweep --check [NAME ...]      # the floors' problems, with the floors' settings
+    snocp sweep --check --ci            # the floors marked ci: true (what .ci/run checks)
+    snocp sweep --check --ci --record   # record every episode's figures as the baseline
+    snocp sweep --check --ci --baseline # ... and fail on any episode that differs from it
+
+The floors file (``--floors``, default ``benchmarks/floors.yaml``) maps a name to a problem file
+(relative to the floors file's folder's parent), a seed, an episode count and per-mode floors;
+the baselines are ``baselines/<name>.json`` beside it.
+
+``--check`` exits with status 1 when a mode falls below a floor, naming the problem, the mode,
+the figure and the floor; with ``--baseline`` also when any episode's success, steps, solver
+iterations, final error, closed-loop cost or return differs from the recorded baseline beyond
+float noise (the guard for changes that must keep behaviour). Bad input (a seed that is not held
+out, an unknown floor, a bad ``--set``) is a one-line ConfigError.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from snocp.problem import load_problem
+from snocp.problem.modes import MODE_NAMES
+from snocp.runs.folders import describe
+from snocp.runs.pipeline import build
+from snocp.runs.workers import evaluate
+from snocp.util.artifacts import write_json
+from snocp.util.errors import ConfigError
+
+FLOORS = Path("benchmarks") / "floors.yaml"
+# floor name -> (the figure of a mode's summary, whether the floor is a minimum)
+FLOOR_KINDS = {
+    "success_rate": ("success_rate", True),
+    "mean_env_return": ("mean_env_return", True),
+    "final_error_median": ("final_error_median", False),
+}
+
+
+def summary(episodes) -> dict:
+    """A mode's figures over its episodes: success, the env return and the final error with their spread."""
+    ret = np.array([e.env_return for e in episodes], float)
+    err = np.array([e.final_error for e in episodes], float)
+    step_ms = np.array([r.step_time * 1e3 for e in episodes for r in e.records], float)
+    return {
+        "episodes": len(episodes),
+        "successes": int(sum(e.success for e in episodes)),
+        "success_rate": float(np.mean([e.success for e in episodes])),
+        "mean_env_return": float(ret.mean()),
+        "env_return_min": float(ret.min()),
+        "env_return_p10": float(np.percentile(ret, 10)),
+        "env_return_std": float(ret.std()),
+        "final_error_median": float(np.median(err)),
+        "final_error_p90": float(np.percentile(err, 90)),
+        "final_error_max": float(err.max()),
+        "step_ms_median": float(np.median(step_ms)) if len(step_ms) else float("nan"),
+        "step_ms_p90": float(np.percentile(step_ms, 90)) if len(step_ms) else float("nan"),
+        "failed": [
+            {"index": e.index, "steps": len(e.U), "env_return": e.env_return, "final_error": e.final_error}
+            for e in episodes
+            if not e.success
+        ],
+    }
+
+
+def sweep(
+    problem, artifacts, modes: tuple[str, ...], seed: int, episodes: int, workers: int = 1, progress: bool = True
+) -> dict:
+    """Every mode on ``episodes`` episodes drawn from ``seed``: the summary per mode and every episode."""
+    q = replace(problem, evaluation=replace(problem.evaluation, seed=seed, episodes=episodes))
+    results = evaluate(q, artifacts, modes, episodes, workers=workers, progress=progress)
+    return {
+        "problem": str(problem.path),
+        "name": problem.name,
+        "seed": seed,
+        "episodes": episodes,
+        "model": artifacts.model_info.get("hash"),
+        "modes": {m: summary(eps) for m, eps in results.items()},
+        "episode_records": {
+            m: [
+                {
+                    "index": e.index,
+                    "success": bool(e.success),
+                    "steps": len(e.U),
+                    "env_return": e.env_return,
+                    "final_error": e.final_error,
+                    "cost": e.cost,
+                    "iterations": int(sum(r.iterations for r in e.records)),
+                }
+                for e in eps
+            ]
+            for m, eps in results.items()
+        },
+    }
+
+
+def baseline_path(name: str, floors: Path = FLOORS) -> Path:
+    """Where ``--record`` writes a floors entry's per-episode figures: beside the floors file."""
+    return Path(floors).parent / "baselines" / f"{name}.json"
+
+
+def changed_episodes(result: dict, baseline: dict, rtol: float = 1e-6) -> list[str]:
+    """One line per episode whose figures differ from the recorded baseline's (the same seeds):
+    success, steps and solver iterations exactly, final error, closed-loop cost and return to
+    ``rtol`` (float noise). A refactor that keeps behaviour passes; any other change is named."""
+    out = []
+    for mode, records in result["episode_records"].items():
+        before = {r["index"]: r for r in baseline.get("episode_records", {}).get(mode, [])}
+        if not before:
+            out.append(f"{result['name']}: {mode}: no baseline episodes")
+            continue
+        for r in records:
+            b = before.get(r["index"])
+            if b is None:
+                continue
+            diffs = [k for k in ("success", "steps", "iterations") if r[k] != b[k]]
+            diffs += [
+                k for k in ("final_error", "cost", "env_return") if not np.isclose(r[k], b[k], rtol=rtol, atol=1e-12)
+            ]
+            if diffs:
+                out.append(
+                    f"{result['name']}: {mode} episode {r['index']}: "
+                    + ", ".join(f"{k} {b[k]:.10g} -> {r[k]:.10g}" for k in diffs)
+                )
+    return out
+
+
+def below_floors(result: dict, floors: dict) -> list[str]:
+    """One line per figure of ``result`` that falls below its floor (``floors``: mode -> {kind: value})."""
+    out = []
+    for mode, limits in floors.items():
+        got = result["modes"].get(mode)
+        if got is None:
+            out.append(f"{result['name']}: {mode}: not run")
+            continue
+        for kind, floor in limits.items():
+            if kind == "episodes":
+                continue
+            key, is_min = FLOOR_KINDS[kind]
+            value = got[key]
+            if not np.isfinite(value) or (value < floor if is_min else value > floor):
+                bound = ">=" if is_min else "<="
+                out.append(
+                    f"{result['name']}: {mode}: {kind} {value:.4g}, expected {bound} {floor:g} "
+                    f"({got['successes']}/{got['episodes']} episodes of seed {result['seed']})"
+                )
+    return out
+
+
+def load_floors(path: Path = FLOORS) -> dict:
+    """The floors file: problem name -> {problem, seed, episodes, ci, floors: {mode: {kind: value}}}
+    (a mode's ``episodes`` in place of the problem's)."""
+    if not Path(path).is_file():
+        raise ConfigError(f"--floors: no such file {str(path)!r}")
+    table = yaml.safe_load(Path(path).read_text()) or {}
+    for name, entry in table.items():
+        for mode, limits in entry["floors"].items():
+            bad = set(limits) - set(FLOOR_KINDS) - {"episodes"}
+            if bad:
+                raise ConfigError(
+                    f"{path}: {name}.floors.{mode}: unknown floor {sorted(bad)[0]!r}, "
+                    f"expected one of {', '.join(FLOOR_KINDS)}"
+                )
+    return table
+
+
+def print_result(result: dict) -> None:
+    settings = f", {' '.join(result.get('settings', []))}" if result.get("settings") else ""
+    print(
+        f"{result['problem']}: model {result['model']}, {result['episodes']} episodes of seed "
+        f"{result['seed']}{settings}"
+    )
+    print("| mode | success | env return mean (min, p10, std) | final error median (p90, max) | step ms median (p90) |")
+    print("|---|---|---|---|---|")
+    for mode, s in result["modes"].items():
+        print(
+            f"| {mode} | {s['successes']}/{s['episodes']} = {s['success_rate']:.2f} | "
+            f"{s['mean_env_return']:.2f} ({s['env_return_min']:.2f}, {s['env_return_p10']:.2f}, "
+            f"{s['env_return_std']:.2f}) | {s['final_error_median']:.4f} ({s['final_error_p90']:.4f}, "
+            f"{s['final_error_max']:.4f}) | {s['step_ms_median']:.2f} ({s['step_ms_p90']:.2f}) |"
+        )
+    for mode, s in result["modes"].items():
+        for f in s["failed"]:
+            print(
+                f"  failed: {mode} episode {f['index']}: {f['steps']} steps, return {f['env_return']:.2f}, "
+                f"final error {f['final_error']:.4f}"
+            )
+
+
+def write_result(result: dict, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_json(path, result)
+
+
+def run_one(
+    problem_path: str,
+    seed: int,
+    episodes: int,
+    modes: tuple[str, ...] | None,
+    workers: int,
+    results_dir: str,
+    out: Path | None,
+    progress: bool,
+    settings: list[str] = (),
+) -> dict:
+    problem = load_problem(problem_path, settings=tuple(settings))
+    if seed == problem.evaluation.seed:
+        raise ConfigError(f"--seed: {seed} is {problem_path}'s evaluation.seed (not held out)")
+    agg = problem.data.aggregation
+    if agg is not None and agg.seed <= seed <= agg.seed + agg.rounds + 1:
+        raise ConfigError(
+            f"--seed: {seed} seeds one of {problem_path}'s aggregation rounds "
+            f"({agg.seed}-{agg.seed + agg.rounds + 1}: training data, not held out)"
+        )
+    artifacts = build(problem, results_dir, progress=progress)
+    t0 = time.monotonic()
+    result = sweep(problem, artifacts, modes or problem.evaluation.modes, seed, episodes, workers, progress)
+    result["seconds"] = time.monotonic() - t0
+    result["settings"] = list(settings)
+    result["run"] = describe(problem, "sweep", {"seed": seed, "episodes": episodes, "workers": workers})
+    print_result(result)
+    print(f"{time.monotonic() - t0:.0f} s", flush=True)
+    variant = "-" + hashlib.sha256(" ".join(settings).encode()).hexdigest()[:8] if settings else ""
+    path = out or Path(results_dir) / "sweeps" / f"{problem.name}-seed{seed}-{episodes}{variant}.json"
+    write_result(result, path)
+    print(f"written: {path}")
+    return result
+
+
+def check_floors(name: str, entry: dict, args, failures: list[str]) -> list[dict]:
+    """Sweep one floors entry (its modes grouped by their episode count: a slow mode may sweep
+    fewer), adding a line to ``failures`` for every figure below its floor; the sweeps' results."""
+    groups: dict[int, list[str]] = {}
+    for mode, limits in entry["floors"].items():
+        groups.setdefault(int(limits.get("episodes", entry["episodes"])), []).append(mode)
+    results = []
+    for episodes, group in groups.items():
+        result = run_one(
+            str(Path(args.floors).resolve().parent.parent / entry["problem"]),
+            entry["seed"],
+            episodes,
+            tuple(group),
+            args.workers,
+            args.results_dir,
+            None,
+            not args.quiet,
+        )
+        failures += below_floors(result, {m: entry["floors"][m] for m in group})
+        results.append(result)
+    return results
+
+
+def record_baseline(name: str, entry: dict, results: list[dict], floors: Path) -> None:
+    merged = {
+        "name": name,
+        "seed": entry["seed"],
+        "model": results[-1]["model"],
+        "episode_records": {m: r["episode_records"][m] for r in results for m in r["episode_records"]},
+    }
+    write_result(merged, baseline_path(name, floors))
+    print(f"recorded: {baseline_path(name, floors)}")
+
+
+def against_baseline(name: str, results: list[dict], floors: Path) -> list[str]:
+    path = baseline_path(name, floors)
+    if not path.exists():
+        return [f"{name}: no baseline at {path} (record one with --check --record)"]
+    baseline = json.loads(path.read_text())
+    changed = [line for r in results for line in changed_episodes(r, baseline)]
+    print(f"{name}: {len(changed)} episode(s) changed against {path}")
+    return changed
+
+
+def add_arguments(ap: argparse.ArgumentParser) -> None:
+    """``snocp sweep``'s arguments."""
+    ap.add_argument("problem", nargs="*", help="problem files (with --check: names in the floors file)")
+    ap.add_argument(
+        "--seed", type=int, default=1000, help="the episodes' seed (keep it off the file's evaluation.seed)"
+    )
+    ap.add_argument("--episodes", type=int, default=100, help="episodes per mode (default 100)")
+    ap.add_argument("--modes", help="comma-separated modes (default: the file's evaluation.modes)")
+    ap.add_argument("--workers", type=int, default=2, help="episode worker processes (default 2)")
+    ap.add_argument("--results-dir", default="results", help="the results folder (cache and sweeps/; default results)")
+    ap.add_argument(
+        "--out",
+        type=Path,
+        help="the JSON to write (default: <results>/sweeps/<name>-seed<S>-<N>.json; "
+        "with --set, a hash of the settings added to the name)",
+    )
+    ap.add_argument("--check", action="store_true", help="run the floors file's problems and check their floors")
+    ap.add_argument("--ci", action="store_true", help="with --check: only the floors marked ci: true")
+    ap.add_argument("--floors", type=Path, default=FLOORS, help=f"the floors file (default: {FLOORS})")
+    ap.add_argument(
+        "--record",
+        action="store_true",
+        help="with --check: write every episode's figures to baselines/NAME.json beside the floors file",
+    )
+    ap.add_argument(
+        "--baseline",
+        action="store_true",
+        help="with --check: also fail when an episode's figures differ from the recorded baseline "
+        "(a change that should keep behaviour, such as a refactor)",
+    )
+    ap.add_argument(
+        "--set",
+        dest="settings",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="change a field of the problem, e.g. --set structured.disturbance_gain=0.3 (repeatable)",
+    )
+    ap.add_argument("--quiet", action="store_true", help="no progress output (the tables are still printed)")
+
+
+def run(args: argparse.Namespace) -> int:
+    """``snocp sweep``: 0, or 1 when a floor is missed or (with ``--baseline``) an episode changed."""
+    modes = tuple(m.strip() for m in args.modes.split(",")) if args.modes else None
+    unknown_modes = [m for m in modes or () if m not in MODE_NAMES]
+    if unknown_modes:
+        raise ConfigError(f"--modes: {unknown_modes[0]!r} is not a mode ({', '.join(MODE_NAMES)})")
+    if not args.check:
+        if not args.problem:
+            raise ConfigError("sweep: give a problem file, or --check")
+        for path in args.problem:
+            run_one(
+                path,
+                args.seed,
+                args.episodes,
+                modes,
+                args.workers,
+                args.results_dir,
+                args.out,
+                not args.quiet,
+                args.settings,
+            )
+        return 0
+    return check(args)
+
+
+def check(args: argparse.Namespace) -> int:
+    """``--check``: every (or every ``--ci``) floors entry swept and held against its floors."""
+    table = load_floors(args.floors)
+    unknown = [n for n in args.problem if n not in table]
+    if unknown:
+        raise ConfigError(f"{args.floors}: {unknown[0]!r} is not in it (there: {', '.join(table)})")
+    names = args.problem or [n for n, e in table.items() if e.get("ci", False) or not args.ci]
+    failures, changes = [], []
+    for name in names:
+        results = check_floors(name, table[name], args, failures)
+        if args.record:
+            record_baseline(name, table[name], results, args.floors)
+        elif args.baseline:
+            changes += against_baseline(name, results, args.floors)
+    for line in failures:
+        print(f"below floor: {line}", file=sys.stderr)
+    for line in changes:
+        print(f"changed: {line}", file=sys.stderr)
+    print(
+        f"floors: {len(names)} problem(s), {len(failures)} below floor"
+        + (f"; {len(changes)} episode(s) changed against the baseline" if args.baseline else "")
+    )
+    return 1 if failures or changes else 0
