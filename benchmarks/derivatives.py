@@ -59,7 +59,7 @@ def main() -> None:
     args = ap.parse_args()
     problem = load_problem(args.problem)
     art = build(problem, args.results_dir)
-    load = lambda m: export.load_function(art.export_dir / export.MODE_FILES[m])  # noqa: E731
+    load = lambda m: export.load_function(art.export_dir / export.FUNCTION_FILES[m])  # noqa: E731
     f = load("autodiff")
     AB = load("AB")
     variants = {

@@ -88,7 +88,7 @@ structured:
   # HPIPM (snocp/control/qp.py) on the LTV QP: the same closed loop as IPOPT's (success, cost) at a
   # fraction of the step time.
   qp_solver: hpipm
-  # Offset-free MPC (snocp/control/mpc.py), as the 8-link file. Gain 0.6 rather than 0.3: the estimate
+  # Offset-free MPC (snocp/control/estimator.py), as the 8-link file. Gain 0.6 rather than 0.3: the estimate
   # follows the learned model's spurious spring at rest faster (docs/high-dimensional.md).
   disturbance_gain: 0.6
   # On every state entry, not only the rates: the learned angle rows put 0.03-0.11 rad/s of drift

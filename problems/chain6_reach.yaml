@@ -78,7 +78,7 @@ structured:
   # HPIPM (snocp/control/qp.py) on the LTV QP: the same closed loop as IPOPT's (success, cost) at a
   # fraction of the step time.
   qp_solver: hpipm
-  # Offset-free MPC (snocp/control/mpc.py): a constant disturbance on the joint accelerations, filtered
+  # Offset-free MPC (snocp/control/estimator.py): a constant disturbance on the joint accelerations, filtered
   # from the one-step prediction errors, added to the model along the plan (docs/high-dimensional.md).
   disturbance_gain: 0.3
   disturbance_indices: [1, 3, 5, 7, 9, 11]

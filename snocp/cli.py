@@ -98,6 +98,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--version", action="version", version=f"snocp {__version__}")
     sub = p.add_subparsers(dest="command", parser_class=_Parser, metavar="COMMAND")
+    _solve_parser(sub)
+    _compare_parser(sub)
+    _build_parsers(sub)
+    return p
+
+
+def _solve_parser(sub) -> None:
+    """``snocp solve``'s arguments."""
     s = sub.add_parser(
         "solve",
         help="collect, train, export, then run MPC in every mode and compare",
@@ -118,6 +126,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="parallel episode processes (default 2; 1 = in this process, for the cleanest timings)",
     )
 
+
+def _compare_parser(sub) -> None:
+    """``snocp compare``'s arguments."""
     c = sub.add_parser(
         "compare",
         help=f"every controller ({', '.join(COMPARE_MODES)}) on the same episodes",
@@ -142,6 +153,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--ray", metavar="ADDRESS", help="run episodes on a Ray cluster ('local' starts one here); needs the ray extra"
     )
 
+
+def _build_parsers(sub) -> None:
+    """The arguments of ``train``, ``export``, ``analyze`` and ``sweep``."""
     t = sub.add_parser(
         "train",
         help="collect (or read data.source), train and export the model; no episodes",
@@ -169,7 +183,6 @@ def build_parser() -> argparse.ArgumentParser:
         help="a problem's modes on many held-out episodes; --check: the floors of a floors file (docs/seed-sweeps.md)",
     )
     sweep.add_arguments(w)
-    return p
 
 
 def _check_modes(problem, modes) -> None:

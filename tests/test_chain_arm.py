@@ -47,7 +47,7 @@ def test_joint_friction_gives_the_terminal_speed_and_torques_are_per_joint():
 
 
 def test_the_casadi_equations_reproduce_pybullet_steps():
-    """chain_arm.casadi_step (the exact-model reference of benchmarks/chain_oracle.py) chained over
+    """chain_arm.casadi_step (one substep of the chain's true equations) chained over
     the env's substeps gives PyBullet's step, with damping and per-joint torques."""
     from snocp.plants.envs.chain_arm import casadi_step
 

@@ -28,7 +28,7 @@ def test_export_equals_torch(small_arm):
         A_ref, B_ref = (t.numpy() for t in model.AB(torch.from_numpy(X), torch.from_numpy(U)))
     AB = export.load_function(art.export_dir / "AB.casadi")
     for mode in ("structured", "autodiff", "fd"):
-        f = export.load_function(art.export_dir / export.MODE_FILES[mode])
+        f = export.load_function(art.export_dir / export.FUNCTION_FILES[mode])
         out = np.array([np.array(f(x, u)).ravel() for x, u in zip(X, U)])
         assert np.max(np.abs(out - ref)) < 1e-6, mode
     for i, (x, u) in enumerate(zip(X, U)):

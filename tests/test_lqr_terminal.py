@@ -102,7 +102,7 @@ def test_the_weight_comes_from_the_trained_model_and_every_mode_shares_it(small_
         ocp_spec(lqr)
     P = terminal_weight(lqr, artifacts.export_dir)
     # The model's own linearisation at the goal, independently: P solves its Riccati equation.
-    f = export.tangent_function(export.load_function(artifacts.export_dir / export.MODE_FILES["autodiff"]))
+    f = export.tangent_function(export.load_function(artifacts.export_dir / export.FUNCTION_FILES["autodiff"]))
     _, Ac, Bc = (np.array(v) for v in f(np.array(problem.task.goal_state), np.zeros(problem.nu)))
     dt = problem.env.dt
     A, B = np.eye(problem.nx) + dt * Ac, dt * Bc

@@ -18,7 +18,7 @@ def test_disturbance_estimate_converges_to_a_constant_bias_and_is_planned_with(s
     the velocity entries d converges to c there and stays 0 elsewhere; the planned first step then
     predicts the plant's next state (one-step error near zero), which it does not without d."""
     problem, art, _ = small_arm
-    f = export.load_function(art.export_dir / export.MODE_FILES["autodiff"])
+    f = export.load_function(art.export_dir / export.FUNCTION_FILES["autodiff"])
     c = np.array([0.0, 0.8, 0.0, -0.5])
     dt = problem.env.dt
     errors = {}
@@ -72,7 +72,7 @@ def test_exploration_noise_is_not_read_as_a_disturbance(small_arm):
     from snocp.runs.aggregate import NoisyController
 
     problem, art, _ = small_arm
-    f = export.load_function(art.export_dir / export.MODE_FILES["autodiff"])
+    f = export.load_function(art.export_dir / export.FUNCTION_FILES["autodiff"])
     p = replace(
         problem,
         structured=replace(problem.structured, disturbance_gain=0.5, disturbance_indices=(1, 3), qp_solver="hpipm"),
@@ -99,7 +99,7 @@ def test_the_steady_control_holds_the_goal_under_the_model_plus_d(small_arm):
     """structured.target_control: u_s makes the goal a rest point of the model plus the disturbance
     estimate on the disturbance rows (the velocity entries here), and stays inside the control box."""
     problem, art, _ = small_arm
-    f = export.load_function(art.export_dir / export.MODE_FILES["autodiff"])
+    f = export.load_function(art.export_dir / export.FUNCTION_FILES["autodiff"])
     p = replace(
         problem,
         structured=replace(
@@ -124,7 +124,7 @@ def test_target_control_removes_the_offset_that_a_dear_holding_torque_leaves(sma
     goal against c costs as much as the distance left. Costing u - u_s (the holding torque) it
     reaches the goal."""
     problem, art, _ = small_arm
-    f = export.load_function(art.export_dir / export.MODE_FILES["autodiff"])
+    f = export.load_function(art.export_dir / export.FUNCTION_FILES["autodiff"])
     c = np.array([0.0, 1.5, 0.0, -1.5])
     dt = problem.env.dt
     goal = np.array([0.3, 0.0, -0.3, 0.0])

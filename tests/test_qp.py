@@ -198,7 +198,7 @@ def test_fatrop_solves_the_same_nlp_as_ipopt(small_arm, soft):
     from snocp.model import export
 
     problem, art, _ = small_arm
-    f = export.load_function(art.export_dir / export.MODE_FILES["autodiff"])
+    f = export.load_function(art.export_dir / export.FUNCTION_FILES["autodiff"])
     spec = replace(ocp_spec(problem), soft_bound_weight=soft, ipopt={"tol": 1e-9, "print_level": 0})
     a = MultipleShootingOCP(spec, f)
     b = MultipleShootingOCP(replace(spec, solver="fatrop", fatrop={"tol": 1e-9}), f)
@@ -251,8 +251,8 @@ def test_trial_function_equals_linearize_and_cost(small_arm):
     from snocp.model import export
 
     problem, art, _ = small_arm
-    AB = export.load_function(art.export_dir / export.MODE_FILES["AB"])
-    tangent = export.tangent_function(export.load_function(art.export_dir / export.MODE_FILES["autodiff"]))
+    AB = export.load_function(art.export_dir / export.FUNCTION_FILES["AB"])
+    tangent = export.tangent_function(export.load_function(art.export_dir / export.FUNCTION_FILES["autodiff"]))
     for soft in (0.0, 100.0):
         spec = replace(ocp_spec(problem), soft_bound_weight=soft)
         c = SQPController(spec, AB, SQPOptions(state_offset=(0.3, -0.1, 0.2, 0.05)), exact=tangent)

@@ -15,8 +15,11 @@ import yaml
 from snocp.control.estimator import OffsetFreeOptions
 from snocp.control.mppi import MPPIController
 from snocp.control.ocp import OCPSpec
+from snocp.control.plan import EpisodePlanner
 from snocp.control.sqp import SQPOptions
 from snocp.data import collect as data_mod
+from snocp.model import export
+from snocp.model.net import EnsembleDynamics, StructuredDynamics
 from snocp.problem import load_problem
 from snocp.problem import schema as C
 
@@ -147,6 +150,11 @@ CONSUMERS = [
     (OffsetFreeOptions, (C.StructuredConfig,)),
     (MPPIController.__init__, (C.MPPIConfig,)),
     (OCPSpec, (C.OCPConfig, C.StructuredConfig)),
+    (StructuredDynamics.__init__, (C.ModelConfig,)),
+    (EnsembleDynamics.__init__, (C.ModelConfig,)),
+    (EpisodePlanner.__init__, (C.PlanConfig,)),
+    (export.dynamics_function, (C.OCPConfig,)),
+    (export.export_all, (C.OCPConfig,)),
 ]
 
 

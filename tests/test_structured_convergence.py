@@ -75,14 +75,14 @@ def _perturbed_optimum(net, spec):
     tangent = export.tangent_function(export.dynamics_function(net, "autodiff"))
     ref = SQPController(spec, tangent, CONVERGED)
     ref.reset(GOAL)
-    plan, *_, ok = ref._plan(X0, ref.ocp.initial_plan(X0))
+    plan, *_, ok = ref._solve_step(X0, ref.ocp.initial_plan(X0))
     assert ok
     rng = np.random.default_rng(0)
     start = type(plan)(
         plan.X + 0.05 * rng.standard_normal(plan.X.shape), plan.U + 0.05 * rng.standard_normal(plan.U.shape)
     )
     start.X[:, 0] = X0
-    ref_plan, *_ = ref._plan(X0, start)
+    ref_plan, *_ = ref._solve_step(X0, start)
     return tangent, start, ref_plan
 
 
@@ -100,13 +100,13 @@ def test_structured_with_fallback_reaches_the_exact_sqp_plan(models):
 
     err = lambda p: max(np.max(np.abs(p.X - ref_plan.X)), np.max(np.abs(p.U - ref_plan.U)))  # noqa: E731
     bare = controller(export.ab_function(net))
-    bare_plan, *_ = bare._plan(X0, start)
+    bare_plan, *_ = bare._solve_step(X0, start)
     assert err(bare_plan) > 1e-3, err(bare_plan)  # without the fallback: the structured fixed point
     passes = {}
     for tangent_kind in ("exact", "lagged"):
         fb = controller(export.ab_function(net), exact=tangent, fallback_tangent=tangent_kind)
         assert controller(export.ab_function(net), exact=tangent).options.fallback_tangent == "lagged"  # the default
-        fb_plan, *_ = fb._plan(X0, start)
+        fb_plan, *_ = fb._solve_step(X0, start)
         assert err(fb_plan) < 1e-6, (tangent_kind, err(fb_plan), err(bare_plan))
         assert fb.exact_iterations > 0
         passes[tangent_kind] = fb.exact_evaluations
@@ -165,7 +165,7 @@ def test_a_stale_correction_is_caught_and_retaken(models):
         return J
 
     c._refresh = spoiled
-    plan, *_ = c._plan(X0, start)
+    plan, *_ = c._solve_step(X0, start)
     assert len(calls) >= 2, calls
     assert max(np.max(np.abs(plan.X - ref_plan.X)), np.max(np.abs(plan.U - ref_plan.U))) < 1e-6
 
@@ -232,13 +232,13 @@ def test_stalls_in_a_row_double_the_hold_up_to_its_cap(models):
     holds = []
     for _ in range(20):
         if c.fallback.hold == 0:  # this step starts on A, B
-            c._plan(x0, start)
+            c._solve_step(x0, start)
             holds.append(c.fallback.hold)
         else:
-            c._plan(x0, start)
+            c._solve_step(x0, start)
     assert holds[:4] == [2, 4, 8, 8], holds
     c.fallback.next_hold = 8
     c.fallback.hold = 0
     c.linearizer.exact_map = None  # no tangent: the step runs on A, B without a stall check
-    c._plan(x0, start)
+    c._solve_step(x0, start)
     assert c.fallback.next_hold == 2

@@ -246,7 +246,8 @@ def compare_table(results: Path) -> tuple[list[str], dict | None]:
         m = rec["modes"].get(r["mode"], {})
         cells = [r["mode"], successes(m) if m else r["success_rate"]]
         for c in cols[2:]:
-            v = r.get(c, "")
+            # (a compare.csv of snocp 0.18 or older names the solver iterations ipopt_iterations)
+            v = r.get(c, r.get("ipopt_iterations_median", "") if c == "solver_iterations_median" else "")
             try:
                 v = float(v)
                 cells.append(f"{v:.2f}" if c.startswith(("step", "solver")) else fmt(v, 4))

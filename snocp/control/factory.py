@@ -58,7 +58,7 @@ def terminal_weight(problem: Problem, export_dir: str | Path) -> np.ndarray:
     costs stay equal."""
     key = (str(export_dir), problem.section_hash("ocp", "task"), problem.env.dt)
     if key not in _TERMINAL_WEIGHTS:
-        f = export.tangent_function(export.load_function(Path(export_dir) / export.MODE_FILES["autodiff"]))
+        f = export.tangent_function(export.load_function(Path(export_dir) / export.FUNCTION_FILES["autodiff"]))
         _TERMINAL_WEIGHTS[key] = lqr_weight_at_goal(problem, f)
     return _TERMINAL_WEIGHTS[key]
 
@@ -134,7 +134,7 @@ def _sqp(derivatives: str) -> Callable[[Problem, Path, dict | None], SQPControll
 
     def build(problem: Problem, export_dir: Path, checkpoint: dict | None) -> SQPController:
         spec = ocp_spec(problem, export_dir)
-        lin = export.load_function(Path(export_dir) / export.MODE_FILES[derivatives])
+        lin = export.load_function(Path(export_dir) / export.FUNCTION_FILES[derivatives])
         if derivatives != "AB":
             lin = export.tangent_function(lin)
         st = problem.structured
@@ -144,7 +144,7 @@ def _sqp(derivatives: str) -> Callable[[Problem, Path, dict | None], SQPControll
         if derivatives == "AB" and st.exact_fallback:
             # The globalisation of the structured SQP: the exact tangent where A, B stall
             # (docs/studies/structured-sqp.md).
-            exact = export.tangent_function(export.load_function(Path(export_dir) / export.MODE_FILES["autodiff"]))
+            exact = export.tangent_function(export.load_function(Path(export_dir) / export.FUNCTION_FILES["autodiff"]))
         # The horizon-wide passes batched (one pass of each subnet for all nodes), where the
         # weights are at hand; finite differences stay on the mapped function they difference.
         horizon_pass = exact_pass = None
@@ -171,7 +171,7 @@ def _nlp(function: str) -> Callable[[Problem, Path, dict | None], NLPController]
             # neither accurate nor affordable, so fd pairs with IPOPT's quasi-Newton Hessian.
             # (IPOPT's quasi-Newton Hessian has no fatrop counterpart: fd stays on IPOPT.)
             spec = replace(spec, ipopt={**spec.ipopt, **problem.ocp.fd_ipopt}, solver="ipopt")
-        return NLPController(spec, export.load_function(Path(export_dir) / export.MODE_FILES[function]))
+        return NLPController(spec, export.load_function(Path(export_dir) / export.FUNCTION_FILES[function]))
 
     return build
 

@@ -180,7 +180,7 @@ class MPCController:
         plan_time: float = 0.0
         plan_iterations = 0
         if self.planner is not None and self.planner.due(step):
-            plan_time, plan_iterations = self._plan_episode(self.planner, x, step)
+            plan_time, plan_iterations = self._run_episode_planner(self.planner, x, step)
         if mem.plan is not None:
             guess = self.ocp.shift(mem.plan)
         else:
@@ -191,7 +191,7 @@ class MPCController:
             outcome = StepOutcome(guess, "Injected_Fault", 0.0, 0, 0, False)
         else:
             self._estimate(x)
-            outcome = self._plan(x, guess)
+            outcome = self._solve_step(x, guess)
         if outcome.ok:
             mem.plan, mem.failures, fallback = outcome.plan, 0, False
         else:
@@ -224,7 +224,7 @@ class MPCController:
         if self.estimator.options.target_control:
             self.u_target = self.estimator.steady_control(self.goal)
 
-    def _plan_episode(self, planner: EpisodePlanner, x: np.ndarray, t: int) -> tuple[float, int]:
+    def _run_episode_planner(self, planner: EpisodePlanner, x: np.ndarray, t: int) -> tuple[float, int]:
         """``ocp.plan`` at step t: the plan from x to the episode's end replaces the reference
         from t on, and its first nodes are this step's guess (the tracker starts afresh on it).
         A failed plan keeps the last one (at step 0: the plain goal). Returns the planner's
@@ -252,7 +252,7 @@ class MPCController:
         if self.memory.records:
             self.memory.records[-1].u = np.asarray(u, dtype=float).reshape(self.spec.nu).copy()
 
-    def _plan(self, x: np.ndarray, guess: Plan) -> StepOutcome:
+    def _solve_step(self, x: np.ndarray, guess: Plan) -> StepOutcome:
         raise NotImplementedError
 
 
@@ -263,6 +263,6 @@ class NLPController(MPCController):
         super().__init__(spec)
         self.ocp = MultipleShootingOCP(spec, f)
 
-    def _plan(self, x: np.ndarray, guess: Plan) -> StepOutcome:
+    def _solve_step(self, x: np.ndarray, guess: Plan) -> StepOutcome:
         res = self.ocp.solve(x, self.target(), guess)
         return StepOutcome(res.plan, res.status, res.solver_time, res.iterations, 1, usable(res))

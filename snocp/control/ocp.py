@@ -75,7 +75,8 @@ class OCPSpec:
 
 @dataclass
 class Plan:
-    """A primal-dual point of the NLP: states X (nx, N+1), controls U (nu, N), multipliers."""
+    """A planned trajectory: states X (nx, N+1), controls U (nu, N) and the multipliers, an OCP's
+    solution or its warm start (the episode planner's plan, of ``ocp.plan``, is one as well)."""
 
     X: np.ndarray
     U: np.ndarray

@@ -26,6 +26,7 @@ from typing import Protocol
 import numpy as np
 
 from snocp.control.ocp import Plan
+from snocp.problem.schema import PlanConfig, default
 
 
 class _Solved(Protocol):
@@ -62,9 +63,9 @@ class EpisodePlanner:
         self,
         build: Callable[[int], Planner],
         steps: int,
-        replan_every: int | None = None,
+        replan_every: int | None = default(PlanConfig, "replan_every"),
         min_steps: int = 1,
-        track_controls: bool = False,
+        track_controls: bool = default(PlanConfig, "track_controls"),
     ):
         self.build, self.steps, self.replan_every, self.min_steps = build, int(steps), replan_every, int(min_steps)
         self.track_controls = track_controls  # the tracker's control cost on u - u_plan, not on u

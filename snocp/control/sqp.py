@@ -217,7 +217,7 @@ class SQPController(MPCController):
         return J
 
     # ------------------------------------------------------------------------- one MPC step
-    def _plan(self, x: np.ndarray, guess: Plan) -> StepOutcome:
+    def _solve_step(self, x: np.ndarray, guess: Plan) -> StepOutcome:
         """Up to ``first_iterations`` (the episode's first step) or ``sqp_iterations`` SQP
         iterations from ``guess``; a QP that fails ends the step (usable if an earlier one was)."""
         s = self._begin(guess)

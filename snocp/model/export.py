@@ -26,9 +26,12 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from snocp.problem.schema import OCPConfig, default
 from snocp.util.artifacts import atomic_path
 
-MODE_FILES = {
+# The exported functions: the dynamics with each derivative source's Jacobian (the sources of
+# snocp.problem.modes.DERIVATIVES that a network has), and the subnets' A, B alone.
+FUNCTION_FILES = {
     "structured": "dynamics_structured.casadi",
     "autodiff": "dynamics_autodiff.casadi",
     "fd": "dynamics_fd.casadi",
@@ -181,7 +184,7 @@ def tangent_horizon_function(net: NetWeights, horizon: int) -> ca.Function:
     )
 
 
-def dynamics_function(net: NetWeights, mode: str, fd_method: str = "forward") -> ca.Function:
+def dynamics_function(net: NetWeights, mode: str, fd_method: str = default(OCPConfig, "fd_method")) -> ca.Function:
     """(x, u) -> xdot with the derivatives of ``mode`` (structured, autodiff or fd)."""
     x, u = ca.MX.sym("x", net.nx), ca.MX.sym("u", net.nu)
     if mode == "structured":
@@ -231,11 +234,13 @@ def save_function(fn: ca.Function, path: str | os.PathLike) -> None:
         fn.save(str(tmp))
 
 
-def export_all(net: NetWeights, directory: str | os.PathLike, fd_method: str = "forward") -> dict[str, Path]:
+def export_all(
+    net: NetWeights, directory: str | os.PathLike, fd_method: str = default(OCPConfig, "fd_method")
+) -> dict[str, Path]:
     """Write AB.casadi and dynamics_{structured,autodiff,fd}.casadi into ``directory``."""
     directory = Path(directory)
     paths = {}
-    for key, fname in MODE_FILES.items():
+    for key, fname in FUNCTION_FILES.items():
         fn = ab_function(net) if key == "AB" else dynamics_function(net, key, fd_method)
         paths[key] = directory / fname
         save_function(fn, paths[key])

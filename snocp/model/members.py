@@ -11,8 +11,9 @@ its own seed, and averages again).
 Why not ``model.ensemble``: there the members differ only in their initial weights and are judged
 together (one split, the same batches, the epoch of the best mean). On the 10-link chain three
 seeds' models averaged gave 60/80 held out against 50, 18 and 45 for the members, and
-``model.ensemble: 3`` 2/10 (docs/studies/chain-n10.md). A member alone is the model of its seed:
-``snocp sweep PROBLEM --set train.members=1 --set train.seed=K`` runs it from the cache.
+``model.ensemble: 3`` 2/10 (docs/studies/chain-n10.md). Member k is cached as the one model of
+the seed ``train.seed + k``, so ``snocp sweep PROBLEM --set train.members=1 --set train.seed=S``
+runs the member of seed S alone on held-out episodes, from the cache.
 
 The members' fits are independent, so ``train.processes`` > 1 runs them side by side in spawned
 processes (the same fits as one after the other; each fit uses ``train.threads`` threads).

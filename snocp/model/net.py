@@ -29,6 +29,8 @@ import math
 import torch
 from torch import nn
 
+from snocp.problem.schema import ModelConfig, default
+
 ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU, "softplus": nn.Softplus, "sigmoid": nn.Sigmoid}
 
 
@@ -72,12 +74,12 @@ class StructuredDynamics(nn.Module):
         self,
         nx: int,
         nu: int,
-        hidden: tuple[int, ...] = (64, 64),
-        activation: str = "tanh",
-        state_offset: tuple | None = None,
-        control_affine: bool = False,
-        wrap_indices: tuple = (),
-        normalize: bool = False,
+        hidden: tuple[int, ...] = default(ModelConfig, "hidden"),
+        activation: str = default(ModelConfig, "activation"),
+        state_offset: tuple | None = default(ModelConfig, "state_offset"),
+        control_affine: bool = default(ModelConfig, "control_affine"),
+        wrap_indices: tuple = default(ModelConfig, "wrap_indices"),
+        normalize: bool = default(ModelConfig, "normalize"),
     ):
         super().__init__()
         self.nx, self.nu, self.control_affine, self.normalize = nx, nu, control_affine, bool(normalize)
@@ -159,12 +161,12 @@ class EnsembleDynamics(nn.Module):
         k: int,
         nx: int,
         nu: int,
-        hidden: tuple[int, ...] = (64, 64),
-        activation: str = "tanh",
-        state_offset: tuple | None = None,
-        control_affine: bool = False,
-        wrap_indices: tuple = (),
-        normalize: bool = False,
+        hidden: tuple[int, ...] = default(ModelConfig, "hidden"),
+        activation: str = default(ModelConfig, "activation"),
+        state_offset: tuple | None = default(ModelConfig, "state_offset"),
+        control_affine: bool = default(ModelConfig, "control_affine"),
+        wrap_indices: tuple = default(ModelConfig, "wrap_indices"),
+        normalize: bool = default(ModelConfig, "normalize"),
     ):
         super().__init__()
         self.k = k

@@ -162,7 +162,7 @@ def parse_ocp(top: _Reader, task: TaskConfig) -> OCPConfig:
         terminal_cost=_function_ref(o, "terminal_cost"),
         solver=o.str("solver", choices=NLP_SOLVERS),
         fatrop=_fatrop_options(o, "fatrop"),
-        plan=_plan(o, nx, nu),
+        plan=_parse_plan(o, nx, nu),
     )
     if ocp.wrap_angles and not task.angle_indices:
         raise o.error("wrap_angles", "task.angle_indices is empty: no angle to wrap")
@@ -195,7 +195,7 @@ def _function_ref(r: _Reader, key: str) -> Any:
     return v
 
 
-def _plan(o: _Reader, nx: int, nu: int) -> PlanConfig | None:
+def _parse_plan(o: _Reader, nx: int, nu: int) -> PlanConfig | None:
     """``ocp.plan`` (absent or null: none); its own weights only for the built-in cost."""
     if o.get("plan") is None:
         return None

@@ -76,7 +76,7 @@ def _write(problem: Problem, results_dir, info: dict, artifacts, results: dict, 
         m["aggregation"] = {"rounds": artifacts.rounds, **(artifacts.selection or {})}
     with runs.new_run(results_dir, problem.name, "solve") as out_dir:
         m["results_dir"] = str(runs.final_path(out_dir))
-        for fname in export.MODE_FILES.values():  # the exported functions, beside the results
+        for fname in export.FUNCTION_FILES.values():  # the exported functions, beside the results
             with atomic_path(out_dir / fname) as tmp:
                 shutil.copyfile(artifacts.export_dir / fname, tmp)
         report.write(out_dir, m, results, problem)

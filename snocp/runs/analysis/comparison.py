@@ -25,8 +25,8 @@ def model_derivatives(export_dir: str | Path, x: np.ndarray, u: np.ndarray) -> d
     x = np.asarray(x, dtype=np.float64)
     u = np.asarray(u, dtype=np.float64)
     nx, nu = x.shape[1], u.shape[1]
-    AB = export.load_function(export_dir / export.MODE_FILES["AB"])
-    f = export.load_function(export_dir / export.MODE_FILES["autodiff"])
+    AB = export.load_function(export_dir / export.FUNCTION_FILES["AB"])
+    f = export.load_function(export_dir / export.FUNCTION_FILES["autodiff"])
     (A, B), (Jx, Ju, F) = mapped(AB, x, u), mapped(jacobian_function(f, nx, nu), x, u)
     return {"structured": (A, B), "autodiff": (Jx, Ju), "f": F[:, :, 0]}
 
