@@ -46,6 +46,7 @@ nav:
   - Quickstart: quickstart.md
   - The pipeline and the problem file: pipeline.md
   - Your own system: own-system.md
+  - Running on a cluster or a GPU: cluster.md
   - Tuning and troubleshooting: troubleshooting.md
   - Architecture: architecture.md
   - Bad input messages: errors.md

@@ -29,16 +29,31 @@ rollouts instead (``equal_budget``): what aggregation buys at the same number of
 
     python benchmarks/chain_scaling.py [--links 2 4 6 8 10] [--episodes 2] [--steps 100] [--nlp-steps 10]
                                        [--random-only]
+
+``--step-time`` trains nothing: the structured mode's MPC step against N (default 6 8 10 14) on
+an untrained network of one width for every N (``--width``, default the 10-link file's export:
+its 3 members of 128 folded into one net 384 wide), whose A, B are the chain's true Jacobian at
+the goal plus a small random dependence on x (``untrained_net``). The MPC runs in closed loop on
+that net itself (no plant, no model error) from the episodes' starts to their goals, in this
+process. The problem is the file's for N = 6, 8, 10, else the arm's N-fold one with the 10-link
+file's ``structured`` section (and the substeps its plant needs, ``stable_substeps``). Prints the
+step time's median and p90 per N and the power law t ~ N^p fitted on the medians
+(docs/performance.md, "Step time against the state size"):
+
+    python benchmarks/chain_scaling.py --step-time [--links 6 8 10 14] [--episodes 3] [--steps 100]
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import tempfile
 from dataclasses import replace
 from pathlib import Path
 
-from snocp.problem import load_problem
+import numpy as np
+
+from snocp.problem import load_problem, resolve_plant
 from snocp.runs.solve import solve
 
 try:
@@ -175,11 +190,147 @@ def problem_for(base, n: int, episodes: int, steps: int, args):
     )
 
 
+def untrained_net(problem, width: int, seed: int = 0, spread: float = 1e-3):
+    """A control-affine structured net of two hidden layers ``width`` wide for ``problem``'s
+    chain, trained on nothing: the last layers' biases are the true A, B at the goal (u = 0) of
+    the plant's step over dt as xdot (what the data's xdot, and so a trained model, is) and their
+    weights ``spread`` times that scale, so A(x), B(x) vary a little with x. Every layer has its
+    full size, so a pass costs what a trained net's does."""
+    from snocp.control.factory import true_dynamics
+    from snocp.model.export import NetWeights
+
+    nx, nu = problem.nx, problem.nu
+    _, A0, B0 = (
+        np.array(v, dtype=float)
+        for v in _tangent(true_dynamics(problem, problem.env.dt))(
+            np.array(problem.task.goal_state, float), np.zeros(nu)
+        )
+    )
+    rng = np.random.default_rng(seed)
+
+    def subnet(M: np.ndarray) -> tuple:
+        sizes = [nx, width, width]
+        hidden = [(rng.normal(size=(o, i)) / np.sqrt(i), np.zeros(o)) for i, o in zip(sizes[:-1], sizes[1:])]
+        scale = spread * max(float(np.max(np.abs(M))), 1.0) / np.sqrt(width)
+        return (*hidden, (scale * rng.normal(size=(M.size, width)), M.ravel()))  # row-major, as torch's
+
+    return NetWeights(nx, nu, subnet(A0), subnet(B0), "tanh", (0.0,) * nx, True)
+
+
+def _tangent(f):
+    from snocp.model.export import tangent_function
+
+    return tangent_function(f)
+
+
+def stable_substeps(problem):
+    """The problem with ``env.kwargs.substeps`` doubled until the plant's step over dt is stable
+    at the goal (|eig(I + dt A)| <= 1): the 14-link chain's step blows up at 20 and 40 substeps."""
+    from snocp.control.factory import true_dynamics
+
+    while True:
+        x, u = np.array(problem.task.goal_state, float), np.zeros(problem.nu)
+        A = np.array(_tangent(true_dynamics(problem, problem.env.dt))(x, u)[1], float)
+        if np.max(np.abs(np.linalg.eigvals(np.eye(problem.nx) + problem.env.dt * A))) <= 1 + 1e-9:
+            return problem
+        kwargs = {**problem.env.kwargs, "substeps": 2 * problem.env.kwargs["substeps"]}
+        problem = resolve_plant(replace(problem, env=replace(problem.env, kwargs=kwargs)))
+
+
+def step_time(problem, width: int) -> dict:
+    """The structured mode's step times (ms) on ``untrained_net``, in closed loop on that net
+    itself (x+ = x + dt f(x, u): the MPC's own model, so no plant and no model error) from the
+    problem's episodes' starts to their goals."""
+    from snocp.control.factory import make_mpc
+    from snocp.model import export
+    from snocp.runs.controller import Controller
+    from snocp.runs.episode import episode_setup
+
+    net = untrained_net(problem, width)
+    f = export.ab_function(net)
+    with tempfile.TemporaryDirectory() as tmp:
+        export.export_all(net, tmp)
+        export.save_weights(net, Path(tmp) / export.WEIGHTS_FILE)
+        ctrl = Controller(problem, make_mpc(problem, Path(tmp), "structured"), "structured")
+    records, reached = [], 0
+    tol = np.array(problem.evaluation.success.tolerance, float)
+    for x0, goal, _ in episode_setup(problem):
+        ctrl.reset(goal)
+        x = np.array(x0, float)
+        for _ in range(problem.evaluation.steps):
+            u = ctrl(x).astype(float)
+            A, B = (np.array(m) for m in f(x, u))
+            x = x + problem.env.dt * (A @ x + B @ u)
+        records += ctrl.records
+        reached += bool(np.all(np.abs(x - ctrl.goal) <= tol))
+    step = np.array([r.step_time for r in records]) * 1e3
+    return {
+        "steps": len(records),
+        "median": float(np.median(step)),
+        "p90": float(np.percentile(step, 90)),
+        "solver": float(np.median([r.solver_time for r in records]) * 1e3),
+        "qp_iterations": float(np.median([r.iterations for r in records])),
+        "reached": reached,
+    }
+
+
+def power_law(ns, ts) -> tuple[float, float]:
+    """(p, c) of the least-squares fit log t = p log N + log c."""
+    p, logc = np.polyfit(np.log(ns), np.log(ts), 1)
+    return float(p), float(np.exp(logc))
+
+
+def step_time_table(links: list[int], episodes: int, steps: int, width: int) -> None:
+    """``--step-time``: the table of the structured step against N and the fitted power law."""
+    structured = load_problem(FILES[10]).structured
+    base = load_problem(ROOT / "problems" / "arm_reach.yaml")
+    print(f"structured step on an untrained net {width} wide (untrained_net), {episodes} x {steps} steps per N")
+    cells = [
+        "links N",
+        "state 2N",
+        "control N",
+        "step ms median",
+        "step ms p90",
+        "QP ms median",
+        "QP iterations median",
+    ]
+    print("| " + " | ".join([*cells, "goal reached"]) + " |")
+    print("|---" * (len(cells) + 1) + "|")
+    medians, qp = [], []
+    for n in links:
+        if n in FILES:
+            problem = file_problem(n, episodes, steps, None, None, None)
+        else:
+            problem = resolve_plant(replace(chain_problem(base, n, episodes, steps), structured=structured))
+            problem = stable_substeps(problem)
+        t = step_time(problem, width)
+        medians.append(t["median"])
+        qp.append(t["solver"])
+        print(
+            f"| {n} | {2 * n} | {n} | {t['median']:.2f} | {t['p90']:.2f} | {t['solver']:.2f} | "
+            f"{t['qp_iterations']:.0f} | {t['reached']}/{episodes} |",
+            flush=True,
+        )
+    if len(links) > 1:
+        p, c = power_law(links, medians)
+        p_qp = power_law(links, qp)[0]
+        p_rest = power_law(links, [t - q for t, q in zip(medians, qp)])[0]
+        print(
+            f"power law on the medians: t = {c:.3g} ms * N^{p:.2f} (the QP's N^{p_qp:.2f}, the rest's N^{p_rest:.2f})"
+        )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--problem", default="problems/arm_reach.yaml")
     ap.add_argument("--results-dir", default="results")
-    ap.add_argument("--links", type=int, nargs="+", default=[2, 4, 6, 8, 10])
+    ap.add_argument("--links", type=int, nargs="+", default=None, help="default 2 4 6 8 10 (--step-time: 6 8 10 14)")
+    ap.add_argument(
+        "--step-time",
+        action="store_true",
+        help="the structured step against N on untrained nets (no data, no training), and its power law",
+    )
+    ap.add_argument("--width", type=int, default=384, help="--step-time: the net's hidden width (default 384)")
     ap.add_argument("--episodes", type=int, default=2)
     ap.add_argument("--steps", type=int, default=100)
     ap.add_argument(
@@ -214,6 +365,10 @@ def main() -> None:
         "next to structured on the same steps (0: skip)",
     )
     args = ap.parse_args()
+    if args.step_time:
+        step_time_table(args.links or [6, 8, 10, 14], args.episodes, args.steps, args.width)
+        return
+    args.links = args.links or [2, 4, 6, 8, 10]
     base = load_problem(args.problem)
     print_header(["links N", "state 2N", "episodes x steps"], "val loss")
     points = []

@@ -21,6 +21,7 @@ from snocp.runs.folders import cache_line, header
 from snocp.runs.pipeline import build
 from snocp.runs.report import table
 from snocp.runs.solve import solve
+from snocp.runs.workers import RAY_MISSING, ray_help
 from snocp.util import interrupts
 from snocp.util.version import __version__
 
@@ -125,6 +126,7 @@ def _solve_parser(sub) -> None:
         metavar="K",
         help="parallel episode processes (default 2; 1 = in this process, for the cleanest timings)",
     )
+    s.add_argument("--ray", metavar="ADDRESS", help=ray_help())
 
 
 def _compare_parser(sub) -> None:
@@ -149,9 +151,7 @@ def _compare_parser(sub) -> None:
         metavar="M1,M2",
         help=f"the modes to run (default {','.join(COMPARE_MODES)}; any mode of 'snocp solve --help')",
     )
-    c.add_argument(
-        "--ray", metavar="ADDRESS", help="run episodes on a Ray cluster ('local' starts one here); needs the ray extra"
-    )
+    c.add_argument("--ray", metavar="ADDRESS", help=ray_help())
 
 
 def _build_parsers(sub) -> None:
@@ -163,6 +163,7 @@ def _build_parsers(sub) -> None:
         "system) no plant is needed; drive the model with snocp.load_controller.",
     )
     _common(t)
+    t.add_argument("--ray", metavar="ADDRESS", help=ray_help(episodes=False))
 
     e = sub.add_parser("export", help="build the model and write its CasADi functions (and C code)")
     _common(e, force=False)
@@ -240,6 +241,7 @@ def _solve(args: argparse.Namespace) -> None:
         modes=args.modes,
         progress=not args.quiet,
         workers=args.workers,
+        ray_address=args.ray,
     )
     print(table(m))
     print(f"results: {m['results_dir']}")
@@ -249,11 +251,6 @@ def _compare(args: argparse.Namespace) -> None:
     """``snocp compare``: every mode on the same episodes, the table and where it was written."""
     problem = load_problem(args.problem)
     _needs_plant(problem, "compare")
-    if args.ray:
-        try:
-            import ray  # noqa: F401
-        except ImportError:
-            raise ConfigError("--ray: Ray is not installed; pip install 'snocp[ray]' (or use --workers)") from None
     if args.workers < 1 or (args.episodes is not None and args.episodes < 1):
         raise ConfigError("--workers/--episodes: expected positive integers")
     if args.modes:
@@ -277,7 +274,7 @@ def _compare(args: argparse.Namespace) -> None:
 def _train(args: argparse.Namespace) -> None:
     """``snocp train``: data, model and exports built (or found cached), the model's losses."""
     problem = load_problem(args.problem)
-    art = build(problem, args.results_dir, force=args.force, progress=not args.quiet)
+    art = build(problem, args.results_dir, force=args.force, progress=not args.quiet, ray_address=args.ray)
     ck = art.model_info
     print(cache_line(art.cache_summary()))
     print(
@@ -316,6 +313,15 @@ _COMMANDS = {  # each command's function (its return value, if any, is the exit 
 }
 
 
+def _ray_installed(args: argparse.Namespace) -> None:
+    """``--ray`` given: Ray must be importable, checked before any work (a one-line error)."""
+    if getattr(args, "ray", None):
+        try:
+            import ray  # noqa: F401  # deferred: ray
+        except ImportError:
+            raise ConfigError(RAY_MISSING) from None
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(_join_negative_goal(list(sys.argv[1:] if argv is None else argv)))
@@ -324,6 +330,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     interrupts.install()  # SIGTERM unwinds like Ctrl-C, so temporary files are removed
     try:
+        _ray_installed(args)
         return _COMMANDS[args.command](args) or 0
     except ConfigError as exc:
         print(str(exc), file=sys.stderr)

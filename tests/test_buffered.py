@@ -1,5 +1,7 @@
-"""The per-step path without DM conversions (snocp.control.buffered) and the batched horizon pass
-(export.ab_horizon_function) give the values of the plain CasADi calls they replace."""
+"""The per-step path without DM conversions (snocp.control.buffered), the batched horizon pass
+(export.ab_horizon_function, and in numpy snocp.control.netpass) and the two-node passes that
+remember their nodes (snocp.control.linearization.NodeCache) give the values of the plain CasADi
+calls they replace."""
 
 from __future__ import annotations
 
@@ -9,6 +11,8 @@ import pytest
 
 from snocp.control.buffered import BufferedFunction
 from snocp.control.factory import make_mpc
+from snocp.control.linearization import NodeCache
+from snocp.control.netpass import NetPass, one_blas_thread
 from snocp.model import export
 from snocp.runs.controller import Controller
 from snocp.runs.episode import run_episode
@@ -70,19 +74,24 @@ def test_a_caught_interrupt_does_not_stop_the_next_solve():
         interrupts._state["installed"] = False
 
 
-@pytest.mark.parametrize("control_affine,activation", [(False, "tanh"), (True, "tanh"), (False, "relu")])
-def test_horizon_pass_equals_the_mapped_network(control_affine, activation):
-    """One batched pass of each subnet gives A, B of every node in the layout of AB.map(N), and
-    autodiff through it the exact tangent (f, df/dx, df/du) of the mapped autodiff function."""
-    rng = np.random.default_rng(1)
-    nx, nu, N = 3, 2, 7
+def _random_net(rng, control_affine: bool, activation: str, wrap: tuple = (), nx: int = 3, nu: int = 2):
     n_in = nx if control_affine else nx + nu
 
     def layers(n_out):
         sizes = [n_in, 16, 8, n_out]
         return tuple((rng.normal(size=(o, i)), rng.normal(size=o)) for i, o in zip(sizes[:-1], sizes[1:]))
 
-    net = export.NetWeights(nx, nu, layers(nx * nx), layers(nx * nu), activation, (0.3, -0.2, 0.1), control_affine)
+    offset = tuple(rng.normal(size=nx) * 0.3)
+    return export.NetWeights(nx, nu, layers(nx * nx), layers(nx * nu), activation, offset, control_affine, wrap)
+
+
+@pytest.mark.parametrize("control_affine,activation", [(False, "tanh"), (True, "tanh"), (False, "relu")])
+def test_horizon_pass_equals_the_mapped_network(control_affine, activation):
+    """One batched pass of each subnet gives A, B of every node in the layout of AB.map(N), and
+    autodiff through it the exact tangent (f, df/dx, df/du) of the mapped autodiff function."""
+    rng = np.random.default_rng(1)
+    nx, nu, N = 3, 2, 7
+    net = _random_net(rng, control_affine, activation)
     X, U = rng.normal(size=(nx, N)), rng.normal(size=(nu, N))
     pairs = [
         (export.ab_function(net).map(N), export.ab_horizon_function(net, N)),
@@ -99,6 +108,82 @@ def test_horizon_pass_equals_the_mapped_network(control_affine, activation):
             assert np.allclose(np.array(m), np.array(b), rtol=1e-10, atol=1e-10)
 
 
+@pytest.mark.parametrize("activation", ["tanh", "relu", "softplus", "sigmoid"])
+@pytest.mark.parametrize("control_affine", [False, True])
+def test_numpy_pass_equals_the_casadi_passes(control_affine, activation):
+    """NetPass.ab and .tangent give the values and layouts of ab_horizon_function and
+    tangent_horizon_function (to rounding), on any number of nodes, wrapped angles included."""
+    rng = np.random.default_rng(2)
+    net = _random_net(rng, control_affine, activation, wrap=(0, 2), nx=4)
+    P = NetPass(net)
+    for N in (1, 2, 7):
+        X, U = rng.normal(size=(4, N)) * 2, rng.normal(size=(2, N))
+        for mine, theirs in (
+            (P.ab, export.ab_horizon_function(net, N)),
+            (P.tangent, export.tangent_horizon_function(net, N)),
+        ):
+            out_c = [np.array(v) for v in theirs(X, U)]
+            out_n = mine(X, U)
+            assert [o.shape for o in out_n] == [o.shape for o in out_c]
+            for n, c in zip(out_n, out_c):
+                assert np.allclose(n, c, rtol=1e-11, atol=1e-11)
+
+
+def test_one_blas_thread_restores_the_thread_count():
+    """Inside the block numpy's OpenBLAS (where found) runs one thread; after it, what it ran before."""
+    from snocp.control import netpass
+
+    with one_blas_thread():
+        pass
+    set_local = netpass._SET_THREADS[0]
+    if set_local is None:
+        pytest.skip("numpy's BLAS is not an OpenBLAS with openblas_set_num_threads_local")
+    before = set_local(3)
+    try:
+        with one_blas_thread():
+            assert set_local(1) == 1
+        assert set_local(3) == 3
+    finally:
+        set_local(before)
+
+
+@pytest.mark.parametrize("numpy_batch", [False, True])
+def test_node_cache_gives_the_mapped_values_and_evaluates_each_node_once(numpy_batch):
+    """The two-node pass equals fn.map(2) (the same bits on CasADi), evaluates only nodes it has not
+    seen, and keys A(x), B(x) of a control-affine net on x alone; the exact tangent's f needs u."""
+    rng = np.random.default_rng(3)
+    net = _random_net(rng, True, "tanh")
+    P = NetPass(net)
+    fns = {
+        "ab": (export.ab_function(net), P.ab),
+        "tangent": (export.tangent_function(export.dynamics_function(net, "autodiff")), P.tangent),
+    }
+    for name, (fn, batch) in fns.items():
+        calls = []
+
+        def counted(X, U, batch=batch, calls=calls):
+            calls.append(X.shape[1])
+            return batch(X, U)
+
+        cache = NodeCache(fn, counted if numpy_batch else None)
+        assert cache.uses_u == (name == "tangent")
+        mapped = fn.map(2)
+        X, U = rng.normal(size=(3, 2)), rng.normal(size=(2, 2))
+        for X2, U2 in ((X, U), (X, U), (X[:, ::-1], U[:, ::-1]), (X[:, [0, 0]], U[:, [0, 0]])):
+            for got, want in zip(cache(X2, U2), mapped(X2, U2)):
+                if numpy_batch:
+                    assert np.allclose(got, np.array(want), rtol=1e-11, atol=1e-11)
+                else:
+                    assert np.array_equal(got, np.array(want))
+        new_u = cache(X, U + 1.0)  # the same states, other controls
+        if numpy_batch:
+            assert calls == [1, 1] + ([1, 1] if name == "tangent" else [])
+        for got, want in zip(new_u, mapped(X, U + 1.0)):
+            assert np.allclose(got, np.array(want), rtol=1e-11, atol=1e-11)
+        cache.clear()
+        assert not cache.nodes
+
+
 def test_structured_controller_with_the_horizon_pass_runs_the_same_closed_loop(small_arm, tmp_path):
     """make_mpc with the network's weights (the export's weights.npz: batched horizon pass) and
     without them (an export of only the CasADi functions: mapped AB) apply the same controls."""
@@ -112,7 +197,7 @@ def test_structured_controller_with_the_horizon_pass_runs_the_same_closed_loop(s
     runs = {}
     for name, where in (("mapped", bare), ("batched", art.export_dir)):
         ctrl = Controller(problem, make_mpc(problem, where, "structured"), "structured")
-        assert (ctrl.mpc.linearizer.AB_map.fn.name() == "AB_horizon") == (name == "batched")
+        assert (ctrl.mpc.linearizer.source.batch is not None) == (name == "batched")
         runs[name] = run_episode(problem, ctrl, 0, x0, goal, seed=0)
     U = {k: np.array([r.u for r in v.records]) for k, v in runs.items()}
     assert U["mapped"].shape == U["batched"].shape and len(U["mapped"]) == problem.evaluation.steps

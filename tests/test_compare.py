@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import csv
+import sys
 
 import numpy as np
+import pytest
 
 from snocp.problem import load_problem
 from snocp.runs.compare import compare
@@ -51,21 +53,16 @@ def test_compare_rows_files_and_worker_independence(small_arm, tmp_path):
     assert oracle["fallback_steps"] == 0 and np.isfinite(oracle["final_error_median"])
 
 
-def test_ray_pool_gives_the_same_numbers(small_arm, tmp_path):
-    """--ray local: the same jobs on a local Ray cluster; identical non-timing results."""
-    import pytest
+@pytest.mark.parametrize("command", ["solve", "compare", "train", "sweep"])
+def test_ray_option_without_ray_is_one_line(command, tmp_path, monkeypatch, capsys):
+    """--ray where Ray is not installed: one line naming the extra, before any work (the Ray runs
+    themselves: tests/test_ray.py)."""
+    from snocp.cli import main
 
-    pytest.importorskip("ray")
-    _, _, results = small_arm
-    cfg = small_arm_config()
-    cfg["evaluation"].update(episodes=2, steps=5)
-    problem = load_problem(write_problem(tmp_path / "arm_small.yaml", cfg))
-    modes = ("structured", "autodiff")
-    local, _ = compare(problem, results, workers=1, modes=modes, progress=False)
-    on_ray, _ = compare(problem, results, workers=2, modes=modes, progress=False, ray_address="local")
-    for a, b in zip(local, on_ray):
-        for k in ("success_rate", "final_error_median", "closed_loop_cost_median", "failures"):
-            assert a[k] == b[k], (a["mode"], k)
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray: ImportError
+    assert main([command, str(tmp_path / "none.yaml"), "--ray", "local"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["--ray: Ray is not installed; pip install 'snocp[ray]' (or run on local processes: --workers)"]
 
 
 def test_casadis_blas_runs_at_one_thread_in_every_process():

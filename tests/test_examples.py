@@ -180,3 +180,24 @@ def test_own_plant_on_ray_workers(tmp_path):
     )
     assert [r["mode"] for r in rows] == ["structured", "oracle"] and info["overrides"]["ray"] == "local"
     assert all(r["fallback_steps"] == 0 for r in rows)
+
+
+def test_mujoco_example_starts_where_it_is_told_and_balances(tmp_path):
+    """gymnasium's MuJoCo InvertedPendulum-v5 through a user's state setter (MuJoCo's set_state):
+    the plant starts exactly in the state asked for, and a small model's episodes run in both modes."""
+    pytest.importorskip("mujoco")
+    import numpy as np
+
+    src = EXAMPLES / "mujoco_cartpole" / "balance.yaml"
+    doc = _small(yaml.safe_load(src.read_text()))
+    problem = problem_from_dict(doc, str(src), src.parent, "mujoco_small")
+    assert problem.env.dt == pytest.approx(0.04) and problem.plant.plant.can_set_state
+    env = problem.plant.make()
+    try:
+        x = np.array([0.1, -0.05, 0.2, -0.3])
+        obs, _ = env.reset(seed=0, options={"state": x})
+        np.testing.assert_allclose(obs, x, atol=1e-12)
+    finally:
+        env.close()
+    m = snocp.solve(problem, tmp_path, progress=False, workers=1)
+    assert set(m["modes"]) == {"structured", "autodiff"}

@@ -239,6 +239,6 @@ def test_stalls_in_a_row_double_the_hold_up_to_its_cap(models):
     assert holds[:4] == [2, 4, 8, 8], holds
     c.fallback.next_hold = 8
     c.fallback.hold = 0
-    c.linearizer.exact_map = None  # no tangent: the step runs on A, B without a stall check
+    c.linearizer.exact_source = None  # no tangent: the step runs on A, B without a stall check
     c._solve_step(x0, start)
     assert c.fallback.next_hold == 2

@@ -11,7 +11,9 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from snocp.control.linearization import HorizonPass
 from snocp.control.mpc import ClosedLoopController, MPCController, NLPController
+from snocp.control.netpass import NetPass
 from snocp.control.ocp import OCPSpec
 from snocp.control.plan import EpisodePlanner, Planner
 from snocp.control.sqp import SQPController, SQPOptions
@@ -147,14 +149,19 @@ def _sqp(derivatives: str) -> Callable[[Problem, Path, dict | None], SQPControll
             exact = export.tangent_function(export.load_function(Path(export_dir) / export.FUNCTION_FILES["autodiff"]))
         # The horizon-wide passes batched (one pass of each subnet for all nodes), where the
         # weights are at hand; finite differences stay on the mapped function they difference.
-        horizon_pass = exact_pass = None
+        # Both SQP modes' passes run in numpy (snocp.control.netpass: several times faster than
+        # CasADi's generic BLAS on a wide net), so that structured and autodiff_sqp differ only in
+        # the derivative: A, B by one forward pass, the exact tangent by a reverse pass.
+        horizon_pass: HorizonPass = None
+        exact_pass: HorizonPass = None
         net = export.weights_of(export_dir, checkpoint)
         if net is not None:
             if derivatives == "AB":
-                horizon_pass = export.ab_horizon_function(net, spec.horizon)
-                exact_pass = export.tangent_horizon_function(net, spec.horizon) if exact is not None else None
+                numpy_pass = NetPass(net)
+                horizon_pass = numpy_pass.ab
+                exact_pass = numpy_pass.tangent if exact is not None else None
             elif derivatives == "autodiff":
-                horizon_pass = export.tangent_horizon_function(net, spec.horizon)
+                horizon_pass = NetPass(net).tangent
         options = SQPOptions.from_config(st, problem.model)
         return SQPController(spec, lin, options, exact=exact, AB_horizon=horizon_pass, exact_horizon=exact_pass)
 

@@ -30,7 +30,7 @@ import numpy as np
 
 from snocp.control.estimator import OffsetFree, OffsetFreeOptions
 from snocp.control.fallback import Fallback, shifted_correction
-from snocp.control.linearization import Linearizer
+from snocp.control.linearization import HorizonPass, Linearizer
 from snocp.control.mpc import MPCController, StepOutcome, usable
 from snocp.control.ocp import Linearization, MultipleShootingOCP, OCPSpec, Plan, SolveResult
 from snocp.control.qp import StageQP
@@ -129,9 +129,11 @@ class SQPController(MPCController):
 
     ``exact`` (optional): the exact tangent (f, df/dx, df/du) of the same model, the fallback of
     the globalisation (snocp.control.fallback). ``AB_horizon`` (optional): ``AB`` on the whole
-    horizon at once, (X, U) -> the outputs of ``AB.map(horizon)`` (``export.ab_horizon_function``:
-    one batched pass per subnet), used for the horizon-wide passes in place of the mapped ``AB``;
-    ``exact_horizon`` the same for ``exact`` (``export.tangent_horizon_function``)."""
+    horizon at once, (X, U) -> the outputs of ``AB.map(horizon)``, used for the horizon-wide
+    passes in place of the mapped ``AB``: a CasADi Function (``export.ab_horizon_function``: one
+    batched pass per subnet) or a numpy pass on any number of nodes, then used for the two-node
+    passes too (``netpass.NetPass.ab``); ``exact_horizon`` the same for ``exact``
+    (``export.tangent_horizon_function``, ``netpass.NetPass.tangent``)."""
 
     def __init__(
         self,
@@ -139,8 +141,8 @@ class SQPController(MPCController):
         AB: ca.Function,
         options: SQPOptions | None = None,
         exact: ca.Function | None = None,
-        AB_horizon: ca.Function | None = None,
-        exact_horizon: ca.Function | None = None,
+        AB_horizon: HorizonPass = None,
+        exact_horizon: HorizonPass = None,
     ):
         super().__init__(spec)
         o = self.options = options if options is not None else SQPOptions()
@@ -172,6 +174,7 @@ class SQPController(MPCController):
         super().reset(goal, reference, guess)
         self.nu_penalty = 1.0
         self.fallback.reset()
+        self.linearizer.reset()
         self._carry = None
 
     # ------------------------------------------------------------------------- linearisations

@@ -16,14 +16,17 @@ the seed ``train.seed + k``, so ``snocp sweep PROBLEM --set train.members=1 --se
 runs the member of seed S alone on held-out episodes, from the cache.
 
 The members' fits are independent, so ``train.processes`` > 1 runs them side by side in spawned
-processes (the same fits as one after the other; each fit uses ``train.threads`` threads).
+processes (the same fits as one after the other; each fit uses ``train.threads`` threads), and
+with a Ray address they run as Ray tasks, all at once where the cluster has room: each asks for
+``train.threads`` CPUs and, where the cluster has GPUs, one GPU (the fit's device is
+``train.device``'s); a task whose worker dies runs again (``RAY_RETRIES``). The same fits again.
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
 from collections.abc import Callable
-from dataclasses import replace
+from dataclasses import fields, replace
 
 import numpy as np
 import torch
@@ -33,6 +36,8 @@ from snocp.model import losses
 from snocp.model import train as train_mod
 from snocp.model.net import average_state_dicts
 from snocp.problem import ModelConfig, TrainConfig
+
+RAY_RETRIES = 3  # a fit whose worker died (its node lost, the OOM killer) runs again, this many times
 
 
 def member_train(train_cfg: TrainConfig, k: int) -> TrainConfig:
@@ -53,11 +58,13 @@ def fit_members(
     progress: bool = True,
     init_states: list[dict] | None = None,
     on_fit: Callable[[int, dict], None] | None = None,
+    ray_address: str | None = None,
     **kwargs,
 ) -> list[dict]:
     """The fits of the members ``which`` (indices k, seed ``train.seed + k``), from ``init_states``
     (one per member) if given; ``kwargs`` as ``train.fit``'s (epochs, lr, rollout_steps, repeat).
-    ``on_fit(k, checkpoint)`` is called as each fit is done (in order), before the next ones end."""
+    ``on_fit(k, checkpoint)`` is called as each fit is done (in order), before the next ones end.
+    ``ray_address`` ("local", or a Ray cluster's address): the fits as Ray tasks."""
     K = train_cfg.members
     jobs = [
         (
@@ -78,12 +85,47 @@ def fit_members(
                 on_fit(k, ckpt)
             out.append(ckpt)
 
-    if train_cfg.processes > 1 and len(jobs) > 1:
+    if ray_address is not None and jobs:
+        collect(_fits_on_ray(jobs, ray_address))
+    elif train_cfg.processes > 1 and len(jobs) > 1:
         with mp.get_context("spawn").Pool(min(train_cfg.processes, len(jobs))) as pool:
             collect(pool.imap(_fit, jobs, chunksize=1))
     else:
         collect(map(_fit, jobs))  # lazily: each fit is handed over before the next starts
     return out
+
+
+def _fits_on_ray(jobs: list[tuple], address: str):
+    """The fits of ``jobs`` as Ray tasks (the dataset put in the object store once), their
+    checkpoints in the jobs' order; the tasks still running are cancelled if this stops early."""
+    import ray  # deferred: ray
+
+    if not ray.is_initialized():
+        ray.init(address=address, include_dashboard=False if address == "local" else None)
+    cluster = ray.cluster_resources()
+    resources: dict = {"num_cpus": max(1, min(jobs[0][2].threads, int(cluster.get("CPU", 1))))}
+    if cluster.get("GPU", 0) >= 1:
+        resources["num_gpus"] = 1
+    task = ray.remote(_fit_task).options(max_retries=RAY_RETRIES, **resources)
+    data = ray.put(jobs[0][0])
+    refs = [task.remote(data, job[1:]) for job in jobs]
+    try:
+        for ref in refs:
+            yield ray.get(ref)
+    except BaseException as exc:  # an interrupt, a failed fit (its own error raised): the others cancelled
+        for ref in refs:
+            ray.cancel(ref)
+        cause = getattr(exc, "cause", None)
+        if isinstance(exc, ray.exceptions.RayTaskError) and isinstance(cause, BaseException):
+            raise cause from exc
+        raise
+
+
+def _fit_task(dataset: Dataset, job: tuple) -> dict:
+    """A member's fit in a Ray worker. The dataset's arrays come read-only from the object store;
+    copied, the tensors made from them are writable as in a local fit."""
+    arrays = {f.name: np.array(getattr(dataset, f.name)) for f in fields(dataset) if f.name != "meta"}
+    return _fit((replace(dataset, **arrays), *job))
 
 
 def average(members: list[dict], dataset: Dataset, train_cfg: TrainConfig) -> dict:
@@ -137,9 +179,17 @@ def average(members: list[dict], dataset: Dataset, train_cfg: TrainConfig) -> di
 
 
 def refit(
-    checkpoint: dict, dataset: Dataset, model_cfg: ModelConfig, train_cfg: TrainConfig, progress: bool = True, **kwargs
+    checkpoint: dict,
+    dataset: Dataset,
+    model_cfg: ModelConfig,
+    train_cfg: TrainConfig,
+    progress: bool = True,
+    ray_address: str | None = None,
+    **kwargs,
 ) -> dict:
-    """Every member of ``checkpoint`` retrained from its own weights on ``dataset``, averaged again."""
+    """Every member of ``checkpoint`` retrained from its own weights on ``dataset``, averaged again
+    (the fits as Ray tasks with ``ray_address``)."""
     states = [m["state"] for m in checkpoint["members"]]
-    fits = fit_members(dataset, model_cfg, train_cfg, list(range(len(states))), progress, states, **kwargs)
+    which = list(range(len(states)))
+    fits = fit_members(dataset, model_cfg, train_cfg, which, progress, states, ray_address=ray_address, **kwargs)
     return average(fits, dataset, train_cfg)

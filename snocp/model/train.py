@@ -3,6 +3,13 @@
 The split is by trajectory (whole rollouts go to one side), so the validation loss measures
 prediction on unseen rollouts rather than on neighbours of training samples. The checkpoint
 keeps the weights with the lowest validation loss, the loss history, and the config that made it.
+
+``train.device`` says where the fit runs (``train_device``). What fixes the fit is drawn and
+computed on the CPU whatever the device: the split, the initial weights, the batches' order
+(a CPU generator), the normalization and the control loss's metric; then the network and the data
+move to the device for the epochs, and the checkpoint is the CPU's in float64. On the CPU nothing
+moves (the same operations as before the option existed); a GPU fit agrees with a CPU one only
+to within the rounding of its kernels.
 """
 
 from __future__ import annotations
@@ -34,6 +41,21 @@ from snocp.util.artifacts import atomic_path
 from snocp.util.progress import bar as progress_bar
 
 DTYPES = {"float64": torch.float64, "float32": torch.float32}  # train.precision
+
+
+def train_device(name: str) -> torch.device:
+    """``train.device`` as torch's device: ``auto`` a GPU when torch finds one (the current CUDA
+    device), else the CPU; ``cuda`` the current CUDA device; ``cpu``, ``cuda:N`` themselves. A GPU
+    asked for where there is none is a ValueError (the problem's loader says so first)."""
+    if name == "auto":
+        name = "cuda" if torch.cuda.is_available() else "cpu"
+    device = torch.device(name)
+    if device.type == "cuda":
+        if not torch.cuda.is_available():
+            raise ValueError(f"train.device: {name} asked for, but torch finds no CUDA device here")
+        if device.index is None:
+            device = torch.device("cuda", torch.cuda.current_device())
+    return device
 
 
 def split(dataset: Dataset, val_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -102,6 +124,7 @@ class _Terms:
     succ: np.ndarray | None = None  # ``successors`` (with H > 1)
     has_window: np.ndarray | None = None  # the samples that start a window of H transitions
     val_windows: torch.Tensor | None = None  # the validation windows of H transitions
+    device: torch.device = torch.device("cpu")  # where the network and the tensors are (train.device)
 
 
 @dataclass
@@ -192,14 +215,26 @@ def _rollout_terms(terms: _Terms, dataset: Dataset) -> None:
         terms.val_windows = torch.from_numpy(val_windows)
 
 
+def _to_device(terms: _Terms, net: _Net, device: torch.device) -> None:
+    """The network and every tensor the epochs read moved to ``device`` (on the CPU nothing moves).
+    The optimizer is made after, on the moved parameters."""
+    terms.device = device
+    net.model.to(device)  # the judged net (the members' mean) holds the same parameters
+    terms.t = {k: v.to(device) for k, v in terms.t.items()}
+    for name in ("weight", "metric", "u_weight", "val_windows"):
+        if getattr(terms, name) is not None:
+            setattr(terms, name, getattr(terms, name).to(device))
+
+
 def _batch_loss(terms: _Terms, net: _Net, idx: torch.Tensor, batch: int) -> torch.Tensor:
     """The training loss of the samples ``idx``, the ``batch``-th of its epoch: every term switched on."""
     cfg, t, weight, model, H = terms.cfg, terms.t, terms.weight, net.model, terms.H
-    xb, ub, xdb = t["x"][idx], t["u"][idx], t["xdot"][idx]
+    i = idx.to(terms.device)  # the rows on the training's device; idx stays on the CPU (numpy reads it)
+    xb, ub, xdb = t["x"][i], t["u"][i], t["xdot"][i]
     pred = model(xb, ub)
     loss = loss_fn(model, xb, ub, xdb, weight, pred=pred)
     if cfg.jacobian_weight > 0:
-        j = idx[:JACOBIAN_BATCH]  # the batch's first samples: the Jacobian costs nx + nu passes each
+        j = i[:JACOBIAN_BATCH]  # the batch's first samples: the Jacobian costs nx + nu passes each
         loss = loss + cfg.jacobian_weight * jacobian_loss(net.predict, t["x"][j], t["u"][j], weight)
     if cfg.control_loss_weight > 0:
         c_w, c_rows = cfg.control_loss_weight, cfg.control_loss_rows
@@ -208,7 +243,8 @@ def _batch_loss(terms: _Terms, net: _Net, idx: torch.Tensor, batch: int) -> torc
         s0 = idx[torch.from_numpy(terms.has_window[idx.numpy()])]
         if len(s0):
             _, w = window_index(terms.succ, s0.numpy(), H)
-            loss = loss + cfg.rollout_weight * rollout_loss(model, torch.from_numpy(w), t, terms.dt, weight)
+            windows = torch.from_numpy(w).to(terms.device)
+            loss = loss + cfg.rollout_weight * rollout_loss(model, windows, t, terms.dt, weight)
     return loss
 
 
@@ -231,7 +267,7 @@ def _validate(terms: _Terms, net: _Net, epoch: int, train_loss: float, lr: float
     cfg, t, weight, predict, va = terms.cfg, terms.t, terms.weight, net.predict, terms.va
     net.model.eval()
     with torch.no_grad():
-        vi = torch.from_numpy(terms.va_drawn)
+        vi = torch.from_numpy(terms.va_drawn).to(terms.device)
         val_pred = predict(t["x"][vi], t["u"][vi])
         val_loss = (
             float(loss_fn(predict, t["x"][vi], t["u"][vi], t["xdot"][vi], weight, pred=val_pred))
@@ -280,13 +316,17 @@ def _checkpoint(
     history: list,
     tr: np.ndarray,
 ) -> dict:
-    """``fit``'s checkpoint of the best epoch, in float64: the plain net the export reads, the losses."""
-    model = net.model
-    model.load_state_dict(best.state)
-    model = model.double()  # the checkpoint is float64 whatever the training's type
+    """``fit``'s checkpoint of the best epoch, in float64 on the CPU: the plain net the export reads,
+    the losses, and the device that trained it (``device``, in no hash)."""
+    # the checkpoint is the CPU's whatever device trained it (on the CPU nothing moves), and float64
+    # whatever the training's type: the same checkpoint and export for every device
+    model = net.model.to("cpu")
+    best_state = {k: v.cpu() for k, v in best.state.items()}
+    model.load_state_dict(best_state)
+    model = model.double()
     net.predict.double()
-    state = {k: v.double() if v.is_floating_point() else v for k, v in best.state.items()}
-    t = {k: v.double() for k, v in terms.t.items()}
+    state = {k: v.double() if v.is_floating_point() else v for k, v in best_state.items()}
+    t = {k: v.cpu().double() for k, v in terms.t.items()}
     extra, model_dict = {}, asdict(model_cfg)
     if net.ensemble is not None or model_cfg.normalize:
         # The checkpoint's network is the plain one the export reads: the members' mean as one wide
@@ -321,6 +361,7 @@ def _checkpoint(
         "samples": dataset.samples,
         "train_samples": int(len(tr)),
         "val_samples": int(len(va)),
+        "device": str(terms.device),  # where it was trained ("cpu", "cuda:0"): a record, in no hash
     }
 
 
@@ -363,6 +404,7 @@ def fit(
     terms = _Terms(train_cfg, t, weight, va, va_drawn, int(rollout_steps or train_cfg.rollout_steps))
     _control_terms(terms, net.model, tr, dtype)
     _rollout_terms(terms, dataset)
+    _to_device(terms, net, train_device(train_cfg.device))  # what fixes the fit was made on the CPU
     drawn = _drawn(tr, repeat)
     lr0, n_epochs = lr or train_cfg.lr, epochs or train_cfg.epochs
     opt = _optimizer(net.model, lr0, train_cfg.weight_decay)

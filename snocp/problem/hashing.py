@@ -11,12 +11,14 @@ def hashed_fields(obj: Any) -> dict:
     """A config dataclass as the dict its cache keys are made of. Fields added later carry the
     metadata ``hash_if_set`` and count only when changed from their default, so the caches of
     problems that do not use them stay valid. Fields with ``own_hash`` (``data.aggregation``) are
-    left out: what they make is cached under hashes of its own."""
+    left out: what they make is cached under hashes of its own; so are fields ``unhashed``
+    (``train.device``), which say where an artifact is made, not what it is."""
 
     return {
         f.name: getattr(obj, f.name)
         for f in dataclasses.fields(obj)
         if not f.metadata.get("own_hash")
+        and not f.metadata.get("unhashed")
         and not (f.metadata.get("hash_if_set") and getattr(obj, f.name) == _field_default(f))
     }
 

@@ -4,6 +4,7 @@ reader and the sizes already read, and returns the section's dataclass."""
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 from snocp.problem.reader import _check_bounds, _Reader, _show
@@ -79,6 +80,7 @@ TRAIN_KEYS = (
     "weight_decay",
     "control_loss_weight",
     "control_loss_rows",
+    "device",
 )
 
 
@@ -271,7 +273,7 @@ def parse_model(top: _Reader, task: TaskConfig, ocp: OCPConfig) -> ModelConfig:
 
 
 def parse_train(top: _Reader, nx: int, nu: int) -> TrainConfig:
-    """``train``: the fit (its losses, rates, precision, members)."""
+    """``train``: the fit (its losses, rates, precision, members, device)."""
     tr = top.section("train", TRAIN_KEYS, required=False, schema=TrainConfig)
     train = TrainConfig(
         epochs=tr.int("epochs", minimum=1),
@@ -291,6 +293,7 @@ def parse_train(top: _Reader, nx: int, nu: int) -> TrainConfig:
         weight_decay=tr.float("weight_decay", minimum=0.0),
         control_loss_weight=tr.float("control_loss_weight", minimum=0.0),
         control_loss_rows=tr.indices("control_loss_rows", nx),
+        device=_device(tr),
     )
     if train.control_loss_weight > 0 and (train.control_loss_rows is None or len(train.control_loss_rows) != nu):
         raise tr.error(
@@ -304,3 +307,25 @@ def parse_train(top: _Reader, nx: int, nu: int) -> TrainConfig:
             "lr_final", f"expected a number <= train.lr ({train.lr:g}): the rate decays, got {train.lr_final:g}"
         )
     return train
+
+
+def _device(tr: _Reader) -> str:
+    """``train.device``: auto, cpu, cuda or cuda:N. A GPU asked for by name must be there when the
+    problem loads (a one-line error now, not a traceback when the fit starts); ``auto`` takes the
+    CPU where there is none, so a problem that says ``auto`` loads everywhere."""
+    v = tr.get("device")
+    if not isinstance(v, str) or not (v in ("auto", "cpu", "cuda") or re.fullmatch(r"cuda:(0|[1-9][0-9]*)", v)):
+        raise tr.error("device", f"expected auto, cpu, cuda or cuda:N, got {_show(v)}")
+    if v.startswith("cuda"):
+        import torch  # deferred: torch, for a problem that asks for a GPU only
+
+        n = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if n == 0:
+            raise tr.error(
+                "device",
+                f"{v} asked for, but torch {torch.__version__} finds no CUDA device here "
+                f"(torch.cuda.is_available() is False); use auto (a GPU where there is one) or cpu",
+            )
+        if v != "cuda" and int(v.split(":")[1]) >= n:
+            raise tr.error("device", f"expected cuda:0 .. cuda:{n - 1} (the {n} CUDA devices here), got {_show(v)}")
+    return v

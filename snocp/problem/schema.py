@@ -192,6 +192,12 @@ class TrainConfig:
     # weights, batches and train/validation split, and averaged into one structured net (snocp.model.members)
     members: int = field(default=1, metadata={"hash_if_set": True})
     processes: int = 1  # processes that fit the members side by side (not in the hash: same result)
+    # Where the fit runs: "auto" (a GPU when torch.cuda.is_available(), else the CPU), "cpu",
+    # "cuda" or "cuda:N" (snocp.model.train.train_device). Not in any hash (metadata "unhashed"): a
+    # model trained on a GPU is the same cache entry as one trained on the CPU (the same data,
+    # initial weights and batches; its float rounding differs), and a GPU-trained cache is reused by
+    # a run on a machine without one. The checkpoint records the device that trained it ("device").
+    device: str = field(default="auto", metadata={"unhashed": True})
 
 
 @dataclass(frozen=True)

@@ -54,6 +54,7 @@ import numpy as np
 from snocp.control.factory import make_mpc
 from snocp.data import dataset as dataset_mod
 from snocp.data.dataset import Dataset, concat
+from snocp.model import export as export_mod
 from snocp.model import losses
 from snocp.model import members as members_mod
 from snocp.model import train as train_mod
@@ -62,6 +63,7 @@ from snocp.problem.hashing import _jsonable
 from snocp.runs.cache import Artifacts, export
 from snocp.runs.controller import Controller
 from snocp.runs.episode import Episode, episode_setup, run_episode, wrapped_error
+from snocp.runs.workers import Workers, cluster_cpus
 from snocp.util.artifacts import LockChain
 from snocp.util.progress import bar as progress_bar
 
@@ -149,30 +151,47 @@ def noise_std(problem: Problem, agg: AggregationConfig) -> np.ndarray:
     return agg.noise * 0.5 * (np.array(problem.ocp.u_upper) - np.array(problem.ocp.u_lower))
 
 
-def closed_loop_episodes(problem: Problem, export_dir: Path, checkpoint: dict, r: int, progress: bool) -> list[Episode]:
-    """Round r's noisy structured-mode episodes on the plant (model of round r - 1)."""
+def closed_loop_episodes(
+    problem: Problem, export_dir: Path, checkpoint: dict, r: int, progress: bool, ray_address: str | None = None
+) -> list[Episode]:
+    """Round r's noisy structured-mode episodes on the plant (model of round r - 1): one after the
+    other in this process, or with ``ray_address`` on Ray's pool, one actor per CPU of the cluster
+    (at most one per episode; the same episodes: each is seeded by its round and index)."""
     agg = problem.data.aggregation
     ep_problem = episodes_problem(problem, r)
-    mpc = make_mpc(ep_problem, export_dir, MODE, checkpoint)
-    std = noise_std(problem, agg)
-    out = []
+    setup = episode_setup(ep_problem, agg.episodes)
+    workers = 1
+    if ray_address is not None:  # the export from the cluster's workers' folder, the weights from its file
+        workers = min(len(setup), cluster_cpus(ray_address))
+        checkpoint = None if (export_dir / export_mod.WEIGHTS_FILE).exists() else checkpoint
+        export_dir = export_dir.resolve()
+    jobs = [(MODE, i, x0, goal, seed, export_dir, checkpoint, r) for i, (x0, goal, seed) in enumerate(setup)]
+    out: list[Episode] = []
     desc = f"aggregate round {r}/{agg.rounds}" if r <= agg.rounds else f"measure round {r - 1}'s model"
     bar = progress_bar(total=agg.episodes, desc=desc, unit="ep", enabled=progress)
     try:
-        for i, (x0, goal, seed) in enumerate(episode_setup(ep_problem, agg.episodes)):
-            ctrl = NoisyController(
-                ep_problem,
-                mpc,
-                std,
-                np.random.default_rng((agg.seed + r, i)),
-                ep_problem.evaluation.steps - agg.quiet_steps,
-            )
-            out.append(run_episode(ep_problem, ctrl, i, x0, goal, seed))
-            bar.update(1)
-            bar.set_postfix(ok=sum(e.success for e in out))
+        with Workers(ep_problem, (MODE,), workers, ray_address) as pool:
+            for ep in pool.imap(jobs, noisy_episode):
+                out.append(ep)
+                bar.update(1)
+                bar.set_postfix(ok=sum(e.success for e in out))
     finally:
         bar.close()
-    return out
+    return sorted(out, key=lambda e: e.index)
+
+
+def noisy_episode(problem: Problem, mpcs: dict, job: tuple) -> Episode:
+    """One episode of a round (``job``: mode, index, start, goal, reset seed, export, checkpoint, round)
+    on ``problem``, the round's (:func:`episodes_problem`); the MPC built once per export and process
+    (kept in ``mpcs``), the exploration noise drawn from the round's seed and the episode's index."""
+    mode, i, x0, goal, seed, export_dir, checkpoint, r = job
+    key = ("aggregate", str(export_dir))
+    if key not in mpcs:
+        mpcs[key] = make_mpc(problem, export_dir, mode, checkpoint)
+    agg = problem.data.aggregation
+    rng = np.random.default_rng((agg.seed + r, i))
+    ctrl = NoisyController(problem, mpcs[key], noise_std(problem, agg), rng, problem.evaluation.steps - agg.quiet_steps)
+    return run_episode(problem, ctrl, i, x0, goal, seed)
 
 
 def transitions(episodes: list[Episode], dt: float, first_traj: int) -> Dataset:
@@ -238,15 +257,16 @@ def collect_round(
     progress: bool,
     *,
     locks: LockChain,
+    ray_address: str | None = None,
 ) -> tuple[Dataset, bool]:
-    """Round r's transitions (collected on the model of ``prev`` unless cached), their figures in
-    the meta; whether they were collected now."""
+    """Round r's transitions (collected on the model of ``prev`` unless cached, on Ray with
+    ``ray_address``), their figures in the meta; whether they were collected now."""
     data_path = cache / f"round-{h}.npz"
     locks.take(data_path)
     if not force and data_path.exists():
         return dataset_mod.load(data_path), False
     t0 = time.monotonic()
-    episodes = closed_loop_episodes(problem, prev.export_dir, prev.checkpoint, r, progress)
+    episodes = closed_loop_episodes(problem, prev.export_dir, prev.checkpoint, r, progress, ray_address)
     new = transitions(episodes, problem.env.dt, int(data_so_far.traj.max()) + 1)
     before = _with_loss_weight(prev.checkpoint, data_so_far, problem)
     new.meta = {
@@ -279,14 +299,17 @@ def run_round(
     random_samples: int = 0,
     *,
     locks: LockChain,
+    ray_address: str | None = None,
 ) -> tuple[Round, Dataset, bool]:
     """Round r: its transitions (collected unless cached), the model retrained on everything
     so far (unless cached), its export. The samples after the first ``random_samples`` (the
     random-control data's) are the closed loop's, drawn ``aggregation.repeat`` times per epoch.
-    Returns the round, the data so far, whether anything was built."""
-    agg = problem.data.aggregation
+    Returns the round, the data so far, whether anything was built. ``ray_address``: the episodes
+    and the members' fits on Ray."""
     data_path, ckpt_path = cache / f"round-{h}.npz", cache / f"round-{h}.pt"
-    new, built = collect_round(problem, r, h, prev, data_so_far, cache, force, progress, locks=locks)
+    new, built = collect_round(
+        problem, r, h, prev, data_so_far, cache, force, progress, locks=locks, ray_address=ray_address
+    )
     data_now = concat([data_so_far, new])
     locks.take(ckpt_path)
     checkpoint = None
@@ -301,21 +324,7 @@ def run_round(
             progress,
         )
         t0 = time.monotonic()
-        repeat = None
-        if agg.repeat > 1:
-            repeat = np.where(np.arange(data_now.samples) >= random_samples, agg.repeat, 1)
-        retrain = dict(epochs=agg.epochs, lr=agg.lr, rollout_steps=agg.rollout_steps, repeat=repeat)
-        if problem.train.members > 1:  # every member from its own weights, averaged again
-            checkpoint = members_mod.refit(prev.checkpoint, data_now, problem.model, problem.train, progress, **retrain)
-        else:
-            checkpoint = train_mod.fit(
-                data_now,
-                problem.model,
-                problem.train,
-                progress,
-                init_state=train_mod.retrain_state(prev.checkpoint),
-                **retrain,
-            )
+        checkpoint = _retrain(problem, prev.checkpoint, data_now, random_samples, progress, ray_address)
         checkpoint.update(hash=h, round=r, train_s=time.monotonic() - t0)
         train_mod.save_checkpoint(checkpoint, ckpt_path)
         built = True
@@ -345,6 +354,25 @@ def run_round(
     return Round(h, data_path, ckpt_path, export_dir, checkpoint, m), data_now, built
 
 
+def _retrain(
+    problem: Problem, previous: dict, data: Dataset, random_samples: int, progress: bool, ray_address: str | None
+) -> dict:
+    """The previous checkpoint's model retrained on ``data`` (the samples after the first
+    ``random_samples`` drawn ``aggregation.repeat`` times per epoch); with ``train.members``,
+    every member from its own weights (on Ray with ``ray_address``), averaged again."""
+    agg = problem.data.aggregation
+    repeat = None
+    if agg.repeat > 1:
+        repeat = np.where(np.arange(data.samples) >= random_samples, agg.repeat, 1)
+    retrain = dict(epochs=agg.epochs, lr=agg.lr, rollout_steps=agg.rollout_steps, repeat=repeat)
+    if problem.train.members > 1:
+        return members_mod.refit(
+            previous, data, problem.model, problem.train, progress, ray_address=ray_address, **retrain
+        )
+    init = train_mod.retrain_state(previous)
+    return train_mod.fit(data, problem.model, problem.train, progress, init_state=init, **retrain)
+
+
 def select(measured: list[dict]) -> int:
     """The index of the best model: measured[k] the figures of the episodes model k drove (k = 0
     the first model); the highest success, then the lowest final-error median, then the latest."""
@@ -358,17 +386,25 @@ def aggregate(
     force: bool = False,
     progress: bool = True,
     locks: LockChain | None = None,
+    ray_address: str | None = None,
 ) -> Artifacts:
     """Run (or reuse) the rounds of ``data.aggregation`` after ``first`` (the random-control
     data's artifacts); return the last round's artifacts (``select: best``: the best model's), one
     metrics entry per round in ``rounds``. ``locks``: the chain that holds the lock of ``first``'s
-    export (``snocp.runs.pipeline.build``'s), continued through the rounds; without it, a chain of its own."""
+    export (``snocp.runs.pipeline.build``'s), continued through the rounds; without it, a chain of its own.
+    ``ray_address``: the rounds' episodes and the members' fits on Ray (the same rounds)."""
     with LockChain(progress) if locks is None else nullcontext(locks) as chain:
-        return _aggregate(problem, first, results_dir, force, progress, chain)
+        return _aggregate(problem, first, results_dir, force, progress, chain, ray_address)
 
 
 def _aggregate(
-    problem: Problem, first: Artifacts, results_dir: str | Path, force: bool, progress: bool, locks: LockChain
+    problem: Problem,
+    first: Artifacts,
+    results_dir: str | Path,
+    force: bool,
+    progress: bool,
+    locks: LockChain,
+    ray_address: str | None = None,
 ) -> Artifacts:
     agg = problem.data.aggregation
     cache = Path(results_dir) / "cache"
@@ -377,7 +413,17 @@ def _aggregate(
     prev, rounds, built, models = first, [], list(first.built), [first]
     for r, h in enumerate(round_hashes(problem, first.checkpoint["hash"]), start=1):
         rnd, data_so_far, made = run_round(
-            problem, r, h, prev, data_so_far, cache, force, progress, random_samples=first_samples, locks=locks
+            problem,
+            r,
+            h,
+            prev,
+            data_so_far,
+            cache,
+            force,
+            progress,
+            random_samples=first_samples,
+            locks=locks,
+            ray_address=ray_address,
         )
         rounds.append(rnd.metrics)
         if made:
@@ -388,7 +434,9 @@ def _aggregate(
         return Artifacts(prev.data_path, prev.checkpoint_path, prev.export_dir, prev.checkpoint, built, rounds)
     r = agg.rounds + 1
     h = round_hashes(problem, first.checkpoint["hash"], r)[-1]
-    last, made = collect_round(problem, r, h, prev, data_so_far, cache, force, progress, locks=locks)
+    last, made = collect_round(
+        problem, r, h, prev, data_so_far, cache, force, progress, locks=locks, ray_address=ray_address
+    )
     if made:
         built.append(f"measure round {agg.rounds}")
     # The episodes of round k + 1 are the model of round k's (k = 0: the first model's).

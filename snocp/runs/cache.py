@@ -33,8 +33,10 @@ from snocp.problem import Problem, hashed_fields
 from snocp.util.artifacts import current_umask, write_json
 
 FORMAT_VERSION = "1"
-MODEL_INFO_FILE = "model.json"  # in an export: the checkpoint's samples, losses and hashes
-_MODEL_INFO = ("samples", "train_loss", "val_loss", "hash", "data_hash", "nx", "nu")
+MODEL_INFO_FILE = "model.json"  # in an export: the checkpoint's samples, losses, hashes and device
+# "device": where the model was trained (train.device resolved: "cpu", "cuda:0"; null for a
+# checkpoint older than the field), a record in no hash
+_MODEL_INFO = ("samples", "train_loss", "val_loss", "hash", "data_hash", "nx", "nu", "device")
 
 
 @dataclass
@@ -72,7 +74,7 @@ class Artifacts:
 
     @property
     def model_info(self) -> dict:
-        """The checkpoint's samples, train and validation loss, and hashes, from the export."""
+        """The checkpoint's samples, train and validation loss, hashes and device, from the export."""
         path = self.export_dir / MODEL_INFO_FILE
         if path.exists():
             return json.loads(path.read_text())

@@ -4,15 +4,17 @@ Modes: structured, autodiff_sqp, fd_sqp (the same network and the same SQP, thre
 the linearisation: learned A and B, autodiff and finite-difference Jacobians), autodiff, fd
 (IPOPT on the full NLP with exact derivatives: the usual way to solve it), oracle (the same OCP
 on the plant's true equations) and mppi (sampling on the same learned model).
-Episodes are independent jobs (mode, episode) on a process pool; each is seeded by its own
-start, goal and reset seed, so the numbers do not depend on the worker count (timings do:
-with more workers than cores, episodes share cores; use ``--workers 1`` for clean timings).
+Episodes are independent jobs (mode, episode) on a process pool (or Ray's: ``--ray``); each is
+seeded by its own start, goal and reset seed, so the numbers do not depend on the worker count
+(timings do: with more workers than cores, episodes share cores; use ``--workers 1`` for clean
+timings).
 """
 
 from __future__ import annotations
 
 import csv
 import io
+from functools import partial
 from pathlib import Path
 
 from snocp.control.factory import has_oracle
@@ -22,7 +24,7 @@ from snocp.runs import folders as runs
 from snocp.runs import report
 from snocp.runs.episode import Episode
 from snocp.runs.pipeline import build
-from snocp.runs.workers import Workers, evaluate
+from snocp.runs.workers import connect_ray, evaluate, started
 from snocp.util.artifacts import atomic_path, write_json, write_text
 
 
@@ -129,7 +131,8 @@ def compare(
     ray_address: str | None = None,
 ) -> tuple[list[dict], dict]:
     """Every mode on the same episodes; returns (the table's rows, the run's record) and writes
-    compare.csv, compare.md, compare.json and the plots into a new run folder."""
+    compare.csv, compare.md, compare.json and the plots into a new run folder. ``ray_address``: as
+    :func:`snocp.runs.solve.solve`'s (the episodes, the members' fits and the aggregation rounds on Ray)."""
     info = runs.describe(
         problem,
         "compare",
@@ -144,8 +147,10 @@ def compare(
     modes = available_modes(problem, modes)
     if not modes:
         raise ValueError(f"{problem.path}: no mode left to compare on {problem.env.id}")
-    with Workers(problem, modes, workers, ray_address) as pool:  # the workers start while the artifacts load
-        artifacts = build(problem, results_dir, force=force, progress=progress)
+    if ray_address is not None:
+        connect_ray(ray_address)  # before any work: Ray missing or the cluster unreachable fails now
+    load = partial(build, problem, results_dir, force=force, progress=progress, ray_address=ray_address)
+    with started(problem, modes, workers, ray_address, load) as (pool, artifacts):
         info["cache"] = artifacts.cache_summary()
         results = evaluate(problem, artifacts, modes, episodes, workers=pool, progress=progress)
     table_rows = rows(results)

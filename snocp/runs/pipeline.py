@@ -20,10 +20,16 @@ from snocp.util.artifacts import LockChain, entry_lock
 
 
 def build(
-    problem: Problem, results_dir: str | Path = "results", force: bool = False, progress: bool = True
+    problem: Problem,
+    results_dir: str | Path = "results",
+    force: bool = False,
+    progress: bool = True,
+    ray_address: str | None = None,
 ) -> Artifacts:
     """Make sure data, checkpoint and exports exist for ``problem``; build what is missing, each
-    entry under its lock (another run building it meanwhile: wait, then reuse it)."""
+    entry under its lock (another run building it meanwhile: wait, then reuse it). With
+    ``ray_address`` the members' fits and the aggregation rounds' episodes run on Ray (the
+    same artifacts; the cache is the folder, which Ray's workers must see)."""
     h = hashes(problem)
     paths = _entries(results_dir, h)
     if (
@@ -34,7 +40,7 @@ def build(
     ):
         return Artifacts(paths.data, paths.ckpt, paths.export_dir, None, [])  # finished artifacts: read without locks
     with LockChain(progress) as locks:
-        return _build(problem, results_dir, h, force, progress, locks)
+        return _build(problem, results_dir, h, force, progress, locks, ray_address)
 
 
 @dataclass(frozen=True)
@@ -56,7 +62,13 @@ def _entries(results_dir: str | Path, h: dict[str, str]) -> _Entries:
 
 
 def _build(
-    problem: Problem, results_dir: str | Path, h: dict[str, str], force: bool, progress: bool, locks: LockChain
+    problem: Problem,
+    results_dir: str | Path,
+    h: dict[str, str],
+    force: bool,
+    progress: bool,
+    locks: LockChain,
+    ray_address: str | None = None,
 ) -> Artifacts:
     """``build`` with ``locks``: each entry is looked at only once its lock is held."""
     paths = _entries(results_dir, h)
@@ -79,7 +91,7 @@ def _build(
         and problem.data.aggregation is None
     ):
         return Artifacts(data_path, ckpt_path, export_dir, None, built)  # the checkpoint loads on first use
-    checkpoint = _checkpoint(problem, h, dataset, paths, force, progress, built)
+    checkpoint = _checkpoint(problem, h, dataset, paths, force, progress, built, ray_address)
 
     locks.take(export_dir)
     if export(checkpoint, export_dir, h["export"], problem.ocp.fd_method, force or "model" in built):
@@ -88,7 +100,9 @@ def _build(
     if problem.data.aggregation is not None:
         from snocp.runs.aggregate import aggregate  # deferred: torch (each round retrains)
 
-        artifacts = aggregate(problem, artifacts, results_dir, force=force, progress=progress, locks=locks)
+        artifacts = aggregate(
+            problem, artifacts, results_dir, force=force, progress=progress, locks=locks, ray_address=ray_address
+        )
     return artifacts
 
 
@@ -156,6 +170,7 @@ def _checkpoint(
     force: bool,
     progress: bool,
     built: list,
+    ray_address: str | None = None,
 ) -> dict:
     """The model's checkpoint: the cached one where it matches the problem, else trained on the data and saved."""
     from snocp.model import train as train_mod  # deferred: torch
@@ -175,7 +190,7 @@ def _checkpoint(
                 f"problem has N={problem.nx}, M={problem.nu}"
             )
         if problem.train.members > 1:
-            checkpoint = _fit_members(problem, dataset, paths.cache, force, progress)
+            checkpoint = _fit_members(problem, dataset, paths.cache, force, progress, ray_address)
         else:
             log_line(f"training the structured model on {dataset.samples} samples", progress)
             checkpoint = train_mod.fit(dataset, problem.model, problem.train, progress)
@@ -187,10 +202,13 @@ def _checkpoint(
     return checkpoint
 
 
-def _fit_members(problem: Problem, dataset, cache: Path, force: bool, progress: bool) -> dict:
+def _fit_members(
+    problem: Problem, dataset, cache: Path, force: bool, progress: bool, ray_address: str | None = None
+) -> dict:
     """``train.members``: each member is cached as the one model of its seed would be (a problem
     with ``train.seed + k`` reuses it, and an interrupted run keeps the finished members); the
-    missing ones are fitted (side by side with ``train.processes``), then averaged (snocp.model.members).
+    missing ones are fitted (side by side with ``train.processes``, or as Ray tasks with
+    ``ray_address``), then averaged (snocp.model.members).
     Every member's entry is locked (in the order of k, so of the seed) while they are fitted."""
     from snocp.model import members as members_mod  # deferred: torch
     from snocp.model import train as train_mod  # deferred: torch
@@ -207,9 +225,10 @@ def _fit_members(problem: Problem, dataset, cache: Path, force: bool, progress: 
                 fits[k] = ckpt
             else:
                 missing.append((k, hk, path))
+        side = f", {problem.train.processes} at a time" if len(missing) > 1 else ""
         log_line(
             f"training {len(missing)} of {K} members (train.members; {K - len(missing)} cached) on "
-            f"{dataset.samples} samples" + (f", {problem.train.processes} at a time" if len(missing) > 1 else ""),
+            f"{dataset.samples} samples" + (", as Ray tasks" if ray_address else side),
             progress,
         )
         where = {k: (hk, path) for k, hk, path in missing}
@@ -224,7 +243,9 @@ def _fit_members(problem: Problem, dataset, cache: Path, force: bool, progress: 
                 progress,
             )
 
-        members_mod.fit_members(dataset, problem.model, problem.train, list(where), progress, on_fit=save)
+        members_mod.fit_members(
+            dataset, problem.model, problem.train, list(where), progress, on_fit=save, ray_address=ray_address
+        )
     mean = members_mod.average([fits[k] for k in range(K)], dataset, problem.train)
     # The mean's validation loss is measured where no member trained: with K members that is about
     # val_fraction^K of the data (at 0.2 and K = 4, one trajectory), so say how many samples it saw

@@ -48,7 +48,7 @@ def mode_metrics(episodes: list[Episode]) -> dict:
 
 
 def metrics(problem_name: str, model: dict, results: dict[str, list[Episode]]) -> dict:
-    """``model``: the checkpoint's samples, train_loss, val_loss and hash (``Artifacts.model_info``)."""
+    """``model``: the checkpoint's samples, train_loss, val_loss, hash and device (``Artifacts.model_info``)."""
     out = {
         "problem": problem_name,
         "model": {
@@ -56,6 +56,7 @@ def metrics(problem_name: str, model: dict, results: dict[str, list[Episode]]) -
             "train_loss": float(model["train_loss"]),
             "val_loss": float(model["val_loss"]),
             "hash": model.get("hash"),
+            "device": model.get("device"),  # where it was trained (train.device); null before the field
         },
         "modes": {m: mode_metrics(eps) for m, eps in results.items()},
     }

@@ -6,6 +6,7 @@ from __future__ import annotations
 import shutil
 import sys
 from dataclasses import replace
+from functools import partial
 from pathlib import Path
 
 from snocp.model import export
@@ -14,7 +15,7 @@ from snocp.runs import folders as runs
 from snocp.runs import report
 from snocp.runs.controller import goal_state
 from snocp.runs.pipeline import build
-from snocp.runs.workers import Workers, evaluate
+from snocp.runs.workers import Workers, connect_ray, evaluate, started
 from snocp.util.artifacts import atomic_path
 
 
@@ -27,10 +28,13 @@ def solve(
     modes: tuple[str, ...] | None = None,
     progress: bool = True,
     workers: int = 1,
+    ray_address: str | None = None,
 ) -> dict:
     """Run ``snocp solve``; return the metrics dict, also written to the run's folder
     ``<results>/<name>/runs/<id>/metrics.json`` (``<results>/<name>/latest`` points to it). ``problem``:
-    a :class:`Problem` or the path of its file."""
+    a :class:`Problem` or the path of its file. With ``ray_address`` ("local" starts a cluster
+    here, or a cluster's address) the episodes, the members' fits and the aggregation rounds'
+    episodes run on Ray (the same figures; docs/cluster.md)."""
     if not isinstance(problem, Problem):
         problem = load_problem(problem)
     info = runs.describe(
@@ -41,6 +45,7 @@ def solve(
             "episodes": episodes,
             "modes": list(modes) if modes else None,
             "workers": workers,
+            "ray": ray_address,
             "force": force or None,
         },
     )
@@ -49,16 +54,16 @@ def solve(
     if goal is not None:
         goal_state(problem, goal)  # validates the goal before any work
     modes = problem.evaluation.modes
-    with Workers(problem, modes, workers) as pool:  # the workers start while the artifacts load
-        artifacts = build(problem, results_dir, force=force, progress=progress)
+    if ray_address is not None:
+        connect_ray(ray_address)  # before any work: Ray missing or the cluster unreachable fails now
+    load = partial(build, problem, results_dir, force=force, progress=progress, ray_address=ray_address)
+    with started(problem, modes, workers, ray_address, load) as (pool, artifacts):
         from snocp.runs import plots  # noqa: F401                  (matplotlib: while the workers start, too)
 
         if progress:
             n = episodes or problem.evaluation.episodes
-            print(
-                f"running {n} episodes x {len(modes)} modes ({', '.join(modes)}) on {workers} worker(s)",
-                file=sys.stderr,
-            )
+            where = f"on {workers} worker(s)" + (f" of Ray ({ray_address})" if ray_address else "")
+            print(f"running {n} episodes x {len(modes)} modes ({', '.join(modes)}) {where}", file=sys.stderr)
         results = evaluate(problem, artifacts, modes, episodes, goal=goal, workers=pool, progress=progress)
         m = _write(problem, results_dir, info, artifacts, results, goal, pool)
     return m

@@ -41,7 +41,7 @@ from snocp.problem import load_problem
 from snocp.problem.modes import MODE_NAMES
 from snocp.runs.folders import describe
 from snocp.runs.pipeline import build
-from snocp.runs.workers import evaluate
+from snocp.runs.workers import connect_ray, evaluate, ray_help
 from snocp.util.artifacts import write_json
 from snocp.util.errors import ConfigError
 
@@ -81,11 +81,19 @@ def summary(episodes) -> dict:
 
 
 def sweep(
-    problem, artifacts, modes: tuple[str, ...], seed: int, episodes: int, workers: int = 1, progress: bool = True
+    problem,
+    artifacts,
+    modes: tuple[str, ...],
+    seed: int,
+    episodes: int,
+    workers: int = 1,
+    progress: bool = True,
+    ray_address: str | None = None,
 ) -> dict:
-    """Every mode on ``episodes`` episodes drawn from ``seed``: the summary per mode and every episode."""
+    """Every mode on ``episodes`` episodes drawn from ``seed``: the summary per mode and every episode
+    (on Ray with ``ray_address``: the same episodes)."""
     q = replace(problem, evaluation=replace(problem.evaluation, seed=seed, episodes=episodes))
-    results = evaluate(q, artifacts, modes, episodes, workers=workers, progress=progress)
+    results = evaluate(q, artifacts, modes, episodes, workers=workers, progress=progress, ray_address=ray_address)
     return {
         "problem": str(problem.path),
         "name": problem.name,
@@ -219,7 +227,10 @@ def run_one(
     out: Path | None,
     progress: bool,
     settings: list[str] = (),
+    ray_address: str | None = None,
 ) -> dict:
+    """One problem swept: built (its members' fits and aggregation rounds on Ray with
+    ``ray_address``, as its episodes), printed and written to ``out``."""
     problem = load_problem(problem_path, settings=tuple(settings))
     if seed == problem.evaluation.seed:
         raise ConfigError(f"--seed: {seed} is {problem_path}'s evaluation.seed (not held out)")
@@ -229,12 +240,16 @@ def run_one(
             f"--seed: {seed} seeds one of {problem_path}'s aggregation rounds "
             f"({agg.seed}-{agg.seed + agg.rounds + 1}: training data, not held out)"
         )
-    artifacts = build(problem, results_dir, progress=progress)
+    if ray_address is not None:
+        connect_ray(ray_address)  # before any work: Ray missing or the cluster unreachable fails now
+    artifacts = build(problem, results_dir, progress=progress, ray_address=ray_address)
     t0 = time.monotonic()
-    result = sweep(problem, artifacts, modes or problem.evaluation.modes, seed, episodes, workers, progress)
+    modes = modes or problem.evaluation.modes
+    result = sweep(problem, artifacts, modes, seed, episodes, workers, progress, ray_address)
     result["seconds"] = time.monotonic() - t0
     result["settings"] = list(settings)
-    result["run"] = describe(problem, "sweep", {"seed": seed, "episodes": episodes, "workers": workers})
+    overrides = {"seed": seed, "episodes": episodes, "workers": workers, "ray": ray_address}
+    result["run"] = describe(problem, "sweep", overrides)
     print_result(result)
     print(f"{time.monotonic() - t0:.0f} s", flush=True)
     variant = "-" + hashlib.sha256(" ".join(settings).encode()).hexdigest()[:8] if settings else ""
@@ -261,6 +276,7 @@ def check_floors(name: str, entry: dict, args, failures: list[str]) -> list[dict
             args.results_dir,
             None,
             not args.quiet,
+            ray_address=args.ray,
         )
         failures += below_floors(result, {m: entry["floors"][m] for m in group})
         results.append(result)
@@ -297,6 +313,7 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--episodes", type=int, default=100, help="episodes per mode (default 100)")
     ap.add_argument("--modes", help="comma-separated modes (default: the file's evaluation.modes)")
     ap.add_argument("--workers", type=int, default=2, help="episode worker processes (default 2)")
+    ap.add_argument("--ray", metavar="ADDRESS", help=ray_help())
     ap.add_argument("--results-dir", default="results", help="the results folder (cache and sweeps/; default results)")
     ap.add_argument(
         "--out",
@@ -349,6 +366,7 @@ def run(args: argparse.Namespace) -> int:
                 args.out,
                 not args.quiet,
                 args.settings,
+                args.ray,
             )
         return 0
     return check(args)
