@@ -111,9 +111,10 @@ def test_the_members_fits_on_ray_equal_the_local_fits(small_arm, cluster):
 
 
 def _dies_once(problem, controllers, job):
-    """A job whose first try kills its worker process (its marker file not there yet)."""
-    index, marker = job
-    if index == 1 and not os.path.exists(marker):
+    """A job whose first try kills its worker process (its marker file not there yet); never the
+    test's own process (``parent``)."""
+    index, marker, parent = job
+    if index == 1 and not os.path.exists(marker) and os.getpid() != parent:
         open(marker, "w").close()
         os._exit(1)
     return index, problem.name
@@ -122,7 +123,8 @@ def _dies_once(problem, controllers, job):
 def test_a_job_whose_worker_died_runs_again(small_arm, tmp_path, cluster):
     problem = small_arm[0]
     with Workers(problem, ("structured",), 2, cluster) as pool:
-        out = sorted(pool.imap([(i, str(tmp_path / "died")) for i in range(4)], _dies_once))
+        assert not pool.in_process, "the jobs would run in the test's own process, not on Ray"
+        out = sorted(pool.imap([(i, str(tmp_path / "died"), os.getpid()) for i in range(4)], _dies_once))
     assert (tmp_path / "died").exists()  # the worker did die once
     assert out == [(i, problem.name) for i in range(4)]
 
