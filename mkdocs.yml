@@ -54,6 +54,7 @@ nav:
       - Two-link arm: arm_reach.md
       - Cart-pole swing-up: cartpole_swingup.md
       - Mountain car: mountain_car.md
+      - Double inverted pendulum on a cart: double_pendulum_balance.md
       - High-dimensional systems (N-link chains): high-dimensional.md
   - Results: results.md
   - Performance: performance.md

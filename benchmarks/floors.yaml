@@ -34,6 +34,16 @@ cartpole_swingup:
     structured: {success_rate: 0.99, final_error_median: 0.01}
     autodiff: {episodes: 20, success_rate: 0.95, final_error_median: 0.01}
 
+# Unstable and underactuated; its model is the one the aggregation rounds selected (a few
+# minutes from an empty cache). Seed 5000 is far from the rounds' seeds (1000..1006).
+double_pendulum_balance:
+  problem: problems/double_pendulum_balance.yaml
+  seed: 5000
+  episodes: 100
+  ci: true
+  floors:
+    structured: {success_rate: 0.96, final_error_median: 0.01}
+
 # The chains: the structured mode only (the tangent SQP's step is 10-30x slower at N = 8-10).
 # Seed 5000 is far from the aggregation rounds' seeds (data.aggregation.seed + r: training data).
 chain6_reach:

@@ -21,7 +21,7 @@ from snocp.runs.cache import hashes
 from snocp.runs.pipeline import build
 from tests.conftest import ROOT, small_arm_config, write_problem
 
-AGG = {"rounds": 1, "episodes": 2, "steps": 12, "noise": 0.2, "epochs": 3, "seed": 100}
+AGG = {"rounds": 1, "episodes": 2, "steps": 12, "noise": 0.2, "epochs": 3, "seed": 100, "select": "last"}
 
 
 def agg_config(**agg) -> dict:
@@ -171,7 +171,7 @@ BAD = [
         "disjoint from evaluation.seed, got 0 (evaluation.seed 1)",
     ),
     ({"seed": 0, "rounds": 1}, "data.aggregation.seed: expected the rounds' seeds 1..1"),  # round 1 draws seed + 1
-    ({"select": "first"}, "data.aggregation.select: expected one of last, best, got 'first'"),
+    ({"select": "first"}, "data.aggregation.select: expected one of last, best, monotone, got 'first'"),
     ({"repeat": 0}, "data.aggregation.repeat: expected a positive integer, got 0"),
     ({"round": 2}, "data.aggregation.round: unknown key (did you mean 'rounds'?)"),
 ]
@@ -319,3 +319,58 @@ def test_horizon_error_is_zero_on_the_models_own_rollouts_and_sees_a_drift(small
     assert 0.5 * H * dt * c < med2 < 2 * H * dt * c  # 1.12x here: the drift also moves the angle
     short = Dataset(*(a[: H - 1] for a in (data.x, data.u, data.xdot, data.traj)), {"dt": dt})
     assert all(np.isnan(horizon_error(problem, first.checkpoint, short)))
+
+
+def test_select_monotone_keeps_a_round_model_only_if_it_is_no_worse(small_arm, results, tmp_path):
+    """select: monotone scores each model on one fixed, noise-free set of episodes; the selected
+    model's score never goes down, a round collects with the selected model and retrains from its
+    weights, and the scores are cached."""
+    from snocp.runs.plots import aggregation_plot
+    from snocp.runs.selection import at_least_as_good
+
+    _, first, _ = small_arm
+    problem = load_problem(write_problem(tmp_path / "mono.yaml", agg_config(rounds=3, select="monotone")))
+    last = load_problem(write_problem(tmp_path / "last.yaml", agg_config(rounds=3)))
+    h = round_hashes(problem, first.checkpoint["hash"])
+    assert h != round_hashes(last, first.checkpoint["hash"])  # its rounds collect with another model
+    art = build(problem, results, progress=False)
+    assert art.built == ["round 1", "round 2", "round 3"]
+    sel, rounds = art.selection, art.rounds
+    assert sel["select"] == "monotone" and sel["selection_set"]["seed"] == AGG["seed"]
+    assert sel["selection_set"]["episodes"] == AGG["episodes"]
+    chosen = [sel["first_model_success"]] + [r["selected_success"] for r in rounds]
+    assert chosen == sorted(chosen)  # never worse than the round before
+    selected, val_loss = 0, {0: first.checkpoint["val_loss"]}
+    for r, rnd in enumerate(rounds, start=1):
+        val_loss[r] = rnd["val_loss"]
+        # the round's episodes were driven by the model selected before it
+        assert rnd["val_loss_before"] == pytest.approx(val_loss[selected])
+        if rnd["adopted"]:
+            selected = r
+        assert rnd["selected_round"] == selected
+    assert sel["selected_round"] == selected
+    assert art.checkpoint["hash"] == (first.checkpoint["hash"] if selected == 0 else h[selected - 1])
+    # the comparison itself: success first, then the lower final error, ties adopt the newer model
+    assert at_least_as_good(
+        {"success_rate": 0.5, "final_error_median": 0.1}, {"success_rate": 0.5, "final_error_median": 0.1}
+    )
+    assert not at_least_as_good(
+        {"success_rate": 0.5, "final_error_median": 0.2}, {"success_rate": 0.5, "final_error_median": 0.1}
+    )
+    assert at_least_as_good(
+        {"success_rate": 1.0, "final_error_median": 0.9}, {"success_rate": 0.5, "final_error_median": 0.1}
+    )
+    # cached: the same rounds and scores, nothing rebuilt, no episode run
+    assert len(list((results / "cache").glob("select-*.json"))) == 4  # the first model and the three rounds'
+    again = build(problem, results, progress=False)
+    assert again.built == [] and again.selection == sel
+    keys = ("selection_set_success", "adopted", "selected_round", "selected_success", "success_rate")
+    assert [{k: r[k] for k in keys} for r in again.rounds] == [{k: r[k] for k in keys} for r in rounds]
+    aggregation_plot(art.rounds, tmp_path / "agg.png", "monotone", sel)
+    assert (tmp_path / "agg.png").stat().st_size > 0
+
+
+def test_select_monotone_seeds_include_the_selection_set(tmp_path):
+    cfg = agg_config(seed=1, rounds=1, select="monotone")  # the selection set's seed is 1 itself
+    with pytest.raises(ConfigError, match=r"data.aggregation.seed: expected the rounds' seeds 1..2 \(seed .. seed"):
+        load_problem(write_problem(tmp_path / "a.yaml", cfg))

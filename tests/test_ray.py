@@ -1,6 +1,11 @@
 """``--ray`` / ``ray_address``: the same jobs on a local Ray cluster give the local run's figures
 (solve's episodes, compare's table, an aggregation round's episodes, the members' fits), and a
-job whose worker dies runs again. One cluster for the module (starting Ray takes seconds)."""
+job whose worker dies runs again. One cluster for the module (starting Ray takes seconds).
+
+Run by default where Ray is installed (``SNOCP_SKIP_RAY_TESTS=1`` skips them). No test may
+``ray.cancel`` a finished task: Ray ends the driver (here pytest itself: exit 1, no summary, its
+message lost in pytest's capture) where such a cancel lands while it still handles the task's reply
+(RAY_CHECK "Tried to complete task that was not pending", ray-project/ray#54798)."""
 
 from __future__ import annotations
 
@@ -23,23 +28,39 @@ from snocp.runs.workers import Workers
 from tests.conftest import small_arm_config, write_problem
 
 ray = pytest.importorskip("ray")
-if os.environ.get("SNOCP_RAY_TESTS") != "1":  # opt in: SNOCP_RAY_TESTS=1 python -m pytest tests/test_ray.py
-    pytest.skip(
-        "in a fresh install the local Ray cluster of these tests intermittently ends the pytest process "
-        "(exit 1, no summary); they pass with SNOCP_RAY_TESTS=1 in the development venv",
-        allow_module_level=True,
-    )
+if os.environ.get("SNOCP_SKIP_RAY_TESTS") == "1":
+    pytest.skip("SNOCP_SKIP_RAY_TESTS=1", allow_module_level=True)
 
 
 @pytest.fixture(scope="module")
 def cluster():
-    """A local cluster of two CPUs, which ``ray_address="local"`` then uses (a cluster an earlier
-    test left running in this process is stopped first)."""
+    """A new local cluster of two CPUs, which ``ray_address="local"`` then uses (a cluster an
+    earlier test left running in this process is stopped first; never one ``ray start`` or
+    RAY_ADDRESS names)."""
     if ray.is_initialized():
         ray.shutdown()
-    ray.init(num_cpus=2, include_dashboard=False)
+    ray.init(address="local", num_cpus=2, include_dashboard=False)
     yield "local"
     ray.shutdown()
+
+
+@pytest.fixture(autouse=True)
+def cancels(monkeypatch):
+    """The test's ``ray.cancel`` calls, each (its task, whether it had finished). One of a finished
+    task is recorded, not passed on to Ray (which could end this process, see above), and fails
+    the test."""
+    seen: list[tuple[str, bool]] = []
+    real = ray.cancel
+
+    def cancel(ref, **kwargs):
+        finished = bool(ray.wait([ref], timeout=0)[0])
+        seen.append((ref.task_id().hex(), finished))
+        if not finished:
+            real(ref, **kwargs)
+
+    monkeypatch.setattr(ray, "cancel", cancel)
+    yield seen
+    assert not [t for t, finished in seen if finished], f"ray.cancel of finished tasks: {seen}"
 
 
 def _figures(results: dict) -> dict:
@@ -100,7 +121,7 @@ def test_an_aggregation_rounds_episodes_on_ray_equal_the_local_ones(small_arm, t
         assert (a.success, a.final_error, a.cost) == (b.success, b.final_error, b.cost)
 
 
-def test_the_members_fits_on_ray_equal_the_local_fits(small_arm, cluster):
+def test_the_members_fits_on_ray_equal_the_local_fits(small_arm, cluster, cancels):
     problem, art, _ = small_arm
     data = dataset_mod.load(art.data_path)
     train = replace(problem.train, members=2, epochs=2)
@@ -110,6 +131,7 @@ def test_the_members_fits_on_ray_equal_the_local_fits(small_arm, cluster):
         data, problem.model, train, [0, 1], False, on_fit=lambda k, _: done.append(k), ray_address=cluster
     )
     assert done == [0, 1]
+    assert cancels == []  # every fit handed over: nothing left to cancel
     for a, b in zip(local, on_ray):
         assert a["val_loss"] == b["val_loss"] and a["train"]["seed"] == b["train"]["seed"]
         for k, v in a["state_dict"].items():

@@ -39,7 +39,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-PROBLEMS = ("arm_reach", "cartpole_swingup", "mountain_car")
+PROBLEMS = ("arm_reach", "cartpole_swingup", "mountain_car", "double_pendulum_balance")
 COMPARE = "arm_reach"
 # Benchmarks whose printed table goes onto the page as it is (kept in results_page.json).
 BENCHMARKS = {
@@ -305,7 +305,9 @@ def write_page(results: Path, out: Path, state: dict) -> None:
         "",
         "Success is judged on the plant's own state: the arm's joint angles within tolerance at the last "
         "step, the cart-pole held upright for the last second, the mountain car at the flag "
-        '(gymnasium\'s own termination); see [the pipeline](pipeline.md), "Evaluate".',
+        "(gymnasium's own termination), the double pendulum upright with the cart in the middle for "
+        'the last second; see [the pipeline](pipeline.md), "Evaluate". The double pendulum\'s model '
+        "is the one its aggregation rounds selected (`data.aggregation`, [its page](double_pendulum_balance.md)).",
         "",
         "## Every mode on the arm, `snocp compare`",
         "",

@@ -97,7 +97,10 @@ def fit_members(
 
 def _fits_on_ray(jobs: list[tuple], address: str):
     """The fits of ``jobs`` as Ray tasks (the dataset put in the object store once), their
-    checkpoints in the jobs' order; the tasks still running are cancelled if this stops early."""
+    checkpoints in the jobs' order; the tasks still running are cancelled if this stops early
+    (a fit's error, an interrupt, the caller done with it), never one that has finished: a
+    ``ray.cancel`` that lands while Ray still handles a finished task's reply ends this process
+    (RAY_CHECK "Tried to complete task that was not pending": exit 1, no traceback; ray-project/ray#54798)."""
     import ray  # deferred: ray
 
     if not ray.is_initialized():
@@ -109,12 +112,16 @@ def _fits_on_ray(jobs: list[tuple], address: str):
     task = ray.remote(_fit_task).options(max_retries=RAY_RETRIES, **resources)
     data = ray.put(jobs[0][0])
     refs = [task.remote(data, job[1:]) for job in jobs]
+    got = 0  # the fits handed over so far
     try:
         for ref in refs:
-            yield ray.get(ref)
-    except BaseException as exc:  # an interrupt, a failed fit (its own error raised): the others cancelled
-        for ref in refs:
-            ray.cancel(ref)
+            fit = ray.get(ref)
+            got += 1
+            yield fit
+    except BaseException as exc:  # an interrupt, a failed fit (its own error raised), GeneratorExit: the rest cancelled
+        rest = refs[got:]
+        for ref in ray.wait(rest, num_returns=len(rest), timeout=0)[1] if rest else ():
+            ray.cancel(ref)  # those not finished
         cause = getattr(exc, "cause", None)
         if isinstance(exc, ray.exceptions.RayTaskError) and isinstance(cause, BaseException):
             raise cause from exc

@@ -215,7 +215,8 @@ def _probes(d: _Reader, env: EnvConfig, nx: int) -> ProbeConfig | None:
 
 def check_aggregation(top: _Reader, agg: AggregationConfig | None, evaluation: EvaluationConfig) -> None:
     """The rounds' seeds (seed + 1 .. seed + rounds, and seed + rounds + 1 for the last model's
-    measurement with ``select: best``) must not include evaluation.seed: the evaluation episodes
+    measurement with ``select: best``, seed for the selection set with ``select: monotone``) must
+    not include evaluation.seed: the evaluation episodes
     stay disjoint from every episode used for data or for choosing the model. The quiet steps
     are a part of an episode."""
     if agg is None:
@@ -227,13 +228,14 @@ def check_aggregation(top: _Reader, agg: AggregationConfig | None, evaluation: E
             f"expected at most the round episodes' {steps} steps "
             f"(data.aggregation.steps or evaluation.steps), got {agg.quiet_steps}",
         )
+    first = agg.seed + (agg.select != "monotone")  # monotone: the selection set's seed is seed itself
     last = agg.seed + agg.rounds + (agg.select == "best")
-    if agg.seed < evaluation.seed <= last:
+    if first <= evaluation.seed <= last:
+        which = {"best": "seed + 1 .. seed + rounds + 1", "monotone": "seed .. seed + rounds"}
         raise top.error(
             "data.aggregation.seed",
-            f"expected the rounds' seeds {agg.seed + 1}..{last} (seed + 1 .. seed + rounds"
-            f"{' + 1' if agg.select == 'best' else ''}) disjoint from evaluation.seed, "
-            f"got {agg.seed} (evaluation.seed {evaluation.seed})",
+            f"expected the rounds' seeds {first}..{last} ({which.get(agg.select, 'seed + 1 .. seed + rounds')}) "
+            f"disjoint from evaluation.seed, got {agg.seed} (evaluation.seed {evaluation.seed})",
         )
 
 

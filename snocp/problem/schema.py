@@ -87,16 +87,19 @@ class AggregationConfig:
     lr: float | None = field(default=None, metadata={"hash_if_set": True})  # retraining Adam rate; None = train.lr
     # the retraining's multi-step loss horizon (train.rollout_steps); None = train.rollout_steps
     rollout_steps: int | None = field(default=None, metadata={"hash_if_set": True})
-    # Which model the problem uses: "last" (the last round's) or "best": the one whose closed loop
+    # Which model the problem uses: "last" (the last round's); "best": the one whose closed loop
     # did best (the next round's episodes; for the last round's, one more batch of episodes run
-    # only to measure it). Not in the rounds' hash: it picks among them.
-    select: str = "last"
+    # only to measure it); "monotone": each round's model scored on one fixed, noise-free set of
+    # ``episodes`` episodes (seed ``seed``) replaces the incumbent only if at least as good there,
+    # and the next round collects with the incumbent (snocp.runs.selection). In the rounds' hash
+    # only as "monotone" (the others pick among the same rounds).
+    select: str = "monotone"
     # Each closed-loop sample is drawn this many times per retraining epoch (1: as often as a random-
     # control one): the rounds' data is a few per cent of the samples but is where the MPC drives
     repeat: int = field(default=1, metadata={"hash_if_set": True})
 
 
-SELECT = ("last", "best")
+SELECT = ("last", "best", "monotone")
 
 
 @dataclass(frozen=True)

@@ -46,28 +46,29 @@ import json
 import sys
 import time
 from contextlib import nullcontext
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from snocp.control.factory import make_mpc
 from snocp.data import dataset as dataset_mod
 from snocp.data.dataset import Dataset, concat
-from snocp.model import export as export_mod
 from snocp.model import losses
 from snocp.model import members as members_mod
 from snocp.model import train as train_mod
-from snocp.problem import AggregationConfig, Problem
+from snocp.problem import Problem
 from snocp.problem.hashing import _jsonable
 from snocp.runs.cache import Artifacts, export
-from snocp.runs.controller import Controller
-from snocp.runs.episode import Episode, episode_setup, run_episode, wrapped_error
-from snocp.runs.workers import Workers, cluster_cpus
+from snocp.runs.episode import wrapped_error
+from snocp.runs.round_episodes import (  # noqa: F401 (closed_loop_episodes, NoisyController: this module's API too)
+    MODE,
+    NoisyController,
+    closed_loop_episodes,
+    episodes_problem,
+    transitions,
+)
+from snocp.runs.selection import at_least_as_good, score, select
 from snocp.util.artifacts import LockChain
-from snocp.util.progress import bar as progress_bar
-
-MODE = "structured"  # the controller whose closed loop is aggregated (the paper's method)
 
 
 @dataclass
@@ -82,41 +83,15 @@ class Round:
     metrics: dict
 
 
-class NoisyController(Controller):
-    """The MPC's control plus Gaussian exploration noise, clipped to the control box: the
-    applied control (and so the recorded one) differs from the plan, so the data also shows
-    the plant near, not only on, the controller's path. The first ``noisy_steps`` steps of an
-    episode are noisy, the rest not (``quiet_steps``: the plant settles, so the episode's
-    success means what the evaluation's does)."""
-
-    def __init__(self, problem: Problem, mpc, std: np.ndarray, rng: np.random.Generator, noisy_steps: int):
-        super().__init__(problem, mpc, MODE)
-        self.std, self.rng, self.noisy_steps, self.k = std, rng, noisy_steps, 0
-        self.low, self.high = np.array(problem.ocp.u_lower), np.array(problem.ocp.u_upper)
-
-    def reset(self, goal=None) -> None:
-        super().reset(goal)
-        self.k = 0
-
-    def __call__(self, obs) -> np.ndarray:
-        u = self.mpc(np.asarray(obs, dtype=float))
-        noisy = self.k < self.noisy_steps
-        if noisy:
-            u = np.clip(u + self.rng.normal(0.0, self.std), self.low, self.high)
-        u = u.astype(np.float32)
-        if noisy and hasattr(self.mpc, "applied"):  # the offset-free estimate must not read the noise as a disturbance
-            self.mpc.applied(u)
-        self.k += 1
-        return u
-
-
-def round_hashes(problem: Problem, model_hash: str, rounds: int | None = None) -> list[str]:
-    """h_1..h_R: each round's hash chained on the previous one (h_0 = the first model's);
-    ``rounds`` overrides ``aggregation.rounds``."""
+def loop_blob(problem: Problem) -> str:
+    """What a round's closed loop depends on besides the model: the aggregation settings but
+    ``rounds`` (and ``select``, unless ``monotone``, whose rounds collect with the selected model),
+    the episodes' distribution and the controller's sections."""
     agg = problem.data.aggregation
     ev = problem.evaluation
+    skip = ("rounds",) if agg.select == "monotone" else ("rounds", "select")
     loop = {
-        "aggregation": {k: v for k, v in _jsonable(agg).items() if k not in ("rounds", "select")},
+        "aggregation": {k: v for k, v in _jsonable(agg).items() if k not in skip},
         "steps": agg.steps or ev.steps,
         "episodes_from": _jsonable(
             {
@@ -126,9 +101,15 @@ def round_hashes(problem: Problem, model_hash: str, rounds: int | None = None) -
         ),
         "controller": problem.section_hash("ocp", "structured", "task"),
     }
-    blob = json.dumps(loop, sort_keys=True)
+    return json.dumps(loop, sort_keys=True)
+
+
+def round_hashes(problem: Problem, model_hash: str, rounds: int | None = None) -> list[str]:
+    """h_1..h_R: each round's hash chained on the previous one (h_0 = the first model's);
+    ``rounds`` overrides ``aggregation.rounds``."""
+    blob = loop_blob(problem)
     out, h = [], model_hash
-    for r in range(1, (rounds or agg.rounds) + 1):
+    for r in range(1, (rounds or problem.data.aggregation.rounds) + 1):
         h = hashlib.sha256(f"round {r} after {h}: {blob}".encode()).hexdigest()[:12]
         out.append(h)
     return out
@@ -136,74 +117,6 @@ def round_hashes(problem: Problem, model_hash: str, rounds: int | None = None) -
 
 def export_hash(round_hash: str, fd_method: str) -> str:
     return hashlib.sha256(f"{round_hash} fd_method={fd_method}".encode()).hexdigest()[:12]
-
-
-def episodes_problem(problem: Problem, r: int) -> Problem:
-    """The problem whose seeded episodes are round r's: the aggregation's seed and step count."""
-    agg = problem.data.aggregation
-    return replace(
-        problem, evaluation=replace(problem.evaluation, seed=agg.seed + r, steps=agg.steps or problem.evaluation.steps)
-    )
-
-
-def noise_std(problem: Problem, agg: AggregationConfig) -> np.ndarray:
-    """Per control: ``noise`` times half the width of its box."""
-    return agg.noise * 0.5 * (np.array(problem.ocp.u_upper) - np.array(problem.ocp.u_lower))
-
-
-def closed_loop_episodes(
-    problem: Problem, export_dir: Path, checkpoint: dict, r: int, progress: bool, ray_address: str | None = None
-) -> list[Episode]:
-    """Round r's noisy structured-mode episodes on the plant (model of round r - 1): one after the
-    other in this process, or with ``ray_address`` on Ray's pool, one actor per CPU of the cluster
-    (at most one per episode; the same episodes: each is seeded by its round and index)."""
-    agg = problem.data.aggregation
-    ep_problem = episodes_problem(problem, r)
-    setup = episode_setup(ep_problem, agg.episodes)
-    workers = 1
-    if ray_address is not None:  # the export from the cluster's workers' folder, the weights from its file
-        workers = min(len(setup), cluster_cpus(ray_address))
-        checkpoint = None if (export_dir / export_mod.WEIGHTS_FILE).exists() else checkpoint
-        export_dir = export_dir.resolve()
-    jobs = [(MODE, i, x0, goal, seed, export_dir, checkpoint, r) for i, (x0, goal, seed) in enumerate(setup)]
-    out: list[Episode] = []
-    desc = f"aggregate round {r}/{agg.rounds}" if r <= agg.rounds else f"measure round {r - 1}'s model"
-    bar = progress_bar(total=agg.episodes, desc=desc, unit="ep", enabled=progress)
-    try:
-        with Workers(ep_problem, (MODE,), workers, ray_address) as pool:
-            for ep in pool.imap(jobs, noisy_episode):
-                out.append(ep)
-                bar.update(1)
-                bar.set_postfix(ok=sum(e.success for e in out))
-    finally:
-        bar.close()
-    return sorted(out, key=lambda e: e.index)
-
-
-def noisy_episode(problem: Problem, mpcs: dict, job: tuple) -> Episode:
-    """One episode of a round (``job``: mode, index, start, goal, reset seed, export, checkpoint, round)
-    on ``problem``, the round's (:func:`episodes_problem`); the MPC built once per export and process
-    (kept in ``mpcs``), the exploration noise drawn from the round's seed and the episode's index."""
-    mode, i, x0, goal, seed, export_dir, checkpoint, r = job
-    key = ("aggregate", str(export_dir))
-    if key not in mpcs:
-        mpcs[key] = make_mpc(problem, export_dir, mode, checkpoint)
-    agg = problem.data.aggregation
-    rng = np.random.default_rng((agg.seed + r, i))
-    ctrl = NoisyController(problem, mpcs[key], noise_std(problem, agg), rng, problem.evaluation.steps - agg.quiet_steps)
-    return run_episode(problem, ctrl, i, x0, goal, seed)
-
-
-def transitions(episodes: list[Episode], dt: float, first_traj: int) -> Dataset:
-    """The episodes' (x, u, xdot) samples, as ``data.collect`` makes them, one trajectory each."""
-    xs, us, xdots, trajs = [], [], [], []
-    for k, e in enumerate(episodes):
-        n = len(e.U)
-        xs.append(e.X[:n])
-        us.append(e.U)
-        xdots.append((e.X[1 : n + 1] - e.X[:n]) / dt)
-        trajs.append(np.full(n, first_traj + k))
-    return Dataset(np.concatenate(xs), np.concatenate(us), np.concatenate(xdots), np.concatenate(trajs), {})
 
 
 def horizon_error(problem: Problem, checkpoint: dict, data: Dataset) -> tuple[float, float]:
@@ -373,12 +286,6 @@ def _retrain(
     return train_mod.fit(data, problem.model, problem.train, progress, init_state=init, **retrain)
 
 
-def select(measured: list[dict]) -> int:
-    """The index of the best model: measured[k] the figures of the episodes model k drove (k = 0
-    the first model); the highest success, then the lowest final-error median, then the latest."""
-    return max(range(len(measured)), key=lambda k: (measured[k]["success_rate"], -measured[k]["final_error_median"], k))
-
-
 def aggregate(
     problem: Problem,
     first: Artifacts,
@@ -410,13 +317,24 @@ def _aggregate(
     cache = Path(results_dir) / "cache"
     data_so_far = dataset_mod.load(first.data_path)
     first_samples = data_so_far.samples
+    monotone = agg.select == "monotone"
+    blob = loop_blob(problem)
+
+    def scored(model_hash: str, art: Artifacts) -> dict:
+        return score(
+            problem, model_hash, art.export_dir, art.checkpoint, cache, blob,
+            force=force, progress=progress, locks=locks, ray_address=ray_address,
+        )  # fmt: skip
+
     prev, rounds, built, models = first, [], list(first.built), [first]
+    incumbent, k_inc = first, 0  # (monotone) the selected model so far, and its round
+    inc_score = scored(first.checkpoint["hash"], first) if monotone else None
     for r, h in enumerate(round_hashes(problem, first.checkpoint["hash"]), start=1):
         rnd, data_so_far, made = run_round(
             problem,
             r,
             h,
-            prev,
+            incumbent if monotone else prev,
             data_so_far,
             cache,
             force,
@@ -425,13 +343,63 @@ def _aggregate(
             locks=locks,
             ray_address=ray_address,
         )
-        rounds.append(rnd.metrics)
         if made:
             built.append(f"round {r}")
         prev = Artifacts(rnd.data_path, rnd.checkpoint_path, rnd.export_dir, rnd.checkpoint, built)
         models.append(prev)
+        if monotone:
+            assert inc_score is not None
+            cand = scored(h, prev)
+            adopted = at_least_as_good(cand, inc_score)
+            if adopted:
+                incumbent, k_inc, inc_score = prev, r, cand
+            rnd.metrics.update(
+                selection_set_success=cand["success_rate"],
+                selection_set_final_error=cand["final_error_median"],
+                adopted=adopted,
+                selected_round=k_inc,
+                selected_success=inc_score["success_rate"],
+            )
+            kept = "adopted" if adopted else f"kept the {'first model' if k_inc == 0 else f'model of round {k_inc}'}"
+            _log(f"round {r}: its model {cand['success_rate']:.2f} on the selection set; {kept}", progress)
+        rounds.append(rnd.metrics)
+    if monotone:
+        assert inc_score is not None
+        first_score = scored(first.checkpoint["hash"], first)
+        selection = {
+            "select": "monotone",
+            "selected_round": k_inc,
+            "first_model_success": first_score["success_rate"],
+            "selection_set": {"seed": agg.seed, **inc_score},
+        }
+        best = incumbent
+        return Artifacts(
+            best.data_path, best.checkpoint_path, best.export_dir, best.checkpoint, built, rounds, selection
+        )
     if agg.select == "last":
         return Artifacts(prev.data_path, prev.checkpoint_path, prev.export_dir, prev.checkpoint, built, rounds)
+    return _select_best(
+        problem, first, prev, models, rounds, data_so_far, cache, built, force, progress, locks, ray_address
+    )
+
+
+def _select_best(
+    problem: Problem,
+    first: Artifacts,
+    prev: Artifacts,
+    models: list[Artifacts],
+    rounds: list[dict],
+    data_so_far: Dataset,
+    cache: Path,
+    built: list[str],
+    force: bool,
+    progress: bool,
+    locks: LockChain,
+    ray_address: str | None,
+) -> Artifacts:
+    """``select: best``: one more batch of episodes measures the last round's model; the model
+    whose own episodes did best is returned."""
+    agg = problem.data.aggregation
     r = agg.rounds + 1
     h = round_hashes(problem, first.checkpoint["hash"], r)[-1]
     last, made = collect_round(

@@ -18,6 +18,10 @@ from snocp.runs.cache import Artifacts, checkpoint_ok, export, hashes, is_cached
 from snocp.runs.controller import Controller, controller_for
 from snocp.util.artifacts import LockChain, entry_lock
 
+# Random-control trajectories shorter on average than this fraction of data.max_steps (a plant
+# that terminates whatever the control, e.g. an unstable one) get a note suggesting data.aggregation.
+SHORT_TRAJECTORIES = 0.25
+
 
 def build(
     problem: Problem,
@@ -142,6 +146,14 @@ def _collect(problem: Problem, progress: bool) -> Dataset:
         problem.data.hold_steps,
         problem.data.control_scales,
     )
+    mean_length = dataset.meta["mean_length"]
+    if mean_length < SHORT_TRAJECTORIES * problem.data.max_steps and problem.data.aggregation is None:
+        log_line(
+            f"note: the random-control trajectories end after {mean_length:.0f} steps on average (of "
+            f"data.max_steps {problem.data.max_steps}): the data covers only where the plant goes before "
+            "it terminates. data.aggregation adds the controller's own closed loops (docs/troubleshooting.md)",
+            progress,
+        )
     probes = problem.data.probes
     if probes is not None:
         log_line(f"probing {probes.samples} states of the box data.probes on {problem.env.id}", progress)

@@ -412,16 +412,27 @@ def aggregation_plot(rounds: list[dict], path: Path, title: str = "", selection:
     of the round's noisy closed-loop episodes and the loss of the model that drove them on their
     transitions (before training on them), against the round and against the samples that model
     was trained on. The validation loss after the round's retraining is drawn beside the loss.
-    With ``selection`` (``select: best``) the last model's measurement is the point after the
-    last round, and the selected model's episodes are ringed."""
-    points = rounds + ([selection["measure"]] if selection else [])  # the last model's episodes: round R + 1's
+    With ``selection`` of ``select: best`` the last model's measurement is the point after the
+    last round, and the selected model's episodes are ringed; of ``select: monotone``, each
+    model's success on the selection set (round 0: the first model) and the selected model's are
+    drawn against the round."""
+    monotone = bool(selection) and selection.get("select") == "monotone"
+    best = bool(selection) and not monotone
+    points = rounds + ([selection["measure"]] if best else [])  # the last model's episodes: round R + 1's
     r = [m["round"] for m in points]
     samples = [m["samples_before"] for m in points]
     success = [m["success_rate"] for m in points]
     fig, axes = plt.subplots(2, 2, figsize=(9, 6), sharey="row")
     for col, (xs, xlabel) in enumerate(((r, "round"), (samples, "samples the driving model was trained on"))):
-        axes[0, col].plot(xs, success, "o-", color="C0")
-        if selection:
+        axes[0, col].plot(xs, success, "o-", color="C0", label="the round's noisy episodes")
+        if monotone and col == 0:
+            models = [0] + r
+            on_set = [selection["first_model_success"]] + [m["selection_set_success"] for m in rounds]
+            chosen = [selection["first_model_success"]] + [m["selected_success"] for m in rounds]
+            axes[0, 0].plot(models, on_set, "s:", color="C2", label="the round's model, on the selection set")
+            axes[0, 0].step(models, chosen, where="post", color="C3", label="the selected model, on the selection set")
+            axes[0, 0].legend(loc="best", fontsize=8)
+        if best:
             k = selection["selected_round"]  # model k drove round k + 1's episodes
             axes[0, col].plot(
                 [xs[k]],

@@ -169,11 +169,24 @@ def table(m: dict) -> str:
     out.append(
         f"model: {mdl['samples']} samples, train loss {mdl['train_loss']:.4g}, validation loss {mdl['val_loss']:.4g}"
     )
-    for rnd in m.get("aggregation", {}).get("rounds", []):
+    agg = m.get("aggregation", {})
+    if "selection_set" in agg:
+        out.append(
+            f"aggregation: the first model {agg['first_model_success']:.2f} on the selection set of "
+            f"{agg['selection_set']['episodes']} episodes (seed {agg['selection_set']['seed']})"
+        )
+    for rnd in agg.get("rounds", []):
+        on_set = ""
+        if "selection_set_success" in rnd:
+            k = rnd["selected_round"]
+            on_set = (
+                f"; its model {rnd['selection_set_success']:.2f} on the selection set, selected: "
+                f"{'the first model' if k == 0 else f'round {k}'} ({rnd['selected_success']:.2f})"
+            )
         out.append(
             f"aggregation round {rnd['round']}: success {rnd['success_rate']:.2f} of {rnd['episodes']} "
             f"noisy episodes, loss on its new data {rnd['loss_on_new_data']:.4g}, {rnd['samples']} samples "
-            f"after it, validation loss {rnd['val_loss']:.4g}"
+            f"after it, validation loss {rnd['val_loss']:.4g}{on_set}"
         )
     c = m.get("comparison", {})
     for name in m["modes"]:

@@ -19,6 +19,7 @@ BUILTIN = {
     "snocp/TwoLinkArm-v0": ("snocp.plants.envs.two_link_arm", "TwoLinkArmEnv", 500),
     "snocp/CartPoleSwingUp-v0": ("snocp.plants.envs.cartpole_swingup", "CartPoleSwingUpEnv", 500),
     "snocp/ChainArm-v0": ("snocp.plants.envs.chain_arm", "ChainArmEnv", 500),
+    "snocp/DoublePendulumCart-v0": ("snocp.plants.envs.double_pendulum_cart", "DoublePendulumCartEnv", 500),
     "MountainCarContinuous-v0": ("snocp.plants.envs.mountain_car", None, None),
 }
 
