@@ -66,5 +66,6 @@ nav:
       - The 10-link chain's road to its settings: studies/chain-n10.md
       - Solver backends: studies/solvers.md
       - MPPI, tuned as its users would: studies/mppi.md
+      - Which model the aggregation rounds hand on: studies/aggregation-selection.md
   - API reference: api.md
   - Changelog: changelog.md

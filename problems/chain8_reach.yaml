@@ -30,7 +30,9 @@ data:
   # Closed-loop data aggregation (snocp/runs/aggregate.py): after the random-torque data and the first
   # model, each round runs the structured MPC from starts and goals of the evaluation's boxes
   # (seeds 1000 + round, disjoint from evaluation.seed), with noise on the applied torques, adds
-  # those transitions and retrains from the previous weights (docs/high-dimensional.md).
+  # those transitions and retrains from the selected model's weights; a round's model is selected only
+  # if it does at least as well on a fixed set of episodes (select: monotone, the default; seed 1000,
+  # so the rounds' seeds are 1000..1000 + rounds; docs/high-dimensional.md).
   aggregation:
     rounds: 10              # the closed loop's own data: what the first model misses, the rounds reach
     episodes: 20            # per round

@@ -32,7 +32,7 @@ data:
     episodes: 20            # per round, and in the selection set
     noise: 0.1              # Gaussian std on each applied control, in half-ranges of its box
     quiet_steps: 75         # the last 1.5 s without noise: the episode settles, its success means something
-    epochs: 30              # retraining epochs per round, from the previous weights
+    epochs: 30              # retraining epochs per round, from the selected model's weights
     seed: 1000
 
 model:

@@ -56,6 +56,13 @@ BENCHMARKS = {
         "30 nodes), interleaved batches in one process, every call on a CasADi function buffer; "
         "the ratio is to f alone.",
     ),
+    "chain_scaling": (
+        "The structured step against the state dimension",
+        ["benchmarks/chain_scaling.py", "--step-time"],
+        "The N-link chain's structured MPC step (state 2N, control N) on an untrained network of the "
+        "10-link file's width, in closed loop on that network from the episodes' starts to their goals "
+        "(no training, no plant: the step's cost alone), with the power law fitted on the medians.",
+    ),
 }
 
 
@@ -130,34 +137,37 @@ def successes(m: dict) -> str:
 # the command that reproduces it.
 CARRIED = {
     "chains": {
-        "date": "2026-12-22",
-        "commit": "75a7326",
+        "date": "2026-12-24",
+        "commit": "4bbf1e7",
         "text": """\
 The N-link chains take 10 to 30 minutes each to train from an empty cache, so their figures are
-carried from the measurements made at version 0.18.0 (commit 75a7326, 2026-12-22, on the same
-2-core machine type), not re-run by this script. "File" is each file's own 10 episodes
-(`evaluation.seed: 1`); "held out" is 20 episodes per seed on other seeds (2 and up), the same
-model:
+not re-run by this script: each file's own 10 episodes (`evaluation.seed: 1`) were measured on
+2026-12-24 at commit 4bbf1e7 (the 6- and 8-link files' rounds with `select: monotone`), on the
+same 2-core machine type; the held-out episodes are the seed sweeps' table above (seed 5000, 100
+episodes). The empty-cache times are those measured at version 0.18.0 (commit 75a7326); the
+selection set adds one batch of 20 short episodes per round.
 
 ```bash
 snocp solve problems/chain6_reach.yaml --workers 1
 snocp solve problems/chain8_reach.yaml --workers 1
 snocp solve problems/chain10_reach.yaml --workers 1
-for s in 2 3 4 5 6 7 8 9; do snocp sweep problems/chain10_reach.yaml --seed $s --episodes 20 --modes structured; done
+snocp sweep --check chain6_reach chain8_reach chain10_reach
 ```
 
-| problem | state | file | held out | from an empty cache |
-|---|---|---|---|---|
-| `chain6_reach.yaml` | 12 | 10/10 | 40/40 | about 10.5 min |
-| `chain8_reach.yaml` | 16 | 10/10 | 35/40 | 20-28 min |
-| `chain10_reach.yaml` | 20 | 8/10 | 124/160 | 23.4 min |
+| problem | state | file | from an empty cache |
+|---|---|---|---|
+| `chain6_reach.yaml` | 12 | 10/10 | about 10.5 min |
+| `chain8_reach.yaml` | 16 | 10/10 | 20-28 min |
+| `chain10_reach.yaml` | 20 | 8/10 | 23.4 min |
 
 On the 10-link chain's exact equations the same controller, the structured SQP, reaches 39/50
 heading for the goal, and 48/50 when it plans each episode first and tracks the plan (measured
 with `benchmarks/chain_oracle.py`, a script of commit 3141f0a, no longer in the repository). The
 `oracle` mode (`snocp compare problems/chain10_reach.yaml --modes structured,oracle`) solves the
 file's OCP with IPOPT on those equations instead; its figures are not carried here. The road to
-these settings, and how to rerun them: [the 10-link chain study](studies/chain-n10.md).""",
+these settings, and how to rerun them: [the 10-link chain study](studies/chain-n10.md); the
+rounds' selection: [which model the rounds hand on](studies/aggregation-selection.md). The
+structured step against N is the benchmark table above.""",
     },
 }
 
