@@ -65,6 +65,7 @@ from snocp.runs.round_episodes import (  # noqa: F401 (closed_loop_episodes, Noi
     NoisyController,
     closed_loop_episodes,
     episodes_problem,
+    figures,
     transitions,
 )
 from snocp.runs.selection import at_least_as_good, score, select
@@ -185,10 +186,7 @@ def collect_round(
     new.meta = {
         "hash": h,
         "round": r,
-        "episodes": len(episodes),
-        "success_rate": float(np.mean([e.success for e in episodes])),
-        "terminated_episodes": int(sum(e.terminated for e in episodes)),
-        "final_error_median": float(np.median([e.final_error for e in episodes])),
+        **figures(episodes),
         "new_samples": new.samples,
         "samples_before": data_so_far.samples,
         "loss_on_new_data": train_mod.dataset_loss(before, new),  # before training on it

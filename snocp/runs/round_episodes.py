@@ -125,3 +125,13 @@ def transitions(episodes: list[Episode], dt: float, first_traj: int) -> Dataset:
         xdots.append((e.X[1 : n + 1] - e.X[:n]) / dt)
         trajs.append(np.full(n, first_traj + k))
     return Dataset(np.concatenate(xs), np.concatenate(us), np.concatenate(xdots), np.concatenate(trajs), {})
+
+
+def figures(episodes: list[Episode]) -> dict:
+    """The closed-loop figures of a batch of episodes that rounds and selections compare."""
+    return {
+        "episodes": len(episodes),
+        "success_rate": float(np.mean([e.success for e in episodes])),
+        "terminated_episodes": int(sum(e.terminated for e in episodes)),
+        "final_error_median": float(np.median([e.final_error for e in episodes])),
+    }

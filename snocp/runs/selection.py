@@ -17,10 +17,8 @@ import hashlib
 import json
 from pathlib import Path
 
-import numpy as np
-
 from snocp.problem import Problem
-from snocp.runs.round_episodes import closed_loop_episodes
+from snocp.runs.round_episodes import closed_loop_episodes, figures
 from snocp.util.artifacts import LockChain, write_json
 
 
@@ -62,12 +60,6 @@ def score(
     locks.take(path)
     if not force and path.exists():
         return json.loads(path.read_text())
-    episodes = closed_loop_episodes(problem, export_dir, checkpoint, 0, progress, ray_address)
-    figures = {
-        "success_rate": float(np.mean([e.success for e in episodes])),
-        "final_error_median": float(np.median([e.final_error for e in episodes])),
-        "episodes": len(episodes),
-        "terminated_episodes": int(sum(e.terminated for e in episodes)),
-    }
-    write_json(path, figures)
-    return figures
+    scores = figures(closed_loop_episodes(problem, export_dir, checkpoint, 0, progress, ray_address))
+    write_json(path, scores)
+    return scores
