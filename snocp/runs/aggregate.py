@@ -46,7 +46,7 @@ import json
 import sys
 import time
 from contextlib import nullcontext
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -68,7 +68,7 @@ from snocp.runs.round_episodes import (  # noqa: F401 (closed_loop_episodes, Noi
     figures,
     transitions,
 )
-from snocp.runs.selection import at_least_as_good, score, select
+from snocp.runs.selection import Monotone, score, select
 from snocp.util.artifacts import LockChain
 
 
@@ -315,7 +315,6 @@ def _aggregate(
     cache = Path(results_dir) / "cache"
     data_so_far = dataset_mod.load(first.data_path)
     first_samples = data_so_far.samples
-    monotone = agg.select == "monotone"
     blob = loop_blob(problem)
 
     def scored(model_hash: str, art: Artifacts) -> dict:
@@ -324,15 +323,14 @@ def _aggregate(
             force=force, progress=progress, locks=locks, ray_address=ray_address,
         )  # fmt: skip
 
+    monotone = Monotone(first, scored) if agg.select == "monotone" else None
     prev, rounds, built, models = first, [], list(first.built), [first]
-    incumbent, k_inc = first, 0  # (monotone) the selected model so far, and its round
-    inc_score = scored(first.checkpoint["hash"], first) if monotone else None
     for r, h in enumerate(round_hashes(problem, first.checkpoint["hash"]), start=1):
         rnd, data_so_far, made = run_round(
             problem,
             r,
             h,
-            incumbent if monotone else prev,
+            monotone.model if monotone else prev,  # monotone: the selected model collects
             data_so_far,
             cache,
             force,
@@ -346,36 +344,13 @@ def _aggregate(
         prev = Artifacts(rnd.data_path, rnd.checkpoint_path, rnd.export_dir, rnd.checkpoint, built)
         models.append(prev)
         if monotone:
-            assert inc_score is not None
-            cand = scored(h, prev)
-            adopted = at_least_as_good(cand, inc_score)
-            if adopted:
-                incumbent, k_inc, inc_score = prev, r, cand
-            rnd.metrics.update(
-                selection_set_success=cand["success_rate"],
-                selection_set_final_error=cand["final_error_median"],
-                adopted=adopted,
-                selected_round=k_inc,
-                selected_success=inc_score["success_rate"],
-            )
-            kept = "adopted" if adopted else f"kept the {'first model' if k_inc == 0 else f'model of round {k_inc}'}"
-            _log(f"round {r}: its model {cand['success_rate']:.2f} on the selection set; {kept}", progress)
+            rnd.metrics.update(monotone.offer(r, h, prev))
+            _log(Monotone.line(r, rnd.metrics), progress)
         rounds.append(rnd.metrics)
     if monotone:
-        assert inc_score is not None
-        first_score = scored(first.checkpoint["hash"], first)
-        selection = {
-            "select": "monotone",
-            "selected_round": k_inc,
-            "first_model_success": first_score["success_rate"],
-            "selection_set": {"seed": agg.seed, **inc_score},
-        }
-        best = incumbent
-        return Artifacts(
-            best.data_path, best.checkpoint_path, best.export_dir, best.checkpoint, built, rounds, selection
-        )
+        return replace(monotone.model, built=built, rounds=rounds, selection=monotone.selection(agg.seed))
     if agg.select == "last":
-        return Artifacts(prev.data_path, prev.checkpoint_path, prev.export_dir, prev.checkpoint, built, rounds)
+        return replace(prev, rounds=rounds)
     return _select_best(
         problem, first, prev, models, rounds, data_so_far, cache, built, force, progress, locks, ray_address
     )

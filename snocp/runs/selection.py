@@ -15,9 +15,11 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Callable
 from pathlib import Path
 
 from snocp.problem import Problem
+from snocp.runs.cache import Artifacts
 from snocp.runs.round_episodes import closed_loop_episodes, figures
 from snocp.util.artifacts import LockChain, write_json
 
@@ -63,3 +65,45 @@ def score(
     scores = figures(closed_loop_episodes(problem, export_dir, checkpoint, 0, progress, ray_address))
     write_json(path, scores)
     return scores
+
+
+class Monotone:
+    """``select: monotone`` along the rounds: the incumbent (the selected model, which the next
+    round collects with) and its figures on the selection set. ``scored(model_hash, artifacts)``
+    gives a model's figures there (:func:`score`)."""
+
+    def __init__(self, first: Artifacts, scored: Callable[[str, Artifacts], dict]):
+        self.scored = scored
+        self.model, self.round = first, 0
+        self.figures = self.first = scored(first.checkpoint["hash"], first)
+
+    def offer(self, r: int, model_hash: str, candidate: Artifacts) -> dict:
+        """Score round r's model; it becomes the incumbent if at least as good. Returns the
+        round's selection entries for metrics.json."""
+        figures = self.scored(model_hash, candidate)
+        adopted = at_least_as_good(figures, self.figures)
+        if adopted:
+            self.model, self.round, self.figures = candidate, r, figures
+        return {
+            "selection_set_success": figures["success_rate"],
+            "selection_set_final_error": figures["final_error_median"],
+            "adopted": adopted,
+            "selected_round": self.round,
+            "selected_success": self.figures["success_rate"],
+        }
+
+    @staticmethod
+    def line(r: int, entry: dict) -> str:
+        """The progress line of round r's selection entry."""
+        k = entry["selected_round"]
+        kept = "adopted" if entry["adopted"] else f"kept the {'first model' if k == 0 else f'model of round {k}'}"
+        return f"round {r}: its model {entry['selection_set_success']:.2f} on the selection set; {kept}"
+
+    def selection(self, seed: int) -> dict:
+        """The ``selection`` entry of metrics.json: which model, and its figures on the set."""
+        return {
+            "select": "monotone",
+            "selected_round": self.round,
+            "first_model_success": self.first["success_rate"],
+            "selection_set": {"seed": seed, **self.figures},
+        }
