@@ -5,25 +5,30 @@ controls went.
 After the random-control data and the first model (``snocp.runs.pipeline.build``), round r = 1..R of
 ``data.aggregation``:
 
-1. runs the structured-mode MPC on the model of round r - 1 against the plant, from starts and
-   goals of the task's distribution (``evaluation.start_*``, ``goal_*``) drawn from the seed
+1. runs the structured-mode MPC on the model selected after round r - 1 against the plant, from
+   starts and goals of the task's distribution (``evaluation.start_*``, ``goal_*``) drawn from the seed
    ``aggregation.seed + r`` (never ``evaluation.seed``: the evaluation episodes stay unseen),
    with Gaussian exploration noise on the applied control (none in the last ``quiet_steps``
    steps, so that the episode settles and its success is judged as the evaluation's);
-2. measures the round r - 1 model's loss on those new transitions before training on them
+2. measures that model's loss on those new transitions before training on them
    (the prediction error where the closed loop took the plant), its open-loop prediction error
    over the OCP's horizon along them (``horizon_error``: what the MPC plans with) and the
    episodes' success;
-3. adds the transitions to the data (random data + rounds 1..r), retrains from the previous
+3. adds the transitions to the data (random data + rounds 1..r), retrains from that model's
    weights for ``aggregation.epochs`` epochs (at ``aggregation.lr``), and exports.
 
-The problem then uses the last round's model, or with ``select: best`` the model (the first
-one's or a round's) whose closed loop did best: the success of the episodes it drove (round
-r + 1's for the model of round r; for the last round's model, one more batch of episodes, seed
+Which model the next round collects with and the problem then uses is ``select``
+(:mod:`snocp.runs.selection`): with ``monotone`` (the default) every model is scored on one
+fixed, noise-free set of episodes (seed ``aggregation.seed``) and a round's model replaces the
+incumbent only if it does at least as well there, and the next round collects with the
+incumbent and retrains from its weights; with ``last`` the rounds chain through every model and
+the problem uses the last one; with ``best``, the model (the first one's or a round's) whose
+closed loop did best: the success of the episodes it drove (round r + 1's for the model of
+round r; for the last round's model, one more batch of episodes, seed
 ``aggregation.seed + rounds + 1``, run only to measure it), ties broken by the lower final-error
 median, then by the later model. A round's retraining can make the closed loop worse while the
-validation loss barely moves (docs/high-dimensional.md), so the closed loop is the measure, as the
-validation loss is for the epochs of one training.
+validation loss barely moves (docs/studies/aggregation-selection.md), so the closed loop is the
+measure, as the validation loss is for the epochs of one training.
 
 Each round is cached under its own hash, a chain: h_r = hash(h_{r-1}, r, the aggregation
 settings but ``rounds``, and the sections the closed loop depends on), h_0 = the first model's.
@@ -34,6 +39,7 @@ the first model's (snocp.util.artifacts.LockChain), so runs at once build a roun
     <results>/cache/round-<h>.npz     the round's transitions; its metrics in the meta
     <results>/cache/round-<h>.pt      the model trained on random data + rounds 1..r
     <results>/cache/export-<h'>/      its CasADi functions (h' = hash(h, ocp.fd_method))
+    <results>/cache/select-<h''>.json  (monotone) its figures on the selection set
 
 The measurement of the last model is round R + 1's transitions (``round-<h_{R+1}>.npz``), so
 raising ``rounds`` later reuses them.
