@@ -52,7 +52,7 @@ chain6_reach:
   episodes: 100
   ci: false
   floors:
-    structured: {success_rate: 0.95, final_error_median: 0.03}
+    structured: {success_rate: 0.99, final_error_median: 0.03}
 
 chain8_reach:
   problem: problems/chain8_reach.yaml
