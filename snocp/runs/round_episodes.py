@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from snocp.control.factory import make_mpc
+from snocp.control.mpc import MPCController
 from snocp.data.dataset import Dataset
 from snocp.model import export as export_mod
 from snocp.problem import AggregationConfig, Problem
@@ -31,16 +32,18 @@ class NoisyController(Controller):
     episode are noisy, the rest not (``quiet_steps``: the plant settles, so the episode's
     success means what the evaluation's does)."""
 
-    def __init__(self, problem: Problem, mpc, std: np.ndarray, rng: np.random.Generator, noisy_steps: int):
+    def __init__(
+        self, problem: Problem, mpc: MPCController, std: np.ndarray, rng: np.random.Generator, noisy_steps: int
+    ) -> None:
         super().__init__(problem, mpc, MODE)
         self.std, self.rng, self.noisy_steps, self.k = std, rng, noisy_steps, 0
         self.low, self.high = np.array(problem.ocp.u_lower), np.array(problem.ocp.u_upper)
 
-    def reset(self, goal=None) -> None:
+    def reset(self, goal: np.ndarray | None = None) -> None:
         super().reset(goal)
         self.k = 0
 
-    def __call__(self, obs) -> np.ndarray:
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
         u = self.mpc(np.asarray(obs, dtype=float))
         noisy = self.k < self.noisy_steps
         if noisy:
@@ -52,9 +55,17 @@ class NoisyController(Controller):
         return u
 
 
+def aggregation(problem: Problem) -> AggregationConfig:
+    """``data.aggregation`` of a problem that has one."""
+    agg = problem.data.aggregation
+    if agg is None:
+        raise ValueError(f"{problem.name}: data.aggregation is not set")
+    return agg
+
+
 def episodes_problem(problem: Problem, r: int) -> Problem:
     """The problem whose seeded episodes are round r's: the aggregation's seed and step count."""
-    agg = problem.data.aggregation
+    agg = aggregation(problem)
     return replace(
         problem, evaluation=replace(problem.evaluation, seed=agg.seed + r, steps=agg.steps or problem.evaluation.steps)
     )
@@ -66,12 +77,17 @@ def noise_std(problem: Problem, agg: AggregationConfig) -> np.ndarray:
 
 
 def closed_loop_episodes(
-    problem: Problem, export_dir: Path, checkpoint: dict, r: int, progress: bool, ray_address: str | None = None
+    problem: Problem,
+    export_dir: Path,
+    checkpoint: dict | None,
+    r: int,
+    progress: bool,
+    ray_address: str | None = None,
 ) -> list[Episode]:
     """Round r's noisy structured-mode episodes on the plant (model of round r - 1): one after the
     other in this process, or with ``ray_address`` on Ray's pool, one actor per CPU of the cluster
     (at most one per episode; the same episodes: each is seeded by its round and index)."""
-    agg = problem.data.aggregation
+    agg = aggregation(problem)
     ep_problem = episodes_problem(problem, r)
     setup = episode_setup(ep_problem, agg.episodes)
     workers = 1
@@ -108,7 +124,7 @@ def noisy_episode(problem: Problem, mpcs: dict, job: tuple) -> Episode:
     key = ("aggregate", str(export_dir))
     if key not in mpcs:
         mpcs[key] = make_mpc(problem, export_dir, mode, checkpoint)
-    agg = problem.data.aggregation
+    agg = aggregation(problem)
     rng = np.random.default_rng((agg.seed + r, i))
     noisy_steps = 0 if r == 0 else problem.evaluation.steps - agg.quiet_steps  # round 0: the selection set
     ctrl = NoisyController(problem, mpcs[key], noise_std(problem, agg), rng, noisy_steps)
