@@ -24,9 +24,9 @@ from snocp.runs.round_episodes import closed_loop_episodes, figures
 from snocp.util.artifacts import LockChain, write_json
 
 
-def rank(figures: dict) -> tuple[float, float]:
+def rank(scores: dict) -> tuple[float, float]:
     """The sort key of a model's closed-loop figures: success first, then the final error."""
-    return (figures["success_rate"], -figures["final_error_median"])
+    return (scores["success_rate"], -scores["final_error_median"])
 
 
 def select(measured: list[dict]) -> int:
@@ -80,13 +80,13 @@ class Monotone:
     def offer(self, r: int, model_hash: str, candidate: Artifacts) -> dict:
         """Score round r's model; it becomes the incumbent if at least as good. Returns the
         round's selection entries for metrics.json."""
-        figures = self.scored(model_hash, candidate)
-        adopted = at_least_as_good(figures, self.figures)
+        scores = self.scored(model_hash, candidate)
+        adopted = at_least_as_good(scores, self.figures)
         if adopted:
-            self.model, self.round, self.figures = candidate, r, figures
+            self.model, self.round, self.figures = candidate, r, scores
         return {
-            "selection_set_success": figures["success_rate"],
-            "selection_set_final_error": figures["final_error_median"],
+            "selection_set_success": scores["success_rate"],
+            "selection_set_final_error": scores["final_error_median"],
             "adopted": adopted,
             "selected_round": self.round,
             "selected_success": self.figures["success_rate"],
