@@ -188,3 +188,29 @@ def test_a_build_on_ray_makes_the_local_artifacts(tmp_path, cluster):
     assert local.rounds[0]["new_samples"] == on_ray.rounds[0]["new_samples"]
     for k, v in local.checkpoint["state_dict"].items():
         assert torch.equal(v, on_ray.checkpoint["state_dict"][k]), k
+
+
+def test_a_single_models_fits_on_ray_make_the_local_artifacts(tmp_path, cluster, monkeypatch):
+    """``train.members: 1``: the first fit and a round's retraining are Ray tasks too (one call of
+    the Ray path each), with the local build's checkpoint."""
+    cfg = small_arm_config()
+    cfg["data"].update(trajectories=20, max_steps=60)
+    cfg["model"]["hidden"] = [8, 8]
+    cfg["train"].update(epochs=2)
+    cfg["data"]["aggregation"] = {"rounds": 1, "episodes": 2, "steps": 8, "noise": 0.2, "epochs": 1, "seed": 100}
+    problem = load_problem(write_problem(tmp_path / "one.yaml", cfg))
+    assert problem.train.members == 1
+    local = build(problem, tmp_path / "local", progress=False)
+    real, calls = members_mod._fits_on_ray, []
+
+    def spy(jobs, address):
+        calls.append((len(jobs), address))
+        return real(jobs, address)
+
+    monkeypatch.setattr(members_mod, "_fits_on_ray", spy)
+    on_ray = build(problem, tmp_path / "ray", progress=False, ray_address=cluster)
+    assert calls == [(1, cluster), (1, cluster)]  # the first model, round 1's retraining
+    assert local.built == on_ray.built == ["data", "model", "export", "round 1"]
+    assert local.checkpoint["val_loss"] == on_ray.checkpoint["val_loss"]
+    for k, v in local.checkpoint["state_dict"].items():
+        assert torch.equal(v, on_ray.checkpoint["state_dict"][k]), k

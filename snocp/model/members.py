@@ -95,6 +95,23 @@ def fit_members(
     return out
 
 
+def fit_one(
+    dataset: Dataset,
+    model_cfg: ModelConfig,
+    train_cfg: TrainConfig,
+    progress: bool = True,
+    ray_address: str | None = None,
+    **kwargs,
+) -> dict:
+    """One model's fit (``train.members: 1``), ``kwargs`` as ``train.fit``'s; with ``ray_address``
+    a Ray task as a member's (its resources, its retries): the same fit."""
+    job = (dataset, model_cfg, train_cfg, progress, "train", kwargs)
+    if ray_address is None:
+        return _fit(job)
+    [checkpoint] = list(_fits_on_ray([job], ray_address))
+    return checkpoint
+
+
 def _fits_on_ray(jobs: list[tuple], address: str):
     """The fits of ``jobs`` as Ray tasks (the dataset put in the object store once), their
     checkpoints in the jobs' order; the tasks still running are cancelled if this stops early

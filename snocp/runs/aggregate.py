@@ -276,7 +276,7 @@ def _retrain(
 ) -> dict:
     """The previous checkpoint's model retrained on ``data`` (the samples after the first
     ``random_samples`` drawn ``aggregation.repeat`` times per epoch); with ``train.members``,
-    every member from its own weights (on Ray with ``ray_address``), averaged again."""
+    every member from its own weights, averaged again; on Ray with ``ray_address``."""
     agg = problem.data.aggregation
     repeat = None
     if agg.repeat > 1:
@@ -287,7 +287,7 @@ def _retrain(
             previous, data, problem.model, problem.train, progress, ray_address=ray_address, **retrain
         )
     init = train_mod.retrain_state(previous)
-    return train_mod.fit(data, problem.model, problem.train, progress, init_state=init, **retrain)
+    return members_mod.fit_one(data, problem.model, problem.train, progress, ray_address, init_state=init, **retrain)
 
 
 def aggregate(

@@ -204,8 +204,11 @@ def _checkpoint(
         if problem.train.members > 1:
             checkpoint = _fit_members(problem, dataset, paths.cache, force, progress, ray_address)
         else:
-            log_line(f"training the structured model on {dataset.samples} samples", progress)
-            checkpoint = train_mod.fit(dataset, problem.model, problem.train, progress)
+            from snocp.model import members as members_mod  # deferred: torch
+
+            where = ", as a Ray task" if ray_address else ""
+            log_line(f"training the structured model on {dataset.samples} samples{where}", progress)
+            checkpoint = members_mod.fit_one(dataset, problem.model, problem.train, progress, ray_address)
         checkpoint["hash"] = h["model"]
         checkpoint["data_hash"] = h["data"]
         train_mod.save_checkpoint(checkpoint, ckpt_path)
