@@ -222,7 +222,7 @@ def run_round(
     so far (unless cached), its export. The samples after the first ``random_samples`` (the
     random-control data's) are the closed loop's, drawn ``aggregation.repeat`` times per epoch.
     Returns the round, the data so far, whether anything was built. ``ray_address``: the episodes
-    and the members' fits on Ray."""
+    and the fits on Ray."""
     data_path, ckpt_path = cache / f"round-{h}.npz", cache / f"round-{h}.pt"
     new, built = collect_round(
         problem, r, h, prev, data_so_far, cache, force, progress, locks=locks, ray_address=ray_address
@@ -303,7 +303,7 @@ def aggregate(
     data's artifacts); return the last round's artifacts (``select: best``: the best model's), one
     metrics entry per round in ``rounds``. ``locks``: the chain that holds the lock of ``first``'s
     export (``snocp.runs.pipeline.build``'s), continued through the rounds; without it, a chain of its own.
-    ``ray_address``: the rounds' episodes and the members' fits on Ray (the same rounds)."""
+    ``ray_address``: the rounds' episodes and the fits on Ray (the same rounds)."""
     with LockChain(progress) if locks is None else nullcontext(locks) as chain:
         return _aggregate(problem, first, results_dir, force, progress, chain, ray_address)
 

@@ -132,7 +132,7 @@ def compare(
 ) -> tuple[list[dict], dict]:
     """Every mode on the same episodes; returns (the table's rows, the run's record) and writes
     compare.csv, compare.md, compare.json and the plots into a new run folder. ``ray_address``: as
-    :func:`snocp.runs.solve.solve`'s (the episodes, the members' fits and the aggregation rounds on Ray)."""
+    :func:`snocp.runs.solve.solve`'s (the episodes, the model's fits and the aggregation rounds on Ray)."""
     info = runs.describe(
         problem,
         "compare",

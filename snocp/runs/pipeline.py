@@ -32,7 +32,7 @@ def build(
 ) -> Artifacts:
     """Make sure data, checkpoint and exports exist for ``problem``; build what is missing, each
     entry under its lock (another run building it meanwhile: wait, then reuse it). With
-    ``ray_address`` the members' fits and the aggregation rounds' episodes run on Ray (the
+    ``ray_address`` the model's fits and the aggregation rounds' episodes run on Ray (the
     same artifacts; the cache is the folder, which Ray's workers must see)."""
     h = hashes(problem)
     paths = _entries(results_dir, h)

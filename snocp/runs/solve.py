@@ -33,7 +33,7 @@ def solve(
     """Run ``snocp solve``; return the metrics dict, also written to the run's folder
     ``<results>/<name>/runs/<id>/metrics.json`` (``<results>/<name>/latest`` points to it). ``problem``:
     a :class:`Problem` or the path of its file. With ``ray_address`` ("local" starts a cluster
-    here, or a cluster's address) the episodes, the members' fits and the aggregation rounds'
+    here, or a cluster's address) the episodes, the model's fits and the aggregation rounds'
     episodes run on Ray (the same figures; docs/cluster.md)."""
     if not isinstance(problem, Problem):
         problem = load_problem(problem)

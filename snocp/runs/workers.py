@@ -38,7 +38,7 @@ def ray_help(episodes: bool = True) -> str:
     """The ``--ray`` option's help: what runs on Ray, and the addresses."""
     jobs = "the episodes (--workers at a time), " if episodes else ""
     return (
-        f"run the long jobs on Ray: {jobs}the members' fits, the aggregation rounds' episodes; ADDRESS "
+        f"run the long jobs on Ray: {jobs}the model's fits, the aggregation rounds' episodes; ADDRESS "
         "'local' starts a cluster here, 'auto' joins the one 'ray start' started on this machine, else "
         "HOST:PORT of a cluster's head (needs the ray extra; docs/cluster.md)"
     )
