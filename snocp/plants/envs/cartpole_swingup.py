@@ -32,7 +32,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
-from snocp.plants.plant import Plant, check_positive
+from snocp.plants.plant import Plant, check_positive, rk4
 
 GRAVITY = 9.8  # m/s^2, gymnasium CartPole's gravity
 LENGTH = 0.5  # m, gymnasium CartPole's pole half-length, used as the pendulum length
@@ -57,15 +57,6 @@ def dynamics(x, u, g: float = GRAVITY, l: float = LENGTH) -> np.ndarray:
     a = u[..., 0] if u.ndim else u
     theta_ddot = -(a * np.cos(x[..., 2]) + g * np.sin(x[..., 2])) / l
     return np.stack(np.broadcast_arrays(x[..., 1], a, x[..., 3], theta_ddot), axis=-1)
-
-
-def rk4_step(x: np.ndarray, u, h: float, g: float = GRAVITY, l: float = LENGTH) -> np.ndarray:
-    """One classical Runge-Kutta step of length ``h`` of ``dynamics`` with u held constant."""
-    k1 = dynamics(x, u, g, l)
-    k2 = dynamics(x + 0.5 * h * k1, u, g, l)
-    k3 = dynamics(x + 0.5 * h * k2, u, g, l)
-    k4 = dynamics(x + h * k3, u, g, l)
-    return x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
 class CartPoleSwingUpEnv(gym.Env):
@@ -131,11 +122,7 @@ class CartPoleSwingUpEnv(gym.Env):
 
     def step(self, action):
         u = np.clip(np.asarray(action, dtype=np.float64).reshape(1), -self.max_accel, self.max_accel)
-        h = self.dt / self.substeps
-        x = self._x
-        for _ in range(self.substeps):
-            x = rk4_step(x, u, h)
-        self._x = x
+        x = self._x = rk4(dynamics, self._x, u, self.dt, self.substeps)
         self._steps += 1
         off_track = bool(abs(x[0]) > self.x_threshold)
         unsafe = bool(abs(x[1]) > self.max_cart_speed or abs(x[3]) > self.max_speed or abs(x[2]) > self.max_angle)

@@ -37,7 +37,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
-from snocp.plants.plant import Plant, check_positive
+from snocp.plants.plant import Plant, check_positive, rk4
 
 GRAVITY = 9.81  # m/s^2
 MASS_1 = 1.0  # kg, the lower mass (only the ratio m2 / m1 matters under an acceleration input)
@@ -75,15 +75,6 @@ def dynamics(x, u, m1=MASS_1, m2=MASS_2, l1=LENGTH_1, l2=LENGTH_2, friction=FRIC
     dw1 = (m22 * r1 - m12 * r2) / det
     dw2 = (m11 * r2 - m21 * r1) / det
     return np.stack(np.broadcast_arrays(v, w1, w2, a, dw1, dw2), axis=-1)
-
-
-def rk4_step(x: np.ndarray, u, h: float, **params) -> np.ndarray:
-    """One classical Runge-Kutta step of length ``h`` of ``dynamics`` with u held constant."""
-    k1 = dynamics(x, u, **params)
-    k2 = dynamics(x + 0.5 * h * k1, u, **params)
-    k3 = dynamics(x + 0.5 * h * k2, u, **params)
-    k4 = dynamics(x + h * k3, u, **params)
-    return x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
 class DoublePendulumCartEnv(gym.Env):
@@ -156,11 +147,7 @@ class DoublePendulumCartEnv(gym.Env):
 
     def step(self, action):
         u = np.clip(np.asarray(action, dtype=np.float64).reshape(1), -self.max_accel, self.max_accel)
-        h = self.dt / self.substeps
-        x = self._x
-        for _ in range(self.substeps):
-            x = rk4_step(x, u, h, **self.params)
-        self._x = x
+        x = self._x = rk4(lambda x, u: dynamics(x, u, **self.params), self._x, u, self.dt, self.substeps)
         fallen = bool(max(abs(x[1]), abs(x[2])) > self.max_angle)
         off_track = bool(abs(x[0]) > self.x_threshold)
         unsafe = bool(abs(x[3]) > self.max_cart_speed or max(abs(x[4]), abs(x[5])) > self.max_speed)
