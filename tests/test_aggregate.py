@@ -374,3 +374,19 @@ def test_select_monotone_seeds_include_the_selection_set(tmp_path):
     cfg = agg_config(seed=1, rounds=1, select="monotone")  # the selection set's seed is 1 itself
     with pytest.raises(ConfigError, match=r"data.aggregation.seed: expected the rounds' seeds 1..2 \(seed .. seed"):
         load_problem(write_problem(tmp_path / "a.yaml", cfg))
+
+
+def test_select_monotone_selection_episodes_sets_the_selection_sets_size(small_arm, results, tmp_path):
+    """``selection_episodes``: the selection set has that many episodes (the rounds keep
+    ``episodes``); in the rounds' hash only when set; a positive integer."""
+    _, first, _ = small_arm
+    plain = load_problem(write_problem(tmp_path / "plain.yaml", agg_config(select="monotone")))
+    same = load_problem(write_problem(tmp_path / "same.yaml", agg_config(select="monotone", selection_episodes=None)))
+    wide = load_problem(write_problem(tmp_path / "wide.yaml", agg_config(select="monotone", selection_episodes=5)))
+    h = first.checkpoint["hash"]
+    assert round_hashes(same, h) == round_hashes(plain, h) != round_hashes(wide, h)
+    art = build(wide, results, progress=False)
+    assert art.selection["selection_set"]["episodes"] == 5
+    assert art.rounds[0]["episodes"] == AGG["episodes"]
+    with pytest.raises(ConfigError, match=r"data\.aggregation\.selection_episodes: expected a positive integer, got 0"):
+        load_problem(write_problem(tmp_path / "bad.yaml", agg_config(select="monotone", selection_episodes=0)))

@@ -50,6 +50,7 @@ AGGREGATION_KEYS = (
     "rollout_steps",
     "select",
     "repeat",
+    "selection_episodes",
 )
 PROBE_KEYS = ("samples", "state_low", "state_high", "seed", "control_scale")
 MODEL_KEYS = (
@@ -189,6 +190,7 @@ def _aggregation(d: _Reader, env: EnvConfig) -> AggregationConfig | None:
         rollout_steps=a.int("rollout_steps", minimum=1),
         select=a.str("select", choices=SELECT),
         repeat=a.int("repeat", minimum=1),
+        selection_episodes=a.int("selection_episodes", minimum=1),
     )
 
 

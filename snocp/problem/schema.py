@@ -97,6 +97,10 @@ class AggregationConfig:
     # Each closed-loop sample is drawn this many times per retraining epoch (1: as often as a random-
     # control one): the rounds' data is a few per cent of the samples but is where the MPC drives
     repeat: int = field(default=1, metadata={"hash_if_set": True})
+    # ``select: monotone``'s selection set: this many episodes (None = ``episodes``). A set the
+    # rounds' models all finish (20/20) cannot tell them apart; a larger one costs one batch of
+    # noise-free episodes per round
+    selection_episodes: int | None = field(default=None, metadata={"hash_if_set": True})
 
 
 SELECT = ("last", "best", "monotone")

@@ -89,7 +89,7 @@ def closed_loop_episodes(
     (at most one per episode; the same episodes: each is seeded by its round and index)."""
     agg = aggregation(problem)
     ep_problem = episodes_problem(problem, r)
-    setup = episode_setup(ep_problem, agg.episodes)
+    setup = episode_setup(ep_problem, (agg.selection_episodes or agg.episodes) if r == 0 else agg.episodes)
     workers = 1
     if ray_address is not None:  # the export from the cluster's workers' folder, the weights from its file
         workers = min(len(setup), cluster_cpus(ray_address))
@@ -104,7 +104,7 @@ def closed_loop_episodes(
         if r <= agg.rounds
         else f"measure round {r - 1}'s model"
     )
-    bar = progress_bar(total=agg.episodes, desc=desc, unit="ep", enabled=progress)
+    bar = progress_bar(total=len(setup), desc=desc, unit="ep", enabled=progress)
     try:
         with Workers(ep_problem, (MODE,), workers, ray_address) as pool:
             for ep in pool.imap(jobs, noisy_episode):
