@@ -390,3 +390,7 @@ def test_select_monotone_selection_episodes_sets_the_selection_sets_size(small_a
     assert art.rounds[0]["episodes"] == AGG["episodes"]
     with pytest.raises(ConfigError, match=r"data\.aggregation\.selection_episodes: expected a positive integer, got 0"):
         load_problem(write_problem(tmp_path / "bad.yaml", agg_config(select="monotone", selection_episodes=0)))
+    with pytest.raises(
+        ConfigError, match=r"selection_episodes: only select: monotone scores a selection set \(select is 'last'\)"
+    ):
+        load_problem(write_problem(tmp_path / "last.yaml", agg_config(select="last", selection_episodes=40)))

@@ -178,7 +178,7 @@ def _aggregation(d: _Reader, env: EnvConfig) -> AggregationConfig | None:
     a = d.section("aggregation", AGGREGATION_KEYS, schema=AggregationConfig)
     if env.id is None:
         raise d.error("aggregation", "runs the closed loop on the plant, and the problem names none (env.id)")
-    return AggregationConfig(
+    agg = AggregationConfig(
         rounds=a.int("rounds", minimum=1),
         episodes=a.int("episodes", minimum=1),
         steps=a.int("steps", minimum=1),
@@ -192,6 +192,9 @@ def _aggregation(d: _Reader, env: EnvConfig) -> AggregationConfig | None:
         repeat=a.int("repeat", minimum=1),
         selection_episodes=a.int("selection_episodes", minimum=1),
     )
+    if agg.selection_episodes is not None and agg.select != "monotone":
+        raise a.error("selection_episodes", f"only select: monotone scores a selection set (select is {agg.select!r})")
+    return agg
 
 
 def _probes(d: _Reader, env: EnvConfig, nx: int) -> ProbeConfig | None:
