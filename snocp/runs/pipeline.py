@@ -185,6 +185,7 @@ def _checkpoint(
     ray_address: str | None = None,
 ) -> dict:
     """The model's checkpoint: the cached one where it matches the problem, else trained on the data and saved."""
+    from snocp.model import members as members_mod  # deferred: torch
     from snocp.model import train as train_mod  # deferred: torch
 
     data_path, ckpt_path = paths.data, paths.ckpt
@@ -204,8 +205,6 @@ def _checkpoint(
         if problem.train.members > 1:
             checkpoint = _fit_members(problem, dataset, paths.cache, force, progress, ray_address)
         else:
-            from snocp.model import members as members_mod  # deferred: torch
-
             where = ", as a Ray task" if ray_address else ""
             log_line(f"training the structured model on {dataset.samples} samples{where}", progress)
             checkpoint = members_mod.fit_one(dataset, problem.model, problem.train, progress, ray_address)
