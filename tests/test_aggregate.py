@@ -109,6 +109,7 @@ def test_cache_key_follows_the_aggregation_settings(tmp_path):
         {"quiet_steps": 2},
         {"lr": 1e-4},
         {"repeat": 3},
+        {"closed_loop_starts": 0.5},
     ):
         assert round_keys(rounds=2, **change)[0] != base[0], change
     cfg = agg_config(rounds=2)
@@ -174,6 +175,16 @@ BAD = [
     ({"select": "first"}, "data.aggregation.select: expected one of last, best, monotone, got 'first'"),
     ({"repeat": 0}, "data.aggregation.repeat: expected a positive integer, got 0"),
     ({"round": 2}, "data.aggregation.round: unknown key (did you mean 'rounds'?)"),
+    ({"closed_loop_starts": 1.5}, "data.aggregation.closed_loop_starts: expected a number <= 1.0, got 1.5"),
+    (
+        {"start_weights": "spread"},
+        "data.aggregation.start_weights: expected one of uniform, disagreement, got 'spread'",
+    ),
+    (
+        {"start_weights": "disagreement"},
+        "data.aggregation.start_weights: disagreement is the spread of the members' predictions: "
+        "expected train.members >= 2, got 1",
+    ),
 ]
 
 
@@ -394,3 +405,73 @@ def test_select_monotone_selection_episodes_sets_the_selection_sets_size(small_a
         ConfigError, match=r"selection_episodes: only select: monotone scores a selection set \(select is 'last'\)"
     ):
         load_problem(write_problem(tmp_path / "last.yaml", agg_config(select="last", selection_episodes=40)))
+
+
+def test_closed_loop_starts_need_a_plant_that_takes_a_start_state(tmp_path):
+    cfg = agg_config(closed_loop_starts=0.5)
+    del cfg["evaluation"]["start_low"], cfg["evaluation"]["start_high"]
+    p = write_problem(tmp_path / "x.yaml", cfg)
+    with pytest.raises(ConfigError, match=r"data.aggregation.closed_loop_starts: sets each episode's start state") as e:
+        load_problem(p)
+    assert "\n" not in str(e.value)
+
+
+def _starts(dataset) -> np.ndarray:
+    """The first state of each trajectory, in order."""
+    first = np.r_[True, dataset.traj[1:] != dataset.traj[:-1]]
+    return dataset.x[first]
+
+
+def test_closed_loop_starts_start_later_rounds_on_the_earlier_closed_loops(results, tmp_path):
+    """closed_loop_starts: 0.5 of 2 episodes: round 2's first episode starts at a state of round 1's
+    transitions, its second from the start box, as do round 1's (no closed loop before it)."""
+    base = dict(rounds=2, episodes=2)
+    art = build(
+        load_problem(write_problem(tmp_path / "c.yaml", agg_config(**base, closed_loop_starts=0.5))),
+        results,
+        progress=False,
+    )
+    box = build(load_problem(write_problem(tmp_path / "b.yaml", agg_config(**base))), results, progress=False)
+    cache = results / "cache"
+    r1, r2 = (dataset_mod.load(cache / f"round-{m['hash']}.npz") for m in art.rounds)
+    b1, b2 = (dataset_mod.load(cache / f"round-{m['hash']}.npz") for m in box.rounds)
+    assert np.array_equal(r1.x, b1.x)  # round 1: the same episodes
+    s2, sb2 = _starts(r2), _starts(b2)
+    assert len(s2) == 2
+    assert np.min(np.abs(r1.x - s2[0]).max(axis=1)) < 1e-9  # a state of round 1's closed loop
+    assert not np.allclose(s2[0], sb2[0])
+    assert np.allclose(s2[1], sb2[1])  # the second from the box, as without the option
+
+
+def test_disagreement_weighted_starts_come_from_the_closed_loop_where_the_members_differ(tmp_path):
+    """start_weights: disagreement with two members: every start of round 2 is a state of round 1's
+    closed loop; drawn for many episodes, the starts' spread is above the closed loop's mean spread
+    (weights proportional to it), and uniform starts' is not."""
+    from dataclasses import replace
+
+    from snocp.model import members as members_mod
+    from snocp.runs.round_episodes import closed_loop_starts
+
+    cfg = agg_config(rounds=2, episodes=3, closed_loop_starts=1.0, start_weights="disagreement")
+    cfg["train"].update(members=2, epochs=10)
+    cfg["data"].update(trajectories=30)
+    problem = load_problem(write_problem(tmp_path / "d.yaml", cfg))
+    art = build(problem, tmp_path / "r", progress=False)
+    cache = tmp_path / "r" / "cache"
+    r1, r2 = (dataset_mod.load(cache / f"round-{m['hash']}.npz") for m in art.rounds)
+    for s in _starts(r2):
+        assert np.min(np.abs(r1.x - s).max(axis=1)) < 1e-9
+    model = train_mod.load_checkpoint(cache / f"round-{art.rounds[0]['hash']}.pt")  # collected round 2
+    spread = members_mod.disagreement(model, r1.x, r1.u, r1.xdot.std(axis=0))
+    setup = [(None, None, k) for k in range(r1.samples // 2)]
+
+    def mean_spread(p) -> float:
+        picked = closed_loop_starts(p, 2, setup, r1, model)
+        rows = [int(np.argmin(np.abs(r1.x - x0).max(axis=1))) for x0, _, _ in picked]
+        return float(np.mean(spread[rows]))
+
+    uniform = replace(
+        problem, data=replace(problem.data, aggregation=replace(problem.data.aggregation, start_weights="uniform"))
+    )
+    assert mean_spread(problem) > 1.05 * spread.mean()
+    assert mean_spread(uniform) < mean_spread(problem)

@@ -5,6 +5,7 @@ their own; retraining (data aggregation) refits every member from its own weight
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from snocp.data import dataset as dataset_mod
@@ -97,3 +98,29 @@ def test_an_interrupted_members_fit_keeps_the_members_done(tmp_path, monkeypatch
     monkeypatch.setattr(train_mod, "fit", lambda d, m, t, *a, **k: fitted.append(t.seed) or real_fit(d, m, t, *a, **k))
     art = build(problem, tmp_path / "r", progress=False)
     assert fitted == [problem.train.seed + 1] and len(art.checkpoint["members"]) == 2
+
+
+def test_the_members_disagreement_is_their_spread_and_grows_off_the_data(tmp_path):
+    """member_models rebuilds each member (their mean is the model); disagreement is the members'
+    spread in units of each xdot entry's, zero where they agree and larger far from the data."""
+    cfg = _cfg(members=2)
+    cfg["model"]["normalize"] = True  # the members' states are the normalized nets': folded back
+    problem = load_problem(write_problem(tmp_path / "m.yaml", cfg))
+    art = build(problem, tmp_path / "r", progress=False)
+    data = dataset_mod.load(art.data_path)
+    x, u = data.x[:200], data.u[:200]
+    models = members_mod.member_models(art.checkpoint)
+    with torch.no_grad():
+        preds = [m(torch.from_numpy(x), torch.from_numpy(u)).numpy() for m in models]
+        mean = train_mod.build_model(art.checkpoint)(torch.from_numpy(x), torch.from_numpy(u)).numpy()
+    assert np.allclose((preds[0] + preds[1]) / 2, mean, atol=1e-10)
+    scale = data.xdot.std(axis=0)
+    d = members_mod.disagreement(art.checkpoint, x, u, scale)
+    expected = np.linalg.norm(np.abs(preds[0] - preds[1]) / np.sqrt(2) / scale, axis=1)  # std of two, ddof=1
+    assert d.shape == (200,) and np.allclose(d, expected)
+    far = members_mod.disagreement(art.checkpoint, x + 3 * data.x.std(axis=0), u, scale)
+    assert np.median(far) > 2 * np.median(d)
+    single = load_problem(write_problem(tmp_path / "one.yaml", _cfg()))
+    one = build(single, tmp_path / "r", progress=False)
+    with pytest.raises(ValueError, match="no members"):
+        members_mod.member_models(one.checkpoint)

@@ -35,6 +35,11 @@ def concat(parts: list[Dataset]) -> Dataset:
     )
 
 
+def tail(dataset: Dataset, start: int) -> Dataset:
+    """The samples from index ``start`` on (e.g. the closed-loop rounds' after the random data)."""
+    return Dataset(*(getattr(dataset, k)[start:] for k in ("x", "u", "xdot", "traj")), meta={})
+
+
 def save(dataset: Dataset, path: str | os.PathLike) -> None:
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as fh:

@@ -34,7 +34,7 @@ import torch
 from snocp.data.dataset import Dataset
 from snocp.model import losses
 from snocp.model import train as train_mod
-from snocp.model.net import average_state_dicts
+from snocp.model.net import NORMALIZATION, average_state_dicts, fold_normalization
 from snocp.problem import ModelConfig, TrainConfig
 
 RAY_RETRIES = 3  # a fit whose worker died (its node lost, the OOM killer) runs again, this many times
@@ -217,3 +217,32 @@ def refit(
     which = list(range(len(states)))
     fits = fit_members(dataset, model_cfg, train_cfg, which, progress, states, ray_address=ray_address, **kwargs)
     return average(fits, dataset, train_cfg)
+
+
+def member_models(checkpoint: dict) -> list[torch.nn.Module]:
+    """Each member of a ``train.members`` checkpoint as a model of its own (float64, eval mode)."""
+    members = checkpoint.get("members")
+    if not members:
+        raise ValueError("the checkpoint holds no members (train.members: 1)")
+    K = len(members)
+    model_cfg = {**checkpoint["model"], "hidden": [h // K for h in checkpoint["model"]["hidden"]]}
+    out = []
+    for m in members:
+        state = m["state"]
+        if any(k in NORMALIZATION for k in state):
+            state = fold_normalization(state)
+        out.append(train_mod.build_model({**checkpoint, "model": model_cfg, "state_dict": state}))
+    return out
+
+
+def disagreement(checkpoint: dict, x: np.ndarray, u: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """The members' disagreement at each (x, u): the norm over the xdot entries of the members'
+    standard deviation, each entry divided by ``scale`` (its spread in the data), so that no entry
+    dominates by its units. The epistemic part of the model's error, as PETS's ensembles measure
+    it: large where the data did not pin the model down."""
+    xt = torch.from_numpy(np.ascontiguousarray(x, dtype=np.float64))
+    ut = torch.from_numpy(np.ascontiguousarray(u, dtype=np.float64))
+    with torch.no_grad():
+        preds = torch.stack([m(xt, ut) for m in member_models(checkpoint)])  # (K, n, N)
+    spread = preds.std(dim=0).numpy() / np.maximum(np.asarray(scale, dtype=np.float64), 1e-12)
+    return np.linalg.norm(spread, axis=1)

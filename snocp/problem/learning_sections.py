@@ -12,6 +12,7 @@ from snocp.problem.schema import (
     ACTIVATIONS,
     PRECISIONS,
     SELECT,
+    START_WEIGHTS,
     AggregationConfig,
     DataConfig,
     EnvConfig,
@@ -51,6 +52,8 @@ AGGREGATION_KEYS = (
     "select",
     "repeat",
     "selection_episodes",
+    "closed_loop_starts",
+    "start_weights",
 )
 PROBE_KEYS = ("samples", "state_low", "state_high", "seed", "control_scale")
 MODEL_KEYS = (
@@ -191,6 +194,8 @@ def _aggregation(d: _Reader, env: EnvConfig) -> AggregationConfig | None:
         select=a.str("select", choices=SELECT),
         repeat=a.int("repeat", minimum=1),
         selection_episodes=a.int("selection_episodes", minimum=1),
+        closed_loop_starts=a.float("closed_loop_starts", minimum=0.0, maximum=1.0),
+        start_weights=a.str("start_weights", choices=START_WEIGHTS),
     )
     if agg.selection_episodes is not None and agg.select != "monotone":
         raise a.error("selection_episodes", f"only select: monotone scores a selection set (select is {agg.select!r})")
@@ -218,14 +223,28 @@ def _probes(d: _Reader, env: EnvConfig, nx: int) -> ProbeConfig | None:
     return probes
 
 
-def check_aggregation(top: _Reader, agg: AggregationConfig | None, evaluation: EvaluationConfig) -> None:
+def check_aggregation(
+    top: _Reader, agg: AggregationConfig | None, evaluation: EvaluationConfig, train: TrainConfig
+) -> None:
     """The rounds' seeds (seed + 1 .. seed + rounds, and seed + rounds + 1 for the last model's
     measurement with ``select: best``, seed for the selection set with ``select: monotone``) must
     not include evaluation.seed: the evaluation episodes
     stay disjoint from every episode used for data or for choosing the model. The quiet steps
-    are a part of an episode."""
+    are a part of an episode. Closed-loop starts set the plant's state, as the start box does;
+    weights of the members' disagreement need members."""
     if agg is None:
         return
+    if agg.closed_loop_starts > 0 and evaluation.start_low is None:
+        raise top.error(
+            "data.aggregation.closed_loop_starts",
+            "sets each episode's start state, and the problem gives none (set evaluation.start_low and "
+            "start_high: a plant that takes a start state)",
+        )
+    if agg.start_weights == "disagreement" and train.members < 2:
+        raise top.error(
+            "data.aggregation.start_weights",
+            f"disagreement is the spread of the members' predictions: expected train.members >= 2, got {train.members}",
+        )
     steps = agg.steps or evaluation.steps
     if agg.quiet_steps > steps:
         raise top.error(

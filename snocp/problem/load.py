@@ -122,7 +122,7 @@ def problem_from_dict(
     train = parse_train(top, nx, nu)
     structured = parse_structured(top, nx)
     evaluation = parse_evaluation(top, env, task)
-    check_aggregation(top, data.aggregation, evaluation)
+    check_aggregation(top, data.aggregation, evaluation, train)
     mppi = parse_mppi(top, nu, ocp.horizon)
     problem = Problem(
         name=name,

@@ -101,9 +101,17 @@ class AggregationConfig:
     # rounds' models all finish (20/20) cannot tell them apart; a larger one costs one batch of
     # noise-free episodes per round
     selection_episodes: int | None = field(default=None, metadata={"hash_if_set": True})
+    # This fraction of each round's episodes (from round 2 on) starts at a state of the earlier
+    # rounds' closed loops instead of the start box (the goal still from the goal box): the
+    # closed loop's own states, where an unstable or heavy plant goes and random starts seldom are.
+    # With start_weights "disagreement" (train.members > 1) a state is drawn with a weight of the
+    # members' disagreement on xdot there (PETS's epistemic spread), else uniformly.
+    closed_loop_starts: float = field(default=0.0, metadata={"hash_if_set": True})
+    start_weights: str = field(default="uniform", metadata={"hash_if_set": True})
 
 
 SELECT = ("last", "best", "monotone")
+START_WEIGHTS = ("uniform", "disagreement")
 
 
 @dataclass(frozen=True)

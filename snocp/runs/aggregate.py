@@ -7,7 +7,9 @@ After the random-control data and the first model (``snocp.runs.pipeline.build``
 
 1. runs the structured-mode MPC on the model selected after round r - 1 against the plant, from
    starts and goals of the task's distribution (``evaluation.start_*``, ``goal_*``) drawn from the seed
-   ``aggregation.seed + r`` (never ``evaluation.seed``: the evaluation episodes stay unseen),
+   ``aggregation.seed + r`` (never ``evaluation.seed``: the evaluation episodes stay unseen;
+   with ``closed_loop_starts``, a fraction of the starts are states of the earlier rounds' closed
+   loops, drawn uniformly or where the members disagree most),
    with Gaussian exploration noise on the applied control (none in the last ``quiet_steps``
    steps, so that the episode settles and its success is judged as the evaluation's);
 2. measures that model's loss on those new transitions before training on them
@@ -178,15 +180,18 @@ def collect_round(
     *,
     locks: LockChain,
     ray_address: str | None = None,
+    random_samples: int | None = None,
 ) -> tuple[Dataset, bool]:
     """Round r's transitions (collected on the model of ``prev`` unless cached, on Ray with
-    ``ray_address``), their figures in the meta; whether they were collected now."""
+    ``ray_address``), their figures in the meta; whether they were collected now. The samples of
+    ``data_so_far`` after the first ``random_samples`` are the earlier rounds' closed loops."""
     data_path = cache / f"round-{h}.npz"
     locks.take(data_path)
     if not force and data_path.exists():
         return dataset_mod.load(data_path), False
     t0 = time.monotonic()
-    episodes = closed_loop_episodes(problem, prev.export_dir, prev.checkpoint, r, progress, ray_address)
+    earlier = dataset_mod.tail(data_so_far, random_samples) if random_samples is not None else None
+    episodes = closed_loop_episodes(problem, prev.export_dir, prev.checkpoint, r, progress, ray_address, earlier)
     new = transitions(episodes, problem.env.dt, int(data_so_far.traj.max()) + 1)
     before = _with_loss_weight(prev.checkpoint, data_so_far, problem)
     new.meta = {
@@ -225,8 +230,9 @@ def run_round(
     and the fits on Ray."""
     data_path, ckpt_path = cache / f"round-{h}.npz", cache / f"round-{h}.pt"
     new, built = collect_round(
-        problem, r, h, prev, data_so_far, cache, force, progress, locks=locks, ray_address=ray_address
-    )
+        problem, r, h, prev, data_so_far, cache, force, progress,
+        locks=locks, ray_address=ray_address, random_samples=random_samples,
+    )  # fmt: skip
     data_now = concat([data_so_far, new])
     locks.take(ckpt_path)
     checkpoint = None
@@ -358,8 +364,9 @@ def _aggregate(
     if agg.select == "last":
         return replace(prev, rounds=rounds)
     return _select_best(
-        problem, first, prev, models, rounds, data_so_far, cache, built, force, progress, locks, ray_address
-    )
+        problem, first, prev, models, rounds, data_so_far, cache, built, force, progress, locks, ray_address,
+        first_samples,
+    )  # fmt: skip
 
 
 def _select_best(
@@ -375,6 +382,7 @@ def _select_best(
     progress: bool,
     locks: LockChain,
     ray_address: str | None,
+    random_samples: int,
 ) -> Artifacts:
     """``select: best``: one more batch of episodes measures the last round's model; the model
     whose own episodes did best is returned."""
@@ -382,8 +390,9 @@ def _select_best(
     r = agg.rounds + 1
     h = round_hashes(problem, first.checkpoint["hash"], r)[-1]
     last, made = collect_round(
-        problem, r, h, prev, data_so_far, cache, force, progress, locks=locks, ray_address=ray_address
-    )
+        problem, r, h, prev, data_so_far, cache, force, progress,
+        locks=locks, ray_address=ray_address, random_samples=random_samples,
+    )  # fmt: skip
     if made:
         built.append(f"measure round {agg.rounds}")
     # The episodes of round k + 1 are the model of round k's (k = 0: the first model's).

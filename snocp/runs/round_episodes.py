@@ -1,7 +1,8 @@
 """The episodes of closed-loop data aggregation (snocp.runs.aggregate): the structured-mode MPC
 on a round's model against the plant, from starts and goals of the task's distribution drawn from
-the seed ``aggregation.seed + r``, with Gaussian exploration noise on the applied control (none in
-the last ``quiet_steps`` steps). Round r = 0 is the fixed set that ``select: monotone`` scores every
+the seed ``aggregation.seed + r`` (or, with ``closed_loop_starts``, a fraction of the starts
+from the earlier rounds' closed loops), with Gaussian exploration noise on the applied control
+(none in the last ``quiet_steps`` steps). Round r = 0 is the fixed set that ``select: monotone`` scores every
 model on: seed ``aggregation.seed``, no noise at all.
 """
 
@@ -83,13 +84,17 @@ def closed_loop_episodes(
     r: int,
     progress: bool,
     ray_address: str | None = None,
+    earlier: Dataset | None = None,
 ) -> list[Episode]:
     """Round r's noisy structured-mode episodes on the plant (model of round r - 1): one after the
     other in this process, or with ``ray_address`` on Ray's pool, one actor per CPU of the cluster
-    (at most one per episode; the same episodes: each is seeded by its round and index)."""
+    (at most one per episode; the same episodes: each is seeded by its round and index).
+    ``earlier``: the closed-loop samples of rounds 1..r - 1, where ``closed_loop_starts`` draws from."""
     agg = aggregation(problem)
     ep_problem = episodes_problem(problem, r)
     setup = episode_setup(ep_problem, (agg.selection_episodes or agg.episodes) if r == 0 else agg.episodes)
+    if r >= 2 and earlier is not None and earlier.samples and agg.closed_loop_starts > 0:
+        setup = closed_loop_starts(problem, r, setup, earlier, checkpoint)
     workers = 1
     if ray_address is not None:  # the export from the cluster's workers' folder, the weights from its file
         workers = min(len(setup), cluster_cpus(ray_address))
@@ -114,6 +119,32 @@ def closed_loop_episodes(
     finally:
         bar.close()
     return sorted(out, key=lambda e: e.index)
+
+
+def closed_loop_starts(
+    problem: Problem, r: int, setup: list[tuple], earlier: Dataset, checkpoint: dict | None
+) -> list[tuple]:
+    """``setup`` with the first ``closed_loop_starts`` fraction of its episodes starting at states of
+    ``earlier`` (the earlier rounds' closed loops) instead of the start box, goals and reset seeds
+    kept; drawn without replacement from the seed ``(aggregation.seed + r, 0, 1)`` (a stream of its
+    own: the noise's are ``(seed + r, i)``), uniformly or, with ``start_weights: disagreement``,
+    with weights of the members' disagreement there (snocp.model.members.disagreement)."""
+    agg = aggregation(problem)
+    n = min(int(round(agg.closed_loop_starts * len(setup))), earlier.samples)
+    if n == 0:
+        return setup
+    weights = np.ones(earlier.samples)
+    if agg.start_weights == "disagreement":
+        if checkpoint is None or not checkpoint.get("members"):
+            raise ValueError(f"{problem.path}: data.aggregation.start_weights: disagreement needs the members' weights")
+        from snocp.model import members  # deferred: torch
+
+        weights = members.disagreement(checkpoint, earlier.x, earlier.u, earlier.xdot.std(axis=0))
+        if not np.all(np.isfinite(weights)) or not weights.sum() > 0:  # members that agree everywhere
+            weights = np.ones(earlier.samples)
+    rng = np.random.default_rng((agg.seed + r, 0, 1))
+    picked = rng.choice(earlier.samples, size=n, replace=False, p=weights / weights.sum())
+    return [(earlier.x[j].copy(), goal, seed) for j, (_, goal, seed) in zip(picked, setup[:n])] + setup[n:]
 
 
 def noisy_episode(problem: Problem, mpcs: dict, job: tuple) -> Episode:
