@@ -5,7 +5,8 @@
 #
 # Floors: success_rate and mean_env_return are minimums, final_error_median a maximum. Each
 # floor is the measured figure (docs/seed-sweeps.md) less at most one episode's worth, except where
-# the task demands every episode (the mountain car).
+# the task demands every episode (the mountain car). IPOPT's modes (`autodiff`) step 10-40x slower
+# than the structured SQP, so CI runs fewer of their episodes (the default CI run stays within 15 min).
 
 mountain_car:
   problem: problems/mountain_car.yaml
@@ -14,7 +15,7 @@ mountain_car:
   ci: true
   floors:
     structured: {success_rate: 1.0, mean_env_return: 93.0}
-    autodiff: {episodes: 30, success_rate: 1.0, mean_env_return: 92.0}
+    autodiff: {episodes: 15, success_rate: 1.0, mean_env_return: 92.0}
 
 arm_reach:
   problem: problems/arm_reach.yaml
@@ -23,7 +24,7 @@ arm_reach:
   ci: true
   floors:
     structured: {success_rate: 0.99, final_error_median: 0.02}
-    autodiff: {episodes: 30, success_rate: 0.96, final_error_median: 0.02}
+    autodiff: {episodes: 15, success_rate: 0.93, final_error_median: 0.02}
 
 cartpole_swingup:
   problem: problems/cartpole_swingup.yaml
@@ -32,7 +33,7 @@ cartpole_swingup:
   ci: true
   floors:
     structured: {success_rate: 0.99, final_error_median: 0.01}
-    autodiff: {episodes: 20, success_rate: 0.95, final_error_median: 0.01}
+    autodiff: {episodes: 10, success_rate: 0.9, final_error_median: 0.01}
 
 # Unstable and underactuated; its model is the one the aggregation rounds selected (a few
 # minutes from an empty cache). Seed 5000 is far from the rounds' seeds (1000..1006).
