@@ -144,8 +144,10 @@ The N-link chains take 10 to 30 minutes each to train from an empty cache, so th
 not re-run by this script: each file's own 10 episodes (`evaluation.seed: 1`) were measured on
 2026-12-24 at commit 4bbf1e7 (the 6- and 8-link files' rounds with `select: monotone`), on the
 same 2-core machine type; the held-out episodes are the seed sweeps' table above (seed 5000, 100
-episodes). The empty-cache times are those measured at version 0.18.0 (commit 75a7326); the
-selection set adds one batch of 20 short episodes per round.
+episodes). The 6- and 8-link files' empty-cache times are those measured at version 0.18.0
+(commit 75a7326; the selection set adds one batch of 20 short episodes per round), the 10-link
+file's on 2026-12-24 at commit 5cbf12c (random data 1.2 min, the three members side by side
+about 18 min, its 10 episodes in both modes half a minute; the same model, 8/10 in both modes).
 
 ```bash
 snocp solve problems/chain6_reach.yaml --workers 1
@@ -158,7 +160,7 @@ snocp sweep --check chain6_reach chain8_reach chain10_reach
 |---|---|---|---|
 | `chain6_reach.yaml` | 12 | 10/10 | about 10.5 min |
 | `chain8_reach.yaml` | 16 | 10/10 | 20-28 min |
-| `chain10_reach.yaml` | 20 | 8/10 | 23.4 min |
+| `chain10_reach.yaml` | 20 | 8/10 | 19.8 min |
 
 On the 10-link chain's exact equations the same controller, the structured SQP, reaches 39/50
 heading for the goal, and 48/50 when it plans each episode first and tracks the plan (measured
