@@ -31,34 +31,23 @@ import numpy as np
 import torch
 
 from snocp.data import dataset as dataset_mod
+from snocp.model import members as members_mod
 from snocp.model import train as train_mod
 from snocp.problem import load_problem
 from snocp.runs.aggregate import round_hashes
 from snocp.runs.cache import hashes
 
 
-def members(checkpoint: dict, problem) -> list[torch.nn.Module]:
-    """Each member of ``checkpoint`` as a network of its own (as its fit left it)."""
-    out = []
-    for m in checkpoint["members"]:
-        net = train_mod._make_net(problem.nx, problem.nu, problem.model, torch.float64, m["state"])
-        net.model.load_state_dict(m["state"])
-        net.predict.eval()
-        out.append(net.predict)
-    return out
-
-
 def rank(v: np.ndarray) -> np.ndarray:
     return np.argsort(np.argsort(v)).astype(float)
 
 
-def figures(nets: list[torch.nn.Module], x: np.ndarray, u: np.ndarray, xdot: np.ndarray) -> dict:
-    with torch.no_grad():
-        tx, tu = torch.from_numpy(x).double(), torch.from_numpy(u).double()
-        f = np.stack([n(tx, tu).numpy() for n in nets])  # members x samples x nx
+def figures(checkpoint: dict, x: np.ndarray, u: np.ndarray, xdot: np.ndarray) -> dict:
     scale = xdot.std(axis=0) + 1e-12
-    disagreement = np.linalg.norm(f.std(axis=0) / scale, axis=1)
-    error = np.linalg.norm((f.mean(axis=0) - xdot) / scale, axis=1)
+    disagreement = members_mod.disagreement(checkpoint, x, u, scale)
+    with torch.no_grad():
+        mean = train_mod.build_model(checkpoint)(torch.from_numpy(x).double(), torch.from_numpy(u).double()).numpy()
+    error = np.linalg.norm((mean - xdot) / scale, axis=1)
     tenth = max(1, len(x) // 10)
     top_d, top_e = np.argsort(-disagreement)[:tenth], np.argsort(-error)[:tenth]
     return {
@@ -96,7 +85,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"(round {r} is not in the cache: stopped)")
             break
         d = dataset_mod.load(data_path)
-        s = figures(members(before, problem), d.x, d.u, d.xdot)
+        s = figures(before, d.x, d.u, d.xdot)
         print(f"| {r} | {s['samples']} | {s['spearman']:.2f} | {s['error_ratio']:.2f} | {s['overlap']:.2f} |")
         before = train_mod.load_checkpoint(ckpt_path)
     return 0

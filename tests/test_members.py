@@ -116,7 +116,7 @@ def test_the_members_disagreement_is_their_spread_and_grows_off_the_data(tmp_pat
     assert np.allclose((preds[0] + preds[1]) / 2, mean, atol=1e-10)
     scale = data.xdot.std(axis=0)
     d = members_mod.disagreement(art.checkpoint, x, u, scale)
-    expected = np.linalg.norm(np.abs(preds[0] - preds[1]) / np.sqrt(2) / scale, axis=1)  # std of two, ddof=1
+    expected = np.linalg.norm(np.abs(preds[0] - preds[1]) / 2 / scale, axis=1)  # two members' std about their mean
     assert d.shape == (200,) and np.allclose(d, expected)
     far = members_mod.disagreement(art.checkpoint, x + 3 * data.x.std(axis=0), u, scale)
     assert np.median(far) > 2 * np.median(d)

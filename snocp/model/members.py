@@ -237,12 +237,12 @@ def member_models(checkpoint: dict) -> list[torch.nn.Module]:
 
 def disagreement(checkpoint: dict, x: np.ndarray, u: np.ndarray, scale: np.ndarray) -> np.ndarray:
     """The members' disagreement at each (x, u): the norm over the xdot entries of the members'
-    standard deviation, each entry divided by ``scale`` (its spread in the data), so that no entry
-    dominates by its units. The epistemic part of the model's error, as PETS's ensembles measure
-    it: large where the data did not pin the model down."""
+    standard deviation about their mean (the model), each entry divided by ``scale`` (its spread
+    in the data), so that no entry dominates by its units. The epistemic part of the model's
+    error, as PETS's ensembles measure it: large where the data did not pin the model down."""
     xt = torch.from_numpy(np.ascontiguousarray(x, dtype=np.float64))
     ut = torch.from_numpy(np.ascontiguousarray(u, dtype=np.float64))
     with torch.no_grad():
         preds = torch.stack([m(xt, ut) for m in member_models(checkpoint)])  # (K, n, N)
-    spread = preds.std(dim=0).numpy() / np.maximum(np.asarray(scale, dtype=np.float64), 1e-12)
+    spread = preds.std(dim=0, correction=0).numpy() / np.maximum(np.asarray(scale, dtype=np.float64), 1e-12)
     return np.linalg.norm(spread, axis=1)
