@@ -93,7 +93,7 @@ def closed_loop_episodes(
     agg = aggregation(problem)
     ep_problem = episodes_problem(problem, r)
     setup = episode_setup(ep_problem, (agg.selection_episodes or agg.episodes) if r == 0 else agg.episodes)
-    if r >= 2 and earlier is not None and earlier.samples and agg.closed_loop_starts > 0:
+    if r >= 2 and earlier is not None:  # closed_loop_starts: 0 (the default) keeps the box's
         setup = closed_loop_starts(problem, r, setup, earlier, checkpoint)
     workers = 1
     if ray_address is not None:  # the export from the cluster's workers' folder, the weights from its file
