@@ -69,4 +69,4 @@ chain10_reach:
   episodes: 100
   ci: false
   floors:
-    structured: {success_rate: 0.75, final_error_median: 0.025}
+    structured: {success_rate: 0.88, final_error_median: 0.02}

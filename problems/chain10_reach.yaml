@@ -63,7 +63,9 @@ train:
 
 ocp:
   horizon: 30
-  Q: [10.0, 0.5, 10.0, 0.5, 10.0, 0.5, 10.0, 0.5, 10.0, 0.5, 10.0, 0.5, 10.0, 0.5, 10.0, 0.5, 10.0, 0.5, 10.0, 0.5]
+  # Rate weights 5 (were 0.5): the chain's rates damped, so the inner joints do not throw the outer
+  # links that the weak ninth and tenth motors must then catch (docs/studies/chain-n10.md)
+  Q: [10.0, 5.0, 10.0, 5.0, 10.0, 5.0, 10.0, 5.0, 10.0, 5.0, 10.0, 5.0, 10.0, 5.0, 10.0, 5.0, 10.0, 5.0, 10.0, 5.0]
   # 0.03 / (tau_i / 1.5)^2, so every joint's full torque costs the same (as in chain8_reach.yaml).
   R: [4.8e-05, 7.31595e-05, 0.000117187, 0.000199917, 0.000370371, 0.000768, 0.001875, 0.00592593, 0.03, 0.03]
   Q_terminal: [100.0, 10.0, 100.0, 10.0, 100.0, 10.0, 100.0, 10.0, 100.0, 10.0, 100.0, 10.0, 100.0, 10.0, 100.0, 10.0, 100.0, 10.0, 100.0, 10.0]
@@ -73,6 +75,9 @@ ocp:
   u_upper: [37.5, 30.375, 24.0, 18.375, 13.5, 9.375, 6.0, 3.375, 1.5, 1.5]
   # ocp.plan (plan each episode, then track the plan) is not set: it lifts this controller on the
   # chain's exact equations, not on the learned model (docs/high-dimensional.md).
+  # Each episode's reference moves from the start to the goal along a minimum-jerk path in 3 s
+  # (snocp/control/approach.py) instead of asking for the whole distance at the first step.
+  approach_time: 3.0
   ipopt:
     max_iter: 100
     tol: 1.0e-6

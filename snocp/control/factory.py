@@ -108,6 +108,7 @@ def ocp_spec(problem: Problem, export_dir: str | Path | None = None) -> OCPSpec:
         cost=cost,
         solver=o.solver,
         fatrop=dict(o.fatrop),
+        approach_steps=0 if o.approach_time is None else max(1, round(o.approach_time / problem.env.dt)),
     )
 
 

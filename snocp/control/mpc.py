@@ -14,7 +14,9 @@ computed (``_plan``). Two ways to solve, by mode:
 With ``ocp.plan`` (``planner``, snocp.control.plan) the first step of an episode (and every
 ``replan_every`` steps) first solves the planner's OCP over the rest of the episode; its states
 become the episode's ``reference``, and node k of step t's OCP tracks column t + k of it
-(``target``) instead of the goal.
+(``target``) instead of the goal. With ``ocp.approach_time`` (``spec.approach_steps``) the
+reference is the minimum-jerk path from the first step's state to the goal
+(:mod:`snocp.control.approach`).
 
 With an ``estimator`` (offset-free MPC, :mod:`snocp.control.estimator`) every solved step first
 updates the disturbance estimate from the last transition and, with ``target_control``, the
@@ -34,6 +36,7 @@ from typing import NamedTuple, Protocol
 import casadi as ca
 import numpy as np
 
+from snocp.control.approach import approach_reference
 from snocp.control.estimator import OffsetFree
 from snocp.control.ocp import MultipleShootingOCP, OCPSpec, Plan, SolveResult
 from snocp.control.plan import EpisodePlanner
@@ -181,6 +184,9 @@ class MPCController:
         plan_iterations = 0
         if self.planner is not None and self.planner.due(step):
             plan_time, plan_iterations = self._run_episode_planner(self.planner, x, step)
+        elif step == 0 and self.spec.approach_steps and self.reference is None:
+            path = approach_reference(x, self.goal, self.spec.approach_steps)
+            self.reference = np.hstack([path, self.goal.reshape(-1, 1)])
         if mem.plan is not None:
             guess = self.ocp.shift(mem.plan)
         else:

@@ -58,6 +58,7 @@ class OCPSpec:
     cost: Cost | None = None  # None: quadratic tracking with Q, R, Q_terminal
     solver: str = OCPConfig.solver  # the nonlinear NLP's solver: "ipopt" or "fatrop" (stage-structured)
     fatrop: dict = field(default_factory=dict)  # fatrop's options (solver "fatrop")
+    approach_steps: int = 0  # ocp.approach_time in steps: the reference's path to the goal (0: none)
 
     @property
     def objective(self) -> Cost:

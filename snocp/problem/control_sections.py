@@ -60,6 +60,7 @@ OCP_KEYS = (
     "solver",
     "fatrop",
     "plan",
+    "approach_time",
 )
 PLAN_KEYS = ("steps", "iterations", "replan_every", "Q", "R", "Q_terminal", "track_controls")
 STRUCTURED_KEYS = (
@@ -163,7 +164,10 @@ def parse_ocp(top: _Reader, task: TaskConfig) -> OCPConfig:
         solver=o.str("solver", choices=NLP_SOLVERS),
         fatrop=_fatrop_options(o, "fatrop"),
         plan=_parse_plan(o, nx, nu),
+        approach_time=o.float("approach_time", positive=True),
     )
+    if ocp.approach_time is not None and ocp.plan is not None:
+        raise o.error("approach_time", "not with ocp.plan: the episode's plan is its reference")
     if ocp.wrap_angles and not task.angle_indices:
         raise o.error("wrap_angles", "task.angle_indices is empty: no angle to wrap")
     if ocp.Q_terminal == LQR_TERMINAL:

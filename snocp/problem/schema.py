@@ -253,6 +253,9 @@ class OCPConfig:
     solver: str = field(default="ipopt", metadata={"hash_if_set": True})  # the nonlinear NLP's: ipopt | fatrop
     fatrop: dict = field(default_factory=dict, metadata={"hash_if_set": True})  # fatrop's options
     plan: PlanConfig | None = field(default=None, metadata={"hash_if_set": True})  # plan the episode, then track
+    # Seconds in which each episode's reference moves from the start state to the goal along a
+    # minimum-jerk path (snocp.control.approach); None: every node's goal is the goal
+    approach_time: float | None = field(default=None, metadata={"hash_if_set": True})
 
 
 @dataclass(frozen=True)
