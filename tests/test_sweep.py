@@ -178,3 +178,31 @@ def test_a_sweep_seed_of_the_aggregation_rounds_is_refused(tmp_path):
         timeout=120,
     )
     assert out.returncode == 2 and "aggregation rounds" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_eval_settings_change_the_controller_on_the_files_model(small_arm):
+    """--eval-set: the episodes run the changed controller on the model of the file as it is
+    (here a shorter horizon), the result names the settings and is written under its own name."""
+    problem, art, results = small_arm
+    plain = sweep.run_one(str(problem.path), 5000, 2, ("structured",), 1, str(results), None, False)
+    short = sweep.run_one(
+        str(problem.path), 5000, 2, ("structured",), 1, str(results), None, False, eval_settings=["ocp.horizon=6"]
+    )
+    assert plain["model"] == short["model"] == art.model_info["hash"]
+    assert short["eval_settings"] == ["ocp.horizon=6"] and "eval_settings" not in plain
+    its = lambda r: [e["iterations"] for e in r["episode_records"]["structured"]]
+    assert its(plain) != its(short)
+    written = sorted(p.name for p in (Path(results) / "sweeps").glob(f"{problem.name}-seed5000-2*.json"))
+    assert len(written) == 2 and f"{problem.name}-seed5000-2.json" in written
+
+
+def test_eval_settings_reach_the_controller_sections_only(tmp_path):
+    for extra in (["--eval-set", "model.hidden=[8]"], ["--check", "--eval-set", "ocp.horizon=10"]):
+        out = subprocess.run(
+            [*SWEEP, str(ROOT / "problems" / "mountain_car.yaml"), *extra, "--results-dir", str(tmp_path)],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert out.returncode == 2 and "--eval-set" in out.stderr and "Traceback" not in out.stderr
+        assert len(out.stderr.strip().splitlines()) == 1

@@ -147,7 +147,10 @@ same 2-core machine type; the held-out episodes are the seed sweeps' table above
 episodes). The 6- and 8-link files' empty-cache times are those measured at version 0.18.0
 (commit 75a7326; the selection set adds one batch of 20 short episodes per round), the 10-link
 file's on 2026-12-24 at commit 5cbf12c (random data 1.2 min, the three members side by side
-about 18 min, its 10 episodes in both modes half a minute; the same model, 8/10 in both modes).
+about 18 min, its 10 episodes in both modes half a minute). The 10-link file's own episodes with
+its rate weights and approach path, on that same model (the `ocp` section is not in its hash), at
+commit 7a909fe: 9/10 in both modes (8/10 in both before); the sweeps above also hold its seed
+11000, which was not used to choose those settings.
 
 ```bash
 snocp solve problems/chain6_reach.yaml --workers 1
@@ -160,7 +163,7 @@ snocp sweep --check chain6_reach chain8_reach chain10_reach
 |---|---|---|---|
 | `chain6_reach.yaml` | 12 | 10/10 | about 10.5 min |
 | `chain8_reach.yaml` | 16 | 10/10 | 20-28 min |
-| `chain10_reach.yaml` | 20 | 8/10 | 19.8 min |
+| `chain10_reach.yaml` | 20 | 9/10 | 19.8 min |
 
 On the 10-link chain's exact equations the same controller, the structured SQP, reaches 39/50
 heading for the goal, and 48/50 when it plans each episode first and tracks the plan (measured
@@ -188,7 +191,7 @@ def sweep_table(results: Path) -> list[str]:
     for path in sorted((results / "sweeps").glob("*.json")):
         r = load(path)
         run = (r or {}).get("run")
-        if not run or r.get("settings") or current.get(r["name"]) != run["problem_hash"]:
+        if not run or r.get("settings") or r.get("eval_settings") or current.get(r["name"]) != run["problem_hash"]:
             continue  # a variant, or a sweep of an earlier version of the file
         for mode, s in r["modes"].items():
             rows.append((r["name"], mode, r["seed"], s, r["model"], run["started"][:10]))

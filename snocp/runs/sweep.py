@@ -5,9 +5,13 @@ Each episode draws its start, goal and reset seed from ``--seed`` (in place of t
 ``evaluation.seed``), so a sweep sees episodes the problem file was never tuned on. The model
 is the file's (built or taken from the cache). Prints one row per mode (success, the env
 return's mean and spread, the final error's median and spread, the step time) and the
-failed episodes, and writes every episode to ``--out`` (JSON).
+failed episodes, and writes every episode to ``--out`` (JSON). ``--set`` changes the problem,
+and the model with it where the field is in the model's hash (with aggregation rounds, which run
+the controller, a controller field too); ``--eval-set`` changes a controller section for the
+episodes only, on the model of the file as it is.
 
     snocp sweep problems/mountain_car.yaml [--seed 1000] [--episodes 100] [--modes structured,autodiff]
+    snocp sweep problems/chain8_reach.yaml --eval-set structured.disturbance_gain=0.6   # the file's model
     snocp sweep --check [NAME ...]      # the floors' problems, with the floors' settings
     snocp sweep --check --ci            # the floors marked ci: true (what .ci/run checks)
     snocp sweep --check --ci --record   # record every episode's figures as the baseline
@@ -46,6 +50,7 @@ from snocp.util.artifacts import write_json
 from snocp.util.errors import ConfigError
 
 FLOORS = Path("benchmarks") / "floors.yaml"
+EVAL_SECTIONS = ("ocp", "structured", "task", "evaluation", "mppi")  # what --eval-set may change
 # floor name -> (the figure of a mode's summary, whether the floor is a minimum)
 FLOOR_KINDS = {
     "success_rate": ("success_rate", True),
@@ -228,10 +233,17 @@ def run_one(
     progress: bool,
     settings: list[str] = (),
     ray_address: str | None = None,
+    eval_settings: list[str] = (),
 ) -> dict:
     """One problem swept: built (its members' fits and aggregation rounds on Ray with
-    ``ray_address``, as its episodes), printed and written to ``out``."""
-    problem = load_problem(problem_path, settings=tuple(settings))
+    ``ray_address``, as its episodes), printed and written to ``out``. ``eval_settings`` change
+    the controller's sections after the build: the episodes run on the model of the file with
+    ``settings`` alone."""
+    built = load_problem(problem_path, settings=tuple(settings))
+    problem = built
+    if eval_settings:
+        _check_eval_settings(eval_settings)
+        problem = load_problem(problem_path, settings=tuple(settings) + tuple(eval_settings))
     if seed == problem.evaluation.seed:
         raise ConfigError(f"--seed: {seed} is {problem_path}'s evaluation.seed (not held out)")
     agg = problem.data.aggregation
@@ -242,21 +254,35 @@ def run_one(
         )
     if ray_address is not None:
         connect_ray(ray_address)  # before any work: Ray missing or the cluster unreachable fails now
-    artifacts = build(problem, results_dir, progress=progress, ray_address=ray_address)
+    artifacts = build(built, results_dir, progress=progress, ray_address=ray_address)
     t0 = time.monotonic()
     modes = modes or problem.evaluation.modes
     result = sweep(problem, artifacts, modes, seed, episodes, workers, progress, ray_address)
     result["seconds"] = time.monotonic() - t0
     result["settings"] = list(settings)
+    if eval_settings:
+        result["eval_settings"] = list(eval_settings)
     overrides = {"seed": seed, "episodes": episodes, "workers": workers, "ray": ray_address}
     result["run"] = describe(problem, "sweep", overrides)
     print_result(result)
     print(f"{time.monotonic() - t0:.0f} s", flush=True)
-    variant = "-" + hashlib.sha256(" ".join(settings).encode()).hexdigest()[:8] if settings else ""
+    named = list(settings) + [f"eval:{v}" for v in eval_settings]
+    variant = "-" + hashlib.sha256(" ".join(named).encode()).hexdigest()[:8] if named else ""
     path = out or Path(results_dir) / "sweeps" / f"{problem.name}-seed{seed}-{episodes}{variant}.json"
     write_result(result, path)
     print(f"written: {path}")
     return result
+
+
+def _check_eval_settings(eval_settings) -> None:
+    """``--eval-set`` reaches the controller's sections only: the model is the file's."""
+    for item in eval_settings:
+        section = item.partition("=")[0].partition(".")[0]
+        if section not in EVAL_SECTIONS:
+            raise ConfigError(
+                f"--eval-set {item}: expected a field of {', '.join(EVAL_SECTIONS)} "
+                f"(the model's sections take --set), got section {section!r}"
+            )
 
 
 def check_floors(name: str, entry: dict, args, failures: list[str]) -> list[dict]:
@@ -343,6 +369,16 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
         metavar="FIELD=VALUE",
         help="change a field of the problem, e.g. --set structured.disturbance_gain=0.3 (repeatable)",
     )
+    ap.add_argument(
+        "--eval-set",
+        dest="eval_settings",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="change a field of the controller's sections (" + ", ".join(EVAL_SECTIONS) + ") for the episodes "
+        "only: they run on the model of the file (and its --set fields), even where the aggregation "
+        "rounds' hash covers the controller (repeatable)",
+    )
     ap.add_argument("--quiet", action="store_true", help="no progress output (the tables are still printed)")
 
 
@@ -352,6 +388,8 @@ def run(args: argparse.Namespace) -> int:
     unknown_modes = [m for m in modes or () if m not in MODE_NAMES]
     if unknown_modes:
         raise ConfigError(f"--modes: {unknown_modes[0]!r} is not a mode ({', '.join(MODE_NAMES)})")
+    if args.check and args.eval_settings:
+        raise ConfigError("--eval-set: not with --check (the floors are the files' own)")
     if not args.check:
         if not args.problem:
             raise ConfigError("sweep: give a problem file, or --check")
@@ -367,6 +405,7 @@ def run(args: argparse.Namespace) -> int:
                 not args.quiet,
                 args.settings,
                 args.ray,
+                args.eval_settings,
             )
         return 0
     return check(args)
