@@ -274,7 +274,7 @@ def run_one(
     return result
 
 
-def _check_eval_settings(eval_settings) -> None:
+def _check_eval_settings(eval_settings: list[str] | tuple[str, ...]) -> None:
     """``--eval-set`` reaches the controller's sections only: the model is the file's."""
     for item in eval_settings:
         section = item.partition("=")[0].partition(".")[0]
