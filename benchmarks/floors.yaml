@@ -61,7 +61,7 @@ chain8_reach:
   episodes: 100
   ci: false
   floors:
-    structured: {success_rate: 0.92, final_error_median: 0.03}
+    structured: {success_rate: 0.94, final_error_median: 0.03}
 
 chain10_reach:
   problem: problems/chain10_reach.yaml

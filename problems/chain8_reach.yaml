@@ -41,6 +41,13 @@ data:
     quiet_steps: 40         # the last 2 s without noise: the chain settles, the round's success means something
     epochs: 30              # retraining epochs per round
     seed: 1000
+    # The rounds explore with a livelier controller than the one deployed (ocp below): light rate
+    # weights and no approach path. Its faster motions gave a model that the deployed, damped
+    # controller did better on than on the model of its own rounds (docs/studies/chain-n10.md).
+    controller:
+      ocp:
+        Q: [10.0, 0.5, 10.0, 0.5, 10.0, 0.5, 10.0, 0.5, 10.0, 0.5, 10.0, 0.5, 10.0, 0.5, 10.0, 0.5]
+        approach_time: null
 
 model:
   hidden: [128, 128]        # 64 fit the 6-link chain worse (docs/high-dimensional.md)
@@ -61,7 +68,9 @@ train:
 
 ocp:
   horizon: 30
-  Q: [10.0, 0.5, 10.0, 0.5, 10.0, 0.5, 10.0, 0.5, 10.0, 0.5, 10.0, 0.5, 10.0, 0.5, 10.0, 0.5]
+  # Rate weights 5 and a 3 s minimum-jerk approach path, as the 10-link file: the inner joints do
+  # not throw the outer links that the weak seventh and eighth motors must then catch.
+  Q: [10.0, 5.0, 10.0, 5.0, 10.0, 5.0, 10.0, 5.0, 10.0, 5.0, 10.0, 5.0, 10.0, 5.0, 10.0, 5.0]
   # 0.03 / (tau_i / 1.5)^2, so every joint's full torque costs the same (0.3 of 0.1 / (...), which
   # did better held out and in the rounds).
   R: [0.000117187, 0.000199917, 0.000370371, 0.000768, 0.001875, 0.00592593, 0.03, 0.03]
@@ -70,6 +79,7 @@ ocp:
   x_upper: [2.9, 8.0, 2.9, 8.0, 2.9, 8.0, 2.9, 8.0, 2.9, 8.0, 2.9, 8.0, 2.9, 8.0, 2.9, 8.0]
   u_lower: [-24.0, -18.375, -13.5, -9.375, -6.0, -3.375, -1.5, -1.5]
   u_upper: [24.0, 18.375, 13.5, 9.375, 6.0, 3.375, 1.5, 1.5]
+  approach_time: 3.0
   ipopt:
     max_iter: 100
     tol: 1.0e-6

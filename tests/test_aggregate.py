@@ -122,6 +122,33 @@ def test_cache_key_follows_the_aggregation_settings(tmp_path):
     assert round_hashes(p, hashes(p)["model"]) == base
 
 
+def test_the_rounds_run_the_controller_of_data_aggregation_controller(results, tmp_path):
+    """data.aggregation.controller replaces fields of the rounds' ocp and structured sections
+    only: the deployed controller is the file's, and the rounds are those of a file whose own
+    controller is the rounds' (the same hashes, so the second build reuses the first's round)."""
+    rounds_ctrl = {"ocp": {"horizon": 8}, "structured": {"sqp_iterations": 2}}
+    explore = agg_config(controller=rounds_ctrl)
+    p = load_problem(write_problem(tmp_path / "explore.yaml", explore))
+    plain = agg_config()
+    plain["ocp"]["horizon"] = 8
+    plain.setdefault("structured", {})["sqp_iterations"] = 2
+    q = load_problem(write_problem(tmp_path / "plain.yaml", plain))
+    assert p.ocp.horizon == 12 and p.data.aggregation.controller.ocp.horizon == 8
+    assert p.data.aggregation.controller.ocp.R == p.ocp.R  # the fields not given are the file's
+    assert p.structured.sqp_iterations != 2 and p.data.aggregation.controller.structured.sqp_iterations == 2
+    from snocp.runs.aggregate import episodes_problem
+
+    assert episodes_problem(p, 1).ocp == q.ocp and episodes_problem(p, 1).structured == q.structured
+    assert round_hashes(p, hashes(p)["model"]) == round_hashes(q, hashes(q)["model"])
+    assert round_hashes(p, hashes(p)["model"]) != round_hashes(
+        load_problem(write_problem(tmp_path / "a.yaml", agg_config())), "x"
+    )
+    built = build(p, results, progress=False)
+    assert built.built == ["round 1"]
+    again = build(q, results, progress=False)
+    assert again.built == [] and again.checkpoint_path == built.checkpoint_path
+
+
 def test_a_rerun_reuses_finished_rounds(results, tmp_path):
     one = load_problem(write_problem(tmp_path / "one.yaml", agg_config(rounds=1)))
     first = build(one, results, progress=False)
@@ -176,6 +203,14 @@ BAD = [
     ({"repeat": 0}, "data.aggregation.repeat: expected a positive integer, got 0"),
     ({"round": 2}, "data.aggregation.round: unknown key (did you mean 'rounds'?)"),
     ({"closed_loop_starts": 1.5}, "data.aggregation.closed_loop_starts: expected a number <= 1.0, got 1.5"),
+    ({"controller": {"opc": {}}}, "data.aggregation.controller.opc: unknown key (did you mean 'ocp'?)"),
+    ({"controller": {"ocp": 3}}, "data.aggregation.controller.ocp: expected a mapping of the ocp fields"),
+    ({"controller": {"ocp": {"horizon": 0}}}, "data.aggregation.controller.ocp.horizon: expected a positive integer"),
+    ({"controller": {"ocp": {"Q": [1.0]}}}, "data.aggregation.controller.ocp.Q: expected 4 entries, got 1"),
+    (
+        {"controller": {"structured": {"disturbance_gain": -1}}},
+        "data.aggregation.controller.structured.disturbance_gain: expected a number >= 0.0, got -1",
+    ),
     (
         {"start_weights": "spread"},
         "data.aggregation.start_weights: expected one of uniform, disagreement, got 'spread'",

@@ -54,6 +54,7 @@ AGGREGATION_KEYS = (
     "selection_episodes",
     "closed_loop_starts",
     "start_weights",
+    "controller",  # read with the ocp and structured sections (snocp.problem.load.parse_rounds_controller)
 )
 PROBE_KEYS = ("samples", "state_low", "state_high", "seed", "control_scale")
 MODEL_KEYS = (

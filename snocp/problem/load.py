@@ -6,6 +6,7 @@ sections (:func:`problem_from_dict`), each section parsed and checked in turn. E
 from __future__ import annotations
 
 import copy
+import dataclasses
 import os
 from collections.abc import Sequence
 from pathlib import Path
@@ -14,9 +15,9 @@ import yaml
 
 from snocp.problem.control_sections import parse_evaluation, parse_mppi, parse_ocp, parse_structured, parse_task
 from snocp.problem.learning_sections import check_aggregation, parse_data, parse_env, parse_model, parse_train
-from snocp.problem.reader import _Reader
+from snocp.problem.reader import _Reader, _show
 from snocp.problem.resolve import check_cost, resolve_plant
-from snocp.problem.schema import Problem
+from snocp.problem.schema import DataConfig, Problem, RoundsController, TaskConfig
 from snocp.util.errors import ConfigError
 
 SECTIONS = ("name", "env", "data", "model", "train", "ocp", "structured", "task", "evaluation", "mppi")
@@ -123,6 +124,7 @@ def problem_from_dict(
     structured = parse_structured(top, nx)
     evaluation = parse_evaluation(top, env, task)
     check_aggregation(top, data.aggregation, evaluation, train)
+    data = parse_rounds_controller(top, doc, data, task, nu)
     mppi = parse_mppi(top, nu, ocp.horizon)
     problem = Problem(
         name=name,
@@ -139,4 +141,37 @@ def problem_from_dict(
         base_dir=str(base_dir),
     )
     check_cost(problem)
+    rounds = data.aggregation.controller if data.aggregation is not None else None
+    if rounds is not None and rounds.ocp is not None:
+        check_cost(dataclasses.replace(problem, ocp=rounds.ocp))
     return resolve_plant(problem) if resolve else problem
+
+
+def parse_rounds_controller(top: _Reader, doc: dict, data: DataConfig, task: TaskConfig, nu: int) -> DataConfig:
+    """``data.aggregation.controller``: the file's ``ocp`` and ``structured`` sections with the
+    fields given there replaced, read with the same checks (errors name
+    ``data.aggregation.controller.ocp.FIELD``); the rounds' episodes run them."""
+    agg = data.aggregation
+    raw = ((doc.get("data") or {}).get("aggregation") or {}).get("controller") if agg is not None else None
+    if agg is None or raw is None:
+        return data
+    prefix = "data.aggregation.controller"
+    given = _Reader(top.file, prefix, raw, ("ocp", "structured"))
+    merged = dict(doc)
+    for key in ("ocp", "structured"):
+        if given.has(key):
+            fields = given.get(key)
+            if not isinstance(fields, dict):
+                raise given.error(
+                    key, f"expected a mapping of the {key} fields the rounds run with, got {_show(fields)}"
+                )
+            merged[key] = {**(doc.get(key) or {}), **fields}
+    over = _Reader(top.file, prefix, merged, SECTIONS)
+    ocp = parse_ocp(over, task) if given.has("ocp") else None
+    if ocp is not None and len(ocp.u_lower) != nu:
+        raise given.error(
+            "ocp.u_lower", f"expected {nu} entries (the control's size, as ocp.u_lower), got {len(ocp.u_lower)}"
+        )
+    structured = parse_structured(over, len(task.goal_state)) if given.has("structured") else None
+    controller = RoundsController(ocp=ocp, structured=structured)
+    return dataclasses.replace(data, aggregation=dataclasses.replace(agg, controller=controller))

@@ -108,6 +108,20 @@ class AggregationConfig:
     # members' disagreement on xdot there (PETS's epistemic spread), else uniformly.
     closed_loop_starts: float = field(default=0.0, metadata={"hash_if_set": True})
     start_weights: str = field(default="uniform", metadata={"hash_if_set": True})
+    # ``controller``: the ocp and structured fields the rounds' episodes (and the selection set's)
+    # run with instead of the file's, e.g. a livelier exploration controller than the one deployed.
+    # Not in the aggregation's own entry of the rounds' hash: the controller the rounds ran is
+    # (snocp.runs.aggregate.loop_blob), so rounds that ran the same controller stay shared.
+    controller: RoundsController | None = field(default=None, metadata={"own_hash": True})
+
+
+@dataclass(frozen=True)
+class RoundsController:
+    """``data.aggregation.controller``: the ``ocp`` and ``structured`` sections the rounds run,
+    each the file's section with the fields given here replaced (None: the file's own)."""
+
+    ocp: OCPConfig | None = None
+    structured: StructuredConfig | None = None
 
 
 SELECT = ("last", "best", "monotone")

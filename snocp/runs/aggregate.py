@@ -74,6 +74,7 @@ from snocp.runs.round_episodes import (  # noqa: F401 (closed_loop_episodes, Noi
     closed_loop_episodes,
     episodes_problem,
     figures,
+    rounds_problem,
     transitions,
 )
 from snocp.runs.selection import Monotone, score, select
@@ -95,7 +96,8 @@ class Round:
 def loop_blob(problem: Problem) -> str:
     """What a round's closed loop depends on besides the model: the aggregation settings but
     ``rounds`` (and ``select``, unless ``monotone``, whose rounds collect with the selected model),
-    the episodes' distribution and the controller's sections."""
+    the episodes' distribution and the sections of the controller the rounds run (the file's, or
+    ``data.aggregation.controller``'s: rounds that ran the same controller share their hash)."""
     agg = problem.data.aggregation
     ev = problem.evaluation
     skip = ("rounds",) if agg.select == "monotone" else ("rounds", "select")
@@ -108,7 +110,7 @@ def loop_blob(problem: Problem) -> str:
                 for k in ("start_low", "start_high", "goal_low", "goal_high", "success", "max_failed_solves")
             }
         ),
-        "controller": problem.section_hash("ocp", "structured", "task"),
+        "controller": rounds_problem(problem).section_hash("ocp", "structured", "task"),
     }
     return json.dumps(loop, sort_keys=True)
 
@@ -129,7 +131,7 @@ def export_hash(round_hash: str, fd_method: str) -> str:
 
 
 def horizon_error(problem: Problem, checkpoint: dict, data: Dataset) -> tuple[float, float]:
-    """The model's open-loop prediction over the OCP's horizon along recorded transitions: from
+    """The model's open-loop prediction over the rounds' OCP's horizon along recorded transitions: from
     every state with ``ocp.horizon`` recorded steps after it, that many Euler steps of the model
     under the recorded controls, and the norm of the (angle-wrapped) error to the recorded state
     at the end, over the entries the success tolerance checks (all with ``kind: terminated``), in
@@ -137,7 +139,7 @@ def horizon_error(problem: Problem, checkpoint: dict, data: Dataset) -> tuple[fl
     one-step loss does not show a drift that builds up along the plan; this does (docs/high-dimensional.md)."""
     import torch
 
-    H, dt = problem.ocp.horizon, problem.env.dt
+    H, dt = rounds_problem(problem).ocp.horizon, problem.env.dt
     starts, windows = losses.window_index(losses.successors(data, dt), np.arange(data.samples), H)
     if not len(starts):
         return float("nan"), float("nan")

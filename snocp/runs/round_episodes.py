@@ -64,9 +64,20 @@ def aggregation(problem: Problem) -> AggregationConfig:
     return agg
 
 
+def rounds_problem(problem: Problem) -> Problem:
+    """The problem with the controller the rounds run: the file's ``ocp`` and ``structured``
+    sections, or those of ``data.aggregation.controller`` where it gives them."""
+    c = aggregation(problem).controller
+    if c is None:
+        return problem
+    return replace(problem, ocp=c.ocp or problem.ocp, structured=c.structured or problem.structured)
+
+
 def episodes_problem(problem: Problem, r: int) -> Problem:
-    """The problem whose seeded episodes are round r's: the aggregation's seed and step count."""
+    """The problem whose seeded episodes are round r's: the aggregation's seed and step count, and
+    the rounds' controller (:func:`rounds_problem`)."""
     agg = aggregation(problem)
+    problem = rounds_problem(problem)
     return replace(
         problem, evaluation=replace(problem.evaluation, seed=agg.seed + r, steps=agg.steps or problem.evaluation.steps)
     )
