@@ -150,7 +150,10 @@ file's on 2026-12-24 at commit 5cbf12c (random data 1.2 min, the three members s
 about 18 min, its 10 episodes in both modes half a minute). The 10-link file's own episodes with
 its rate weights and approach path, on that same model (the `ocp` section is not in its hash), at
 commit 7a909fe: 9/10 in both modes (8/10 in both before); the sweeps above also hold its seed
-11000, which was not used to choose those settings.
+11000, which was not used to choose those settings. The 8-link file deploys the same rate weights
+and approach path while its rounds run its old controller (`data.aggregation.controller`), so
+its model is unchanged: its own episodes at commit 7e42ca3, 10/10 in both modes (as before); the
+sweeps above also hold its seed 13000, run once after the change.
 
 ```bash
 snocp solve problems/chain6_reach.yaml --workers 1
