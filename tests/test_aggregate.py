@@ -140,9 +140,9 @@ def test_the_rounds_run_the_controller_of_data_aggregation_controller(results, t
 
     assert episodes_problem(p, 1).ocp == q.ocp and episodes_problem(p, 1).structured == q.structured
     assert round_hashes(p, hashes(p)["model"]) == round_hashes(q, hashes(q)["model"])
-    assert round_hashes(p, hashes(p)["model"]) != round_hashes(
-        load_problem(write_problem(tmp_path / "a.yaml", agg_config())), "x"
-    )
+    own = load_problem(write_problem(tmp_path / "a.yaml", agg_config()))  # the rounds on the file's controller
+    assert hashes(own)["model"] == hashes(p)["model"]
+    assert round_hashes(p, hashes(p)["model"])[0] != round_hashes(own, hashes(own)["model"])[0]
     built = build(p, results, progress=False)
     assert built.built == ["round 1"]
     again = build(q, results, progress=False)
@@ -207,6 +207,15 @@ BAD = [
     ({"controller": {"ocp": 3}}, "data.aggregation.controller.ocp: expected a mapping of the ocp fields"),
     ({"controller": {"ocp": {"horizon": 0}}}, "data.aggregation.controller.ocp.horizon: expected a positive integer"),
     ({"controller": {"ocp": {"Q": [1.0]}}}, "data.aggregation.controller.ocp.Q: expected 4 entries, got 1"),
+    (
+        {"controller": {"ocp": {"u_lower": [-1.0, -1.0, -1.0]}}},
+        "data.aggregation.controller.ocp.u_lower: expected 2 entries (the control's size, "
+        "as the file's ocp.u_lower), got 3",
+    ),
+    (
+        {"controller": {"ocp": {"stage_cost": "no_such_module_here:cost"}}},
+        "data.aggregation.controller.ocp.stage_cost: cannot load 'no_such_module_here:cost'",
+    ),
     (
         {"controller": {"structured": {"disturbance_gain": -1}}},
         "data.aggregation.controller.structured.disturbance_gain: expected a number >= 0.0, got -1",

@@ -143,7 +143,7 @@ def problem_from_dict(
     check_cost(problem)
     rounds = data.aggregation.controller if data.aggregation is not None else None
     if rounds is not None and rounds.ocp is not None:
-        check_cost(dataclasses.replace(problem, ocp=rounds.ocp))
+        check_cost(dataclasses.replace(problem, ocp=rounds.ocp), prefix="data.aggregation.controller.")
     return resolve_plant(problem) if resolve else problem
 
 
@@ -165,13 +165,16 @@ def parse_rounds_controller(top: _Reader, doc: dict, data: DataConfig, task: Tas
                 raise given.error(
                     key, f"expected a mapping of the {key} fields the rounds run with, got {_show(fields)}"
                 )
+            for bound in ("u_lower", "u_upper") if key == "ocp" else ():
+                if isinstance(fields.get(bound), (list, tuple)) and len(fields[bound]) != nu:
+                    raise given.error(
+                        f"ocp.{bound}",
+                        f"expected {nu} entries (the control's size, as the file's ocp.{bound}), "
+                        f"got {len(fields[bound])}",
+                    )
             merged[key] = {**(doc.get(key) or {}), **fields}
     over = _Reader(top.file, prefix, merged, SECTIONS)
     ocp = parse_ocp(over, task) if given.has("ocp") else None
-    if ocp is not None and len(ocp.u_lower) != nu:
-        raise given.error(
-            "ocp.u_lower", f"expected {nu} entries (the control's size, as ocp.u_lower), got {len(ocp.u_lower)}"
-        )
     structured = parse_structured(over, len(task.goal_state)) if given.has("structured") else None
     controller = RoundsController(ocp=ocp, structured=structured)
     return dataclasses.replace(data, aggregation=dataclasses.replace(agg, controller=controller))

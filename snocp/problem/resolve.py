@@ -16,18 +16,20 @@ from snocp.problem.schema import Problem
 from snocp.util.errors import ConfigError
 
 
-def check_cost(problem: Problem) -> None:
-    """Build the cost once, so that a user cost that cannot be imported or called fails here."""
+def check_cost(problem: Problem, prefix: str = "") -> None:
+    """Build the cost once, so that a user cost that cannot be imported or called fails here.
+    ``prefix`` goes before the field names of the errors (the rounds' controller's ``ocp``:
+    ``data.aggregation.controller.``)."""
     o = problem.ocp
     if o.stage_cost is None and o.terminal_cost is None:
         return
-    field_name = "ocp.terminal_cost" if o.stage_cost is None else "ocp.stage_cost"
+    field_name = prefix + ("ocp.terminal_cost" if o.stage_cost is None else "ocp.stage_cost")
     try:
         from_config(o, problem.task, problem.nx, problem.nu, problem.base_dir)
     except Exception as exc:  # noqa: BLE001 (the user's code: any failure, reported in one line)
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         if msg.startswith("ocp."):
-            raise ConfigError(f"{problem.path}: {msg}") from None
+            raise ConfigError(f"{problem.path}: {prefix}{msg}") from None
         ref = o.stage_cost if o.stage_cost is not None else o.terminal_cost
         shown = ref if isinstance(ref, str) else getattr(ref, "__name__", repr(ref))
         raise ConfigError(f"{problem.path}: {field_name}: cannot load {shown!r}: {type(exc).__name__}: {msg}") from None

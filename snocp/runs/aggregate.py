@@ -266,7 +266,7 @@ def run_round(
         "reused": not built,
     }
     horizon = (
-        f", {problem.ocp.horizon}-step prediction error {m['horizon_error_median']:.3g} median"
+        f", {rounds_problem(problem).ocp.horizon}-step prediction error {m['horizon_error_median']:.3g} median"
         if "horizon_error_median" in m
         else ""
     )  # (not in the rounds cached before 0.7)

@@ -7,7 +7,8 @@ is the file's (built or taken from the cache). Prints one row per mode (success,
 return's mean and spread, the final error's median and spread, the step time) and the
 failed episodes, and writes every episode to ``--out`` (JSON). ``--set`` changes the problem,
 and the model with it where the field is in the model's hash (with aggregation rounds, which run
-the controller, a controller field too); ``--eval-set`` changes a controller section for the
+the controller, a controller field too, unless ``data.aggregation.controller`` sets it for the
+rounds); ``--eval-set`` changes a controller section for the
 episodes only, on the model of the file as it is.
 
     snocp sweep problems/mountain_car.yaml [--seed 1000] [--episodes 100] [--modes structured,autodiff]

@@ -273,6 +273,9 @@ def _main_module_hidden():
 
 def _defined_in_main(problem: Problem) -> bool:
     refs = (problem.ocp.stage_cost, problem.ocp.terminal_cost, problem.env.entry_point)
+    rounds = problem.data.aggregation.controller if problem.data.aggregation is not None else None
+    if rounds is not None and rounds.ocp is not None:  # the rounds' controller's own cost
+        refs += (rounds.ocp.stage_cost, rounds.ocp.terminal_cost)
     plant = problem.plant.plant if problem.plant is not None else None
     if plant is not None and not problem.env.imports:  # a plant registered by the script itself
         refs += (plant.vector_field, plant.state_setter, plant.wrapper, plant.entry_point)
