@@ -46,11 +46,6 @@ CASES = [
         "data.control_scales: expected numbers in (0, 1] (fractions of the control box), got [1.0, 0.0]",
     ),
     ("data.control_scales", 0.5, "data.control_scales: expected a non-empty list of numbers, got 0.5"),
-    (
-        "data.common_modes",
-        [0.0, 1.5],
-        "data.common_modes: expected numbers in [0, 1] (the controls' shared part), got [0.0, 1.5]",
-    ),
     ("ocp.horizon", -3, "ocp.horizon: expected a positive integer, got -3"),
     ("ocp.horizon", 2.5, "ocp.horizon: expected an integer, got 2.5"),
     ("env.dt", 0, "env.dt: expected a positive number, got 0.0"),

@@ -214,7 +214,6 @@ def test_control_scales_shrink_the_random_controls_per_trajectory(tmp_path):
         False,
         d.hold_steps,
         d.control_scales,
-        d.common_modes,
     )
     limit = np.array(scaled.ocp.u_upper)
     full, quarter = data.traj % 2 == 0, data.traj % 2 == 1
@@ -222,37 +221,6 @@ def test_control_scales_shrink_the_random_controls_per_trajectory(tmp_path):
     assert np.abs(data.u[full]).max(axis=0) == pytest.approx(limit, rel=0.05)  # the whole box is used
     assert np.abs(data.xdot[quarter][:, 1::2]).mean() < 0.6 * np.abs(data.xdot[full][:, 1::2]).mean()
     assert data.meta["control_scales"] == [1.0, 0.25]
-
-
-def test_common_modes_make_the_random_controls_move_together(tmp_path):
-    """data.common_modes [0, 0.9]: odd trajectories' controls share one draw (both torques of the
-    arm mostly one way, in units of each one's limit), even ones are independent as without the
-    field (the same draws); keyed in the data hash."""
-    from snocp.data import collect as data_mod
-
-    cfg = small_arm_config()
-    cfg["data"].update(trajectories=6, max_steps=40)
-    plain = load_problem(write_problem(tmp_path / "a.yaml", cfg))
-    cfg["data"]["common_modes"] = [0.0, 0.9]
-    common = load_problem(write_problem(tmp_path / "b.yaml", cfg))
-    assert hashes(plain)["data"] != hashes(common)["data"]
-
-    def draw(p):
-        d = p.data
-        args = (d.trajectories, d.max_steps, d.seed, d.start_low, d.start_high, False, d.hold_steps, d.control_scales)
-        return data_mod.collect(p.plant.make, p.env.dt, *args, d.common_modes)
-
-    data, base = draw(common), draw(plain)
-    limit = np.array(common.ocp.u_upper)
-    v = data.u / limit  # in half-widths (the arm's box is symmetric)
-    shared, independent = data.traj % 2 == 1, data.traj % 2 == 0
-    assert np.all(np.abs(v) <= 1 + 1e-9)
-    assert np.corrcoef(v[shared].T)[0, 1] > 0.9
-    assert abs(np.corrcoef(v[independent].T)[0, 1]) < 0.3
-    assert np.all(np.abs(v[shared][:, 0] - v[shared][:, 1]) <= 2 * 0.1 + 1e-9)  # (1 - c) w differ by <= 0.2
-    first = data.traj == 0  # trajectory 0 draws as without the field
-    assert np.array_equal(data.u[first], base.u[base.traj == 0])
-    assert data.meta["common_modes"] == [0.0, 0.9]
 
 
 def test_probes_add_one_step_transitions_from_the_state_box(tmp_path):

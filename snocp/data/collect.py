@@ -39,15 +39,6 @@ def control_box(env: gym.Env, scale: float = 1.0) -> tuple[np.ndarray, np.ndarra
     return mid - scale * half, mid + scale * half
 
 
-def common_draw(rng: np.random.Generator, low: np.ndarray, high: np.ndarray, c: float) -> np.ndarray:
-    """One control c s + (1 - c) w in half-widths of [low, high] about its centre: s uniform in
-    [-1, 1] shared by every entry, w uniform in [-1, 1] per entry (inside the box for c in [0, 1])."""
-    mid, half = 0.5 * (low + high), 0.5 * (high - low)
-    s = rng.uniform(-1.0, 1.0)
-    w = rng.uniform(-1.0, 1.0, size=low.shape)
-    return mid + half * (c * s + (1.0 - c) * w)
-
-
 def collect(
     make_env: Callable[[], gym.Env],
     dt: float,
@@ -59,16 +50,11 @@ def collect(
     progress: bool,
     hold_steps: int,
     control_scales: tuple | None,
-    common_modes: tuple | None,
 ) -> Dataset:
     """Run ``trajectories`` random-control rollouts and return the (x, u, xdot) tuples. Controls are
     uniform in the action box, or with ``control_scales`` in the box shrunk about its centre to
     control_scales[i % len] of its half-width for trajectory i: slow rollouts as well as fast ones
-    (full-range random torques drive a damped chain much faster than a controller that settles it).
-    With ``common_modes``, trajectory i's controls are c s + (1 - c) w (c = common_modes[i % len],
-    in half-widths about the centre; s uniform in [-1, 1] and shared by every entry, w uniform per
-    entry): controls that move together, as a controller's often do (every joint of a chain pushing
-    one way), which independent draws almost never give."""
+    (full-range random torques drive a damped chain much faster than a controller that settles it)."""
     env = make_env()
     rng = np.random.default_rng(seed)
     scales = tuple(control_scales or (1.0,))
@@ -82,11 +68,10 @@ def collect(
             obs, _ = env.reset(seed=int(rng.integers(2**31 - 1)), options=options)
             x = plant_state(env, obs)
             low, high = control_box(env, scales[i % len(scales)])
-            c = common_modes[i % len(common_modes)] if common_modes else 0.0
             steps = 0
             for k in range(max_steps):
                 if k % hold_steps == 0:
-                    u = rng.uniform(low, high) if not c else common_draw(rng, low, high, c)
+                    u = rng.uniform(low, high)
                 obs, _, terminated, truncated, _ = env.step(u.astype(env.action_space.dtype))
                 x_next = plant_state(env, obs)
                 xs.append(x)
@@ -111,7 +96,6 @@ def collect(
         "samples": len(xs),
         "mean_length": float(np.mean(lengths)),
         **({"control_scales": list(scales)} if control_scales else {}),
-        **({"common_modes": list(common_modes)} if common_modes else {}),
     }
     return Dataset(np.array(xs), np.array(us), np.array(xdots), np.array(trajs), meta)
 

@@ -37,7 +37,6 @@ DATA_KEYS = (
     "control_columns",
     "aggregation",
     "control_scales",
-    "common_modes",
     "probes",
 )
 AGGREGATION_KEYS = (
@@ -143,8 +142,7 @@ def parse_data(top: _Reader, env: EnvConfig, nx: int, nu: int, base_dir: str | P
             v = tuple(v)
         columns[key] = v
     if source is not None:
-        collected = ("trajectories", "max_steps", "start_low", "start_high", "hold_steps", "control_scales")
-        for key in (*collected, "common_modes", "probes"):
+        for key in ("trajectories", "max_steps", "start_low", "start_high", "hold_steps", "control_scales", "probes"):
             if d.has(key):
                 raise d.error(key, "data.source is set: the data come from that file, not from collection")
         if not (Path(base_dir) / source).is_file():
@@ -158,7 +156,6 @@ def parse_data(top: _Reader, env: EnvConfig, nx: int, nu: int, base_dir: str | P
         start_high=d.vector("start_high", nx),
         source=source,
         control_scales=_control_scales(d),
-        common_modes=_common_modes(d),
         probes=_probes(d, env, nx),
         aggregation=_aggregation(d, env),
         **columns,
@@ -175,14 +172,6 @@ def _control_scales(d: _Reader) -> tuple | None:
     v = d.vector("control_scales")
     if v is not None and not all(0.0 < a <= 1.0 for a in v):
         raise d.error("control_scales", f"expected numbers in (0, 1] (fractions of the control box), got {list(v)}")
-    return v
-
-
-def _common_modes(d: _Reader) -> tuple | None:
-    """``data.common_modes``: the shared part in [0, 1] of the random controls (absent or null: None)."""
-    v = d.vector("common_modes")
-    if v is not None and not all(0.0 <= c <= 1.0 for c in v):
-        raise d.error("common_modes", f"expected numbers in [0, 1] (the controls' shared part), got {list(v)}")
     return v
 
 

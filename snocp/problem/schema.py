@@ -155,10 +155,6 @@ class DataConfig:
     # Amplitudes of the random controls, in fractions of the control box's half-width about its
     # centre: trajectory i uses control_scales[i % len]. None = (1.0,), the whole box.
     control_scales: tuple | None = field(default=None, metadata={"hash_if_set": True})
-    # Controls that move together: trajectory i draws each control as c s + (1 - c) w_j in units of
-    # the box's half-width about its centre, c = common_modes[i % len], s one uniform number in
-    # [-1, 1] shared by every control entry, w_j one per entry. None = (0.0,), independent entries.
-    common_modes: tuple | None = field(default=None, metadata={"hash_if_set": True})
     source: str | None = field(default=None, metadata={"hash_if_set": True})  # a log file instead of collection
     state_columns: tuple | None = field(default=None, metadata={"hash_if_set": True})  # CSV column names
     control_columns: tuple | None = field(default=None, metadata={"hash_if_set": True})

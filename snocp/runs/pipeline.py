@@ -145,7 +145,6 @@ def _collect(problem: Problem, progress: bool) -> Dataset:
         progress,
         problem.data.hold_steps,
         problem.data.control_scales,
-        problem.data.common_modes,
     )
     mean_length = dataset.meta["mean_length"]
     if mean_length < SHORT_TRAJECTORIES * problem.data.max_steps and problem.data.aggregation is None:
