@@ -12,6 +12,7 @@ from __future__ import annotations
 import os
 import time
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -163,10 +164,24 @@ def _sleeps(problem, controllers, job):
     return index, os.getpid()
 
 
-def test_each_job_goes_to_the_worker_that_is_free(small_arm, cluster):
+def _meets(problem, controllers, job):
+    """A job that returns once as many workers as ``job``'s count have each started one (a marker
+    file per process in ``job``'s folder): every actor is up and initialised."""
+    index, folder, count = job
+    Path(folder, str(os.getpid())).touch()
+    deadline = time.monotonic() + 120
+    while len(os.listdir(folder)) < count and time.monotonic() < deadline:
+        time.sleep(0.01)
+    return index, os.getpid()
+
+
+def test_each_job_goes_to_the_worker_that_is_free(small_arm, cluster, tmp_path):
     """The slow first job keeps one actor; every other job runs on the other one meanwhile (handed
-    out in turn, as Ray's own pool does, half of them would wait behind the slow one)."""
+    out in turn, as Ray's own pool does, half of them would wait behind the slow one). Both actors
+    are started first, so that a slow start of one (a loaded machine) is not taken for a busy one."""
     with Workers(small_arm[0], ("structured",), 2, cluster) as pool:
+        up = dict(pool.imap([(i, str(tmp_path), 2) for i in range(2)], _meets))
+        assert len(set(up.values())) == 2
         out = dict(pool.imap([(0, 3.0)] + [(i, 0.05) for i in range(1, 7)], _sleeps))
     assert sorted(out) == list(range(7))
     assert out[0] not in {out[i] for i in range(1, 7)} and len({out[i] for i in range(1, 7)}) == 1
