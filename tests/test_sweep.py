@@ -101,6 +101,40 @@ def test_the_check_fails_on_a_broken_model(tmp_path):
     assert list((tmp_path / "results" / "sweeps").glob("mountain_car_broken-seed1000-4.json"))
 
 
+def test_jobs_build_every_model_before_the_sweeps(tmp_path):
+    """``--jobs 2``: both problems' models are built side by side first (each sweep then reads
+    its model from the cache), and the check still names each problem's missed floors."""
+    cfg = yaml.safe_load((ROOT / "problems" / "mountain_car.yaml").read_text())
+    floors = {}
+    for name, seed in (("car_a", 0), ("car_b", 1)):
+        cfg = {**cfg, "name": name, "data": {**cfg["data"], "trajectories": 30, "max_steps": 50, "seed": seed}}
+        cfg["train"] = {**cfg["train"], "epochs": 1}
+        cfg["evaluation"] = {**cfg["evaluation"], "steps": 100}
+        write_problem(tmp_path / f"{name}.yaml", cfg)
+        floors[name] = {
+            "problem": str(tmp_path / f"{name}.yaml"),
+            "seed": 1000,
+            "episodes": 2,
+            "floors": {"structured": {"success_rate": 1.0, "mean_env_return": 93.0}},
+        }
+    (tmp_path / "floors.yaml").write_text(yaml.safe_dump(floors))
+    args = ["--check", "--floors", str(tmp_path / "floors.yaml"), "--results-dir", str(tmp_path / "results")]
+    out = subprocess.run(
+        [*SWEEP, *args, "--workers", "1", "--jobs", "2", "--quiet"], capture_output=True, text=True, timeout=600
+    )
+    assert out.returncode == 1, out.stdout + out.stderr
+    lines = out.stdout.splitlines()
+    assert lines[0] == "building 2 problem(s)' models, 2 at a time", out.stdout
+    built = [i for i, line in enumerate(lines) if line.startswith("built: ")]
+    swept = [i for i, line in enumerate(lines) if line.startswith("written: ")]
+    assert len(built) == 2 and len(swept) == 2 and max(built) < min(swept), out.stdout
+    assert len(list((tmp_path / "results" / "cache").glob("model-*.pt"))) == 2
+    for name in ("car_a", "car_b"):
+        assert f"below floor: {name}: structured: " in out.stderr
+    bad = subprocess.run([*SWEEP, *args, "--jobs", "0"], capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "--jobs: expected a count >= 1, got 0" in bad.stderr, bad.stderr
+
+
 def test_settings_change_the_problem_and_are_checked(tmp_path):
     problem = load_problem(
         ROOT / "problems" / "mountain_car.yaml", settings=["ocp.horizon=40", "structured.disturbance_gain=0.5"]

@@ -18,7 +18,7 @@ after the other and with `--workers 1` (one episode at a time, the cleanest timi
 
 `--cold-dir DIR` also times the same solves from an empty cache in DIR (data collection, training
 and export included; run when DIR does not exist or with `--run`, else read from DIR's run folders).
-`--tests` times `python -m pytest -q`. Timings that the page does not re-measure (the test suite,
+`--tests` times `python -m pytest -q -n auto`. Timings that the page does not re-measure (the test suite,
 the cold runs) are kept in `<results>/results_page.json` between runs, with their date. The seed
 sweeps' table is read from `<results>/sweeps/*.json` (`snocp sweep`). The N-link chains'
 own-file figures are carried in CARRIED below with the date and command that produced them.
@@ -374,7 +374,7 @@ def write_page(results: Path, out: Path, state: dict) -> None:
         page.append(f"| `snocp compare problems/{COMPARE}.yaml --workers 1` | {minutes(cmp_run.get('wall'))} | |")
     tests = state.get("tests")
     if tests:
-        page.append(f"| `python -m pytest -q` (the test suite) | {minutes(tests['seconds'])} | |")
+        page.append(f"| `python -m pytest -q -n auto` (the test suite) | {minutes(tests['seconds'])} | |")
     page.append("")
     notes = []
     if cold:
@@ -413,7 +413,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--run", action="store_true", help="run the solves and the compare first")
     ap.add_argument("--cold-dir", metavar="DIR", help="also time each solve from an empty cache in DIR")
     ap.add_argument("--backends", action="store_true", help="run the solver and derivative benchmarks")
-    ap.add_argument("--tests", action="store_true", help="also time the test suite (python -m pytest -q)")
+    ap.add_argument("--tests", action="store_true", help="also time the test suite (python -m pytest -q -n auto)")
     ap.add_argument("--note", help="a line about the measurement conditions, kept for later runs ('' clears it)")
     ap.add_argument("--results-dir", default="results", help="the results folder to read (default: results)")
     ap.add_argument("--out", default=str(ROOT / "docs" / "results.md"))
@@ -449,10 +449,10 @@ def main(argv: list[str] | None = None) -> None:
                 state["cold"][p] = wall_seconds(cold / p / "latest-solve" / "metrics.json", rec)
                 state["cold_date"] = rec["run"]["started"][:10]
     if a.tests:
-        print("$ python -m pytest -q", flush=True)
+        print("$ python -m pytest -q -n auto", flush=True)
         t = time.perf_counter()
         p = subprocess.run(
-            [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider"],
+            [sys.executable, "-m", "pytest", "-q", "-n", "auto", "-p", "no:cacheprovider"],
             cwd=ROOT,
             text=True,
             stdout=subprocess.PIPE,

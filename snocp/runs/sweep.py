@@ -34,8 +34,10 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import multiprocessing as mp
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import replace
 from pathlib import Path
 
@@ -380,6 +382,14 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
         "only: they run on the model of the file (and its --set fields), even where the aggregation "
         "rounds' hash covers the controller (repeatable)",
     )
+    ap.add_argument(
+        "--jobs",
+        type=int,
+        default=1,
+        help="with --check: build this many problems' models at a time (spawned processes) before the "
+        "sweeps, so that one problem's fit uses the core another leaves idle (default 1: each built "
+        "when swept)",
+    )
     ap.add_argument("--quiet", action="store_true", help="no progress output (the tables are still printed)")
 
 
@@ -412,6 +422,24 @@ def run(args: argparse.Namespace) -> int:
     return check(args)
 
 
+def _build_one(problem_path: str, results_dir: str) -> str:
+    """A spawned process's job: the problem's model built into the cache."""
+    build(load_problem(problem_path), results_dir, progress=False)
+    return problem_path
+
+
+def build_all(paths: list[str], results_dir: str, jobs: int) -> None:
+    """The problems' models built ``jobs`` at a time in spawned processes, those with aggregation
+    rounds (which run episodes between fits: the longest builds) first; each sweep then finds its
+    model in the cache. A failed build raises here."""
+    paths = sorted(paths, key=lambda path: load_problem(path).data.aggregation is None)
+    print(f"building {len(paths)} problem(s)' models, {jobs} at a time", flush=True)
+    t0 = time.monotonic()
+    with ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn")) as pool:
+        for done in as_completed([pool.submit(_build_one, path, results_dir) for path in paths]):
+            print(f"built: {done.result()} ({time.monotonic() - t0:.0f} s)", flush=True)
+
+
 def check(args: argparse.Namespace) -> int:
     """``--check``: every (or every ``--ci``) floors entry swept and held against its floors."""
     table = load_floors(args.floors)
@@ -419,6 +447,11 @@ def check(args: argparse.Namespace) -> int:
     if unknown:
         raise ConfigError(f"{args.floors}: {unknown[0]!r} is not in it (there: {', '.join(table)})")
     names = args.problem or [n for n, e in table.items() if e.get("ci", False) or not args.ci]
+    if args.jobs < 1:
+        raise ConfigError(f"--jobs: expected a count >= 1, got {args.jobs}")
+    if args.jobs > 1 and args.ray is None:
+        root = Path(args.floors).resolve().parent.parent
+        build_all([str(root / table[n]["problem"]) for n in names], args.results_dir, args.jobs)
     failures, changes = [], []
     for name in names:
         results = check_floors(name, table[name], args, failures)
