@@ -3,6 +3,7 @@ model that cannot do the task, names the figure and the floor, and every shipped
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -101,9 +102,10 @@ def test_the_check_fails_on_a_broken_model(tmp_path):
     assert list((tmp_path / "results" / "sweeps").glob("mountain_car_broken-seed1000-4.json"))
 
 
-def test_jobs_build_every_model_before_the_sweeps(tmp_path):
-    """``--jobs 2``: both problems' models are built side by side first (each sweep then reads
-    its model from the cache), and the check still names each problem's missed floors."""
+def test_jobs_build_the_models_side_by_side_with_the_figures_of_one_at_a_time(tmp_path):
+    """``--jobs 2``: both problems' models built in two processes at once before the sweeps; the
+    tables in the floors file's order, each missed floor named, every episode with the figures of
+    ``--jobs 1``."""
     cfg = yaml.safe_load((ROOT / "problems" / "mountain_car.yaml").read_text())
     floors = {}
     for name, seed in (("car_a", 0), ("car_b", 1)):
@@ -118,19 +120,30 @@ def test_jobs_build_every_model_before_the_sweeps(tmp_path):
             "floors": {"structured": {"success_rate": 1.0, "mean_env_return": 93.0}},
         }
     (tmp_path / "floors.yaml").write_text(yaml.safe_dump(floors))
-    args = ["--check", "--floors", str(tmp_path / "floors.yaml"), "--results-dir", str(tmp_path / "results")]
-    out = subprocess.run(
-        [*SWEEP, *args, "--workers", "1", "--jobs", "2", "--quiet"], capture_output=True, text=True, timeout=600
-    )
-    assert out.returncode == 1, out.stdout + out.stderr
-    lines = out.stdout.splitlines()
-    assert lines[0] == "building 2 problem(s)' models, 2 at a time", out.stdout
-    built = [i for i, line in enumerate(lines) if line.startswith("built: ")]
-    swept = [i for i, line in enumerate(lines) if line.startswith("written: ")]
-    assert len(built) == 2 and len(swept) == 2 and max(built) < min(swept), out.stdout
-    assert len(list((tmp_path / "results" / "cache").glob("model-*.pt"))) == 2
-    for name in ("car_a", "car_b"):
-        assert f"below floor: {name}: structured: " in out.stderr
+    records = {}
+    for jobs in ("2", "1"):
+        results = tmp_path / f"results{jobs}"
+        args = ["--check", "--floors", str(tmp_path / "floors.yaml"), "--results-dir", str(results)]
+        out = subprocess.run(
+            [*SWEEP, *args, "--workers", "1", "--jobs", jobs, "--quiet"], capture_output=True, text=True, timeout=600
+        )
+        assert out.returncode == 1, out.stdout + out.stderr
+        lines = out.stdout.splitlines()
+        built = [i for i, line in enumerate(lines) if line.startswith("built: ")]
+        assert len(built) == (2 if jobs == "2" else 0), out.stdout
+        assert all(i < min(j for j, line in enumerate(lines) if line.startswith("written: ")) for i in built)
+        written = [line for line in out.stdout.splitlines() if line.startswith("written: ")]
+        assert [Path(line.split()[-1]).name for line in written] == ["car_a-seed1000-2.json", "car_b-seed1000-2.json"]
+        for name in ("car_a", "car_b"):
+            assert f"below floor: {name}: structured: " in out.stderr
+        records[jobs] = [
+            [
+                (e["success"], e["steps"], e["final_error"])
+                for e in json.loads(Path(line.split()[-1]).read_text())["episode_records"]["structured"]
+            ]
+            for line in written
+        ]
+    assert records["2"] == records["1"]
     bad = subprocess.run([*SWEEP, *args, "--jobs", "0"], capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "--jobs: expected a count >= 1, got 0" in bad.stderr, bad.stderr
 

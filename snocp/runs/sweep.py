@@ -449,10 +449,11 @@ def check(args: argparse.Namespace) -> int:
     names = args.problem or [n for n, e in table.items() if e.get("ci", False) or not args.ci]
     if args.jobs < 1:
         raise ConfigError(f"--jobs: expected a count >= 1, got {args.jobs}")
-    if args.jobs > 1 and args.ray is None:
+    if args.jobs > 1:
         root = Path(args.floors).resolve().parent.parent
         build_all([str(root / table[n]["problem"]) for n in names], args.results_dir, args.jobs)
-    failures, changes = [], []
+    failures: list[str] = []
+    changes: list[str] = []
     for name in names:
         results = check_floors(name, table[name], args, failures)
         if args.record:
