@@ -103,9 +103,9 @@ def test_the_check_fails_on_a_broken_model(tmp_path):
 
 
 def test_jobs_build_the_models_side_by_side_with_the_figures_of_one_at_a_time(tmp_path):
-    """``--jobs 2``: both problems' models built in two processes at once before the sweeps; the
-    tables in the floors file's order, each missed floor named, every episode with the figures of
-    ``--jobs 1``."""
+    """``--jobs 2``: both problems' models built in two processes at once, each swept once built;
+    the tables in the floors file's order, each missed floor named, every episode with the figures
+    of ``--jobs 1``."""
     cfg = yaml.safe_load((ROOT / "problems" / "mountain_car.yaml").read_text())
     floors = {}
     for name, seed in (("car_a", 0), ("car_b", 1)):
@@ -128,10 +128,8 @@ def test_jobs_build_the_models_side_by_side_with_the_figures_of_one_at_a_time(tm
             [*SWEEP, *args, "--workers", "1", "--jobs", jobs, "--quiet"], capture_output=True, text=True, timeout=600
         )
         assert out.returncode == 1, out.stdout + out.stderr
-        lines = out.stdout.splitlines()
-        built = [i for i, line in enumerate(lines) if line.startswith("built: ")]
-        assert len(built) == (2 if jobs == "2" else 0), out.stdout
-        assert all(i < min(j for j, line in enumerate(lines) if line.startswith("written: ")) for i in built)
+        built = sorted(line.split()[1] for line in out.stdout.splitlines() if line.startswith("built: "))
+        assert built == (["car_a", "car_b"] if jobs == "2" else []), out.stdout
         written = [line for line in out.stdout.splitlines() if line.startswith("written: ")]
         assert [Path(line.split()[-1]).name for line in written] == ["car_a-seed1000-2.json", "car_b-seed1000-2.json"]
         for name in ("car_a", "car_b"):

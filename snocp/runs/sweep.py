@@ -32,12 +32,13 @@ out, an unknown floor, a bad ``--set``) is a one-line ConfigError.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import hashlib
 import json
 import multiprocessing as mp
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import replace
 from pathlib import Path
 
@@ -288,9 +289,10 @@ def _check_eval_settings(eval_settings: list[str] | tuple[str, ...]) -> None:
             )
 
 
-def check_floors(name: str, entry: dict, args, failures: list[str]) -> list[dict]:
-    """Sweep one floors entry (its modes grouped by their episode count: a slow mode may sweep
-    fewer), adding a line to ``failures`` for every figure below its floor; the sweeps' results."""
+def check_floors(name: str, entry: dict, args, failures: list[str], workers: int) -> list[dict]:
+    """Sweep one floors entry on ``workers`` processes (its modes grouped by their episode count: a
+    slow mode may sweep fewer), adding a line to ``failures`` for every figure below its floor;
+    the sweeps' results."""
     groups: dict[int, list[str]] = {}
     for mode, limits in entry["floors"].items():
         groups.setdefault(int(limits.get("episodes", entry["episodes"])), []).append(mode)
@@ -301,7 +303,7 @@ def check_floors(name: str, entry: dict, args, failures: list[str]) -> list[dict
             entry["seed"],
             episodes,
             tuple(group),
-            args.workers,
+            workers,
             args.results_dir,
             None,
             not args.quiet,
@@ -386,9 +388,9 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
         "--jobs",
         type=int,
         default=1,
-        help="with --check: build this many problems' models at a time (spawned processes) before the "
-        "sweeps, so that one problem's fit uses the core another leaves idle (default 1: each built "
-        "when swept)",
+        help="with --check: build this many problems' models at a time (spawned processes), so that "
+        "one problem's fit uses the core another leaves idle; each problem is swept once its model "
+        "is built, on one worker while other builds run (default 1: each built when swept)",
     )
     ap.add_argument("--quiet", action="store_true", help="no progress output (the tables are still printed)")
 
@@ -428,16 +430,20 @@ def _build_one(problem_path: str, results_dir: str) -> str:
     return problem_path
 
 
-def build_all(paths: list[str], results_dir: str, jobs: int) -> None:
-    """The problems' models built ``jobs`` at a time in spawned processes, those with aggregation
-    rounds (which run episodes between fits: the longest builds) first; each sweep then finds its
-    model in the cache. A failed build raises here."""
-    paths = sorted(paths, key=lambda path: load_problem(path).data.aggregation is None)
-    print(f"building {len(paths)} problem(s)' models, {jobs} at a time", flush=True)
+def start_builds(pool: ProcessPoolExecutor, paths: dict[str, str], results_dir: str) -> dict[str, Future]:
+    """The problems' models built on ``pool``, those with aggregation rounds (which run episodes
+    between fits: the longest builds) first; each future's result is its problem's path, and a
+    line is printed when it is done."""
     t0 = time.monotonic()
-    with ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn")) as pool:
-        for done in as_completed([pool.submit(_build_one, path, results_dir) for path in paths]):
-            print(f"built: {done.result()} ({time.monotonic() - t0:.0f} s)", flush=True)
+    order = sorted(paths, key=lambda name: load_problem(paths[name]).data.aggregation is None)
+    futures = {name: pool.submit(_build_one, paths[name], results_dir) for name in order}
+    for name, future in futures.items():
+        future.add_done_callback(
+            lambda f, name=name: (
+                print(f"built: {name} ({time.monotonic() - t0:.0f} s)", flush=True) if f.exception() is None else None
+            )
+        )
+    return futures
 
 
 def check(args: argparse.Namespace) -> int:
@@ -449,17 +455,27 @@ def check(args: argparse.Namespace) -> int:
     names = args.problem or [n for n, e in table.items() if e.get("ci", False) or not args.ci]
     if args.jobs < 1:
         raise ConfigError(f"--jobs: expected a count >= 1, got {args.jobs}")
-    if args.jobs > 1:
-        root = Path(args.floors).resolve().parent.parent
-        build_all([str(root / table[n]["problem"]) for n in names], args.results_dir, args.jobs)
     failures: list[str] = []
     changes: list[str] = []
-    for name in names:
-        results = check_floors(name, table[name], args, failures)
-        if args.record:
-            record_baseline(name, table[name], results, args.floors)
-        elif args.baseline:
-            changes += against_baseline(name, results, args.floors)
+    with contextlib.ExitStack() as stack:
+        builds: dict[str, Future] = {}
+        if args.jobs > 1:
+            pool = stack.enter_context(ProcessPoolExecutor(args.jobs, mp_context=mp.get_context("spawn")))
+            root = Path(args.floors).resolve().parent.parent
+            print(f"building {len(names)} problem(s)' models, {args.jobs} at a time", flush=True)
+            builds = start_builds(pool, {n: str(root / table[n]["problem"]) for n in names}, args.results_dir)
+            stack.callback(lambda: [f.cancel() for f in builds.values()])  # on an error: no new builds
+        for name in names:
+            workers = args.workers
+            if builds:
+                builds[name].result()  # its model is in the cache
+                if not all(f.done() for f in builds.values()):
+                    workers = 1  # the builds still running hold the other cores
+            results = check_floors(name, table[name], args, failures, workers)
+            if args.record:
+                record_baseline(name, table[name], results, args.floors)
+            elif args.baseline:
+                changes += against_baseline(name, results, args.floors)
     for line in failures:
         print(f"below floor: {line}", file=sys.stderr)
     for line in changes:

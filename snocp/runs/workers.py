@@ -224,12 +224,19 @@ class Workers:
         first = plots.render(specs[0])
         return [first, *rest.get()]
 
-    def close(self) -> None:
+    def close(self, finished: bool = True) -> None:
+        """The workers stopped. After every job has finished, local ones once idle (``Pool.close``
+        and ``join``: terminating a pool whose task thread still hands out the idle workers' plot
+        imports can leave that thread blocked on the queue's lock, and ``terminate`` waiting on it
+        for ever); otherwise (an error, an interrupt) at once."""
         if self.actors:
             import ray  # deferred: ray
 
             for actor in self.actors:
                 ray.kill(actor)
+        elif self.pool is not None and finished:
+            self.pool.close()
+            self.pool.join()
         elif self.pool is not None:
             self.pool.terminate()
         self.pool, self.actors = None, []
@@ -237,8 +244,8 @@ class Workers:
     def __enter__(self) -> Workers:
         return self
 
-    def __exit__(self, *exc) -> None:
-        self.close()
+    def __exit__(self, exc_type, *exc) -> None:
+        self.close(finished=exc_type is None)
 
 
 @contextlib.contextmanager
@@ -361,14 +368,16 @@ def evaluate(
     ]
     bar = progress_bar(total=len(jobs), desc="evaluate", unit="ep", enabled=progress)
     out: dict[str, list[Episode]] = {m: [] for m in modes}
+    finished = False
     try:
         for ep in pool.imap(jobs):
             out[ep.mode].append(ep)
             bar.update(1)
             bar.set_postfix(mode=ep.mode, episode=ep.index, ok=int(ep.success))
+        finished = True
     finally:
         if pool is not workers:
-            pool.close()
+            pool.close(finished)
         bar.close()
     for eps in out.values():
         eps.sort(key=lambda e: e.index)
