@@ -144,6 +144,8 @@ def test_jobs_build_the_models_side_by_side_with_the_figures_of_one_at_a_time(tm
     assert records["2"] == records["1"]
     bad = subprocess.run([*SWEEP, *args, "--jobs", "0"], capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "--jobs: expected a count >= 1, got 0" in bad.stderr, bad.stderr
+    alone = subprocess.run([*SWEEP, str(tmp_path / "car_a.yaml"), "--jobs", "2"], capture_output=True, text=True)
+    assert alone.returncode == 2 and "--jobs: only with --check" in alone.stderr, alone.stderr
 
 
 def test_settings_change_the_problem_and_are_checked(tmp_path):

@@ -403,6 +403,8 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--modes: {unknown_modes[0]!r} is not a mode ({', '.join(MODE_NAMES)})")
     if args.check and args.eval_settings:
         raise ConfigError("--eval-set: not with --check (the floors are the files' own)")
+    if args.jobs != 1 and (not args.check or args.ray):
+        raise ConfigError("--jobs: only with --check, and not with --ray (the cluster runs the fits)")
     if not args.check:
         if not args.problem:
             raise ConfigError("sweep: give a problem file, or --check")
