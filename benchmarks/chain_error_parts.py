@@ -13,39 +13,26 @@ errors and their disagreement against the error of their mean.
     snocp solve problems/chain10_reach.yaml --workers 1     # writes the closed loop's steps.csv
     python benchmarks/chain_error_parts.py problems/chain10_reach.yaml [--set FIELD=VALUE ...]
 
-Builds nothing new: the problem's data and model come from the cache (``--results-dir``).
+Builds nothing new: the problem's data and model come from the cache (``--results-dir``); the
+closed loop's transitions are ``snocp analyze``'s (``snocp.runs.analysis.sets.transitions``).
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
 import itertools
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from snocp.data import dataset as dataset_mod
 from snocp.model import members as members_mod
 from snocp.model import train as train_mod
 from snocp.plants.envs.chain_arm import accelerations
 from snocp.problem import load_problem
-from snocp.runs.cache import hashes
+from snocp.runs.analysis.sets import transitions
 from snocp.runs.pipeline import build
-
-
-def closed_loop(steps_csv: Path, nx: int, nu: int, dt: float) -> tuple[np.ndarray, ...]:
-    """The structured mode's (x, u, finite-difference xdot) from a run folder's steps.csv."""
-    rows = [r for r in csv.DictReader(steps_csv.open()) if r["mode"] == "structured"]
-    xs, us, ys = [], [], []
-    for _, group in itertools.groupby(rows, key=lambda r: r["episode"]):
-        g = list(group)
-        x = np.array([[float(r[f"x{i}"]) for i in range(nx)] for r in g])
-        u = np.array([[float(r[f"u{i}"]) for i in range(nu)] for r in g])
-        xs.append(x[:-1])
-        us.append(u[:-1])
-        ys.append((x[1:] - x[:-1]) / dt)
-    return np.concatenate(xs), np.concatenate(us), np.concatenate(ys)
 
 
 def true_step(kwargs: dict, dt: float):
@@ -98,13 +85,15 @@ def main() -> None:
     art = build(p, a.results_dir, progress=False)
     model = train_mod.build_model(art.checkpoint)
     step = true_step(p.env.kwargs, p.env.dt)
-    nx, nu = art.checkpoint["nx"], art.checkpoint["nu"]
-    x, u, y = closed_loop(Path(a.results_dir) / p.name / "latest-solve" / "steps.csv", nx, nu, p.env.dt)
-    data = np.load(Path(a.results_dir) / "cache" / f"data-{hashes(p)['data']}.npz")
-    pick = np.random.default_rng(0).choice(len(data["x"]), min(a.samples, len(data["x"])), replace=False)
+    nu = art.checkpoint["nu"]
+    x, u, y, notes = transitions(p, Path(a.results_dir))
+    if x is None:
+        raise SystemExit(f"{a.problem}: {notes[0]}")
+    data = dataset_mod.load(art.data_path)
+    pick = np.random.default_rng(0).choice(len(data.x), min(a.samples, len(data.x)), replace=False)
     sets = {
         "closed loop": (x[:: a.every], u[:: a.every]),
-        "training data": (data["x"][pick].astype(np.float64), data["u"][pick].astype(np.float64)),
+        "training data": (data.x[pick].astype(np.float64), data.u[pick].astype(np.float64)),
     }
     print(f"{a.problem}: model {p.name} {art.checkpoint['hash']}; one-step acceleration error norms, median (rad/s^2)")
     print("| states | total | drift f(x,0) | torques' part | true total | true drift | true torques' part |")
