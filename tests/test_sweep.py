@@ -11,7 +11,7 @@ from pathlib import Path
 import yaml
 
 from snocp.problem import load_problem
-from snocp.runs import sweep
+from snocp.runs import floors, sweep
 from tests.conftest import write_problem
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -36,18 +36,18 @@ def _result(success: float, ret: float, err: float) -> dict:
 
 
 def test_below_floors_sees_each_kind_of_floor():
-    floors = {"structured": {"success_rate": 1.0, "mean_env_return": 93.0, "final_error_median": 0.05}}
-    assert sweep.below_floors(_result(1.0, 93.0, 0.05), floors) == []  # at the floor: passes
-    low = sweep.below_floors(_result(0.99, 92.9, 0.051), floors)
+    limits = {"structured": {"success_rate": 1.0, "mean_env_return": 93.0, "final_error_median": 0.05}}
+    assert floors.below_floors(_result(1.0, 93.0, 0.05), limits) == []  # at the floor: passes
+    low = floors.below_floors(_result(0.99, 92.9, 0.051), limits)
     assert [line.split(": ")[2].split()[0] for line in low] == ["success_rate", "mean_env_return", "final_error_median"]
     assert "expected >= 1" in low[0] and "99/100 episodes of seed 7" in low[0]
     assert "expected <= 0.05" in low[2]
-    assert sweep.below_floors(_result(float("nan"), 95.0, 0.0), {"structured": {"success_rate": 0.5}})
-    assert sweep.below_floors(_result(1.0, 95.0, 0.0), {"autodiff": {"success_rate": 0.5}}) == ["p: autodiff: not run"]
+    assert floors.below_floors(_result(float("nan"), 95.0, 0.0), {"structured": {"success_rate": 0.5}})
+    assert floors.below_floors(_result(1.0, 95.0, 0.0), {"autodiff": {"success_rate": 0.5}}) == ["p: autodiff: not run"]
 
 
 def test_every_shipped_problem_has_floors():
-    table = sweep.load_floors(FLOORS)
+    table = floors.load_floors(FLOORS)
     shipped = {p.stem for p in (ROOT / "problems").glob("*.yaml")}
     assert shipped <= set(table)
     for name, entry in table.items():
@@ -68,7 +68,7 @@ def test_the_check_fails_on_a_broken_model(tmp_path):
     cfg["train"].update(epochs=1)
     cfg["evaluation"].update(steps=150)
     write_problem(tmp_path / "mountain_car_broken.yaml", cfg)
-    floors = {
+    table = {
         "mountain_car_broken": {
             "problem": str(tmp_path / "mountain_car_broken.yaml"),
             "seed": 1000,
@@ -77,7 +77,7 @@ def test_the_check_fails_on_a_broken_model(tmp_path):
             "floors": {"structured": {"success_rate": 1.0, "mean_env_return": 93.0}},
         }
     }
-    (tmp_path / "floors.yaml").write_text(yaml.safe_dump(floors))
+    (tmp_path / "floors.yaml").write_text(yaml.safe_dump(table))
     out = subprocess.run(
         [
             *SWEEP,
@@ -107,19 +107,19 @@ def test_jobs_build_the_models_side_by_side_with_the_figures_of_one_at_a_time(tm
     the tables in the floors file's order, each missed floor named, every episode with the figures
     of ``--jobs 1``."""
     cfg = yaml.safe_load((ROOT / "problems" / "mountain_car.yaml").read_text())
-    floors = {}
+    table = {}
     for name, seed in (("car_a", 0), ("car_b", 1)):
         cfg = {**cfg, "name": name, "data": {**cfg["data"], "trajectories": 30, "max_steps": 50, "seed": seed}}
         cfg["train"] = {**cfg["train"], "epochs": 1}
         cfg["evaluation"] = {**cfg["evaluation"], "steps": 100}
         write_problem(tmp_path / f"{name}.yaml", cfg)
-        floors[name] = {
+        table[name] = {
             "problem": str(tmp_path / f"{name}.yaml"),
             "seed": 1000,
             "episodes": 2,
             "floors": {"structured": {"success_rate": 1.0, "mean_env_return": 93.0}},
         }
-    (tmp_path / "floors.yaml").write_text(yaml.safe_dump(floors))
+    (tmp_path / "floors.yaml").write_text(yaml.safe_dump(table))
     records = {}
     for jobs in ("2", "1"):
         results = tmp_path / f"results{jobs}"
@@ -185,27 +185,27 @@ def test_the_baseline_check_names_every_changed_episode():
         "name": "p",
         "episode_records": {"structured": [dict(rec, final_error=0.0488 * (1 + 1e-9)), {**rec, "index": 1}]},
     }
-    assert sweep.changed_episodes(same, baseline) == []  # float noise passes
+    assert floors.changed_episodes(same, baseline) == []  # float noise passes
     moved = {
         "name": "p",
         "episode_records": {"structured": [rec, {**rec, "index": 1, "iterations": 401, "cost": 70.4}]},
     }
-    assert sweep.changed_episodes(moved, baseline) == [
+    assert floors.changed_episodes(moved, baseline) == [
         "p: structured episode 1: iterations 400 -> 401, cost 70.3 -> 70.4"
     ]
-    assert sweep.changed_episodes({"name": "p", "episode_records": {"autodiff": [rec]}}, baseline) == [
+    assert floors.changed_episodes({"name": "p", "episode_records": {"autodiff": [rec]}}, baseline) == [
         "p: autodiff: no baseline episodes"
     ]
 
 
 def test_every_ci_floor_has_a_recorded_baseline_of_its_episodes():
-    table = sweep.load_floors(FLOORS)
+    table = floors.load_floors(FLOORS)
     for name, entry in table.items():
         if not entry.get("ci"):
             continue
         import json
 
-        baseline = json.loads(sweep.baseline_path(name, FLOORS).read_text())
+        baseline = json.loads(floors.baseline_path(name, FLOORS).read_text())
         for mode, limits in entry["floors"].items():
             assert len(baseline["episode_records"][mode]) == limits.get("episodes", entry["episodes"])
 
