@@ -17,6 +17,7 @@ from snocp.control.netpass import NetPass
 from snocp.control.ocp import OCPSpec
 from snocp.control.plan import EpisodePlanner, Planner
 from snocp.control.sqp import SQPController, SQPOptions
+from snocp.control.true_pass import TruePass
 from snocp.model import export
 from snocp.problem import LQR_TERMINAL, PlanConfig, Problem, modes
 from snocp.problem.cost import Cost, from_config, lqr_terminal_weight
@@ -194,6 +195,20 @@ def _oracle(problem: Problem, export_dir: Path, checkpoint: dict | None) -> NLPC
     return NLPController(ocp_spec(problem, export_dir), true_dynamics(problem, problem.env.dt))
 
 
+def _oracle_sqp(problem: Problem, export_dir: Path, checkpoint: dict | None) -> SQPController:
+    # The structured section's SQP (its iterations, QP solver, offset-free estimate) on the true
+    # one-step map: set beside structured, what the controller loses to the learned model.
+    spec = ocp_spec(problem, export_dir)
+    st = problem.structured
+    if st.ipopt is not None:
+        spec = replace(spec, ipopt=dict(st.ipopt))
+    dt = spec.dt  # the env's, resolved
+    one_step = true_dynamics(problem, dt)
+    horizon_pass = TruePass(one_step, true_dynamics(problem), dt)
+    options = SQPOptions.from_config(st, problem.model)  # no exact fallback: the tangent is the truth's
+    return SQPController(spec, export.tangent_function(one_step), options, AB_horizon=horizon_pass)
+
+
 def _mppi(problem: Problem, export_dir: Path, checkpoint: dict | None) -> ClosedLoopController:
     from snocp.control.mppi import MPPIController  # deferred: torch
     from snocp.model.train import build_model  # deferred: torch
@@ -231,6 +246,7 @@ BUILDERS: dict[str, Builder] = {
     "fd": _nlp("fd"),
     "structured_nlp": _nlp("structured"),
     "oracle": _oracle,
+    "oracle_sqp": _oracle_sqp,
     "mppi": _mppi,
 }
 assert set(BUILDERS) == set(MODE_NAMES), "every mode of snocp.problem.modes has one builder"

@@ -71,6 +71,16 @@ _TABLE = (
         needs_oracle=True,
     ),
     Mode(
+        "oracle_sqp",
+        "the structured section's SQP on the plant's true equations (their one-step map, linearised "
+        "by the zero-order hold of the vector field's Jacobian): the controller with an exact model",
+        "tab:pink",
+        "true",
+        "sqp",
+        needs_oracle=True,
+        in_compare=False,
+    ),
+    Mode(
         "mppi",
         "sampling MPC (pytorch-mppi) on the learned torch model, the same cost",
         "tab:brown",
