@@ -168,11 +168,26 @@ snocp sweep --check chain6_reach chain8_reach chain10_reach
 | `chain8_reach.yaml` | 16 | 10/10 | 20-28 min |
 | `chain10_reach.yaml` | 20 | 9/10 | 19.8 min |
 
-On the 10-link chain's exact equations the same controller, the structured SQP, reaches 39/50
-heading for the goal, and 48/50 when it plans each episode first and tracks the plan (measured
-with `benchmarks/chain_oracle.py`, a script of commit 3141f0a, no longer in the repository). The
-`oracle` mode (`snocp compare problems/chain10_reach.yaml --modes structured,oracle`) solves the
-file's OCP with IPOPT on those equations instead; its figures are not carried here. The road to
+On the 10-link chain's exact equations (2026-12-24, model `2a8ab47de3cf`, the first 40 episodes
+of each seed) the file's controller, the structured SQP on the chain's true one-step map
+(`oracle_sqp`, about 18 s an episode on one core), reaches 34/40 on each of the seeds 9000 and
+11000, where it reaches 32/40 on each on the learned model; 11 of the learned model's 16 misses
+are misses on the exact equations too. On seed 9000 neither a longer horizon (`ocp.horizon: 45`:
+33/40) nor a plan of each episode tracked with its controls (`ocp.plan: {track_controls: true}`,
+no approach path: 34/40) lifts it with exact predictions; episodes 14, 19, 34 and 35 are missed by
+all three. On the learned model that plan gives 34/40 on seed 9000 and 30/40 on seed 11000.
+
+```bash
+for s in 9000 11000; do
+  snocp sweep problems/chain10_reach.yaml --seed $s --episodes 40 --modes structured,oracle_sqp --workers 1
+done
+snocp sweep problems/chain10_reach.yaml --seed 9000 --episodes 40 --modes oracle_sqp --workers 1 --set ocp.horizon=45
+snocp sweep problems/chain10_reach.yaml --seed 9000 --episodes 40 --modes oracle_sqp,structured --workers 1 \\
+    --set ocp.approach_time=null --set 'ocp.plan={track_controls: true}'
+```
+
+The `oracle` mode solves the file's OCP with IPOPT on those equations instead; on the 10-link
+chain it is too slow for a sweep (no episode of 20 finished in 13 min on 2 workers). The road to
 these settings, and how to rerun them: [the 10-link chain study](studies/chain-n10.md); the
 rounds' selection: [which model the rounds hand on](studies/aggregation-selection.md). The
 structured step against N is the benchmark table above.""",
