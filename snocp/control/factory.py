@@ -132,18 +132,24 @@ def true_dynamics(problem: Problem, dt: float | None = None) -> ca.Function:
 Builder = Callable[[Problem, Path, dict | None], ClosedLoopController]
 
 
+def _sqp_spec(problem: Problem, export_dir: Path) -> OCPSpec:
+    """The OCP of the SQP modes: the problem's, with ``structured.ipopt`` (the IPOPT QP's options) if set."""
+    spec = ocp_spec(problem, export_dir)
+    if problem.structured.ipopt is not None:
+        spec = replace(spec, ipopt=dict(problem.structured.ipopt))
+    return spec
+
+
 def _sqp(derivatives: str) -> Callable[[Problem, Path, dict | None], SQPController]:
     """The SQP with the structured section's settings on one derivative source: the learned A, B
     ("AB"), or the exact tangent of the network by autodiff or finite differences."""
 
     def build(problem: Problem, export_dir: Path, checkpoint: dict | None) -> SQPController:
-        spec = ocp_spec(problem, export_dir)
+        spec = _sqp_spec(problem, export_dir)
         lin = export.load_function(Path(export_dir) / export.FUNCTION_FILES[derivatives])
         if derivatives != "AB":
             lin = export.tangent_function(lin)
         st = problem.structured
-        if st.ipopt is not None:
-            spec = replace(spec, ipopt=dict(st.ipopt))
         exact = None
         if derivatives == "AB" and st.exact_fallback:
             # The globalisation of the structured SQP: the exact tangent where A, B stall
@@ -198,10 +204,8 @@ def _oracle(problem: Problem, export_dir: Path, checkpoint: dict | None) -> NLPC
 def _oracle_sqp(problem: Problem, export_dir: Path, checkpoint: dict | None) -> SQPController:
     # The structured section's SQP (its iterations, QP solver, offset-free estimate) on the true
     # one-step map: set beside structured, what the controller loses to the learned model.
-    spec = ocp_spec(problem, export_dir)
+    spec = _sqp_spec(problem, export_dir)
     st = problem.structured
-    if st.ipopt is not None:
-        spec = replace(spec, ipopt=dict(st.ipopt))
     dt = spec.dt  # the env's, resolved
     one_step = true_dynamics(problem, dt)
     horizon_pass = TruePass(one_step, true_dynamics(problem), dt)
