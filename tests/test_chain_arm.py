@@ -68,3 +68,18 @@ def test_the_casadi_equations_reproduce_pybullet_steps():
         assert np.abs(xk - x).max() > 0.05  # it moved
         np.testing.assert_allclose(xk, env.unwrapped.state, atol=1e-6)
     env.close()
+
+
+def test_inverse_dynamics_gives_the_torques_back():
+    """chain_arm.inverse_dynamics is the inverse of chain_arm.accelerations: the torques that
+    produce an acceleration are those it was produced by, with damping and coupling."""
+    from snocp.plants.envs.chain_arm import accelerations, inverse_dynamics
+
+    n, damping = 5, [2.0, 1.0, 0.5, 0.25, 0.25]
+    forward, inverse = accelerations(n, damping), inverse_dynamics(n, damping)
+    rng = np.random.default_rng(4)
+    for _ in range(3):
+        q, qd, tau = rng.uniform(-1, 1, n), rng.uniform(-2, 2, n), rng.uniform(-3, 3, n)
+        qdd = np.array(forward(q, qd, tau)).ravel()
+        assert np.abs(qdd).max() > 0.1
+        np.testing.assert_allclose(np.array(inverse(q, qd, qdd)).ravel(), tau, atol=1e-9)

@@ -144,16 +144,13 @@ class ChainArmEnv(gym.Env):
         self._client = None
 
 
-def accelerations(
-    n_links: int, joint_damping: float | list = 0.0, length: float = LINK_LENGTH, mass: float = LINK_MASS
-):
-    """The chain's true equations as a CasADi SX Function (q, qd, tau) -> qdd: M(q) qdd = tau - D qd
-    - c, M(q) = sum_i m J_i^T J_i + I_zz e_i^T e_i (J_i the Jacobian of link i's centre of mass, e_i
-    the row that sums its absolute angle), c = dM/dt qd - 1/2 d(qd^T M qd)/dq."""
+def _mass_and_bias(n: int, length: float, mass: float):
+    """SX symbols q, qd and the chain's M(q) and c(q, qd) = dM/dt qd - 1/2 d(qd^T M qd)/dq, with
+    M(q) = sum_i m J_i^T J_i + I_zz e_i^T e_i (J_i the Jacobian of link i's centre of mass, e_i
+    the row that sums its absolute angle)."""
     import casadi as ca
 
-    n = int(n_links)
-    q, qd, tau = ca.SX.sym("q", n), ca.SX.sym("qd", n), ca.SX.sym("tau", n)
+    q, qd = ca.SX.sym("q", n), ca.SX.sym("qd", n)
     inertia = mass * length**2 / 12
     phi, joint, M = 0, ca.SX.zeros(2), ca.SX.zeros(n, n)
     for i in range(n):
@@ -164,8 +161,36 @@ def accelerations(
         M = M + mass * J.T @ J + inertia * e.T @ e
         joint = joint + length * direction
     c = ca.jacobian(M @ qd, q) @ qd - 0.5 * ca.gradient(qd.T @ M @ qd, q)
+    return q, qd, M, c
+
+
+def accelerations(
+    n_links: int, joint_damping: float | list = 0.0, length: float = LINK_LENGTH, mass: float = LINK_MASS
+):
+    """The chain's true equations as a CasADi SX Function (q, qd, tau) -> qdd: M(q) qdd = tau - D qd
+    - c (:func:`_mass_and_bias`)."""
+    import casadi as ca
+
+    n = int(n_links)
+    q, qd, M, c = _mass_and_bias(n, length, mass)
+    tau = ca.SX.sym("tau", n)
     damping = ca.DM(_per_joint(joint_damping, n, "joint_damping"))
     return ca.Function("chain_qdd", [q, qd, tau], [ca.solve(M, tau - damping * qd - c)])
+
+
+def inverse_dynamics(
+    n_links: int, joint_damping: float | list = 0.0, length: float = LINK_LENGTH, mass: float = LINK_MASS
+):
+    """The torques of a motion, (q, qd, qdd) -> tau = M(q) qdd + c(q, qd) + D qd, as a CasADi SX
+    Function: no linear solve, so an OCP over (q, qd, qdd) stays sparse and cheap to differentiate
+    (``benchmarks/chain_reach.py``)."""
+    import casadi as ca
+
+    n = int(n_links)
+    q, qd, M, c = _mass_and_bias(n, length, mass)
+    qdd = ca.SX.sym("qdd", n)
+    damping = ca.DM(_per_joint(joint_damping, n, "joint_damping"))
+    return ca.Function("chain_tau", [q, qd, qdd], [M @ qdd + c + damping * qd])
 
 
 def vector_field(x, u, kwargs: dict):
