@@ -39,7 +39,7 @@ from snocp.runs.episode import episode_setup
 
 
 def reach_nlp(problem, steps: int, torque_scale: float, max_iter: int):
-    """(solve(x0, goal_angles) -> (feasible, constraint violation, peak |tau| / limit per joint))."""
+    """solve(x0, goal angles) -> (verdict, constraint violation, peak |tau| / limit per joint)."""
     n, dt, kw, o = problem.nu, problem.env.dt, problem.env.kwargs, problem.ocp
     tau_of = inverse_dynamics(n, kw.get("joint_damping", 0.0)).map(steps)
     u_max = np.minimum(-np.array(o.u_lower), np.array(o.u_upper)) * torque_scale
@@ -66,7 +66,7 @@ def reach_nlp(problem, steps: int, torque_scale: float, max_iter: int):
 
     def solve(x0: np.ndarray, g: np.ndarray) -> tuple[str, float, np.ndarray]:
         s = np.linspace(0.0, 1.0, steps + 1)[:, None]
-        q_guess = x0[0::2] + (g - x0[0::2]) * (10 * s**3 - 15 * s**4 + 6 * s**5)
+        q_guess = x0[0::2] + (g - x0[0::2]) * minimum_jerk(s)
         qd_guess = np.vstack([x0[1::2], np.diff(q_guess, axis=0) / dt])
         opti.set_value(start, x0)
         opti.set_value(goal, g)
@@ -135,6 +135,8 @@ def main() -> None:
     only = None if args.only is None else {int(i) for i in args.only.split(",")}
     scales = [float(k) for k in args.torque_scale.split(",")]
     goals = p.task.goal_indices
+    if list(goals) != list(range(0, p.nx, 2)):
+        raise SystemExit(f"{args.problem}: task.goal_indices: expected every joint angle, got {list(goals)}")
     found = {k: 0 for k in scales}
     tried = 0
     if args.path is not None:
@@ -154,8 +156,6 @@ def main() -> None:
     for i, (x0, g, _) in enumerate(episode_setup(p)):
         if only is not None and i not in only:
             continue
-        if list(goals) != list(range(0, p.nx, 2)):
-            raise SystemExit(f"{args.problem}: task.goal_indices: expected every joint angle, got {goals}")
         tried += 1
         for k in scales:
             t = time.perf_counter()
