@@ -134,6 +134,8 @@ def main() -> None:
     )
     only = None if args.only is None else {int(i) for i in args.only.split(",")}
     scales = [float(k) for k in args.torque_scale.split(",")]
+    if p.env.id != "snocp/ChainArm-v0":
+        raise SystemExit(f"{args.problem}: env.id: expected snocp/ChainArm-v0 (its equations), got {p.env.id}")
     goals = p.task.goal_indices
     if list(goals) != list(range(0, p.nx, 2)):
         raise SystemExit(f"{args.problem}: task.goal_indices: expected every joint angle, got {list(goals)}")
