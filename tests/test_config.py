@@ -270,6 +270,11 @@ def test_plan_track_controls_loads_and_is_hashed_only_when_set(tmp_path):
     )
     assert plain.ocp.plan.track_controls is False and on.ocp.plan.track_controls is True
     assert plain.section_hash("ocp") == off.section_hash("ocp") != on.section_hash("ocp")
+    assert load({"steps": 20, "control_scale": 1.0}).section_hash("ocp") == plain.section_hash("ocp")
+    assert load({"steps": 20, "control_scale": 0.9}).ocp.plan.control_scale == 0.9
+    assert load({"steps": 20, "control_scale": 0.9}).section_hash("ocp") != plain.section_hash("ocp")
+    with pytest.raises(ConfigError, match=r"ocp.plan.control_scale: expected a number <= 1.0, got 1.5"):
+        load({"steps": 20, "control_scale": 1.5})
 
 
 @pytest.mark.parametrize(

@@ -16,6 +16,7 @@ from snocp.problem import PlanConfig
 from snocp.problem.cost import Cost
 from snocp.runs.controller import Controller, goal_state
 from snocp.runs.episode import run_episode
+from snocp.runs.report import mode_metrics
 
 
 def _spec(horizon: int = 10) -> OCPSpec:
@@ -114,6 +115,12 @@ def test_the_mpc_plans_the_episode_then_tracks_the_plan(small_arm):
     pp = plan_problem(p)
     assert pp.ocp.horizon == steps and pp.ocp.plan is None and pp.structured.first_iterations == 15
     assert pp.ocp.Q == tuple(1e-3 * np.array(problem.ocp.Q)) and pp.ocp.R == problem.ocp.R
+    assert pp.ocp.u_lower == problem.ocp.u_lower and pp.ocp.u_upper == problem.ocp.u_upper
+    lo, hi = np.array(problem.ocp.u_lower), np.array(problem.ocp.u_upper)
+    shifted = replace(p, ocp=replace(p.ocp, u_lower=tuple(lo + 1.0), u_upper=tuple(hi + 1.0)))
+    narrow = plan_problem(replace(shifted, ocp=replace(shifted.ocp, plan=PlanConfig(control_scale=0.5))))
+    mid, half = (lo + hi) / 2 + 1.0, (hi - lo) / 2
+    assert np.allclose(narrow.ocp.u_lower, mid - 0.5 * half) and np.allclose(narrow.ocp.u_upper, mid + 0.5 * half)
     ctrl = Controller(p, make_mpc(p, art.export_dir, "structured"), "structured")
     assert ctrl.mpc.planner is not None and ctrl.mpc.planner.steps == steps
     x0, goal = np.array([0.6, 0.0, -0.6, 0.0]), np.array([-0.2, 0.4])
@@ -153,6 +160,28 @@ def test_replanning_plans_the_rest_of_the_episode_from_the_measured_state(small_
     assert np.array_equal(ctrl.mpc.reference[:, 10 : steps + 1], last.X)
     assert np.array_equal(ctrl.mpc.episode_plan.U[:, 10:], last.U)
     assert e.records[10].iterations > e.records[11].iterations  # step 10's record counts the plan
+
+
+def test_a_plan_records_whether_it_converged(small_arm):
+    """The record of a planning step says whether the plan's SQP reached its step tolerance or
+    spent its iteration budget first (the last QP's status says neither); the metrics count them."""
+    problem, art, _ = small_arm
+    x0, goal = np.array([0.6, 0.0, -0.6, 0.0]), np.array([-0.2, 0.4])
+    outcomes = {}
+    for iterations in (1, 200):
+        p = replace(problem, ocp=replace(problem.ocp, plan=PlanConfig(iterations=iterations)))
+        ctrl = Controller(p, make_mpc(p, art.export_dir, "structured"), "structured")
+        e = run_episode(p, ctrl, 0, x0, goal, seed=0)
+        assert all(r.plan is None for r in e.records[1:])
+        assert e.records[0].status == "Solve_Succeeded"
+        outcomes[iterations] = (e.records[0].plan, ctrl.mpc.planner.last.records[0].solves, mode_metrics([e]))
+    assert outcomes[1][0] == "not_converged" and outcomes[1][1] == 1
+    assert outcomes[200][0] == "converged" and 1 < outcomes[200][1] < 200
+    assert outcomes[1][2]["plans"] == {"not_converged": 1} and outcomes[200][2]["plans"] == {"converged": 1}
+    plain = run_episode(
+        problem, Controller(problem, make_mpc(problem, art.export_dir, "structured"), "structured"), 0, x0, goal, 0
+    )
+    assert "plans" not in mode_metrics([plain]) and all(r.plan is None for r in plain.records)
 
 
 def test_a_control_reference_costs_each_control_its_deviation_from_the_plan():

@@ -301,8 +301,11 @@ def plan_steps(problem: Problem) -> int:
 def plan_problem(problem: Problem, steps: int | None = None) -> Problem:
     """The problem whose OCP is ``ocp.plan``'s: ``steps`` nodes (default: the whole episode,
     :func:`plan_steps`) with the plan's weights, solved to convergence (``plan.iterations`` SQP
-    iterations on the first step, which is the only one it solves), without an offset-free estimate."""
+    iterations on the first step, which is the only one it solves), without an offset-free estimate,
+    its control bounds shrunk about their midpoint to ``plan.control_scale`` of their half-width."""
     o, plan, st = problem.ocp, _plan_config(problem), problem.structured
+    lo, hi = np.asarray(o.u_lower, float), np.asarray(o.u_upper, float)
+    mid, half = (hi + lo) / 2, plan.control_scale * (hi - lo) / 2
     ocp = replace(
         o,
         horizon=steps or plan_steps(problem),
@@ -310,6 +313,8 @@ def plan_problem(problem: Problem, steps: int | None = None) -> Problem:
         Q=plan.Q or o.Q,
         R=plan.R or o.R,
         Q_terminal=plan.Q_terminal or o.Q_terminal,
+        u_lower=o.u_lower if plan.control_scale == 1.0 else tuple(mid - half),
+        u_upper=o.u_upper if plan.control_scale == 1.0 else tuple(mid + half),
     )
     structured = replace(
         st,

@@ -48,13 +48,16 @@ USABLE_STATUSES = (
     "Maximum_CpuTime_Exceeded",
     "Maximum_WallTime_Exceeded",
 )
+CONVERGED_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")  # IPOPT's: at its tolerance
 
 
 @dataclass
 class StepRecord:
     """One MPC step as ``steps.csv`` holds it: the measured state, the applied control, the
     controller's whole call and the solver's share of it (seconds), iterations, the last solve's
-    status, and whether the step applied the shifted previous plan because its solve failed."""
+    status, and whether the step applied the shifted previous plan because its solve failed.
+    ``plan``: at a step where ``ocp.plan`` planned the episode, whether that plan converged
+    ("converged"; "not_converged": its iteration budget spent first; "failed": no usable plan)."""
 
     x: np.ndarray
     u: np.ndarray
@@ -64,12 +67,15 @@ class StepRecord:
     status: str
     fallback: bool
     solves: int = 1
+    converged: bool = False  # the step's solve reached its own tolerance (not its iteration budget)
+    plan: str | None = None
 
 
 class StepOutcome(NamedTuple):
     """What ``_plan`` returns for one step: the plan (the guess if nothing better), the last
     solve's status, the solver time and iterations summed over its solves, and whether the plan
-    may be applied (False: the step falls back to the shifted previous plan)."""
+    may be applied (False: the step falls back to the shifted previous plan); whether the solve
+    reached its tolerance rather than its iteration budget."""
 
     plan: Plan
     status: str
@@ -77,6 +83,7 @@ class StepOutcome(NamedTuple):
     iterations: int
     solves: int
     ok: bool
+    converged: bool = False
 
 
 class ClosedLoopController(Protocol):
@@ -182,8 +189,9 @@ class MPCController:
         step = len(mem.records)
         plan_time: float = 0.0
         plan_iterations = 0
+        plan_status: str | None = None
         if self.planner is not None and self.planner.due(step):
-            plan_time, plan_iterations = self._run_episode_planner(self.planner, x, step)
+            plan_time, plan_iterations, plan_status = self._run_episode_planner(self.planner, x, step)
         elif step == 0 and self.spec.approach_steps and self.reference is None:
             path = approach_reference(x, self.goal, self.spec.approach_steps)
             self.reference = np.hstack([path, self.goal.reshape(-1, 1)])
@@ -216,6 +224,8 @@ class MPCController:
                 status=outcome.status,
                 fallback=fallback,
                 solves=outcome.solves,
+                converged=outcome.converged,
+                plan=plan_status,
             )
         )
         return u
@@ -230,14 +240,16 @@ class MPCController:
         if self.estimator.options.target_control:
             self.u_target = self.estimator.steady_control(self.goal)
 
-    def _run_episode_planner(self, planner: EpisodePlanner, x: np.ndarray, t: int) -> tuple[float, int]:
+    def _run_episode_planner(self, planner: EpisodePlanner, x: np.ndarray, t: int) -> tuple[float, int, str]:
         """``ocp.plan`` at step t: the plan from x to the episode's end replaces the reference
         from t on, and its first nodes are this step's guess (the tracker starts afresh on it).
         A failed plan keeps the last one (at step 0: the plain goal). Returns the planner's
-        solver time and iterations (counted in this step's record)."""
-        P, solver_time, iterations = planner.solve(x, self.goal, t, self.episode_plan)
+        solver time and iterations (counted in this step's record) and the plan's outcome
+        (``StepRecord.plan``)."""
+        P, solver_time, iterations, converged = planner.solve(x, self.goal, t, self.episode_plan)
         if P is None:
-            return solver_time, iterations
+            return solver_time, iterations, "failed"
+        status = "converged" if converged else "not_converged"
         T, N = planner.steps, self.spec.horizon
         if self.episode_plan is None:
             self.episode_plan = Plan(np.tile(x.reshape(-1, 1), (1, T + 1)), np.zeros((self.spec.nu, T)))
@@ -249,7 +261,7 @@ class MPCController:
         if P.U.shape[1] >= N:
             self._first_guess = Plan(P.X[:, : N + 1].copy(), P.U[:, :N].copy())
             self.memory.plan = None  # the step starts on the new plan, not on the shifted old one
-        return solver_time, iterations
+        return solver_time, iterations, status
 
     def applied(self, u: np.ndarray) -> None:
         """Record that the plant received ``u`` at the last step instead of the returned control
@@ -271,4 +283,5 @@ class NLPController(MPCController):
 
     def _solve_step(self, x: np.ndarray, guess: Plan) -> StepOutcome:
         res = self.ocp.solve(x, self.target(), guess)
-        return StepOutcome(res.plan, res.status, res.solver_time, res.iterations, 1, usable(res))
+        converged = res.status in CONVERGED_STATUSES
+        return StepOutcome(res.plan, res.status, res.solver_time, res.iterations, 1, usable(res), converged)

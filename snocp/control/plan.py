@@ -35,6 +35,7 @@ class _Solved(Protocol):
     fallback: bool
     solver_time: float
     iterations: int
+    converged: bool
 
 
 class _Held(Protocol):
@@ -84,11 +85,14 @@ class EpisodePlanner:
             self._planners[n] = self.build(n)
         return self._planners[n]
 
-    def solve(self, x: np.ndarray, goal: np.ndarray, t: int, previous: Plan | None) -> tuple[Plan | None, float, int]:
+    def solve(
+        self, x: np.ndarray, goal: np.ndarray, t: int, previous: Plan | None
+    ) -> tuple[Plan | None, float, int, bool]:
         """The plan from x at step t to the episode's end, (nx, steps - t + 1) states and
         (nu, steps - t) controls, warm-started from ``previous`` (the episode's plan in episode
-        time, its columns from t on); None if the solve failed. Also its solver time and
-        iterations."""
+        time, its columns from t on); None if the solve failed. Also its solver time, iterations
+        and whether it converged (its SQP's step below ``structured.step_tolerance``, IPOPT at its
+        tolerance) before its iteration budget ran out."""
         n = self.steps - t
         mpc = self.last = self.planner(n)
         guess = None
@@ -97,4 +101,4 @@ class EpisodePlanner:
         mpc.reset(goal, guess=guess)
         mpc(x)
         rec = mpc.records[-1]
-        return (None if rec.fallback else mpc.memory.plan), rec.solver_time, rec.iterations
+        return (None if rec.fallback else mpc.memory.plan), rec.solver_time, rec.iterations, rec.converged

@@ -119,8 +119,8 @@ class _Step:
     status: str = "no_solve"
     solves: int = 0
 
-    def outcome(self, status: str, ok: bool) -> StepOutcome:
-        return StepOutcome(self.plan, status, self.solver_time, self.iterations, self.solves, ok)
+    def outcome(self, status: str, ok: bool, converged: bool = False) -> StepOutcome:
+        return StepOutcome(self.plan, status, self.solver_time, self.iterations, self.solves, ok, converged)
 
 
 class SQPController(MPCController):
@@ -225,6 +225,7 @@ class SQPController(MPCController):
         iterations from ``guess``; a QP that fails ends the step (usable if an earlier one was)."""
         s = self._begin(guess)
         iterations = self.first_iterations if self.memory.plan is None else self.options.sqp_iterations
+        converged = False
         for it in range(iterations):
             lin = self._tangent(s)
             if not all(np.all(np.isfinite(a)) for a in lin):
@@ -238,9 +239,10 @@ class SQPController(MPCController):
             if not usable(res):
                 return s.outcome(s.status, s.solves > 1)
             if self._advance(s, res, x, lin, more=it + 1 < iterations):
+                converged = True
                 break
         self._end(s)
-        return s.outcome(s.status, True)
+        return s.outcome(s.status, True, converged)
 
     def _begin(self, guess: Plan) -> _Step:
         """The step's start: on A, B or on the fallback (snocp.control.fallback), and from the

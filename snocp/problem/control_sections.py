@@ -62,7 +62,7 @@ OCP_KEYS = (
     "plan",
     "approach_time",
 )
-PLAN_KEYS = ("steps", "iterations", "replan_every", "Q", "R", "Q_terminal", "track_controls")
+PLAN_KEYS = ("steps", "iterations", "replan_every", "Q", "R", "Q_terminal", "track_controls", "control_scale")
 STRUCTURED_KEYS = (
     "method",
     "sqp_iterations",
@@ -215,6 +215,7 @@ def _parse_plan(o: _Reader, nx: int, nu: int) -> PlanConfig | None:
         iterations=p.int("iterations", minimum=1),
         replan_every=p.int("replan_every", minimum=1),
         track_controls=p.bool("track_controls"),
+        control_scale=p.float("control_scale", positive=True, maximum=1.0),
         **weights,
     )
 

@@ -245,6 +245,9 @@ class PlanConfig:
     Q_terminal: tuple | None = None
     # the tracker's stage cost on u - u_plan (the plan's controls as feed-forward) instead of on u
     track_controls: bool = field(default=False, metadata={"hash_if_set": True})
+    # the plan's control bounds shrunk about their midpoint to this fraction of their half-width,
+    # so that the tracker keeps the rest for its feedback
+    control_scale: float = field(default=1.0, metadata={"hash_if_set": True})
 
 
 @dataclass(frozen=True)

@@ -18,6 +18,12 @@ def _pct(values, q: float) -> float:
     return float(np.percentile(values, q)) if len(values) else float("nan")
 
 
+def plan_outcomes(episodes: list[Episode]) -> dict[str, int]:
+    """How the episodes' ``ocp.plan`` plans ended (converged, not_converged, failed: ``StepRecord.plan``);
+    empty without a plan."""
+    return dict(sorted(Counter(r.plan for e in episodes for r in e.records if r.plan is not None).items()))
+
+
 def mode_metrics(episodes: list[Episode]) -> dict:
     """The figures of one mode over its episodes (times in milliseconds)."""
     recs = [r for e in episodes for r in e.records]
@@ -25,7 +31,7 @@ def mode_metrics(episodes: list[Episode]) -> dict:
     solver_ms = [r.solver_time * 1e3 for r in recs if r.solves > 0]
     iters = [r.iterations for r in recs if r.solves > 0]
     errors = [e.final_error for e in episodes]
-    return {
+    out = {
         "episodes": len(episodes),
         "success_rate": float(np.mean([e.success for e in episodes])) if episodes else 0.0,
         "final_error": {"median": _pct(errors, 50), "max": float(np.max(errors)) if errors else float("nan")},
@@ -45,6 +51,10 @@ def mode_metrics(episodes: list[Episode]) -> dict:
         "mean_env_return": float(np.mean([e.env_return for e in episodes])) if episodes else float("nan"),
         "steps": len(recs),
     }
+    plans = plan_outcomes(episodes)
+    if plans:
+        out["plans"] = plans  # ocp.plan: how many plans converged within plan.iterations
+    return out
 
 
 def metrics(problem_name: str, model: dict, results: dict[str, list[Episode]]) -> dict:

@@ -47,6 +47,7 @@ from snocp.problem.modes import MODE_NAMES
 from snocp.runs.floors import FLOORS, against_baseline, below_floors, load_floors, record_baseline
 from snocp.runs.folders import describe
 from snocp.runs.pipeline import build
+from snocp.runs.report import plan_outcomes
 from snocp.runs.workers import connect_ray, evaluate, ray_help
 from snocp.util.artifacts import write_json
 from snocp.util.errors import ConfigError
@@ -59,7 +60,7 @@ def summary(episodes) -> dict:
     ret = np.array([e.env_return for e in episodes], float)
     err = np.array([e.final_error for e in episodes], float)
     step_ms = np.array([r.step_time * 1e3 for e in episodes for r in e.records], float)
-    return {
+    out = {
         "episodes": len(episodes),
         "successes": int(sum(e.success for e in episodes)),
         "success_rate": float(np.mean([e.success for e in episodes])),
@@ -78,6 +79,10 @@ def summary(episodes) -> dict:
             if not e.success
         ],
     }
+    plans = plan_outcomes(episodes)
+    if plans:
+        out["plans"] = plans
+    return out
 
 
 def sweep(
@@ -134,6 +139,9 @@ def print_result(result: dict) -> None:
             f"{s['env_return_std']:.2f}) | {s['final_error_median']:.4f} ({s['final_error_p90']:.4f}, "
             f"{s['final_error_max']:.4f}) | {s['step_ms_median']:.2f} ({s['step_ms_p90']:.2f}) |"
         )
+    for mode, s in result["modes"].items():
+        if s.get("plans"):
+            print(f"  plans: {mode}: " + ", ".join(f"{n} {k}" for k, n in s["plans"].items()))
     for mode, s in result["modes"].items():
         for f in s["failed"]:
             print(
