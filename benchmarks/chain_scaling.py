@@ -31,8 +31,8 @@ rollouts instead (``equal_budget``): what aggregation buys at the same number of
                                        [--random-only]
 
 ``--step-time`` trains nothing: the structured mode's MPC step against N (default 6 8 10 14) on
-an untrained network of one width for every N (``--width``, default the 10-link file's export:
-its 3 members of 128 folded into one net 384 wide), whose A, B are the chain's true Jacobian at
+an untrained network of one width for every N (``--width``, ``--members``, default the 10-link
+file's export: its 3 members of 128 folded into one net 384 wide), whose A, B are the chain's true Jacobian at
 the goal plus a small random dependence on x (``untrained_net``). The MPC runs in closed loop on
 that net itself (no plant, no model error) from the episodes' starts to their goals, in this
 process. The problem is the file's for N = 6, 8, 10, else the arm's N-fold one with the 10-link
@@ -190,12 +190,13 @@ def problem_for(base, n: int, episodes: int, steps: int, args):
     )
 
 
-def untrained_net(problem, width: int, seed: int = 0, spread: float = 1e-3):
+def untrained_net(problem, width: int, members: int = 1, seed: int = 0, spread: float = 1e-3):
     """A control-affine structured net of two hidden layers ``width`` wide for ``problem``'s
     chain, trained on nothing: the last layers' biases are the true A, B at the goal (u = 0) of
     the plant's step over dt as xdot (what the data's xdot, and so a trained model, is) and their
     weights ``spread`` times that scale, so A(x), B(x) vary a little with x. Every layer has its
-    full size, so a pass costs what a trained net's does."""
+    full size, and the hidden-to-hidden layer is block diagonal in ``members`` blocks as the fold
+    of ``train.members`` fits is (snocp.model.members), so a pass costs what a trained net's does."""
     from snocp.control.factory import true_dynamics
     from snocp.model.export import NetWeights
 
@@ -211,6 +212,8 @@ def untrained_net(problem, width: int, seed: int = 0, spread: float = 1e-3):
     def subnet(M: np.ndarray) -> tuple:
         sizes = [nx, width, width]
         hidden = [(rng.normal(size=(o, i)) / np.sqrt(i), np.zeros(o)) for i, o in zip(sizes[:-1], sizes[1:])]
+        block = np.kron(np.eye(members), np.ones((width // members, width // members)))
+        hidden[1] = (hidden[1][0] * block * np.sqrt(members), hidden[1][1])  # each member's own 128 inputs
         scale = spread * max(float(np.max(np.abs(M))), 1.0) / np.sqrt(width)
         return (*hidden, (scale * rng.normal(size=(M.size, width)), M.ravel()))  # row-major, as torch's
 
@@ -237,7 +240,7 @@ def stable_substeps(problem):
         problem = resolve_plant(replace(problem, env=replace(problem.env, kwargs=kwargs)))
 
 
-def step_time(problem, width: int) -> dict:
+def step_time(problem, width: int, members: int = 1) -> dict:
     """The structured mode's step times (ms) on ``untrained_net``, in closed loop on that net
     itself (x+ = x + dt f(x, u): the MPC's own model, so no plant and no model error) from the
     problem's episodes' starts to their goals."""
@@ -246,7 +249,7 @@ def step_time(problem, width: int) -> dict:
     from snocp.runs.controller import Controller
     from snocp.runs.episode import episode_setup
 
-    net = untrained_net(problem, width)
+    net = untrained_net(problem, width, members)
     f = export.ab_function(net)
     with tempfile.TemporaryDirectory() as tmp:
         export.export_all(net, tmp)
@@ -280,11 +283,18 @@ def power_law(ns, ts) -> tuple[float, float]:
     return float(p), float(np.exp(logc))
 
 
-def step_time_table(links: list[int], episodes: int, steps: int, width: int) -> None:
+def step_time_table(links: list[int], episodes: int, steps: int, width: int, members: int | None) -> None:
     """``--step-time``: the table of the structured step against N and the fitted power law."""
-    structured = load_problem(FILES[10]).structured
+    chain10 = load_problem(FILES[10])
+    structured = chain10.structured
+    members = chain10.train.members if members is None else members
+    if width % members:
+        raise SystemExit(f"--width {width} is not a multiple of --members {members}")
     base = load_problem(ROOT / "problems" / "arm_reach.yaml")
-    print(f"structured step on an untrained net {width} wide (untrained_net), {episodes} x {steps} steps per N")
+    print(
+        f"structured step on an untrained net {width} wide in {members} members (untrained_net), "
+        f"{episodes} x {steps} steps per N"
+    )
     cells = [
         "links N",
         "state 2N",
@@ -303,7 +313,7 @@ def step_time_table(links: list[int], episodes: int, steps: int, width: int) -> 
         else:
             problem = resolve_plant(replace(chain_problem(base, n, episodes, steps), structured=structured))
             problem = stable_substeps(problem)
-        t = step_time(problem, width)
+        t = step_time(problem, width, members)
         medians.append(t["median"])
         qp.append(t["solver"])
         print(
@@ -331,6 +341,12 @@ def main() -> None:
         help="the structured step against N on untrained nets (no data, no training), and its power law",
     )
     ap.add_argument("--width", type=int, default=384, help="--step-time: the net's hidden width (default 384)")
+    ap.add_argument(
+        "--members",
+        type=int,
+        default=None,
+        help="--step-time: the fits folded into the net (default: the 10-link file's train.members)",
+    )
     ap.add_argument("--episodes", type=int, default=2)
     ap.add_argument("--steps", type=int, default=100)
     ap.add_argument(
@@ -366,7 +382,7 @@ def main() -> None:
     )
     args = ap.parse_args()
     if args.step_time:
-        step_time_table(args.links or [6, 8, 10, 14], args.episodes, args.steps, args.width)
+        step_time_table(args.links or [6, 8, 10, 14], args.episodes, args.steps, args.width, args.members)
         return
     args.links = args.links or [2, 4, 6, 8, 10]
     base = load_problem(args.problem)

@@ -129,6 +129,36 @@ def test_numpy_pass_equals_the_casadi_passes(control_affine, activation):
                 assert np.allclose(n, c, rtol=1e-11, atol=1e-11)
 
 
+def test_numpy_pass_of_folded_members_uses_their_blocks():
+    """The fold of train.members fits (snocp.model.net.average_state_dicts) has block-diagonal
+    hidden-to-hidden layers: NetPass multiplies by each member's block alone, to the CasADi
+    passes' values; a trained dense layer stays one product."""
+    import torch
+
+    from snocp.model.net import StructuredDynamics, average_state_dicts
+
+    torch.manual_seed(0)
+    nx, nu, K = 4, 2, 3
+    nets = [StructuredDynamics(nx, nu, hidden=(16, 16), control_affine=True) for _ in range(K)]
+    model = {"activation": "tanh", "control_affine": True}
+    folded = {"state_dict": average_state_dicts([n.state_dict() for n in nets]), "model": model, "nx": nx, "nu": nu}
+    single = {"state_dict": nets[0].state_dict(), "model": model, "nx": nx, "nu": nu}
+    for ckpt, blocks in ((folded, K), (single, None)):
+        net = export.weights_from_checkpoint(ckpt)
+        P = NetPass(net)
+        for layers in (P.A_layers, P.B_layers):
+            assert [None if layer.blocks is None else len(layer.blocks) for layer in layers] == [None, blocks, None]
+        rng = np.random.default_rng(4)
+        for N in (1, 5):
+            X, U = rng.normal(size=(nx, N)), rng.normal(size=(nu, N))
+            for mine, theirs in (
+                (P.ab, export.ab_horizon_function(net, N)),
+                (P.tangent, export.tangent_horizon_function(net, N)),
+            ):
+                for n, c in zip(mine(X, U), theirs(X, U)):
+                    assert np.allclose(n, np.array(c), rtol=1e-11, atol=1e-11)
+
+
 def test_one_blas_thread_restores_the_thread_count():
     """Inside the block numpy's OpenBLAS (where found) runs one thread; after it, what it ran before."""
     from snocp.control import netpass

@@ -266,3 +266,22 @@ def test_trial_function_equals_linearize_and_cost(small_arm):
             for a, b in zip(lin, c.linearize(plan, exact)):
                 assert np.allclose(a, b, atol=1e-12)
             assert np.isclose(cost, c.ocp.cost(plan, c.goal), rtol=1e-12)
+
+
+def test_affine_gather_evaluates_entrywise_affine_expressions():
+    """AffineGather gives a + b v_j for outputs that each depend on at most one entry of v (the
+    QP's constraint data), infinite constants included, and refuses any other expression."""
+    import casadi as ca
+
+    from snocp.control.qp import AffineGather
+
+    v = ca.SX.sym("v", 3)
+    outputs = ca.vertcat(2.0 * v[2] + 1.0, -v[0], ca.SX(-np.inf), 0.5 * v[2], ca.SX(4.0))
+    gather = AffineGather(v, outputs)
+    value = np.array([0.3, -1.2, 2.5])
+    want = np.array(ca.Function("f", [v], [outputs])(value)).ravel()
+    assert gather.size == 5
+    assert np.array_equal(gather(value), want)
+    for bad in (v[0] * v[1], v[0] + v[1]):
+        with pytest.raises(ValueError, match="AffineGather"):
+            AffineGather(v, ca.vertcat(bad, v[2]))

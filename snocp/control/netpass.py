@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import glob
+import math
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -19,9 +20,22 @@ import numpy as np
 
 from snocp.model.export import NetWeights, offset_error
 
+
+def _tanh(z: np.ndarray) -> np.ndarray:
+    """tanh(z) in place, as 1 - 2 / (exp(2 z) + 1): the same values to about 1e-16 (absolute) in
+    half of ``np.tanh``'s time, whose float64 loop is not vectorised (0.15 ms against 0.07 ms on a
+    384 x 30 layer); exp's overflow at large z gives 1 - 0 = 1 exactly."""
+    np.multiply(z, 2.0, out=z)
+    with np.errstate(over="ignore"):
+        np.exp(z, out=z)
+    z += 1.0
+    np.divide(2.0, z, out=z)
+    return np.subtract(1.0, z, out=z)
+
+
 # name -> (the activation, in place where numpy can; its derivative from the pre-activation z and the value h)
 _ACTIVATIONS: dict[str, tuple[Callable[[np.ndarray], np.ndarray], Callable[[np.ndarray, np.ndarray], np.ndarray]]] = {
-    "tanh": (lambda z: np.tanh(z, out=z), lambda z, h: 1.0 - h * h),
+    "tanh": (_tanh, lambda z, h: 1.0 - h * h),
     "relu": (lambda z: np.maximum(z, 0.0, out=z), lambda z, h: (z > 0).astype(float)),
     "softplus": (lambda z: np.log1p(np.exp(z)), lambda z, h: 1.0 / (1.0 + np.exp(-z))),
     "sigmoid": (lambda z: 1.0 / (1.0 + np.exp(-z)), lambda z, h: h * (1.0 - h)),
@@ -65,6 +79,60 @@ def _openblas_threads_local() -> Callable[[int], int] | None:
     return None
 
 
+class Layer:
+    """One affine layer W h + b, with W's diagonal blocks where it is block diagonal.
+
+    ``train.members`` folds K fits into one net K times as wide whose hidden-to-hidden layers are
+    block diagonal (snocp.model.members): K products of one block each do a K-th of the dense
+    product's work, to the same values (the off-diagonal blocks are exact zeros). On the 10-link
+    chain's 384-wide net of 3 members: 0.10 ms against 0.27 ms a layer on 30 nodes."""
+
+    def __init__(self, W: np.ndarray, b: np.ndarray):
+        self.W = np.ascontiguousarray(W)
+        self.b = b.reshape(-1, 1)
+        self.blocks = _diagonal_blocks(self.W)
+
+    def forward(self, h: np.ndarray) -> np.ndarray:
+        """W h + b for the columns of h."""
+        if self.blocks is None:
+            a = self.W @ h
+        else:
+            a = np.empty((self.W.shape[0], h.shape[1]))
+            for rows, cols, block in self.blocks:
+                np.matmul(block, h[cols], out=a[rows])
+        a += self.b
+        return a
+
+    def backward(self, G: np.ndarray) -> np.ndarray:
+        """G W, for the rows of G (a vector-Jacobian product through the layer)."""
+        if self.blocks is None:
+            return G @ self.W
+        out = np.empty((G.shape[0], self.W.shape[1]))
+        for rows, cols, block in self.blocks:
+            np.matmul(G[:, rows], block, out=out[:, cols])
+        return out
+
+
+def _diagonal_blocks(W: np.ndarray) -> list[tuple[slice, slice, np.ndarray]] | None:
+    """(rows, columns, block) of W's finest partition into K x K equal blocks, K > 1, whose
+    off-diagonal blocks are all zero; None where there is none (a dense layer)."""
+    o, i = W.shape
+    if W[0, -1] != 0 or W[-1, 0] != 0:  # off the diagonal for every K > 1: a trained dense layer
+        return None
+    for K in range(math.gcd(o, i), 1, -1):
+        if o % K or i % K:
+            continue
+        r, c = o // K, i // K
+        grid = W.reshape(K, r, K, c).transpose(0, 2, 1, 3)
+        off = ~np.eye(K, dtype=bool)
+        if not np.any(grid[off]):
+            return [
+                (slice(k * r, (k + 1) * r), slice(k * c, (k + 1) * c), np.ascontiguousarray(grid[k, k]))
+                for k in range(K)
+            ]
+    return None
+
+
 class NetPass:
     """The network on any number of nodes at once, in numpy: ``ab`` gives the values and layout
     of ``export.ab_horizon_function`` (A: nx x K nx, B: nx x K nu), ``tangent`` those of
@@ -85,15 +153,15 @@ class NetPass:
         self.B_layers = self._layers(net.B_layers, net.nx, net.nu)
 
     @staticmethod
-    def _layers(layers: tuple, rows: int, cols: int) -> list[tuple[np.ndarray, np.ndarray]]:
-        """(W, b as a column) per layer, the last layer's rows in column-major order of the
+    def _layers(layers: tuple, rows: int, cols: int) -> list[Layer]:
+        """Each layer as a :class:`Layer`, the last layer's rows in column-major order of the
         (rows, cols) output (as ``ab_horizon_function``'s ``perm``)."""
         perm = [i * cols + j for j in range(cols) for i in range(rows)]
         out = []
         for i, (W, b) in enumerate(layers):
             if i == len(layers) - 1:
                 W, b = W[perm], b[perm]
-            out.append((np.ascontiguousarray(W, dtype=float), np.asarray(b, dtype=float).reshape(-1, 1)))
+            out.append(Layer(np.asarray(W, dtype=float), np.asarray(b, dtype=float)))
         return out
 
     def _input(self, X: np.ndarray, U: np.ndarray) -> np.ndarray:
@@ -102,9 +170,8 @@ class NetPass:
     def _forward(self, z: np.ndarray, layers: list) -> tuple[np.ndarray, list]:
         """The subnet's output (rows * cols, K) and each hidden layer's (pre-activation, value)."""
         hidden, h = [], z
-        for i, (W, b) in enumerate(layers):
-            a = W @ h
-            a += b
+        for i, layer in enumerate(layers):
+            a = layer.forward(h)
             if i < len(layers) - 1:
                 pre = a.copy() if self.net.activation != "tanh" else None
                 h = self.act(a)
@@ -148,10 +215,10 @@ class NetPass:
     def _backward(self, layers: list, hidden: list, v: np.ndarray, cols: int) -> np.ndarray:
         """d(M v)_i / dz at every node (K, nx, n_in), M the subnet's (nx, cols) output."""
         nx, K = self.net.nx, v.shape[1]
-        W_last = layers[-1][0]  # rows (i, j) in column-major order: row i + nx j
+        W_last = layers[-1].W  # rows (i, j) in column-major order: row i + nx j
         # df_i/dh = sum_j v_j W_last[i + nx j, :], for every node: (K, nx, H)
         G = np.tensordot(v, W_last.reshape(cols, nx, -1), axes=([0], [0]))
-        for (W, _), (pre, h) in zip(reversed(layers[:-1]), reversed(hidden)):
+        for layer, (pre, h) in zip(reversed(layers[:-1]), reversed(hidden)):
             G *= self.dact(pre, h).T[:, None, :]
-            G = (G.reshape(K * nx, -1) @ W).reshape(K, nx, -1)
+            G = layer.backward(G.reshape(K * nx, -1)).reshape(K, nx, -1)
         return G
