@@ -16,10 +16,11 @@ of that stage (HPIPM's own soft constraints are not exposed by CasADi):
     x_lower <= Ad_k x_k + Bd_k u_k + c_k + s_{k+1},   Ad_k x_k + Bd_k u_k + c_k - s_{k+1} <= x_upper
 
 The cost is the problem's cost object, expanded to second order at the guess (exact for the
-quadratic tracking cost), plus w * sum(s) and the proximal term. One CasADi Function builds the
-QP data and calls the solver, so a QP is one call from Python. Its result is returned in the
-layout of the IPOPT NLP (``MultipleShootingOCP``: w = (vec X, vec U, vec S), g = (x_0 rows,
-gaps, soft rows)), so plans, shifts, merits and warm starts are shared by both backends.
+quadratic tracking cost), plus w * sum(s) and the proximal term. The constraint data (the
+nonzeros of Ad_k, Bd_k and the offsets c_k) is gathered in numpy from A, B (``AffineGather``); one
+CasADi Function builds the cost's data and calls the solver, so a QP is one call from Python.
+Its result is returned in the layout of the IPOPT NLP (``MultipleShootingOCP``: w = (vec X,
+vec U, vec S), g = (x_0 rows, gaps, soft rows)), so plans, shifts, merits and warm starts are shared by both backends.
 """
 
 from __future__ import annotations
@@ -103,7 +104,7 @@ class StageQP:
 
         # The constraint rows: A_qp w within bounds affine in c. Their data is gathered in numpy
         # (``AffineGather``): on the 10-link chain CasADi's evaluation of the same expressions took
-        # 0.85 ms a QP, of a QP call's 2.0 ms.
+        # about a fifth of the QP call.
         g, lba, uba = self._constraints(X, U, S, c_all, A_all, B_all)
         A_qp = ca.jacobian(g, w)  # linear in w: depends on A, B only
         g_0 = ca.substitute(g, w, ca.DM.zeros(self.n))  # g = A_qp w + g_0 (zero here)
