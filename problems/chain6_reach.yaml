@@ -41,6 +41,7 @@ data:
     quiet_steps: 40         # the last 2 s without noise: the chain settles, the round's success means something
     epochs: 30              # retraining epochs per round
     seed: 1000
+    processes: 2            # each round's episodes two at a time (not in the hash: the same episodes)
 
 model:
   hidden: [128, 128]        # 64 wide fit the 6-link chain worse (docs/high-dimensional.md)

@@ -41,6 +41,7 @@ data:
     quiet_steps: 40         # the last 2 s without noise: the chain settles, the round's success means something
     epochs: 30              # retraining epochs per round
     seed: 1000
+    processes: 2            # each round's episodes two at a time (not in the hash: the same episodes)
     # The rounds explore with a livelier controller than the one deployed (ocp below): light rate
     # weights and no approach path. Its faster motions gave a model that the deployed, damped
     # controller did better on than on the model of its own rounds (docs/studies/chain-n10.md).

@@ -34,6 +34,7 @@ data:
     quiet_steps: 75         # the last 1.5 s without noise: the episode settles, its success means something
     epochs: 30              # retraining epochs per round, from the selected model's weights
     seed: 1000
+    processes: 2            # each round's episodes two at a time (not in the hash: the same episodes)
 
 model:
   hidden: [64, 64]

@@ -16,7 +16,7 @@ import torch
 from snocp.data import dataset as dataset_mod
 from snocp.model import train as train_mod
 from snocp.problem import ConfigError, load_problem
-from snocp.runs.aggregate import round_hashes
+from snocp.runs.aggregate import closed_loop_episodes, round_hashes
 from snocp.runs.cache import hashes
 from snocp.runs.pipeline import build
 from tests.conftest import ROOT, small_arm_config, write_problem
@@ -80,6 +80,36 @@ def test_a_round_adds_closed_loop_transitions_and_retrains(small_arm, results, t
     assert (art.export_dir / "COMPLETE").exists()
 
 
+def test_rounds_on_processes_start_them_once_and_build_the_same_model(small_arm, tmp_path, monkeypatch):
+    """``data.aggregation.processes: 2``: two rounds and their selection sets (select: monotone) on
+    one pair of processes, started once for the whole aggregation; the same rounds and model as
+    in this process."""
+    _, _, src = small_arm
+    from snocp.runs import round_episodes
+
+    started = []
+
+    class Counted(round_episodes.Workers):
+        def __init__(self, problem, modes, workers=1, ray_address=None):
+            started.append(workers)
+            super().__init__(problem, modes, workers, ray_address)
+
+    monkeypatch.setattr(round_episodes, "Workers", Counted)
+    arts = {}
+    for k in (1, 2):
+        results = tmp_path / f"r{k}"
+        shutil.copytree(src / "cache", results / "cache")
+        cfg = agg_config(rounds=2, episodes=2, steps=8, select="monotone", processes=k)
+        arts[k] = build(load_problem(write_problem(tmp_path / f"p{k}.yaml", cfg)), results, progress=False)
+    assert started.count(2) == 1  # the pair: once, for 2 rounds and 3 selection sets
+    assert arts[1].built == arts[2].built == ["round 1", "round 2"]
+    for a, b in zip(arts[1].rounds, arts[2].rounds):
+        for key in ("success_rate", "new_samples", "selection_set_success", "adopted"):
+            assert a[key] == b[key], key
+    for key, v in arts[1].checkpoint["state_dict"].items():
+        assert torch.equal(v, arts[2].checkpoint["state_dict"][key]), key
+
+
 def test_round_episodes_are_disjoint_from_the_evaluation(tmp_path):
     from snocp.runs.aggregate import episodes_problem
     from snocp.runs.episode import episode_setup
@@ -120,6 +150,22 @@ def test_cache_key_follows_the_aggregation_settings(tmp_path):
     cfg["evaluation"]["episodes"] = 5  # only what the evaluation runs: rounds kept
     p = load_problem(write_problem(tmp_path / "r.yaml", cfg))
     assert round_hashes(p, hashes(p)["model"]) == base
+    assert round_keys(rounds=2, processes=2) == base  # where the episodes run: the same rounds
+    assert round_keys(rounds=2, processes=2, select="monotone") == round_keys(rounds=2, select="monotone")
+
+
+def test_a_rounds_episodes_on_processes_equal_those_in_this_process(small_arm, tmp_path):
+    """``data.aggregation.processes``: the round's episodes side by side in spawned processes are
+    the episodes of one process (the same noise, the same plant), in their order."""
+    _, first, _ = small_arm
+    episodes = {}
+    for k in (1, 2):
+        p = load_problem(write_problem(tmp_path / f"p{k}.yaml", agg_config(episodes=3, steps=10, processes=k)))
+        episodes[k] = closed_loop_episodes(p, first.export_dir, first.checkpoint, 1, False)
+    assert [e.index for e in episodes[2]] == [0, 1, 2]
+    for a, b in zip(episodes[1], episodes[2]):
+        assert np.array_equal(a.X, b.X) and np.array_equal(a.U, b.U)
+        assert (a.success, a.final_error, a.cost) == (b.success, b.final_error, b.cost)
 
 
 def test_the_rounds_run_the_controller_of_data_aggregation_controller(results, tmp_path):
@@ -220,6 +266,7 @@ BAD = [
         {"controller": {"structured": {"disturbance_gain": -1}}},
         "data.aggregation.controller.structured.disturbance_gain: expected a number >= 0.0, got -1",
     ),
+    ({"processes": 0}, "data.aggregation.processes: expected a positive integer, got 0"),
     (
         {"start_weights": "spread"},
         "data.aggregation.start_weights: expected one of uniform, disagreement, got 'spread'",

@@ -55,6 +55,7 @@ AGGREGATION_KEYS = (
     "closed_loop_starts",
     "start_weights",
     "controller",  # read with the ocp and structured sections (snocp.problem.load.parse_rounds_controller)
+    "processes",
 )
 PROBE_KEYS = ("samples", "state_low", "state_high", "seed", "control_scale")
 MODEL_KEYS = (
@@ -197,6 +198,7 @@ def _aggregation(d: _Reader, env: EnvConfig) -> AggregationConfig | None:
         selection_episodes=a.int("selection_episodes", minimum=1),
         closed_loop_starts=a.float("closed_loop_starts", minimum=0.0, maximum=1.0),
         start_weights=a.str("start_weights", choices=START_WEIGHTS),
+        processes=a.int("processes", minimum=1),
     )
     if agg.selection_episodes is not None and agg.select != "monotone":
         raise a.error("selection_episodes", f"only select: monotone scores a selection set (select is {agg.select!r})")

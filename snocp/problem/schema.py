@@ -113,6 +113,9 @@ class AggregationConfig:
     # Not in the aggregation's own entry of the rounds' hash: the controller the rounds ran is
     # (snocp.runs.aggregate.loop_blob), so rounds that ran the same controller stay shared.
     controller: RoundsController | None = field(default=None, metadata={"own_hash": True})
+    # Processes that run each round's episodes (and the selection set's) side by side; not in
+    # any hash: every episode is seeded by its round and index, so they are the same episodes
+    processes: int = field(default=1, metadata={"unhashed": True})
 
 
 @dataclass(frozen=True)

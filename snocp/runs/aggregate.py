@@ -71,6 +71,7 @@ from snocp.runs.episode import wrapped_error
 from snocp.runs.round_episodes import (  # noqa: F401 (closed_loop_episodes, NoisyController: this module's API too)
     MODE,
     NoisyController,
+    RoundWorkers,
     closed_loop_episodes,
     episodes_problem,
     figures,
@@ -100,7 +101,7 @@ def loop_blob(problem: Problem) -> str:
     ``data.aggregation.controller``'s: rounds that ran the same controller share their hash)."""
     agg = problem.data.aggregation
     ev = problem.evaluation
-    skip = ("rounds",) if agg.select == "monotone" else ("rounds", "select")
+    skip = ("rounds", "processes") if agg.select == "monotone" else ("rounds", "select", "processes")
     loop = {
         "aggregation": {k: v for k, v in _jsonable(agg).items() if k not in skip},
         "steps": agg.steps or ev.steps,
@@ -183,17 +184,21 @@ def collect_round(
     locks: LockChain,
     ray_address: str | None = None,
     random_samples: int | None = None,
+    shared: RoundWorkers | None = None,
 ) -> tuple[Dataset, bool]:
     """Round r's transitions (collected on the model of ``prev`` unless cached, on Ray with
     ``ray_address``), their figures in the meta; whether they were collected now. The samples of
-    ``data_so_far`` after the first ``random_samples`` are the earlier rounds' closed loops."""
+    ``data_so_far`` after the first ``random_samples`` are the earlier rounds' closed loops.
+    ``shared``: the aggregation's episode processes (:class:`RoundWorkers`)."""
     data_path = cache / f"round-{h}.npz"
     locks.take(data_path)
     if not force and data_path.exists():
         return dataset_mod.load(data_path), False
     t0 = time.monotonic()
     earlier = dataset_mod.tail(data_so_far, random_samples) if random_samples is not None else None
-    episodes = closed_loop_episodes(problem, prev.export_dir, prev.checkpoint, r, progress, ray_address, earlier)
+    episodes = closed_loop_episodes(
+        problem, prev.export_dir, prev.checkpoint, r, progress, ray_address, earlier, shared=shared
+    )
     new = transitions(episodes, problem.env.dt, int(data_so_far.traj.max()) + 1)
     before = _with_loss_weight(prev.checkpoint, data_so_far, problem)
     new.meta = {
@@ -224,6 +229,7 @@ def run_round(
     *,
     locks: LockChain,
     ray_address: str | None = None,
+    shared: RoundWorkers | None = None,
 ) -> tuple[Round, Dataset, bool]:
     """Round r: its transitions (collected unless cached), the model retrained on everything
     so far (unless cached), its export. The samples after the first ``random_samples`` (the
@@ -233,7 +239,7 @@ def run_round(
     data_path, ckpt_path = cache / f"round-{h}.npz", cache / f"round-{h}.pt"
     new, built = collect_round(
         problem, r, h, prev, data_so_far, cache, force, progress,
-        locks=locks, ray_address=ray_address, random_samples=random_samples,
+        locks=locks, ray_address=ray_address, random_samples=random_samples, shared=shared,
     )  # fmt: skip
     data_now = concat([data_so_far, new])
     locks.take(ckpt_path)
@@ -312,8 +318,8 @@ def aggregate(
     metrics entry per round in ``rounds``. ``locks``: the chain that holds the lock of ``first``'s
     export (``snocp.runs.pipeline.build``'s), continued through the rounds; without it, a chain of its own.
     ``ray_address``: the rounds' episodes and the fits on Ray (the same rounds)."""
-    with LockChain(progress) if locks is None else nullcontext(locks) as chain:
-        return _aggregate(problem, first, results_dir, force, progress, chain, ray_address)
+    with LockChain(progress) if locks is None else nullcontext(locks) as chain, RoundWorkers(problem) as shared:
+        return _aggregate(problem, first, results_dir, force, progress, chain, ray_address, shared)
 
 
 def _aggregate(
@@ -324,6 +330,7 @@ def _aggregate(
     progress: bool,
     locks: LockChain,
     ray_address: str | None = None,
+    shared: RoundWorkers | None = None,
 ) -> Artifacts:
     agg = problem.data.aggregation
     cache = Path(results_dir) / "cache"
@@ -334,7 +341,7 @@ def _aggregate(
     def scored(model_hash: str, art: Artifacts) -> dict:
         return score(
             problem, model_hash, art.export_dir, art.checkpoint, cache, blob,
-            force=force, progress=progress, locks=locks, ray_address=ray_address,
+            force=force, progress=progress, locks=locks, ray_address=ray_address, shared=shared,
         )  # fmt: skip
 
     monotone = Monotone(first, scored) if agg.select == "monotone" else None
@@ -352,6 +359,7 @@ def _aggregate(
             random_samples=first_samples,
             locks=locks,
             ray_address=ray_address,
+            shared=shared,
         )
         if made:
             built.append(f"round {r}")
@@ -367,7 +375,7 @@ def _aggregate(
         return replace(prev, rounds=rounds)
     return _select_best(
         problem, first, prev, models, rounds, data_so_far, cache, built, force, progress, locks, ray_address,
-        first_samples,
+        first_samples, shared,
     )  # fmt: skip
 
 
@@ -385,6 +393,7 @@ def _select_best(
     locks: LockChain,
     ray_address: str | None,
     random_samples: int,
+    shared: RoundWorkers | None = None,
 ) -> Artifacts:
     """``select: best``: one more batch of episodes measures the last round's model; the model
     whose own episodes did best is returned."""
@@ -393,7 +402,7 @@ def _select_best(
     h = round_hashes(problem, first.checkpoint["hash"], r)[-1]
     last, made = collect_round(
         problem, r, h, prev, data_so_far, cache, force, progress,
-        locks=locks, ray_address=ray_address, random_samples=random_samples,
+        locks=locks, ray_address=ray_address, random_samples=random_samples, shared=shared,
     )  # fmt: skip
     if made:
         built.append(f"measure round {agg.rounds}")

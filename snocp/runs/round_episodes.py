@@ -8,6 +8,7 @@ model on: seed ``aggregation.seed``, no noise at all.
 
 from __future__ import annotations
 
+from contextlib import nullcontext
 from dataclasses import replace
 from pathlib import Path
 
@@ -96,17 +97,20 @@ def closed_loop_episodes(
     progress: bool,
     ray_address: str | None = None,
     earlier: Dataset | None = None,
+    shared: RoundWorkers | None = None,
 ) -> list[Episode]:
-    """Round r's noisy structured-mode episodes on the plant (model of round r - 1): one after the
-    other in this process, or with ``ray_address`` on Ray's pool, one actor per CPU of the cluster
-    (at most one per episode; the same episodes: each is seeded by its round and index).
-    ``earlier``: the closed-loop samples of rounds 1..r - 1, where ``closed_loop_starts`` draws from."""
+    """Round r's noisy structured-mode episodes on the plant (model of round r - 1): on
+    ``aggregation.processes`` spawned processes (1: one after the other in this process), or with
+    ``ray_address`` on Ray's pool, one actor per CPU of the cluster (at most one per episode
+    wherever they run; the same episodes: each is seeded by its round and index).
+    ``earlier``: the closed-loop samples of rounds 1..r - 1, where ``closed_loop_starts`` draws from.
+    ``shared``: the aggregation's :class:`RoundWorkers`, whose processes run the jobs when it has any."""
     agg = aggregation(problem)
     ep_problem = episodes_problem(problem, r)
     setup = episode_setup(ep_problem, (agg.selection_episodes or agg.episodes) if r == 0 else agg.episodes)
     if r >= 2 and earlier is not None:  # closed_loop_starts: 0 (the default) keeps the box's
         setup = closed_loop_starts(problem, r, setup, earlier, checkpoint)
-    workers = 1
+    workers = min(len(setup), agg.processes)
     if ray_address is not None:  # the export from the cluster's workers' folder, the weights from its file
         workers = min(len(setup), cluster_cpus(ray_address))
         checkpoint = None if (export_dir / export_mod.WEIGHTS_FILE).exists() else checkpoint
@@ -121,15 +125,40 @@ def closed_loop_episodes(
         else f"measure round {r - 1}'s model"
     )
     bar = progress_bar(total=len(setup), desc=desc, unit="ep", enabled=progress)
+    pool = shared.get() if shared is not None and ray_address is None and workers > 1 else None
     try:
-        with Workers(ep_problem, (MODE,), workers, ray_address) as pool:
-            for ep in pool.imap(jobs, noisy_episode):
+        with Workers(ep_problem, (MODE,), workers, ray_address) if pool is None else nullcontext(pool) as run:
+            for ep in run.imap(jobs, noisy_episode):
                 out.append(ep)
                 bar.update(1)
                 bar.set_postfix(ok=sum(e.success for e in out))
     finally:
         bar.close()
     return sorted(out, key=lambda e: e.index)
+
+
+class RoundWorkers:
+    """The spawned processes (``aggregation.processes``) that run every batch of one aggregation's
+    episodes: started at the first batch that runs, closed with the aggregation. A pool of its own
+    per batch would pay each process's start (the imports of torch and the plant) again every
+    round. Their problem is round 0's: a round's seed only draws the jobs' starts and goals, here."""
+
+    def __init__(self, problem: Problem) -> None:
+        self.problem = problem
+        self.pool: Workers | None = None
+
+    def get(self) -> Workers:
+        if self.pool is None:
+            self.pool = Workers(episodes_problem(self.problem, 0), (MODE,), aggregation(self.problem).processes)
+        return self.pool
+
+    def __enter__(self) -> RoundWorkers:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, *exc: object) -> None:
+        if self.pool is not None:
+            self.pool.close(finished=exc_type is None)
+            self.pool = None
 
 
 def closed_loop_starts(

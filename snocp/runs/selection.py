@@ -20,7 +20,7 @@ from pathlib import Path
 
 from snocp.problem import Problem
 from snocp.runs.cache import Artifacts
-from snocp.runs.round_episodes import closed_loop_episodes, figures
+from snocp.runs.round_episodes import RoundWorkers, closed_loop_episodes, figures
 from snocp.util.artifacts import LockChain, write_json
 
 
@@ -52,17 +52,19 @@ def score(
     progress: bool,
     locks: LockChain,
     ray_address: str | None = None,
+    shared: RoundWorkers | None = None,
 ) -> dict:
     """The closed-loop figures of the model ``model_hash`` (exported in ``export_dir``) on the
     selection set (round 0 of :mod:`snocp.runs.round_episodes`), cached in
     ``<cache>/select-<hash>.json`` under a hash of the model's and of ``blob`` (what the
-    closed loop depends on: ``snocp.runs.aggregate.loop_blob``)."""
+    closed loop depends on: ``snocp.runs.aggregate.loop_blob``); the episodes on ``shared``'s
+    processes when it has any."""
     h = hashlib.sha256(f"selection set of {model_hash}: {blob}".encode()).hexdigest()[:12]
     path = cache / f"select-{h}.json"
     locks.take(path)
     if not force and path.exists():
         return json.loads(path.read_text())
-    scores = figures(closed_loop_episodes(problem, export_dir, checkpoint, 0, progress, ray_address))
+    scores = figures(closed_loop_episodes(problem, export_dir, checkpoint, 0, progress, ray_address, shared=shared))
     write_json(path, scores)
     return scores
 
