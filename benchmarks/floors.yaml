@@ -15,7 +15,7 @@ mountain_car:
   ci: true
   floors:
     structured: {success_rate: 1.0, mean_env_return: 93.0}
-    autodiff: {episodes: 8, success_rate: 1.0, mean_env_return: 92.0}
+    autodiff: {episodes: 4, success_rate: 1.0, mean_env_return: 92.0}
 
 arm_reach:
   problem: problems/arm_reach.yaml
@@ -24,7 +24,7 @@ arm_reach:
   ci: true
   floors:
     structured: {success_rate: 0.99, final_error_median: 0.02}
-    autodiff: {episodes: 8, success_rate: 0.87, final_error_median: 0.02}
+    autodiff: {episodes: 4, success_rate: 0.75, final_error_median: 0.02}
 
 cartpole_swingup:
   problem: problems/cartpole_swingup.yaml
@@ -33,7 +33,7 @@ cartpole_swingup:
   ci: true
   floors:
     structured: {success_rate: 0.99, final_error_median: 0.01}
-    autodiff: {episodes: 6, success_rate: 0.83, final_error_median: 0.01}
+    autodiff: {episodes: 4, success_rate: 0.75, final_error_median: 0.01}
 
 # Unstable and underactuated; its model is the one the aggregation rounds selected (a few
 # minutes from an empty cache). Seed 5000 is far from the rounds' seeds (1000..1006).

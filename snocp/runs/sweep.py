@@ -298,7 +298,8 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
         default=1,
         help="with --check: build this many problems' models at a time (spawned processes), so that "
         "one problem's fit uses the core another leaves idle; each problem is swept once its model "
-        "is built, on one worker while other builds run (default 1: each built when swept)",
+        "is built, on --workers processes beside the builds still running, so that no core idles once "
+        "they end (default 1: each built when swept)",
     )
     ap.add_argument("--quiet", action="store_true", help="no progress output (the tables are still printed)")
 
@@ -376,12 +377,11 @@ def check(args: argparse.Namespace) -> int:
             builds = start_builds(pool, {n: str(root / table[n]["problem"]) for n in names}, args.results_dir)
             stack.callback(lambda: [f.cancel() for f in builds.values()])  # on an error: no new builds
         for name in names:
-            workers = args.workers
             if builds:
                 builds[name].result()  # its model is in the cache
-                if not all(f.done() for f in builds.values()):
-                    workers = 1  # the builds still running hold the other cores
-            results = check_floors(name, table[name], args, failures, workers)
+            # All --workers processes even beside builds still running: the figures do not depend
+            # on the count, and a sweep started on one would leave a core idle once they end.
+            results = check_floors(name, table[name], args, failures, args.workers)
             if args.record:
                 record_baseline(name, table[name], results, args.floors)
             elif args.baseline:
