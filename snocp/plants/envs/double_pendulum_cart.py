@@ -34,10 +34,12 @@ for the ``oracle`` mode and ``snocp analyze``).
 
 from __future__ import annotations
 
+import math
+
 import gymnasium as gym
 import numpy as np
 
-from snocp.plants.plant import Plant, check_positive, rk4
+from snocp.plants.plant import Plant, check_positive
 
 GRAVITY = 9.81  # m/s^2
 MASS_1 = 1.0  # kg, the lower mass (only the ratio m2 / m1 matters under an acceleration input)
@@ -56,7 +58,23 @@ START_NOISE = 0.05  # default start: upright at rest, each entry uniform in +-ST
 PARAMETERS = ("m1", "m2", "l1", "l2", "friction")
 
 
-def dynamics(x, u, m1=MASS_1, m2=MASS_2, l1=LENGTH_1, l2=LENGTH_2, friction=FRICTION, g=GRAVITY) -> np.ndarray:
+def vector_field(x, a, p: dict, sin=math.sin, cos=math.cos) -> tuple:
+    """The equations of the module docstring, entry by entry: xdot as a 6-tuple from the state's
+    entries ``x`` (any sequence of 6), the cart acceleration ``a`` and the parameters ``p`` (the
+    keys of ``PARAMETERS``), in whatever arithmetic ``sin`` and ``cos`` belong to: Python floats
+    (the env's step), numpy arrays (``dynamics``), CasADi symbols (``casadi_vector_field``)."""
+    m1, m2, l1, l2, c = p["m1"], p["m2"], p["l1"], p["l2"], p["friction"]
+    t1, t2, v, w1, w2 = x[1], x[2], x[3], x[4], x[5]
+    d = t1 - t2
+    m11, m12 = (m1 + m2) * l1, m2 * l2 * cos(d)
+    m21, m22 = l1 * cos(d), l2
+    r1 = (m1 + m2) * (GRAVITY * sin(t1) - a * cos(t1)) - m2 * l2 * sin(d) * (w2 * w2) - c * w1
+    r2 = GRAVITY * sin(t2) - a * cos(t2) + l1 * sin(d) * (w1 * w1) - c * (w2 - w1) / m2
+    det = m11 * m22 - m12 * m21
+    return v, w1, w2, a, (m22 * r1 - m12 * r2) / det, (m11 * r2 - m21 * r1) / det
+
+
+def dynamics(x, u, m1=MASS_1, m2=MASS_2, l1=LENGTH_1, l2=LENGTH_2, friction=FRICTION) -> np.ndarray:
     """The continuous-time vector field xdot = f(x, u); broadcasts over leading dimensions.
 
     ``x`` has shape (..., 6) as (x, theta1, theta2, x_dot, theta1_dot, theta2_dot), ``u`` shape
@@ -65,16 +83,23 @@ def dynamics(x, u, m1=MASS_1, m2=MASS_2, l1=LENGTH_1, l2=LENGTH_2, friction=FRIC
     x = np.asarray(x, dtype=np.float64)
     u = np.asarray(u, dtype=np.float64)
     a = u[..., 0] if u.ndim else u
-    t1, t2, v, w1, w2 = x[..., 1], x[..., 2], x[..., 3], x[..., 4], x[..., 5]
-    d = t1 - t2
-    m11, m12 = (m1 + m2) * l1, m2 * l2 * np.cos(d)
-    m21, m22 = l1 * np.cos(d), l2
-    r1 = (m1 + m2) * (g * np.sin(t1) - a * np.cos(t1)) - m2 * l2 * np.sin(d) * w2**2 - friction * w1
-    r2 = g * np.sin(t2) - a * np.cos(t2) + l1 * np.sin(d) * w1**2 - friction * (w2 - w1) / m2
-    det = m11 * m22 - m12 * m21
-    dw1 = (m22 * r1 - m12 * r2) / det
-    dw2 = (m11 * r2 - m21 * r1) / det
-    return np.stack(np.broadcast_arrays(v, w1, w2, a, dw1, dw2), axis=-1)
+    p = dict(m1=m1, m2=m2, l1=l1, l2=l2, friction=friction)
+    xdot = vector_field([x[..., i] for i in range(6)], a, p, np.sin, np.cos)
+    return np.stack(np.broadcast_arrays(*xdot), axis=-1)
+
+
+def rk4_step(x: list, a: float, p: dict, dt: float, substeps: int) -> list:
+    """One env step of classical RK4 in Python floats (``snocp.plants.plant.rk4``'s arithmetic,
+    entry by entry: the same numbers as on numpy arrays, without numpy's per-call cost on six
+    entries)."""
+    h = dt / substeps
+    for _ in range(substeps):
+        k1 = vector_field(x, a, p)
+        k2 = vector_field([xi + h / 2 * ki for xi, ki in zip(x, k1)], a, p)
+        k3 = vector_field([xi + h / 2 * ki for xi, ki in zip(x, k2)], a, p)
+        k4 = vector_field([xi + h * ki for xi, ki in zip(x, k3)], a, p)
+        x = [xi + h / 6 * (q1 + 2 * q2 + 2 * q3 + q4) for xi, q1, q2, q3, q4 in zip(x, k1, k2, k3, k4)]
+    return x
 
 
 class DoublePendulumCartEnv(gym.Env):
@@ -146,8 +171,8 @@ class DoublePendulumCartEnv(gym.Env):
         return self._obs(), {}
 
     def step(self, action):
-        u = np.clip(np.asarray(action, dtype=np.float64).reshape(1), -self.max_accel, self.max_accel)
-        x = self._x = rk4(lambda x, u: dynamics(x, u, **self.params), self._x, u, self.dt, self.substeps)
+        a = min(max(float(np.asarray(action, dtype=np.float64).reshape(1)[0]), -self.max_accel), self.max_accel)
+        x = self._x = np.array(rk4_step(self._x.tolist(), a, self.params, self.dt, self.substeps))
         fallen = bool(max(abs(x[1]), abs(x[2])) > self.max_angle)
         off_track = bool(abs(x[0]) > self.x_threshold)
         unsafe = bool(abs(x[3]) > self.max_cart_speed or max(abs(x[4]), abs(x[5])) > self.max_speed)
@@ -157,19 +182,12 @@ class DoublePendulumCartEnv(gym.Env):
 
 
 def casadi_vector_field(x, u, kwargs: dict):
-    """``dynamics`` in CasADi symbols, with the env's mass, length and friction kwargs."""
+    """``vector_field`` in CasADi symbols, with the env's mass, length and friction kwargs."""
     import casadi as ca
 
     p = {"m1": MASS_1, "m2": MASS_2, "l1": LENGTH_1, "l2": LENGTH_2, "friction": FRICTION}
     p.update({k: float(v) for k, v in kwargs.items() if k in PARAMETERS})
-    m1, m2, l1, l2, c = p["m1"], p["m2"], p["l1"], p["l2"], p["friction"]
-    t1, t2, w1, w2, a = x[1], x[2], x[4], x[5], u[0]
-    d = t1 - t2
-    m11, m12, m21, m22 = (m1 + m2) * l1, m2 * l2 * ca.cos(d), l1 * ca.cos(d), l2
-    r1 = (m1 + m2) * (GRAVITY * ca.sin(t1) - a * ca.cos(t1)) - m2 * l2 * ca.sin(d) * w2**2 - c * w1
-    r2 = GRAVITY * ca.sin(t2) - a * ca.cos(t2) + l1 * ca.sin(d) * w1**2 - c * (w2 - w1) / m2
-    det = m11 * m22 - m12 * m21
-    return ca.vertcat(x[3], w1, w2, a, (m22 * r1 - m12 * r2) / det, (m11 * r2 - m21 * r1) / det)
+    return ca.vertcat(*vector_field([x[i] for i in range(6)], u[0], p, ca.sin, ca.cos))
 
 
 PLANT = Plant(
