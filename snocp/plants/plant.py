@@ -78,6 +78,20 @@ def rk4(f: Callable, x, u, dt: float, substeps: int = 1):
     return x
 
 
+def rk4_floats(f: Callable, x: list, u, dt: float, substeps: int = 1) -> list:
+    """``rk4`` entry by entry on a list of Python floats, ``f(x, u)`` a sequence of floats: the
+    same arithmetic in the same order, so the same numbers as on numpy arrays, without numpy's
+    per-call cost on a handful of entries (an env's step)."""
+    h = dt / substeps
+    for _ in range(substeps):
+        k1 = f(x, u)
+        k2 = f([xi + h / 2 * ki for xi, ki in zip(x, k1)], u)
+        k3 = f([xi + h / 2 * ki for xi, ki in zip(x, k2)], u)
+        k4 = f([xi + h * ki for xi, ki in zip(x, k3)], u)
+        x = [xi + h / 6 * (q1 + 2 * q2 + 2 * q3 + q4) for xi, q1, q2, q3, q4 in zip(x, k1, k2, k3, k4)]
+    return x
+
+
 def semi_implicit_euler(f: Callable, x, u, dt: float, substeps: int = 1):
     """PyBullet's integrator for states ordered (q_1, qd_1, q_2, qd_2, ...): velocities first,
     then positions with the new velocities."""

@@ -1,4 +1,4 @@
-"""A cart-pole swing-up driven by the cart's acceleration, integrated with RK4 in numpy.
+"""A cart-pole swing-up driven by the cart's acceleration, integrated with RK4.
 
 The pole is a point mass on a massless rod of length ``l = 0.5 m``, hinged on a cart that
 moves along a straight track. ``l`` is gymnasium CartPole's ``length`` (there the pole's
@@ -29,10 +29,12 @@ with RK4 as its integrator, for the ``oracle`` mode and ``snocp analyze``).
 
 from __future__ import annotations
 
+import math
+
 import gymnasium as gym
 import numpy as np
 
-from snocp.plants.plant import Plant, check_positive, rk4
+from snocp.plants.plant import Plant, check_positive, rk4_floats
 
 GRAVITY = 9.8  # m/s^2, gymnasium CartPole's gravity
 LENGTH = 0.5  # m, gymnasium CartPole's pole half-length, used as the pendulum length
@@ -46,6 +48,14 @@ MAX_ANGLE = 2 * np.pi  # rad, safety limit on |theta|: a pole that spins a full 
 START_NOISE = 0.05  # default start: hanging at rest, each entry uniform in +-START_NOISE
 
 
+def vector_field(x, a, g: float = GRAVITY, l: float = LENGTH, sin=math.sin, cos=math.cos) -> tuple:
+    """The equations of the module docstring, entry by entry: xdot as a 4-tuple from the state's
+    entries ``x`` and the cart acceleration ``a``, in whatever arithmetic ``sin`` and ``cos``
+    belong to: Python floats (the env's step), numpy arrays (``dynamics``), CasADi symbols
+    (``casadi_vector_field``)."""
+    return x[1], a, x[3], -(a * cos(x[2]) + g * sin(x[2])) / l
+
+
 def dynamics(x, u, g: float = GRAVITY, l: float = LENGTH) -> np.ndarray:
     """The continuous-time vector field xdot = f(x, u); broadcasts over leading dimensions.
 
@@ -55,8 +65,8 @@ def dynamics(x, u, g: float = GRAVITY, l: float = LENGTH) -> np.ndarray:
     x = np.asarray(x, dtype=np.float64)
     u = np.asarray(u, dtype=np.float64)
     a = u[..., 0] if u.ndim else u
-    theta_ddot = -(a * np.cos(x[..., 2]) + g * np.sin(x[..., 2])) / l
-    return np.stack(np.broadcast_arrays(x[..., 1], a, x[..., 3], theta_ddot), axis=-1)
+    xdot = vector_field([x[..., i] for i in range(4)], a, g, l, np.sin, np.cos)
+    return np.stack(np.broadcast_arrays(*xdot), axis=-1)
 
 
 class CartPoleSwingUpEnv(gym.Env):
@@ -121,8 +131,8 @@ class CartPoleSwingUpEnv(gym.Env):
         return self._obs(), {}
 
     def step(self, action):
-        u = np.clip(np.asarray(action, dtype=np.float64).reshape(1), -self.max_accel, self.max_accel)
-        x = self._x = rk4(dynamics, self._x, u, self.dt, self.substeps)
+        a = min(max(float(np.asarray(action, dtype=np.float64).reshape(1)[0]), -self.max_accel), self.max_accel)
+        x = self._x = np.array(rk4_floats(vector_field, self._x.tolist(), a, self.dt, self.substeps))
         self._steps += 1
         off_track = bool(abs(x[0]) > self.x_threshold)
         unsafe = bool(abs(x[1]) > self.max_cart_speed or abs(x[3]) > self.max_speed or abs(x[2]) > self.max_angle)
@@ -135,7 +145,7 @@ def casadi_vector_field(x, u):
     """``dynamics`` in CasADi symbols: (x, x_dot, theta, theta_dot), u -> xdot."""
     import casadi as ca
 
-    return ca.vertcat(x[1], u[0], x[3], -(u[0] * ca.cos(x[2]) + GRAVITY * ca.sin(x[2])) / LENGTH)
+    return ca.vertcat(*vector_field([x[i] for i in range(4)], u[0], sin=ca.sin, cos=ca.cos))
 
 
 PLANT = Plant(

@@ -1,5 +1,5 @@
-"""A double inverted pendulum on a cart, driven by the cart's acceleration, integrated with RK4
-in numpy: an unstable, underactuated plant (two joints, one control) whose random-control
+"""A double inverted pendulum on a cart, driven by the cart's acceleration, integrated with RK4:
+an unstable, underactuated plant (two joints, one control) whose random-control
 rollouts fall within a few tenths of a second.
 
 Two point masses ``m1``, ``m2`` sit at the ends of massless rods of lengths ``l1``, ``l2``; the
@@ -39,7 +39,7 @@ import math
 import gymnasium as gym
 import numpy as np
 
-from snocp.plants.plant import Plant, check_positive
+from snocp.plants.plant import Plant, check_positive, rk4_floats
 
 GRAVITY = 9.81  # m/s^2
 MASS_1 = 1.0  # kg, the lower mass (only the ratio m2 / m1 matters under an acceleration input)
@@ -86,20 +86,6 @@ def dynamics(x, u, m1=MASS_1, m2=MASS_2, l1=LENGTH_1, l2=LENGTH_2, friction=FRIC
     p = dict(m1=m1, m2=m2, l1=l1, l2=l2, friction=friction)
     xdot = vector_field([x[..., i] for i in range(6)], a, p, np.sin, np.cos)
     return np.stack(np.broadcast_arrays(*xdot), axis=-1)
-
-
-def rk4_step(x: list, a: float, p: dict, dt: float, substeps: int) -> list:
-    """One env step of classical RK4 in Python floats (``snocp.plants.plant.rk4``'s arithmetic,
-    entry by entry: the same numbers as on numpy arrays, without numpy's per-call cost on six
-    entries)."""
-    h = dt / substeps
-    for _ in range(substeps):
-        k1 = vector_field(x, a, p)
-        k2 = vector_field([xi + h / 2 * ki for xi, ki in zip(x, k1)], a, p)
-        k3 = vector_field([xi + h / 2 * ki for xi, ki in zip(x, k2)], a, p)
-        k4 = vector_field([xi + h * ki for xi, ki in zip(x, k3)], a, p)
-        x = [xi + h / 6 * (q1 + 2 * q2 + 2 * q3 + q4) for xi, q1, q2, q3, q4 in zip(x, k1, k2, k3, k4)]
-    return x
 
 
 class DoublePendulumCartEnv(gym.Env):
@@ -154,6 +140,9 @@ class DoublePendulumCartEnv(gym.Env):
         self.action_space = gym.spaces.Box(-self.max_accel, self.max_accel, shape=(1,), dtype=np.float32)
         self._x = np.zeros(6, dtype=np.float64)
 
+    def _field(self, x: list, a: float) -> tuple:
+        return vector_field(x, a, self.params)
+
     @property
     def state(self) -> np.ndarray:
         """The full simulator state in float64 (the observation is its float32 copy)."""
@@ -172,7 +161,7 @@ class DoublePendulumCartEnv(gym.Env):
 
     def step(self, action):
         a = min(max(float(np.asarray(action, dtype=np.float64).reshape(1)[0]), -self.max_accel), self.max_accel)
-        x = self._x = np.array(rk4_step(self._x.tolist(), a, self.params, self.dt, self.substeps))
+        x = self._x = np.array(rk4_floats(self._field, self._x.tolist(), a, self.dt, self.substeps))
         fallen = bool(max(abs(x[1]), abs(x[2])) > self.max_angle)
         off_track = bool(abs(x[0]) > self.x_threshold)
         unsafe = bool(abs(x[3]) > self.max_cart_speed or max(abs(x[4]), abs(x[5])) > self.max_speed)
