@@ -120,3 +120,33 @@ def test_the_problem_file_loads_with_monotone_rounds():
     problem = load_problem(ROOT / "problems" / "double_pendulum_balance.yaml")
     assert problem.data.aggregation is not None and problem.data.aggregation.select == "monotone"
     assert problem.nx == 6 and problem.nu == 1
+
+
+@pytest.mark.parametrize(
+    "make_env, field, n",
+    [
+        (lambda: make(m2=0.5, friction=0.05), lambda x, u: dynamics(x, u, m2=0.5, friction=0.05), 6),
+        (lambda: gym.make("snocp/CartPoleSwingUp-v0").unwrapped, None, 4),
+    ],
+    ids=["double_pendulum", "cartpole"],
+)
+def test_the_envs_float_step_is_rk4_on_the_numpy_vector_field(make_env, field, n):
+    """The env steps in Python floats (plant.rk4_floats); the same arithmetic as plant.rk4 on the
+    numpy vector field, over random controls beyond the box (clipped) and in float32 and float64."""
+    from snocp.plants.envs import cartpole_swingup
+    from snocp.plants.plant import rk4
+
+    field = field or cartpole_swingup.dynamics
+    env, rng = make_env(), np.random.default_rng(0)
+    for episode in range(20):
+        env.reset(seed=episode)
+        for _ in range(60):
+            x = env.state
+            action = rng.uniform(-30, 30, size=1).astype(np.float32 if episode % 2 else np.float64)
+            u = np.clip(np.asarray(action, dtype=np.float64), -env.max_accel, env.max_accel)
+            expected = rk4(field, x, u, env.dt, env.substeps)
+            *_, terminated, _, _ = env.step(action)
+            assert env.state.shape == (n,)
+            np.testing.assert_allclose(env.state, expected, rtol=1e-12, atol=1e-12)
+            if terminated:
+                break

@@ -61,20 +61,21 @@ PARAMETERS = ("m1", "m2", "l1", "l2", "friction")
 def vector_field(x, a, p: dict, sin=math.sin, cos=math.cos) -> tuple:
     """The equations of the module docstring, entry by entry: xdot as a 6-tuple from the state's
     entries ``x`` (any sequence of 6), the cart acceleration ``a`` and the parameters ``p`` (the
-    keys of ``PARAMETERS``), in whatever arithmetic ``sin`` and ``cos`` belong to: Python floats
-    (the env's step), numpy arrays (``dynamics``), CasADi symbols (``casadi_vector_field``)."""
-    m1, m2, l1, l2, c = p["m1"], p["m2"], p["l1"], p["l2"], p["friction"]
+    keys of ``PARAMETERS``; ``g`` if not ``GRAVITY``), in whatever arithmetic ``sin`` and ``cos``
+    belong to: Python floats (the env's step), numpy arrays (``dynamics``), CasADi symbols
+    (``casadi_vector_field``)."""
+    m1, m2, l1, l2, c, g = p["m1"], p["m2"], p["l1"], p["l2"], p["friction"], p.get("g", GRAVITY)
     t1, t2, v, w1, w2 = x[1], x[2], x[3], x[4], x[5]
     d = t1 - t2
     m11, m12 = (m1 + m2) * l1, m2 * l2 * cos(d)
     m21, m22 = l1 * cos(d), l2
-    r1 = (m1 + m2) * (GRAVITY * sin(t1) - a * cos(t1)) - m2 * l2 * sin(d) * (w2 * w2) - c * w1
-    r2 = GRAVITY * sin(t2) - a * cos(t2) + l1 * sin(d) * (w1 * w1) - c * (w2 - w1) / m2
+    r1 = (m1 + m2) * (g * sin(t1) - a * cos(t1)) - m2 * l2 * sin(d) * (w2 * w2) - c * w1
+    r2 = g * sin(t2) - a * cos(t2) + l1 * sin(d) * (w1 * w1) - c * (w2 - w1) / m2
     det = m11 * m22 - m12 * m21
     return v, w1, w2, a, (m22 * r1 - m12 * r2) / det, (m11 * r2 - m21 * r1) / det
 
 
-def dynamics(x, u, m1=MASS_1, m2=MASS_2, l1=LENGTH_1, l2=LENGTH_2, friction=FRICTION) -> np.ndarray:
+def dynamics(x, u, m1=MASS_1, m2=MASS_2, l1=LENGTH_1, l2=LENGTH_2, friction=FRICTION, g=GRAVITY) -> np.ndarray:
     """The continuous-time vector field xdot = f(x, u); broadcasts over leading dimensions.
 
     ``x`` has shape (..., 6) as (x, theta1, theta2, x_dot, theta1_dot, theta2_dot), ``u`` shape
@@ -83,7 +84,7 @@ def dynamics(x, u, m1=MASS_1, m2=MASS_2, l1=LENGTH_1, l2=LENGTH_2, friction=FRIC
     x = np.asarray(x, dtype=np.float64)
     u = np.asarray(u, dtype=np.float64)
     a = u[..., 0] if u.ndim else u
-    p = dict(m1=m1, m2=m2, l1=l1, l2=l2, friction=friction)
+    p = dict(m1=m1, m2=m2, l1=l1, l2=l2, friction=friction, g=g)
     xdot = vector_field([x[..., i] for i in range(6)], a, p, np.sin, np.cos)
     return np.stack(np.broadcast_arrays(*xdot), axis=-1)
 
